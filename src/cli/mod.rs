@@ -1,0 +1,59 @@
+//! Command-line interface: one file per subcommand, each an `Args` struct
+//! and a `run`. clap lives only here. No numerics: the subcommands convert
+//! arguments, call the library and write through `io::atomic`.
+
+use clap::{Parser, Subcommand};
+
+mod build_model;
+mod init;
+mod learn;
+
+/// Norm-optimal iterative learning control (MILC / DILC) for flexible CNC feed drives.
+#[derive(Debug, Parser)]
+#[command(name = "milc", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Form the learning model (DILC or MILC) from a config, check it, write it.
+    BuildModel(build_model::Args),
+    /// Write the first feedforward ff_00.csv for a reference.
+    Init(init::Args),
+    /// One norm-optimal update: trial_NN.csv -> ff_{NN+1}.csv and its sidecar.
+    Learn(learn::Args),
+}
+
+pub fn run() -> anyhow::Result<()> {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            // --help and --version are not errors.
+            let code = if e.use_stderr() { 2 } else { 0 };
+            e.print().ok();
+            std::process::exit(code);
+        }
+    };
+    match cli.command {
+        Command::BuildModel(a) => build_model::run(a),
+        Command::Init(a) => init::run(a),
+        Command::Learn(a) => learn::run(a),
+    }
+}
+
+/// 2 for bad usage or input, 1 for a runtime failure; a broken pipe is not a failure.
+pub fn exit_code(e: &anyhow::Error) -> i32 {
+    for cause in e.chain() {
+        if let Some(me) = cause.downcast_ref::<milc::Error>() {
+            return me.exit_code();
+        }
+        if let Some(io) = cause.downcast_ref::<std::io::Error>() {
+            if io.kind() == std::io::ErrorKind::BrokenPipe {
+                return 0;
+            }
+        }
+    }
+    1
+}

@@ -1,0 +1,34 @@
+//! The MILC initial reference `r_0 = P_z^{-1} r_d` (Section 4.1, Step 1).
+//!
+//! The sampled `P_z` is non-minimum phase (a zero near z = -5.6 on the
+//! shipped axis), so its causal inverse is unstable. milc computes the
+//! inverse offline and noncausally as a norm-optimal inverse: the `r` that
+//! minimises `||r_d - P_z r||^2 + eps ||r||^2` over the whole trial, with the
+//! Riccati solver of the update (a SISO problem with `W_q = 1`, `W_r = 0`,
+//! `W_s = eps`). `eps` is tiny relative to `|P_z|^2`, so `P_z r_0`
+//! reproduces `r_d` to far better than the SPEC's 1e-6 of the span.
+
+use super::model::Weights;
+use super::riccati::RiccatiSolver;
+use crate::error::{Error, Result};
+use crate::lti::StateSpace;
+
+/// Regularisation of the inverse, relative to `|P_z|^2` at DC (= 1).
+pub const INVERSE_EPS: f64 = 1e-14;
+
+/// `r_0` with `P_z r_0 ~= r_d` (noncausal, norm-optimal).
+pub fn inverse_reference(pz: &StateSpace, r_d: &[f64]) -> Result<Vec<f64>> {
+    if pz.n_inputs() != 1 || pz.n_outputs() != 1 {
+        return Err(Error::Model("P_z must be SISO".into()));
+    }
+    let w = Weights {
+        q: vec![1.0],
+        r: vec![0.0],
+        s: vec![INVERSE_EPS],
+    };
+    let n = r_d.len();
+    let zero = vec![0.0; n];
+    let solver = RiccatiSolver::new(pz, &w, n)?;
+    let sol = solver.solve(&[&zero], &[r_d])?;
+    Ok(sol.f_next.into_iter().next().unwrap_or_default())
+}

@@ -1,0 +1,14 @@
+//! Norm-optimal iterative learning control: the learning models (`H_D`,
+//! App. B; `H_M`, eq. 27 / Lemma 1), the weights of eq. (5), the exact
+//! minimiser by two routes (dense [`lifted`], eqs. 7-8; O(N) [`riccati`]),
+//! the update step on trial data ([`update`]) and the noncausal inverse
+//! `r_0 = P_z^{-1} r_d` ([`inverse`]).
+
+pub mod inverse;
+pub mod lifted;
+pub mod model;
+pub mod riccati;
+pub mod update;
+
+pub use model::{LearningModel, Weights};
+pub use update::{Solution, Solver};

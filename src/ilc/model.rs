@@ -1,0 +1,110 @@
+//! Learning models in state space, zero initial state of every block.
+//!
+//! - DILC (App. B, Lemma A1): `H_D = S P_M P_z`, input `u`, output `y_t`;
+//!   the error is `e_z = r_d - y_t` and `r = r_d` throughout.
+//! - MILC (eq. 27, Lemma 1): input `f = [u; r]`, output `[y_m - r; y_t]`,
+//!   `H_M = [[P_M S, -S], [P_M P_z S, C_p P_M P_z S]]`, so that
+//!   `e = [e_c; e_z] = [0; r_d] - H_M f` (eq. 28).
+//!
+//! Both are composed from the blocks with `series`/`feedback`/stacking, not
+//! written out as in Lemma 1: that way a biproper `P_z` (`D_z != 0`, as the
+//! sampled two-mass `P_z` is) carries its `D_z` terms into `C` and `D`
+//! without special cases.
+
+use nalgebra::DMatrix;
+use serde::{Deserialize, Serialize};
+
+use crate::error::Result;
+use crate::io::config::{LearningSection, Method};
+use crate::lti::StateSpace;
+use crate::plant::Blocks;
+
+/// Diagonal weights of eq. (5), one value per channel:
+/// `W_q = blockdiag(q_i I_N)`, `W_r = blockdiag(r_i I_N)`, `W_s = blockdiag(s_i I_N)`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Weights {
+    /// On the error `e_{j+1}`, per output channel.
+    pub q: Vec<f64>,
+    /// On the change `f_{j+1} - f_j`, per input channel.
+    pub r: Vec<f64>,
+    /// On the size `f_{j+1}`, per input channel.
+    pub s: Vec<f64>,
+}
+
+impl Weights {
+    /// The weights of a method. MILC: `wq` on `[e_c, e_z]`, `wr`/`ws` on
+    /// `[u, r]`. DILC has one error (the table's) and one input (`u`): it
+    /// takes `wq`'s table entry and `wr`'s, `ws`'s `u` entry.
+    pub fn for_method(method: Method, l: &LearningSection) -> Self {
+        match method {
+            Method::Milc => Weights {
+                q: vec![l.wq.channel(0), l.wq.channel(1)],
+                r: vec![l.wr.channel(0), l.wr.channel(1)],
+                s: vec![l.ws.channel(0), l.ws.channel(1)],
+            },
+            Method::Dilc => Weights {
+                q: vec![l.wq.channel(1)],
+                r: vec![l.wr.channel(0)],
+                s: vec![l.ws.channel(0)],
+            },
+        }
+    }
+}
+
+/// A learning model: the system `H` and the weights of its update.
+#[derive(Debug, Clone)]
+pub struct LearningModel {
+    pub method: Method,
+    pub h: StateSpace,
+    pub weights: Weights,
+}
+
+impl LearningModel {
+    pub fn new(method: Method, blocks: &Blocks, learning: &LearningSection) -> Result<Self> {
+        let h = match method {
+            Method::Milc => milc_model(blocks)?,
+            Method::Dilc => dilc_model(blocks)?,
+        };
+        Ok(LearningModel {
+            method,
+            h,
+            weights: Weights::for_method(method, learning),
+        })
+    }
+
+    /// Names of the input channels (the columns of the feedforward).
+    pub fn input_names(&self) -> &'static [&'static str] {
+        match self.method {
+            Method::Milc => &["u", "r"],
+            Method::Dilc => &["u"],
+        }
+    }
+
+    /// Names of the error channels.
+    pub fn error_names(&self) -> &'static [&'static str] {
+        match self.method {
+            Method::Milc => &["e_c", "e_z"],
+            Method::Dilc => &["e_z"],
+        }
+    }
+}
+
+/// `H_D = S P_M P_z`: `u -> y_t` (App. B).
+pub fn dilc_model(b: &Blocks) -> Result<StateSpace> {
+    b.pm_s()?.series(&b.pz)
+}
+
+/// `H_M` of eq. (27): `[u; r] -> [y_m - r; y_t]`.
+pub fn milc_model(b: &Blocks) -> Result<StateSpace> {
+    let t = Some(b.ts);
+    // y_m = P_M S (u + C_p r): the loop sees u at the velocity command and r
+    // through the position controller.
+    let entry = StateSpace::scalar(1.0, t).hstack(&b.cp)?;
+    let ym = entry.series(&b.pm_s()?)?;
+    // [y_m; r]
+    let ym_r = ym.vstack(&StateSpace::gain(DMatrix::from_row_slice(1, 2, &[0.0, 1.0]), t))?;
+    // [y_m; r] -> [y_m - r; P_z y_m]
+    let out = StateSpace::gain(DMatrix::from_row_slice(1, 2, &[1.0, -1.0]), t)
+        .vstack(&b.pz.hstack(&StateSpace::gain(DMatrix::zeros(1, 1), t))?)?;
+    ym_r.series(&out)
+}

@@ -1,0 +1,258 @@
+//! The O(N) norm-optimal update as a finite-horizon LQ problem (replaces
+//! the paper's App. A, whose eqs. A8-A11 have typos and an undefined `L_f`;
+//! derivation in `shared/NOTES-riccati.md`).
+//!
+//! With `x_{k+1} = A x_k + B Delta_k`, `yhat_k = C x_k + D Delta_k`,
+//! `x_0 = 0`, eq. (5) is `sum_k |e_k - yhat_k|^2_Q + |Delta_k|^2_R +
+//! |f_k + Delta_k|^2_S`, a stage cost with the cross term `N_x = C'QD` and
+//! the linear term `S f_k`.
+//!
+//! - Gain pass (model, weights only; once per solver): `G = R_u + B'PB`,
+//!   `K = G^{-1}(N_x' + B'PA)`, `P <- Q_x + A'PA - K'GK`, backwards from
+//!   `P_N = 0`. The gains depend only on the distance to the horizon's end,
+//!   and converge (A is stable) to the stationary ones: they are stored only
+//!   until they stop changing (relative 1e-13), so memory is
+//!   `O(n m L)` for a settling length `L`, not `O(n m N)`.
+//! - Data pass (per trial, O(n m) per sample, no allocation in the loop):
+//!   backwards `rho = ru_k + B'p`, `kff_k = G^{-1} rho`,
+//!   `p <- qx_k + A'p - K'rho`; forwards `Delta_k = -K x_k - kff_k`,
+//!   `x <- A x + B Delta_k`, with the predicted error `e_k - C x_k - D Delta_k`.
+
+use nalgebra::DMatrix;
+
+use super::model::Weights;
+use super::update::{check_signals, Solution};
+use crate::error::{Error, Result};
+use crate::lti::StateSpace;
+
+/// Relative change of the gains below which they count as stationary.
+const STATIONARY_TOL: f64 = 1e-13;
+/// Consecutive steps the change must stay below the tolerance.
+const STATIONARY_RUN: usize = 8;
+
+/// Prepared Riccati gains for one model, weights and horizon.
+#[derive(Debug, Clone)]
+pub struct RiccatiSolver {
+    n: usize,
+    nx: usize,
+    m: usize,
+    p: usize,
+    /// Row-major copies of the model matrices.
+    a: Vec<f64>,
+    b: Vec<f64>,
+    c: Vec<f64>,
+    d: Vec<f64>,
+    q: Vec<f64>,
+    s: Vec<f64>,
+    r: Vec<f64>,
+    /// `K` by distance from the end (`m x nx`, row-major), `tail[0]` at `k = N-1`.
+    k_tail: Vec<f64>,
+    /// `G^{-1}` by distance from the end (`m x m`).
+    gi_tail: Vec<f64>,
+    /// Number of stored gain steps; beyond it the last one is used.
+    len: usize,
+}
+
+fn row_major(m: &DMatrix<f64>) -> Vec<f64> {
+    let mut v = Vec::with_capacity(m.len());
+    for i in 0..m.nrows() {
+        for j in 0..m.ncols() {
+            v.push(m[(i, j)]);
+        }
+    }
+    v
+}
+
+impl RiccatiSolver {
+    /// The gain pass for horizon `n`.
+    pub fn new(sys: &StateSpace, w: &Weights, n: usize) -> Result<Self> {
+        let (nx, m, p) = (sys.n_states(), sys.n_inputs(), sys.n_outputs());
+        let (a, b, c, d) = (&sys.a, &sys.b, &sys.c, &sys.d);
+        let q = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(w.q.clone()));
+        let qc = &q * c;
+        let qx = c.tr_mul(&qc);
+        let nxm = c.tr_mul(&(&q * d)); // nx x m
+        let mut ru = d.tr_mul(&(&q * d));
+        for i in 0..m {
+            ru[(i, i)] += w.r[i] + w.s[i];
+        }
+        let mut pm = DMatrix::<f64>::zeros(nx, nx);
+        let mut k_tail = Vec::new();
+        let mut gi_tail = Vec::new();
+        let mut prev_k: Option<DMatrix<f64>> = None;
+        let mut prev_gi: Option<DMatrix<f64>> = None;
+        let mut quiet = 0;
+        let mut len = 0;
+        while len < n.max(1) {
+            let pb = &pm * b;
+            let g = &ru + b.tr_mul(&pb);
+            let gi = g
+                .clone()
+                .cholesky()
+                .ok_or_else(|| Error::Numeric("Riccati: G = R_u + B'PB is not positive definite".into()))?
+                .inverse();
+            let kk = &gi * (nxm.transpose() + pb.tr_mul(a));
+            let mut pn = &qx + a.tr_mul(&(&pm * a)) - kk.tr_mul(&(&g * &kk));
+            pn = (&pn + pn.transpose()) * 0.5;
+            let changed = match (&prev_k, &prev_gi) {
+                (Some(pk), Some(pg)) => {
+                    let dk = (&kk - pk).amax() / kk.amax().max(f64::MIN_POSITIVE);
+                    let dg = (&gi - pg).amax() / gi.amax().max(f64::MIN_POSITIVE);
+                    dk.max(dg) > STATIONARY_TOL
+                }
+                _ => true,
+            };
+            k_tail.extend(row_major(&kk));
+            gi_tail.extend(row_major(&gi));
+            len += 1;
+            if changed {
+                quiet = 0;
+            } else {
+                quiet += 1;
+                if quiet >= STATIONARY_RUN {
+                    break;
+                }
+            }
+            prev_k = Some(kk);
+            prev_gi = Some(gi);
+            pm = pn;
+        }
+        Ok(RiccatiSolver {
+            n,
+            nx,
+            m,
+            p,
+            a: row_major(a),
+            b: row_major(b),
+            c: row_major(c),
+            d: row_major(d),
+            q: w.q.clone(),
+            s: w.s.clone(),
+            r: w.r.clone(),
+            k_tail,
+            gi_tail,
+            len,
+        })
+    }
+
+    pub fn horizon(&self) -> usize {
+        self.n
+    }
+
+    /// How many gain steps were stored before they became stationary.
+    pub fn settling_length(&self) -> usize {
+        self.len
+    }
+
+    #[inline]
+    fn gains(&self, k: usize) -> (&[f64], &[f64]) {
+        let dist = (self.n - 1 - k).min(self.len - 1);
+        let (nx, m) = (self.nx, self.m);
+        (
+            &self.k_tail[dist * m * nx..(dist + 1) * m * nx],
+            &self.gi_tail[dist * m * m..(dist + 1) * m * m],
+        )
+    }
+
+    /// The data pass: the minimiser of eq. (5) for this trial.
+    pub fn solve(&self, f: &[&[f64]], e: &[&[f64]]) -> Result<Solution> {
+        let (n, nx, m, p) = (self.n, self.nx, self.m, self.p);
+        check_signals(f, e, m, p, n)?;
+        let (a, b, c, d) = (&self.a, &self.b, &self.c, &self.d);
+        let mut kff = vec![0.0; n * m];
+        let mut pv = vec![0.0; nx];
+        let mut pn = vec![0.0; nx];
+        let mut rho = vec![0.0; m];
+        let mut qe = vec![0.0; p];
+        for k in (0..n).rev() {
+            let (kk, gi) = self.gains(k);
+            for i in 0..p {
+                qe[i] = self.q[i] * e[i][k];
+            }
+            // rho = S f_k - D'Q e_k + B' p
+            for j in 0..m {
+                let mut v = self.s[j] * f[j][k];
+                for i in 0..p {
+                    v -= d[i * m + j] * qe[i];
+                }
+                for i in 0..nx {
+                    v += b[i * m + j] * pv[i];
+                }
+                rho[j] = v;
+            }
+            for j in 0..m {
+                let mut v = 0.0;
+                for l in 0..m {
+                    v += gi[j * m + l] * rho[l];
+                }
+                kff[k * m + j] = v;
+            }
+            // p <- -C'Q e_k + A' p - K' rho
+            for i in 0..nx {
+                let mut v = 0.0;
+                for l in 0..p {
+                    v -= c[l * nx + i] * qe[l];
+                }
+                for l in 0..nx {
+                    v += a[l * nx + i] * pv[l];
+                }
+                for l in 0..m {
+                    v -= kk[l * nx + i] * rho[l];
+                }
+                pn[i] = v;
+            }
+            std::mem::swap(&mut pv, &mut pn);
+        }
+        let mut delta = vec![vec![0.0; n]; m];
+        let mut e_pred = vec![vec![0.0; n]; p];
+        let mut x = vec![0.0; nx];
+        let mut xn = vec![0.0; nx];
+        let mut dk = vec![0.0; m];
+        let mut j_cost = 0.0;
+        for k in 0..n {
+            let (kk, _) = self.gains(k);
+            for j in 0..m {
+                let mut v = -kff[k * m + j];
+                for i in 0..nx {
+                    v -= kk[j * nx + i] * x[i];
+                }
+                dk[j] = v;
+                delta[j][k] = v;
+                let fj = f[j][k] + v;
+                j_cost += self.r[j] * v * v + self.s[j] * fj * fj;
+            }
+            for i in 0..p {
+                let mut y = 0.0;
+                for l in 0..nx {
+                    y += c[i * nx + l] * x[l];
+                }
+                for l in 0..m {
+                    y += d[i * m + l] * dk[l];
+                }
+                let ek = e[i][k] - y;
+                e_pred[i][k] = ek;
+                j_cost += self.q[i] * ek * ek;
+            }
+            for i in 0..nx {
+                let mut v = 0.0;
+                for l in 0..nx {
+                    v += a[i * nx + l] * x[l];
+                }
+                for l in 0..m {
+                    v += b[i * m + l] * dk[l];
+                }
+                xn[i] = v;
+            }
+            std::mem::swap(&mut x, &mut xn);
+        }
+        let f_next = (0..m)
+            .map(|j| f[j].iter().zip(&delta[j]).map(|(a, b)| a + b).collect())
+            .collect();
+        Ok(Solution {
+            f_next,
+            delta,
+            e_pred,
+            cost: j_cost,
+        })
+    }
+}

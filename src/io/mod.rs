@@ -1,0 +1,12 @@
+//! Files in and out: CSV tables by header name, the axis configuration,
+//! atomic writes and the iteration naming scheme.
+
+pub mod atomic;
+pub mod config;
+pub mod files;
+pub mod naming;
+pub mod table;
+
+pub use atomic::{write_all_atomic, write_atomic, Overwrite};
+pub use config::AxisConfig;
+pub use files::{Feedforward, Reference, Trial};

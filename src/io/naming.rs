@@ -1,0 +1,56 @@
+//! Iteration file names: `trial_NN.csv` -> `ff_{NN+1}.csv` (SPEC "Files").
+//! `NN` has two or more digits; the next name keeps the width. A letter
+//! suffix (`trial_03a.csv`, `trial_03b.csv`: repeated trials of one
+//! iteration) is allowed and dropped.
+
+use std::path::{Path, PathBuf};
+
+/// The iteration index and digit width of `trial_NN[suffix].csv`, if the name has that form.
+pub fn trial_index(path: &Path) -> Option<(u32, usize)> {
+    let stem = path.file_stem()?.to_str()?;
+    let rest = stem.strip_prefix("trial_")?;
+    let digits: String = rest.chars().take_while(|c| c.is_ascii_digit()).collect();
+    let suffix = &rest[digits.len()..];
+    if digits.len() < 2 || !suffix.chars().all(|c| c.is_ascii_alphabetic()) {
+        return None;
+    }
+    Some((digits.parse().ok()?, digits.len()))
+}
+
+/// `ff_{NN+1}.csv` beside `trial_NN.csv`.
+pub fn next_ff_path(trial: &Path) -> Option<(PathBuf, u32)> {
+    let (nn, width) = trial_index(trial)?;
+    let next = nn + 1;
+    let name = format!("ff_{next:0width$}.csv");
+    Some((trial.with_file_name(name), next))
+}
+
+/// The sidecar `ff_NN.json` of `ff_NN.csv`.
+pub fn sidecar_path(ff: &Path) -> PathBuf {
+    ff.with_extension("json")
+}
+
+/// True for a file name that is a recorded trial (never written by `learn`).
+pub fn is_trial_name(path: &Path) -> bool {
+    path.file_name()
+        .and_then(|n| n.to_str())
+        .is_some_and(|n| n.starts_with("trial_"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names() {
+        assert_eq!(trial_index(Path::new("a/trial_03.csv")), Some((3, 2)));
+        assert_eq!(trial_index(Path::new("trial_003b.csv")), Some((3, 3)));
+        assert_eq!(trial_index(Path::new("trial_3.csv")), None);
+        assert_eq!(trial_index(Path::new("ff_03.csv")), None);
+        assert_eq!(
+            next_ff_path(Path::new("t/trial_09.csv")).unwrap().0,
+            PathBuf::from("t/ff_10.csv")
+        );
+        assert_eq!(next_ff_path(Path::new("trial_99.csv")).unwrap().0, PathBuf::from("ff_100.csv"));
+    }
+}

@@ -1,0 +1,295 @@
+//! CSV tables read by header name (SPEC "Files").
+//!
+//! One header row, comma separated, `.` decimal point, columns in any order,
+//! extra columns ignored (and not even parsed: only the columns asked for are
+//! converted, which keeps a million-row trial fast). A UTF-8 BOM and CRLF line
+//! ends are accepted. Every error names the file, the line and the column
+//! (1-based field number) and the column's name.
+
+use std::path::{Path, PathBuf};
+
+use crate::error::{Error, Result};
+
+/// Columns of one CSV file, by name, all of the same length.
+#[derive(Debug, Clone)]
+pub struct Table {
+    pub path: PathBuf,
+    names: Vec<String>,
+    data: Vec<Vec<f64>>,
+    /// 0-based field number of each column in the file.
+    field_index: Vec<usize>,
+    /// Line number (1-based) of the first data row, for messages after reading.
+    first_data_line: usize,
+}
+
+impl Table {
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.data.first().map_or(0, |c| c.len())
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// A column that was read, if the file has it.
+    pub fn get(&self, name: &str) -> Option<&[f64]> {
+        self.names
+            .iter()
+            .position(|n| n == name)
+            .map(|i| self.data[i].as_slice())
+    }
+
+    /// A required column (present by construction when it was in `required`).
+    pub fn col(&self, name: &str) -> &[f64] {
+        self.get(name)
+            .unwrap_or_else(|| panic!("column {name} was not requested from {}", self.path.display()))
+    }
+
+    /// Take a column out of the table (avoids a copy for large files).
+    pub fn take(&mut self, name: &str) -> Option<Vec<f64>> {
+        let i = self.names.iter().position(|n| n == name)?;
+        Some(std::mem::take(&mut self.data[i]))
+    }
+
+    /// The line of data row `k` (0-based) in the file, for messages.
+    pub fn line_of_row(&self, k: usize) -> usize {
+        self.first_data_line + k
+    }
+
+    /// Check that `t` starts at 0 and is uniform with period `ts`
+    /// (1e-6 relative, SPEC). With `ts = None` the period is taken from the
+    /// first step. Returns the period.
+    pub fn check_time(&self, ts: Option<f64>) -> Result<f64> {
+        let t = self.col("t");
+        let col = self.column_number("t");
+        let n = t.len();
+        if n < 2 {
+            return Err(Error::input(
+                &self.path,
+                self.line_of_row(0),
+                col,
+                format!("(t): need at least 2 samples, found {n}"),
+            ));
+        }
+        let ts = ts.unwrap_or(t[1] - t[0]);
+        if !(ts > 0.0) {
+            return Err(Error::input(
+                &self.path,
+                self.line_of_row(1),
+                col,
+                "(t): time must increase".to_string(),
+            ));
+        }
+        let tol = 1e-6;
+        for (k, &tk) in t.iter().enumerate() {
+            let want = k as f64 * ts;
+            if (tk - want).abs() > tol * want.max(ts) {
+                let what = if k == 0 {
+                    format!("(t): time must start at 0, found {tk}")
+                } else if tk <= t[k - 1] {
+                    format!("(t): time must increase, found {tk} after {}", t[k - 1])
+                } else {
+                    let step = tk - t[k - 1];
+                    format!(
+                        "(t): time is not uniform with period {ts} s ({} Hz): expected {want}, found {tk} (step {step} s)",
+                        1.0 / ts
+                    )
+                };
+                return Err(Error::input(&self.path, self.line_of_row(k), col, what));
+            }
+        }
+        Ok(ts)
+    }
+
+    /// 1-based field number of a column in the file (0 if unknown).
+    pub fn column_number(&self, name: &str) -> usize {
+        self.names
+            .iter()
+            .position(|n| n == name)
+            .map_or(0, |i| self.field_index[i] + 1)
+    }
+}
+
+/// Read the columns `required` (an error if absent) and `optional` of a CSV file.
+pub fn read_csv(path: &Path, required: &[&str], optional: &[&str]) -> Result<Table> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    parse_csv(&bytes, path, required, optional)
+}
+
+/// Parse CSV bytes; `path` is only used in messages.
+pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]) -> Result<Table> {
+    let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
+    if bytes.iter().all(|b| b.is_ascii_whitespace()) {
+        return Err(Error::input(path, 1, 0, "the file is empty: expected a header row"));
+    }
+    let mut rdr = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .flexible(false)
+        .from_reader(bytes);
+    let headers = rdr
+        .byte_headers()
+        .map_err(|e| csv_error(path, &e))?
+        .clone();
+    let header_names: Vec<String> = headers
+        .iter()
+        .map(|h| String::from_utf8_lossy(h).trim().to_string())
+        .collect();
+    // Duplicated names make "the column y_t" ambiguous: refuse them.
+    for (i, h) in header_names.iter().enumerate() {
+        if let Some(j) = header_names[..i].iter().position(|o| o == h) {
+            if !h.is_empty() {
+                return Err(Error::input(
+                    path,
+                    1,
+                    i + 1,
+                    format!("column {h:?} appears twice (fields {} and {})", j + 1, i + 1),
+                ));
+            }
+        }
+    }
+    let mut names = Vec::new();
+    let mut field_index = Vec::new();
+    for &want in required {
+        match header_names.iter().position(|h| h == want) {
+            Some(i) => {
+                names.push(want.to_string());
+                field_index.push(i);
+            }
+            None => {
+                return Err(Error::input(
+                    path,
+                    1,
+                    0,
+                    format!(
+                        "missing required column {want:?}; the header has {:?}, this file needs {:?}",
+                        header_names, required
+                    ),
+                ))
+            }
+        }
+    }
+    for &want in optional {
+        if let Some(i) = header_names.iter().position(|h| h == want) {
+            names.push(want.to_string());
+            field_index.push(i);
+        }
+    }
+    let mut data: Vec<Vec<f64>> = vec![Vec::with_capacity(bytes.len() / 64); names.len()];
+    let mut record = csv::ByteRecord::new();
+    let mut first_data_line = 0;
+    loop {
+        match rdr.read_byte_record(&mut record) {
+            Ok(false) => break,
+            Ok(true) => {}
+            Err(e) => return Err(csv_error(path, &e)),
+        }
+        let line = record.position().map_or(0, |p| p.line() as usize);
+        if first_data_line == 0 {
+            first_data_line = line;
+        }
+        for (c, &fi) in field_index.iter().enumerate() {
+            let field = &record[fi];
+            let v = parse_f64(field).ok_or_else(|| {
+                let s = String::from_utf8_lossy(field);
+                let msg = if s.trim().is_empty() {
+                    format!("({}): empty cell, expected a number", names[c])
+                } else {
+                    format!("({}): expected a number, found {:?}", names[c], s)
+                };
+                Error::input(path, line, fi + 1, msg)
+            })?;
+            if !v.is_finite() {
+                return Err(Error::input(
+                    path,
+                    line,
+                    fi + 1,
+                    format!("({}): value must be finite, found {:?}", names[c], String::from_utf8_lossy(field)),
+                ));
+            }
+            data[c].push(v);
+        }
+    }
+    if data.first().is_none_or(|c| c.is_empty()) && !names.is_empty() {
+        return Err(Error::input(path, 2, 0, "the file has a header but no data rows"));
+    }
+    Ok(Table {
+        path: path.to_path_buf(),
+        names,
+        data,
+        first_data_line,
+        field_index,
+    })
+}
+
+/// A float from a CSV field, accepting surrounding spaces.
+fn parse_f64(field: &[u8]) -> Option<f64> {
+    let s = std::str::from_utf8(field).ok()?.trim();
+    if s.is_empty() {
+        return None;
+    }
+    s.parse::<f64>().ok()
+}
+
+fn csv_error(path: &Path, e: &csv::Error) -> Error {
+    match e.kind() {
+        csv::ErrorKind::UnequalLengths {
+            pos,
+            expected_len,
+            len,
+        } => {
+            let line = pos.as_ref().map_or(0, |p| p.line() as usize);
+            Error::input(
+                path,
+                line,
+                0,
+                format!(
+                    "row has {len} fields, the header has {expected_len} (a truncated or malformed line?)"
+                ),
+            )
+        }
+        csv::ErrorKind::Utf8 { pos, err } => {
+            let line = pos.as_ref().map_or(0, |p| p.line() as usize);
+            Error::input(path, line, err.field() + 1, "invalid UTF-8 text")
+        }
+        csv::ErrorKind::Io(err) => Error::io(path, std::io::Error::new(err.kind(), err.to_string())),
+        _ => Error::input(path, 0, 0, e.to_string()),
+    }
+}
+
+/// Format columns as CSV text (header, then rows). Numbers use the shortest
+/// representation that reads back to the same `f64` (ryu), so that the same
+/// inputs always give byte-identical files.
+pub fn format_csv(columns: &[(&str, &[f64])]) -> Vec<u8> {
+    let n = columns.first().map_or(0, |c| c.1.len());
+    debug_assert!(columns.iter().all(|c| c.1.len() == n));
+    let mut out = Vec::with_capacity(n * columns.len() * 22 + 64);
+    for (i, (name, _)) in columns.iter().enumerate() {
+        if i > 0 {
+            out.push(b',');
+        }
+        out.extend_from_slice(name.as_bytes());
+    }
+    out.push(b'\n');
+    let mut buf = ryu::Buffer::new();
+    for k in 0..n {
+        for (i, (_, col)) in columns.iter().enumerate() {
+            if i > 0 {
+                out.push(b',');
+            }
+            let v = col[k];
+            if v == 0.0 {
+                out.extend_from_slice(b"0.0");
+            } else {
+                out.extend_from_slice(buf.format_finite(v).as_bytes());
+            }
+        }
+        out.push(b'\n');
+    }
+    out
+}
+
+/// The time column `t_k = k Ts`.
+pub fn time_column(n: usize, ts: f64) -> Vec<f64> {
+    (0..n).map(|k| k as f64 * ts).collect()
+}

@@ -1,0 +1,30 @@
+//! # milc — norm-optimal iterative learning control for flexible feed drives
+//!
+//! milc computes, between two trials of a repeated motion on a CNC feed
+//! drive, the next trial's feedforward by the norm-optimal ILC of
+//! *Multivariable Iterative Learning Control Design for Precision Control of
+//! Flexible Feed Drives*:
+//!
+//! - **MILC** learns `f = [u; r]` (velocity-command offset and corrected
+//!   reference) from both encoders, `e = [e_c; e_z]`, with the 2x2 learning
+//!   model `H_M` of eq. (27) / Lemma 1, so that the motor-side feedback error
+//!   and the table-side error can vanish together (Remark 3);
+//! - **DILC** learns `u` from the table error alone with `H_D = S P_M P_z`
+//!   (App. B), which fights the feedback loop (Proposition 1).
+//!
+//! The update minimises eq. (5) exactly (eqs. 7-8), either densely
+//! ([`ilc::lifted`], O(N^3), for checking) or as a finite-horizon LQ problem
+//! ([`ilc::riccati`], O(N)).
+//!
+//! Layout: [`lti`] (discrete LTI systems: `StateSpace`, `series`,
+//! `feedback`, `c2d`, lifted matrices), [`plant`] (the two-mass drive and the
+//! cascaded loop, eqs. 10, 40-42), [`ilc`] (learning models, weights, the
+//! update, the inverse `r_0 = P_z^{-1} r_d`), [`io`] (files).
+
+pub mod error;
+pub mod ilc;
+pub mod io;
+pub mod lti;
+pub mod plant;
+
+pub use error::{Error, Result};

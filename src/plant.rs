@@ -1,0 +1,240 @@
+//! The feed drive and its commercial controller, as discrete blocks at `Ts`.
+//!
+//! - The two-mass drive of eq. (10): motor side `y_m` (rotary encoder as
+//!   linear equivalent) and table side `y_t` (linear encoder) joined by a
+//!   spring `k_s` and damper `c_s`, force input held over each sample (ZOH).
+//! - `P_x`: force command -> the motor velocity the drive measures, the
+//!   backward difference `v[k] = (y_m[k] - y_m[k-1]) / Ts` (SPEC physics).
+//! - `P_z`: the exact map between the *sampled* motor and table positions,
+//!   `P_z = G_t / G_m` with `G_m`, `G_t` the ZOH transfer functions force ->
+//!   `y_m`, `y_t` (their common denominator cancels). It is biproper and, at
+//!   4 kHz, non-minimum phase. Note the paper's eq. (12) denominator is a
+//!   typo: it must read `m_T s^2 + (c_T + c_s) s + k_s`; and the sampled
+//!   `P_z` is not the ZOH of eq. (12).
+//! - `C_p = K_pp`, `C_v(z) = K_vp + K_vi Ts z/(z-1)`, `G_i = Ts z/(z-1)`
+//!   and `P_M = C_v P_x / (1 + C_v P_x) G_i` (eqs. 40-42). Because `v` is
+//!   the backward difference of `y_m`, `G_i` is its exact inverse and
+//!   eq. (42) is exact: `P_M` maps the velocity command to `y_m`.
+
+use nalgebra::{Complex, DMatrix};
+
+use crate::error::{Error, Result};
+use crate::io::config::{AxisConfig, ControllerSection, PlantConfig, TwoMassParams};
+use crate::lti::{polymul, StateSpace, TransferFunction};
+
+impl TwoMassParams {
+    /// Eq. (10) in continuous time, force -> `[y_m, y_t]`, state
+    /// `[y_m, y_t, v_m, v_t]`.
+    pub fn continuous(&self) -> StateSpace {
+        let (mm, mt, k, c, cm, ct) = (self.m_motor, self.m_table, self.k_s, self.c_s, self.c_motor, self.c_table);
+        #[rustfmt::skip]
+        let a = DMatrix::from_row_slice(4, 4, &[
+            0.0, 0.0, 1.0, 0.0,
+            0.0, 0.0, 0.0, 1.0,
+            -k / mm, k / mm, -(cm + c) / mm, c / mm,
+            k / mt, -k / mt, c / mt, -(ct + c) / mt,
+        ]);
+        let b = DMatrix::from_column_slice(4, 1, &[0.0, 0.0, 1.0 / mm, 0.0]);
+        let c_out = DMatrix::from_row_slice(2, 4, &[1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
+        StateSpace::new(a, b, c_out, DMatrix::zeros(2, 1), None).expect("4-state two-mass model")
+    }
+
+    /// Resonance `sqrt(k_s (m_M + m_T) / (m_M m_T))`, rad/s (undamped).
+    pub fn resonance_rad_s(&self) -> f64 {
+        (self.k_s * (self.m_motor + self.m_table) / (self.m_motor * self.m_table)).sqrt()
+    }
+
+    /// Anti-resonance of the motor side `sqrt(k_s / m_T)`, rad/s (undamped).
+    pub fn antiresonance_rad_s(&self) -> f64 {
+        (self.k_s / self.m_table).sqrt()
+    }
+
+    /// The discrete `P_x` and `P_z` at `ts` (see the module doc).
+    ///
+    /// Built in relative coordinates `[y_m, d = y_t - y_m, v_m, v_t]`, where
+    /// no state depends on `y_m`: after ZOH, `xi = [d, v_m, v_t]` evolves on
+    /// its own and `y_m[k+1] = y_m[k] + w(xi_k, F_k)` with
+    /// `W(z) = a' (zI - A_xi)^{-1} B_xi + b`. Then exactly
+    /// `G_m = W / (z-1)`, `P_x = W / (Ts z)` (4 states, minimal) and
+    /// `P_z = (W + (z-1) G_d) / W`, with no pole-zero cancellation done
+    /// numerically.
+    pub fn discrete_blocks(&self, ts: f64) -> Result<(StateSpace, TransferFunction)> {
+        let (mm, mt, k, c, cm, ct) = (self.m_motor, self.m_table, self.k_s, self.c_s, self.c_motor, self.c_table);
+        #[rustfmt::skip]
+        let a = DMatrix::from_row_slice(4, 4, &[
+            0.0, 0.0, 1.0, 0.0,
+            0.0, 0.0, -1.0, 1.0,
+            0.0, k / mm, -(cm + c) / mm, c / mm,
+            0.0, -k / mt, c / mt, -(ct + c) / mt,
+        ]);
+        let b = DMatrix::from_column_slice(4, 1, &[0.0, 0.0, 1.0 / mm, 0.0]);
+        let cont = StateSpace::new(a, b, DMatrix::zeros(1, 4), DMatrix::zeros(1, 1), None)?;
+        let d = cont.c2d(ts)?;
+        let a_xi = d.a.view((1, 1), (3, 3)).into_owned();
+        let b_xi = d.b.view((1, 0), (3, 1)).into_owned();
+        let w_c = d.a.view((0, 1), (1, 3)).into_owned();
+        let w_d = d.b[(0, 0)];
+        // P_x: state [xi; v], v[k+1] = w(xi_k, F_k) / ts, output v.
+        let mut ax = DMatrix::zeros(4, 4);
+        ax.view_mut((0, 0), (3, 3)).copy_from(&a_xi);
+        ax.view_mut((3, 0), (1, 3)).copy_from(&(&w_c / ts));
+        let mut bx = DMatrix::zeros(4, 1);
+        bx.view_mut((0, 0), (3, 1)).copy_from(&b_xi);
+        bx[(3, 0)] = w_d / ts;
+        let cx = DMatrix::from_row_slice(1, 4, &[0.0, 0.0, 0.0, 1.0]);
+        let px = StateSpace::new(ax, bx, cx, DMatrix::zeros(1, 1), Some(ts))?;
+        // P_z from W and G_d over the common denominator det(zI - A_xi).
+        let w_sys = StateSpace::new(a_xi.clone(), b_xi.clone(), w_c, DMatrix::from_element(1, 1, w_d), Some(ts))?;
+        let gd_sys = StateSpace::new(
+            a_xi,
+            b_xi,
+            DMatrix::from_row_slice(1, 3, &[1.0, 0.0, 0.0]),
+            DMatrix::zeros(1, 1),
+            Some(ts),
+        )?;
+        let w_tf = TransferFunction::from_ss(&w_sys)?;
+        let gd_tf = TransferFunction::from_ss_with_den(&gd_sys, &w_tf.den)?;
+        let mut num = polymul(&[1.0, -1.0], &gd_tf.num);
+        let wn = &w_tf.num;
+        // Align degrees (both of degree 3 for the two-mass drive) and add.
+        let len = num.len().max(wn.len());
+        let mut sum = vec![0.0; len];
+        for (i, v) in num.iter().enumerate() {
+            sum[len - num.len() + i] += v;
+        }
+        for (i, v) in wn.iter().enumerate() {
+            sum[len - wn.len() + i] += v;
+        }
+        num = sum;
+        let lead = wn[0];
+        let pz = TransferFunction::new(
+            num.iter().map(|v| v / lead).collect(),
+            wn.iter().map(|v| v / lead).collect(),
+            Some(ts),
+        )?;
+        Ok((px, pz))
+    }
+}
+
+/// The discrete blocks of the loop at one sample period (eqs. 40-42).
+#[derive(Debug, Clone)]
+pub struct Blocks {
+    pub ts: f64,
+    /// Force command -> backward-difference motor velocity.
+    pub px: StateSpace,
+    /// Sampled motor position -> sampled table position.
+    pub pz: StateSpace,
+    /// `P_z` as a transfer function (for its poles and zeros).
+    pub pz_tf: TransferFunction,
+    /// Position controller `C_p = K_pp`, eq. (40).
+    pub cp: StateSpace,
+    /// Velocity controller `C_v(z) = K_vp + K_vi Ts z/(z-1)`, eq. (41).
+    pub cv: StateSpace,
+    /// Backward integrator `G_i = Ts z/(z-1)`, eq. (41).
+    pub gi: StateSpace,
+    /// Velocity command -> sampled motor position, eq. (42).
+    pub pm: StateSpace,
+}
+
+impl Blocks {
+    /// The blocks of an axis configuration.
+    pub fn from_config(cfg: &AxisConfig) -> Result<Self> {
+        let ts = cfg.ts();
+        let (px, pz_tf) = match &cfg.plant {
+            PlantConfig::TwoMass(p) => p.discrete_blocks(ts)?,
+            PlantConfig::TransferFunctions { px, pz } => (
+                TransferFunction::new(px.num.clone(), px.den.clone(), Some(ts))?.to_ss()?,
+                TransferFunction::new(pz.num.clone(), pz.den.clone(), Some(ts))?,
+            ),
+        };
+        Self::new(ts, px, pz_tf, &cfg.controller)
+    }
+
+    /// The blocks from a discrete `P_x`, `P_z` and the controller gains.
+    pub fn new(ts: f64, px: StateSpace, pz_tf: TransferFunction, ctl: &ControllerSection) -> Result<Self> {
+        let t = Some(ts);
+        let cp = StateSpace::scalar(ctl.kpp, t);
+        let cv = if ctl.kvi != 0.0 {
+            // xi[k+1] = xi[k] + Ts e[k], out = K_vi (xi[k] + Ts e[k]) + K_vp e[k]
+            StateSpace::new(
+                DMatrix::from_element(1, 1, 1.0),
+                DMatrix::from_element(1, 1, ts),
+                DMatrix::from_element(1, 1, ctl.kvi),
+                DMatrix::from_element(1, 1, ctl.kvp + ctl.kvi * ts),
+                t,
+            )?
+        } else {
+            StateSpace::scalar(ctl.kvp, t)
+        };
+        let gi = StateSpace::new(
+            DMatrix::from_element(1, 1, 1.0),
+            DMatrix::from_element(1, 1, ts),
+            DMatrix::from_element(1, 1, 1.0),
+            DMatrix::from_element(1, 1, ts),
+            t,
+        )?;
+        let tv = cv.series(&px)?.feedback(&StateSpace::scalar(1.0, t), -1.0)?;
+        let pm = tv.series(&gi)?;
+        let pz = pz_tf.to_ss()?;
+        Ok(Blocks { ts, px, pz, pz_tf, cp, cv, gi, pm })
+    }
+
+    /// `S = 1 / (1 + C_p P_M)`: reference -> motor-side error.
+    pub fn sensitivity(&self) -> Result<StateSpace> {
+        StateSpace::scalar(1.0, Some(self.ts)).feedback(&self.pm.series(&self.cp)?, -1.0)
+    }
+
+    /// `T = C_p P_M S`: reference -> motor position (the position loop).
+    pub fn position_loop(&self) -> Result<StateSpace> {
+        self.cp.series(&self.pm)?.feedback(&StateSpace::scalar(1.0, Some(self.ts)), -1.0)
+    }
+
+    /// `P_M S`: velocity-command offset `u` -> motor position, loop closed.
+    pub fn pm_s(&self) -> Result<StateSpace> {
+        self.pm.feedback(&self.cp, -1.0)
+    }
+
+    /// The closed velocity loop `C_v P_x / (1 + C_v P_x)`.
+    pub fn velocity_loop(&self) -> Result<StateSpace> {
+        self.cv.series(&self.px)?.feedback(&StateSpace::scalar(1.0, Some(self.ts)), -1.0)
+    }
+
+    /// The position loop's -3 dB bandwidth, Hz: the lowest frequency where
+    /// `|T|` falls below `1/sqrt(2)` (bisection on a log grid).
+    pub fn position_bandwidth_hz(&self) -> Result<f64> {
+        let t = self.position_loop()?;
+        let nyq = 0.5 / self.ts;
+        let mag = |f: f64| t.freqresp_siso(&[2.0 * std::f64::consts::PI * f])[0].norm();
+        let lim = std::f64::consts::FRAC_1_SQRT_2;
+        let mut lo = 1e-3_f64;
+        if mag(lo) < lim {
+            return Err(Error::Model("position loop has |T| < -3 dB already at 1 mHz".into()));
+        }
+        let steps = 4000;
+        let ratio = (nyq / lo).powf(1.0 / steps as f64);
+        let mut hi = None;
+        for _ in 0..steps {
+            let f = lo * ratio;
+            if mag(f) < lim {
+                hi = Some(f);
+                break;
+            }
+            lo = f;
+        }
+        let mut hi = hi.ok_or_else(|| Error::Model("position loop never drops below -3 dB".into()))?;
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if mag(mid) < lim {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        Ok(0.5 * (lo + hi))
+    }
+
+    /// Poles of the closed position loop (all must lie inside the unit circle).
+    pub fn closed_loop_poles(&self) -> Result<Vec<Complex<f64>>> {
+        Ok(self.position_loop()?.poles())
+    }
+}

@@ -1,0 +1,1 @@
+//! All integration tests in one binary (saves link time on small CI machines).
