@@ -200,12 +200,13 @@ impl Blocks {
     }
 
     /// The position loop's -3 dB bandwidth, Hz: the lowest frequency where
-    /// `|T|` falls below `1/sqrt(2)` (bisection on a log grid).
+    /// `|T|` falls below -3 dB (bisection on a log grid).
     pub fn position_bandwidth_hz(&self) -> Result<f64> {
         let t = self.position_loop()?;
         let nyq = 0.5 / self.ts;
         let mag = |f: f64| t.freqresp_siso(&[2.0 * std::f64::consts::PI * f])[0].norm();
-        let lim = std::f64::consts::FRAC_1_SQRT_2;
+        // -3 dB exactly, 10^(-3/20) (not 1/sqrt 2 = -3.01 dB).
+        let lim = 10f64.powf(-3.0 / 20.0);
         let mut lo = 1e-3_f64;
         if mag(lo) < lim {
             return Err(Error::Model("position loop has |T| < -3 dB already at 1 mHz".into()));

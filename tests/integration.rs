@@ -1,1 +1,4 @@
 //! All integration tests in one binary (saves link time on small CI machines).
+
+mod common;
+mod regression;
