@@ -25,6 +25,7 @@ pub mod error;
 pub mod ilc;
 pub mod io;
 pub mod lti;
+pub mod metrics;
 pub mod plant;
 
 pub use error::{Error, Result};

@@ -5,6 +5,7 @@
 use clap::{Parser, Subcommand};
 
 mod build_model;
+mod common;
 mod init;
 mod learn;
 

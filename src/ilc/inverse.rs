@@ -32,3 +32,22 @@ pub fn inverse_reference(pz: &StateSpace, r_d: &[f64]) -> Result<Vec<f64>> {
     let sol = solver.solve(&[&zero], &[r_d])?;
     Ok(sol.f_next.into_iter().next().unwrap_or_default())
 }
+
+/// The first feedforward `ff_00` for a reference: `u_0 = 0`, and
+/// `r_0 = r_d` (DILC) or `r_0 = P_z^{-1} r_d` (MILC).
+pub fn initial_feedforward(
+    method: crate::io::config::Method,
+    blocks: &crate::plant::Blocks,
+    reference: &crate::io::Reference,
+) -> Result<crate::io::Feedforward> {
+    let r = match method {
+        crate::io::config::Method::Dilc => reference.r_d.clone(),
+        crate::io::config::Method::Milc => inverse_reference(&blocks.pz, &reference.r_d)?,
+    };
+    Ok(crate::io::Feedforward {
+        ts: reference.ts,
+        r_d: reference.r_d.clone(),
+        u: vec![0.0; r.len()],
+        r,
+    })
+}

@@ -8,6 +8,7 @@ pub mod inverse;
 pub mod lifted;
 pub mod model;
 pub mod riccati;
+pub mod step;
 pub mod update;
 
 pub use model::{LearningModel, Weights};

@@ -52,24 +52,61 @@ impl Weights {
 }
 
 /// A learning model: the system `H` and the weights of its update.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct LearningModel {
     pub method: Method,
+    /// `H_M` (MILC) or `H_D` (DILC).
     pub h: StateSpace,
+    /// DILC only: `P_M S`, `u -> y_m`, to predict the motor error `e_c`,
+    /// which `H_D` does not see.
+    pub motor: Option<StateSpace>,
     pub weights: Weights,
 }
 
 impl LearningModel {
     pub fn new(method: Method, blocks: &Blocks, learning: &LearningSection) -> Result<Self> {
-        let h = match method {
-            Method::Milc => milc_model(blocks)?,
-            Method::Dilc => dilc_model(blocks)?,
+        let (h, motor) = match method {
+            Method::Milc => (milc_model(blocks)?, None),
+            Method::Dilc => (dilc_model(blocks)?, Some(blocks.pm_s()?)),
         };
         Ok(LearningModel {
             method,
             h,
+            motor,
             weights: Weights::for_method(method, learning),
         })
+    }
+
+    /// Sample period of the model, s.
+    pub fn ts(&self) -> f64 {
+        self.h.ts.unwrap_or(0.0)
+    }
+
+    /// A digest of everything the update depends on (method, matrices,
+    /// weights, sample period): two sidecars with the same digest were
+    /// computed with the same model.
+    pub fn digest(&self) -> String {
+        use sha2::{Digest, Sha256};
+        let mut hasher = Sha256::new();
+        hasher.update(format!("{:?}", self.method).as_bytes());
+        hasher.update(self.ts().to_le_bytes());
+        let sys = std::iter::once(&self.h).chain(self.motor.as_ref());
+        for s in sys {
+            for m in [&s.a, &s.b, &s.c, &s.d] {
+                hasher.update((m.nrows() as u64).to_le_bytes());
+                hasher.update((m.ncols() as u64).to_le_bytes());
+                for v in m.iter() {
+                    hasher.update(v.to_le_bytes());
+                }
+            }
+        }
+        for w in [&self.weights.q, &self.weights.r, &self.weights.s] {
+            for v in w {
+                hasher.update(v.to_le_bytes());
+            }
+        }
+        let out = hasher.finalize();
+        out.iter().take(16).map(|b| format!("{b:02x}")).collect()
     }
 
     /// Names of the input channels (the columns of the feedforward).
@@ -102,9 +139,39 @@ pub fn milc_model(b: &Blocks) -> Result<StateSpace> {
     let entry = StateSpace::scalar(1.0, t).hstack(&b.cp)?;
     let ym = entry.series(&b.pm_s()?)?;
     // [y_m; r]
-    let ym_r = ym.vstack(&StateSpace::gain(DMatrix::from_row_slice(1, 2, &[0.0, 1.0]), t))?;
+    let ym_r = ym.vstack(&StateSpace::gain(
+        DMatrix::from_row_slice(1, 2, &[0.0, 1.0]),
+        t,
+    ))?;
     // [y_m; r] -> [y_m - r; P_z y_m]
     let out = StateSpace::gain(DMatrix::from_row_slice(1, 2, &[1.0, -1.0]), t)
         .vstack(&b.pz.hstack(&StateSpace::gain(DMatrix::zeros(1, 1), t))?)?;
     ym_r.series(&out)
+}
+
+/// Form the blocks and the learning model of a configuration, and refuse a
+/// configuration whose position loop is unstable (a configuration error:
+/// learning on an unstable loop is meaningless).
+pub fn from_config(
+    cfg: &crate::io::AxisConfig,
+    path: &std::path::Path,
+    method: Method,
+) -> Result<(Blocks, LearningModel)> {
+    use crate::error::Error;
+    let blocks =
+        Blocks::from_config(cfg).map_err(|e| Error::config(path, "plant", e.to_string()))?;
+    let t = blocks.position_loop()?;
+    if !t.is_stable() {
+        let worst = t.spectral_radius();
+        return Err(Error::config(
+            path,
+            "controller",
+            format!(
+                "the closed position loop is unstable (largest pole magnitude {worst:.6}); \
+                 lower kpp/kvp/kvi or check the plant"
+            ),
+        ));
+    }
+    let model = LearningModel::new(method, &blocks, &cfg.learning)?;
+    Ok((blocks, model))
 }

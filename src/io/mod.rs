@@ -4,6 +4,7 @@
 pub mod atomic;
 pub mod config;
 pub mod files;
+pub mod model_file;
 pub mod naming;
 pub mod table;
 

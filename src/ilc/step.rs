@@ -1,0 +1,122 @@
+//! One learning step on trial data: the errors of eqs. (25)-(26) from the
+//! recorded trial, the update of eq. (29) (MILC) or eq. (4) (DILC), the next
+//! feedforward and what the model predicts for the next trial.
+
+use serde::{Deserialize, Serialize};
+
+use super::model::{LearningModel, Weights};
+use super::update::Solver;
+use crate::error::Result;
+use crate::io::config::{Method, Solver as SolverKind};
+use crate::io::{Feedforward, Trial};
+use crate::metrics::ErrorFigures;
+
+/// The sidecar `ff_NN.json` written beside each `ff_NN.csv` (and what
+/// `learn --format json` prints).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepReport {
+    /// `milc` and its version.
+    pub tool: String,
+    /// `milc` or `dilc`.
+    pub method: Method,
+    /// `riccati` or `lifted`.
+    pub solver: SolverKind,
+    /// The per-channel weights of eq. (5) that were used.
+    pub weights: Weights,
+    /// Digest of the learning model (method, matrices, weights, Ts).
+    pub model_digest: String,
+    /// Iteration index of the feedforward written (`NN+1`), when known.
+    pub iteration: Option<u32>,
+    /// The trial(s) learned from.
+    pub trials: Vec<String>,
+    /// Number of samples `N`.
+    pub samples: usize,
+    /// Sample period, s.
+    pub ts: f64,
+    /// This trial's measured errors.
+    pub measured: ErrorFigures,
+    /// The model's prediction of the next trial's errors (`e_j - H Delta`, eq. 9).
+    pub predicted: ErrorFigures,
+    /// The minimised cost `J` of eq. (5).
+    pub cost: f64,
+}
+
+/// The outcome of a step: the next feedforward and its report.
+#[derive(Debug, Clone)]
+pub struct Step {
+    pub ff: Feedforward,
+    pub report: StepReport,
+}
+
+/// The update from one (possibly averaged) trial.
+pub fn learn_step(
+    model: &LearningModel,
+    kind: SolverKind,
+    solver: &Solver,
+    trial: &Trial,
+) -> Result<Step> {
+    let e_c = trial.e_c();
+    let e_z = trial.e_z();
+    let (ff, pred_c, pred_z, cost) = match model.method {
+        Method::Milc => {
+            let sol = solver.solve(&[&trial.u, &trial.r], &[&e_c, &e_z])?;
+            let mut f = sol.f_next.into_iter();
+            let u = f.next().unwrap_or_default();
+            let r = f.next().unwrap_or_default();
+            let mut e = sol.e_pred.into_iter();
+            let pc = e.next().unwrap_or_default();
+            let pz = e.next().unwrap_or_default();
+            (
+                Feedforward {
+                    ts: trial.ts,
+                    r_d: trial.r_d.clone(),
+                    r,
+                    u,
+                },
+                pc,
+                pz,
+                sol.cost,
+            )
+        }
+        Method::Dilc => {
+            // DILC keeps r = r_d (App. B) and learns u from e_z alone.
+            let sol = solver.solve(&[&trial.u], &[&e_z])?;
+            let du = &sol.delta[0];
+            let pc = match &model.motor {
+                Some(pm_s) => {
+                    let dy = pm_s.forced_response(&[du]).remove(0);
+                    e_c.iter().zip(&dy).map(|(e, d)| e - d).collect()
+                }
+                None => e_c.clone(),
+            };
+            let u = sol.f_next.into_iter().next().unwrap_or_default();
+            let pz = sol.e_pred.into_iter().next().unwrap_or_default();
+            (
+                Feedforward {
+                    ts: trial.ts,
+                    r_d: trial.r_d.clone(),
+                    r: trial.r_d.clone(),
+                    u,
+                },
+                pc,
+                pz,
+                sol.cost,
+            )
+        }
+    };
+    let report = StepReport {
+        tool: format!("milc {}", env!("CARGO_PKG_VERSION")),
+        method: model.method,
+        solver: kind,
+        weights: model.weights.clone(),
+        model_digest: model.digest(),
+        iteration: None,
+        trials: vec![],
+        samples: trial.len(),
+        ts: trial.ts,
+        measured: ErrorFigures::from_errors_mm(&e_c, &e_z),
+        predicted: ErrorFigures::from_errors_mm(&pred_c, &pred_z),
+        cost,
+    };
+    Ok(Step { ff, report })
+}

@@ -1,0 +1,165 @@
+//! `model.json`, written by `milc build-model` and read by `milc learn
+//! --model`: the learning model's matrices, weights and solver, with a
+//! digest that is checked on reading (a hand-edited or damaged file is
+//! refused, not silently used), plus the build summary for people.
+
+use std::path::Path;
+
+use nalgebra::DMatrix;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::ilc::{LearningModel, Weights};
+use crate::io::config::{Method, Solver};
+use crate::lti::StateSpace;
+
+/// The format tag of this file.
+pub const MODEL_FORMAT: &str = "milc-model-1";
+
+/// A state-space system as rows of numbers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Matrices {
+    pub a: Vec<Vec<f64>>,
+    pub b: Vec<Vec<f64>>,
+    pub c: Vec<Vec<f64>>,
+    pub d: Vec<Vec<f64>>,
+}
+
+fn rows(m: &DMatrix<f64>) -> Vec<Vec<f64>> {
+    (0..m.nrows())
+        .map(|i| m.row(i).iter().copied().collect())
+        .collect()
+}
+
+fn matrix(rows: &[Vec<f64>], ncols: usize, what: &str) -> Result<DMatrix<f64>> {
+    if rows.iter().any(|r| r.len() != ncols) {
+        return Err(Error::Model(format!("model file: ragged matrix {what}")));
+    }
+    Ok(DMatrix::from_fn(rows.len(), ncols, |i, j| rows[i][j]))
+}
+
+impl Matrices {
+    pub fn from_ss(s: &StateSpace) -> Self {
+        Matrices {
+            a: rows(&s.a),
+            b: rows(&s.b),
+            c: rows(&s.c),
+            d: rows(&s.d),
+        }
+    }
+
+    pub fn to_ss(&self, ts: f64) -> Result<StateSpace> {
+        let n = self.a.len();
+        let m = self
+            .b
+            .first()
+            .map_or(self.d.first().map_or(0, |r| r.len()), |r| r.len());
+        let a = matrix(&self.a, n, "a")?;
+        let b = matrix(&self.b, m, "b")?;
+        let c = matrix(&self.c, n, "c")?;
+        let d = matrix(&self.d, m, "d")?;
+        StateSpace::new(a, b, c, d, Some(ts))
+    }
+}
+
+/// The content of `model.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelFile {
+    /// Always `milc-model-1`.
+    pub format: String,
+    pub method: Method,
+    pub solver: Solver,
+    /// Sample period, s.
+    pub ts: f64,
+    pub weights: Weights,
+    /// `H_M` or `H_D` in state space.
+    pub h: Matrices,
+    /// DILC: `P_M S`, for the predicted motor error.
+    pub motor: Option<Matrices>,
+    /// Digest of the above (see `LearningModel::digest`).
+    pub digest: String,
+    /// What `build-model` printed, for people; not read back.
+    pub summary: serde_json::Value,
+}
+
+impl ModelFile {
+    pub fn new(model: &LearningModel, solver: Solver, summary: serde_json::Value) -> Self {
+        ModelFile {
+            format: MODEL_FORMAT.to_string(),
+            method: model.method,
+            solver,
+            ts: model.ts(),
+            weights: model.weights.clone(),
+            h: Matrices::from_ss(&model.h),
+            motor: model.motor.as_ref().map(Matrices::from_ss),
+            digest: model.digest(),
+            summary,
+        }
+    }
+
+    pub fn to_json(&self) -> Vec<u8> {
+        let mut v = serde_json::to_vec_pretty(self).expect("model serialises");
+        v.push(b'\n');
+        v
+    }
+
+    /// Read `model.json` and rebuild the learning model; checks the digest.
+    pub fn load(path: &Path) -> Result<(LearningModel, Solver)> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
+        let mf: ModelFile = serde_json::from_str(text)
+            .map_err(|e| Error::input(path, e.line(), e.column(), e.to_string()))?;
+        if mf.format != MODEL_FORMAT {
+            return Err(Error::input(
+                path,
+                0,
+                0,
+                format!(
+                    "not a milc model file (format {:?}, expected {MODEL_FORMAT:?})",
+                    mf.format
+                ),
+            ));
+        }
+        if !(mf.ts.is_finite() && mf.ts > 0.0) {
+            return Err(Error::input(path, 0, 0, "ts must be a positive number"));
+        }
+        let bad = |e: Error| Error::input(path, 0, 0, e.to_string());
+        let model = LearningModel {
+            method: mf.method,
+            h: mf.h.to_ss(mf.ts).map_err(bad)?,
+            motor: match &mf.motor {
+                Some(m) => Some(m.to_ss(mf.ts).map_err(bad)?),
+                None => None,
+            },
+            weights: mf.weights.clone(),
+        };
+        let (ni, no) = (model.h.n_inputs(), model.h.n_outputs());
+        let want = match mf.method {
+            Method::Milc => (2, 2),
+            Method::Dilc => (1, 1),
+        };
+        if (ni, no) != want
+            || model.weights.q.len() != no
+            || model.weights.r.len() != ni
+            || model.weights.s.len() != ni
+        {
+            return Err(Error::input(
+                path,
+                0,
+                0,
+                "model shape does not match its method and weights",
+            ));
+        }
+        if model.digest() != mf.digest {
+            return Err(Error::input(
+                path,
+                0,
+                0,
+                "digest mismatch: the file was edited or damaged; rebuild it with `milc build-model`",
+            ));
+        }
+        Ok((model, mf.solver))
+    }
+}
