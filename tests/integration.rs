@@ -1,4 +1,6 @@
 //! All integration tests in one binary (saves link time on small CI machines).
 
 mod common;
+mod ilc;
+mod lti;
 mod regression;

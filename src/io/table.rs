@@ -166,15 +166,17 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
                 names.push(want.to_string());
                 field_index.push(i);
             }
-            None => return Err(Error::input(
-                path,
-                1,
-                0,
-                format!(
+            None => {
+                return Err(Error::input(
+                    path,
+                    1,
+                    0,
+                    format!(
                     "missing required column {want:?}; the header has {:?}, this file needs {:?}",
                     header_names, required
                 ),
-            )),
+                ))
+            }
         }
     }
     for &want in optional {
