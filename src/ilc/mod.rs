@@ -4,8 +4,11 @@
 //! the update step on trial data ([`update`]) and the noncausal inverse
 //! `r_0 = P_z^{-1} r_d` ([`inverse`]).
 
+pub mod align;
+pub mod guard;
 pub mod inverse;
 pub mod lifted;
+pub mod limits;
 pub mod model;
 pub mod riccati;
 pub mod step;

@@ -231,6 +231,10 @@ impl AxisConfig {
                 }
             }
         }
+        // `[limits]` and `[guard]` are parsed by their users; check them here
+        // so that a bad key is refused when the config is read, by every command.
+        crate::ilc::limits::Limits::from_table(self.limits.as_ref(), path)?;
+        crate::ilc::guard::GuardConfig::from_table(self.guard.as_ref(), path)?;
         // The update needs `D'QD + R + S` positive definite per channel.
         for i in 0..2 {
             if l.wr.channel(i) + l.ws.channel(i) <= 0.0 {
@@ -252,7 +256,16 @@ pub fn toml_error(path: &Path, text: &str, e: &toml::de::Error) -> Error {
         None => (0, 0),
     };
     let msg = e.message().trim().to_string();
-    Error::input(path, line, column, msg)
+    let hint = if msg.contains("unknown field") {
+        "; check the spelling (configs/axis_x.toml lists every key)"
+    } else if msg.contains("missing field") {
+        "; add it (configs/axis_x.toml shows every section and key)"
+    } else if msg.contains("invalid type") || msg.contains("expected") {
+        "; see configs/axis_x.toml for the expected form"
+    } else {
+        ""
+    };
+    Error::input(path, line, column, format!("{msg}{hint}"))
 }
 
 /// 1-based line and column of a byte offset.

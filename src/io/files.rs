@@ -180,3 +180,216 @@ pub fn check_same_length(a: &Path, na: usize, b: &Path, nb: usize) -> Result<()>
     }
     Ok(())
 }
+
+/// Two recordings of the same commanded signal agree when they differ by at
+/// most `MATCH_ABS + MATCH_REL |value|` (mm or mm/s): 10 nm absolute covers a
+/// controller that logs in single precision or with 5 decimals, and is still
+/// far below anything a changed feedforward would show.
+pub const MATCH_ABS: f64 = 1e-5;
+/// See [`MATCH_ABS`].
+pub const MATCH_REL: f64 = 1e-7;
+
+/// The first sample where `a` and `b` differ beyond the match tolerance.
+pub fn first_mismatch(a: &[f64], b: &[f64]) -> Option<usize> {
+    a.iter()
+        .zip(b)
+        .position(|(x, y)| (x - y).abs() > MATCH_ABS + MATCH_REL * x.abs().max(y.abs()))
+}
+
+/// The file line of data row `k` (one header row, no blank lines).
+pub fn row_line(k: usize) -> usize {
+    k + 2
+}
+
+impl Trial {
+    /// Check that this trial (read from `path`) is a recording of `ff`
+    /// (read from `ff_path`, the `ff_NN.csv` beside `trial_NN.csv`): same
+    /// length, same `r_d`, and the `r`, `u` that were played. A mismatch
+    /// means the wrong file was played or recorded, and learning from it
+    /// would compute a correction for the wrong command.
+    pub fn check_played(&self, path: &Path, ff: &Feedforward, ff_path: &Path) -> Result<()> {
+        if self.len() != ff.len() {
+            return Err(Error::input(
+                path,
+                row_line(self.len().min(ff.len())),
+                0,
+                format!(
+                    "the trial has {} samples but {} (the feedforward played in it) has {}: the recording is cut short or belongs to another feedforward; record the whole trial",
+                    self.len(),
+                    ff_path.display(),
+                    ff.len()
+                ),
+            ));
+        }
+        let checks: [(&str, &[f64], &[f64], &str); 3] = [
+            (
+                "r_d",
+                &self.r_d,
+                &ff.r_d,
+                "the desired trajectory changed between iterations; learning carries over only for the same r_d: start again with `milc init` for the new reference",
+            ),
+            (
+                "r",
+                &self.r,
+                &ff.r,
+                "the trial did not play this feedforward; play it, or move the wrong file away (if the recording is shifted in time, --align corrects it)",
+            ),
+            (
+                "u",
+                &self.u,
+                &ff.u,
+                "the trial did not play this feedforward; play it, or move the wrong file away (if the recording is shifted in time, --align corrects it)",
+            ),
+        ];
+        for (name, a, b, why) in checks {
+            if let Some(k) = first_mismatch(a, b) {
+                return Err(Error::input(
+                    path,
+                    row_line(k),
+                    0,
+                    format!(
+                        "({name}): {} at sample {k} (t = {:.6} s) but {} has {}: {why}",
+                        a[k],
+                        k as f64 * self.ts,
+                        ff_path.display(),
+                        b[k]
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The average of repeated trials of one iteration, and their
+/// non-repetitive part.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Averaging {
+    /// The trials averaged.
+    pub trials: Vec<String>,
+    /// RMS over samples and trials of the deviation of `y_t` (so of `e_z`)
+    /// from the mean, um: the non-repetitive part ILC cannot learn.
+    pub nonrepetitive_rms_e_z_um: f64,
+    /// The same for `y_m` (`e_c`), um.
+    pub nonrepetitive_rms_e_c_um: f64,
+    /// Expected non-repetitive RMS left in the average (`/ sqrt(n)`), um.
+    pub averaged_rms_e_z_um: f64,
+}
+
+/// Average repeated trials of one iteration (they must share the time
+/// base, `r_d`, `r`, `u` and the length): `y_m`, `y_t` (and `u_c`, `tau`
+/// where all have them) are averaged, which suppresses non-repetitive noise
+/// by `sqrt(n)` before the update.
+pub fn average_trials(trials: &[(std::path::PathBuf, Trial)]) -> Result<(Trial, Averaging)> {
+    let (p0, t0) = trials
+        .first()
+        .ok_or_else(|| Error::Usage("no trial to learn from".into()))?;
+    for (p, t) in &trials[1..] {
+        if t.len() != t0.len() {
+            return Err(Error::input(
+                p,
+                row_line(t.len().min(t0.len())),
+                0,
+                format!(
+                    "has {} samples but {} has {}: repeated trials of one iteration must have the same length",
+                    t.len(),
+                    p0.display(),
+                    t0.len()
+                ),
+            ));
+        }
+        if (t.ts - t0.ts).abs() > 1e-9 * t0.ts {
+            return Err(Error::input(
+                p,
+                row_line(1),
+                0,
+                format!(
+                    "(t): sample period {} s differs from {}'s {} s",
+                    t.ts,
+                    p0.display(),
+                    t0.ts
+                ),
+            ));
+        }
+        for (name, a, b) in [
+            ("r_d", &t.r_d, &t0.r_d),
+            ("r", &t.r, &t0.r),
+            ("u", &t.u, &t0.u),
+        ] {
+            if let Some(k) = first_mismatch(a, b) {
+                return Err(Error::input(
+                    p,
+                    row_line(k),
+                    0,
+                    format!(
+                        "({name}): {} at sample {k} but {} has {}: trials averaged together must repeat the same feedforward; learn from them one at a time",
+                        a[k],
+                        p0.display(),
+                        b[k]
+                    ),
+                ));
+            }
+        }
+    }
+    let n = trials.len() as f64;
+    let mean = |f: &dyn Fn(&Trial) -> &[f64]| -> Vec<f64> {
+        let mut m = vec![0.0; t0.len()];
+        for (_, t) in trials {
+            for (a, v) in m.iter_mut().zip(f(t)) {
+                *a += v / n;
+            }
+        }
+        m
+    };
+    let y_m = mean(&|t| &t.y_m);
+    let y_t = mean(&|t| &t.y_t);
+    let opt_mean = |f: &dyn Fn(&Trial) -> Option<&Vec<f64>>| -> Option<Vec<f64>> {
+        if trials.iter().all(|(_, t)| f(t).is_some()) {
+            Some(mean(&|t| f(t).map(|v| v.as_slice()).unwrap_or(&[])))
+        } else {
+            None
+        }
+    };
+    let u_c = opt_mean(&|t| t.u_c.as_ref());
+    let tau = opt_mean(&|t| t.tau.as_ref());
+    let dev_rms = |f: &dyn Fn(&Trial) -> &[f64], m: &[f64]| -> f64 {
+        let mut s = 0.0;
+        for (_, t) in trials {
+            s += f(t)
+                .iter()
+                .zip(m)
+                .map(|(a, b)| (a - b).powi(2))
+                .sum::<f64>();
+        }
+        (s / (n * m.len().max(1) as f64)).sqrt() * 1e3
+    };
+    let nz = dev_rms(&|t| &t.y_t, &y_t);
+    let nc = dev_rms(&|t| &t.y_m, &y_m);
+    let avg = Trial {
+        ts: t0.ts,
+        r_d: t0.r_d.clone(),
+        r: t0.r.clone(),
+        u: t0.u.clone(),
+        y_m,
+        y_t,
+        u_c,
+        tau,
+    };
+    Ok((
+        avg,
+        Averaging {
+            trials: trials
+                .iter()
+                .map(|(p, _)| p.display().to_string())
+                .collect(),
+            nonrepetitive_rms_e_z_um: nz,
+            nonrepetitive_rms_e_c_um: nc,
+            // The deviations from the sample mean underestimate the noise by sqrt((n-1)/n).
+            averaged_rms_e_z_um: if n > 1.0 {
+                nz * (1.0 / (n - 1.0)).sqrt()
+            } else {
+                0.0
+            },
+        },
+    ))
+}

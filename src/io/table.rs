@@ -10,6 +10,12 @@ use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
 
+/// Largest magnitude accepted in any cell. Finite values such as 1e300 are
+/// no feed-drive signal (1e9 mm is a thousand kilometres, 1e9 mm/s or cmd far
+/// beyond any drive): they are a corrupt cell or a unit error, and would
+/// overflow the update's squares to infinity. So they are refused, like NaN.
+pub const MAX_ABS_VALUE: f64 = 1e9;
+
 /// Columns of one CSV file, by name, all of the same length.
 #[derive(Debug, Clone)]
 pub struct Table {
@@ -73,9 +79,10 @@ impl Table {
                 &self.path,
                 self.line_of_row(0),
                 col,
-                format!("(t): need at least 2 samples, found {n}"),
+                format!("(t): need at least 2 samples to know the sample period, found {n}"),
             ));
         }
+        let given = ts.is_some();
         let ts = ts.unwrap_or(t[1] - t[0]);
         if !(ts > 0.0) {
             return Err(Error::input(
@@ -90,9 +97,18 @@ impl Table {
             let want = k as f64 * ts;
             if (tk - want).abs() > tol * want.max(ts) {
                 let what = if k == 0 {
-                    format!("(t): time must start at 0, found {tk}")
+                    format!("(t): time must start at 0, found {tk}; t is the time since the first sample")
                 } else if tk <= t[k - 1] {
-                    format!("(t): time must increase, found {tk} after {}", t[k - 1])
+                    format!(
+                        "(t): time must increase, found {tk} after {}: a duplicated or out-of-order row?",
+                        t[k - 1]
+                    )
+                } else if k == 1 && given {
+                    format!(
+                        "(t): the sample period is {tk} s ({} Hz) but the config says {ts} s (sample_rate_hz = {}): record at the configured rate or fix [axis] sample_rate_hz",
+                        1.0 / tk,
+                        1.0 / ts
+                    )
                 } else {
                     let step = tk - t[k - 1];
                     format!(
@@ -129,7 +145,7 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
             path,
             1,
             0,
-            "the file is empty: expected a header row",
+            format!("the file is empty: expected a header row with the columns {required:?} and data rows below it"),
         ));
     }
     let mut rdr = csv::ReaderBuilder::new()
@@ -221,6 +237,17 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
                     ),
                 ));
             }
+            if v.abs() > MAX_ABS_VALUE {
+                return Err(Error::input(
+                    path,
+                    line,
+                    fi + 1,
+                    format!(
+                        "({}): value {v:e} is beyond the sane bound |value| <= {MAX_ABS_VALUE:e} (mm, mm/s, cmd): a corrupt cell or wrong units; fix or re-export the file",
+                        names[c]
+                    ),
+                ));
+            }
             data[c].push(v);
         }
     }
@@ -229,7 +256,7 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
             path,
             2,
             0,
-            "the file has a header but no data rows",
+            format!("the file has a header but no data rows: expected one row per sample with the columns {required:?}"),
         ));
     }
     Ok(Table {
@@ -263,7 +290,7 @@ fn csv_error(path: &Path, e: &csv::Error) -> Error {
                 line,
                 0,
                 format!(
-                    "row has {len} fields, the header has {expected_len} (a truncated or malformed line?)"
+                    "row has {len} fields, the header has {expected_len}: a truncated or malformed line (was the recording cut off?); complete or delete the line"
                 ),
             )
         }

@@ -1,0 +1,221 @@
+//! Alignment of a recorded trial with what was played: a constant delay
+//! and constant encoder offsets.
+//!
+//! ILC compares sample `k` of the error with sample `k` of the feedforward;
+//! a recording that starts a few samples late (a trigger delay) or whose
+//! encoders' zeros differ (the table encoder referenced elsewhere than the
+//! motor's) makes the update learn a shift or a step that is not there.
+//! Both are constant, so both are cheap to find:
+//!
+//! - **delay of the recording**: the recorded `r` against the `r` of the
+//!   feedforward that was played (`ff_NN.csv` beside `trial_NN.csv`);
+//! - **delay of the encoders**: the recorded `y_m` against the model's
+//!   prediction from the recorded `[u; r]` (`H_M`'s first output plus `r`);
+//! - **offsets**: `y_m` and `y_t` against the model's prediction over the
+//!   first samples, where the axis has hardly moved and the prediction from
+//!   zero initial state is exact up to noise (without a model: against
+//!   `r_d[0]` at the first sample, the rest position).
+//!
+//! A delay is the integer lag `d` (|d| <= [`MAX_LAG`] and N/4) minimising the
+//! variance of `recorded[k + d] - reference[k]` over the overlap (the
+//! cross-correlation peak, made insensitive to an offset); it is reported
+//! when it more than halves that variance against `d = 0`. An offset is
+//! reported above [`OFFSET_MM`]. `apply` shifts the recorded signals by the
+//! delays (holding the edge value) and subtracts the offsets.
+
+use serde::{Deserialize, Serialize};
+
+use crate::io::{Feedforward, Trial};
+use crate::lti::StateSpace;
+
+/// Largest delay searched, samples (50 ms at 4 kHz).
+pub const MAX_LAG: usize = 200;
+
+/// Smallest offset reported (and corrected), mm: 1 um.
+pub const OFFSET_MM: f64 = 1e-3;
+
+/// Samples at the start over which offsets are estimated.
+pub const OFFSET_SAMPLES: usize = 20;
+
+/// What was found (and, with `applied`, corrected).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Alignment {
+    /// The recorded `r` lags the played feedforward's `r` by this many
+    /// samples (recorded[k + d] = played[k]); `None` without the ff file.
+    pub recording_delay_samples: Option<i64>,
+    /// The recorded `y_m` lags the model's prediction by this many samples;
+    /// `None` without a model that predicts `y_m` from `[u; r]`.
+    pub encoder_delay_samples: Option<i64>,
+    /// `y_m` offset (recorded minus expected), mm.
+    pub offset_y_m_mm: f64,
+    /// `y_t` offset (recorded minus expected), mm.
+    pub offset_y_t_mm: f64,
+    /// True when the corrections were applied (`--align`).
+    pub applied: bool,
+}
+
+impl Alignment {
+    /// True when anything worth correcting was found.
+    pub fn found_something(&self) -> bool {
+        self.recording_delay_samples.unwrap_or(0) != 0
+            || self.encoder_delay_samples.unwrap_or(0) != 0
+            || self.offset_y_m_mm.abs() > OFFSET_MM
+            || self.offset_y_t_mm.abs() > OFFSET_MM
+    }
+
+    /// One line for people.
+    pub fn describe(&self) -> String {
+        let d = |v: Option<i64>| v.map_or("not checked".to_string(), |d| format!("{d} samples"));
+        format!(
+            "recording delay {}, encoder delay {}, offsets y_m {:+.3} um, y_t {:+.3} um",
+            d(self.recording_delay_samples),
+            d(self.encoder_delay_samples),
+            self.offset_y_m_mm * 1e3,
+            self.offset_y_t_mm * 1e3
+        )
+    }
+}
+
+/// The lag `d` minimising the variance of `recorded[k + d] - reference[k]`,
+/// or 0 when no lag halves the variance of `d = 0`.
+pub fn estimate_delay(reference: &[f64], recorded: &[f64]) -> i64 {
+    let n = reference.len().min(recorded.len());
+    if n < 8 {
+        return 0;
+    }
+    let max_lag = MAX_LAG.min(n / 4) as i64;
+    let var_at = |d: i64| -> f64 {
+        let (mut s, mut s2, mut m) = (0.0, 0.0, 0usize);
+        for k in 0..n as i64 {
+            let j = k + d;
+            if j < 0 || j >= n as i64 {
+                continue;
+            }
+            let x = recorded[j as usize] - reference[k as usize];
+            s += x;
+            s2 += x * x;
+            m += 1;
+        }
+        let mean = s / m as f64;
+        (s2 / m as f64 - mean * mean).max(0.0)
+    };
+    let v0 = var_at(0);
+    let (mut best, mut best_v) = (0i64, v0);
+    for d in -max_lag..=max_lag {
+        let v = var_at(d);
+        if v < best_v {
+            best = d;
+            best_v = v;
+        }
+    }
+    if best != 0 && best_v < 0.5 * v0 {
+        best
+    } else {
+        0
+    }
+}
+
+/// `out[k] = x[k + d]`, holding the first or last value beyond the ends.
+pub fn shift(x: &[f64], d: i64) -> Vec<f64> {
+    let n = x.len() as i64;
+    if n == 0 {
+        return vec![];
+    }
+    (0..n)
+        .map(|k| x[(k + d).clamp(0, n - 1) as usize])
+        .collect()
+}
+
+fn shift_all(trial: &mut Trial, d: i64, all: bool) {
+    if d == 0 {
+        return;
+    }
+    trial.y_m = shift(&trial.y_m, d);
+    trial.y_t = shift(&trial.y_t, d);
+    if all {
+        trial.r_d = shift(&trial.r_d, d);
+        trial.r = shift(&trial.r, d);
+        trial.u = shift(&trial.u, d);
+        trial.u_c = trial.u_c.as_ref().map(|v| shift(v, d));
+        trial.tau = trial.tau.as_ref().map(|v| shift(v, d));
+    }
+}
+
+/// The predicted `[y_m, y_t]` of `predictor` (`H_M`: `[u; r] -> [y_m - r; y_t]`).
+fn predict(predictor: &StateSpace, trial: &Trial) -> Option<(Vec<f64>, Vec<f64>)> {
+    if predictor.n_inputs() != 2 || predictor.n_outputs() != 2 {
+        return None;
+    }
+    let mut y = predictor.forced_response(&[&trial.u, &trial.r]);
+    let y_t = y.pop()?;
+    let y_m: Vec<f64> = y.pop()?.iter().zip(&trial.r).map(|(e, r)| e + r).collect();
+    Some((y_m, y_t))
+}
+
+/// Find the delays and offsets of `trial`, and return the corrected trial
+/// (used only with `--align`). `played` is the feedforward that was played
+/// (when it is beside the trial); `predictor` is `H_M` (when known).
+pub fn analyse(
+    trial: &Trial,
+    played: Option<&Feedforward>,
+    predictor: Option<&StateSpace>,
+) -> (Alignment, Trial) {
+    let mut a = Alignment::default();
+    let mut t = trial.clone();
+    if let Some(ff) = played.filter(|ff| ff.len() == trial.len()) {
+        let d = estimate_delay(&ff.r, &trial.r);
+        a.recording_delay_samples = Some(d);
+        shift_all(&mut t, d, true);
+        if d != 0 {
+            // The recording's ends are padded: what was played is known exactly.
+            t.r_d = ff.r_d.clone();
+            t.r = ff.r.clone();
+            t.u = ff.u.clone();
+        }
+    }
+    let pred = predictor.and_then(|p| predict(p, &t));
+    if let Some((y_m_pred, _)) = &pred {
+        let d = estimate_delay(y_m_pred, &t.y_m);
+        a.encoder_delay_samples = Some(d);
+        shift_all(&mut t, d, false);
+    }
+    // The prediction depends on `[u; r]` only, which the encoder shift left alone.
+    let k = OFFSET_SAMPLES.min(t.len());
+    if k > 0 {
+        let mean = |y: &[f64], p: &[f64]| (0..k).map(|i| y[i] - p[i]).sum::<f64>() / k as f64;
+        match &pred {
+            Some((pm, pt)) => {
+                a.offset_y_m_mm = mean(&t.y_m, pm);
+                a.offset_y_t_mm = mean(&t.y_t, pt);
+            }
+            None => {
+                a.offset_y_m_mm = t.y_m[0] - t.r_d[0];
+                a.offset_y_t_mm = t.y_t[0] - t.r_d[0];
+            }
+        }
+    }
+    if a.offset_y_m_mm.abs() > OFFSET_MM {
+        t.y_m.iter_mut().for_each(|y| *y -= a.offset_y_m_mm);
+    }
+    if a.offset_y_t_mm.abs() > OFFSET_MM {
+        t.y_t.iter_mut().for_each(|y| *y -= a.offset_y_t_mm);
+    }
+    (a, t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn finds_a_shift_of_a_smooth_move() {
+        let n = 400;
+        let x: Vec<f64> = (0..n)
+            .map(|k| (1.0 - (k as f64 / n as f64 * std::f64::consts::TAU).cos()) * 5.0)
+            .collect();
+        let late = shift(&x, -7); // recorded[k] = x[k - 7]: the recording lags by 7
+        assert_eq!(estimate_delay(&x, &late), 7);
+        let offset: Vec<f64> = x.iter().map(|v| v + 0.3).collect();
+        assert_eq!(estimate_delay(&x, &offset), 0);
+    }
+}

@@ -1,0 +1,336 @@
+//! Feedforward limits (`[limits]` in the axis configuration), checked by
+//! `milc learn` on the new feedforward before it is written.
+//!
+//! The feedforward goes onto a real drive: a velocity-command offset beyond
+//! what the amplifier can follow, or a corrected reference `r` that wanders
+//! far from `r_d` or moves faster than the axis may, can break a tool or a
+//! part. The learning law knows nothing of these bounds, so they are checked
+//! here, after the update. By default a violation refuses the result (with
+//! the worst sample, its time, value and limit); `on_limit = "clip"` clips
+//! the signals instead and reports where.
+//!
+//! Velocity and acceleration of `r` are backward differences at `Ts`
+//! (`v[k] = (r[k] - r[k-1]) / Ts`, `a[k] = (v[k] - v[k-1]) / Ts`), the same
+//! differences the drive's interpolator sees.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::io::Feedforward;
+
+/// What `learn` does when the new feedforward exceeds a limit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OnLimit {
+    /// Refuse to write the feedforward (the default: nothing unsafe is written).
+    #[default]
+    Refuse,
+    /// Clip the offending samples and write the clipped feedforward.
+    Clip,
+}
+
+/// `[limits]`: every limit is optional; an absent limit is not checked.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Limits {
+    /// Max |u|, the velocity-command offset, mm/s.
+    pub max_u_mm_s: Option<f64>,
+    /// Max |r - r_d|, how far the corrected reference may leave the desired one, mm.
+    pub max_r_dev_mm: Option<f64>,
+    /// Max |dr/dt| (backward difference), mm/s.
+    pub max_r_vel_mm_s: Option<f64>,
+    /// Max |d^2r/dt^2| (second backward difference), mm/s^2.
+    pub max_r_acc_mm_s2: Option<f64>,
+    /// `"refuse"` (default) or `"clip"`.
+    #[serde(default)]
+    pub on_limit: OnLimit,
+}
+
+/// One limit's worst violation (or, after clipping, where it was clipped).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Violation {
+    /// The TOML key of the limit, e.g. `limits.max_u_mm_s`.
+    pub key: String,
+    /// The limit's value.
+    pub limit: f64,
+    /// The worst sample (0-based index) and its time, s.
+    pub worst_index: usize,
+    pub worst_time_s: f64,
+    /// The value at the worst sample (signed, in the limit's unit).
+    pub worst_value: f64,
+    /// How many samples exceed the limit.
+    pub samples: usize,
+    /// First and last offending sample (0-based).
+    pub first_index: usize,
+    pub last_index: usize,
+}
+
+impl Violation {
+    fn describe(&self) -> String {
+        format!(
+            "{} = {}: exceeded at {} sample(s) between index {} and {}; worst at index {} (t = {:.6} s): {:.6e}",
+            self.key,
+            self.limit,
+            self.samples,
+            self.first_index,
+            self.last_index,
+            self.worst_index,
+            self.worst_time_s,
+            self.worst_value
+        )
+    }
+}
+
+/// What the limit check did.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct LimitReport {
+    /// `refuse` or `clip`.
+    pub on_limit: OnLimit,
+    /// The violations found in the computed feedforward (before clipping).
+    pub violations: Vec<Violation>,
+    /// True when the written feedforward was clipped.
+    pub clipped: bool,
+}
+
+impl Limits {
+    /// Parse and check the `[limits]` table of a configuration; `path` is
+    /// only used in messages.
+    pub fn from_table(table: Option<&toml::Table>, path: &Path) -> Result<Self> {
+        let Some(t) = table else {
+            return Ok(Limits::default());
+        };
+        let lim: Limits = toml::Value::Table(t.clone())
+            .try_into()
+            .map_err(|e: toml::de::Error| {
+                Error::config(
+                    path,
+                    "limits",
+                    format!(
+                        "{}; the keys are max_u_mm_s, max_r_dev_mm, max_r_vel_mm_s, max_r_acc_mm_s2 (positive numbers) and on_limit = \"refuse\" or \"clip\"",
+                        e.message().trim()
+                    ),
+                )
+            })?;
+        for (key, v) in lim.entries() {
+            if let Some(v) = v {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(Error::config(
+                        path,
+                        key,
+                        format!("must be a positive finite number, found {v}; remove the key to disable this limit"),
+                    ));
+                }
+            }
+        }
+        Ok(lim)
+    }
+
+    /// True when no limit is set.
+    pub fn is_empty(&self) -> bool {
+        self.entries().iter().all(|(_, v)| v.is_none())
+    }
+
+    fn entries(&self) -> [(&'static str, Option<f64>); 4] {
+        [
+            ("limits.max_u_mm_s", self.max_u_mm_s),
+            ("limits.max_r_dev_mm", self.max_r_dev_mm),
+            ("limits.max_r_vel_mm_s", self.max_r_vel_mm_s),
+            ("limits.max_r_acc_mm_s2", self.max_r_acc_mm_s2),
+        ]
+    }
+
+    /// The violations of `ff`, worst sample per limit (empty: within limits).
+    pub fn violations(&self, ff: &Feedforward) -> Vec<Violation> {
+        let ts = ff.ts;
+        let mut out = Vec::new();
+        let dev: Vec<f64> = ff.r.iter().zip(&ff.r_d).map(|(r, d)| r - d).collect();
+        let vel = backward_diff(&ff.r, ts);
+        let acc = backward_diff(&vel, ts);
+        let signals: [(&str, Option<f64>, &[f64]); 4] = [
+            ("limits.max_u_mm_s", self.max_u_mm_s, &ff.u),
+            ("limits.max_r_dev_mm", self.max_r_dev_mm, &dev),
+            ("limits.max_r_vel_mm_s", self.max_r_vel_mm_s, &vel),
+            ("limits.max_r_acc_mm_s2", self.max_r_acc_mm_s2, &acc),
+        ];
+        for (key, lim, sig) in signals {
+            let Some(lim) = lim else { continue };
+            if let Some(v) = worst(key, lim, sig, ts) {
+                out.push(v);
+            }
+        }
+        out
+    }
+
+    /// Check `ff`: within limits, or clipped (with `on_limit = "clip"`), or
+    /// an error naming the config key, the worst sample and what to do.
+    /// The error is a configuration error (exit status 2): the remedy is a
+    /// change of the inputs (weights, limits), not of the machine.
+    pub fn enforce(&self, ff: &mut Feedforward, config: &Path) -> Result<LimitReport> {
+        let violations = self.violations(ff);
+        let mut report = LimitReport {
+            on_limit: self.on_limit,
+            violations: violations.clone(),
+            clipped: false,
+        };
+        if violations.is_empty() {
+            return Ok(report);
+        }
+        match self.on_limit {
+            OnLimit::Refuse => {
+                let key = violations[0].key.clone();
+                let text: Vec<String> = violations.iter().map(|v| v.describe()).collect();
+                Err(Error::config(
+                    config,
+                    key,
+                    format!(
+                        "the new feedforward exceeds the limits, nothing was written: {}. Raise the learning weights ws/wr to take a smaller step, relax the limit, or set [limits] on_limit = \"clip\"",
+                        text.join("; ")
+                    ),
+                ))
+            }
+            OnLimit::Clip => {
+                self.clip(ff);
+                let left = self.violations(ff);
+                if !left.is_empty() {
+                    let text: Vec<String> = left.iter().map(|v| v.describe()).collect();
+                    return Err(Error::config(
+                        config,
+                        left[0].key.clone(),
+                        format!(
+                            "clipping cannot satisfy all limits together (the rate limits pull r further than max_r_dev_mm allows), nothing was written: {}; relax one of the limits",
+                            text.join("; ")
+                        ),
+                    ));
+                }
+                report.clipped = true;
+                Ok(report)
+            }
+        }
+    }
+
+    /// Clip `ff` in place: `u` to ±max_u, `r - r_d` to ±max_r_dev, then
+    /// `r` through a rate limiter (velocity, then acceleration, causal,
+    /// starting from `r[0]`).
+    pub fn clip(&self, ff: &mut Feedforward) {
+        if let Some(m) = self.max_u_mm_s {
+            for u in &mut ff.u {
+                *u = u.clamp(-m, m);
+            }
+        }
+        if let Some(m) = self.max_r_dev_mm {
+            for (r, d) in ff.r.iter_mut().zip(&ff.r_d) {
+                *r = d + (*r - d).clamp(-m, m);
+            }
+        }
+        if self.max_r_vel_mm_s.is_some() || self.max_r_acc_mm_s2.is_some() {
+            let ts = ff.ts;
+            let vmax = self.max_r_vel_mm_s.unwrap_or(f64::INFINITY);
+            let amax = self.max_r_acc_mm_s2.unwrap_or(f64::INFINITY);
+            let mut v_prev = 0.0;
+            for k in 1..ff.r.len() {
+                let mut v = ((ff.r[k] - ff.r[k - 1]) / ts).clamp(-vmax, vmax);
+                // The acceleration at k = 1 is measured against v[0] = 0.
+                v = v.clamp(v_prev - amax * ts, v_prev + amax * ts);
+                ff.r[k] = ff.r[k - 1] + v * ts;
+                v_prev = v;
+            }
+        }
+    }
+}
+
+/// Backward difference with `d[0] = 0` (rest before the trial).
+fn backward_diff(x: &[f64], ts: f64) -> Vec<f64> {
+    let mut d = Vec::with_capacity(x.len());
+    for k in 0..x.len() {
+        d.push(if k == 0 { 0.0 } else { (x[k] - x[k - 1]) / ts });
+    }
+    d
+}
+
+/// The worst sample of `sig` beyond `lim` (with a relative slack of 1e-12,
+/// so that a clipped signal passes its own check), if any.
+fn worst(key: &str, lim: f64, sig: &[f64], ts: f64) -> Option<Violation> {
+    let slack = lim * (1.0 + 1e-9);
+    let mut v: Option<Violation> = None;
+    for (k, &x) in sig.iter().enumerate() {
+        if x.abs() <= slack {
+            continue;
+        }
+        let e = v.get_or_insert(Violation {
+            key: key.to_string(),
+            limit: lim,
+            worst_index: k,
+            worst_time_s: k as f64 * ts,
+            worst_value: x,
+            samples: 0,
+            first_index: k,
+            last_index: k,
+        });
+        e.samples += 1;
+        e.last_index = k;
+        if x.abs() > e.worst_value.abs() {
+            e.worst_index = k;
+            e.worst_time_s = k as f64 * ts;
+            e.worst_value = x;
+        }
+    }
+    v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ff() -> Feedforward {
+        let n = 100;
+        let ts = 1e-3;
+        let r_d: Vec<f64> = (0..n).map(|k| (k as f64 * ts) * 10.0).collect();
+        let mut r = r_d.clone();
+        r[50] += 0.5;
+        let mut u = vec![0.0; n];
+        u[20] = -30.0;
+        Feedforward { ts, r_d, r, u }
+    }
+
+    #[test]
+    fn refuses_with_worst_sample_and_clips() {
+        let lim = Limits {
+            max_u_mm_s: Some(10.0),
+            max_r_dev_mm: Some(0.1),
+            ..Default::default()
+        };
+        let v = lim.violations(&ff());
+        assert_eq!(v.len(), 2);
+        assert_eq!(v[0].worst_index, 20);
+        assert_eq!(v[0].worst_value, -30.0);
+        assert_eq!(v[1].worst_index, 50);
+        let mut f = ff();
+        let e = lim.enforce(&mut f, Path::new("c.toml")).unwrap_err();
+        assert!(e.to_string().contains("limits.max_u_mm_s"), "{e}");
+        assert_eq!(f, ff(), "refusing leaves the feedforward alone");
+        let clip = Limits {
+            on_limit: OnLimit::Clip,
+            ..lim
+        };
+        let rep = clip.enforce(&mut f, Path::new("c.toml")).unwrap();
+        assert!(rep.clipped);
+        assert_eq!(f.u[20], -10.0);
+        assert!((f.r[50] - f.r_d[50] - 0.1).abs() < 1e-12);
+        assert!(clip.violations(&f).is_empty());
+    }
+
+    #[test]
+    fn rate_limiter_respects_velocity_and_acceleration() {
+        let lim = Limits {
+            max_r_vel_mm_s: Some(5.0),
+            max_r_acc_mm_s2: Some(1000.0),
+            on_limit: OnLimit::Clip,
+            ..Default::default()
+        };
+        let mut f = ff();
+        lim.clip(&mut f);
+        assert!(lim.violations(&f).is_empty());
+    }
+}
