@@ -33,7 +33,8 @@ pub fn normal_matrix(h: &DMatrix<f64>, w: &Weights, n: usize) -> DMatrix<f64> {
     for (i, mut row) in qh.row_iter_mut().enumerate() {
         row *= q[i];
     }
-    let mut x = h.tr_mul(&qh);
+    // `transpose * qh` goes through the blocked GEMM; `tr_mul` would not.
+    let mut x = h.transpose() * &qh;
     let rs = diag(&w.r, n) + diag(&w.s, n);
     for i in 0..x.nrows() {
         x[(i, i)] += rs[i];
@@ -73,7 +74,16 @@ impl LiftedSolver {
         let ev = DVector::from_iterator(p * n, e.iter().flat_map(|s| s.iter().copied()));
         let qe = ev.component_mul(&diag(&self.w.q, n));
         let rhs = self.h.tr_mul(&qe) - fv.component_mul(&diag(&self.w.s, n));
-        let dv = self.chol.solve(&rhs);
+        let mut dv = self.chol.solve(&rhs);
+        // Two steps of iterative refinement: X is ill conditioned at the
+        // paper's weights (cond ~ 1e12), and the residual, computed from H
+        // (never from the factor), restores most of the lost digits.
+        let rs = diag(&self.w.r, n) + diag(&self.w.s, n);
+        let qd = diag(&self.w.q, n);
+        for _ in 0..2 {
+            let xd = self.h.tr_mul(&(&self.h * &dv).component_mul(&qd)) + dv.component_mul(&rs);
+            dv += self.chol.solve(&(&rhs - xd));
+        }
         let ep = &ev - &self.h * &dv;
         let split = |v: &DVector<f64>, k: usize| -> Vec<Vec<f64>> {
             (0..k)

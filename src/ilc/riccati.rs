@@ -157,9 +157,141 @@ impl RiccatiSolver {
     }
 
     /// The data pass: the minimiser of eq. (5) for this trial.
+    ///
+    /// Dispatches to a version with the dimensions fixed at compile time
+    /// (stack arrays, unrolled loops) for the shapes milc uses: SISO and
+    /// 2x2 with up to 16 states; other shapes take the general loop. Both
+    /// do the same operations in the same order.
     pub fn solve(&self, f: &[&[f64]], e: &[&[f64]]) -> Result<Solution> {
+        check_signals(f, e, self.m, self.p, self.n)?;
+        macro_rules! fixed {
+            ($m:literal, $p:literal, $($nx:literal)*) => {
+                match self.nx {
+                    $($nx => return Ok(self.pass::<$nx, $m, $p>(f, e)),)*
+                    _ => {}
+                }
+            };
+        }
+        match (self.m, self.p) {
+            (1, 1) => fixed!(1, 1, 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16),
+            (2, 2) => fixed!(2, 2, 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16),
+            _ => {}
+        }
+        Ok(self.pass_dyn(f, e))
+    }
+
+    fn pass<const NX: usize, const M: usize, const P: usize>(&self, f: &[&[f64]], e: &[&[f64]]) -> Solution {
+        let n = self.n;
+        let a: [[f64; NX]; NX] = std::array::from_fn(|i| std::array::from_fn(|j| self.a[i * NX + j]));
+        let b: [[f64; M]; NX] = std::array::from_fn(|i| std::array::from_fn(|j| self.b[i * M + j]));
+        let c: [[f64; NX]; P] = std::array::from_fn(|i| std::array::from_fn(|j| self.c[i * NX + j]));
+        let d: [[f64; M]; P] = std::array::from_fn(|i| std::array::from_fn(|j| self.d[i * M + j]));
+        let q: [f64; P] = std::array::from_fn(|i| self.q[i]);
+        let s: [f64; M] = std::array::from_fn(|i| self.s[i]);
+        let r: [f64; M] = std::array::from_fn(|i| self.r[i]);
+        let gains = |k: usize| -> ([[f64; NX]; M], [[f64; M]; M]) {
+            let (kk, gi) = self.gains(k);
+            (
+                std::array::from_fn(|i| std::array::from_fn(|j| kk[i * NX + j])),
+                std::array::from_fn(|i| std::array::from_fn(|j| gi[i * M + j])),
+            )
+        };
+        let stationary_before = n.saturating_sub(self.len);
+        let (k_inf, gi_inf) = gains(0);
+        let mut kff = vec![[0.0; M]; n];
+        let mut pv = [0.0; NX];
+        for k in (0..n).rev() {
+            let (kk, gi) = if k < stationary_before { (k_inf, gi_inf) } else { gains(k) };
+            let qe: [f64; P] = std::array::from_fn(|i| q[i] * e[i][k]);
+            let mut rho = [0.0; M];
+            for j in 0..M {
+                let mut v = s[j] * f[j][k];
+                for i in 0..P {
+                    v -= d[i][j] * qe[i];
+                }
+                for i in 0..NX {
+                    v += b[i][j] * pv[i];
+                }
+                rho[j] = v;
+            }
+            for j in 0..M {
+                let mut v = 0.0;
+                for l in 0..M {
+                    v += gi[j][l] * rho[l];
+                }
+                kff[k][j] = v;
+            }
+            let mut pn = [0.0; NX];
+            for i in 0..NX {
+                let mut v = 0.0;
+                for l in 0..P {
+                    v -= c[l][i] * qe[l];
+                }
+                for l in 0..NX {
+                    v += a[l][i] * pv[l];
+                }
+                for l in 0..M {
+                    v -= kk[l][i] * rho[l];
+                }
+                pn[i] = v;
+            }
+            pv = pn;
+        }
+        let mut delta = vec![vec![0.0; n]; M];
+        let mut e_pred = vec![vec![0.0; n]; P];
+        let mut f_next = vec![vec![0.0; n]; M];
+        let mut x = [0.0; NX];
+        let mut j_cost = 0.0;
+        for k in 0..n {
+            let kk = if k < stationary_before { k_inf } else { gains(k).0 };
+            let mut dk = [0.0; M];
+            for j in 0..M {
+                let mut v = -kff[k][j];
+                for i in 0..NX {
+                    v -= kk[j][i] * x[i];
+                }
+                dk[j] = v;
+                delta[j][k] = v;
+                let fj = f[j][k] + v;
+                f_next[j][k] = fj;
+                j_cost += r[j] * v * v + s[j] * fj * fj;
+            }
+            for i in 0..P {
+                let mut y = 0.0;
+                for l in 0..NX {
+                    y += c[i][l] * x[l];
+                }
+                for l in 0..M {
+                    y += d[i][l] * dk[l];
+                }
+                let ek = e[i][k] - y;
+                e_pred[i][k] = ek;
+                j_cost += q[i] * ek * ek;
+            }
+            let mut xn = [0.0; NX];
+            for i in 0..NX {
+                let mut v = 0.0;
+                for l in 0..NX {
+                    v += a[i][l] * x[l];
+                }
+                for l in 0..M {
+                    v += b[i][l] * dk[l];
+                }
+                xn[i] = v;
+            }
+            x = xn;
+        }
+        Solution {
+            f_next,
+            delta,
+            e_pred,
+            cost: j_cost,
+        }
+    }
+
+    /// The same pass for any shape (heap vectors, run-time bounds).
+    fn pass_dyn(&self, f: &[&[f64]], e: &[&[f64]]) -> Solution {
         let (n, nx, m, p) = (self.n, self.nx, self.m, self.p);
-        check_signals(f, e, m, p, n)?;
         let (a, b, c, d) = (&self.a, &self.b, &self.c, &self.d);
         let mut kff = vec![0.0; n * m];
         let mut pv = vec![0.0; nx];
@@ -250,11 +382,11 @@ impl RiccatiSolver {
         let f_next = (0..m)
             .map(|j| f[j].iter().zip(&delta[j]).map(|(a, b)| a + b).collect())
             .collect();
-        Ok(Solution {
+        Solution {
             f_next,
             delta,
             e_pred,
             cost: j_cost,
-        })
+        }
     }
 }

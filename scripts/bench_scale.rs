@@ -1,0 +1,146 @@
+//! `scripts/bench.sh` runs this (`cargo bench --bench scale`): the speed
+//! and memory of `milc learn` at scale, as whole processes, and of the two
+//! solvers in process. A benchmark, not a test: it prints figures and
+//! ratios and asserts nothing.
+//!
+//! 1. Trials of N = 4e3, 4e4, 4e5, 1e6 samples (2x2 MILC on
+//!    `configs/axis_x.toml`): repeated raised-cosine moves played on the
+//!    nominal linear axis (the learning model itself), written as CSV.
+//! 2. `target/release/milc learn` on each, under `/usr/bin/time -v`:
+//!    wall, user, peak RSS; the log-log slope of wall time against N.
+//! 3. In process, at N = 1000, 2000 (and 4000 with `--full`): the lifted
+//!    solver against the Riccati one, times and the ratio, and the largest
+//!    relative difference of the predicted errors.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use milc::ilc::model::from_config;
+use milc::ilc::Solver;
+use milc::io::config::{Method, Solver as Kind};
+use milc::io::{AxisConfig, Trial};
+
+fn moves(n: usize, ts: f64) -> Vec<f64> {
+    // 0.2 s raised-cosine moves of 4 mm out and back, repeated.
+    let period = (0.2 / ts) as usize;
+    (0..n)
+        .map(|k| {
+            let ph = (k % period) as f64 / period as f64;
+            2.0 * (1.0 - (2.0 * std::f64::consts::PI * ph).cos())
+        })
+        .collect()
+}
+
+fn make_trial(cfg: &AxisConfig, root: &Path, n: usize) -> (PathBuf, Trial) {
+    let (blocks, model) = from_config(cfg, Path::new("configs/axis_x.toml"), Method::Milc).unwrap();
+    let ts = cfg.ts();
+    let r_d = moves(n, ts);
+    let r = milc::ilc::inverse::inverse_reference(&blocks.pz, &r_d).unwrap();
+    let u = vec![0.0; n];
+    let y = model.h.forced_response(&[&u, &r]);
+    let y_m: Vec<f64> = y[0].iter().zip(&r).map(|(a, b)| a + b).collect();
+    let y_t = y[1].clone();
+    let trial = Trial { ts, r_d, r, u, y_m, y_t, u_c: None, tau: None };
+    let dir = root.join(format!("n{n}"));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("trial_00.csv");
+    std::fs::write(&path, trial.to_csv()).unwrap();
+    (path, trial)
+}
+
+struct Run {
+    wall_s: f64,
+    user_s: f64,
+    rss_mb: f64,
+}
+
+fn time_learn(milc: &Path, trial: &Path) -> Run {
+    let out = trial.with_file_name("ff_01.csv");
+    let _ = std::fs::remove_file(&out);
+    let _ = std::fs::remove_file(out.with_extension("json"));
+    let o = Command::new("/usr/bin/time")
+        .arg("-v")
+        .arg(milc)
+        .args(["learn", trial.to_str().unwrap(), "--config", "configs/axis_x.toml", "--force"])
+        .output()
+        .expect("/usr/bin/time -v (apt-get install time)");
+    assert!(o.status.success(), "milc learn failed: {}", String::from_utf8_lossy(&o.stderr));
+    let err = String::from_utf8_lossy(&o.stderr);
+    let field = |key: &str| -> String {
+        err.lines()
+            .find_map(|l| l.trim().strip_prefix(key).map(|v| v.trim().to_string()))
+            .unwrap_or_default()
+    };
+    let wall = field("Elapsed (wall clock) time (h:mm:ss or m:ss):");
+    let wall_s = wall.rsplit(':').enumerate().map(|(i, p)| p.parse::<f64>().unwrap_or(0.0) * 60f64.powi(i as i32)).sum();
+    Run {
+        wall_s,
+        user_s: field("User time (seconds):").parse().unwrap_or(0.0),
+        rss_mb: field("Maximum resident set size (kbytes):").parse::<f64>().unwrap_or(0.0) / 1024.0,
+    }
+}
+
+fn best_of(k: usize, mut f: impl FnMut() -> Run) -> Run {
+    let mut best = f();
+    for _ in 1..k {
+        let r = f();
+        if r.wall_s < best.wall_s {
+            best = r;
+        }
+    }
+    best
+}
+
+fn main() {
+    let full = std::env::args().any(|a| a == "--full");
+    let cfg = AxisConfig::load(Path::new("configs/axis_x.toml")).unwrap();
+    let milc = PathBuf::from("target/release/milc");
+    assert!(milc.exists(), "build the release binary first (scripts/bench.sh does)");
+    let root = PathBuf::from("target/bench");
+    println!("milc learn, whole process (read, update, write), 2x2 MILC on configs/axis_x.toml, best of 3");
+    println!("{:>9} {:>10} {:>10} {:>10} {:>12}", "N", "wall s", "user s", "RSS MB", "file MB");
+    let mut rows = vec![];
+    for n in [4_000usize, 40_000, 400_000, 1_000_000] {
+        let (path, _) = make_trial(&cfg, &root, n);
+        let mb = std::fs::metadata(&path).unwrap().len() as f64 / 1e6;
+        let r = best_of(3, || time_learn(&milc, &path));
+        println!("{n:>9} {:>10.4} {:>10.4} {:>10.1} {:>12.1}", r.wall_s, r.user_s, r.rss_mb, mb);
+        rows.push((n, r));
+    }
+    let (n1, w1) = (rows[1].0 as f64, rows[1].1.wall_s);
+    let (n3, w3) = (rows[3].0 as f64, rows[3].1.wall_s);
+    println!("log-log slope of wall time, N = 4e4 -> 1e6: {:.3}", (w3 / w1).ln() / (n3 / n1).ln());
+    println!("vs a scripted numpy lifted update (2.3 s at N=2000, 12 s at N=4000): N = 4000 whole process {:.0}x faster", 12.0 / rows[0].1.wall_s);
+    println!("vs the O(N) recursion scripted in numpy (~3 s at N=4e4, ~60 s at N=1e6): {:.0}x and {:.0}x faster", 3.0 / w1, 60.0 / w3);
+
+    println!();
+    println!("in process: lifted (dense, eqs. 7-8) vs Riccati, prepare + solve, 2x2 MILC");
+    println!("{:>6} {:>12} {:>12} {:>10} {:>16}", "N", "lifted s", "riccati s", "ratio", "max rel d(pred)");
+    let sizes: &[usize] = if full { &[1000, 2000, 4000] } else { &[1000, 2000] };
+    for &n in sizes {
+        let (_, trial) = make_trial(&cfg, &root, n);
+        let (_, model) = from_config(&cfg, Path::new("configs/axis_x.toml"), Method::Milc).unwrap();
+        let (e_c, e_z) = (trial.e_c(), trial.e_z());
+        let t0 = Instant::now();
+        let sl = Solver::new(Kind::Lifted, &model.h, &model.weights, n).unwrap();
+        let a = sl.solve(&[&trial.u, &trial.r], &[&e_c, &e_z]).unwrap();
+        let tl = t0.elapsed().as_secs_f64();
+        let reps = 20;
+        let t0 = Instant::now();
+        let mut b = None;
+        for _ in 0..reps {
+            let sr = Solver::new(Kind::Riccati, &model.h, &model.weights, n).unwrap();
+            b = Some(sr.solve(&[&trial.u, &trial.r], &[&e_c, &e_z]).unwrap());
+        }
+        let tr = t0.elapsed().as_secs_f64() / reps as f64;
+        let b = b.unwrap();
+        let mut d: f64 = 0.0;
+        for (x, y) in a.e_pred.iter().zip(&b.e_pred) {
+            let num: f64 = x.iter().zip(y).map(|(p, q)| (p - q).powi(2)).sum::<f64>().sqrt();
+            let den: f64 = x.iter().map(|p| p * p).sum::<f64>().sqrt();
+            d = d.max(num / den);
+        }
+        println!("{n:>6} {tl:>12.3} {tr:>12.5} {:>10.0} {d:>16.2e}", tl / tr);
+    }
+}
