@@ -41,7 +41,16 @@ fn make_trial(cfg: &AxisConfig, root: &Path, n: usize) -> (PathBuf, Trial) {
     let y = model.h.forced_response(&[&u, &r]);
     let y_m: Vec<f64> = y[0].iter().zip(&r).map(|(a, b)| a + b).collect();
     let y_t = y[1].clone();
-    let trial = Trial { ts, r_d, r, u, y_m, y_t, u_c: None, tau: None };
+    let trial = Trial {
+        ts,
+        r_d,
+        r,
+        u,
+        y_m,
+        y_t,
+        u_c: None,
+        tau: None,
+    };
     let dir = root.join(format!("n{n}"));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("trial_00.csv");
@@ -62,10 +71,20 @@ fn time_learn(milc: &Path, trial: &Path) -> Run {
     let o = Command::new("/usr/bin/time")
         .arg("-v")
         .arg(milc)
-        .args(["learn", trial.to_str().unwrap(), "--config", "configs/axis_x.toml", "--force"])
+        .args([
+            "learn",
+            trial.to_str().unwrap(),
+            "--config",
+            "configs/axis_x.toml",
+            "--force",
+        ])
         .output()
         .expect("/usr/bin/time -v (apt-get install time)");
-    assert!(o.status.success(), "milc learn failed: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "milc learn failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let err = String::from_utf8_lossy(&o.stderr);
     let field = |key: &str| -> String {
         err.lines()
@@ -73,11 +92,18 @@ fn time_learn(milc: &Path, trial: &Path) -> Run {
             .unwrap_or_default()
     };
     let wall = field("Elapsed (wall clock) time (h:mm:ss or m:ss):");
-    let wall_s = wall.rsplit(':').enumerate().map(|(i, p)| p.parse::<f64>().unwrap_or(0.0) * 60f64.powi(i as i32)).sum();
+    let wall_s = wall
+        .rsplit(':')
+        .enumerate()
+        .map(|(i, p)| p.parse::<f64>().unwrap_or(0.0) * 60f64.powi(i as i32))
+        .sum();
     Run {
         wall_s,
         user_s: field("User time (seconds):").parse().unwrap_or(0.0),
-        rss_mb: field("Maximum resident set size (kbytes):").parse::<f64>().unwrap_or(0.0) / 1024.0,
+        rss_mb: field("Maximum resident set size (kbytes):")
+            .parse::<f64>()
+            .unwrap_or(0.0)
+            / 1024.0,
     }
 }
 
@@ -96,28 +122,47 @@ fn main() {
     let full = std::env::args().any(|a| a == "--full");
     let cfg = AxisConfig::load(Path::new("configs/axis_x.toml")).unwrap();
     let milc = PathBuf::from("target/release/milc");
-    assert!(milc.exists(), "build the release binary first (scripts/bench.sh does)");
+    assert!(
+        milc.exists(),
+        "build the release binary first (scripts/bench.sh does)"
+    );
     let root = PathBuf::from("target/bench");
     println!("milc learn, whole process (read, update, write), 2x2 MILC on configs/axis_x.toml, best of 3");
-    println!("{:>9} {:>10} {:>10} {:>10} {:>12}", "N", "wall s", "user s", "RSS MB", "file MB");
+    println!(
+        "{:>9} {:>10} {:>10} {:>10} {:>12}",
+        "N", "wall s", "user s", "RSS MB", "file MB"
+    );
     let mut rows = vec![];
     for n in [4_000usize, 40_000, 400_000, 1_000_000] {
         let (path, _) = make_trial(&cfg, &root, n);
         let mb = std::fs::metadata(&path).unwrap().len() as f64 / 1e6;
         let r = best_of(3, || time_learn(&milc, &path));
-        println!("{n:>9} {:>10.4} {:>10.4} {:>10.1} {:>12.1}", r.wall_s, r.user_s, r.rss_mb, mb);
+        println!(
+            "{n:>9} {:>10.4} {:>10.4} {:>10.1} {:>12.1}",
+            r.wall_s, r.user_s, r.rss_mb, mb
+        );
         rows.push((n, r));
     }
     let (n1, w1) = (rows[1].0 as f64, rows[1].1.wall_s);
     let (n3, w3) = (rows[3].0 as f64, rows[3].1.wall_s);
-    println!("log-log slope of wall time, N = 4e4 -> 1e6: {:.3}", (w3 / w1).ln() / (n3 / n1).ln());
+    println!(
+        "log-log slope of wall time, N = 4e4 -> 1e6: {:.3}",
+        (w3 / w1).ln() / (n3 / n1).ln()
+    );
     println!("vs a scripted numpy lifted update (2.3 s at N=2000, 12 s at N=4000): N = 4000 whole process {:.0}x faster", 12.0 / rows[0].1.wall_s);
     println!("vs the O(N) recursion scripted in numpy (~3 s at N=4e4, ~60 s at N=1e6): {:.0}x and {:.0}x faster", 3.0 / w1, 60.0 / w3);
 
     println!();
     println!("in process: lifted (dense, eqs. 7-8) vs Riccati, prepare + solve, 2x2 MILC");
-    println!("{:>6} {:>12} {:>12} {:>10} {:>16}", "N", "lifted s", "riccati s", "ratio", "max rel d(pred)");
-    let sizes: &[usize] = if full { &[1000, 2000, 4000] } else { &[1000, 2000] };
+    println!(
+        "{:>6} {:>12} {:>12} {:>10} {:>16}",
+        "N", "lifted s", "riccati s", "ratio", "max rel d(pred)"
+    );
+    let sizes: &[usize] = if full {
+        &[1000, 2000, 4000]
+    } else {
+        &[1000, 2000]
+    };
     for &n in sizes {
         let (_, trial) = make_trial(&cfg, &root, n);
         let (_, model) = from_config(&cfg, Path::new("configs/axis_x.toml"), Method::Milc).unwrap();
@@ -137,7 +182,12 @@ fn main() {
         let b = b.unwrap();
         let mut d: f64 = 0.0;
         for (x, y) in a.e_pred.iter().zip(&b.e_pred) {
-            let num: f64 = x.iter().zip(y).map(|(p, q)| (p - q).powi(2)).sum::<f64>().sqrt();
+            let num: f64 = x
+                .iter()
+                .zip(y)
+                .map(|(p, q)| (p - q).powi(2))
+                .sum::<f64>()
+                .sqrt();
             let den: f64 = x.iter().map(|p| p * p).sum::<f64>().sqrt();
             d = d.max(num / den);
         }

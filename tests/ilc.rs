@@ -404,3 +404,38 @@ fn fixed_points_milc_clears_both_errors_dilc_cannot() {
         norm(&m0[1]), norm(&m10[1]), norm(&m10[0]), norm(&d0[0]), norm(&d10[0]), norm(&dilc_ec)
     );
 }
+
+/// The stationary-gain shortcut (gains stored only near the horizon's end)
+/// gives the same update as keeping all N gain steps, on the shipped axis
+/// with a trial much longer than the settling length.
+#[test]
+fn stationary_gains_equal_full_recursion() {
+    let cfg = axis_x();
+    let b = Blocks::from_config(&cfg).unwrap();
+    let model = LearningModel::new(Method::Milc, &b, &cfg.learning).unwrap();
+    let n = 6000;
+    let short = RiccatiSolver::new(&model.h, &model.weights, n).unwrap();
+    let full = RiccatiSolver::with_tolerance(&model.h, &model.weights, n, 0.0).unwrap();
+    assert!(
+        short.settling_length() < n / 2,
+        "gains did not settle: {}",
+        short.settling_length()
+    );
+    assert_eq!(full.settling_length(), n);
+    let r_d: Vec<f64> = (0..n)
+        .map(|k| 2.0 * (1.0 - (k as f64 * 0.004).cos()))
+        .collect();
+    let r = milc::ilc::inverse::inverse_reference(&b.pz, &r_d).unwrap();
+    let u = vec![0.0; n];
+    let y = model.h.forced_response(&[&u, &r]);
+    let e_c: Vec<f64> = y[0].iter().map(|v| -v).collect();
+    let e_z: Vec<f64> = r_d.iter().zip(&y[1]).map(|(a, b)| a - b).collect();
+    let a = short.solve(&[&u, &r], &[&e_c, &e_z]).unwrap();
+    let c = full.solve(&[&u, &r], &[&e_c, &e_z]).unwrap();
+    for i in 0..2 {
+        let d = rel_diff(&a.f_next[i], &c.f_next[i]);
+        assert!(d < 1e-10, "input {i}: {d:.2e}");
+        let d = rel_diff(&a.e_pred[i], &c.e_pred[i]);
+        assert!(d < 1e-8, "predicted error {i}: {d:.2e}");
+    }
+}

@@ -57,6 +57,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let bw = blocks.position_bandwidth_hz()?;
     let cl = blocks.closed_loop_poles()?;
     let rho = milc::ilc::lifted::contraction_factor(&model.h, &model.weights, a.samples)?;
+    // How far from the horizon's end the Riccati gains still change: the
+    // O(N) solver stores only these (App. A, NOTES-riccati "What this buys").
+    let settle = milc::ilc::riccati::RiccatiSolver::new(&model.h, &model.weights, 10_000_000)?
+        .settling_length();
     let pz_zeros = blocks.pz_tf.zeros();
     let nmp = pz_zeros.iter().filter(|z| z.norm() > 1.0).count();
     let blocks_poles = [
@@ -80,6 +84,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "position_loop_bw_hz": bw,
         "contraction_factor": rho,
         "contraction_samples": a.samples,
+        "riccati_settling_samples": settle,
         "digest": model.digest(),
     });
     if let Some(out) = &a.out {
@@ -115,6 +120,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             println!(
                 "  Theorem 2: ||L_u - L_e H||_2 = {rho:.6e} for N = {} (< 1: monotone convergence of f_j)",
                 a.samples
+            );
+            println!(
+                "  Riccati gains stationary (to 1e-13) beyond {settle} samples from the trial's end ({:.3} s)",
+                settle as f64 * blocks.ts
             );
             println!("  model digest {}", model.digest());
             if let Some(out) = &a.out {

@@ -64,8 +64,14 @@ fn row_major(m: &DMatrix<f64>) -> Vec<f64> {
 }
 
 impl RiccatiSolver {
-    /// The gain pass for horizon `n`.
+    /// The gain pass for horizon `n`, stopping where the gains are stationary.
     pub fn new(sys: &StateSpace, w: &Weights, n: usize) -> Result<Self> {
+        Self::with_tolerance(sys, w, n, STATIONARY_TOL)
+    }
+
+    /// The gain pass with a chosen stationarity tolerance; `tol = 0` keeps
+    /// every one of the `n` gain steps (no stationary shortcut: for checking).
+    pub fn with_tolerance(sys: &StateSpace, w: &Weights, n: usize, tol: f64) -> Result<Self> {
         let (nx, m, p) = (sys.n_states(), sys.n_inputs(), sys.n_outputs());
         let (a, b, c, d) = (&sys.a, &sys.b, &sys.c, &sys.d);
         let q = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(w.q.clone()));
@@ -100,7 +106,7 @@ impl RiccatiSolver {
                 (Some(pk), Some(pg)) => {
                     let dk = (&kk - pk).amax() / kk.amax().max(f64::MIN_POSITIVE);
                     let dg = (&gi - pg).amax() / gi.amax().max(f64::MIN_POSITIVE);
-                    dk.max(dg) > STATIONARY_TOL
+                    !(dk.max(dg) <= tol) || tol == 0.0
                 }
                 _ => true,
             };
@@ -180,11 +186,17 @@ impl RiccatiSolver {
         Ok(self.pass_dyn(f, e))
     }
 
-    fn pass<const NX: usize, const M: usize, const P: usize>(&self, f: &[&[f64]], e: &[&[f64]]) -> Solution {
+    fn pass<const NX: usize, const M: usize, const P: usize>(
+        &self,
+        f: &[&[f64]],
+        e: &[&[f64]],
+    ) -> Solution {
         let n = self.n;
-        let a: [[f64; NX]; NX] = std::array::from_fn(|i| std::array::from_fn(|j| self.a[i * NX + j]));
+        let a: [[f64; NX]; NX] =
+            std::array::from_fn(|i| std::array::from_fn(|j| self.a[i * NX + j]));
         let b: [[f64; M]; NX] = std::array::from_fn(|i| std::array::from_fn(|j| self.b[i * M + j]));
-        let c: [[f64; NX]; P] = std::array::from_fn(|i| std::array::from_fn(|j| self.c[i * NX + j]));
+        let c: [[f64; NX]; P] =
+            std::array::from_fn(|i| std::array::from_fn(|j| self.c[i * NX + j]));
         let d: [[f64; M]; P] = std::array::from_fn(|i| std::array::from_fn(|j| self.d[i * M + j]));
         let q: [f64; P] = std::array::from_fn(|i| self.q[i]);
         let s: [f64; M] = std::array::from_fn(|i| self.s[i]);
@@ -201,7 +213,11 @@ impl RiccatiSolver {
         let mut kff = vec![[0.0; M]; n];
         let mut pv = [0.0; NX];
         for k in (0..n).rev() {
-            let (kk, gi) = if k < stationary_before { (k_inf, gi_inf) } else { gains(k) };
+            let (kk, gi) = if k < stationary_before {
+                (k_inf, gi_inf)
+            } else {
+                gains(k)
+            };
             let qe: [f64; P] = std::array::from_fn(|i| q[i] * e[i][k]);
             let mut rho = [0.0; M];
             for j in 0..M {
@@ -243,7 +259,11 @@ impl RiccatiSolver {
         let mut x = [0.0; NX];
         let mut j_cost = 0.0;
         for k in 0..n {
-            let kk = if k < stationary_before { k_inf } else { gains(k).0 };
+            let kk = if k < stationary_before {
+                k_inf
+            } else {
+                gains(k).0
+            };
             let mut dk = [0.0; M];
             for j in 0..M {
                 let mut v = -kff[k][j];
