@@ -1,6 +1,9 @@
 //! All integration tests in one binary (saves link time on small CI machines).
 
+mod bad_input;
+mod cli;
 mod common;
+mod fuzz;
 mod ilc;
 mod lti;
 mod regression;

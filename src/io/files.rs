@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use super::table::{format_csv, read_csv, time_column, Table};
+use super::table::{format_csv, parse_csv, time_column, Table};
 use crate::error::{Error, Result};
 
 /// `ref.csv`: the desired table trajectory `r_d`, mm.
@@ -72,21 +72,28 @@ fn take(t: &mut Table, name: &str) -> Vec<f64> {
     t.take(name).unwrap_or_default()
 }
 
-/// Read and check a table's time base: `ts` from the config when known.
-fn open(
+/// Parse and check a table's bytes; `path` is only used in messages.
+fn parse(
+    bytes: &[u8],
     path: &Path,
     required: &[&str],
     optional: &[&str],
     ts: Option<f64>,
 ) -> Result<(Table, f64)> {
-    let t = read_csv(path, required, optional)?;
+    let t = parse_csv(bytes, path, required, optional)?;
     let ts = t.check_time(ts)?;
     Ok((t, ts))
 }
 
 impl Reference {
     pub fn read(path: &Path, ts: Option<f64>) -> Result<Self> {
-        let (mut t, ts) = open(path, &["t", "r_d"], &[], ts)?;
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        Self::parse(&bytes, path, ts)
+    }
+
+    /// Parse a reference from bytes; `path` is only used in messages.
+    pub fn parse(bytes: &[u8], path: &Path, ts: Option<f64>) -> Result<Self> {
+        let (mut t, ts) = parse(bytes, path, &["t", "r_d"], &[], ts)?;
         Ok(Reference {
             ts,
             r_d: take(&mut t, "r_d"),
@@ -101,7 +108,13 @@ impl Reference {
 
 impl Feedforward {
     pub fn read(path: &Path, ts: Option<f64>) -> Result<Self> {
-        let (mut t, ts) = open(path, &["t", "r_d", "r", "u"], &[], ts)?;
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        Self::parse(&bytes, path, ts)
+    }
+
+    /// Parse a feedforward from bytes; `path` is only used in messages.
+    pub fn parse(bytes: &[u8], path: &Path, ts: Option<f64>) -> Result<Self> {
+        let (mut t, ts) = parse(bytes, path, &["t", "r_d", "r", "u"], &[], ts)?;
         Ok(Feedforward {
             ts,
             r_d: take(&mut t, "r_d"),
@@ -131,7 +144,14 @@ impl Feedforward {
 
 impl Trial {
     pub fn read(path: &Path, ts: Option<f64>) -> Result<Self> {
-        let (mut t, ts) = open(
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        Self::parse(&bytes, path, ts)
+    }
+
+    /// Parse a trial from bytes; `path` is only used in messages.
+    pub fn parse(bytes: &[u8], path: &Path, ts: Option<f64>) -> Result<Self> {
+        let (mut t, ts) = parse(
+            bytes,
             path,
             &["t", "r_d", "r", "u", "y_m", "y_t"],
             &["u_c", "tau"],

@@ -110,22 +110,38 @@ impl ModelFile {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
         let mf: ModelFile = serde_json::from_str(text)
-            .map_err(|e| Error::input(path, e.line(), e.column(), e.to_string()))?;
+            .map_err(|e| {
+                Error::input(
+                    path,
+                    e.line(),
+                    e.column(),
+                    format!("{e}; this is not a model written by `milc build-model`: rebuild it"),
+                )
+            })?;
         if mf.format != MODEL_FORMAT {
-            return Err(Error::input(
+            return Err(Error::config(
                 path,
-                0,
-                0,
+                "format",
                 format!(
-                    "not a milc model file (format {:?}, expected {MODEL_FORMAT:?})",
+                    "not a milc model file (format {:?}, expected {MODEL_FORMAT:?}); write it with `milc build-model`",
                     mf.format
                 ),
             ));
         }
         if !(mf.ts.is_finite() && mf.ts > 0.0) {
-            return Err(Error::input(path, 0, 0, "ts must be a positive number"));
+            return Err(Error::config(
+                path,
+                "ts",
+                "must be a positive number; rebuild the file with `milc build-model`",
+            ));
         }
-        let bad = |e: Error| Error::input(path, 0, 0, e.to_string());
+        let bad = |e: Error| {
+            Error::config(
+                path,
+                "h",
+                format!("{e}; rebuild the file with `milc build-model`"),
+            )
+        };
         let model = LearningModel {
             method: mf.method,
             h: mf.h.to_ss(mf.ts).map_err(bad)?,
@@ -145,18 +161,16 @@ impl ModelFile {
             || model.weights.r.len() != ni
             || model.weights.s.len() != ni
         {
-            return Err(Error::input(
+            return Err(Error::config(
                 path,
-                0,
-                0,
-                "model shape does not match its method and weights",
+                "weights",
+                "model shape does not match its method and weights; rebuild the file with `milc build-model`",
             ));
         }
         if model.digest() != mf.digest {
-            return Err(Error::input(
+            return Err(Error::config(
                 path,
-                0,
-                0,
+                "digest",
                 "digest mismatch: the file was edited or damaged; rebuild it with `milc build-model`",
             ));
         }

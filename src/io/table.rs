@@ -166,7 +166,7 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
                     1,
                     i + 1,
                     format!(
-                        "column {h:?} appears twice (fields {} and {})",
+                        "column {h:?} appears twice (fields {} and {}); rename or delete one of them",
                         j + 1,
                         i + 1
                     ),
@@ -183,15 +183,20 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
                 field_index.push(i);
             }
             None => {
+                let hint = if header_names.len() == 1 && header_names[0].contains(';') {
+                    "; the file looks separated by `;`: milc reads comma-separated files with a `.` decimal point"
+                } else {
+                    "; add the column or fix the header's spelling"
+                };
                 return Err(Error::input(
                     path,
                     1,
                     0,
                     format!(
-                    "missing required column {want:?}; the header has {:?}, this file needs {:?}",
+                    "missing required column {want:?}; the header has {:?}, this file needs {:?}{hint}",
                     header_names, required
                 ),
-                ))
+                ));
             }
         }
     }
@@ -221,7 +226,10 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
                 let msg = if s.trim().is_empty() {
                     format!("({}): empty cell, expected a number", names[c])
                 } else {
-                    format!("({}): expected a number, found {:?}", names[c], s)
+                    format!(
+                        "({}): expected a number, found {:?}; write plain numbers with a `.` decimal point, no units",
+                        names[c], s
+                    )
                 };
                 Error::input(path, line, fi + 1, msg)
             })?;
@@ -231,7 +239,7 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
                     line,
                     fi + 1,
                     format!(
-                        "({}): value must be finite, found {:?}",
+                        "({}): value must be finite, found {:?}; a recording with NaN or inf is broken (sensor dropout?): re-record or repair the samples",
                         names[c],
                         String::from_utf8_lossy(field)
                     ),
