@@ -246,7 +246,13 @@ fn repeated_trials_must_repeat_the_same_feedforward() {
     edit_trial(dir.path(), "trial_01.csv", |_| {});
     let out = milc_cmd()
         .current_dir(dir.path())
-        .args(["learn", "trial_00a.csv", "trial_01.csv", "--config", "axis.toml"])
+        .args([
+            "learn",
+            "trial_00a.csv",
+            "trial_01.csv",
+            "--config",
+            "axis.toml",
+        ])
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));

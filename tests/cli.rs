@@ -77,7 +77,11 @@ fn exit_2_for_usage_errors_and_nothing_written() {
             ],
         )
         .code(2);
-        assert!(stderr_of(&a).contains("input of this run"), "{}", stderr_of(&a));
+        assert!(
+            stderr_of(&a).contains("input of this run"),
+            "{}",
+            stderr_of(&a)
+        );
     }
     // A trial not named trial_NN.csv, without --out.
     std::fs::copy(d.join("trial_00.csv"), d.join("run.csv")).unwrap();
@@ -161,7 +165,11 @@ fn learning_twice_gives_identical_bytes() {
     }
     // And again in the same folder with --force: the same bytes.
     let first = std::fs::read(a.path().join("ff_01.csv")).unwrap();
-    learn_in(a.path(), &["trial_00.csv", "--config", "axis.toml", "--force"]).success();
+    learn_in(
+        a.path(),
+        &["trial_00.csv", "--config", "axis.toml", "--force"],
+    )
+    .success();
     assert_eq!(std::fs::read(a.path().join("ff_01.csv")).unwrap(), first);
 }
 
@@ -179,6 +187,7 @@ fn iterate(
     learn_cfg: &str,
     plant: &AxisConfig,
     iterations: usize,
+    force: bool,
 ) -> (Vec<f64>, Option<assert_cmd::assert::Assert>) {
     let mut rms_um = Vec::new();
     for j in 0..iterations {
@@ -190,6 +199,7 @@ fn iterate(
         let out = milc_cmd()
             .current_dir(dir)
             .args(["learn", &name, "--config", learn_cfg])
+            .args(force.then_some("--force"))
             .output()
             .unwrap();
         if !out.status.success() {
@@ -205,8 +215,11 @@ fn the_guard_trips_on_a_diverging_loop_and_not_on_a_healthy_one() {
     let dir = fixture("");
     let d = dir.path();
     let plant = AxisConfig::load(&d.join("axis.toml")).unwrap();
-    let (rms_ok, fail) = iterate(d, "axis.toml", &plant, 4);
-    assert!(fail.is_none(), "the guard tripped on a healthy loop: {rms_ok:?}");
+    let (rms_ok, fail) = iterate(d, "axis.toml", &plant, 4, false);
+    assert!(
+        fail.is_none(),
+        "the guard tripped on a healthy loop: {rms_ok:?}"
+    );
     assert!(rms_ok[3] < rms_ok[0], "{rms_ok:?}");
 
     // Diverging: w_s = 0, tiny w_r, and a model whose plant gain is off by 2
@@ -220,19 +233,45 @@ fn the_guard_trips_on_a_diverging_loop_and_not_on_a_healthy_one() {
         .replace("ws = 20.0", "ws = 0.0")
         .replace("wr = 1.0e-4", "wr = 1.0e-9");
     config_with(&text, &d.join("wrong.toml"));
-    let (rms_bad, fail) = iterate(d, "wrong.toml", &plant, 8);
+    let (rms_bad, fail) = iterate(d, "wrong.toml", &plant, 8, false);
     let fail = fail.unwrap_or_else(|| panic!("the guard never tripped: {rms_bad:?}"));
     let err = stderr_of(&fail);
     assert_eq!(fail.get_output().status.code(), Some(2), "{err}");
     assert!(err.contains("diverging"), "{err}");
-    assert!(err.contains("learning.ws") && err.contains("learning.wr"), "{err}");
+    assert!(
+        err.contains("learning.ws") && err.contains("learning.wr"),
+        "{err}"
+    );
     assert!(!err.contains("panicked"));
     // The refusal wrote nothing for the trial it refused.
     let last = rms_bad.len() - 1;
     assert!(!d.join(format!("ff_{:02}.csv", last + 1)).exists());
-    // --force learns anyway.
-    let name = format!("trial_{last:02}.csv");
-    learn_in(d, &[&name, "--config", "wrong.toml", "--force"]).success();
+    // --force learns anyway; forced on, the loop grows trial after trial.
+    let dir = fixture("");
+    let d = dir.path();
+    config_with(&text, &d.join("wrong.toml"));
+    let (rms_forced, fail) = iterate(d, "wrong.toml", &plant, 8, true);
+    assert!(fail.is_none());
+    for j in 2..rms_forced.len() {
+        assert!(rms_forced[j] > rms_forced[j - 1], "{rms_forced:?}");
+    }
+    assert!(rms_forced[7] > 10.0 * rms_forced[1], "{rms_forced:?}");
+    let side: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("ff_05.json")).unwrap()).unwrap();
+    assert_eq!(side["guard"]["overridden"], true);
+    // Without the sidecar's prediction, the previous trial alone trips it.
+    std::fs::remove_file(d.join("ff_03.json")).unwrap();
+    let a = learn_in(
+        d,
+        &["trial_03.csv", "--config", "wrong.toml", "--out", "x.csv"],
+    )
+    .code(2);
+    let err = stderr_of(&a);
+    assert!(
+        err.contains("previous trial's") && err.contains("trial_02.csv"),
+        "{err}"
+    );
+    assert!(!d.join("x.csv").exists());
 }
 
 #[test]
@@ -354,13 +393,23 @@ fn repeated_trials_are_averaged_and_their_noise_reported() {
     )
     .success();
     let side: serde_json::Value = serde_json::from_slice(&out.get_output().stdout).unwrap();
-    let nonrep = side["averaging"]["nonrepetitive_rms_e_z_um"].as_f64().unwrap();
+    let nonrep = side["averaging"]["nonrepetitive_rms_e_z_um"]
+        .as_f64()
+        .unwrap();
     // Uniform noise of +-1 um: sigma = 0.577 um; the deviation from the mean
     // of two has sigma / sqrt(2) = 0.41 um.
-    assert!((0.3..0.5).contains(&nonrep), "non-repetitive part {nonrep} um");
+    assert!(
+        (0.3..0.5).contains(&nonrep),
+        "non-repetitive part {nonrep} um"
+    );
     assert_eq!(side["trials"].as_array().unwrap().len(), 2);
     // The average is what was learned from.
-    let mean_yt: Vec<f64> = a.y_t.iter().zip(&b.y_t).map(|(x, y)| (x + y) / 2.0).collect();
+    let mean_yt: Vec<f64> = a
+        .y_t
+        .iter()
+        .zip(&b.y_t)
+        .map(|(x, y)| (x + y) / 2.0)
+        .collect();
     let mean_ez: Vec<f64> = t.r_d.iter().zip(&mean_yt).map(|(r, y)| r - y).collect();
     let measured = side["measured"]["rms_e_z_um"].as_f64().unwrap();
     assert!((measured - rms(&mean_ez) * 1e3).abs() < 1e-9 * measured.max(1.0));

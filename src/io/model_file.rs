@@ -109,15 +109,14 @@ impl ModelFile {
     pub fn load(path: &Path) -> Result<(LearningModel, Solver)> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
-        let mf: ModelFile = serde_json::from_str(text)
-            .map_err(|e| {
-                Error::input(
-                    path,
-                    e.line(),
-                    e.column(),
-                    format!("{e}; this is not a model written by `milc build-model`: rebuild it"),
-                )
-            })?;
+        let mf: ModelFile = serde_json::from_str(text).map_err(|e| {
+            Error::input(
+                path,
+                e.line(),
+                e.column(),
+                format!("{e}; this is not a model written by `milc build-model`: rebuild it"),
+            )
+        })?;
         if mf.format != MODEL_FORMAT {
             return Err(Error::config(
                 path,

@@ -141,8 +141,7 @@ pub fn fixture(extra: &str) -> tempfile::TempDir {
     let cfg = AxisConfig::parse(&text, &cfg_path).unwrap();
     let reference = short_reference(&cfg, 400);
     let b = Blocks::from_config(&cfg).unwrap();
-    let ff =
-        milc::ilc::inverse::initial_feedforward(cfg.learning.method, &b, &reference).unwrap();
+    let ff = milc::ilc::inverse::initial_feedforward(cfg.learning.method, &b, &reference).unwrap();
     let trial = play_linear(&cfg, &ff);
     std::fs::write(dir.path().join("ref.csv"), reference.to_csv()).unwrap();
     std::fs::write(dir.path().join("ff_00.csv"), ff.to_csv()).unwrap();
@@ -160,6 +159,9 @@ pub fn learn_in(dir: &Path, args: &[&str]) -> assert_cmd::assert::Assert {
 /// No `.milc-*.tmp` left anywhere in `dir`.
 pub fn assert_no_temp_files(dir: &Path) {
     for name in snapshot(dir).keys() {
-        assert!(!name.contains(".milc-"), "temporary file left behind: {name}");
+        assert!(
+            !name.contains(".milc-"),
+            "temporary file left behind: {name}"
+        );
     }
 }
