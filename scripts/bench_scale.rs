@@ -64,39 +64,45 @@ struct Run {
     rss_mb: f64,
 }
 
-fn time_learn(milc: &Path, trial: &Path) -> Run {
-    let out = trial.with_file_name("ff_01.csv");
-    let _ = std::fs::remove_file(&out);
-    let _ = std::fs::remove_file(out.with_extension("json"));
+fn learn_cmd(milc: &Path, trial: &Path) -> Command {
+    let mut c = Command::new(milc);
+    c.args([
+        "learn",
+        trial.to_str().unwrap(),
+        "--config",
+        "configs/axis_x.toml",
+        "--force",
+    ]);
+    c
+}
+
+/// Wall time: the best of `reps` direct runs (no wrapper), measured here.
+/// User time and peak RSS: one run under `/usr/bin/time -v`.
+fn time_learn(milc: &Path, trial: &Path, reps: usize) -> Run {
+    let mut wall_s = f64::INFINITY;
+    for _ in 0..reps {
+        let t0 = Instant::now();
+        let o = learn_cmd(milc, trial).output().unwrap();
+        wall_s = wall_s.min(t0.elapsed().as_secs_f64());
+        assert!(
+            o.status.success(),
+            "milc learn failed: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    let cmd = learn_cmd(milc, trial);
     let o = Command::new("/usr/bin/time")
         .arg("-v")
-        .arg(milc)
-        .args([
-            "learn",
-            trial.to_str().unwrap(),
-            "--config",
-            "configs/axis_x.toml",
-            "--force",
-        ])
+        .arg(cmd.get_program())
+        .args(cmd.get_args())
         .output()
         .expect("/usr/bin/time -v (apt-get install time)");
-    assert!(
-        o.status.success(),
-        "milc learn failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
     let err = String::from_utf8_lossy(&o.stderr);
     let field = |key: &str| -> String {
         err.lines()
             .find_map(|l| l.trim().strip_prefix(key).map(|v| v.trim().to_string()))
             .unwrap_or_default()
     };
-    let wall = field("Elapsed (wall clock) time (h:mm:ss or m:ss):");
-    let wall_s = wall
-        .rsplit(':')
-        .enumerate()
-        .map(|(i, p)| p.parse::<f64>().unwrap_or(0.0) * 60f64.powi(i as i32))
-        .sum();
     Run {
         wall_s,
         user_s: field("User time (seconds):").parse().unwrap_or(0.0),
@@ -105,17 +111,6 @@ fn time_learn(milc: &Path, trial: &Path) -> Run {
             .unwrap_or(0.0)
             / 1024.0,
     }
-}
-
-fn best_of(k: usize, mut f: impl FnMut() -> Run) -> Run {
-    let mut best = f();
-    for _ in 1..k {
-        let r = f();
-        if r.wall_s < best.wall_s {
-            best = r;
-        }
-    }
-    best
 }
 
 fn main() {
@@ -127,7 +122,8 @@ fn main() {
         "build the release binary first (scripts/bench.sh does)"
     );
     let root = PathBuf::from("target/bench");
-    println!("milc learn, whole process (read, update, write), 2x2 MILC on configs/axis_x.toml, best of 3");
+    println!("milc learn, whole process (read, update, write), 2x2 MILC on configs/axis_x.toml");
+    println!("(wall: best of 10 direct runs, 5 for N >= 4e5; user and peak RSS: one run under /usr/bin/time -v)");
     println!(
         "{:>9} {:>10} {:>10} {:>10} {:>12}",
         "N", "wall s", "user s", "RSS MB", "file MB"
@@ -136,7 +132,7 @@ fn main() {
     for n in [4_000usize, 40_000, 400_000, 1_000_000] {
         let (path, _) = make_trial(&cfg, &root, n);
         let mb = std::fs::metadata(&path).unwrap().len() as f64 / 1e6;
-        let r = best_of(3, || time_learn(&milc, &path));
+        let r = time_learn(&milc, &path, if n < 400_000 { 10 } else { 5 });
         println!(
             "{n:>9} {:>10.4} {:>10.4} {:>10.1} {:>12.1}",
             r.wall_s, r.user_s, r.rss_mb, mb
@@ -155,8 +151,8 @@ fn main() {
     println!();
     println!("in process: lifted (dense, eqs. 7-8) vs Riccati, prepare + solve, 2x2 MILC");
     println!(
-        "{:>6} {:>12} {:>12} {:>10} {:>16}",
-        "N", "lifted s", "riccati s", "ratio", "max rel d(pred)"
+        "{:>6} {:>12} {:>12} {:>10} {:>16} {:>18}",
+        "N", "lifted s", "riccati s", "ratio", "rel d(e_pred)", "rel d(RMS/MAX um)"
     );
     let sizes: &[usize] = if full {
         &[1000, 2000, 4000]
@@ -191,6 +187,21 @@ fn main() {
             let den: f64 = x.iter().map(|p| p * p).sum::<f64>().sqrt();
             d = d.max(num / den);
         }
-        println!("{n:>6} {tl:>12.3} {tr:>12.5} {:>10.0} {d:>16.2e}", tl / tr);
+        // The figures milc reports: RMS and MAX of the predicted e_c, e_z.
+        let figs = |e: &[Vec<f64>]| milc::metrics::ErrorFigures::from_errors_mm(&e[0], &e[1]);
+        let (fa, fb) = (figs(&a.e_pred), figs(&b.e_pred));
+        let dfig = [
+            (fa.rms_e_z_um, fb.rms_e_z_um),
+            (fa.max_e_z_um, fb.max_e_z_um),
+            (fa.rms_e_c_um, fb.rms_e_c_um),
+            (fa.max_e_c_um, fb.max_e_c_um),
+        ]
+        .iter()
+        .map(|(x, y)| (x - y).abs() / y.abs())
+        .fold(0.0, f64::max);
+        println!(
+            "{n:>6} {tl:>12.3} {tr:>12.5} {:>10.0} {d:>16.2e} {dfig:>18.2e}",
+            tl / tr
+        );
     }
 }
