@@ -99,6 +99,12 @@ fn every_corpus_file_is_refused_naming_file_and_line() {
                 std::fs::copy(&src, d.join("trial_00.csv")).unwrap();
                 let args = ["learn", "trial_00.csv", "--config", "axis.toml"];
                 assert_refused(d, &args, &case.at, &case.message, &what);
+                // Under its own name (not trial_NN.csv, no --out): the bad
+                // content is still what is reported, at its line.
+                std::fs::copy(&src, d.join(name)).unwrap();
+                let args = ["learn", name, "--config", "axis.toml"];
+                let at = case.at.replace("trial_00.csv", name);
+                assert_refused(d, &args, &at, &case.message, &what);
             }
             "ff" => {
                 std::fs::copy(&src, d.join("ff_00.csv")).unwrap();
@@ -289,5 +295,35 @@ fn crlf_bom_and_extra_columns_are_accepted() {
     assert_eq!(
         std::fs::read(d.join("ff_01.csv")).unwrap(),
         std::fs::read(plain.path().join("ff_01.csv")).unwrap()
+    );
+}
+
+#[test]
+fn an_edited_model_file_is_refused_by_its_digest() {
+    let base = fixture("");
+    let dir = fresh(base.path());
+    let d = dir.path();
+    milc_cmd()
+        .current_dir(d)
+        .args(["build-model", "--config", "axis.toml", "--out", "model.json"])
+        .args(["--samples", "50"])
+        .assert()
+        .success();
+    // The model file works...
+    learn_in(d, &["trial_00.csv", "--model", "model.json", "--out", "a.csv"]).success();
+    // ...and the same file with one number changed does not.
+    let text = std::fs::read_to_string(d.join("model.json")).unwrap();
+    let key = "\"ts\": ";
+    let i = text.find(key).unwrap() + key.len();
+    let j = i + text[i..].find(|c: char| c == ',' || c == '\n').unwrap();
+    let edited = format!("{}0.0005{}", &text[..i], &text[j..]);
+    assert_ne!(edited, text);
+    std::fs::write(d.join("model.json"), edited).unwrap();
+    assert_refused(
+        d,
+        &["learn", "trial_00.csv", "--model", "model.json", "--out", "b.csv"],
+        "model.json",
+        "[digest]: digest mismatch",
+        "edited model",
     );
 }

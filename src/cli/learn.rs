@@ -153,59 +153,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             .into());
         }
     }
-    let (out, iteration) = match (&a.out, next_ff_path(&first)) {
-        (Some(o), _) => (o.clone(), trial_index(&first).map(|(nn, _)| nn + 1)),
-        (None, Some((p, nn))) => (p, Some(nn)),
-        (None, None) => {
-            return Err(Error::Usage(format!(
-                "{}: cannot name the output: the trial is not called trial_NN.csv; pass --out",
-                first.display()
-            ))
-            .into())
-        }
-    };
-    let side = sidecar_path(&out);
-    if is_trial_name(&out) || is_trial_name(&side) {
-        return Err(Error::Usage(format!(
-            "{}: refusing to write a feedforward over a trial_*.csv name (recorded trials are never written)",
-            out.display()
-        ))
-        .into());
-    }
-    if side == out {
-        return Err(Error::Usage(format!(
-            "{}: the feedforward and its sidecar would be the same file; name the output *.csv",
-            out.display()
-        ))
-        .into());
-    }
     let played: Vec<Option<PathBuf>> = a.trial.iter().map(|p| played_ff_path(p)).collect();
-    let inputs = a
-        .trial
-        .iter()
-        .chain(played.iter().flatten())
-        .chain(std::iter::once(&weights_file));
-    for inp in inputs {
-        if same_file(inp, &out) || same_file(inp, &side) {
-            return Err(Error::Usage(format!(
-                "{}: is an input of this run; milc does not write over its inputs, choose another --out",
-                out.display()
-            ))
-            .into());
-        }
-    }
-    if !a.force {
-        for p in [&out, &side] {
-            if p.exists() {
-                return Err(Error::Usage(format!(
-                    "{}: already exists; milc does not replace it unless you pass --force",
-                    p.display()
-                ))
-                .into());
-            }
-        }
-    }
-
+    // Read first: a bad input file is reported at its line, whatever else is wrong.
     // Read, check against what was played, align.
     let mut trials = Vec::with_capacity(a.trial.len());
     let mut alignments: Vec<Alignment> = Vec::new();
@@ -245,6 +194,58 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         alignments.push(al);
         trials.push((p.clone(), t));
     }
+    let (out, iteration) = match (&a.out, next_ff_path(&first)) {
+        (Some(o), _) => (o.clone(), trial_index(&first).map(|(nn, _)| nn + 1)),
+        (None, Some((p, nn))) => (p, Some(nn)),
+        (None, None) => {
+            return Err(Error::Usage(format!(
+                "{}: cannot name the output: the trial is not called trial_NN.csv; pass --out",
+                first.display()
+            ))
+            .into())
+        }
+    };
+    let side = sidecar_path(&out);
+    if is_trial_name(&out) || is_trial_name(&side) {
+        return Err(Error::Usage(format!(
+            "{}: refusing to write a feedforward over a trial_*.csv name (recorded trials are never written)",
+            out.display()
+        ))
+        .into());
+    }
+    if side == out {
+        return Err(Error::Usage(format!(
+            "{}: the feedforward and its sidecar would be the same file; name the output *.csv",
+            out.display()
+        ))
+        .into());
+    }
+    let inputs = a
+        .trial
+        .iter()
+        .chain(played.iter().flatten())
+        .chain(std::iter::once(&weights_file));
+    for inp in inputs {
+        if same_file(inp, &out) || same_file(inp, &side) {
+            return Err(Error::Usage(format!(
+                "{}: is an input of this run; milc does not write over its inputs, choose another --out",
+                out.display()
+            ))
+            .into());
+        }
+    }
+    if !a.force {
+        for p in [&out, &side] {
+            if p.exists() {
+                return Err(Error::Usage(format!(
+                    "{}: already exists; milc does not replace it unless you pass --force",
+                    p.display()
+                ))
+                .into());
+            }
+        }
+    }
+
     let (trial, averaging): (Trial, Option<Averaging>) = if trials.len() > 1 {
         let (t, av) = average_trials(&trials)?;
         (t, Some(av))
