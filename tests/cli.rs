@@ -298,6 +298,19 @@ fn limits_refuse_by_default_and_clip_on_request() {
     let side: serde_json::Value =
         serde_json::from_slice(&std::fs::read(d.join("ff_01.json")).unwrap()).unwrap();
     assert_eq!(side["limits"]["clipped"], true);
+    // The sidecar predicts the clipped feedforward, not the unclipped
+    // minimiser: played on the model itself, the next trial is what it says,
+    // and the guard lets the next update through.
+    let plant = AxisConfig::load(&d.join("axis.toml")).unwrap();
+    let next = play_linear(&plant, &ff);
+    let measured = rms(&next.e_z()) * 1e3;
+    let predicted = side["predicted"]["rms_e_z_um"].as_f64().unwrap();
+    assert!(
+        (measured - predicted).abs() <= 1e-6 * measured,
+        "measured {measured} um, predicted {predicted} um"
+    );
+    std::fs::write(d.join("trial_01.csv"), next.to_csv()).unwrap();
+    learn_in(d, &["trial_01.csv", "--config", "axis.toml"]).success();
 }
 
 #[test]

@@ -120,6 +120,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             let predictor: Option<StateSpace> =
                 (model.method == milc::io::config::Method::Milc).then(|| model.h.clone());
             let kind = a.solver.map(Into::into).unwrap_or(solver);
+            eprintln!(
+                "milc: note: {}: a model file has no [limits] or [guard] section: no feedforward limits are checked, the guard uses its defaults; learn with --config to check them",
+                m.display()
+            );
             (
                 model,
                 kind,
@@ -261,7 +265,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             let prev_side = first.with_file_name(format!("ff_{nn:0width$}.json"));
             if prev_side.is_file() {
                 let rep = guard::read_sidecar(&prev_side)?;
-                Some((prev_side, rep.predicted.rms_e_z_um))
+                // A prediction for another length is of another task.
+                (rep.samples == trial.len()).then_some((prev_side, rep.predicted.rms_e_z_um))
             } else {
                 None
             }
@@ -272,12 +277,17 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let previous = if prev_trials.is_empty() {
         None
     } else {
+        // Only a previous trial of the same task (length, r_d) is comparable:
+        // after a new `milc init` the error may well grow.
         let mut s = 0.0;
+        let mut same_task = true;
         for p in &prev_trials {
             let t = Trial::read(p, Some(model.ts()))?;
+            same_task &= t.len() == trial.len()
+                && milc::io::files::first_mismatch(&t.r_d, &trial.r_d).is_none();
             s += milc::metrics::rms(&t.e_z()) * milc::metrics::UM_PER_MM;
         }
-        Some((prev_trials[0].clone(), s / prev_trials.len() as f64))
+        same_task.then(|| (prev_trials[0].clone(), s / prev_trials.len() as f64))
     };
     let mut guard_report: GuardReport = guard::evaluate(
         &guard_cfg,
@@ -302,6 +312,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     step.report.iteration = iteration;
     step.report.trials = a.trial.iter().map(|p| p.display().to_string()).collect();
     let limit_report: LimitReport = limits.enforce(&mut step.ff, &weights_file)?;
+    if limit_report.clipped {
+        step.report.predicted = milc::ilc::limits::predicted_errors(&model, &trial, &step.ff);
+    }
 
     let sidecar = Sidecar {
         report: &step.report,

@@ -142,12 +142,18 @@ fn shift_all(trial: &mut Trial, d: i64, all: bool) {
 }
 
 /// The predicted `[y_m, y_t]` of `predictor` (`H_M`: `[u; r] -> [y_m - r; y_t]`).
+/// The axis rests at `r_d[0]` before the trial, so the prediction is made
+/// for the motion relative to that position (zero initial state of the
+/// deviation) and shifted back: a trial that starts at 100 mm is not an
+/// offset of 100 mm.
 fn predict(predictor: &StateSpace, trial: &Trial) -> Option<(Vec<f64>, Vec<f64>)> {
-    if predictor.n_inputs() != 2 || predictor.n_outputs() != 2 {
+    if predictor.n_inputs() != 2 || predictor.n_outputs() != 2 || trial.is_empty() {
         return None;
     }
-    let mut y = predictor.forced_response(&[&trial.u, &trial.r]);
-    let y_t = y.pop()?;
+    let base = trial.r_d[0];
+    let r: Vec<f64> = trial.r.iter().map(|r| r - base).collect();
+    let mut y = predictor.forced_response(&[&trial.u, &r]);
+    let y_t: Vec<f64> = y.pop()?.iter().map(|y| y + base).collect();
     let y_m: Vec<f64> = y.pop()?.iter().zip(&trial.r).map(|(e, r)| e + r).collect();
     Some((y_m, y_t))
 }
@@ -206,6 +212,34 @@ pub fn analyse(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_trial_at_rest_away_from_zero_is_no_offset() {
+        // A static "axis" y = r: any predictor with unit DC gain; here the
+        // identity on r (output 0 is y_m - r = 0, output 1 is y_t = r).
+        let h = StateSpace::gain(
+            nalgebra::DMatrix::from_row_slice(2, 2, &[0.0, 0.0, 0.0, 1.0]),
+            Some(1e-3),
+        );
+        let n = 50;
+        let t = Trial {
+            ts: 1e-3,
+            r_d: vec![100.0; n],
+            r: vec![100.0; n],
+            u: vec![0.0; n],
+            y_m: vec![100.0; n],
+            y_t: vec![100.0; n],
+            u_c: None,
+            tau: None,
+        };
+        let (a, _) = analyse(&t, None, Some(&h));
+        assert!(!a.found_something(), "{a:?}");
+        let mut off = t.clone();
+        off.y_t.iter_mut().for_each(|y| *y += 0.01);
+        let (a, fixed) = analyse(&off, None, Some(&h));
+        assert!((a.offset_y_t_mm - 0.01).abs() < 1e-12, "{a:?}");
+        assert!((fixed.y_t[7] - 100.0).abs() < 1e-12);
+    }
 
     #[test]
     fn finds_a_shift_of_a_smooth_move() {

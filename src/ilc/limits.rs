@@ -17,8 +17,11 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use super::model::LearningModel;
 use crate::error::{Error, Result};
-use crate::io::Feedforward;
+use crate::io::config::Method;
+use crate::io::{Feedforward, Trial};
+use crate::metrics::ErrorFigures;
 
 /// What `learn` does when the new feedforward exceeds a limit.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -238,6 +241,34 @@ impl Limits {
             }
         }
     }
+}
+
+/// The model's prediction of the next trial's errors for a feedforward
+/// `next` other than the minimiser (a clipped one): `e_{j+1} = e_j - H Delta`
+/// (eq. 9) with `Delta = next - f_j`. The sidecar must hold the prediction of
+/// what is actually written, or the divergence guard would compare the next
+/// trial with a feedforward that was never played.
+pub fn predicted_errors(model: &LearningModel, trial: &Trial, next: &Feedforward) -> ErrorFigures {
+    let diff = |a: &[f64], b: &[f64]| -> Vec<f64> { a.iter().zip(b).map(|(x, y)| x - y).collect() };
+    let du = diff(&next.u, &trial.u);
+    let (e_c, e_z) = (trial.e_c(), trial.e_z());
+    let (pc, pz) = match model.method {
+        Method::Milc => {
+            let dr = diff(&next.r, &trial.r);
+            let y = model.h.forced_response(&[&du, &dr]);
+            // H_M's outputs are [y_m - r; y_t], the errors [e_c; e_z] = [0; r_d] - H_M f.
+            (diff(&e_c, &y[0]), diff(&e_z, &y[1]))
+        }
+        Method::Dilc => {
+            let y = model.h.forced_response(&[&du]);
+            let pc = match &model.motor {
+                Some(m) => diff(&e_c, &m.forced_response(&[&du])[0]),
+                None => e_c.clone(),
+            };
+            (pc, diff(&e_z, &y[0]))
+        }
+    };
+    ErrorFigures::from_errors_mm(&pc, &pz)
 }
 
 /// Backward difference with `d[0] = 0` (rest before the trial).
