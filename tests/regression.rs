@@ -154,6 +154,7 @@ fn learn_matches_reference_ff01() {
     let (e_c, e_z) = (trial.e_c(), trial.e_z());
     let g = golden();
     let pred = &g["predicted_next_trial"];
+    let mut sols = vec![];
     for kind in [Kind::Riccati, Kind::Lifted] {
         let solver = Solver::new(kind, &model.h, &model.weights, trial.len()).unwrap();
         let sol = solver.solve(&[&trial.u, &trial.r], &[&e_c, &e_z]).unwrap();
@@ -175,5 +176,17 @@ fn learn_matches_reference_ff01() {
             );
         }
         assert!(du < 1e-6 && dr < 1e-6, "{kind:?}: u {du:e}, r {dr:e}");
+        sols.push(sol);
     }
+    // Riccati against lifted on the shipped axis (cond(X) ~ 6e11): the same
+    // feedforward to 1e-6 and the same predicted figures to 1e-9.
+    let (a, b) = (&sols[0], &sols[1]);
+    for i in 0..2 {
+        let d = rel_diff(&a.f_next[i], &b.f_next[i]);
+        assert!(d < 1e-6, "f channel {i}: riccati vs lifted {d:e}");
+        for (x, y) in [(rms(&a.e_pred[i]), rms(&b.e_pred[i])), (max_abs(&a.e_pred[i]), max_abs(&b.e_pred[i]))] {
+            assert!((x - y).abs() <= 1e-9 * y, "predicted figure: riccati {x:e} vs lifted {y:e}");
+        }
+    }
+    assert!((a.cost - b.cost).abs() <= 1e-9 * b.cost, "cost {} vs {}", a.cost, b.cost);
 }
