@@ -12,8 +12,9 @@
 //! - **delay of the encoders**: the recorded `y_m` against the model's
 //!   prediction from the recorded `[u; r]` (`H_M`'s first output plus `r`);
 //! - **offsets**: `y_m` and `y_t` against the model's prediction over the
-//!   first samples, where the axis has hardly moved and the prediction from
-//!   zero initial state is exact up to noise (without a model: against
+//!   first samples (up to [`OFFSET_SAMPLES`]) in which the predicted motion
+//!   stays below [`REST_MM`]: there the axis has hardly moved, and even a
+//!   wrong model predicts it to a fraction of that (without a model: against
 //!   `r_d[0]` at the first sample, the rest position).
 //!
 //! A delay is the integer lag `d` (|d| <= [`MAX_LAG`] and N/4) minimising the
@@ -34,8 +35,11 @@ pub const MAX_LAG: usize = 200;
 /// Smallest offset reported (and corrected), mm: 1 um.
 pub const OFFSET_MM: f64 = 1e-3;
 
-/// Samples at the start over which offsets are estimated.
+/// Most samples at the start over which offsets are estimated.
 pub const OFFSET_SAMPLES: usize = 20;
+
+/// Predicted motion (mm) below which the axis counts as still at rest.
+pub const REST_MM: f64 = 1e-4;
 
 /// What was found (and, with `applied`, corrected).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -186,13 +190,20 @@ pub fn analyse(
         shift_all(&mut t, d, false);
     }
     // The prediction depends on `[u; r]` only, which the encoder shift left alone.
-    let k = OFFSET_SAMPLES.min(t.len());
-    if k > 0 {
-        let mean = |y: &[f64], p: &[f64]| (0..k).map(|i| y[i] - p[i]).sum::<f64>() / k as f64;
+    // Only the samples before the predicted motion reaches 0.1 um count:
+    // there a wrong model cannot pass for an offset.
+    if !t.is_empty() {
+        let mean =
+            |y: &[f64], p: &[f64], k: usize| (0..k).map(|i| y[i] - p[i]).sum::<f64>() / k as f64;
         match &pred {
             Some((pm, pt)) => {
-                a.offset_y_m_mm = mean(&t.y_m, pm);
-                a.offset_y_t_mm = mean(&t.y_t, pt);
+                let base = t.r_d[0];
+                let k = (0..OFFSET_SAMPLES.min(t.len()))
+                    .take_while(|&i| (pm[i] - base).abs().max((pt[i] - base).abs()) <= REST_MM)
+                    .count()
+                    .max(1);
+                a.offset_y_m_mm = mean(&t.y_m, pm, k);
+                a.offset_y_t_mm = mean(&t.y_t, pt, k);
             }
             None => {
                 a.offset_y_m_mm = t.y_m[0] - t.r_d[0];

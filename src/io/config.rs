@@ -11,6 +11,20 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
+/// Largest magnitude of a physical parameter or coefficient (gains, masses,
+/// stiffness, damping, transfer-function coefficients), in the config's units.
+pub const PARAM_MAX: f64 = 1e9;
+/// Smallest value of a parameter that must be positive (gains, masses, stiffness).
+pub const PARAM_MIN: f64 = 1e-15;
+/// Largest weight (`wq` = 2e12 per mm^2 on the shipped axis).
+pub const WEIGHT_MAX: f64 = 1e30;
+/// Largest two-mass mode rate (resonance, damping) times `Ts`.
+pub const MAX_RATE_TS: f64 = 1e3;
+/// Largest `wq / (wr + ws)` (per channel pair).
+pub const MAX_WEIGHT_RATIO: f64 = 1e24;
+/// Most coefficients of a transfer function.
+pub const MAX_TF_LEN: usize = 32;
+
 /// The whole `axis.toml`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -153,30 +167,55 @@ impl AxisConfig {
     }
 
     /// The checks that a type cannot express.
+    ///
+    /// Besides signs, every number must lie in a sane range
+    /// ([`PARAM_MAX`], [`PARAM_MIN`], [`WEIGHT_MAX`], sample rate 1 Hz to
+    /// 1 MHz), and the two-mass modes must be representable at the sample
+    /// rate ([`MAX_RATE_TS`]): absurd values (a mass of 1e-300, a stiffness
+    /// of 1e300) are unit errors, and would overflow the discretisation into
+    /// infinities on which the eigenvalue routines never converge.
     pub fn check(&self, path: &Path) -> Result<()> {
+        let range = |v: f64, lo: f64| v.is_finite() && v >= lo && v <= PARAM_MAX;
         let pos = |key: &str, v: f64| -> Result<()> {
-            if v.is_finite() && v > 0.0 {
+            if range(v, PARAM_MIN) {
                 Ok(())
             } else {
                 Err(Error::config(
                     path,
                     key,
-                    format!("must be a positive finite number, found {v}"),
+                    format!(
+                        "must be a positive finite number between {PARAM_MIN:e} and {PARAM_MAX:e}, found {}; check its units",
+                        num(v)
+                    ),
                 ))
             }
         };
         let nonneg = |key: &str, v: f64| -> Result<()> {
-            if v.is_finite() && v >= 0.0 {
+            if range(v, 0.0) {
                 Ok(())
             } else {
                 Err(Error::config(
                     path,
                     key,
-                    format!("must be a finite number >= 0, found {v}"),
+                    format!(
+                        "must be a finite number >= 0 and <= {PARAM_MAX:e}, found {}; check its units",
+                        num(v)
+                    ),
                 ))
             }
         };
-        pos("axis.sample_rate_hz", self.axis.sample_rate_hz)?;
+        let rate = self.axis.sample_rate_hz;
+        if !(rate.is_finite() && (1.0..=1e6).contains(&rate)) {
+            return Err(Error::config(
+                path,
+                "axis.sample_rate_hz",
+                format!(
+                    "must be a positive finite number between 1 and 1e6 Hz, found {}",
+                    num(rate)
+                ),
+            ));
+        }
+        let ts = 1.0 / rate;
         pos("controller.kpp", self.controller.kpp)?;
         pos("controller.kvp", self.controller.kvp)?;
         nonneg("controller.kvi", self.controller.kvi)?;
@@ -188,14 +227,65 @@ impl AxisConfig {
                 nonneg("plant.c_s", p.c_s)?;
                 nonneg("plant.c_motor", p.c_motor)?;
                 nonneg("plant.c_table", p.c_table)?;
+                let w_res = (p.k_s * (p.m_motor + p.m_table) / (p.m_motor * p.m_table)).sqrt();
+                let rates = [
+                    (
+                        "plant.k_s",
+                        w_res,
+                        "the resonance sqrt(k_s (m_motor + m_table) / (m_motor m_table))",
+                    ),
+                    (
+                        "plant.c_s",
+                        (p.c_s + p.c_motor) / p.m_motor,
+                        "the motor-side damping rate (c_s + c_motor) / m_motor",
+                    ),
+                    (
+                        "plant.c_s",
+                        (p.c_s + p.c_table) / p.m_table,
+                        "the table-side damping rate (c_s + c_table) / m_table",
+                    ),
+                ];
+                for (key, r, what) in rates {
+                    if !(r * ts <= MAX_RATE_TS) {
+                        return Err(Error::config(
+                            path,
+                            key,
+                            format!(
+                                "{what} is {r:e} 1/s, {:e} times the sample rate: no drive samples that; check the units of the masses (cmd s^2/mm), k_s (cmd/mm) and the dampings (cmd s/mm)",
+                                r * ts
+                            ),
+                        ));
+                    }
+                }
             }
             PlantConfig::TransferFunctions { px, pz } => {
                 for (key, tf) in [("plant.px", px), ("plant.pz", pz)] {
                     if tf.den.is_empty() || tf.num.is_empty() {
                         return Err(Error::config(path, key, "num and den must not be empty"));
                     }
-                    if tf.num.iter().chain(&tf.den).any(|v| !v.is_finite()) {
-                        return Err(Error::config(path, key, "coefficients must be finite"));
+                    if tf.num.len() > MAX_TF_LEN || tf.den.len() > MAX_TF_LEN {
+                        return Err(Error::config(
+                            path,
+                            key,
+                            format!(
+                                "at most {MAX_TF_LEN} coefficients (degree {}) are supported",
+                                MAX_TF_LEN - 1
+                            ),
+                        ));
+                    }
+                    if tf
+                        .num
+                        .iter()
+                        .chain(&tf.den)
+                        .any(|v| !(v.is_finite() && v.abs() <= PARAM_MAX))
+                    {
+                        return Err(Error::config(
+                            path,
+                            key,
+                            format!(
+                                "coefficients must be finite numbers of magnitude <= {PARAM_MAX:e}"
+                            ),
+                        ));
                     }
                     if tf.den[0] == 0.0 {
                         return Err(Error::config(
@@ -224,10 +314,21 @@ impl AxisConfig {
             for i in 0..2 {
                 let v = w.channel(i);
                 let key = format!("learning.{name}");
-                if name == "wq" {
-                    pos(&key, v)?;
+                let ok = if name == "wq" {
+                    v.is_finite() && v > 0.0 && v <= WEIGHT_MAX
                 } else {
-                    nonneg(&key, v)?;
+                    v.is_finite() && v >= 0.0 && v <= WEIGHT_MAX
+                };
+                if !ok {
+                    let sign = if name == "wq" { "> 0" } else { ">= 0" };
+                    return Err(Error::config(
+                        path,
+                        key,
+                        format!(
+                            "must be a finite number {sign} and <= {WEIGHT_MAX:e}, found {}",
+                            num(v)
+                        ),
+                    ));
                 }
             }
         }
@@ -235,14 +336,29 @@ impl AxisConfig {
         // so that a bad key is refused when the config is read, by every command.
         crate::ilc::limits::Limits::from_table(self.limits.as_ref(), path)?;
         crate::ilc::guard::GuardConfig::from_table(self.guard.as_ref(), path)?;
-        // The update needs `D'QD + R + S` positive definite per channel.
+        // The update needs `D'QD + R + S` positive definite per channel, and
+        // numerically so: beyond wq / (wr + ws) = MAX_WEIGHT_RATIO the normal
+        // matrix is singular in double precision.
         for i in 0..2 {
-            if l.wr.channel(i) + l.ws.channel(i) <= 0.0 {
+            let damp = l.wr.channel(i) + l.ws.channel(i);
+            if damp <= 0.0 {
                 return Err(Error::config(
                     path,
                     "learning.wr",
                     "wr + ws must be > 0 on every channel (the update is not unique otherwise)",
                 ));
+            }
+            for j in 0..2 {
+                let ratio = l.wq.channel(j) / damp;
+                if !(ratio <= MAX_WEIGHT_RATIO) {
+                    return Err(Error::config(
+                        path,
+                        "learning.wr",
+                        format!(
+                            "wq / (wr + ws) = {ratio:e} exceeds {MAX_WEIGHT_RATIO:e}: the update is numerically singular; raise wr or ws (the shipped axis has 1e11)"
+                        ),
+                    ));
+                }
             }
         }
         Ok(())
@@ -258,6 +374,15 @@ fn with_line(e: Error, text: &str) -> Error {
             None => Error::Config { path, key, msg },
         },
         other => other,
+    }
+}
+
+/// A number for a message: plain where that is short, else in e-notation.
+fn num(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() || (1e-4..1e9).contains(&v.abs()) {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
     }
 }
 
