@@ -197,3 +197,53 @@ fn the_seeds_are_valid() {
     let text = String::from_utf8(seed_config()).unwrap();
     AxisConfig::parse(&text, Path::new("axis.toml")).unwrap();
 }
+
+/// A log-uniform value in `[10^lo, 10^hi]`.
+fn log_uniform(lo: f64, hi: f64) -> impl Strategy<Value = f64> {
+    (lo..hi).prop_map(|e: f64| 10f64.powf(e))
+}
+
+proptest! {
+    #![proptest_config(config(300))]
+
+    /// Any configuration the checks accept can be formed into a model (or
+    /// refused with an error) and learned from without a panic or a hang:
+    /// the range checks keep the numerics away from overflow.
+    #[test]
+    fn accepted_configs_form_models_without_panic(
+        // Factors of up to 100 either way on the shipped axis's numbers.
+        f in prop::collection::vec(log_uniform(-2.0, 2.0), 13),
+        milc in any::<bool>(),
+    ) {
+        let x = [4000.0, 180.0, 0.216, 8.18, 1.0e-4, 1.5e-4, 21.32, 2.146e-3, 2.0e-4, 2.0e-4, 2.0e12, 1.0e-4, 20.0];
+        let v: Vec<f64> = x.iter().zip(&f).map(|(a, b)| a * b).collect();
+        let (rate, gains, phys, weights) = (v[0], &v[1..4], &v[4..10], &v[10..13]);
+        let method = if milc { "milc" } else { "dilc" };
+        let text = format!(
+            "[axis]\nname = \"F\"\nsample_rate_hz = {rate:e}\n\
+             [controller]\nkpp = {:e}\nkvp = {:e}\nkvi = {:e}\n\
+             [plant]\nkind = \"two_mass\"\nm_motor = {:e}\nm_table = {:e}\nk_s = {:e}\nc_s = {:e}\nc_motor = {:e}\nc_table = {:e}\n\
+             [learning]\nmethod = \"{method}\"\nwq = {:e}\nwr = {:e}\nws = {:e}\n",
+            gains[0], gains[1], gains[2], phys[0], phys[1], phys[2], phys[3], phys[4], phys[5],
+            weights[0], weights[1], weights[2]
+        );
+        let p = Path::new("axis.toml");
+        let Ok(cfg) = AxisConfig::parse(&text, p) else { return Ok(()) };
+        let Ok((_, model)) = milc::ilc::model::from_config(&cfg, p, cfg.learning.method) else {
+            return Ok(());
+        };
+        let n = 40;
+        if let Ok(solver) = milc::ilc::Solver::new(cfg.learning.solver, &model.h, &model.weights, n) {
+            let r_d: Vec<f64> = (0..n).map(|k| (k as f64 / n as f64).powi(2)).collect();
+            let zero = vec![0.0; n];
+            let (f, e): (Vec<&[f64]>, Vec<&[f64]>) = if model.h.n_inputs() == 2 {
+                (vec![&zero, &r_d], vec![&zero, &r_d])
+            } else {
+                (vec![&zero], vec![&r_d])
+            };
+            if let Ok(sol) = solver.solve(&f, &e) {
+                prop_assert!(sol.f_next.iter().flatten().all(|v| v.is_finite()));
+            }
+        }
+    }
+}
