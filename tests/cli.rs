@@ -427,3 +427,19 @@ fn repeated_trials_are_averaged_and_their_noise_reported() {
     let measured = side["measured"]["rms_e_z_um"].as_f64().unwrap();
     assert!((measured - rms(&mean_ez) * 1e3).abs() < 1e-9 * measured.max(1.0));
 }
+
+#[test]
+fn build_model_never_writes_over_a_trial_or_a_feedforward() {
+    let dir = fixture("");
+    let d = dir.path();
+    let before = snapshot(d);
+    for out in ["trial_00.csv", "ff_00.csv", "ff_01.json", "axis.toml"] {
+        let a = milc_cmd()
+            .current_dir(d)
+            .args(["build-model", "--config", "axis.toml", "--out", out])
+            .assert()
+            .code(2);
+        assert!(stderr_of(&a).contains("refusing"), "{}", stderr_of(&a));
+    }
+    assert_eq!(snapshot(d), before);
+}

@@ -48,6 +48,17 @@ fn roots_text(r: &[Complex<f64>]) -> String {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    // A model is regenerated freely, but never over a recording or a feedforward.
+    if let Some(out) = &a.out {
+        let name = out.file_name().and_then(|n| n.to_str()).unwrap_or("");
+        if name.starts_with("trial_") || name.starts_with("ff_") || out == &a.config {
+            return Err(milc::Error::Usage(format!(
+                "{}: refusing to write a model over a trial, a feedforward or the config; choose another --out (e.g. model.json)",
+                out.display()
+            ))
+            .into());
+        }
+    }
     let cfg = load_config(&a.config, a.method, None)?;
     let method = cfg.learning.method;
     let (blocks, model) = milc::ilc::model::from_config(&cfg, &a.config, method)?;

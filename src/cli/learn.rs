@@ -333,7 +333,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     } else {
         Overwrite::Refuse
     };
-    write_all_atomic(&[(&out, &step.ff.to_csv()), (&side, &json)], mode)?;
+    // Both or neither: should the second rename fail after the first, a
+    // feedforward that did not exist before is taken back.
+    let existed = out.exists();
+    if let Err(e) = write_all_atomic(&[(&out, &step.ff.to_csv()), (&side, &json)], mode) {
+        if !existed && !side.exists() {
+            let _ = std::fs::remove_file(&out);
+        }
+        return Err(e.into());
+    }
     match a.format {
         FormatArg::Json => print!("{}", String::from_utf8_lossy(&json)),
         FormatArg::Text => {

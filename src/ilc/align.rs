@@ -32,6 +32,9 @@ use crate::lti::StateSpace;
 /// Largest delay searched, samples (50 ms at 4 kHz).
 pub const MAX_LAG: usize = 200;
 
+/// Longest stretch of samples the delay search looks at (see [`estimate_delay`]).
+pub const WINDOW: usize = 1 << 14;
+
 /// Smallest offset reported (and corrected), mm: 1 um.
 pub const OFFSET_MM: f64 = 1e-3;
 
@@ -86,6 +89,23 @@ pub fn estimate_delay(reference: &[f64], recorded: &[f64]) -> i64 {
     let n = reference.len().min(recorded.len());
     if n < 8 {
         return 0;
+    }
+    if n > WINDOW {
+        // A constant delay shows wherever the signal moves: search it in the
+        // window around the fastest motion, which keeps the cost O(WINDOW)
+        // per lag on a trial of any length.
+        let fastest = (1..n)
+            .max_by(|&a, &b| {
+                let va = (reference[a] - reference[a - 1]).abs();
+                let vb = (reference[b] - reference[b - 1]).abs();
+                va.total_cmp(&vb)
+            })
+            .unwrap_or(0);
+        let start = fastest.saturating_sub(WINDOW / 2).min(n - WINDOW);
+        return estimate_delay(
+            &reference[start..start + WINDOW],
+            &recorded[start..start + WINDOW],
+        );
     }
     let max_lag = MAX_LAG.min(n / 4) as i64;
     let var_at = |d: i64| -> f64 {
@@ -262,5 +282,11 @@ mod tests {
         assert_eq!(estimate_delay(&x, &late), 7);
         let offset: Vec<f64> = x.iter().map(|v| v + 0.3).collect();
         assert_eq!(estimate_delay(&x, &offset), 0);
+        // A long trial (searched in a window around the fastest motion).
+        let n = 3 * WINDOW;
+        let x: Vec<f64> = (0..n)
+            .map(|k| ((k as f64 / n as f64) * 40.0).sin() + (k as f64 / n as f64))
+            .collect();
+        assert_eq!(estimate_delay(&x, &shift(&x, 11)), -11);
     }
 }
