@@ -9,6 +9,14 @@
 //! averaged, and the divergence guard compares the measured error with the
 //! previous prediction and the previous trial. After the update the
 //! feedforward limits are checked. Any refusal writes nothing.
+//!
+//! Refusals of a computed result (a feedforward beyond `[limits]`, a
+//! tripped divergence guard) exit with status 2, like bad input: nothing
+//! failed at run time, and the remedy is a change of the inputs (weights,
+//! limits, `on_limit = "clip"`, `--align`, or `--force` for the guard).
+//! Status 1 stays reserved for failures of the machine running milc (I/O,
+//! numerics), so a script can tell "fix your files or settings" (2) from
+//! "something broke" (1).
 
 use std::path::{Path, PathBuf};
 
@@ -158,8 +166,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
     }
     let played: Vec<Option<PathBuf>> = a.trial.iter().map(|p| played_ff_path(p)).collect();
-    // Read first: a bad input file is reported at its line, whatever else is wrong.
-    // Read, check against what was played, align.
+    // Read first: a bad input file is reported at its line, whatever else is
+    // wrong. Check each trial against what was played, align.
     let mut trials = Vec::with_capacity(a.trial.len());
     let mut alignments: Vec<Alignment> = Vec::new();
     for (p, ffp) in a.trial.iter().zip(&played) {
