@@ -17,10 +17,12 @@
 //!   wrong model predicts it to a fraction of that (without a model: against
 //!   `r_d[0]` at the first sample, the rest position).
 //!
-//! A delay is the integer lag `d` (|d| <= [`MAX_LAG`] and N/4) minimising the
-//! variance of `recorded[k + d] - reference[k]` over the overlap (the
-//! cross-correlation peak, made insensitive to an offset); it is reported
-//! when it more than halves that variance against `d = 0`. An offset is
+//! A delay is the integer lag `d` minimising the variance of
+//! `recorded[k + d] - reference[k]` over the overlap (the cross-correlation
+//! peak, made insensitive to an offset), searched up to [`MAX_LAG`] samples
+//! for the recording and [`MAX_ENCODER_LAG`] for the encoders; it is
+//! reported when the minimum lies inside the range and cuts the variance at
+//! `d = 0` by [`RECORDING_GAIN`] or [`ENCODER_GAIN`]. An offset is
 //! reported above [`OFFSET_MM`]. `apply` shifts the recorded signals by the
 //! delays (holding the edge value) and subtracts the offsets.
 
@@ -29,8 +31,21 @@ use serde::{Deserialize, Serialize};
 use crate::io::{Feedforward, Trial};
 use crate::lti::StateSpace;
 
-/// Largest delay searched, samples (50 ms at 4 kHz).
+/// Largest recording delay searched, samples (50 ms at 4 kHz).
 pub const MAX_LAG: usize = 200;
+
+/// The recorded `r` is the played `r`: at the right lag the difference is
+/// quantisation only, so the variance must drop a hundredfold.
+pub const RECORDING_GAIN: f64 = 100.0;
+
+/// Largest encoder delay searched, samples: bus and filter latencies are a
+/// few samples. A model that is off also looks like a lag (it misplaces the
+/// phase); bounding the search and demanding an interior minimum keeps such
+/// a model from passing for an encoder delay.
+pub const MAX_ENCODER_LAG: usize = 10;
+
+/// The variance of `y_m` against the prediction must drop fourfold.
+pub const ENCODER_GAIN: f64 = 4.0;
 
 /// Longest stretch of samples the delay search looks at (see [`estimate_delay`]).
 pub const WINDOW: usize = 1 << 14;
@@ -83,9 +98,11 @@ impl Alignment {
     }
 }
 
-/// The lag `d` minimising the variance of `recorded[k + d] - reference[k]`,
-/// or 0 when no lag halves the variance of `d = 0`.
-pub fn estimate_delay(reference: &[f64], recorded: &[f64]) -> i64 {
+/// The lag `d` (|d| < `max_lag`) minimising the variance of
+/// `recorded[k + d] - reference[k]`, or 0 unless that minimum is inside the
+/// search range (a minimum on its edge is a trend, not a delay) and divides
+/// the variance at `d = 0` by more than `gain`.
+pub fn estimate_delay(reference: &[f64], recorded: &[f64], max_lag: usize, gain: f64) -> i64 {
     let n = reference.len().min(recorded.len());
     if n < 8 {
         return 0;
@@ -105,9 +122,11 @@ pub fn estimate_delay(reference: &[f64], recorded: &[f64]) -> i64 {
         return estimate_delay(
             &reference[start..start + WINDOW],
             &recorded[start..start + WINDOW],
+            max_lag,
+            gain,
         );
     }
-    let max_lag = MAX_LAG.min(n / 4) as i64;
+    let max_lag = max_lag.min(n / 4) as i64;
     let var_at = |d: i64| -> f64 {
         let (mut s, mut s2, mut m) = (0.0, 0.0, 0usize);
         for k in 0..n as i64 {
@@ -132,7 +151,7 @@ pub fn estimate_delay(reference: &[f64], recorded: &[f64]) -> i64 {
             best_v = v;
         }
     }
-    if best != 0 && best_v < 0.5 * v0 {
+    if best != 0 && best.abs() < max_lag && best_v * gain < v0 {
         best
     } else {
         0
@@ -193,7 +212,7 @@ pub fn analyse(
     let mut a = Alignment::default();
     let mut t = trial.clone();
     if let Some(ff) = played.filter(|ff| ff.len() == trial.len()) {
-        let d = estimate_delay(&ff.r, &trial.r);
+        let d = estimate_delay(&ff.r, &trial.r, MAX_LAG, RECORDING_GAIN);
         a.recording_delay_samples = Some(d);
         shift_all(&mut t, d, true);
         if d != 0 {
@@ -205,7 +224,7 @@ pub fn analyse(
     }
     let pred = predictor.and_then(|p| predict(p, &t));
     if let Some((y_m_pred, _)) = &pred {
-        let d = estimate_delay(y_m_pred, &t.y_m);
+        let d = estimate_delay(y_m_pred, &t.y_m, MAX_ENCODER_LAG, ENCODER_GAIN);
         a.encoder_delay_samples = Some(d);
         shift_all(&mut t, d, false);
     }
@@ -279,14 +298,19 @@ mod tests {
             .map(|k| (1.0 - (k as f64 / n as f64 * std::f64::consts::TAU).cos()) * 5.0)
             .collect();
         let late = shift(&x, -7); // recorded[k] = x[k - 7]: the recording lags by 7
-        assert_eq!(estimate_delay(&x, &late), 7);
+        assert_eq!(estimate_delay(&x, &late, MAX_LAG, RECORDING_GAIN), 7);
+        // Beyond the search range: not a delay.
+        assert_eq!(estimate_delay(&x, &late, 5, 4.0), 0);
         let offset: Vec<f64> = x.iter().map(|v| v + 0.3).collect();
-        assert_eq!(estimate_delay(&x, &offset), 0);
+        assert_eq!(estimate_delay(&x, &offset, MAX_LAG, RECORDING_GAIN), 0);
         // A long trial (searched in a window around the fastest motion).
         let n = 3 * WINDOW;
         let x: Vec<f64> = (0..n)
             .map(|k| ((k as f64 / n as f64) * 40.0).sin() + (k as f64 / n as f64))
             .collect();
-        assert_eq!(estimate_delay(&x, &shift(&x, 11)), -11);
+        assert_eq!(
+            estimate_delay(&x, &shift(&x, 11), MAX_LAG, RECORDING_GAIN),
+            -11
+        );
     }
 }

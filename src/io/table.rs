@@ -105,7 +105,7 @@ impl Table {
                     )
                 } else if k == 1 && given {
                     format!(
-                        "(t): the sample period is {tk} s ({} Hz) but the config says {ts} s (sample_rate_hz = {}): record at the configured rate or fix [axis] sample_rate_hz",
+                        "(t): the sample period is {tk} s ({} Hz) but the config says {ts} s (sample_rate_hz = {}; with --model: the model's ts): record at the configured rate or fix [axis] sample_rate_hz",
                         1.0 / tk,
                         1.0 / ts
                     )
