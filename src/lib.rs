@@ -26,5 +26,8 @@ pub mod ilc;
 pub mod io;
 pub mod lti;
 pub mod plant;
+pub mod report;
+pub mod sim;
+pub mod trajectory;
 
 pub use error::{Error, Result};

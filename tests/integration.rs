@@ -2,3 +2,5 @@
 
 mod common;
 mod regression;
+mod sim;
+mod trajectory;

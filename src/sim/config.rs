@@ -1,0 +1,437 @@
+//! The `[simulation]` section of an axis configuration: how the simulated
+//! machine differs from the ideal linear model the learning uses.
+//!
+//! Realism is **on by default**: a config without `[simulation]` (such as
+//! the shipped `configs/axis_x.toml`, which the SPEC fixes verbatim) gets the
+//! defaults below, chosen to look like a real ball-screw axis of the paper's
+//! kind (Section 5.1), not to reproduce its numbers. `ideal = true` turns
+//! every effect off, which gives back exactly the linear loop of eqs.
+//! (10), (40)-(42) (see `configs/axis_x_ideal.toml`).
+//!
+//! ```toml
+//! [simulation]
+//! seed = 1              # noise seed (the trial index is mixed in, see `sim`)
+//! substeps = 8          # RK4 substeps per sample when the physics is nonlinear
+//! ideal = false         # true: no mismatch, friction, lead error, quantisation, noise
+//!
+//! [simulation.mismatch] # true axis = nominal x factor (eq. 10 parameters)
+//! m_motor = 1.03
+//! m_table = 0.96
+//! k_s = 1.05
+//! c_s = 1.3
+//! c_motor = 1.2
+//! c_table = 1.2
+//!
+//! [simulation.friction] # smooth Coulomb friction F_c tanh(v / v_s), cmd
+//! coulomb_motor = 0.03
+//! coulomb_table = 0.02
+//! velocity_scale = 0.5  # v_s, mm/s
+//! feedforward = 0.9     # the paper's look-up table from the reference velocity: share of the true friction (0 = off)
+//!
+//! [simulation.lead_error] # nut position = y_m + a sin(2 pi y_m / p) + slope y_m
+//! amplitude = 1.5e-3    # mm
+//! period = 10.0         # mm (one screw pitch)
+//! slope = 2.0e-5        # mm/mm (cumulative lead error, 20 um/m)
+//!
+//! [simulation.encoder]  # quantisation step, mm (0 = off)
+//! motor = 8.276e-5      # 52 urad/pulse at 10 mm pitch: 52e-6 * 10 / (2 pi)
+//! table = 2.5e-4        # 0.25 um linear scale
+//!
+//! [simulation.noise]    # white Gaussian measurement noise, standard deviation, mm
+//! motor = 2.0e-5
+//! table = 5.0e-5
+//! ```
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::io::config::TwoMassParams;
+use crate::io::AxisConfig;
+
+/// Motor encoder step: 52 urad per pulse on a 10 mm pitch screw, in mm (Section 5.1).
+pub const MOTOR_ENCODER_MM: f64 = 52e-6 * 10.0 / (2.0 * std::f64::consts::PI);
+/// Linear scale step: 0.25 um, in mm (Section 5.1).
+pub const TABLE_ENCODER_MM: f64 = 2.5e-4;
+
+/// The whole `[simulation]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimulationConfig {
+    /// Base seed of the measurement noise.
+    pub seed: u64,
+    /// RK4 substeps per sample (raised automatically when friction is stiff).
+    pub substeps: usize,
+    /// Turn every effect off: the exact linear loop.
+    pub ideal: bool,
+    pub mismatch: Mismatch,
+    pub friction: Friction,
+    pub lead_error: LeadError,
+    pub encoder: Encoder,
+    pub noise: Noise,
+}
+
+/// Relative factors: the true axis's eq. (10) parameters over the nominal ones.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Mismatch {
+    pub m_motor: f64,
+    pub m_table: f64,
+    pub k_s: f64,
+    pub c_s: f64,
+    pub c_motor: f64,
+    pub c_table: f64,
+}
+
+/// Coulomb friction on each mass, smoothed by `tanh(v / velocity_scale)`
+/// (the viscous part is eq. 10's `c_motor`, `c_table`, times the mismatch).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Friction {
+    /// Coulomb level on the motor side (bearings, nut), cmd.
+    pub coulomb_motor: f64,
+    /// Coulomb level on the table side (guideways), cmd.
+    pub coulomb_table: f64,
+    /// Velocity below which friction is smoothed to zero, mm/s.
+    pub velocity_scale: f64,
+    /// Friction feedforward from the reference velocity (the paper's
+    /// look-up table, Section 5.2), as a share of the true friction; 0 = off.
+    pub feedforward: f64,
+}
+
+/// The ball screw's lead error: the nut (and with it the spring's motor-side
+/// end) sits at `y_m + amplitude sin(2 pi y_m / period) + slope y_m`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LeadError {
+    pub amplitude: f64,
+    pub period: f64,
+    pub slope: f64,
+}
+
+/// Encoder quantisation steps, mm; 0 turns it off.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Encoder {
+    pub motor: f64,
+    pub table: f64,
+}
+
+/// Measurement noise standard deviations, mm; 0 turns it off.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Noise {
+    pub motor: f64,
+    pub table: f64,
+}
+
+impl Default for SimulationConfig {
+    fn default() -> Self {
+        SimulationConfig {
+            seed: 1,
+            substeps: 8,
+            ideal: false,
+            mismatch: Mismatch::default(),
+            friction: Friction::default(),
+            lead_error: LeadError::default(),
+            encoder: Encoder::default(),
+            noise: Noise::default(),
+        }
+    }
+}
+
+impl Default for Mismatch {
+    /// A model identified to within a few per cent (masses, stiffness) and
+    /// a few tens of per cent (damping), as FRF fits usually are.
+    fn default() -> Self {
+        Mismatch {
+            m_motor: 1.03,
+            m_table: 0.96,
+            k_s: 1.05,
+            c_s: 1.3,
+            c_motor: 1.2,
+            c_table: 1.2,
+        }
+    }
+}
+
+impl Mismatch {
+    /// No mismatch.
+    pub const NONE: Mismatch = Mismatch {
+        m_motor: 1.0,
+        m_table: 1.0,
+        k_s: 1.0,
+        c_s: 1.0,
+        c_motor: 1.0,
+        c_table: 1.0,
+    };
+
+    /// The true axis's parameters.
+    pub fn apply(&self, p: &TwoMassParams) -> TwoMassParams {
+        TwoMassParams {
+            m_motor: p.m_motor * self.m_motor,
+            m_table: p.m_table * self.m_table,
+            k_s: p.k_s * self.k_s,
+            c_s: p.c_s * self.c_s,
+            c_motor: p.c_motor * self.c_motor,
+            c_table: p.c_table * self.c_table,
+        }
+    }
+}
+
+impl Default for Friction {
+    /// About 1 % of the force a 0.5 g move takes on the shipped axis (2.5e-4 cmd s^2/mm x 5e3 mm/s^2 = 1.25 cmd).
+    fn default() -> Self {
+        Friction {
+            coulomb_motor: 0.03,
+            coulomb_table: 0.02,
+            velocity_scale: 0.5,
+            feedforward: 0.9,
+        }
+    }
+}
+
+impl Default for LeadError {
+    /// A few um per pitch and 20 um/m cumulative: a ground screw of accuracy class 3-5.
+    fn default() -> Self {
+        LeadError {
+            amplitude: 1.5e-3,
+            period: 10.0,
+            slope: 2.0e-5,
+        }
+    }
+}
+
+impl Default for Encoder {
+    /// The paper's encoders (Section 5.1).
+    fn default() -> Self {
+        Encoder {
+            motor: MOTOR_ENCODER_MM,
+            table: TABLE_ENCODER_MM,
+        }
+    }
+}
+
+impl Default for Noise {
+    /// Small against the quantisation steps: electrical noise on the interpolated signals.
+    fn default() -> Self {
+        Noise {
+            motor: 2.0e-5,
+            table: 5.0e-5,
+        }
+    }
+}
+
+impl SimulationConfig {
+    /// Every effect off: the simulated loop is then exactly the linear loop
+    /// the learning model describes (the linear-consistency test).
+    pub fn ideal() -> Self {
+        SimulationConfig {
+            seed: 1,
+            substeps: 8,
+            ideal: true,
+            mismatch: Mismatch::NONE,
+            friction: Friction {
+                coulomb_motor: 0.0,
+                coulomb_table: 0.0,
+                velocity_scale: 0.5,
+                feedforward: 0.0,
+            },
+            lead_error: LeadError {
+                amplitude: 0.0,
+                period: 10.0,
+                slope: 0.0,
+            },
+            encoder: Encoder {
+                motor: 0.0,
+                table: 0.0,
+            },
+            noise: Noise {
+                motor: 0.0,
+                table: 0.0,
+            },
+        }
+    }
+
+    /// The section of `cfg` (defaults when absent), checked. `path` names
+    /// the config file in messages.
+    pub fn from_axis(cfg: &AxisConfig, path: &Path) -> Result<Self> {
+        let sim = match &cfg.simulation {
+            None => SimulationConfig::default(),
+            Some(t) => Self::from_table(t, path)?,
+        };
+        sim.check(path)?;
+        Ok(sim)
+    }
+
+    /// Parse a `[simulation]` table (unknown keys are errors that name them).
+    pub fn from_table(t: &toml::Table, path: &Path) -> Result<Self> {
+        check_keys(t, path)?;
+        let sim: SimulationConfig =
+            toml::Value::Table(t.clone())
+                .try_into()
+                .map_err(|e: toml::de::Error| {
+                    Error::config(path, "simulation", e.message().trim().to_string())
+                })?;
+        Ok(if sim.ideal {
+            SimulationConfig {
+                seed: sim.seed,
+                substeps: sim.substeps,
+                ..SimulationConfig::ideal()
+            }
+        } else {
+            sim
+        })
+    }
+
+    /// True when the physics between samples is linear (no friction, no
+    /// lead error), so that the exact ZOH transition can be used.
+    pub fn is_linear(&self) -> bool {
+        self.friction.coulomb_motor == 0.0
+            && self.friction.coulomb_table == 0.0
+            && self.lead_error.amplitude == 0.0
+            && self.lead_error.slope == 0.0
+    }
+
+    /// Values that make no physical sense, by key.
+    pub fn check(&self, path: &Path) -> Result<()> {
+        let pos = |key: &str, v: f64| -> Result<()> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(Error::config(
+                    path,
+                    format!("simulation.{key}"),
+                    format!("must be a positive finite number, found {v}"),
+                ))
+            }
+        };
+        let nonneg = |key: &str, v: f64| -> Result<()> {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(Error::config(
+                    path,
+                    format!("simulation.{key}"),
+                    format!("must be a finite number >= 0, found {v}"),
+                ))
+            }
+        };
+        let m = &self.mismatch;
+        for (k, v) in [
+            ("mismatch.m_motor", m.m_motor),
+            ("mismatch.m_table", m.m_table),
+            ("mismatch.k_s", m.k_s),
+        ] {
+            pos(k, v)?;
+        }
+        for (k, v) in [
+            ("mismatch.c_s", m.c_s),
+            ("mismatch.c_motor", m.c_motor),
+            ("mismatch.c_table", m.c_table),
+        ] {
+            nonneg(k, v)?;
+        }
+        let f = &self.friction;
+        nonneg("friction.coulomb_motor", f.coulomb_motor)?;
+        nonneg("friction.coulomb_table", f.coulomb_table)?;
+        pos("friction.velocity_scale", f.velocity_scale)?;
+        if !(f.feedforward.is_finite() && (0.0..=2.0).contains(&f.feedforward)) {
+            return Err(Error::config(
+                path,
+                "simulation.friction.feedforward",
+                format!(
+                    "must be a share of the true friction between 0 and 2, found {}",
+                    f.feedforward
+                ),
+            ));
+        }
+        let l = &self.lead_error;
+        nonneg("lead_error.amplitude", l.amplitude)?;
+        pos("lead_error.period", l.period)?;
+        if !l.slope.is_finite() || l.slope.abs() >= 0.01 {
+            return Err(Error::config(
+                path,
+                "simulation.lead_error.slope",
+                format!(
+                    "must be a small finite ratio (|slope| < 0.01), found {}",
+                    l.slope
+                ),
+            ));
+        }
+        nonneg("encoder.motor", self.encoder.motor)?;
+        nonneg("encoder.table", self.encoder.table)?;
+        nonneg("noise.motor", self.noise.motor)?;
+        nonneg("noise.table", self.noise.table)?;
+        if self.substeps == 0 || self.substeps > 10_000 {
+            return Err(Error::config(
+                path,
+                "simulation.substeps",
+                format!("must be between 1 and 10000, found {}", self.substeps),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Unknown keys, named with their full path (`simulation.friction.colomb`),
+/// before serde's message (which does not know the section).
+fn check_keys(t: &toml::Table, path: &Path) -> Result<()> {
+    const TOP: &[&str] = &[
+        "seed",
+        "substeps",
+        "ideal",
+        "mismatch",
+        "friction",
+        "lead_error",
+        "encoder",
+        "noise",
+    ];
+    const SUB: &[(&str, &[&str])] = &[
+        (
+            "mismatch",
+            &["m_motor", "m_table", "k_s", "c_s", "c_motor", "c_table"],
+        ),
+        (
+            "friction",
+            &[
+                "coulomb_motor",
+                "coulomb_table",
+                "velocity_scale",
+                "feedforward",
+            ],
+        ),
+        ("lead_error", &["amplitude", "period", "slope"]),
+        ("encoder", &["motor", "table"]),
+        ("noise", &["motor", "table"]),
+    ];
+    for (k, v) in t {
+        if !TOP.contains(&k.as_str()) {
+            return Err(Error::config(
+                path,
+                format!("simulation.{k}"),
+                format!("unknown key; expected one of {}", TOP.join(", ")),
+            ));
+        }
+        if let Some((_, keys)) = SUB.iter().find(|(s, _)| s == k) {
+            let sub = v.as_table().ok_or_else(|| {
+                Error::config(
+                    path,
+                    format!("simulation.{k}"),
+                    "must be a table, e.g. [simulation.".to_string() + k + "]",
+                )
+            })?;
+            for sk in sub.keys() {
+                if !keys.contains(&sk.as_str()) {
+                    return Err(Error::config(
+                        path,
+                        format!("simulation.{k}.{sk}"),
+                        format!("unknown key; expected one of {}", keys.join(", ")),
+                    ));
+                }
+            }
+        }
+    }
+    Ok(())
+}

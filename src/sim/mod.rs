@@ -1,0 +1,296 @@
+//! The simulated machine: a two-mass ball-screw axis (eq. 10) under the
+//! commercial cascade of eqs. (40)-(42), as `milc simulate` plays it.
+//!
+//! # The discrete loop (exactly eq. 42)
+//!
+//! The true axis is continuous; the controller runs at `Ts` on what the
+//! encoders *measure*. At every sample `k` (time `k Ts`):
+//!
+//! 1. measure `y_m[k]`, `y_t[k]` (true positions, the table's through the
+//!    lead error, plus noise, then quantised to the encoder step);
+//! 2. position loop (eq. 40): `u_c[k] = K_pp (r[k] - y_m[k])`;
+//! 3. velocity command `v_c[k] = u_c[k] + u[k]` (`u` enters at the input of
+//!    `P_M`, SPEC "Units");
+//! 4. measured velocity, backward difference: `v[k] = (y_m[k] - y_m[k-1]) / Ts`
+//!    with `y_m[-1] = y_m[0] = 0` (the axis starts at rest at 0), so that
+//!    `G_i = Ts z/(z-1)` is its exact inverse;
+//! 5. PI velocity loop (eq. 41) with the current error included,
+//!    `e_v = v_c - v`, `F[k] = K_vp e_v + K_vi (xi + Ts e_v)`, `xi += Ts e_v`;
+//!    plus the friction feedforward from the reference velocity (Section
+//!    5.2) and, for identification records, the excitation `x[k]`;
+//! 6. hold `F[k]` over `[k Ts, (k+1) Ts)` (zero-order hold, no extra delay)
+//!    and integrate the physics to `(k+1) Ts`.
+//!
+//! With every effect off ([`SimulationConfig::ideal`]) the physics between
+//! samples is linear and is stepped with its exact ZOH transition
+//! (`StateSpace::c2d` of [`TwoMassParams::continuous`]); the loop above is
+//! then precisely the one the learning model `H_M` of eq. (27) describes,
+//! which `tests/sim.rs` checks to 1e-9. Otherwise (Coulomb friction, lead
+//! error) fixed-step RK4 with [`SimulationConfig::substeps`] substeps.
+//!
+//! # Realism ([`config`])
+//!
+//! Parameter mismatch of the true axis against the nominal model, smooth
+//! Coulomb friction on both masses (viscous friction is eq. 10's `c_M`,
+//! `c_T`), the friction feedforward, a position-dependent lead error between
+//! the screw and the nut, encoder quantisation and measurement noise.
+
+pub mod config;
+pub mod excite;
+pub mod rng;
+
+pub use config::SimulationConfig;
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::error::{Error, Result};
+use crate::io::config::{ControllerSection, PlantConfig, TwoMassParams};
+use crate::io::AxisConfig;
+use rng::Gaussian;
+
+/// What the machine recorded in one run, all at the samples `k Ts`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Record {
+    /// Measured motor position (linear equivalent), mm.
+    pub y_m: Vec<f64>,
+    /// Measured table position, mm.
+    pub y_t: Vec<f64>,
+    /// Position-loop output `K_pp (r - y_m)`, mm/s.
+    pub u_c: Vec<f64>,
+    /// Force command `F` as held over the sample, cmd (includes friction
+    /// feedforward and excitation).
+    pub tau: Vec<f64>,
+}
+
+/// A simulated axis: the true physics, the controller, the realism.
+#[derive(Debug, Clone)]
+pub struct Simulator {
+    ts: f64,
+    ctl: ControllerSection,
+    /// The true axis (nominal x mismatch).
+    truth: TwoMassParams,
+    sim: SimulationConfig,
+    /// Exact ZOH transition of the true linear physics over one sample.
+    ad: DMatrix<f64>,
+    bd: DVector<f64>,
+    substeps: usize,
+}
+
+impl Simulator {
+    /// The simulated axis of a configuration. Needs the physical form of the
+    /// plant (`kind = "two_mass"`): a transfer-function plant has no physics
+    /// to simulate.
+    pub fn new(cfg: &AxisConfig, sim: SimulationConfig, path: &std::path::Path) -> Result<Self> {
+        let nominal = match &cfg.plant {
+            PlantConfig::TwoMass(p) => *p,
+            PlantConfig::TransferFunctions { .. } => {
+                return Err(Error::config(
+                    path,
+                    "plant.kind",
+                    "simulate needs the physical form kind = \"two_mass\" (a transfer-function plant has no physics to simulate)",
+                ))
+            }
+        };
+        let ts = cfg.ts();
+        let truth = sim.mismatch.apply(&nominal);
+        let d = truth.continuous().c2d(ts)?;
+        // Friction makes the ODE stiff near zero velocity: the slope
+        // F_c / v_s against the smaller mass sets a time constant that one
+        // RK4 substep must resolve (|lambda h| <= 1, well inside RK4's 2.78).
+        let f = &sim.friction;
+        let slope = (f.coulomb_motor / truth.m_motor).max(f.coulomb_table / truth.m_table)
+            / f.velocity_scale;
+        let substeps = sim.substeps.max((slope * ts).ceil() as usize);
+        Ok(Simulator {
+            ts,
+            ctl: cfg.controller.clone(),
+            truth,
+            ad: d.a,
+            bd: d.b.column(0).into_owned(),
+            substeps,
+            sim,
+        })
+    }
+
+    /// Sample period, s.
+    pub fn ts(&self) -> f64 {
+        self.ts
+    }
+
+    /// The true axis's parameters (nominal x mismatch).
+    pub fn truth(&self) -> &TwoMassParams {
+        &self.truth
+    }
+
+    /// The lead error `delta(y_m)`, mm: where the nut is against the screw angle.
+    pub fn lead_error(&self, y_m: f64) -> f64 {
+        let l = &self.sim.lead_error;
+        let mut d = l.slope * y_m;
+        if l.amplitude != 0.0 {
+            d += l.amplitude * (2.0 * std::f64::consts::PI * y_m / l.period).sin();
+        }
+        d
+    }
+
+    /// Smooth Coulomb friction force at velocity `v`.
+    fn coulomb(level: f64, v: f64, vs: f64) -> f64 {
+        if level == 0.0 {
+            0.0
+        } else {
+            level * (v / vs).tanh()
+        }
+    }
+
+    /// `dx/dt` of the nonlinear two-mass axis, state `[y_m, y_t, v_m, v_t]`.
+    fn deriv(&self, x: &[f64; 4], force: f64) -> [f64; 4] {
+        let p = &self.truth;
+        let f = &self.sim.friction;
+        let spring = p.k_s * (x[0] + self.lead_error(x[0]) - x[1]) + p.c_s * (x[2] - x[3]);
+        let am = (force
+            - p.c_motor * x[2]
+            - Self::coulomb(f.coulomb_motor, x[2], f.velocity_scale)
+            - spring)
+            / p.m_motor;
+        let at =
+            (spring - p.c_table * x[3] - Self::coulomb(f.coulomb_table, x[3], f.velocity_scale))
+                / p.m_table;
+        [x[2], x[3], am, at]
+    }
+
+    /// Advance the true state over one sample with `force` held.
+    fn step(&self, x: &mut [f64; 4], force: f64) {
+        if self.sim.is_linear() {
+            let mut n = [0.0; 4];
+            for (i, ni) in n.iter_mut().enumerate() {
+                let mut v = self.bd[i] * force;
+                for (j, xj) in x.iter().enumerate() {
+                    v += self.ad[(i, j)] * xj;
+                }
+                *ni = v;
+            }
+            *x = n;
+            return;
+        }
+        let h = self.ts / self.substeps as f64;
+        for _ in 0..self.substeps {
+            let k1 = self.deriv(x, force);
+            let k2 = self.deriv(&add(x, &k1, h / 2.0), force);
+            let k3 = self.deriv(&add(x, &k2, h / 2.0), force);
+            let k4 = self.deriv(&add(x, &k3, h), force);
+            for i in 0..4 {
+                x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+            }
+        }
+    }
+
+    fn quantise(v: f64, q: f64) -> f64 {
+        if q > 0.0 {
+            (v / q).round() * q
+        } else {
+            v
+        }
+    }
+
+    /// Play reference `r` and velocity-command offset `u` (equal lengths),
+    /// with an optional force excitation `x`, from rest at 0. `seed` seeds
+    /// the noise; `progress(k)` is called every 1024 samples.
+    pub fn run(
+        &self,
+        r: &[f64],
+        u: &[f64],
+        x: Option<&[f64]>,
+        seed: u64,
+        progress: &mut dyn FnMut(usize),
+    ) -> Result<Record> {
+        let n = r.len();
+        if u.len() != n || x.is_some_and(|x| x.len() != n) {
+            return Err(Error::Usage(format!(
+                "simulate: r has {n} samples, u {}{}: they must be equally long",
+                u.len(),
+                x.map_or(String::new(), |x| format!(", the excitation {}", x.len()))
+            )));
+        }
+        let ts = self.ts;
+        let (kpp, kvp, kvi) = (self.ctl.kpp, self.ctl.kvp, self.ctl.kvi);
+        let enc = self.sim.encoder;
+        let noise = self.sim.noise;
+        let fr = self.sim.friction;
+        let mut rng = Gaussian::new(seed);
+        let mut state = [0.0f64; 4];
+        let mut xi = 0.0;
+        let mut prev_ym = 0.0;
+        let mut rec = Record {
+            y_m: Vec::with_capacity(n),
+            y_t: Vec::with_capacity(n),
+            u_c: Vec::with_capacity(n),
+            tau: Vec::with_capacity(n),
+        };
+        for k in 0..n {
+            // 1. measure
+            let mut ym = state[0];
+            let mut yt = state[1];
+            if noise.motor > 0.0 {
+                ym += noise.motor * rng.normal();
+            }
+            if noise.table > 0.0 {
+                yt += noise.table * rng.normal();
+            }
+            let ym = Self::quantise(ym, enc.motor);
+            let yt = Self::quantise(yt, enc.table);
+            // 2.-5. the cascade
+            let uc = kpp * (r[k] - ym);
+            let vc = uc + u[k];
+            let v = (ym - prev_ym) / ts;
+            prev_ym = ym;
+            let ev = vc - v;
+            let mut force = kvp * ev + kvi * (xi + ts * ev);
+            xi += ts * ev;
+            if fr.feedforward > 0.0 {
+                // Look-up table on the reference velocity (central difference).
+                let vr = (r[(k + 1).min(n - 1)] - r[k.saturating_sub(1)]) / (2.0 * ts);
+                force += fr.feedforward
+                    * (Self::coulomb(fr.coulomb_motor, vr, fr.velocity_scale)
+                        + Self::coulomb(fr.coulomb_table, vr, fr.velocity_scale));
+            }
+            if let Some(x) = x {
+                force += x[k];
+            }
+            rec.y_m.push(ym);
+            rec.y_t.push(yt);
+            rec.u_c.push(uc);
+            rec.tau.push(force);
+            // 6. hold and integrate
+            self.step(&mut state, force);
+            if !state.iter().all(|v| v.is_finite()) {
+                return Err(Error::Numeric(format!(
+                    "the simulated axis diverged at sample {k} (t = {} s)",
+                    k as f64 * ts
+                )));
+            }
+            if k % 1024 == 1023 {
+                progress(k + 1);
+            }
+        }
+        progress(n);
+        Ok(rec)
+    }
+}
+
+fn add(x: &[f64; 4], d: &[f64; 4], h: f64) -> [f64; 4] {
+    [
+        x[0] + h * d[0],
+        x[1] + h * d[1],
+        x[2] + h * d[2],
+        x[3] + h * d[3],
+    ]
+}
+
+/// The noise seed of a trial: the base seed mixed with the iteration index
+/// (from `trial_NN.csv`), so that each iteration of a loop sees fresh noise,
+/// as a machine would, yet a rerun gives the same file.
+pub fn trial_seed(base: u64, iteration: Option<u32>) -> u64 {
+    match iteration {
+        None => base,
+        Some(i) => base ^ (u64::from(i) + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+    }
+}

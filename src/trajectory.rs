@@ -1,0 +1,224 @@
+//! Jerk-limited S-curve references: a sequence of point-to-point steps
+//! forward, then the same steps backward, with dwells between them (the
+//! paper's Figure 8, Section 5.2: "a sequence of smoothed step references,
+//! every step designed using an S-curve velocity profile").
+//!
+//! Each step is the time-optimal rest-to-rest motion under `|v| <= v_max`,
+//! `|a| <= a_max`, `|j| <= jerk`: piecewise-constant jerk in up to seven
+//! phases (+j, 0, -j, cruise, -j, 0, +j). When the step is too short to reach
+//! `v_max` (or `a_max`), the peak velocity is lowered (bisection) until the
+//! acceleration and deceleration exactly fill it. Positions are evaluated
+//! in closed form at `t = k Ts` (cubic per phase), so sampling adds no
+//! integration error; and since a finite difference of a sampled
+//! piecewise polynomial is a positive-weighted average of the derivative it
+//! approximates, the sampled reference never exceeds the limits either.
+//!
+//! The defaults give a paper-like trajectory of about 1.5 s (three 10 mm
+//! steps out and back) whose 10 ms jerk phases put energy near the shipped
+//! axis's antiresonance (~60 Hz) and resonance (~95 Hz).
+
+use crate::error::{Error, Result};
+
+/// The trajectory's options (all in mm and s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SCurveOptions {
+    /// Length of one step, mm.
+    pub step_mm: f64,
+    /// Number of steps forward (the same number follows backward).
+    pub steps: usize,
+    /// Velocity limit, mm/s.
+    pub v_max: f64,
+    /// Acceleration limit, mm/s^2.
+    pub a_max: f64,
+    /// Jerk limit, mm/s^3.
+    pub jerk: f64,
+    /// Rest between two steps, s.
+    pub dwell_s: f64,
+    /// Rest before the first step, s.
+    pub lead_in_s: f64,
+    /// Rest after the last step (lets the axis settle within the trial), s.
+    pub tail_s: f64,
+}
+
+impl Default for SCurveOptions {
+    fn default() -> Self {
+        SCurveOptions {
+            step_mm: 10.0,
+            steps: 3,
+            v_max: 100.0,
+            a_max: 5000.0,
+            jerk: 5.0e5,
+            dwell_s: 0.1,
+            lead_in_s: 0.05,
+            tail_s: 0.15,
+        }
+    }
+}
+
+/// A phase of constant jerk.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Phase {
+    dur: f64,
+    jerk: f64,
+}
+
+/// Acceleration time (both jerk phases included) and distance to reach `v` from rest.
+fn accel_to(v: f64, a_max: f64, jerk: f64) -> (f64, f64, f64) {
+    // Returns (tj, ta, distance): tj one jerk phase, ta the whole acceleration.
+    if v * jerk >= a_max * a_max {
+        let tj = a_max / jerk;
+        let ta = v / a_max + tj;
+        (tj, ta, v * ta / 2.0)
+    } else {
+        let tj = (v / jerk).sqrt();
+        (tj, 2.0 * tj, v * tj)
+    }
+}
+
+/// The phases of one rest-to-rest step of length `d > 0` in direction `sign`.
+fn step_phases(d: f64, o: &SCurveOptions, sign: f64) -> Vec<Phase> {
+    let (mut v, a_max, j) = (o.v_max, o.a_max, o.jerk);
+    let (_, _, dist) = accel_to(v, a_max, j);
+    if 2.0 * dist > d {
+        // Lower the peak velocity until acceleration + deceleration = d.
+        let (mut lo, mut hi) = (0.0, v);
+        for _ in 0..200 {
+            let mid = 0.5 * (lo + hi);
+            if 2.0 * accel_to(mid, a_max, j).2 > d {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        v = lo;
+    }
+    let (tj, ta, dist) = accel_to(v, a_max, j);
+    let tc = ((d - 2.0 * dist) / v).max(0.0);
+    let flat = (ta - 2.0 * tj).max(0.0);
+    let j = j * sign;
+    vec![
+        Phase { dur: tj, jerk: j },
+        Phase {
+            dur: flat,
+            jerk: 0.0,
+        },
+        Phase { dur: tj, jerk: -j },
+        Phase { dur: tc, jerk: 0.0 },
+        Phase { dur: tj, jerk: -j },
+        Phase {
+            dur: flat,
+            jerk: 0.0,
+        },
+        Phase { dur: tj, jerk: j },
+    ]
+}
+
+impl SCurveOptions {
+    /// Check the options (a usage error names the bad one).
+    pub fn check(&self) -> Result<()> {
+        for (name, v) in [
+            ("--step-mm", self.step_mm.abs()),
+            ("--v-max", self.v_max),
+            ("--a-max", self.a_max),
+            ("--jerk", self.jerk),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::Usage(format!(
+                    "{name} must be a positive finite number, found {v}"
+                )));
+            }
+        }
+        for (name, v) in [
+            ("--dwell", self.dwell_s),
+            ("--lead-in", self.lead_in_s),
+            ("--tail", self.tail_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::Usage(format!(
+                    "{name} must be a finite number >= 0, found {v}"
+                )));
+            }
+        }
+        if self.steps == 0 {
+            return Err(Error::Usage("--steps must be at least 1".into()));
+        }
+        Ok(())
+    }
+
+    /// All phases of the trajectory: lead-in, steps forward, steps back, tail.
+    fn phases(&self) -> Vec<Phase> {
+        let rest = |dur: f64| Phase { dur, jerk: 0.0 };
+        let d = self.step_mm.abs();
+        let s = self.step_mm.signum();
+        let mut p = vec![rest(self.lead_in_s)];
+        for i in 0..2 * self.steps {
+            if i > 0 {
+                p.push(rest(self.dwell_s));
+            }
+            let sign = if i < self.steps { s } else { -s };
+            p.extend(step_phases(d, self, sign));
+        }
+        p.push(rest(self.tail_s));
+        p
+    }
+
+    /// Duration of the whole trajectory, s.
+    pub fn duration_s(&self) -> f64 {
+        self.phases().iter().map(|p| p.dur).sum()
+    }
+
+    /// The sampled reference `r_d[k] = r_d(k Ts)`, from `t = 0` to the end
+    /// (inclusive, rounded up to a whole sample).
+    pub fn sample(&self, ts: f64) -> Result<Vec<f64>> {
+        self.check()?;
+        if !(ts.is_finite() && ts > 0.0) {
+            return Err(Error::Usage(format!(
+                "sample period must be > 0, found {ts}"
+            )));
+        }
+        let phases = self.phases();
+        let total: f64 = phases.iter().map(|p| p.dur).sum();
+        let n = (total / ts).ceil() as usize + 1;
+        if n > 50_000_000 {
+            return Err(Error::Usage(format!(
+                "the trajectory would have {n} samples; shorten it"
+            )));
+        }
+        let mut out = Vec::with_capacity(n);
+        // Walk the phases with the exact state (p, v, a) at each phase start.
+        let (mut t0, mut p0, mut v0, mut a0) = (0.0, 0.0, 0.0, 0.0);
+        let mut i = 0;
+        for k in 0..n {
+            let t = k as f64 * ts;
+            while i < phases.len() && t > t0 + phases[i].dur {
+                let (d, j) = (phases[i].dur, phases[i].jerk);
+                p0 += v0 * d + a0 * d * d / 2.0 + j * d * d * d / 6.0;
+                v0 += a0 * d + j * d * d / 2.0;
+                a0 += j * d;
+                t0 += d;
+                i += 1;
+            }
+            let j = phases.get(i).map_or(0.0, |p| p.jerk);
+            let dt = t - t0;
+            out.push(p0 + v0 * dt + a0 * dt * dt / 2.0 + j * dt * dt * dt / 6.0);
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn returns_to_zero_and_reaches_the_steps() {
+        let o = SCurveOptions::default();
+        let r = o.sample(2.5e-4).unwrap();
+        let peak = r.iter().fold(f64::MIN, |m, &v| m.max(v));
+        assert!((peak - 30.0).abs() < 1e-9, "peak {peak}");
+        assert!(r.last().unwrap().abs() < 1e-9);
+        assert!(r[0] == 0.0);
+        let dur = o.duration_s();
+        assert!((1.0..=2.0).contains(&dur), "duration {dur}");
+    }
+}

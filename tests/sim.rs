@@ -1,0 +1,115 @@
+//! The simulated machine (`milc::sim`) against the learning model, and its
+//! realism settings.
+
+use milc::ilc::model::milc_model;
+use milc::plant::Blocks;
+use milc::sim::{config::MOTOR_ENCODER_MM, SimulationConfig, Simulator};
+use milc::trajectory::SCurveOptions;
+
+use crate::common::*;
+
+fn short_move() -> SCurveOptions {
+    SCurveOptions {
+        step_mm: 5.0,
+        steps: 1,
+        dwell_s: 0.05,
+        lead_in_s: 0.01,
+        tail_s: 0.05,
+        ..SCurveOptions::default()
+    }
+}
+
+/// With every effect off, the simulated `y_m`, `y_t` are the learning
+/// model's prediction `H_M [u; r]` (eq. 27): same discrete loop, same ZOH.
+#[test]
+fn ideal_simulation_equals_learning_model() {
+    let cfg = axis_x();
+    let ts = cfg.ts();
+    let r_d = short_move().sample(ts).unwrap();
+    let n = r_d.len();
+    // A corrected reference and an offset that are not trivially related to r_d.
+    let r: Vec<f64> = r_d
+        .iter()
+        .enumerate()
+        .map(|(k, v)| v * 1.01 + 0.02 * (k as f64 * ts * 37.0).sin())
+        .collect();
+    let u: Vec<f64> = (0..n)
+        .map(|k| {
+            5.0 * (k as f64 * ts * 2.0 * std::f64::consts::PI * 60.0).sin()
+                * (-(k as f64) * ts * 3.0).exp()
+        })
+        .collect();
+    let sim = Simulator::new(
+        &cfg,
+        SimulationConfig::ideal(),
+        std::path::Path::new("axis_x.toml"),
+    )
+    .unwrap();
+    let rec = sim.run(&r, &u, None, 1, &mut |_| {}).unwrap();
+    let h = milc_model(&Blocks::from_config(&cfg).unwrap()).unwrap();
+    let out = h.forced_response(&[&u, &r]);
+    let ym_model: Vec<f64> = out[0].iter().zip(&r).map(|(e, r)| e + r).collect();
+    let dm = rel_diff(&rec.y_m, &ym_model);
+    let dt = rel_diff(&rec.y_t, &out[1]);
+    assert!(dm < 1e-9, "y_m: relative difference {dm:e}");
+    assert!(dt < 1e-9, "y_t: relative difference {dt:e}");
+    // And the feedback effort is K_pp (r - y_m) = -K_pp (first output of H_M).
+    let uc_model: Vec<f64> = out[0].iter().map(|e| -cfg.controller.kpp * e).collect();
+    let du = rel_diff(&rec.u_c, &uc_model);
+    assert!(du < 1e-9, "u_c: relative difference {du:e}");
+}
+
+/// The realistic default is not the linear model: quantised to the motor
+/// encoder's step, and off the model's prediction by more than the 1e-9
+/// above (mismatch, friction), yet still close (a few per cent of the
+/// following error), and repeatable from its seed.
+#[test]
+fn default_realism_is_quantised_repeatable_and_near_the_model() {
+    let cfg = axis_x();
+    let ts = cfg.ts();
+    let r = short_move().sample(ts).unwrap();
+    let u = vec![0.0; r.len()];
+    let path = std::path::Path::new("axis_x.toml");
+    let sim = Simulator::new(&cfg, SimulationConfig::from_axis(&cfg, path).unwrap(), path).unwrap();
+    let a = sim.run(&r, &u, None, 5, &mut |_| {}).unwrap();
+    let b = sim.run(&r, &u, None, 5, &mut |_| {}).unwrap();
+    assert_eq!(a, b, "same seed, same trial");
+    let c = sim.run(&r, &u, None, 6, &mut |_| {}).unwrap();
+    assert_ne!(a.y_m, c.y_m, "another seed, other noise");
+    for &y in &a.y_m {
+        let q = y / MOTOR_ENCODER_MM;
+        assert!(
+            (q - q.round()).abs() < 1e-6,
+            "y_m = {y} is not a multiple of the encoder step"
+        );
+    }
+    let h = milc_model(&Blocks::from_config(&cfg).unwrap()).unwrap();
+    let out = h.forced_response(&[&u, &r]);
+    let e_sim: Vec<f64> = r.iter().zip(&a.y_m).map(|(r, y)| r - y).collect();
+    let e_model: Vec<f64> = out[0].iter().map(|e| -e).collect();
+    let d = rel_diff(&e_sim, &e_model);
+    assert!(
+        d > 1e-6 && d < 0.2,
+        "following error off the nominal model by {d}"
+    );
+}
+
+/// An unknown key in `[simulation]` is a config error naming the key.
+#[test]
+fn unknown_simulation_key_is_named() {
+    let text = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap()
+        + "\n[simulation.friction]\ncolomb_motor = 0.1\n";
+    let path = std::path::Path::new("bad.toml");
+    let cfg = milc::io::AxisConfig::parse(&text, path).unwrap();
+    let err = SimulationConfig::from_axis(&cfg, path).unwrap_err();
+    assert_eq!(err.exit_code(), 2);
+    let msg = err.to_string();
+    assert!(msg.contains("simulation.friction.colomb_motor"), "{msg}");
+    let text = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap()
+        + "\n[simulation.noise]\nmotor = -1.0\n";
+    let cfg = milc::io::AxisConfig::parse(&text, path).unwrap();
+    let msg = SimulationConfig::from_axis(&cfg, path)
+        .unwrap_err()
+        .to_string();
+    assert!(msg.contains("simulation.noise.motor"), "{msg}");
+}
