@@ -8,6 +8,9 @@ mod build_model;
 mod common;
 mod init;
 mod learn;
+mod report;
+mod simulate;
+mod trajectory;
 
 /// Norm-optimal iterative learning control (MILC / DILC) for flexible CNC feed drives.
 #[derive(Debug, Parser)]
@@ -25,6 +28,12 @@ pub enum Command {
     Init(init::Args),
     /// One norm-optimal update: trial_NN.csv -> ff_{NN+1}.csv and its sidecar.
     Learn(learn::Args),
+    /// Play a feedforward on the simulated axis and record the trial (or an identification run).
+    Simulate(simulate::Args),
+    /// Write a jerk-limited S-curve reference, forward then backward (Figure 8).
+    Trajectory(trajectory::Args),
+    /// RMS and MAX of e_z, e_c and u_c per iteration, tables like Table 1, SVG figures.
+    Report(report::Args),
 }
 
 pub fn run() -> anyhow::Result<()> {
@@ -41,6 +50,9 @@ pub fn run() -> anyhow::Result<()> {
         Command::BuildModel(a) => build_model::run(a),
         Command::Init(a) => init::run(a),
         Command::Learn(a) => learn::run(a),
+        Command::Simulate(a) => simulate::run(a),
+        Command::Trajectory(a) => trajectory::run(a),
+        Command::Report(a) => report::run(a),
     }
 }
 

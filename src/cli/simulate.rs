@@ -1,0 +1,179 @@
+//! `milc simulate --config C --ff ff_NN.csv --out trial_NN.csv`: play a
+//! feedforward on the simulated axis (`milc::sim`) and record the trial as a
+//! machine would; or, with `--excite`, record an identification run.
+
+use std::path::PathBuf;
+
+use clap::ValueEnum;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use milc::io::naming::trial_index;
+use milc::io::table::{format_csv, time_column};
+use milc::io::{write_atomic, AxisConfig, Feedforward, Overwrite, Trial};
+use milc::sim::excite::{ExcitationKind, ExcitationSpec};
+use milc::sim::{trial_seed, SimulationConfig, Simulator};
+use milc::Error;
+
+/// `--excite` values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ExciteArg {
+    /// Schroeder-phase multisine on every line of the band.
+    Multisine,
+    /// Maximum-length pseudo-random binary sequence.
+    Prbs,
+    /// Logarithmic sweep over the band.
+    Chirp,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Axis configuration (TOML) with kind = "two_mass"; its [simulation] section sets the realism.
+    #[arg(long, short)]
+    pub config: PathBuf,
+    /// The feedforward to play (t, r_d, r, u). Optional with --excite (then the axis holds 0).
+    #[arg(long, required_unless_present = "excite")]
+    pub ff: Option<PathBuf>,
+    /// Where to write the trial (or the identification record with --excite).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Noise seed (default: the config's seed mixed with the NN of trial_NN.csv).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Ignore [simulation]: the ideal linear axis of the nominal model.
+    #[arg(long)]
+    pub ideal: bool,
+    /// Replace an existing output (a recorded trial is otherwise never overwritten).
+    #[arg(long)]
+    pub force: bool,
+    /// Record an identification run: this excitation is added to the force command; writes t, tau, y_m, y_t, x.
+    #[arg(long, value_enum)]
+    pub excite: Option<ExciteArg>,
+    /// Peak of the excitation, cmd (force-command units).
+    #[arg(long, default_value_t = 0.5)]
+    pub amplitude: f64,
+    /// Lower edge of the excitation band, Hz.
+    #[arg(long, default_value_t = 2.0)]
+    pub f_min: f64,
+    /// Upper edge of the excitation band, Hz.
+    #[arg(long, default_value_t = 1000.0)]
+    pub f_max: f64,
+    /// Period of the excitation, s.
+    #[arg(long, default_value_t = 1.0)]
+    pub period: f64,
+    /// Number of periods (without --ff; with --ff the feedforward's length is used).
+    #[arg(long, default_value_t = 5)]
+    pub periods: usize,
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let cfg = AxisConfig::load(&a.config)?;
+    let sim_cfg = if a.ideal {
+        SimulationConfig::ideal()
+    } else {
+        SimulationConfig::from_axis(&cfg, &a.config)?
+    };
+    let seed = a
+        .seed
+        .unwrap_or_else(|| trial_seed(sim_cfg.seed, trial_index(&a.out).map(|(nn, _)| nn)));
+    let sim = Simulator::new(&cfg, sim_cfg, &a.config)?;
+    let ts = cfg.ts();
+    let fs = cfg.axis.sample_rate_hz;
+    let ff = match &a.ff {
+        Some(p) => Some(Feedforward::read(p, Some(ts))?),
+        None => None,
+    };
+    let excitation = match a.excite {
+        None => None,
+        Some(kind) => {
+            let mut spec = ExcitationSpec {
+                kind: match kind {
+                    ExciteArg::Multisine => ExcitationKind::Multisine,
+                    ExciteArg::Prbs => ExcitationKind::Prbs,
+                    ExciteArg::Chirp => ExcitationKind::Chirp,
+                },
+                amplitude: a.amplitude,
+                f_min_hz: a.f_min,
+                f_max_hz: a.f_max,
+                period_s: a.period,
+                periods: a.periods,
+            };
+            let mut x = match &ff {
+                Some(f) => {
+                    spec.periods = f.len().div_ceil(spec.period_samples(fs).max(1));
+                    spec.generate(fs)?
+                }
+                None => spec.generate(fs)?,
+            };
+            if let Some(f) = &ff {
+                x.truncate(f.len());
+            }
+            Some(x)
+        }
+    };
+    let n = ff
+        .as_ref()
+        .map(|f| f.len())
+        .or(excitation.as_ref().map(|x| x.len()))
+        .ok_or_else(|| Error::Usage("nothing to play: pass --ff or --excite".into()))?;
+    let zeros = vec![0.0; n];
+    let (r, u) = match &ff {
+        Some(f) => (f.r.as_slice(), f.u.as_slice()),
+        None => (zeros.as_slice(), zeros.as_slice()),
+    };
+    let overwrite = if a.force {
+        Overwrite::Allow
+    } else {
+        Overwrite::Refuse
+    };
+    if overwrite == Overwrite::Refuse && a.out.exists() {
+        return Err(Error::Usage(format!(
+            "{}: already exists; milc does not replace a recorded trial unless you pass --force",
+            a.out.display()
+        ))
+        .into());
+    }
+    let bar = progress_bar(n);
+    let rec = sim.run(r, u, excitation.as_deref(), seed, &mut |k| {
+        bar.set_position(k as u64)
+    })?;
+    bar.finish_and_clear();
+    let bytes = match (&excitation, ff) {
+        (Some(x), _) => {
+            let t = time_column(n, ts);
+            format_csv(&[
+                ("t", &t),
+                ("tau", &rec.tau),
+                ("y_m", &rec.y_m),
+                ("y_t", &rec.y_t),
+                ("x", x),
+            ])
+        }
+        (None, Some(f)) => Trial {
+            ts,
+            r_d: f.r_d,
+            r: f.r,
+            u: f.u,
+            y_m: rec.y_m,
+            y_t: rec.y_t,
+            u_c: Some(rec.u_c),
+            tau: Some(rec.tau),
+        }
+        .to_csv(),
+        (None, None) => unreachable!("n was found"),
+    };
+    write_atomic(&a.out, &bytes, overwrite)?;
+    Ok(())
+}
+
+/// A bar on stderr for long runs; indicatif hides it when stderr is not a terminal.
+fn progress_bar(n: usize) -> ProgressBar {
+    if n < 200_000 {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::with_draw_target(Some(n as u64), ProgressDrawTarget::stderr());
+    if let Ok(style) =
+        ProgressStyle::with_template("simulating {bar:40} {pos}/{len} samples ({eta})")
+    {
+        bar.set_style(style);
+    }
+    bar
+}
