@@ -1,1 +1,290 @@
-//! stub
+//! `milc report`: the figures of merit of a learning loop, per iteration,
+//! as the paper reports them (Section 5.2): RMS and MAX of the table error
+//! `e_z = r_d - y_t` and of the motor-side feedback error `e_c = r - y_m`
+//! (Figure 9, Table 1), in um, and the RMS of the feedback effort `u_c`
+//! (Figure 11), in mm/s (the velocity command the position loop adds).
+//!
+//! A run is a folder of `trial_NN.csv` (NN two or more digits, the
+//! iteration index; files with a letter suffix, repeated trials of one
+//! iteration, are not counted). Only the needed columns are parsed, files in
+//! parallel, so that 100 trials of 4e4 samples take well under 2 s.
+//!
+//! With several runs, [`Comparison`] puts them side by side in the form of
+//! the paper's Table 1: RMS e_z(0), RMS e_c(0), RMS e_z(J), RMS e_c(J),
+//! MAX e_z(J), the best of each column marked `*`.
+//!
+//! Output: one [`export::Exporter`] per `--format` (text, markdown, json,
+//! csv) and SVG figures ([`plot`]).
+
+pub mod export;
+pub mod plot;
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+use crate::io::table::read_csv;
+use crate::metrics::{max_abs, rms, UM_PER_MM};
+
+/// The figures of one trial (one iteration of one run).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct IterationFigures {
+    /// The iteration index `j` (the `NN` of `trial_NN.csv`).
+    pub iteration: u32,
+    /// RMS of the table error `e_z = r_d - y_t`, um.
+    pub rms_e_z_um: f64,
+    /// Largest |e_z|, um.
+    pub max_e_z_um: f64,
+    /// RMS of the motor-side feedback error `e_c = r - y_m`, um.
+    pub rms_e_c_um: f64,
+    /// Largest |e_c|, um.
+    pub max_e_c_um: f64,
+    /// RMS of the feedback effort `u_c` (position-loop output), mm/s; from
+    /// the trial's `u_c` column, else `kpp (r - y_m)` when the config is
+    /// known; absent otherwise.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rms_u_c: Option<f64>,
+    /// The trial file.
+    pub file: String,
+    /// Number of samples.
+    pub samples: usize,
+}
+
+/// All iterations of one run (one folder), in iteration order.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunReport {
+    /// The folder, as given on the command line.
+    pub dir: String,
+    /// One entry per `trial_NN.csv`, sorted by `iteration`.
+    pub iterations: Vec<IterationFigures>,
+}
+
+/// The whole report (`--format json` prints this).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Report {
+    /// One entry per folder, in command-line order.
+    pub runs: Vec<RunReport>,
+    /// Table 1 side by side, with two or more runs.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub comparison: Option<Comparison>,
+}
+
+/// One row of the Table-1 comparison.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ComparisonRow {
+    /// The run's folder.
+    pub dir: String,
+    /// The last iteration `J` of the run.
+    pub last_iteration: u32,
+    /// RMS e_z of iteration 0 (the first in the folder), um.
+    pub rms_e_z_0_um: f64,
+    /// RMS e_c of iteration 0, um.
+    pub rms_e_c_0_um: f64,
+    /// RMS e_z of iteration J, um.
+    pub rms_e_z_last_um: f64,
+    /// RMS e_c of iteration J, um.
+    pub rms_e_c_last_um: f64,
+    /// MAX e_z of iteration J, um.
+    pub max_e_z_last_um: f64,
+    /// RMS u_c of iteration J, mm/s (when known).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rms_u_c_last: Option<f64>,
+}
+
+/// The paper's Table 1 form, the best (smallest) value of each column marked.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Comparison {
+    /// One row per run.
+    pub rows: Vec<ComparisonRow>,
+    /// For each column (`rms_e_z_0_um`, `rms_e_c_0_um`, `rms_e_z_last_um`,
+    /// `rms_e_c_last_um`, `max_e_z_last_um`, `rms_u_c_last`), the index of
+    /// the best row.
+    pub best: Vec<(String, usize)>,
+}
+
+impl Comparison {
+    /// The comparison of runs that each have at least one iteration.
+    pub fn new(runs: &[RunReport]) -> Option<Self> {
+        if runs.len() < 2 || runs.iter().any(|r| r.iterations.is_empty()) {
+            return None;
+        }
+        let rows: Vec<ComparisonRow> = runs
+            .iter()
+            .map(|r| {
+                let first = &r.iterations[0];
+                let last = r.iterations.last().expect("non-empty");
+                ComparisonRow {
+                    dir: r.dir.clone(),
+                    last_iteration: last.iteration,
+                    rms_e_z_0_um: first.rms_e_z_um,
+                    rms_e_c_0_um: first.rms_e_c_um,
+                    rms_e_z_last_um: last.rms_e_z_um,
+                    rms_e_c_last_um: last.rms_e_c_um,
+                    max_e_z_last_um: last.max_e_z_um,
+                    rms_u_c_last: last.rms_u_c,
+                }
+            })
+            .collect();
+        let mut best = Vec::new();
+        for (name, f) in Self::columns() {
+            let vals: Vec<Option<f64>> = rows.iter().map(f).collect();
+            if vals.iter().all(|v| v.is_some()) {
+                let i = vals
+                    .iter()
+                    .enumerate()
+                    .min_by(|a, b| a.1.partial_cmp(b.1).unwrap_or(std::cmp::Ordering::Equal))
+                    .map(|(i, _)| i)
+                    .unwrap_or(0);
+                best.push((name.to_string(), i));
+            }
+        }
+        Some(Comparison { rows, best })
+    }
+
+    /// The columns: key and accessor.
+    #[allow(clippy::type_complexity)]
+    pub fn columns() -> [(&'static str, fn(&ComparisonRow) -> Option<f64>); 6] {
+        [
+            ("rms_e_z_0_um", |r| Some(r.rms_e_z_0_um)),
+            ("rms_e_c_0_um", |r| Some(r.rms_e_c_0_um)),
+            ("rms_e_z_last_um", |r| Some(r.rms_e_z_last_um)),
+            ("rms_e_c_last_um", |r| Some(r.rms_e_c_last_um)),
+            ("max_e_z_last_um", |r| Some(r.max_e_z_last_um)),
+            ("rms_u_c_last", |r| r.rms_u_c_last),
+        ]
+    }
+
+    /// Whether row `i` is the best in column `key`.
+    pub fn is_best(&self, key: &str, i: usize) -> bool {
+        self.best.iter().any(|(k, j)| k == key && *j == i)
+    }
+}
+
+/// The `trial_NN.csv` files of a folder (exactly that form), by iteration.
+pub fn trial_files(dir: &Path) -> Result<Vec<(u32, PathBuf)>> {
+    let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut out = Vec::new();
+    for entry in rd {
+        let entry = entry.map_err(|e| Error::io(dir, e))?;
+        let name = entry.file_name();
+        let Some(name) = name.to_str() else { continue };
+        let Some(digits) = name
+            .strip_prefix("trial_")
+            .and_then(|s| s.strip_suffix(".csv"))
+        else {
+            continue;
+        };
+        if digits.len() >= 2 && digits.bytes().all(|b| b.is_ascii_digit()) {
+            if let Ok(nn) = digits.parse::<u32>() {
+                out.push((nn, entry.path()));
+            }
+        }
+    }
+    out.sort();
+    if let Some(w) = out.windows(2).find(|w| w[0].0 == w[1].0) {
+        return Err(Error::Usage(format!(
+            "{} and {} are the same iteration {}: keep one",
+            w[0].1.display(),
+            w[1].1.display(),
+            w[0].0
+        )));
+    }
+    Ok(out)
+}
+
+/// The signals of one trial that the figures need, mm (and mm/s).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrialSignals {
+    pub ts: f64,
+    pub r_d: Vec<f64>,
+    /// `e_z = r_d - y_t`, mm.
+    pub e_z: Vec<f64>,
+    /// `e_c = r - y_m`, mm.
+    pub e_c: Vec<f64>,
+    /// The feedback effort, mm/s, when known.
+    pub u_c: Option<Vec<f64>>,
+}
+
+impl TrialSignals {
+    /// Read only the columns needed. `kpp` (from `--config`) fills in `u_c`
+    /// when the trial has no `u_c` column: `u_c = kpp (r - y_m)` (eq. 40).
+    pub fn read(path: &Path, kpp: Option<f64>) -> Result<Self> {
+        let mut t = read_csv(path, &["t", "r_d", "r", "y_m", "y_t"], &["u_c"])?;
+        let ts = t.check_time(None)?;
+        let r_d = t.take("r_d").unwrap_or_default();
+        let r = t.take("r").unwrap_or_default();
+        let y_m = t.take("y_m").unwrap_or_default();
+        let y_t = t.take("y_t").unwrap_or_default();
+        let e_z: Vec<f64> = r_d.iter().zip(&y_t).map(|(a, b)| a - b).collect();
+        let e_c: Vec<f64> = r.iter().zip(&y_m).map(|(a, b)| a - b).collect();
+        let u_c = t
+            .take("u_c")
+            .or_else(|| kpp.map(|k| e_c.iter().map(|e| k * e).collect()));
+        Ok(TrialSignals {
+            ts,
+            r_d,
+            e_z,
+            e_c,
+            u_c,
+        })
+    }
+
+    /// The figures of this trial.
+    pub fn figures(&self, iteration: u32, file: &Path) -> IterationFigures {
+        IterationFigures {
+            iteration,
+            rms_e_z_um: rms(&self.e_z) * UM_PER_MM,
+            max_e_z_um: max_abs(&self.e_z) * UM_PER_MM,
+            rms_e_c_um: rms(&self.e_c) * UM_PER_MM,
+            max_e_c_um: max_abs(&self.e_c) * UM_PER_MM,
+            rms_u_c: self.u_c.as_deref().map(rms),
+            file: file.display().to_string(),
+            samples: self.e_z.len(),
+        }
+    }
+}
+
+/// The report of one folder. Files are read in parallel (one thread per core).
+pub fn run_report(dir: &Path, kpp: Option<f64>) -> Result<RunReport> {
+    let files = trial_files(dir)?;
+    if files.is_empty() {
+        return Err(Error::Usage(format!(
+            "{}: no trial_NN.csv in this folder (NN: two or more digits)",
+            dir.display()
+        )));
+    }
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(files.len());
+    let mut results: Vec<Option<Result<IterationFigures>>> =
+        (0..files.len()).map(|_| None).collect();
+    std::thread::scope(|s| {
+        let chunk = files.len().div_ceil(threads);
+        for (fs, rs) in files.chunks(chunk).zip(results.chunks_mut(chunk)) {
+            s.spawn(move || {
+                for ((nn, p), slot) in fs.iter().zip(rs.iter_mut()) {
+                    *slot = Some(TrialSignals::read(p, kpp).map(|t| t.figures(*nn, p)));
+                }
+            });
+        }
+    });
+    let iterations = results
+        .into_iter()
+        .map(|r| r.expect("every file was read"))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(RunReport {
+        dir: dir.display().to_string(),
+        iterations,
+    })
+}
+
+/// The report of several folders, with the comparison when there are two or more.
+pub fn report(dirs: &[PathBuf], kpp: Option<f64>) -> Result<Report> {
+    let runs = dirs
+        .iter()
+        .map(|d| run_report(d, kpp))
+        .collect::<Result<Vec<_>>>()?;
+    let comparison = Comparison::new(&runs);
+    Ok(Report { runs, comparison })
+}

@@ -1,0 +1,45 @@
+//! `--format csv`: one row per iteration of every run (`dir` first), full
+//! precision, for spreadsheets and scripts.
+
+use super::Exporter;
+use crate::error::{Error, Result};
+use crate::report::Report;
+
+pub struct CsvExporter;
+
+impl Exporter for CsvExporter {
+    fn serialize(&self, report: &Report) -> Result<Vec<u8>> {
+        let mut w = csv::Writer::from_writer(Vec::new());
+        let err = |e: csv::Error| Error::Numeric(format!("CSV: {e}"));
+        w.write_record([
+            "dir",
+            "iteration",
+            "rms_e_z_um",
+            "max_e_z_um",
+            "rms_e_c_um",
+            "max_e_c_um",
+            "rms_u_c",
+            "samples",
+            "file",
+        ])
+        .map_err(err)?;
+        for run in &report.runs {
+            for it in &run.iterations {
+                w.write_record([
+                    run.dir.clone(),
+                    it.iteration.to_string(),
+                    it.rms_e_z_um.to_string(),
+                    it.max_e_z_um.to_string(),
+                    it.rms_e_c_um.to_string(),
+                    it.max_e_c_um.to_string(),
+                    it.rms_u_c.map_or(String::new(), |v| v.to_string()),
+                    it.samples.to_string(),
+                    it.file.clone(),
+                ])
+                .map_err(err)?;
+            }
+        }
+        w.into_inner()
+            .map_err(|e| Error::Numeric(format!("CSV: {e}")))
+    }
+}

@@ -1,0 +1,47 @@
+//! `--format markdown`: GitHub tables, for READMEs and reports.
+
+use super::{comparison_cells, iteration_cells, Exporter, ITERATION_HEADERS, TABLE1_HEADERS};
+use crate::error::Result;
+use crate::report::Report;
+
+pub struct MarkdownExporter;
+
+fn table(header: &[String], rows: &[Vec<String>]) -> String {
+    let mut out = format!("| {} |\n", header.join(" | "));
+    out.push_str(&format!(
+        "|{}\n",
+        header
+            .iter()
+            .enumerate()
+            .map(|(i, _)| if i == 0 { " --- |" } else { " ---: |" })
+            .collect::<String>()
+    ));
+    for r in rows {
+        // `*` would start emphasis: escape it.
+        let cells: Vec<String> = r
+            .iter()
+            .map(|c| c.replace('*', "\\*").replace('|', "\\|"))
+            .collect();
+        out.push_str(&format!("| {} |\n", cells.join(" | ")));
+    }
+    out
+}
+
+impl Exporter for MarkdownExporter {
+    fn serialize(&self, report: &Report) -> Result<Vec<u8>> {
+        let mut out = String::new();
+        let header: Vec<String> = ITERATION_HEADERS.iter().map(|s| s.to_string()).collect();
+        for run in &report.runs {
+            out.push_str(&format!("### {}\n\n", run.dir.replace('|', "\\|")));
+            out.push_str(&table(&header, &iteration_cells(run)));
+            out.push('\n');
+        }
+        if let Some(c) = &report.comparison {
+            out.push_str("### Table 1 form (\\* best)\n\n");
+            let mut h = vec!["run".to_string()];
+            h.extend(TABLE1_HEADERS.iter().map(|s| s.to_string()));
+            out.push_str(&table(&h, &comparison_cells(c)));
+        }
+        Ok(out.into_bytes())
+    }
+}

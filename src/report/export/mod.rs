@@ -1,0 +1,108 @@
+//! One exporter per `--format` (as hyperfine does it): each turns a
+//! [`Report`] into bytes, and nothing else.
+
+mod csv;
+mod json;
+mod markdown;
+mod text;
+
+use super::Report;
+use crate::error::Result;
+
+pub use self::csv::CsvExporter;
+pub use json::JsonExporter;
+pub use markdown::MarkdownExporter;
+pub use text::TextExporter;
+
+/// A report output format.
+pub trait Exporter {
+    /// The report as this format's bytes.
+    fn serialize(&self, report: &Report) -> Result<Vec<u8>>;
+}
+
+/// The formats `--format` offers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    Text,
+    Markdown,
+    Json,
+    Csv,
+}
+
+impl Format {
+    /// The exporter of this format.
+    pub fn exporter(self) -> Box<dyn Exporter> {
+        match self {
+            Format::Text => Box::new(TextExporter),
+            Format::Markdown => Box::new(MarkdownExporter),
+            Format::Json => Box::new(JsonExporter),
+            Format::Csv => Box::new(CsvExporter),
+        }
+    }
+}
+
+/// A figure at fixed precision for the tables (three decimals in um, as the
+/// encoders resolve 0.083 um and 0.25 um; `-` when unknown).
+pub(crate) fn fmt_fig(v: Option<f64>) -> String {
+    match v {
+        Some(v) if v.abs() >= 1e4 => format!("{v:.1}"),
+        Some(v) => format!("{v:.3}"),
+        None => "-".to_string(),
+    }
+}
+
+/// The Table-1 header cells, in [`super::Comparison::columns`] order.
+pub(crate) const TABLE1_HEADERS: [&str; 6] = [
+    "RMS e_z(0) um",
+    "RMS e_c(0) um",
+    "RMS e_z(J) um",
+    "RMS e_c(J) um",
+    "MAX e_z(J) um",
+    "RMS u_c(J) mm/s",
+];
+
+/// The per-iteration header cells.
+pub(crate) const ITERATION_HEADERS: [&str; 6] = [
+    "iteration",
+    "RMS e_z um",
+    "MAX e_z um",
+    "RMS e_c um",
+    "MAX e_c um",
+    "RMS u_c mm/s",
+];
+
+/// The rows of the per-iteration table of a run, as cells.
+pub(crate) fn iteration_cells(run: &super::RunReport) -> Vec<Vec<String>> {
+    run.iterations
+        .iter()
+        .map(|it| {
+            vec![
+                it.iteration.to_string(),
+                fmt_fig(Some(it.rms_e_z_um)),
+                fmt_fig(Some(it.max_e_z_um)),
+                fmt_fig(Some(it.rms_e_c_um)),
+                fmt_fig(Some(it.max_e_c_um)),
+                fmt_fig(it.rms_u_c),
+            ]
+        })
+        .collect()
+}
+
+/// The rows of the Table-1 comparison as cells (`dir (J = ..)` first), best marked `*`.
+pub(crate) fn comparison_cells(c: &super::Comparison) -> Vec<Vec<String>> {
+    c.rows
+        .iter()
+        .enumerate()
+        .map(|(i, row)| {
+            let mut cells = vec![format!("{} (J = {})", row.dir, row.last_iteration)];
+            for (key, f) in super::Comparison::columns() {
+                let mut s = fmt_fig(f(row));
+                if c.is_best(key, i) {
+                    s.push_str(" *");
+                }
+                cells.push(s);
+            }
+            cells
+        })
+        .collect()
+}

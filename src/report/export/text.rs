@@ -1,0 +1,57 @@
+//! `--format text`: aligned columns for a terminal.
+
+use super::{comparison_cells, iteration_cells, Exporter, ITERATION_HEADERS, TABLE1_HEADERS};
+use crate::error::Result;
+use crate::report::Report;
+
+pub struct TextExporter;
+
+/// Right-aligned columns (the first left-aligned), two spaces apart.
+pub(crate) fn aligned(header: &[String], rows: &[Vec<String>]) -> String {
+    let n = header.len();
+    let mut w = vec![0; n];
+    for r in std::iter::once(header).chain(rows.iter().map(|r| r.as_slice())) {
+        for (i, c) in r.iter().enumerate() {
+            w[i] = w[i].max(c.chars().count());
+        }
+    }
+    let line = |r: &[String]| {
+        let mut s = String::new();
+        for (i, c) in r.iter().enumerate() {
+            if i > 0 {
+                s.push_str("  ");
+            }
+            if i == 0 {
+                s.push_str(&format!("{c:<width$}", width = w[i]));
+            } else {
+                s.push_str(&format!("{c:>width$}", width = w[i]));
+            }
+        }
+        s.trim_end().to_string() + "\n"
+    };
+    let mut out = line(header);
+    out.push_str(&line(&w.iter().map(|&k| "-".repeat(k)).collect::<Vec<_>>()));
+    for r in rows {
+        out.push_str(&line(r));
+    }
+    out
+}
+
+impl Exporter for TextExporter {
+    fn serialize(&self, report: &Report) -> Result<Vec<u8>> {
+        let mut out = String::new();
+        let header: Vec<String> = ITERATION_HEADERS.iter().map(|s| s.to_string()).collect();
+        for run in &report.runs {
+            out.push_str(&format!("{}\n", run.dir));
+            out.push_str(&aligned(&header, &iteration_cells(run)));
+            out.push('\n');
+        }
+        if let Some(c) = &report.comparison {
+            out.push_str("Table 1 form (* best)\n");
+            let mut h = vec!["run".to_string()];
+            h.extend(TABLE1_HEADERS.iter().map(|s| s.to_string()));
+            out.push_str(&aligned(&h, &comparison_cells(c)));
+        }
+        Ok(out.into_bytes())
+    }
+}

@@ -1,0 +1,365 @@
+//! SVG figures in the paper's form (Section 5.2), with plotters' SVG backend
+//! only (text is left to the browser's fonts: no system font is needed):
+//!
+//! - Figure 8: the desired trajectory `r_d` (mm over s);
+//! - Figure 9: RMS of `e_z` and `e_c` per iteration, um, log scale;
+//! - Figure 10: `e_z` of the last iteration of each run overlaid, um over s;
+//! - Figure 11: the feedback effort `u_c` of the last iteration, mm/s over s.
+//!
+//! `--plot out.svg` writes the four as panels of one file; `--plot DIR`
+//! (any path not ending in `.svg`) writes `DIR/fig08_reference.svg`,
+//! `fig09_rms.svg`, `fig10_e_z.svg`, `fig11_u_c.svg`. Long signals are
+//! reduced to a min/max envelope per horizontal pixel, so peaks survive and
+//! files stay small.
+
+use std::path::{Path, PathBuf};
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use super::{Report, TrialSignals};
+use crate::error::{Error, Result};
+use crate::io::{write_atomic, Overwrite};
+use crate::metrics::UM_PER_MM;
+
+/// The signals the time-domain figures show: the last trial of each run.
+#[derive(Debug, Clone)]
+pub struct PlotData {
+    /// `(dir, last iteration, its signals)` per run.
+    pub last: Vec<(String, u32, TrialSignals)>,
+}
+
+impl PlotData {
+    /// Read the last trial of every run of `report`.
+    pub fn read(report: &Report, kpp: Option<f64>) -> Result<Self> {
+        let mut last = Vec::new();
+        for run in &report.runs {
+            if let Some(it) = run.iterations.last() {
+                let s = TrialSignals::read(Path::new(&it.file), kpp)?;
+                last.push((run.dir.clone(), it.iteration, s));
+            }
+        }
+        Ok(PlotData { last })
+    }
+}
+
+const COLORS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(23, 190, 207),
+];
+
+fn color(i: usize) -> RGBColor {
+    COLORS[i % COLORS.len()]
+}
+
+type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
+
+fn perr(e: impl std::fmt::Display) -> Error {
+    Error::Numeric(format!("plot: {e}"))
+}
+
+/// Min/max envelope of `y` (sampled at `ts`) in at most `buckets` buckets, as `(t, y)` points.
+pub fn envelope(y: &[f64], ts: f64, buckets: usize) -> Vec<(f64, f64)> {
+    let n = y.len();
+    if n <= 2 * buckets {
+        return y
+            .iter()
+            .enumerate()
+            .map(|(k, &v)| (k as f64 * ts, v))
+            .collect();
+    }
+    let size = n.div_ceil(buckets);
+    let mut out = Vec::with_capacity(2 * buckets);
+    for (b, chunk) in y.chunks(size).enumerate() {
+        let base = b * size;
+        let (mut imin, mut imax) = (0, 0);
+        for (i, &v) in chunk.iter().enumerate() {
+            if v < chunk[imin] {
+                imin = i;
+            }
+            if v > chunk[imax] {
+                imax = i;
+            }
+        }
+        let (a, c) = if imin <= imax {
+            (imin, imax)
+        } else {
+            (imax, imin)
+        };
+        out.push(((base + a) as f64 * ts, chunk[a]));
+        if c != a {
+            out.push(((base + c) as f64 * ts, chunk[c]));
+        }
+    }
+    out
+}
+
+fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in vals {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if !lo.is_finite() {
+        return (-1.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.05).max(1e-9 * hi.abs().max(1.0));
+    (lo - pad, hi + pad)
+}
+
+/// Figure 8: the reference.
+fn fig_reference(area: &Area, data: &PlotData) -> Result<()> {
+    let Some((_, _, s)) = data.last.first() else {
+        return Ok(());
+    };
+    let pts = envelope(&s.r_d, s.ts, 1500);
+    let t_end = (s.r_d.len().max(2) - 1) as f64 * s.ts;
+    let (lo, hi) = range(pts.iter().map(|p| p.1));
+    let mut chart = ChartBuilder::on(area)
+        .caption("Desired trajectory r_d (Fig. 8)", ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..t_end, lo..hi)
+        .map_err(perr)?;
+    chart
+        .configure_mesh()
+        .x_desc("time t [s]")
+        .y_desc("position r_d [mm]")
+        .draw()
+        .map_err(perr)?;
+    chart
+        .draw_series(LineSeries::new(pts, color(0).stroke_width(2)))
+        .map_err(perr)?;
+    Ok(())
+}
+
+/// A log-axis tick with as many decimals as its size needs (0.01, 0.3, 10).
+fn log_tick(v: f64) -> String {
+    let decimals = if v > 0.0 {
+        (-v.log10().floor()).max(0.0) as usize
+    } else {
+        0
+    };
+    format!("{v:.decimals$}")
+}
+
+/// Figure 9: RMS per iteration, log scale.
+fn fig_rms(area: &Area, report: &Report) -> Result<()> {
+    let j_max = report
+        .runs
+        .iter()
+        .flat_map(|r| r.iterations.iter().map(|i| i.iteration))
+        .max()
+        .unwrap_or(1)
+        .max(1) as f64;
+    let vals = report
+        .runs
+        .iter()
+        .flat_map(|r| {
+            r.iterations
+                .iter()
+                .flat_map(|i| [i.rms_e_z_um, i.rms_e_c_um])
+        })
+        .filter(|v| *v > 0.0);
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+    for v in vals {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if !lo.is_finite() {
+        (lo, hi) = (1e-3, 1.0);
+    }
+    let mut chart = ChartBuilder::on(area)
+        .caption(
+            "RMS of the tracking errors per iteration (Fig. 9)",
+            ("sans-serif", 20),
+        )
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(-0.2..j_max + 0.2, (lo / 2.0..hi * 2.0).log_scale())
+        .map_err(perr)?;
+    chart
+        .configure_mesh()
+        .x_desc("iteration j")
+        .y_desc("RMS error [um]")
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .y_label_formatter(&|v| log_tick(*v))
+        .draw()
+        .map_err(perr)?;
+    for (i, run) in report.runs.iter().enumerate() {
+        let c = color(i);
+        for (name, dashed, f) in [
+            (
+                "e_z",
+                false,
+                (|it: &super::IterationFigures| it.rms_e_z_um)
+                    as fn(&super::IterationFigures) -> f64,
+            ),
+            ("e_c", true, |it| it.rms_e_c_um),
+        ] {
+            let pts: Vec<(f64, f64)> = run
+                .iterations
+                .iter()
+                .map(|it| (it.iteration as f64, f(it).max(lo / 2.0)))
+                .collect();
+            let label = format!("{} RMS {name}", run.dir);
+            if dashed {
+                chart
+                    .draw_series(DashedLineSeries::new(pts.clone(), 6, 4, c.stroke_width(2)))
+                    .map_err(perr)?
+                    .label(label)
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 8, y)], c.stroke_width(2))
+                    });
+                chart
+                    .draw_series(pts.iter().map(|&p| Circle::new(p, 3, c.filled())))
+                    .map_err(perr)?;
+            } else {
+                chart
+                    .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))
+                    .map_err(perr)?
+                    .label(label)
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                    });
+                chart
+                    .draw_series(pts.iter().map(|&p| Cross::new(p, 4, c.stroke_width(2))))
+                    .map_err(perr)?;
+            }
+        }
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(perr)?;
+    Ok(())
+}
+
+/// Figures 10 and 11: a signal of the last iteration, overlaid per run.
+fn fig_overlay(
+    area: &Area,
+    data: &PlotData,
+    caption: &str,
+    y_desc: &str,
+    pick: fn(&TrialSignals) -> Option<Vec<f64>>,
+) -> Result<()> {
+    let series: Vec<(String, Vec<(f64, f64)>)> = data
+        .last
+        .iter()
+        .filter_map(|(dir, j, s)| {
+            pick(s).map(|v| (format!("{dir} (j = {j})"), envelope(&v, s.ts, 1500)))
+        })
+        .collect();
+    let t_end = data
+        .last
+        .iter()
+        .map(|(_, _, s)| (s.e_z.len().max(2) - 1) as f64 * s.ts)
+        .fold(0.0, f64::max)
+        .max(1e-9);
+    let (lo, hi) = range(series.iter().flat_map(|(_, p)| p.iter().map(|q| q.1)));
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..t_end, lo..hi)
+        .map_err(perr)?;
+    chart
+        .configure_mesh()
+        .x_desc("time t [s]")
+        .y_desc(y_desc)
+        .draw()
+        .map_err(perr)?;
+    for (i, (label, pts)) in series.into_iter().enumerate() {
+        let c = color(i);
+        chart
+            .draw_series(LineSeries::new(pts, c.stroke_width(1)))
+            .map_err(perr)?
+            .label(label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(perr)?;
+    Ok(())
+}
+
+fn fig_e_z(area: &Area, data: &PlotData) -> Result<()> {
+    fig_overlay(
+        area,
+        data,
+        "Table error e_z = r_d - y_t, last iteration (Fig. 10)",
+        "e_z [um]",
+        |s| Some(s.e_z.iter().map(|v| v * UM_PER_MM).collect()),
+    )
+}
+
+fn fig_u_c(area: &Area, data: &PlotData) -> Result<()> {
+    fig_overlay(
+        area,
+        data,
+        "Feedback effort u_c = K_pp (r - y_m), last iteration (Fig. 11)",
+        "u_c [mm/s]",
+        |s| s.u_c.clone(),
+    )
+}
+
+type Figure = fn(&Area, &Report, &PlotData) -> Result<()>;
+
+const FIGURES: [(&str, Figure); 4] = [
+    ("fig08_reference.svg", |a, _, d| fig_reference(a, d)),
+    ("fig09_rms.svg", |a, r, _| fig_rms(a, r)),
+    ("fig10_e_z.svg", |a, _, d| fig_e_z(a, d)),
+    ("fig11_u_c.svg", |a, _, d| fig_u_c(a, d)),
+];
+
+/// Write the figures to `path`: one SVG of four panels if it ends in
+/// `.svg`, else a folder (created if needed) of four SVG files. Returns the
+/// files written.
+pub fn write_figures(path: &Path, report: &Report, data: &PlotData) -> Result<Vec<PathBuf>> {
+    let is_file = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("svg"));
+    if is_file {
+        let mut buf = String::new();
+        {
+            let root = SVGBackend::with_string(&mut buf, (1600, 1100)).into_drawing_area();
+            root.fill(&WHITE).map_err(perr)?;
+            let panels = root.split_evenly((2, 2));
+            for (area, (_, f)) in panels.iter().zip(FIGURES.iter()) {
+                f(area, report, data)?;
+            }
+            root.present().map_err(perr)?;
+        }
+        write_atomic(path, buf.as_bytes(), Overwrite::Allow)?;
+        Ok(vec![path.to_path_buf()])
+    } else {
+        std::fs::create_dir_all(path).map_err(|e| Error::io(path, e))?;
+        let mut out = Vec::new();
+        for (name, f) in FIGURES.iter() {
+            let mut buf = String::new();
+            {
+                let root = SVGBackend::with_string(&mut buf, (1000, 600)).into_drawing_area();
+                root.fill(&WHITE).map_err(perr)?;
+                f(&root, report, data)?;
+                root.present().map_err(perr)?;
+            }
+            let p = path.join(name);
+            write_atomic(&p, buf.as_bytes(), Overwrite::Allow)?;
+            out.push(p);
+        }
+        Ok(out)
+    }
+}
