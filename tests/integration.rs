@@ -6,3 +6,4 @@ mod lti;
 mod regression;
 mod sim;
 mod trajectory;
+mod report;
