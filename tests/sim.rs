@@ -113,3 +113,25 @@ fn unknown_simulation_key_is_named() {
         .to_string();
     assert!(msg.contains("simulation.noise.motor"), "{msg}");
 }
+
+/// `configs/axis_x_realistic.toml` writes out exactly the defaults a config
+/// without `[simulation]` gets; `configs/axis_x_ideal.toml` is the ideal axis.
+#[test]
+fn shipped_simulation_configs() {
+    let p = root().join("configs/axis_x_realistic.toml");
+    let cfg = milc::io::AxisConfig::load(&p).unwrap();
+    let s = SimulationConfig::from_axis(&cfg, &p).unwrap();
+    let d = SimulationConfig::default();
+    assert!((s.encoder.motor - d.encoder.motor).abs() <= 1e-15 * d.encoder.motor);
+    assert_eq!(
+        SimulationConfig { encoder: d.encoder, ..s },
+        d,
+        "axis_x_realistic.toml and the code's defaults differ"
+    );
+    let p = root().join("configs/axis_x_ideal.toml");
+    let cfg = milc::io::AxisConfig::load(&p).unwrap();
+    assert_eq!(SimulationConfig::from_axis(&cfg, &p).unwrap(), SimulationConfig::ideal());
+    // The rest of both files is the shipped axis.
+    let x = axis_x();
+    assert_eq!((cfg.plant, cfg.controller, cfg.learning), (x.plant, x.controller, x.learning));
+}

@@ -1,0 +1,90 @@
+#!/usr/bin/env bash
+# The README's main command: the whole learning loop on the simulated X axis,
+# DILC and MILC side by side, as a user would run it on a machine.
+#
+#   scripts/demo.sh [OUT]        (OUT defaults to demo-out/)
+#
+# 1. builds milc (release);
+# 2. writes the reference OUT/ref.csv (S-curve steps out and back, Fig. 8);
+# 3. for DILC and for MILC: `milc init`, then 10 iterations of the shell loop
+#    a user writes on a real machine:
+#        milc simulate --ff ff_NN.csv --out trial_NN.csv   # the machine plays ff_NN, records trial_NN
+#        milc learn trial_NN.csv                           # -> ff_{NN+1}.csv for the next trial
+#    (`simulate` stands in for the machine: configs/axis_x.toml has no
+#    [simulation] section, so the simulated axis runs with its default
+#    realism: parameter mismatch, friction, lead error, encoder quantisation,
+#    noise; see src/sim/config.rs);
+# 4. `milc report` of both runs: per-iteration figures in OUT/report.txt,
+#    the Table-1 comparison printed beside the paper's Table 1, the figures
+#    (Figs. 8-11) in OUT/figures/;
+# 5. checks the claims of issue 3 on our numbers and exits 1 if one fails.
+set -euo pipefail
+
+cd "$(dirname "$0")/.."
+OUT=${1:-demo-out}
+CONFIG=configs/axis_x.toml
+ITERATIONS=10
+
+echo "building milc (release)..." >&2
+cargo build --release --quiet
+MILC=target/release/milc
+start=$(date +%s.%N)
+
+rm -rf "$OUT"
+mkdir -p "$OUT"
+"$MILC" trajectory --config "$CONFIG" --out "$OUT/ref.csv" 2>/dev/null
+
+progress() { # on a terminal only: one line, rewritten
+    if [ -t 2 ]; then printf '\r%-60s' "$1" >&2; fi
+}
+
+for method in dilc milc; do
+    dir="$OUT/$method"
+    mkdir -p "$dir"
+    "$MILC" init --config "$CONFIG" --reference "$OUT/ref.csv" --out "$dir" --method "$method" >/dev/null 2>&1
+    for ((j = 0; j <= ITERATIONS; j++)); do
+        nn=$(printf '%02d' "$j")
+        progress "$method: trial $j of $ITERATIONS"
+        "$MILC" simulate --config "$CONFIG" --ff "$dir/ff_$nn.csv" --out "$dir/trial_$nn.csv"
+        if ((j < ITERATIONS)); then
+            "$MILC" learn "$dir/trial_$nn.csv" --config "$CONFIG" --method "$method" >/dev/null
+        fi
+    done
+done
+progress ""
+if [ -t 2 ]; then printf '\r' >&2; fi
+
+"$MILC" report "$OUT/dilc" "$OUT/milc" --plot "$OUT/figures" >"$OUT/report.txt" 2>/dev/null
+"$MILC" report "$OUT/dilc" "$OUT/milc" --format csv >"$OUT/report.csv"
+"$MILC" report "$OUT/dilc" "$OUT/milc" --format markdown >"$OUT/report.md"
+end=$(date +%s.%N)
+
+echo
+echo "Table 1, ours (simulated X axis, realism on; um, u_c in mm/s; * best):"
+sed -n '/^Table 1 form/,$p' "$OUT/report.txt" | tail -n +2
+echo
+echo "Table 1 of the paper (measured on the Tongtai stage; um):"
+printf '%-13s  %13s  %13s  %13s  %13s  %13s\n' "run" "RMS e_z(0) um" "RMS e_c(0) um" "RMS e_z(J) um" "RMS e_c(J) um" "MAX e_z(J) um"
+printf '%-13s  %13s  %13s  %13s  %13s  %13s\n' "-------------" "-------------" "-------------" "-------------" "-------------" "-------------"
+printf '%-13s  %13s  %13s  %13s  %13s  %13s\n' "DILC (J = 10)" "201.00" "204.21" "0.55" "5.39" "3.57"
+printf '%-13s  %13s  %13s  %13s  %13s  %13s\n' "MILC (J = 10)" "196.46 *" "199.81 *" "0.46 *" "0.40 *" "2.06 *"
+echo
+
+# The claims, on the CSV report (dir,iteration,rms_e_z_um,max_e_z_um,rms_e_c_um,max_e_c_um,rms_u_c,...).
+awk -F, -v dilc="$OUT/dilc" -v milc="$OUT/milc" -v J="$ITERATIONS" '
+    NR > 1 { key = $1 SUBSEP $2; ez[key] = $3; mz[key] = $4; ec[key] = $5; uc[key] = $7 }
+    function check(ok, what) { printf "  [%s] %s\n", ok ? "ok" : "FAILED", what; if (!ok) bad = 1 }
+    END {
+        m0 = milc SUBSEP 0; mJ = milc SUBSEP J; dJ = dilc SUBSEP J
+        print "Claims after " J " iterations:"
+        check(ez[mJ] <= ez[m0] / 100, sprintf("MILC RMS e_z(J) = %.3f um <= RMS e_z(0) / 100 = %.3f um", ez[mJ], ez[m0] / 100))
+        check(ec[mJ] <= 0.2 * ec[dJ], sprintf("MILC RMS e_c(J) = %.3f um <= 0.2 x DILC %.3f um = %.3f um", ec[mJ], ec[dJ], 0.2 * ec[dJ]))
+        check(uc[mJ] <= 0.2 * uc[dJ], sprintf("MILC RMS u_c(J) = %.4f mm/s <= 0.2 x DILC %.4f mm/s = %.4f mm/s", uc[mJ], uc[dJ], 0.2 * uc[dJ]))
+        check(mz[mJ] <= mz[dJ], sprintf("MILC MAX e_z(J) = %.3f um <= DILC MAX e_z(J) = %.3f um", mz[mJ], mz[dJ]))
+        exit bad
+    }' "$OUT/report.csv" && claims=0 || claims=1
+
+echo
+echo "Per-iteration figures: $OUT/report.txt (also .md, .csv); figures: $OUT/figures/ (fig08_reference.svg, fig09_rms.svg, fig10_e_z.svg, fig11_u_c.svg)"
+awk -v s="$start" -v e="$end" 'BEGIN { printf "Loop and report took %.1f s after the build.\n", e - s }'
+exit "$claims"
