@@ -124,14 +124,134 @@ fn shipped_simulation_configs() {
     let d = SimulationConfig::default();
     assert!((s.encoder.motor - d.encoder.motor).abs() <= 1e-15 * d.encoder.motor);
     assert_eq!(
-        SimulationConfig { encoder: d.encoder, ..s },
+        SimulationConfig {
+            encoder: d.encoder,
+            ..s
+        },
         d,
         "axis_x_realistic.toml and the code's defaults differ"
     );
     let p = root().join("configs/axis_x_ideal.toml");
     let cfg = milc::io::AxisConfig::load(&p).unwrap();
-    assert_eq!(SimulationConfig::from_axis(&cfg, &p).unwrap(), SimulationConfig::ideal());
+    assert_eq!(
+        SimulationConfig::from_axis(&cfg, &p).unwrap(),
+        SimulationConfig::ideal()
+    );
     // The rest of both files is the shipped axis.
     let x = axis_x();
-    assert_eq!((cfg.plant, cfg.controller, cfg.learning), (x.plant, x.controller, x.learning));
+    assert_eq!(
+        (cfg.plant, cfg.controller, cfg.learning),
+        (x.plant, x.controller, x.learning)
+    );
+}
+
+fn milc_cmd() -> assert_cmd::Command {
+    assert_cmd::Command::cargo_bin("milc").unwrap()
+}
+
+/// `milc simulate` end to end: the trial has the SPEC's columns, its `u_c`
+/// is `kpp (r - y_m)` of its own columns, `--ideal` gives the library's ideal
+/// run, and a recorded trial is never replaced without `--force`.
+#[test]
+fn simulate_cli_writes_a_trial_and_keeps_it() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg_path = root().join("configs/axis_x.toml");
+    let cfg = axis_x();
+    let ts = cfg.ts();
+    let r_d = short_move().sample(ts).unwrap();
+    let ff = milc::io::Feedforward {
+        ts,
+        r_d: r_d.clone(),
+        r: r_d.clone(),
+        u: vec![0.0; r_d.len()],
+    };
+    let ff_path = d.path().join("ff_00.csv");
+    std::fs::write(&ff_path, ff.to_csv()).unwrap();
+    let out = d.path().join("trial_00.csv");
+    let args = |extra: &[&str]| {
+        let mut v = vec![
+            "simulate".to_string(),
+            "--config".into(),
+            cfg_path.display().to_string(),
+            "--ff".into(),
+            ff_path.display().to_string(),
+            "--out".into(),
+            out.display().to_string(),
+        ];
+        v.extend(extra.iter().map(|s| s.to_string()));
+        v
+    };
+    milc_cmd().args(args(&["--ideal"])).assert().success();
+    let trial = milc::io::Trial::read(&out, Some(ts)).unwrap();
+    let sim = Simulator::new(&cfg, SimulationConfig::ideal(), &cfg_path).unwrap();
+    let rec = sim.run(&ff.r, &ff.u, None, 1, &mut |_| {}).unwrap();
+    assert_eq!(trial.y_m, rec.y_m);
+    assert_eq!(trial.y_t, rec.y_t);
+    assert_eq!(trial.r_d, r_d);
+    let u_c = trial.u_c.clone().unwrap();
+    for k in 0..u_c.len() {
+        assert_eq!(
+            u_c[k],
+            cfg.controller.kpp * (trial.r[k] - trial.y_m[k]),
+            "sample {k}"
+        );
+    }
+    assert!(trial.tau.is_some());
+    // Never overwrite a recorded trial...
+    let before = std::fs::read(&out).unwrap();
+    milc_cmd()
+        .args(args(&[]))
+        .assert()
+        .code(2)
+        .stderr(predicates::str::contains("--force"));
+    assert_eq!(std::fs::read(&out).unwrap(), before);
+    // ...unless asked: the realistic axis then gives another trial.
+    milc_cmd().args(args(&["--force"])).assert().success();
+    assert_ne!(std::fs::read(&out).unwrap(), before);
+}
+
+/// `--excite` in closed loop on the ideal axis: the record's columns, a
+/// periodic excitation of the asked peak, and superposition (twice the
+/// excitation, twice the response), which only holds if `x` really enters
+/// the linear loop at the force command.
+#[test]
+fn excitation_record_is_linear_on_the_ideal_axis() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg_path = root().join("configs/axis_x_ideal.toml");
+    let run = |amp: &str, name: &str| {
+        let out = d.path().join(name);
+        milc_cmd()
+            .args([
+                "simulate",
+                "--config",
+                cfg_path.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ])
+            .args([
+                "--excite",
+                "multisine",
+                "--amplitude",
+                amp,
+                "--period",
+                "0.25",
+                "--periods",
+                "2",
+            ])
+            .assert()
+            .success();
+        milc::io::table::read_csv(&out, &["t", "tau", "y_m", "y_t", "x"], &[]).unwrap()
+    };
+    let a = run("0.2", "a.csv");
+    let b = run("0.4", "b.csv");
+    assert_eq!(a.len(), 2000);
+    let x = a.col("x");
+    assert!((max_abs(x) - 0.2).abs() < 1e-12);
+    assert_eq!(&x[..1000], &x[1000..]);
+    for c in ["tau", "y_m", "y_t"] {
+        let twice: Vec<f64> = a.col(c).iter().map(|v| 2.0 * v).collect();
+        let dd = rel_diff(b.col(c), &twice);
+        assert!(dd < 1e-12, "{c}: {dd:e}");
+        assert!(max_abs(a.col(c)) > 0.0, "{c} moved");
+    }
 }

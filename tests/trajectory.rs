@@ -88,3 +88,35 @@ fn short_step_lowers_peak_velocity() {
         "peak {pv}, closed form {v_exp}"
     );
 }
+
+/// `milc trajectory` writes the library's samples at the config's rate and
+/// does not replace a file without `--force`.
+#[test]
+fn trajectory_cli_writes_the_reference() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("ref.csv");
+    let cfg = crate::common::root().join("configs/axis_x.toml");
+    let run = || {
+        assert_cmd::Command::cargo_bin("milc")
+            .unwrap()
+            .args([
+                "trajectory",
+                "--config",
+                cfg.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ])
+            .args(["--step-mm", "8", "--steps", "2", "--v-max", "150"])
+            .assert()
+    };
+    run().success();
+    let r = milc::io::Reference::read(&out, Some(1.0 / 4000.0)).unwrap();
+    let o = SCurveOptions {
+        step_mm: 8.0,
+        steps: 2,
+        v_max: 150.0,
+        ..SCurveOptions::default()
+    };
+    assert_eq!(r.r_d, o.sample(1.0 / 4000.0).unwrap());
+    run().code(2);
+}
