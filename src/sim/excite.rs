@@ -202,17 +202,23 @@ mod tests {
         }
     }
 
-    /// A maximal-length sequence of 2^m - 1 bits has one more +1 than -1.
+    /// A maximal-length sequence of 2^m - 1 bits: one more +1 than -1, and
+    /// every nonzero m-bit window (read cyclically) appears exactly once.
     #[test]
     fn prbs_is_maximal_length() {
         for m in [5u32, 7, 10] {
             let len = (1usize << m) - 1;
             let x = prbs(len, 1000.0, 500.0);
             let sum: f64 = x.iter().sum();
-            assert_eq!(sum.abs(), 1.0, "m = {m}");
-            // Full period: the next `len` bits repeat it.
-            let y = prbs(2 * len, 1000.0, 500.0);
-            assert_eq!(&y[..len], &y[len..]);
+            assert_eq!(sum, 1.0, "m = {m}");
+            let mut seen = vec![false; len + 1];
+            for start in 0..len {
+                let w = (0..m as usize).fold(0usize, |acc, i| {
+                    (acc << 1) | usize::from(x[(start + i) % len] > 0.0)
+                });
+                assert!(w != 0 && !seen[w], "m = {m}: window {w} at {start}");
+                seen[w] = true;
+            }
         }
     }
 
