@@ -4,6 +4,10 @@
 #
 #   scripts/demo.sh [OUT]        (OUT defaults to demo-out/)
 #
+# Environment (for studies; the demo itself uses neither):
+#   CONFIG=file.toml             another axis / [simulation] section (default configs/axis_x.toml)
+#   TRAJECTORY_ARGS="--a-max 2000 ..."   options for `milc trajectory`
+#
 # 1. builds milc (release);
 # 2. writes the reference OUT/ref.csv (S-curve steps out and back, Fig. 8);
 # 3. for DILC and for MILC: `milc init`, then 10 iterations of the shell loop
@@ -22,7 +26,7 @@ set -euo pipefail
 
 cd "$(dirname "$0")/.."
 OUT=${1:-demo-out}
-CONFIG=configs/axis_x.toml
+CONFIG=${CONFIG:-configs/axis_x.toml}
 ITERATIONS=10
 
 echo "building milc (release)..." >&2
@@ -32,7 +36,8 @@ start=$(date +%s.%N)
 
 rm -rf "$OUT"
 mkdir -p "$OUT"
-"$MILC" trajectory --config "$CONFIG" --out "$OUT/ref.csv" 2>/dev/null
+# shellcheck disable=SC2086
+"$MILC" trajectory --config "$CONFIG" --out "$OUT/ref.csv" ${TRAJECTORY_ARGS:-} 2>/dev/null
 
 progress() { # on a terminal only: one line, rewritten
     if [ -t 2 ]; then printf '\r%-60s' "$1" >&2; fi
