@@ -34,6 +34,11 @@ cargo build --release --quiet
 MILC=target/release/milc
 start=$(date +%s.%N)
 
+# Only ever replace a folder an earlier demo made (it has ref.csv and dilc/).
+if [ -e "$OUT" ] && [ -n "$(ls -A "$OUT" 2>/dev/null)" ] && ! { [ -f "$OUT/ref.csv" ] && [ -d "$OUT/dilc" ]; }; then
+    echo "demo.sh: $OUT exists and is not an earlier demo's output; name another folder" >&2
+    exit 2
+fi
 rm -rf "$OUT"
 mkdir -p "$OUT"
 # shellcheck disable=SC2086
