@@ -189,9 +189,9 @@ fn simulate_cli_writes_a_trial_and_keeps_it() {
     assert_eq!(trial.y_t, rec.y_t);
     assert_eq!(trial.r_d, r_d);
     let u_c = trial.u_c.clone().unwrap();
-    for k in 0..u_c.len() {
+    for (k, uc) in u_c.iter().enumerate() {
         assert_eq!(
-            u_c[k],
+            *uc,
             cfg.controller.kpp * (trial.r[k] - trial.y_m[k]),
             "sample {k}"
         );

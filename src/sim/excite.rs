@@ -143,7 +143,7 @@ pub fn prbs(n: usize, fs: f64, f_max_hz: f64) -> Vec<f64> {
     ];
     let &(_, taps) = TAPS
         .iter()
-        .find(|(m, _)| (1usize << m) - 1 >= bits_needed)
+        .find(|(m, _)| (1usize << m) > bits_needed)
         .unwrap_or(&TAPS[TAPS.len() - 1]);
     let mut reg: u32 = 1;
     let mut out = Vec::with_capacity(n);
