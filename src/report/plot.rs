@@ -111,6 +111,14 @@ fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
+/// A linear-axis tick: decimals for a tenth of the axis span, and no `-0.0`.
+fn lin_tick(v: f64, span: f64) -> String {
+    let step = (span / 10.0).max(f64::MIN_POSITIVE);
+    let decimals = (-step.log10().floor()).clamp(0.0, 9.0) as usize;
+    let v = if v.abs() < 1e-9 * span { 0.0 } else { v };
+    format!("{v:.decimals$}")
+}
+
 /// Figure 8: the reference.
 fn fig_reference(area: &Area, data: &PlotData) -> Result<()> {
     let Some((_, _, s)) = data.last.first() else {
@@ -130,6 +138,7 @@ fn fig_reference(area: &Area, data: &PlotData) -> Result<()> {
         .configure_mesh()
         .x_desc("time t [s]")
         .y_desc("position r_d [mm]")
+        .y_label_formatter(&|v| lin_tick(*v, hi - lo))
         .draw()
         .map_err(perr)?;
     chart
@@ -277,6 +286,7 @@ fn fig_overlay(
         .configure_mesh()
         .x_desc("time t [s]")
         .y_desc(y_desc)
+        .y_label_formatter(&|v| lin_tick(*v, hi - lo))
         .draw()
         .map_err(perr)?;
     for (i, (label, pts)) in series.into_iter().enumerate() {
