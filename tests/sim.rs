@@ -255,3 +255,66 @@ fn excitation_record_is_linear_on_the_ideal_axis() {
         assert!(max_abs(a.col(c)) > 0.0, "{c} moved");
     }
 }
+
+/// Each iteration gets fresh noise (the NN of trial_NN.csv is in the seed),
+/// and a rerun of the same iteration gives the same file.
+#[test]
+fn noise_seed_follows_the_iteration() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg_path = root().join("configs/axis_x.toml");
+    let ts = axis_x().ts();
+    let r_d = short_move().sample(ts).unwrap();
+    let ff = milc::io::Feedforward {
+        ts,
+        r_d: r_d.clone(),
+        r: r_d.clone(),
+        u: vec![0.0; r_d.len()],
+    };
+    let ff_path = d.path().join("ff.csv");
+    std::fs::write(&ff_path, ff.to_csv()).unwrap();
+    let sim = |name: &str| {
+        let out = d.path().join(name);
+        milc_cmd()
+            .args([
+                "simulate",
+                "--config",
+                cfg_path.to_str().unwrap(),
+                "--ff",
+                ff_path.to_str().unwrap(),
+            ])
+            .args(["--out", out.to_str().unwrap(), "--force"])
+            .assert()
+            .success();
+        std::fs::read(out).unwrap()
+    };
+    let a = sim("trial_01.csv");
+    let b = sim("trial_02.csv");
+    assert_ne!(a, b);
+    assert_eq!(sim("trial_01.csv"), a);
+}
+
+/// A transfer-function plant has no physics to simulate: a config error
+/// naming `plant.kind` (exit 2).
+#[test]
+fn simulate_needs_a_two_mass_plant() {
+    let d = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap();
+    let start = text.find("[plant]").unwrap();
+    let end = text.find("[learning]").unwrap();
+    let tf = "[plant]\nkind = \"transfer_functions\"\npx = { num = [0.0, 1.0], den = [1.0, -0.5] }\npz = { num = [1.0], den = [1.0] }\n\n";
+    let cfg = d.path().join("tf.toml");
+    std::fs::write(&cfg, format!("{}{}{}", &text[..start], tf, &text[end..])).unwrap();
+    milc_cmd()
+        .args([
+            "simulate",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--excite",
+            "prbs",
+            "--out",
+        ])
+        .arg(d.path().join("rec.csv"))
+        .assert()
+        .code(2)
+        .stderr(predicates::str::contains("plant.kind"));
+}
