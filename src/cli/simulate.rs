@@ -47,8 +47,8 @@ pub struct Args {
     /// Record an identification run: this excitation is added to the force command; writes t, tau, y_m, y_t, x.
     #[arg(long, value_enum)]
     pub excite: Option<ExciteArg>,
-    /// Peak of the excitation, cmd (force-command units).
-    #[arg(long, default_value_t = 0.5)]
+    /// Peak of the excitation, cmd (force-command units; a 0.5 g move of the shipped axis takes about 1.25).
+    #[arg(long, default_value_t = 2.0)]
     pub amplitude: f64,
     /// Lower edge of the excitation band, Hz.
     #[arg(long, default_value_t = 2.0)]
