@@ -4,6 +4,6 @@ mod common;
 mod ilc;
 mod lti;
 mod regression;
+mod report;
 mod sim;
 mod trajectory;
-mod report;

@@ -184,9 +184,20 @@ fn learn_matches_reference_ff01() {
     for i in 0..2 {
         let d = rel_diff(&a.f_next[i], &b.f_next[i]);
         assert!(d < 1e-6, "f channel {i}: riccati vs lifted {d:e}");
-        for (x, y) in [(rms(&a.e_pred[i]), rms(&b.e_pred[i])), (max_abs(&a.e_pred[i]), max_abs(&b.e_pred[i]))] {
-            assert!((x - y).abs() <= 1e-9 * y, "predicted figure: riccati {x:e} vs lifted {y:e}");
+        for (x, y) in [
+            (rms(&a.e_pred[i]), rms(&b.e_pred[i])),
+            (max_abs(&a.e_pred[i]), max_abs(&b.e_pred[i])),
+        ] {
+            assert!(
+                (x - y).abs() <= 1e-9 * y,
+                "predicted figure: riccati {x:e} vs lifted {y:e}"
+            );
         }
     }
-    assert!((a.cost - b.cost).abs() <= 1e-9 * b.cost, "cost {} vs {}", a.cost, b.cost);
+    assert!(
+        (a.cost - b.cost).abs() <= 1e-9 * b.cost,
+        "cost {} vs {}",
+        a.cost,
+        b.cost
+    );
 }

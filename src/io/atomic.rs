@@ -38,13 +38,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8], overwrite: Overwrite) -> Result<(
             ),
         ));
     }
-    let mut tmp = tempfile::Builder::new()
-        .prefix(".milc-")
-        .suffix(".tmp")
-        .tempfile_in(dir)
-        .map_err(|e| Error::io(path, e))?;
-    tmp.write_all(bytes).map_err(|e| Error::io(path, e))?;
-    tmp.as_file().sync_all().map_err(|e| Error::io(path, e))?;
+    let tmp = staged(path, dir, bytes)?;
     match overwrite {
         Overwrite::Allow => tmp
             .persist(path)
@@ -63,6 +57,26 @@ pub fn write_atomic(path: &Path, bytes: &[u8], overwrite: Overwrite) -> Result<(
     }
 }
 
+/// A synced temporary file beside `path` holding `bytes`, readable like any
+/// file the user makes (tempfile creates 0600; milc's outputs are 0644).
+fn staged(path: &Path, dir: &Path, bytes: &[u8]) -> Result<tempfile::NamedTempFile> {
+    let mut tmp = tempfile::Builder::new()
+        .prefix(".milc-")
+        .suffix(".tmp")
+        .tempfile_in(dir)
+        .map_err(|e| Error::io(path, e))?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        tmp.as_file()
+            .set_permissions(std::fs::Permissions::from_mode(0o644))
+            .map_err(|e| Error::io(path, e))?;
+    }
+    tmp.write_all(bytes).map_err(|e| Error::io(path, e))?;
+    tmp.as_file().sync_all().map_err(|e| Error::io(path, e))?;
+    Ok(tmp)
+}
+
 /// Write several files so that either all appear or none does: each is
 /// first written to a temporary file; only when all are written are they
 /// renamed into place.
@@ -79,14 +93,7 @@ pub fn write_all_atomic(files: &[(&Path, &[u8])], overwrite: Overwrite) -> Resul
             Some(d) if !d.as_os_str().is_empty() => d,
             _ => Path::new("."),
         };
-        let mut tmp = tempfile::Builder::new()
-            .prefix(".milc-")
-            .suffix(".tmp")
-            .tempfile_in(dir)
-            .map_err(|e| Error::io(path, e))?;
-        tmp.write_all(bytes).map_err(|e| Error::io(path, e))?;
-        tmp.as_file().sync_all().map_err(|e| Error::io(path, e))?;
-        staged.push((*path, tmp));
+        staged.push((*path, self::staged(path, dir, bytes)?));
     }
     for (path, tmp) in staged {
         tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
