@@ -7,3 +7,6 @@ mod fuzz;
 mod ilc;
 mod lti;
 mod regression;
+mod report;
+mod sim;
+mod trajectory;
