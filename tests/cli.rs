@@ -275,6 +275,31 @@ fn the_guard_trips_on_a_diverging_loop_and_not_on_a_healthy_one() {
 }
 
 #[test]
+fn the_guard_lets_the_shipped_simulated_loop_through() {
+    // trials/: the nonlinear simulated axis (friction, noise), learned with
+    // the shipped config: its measured errors miss the model's predictions
+    // by 20x while converging, which is no divergence.
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    for e in std::fs::read_dir(root().join("trials")).unwrap().flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        // Keep what learn reads: trials, the ff played in each, and
+        // ff_01.json (the sidecar of the first update).
+        if name.starts_with("trial_") || name.ends_with(".csv") || name == "ff_01.json" {
+            std::fs::copy(e.path(), d.join(&name)).unwrap();
+        }
+    }
+    let cfg = root().join("configs/axis_x.toml");
+    let cfg = cfg.to_str().unwrap();
+    for j in 1..3 {
+        let _ = std::fs::remove_file(d.join(format!("ff_{:02}.csv", j + 1)));
+        let a = learn_in(d, &[&format!("trial_{j:02}.csv"), "--config", cfg]);
+        let a = a.success();
+        assert!(stdout_of(&a).contains("guard: RMS e_z"), "{}", stdout_of(&a));
+    }
+}
+
+#[test]
 fn limits_refuse_by_default_and_clip_on_request() {
     // A limit on u that the first update exceeds.
     let dir = fixture("\n[limits]\nmax_u_mm_s = 1.0\nmax_r_dev_mm = 0.05\n");

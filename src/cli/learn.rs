@@ -274,7 +274,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             if prev_side.is_file() {
                 let rep = guard::read_sidecar(&prev_side)?;
                 // A prediction for another length is of another task.
-                (rep.samples == trial.len()).then_some((prev_side, rep.predicted.rms_e_z_um))
+                (rep.samples == trial.len()).then_some((
+                    prev_side,
+                    rep.predicted.rms_e_z_um,
+                    rep.measured.rms_e_z_um,
+                ))
             } else {
                 None
             }
@@ -297,10 +301,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
         same_task.then(|| (prev_trials[0].clone(), s / prev_trials.len() as f64))
     };
+    // Without the previous trial's file, the sidecar's record of it stands in.
+    let previous = previous.or_else(|| prediction.as_ref().map(|(p, _, m)| (p.clone(), *m)));
     let mut guard_report: GuardReport = guard::evaluate(
         &guard_cfg,
         measured_rms,
-        prediction.as_ref().map(|(p, v)| (p.as_path(), *v)),
+        prediction.as_ref().map(|(p, v, _)| (p.as_path(), *v)),
         previous.as_ref().map(|(p, v)| (p.as_path(), *v)),
     );
     if guard_report.tripped() {

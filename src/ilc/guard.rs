@@ -11,8 +11,10 @@
 //!   `ff_NN.json` beside `trial_NN.csv`, [`super::step::StepReport`]), and
 //! - the measured RMS of the previous trial (`trial_{NN-1}.csv`),
 //!
-//! and refuses when it grew by more than `factor` (default 1.2) over either,
-//! naming the weights to raise. Below `floor_um` (default 0.5 um) no growth
+//! and refuses when it grew by more than `factor` (default 1.2) over the
+//! previous trial, or missed the prediction by that factor while growing
+//! (see [`evaluate`]), naming the weights to raise. When the previous trial's
+//! file is gone, the previous sidecar's `measured` figure stands in for it. Below `floor_um` (default 0.5 um) no growth
 //! counts: there the noise floor, not the model, decides the error, and a
 //! prediction of 0.01 um measured as 0.3 um is not divergence.
 
@@ -139,23 +141,37 @@ pub fn read_sidecar(path: &Path) -> Result<StepReport> {
     })
 }
 
-/// Compare `measured_rms_e_z_um` with a prediction and a previous trial.
+/// Compare `measured_rms_e_z_um` with the previous update's prediction and
+/// the previous trial.
+///
+/// - Against the previous trial: growth beyond `factor` trips.
+/// - Against the prediction: the model's prediction is optimistic on any
+///   real machine (friction, noise and model errors are not in it: a first
+///   learned trial measuring 20x its prediction while improving 200x on its
+///   predecessor is a healthy loop). So missing the prediction by `factor`
+///   trips only when the error also grew over the previous trial: the model
+///   promised an improvement and the error got worse, the first sign of a
+///   loop that diverges (it trips one trial before the growth check does).
+///   Without a previous trial the prediction alone decides.
 pub fn evaluate(
     cfg: &GuardConfig,
     measured_rms_e_z_um: f64,
     prediction: Option<(&Path, f64)>,
     previous: Option<(&Path, f64)>,
 ) -> GuardReport {
+    let m = measured_rms_e_z_um;
+    let grew = previous.is_none_or(|(_, prev)| m > prev);
     let mut checks = Vec::new();
     for (against, r) in [("prediction", prediction), ("previous_trial", previous)] {
         let Some((file, reference)) = r else { continue };
-        let ratio = measured_rms_e_z_um / reference.max(f64::MIN_POSITIVE);
-        let tripped = measured_rms_e_z_um > cfg.factor * reference.max(cfg.floor_um);
+        let ratio = m / reference.max(f64::MIN_POSITIVE);
+        let beyond = m > cfg.factor * reference.max(cfg.floor_um);
+        let tripped = beyond && (against == "previous_trial" || grew);
         checks.push(GuardCheck {
             against: against.to_string(),
             file: file.display().to_string(),
             reference_rms_e_z_um: reference,
-            measured_rms_e_z_um,
+            measured_rms_e_z_um: m,
             ratio,
             tripped,
         });
@@ -259,14 +275,18 @@ mod tests {
     fn trips_on_growth_not_below_floor() {
         let g = GuardConfig::default();
         let p = Path::new("ff_03.json");
-        let r = evaluate(&g, 3.0, Some((p, 2.0)), None);
-        assert!(r.tripped());
-        let r = evaluate(&g, 2.3, Some((p, 2.0)), None);
-        assert!(!r.tripped());
-        // A tiny prediction against the noise floor is not divergence.
-        let r = evaluate(&g, 0.5, Some((p, 0.01)), None);
-        assert!(!r.tripped());
-        let r = evaluate(&g, 5.0, None, Some((p, 1.0)));
-        assert!(r.tripped());
+        let t = Path::new("trial_02.csv");
+        // Growth over the previous trial.
+        assert!(evaluate(&g, 5.0, None, Some((t, 1.0))).tripped());
+        assert!(!evaluate(&g, 1.1, None, Some((t, 1.0))).tripped());
+        // Below the noise floor nothing counts.
+        assert!(!evaluate(&g, 0.55, None, Some((t, 0.1))).tripped());
+        // A missed prediction while improving on the previous trial is healthy...
+        assert!(!evaluate(&g, 1.4, Some((p, 0.07)), Some((t, 300.0))).tripped());
+        // ...while missing it and growing is not.
+        assert!(evaluate(&g, 9.2, Some((p, 0.02)), Some((t, 8.4))).tripped());
+        // Without a previous trial the prediction decides.
+        assert!(evaluate(&g, 3.0, Some((p, 2.0)), None).tripped());
+        assert!(!evaluate(&g, 2.3, Some((p, 2.0)), None).tripped());
     }
 }
