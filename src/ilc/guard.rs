@@ -194,15 +194,15 @@ pub fn refusal(report: &GuardReport, trial: &Path, weights: &Weights, config: &P
         .filter(|c| c.tripped)
         .map(|c| {
             format!(
-                "RMS e_z = {:.4} um is {:.2}x the {} ({:.4} um, {})",
-                c.measured_rms_e_z_um,
-                c.ratio,
+                "RMS e_z = {} um is {}x the {} ({} um, {})",
+                short(c.measured_rms_e_z_um),
+                short(c.ratio),
                 if c.against == "prediction" {
                     "previous update's prediction"
                 } else {
                     "previous trial's"
                 },
-                c.reference_rms_e_z_um,
+                short(c.reference_rms_e_z_um),
                 c.file
             )
         })
@@ -228,6 +228,15 @@ pub fn refusal(report: &GuardReport, trial: &Path, weights: &Weights, config: &P
             fmt(&weights.r),
         ),
     )
+}
+
+/// A figure for a message: 4 decimals, or e-notation when that would hide it.
+fn short(v: f64) -> String {
+    if v != 0.0 && !(1e-3..1e5).contains(&v.abs()) {
+        format!("{v:.3e}")
+    } else {
+        format!("{v:.4}")
+    }
 }
 
 /// `trial_{NN-1}*.csv` beside `trial_NN*.csv`: the exact name first, then
