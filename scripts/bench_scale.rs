@@ -148,6 +148,32 @@ fn main() {
     println!("vs a scripted numpy lifted update (2.3 s at N=2000, 12 s at N=4000): N = 4000 whole process {:.0}x faster", 12.0 / rows[0].1.wall_s);
     println!("vs the O(N) recursion scripted in numpy (~3 s at N=4e4, ~60 s at N=1e6): {:.0}x and {:.0}x faster", 3.0 / w1, 60.0 / w3);
 
+    // milc report over many iterations: 100 trials of N = 4e4.
+    let rdir = root.join("report100");
+    std::fs::create_dir_all(&rdir).unwrap();
+    let src = root.join("n40000/trial_00.csv");
+    for j in 0..100 {
+        let dst = rdir.join(format!("trial_{j:02}.csv"));
+        if !dst.exists() {
+            std::fs::copy(&src, &dst).unwrap();
+        }
+    }
+    let mut best = f64::INFINITY;
+    for _ in 0..3 {
+        let t0 = Instant::now();
+        let o = Command::new(&milc)
+            .args(["report", rdir.to_str().unwrap(), "--format", "json"])
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "milc report failed: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        best = best.min(t0.elapsed().as_secs_f64());
+    }
+    println!("milc report, 100 trials of N = 4e4 (350 MB of CSV): {best:.3} s wall (best of 3; target <= 2 s)");
+
     println!();
     println!("in process: lifted (dense, eqs. 7-8) vs Riccati, prepare + solve, 2x2 MILC");
     println!(
