@@ -305,23 +305,40 @@ fn an_edited_model_file_is_refused_by_its_digest() {
     let d = dir.path();
     milc_cmd()
         .current_dir(d)
-        .args(["build-model", "--config", "axis.toml", "--out", "model.json"])
+        .args([
+            "build-model",
+            "--config",
+            "axis.toml",
+            "--out",
+            "model.json",
+        ])
         .args(["--samples", "50"])
         .assert()
         .success();
     // The model file works...
-    learn_in(d, &["trial_00.csv", "--model", "model.json", "--out", "a.csv"]).success();
+    learn_in(
+        d,
+        &["trial_00.csv", "--model", "model.json", "--out", "a.csv"],
+    )
+    .success();
     // ...and the same file with one number changed does not.
     let text = std::fs::read_to_string(d.join("model.json")).unwrap();
     let key = "\"ts\": ";
     let i = text.find(key).unwrap() + key.len();
-    let j = i + text[i..].find(|c: char| c == ',' || c == '\n').unwrap();
+    let j = i + text[i..].find([',', '\n']).unwrap();
     let edited = format!("{}0.0005{}", &text[..i], &text[j..]);
     assert_ne!(edited, text);
     std::fs::write(d.join("model.json"), edited).unwrap();
     assert_refused(
         d,
-        &["learn", "trial_00.csv", "--model", "model.json", "--out", "b.csv"],
+        &[
+            "learn",
+            "trial_00.csv",
+            "--model",
+            "model.json",
+            "--out",
+            "b.csv",
+        ],
         "model.json",
         "[digest]: digest mismatch",
         "edited model",

@@ -246,7 +246,7 @@ impl AxisConfig {
                     ),
                 ];
                 for (key, r, what) in rates {
-                    if !(r * ts <= MAX_RATE_TS) {
+                    if r.is_nan() || r * ts > MAX_RATE_TS {
                         return Err(Error::config(
                             path,
                             key,
@@ -317,7 +317,7 @@ impl AxisConfig {
                 let ok = if name == "wq" {
                     v.is_finite() && v > 0.0 && v <= WEIGHT_MAX
                 } else {
-                    v.is_finite() && v >= 0.0 && v <= WEIGHT_MAX
+                    (0.0..=WEIGHT_MAX).contains(&v)
                 };
                 if !ok {
                     let sign = if name == "wq" { "> 0" } else { ">= 0" };
@@ -350,7 +350,7 @@ impl AxisConfig {
             }
             for j in 0..2 {
                 let ratio = l.wq.channel(j) / damp;
-                if !(ratio <= MAX_WEIGHT_RATIO) {
+                if ratio.is_nan() || ratio > MAX_WEIGHT_RATIO {
                     return Err(Error::config(
                         path,
                         "learning.wr",

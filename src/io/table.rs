@@ -26,6 +26,10 @@ pub struct Table {
     field_index: Vec<usize>,
     /// Line number (1-based) of the first data row, for messages after reading.
     first_data_line: usize,
+    /// The line of every data row, kept only when rows are not consecutive
+    /// (blank lines between them, which the reader skips), so that messages
+    /// after reading still point at the right line.
+    row_lines: Option<Vec<usize>>,
 }
 
 impl Table {
@@ -64,7 +68,10 @@ impl Table {
 
     /// The line of data row `k` (0-based) in the file, for messages.
     pub fn line_of_row(&self, k: usize) -> usize {
-        self.first_data_line + k
+        match &self.row_lines {
+            Some(lines) => lines.get(k).copied().unwrap_or(0),
+            None => self.first_data_line + k,
+        }
     }
 
     /// Check that `t` starts at 0 and is uniform with period `ts`
@@ -209,6 +216,7 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
     let mut data: Vec<Vec<f64>> = vec![Vec::with_capacity(bytes.len() / 64); names.len()];
     let mut record = csv::ByteRecord::new();
     let mut first_data_line = 0;
+    let mut row_lines: Option<Vec<usize>> = None;
     loop {
         match rdr.read_byte_record(&mut record) {
             Ok(false) => break,
@@ -216,6 +224,16 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
             Err(e) => return Err(csv_error(path, &e)),
         }
         let line = record.position().map_or(0, |p| p.line() as usize);
+        let rows = data.first().map_or(0, |c| c.len());
+        match &mut row_lines {
+            Some(lines) => lines.push(line),
+            None if first_data_line != 0 && line != first_data_line + rows => {
+                let mut lines: Vec<usize> = (0..rows).map(|k| first_data_line + k).collect();
+                lines.push(line);
+                row_lines = Some(lines);
+            }
+            None => {}
+        }
         if first_data_line == 0 {
             first_data_line = line;
         }
@@ -272,6 +290,7 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
         names,
         data,
         first_data_line,
+        row_lines,
         field_index,
     })
 }
