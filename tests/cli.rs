@@ -146,6 +146,16 @@ fn only_force_replaces_an_existing_feedforward() {
     };
     init(false).code(2);
     assert_eq!(std::fs::read(d.join("ff_00.csv")).unwrap(), b"keep\n");
+    // --out is a folder, never a file (not even with --force).
+    let before = snapshot(d);
+    let a = milc_cmd()
+        .current_dir(d)
+        .args(["init", "--config", "axis.toml", "--reference", "ref.csv"])
+        .args(["--out", "trial_00.csv", "--force"])
+        .assert()
+        .code(2);
+    assert!(stderr_of(&a).contains("folder"), "{}", stderr_of(&a));
+    assert_eq!(snapshot(d), before);
     init(true).code(0);
     assert_ne!(std::fs::read(d.join("ff_00.csv")).unwrap(), b"keep\n");
 }
@@ -295,7 +305,11 @@ fn the_guard_lets_the_shipped_simulated_loop_through() {
         let _ = std::fs::remove_file(d.join(format!("ff_{:02}.csv", j + 1)));
         let a = learn_in(d, &[&format!("trial_{j:02}.csv"), "--config", cfg]);
         let a = a.success();
-        assert!(stdout_of(&a).contains("guard: RMS e_z"), "{}", stdout_of(&a));
+        assert!(
+            stdout_of(&a).contains("guard: RMS e_z"),
+            "{}",
+            stdout_of(&a)
+        );
     }
 }
 

@@ -29,6 +29,13 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    if a.out.exists() && !a.out.is_dir() {
+        return Err(milc::Error::Usage(format!(
+            "{}: --out names the folder to write ff_00.csv into, and this is a file",
+            a.out.display()
+        ))
+        .into());
+    }
     let cfg = load_config(&a.config, a.method, None)?;
     let reference = Reference::read(&a.reference, Some(cfg.ts()))?;
     let (blocks, _) = milc::ilc::model::from_config(&cfg, &a.config, cfg.learning.method)?;
