@@ -90,6 +90,15 @@ fn played_ff_path(trial: &Path) -> Option<PathBuf> {
     p.is_file().then_some(p)
 }
 
+/// A configuration error at the line of its key in the config file (when
+/// the config is at hand and the key is in it).
+fn at_line(e: Error, config: Option<&Path>) -> Error {
+    match config.and_then(|c| std::fs::read_to_string(c).ok()) {
+        Some(text) => milc::io::config::with_line(e, &text),
+        None => e,
+    }
+}
+
 /// Same file (by canonical path when both exist).
 fn same_file(a: &Path, b: &Path) -> bool {
     match (a.canonicalize(), b.canonicalize()) {
@@ -314,9 +323,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             guard_report.overridden = true;
             eprintln!("milc: warning: the divergence guard tripped; learning anyway (--force)");
         } else {
-            return Err(
-                guard::refusal(&guard_report, &first, &model.weights, &weights_file).into(),
-            );
+            let e = guard::refusal(&guard_report, &first, &model.weights, &weights_file);
+            return Err(at_line(e, a.config.as_deref()).into());
         }
     }
 
@@ -325,7 +333,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let mut step = learn_step(&model, kind, &solver, &trial)?;
     step.report.iteration = iteration;
     step.report.trials = a.trial.iter().map(|p| p.display().to_string()).collect();
-    let limit_report: LimitReport = limits.enforce(&mut step.ff, &weights_file)?;
+    let limit_report: LimitReport = limits
+        .enforce(&mut step.ff, &weights_file)
+        .map_err(|e| at_line(e, a.config.as_deref()))?;
     if limit_report.clipped {
         step.report.predicted = milc::ilc::limits::predicted_errors(&model, &trial, &step.ff);
     }

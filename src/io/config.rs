@@ -367,7 +367,8 @@ impl AxisConfig {
 
 /// A configuration error at a key, given the line and column of that key in
 /// `text` when it can be found (the key is still named in the message).
-fn with_line(e: Error, text: &str) -> Error {
+/// Other errors pass unchanged.
+pub fn with_line(e: Error, text: &str) -> Error {
     match e {
         Error::Config { path, key, msg } => match locate_key(text, &key) {
             Some((line, column)) => Error::input(&path, line, column, format!("[{key}]: {msg}")),
