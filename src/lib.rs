@@ -22,6 +22,7 @@
 //! update, the inverse `r_0 = P_z^{-1} r_d`), [`io`] (files).
 
 pub mod error;
+pub mod ident;
 pub mod ilc;
 pub mod io;
 pub mod lti;

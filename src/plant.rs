@@ -26,7 +26,14 @@ impl TwoMassParams {
     /// Eq. (10) in continuous time, force -> `[y_m, y_t]`, state
     /// `[y_m, y_t, v_m, v_t]`.
     pub fn continuous(&self) -> StateSpace {
-        let (mm, mt, k, c, cm, ct) = (self.m_motor, self.m_table, self.k_s, self.c_s, self.c_motor, self.c_table);
+        let (mm, mt, k, c, cm, ct) = (
+            self.m_motor,
+            self.m_table,
+            self.k_s,
+            self.c_s,
+            self.c_motor,
+            self.c_table,
+        );
         #[rustfmt::skip]
         let a = DMatrix::from_row_slice(4, 4, &[
             0.0, 0.0, 1.0, 0.0,
@@ -59,7 +66,14 @@ impl TwoMassParams {
     /// `P_z = (W + (z-1) G_d) / W`, with no pole-zero cancellation done
     /// numerically.
     pub fn discrete_blocks(&self, ts: f64) -> Result<(StateSpace, TransferFunction)> {
-        let (mm, mt, k, c, cm, ct) = (self.m_motor, self.m_table, self.k_s, self.c_s, self.c_motor, self.c_table);
+        let (mm, mt, k, c, cm, ct) = (
+            self.m_motor,
+            self.m_table,
+            self.k_s,
+            self.c_s,
+            self.c_motor,
+            self.c_table,
+        );
         #[rustfmt::skip]
         let a = DMatrix::from_row_slice(4, 4, &[
             0.0, 0.0, 1.0, 0.0,
@@ -84,7 +98,13 @@ impl TwoMassParams {
         let cx = DMatrix::from_row_slice(1, 4, &[0.0, 0.0, 0.0, 1.0]);
         let px = StateSpace::new(ax, bx, cx, DMatrix::zeros(1, 1), Some(ts))?;
         // P_z from W and G_d over the common denominator det(zI - A_xi).
-        let w_sys = StateSpace::new(a_xi.clone(), b_xi.clone(), w_c, DMatrix::from_element(1, 1, w_d), Some(ts))?;
+        let w_sys = StateSpace::new(
+            a_xi.clone(),
+            b_xi.clone(),
+            w_c,
+            DMatrix::from_element(1, 1, w_d),
+            Some(ts),
+        )?;
         let gd_sys = StateSpace::new(
             a_xi,
             b_xi,
@@ -151,7 +171,12 @@ impl Blocks {
     }
 
     /// The blocks from a discrete `P_x`, `P_z` and the controller gains.
-    pub fn new(ts: f64, px: StateSpace, pz_tf: TransferFunction, ctl: &ControllerSection) -> Result<Self> {
+    pub fn new(
+        ts: f64,
+        px: StateSpace,
+        pz_tf: TransferFunction,
+        ctl: &ControllerSection,
+    ) -> Result<Self> {
         let t = Some(ts);
         let cp = StateSpace::scalar(ctl.kpp, t);
         let cv = if ctl.kvi != 0.0 {
@@ -173,10 +198,21 @@ impl Blocks {
             DMatrix::from_element(1, 1, ts),
             t,
         )?;
-        let tv = cv.series(&px)?.feedback(&StateSpace::scalar(1.0, t), -1.0)?;
+        let tv = cv
+            .series(&px)?
+            .feedback(&StateSpace::scalar(1.0, t), -1.0)?;
         let pm = tv.series(&gi)?;
         let pz = pz_tf.to_ss()?;
-        Ok(Blocks { ts, px, pz, pz_tf, cp, cv, gi, pm })
+        Ok(Blocks {
+            ts,
+            px,
+            pz,
+            pz_tf,
+            cp,
+            cv,
+            gi,
+            pm,
+        })
     }
 
     /// `S = 1 / (1 + C_p P_M)`: reference -> motor-side error.
@@ -186,7 +222,9 @@ impl Blocks {
 
     /// `T = C_p P_M S`: reference -> motor position (the position loop).
     pub fn position_loop(&self) -> Result<StateSpace> {
-        self.cp.series(&self.pm)?.feedback(&StateSpace::scalar(1.0, Some(self.ts)), -1.0)
+        self.cp
+            .series(&self.pm)?
+            .feedback(&StateSpace::scalar(1.0, Some(self.ts)), -1.0)
     }
 
     /// `P_M S`: velocity-command offset `u` -> motor position, loop closed.
@@ -196,7 +234,9 @@ impl Blocks {
 
     /// The closed velocity loop `C_v P_x / (1 + C_v P_x)`.
     pub fn velocity_loop(&self) -> Result<StateSpace> {
-        self.cv.series(&self.px)?.feedback(&StateSpace::scalar(1.0, Some(self.ts)), -1.0)
+        self.cv
+            .series(&self.px)?
+            .feedback(&StateSpace::scalar(1.0, Some(self.ts)), -1.0)
     }
 
     /// The position loop's -3 dB bandwidth, Hz: the lowest frequency where
@@ -209,7 +249,9 @@ impl Blocks {
         let lim = 10f64.powf(-3.0 / 20.0);
         let mut lo = 1e-3_f64;
         if mag(lo) < lim {
-            return Err(Error::Model("position loop has |T| < -3 dB already at 1 mHz".into()));
+            return Err(Error::Model(
+                "position loop has |T| < -3 dB already at 1 mHz".into(),
+            ));
         }
         let steps = 4000;
         let ratio = (nyq / lo).powf(1.0 / steps as f64);
@@ -222,7 +264,8 @@ impl Blocks {
             }
             lo = f;
         }
-        let mut hi = hi.ok_or_else(|| Error::Model("position loop never drops below -3 dB".into()))?;
+        let mut hi =
+            hi.ok_or_else(|| Error::Model("position loop never drops below -3 dB".into()))?;
         for _ in 0..60 {
             let mid = 0.5 * (lo + hi);
             if mag(mid) < lim {

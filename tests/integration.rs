@@ -1,4 +1,5 @@
 //! All integration tests in one binary (saves link time on small CI machines).
 
 mod common;
+mod ident;
 mod regression;

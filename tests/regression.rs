@@ -19,7 +19,12 @@ fn markov_siso(sys: &StateSpace, n: usize) -> Vec<f64> {
 }
 
 fn assert_markov(name: &str, ours: &[f64], theirs: &serde_json::Value, tol: f64) {
-    let theirs: Vec<f64> = theirs.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let theirs: Vec<f64> = theirs
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
     let scale = theirs.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     for (k, (a, b)) in ours.iter().zip(&theirs).enumerate() {
         assert!(
@@ -34,12 +39,37 @@ fn markov_parameters_match_reference() {
     let g = golden();
     let b = Blocks::from_config(&axis_x()).unwrap();
     let mk = &g["markov"];
-    assert_markov("P_x", &markov_siso(&b.px, 64), &mk["P_x (force -> backward-difference motor velocity)"], 1e-10);
-    assert_markov("P_z", &markov_siso(&b.pz, 64), &mk["P_z (sampled motor -> table position)"], 1e-10);
-    assert_markov("P_M S", &markov_siso(&b.pm_s().unwrap(), 64), &mk["P_M S"], 1e-10);
-    assert_markov("S", &markov_siso(&b.sensitivity().unwrap(), 64), &mk["S"], 1e-10);
+    assert_markov(
+        "P_x",
+        &markov_siso(&b.px, 64),
+        &mk["P_x (force -> backward-difference motor velocity)"],
+        1e-10,
+    );
+    assert_markov(
+        "P_z",
+        &markov_siso(&b.pz, 64),
+        &mk["P_z (sampled motor -> table position)"],
+        1e-10,
+    );
+    assert_markov(
+        "P_M S",
+        &markov_siso(&b.pm_s().unwrap(), 64),
+        &mk["P_M S"],
+        1e-10,
+    );
+    assert_markov(
+        "S",
+        &markov_siso(&b.sensitivity().unwrap(), 64),
+        &mk["S"],
+        1e-10,
+    );
     let pzpms = b.pm_s().unwrap().series(&b.pz).unwrap();
-    assert_markov("P_z P_M S", &markov_siso(&pzpms, 64), &mk["P_z P_M S"], 1e-10);
+    assert_markov(
+        "P_z P_M S",
+        &markov_siso(&pzpms, 64),
+        &mk["P_z P_M S"],
+        1e-10,
+    );
 }
 
 fn parse_complex(s: &str) -> (f64, f64) {
@@ -58,11 +88,22 @@ fn pz_poles_zeros_and_bandwidth_match_reference() {
     let g = golden();
     let b = Blocks::from_config(&axis_x()).unwrap();
     for (key, ours) in [("pz_poles", b.pz_tf.poles()), ("pz_zeros", b.pz_tf.zeros())] {
-        let theirs: Vec<(f64, f64)> = g[key].as_array().unwrap().iter().map(|v| parse_complex(v.as_str().unwrap())).collect();
+        let theirs: Vec<(f64, f64)> = g[key]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| parse_complex(v.as_str().unwrap()))
+            .collect();
         assert_eq!(ours.len(), theirs.len(), "{key}");
         for (re, im) in theirs {
-            let best = ours.iter().map(|z| ((z.re - re).powi(2) + (z.im - im).powi(2)).sqrt()).fold(f64::INFINITY, f64::min);
-            assert!(best < 1e-8 * (1.0 + re.abs()), "{key}: no match for {re}+{im}j in {ours:?}");
+            let best = ours
+                .iter()
+                .map(|z| ((z.re - re).powi(2) + (z.im - im).powi(2)).sqrt())
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                best < 1e-8 * (1.0 + re.abs()),
+                "{key}: no match for {re}+{im}j in {ours:?}"
+            );
         }
     }
     let bw = b.position_bandwidth_hz().unwrap();
@@ -71,7 +112,11 @@ fn pz_poles_zeros_and_bandwidth_match_reference() {
     // root finder lands 2e-4 relative away. Both say "about 42 Hz".
     assert!((bw - want).abs() < 1e-3 * want, "bandwidth {bw} vs {want}");
     // P_z is biproper with D_z about 2e-3 and DC gain exactly 1.
-    assert!((b.pz_tf.dcgain() - 1.0).abs() < 1e-9, "P_z DC gain {}", b.pz_tf.dcgain());
+    assert!(
+        (b.pz_tf.dcgain() - 1.0).abs() < 1e-9,
+        "P_z DC gain {}",
+        b.pz_tf.dcgain()
+    );
 }
 
 #[test]
@@ -86,8 +131,13 @@ fn init_matches_reference_ff00() {
     eprintln!("r_0 vs reference: rel diff {d:e}");
     // P_z r_0 reproduces r_d to 1e-6 of the span (SPEC).
     let back = b.pz.forced_response(&[&r0]).remove(0);
-    let span = reference.r_d.iter().cloned().fold(f64::MIN, f64::max) - reference.r_d.iter().cloned().fold(f64::MAX, f64::min);
-    let err: Vec<f64> = back.iter().zip(&reference.r_d).map(|(a, b)| a - b).collect();
+    let span = reference.r_d.iter().cloned().fold(f64::MIN, f64::max)
+        - reference.r_d.iter().cloned().fold(f64::MAX, f64::min);
+    let err: Vec<f64> = back
+        .iter()
+        .zip(&reference.r_d)
+        .map(|(a, b)| a - b)
+        .collect();
     eprintln!("P_z r_0 - r_d: rms {:e} of span {span}", rms(&err));
     assert!(rms(&err) < 1e-6 * span);
     assert!(d < 1e-6, "r_0 differs from the reference by {d:e}");
@@ -119,7 +169,10 @@ fn learn_matches_reference_ff01() {
         ] {
             let want = pred[key].as_f64().unwrap();
             eprintln!("  {key}: {v:e} vs {want:e}");
-            assert!((v - want).abs() <= 1e-6 * want, "{kind:?} {key}: {v} vs {want}");
+            assert!(
+                (v - want).abs() <= 1e-6 * want,
+                "{kind:?} {key}: {v} vs {want}"
+            );
         }
         assert!(du < 1e-6 && dr < 1e-6, "{kind:?}: u {du:e}, r {dr:e}");
     }

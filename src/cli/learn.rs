@@ -1,4 +1,6 @@
 //! stub
 #[derive(Debug, clap::Args)]
 pub struct Args {}
-pub fn run(_a: Args) -> anyhow::Result<()> { Ok(()) }
+pub fn run(_a: Args) -> anyhow::Result<()> {
+    Ok(())
+}

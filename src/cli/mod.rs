@@ -5,6 +5,7 @@
 use clap::{Parser, Subcommand};
 
 mod build_model;
+mod identify;
 mod init;
 mod learn;
 
@@ -20,6 +21,8 @@ pub struct Cli {
 pub enum Command {
     /// Form the learning model (DILC or MILC) from a config, check it, write it.
     BuildModel(build_model::Args),
+    /// Estimate P_x and P_z from an identification record, fit a [plant] section.
+    Identify(identify::Args),
     /// Write the first feedforward ff_00.csv for a reference.
     Init(init::Args),
     /// One norm-optimal update: trial_NN.csv -> ff_{NN+1}.csv and its sidecar.
@@ -38,6 +41,7 @@ pub fn run() -> anyhow::Result<()> {
     };
     match cli.command {
         Command::BuildModel(a) => build_model::run(a),
+        Command::Identify(a) => identify::run(a),
         Command::Init(a) => init::run(a),
         Command::Learn(a) => learn::run(a),
     }

@@ -46,7 +46,9 @@ impl LiftedSolver {
         let h = sys.lifted(n);
         let x = normal_matrix(&h, w, n);
         let chol = Cholesky::new(x).ok_or_else(|| {
-            Error::Numeric("H^T W_q H + W_s + W_r is not positive definite (raise w_s or w_r)".into())
+            Error::Numeric(
+                "H^T W_q H + W_s + W_r is not positive definite (raise w_s or w_r)".into(),
+            )
         })?;
         Ok(LiftedSolver {
             n,
@@ -74,7 +76,9 @@ impl LiftedSolver {
         let dv = self.chol.solve(&rhs);
         let ep = &ev - &self.h * &dv;
         let split = |v: &DVector<f64>, k: usize| -> Vec<Vec<f64>> {
-            (0..k).map(|i| v.rows(i * n, n).iter().copied().collect()).collect()
+            (0..k)
+                .map(|i| v.rows(i * n, n).iter().copied().collect())
+                .collect()
         };
         let delta = split(&dv, m);
         let f_next = split(&(&fv + &dv), m);
@@ -128,7 +132,8 @@ pub fn contraction_factor(sys: &StateSpace, w: &Weights, n: usize) -> Result<f64
         }
         Ok(r0 / lmin)
     } else {
-        let chol = Cholesky::new(x).ok_or_else(|| Error::Numeric("X is not positive definite".into()))?;
+        let chol =
+            Cholesky::new(x).ok_or_else(|| Error::Numeric("X is not positive definite".into()))?;
         let rd = DMatrix::from_diagonal(&diag(&w.r, n));
         let m = chol.solve(&rd);
         let sv = m.singular_values();

@@ -102,7 +102,10 @@ pub fn milc_model(b: &Blocks) -> Result<StateSpace> {
     let entry = StateSpace::scalar(1.0, t).hstack(&b.cp)?;
     let ym = entry.series(&b.pm_s()?)?;
     // [y_m; r]
-    let ym_r = ym.vstack(&StateSpace::gain(DMatrix::from_row_slice(1, 2, &[0.0, 1.0]), t))?;
+    let ym_r = ym.vstack(&StateSpace::gain(
+        DMatrix::from_row_slice(1, 2, &[0.0, 1.0]),
+        t,
+    ))?;
     // [y_m; r] -> [y_m - r; P_z y_m]
     let out = StateSpace::gain(DMatrix::from_row_slice(1, 2, &[1.0, -1.0]), t)
         .vstack(&b.pz.hstack(&StateSpace::gain(DMatrix::zeros(1, 1), t))?)?;

@@ -89,7 +89,9 @@ impl RiccatiSolver {
             let gi = g
                 .clone()
                 .cholesky()
-                .ok_or_else(|| Error::Numeric("Riccati: G = R_u + B'PB is not positive definite".into()))?
+                .ok_or_else(|| {
+                    Error::Numeric("Riccati: G = R_u + B'PB is not positive definite".into())
+                })?
                 .inverse();
             let kk = &gi * (nxm.transpose() + pb.tr_mul(a));
             let mut pn = &qx + a.tr_mul(&(&pm * a)) - kk.tr_mul(&(&g * &kk));

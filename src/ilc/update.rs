@@ -55,7 +55,9 @@ impl Solver {
             Solver::Lifted(s) => s.solve(f, e)?,
         };
         if sol.f_next.iter().flatten().any(|v| !v.is_finite()) {
-            return Err(Error::Numeric("the update produced non-finite values".into()));
+            return Err(Error::Numeric(
+                "the update produced non-finite values".into(),
+            ));
         }
         Ok(sol)
     }
@@ -81,7 +83,13 @@ fn check_weights(h: &StateSpace, w: &Weights) -> Result<()> {
 }
 
 /// Check the signal shapes for a solver of `m` inputs, `p` outputs, `n` samples.
-pub(crate) fn check_signals(f: &[&[f64]], e: &[&[f64]], m: usize, p: usize, n: usize) -> Result<()> {
+pub(crate) fn check_signals(
+    f: &[&[f64]],
+    e: &[&[f64]],
+    m: usize,
+    p: usize,
+    n: usize,
+) -> Result<()> {
     if f.len() != m || e.len() != p {
         return Err(Error::Usage(format!(
             "the model has {m} inputs and {p} outputs, the data {} and {}",

@@ -32,7 +32,10 @@ pub fn write_atomic(path: &Path, bytes: &[u8], overwrite: Overwrite) -> Result<(
     if !dir.is_dir() {
         return Err(Error::io(
             path,
-            std::io::Error::new(std::io::ErrorKind::NotFound, format!("folder {} does not exist", dir.display())),
+            std::io::Error::new(
+                std::io::ErrorKind::NotFound,
+                format!("folder {} does not exist", dir.display()),
+            ),
         ));
     }
     let mut tmp = tempfile::Builder::new()
@@ -43,20 +46,20 @@ pub fn write_atomic(path: &Path, bytes: &[u8], overwrite: Overwrite) -> Result<(
     tmp.write_all(bytes).map_err(|e| Error::io(path, e))?;
     tmp.as_file().sync_all().map_err(|e| Error::io(path, e))?;
     match overwrite {
-        Overwrite::Allow => tmp.persist(path).map(|_| ()).map_err(|e| Error::io(path, e.error)),
-        Overwrite::Refuse => tmp
-            .persist_noclobber(path)
+        Overwrite::Allow => tmp
+            .persist(path)
             .map(|_| ())
-            .map_err(|e| {
-                if e.error.kind() == std::io::ErrorKind::AlreadyExists {
-                    Error::Usage(format!(
-                        "{}: already exists; milc does not replace it unless you pass --force",
-                        path.display()
-                    ))
-                } else {
-                    Error::io(path, e.error)
-                }
-            }),
+            .map_err(|e| Error::io(path, e.error)),
+        Overwrite::Refuse => tmp.persist_noclobber(path).map(|_| ()).map_err(|e| {
+            if e.error.kind() == std::io::ErrorKind::AlreadyExists {
+                Error::Usage(format!(
+                    "{}: already exists; milc does not replace it unless you pass --force",
+                    path.display()
+                ))
+            } else {
+                Error::io(path, e.error)
+            }
+        }),
     }
 }
 

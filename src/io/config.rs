@@ -158,14 +158,22 @@ impl AxisConfig {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(Error::config(path, key, format!("must be a positive finite number, found {v}")))
+                Err(Error::config(
+                    path,
+                    key,
+                    format!("must be a positive finite number, found {v}"),
+                ))
             }
         };
         let nonneg = |key: &str, v: f64| -> Result<()> {
             if v.is_finite() && v >= 0.0 {
                 Ok(())
             } else {
-                Err(Error::config(path, key, format!("must be a finite number >= 0, found {v}")))
+                Err(Error::config(
+                    path,
+                    key,
+                    format!("must be a finite number >= 0, found {v}"),
+                ))
             }
         };
         pos("axis.sample_rate_hz", self.axis.sample_rate_hz)?;
@@ -190,9 +198,17 @@ impl AxisConfig {
                         return Err(Error::config(path, key, "coefficients must be finite"));
                     }
                     if tf.den[0] == 0.0 {
-                        return Err(Error::config(path, key, "leading den coefficient must not be 0"));
+                        return Err(Error::config(
+                            path,
+                            key,
+                            "leading den coefficient must not be 0",
+                        ));
                     }
-                    let lead = tf.num.iter().position(|&v| v != 0.0).unwrap_or(tf.num.len());
+                    let lead = tf
+                        .num
+                        .iter()
+                        .position(|&v| v != 0.0)
+                        .unwrap_or(tf.num.len());
                     if tf.num.len() - lead > tf.den.len() {
                         return Err(Error::config(
                             path,

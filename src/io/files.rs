@@ -73,7 +73,12 @@ fn take(t: &mut Table, name: &str) -> Vec<f64> {
 }
 
 /// Read and check a table's time base: `ts` from the config when known.
-fn open(path: &Path, required: &[&str], optional: &[&str], ts: Option<f64>) -> Result<(Table, f64)> {
+fn open(
+    path: &Path,
+    required: &[&str],
+    optional: &[&str],
+    ts: Option<f64>,
+) -> Result<(Table, f64)> {
     let t = read_csv(path, required, optional)?;
     let ts = t.check_time(ts)?;
     Ok((t, ts))
@@ -115,7 +120,12 @@ impl Feedforward {
 
     pub fn to_csv(&self) -> Vec<u8> {
         let t = time_column(self.r_d.len(), self.ts);
-        format_csv(&[("t", &t), ("r_d", &self.r_d), ("r", &self.r), ("u", &self.u)])
+        format_csv(&[
+            ("t", &t),
+            ("r_d", &self.r_d),
+            ("r", &self.r),
+            ("u", &self.u),
+        ])
     }
 }
 

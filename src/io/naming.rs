@@ -51,6 +51,9 @@ mod tests {
             next_ff_path(Path::new("t/trial_09.csv")).unwrap().0,
             PathBuf::from("t/ff_10.csv")
         );
-        assert_eq!(next_ff_path(Path::new("trial_99.csv")).unwrap().0, PathBuf::from("ff_100.csv"));
+        assert_eq!(
+            next_ff_path(Path::new("trial_99.csv")).unwrap().0,
+            PathBuf::from("ff_100.csv")
+        );
     }
 }

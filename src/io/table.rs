@@ -42,8 +42,12 @@ impl Table {
 
     /// A required column (present by construction when it was in `required`).
     pub fn col(&self, name: &str) -> &[f64] {
-        self.get(name)
-            .unwrap_or_else(|| panic!("column {name} was not requested from {}", self.path.display()))
+        self.get(name).unwrap_or_else(|| {
+            panic!(
+                "column {name} was not requested from {}",
+                self.path.display()
+            )
+        })
     }
 
     /// Take a column out of the table (avoids a copy for large files).
@@ -121,16 +125,18 @@ pub fn read_csv(path: &Path, required: &[&str], optional: &[&str]) -> Result<Tab
 pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]) -> Result<Table> {
     let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
     if bytes.iter().all(|b| b.is_ascii_whitespace()) {
-        return Err(Error::input(path, 1, 0, "the file is empty: expected a header row"));
+        return Err(Error::input(
+            path,
+            1,
+            0,
+            "the file is empty: expected a header row",
+        ));
     }
     let mut rdr = csv::ReaderBuilder::new()
         .has_headers(true)
         .flexible(false)
         .from_reader(bytes);
-    let headers = rdr
-        .byte_headers()
-        .map_err(|e| csv_error(path, &e))?
-        .clone();
+    let headers = rdr.byte_headers().map_err(|e| csv_error(path, &e))?.clone();
     let header_names: Vec<String> = headers
         .iter()
         .map(|h| String::from_utf8_lossy(h).trim().to_string())
@@ -143,7 +149,11 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
                     path,
                     1,
                     i + 1,
-                    format!("column {h:?} appears twice (fields {} and {})", j + 1, i + 1),
+                    format!(
+                        "column {h:?} appears twice (fields {} and {})",
+                        j + 1,
+                        i + 1
+                    ),
                 ));
             }
         }
@@ -156,17 +166,15 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
                 names.push(want.to_string());
                 field_index.push(i);
             }
-            None => {
-                return Err(Error::input(
-                    path,
-                    1,
-                    0,
-                    format!(
-                        "missing required column {want:?}; the header has {:?}, this file needs {:?}",
-                        header_names, required
-                    ),
-                ))
-            }
+            None => return Err(Error::input(
+                path,
+                1,
+                0,
+                format!(
+                    "missing required column {want:?}; the header has {:?}, this file needs {:?}",
+                    header_names, required
+                ),
+            )),
         }
     }
     for &want in optional {
@@ -204,14 +212,23 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
                     path,
                     line,
                     fi + 1,
-                    format!("({}): value must be finite, found {:?}", names[c], String::from_utf8_lossy(field)),
+                    format!(
+                        "({}): value must be finite, found {:?}",
+                        names[c],
+                        String::from_utf8_lossy(field)
+                    ),
                 ));
             }
             data[c].push(v);
         }
     }
     if data.first().is_none_or(|c| c.is_empty()) && !names.is_empty() {
-        return Err(Error::input(path, 2, 0, "the file has a header but no data rows"));
+        return Err(Error::input(
+            path,
+            2,
+            0,
+            "the file has a header but no data rows",
+        ));
     }
     Ok(Table {
         path: path.to_path_buf(),
@@ -252,7 +269,9 @@ fn csv_error(path: &Path, e: &csv::Error) -> Error {
             let line = pos.as_ref().map_or(0, |p| p.line() as usize);
             Error::input(path, line, err.field() + 1, "invalid UTF-8 text")
         }
-        csv::ErrorKind::Io(err) => Error::io(path, std::io::Error::new(err.kind(), err.to_string())),
+        csv::ErrorKind::Io(err) => {
+            Error::io(path, std::io::Error::new(err.kind(), err.to_string()))
+        }
         _ => Error::input(path, 0, 0, e.to_string()),
     }
 }

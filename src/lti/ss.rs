@@ -103,14 +103,18 @@ impl StateSpace {
         let n = n1 + n2;
         let mut a = DMatrix::zeros(n, n);
         a.view_mut((0, 0), (n1, n1)).copy_from(&self.a);
-        a.view_mut((n1, 0), (n2, n1)).copy_from(&(&other.b * &self.c));
+        a.view_mut((n1, 0), (n2, n1))
+            .copy_from(&(&other.b * &self.c));
         a.view_mut((n1, n1), (n2, n2)).copy_from(&other.a);
         let mut b = DMatrix::zeros(n, self.n_inputs());
         b.view_mut((0, 0), (n1, self.n_inputs())).copy_from(&self.b);
-        b.view_mut((n1, 0), (n2, self.n_inputs())).copy_from(&(&other.b * &self.d));
+        b.view_mut((n1, 0), (n2, self.n_inputs()))
+            .copy_from(&(&other.b * &self.d));
         let mut c = DMatrix::zeros(other.n_outputs(), n);
-        c.view_mut((0, 0), (other.n_outputs(), n1)).copy_from(&(&other.d * &self.c));
-        c.view_mut((0, n1), (other.n_outputs(), n2)).copy_from(&other.c);
+        c.view_mut((0, 0), (other.n_outputs(), n1))
+            .copy_from(&(&other.d * &self.c));
+        c.view_mut((0, n1), (other.n_outputs(), n2))
+            .copy_from(&other.c);
         let d = &other.d * &self.d;
         Self::new(a, b, c, d, ts)
     }
@@ -146,20 +150,28 @@ impl StateSpace {
         if self.n_inputs() != other.n_inputs() {
             return Err(Error::Model("vstack: input counts differ".into()));
         }
-        let b = DMatrix::from_fn(self.n_states() + other.n_states(), self.n_inputs(), |i, j| {
-            if i < self.n_states() {
-                self.b[(i, j)]
-            } else {
-                other.b[(i - self.n_states(), j)]
-            }
-        });
-        let d = DMatrix::from_fn(self.n_outputs() + other.n_outputs(), self.n_inputs(), |i, j| {
-            if i < self.n_outputs() {
-                self.d[(i, j)]
-            } else {
-                other.d[(i - self.n_outputs(), j)]
-            }
-        });
+        let b = DMatrix::from_fn(
+            self.n_states() + other.n_states(),
+            self.n_inputs(),
+            |i, j| {
+                if i < self.n_states() {
+                    self.b[(i, j)]
+                } else {
+                    other.b[(i - self.n_states(), j)]
+                }
+            },
+        );
+        let d = DMatrix::from_fn(
+            self.n_outputs() + other.n_outputs(),
+            self.n_inputs(),
+            |i, j| {
+                if i < self.n_outputs() {
+                    self.d[(i, j)]
+                } else {
+                    other.d[(i - self.n_outputs(), j)]
+                }
+            },
+        );
         Self::new(
             block_diag(&self.a, &other.a),
             b,
@@ -212,11 +224,9 @@ impl StateSpace {
         let (n1, n2) = (self.n_states(), other.n_states());
         // y1 = C1 x1 + D1 (r + s (C2 x2 + D2 y1))  =>  (I - s D1 D2) y1 = C1 x1 + s D1 C2 x2 + D1 r
         let m = DMatrix::<f64>::identity(p1, p1) - &self.d * &other.d * sign;
-        let e = m
-            .clone()
-            .lu()
-            .try_inverse()
-            .ok_or_else(|| Error::Model("feedback: algebraic loop is ill-posed (I - D1 D2 singular)".into()))?;
+        let e = m.clone().lu().try_inverse().ok_or_else(|| {
+            Error::Model("feedback: algebraic loop is ill-posed (I - D1 D2 singular)".into())
+        })?;
         // y1 = Y1 x + Yr r
         let mut y1x = DMatrix::zeros(p1, n1 + n2);
         y1x.view_mut((0, 0), (p1, n1)).copy_from(&(&e * &self.c));
@@ -318,7 +328,11 @@ impl StateSpace {
     /// Response to `inputs` (one slice per input channel, equal lengths)
     /// from zero initial state; one vector per output channel.
     pub fn forced_response(&self, inputs: &[&[f64]]) -> Vec<Vec<f64>> {
-        assert_eq!(inputs.len(), self.n_inputs(), "one input signal per channel");
+        assert_eq!(
+            inputs.len(),
+            self.n_inputs(),
+            "one input signal per channel"
+        );
         let len = inputs.first().map_or(0, |s| s.len());
         let (n, m, p) = (self.n_states(), self.n_inputs(), self.n_outputs());
         let mut x = DVector::<f64>::zeros(n);
@@ -359,7 +373,11 @@ impl StateSpace {
                 let m = DMatrix::<Complex<f64>>::identity(n, n) * s - &ac;
                 match m.lu().solve(&bc) {
                     Some(x) => &cc * x + &dc,
-                    None => DMatrix::from_element(dc.nrows(), dc.ncols(), Complex::new(f64::INFINITY, 0.0)),
+                    None => DMatrix::from_element(
+                        dc.nrows(),
+                        dc.ncols(),
+                        Complex::new(f64::INFINITY, 0.0),
+                    ),
                 }
             })
             .collect()

@@ -24,10 +24,14 @@ impl TransferFunction {
         let num = strip_leading_zeros(num);
         let den = strip_leading_zeros(den);
         if den.is_empty() {
-            return Err(Error::Model("transfer function with a zero denominator".into()));
+            return Err(Error::Model(
+                "transfer function with a zero denominator".into(),
+            ));
         }
         if num.len() > den.len() {
-            return Err(Error::Model("improper transfer function (deg num > deg den)".into()));
+            return Err(Error::Model(
+                "improper transfer function (deg num > deg den)".into(),
+            ));
         }
         Ok(TransferFunction { num, den, ts })
     }
@@ -72,7 +76,9 @@ impl TransferFunction {
         }
         let n = sys.n_states();
         if den.len() != n + 1 {
-            return Err(Error::Model("from_ss_with_den: denominator degree differs from the state count".into()));
+            return Err(Error::Model(
+                "from_ss_with_den: denominator degree differs from the state count".into(),
+            ));
         }
         let h: Vec<f64> = sys.markov(n + 1).iter().map(|m| m[(0, 0)]).collect();
         // num_i (coefficient of z^{n-i}) = sum_{j<=i} den_j h_{i-j}

@@ -20,7 +20,12 @@ pub fn axis_x() -> milc::io::AxisConfig {
 /// Relative difference `||a - b|| / ||b||` of two signals.
 pub fn rel_diff(a: &[f64], b: &[f64]) -> f64 {
     assert_eq!(a.len(), b.len());
-    let num: f64 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt();
+    let num: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        .sqrt();
     let den: f64 = b.iter().map(|y| y * y).sum::<f64>().sqrt();
     num / den.max(f64::MIN_POSITIVE)
 }
@@ -31,4 +36,165 @@ pub fn rms(v: &[f64]) -> f64 {
 
 pub fn max_abs(v: &[f64]) -> f64 {
     v.iter().fold(0.0, |m, x| m.max(x.abs()))
+}
+
+// ---------------------------------------------------------------------------
+// Identification helpers (issue 4): excitation and closed-loop record
+// generators. They live here, not in the product: they are the tests'
+// independent route to records with known FRFs (the simulator proper is
+// `milc simulate`).
+// ---------------------------------------------------------------------------
+
+use milc::io::config::{ControllerSection, TwoMassParams};
+use milc::lti::StateSpace;
+use rand::{Rng, SeedableRng};
+
+/// A periodic multisine of `periods` periods of `period` samples, with
+/// equal amplitudes on the lines `lines` (DFT bins of one period) and
+/// Schroeder phases (low crest factor), scaled to an RMS of `rms`.
+pub fn multisine(
+    period: usize,
+    periods: usize,
+    lines: std::ops::RangeInclusive<usize>,
+    rms: f64,
+) -> Vec<f64> {
+    let ks: Vec<usize> = lines.collect();
+    let nl = ks.len() as f64;
+    let one: Vec<f64> = (0..period)
+        .map(|t| {
+            ks.iter()
+                .enumerate()
+                .map(|(i, &k)| {
+                    let ph = -std::f64::consts::PI * (i as f64) * (i as f64 + 1.0) / nl;
+                    (2.0 * std::f64::consts::PI * k as f64 * t as f64 / period as f64 + ph).cos()
+                })
+                .sum::<f64>()
+        })
+        .collect();
+    let r = rms_of(&one);
+    (0..period * periods)
+        .map(|t| one[t % period] * rms / r)
+        .collect()
+}
+
+fn rms_of(v: &[f64]) -> f64 {
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
+}
+
+/// Gaussian white noise of standard deviation `sd` (Box–Muller), seeded.
+pub fn white_noise(n: usize, sd: f64, seed: u64) -> Vec<f64> {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| {
+            let u1: f64 = rng.random::<f64>().max(1e-300);
+            let u2: f64 = rng.random::<f64>();
+            sd * (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+        })
+        .collect()
+}
+
+/// Round to the encoder's resolution `q` (0: no quantisation).
+pub fn quantise(v: f64, q: f64) -> f64 {
+    if q > 0.0 {
+        (v / q).round() * q
+    } else {
+        v
+    }
+}
+
+/// Measurement imperfections of a simulated record.
+#[derive(Debug, Clone, Copy)]
+pub struct Imperfections {
+    /// Encoder resolutions (motor, table), mm.
+    pub q_m: f64,
+    pub q_t: f64,
+    /// White position noise (motor, table), mm.
+    pub n_m: f64,
+    pub n_t: f64,
+    /// White force disturbance at the plant input, cmd (fed back by the loop).
+    pub d: f64,
+    pub seed: u64,
+}
+
+impl Imperfections {
+    pub const NONE: Imperfections = Imperfections {
+        q_m: 0.0,
+        q_t: 0.0,
+        n_m: 0.0,
+        n_t: 0.0,
+        d: 0.0,
+        seed: 0,
+    };
+}
+
+/// A closed-loop identification record of a two-mass axis: the exact
+/// discrete plant (ZOH of eq. 10, force -> `[y_m, y_t]`, via `c2d`), the
+/// cascaded loop of eqs. (40)-(41) closed on the *measured* (quantised,
+/// noisy) motor position with the backward-difference velocity, reference
+/// 0, the excitation `x` added to the force command, a force disturbance
+/// at the plant input. Columns as `milc identify` reads them (`tau` = the
+/// force command including `x`).
+pub fn two_mass_closed_loop_record(
+    p: &TwoMassParams,
+    ctl: &ControllerSection,
+    ts: f64,
+    x: &[f64],
+    imp: Imperfections,
+) -> milc::ident::Record {
+    let plant = p.continuous().c2d(ts).expect("c2d");
+    let n = x.len();
+    let d = white_noise(n, imp.d, imp.seed);
+    let nm = white_noise(n, imp.n_m, imp.seed + 1);
+    let nt = white_noise(n, imp.n_t, imp.seed + 2);
+    let mut s = nalgebra::DVector::<f64>::zeros(4);
+    let (mut tau, mut ym, mut yt) = (
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+    );
+    let mut integ = 0.0;
+    let mut ym_prev = 0.0;
+    for k in 0..n {
+        let y = &plant.c * &s;
+        let ymk = quantise(y[0] + nm[k], imp.q_m);
+        let ytk = quantise(y[1] + nt[k], imp.q_t);
+        let u_c = ctl.kpp * (0.0 - ymk);
+        let v = (ymk - ym_prev) / ts;
+        ym_prev = ymk;
+        let e_v = u_c - v;
+        integ += ts * e_v;
+        let f = ctl.kvp * e_v + ctl.kvi * integ + x[k];
+        tau.push(f);
+        ym.push(ymk);
+        yt.push(ytk);
+        s = &plant.a * &s + &plant.b * (f + d[k]);
+    }
+    milc::ident::Record {
+        ts,
+        tau,
+        y_m: ym,
+        y_t: yt,
+        x: Some(x.to_vec()),
+    }
+}
+
+/// Write a record as CSV (`t, x, tau, y_m, y_t`) for the CLI.
+pub fn write_record(path: &std::path::Path, rec: &milc::ident::Record) {
+    let t = milc::io::table::time_column(rec.len(), rec.ts);
+    let x = rec.x.clone().unwrap_or_else(|| vec![0.0; rec.len()]);
+    let mut cols: Vec<(&str, &[f64])> = vec![
+        ("t", &t),
+        ("tau", &rec.tau),
+        ("y_m", &rec.y_m),
+        ("y_t", &rec.y_t),
+    ];
+    if rec.x.is_some() {
+        cols.push(("x", &x));
+    }
+    std::fs::write(path, milc::io::table::format_csv(&cols)).expect("write record");
+}
+
+/// Response of a SISO discrete system from zero state (input 0 -> output 0).
+pub fn siso_response(sys: &StateSpace, u: &[f64]) -> Vec<f64> {
+    sys.forced_response(&[u]).remove(0)
 }

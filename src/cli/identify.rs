@@ -1,0 +1,256 @@
+//! `milc identify REC.csv`: FRFs and a fitted `[plant]` section from an
+//! identification record (SPEC "Subcommands"; the numerics are in
+//! `milc::ident`).
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::ValueEnum;
+
+use milc::ident::{self, Averaging, IdentOptions, ModelKind, Reference};
+use milc::io::config::PlantConfig;
+use milc::io::{write_atomic, AxisConfig, Overwrite};
+use milc::Error;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    Text,
+    Json,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Model {
+    /// The six physical parameters of eq. (10).
+    TwoMass,
+    /// Discrete transfer functions of the orders given by --orders.
+    Tf,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Identification record: columns t, tau, y_m, y_t and optionally x (the excitation).
+    pub record: PathBuf,
+    /// Axis configuration: its sample rate must match the record's; the
+    /// nominal plant is printed beside the identified one.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Write the identified [plant] section (TOML) here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write a Bode figure (measured dots, fitted lines, coherence) as SVG here.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// Output format on stdout.
+    #[arg(long, value_enum, default_value_t = Format::Text)]
+    pub format: Format,
+    /// Period of the excitation in samples (default: detected from x, or tau).
+    #[arg(long)]
+    pub period: Option<usize>,
+    /// Ignore the excitation x and use tau as the reference (the direct
+    /// estimate; biased in closed loop, for comparison).
+    #[arg(long)]
+    pub direct: bool,
+    /// Welch averaging with this segment length (samples), even for a periodic excitation.
+    #[arg(long)]
+    pub welch: Option<usize>,
+    /// Parametric model to fit.
+    #[arg(long, value_enum, default_value_t = Model::TwoMass)]
+    pub model: Model,
+    /// Orders for --model tf: "NB_PX/NA_PX,NB_PZ/NA_PZ" (numerator/denominator degrees in z).
+    #[arg(long, default_value = "3/4,3/3")]
+    pub orders: String,
+    /// Replace an existing --out file.
+    #[arg(long)]
+    pub force: bool,
+}
+
+fn parse_orders(s: &str) -> Result<((usize, usize), (usize, usize)), Error> {
+    let bad = || {
+        Error::Usage(format!(
+            "--orders {s:?}: expected NB/NA,NB/NA, e.g. 3/4,3/3"
+        ))
+    };
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != 2 {
+        return Err(bad());
+    }
+    let one = |p: &str| -> Result<(usize, usize), Error> {
+        let (a, b) = p.split_once('/').ok_or_else(bad)?;
+        let nb = a.trim().parse().map_err(|_| bad())?;
+        let na = b.trim().parse().map_err(|_| bad())?;
+        if na == 0 || nb > na {
+            return Err(Error::Usage(format!(
+                "--orders {s:?}: need 1 <= NA and NB <= NA (a proper transfer function)"
+            )));
+        }
+        Ok((nb, na))
+    };
+    Ok((one(parts[0])?, one(parts[1])?))
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let model = match a.model {
+        Model::TwoMass => ModelKind::TwoMass,
+        Model::Tf => {
+            let (px, pz) = parse_orders(&a.orders)?;
+            ModelKind::TransferFunctions { px, pz }
+        }
+    };
+    let rec = ident::Record::load(&a.record)?;
+    let cfg = match &a.config {
+        Some(p) => {
+            let c = AxisConfig::load(p)?;
+            let rel = (c.ts() - rec.ts).abs() / c.ts();
+            if rel > 1e-6 {
+                return Err(Error::Usage(format!(
+                    "{}: sample rate {} Hz, but {} is sampled at {} Hz",
+                    p.display(),
+                    c.axis.sample_rate_hz,
+                    a.record.display(),
+                    1.0 / rec.ts
+                ))
+                .into());
+            }
+            Some(c)
+        }
+        None => None,
+    };
+    let opts = IdentOptions {
+        frf: ident::FrfOptions {
+            period: a.period,
+            direct: a.direct,
+            welch_segment: a.welch,
+        },
+        model,
+    };
+    let id = ident::identify(&rec, &opts)
+        .with_context(|| format!("identifying {}", a.record.display()))?;
+    let mut toml_text = format!(
+        "# identified by `milc identify {}`; paste into an axis config\n{}",
+        a.record.display(),
+        ident::plant_toml(&id.plant)?
+    );
+    if !toml_text.ends_with('\n') {
+        toml_text.push('\n');
+    }
+    if let Some(p) = &a.plot {
+        let svg = ident::plot::bode_svg(&id)?;
+        write_atomic(p, svg.as_bytes(), Overwrite::Allow)?;
+    }
+    if let Some(p) = &a.out {
+        let ow = if a.force {
+            Overwrite::Allow
+        } else {
+            Overwrite::Refuse
+        };
+        write_atomic(p, toml_text.as_bytes(), ow)?;
+    }
+    let out = match a.format {
+        Format::Json => serde_json::to_string_pretty(&id.summary())? + "\n",
+        Format::Text => text_report(&a, &id, cfg.as_ref(), &toml_text),
+    };
+    use std::io::Write;
+    std::io::stdout().write_all(out.as_bytes())?;
+    for w in &id.warnings {
+        eprintln!("milc: warning: {w}");
+    }
+    Ok(())
+}
+
+fn text_report(
+    a: &Args,
+    id: &ident::Identification,
+    cfg: Option<&AxisConfig>,
+    toml_text: &str,
+) -> String {
+    let mut s = String::new();
+    let f = &id.frfs;
+    let (kind, len, blocks) = match f.averaging {
+        Averaging::Periodic { period, blocks } => {
+            ("periodic, first period dropped", period, blocks)
+        }
+        Averaging::Welch { segment, blocks } => ("Welch, Hann, 50 % overlap", segment, blocks),
+    };
+    let reference = match f.reference {
+        Reference::Excitation => "x (instrument: S_xy / S_xu)",
+        Reference::Input => "tau (direct: S_uy / S_uu)",
+    };
+    let fl = &f.px.freq_hz;
+    let _ = writeln!(
+        s,
+        "record      {}  ({:.1} Hz)",
+        a.record.display(),
+        1.0 / f.ts
+    );
+    let _ = writeln!(s, "averaging   {kind}: {blocks} blocks of {len} samples");
+    let _ = writeln!(s, "reference   {reference}");
+    let _ = writeln!(
+        s,
+        "lines       {} excited, {:.2} .. {:.2} Hz",
+        fl.len(),
+        fl[0],
+        fl.last().unwrap()
+    );
+    let med = |v: &[f64]| {
+        let mut w = v.to_vec();
+        w.sort_by(|a, b| a.total_cmp(b));
+        (w[0], w[w.len() / 2])
+    };
+    let (cxm, cxd) = med(&f.px.coherence);
+    let (czm, czd) = med(&f.pz.coherence);
+    let _ = writeln!(
+        s,
+        "coherence   P_x min {cxm:.3} median {cxd:.3};  P_z min {czm:.3} median {czd:.3}"
+    );
+    let _ = writeln!(s);
+    let m = &id.modes;
+    let line = |s: &mut String, what: &str, v: &[ident::Mode]| {
+        if v.is_empty() {
+            let _ = writeln!(s, "  {what:<22} none found");
+        }
+        for md in v {
+            let _ = writeln!(
+                s,
+                "  {what:<22} {:9.3} Hz   damping {:.4}",
+                md.freq_hz, md.damping
+            );
+        }
+    };
+    let _ = writeln!(s, "P_x (tau -> motor velocity)");
+    line(&mut s, "resonance", &m.px_resonances);
+    line(&mut s, "antiresonance", &m.px_antiresonances);
+    let _ = writeln!(s, "P_z (y_m -> y_t)");
+    line(&mut s, "resonance", &m.pz_resonances);
+    let _ = writeln!(s);
+    let _ = writeln!(
+        s,
+        "fit error   (rel. RMS |G - G_model| / |G_model|; coherence-weighted; RMS dB; RMS deg)"
+    );
+    for (name, e) in [("P_x", &id.px_error), ("P_z", &id.pz_error)] {
+        let _ = writeln!(
+            s,
+            "  {name}       {:6.2} %   {:6.2} %   {:5.2} dB   {:5.2} deg",
+            100.0 * e.rel_rms,
+            100.0 * e.rel_rms_coh,
+            e.mag_rms_db,
+            e.phase_rms_deg
+        );
+    }
+    if let PlantConfig::TwoMass(p) = &id.plant {
+        let _ = writeln!(s, "  k_s / m_T   {:.6e} 1/s^2", p.k_s / p.m_table);
+    }
+    if let Some(c) = cfg {
+        if let PlantConfig::TwoMass(n) = &c.plant {
+            let nm = ident::fit::two_mass_modes(n);
+            let _ = writeln!(s);
+            let _ = writeln!(s, "nominal plant of the config:");
+            line(&mut s, "P_x resonance", &nm.px_resonances);
+            line(&mut s, "P_x antiresonance", &nm.px_antiresonances);
+            let _ = writeln!(s, "  k_s / m_T   {:.6e} 1/s^2", n.k_s / n.m_table);
+        }
+    }
+    let _ = writeln!(s);
+    s.push_str(toml_text);
+    s
+}

@@ -1,0 +1,567 @@
+//! Parametric models fitted to the measured `P_x` and `P_z`.
+//!
+//! - [`fit_two_mass`]: the six physical parameters of eq. (10), fitted to
+//!   both FRFs at once by nonlinear least squares (Levenberg–Marquardt, the
+//!   `levenberg-marquardt` crate) on the complex logarithm of the ratio
+//!   model / measurement, whose real part is the log-magnitude error and
+//!   whose imaginary part is the phase error. The logarithm makes a 1 %
+//!   error at the antiresonance (where `|P_x|` is tiny) weigh the same as
+//!   1 % at the resonance peak. The model is evaluated exactly as milc
+//!   models the axis: [`TwoMassParams::discrete_blocks`] (ZOH, the
+//!   backward-difference `P_x`, the sampled `P_z = G_t / G_m`), so the
+//!   identified parameters reproduce the measured FRFs in `build-model`.
+//!   Parameters are optimised as logarithms (they stay positive), from a
+//!   start read off the FRF's own resonance and antiresonance (see
+//!   [`initial_two_mass`]).
+//! - [`fit_tf`]: a discrete transfer function of chosen orders by
+//!   Sanathanan–Koerner iterations (linear least squares on `B - G A`
+//!   divided by the previous `A`), for plants that are not two-mass.
+
+use nalgebra::{Complex, DMatrix, DVector, Dyn, Owned};
+
+use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
+
+use super::frf::Frf;
+use crate::error::{Error, Result};
+use crate::io::config::TwoMassParams;
+use crate::lti::TransferFunction;
+
+const TWO_PI: f64 = 2.0 * std::f64::consts::PI;
+
+/// Relative model-error floor added to each line's measured standard
+/// deviation in the fit's weights: no line is trusted to better than 2 %,
+/// so a few very clean lines cannot dominate the fit.
+const MODEL_FLOOR: f64 = 0.02;
+
+/// How well a model reproduces one measured FRF.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct FitError {
+    /// RMS over the lines of `|G_meas - G_model| / |G_model|`.
+    pub rel_rms: f64,
+    /// The same, each line weighted by its coherence (what the warning uses).
+    pub rel_rms_coh: f64,
+    /// RMS log-magnitude error, dB.
+    pub mag_rms_db: f64,
+    /// RMS phase error, degrees.
+    pub phase_rms_deg: f64,
+}
+
+impl FitError {
+    /// Compare a measured FRF with model values at its lines.
+    pub fn new(meas: &Frf, model: &[Complex<f64>]) -> Self {
+        let n = meas.len().max(1) as f64;
+        let (mut rel2, mut relc, mut wc, mut mag2, mut ph2) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for ((g, m), c) in meas.value.iter().zip(model).zip(&meas.coherence) {
+            let r = ((g - m) / m).norm_sqr();
+            rel2 += r;
+            relc += c * r;
+            wc += c;
+            let l = (g / m).ln();
+            mag2 += (20.0 / std::f64::consts::LN_10 * l.re).powi(2);
+            ph2 += l.im.to_degrees().powi(2);
+        }
+        FitError {
+            rel_rms: (rel2 / n).sqrt(),
+            rel_rms_coh: if wc > 0.0 {
+                (relc / wc).sqrt()
+            } else {
+                f64::NAN
+            },
+            mag_rms_db: (mag2 / n).sqrt(),
+            phase_rms_deg: (ph2 / n).sqrt(),
+        }
+    }
+}
+
+/// The model FRFs of a two-mass plant at angular frequencies, exactly as
+/// milc's loop sees them: `P_x` from the discrete state space
+/// (`freqresp_siso`), `P_z` from its transfer function at `z = e^{j w Ts}`.
+pub fn two_mass_frf(
+    p: &TwoMassParams,
+    ts: f64,
+    omega_rad_s: &[f64],
+) -> Result<(Vec<Complex<f64>>, Vec<Complex<f64>>)> {
+    let (px, pz) = p.discrete_blocks(ts)?;
+    let a = px.freqresp_siso(omega_rad_s);
+    let b = omega_rad_s
+        .iter()
+        .map(|&w| pz.eval(Complex::from_polar(1.0, w * ts)))
+        .collect();
+    Ok((a, b))
+}
+
+/// The FRFs of a pair of transfer functions at angular frequencies.
+pub fn tf_frf(tf: &TransferFunction, ts: f64, omega_rad_s: &[f64]) -> Vec<Complex<f64>> {
+    omega_rad_s
+        .iter()
+        .map(|&w| tf.eval(Complex::from_polar(1.0, w * ts)))
+        .collect()
+}
+
+/// Weights of a measured FRF's lines: `1 / sqrt(std_rel^2 + floor^2)`,
+/// normalised so that the squares sum to 1 (each FRF counts the same in a
+/// joint fit, whatever its number of lines).
+fn line_weights(f: &Frf) -> Vec<f64> {
+    let w: Vec<f64> = f
+        .std_rel
+        .iter()
+        .map(|&s| {
+            if s.is_finite() {
+                1.0 / (s * s + MODEL_FLOOR * MODEL_FLOOR).sqrt()
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let norm = w.iter().map(|v| v * v).sum::<f64>().sqrt();
+    w.iter().map(|v| v / norm.max(f64::MIN_POSITIVE)).collect()
+}
+
+/// A resonance (pole pair) or antiresonance (zero pair): natural
+/// frequency and damping ratio.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Mode {
+    pub freq_hz: f64,
+    pub damping: f64,
+}
+
+/// The modes of the identified `P_x` and `P_z`.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct Modes {
+    pub px_resonances: Vec<Mode>,
+    pub px_antiresonances: Vec<Mode>,
+    pub pz_resonances: Vec<Mode>,
+}
+
+fn mode_of_s(s: Complex<f64>) -> Mode {
+    let wn = s.norm();
+    Mode {
+        freq_hz: wn / TWO_PI,
+        damping: -s.re / wn,
+    }
+}
+
+/// Modes of a two-mass plant in continuous time (eq. 10): the resonance is
+/// the complex pole pair of the 4-state model; the motor-side
+/// antiresonance (the zero pair of `P_x`) and the table mode of `P_z`
+/// (its pole pair) are both the roots of `m_T s^2 + (c_T + c_s) s + k_s`
+/// (the corrected eq. 12 denominator).
+pub fn two_mass_modes(p: &TwoMassParams) -> Modes {
+    let sys = p.continuous();
+    let mut res: Vec<Mode> = sys
+        .a
+        .complex_eigenvalues()
+        .iter()
+        .filter(|l| l.im > 0.0)
+        .map(|&l| mode_of_s(l))
+        .collect();
+    res.sort_by(|a, b| a.freq_hz.total_cmp(&b.freq_hz));
+    let (a, b, c) = (p.m_table, p.c_table + p.c_s, p.k_s);
+    let disc = b * b - 4.0 * a * c;
+    let anti = if disc < 0.0 {
+        vec![mode_of_s(Complex::new(
+            -b / (2.0 * a),
+            (-disc).sqrt() / (2.0 * a),
+        ))]
+    } else {
+        vec![]
+    };
+    Modes {
+        px_resonances: res,
+        px_antiresonances: anti.clone(),
+        pz_resonances: anti,
+    }
+}
+
+/// Lightly damped complex roots of a discrete polynomial as modes
+/// (`s = ln(z) / Ts`; upper half plane, damping below 0.7).
+fn discrete_modes(roots: &[Complex<f64>], ts: f64) -> Vec<Mode> {
+    let mut m: Vec<Mode> = roots
+        .iter()
+        .filter(|z| z.im > 1e-9 && z.norm() > 1e-6)
+        .map(|z| mode_of_s(z.ln() / ts))
+        .filter(|m| m.damping < 0.7 && m.damping > -1.0)
+        .collect();
+    m.sort_by(|a, b| a.freq_hz.total_cmp(&b.freq_hz));
+    m
+}
+
+/// Modes of identified transfer functions.
+pub fn tf_modes(px: &TransferFunction, pz: &TransferFunction, ts: f64) -> Modes {
+    Modes {
+        px_resonances: discrete_modes(&px.poles(), ts),
+        px_antiresonances: discrete_modes(&px.zeros(), ts),
+        pz_resonances: discrete_modes(&pz.poles(), ts),
+    }
+}
+
+/// Index of the largest value, refined by a parabola through its
+/// neighbours (in the index): returns the fractional index.
+fn parabolic_peak(v: &[f64], i: usize) -> f64 {
+    if i == 0 || i + 1 >= v.len() {
+        return i as f64;
+    }
+    let (a, b, c) = (v[i - 1], v[i], v[i + 1]);
+    let den = a - 2.0 * b + c;
+    if den.abs() < 1e-300 {
+        return i as f64;
+    }
+    (i as f64 + 0.5 * (a - c) / den).clamp(i as f64 - 1.0, i as f64 + 1.0)
+}
+
+fn interp(x: &[f64], fi: f64) -> f64 {
+    let i = (fi.floor() as usize).min(x.len() - 1);
+    let j = (i + 1).min(x.len() - 1);
+    let t = fi - i as f64;
+    x[i] * (1.0 - t) + x[j] * t
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    v.retain(|x| x.is_finite());
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    Some(v[v.len() / 2])
+}
+
+/// Resonance and antiresonance read off the measured `P_x`: the maximum
+/// and the minimum below it of `|P_x| w` (the rigid-body `1/(M s)` taken
+/// out), refined by a parabola in log magnitude. Hz.
+pub fn frf_peaks(px: &Frf) -> Option<(f64, f64)> {
+    let g: Vec<f64> = px
+        .value
+        .iter()
+        .zip(&px.freq_hz)
+        .map(|(v, f)| (v.norm() * f).ln())
+        .collect();
+    if g.len() < 5 {
+        return None;
+    }
+    let ir = (1..g.len() - 1).max_by(|&a, &b| g[a].total_cmp(&g[b]))?;
+    if ir < 2 {
+        return None;
+    }
+    let neg: Vec<f64> = g.iter().map(|v| -v).collect();
+    let ia = (1..ir).max_by(|&a, &b| neg[a].total_cmp(&neg[b]))?;
+    let fr = interp(&px.freq_hz, parabolic_peak(&g, ir));
+    let fa = interp(&px.freq_hz, parabolic_peak(&neg, ia));
+    Some((fa, fr))
+}
+
+/// A start for the two-mass fit from the measured FRFs (eq. 10):
+/// `w_a^2 = k_s / m_T`, `w_r^2 / w_a^2 = M / m_M` with `M = m_M + m_T`
+/// the total mass, read from `|P_x|` away from the modes against the
+/// undamped shape `(1 - w^2/w_a^2) / (M j w (1 - w^2/w_r^2))`; `c_s` from
+/// the resonance's half-power width, `c_M + c_T` from the low-frequency
+/// phase of `P_x` (`-90 deg - w Ts` for a pure mass under ZOH and the
+/// backward difference, less `atan(c / (M w))` of viscous friction).
+pub fn initial_two_mass(px: &Frf, ts: f64) -> Result<TwoMassParams> {
+    let (fa, fr) = frf_peaks(px).ok_or_else(|| {
+        Error::Numeric("P_x shows no resonance above an antiresonance in the excited band".into())
+    })?;
+    if !(fa > 0.0 && fr > fa) {
+        return Err(Error::Numeric(format!(
+            "P_x: antiresonance {fa:.1} Hz not below resonance {fr:.1} Hz: not a two-mass plant (try --model tf)"
+        )));
+    }
+    let (wa, wr) = (TWO_PI * fa, TWO_PI * fr);
+    let shape = |w: f64| ((1.0 - (w / wa).powi(2)) / (1.0 - (w / wr).powi(2))).abs();
+    let m_est: Vec<f64> = px
+        .value
+        .iter()
+        .zip(&px.freq_hz)
+        .filter(|(_, &f)| (f - fa).abs() > 0.25 * fa && (f - fr).abs() > 0.25 * fr)
+        .map(|(v, &f)| shape(TWO_PI * f) / (TWO_PI * f * v.norm()))
+        .collect();
+    let m_tot = median(m_est).ok_or_else(|| {
+        Error::Numeric("P_x: no lines away from the modes to read the mass from".into())
+    })?;
+    let m_m = m_tot * (wa / wr).powi(2);
+    let m_t = m_tot - m_m;
+    let k = m_t * wa * wa;
+    // Half-power width of |P_x| w around the resonance.
+    let g: Vec<f64> = px
+        .value
+        .iter()
+        .zip(&px.freq_hz)
+        .map(|(v, f)| v.norm() * f)
+        .collect();
+    let ir = (0..g.len())
+        .max_by(|&a, &b| g[a].total_cmp(&g[b]))
+        .unwrap_or(0);
+    let half = g[ir] / std::f64::consts::SQRT_2;
+    let lo = (0..ir).rev().find(|&i| g[i] < half).map(|i| px.freq_hz[i]);
+    let hi = (ir..g.len()).find(|&i| g[i] < half).map(|i| px.freq_hz[i]);
+    let zeta = match (lo, hi) {
+        (Some(l), Some(h)) => ((h - l) / (2.0 * fr)).clamp(0.002, 0.3),
+        _ => 0.05,
+    };
+    let mu = m_m * m_t / m_tot;
+    let c_s = 2.0 * zeta * (k * mu).sqrt();
+    let c_est: Vec<f64> = px
+        .value
+        .iter()
+        .zip(&px.freq_hz)
+        .filter(|(_, &f)| f < 0.5 * fa)
+        .map(|(v, &f)| {
+            let w = TWO_PI * f;
+            let phi = v.arg() + std::f64::consts::FRAC_PI_2 + w * ts;
+            m_tot * w * phi.tan()
+        })
+        .collect();
+    let floor = 1e-4 * m_tot * wa;
+    let c_tot = median(c_est).unwrap_or(floor).max(floor);
+    Ok(TwoMassParams {
+        m_motor: m_m,
+        m_table: m_t,
+        k_s: k,
+        c_s,
+        c_motor: 0.5 * c_tot,
+        c_table: 0.5 * c_tot,
+    })
+}
+
+fn to_theta(p: &TwoMassParams) -> DVector<f64> {
+    DVector::from_vec(vec![
+        p.m_motor.ln(),
+        p.m_table.ln(),
+        p.k_s.ln(),
+        p.c_s.ln(),
+        p.c_motor.ln(),
+        p.c_table.ln(),
+    ])
+}
+
+fn from_theta(t: &DVector<f64>) -> TwoMassParams {
+    TwoMassParams {
+        m_motor: t[0].exp(),
+        m_table: t[1].exp(),
+        k_s: t[2].exp(),
+        c_s: t[3].exp(),
+        c_motor: t[4].exp(),
+        c_table: t[5].exp(),
+    }
+}
+
+/// The joint log-error problem of the two-mass fit.
+struct TwoMassProblem<'a> {
+    px: &'a Frf,
+    pz: &'a Frf,
+    w_px: Vec<f64>,
+    w_pz: Vec<f64>,
+    omega: Vec<f64>,
+    ts: f64,
+    theta: DVector<f64>,
+    /// Box on `theta` around the start (e^±25): keeps a vanishing damping
+    /// from running to `ln 0`.
+    lo: DVector<f64>,
+    hi: DVector<f64>,
+}
+
+impl TwoMassProblem<'_> {
+    fn residuals_at(&self, theta: &DVector<f64>) -> Option<DVector<f64>> {
+        let p = from_theta(theta);
+        let (a, b) = two_mass_frf(&p, self.ts, &self.omega).ok()?;
+        let n1 = self.px.len();
+        let n2 = self.pz.len();
+        let mut r = DVector::zeros(2 * (n1 + n2));
+        for k in 0..n1 {
+            let l = (a[k] / self.px.value[k]).ln();
+            r[2 * k] = self.w_px[k] * l.re;
+            r[2 * k + 1] = self.w_px[k] * l.im;
+        }
+        for k in 0..n2 {
+            let l = (b[k] / self.pz.value[k]).ln();
+            r[2 * (n1 + k)] = self.w_pz[k] * l.re;
+            r[2 * (n1 + k) + 1] = self.w_pz[k] * l.im;
+        }
+        if r.iter().all(|v| v.is_finite()) {
+            Some(r)
+        } else {
+            None
+        }
+    }
+}
+
+impl LeastSquaresProblem<f64, Dyn, Dyn> for TwoMassProblem<'_> {
+    type ResidualStorage = Owned<f64, Dyn>;
+    type JacobianStorage = Owned<f64, Dyn, Dyn>;
+    type ParameterStorage = Owned<f64, Dyn>;
+
+    fn set_params(&mut self, x: &DVector<f64>) {
+        self.theta = x.zip_zip_map(&self.lo, &self.hi, |v, l, h| v.clamp(l, h));
+    }
+
+    fn params(&self) -> DVector<f64> {
+        self.theta.clone()
+    }
+
+    fn residuals(&self) -> Option<DVector<f64>> {
+        self.residuals_at(&self.theta)
+    }
+
+    /// Central differences in `theta` (relative steps in the parameters).
+    fn jacobian(&self) -> Option<DMatrix<f64>> {
+        let h = 1e-6;
+        let r0 = self.residuals()?;
+        let mut j = DMatrix::zeros(r0.len(), self.theta.len());
+        for i in 0..self.theta.len() {
+            let mut tp = self.theta.clone();
+            tp[i] += h;
+            let mut tm = self.theta.clone();
+            tm[i] -= h;
+            let rp = self.residuals_at(&tp)?;
+            let rm = self.residuals_at(&tm)?;
+            j.set_column(i, &((rp - rm) / (2.0 * h)));
+        }
+        Some(j)
+    }
+}
+
+/// The result of the two-mass fit.
+#[derive(Debug, Clone)]
+pub struct TwoMassFit {
+    pub params: TwoMassParams,
+    /// Where the optimiser started (read off the FRFs).
+    pub start: TwoMassParams,
+    pub px_error: FitError,
+    pub pz_error: FitError,
+    /// The weighted least-squares cost at the optimum.
+    pub cost: f64,
+    /// Model evaluations the optimiser used.
+    pub evaluations: usize,
+}
+
+/// Fit eq. (10)'s parameters to the measured `P_x` and `P_z` (module doc).
+/// Runs from the FRF-based start and from starts with a third and three
+/// times its damping, keeps the lowest cost.
+pub fn fit_two_mass(px: &Frf, pz: &Frf, ts: f64) -> Result<TwoMassFit> {
+    if px.freq_hz != pz.freq_hz {
+        return Err(Error::Numeric(
+            "P_x and P_z must be measured on the same lines".into(),
+        ));
+    }
+    let start = initial_two_mass(px, ts)?;
+    let omega = px.omega_rad_s();
+    let mut best: Option<(f64, DVector<f64>, usize)> = None;
+    for (zs, cs) in [(1.0, 1.0), (1.0 / 3.0, 1.0), (3.0, 1.0), (1.0, 0.1)] {
+        let mut s = start;
+        s.c_s *= zs;
+        s.c_motor *= cs;
+        s.c_table *= cs;
+        let theta = to_theta(&s);
+        let problem = TwoMassProblem {
+            px,
+            pz,
+            w_px: line_weights(px),
+            w_pz: line_weights(pz),
+            omega: omega.clone(),
+            ts,
+            lo: theta.add_scalar(-25.0),
+            hi: theta.add_scalar(25.0),
+            theta,
+        };
+        let (p, report) = LevenbergMarquardt::new()
+            .with_patience(200)
+            .minimize(problem);
+        let cost = report.objective_function;
+        if cost.is_finite() && best.as_ref().is_none_or(|b| cost < b.0) {
+            best = Some((cost, p.theta.clone(), report.number_of_evaluations));
+        }
+    }
+    let (cost, theta, evaluations) = best
+        .ok_or_else(|| Error::Numeric("two-mass fit: the optimiser found no finite cost".into()))?;
+    let params = from_theta(&theta);
+    let (a, b) = two_mass_frf(&params, ts, &omega)?;
+    Ok(TwoMassFit {
+        params,
+        start,
+        px_error: FitError::new(px, &a),
+        pz_error: FitError::new(pz, &b),
+        cost,
+        evaluations,
+    })
+}
+
+/// A discrete transfer function `B(z) / A(z)` (descending powers, `A`
+/// monic, degrees `nb <= na`) fitted to a measured FRF by
+/// Sanathanan–Koerner iterations: each solves the linear least-squares
+/// problem `min sum |w_k (B(z_k) - G_k A(z_k)) / (G_k A_prev(z_k))|^2`
+/// (relative error; `A_prev = 1` at first), which at convergence is the
+/// weighted relative output error. Columns are scaled to unit norm before
+/// the SVD solve (the powers of `z` near `z = 1` are nearly collinear).
+pub fn fit_tf(
+    frf: &Frf,
+    ts: f64,
+    nb: usize,
+    na: usize,
+    iterations: usize,
+) -> Result<TransferFunction> {
+    if nb > na {
+        return Err(Error::Usage(format!(
+            "transfer function order {nb}/{na}: the numerator degree must not exceed the denominator's"
+        )));
+    }
+    let nu = nb + 1 + na;
+    if 2 * frf.len() < nu + 1 {
+        return Err(Error::Usage(format!(
+            "transfer function order {nb}/{na} needs more than {} excited lines, found {}",
+            nu / 2,
+            frf.len()
+        )));
+    }
+    let w = line_weights(frf);
+    let z: Vec<Complex<f64>> = frf
+        .omega_rad_s()
+        .iter()
+        .map(|&om| Complex::from_polar(1.0, om * ts))
+        .collect();
+    let mut a_prev: Vec<f64> = {
+        let mut v = vec![0.0; na + 1];
+        v[0] = 1.0;
+        v
+    };
+    let mut best: Option<TransferFunction> = None;
+    for _ in 0..iterations.max(1) {
+        let m = frf.len();
+        let mut mat = DMatrix::zeros(2 * m, nu);
+        let mut rhs = DVector::zeros(2 * m);
+        for k in 0..m {
+            let g = frf.value[k];
+            let scale = w[k] / (g * crate::lti::polyval(&a_prev, z[k]));
+            let mut row = Vec::with_capacity(nu);
+            for i in 0..=nb {
+                row.push(z[k].powi((nb - i) as i32) * scale);
+            }
+            for i in 1..=na {
+                row.push(-g * z[k].powi((na - i) as i32) * scale);
+            }
+            for (c, v) in row.iter().enumerate() {
+                mat[(2 * k, c)] = v.re;
+                mat[(2 * k + 1, c)] = v.im;
+            }
+            let r = g * z[k].powi(na as i32) * scale;
+            rhs[2 * k] = r.re;
+            rhs[2 * k + 1] = r.im;
+        }
+        let norms: Vec<f64> = (0..nu)
+            .map(|c| mat.column(c).norm().max(f64::MIN_POSITIVE))
+            .collect();
+        for (c, n) in norms.iter().enumerate() {
+            let mut col = mat.column_mut(c);
+            col /= *n;
+        }
+        let sol = mat
+            .svd(true, true)
+            .solve(&rhs, 1e-14)
+            .map_err(|e| Error::Numeric(format!("transfer-function fit: {e}")))?;
+        let x: Vec<f64> = (0..nu).map(|c| sol[c] / norms[c]).collect();
+        let num = x[..=nb].to_vec();
+        let mut den = vec![1.0];
+        den.extend_from_slice(&x[nb + 1..]);
+        a_prev = den.clone();
+        best = Some(TransferFunction::new(num, den, Some(ts))?);
+    }
+    best.ok_or_else(|| Error::Numeric("transfer-function fit did not run".into()))
+}

@@ -1,0 +1,206 @@
+//! The Bode figure of `milc identify --plot` (like the paper's Fig. 7):
+//! for `P_x` (left) and `P_z` (right), magnitude in dB, phase in degrees
+//! and coherence, against frequency on a log axis; measured lines as dots,
+//! the fitted model as a line on a dense grid (so that a mode the fit puts
+//! between two lines shows). SVG only (plotters' svg backend: pure Rust, no
+//! system fonts needed).
+
+use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
+use plotters::coord::types::RangedCoordf64;
+use plotters::prelude::*;
+
+use super::{plant_frf, Frf, Identification};
+use crate::error::{Error, Result};
+
+const MEAS: RGBColor = RGBColor(31, 119, 180);
+const MODEL: RGBColor = RGBColor(214, 39, 40);
+
+fn perr<E: std::fmt::Debug>(e: E) -> Error {
+    Error::Numeric(format!("plot: {e:?}"))
+}
+
+fn db(c: nalgebra::Complex<f64>) -> f64 {
+    20.0 * c.norm().log10()
+}
+
+fn range_of(v: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
+    let (lo, hi) = v
+        .filter(|x| x.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+            (a.min(x), b.max(x))
+        });
+    if !lo.is_finite() {
+        return (-1.0, 1.0);
+    }
+    let span = (hi - lo).max(1e-9);
+    (lo - pad * span, hi + pad * span)
+}
+
+/// Phase in degrees, unwrapped along the lines (continuous through modes).
+fn unwrap_deg(v: &[nalgebra::Complex<f64>]) -> Vec<f64> {
+    let mut out = Vec::with_capacity(v.len());
+    let mut prev = 0.0;
+    for (i, c) in v.iter().enumerate() {
+        let mut p = c.arg().to_degrees();
+        if i > 0 {
+            while p - prev > 180.0 {
+                p -= 360.0;
+            }
+            while p - prev < -180.0 {
+                p += 360.0;
+            }
+        }
+        out.push(p);
+        prev = p;
+    }
+    out
+}
+
+/// One panel: dots for the measurement, a line for the model.
+#[allow(clippy::too_many_arguments)]
+fn panel<DB: DrawingBackend, X>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    ylabel: &str,
+    x: X,
+    y: (f64, f64),
+    meas: &[(f64, f64)],
+    model: Option<&[(f64, f64)]>,
+) -> Result<()>
+where
+    X: AsRangedCoord<Value = f64> + Clone,
+    X::CoordDescType: ValueFormatter<f64>,
+{
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 16))
+        .margin(6)
+        .x_label_area_size(32)
+        .y_label_area_size(56)
+        .build_cartesian_2d(x, RangedCoordf64::from(y.0..y.1))
+        .map_err(perr)?;
+    chart
+        .configure_mesh()
+        .x_labels(12)
+        .x_desc("frequency (Hz)")
+        .y_desc(ylabel)
+        .label_style(("sans-serif", 11))
+        .draw()
+        .map_err(perr)?;
+    chart
+        .draw_series(
+            meas.iter()
+                .map(|&(f, v)| Circle::new((f, v), 2, MEAS.filled())),
+        )
+        .map_err(perr)?
+        .label("measured")
+        .legend(|(x, y)| Circle::new((x + 10, y), 3, MEAS.filled()));
+    if let Some(m) = model {
+        chart
+            .draw_series(LineSeries::new(m.iter().copied(), MODEL.stroke_width(2)))
+            .map_err(perr)?
+            .label("fitted model")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], MODEL.stroke_width(2)));
+        chart
+            .configure_series_labels()
+            .border_style(BLACK)
+            .background_style(WHITE.mix(0.8))
+            .label_font(("sans-serif", 11))
+            .draw()
+            .map_err(perr)?;
+    }
+    Ok(())
+}
+
+/// The Bode figure as SVG text.
+pub fn bode_svg(id: &Identification) -> Result<String> {
+    let ts = id.frfs.ts;
+    let fl = &id.frfs.px.freq_hz;
+    let (f0, f1) = (fl[0], *fl.last().unwrap());
+    // Dense log grid for the model lines.
+    let ng = 1200;
+    let grid: Vec<f64> = (0..ng)
+        .map(|i| f0 * (f1 / f0).powf(i as f64 / (ng - 1) as f64))
+        .collect();
+    let omega: Vec<f64> = grid
+        .iter()
+        .map(|f| 2.0 * std::f64::consts::PI * f)
+        .collect();
+    let (mx, mz) = plant_frf(&id.plant, ts, &omega)?;
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (1200, 900)).into_drawing_area();
+        root.fill(&WHITE).map_err(perr)?;
+        let rows = root.split_evenly((3, 2));
+        let xr = || (f0..f1).log_scale();
+        for (col, (name, meas, model)) in [
+            ("P_x: tau -> v_m", &id.frfs.px, &mx),
+            ("P_z: y_m -> y_t", &id.frfs.pz, &mz),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let m: &Frf = meas;
+            let mag: Vec<(f64, f64)> = m
+                .freq_hz
+                .iter()
+                .zip(&m.value)
+                .map(|(f, v)| (*f, db(*v)))
+                .collect();
+            let mag_model: Vec<(f64, f64)> = grid
+                .iter()
+                .zip(model.iter())
+                .map(|(f, v)| (*f, db(*v)))
+                .collect();
+            let ph = unwrap_deg(&m.value);
+            let ph_model = unwrap_deg(model);
+            // Put the measured phase on the model's branch at the first line.
+            let shift = 360.0 * ((ph_model[0] - ph[0]) / 360.0).round();
+            let ph_meas: Vec<(f64, f64)> = m
+                .freq_hz
+                .iter()
+                .zip(&ph)
+                .map(|(f, p)| (*f, p + shift))
+                .collect();
+            let ph_mod: Vec<(f64, f64)> =
+                grid.iter().zip(&ph_model).map(|(f, p)| (*f, *p)).collect();
+            let coh: Vec<(f64, f64)> = m
+                .freq_hz
+                .iter()
+                .zip(&m.coherence)
+                .map(|(f, c)| (*f, *c))
+                .collect();
+            let yr_mag = range_of(mag.iter().chain(&mag_model).map(|p| p.1), 0.05);
+            let yr_ph = range_of(ph_meas.iter().chain(&ph_mod).map(|p| p.1), 0.05);
+            let e = if col == 0 { &id.px_error } else { &id.pz_error };
+            panel(
+                &rows[col],
+                &format!("{name}  (fit error {:.1} %)", 100.0 * e.rel_rms_coh),
+                "magnitude (dB)",
+                xr(),
+                yr_mag,
+                &mag,
+                Some(&mag_model),
+            )?;
+            panel(
+                &rows[2 + col],
+                "phase",
+                "phase (deg)",
+                xr(),
+                yr_ph,
+                &ph_meas,
+                Some(&ph_mod),
+            )?;
+            panel(
+                &rows[4 + col],
+                "coherence",
+                "coherence",
+                xr(),
+                (0.0, 1.05),
+                &coh,
+                None,
+            )?;
+        }
+        root.present().map_err(perr)?;
+    }
+    Ok(svg)
+}
