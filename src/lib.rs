@@ -26,6 +26,7 @@ pub mod ident;
 pub mod ilc;
 pub mod io;
 pub mod lti;
+pub mod metrics;
 pub mod plant;
 
 pub use error::{Error, Result};

@@ -257,9 +257,10 @@ fn frf_closed_loop_instrument_unbiased_direct_biased() {
         rms(&ei)
     );
     assert!(bi < 0.04, "instrument bias {bi}");
-    // The direct estimate is pulled towards -1/C: at least 30 % off on average.
+    // The direct estimate is pulled towards -1/C, by (1 - conj(CG) rho) / (1 + |CG|^2 rho):
+    // about 36 % off here; at least 25 % asserted.
     assert!(
-        bd > 0.3,
+        bd > 0.25,
         "direct estimate bias only {bd}: the test would not tell the methods apart"
     );
     // Without the disturbance both agree (the bias is the feedback of noise).

@@ -2,4 +2,6 @@
 
 mod common;
 mod ident;
+mod ilc;
+mod lti;
 mod regression;
