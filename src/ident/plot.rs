@@ -68,7 +68,7 @@ fn panel<DB: DrawingBackend, X>(
     model: Option<&[(f64, f64)]>,
 ) -> Result<()>
 where
-    X: AsRangedCoord<Value = f64> + Clone,
+    X: AsRangedCoord<Value = f64>,
     X::CoordDescType: ValueFormatter<f64>,
 {
     let mut chart = ChartBuilder::on(area)
@@ -80,7 +80,6 @@ where
         .map_err(perr)?;
     chart
         .configure_mesh()
-        .x_labels(12)
         .x_desc("frequency (Hz)")
         .y_desc(ylabel)
         .label_style(("sans-serif", 11))
@@ -131,7 +130,12 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
         let root = SVGBackend::with_string(&mut svg, (1200, 900)).into_drawing_area();
         root.fill(&WHITE).map_err(perr)?;
         let rows = root.split_evenly((3, 2));
-        let xr = || (f0..f1).log_scale();
+        // Labels at 1-2-5 steps per decade (plotters' log axis labels only decades otherwise).
+        let keys: Vec<f64> = (-3..6)
+            .flat_map(|e| [1.0, 2.0, 5.0].map(|m| m * 10f64.powi(e)))
+            .filter(|&f| f >= f0 && f <= f1)
+            .collect();
+        let xr = || (f0..f1).log_scale().with_key_points(keys.clone());
         for (col, (name, meas, model)) in [
             ("P_x: tau -> v_m", &id.frfs.px, &mx),
             ("P_z: y_m -> y_t", &id.frfs.pz, &mz),
