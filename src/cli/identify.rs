@@ -65,7 +65,10 @@ pub struct Args {
     pub force: bool,
 }
 
-fn parse_orders(s: &str) -> Result<((usize, usize), (usize, usize)), Error> {
+/// `(nb, na)` of `P_x` and of `P_z`.
+type Orders = ((usize, usize), (usize, usize));
+
+fn parse_orders(s: &str) -> Result<Orders, Error> {
     let bad = || {
         Error::Usage(format!(
             "--orders {s:?}: expected NB/NA,NB/NA, e.g. 3/4,3/3"

@@ -26,6 +26,9 @@ use crate::error::{Error, Result};
 use crate::io::config::TwoMassParams;
 use crate::lti::TransferFunction;
 
+/// Model values of `(P_x, P_z)` at a set of lines.
+pub type FrfPair = (Vec<Complex<f64>>, Vec<Complex<f64>>);
+
 const TWO_PI: f64 = 2.0 * std::f64::consts::PI;
 
 /// Relative model-error floor added to each line's measured standard
@@ -76,11 +79,7 @@ impl FitError {
 /// The model FRFs of a two-mass plant at angular frequencies, exactly as
 /// milc's loop sees them: `P_x` from the discrete state space
 /// (`freqresp_siso`), `P_z` from its transfer function at `z = e^{j w Ts}`.
-pub fn two_mass_frf(
-    p: &TwoMassParams,
-    ts: f64,
-    omega_rad_s: &[f64],
-) -> Result<(Vec<Complex<f64>>, Vec<Complex<f64>>)> {
+pub fn two_mass_frf(p: &TwoMassParams, ts: f64, omega_rad_s: &[f64]) -> Result<FrfPair> {
     let (px, pz) = p.discrete_blocks(ts)?;
     let a = px.freqresp_siso(omega_rad_s);
     let b = omega_rad_s

@@ -209,7 +209,7 @@ pub fn detect_period(signal: &[f64]) -> Option<usize> {
     let mut ac = inv.make_output_vec();
     inv.process(&mut spec, &mut ac).ok()?;
     let r0 = ac[0];
-    if !(r0 > 0.0) {
+    if r0.is_nan() || r0 <= 0.0 {
         return None;
     }
     let max_lag = n / 3;
@@ -413,7 +413,7 @@ pub fn estimate(rec: &Record, opts: &FrfOptions) -> Result<FrfSet> {
     // Lines at or next to Nyquist are left out: the real FFT's last line is real-valued.
     let top = if len % 2 == 0 { nl - 1 } else { nl };
     let pmax = (kmin..top).map(|k| power[k]).fold(0.0, f64::max);
-    if !(pmax > 0.0) {
+    if pmax.is_nan() || pmax <= 0.0 {
         return Err(Error::Usage(
             "the excitation has no power: nothing to identify".into(),
         ));

@@ -14,7 +14,6 @@ pub mod fit;
 pub mod frf;
 pub mod plot;
 
-use nalgebra::Complex;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
@@ -74,11 +73,7 @@ pub struct Identification {
 
 /// The FRFs of a `[plant]` section at angular frequencies, `(P_x, P_z)`,
 /// as milc models them (see [`fit::two_mass_frf`]).
-pub fn plant_frf(
-    plant: &PlantConfig,
-    ts: f64,
-    omega_rad_s: &[f64],
-) -> Result<(Vec<Complex<f64>>, Vec<Complex<f64>>)> {
+pub fn plant_frf(plant: &PlantConfig, ts: f64, omega_rad_s: &[f64]) -> Result<fit::FrfPair> {
     match plant {
         PlantConfig::TwoMass(p) => fit::two_mass_frf(p, ts, omega_rad_s),
         PlantConfig::TransferFunctions { px, pz } => {
@@ -173,7 +168,7 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
     let px_error = FitError::new(&frfs.px, &a);
     let pz_error = FitError::new(&frfs.pz, &b);
     for (name, e) in [("P_x", &px_error), ("P_z", &pz_error)] {
-        if !(e.rel_rms_coh <= POOR_FIT) {
+        if e.rel_rms_coh.is_nan() || e.rel_rms_coh > POOR_FIT {
             warnings.push(format!(
                 "{name}: poor fit, coherence-weighted relative error {:.1} % (> {:.0} %)",
                 100.0 * e.rel_rms_coh,
