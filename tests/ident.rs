@@ -753,3 +753,131 @@ fn cli_identify_bad_record_names_file_and_column() {
     let err = String::from_utf8_lossy(&assert.get_output().stderr).to_string();
     assert!(err.contains("bad.csv") && err.contains("y_t"), "{err}");
 }
+
+// ---------------------------------------------------------------------------
+// Learning with the identified model
+// ---------------------------------------------------------------------------
+
+/// Ten MILC iterations (eq. 29, Riccati solver) on the "true" axis of the
+/// test helpers with the learning model of `blocks`; RMS `e_z` per trial, mm.
+fn milc_run(
+    blocks: &milc::plant::Blocks,
+    cfg: &AxisConfig,
+    truth: &TwoMassParams,
+    r_d: &[f64],
+    imp: Imperfections,
+) -> Vec<f64> {
+    use milc::ilc::{step::learn_step, LearningModel, Solver};
+    use milc::io::config::{Method, Solver as SolverKind};
+    let ts = blocks.ts;
+    let model = LearningModel::new(Method::Milc, blocks, &cfg.learning).unwrap();
+    let solver = Solver::new(SolverKind::Riccati, &model.h, &model.weights, r_d.len()).unwrap();
+    let reference = milc::io::Reference {
+        ts,
+        r_d: r_d.to_vec(),
+    };
+    let mut ff = milc::ilc::inverse::initial_feedforward(Method::Milc, blocks, &reference).unwrap();
+    let mut out = Vec::new();
+    for j in 0..=10u64 {
+        let (y_m, y_t) = common::two_mass_trial(
+            truth,
+            &cfg.controller,
+            ts,
+            &ff.r,
+            &ff.u,
+            Imperfections {
+                seed: imp.seed + 10 * j,
+                ..imp
+            },
+        );
+        let e_z: Vec<f64> = r_d.iter().zip(&y_t).map(|(a, b)| a - b).collect();
+        out.push(rms(&e_z));
+        let trial = milc::io::Trial {
+            ts,
+            r_d: r_d.to_vec(),
+            r: ff.r.clone(),
+            u: ff.u.clone(),
+            y_m,
+            y_t,
+            u_c: None,
+            tau: None,
+        };
+        ff = learn_step(&model, SolverKind::Riccati, &solver, &trial)
+            .unwrap()
+            .ff;
+    }
+    out
+}
+
+#[test]
+fn learning_with_identified_model_within_1_5x_of_nominal() {
+    // The true axis differs from the shipped config's nominal plant (the
+    // mismatch of the simulator's defaults); the identified model comes
+    // from a noisy closed-loop record of that true axis.
+    let cfg = common::axis_x();
+    let PlantConfig::TwoMass(nom) = cfg.plant else {
+        panic!()
+    };
+    let truth = TwoMassParams {
+        m_motor: 1.03 * nom.m_motor,
+        m_table: 0.96 * nom.m_table,
+        k_s: 1.05 * nom.k_s,
+        c_s: 1.3 * nom.c_s,
+        c_motor: 1.2 * nom.c_motor,
+        c_table: 1.2 * nom.c_table,
+    };
+    let rec = axis_record(&truth, &cfg.controller, noisy());
+    let id = ident::identify(&rec, &IdentOptions::default()).unwrap();
+    let mut cfg_id = cfg.clone();
+    cfg_id.plant = id.plant.clone();
+    let b_nom = milc::plant::Blocks::from_config(&cfg).unwrap();
+    let b_id = milc::plant::Blocks::from_config(&cfg_id).unwrap();
+    // A 1 mm raised-cosine move out and back over 0.5 s.
+    let r_d = common::raised_cosine(2000, 1.0);
+    // Trials with encoder quantisation and noise, a small force disturbance.
+    let imp = Imperfections {
+        d: 0.002,
+        seed: 100,
+        ..noisy()
+    };
+    let e_nom = milc_run(&b_nom, &cfg, &truth, &r_d, imp);
+    let e_id = milc_run(&b_id, &cfg_id, &truth, &r_d, imp);
+    eprintln!(
+        "RMS e_z um nominal {:?}",
+        e_nom.iter().map(|v| v * 1e3).collect::<Vec<_>>()
+    );
+    eprintln!(
+        "RMS e_z um ident   {:?}",
+        e_id.iter().map(|v| v * 1e3).collect::<Vec<_>>()
+    );
+    // Both learn (e_z(10) far below e_z(0)); the identified model does at
+    // least nearly as well as the nominal one (issue 4: within 1.5x).
+    assert!(
+        e_nom[10] < 0.05 * e_nom[0],
+        "nominal model did not learn: {e_nom:?}"
+    );
+    // The check can fail: a model with k_s 30 % low (the table mode 16 %
+    // low) does not stay within 1.5x (it diverges slowly on this axis).
+    {
+        let mut cfg_bad = cfg.clone();
+        let mut pb = nom;
+        pb.k_s *= 0.7;
+        cfg_bad.plant = PlantConfig::TwoMass(pb);
+        let b_bad = milc::plant::Blocks::from_config(&cfg_bad).unwrap();
+        let e_bad = milc_run(&b_bad, &cfg_bad, &truth, &r_d, imp);
+        eprintln!(
+            "RMS e_z um bad   {:?}",
+            e_bad.iter().map(|v| v * 1e3).collect::<Vec<_>>()
+        );
+        assert!(
+            e_bad[10] > 1.5 * e_nom[10],
+            "a wrong model passed: {e_bad:?}"
+        );
+    }
+    assert!(
+        e_id[10] < 1.5 * e_nom[10],
+        "identified {} um vs nominal {} um",
+        e_id[10] * 1e3,
+        e_nom[10] * 1e3
+    );
+}

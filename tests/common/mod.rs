@@ -228,3 +228,40 @@ pub fn write_record(path: &std::path::Path, rec: &milc::ident::Record) {
 pub fn siso_response(sys: &StateSpace, u: &[f64]) -> Vec<f64> {
     sys.forced_response(&[u]).remove(0)
 }
+
+/// One trial on the linear two-mass axis of [`two_mass_closed_loop_record`]
+/// playing the feedforward `(r, u)`: `u_c = K_pp (r - y_m) + u` (eq. 40,
+/// `u` is a velocity-command offset), the PI velocity loop on the
+/// backward-difference velocity (eq. 41), the measured (quantised, noisy)
+/// encoders. Returns `(y_m, y_t)` as recorded.
+pub fn two_mass_trial(
+    p: &TwoMassParams,
+    ctl: &ControllerSection,
+    ts: f64,
+    r: &[f64],
+    u: &[f64],
+    imp: Imperfections,
+) -> (Vec<f64>, Vec<f64>) {
+    let plant = p.continuous().c2d(ts).expect("c2d");
+    let n = r.len();
+    let d = white_noise(n, imp.d, imp.seed);
+    let nm = white_noise(n, imp.n_m, imp.seed + 1);
+    let nt = white_noise(n, imp.n_t, imp.seed + 2);
+    let mut s = nalgebra::DVector::<f64>::zeros(4);
+    let (mut ym, mut yt) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    let (mut integ, mut ym_prev) = (0.0, 0.0);
+    for k in 0..n {
+        let y = &plant.c * &s;
+        let ymk = quantise(y[0] + nm[k], imp.q_m);
+        let ytk = quantise(y[1] + nt[k], imp.q_t);
+        let u_c = ctl.kpp * (r[k] - ymk) + u[k];
+        let e_v = u_c - (ymk - ym_prev) / ts;
+        ym_prev = ymk;
+        integ += ts * e_v;
+        let f = ctl.kvp * e_v + ctl.kvi * integ;
+        ym.push(ymk);
+        yt.push(ytk);
+        s = &plant.a * &s + &plant.b * (f + d[k]);
+    }
+    (ym, yt)
+}
