@@ -240,6 +240,15 @@ fn text_report(
             e.phase_rms_deg
         );
     }
+    let _ = writeln!(
+        s,
+        "  fitted on {} of {} P_x lines and {} of {} P_z lines (coherence >= {})",
+        id.fit_lines.0,
+        f.px.len(),
+        id.fit_lines.1,
+        f.pz.len(),
+        ident::FIT_COHERENCE
+    );
     if let PlantConfig::TwoMass(p) = &id.plant {
         let _ = writeln!(s, "  k_s / m_T   {:.6e} 1/s^2", p.k_s / p.m_table);
     }

@@ -80,9 +80,19 @@ impl FitError {
 /// milc's loop sees them: `P_x` from the discrete state space
 /// (`freqresp_siso`), `P_z` from its transfer function at `z = e^{j w Ts}`.
 pub fn two_mass_frf(p: &TwoMassParams, ts: f64, omega_rad_s: &[f64]) -> Result<FrfPair> {
+    two_mass_frf_at(p, ts, omega_rad_s, omega_rad_s)
+}
+
+/// [`two_mass_frf`] with `P_x` and `P_z` at different lines.
+pub fn two_mass_frf_at(
+    p: &TwoMassParams,
+    ts: f64,
+    omega_px: &[f64],
+    omega_pz: &[f64],
+) -> Result<FrfPair> {
     let (px, pz) = p.discrete_blocks(ts)?;
-    let a = px.freqresp_siso(omega_rad_s);
-    let b = omega_rad_s
+    let a = px.freqresp_siso(omega_px);
+    let b = omega_pz
         .iter()
         .map(|&w| pz.eval(Complex::from_polar(1.0, w * ts)))
         .collect();
@@ -349,7 +359,8 @@ struct TwoMassProblem<'a> {
     pz: &'a Frf,
     w_px: Vec<f64>,
     w_pz: Vec<f64>,
-    omega: Vec<f64>,
+    omega_px: Vec<f64>,
+    omega_pz: Vec<f64>,
     ts: f64,
     theta: DVector<f64>,
     /// Box on `theta` around the start (e^±25): keeps a vanishing damping
@@ -361,7 +372,7 @@ struct TwoMassProblem<'a> {
 impl TwoMassProblem<'_> {
     fn residuals_at(&self, theta: &DVector<f64>) -> Option<DVector<f64>> {
         let p = from_theta(theta);
-        let (a, b) = two_mass_frf(&p, self.ts, &self.omega).ok()?;
+        let (a, b) = two_mass_frf_at(&p, self.ts, &self.omega_px, &self.omega_pz).ok()?;
         let n1 = self.px.len();
         let n2 = self.pz.len();
         let mut r = DVector::zeros(2 * (n1 + n2));
@@ -436,13 +447,8 @@ pub struct TwoMassFit {
 /// Runs from the FRF-based start and from starts with a third and three
 /// times its damping, keeps the lowest cost.
 pub fn fit_two_mass(px: &Frf, pz: &Frf, ts: f64) -> Result<TwoMassFit> {
-    if px.freq_hz != pz.freq_hz {
-        return Err(Error::Numeric(
-            "P_x and P_z must be measured on the same lines".into(),
-        ));
-    }
     let start = initial_two_mass(px, ts)?;
-    let omega = px.omega_rad_s();
+    let (omega_px, omega_pz) = (px.omega_rad_s(), pz.omega_rad_s());
     let mut best: Option<(f64, DVector<f64>, usize)> = None;
     for (zs, cs) in [(1.0, 1.0), (1.0 / 3.0, 1.0), (3.0, 1.0), (1.0, 0.1)] {
         let mut s = start;
@@ -455,7 +461,8 @@ pub fn fit_two_mass(px: &Frf, pz: &Frf, ts: f64) -> Result<TwoMassFit> {
             pz,
             w_px: line_weights(px),
             w_pz: line_weights(pz),
-            omega: omega.clone(),
+            omega_px: omega_px.clone(),
+            omega_pz: omega_pz.clone(),
             ts,
             lo: theta.add_scalar(-25.0),
             hi: theta.add_scalar(25.0),
@@ -472,7 +479,7 @@ pub fn fit_two_mass(px: &Frf, pz: &Frf, ts: f64) -> Result<TwoMassFit> {
     let (cost, theta, evaluations) = best
         .ok_or_else(|| Error::Numeric("two-mass fit: the optimiser found no finite cost".into()))?;
     let params = from_theta(&theta);
-    let (a, b) = two_mass_frf(&params, ts, &omega)?;
+    let (a, b) = two_mass_frf_at(&params, ts, &omega_px, &omega_pz)?;
     Ok(TwoMassFit {
         params,
         start,

@@ -106,6 +106,17 @@ impl Frf {
         self.freq_hz.is_empty()
     }
 
+    /// The lines where `keep(k)` holds.
+    pub fn select(&self, keep: impl Fn(usize) -> bool) -> Frf {
+        let idx: Vec<usize> = (0..self.len()).filter(|&k| keep(k)).collect();
+        Frf {
+            freq_hz: idx.iter().map(|&k| self.freq_hz[k]).collect(),
+            value: idx.iter().map(|&k| self.value[k]).collect(),
+            coherence: idx.iter().map(|&k| self.coherence[k]).collect(),
+            std_rel: idx.iter().map(|&k| self.std_rel[k]).collect(),
+        }
+    }
+
     /// Angular frequencies, rad/s.
     pub fn omega_rad_s(&self) -> Vec<f64> {
         self.freq_hz

@@ -25,6 +25,13 @@ pub use frf::{Averaging, Frf, FrfOptions, FrfSet, Record, Reference};
 
 /// Below this coherence a line is called noisy in the warnings.
 pub const LOW_COHERENCE: f64 = 0.8;
+/// Lines below this coherence are left out of the parametric fit (and of
+/// its error figures): their scatter is heavy-tailed in the log domain and,
+/// outside the band where the plant responds, they can outnumber the good
+/// lines (a PRBS excites far above the modes).
+pub const FIT_COHERENCE: f64 = 0.5;
+/// At least this many lines per FRF are kept for the fit (the most coherent).
+pub const MIN_FIT_LINES: usize = 12;
 /// A coherence-weighted relative fit error above this is called poor.
 pub const POOR_FIT: f64 = 0.15;
 
@@ -65,6 +72,9 @@ pub struct Identification {
     /// For a two-mass fit, the optimiser's start (read off the FRFs).
     pub start: Option<TwoMassParams>,
     pub modes: Modes,
+    /// Lines of `P_x` and `P_z` the fit used (coherence >= [`FIT_COHERENCE`]).
+    pub fit_lines: (usize, usize),
+    /// Fit errors over the lines the fit used.
     pub px_error: FitError,
     pub pz_error: FitError,
     /// Human-readable warnings (low coherence, poor fit, biased estimate).
@@ -104,6 +114,19 @@ fn coherence_warning(name: &str, f: &Frf) -> Option<String> {
     ))
 }
 
+/// The lines of a measured FRF the fit uses: coherence at least
+/// [`FIT_COHERENCE`], or the [`MIN_FIT_LINES`] most coherent ones.
+pub fn fit_lines(f: &Frf) -> Frf {
+    let good = f.coherence.iter().filter(|&&c| c >= FIT_COHERENCE).count();
+    if good >= MIN_FIT_LINES.min(f.len()) {
+        return f.select(|k| f.coherence[k] >= FIT_COHERENCE);
+    }
+    let mut c = f.coherence.clone();
+    c.sort_by(|a, b| b.total_cmp(a));
+    let cut = c[MIN_FIT_LINES.min(c.len()) - 1];
+    f.select(|k| f.coherence[k] >= cut)
+}
+
 /// Estimate the FRFs, fit the model, collect the modes and warnings.
 pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
     let frfs = frf::estimate(rec, &opts.frf)?;
@@ -124,10 +147,11 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
     }
     warnings.extend(coherence_warning("P_x", &frfs.px));
     warnings.extend(coherence_warning("P_z", &frfs.pz));
-    let omega = frfs.px.omega_rad_s();
+    let fit_px = fit_lines(&frfs.px);
+    let fit_pz = fit_lines(&frfs.pz);
     let (plant, start, modes) = match opts.model {
         ModelKind::TwoMass => {
-            let f = fit::fit_two_mass(&frfs.px, &frfs.pz, ts)?;
+            let f = fit::fit_two_mass(&fit_px, &fit_pz, ts)?;
             (
                 PlantConfig::TwoMass(f.params),
                 Some(f.start),
@@ -135,8 +159,8 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
             )
         }
         ModelKind::TransferFunctions { px, pz } => {
-            let a = fit::fit_tf(&frfs.px, ts, px.0, px.1, 20)?;
-            let b = fit::fit_tf(&frfs.pz, ts, pz.0, pz.1, 20)?;
+            let a = fit::fit_tf(&fit_px, ts, px.0, px.1, 20)?;
+            let b = fit::fit_tf(&fit_pz, ts, pz.0, pz.1, 20)?;
             let modes = fit::tf_modes(&a, &b, ts);
             for (name, tf) in [("P_x", &a), ("P_z", &b)] {
                 if tf.poles().iter().any(|p| p.norm() >= 1.0) {
@@ -156,7 +180,8 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
             (plant, None, modes)
         }
     };
-    let (a, b) = plant_frf(&plant, ts, &omega)?;
+    let (a, _) = plant_frf(&plant, ts, &fit_px.omega_rad_s())?;
+    let (_, b) = plant_frf(&plant, ts, &fit_pz.omega_rad_s())?;
     if a.iter()
         .chain(&b)
         .any(|v| !v.re.is_finite() || !v.im.is_finite())
@@ -165,8 +190,8 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
             "the fitted model's frequency response is not finite".into(),
         ));
     }
-    let px_error = FitError::new(&frfs.px, &a);
-    let pz_error = FitError::new(&frfs.pz, &b);
+    let px_error = FitError::new(&fit_px, &a);
+    let pz_error = FitError::new(&fit_pz, &b);
     for (name, e) in [("P_x", &px_error), ("P_z", &pz_error)] {
         if e.rel_rms_coh.is_nan() || e.rel_rms_coh > POOR_FIT {
             warnings.push(format!(
@@ -177,6 +202,7 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
         }
     }
     Ok(Identification {
+        fit_lines: (fit_px.len(), fit_pz.len()),
         frfs,
         plant,
         start,
@@ -235,6 +261,9 @@ pub struct FitSummary {
     pub model: &'static str,
     pub px: FitError,
     pub pz: FitError,
+    /// Lines the fit used (coherence >= 0.5) of `P_x` and of `P_z`.
+    pub lines_px: usize,
+    pub lines_pz: usize,
     /// For the two-mass fit: `k_s / m_T`, 1/s^2 (the table mode squared).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub k_s_over_m_table: Option<f64>,
@@ -285,6 +314,8 @@ impl Identification {
                 },
                 px: self.px_error,
                 pz: self.pz_error,
+                lines_px: self.fit_lines.0,
+                lines_pz: self.fit_lines.1,
                 k_s_over_m_table: match &self.plant {
                     PlantConfig::TwoMass(p) => Some(p.k_s / p.m_table),
                     _ => None,

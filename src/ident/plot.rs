@@ -14,6 +14,7 @@ use crate::error::{Error, Result};
 
 const MEAS: RGBColor = RGBColor(31, 119, 180);
 const MODEL: RGBColor = RGBColor(214, 39, 40);
+const UNUSED: RGBColor = RGBColor(170, 170, 170);
 
 fn perr<E: std::fmt::Debug>(e: E) -> Error {
     Error::Numeric(format!("plot: {e:?}"))
@@ -65,6 +66,7 @@ fn panel<DB: DrawingBackend, X>(
     x: X,
     y: (f64, f64),
     meas: &[(f64, f64)],
+    used: &[bool],
     model: Option<&[(f64, f64)]>,
 ) -> Result<()>
 where
@@ -85,10 +87,16 @@ where
         .label_style(("sans-serif", 11))
         .draw()
         .map_err(perr)?;
+    // Lines the fit left out (low coherence) in grey; points off the
+    // axis range (noise, outside the fitted band) are not drawn.
     chart
         .draw_series(
             meas.iter()
-                .map(|&(f, v)| Circle::new((f, v), 2, MEAS.filled())),
+                .zip(used)
+                .filter(|(&(_, v), _)| v >= y.0 && v <= y.1)
+                .map(|(&(f, v), &u)| {
+                    Circle::new((f, v), 2, if u { MEAS } else { UNUSED }.filled())
+                }),
         )
         .map_err(perr)?
         .label("measured")
@@ -155,15 +163,19 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
                 .zip(model.iter())
                 .map(|(f, v)| (*f, db(*v)))
                 .collect();
-            let ph = unwrap_deg(&m.value);
+            // The measured phase drawn on the model's branch line by line:
+            // model phase + arg(measured / model), so a mismatch shows as
+            // itself and never as a 360 deg jump.
             let ph_model = unwrap_deg(model);
-            // Put the measured phase on the model's branch at the first line.
-            let shift = 360.0 * ((ph_model[0] - ph[0]) / 360.0).round();
+            let at_lines = plant_frf(&id.plant, ts, &m.omega_rad_s())?;
+            let model_lines = if col == 0 { &at_lines.0 } else { &at_lines.1 };
+            let ph_lines = unwrap_deg(model_lines);
             let ph_meas: Vec<(f64, f64)> = m
                 .freq_hz
                 .iter()
-                .zip(&ph)
-                .map(|(f, p)| (*f, p + shift))
+                .zip(&m.value)
+                .zip(model_lines.iter().zip(&ph_lines))
+                .map(|((f, v), (mv, p))| (*f, p + (v / mv).arg().to_degrees()))
                 .collect();
             let ph_mod: Vec<(f64, f64)> =
                 grid.iter().zip(&ph_model).map(|(f, p)| (*f, *p)).collect();
@@ -173,8 +185,26 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
                 .zip(&m.coherence)
                 .map(|(f, c)| (*f, *c))
                 .collect();
-            let yr_mag = range_of(mag.iter().chain(&mag_model).map(|p| p.1), 0.05);
-            let yr_ph = range_of(ph_meas.iter().chain(&ph_mod).map(|p| p.1), 0.05);
+            let used: Vec<bool> = m
+                .coherence
+                .iter()
+                .map(|&c| c >= super::FIT_COHERENCE)
+                .collect();
+            let on = |v: &[(f64, f64)]| -> Vec<f64> {
+                v.iter()
+                    .zip(&used)
+                    .filter(|(_, &u)| u)
+                    .map(|(p, _)| p.1)
+                    .collect()
+            };
+            let yr_mag = range_of(
+                on(&mag).into_iter().chain(mag_model.iter().map(|p| p.1)),
+                0.05,
+            );
+            let yr_ph = range_of(
+                on(&ph_meas).into_iter().chain(ph_mod.iter().map(|p| p.1)),
+                0.05,
+            );
             let e = if col == 0 { &id.px_error } else { &id.pz_error };
             panel(
                 &rows[col],
@@ -183,6 +213,7 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
                 xr(),
                 yr_mag,
                 &mag,
+                &used,
                 Some(&mag_model),
             )?;
             panel(
@@ -192,6 +223,7 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
                 xr(),
                 yr_ph,
                 &ph_meas,
+                &used,
                 Some(&ph_mod),
             )?;
             panel(
@@ -201,6 +233,7 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
                 xr(),
                 (0.0, 1.05),
                 &coh,
+                &used,
                 None,
             )?;
         }
