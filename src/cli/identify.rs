@@ -228,7 +228,7 @@ fn text_report(
     let _ = writeln!(s);
     let _ = writeln!(
         s,
-        "fit error   (rel. RMS |G - G_model| / |G_model|; coherence-weighted; RMS dB; RMS deg)"
+        "fit error   (rel. RMS |G - G_model| / |G_model|; SNR-weighted; RMS dB; RMS deg)"
     );
     for (name, e) in [("P_x", &id.px_error), ("P_z", &id.pz_error)] {
         let _ = writeln!(

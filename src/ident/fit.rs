@@ -41,7 +41,10 @@ const MODEL_FLOOR: f64 = 0.02;
 pub struct FitError {
     /// RMS over the lines of `|G_meas - G_model| / |G_model|`.
     pub rel_rms: f64,
-    /// The same, each line weighted by its coherence (what the warning uses).
+    /// The same, each line weighted by its signal-to-noise ratio
+    /// `g^2 / (1 - g^2)` (capped at 1000): what the "poor fit" warning
+    /// uses, so that noisy lines, where any model misses the scattered
+    /// dots, do not call a good fit poor.
     pub rel_rms_coh: f64,
     /// RMS log-magnitude error, dB.
     pub mag_rms_db: f64,
@@ -57,8 +60,9 @@ impl FitError {
         for ((g, m), c) in meas.value.iter().zip(model).zip(&meas.coherence) {
             let r = ((g - m) / m).norm_sqr();
             rel2 += r;
-            relc += c * r;
-            wc += c;
+            let snr = c / (1.0 - c).max(1e-3);
+            relc += snr * r;
+            wc += snr;
             let l = (g / m).ln();
             mag2 += (20.0 / std::f64::consts::LN_10 * l.re).powi(2);
             ph2 += l.im.to_degrees().powi(2);

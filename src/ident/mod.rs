@@ -195,7 +195,7 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
     for (name, e) in [("P_x", &px_error), ("P_z", &pz_error)] {
         if e.rel_rms_coh.is_nan() || e.rel_rms_coh > POOR_FIT {
             warnings.push(format!(
-                "{name}: poor fit, coherence-weighted relative error {:.1} % (> {:.0} %)",
+                "{name}: poor fit, SNR-weighted relative error {:.1} % (> {:.0} %)",
                 100.0 * e.rel_rms_coh,
                 100.0 * POOR_FIT
             ));
