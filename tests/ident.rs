@@ -282,11 +282,49 @@ fn frf_closed_loop_instrument_unbiased_direct_biased() {
 }
 
 #[test]
+fn frf_direct_without_x_detects_the_period_from_tau() {
+    // No `x` column: the period comes from tau, the estimate is the direct
+    // one (exact in open loop without noise).
+    let (mut rec, g, _) = known_open_loop(0.0, 1);
+    rec.x = None;
+    let set = frf::estimate(&rec, &FrfOptions::default()).unwrap();
+    assert_eq!(set.reference, frf::Reference::Input);
+    assert_eq!(
+        set.averaging,
+        frf::Averaging::Periodic {
+            period: 1000,
+            blocks: 8
+        }
+    );
+    let e = rel_errors(&set.px.value, &g.freqresp_siso(&set.px.omega_rad_s()));
+    assert!(e.iter().cloned().fold(0.0, f64::max) < 1e-7);
+    // A period too short, or leaving fewer than two periods, is a usage error.
+    for p in [4, 5000] {
+        let r = frf::estimate(
+            &rec,
+            &FrfOptions {
+                period: Some(p),
+                ..Default::default()
+            },
+        );
+        assert!(
+            matches!(r, Err(milc::Error::Usage(_))),
+            "--period {p}: {r:?}"
+        );
+    }
+}
+
+#[test]
 fn frf_welch_on_random_excitation() {
-    // Non-periodic excitation: no period is detected, Welch with Hann windows.
+    // Non-periodic, strongly coloured excitation (a first-order low-pass of
+    // white noise, correlation 0.92 at a lag of 8 samples): no period is
+    // detected, Welch with Hann windows.
     let ts = 1e-3;
     let g = resonant(2.0, 60.0, 0.2, ts);
-    let x = common::white_noise(64_000, 1.0, 5);
+    let mut x = common::white_noise(64_000, 1.0, 5);
+    for k in 1..x.len() {
+        x[k] += 0.99 * x[k - 1];
+    }
     let v = common::siso_response(&g, &x);
     let y_m = integrate(&v, ts, 0.0);
     let rec = Record {

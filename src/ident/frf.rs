@@ -199,7 +199,9 @@ pub fn backward_difference(y: &[f64], ts: f64) -> Vec<f64> {
 /// autocorrelation: the shortest lag (at least 8, at most a third of the
 /// record, so that two periods remain after dropping the first) whose
 /// correlation is a local maximum within 0.02 of the best one, provided the
-/// best exceeds 0.8. `None`: not periodic.
+/// best exceeds 0.8 and the correlation dipped below `rho(L) - 0.3` at a
+/// shorter lag (a smooth, strongly coloured random signal has a high but
+/// steadily falling correlation: no dip, no period). `None`: not periodic.
 pub fn detect_period(signal: &[f64]) -> Option<usize> {
     let s = detrend(signal);
     let n = s.len();
@@ -236,7 +238,19 @@ pub fn detect_period(signal: &[f64]) -> Option<usize> {
     if best < 0.8 {
         return None;
     }
-    (lo..=max_lag).find(|&l| rho[l] >= best - 0.02 && rho[l] >= rho[l - 1] && rho[l] >= rho[l + 1])
+    let mut dip = f64::INFINITY;
+    for l in 1..=max_lag {
+        dip = dip.min(rho[l]);
+        if l >= lo
+            && rho[l] >= best - 0.02
+            && rho[l] >= rho[l - 1]
+            && rho[l] >= rho[l + 1]
+            && dip < rho[l] - 0.3
+        {
+            return Some(l);
+        }
+    }
+    None
 }
 
 /// The spectra of one signal over all blocks, at lines `0..=len/2`.
