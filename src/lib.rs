@@ -28,5 +28,8 @@ pub mod io;
 pub mod lti;
 pub mod metrics;
 pub mod plant;
+pub mod report;
+pub mod sim;
+pub mod trajectory;
 
 pub use error::{Error, Result};

@@ -5,3 +5,6 @@ mod ident;
 mod ilc;
 mod lti;
 mod regression;
+mod report;
+mod sim;
+mod trajectory;
