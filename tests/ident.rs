@@ -919,3 +919,217 @@ fn learning_with_identified_model_within_1_5x_of_nominal() {
         e_nom[10] * 1e3
     );
 }
+
+// ---------------------------------------------------------------------------
+// Records of milc's simulator (`milc simulate --excite`, src/sim)
+// ---------------------------------------------------------------------------
+
+/// The shipped config with another plant and controller.
+fn config_with(p: &TwoMassParams, ctl: &ControllerSection) -> AxisConfig {
+    let mut cfg = common::axis_x();
+    cfg.plant = PlantConfig::TwoMass(*p);
+    cfg.controller = ctl.clone();
+    cfg
+}
+
+/// An identification record of the simulated axis: a multisine of `amp`
+/// cmd peak on every 1 Hz line from 2 Hz to `f_max` Hz added to the force
+/// command, 1 + 8 periods of 1 s, the axis holding position 0.
+fn sim_record(sim: &milc::sim::Simulator, amp: f64, f_max: f64, seed: u64) -> Record {
+    use milc::sim::excite::{ExcitationKind, ExcitationSpec};
+    let fs = 1.0 / sim.ts();
+    let x = ExcitationSpec {
+        kind: ExcitationKind::Multisine,
+        amplitude: amp,
+        f_min_hz: 2.0,
+        f_max_hz: f_max,
+        period_s: 1.0,
+        periods: 9,
+    }
+    .generate(fs)
+    .unwrap();
+    let zero = vec![0.0; x.len()];
+    let r = sim.run(&zero, &zero, Some(&x), seed, &mut |_| {}).unwrap();
+    Record {
+        ts: sim.ts(),
+        tau: r.tau,
+        y_m: r.y_m,
+        y_t: r.y_t,
+        x: Some(x),
+    }
+}
+
+/// Resonance and antiresonance (Hz, damping) and `k_s/m_T` of eq. (10)'s
+/// continuous model, computed from the eigenvalues and the closed form.
+fn truth_modes(p: &TwoMassParams) -> ((f64, f64), (f64, f64), f64) {
+    let ev = p.continuous().a.complex_eigenvalues();
+    let l = ev.iter().find(|l| l.im > 0.0).unwrap();
+    let za = (p.c_table + p.c_s) / (2.0 * (p.k_s * p.m_table).sqrt());
+    (
+        (l.norm() / TWO_PI, -l.re / l.norm()),
+        ((p.k_s / p.m_table).sqrt() / TWO_PI, za),
+        p.k_s / p.m_table,
+    )
+}
+
+#[test]
+fn simulator_records_three_axes_within_tolerances() {
+    // milc's simulated machine with its default realism (parameter
+    // mismatch, lead error, 83 nm / 0.25 um encoders, noise) but Coulomb
+    // friction off: friction at small velocity is a viscous damper of
+    // F_c / v_s (250 times c_motor on the shipped axis), so with it the
+    // linear axis a small excitation sees is not eq. (10)'s (see the next test).
+    for (name, nominal, ctl) in axes() {
+        let cfg = config_with(&nominal, &ctl);
+        let mut sc = milc::sim::SimulationConfig::default();
+        sc.friction.coulomb_motor = 0.0;
+        sc.friction.coulomb_table = 0.0;
+        let sim = milc::sim::Simulator::new(&cfg, sc, Path::new("test.toml")).unwrap();
+        let truth = *sim.truth();
+        assert_ne!(
+            truth, nominal,
+            "the simulated axis must differ from the nominal one"
+        );
+        let rec = sim_record(&sim, 2.0, 1000.0, 3);
+        let id = ident::identify(&rec, &IdentOptions::default()).unwrap();
+        let PlantConfig::TwoMass(p) = id.plant else {
+            panic!()
+        };
+        let ((fr, zr), (fa, za), ratio) = truth_modes(&truth);
+        let m = &id.modes;
+        let (fr_i, zr_i) = (m.px_resonances[0].freq_hz, m.px_resonances[0].damping);
+        let (fa_i, za_i) = (
+            m.px_antiresonances[0].freq_hz,
+            m.px_antiresonances[0].damping,
+        );
+        let ratio_i = p.k_s / p.m_table;
+        eprintln!(
+            "sim {name}: fr {fr_i:.3}/{fr:.3} zr {zr_i:.4}/{zr:.4} fa {fa_i:.3}/{fa:.3} za {za_i:.4}/{za:.4} ks/mT {:.5}",
+            ratio_i / ratio
+        );
+        assert!(
+            (fr_i / fr - 1.0).abs() < 0.01,
+            "{name}: resonance {fr_i} vs {fr}"
+        );
+        assert!(
+            (fa_i / fa - 1.0).abs() < 0.01,
+            "{name}: antiresonance {fa_i} vs {fa}"
+        );
+        assert!(
+            (zr_i / zr - 1.0).abs() < 0.2,
+            "{name}: resonance damping {zr_i} vs {zr}"
+        );
+        assert!(
+            (za_i / za - 1.0).abs() < 0.2,
+            "{name}: antiresonance damping {za_i} vs {za}"
+        );
+        assert!(
+            (ratio_i / ratio - 1.0).abs() < 0.03,
+            "{name}: k_s/m_T {ratio_i} vs {ratio}"
+        );
+    }
+}
+
+#[test]
+fn simulator_with_friction_frequencies_hold_damping_grows() {
+    // Full default realism, friction on, a large excitation (20 cmd peak,
+    // 2..500 Hz): the frequencies and k_s/m_T are still within 1 % and 3 %;
+    // the damping is the friction-linearised one, larger than eq. (10)'s.
+    let cfg = common::axis_x();
+    let sim = milc::sim::Simulator::new(
+        &cfg,
+        milc::sim::SimulationConfig::default(),
+        Path::new("configs/axis_x.toml"),
+    )
+    .unwrap();
+    let truth = *sim.truth();
+    let rec = sim_record(&sim, 20.0, 500.0, 4);
+    let id = ident::identify(&rec, &IdentOptions::default()).unwrap();
+    let PlantConfig::TwoMass(p) = id.plant else {
+        panic!()
+    };
+    let ((fr, zr), (fa, za), ratio) = truth_modes(&truth);
+    let m = &id.modes;
+    eprintln!("sim friction: {m:?} truth fr {fr} zr {zr} fa {fa} za {za}");
+    assert!((m.px_resonances[0].freq_hz / fr - 1.0).abs() < 0.01);
+    assert!((m.px_antiresonances[0].freq_hz / fa - 1.0).abs() < 0.01);
+    assert!((p.k_s / p.m_table / ratio - 1.0).abs() < 0.03);
+    assert!(m.px_resonances[0].damping > zr && m.px_resonances[0].damping < 2.0 * zr);
+    assert!(m.px_antiresonances[0].damping > 0.9 * za && m.px_antiresonances[0].damping < 2.0 * za);
+}
+
+/// Ten MILC iterations on the simulated machine `sim` with the learning
+/// model of `cfg`'s plant; RMS `e_z` per trial, mm.
+fn milc_run_sim(sim: &milc::sim::Simulator, cfg: &AxisConfig, r_d: &[f64]) -> Vec<f64> {
+    use milc::ilc::{step::learn_step, LearningModel, Solver};
+    use milc::io::config::{Method, Solver as SolverKind};
+    let blocks = milc::plant::Blocks::from_config(cfg).unwrap();
+    let ts = blocks.ts;
+    let model = LearningModel::new(Method::Milc, &blocks, &cfg.learning).unwrap();
+    let solver = Solver::new(SolverKind::Riccati, &model.h, &model.weights, r_d.len()).unwrap();
+    let reference = milc::io::Reference {
+        ts,
+        r_d: r_d.to_vec(),
+    };
+    let mut ff =
+        milc::ilc::inverse::initial_feedforward(Method::Milc, &blocks, &reference).unwrap();
+    let mut out = Vec::new();
+    for j in 0..=10u64 {
+        let rec = sim.run(&ff.r, &ff.u, None, 1000 + j, &mut |_| {}).unwrap();
+        let e_z: Vec<f64> = r_d.iter().zip(&rec.y_t).map(|(a, b)| a - b).collect();
+        out.push(rms(&e_z));
+        let trial = milc::io::Trial {
+            ts,
+            r_d: r_d.to_vec(),
+            r: ff.r.clone(),
+            u: ff.u.clone(),
+            y_m: rec.y_m,
+            y_t: rec.y_t,
+            u_c: Some(rec.u_c),
+            tau: Some(rec.tau),
+        };
+        ff = learn_step(&model, SolverKind::Riccati, &solver, &trial)
+            .unwrap()
+            .ff;
+    }
+    out
+}
+
+#[test]
+fn learning_on_the_simulator_with_the_identified_model() {
+    // Issue 4: MILC on the simulated axis (default realism, friction on)
+    // with the model identified from a record of that axis reaches an RMS
+    // e_z(10) within 1.5x of what the nominal model reaches.
+    let cfg = common::axis_x();
+    let sim = milc::sim::Simulator::new(
+        &cfg,
+        milc::sim::SimulationConfig::default(),
+        Path::new("configs/axis_x.toml"),
+    )
+    .unwrap();
+    let rec = sim_record(&sim, 20.0, 500.0, 5);
+    let id = ident::identify(&rec, &IdentOptions::default()).unwrap();
+    let mut cfg_id = cfg.clone();
+    cfg_id.plant = id.plant.clone();
+    let r_d = common::raised_cosine(2000, 1.0);
+    let e_nom = milc_run_sim(&sim, &cfg, &r_d);
+    let e_id = milc_run_sim(&sim, &cfg_id, &r_d);
+    eprintln!(
+        "sim RMS e_z um nominal {:?}",
+        e_nom.iter().map(|v| v * 1e3).collect::<Vec<_>>()
+    );
+    eprintln!(
+        "sim RMS e_z um ident   {:?}",
+        e_id.iter().map(|v| v * 1e3).collect::<Vec<_>>()
+    );
+    assert!(
+        e_nom[10] < 0.05 * e_nom[0],
+        "nominal model did not learn: {e_nom:?}"
+    );
+    assert!(
+        e_id[10] < 1.5 * e_nom[10],
+        "identified {} um vs nominal {} um",
+        e_id[10] * 1e3,
+        e_nom[10] * 1e3
+    );
+}
