@@ -100,6 +100,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             ModelKind::TransferFunctions { px, pz }
         }
     };
+    // Refuse an existing --out before any work (and before the plot is written).
+    if let Some(p) = &a.out {
+        if p.exists() && !a.force {
+            return Err(Error::Usage(format!(
+                "{}: already exists; milc does not replace it unless you pass --force",
+                p.display()
+            ))
+            .into());
+        }
+    }
     let rec = ident::Record::load(&a.record)?;
     let cfg = match &a.config {
         Some(p) => {
