@@ -152,6 +152,11 @@ fn every_corpus_file_is_refused_naming_file_and_line() {
                 let args = ["learn", "trial_00.csv", "--model", name];
                 assert_refused(d, &args, &case.at, &case.message, &what);
             }
+            "record" => {
+                std::fs::copy(&src, d.join(name)).unwrap();
+                let args = ["identify", name, "--out", "plant.toml"];
+                assert_refused(d, &args, &case.at, &case.message, &what);
+            }
             other => panic!("{what}: unknown role {other:?}"),
         }
     }
