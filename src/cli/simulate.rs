@@ -48,7 +48,8 @@ pub struct Args {
     #[arg(long, value_enum)]
     pub excite: Option<ExciteArg>,
     /// Peak of the excitation, cmd (force-command units; a 0.5 g move of the shipped axis takes about 1.25).
-    #[arg(long, default_value_t = 2.0)]
+    /// The default is large enough that Coulomb friction (a damper of F_c/v_s at small velocity) does not dominate the record.
+    #[arg(long, default_value_t = 10.0)]
     pub amplitude: f64,
     /// Lower edge of the excitation band, Hz.
     #[arg(long, default_value_t = 2.0)]
