@@ -189,13 +189,16 @@ fn shift_all(trial: &mut Trial, d: i64, all: bool) {
 /// for the motion relative to that position (zero initial state of the
 /// deviation) and shifted back: a trial that starts at 100 mm is not an
 /// offset of 100 mm.
-fn predict(predictor: &StateSpace, trial: &Trial) -> Option<(Vec<f64>, Vec<f64>)> {
+/// The model's `y_m`, `y_t` over the first `upto` samples (the response is
+/// causal: the first samples need only the first inputs).
+fn predict(predictor: &StateSpace, trial: &Trial, upto: usize) -> Option<(Vec<f64>, Vec<f64>)> {
     if predictor.n_inputs() != 2 || predictor.n_outputs() != 2 || trial.is_empty() {
         return None;
     }
+    let upto = upto.min(trial.len());
     let base = trial.r_d[0];
-    let r: Vec<f64> = trial.r.iter().map(|r| r - base).collect();
-    let mut y = predictor.forced_response(&[&trial.u, &r]);
+    let r: Vec<f64> = trial.r[..upto].iter().map(|r| r - base).collect();
+    let mut y = predictor.forced_response(&[&trial.u[..upto], &r]);
     let y_t: Vec<f64> = y.pop()?.iter().map(|y| y + base).collect();
     let y_m: Vec<f64> = y.pop()?.iter().zip(&trial.r).map(|(e, r)| e + r).collect();
     Some((y_m, y_t))
@@ -222,9 +225,22 @@ pub fn analyse(
             t.u = ff.u.clone();
         }
     }
-    let pred = predictor.and_then(|p| predict(p, &t));
+    // The encoder delay is searched from where the motion starts, over two
+    // search windows: predicting the whole of a million-sample trial would
+    // cost more than the update itself.
+    let moves =
+        t.r.iter()
+            .position(|v| (v - t.r[0]).abs() > REST_MM)
+            .unwrap_or(0);
+    let upto = moves.saturating_add(2 * WINDOW).max(OFFSET_SAMPLES);
+    let pred = predictor.and_then(|p| predict(p, &t, upto));
     if let Some((y_m_pred, _)) = &pred {
-        let d = estimate_delay(y_m_pred, &t.y_m, MAX_ENCODER_LAG, ENCODER_GAIN);
+        let d = estimate_delay(
+            y_m_pred,
+            &t.y_m[..y_m_pred.len()],
+            MAX_ENCODER_LAG,
+            ENCODER_GAIN,
+        );
         a.encoder_delay_samples = Some(d);
         shift_all(&mut t, d, false);
     }

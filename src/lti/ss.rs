@@ -335,18 +335,24 @@ impl StateSpace {
         );
         let len = inputs.first().map_or(0, |s| s.len());
         let (n, m, p) = (self.n_states(), self.n_inputs(), self.n_outputs());
+        // Preallocated state, input and output vectors: no allocation per sample.
         let mut x = DVector::<f64>::zeros(n);
+        let mut xn = DVector::<f64>::zeros(n);
         let mut u = DVector::<f64>::zeros(m);
+        let mut y = DVector::<f64>::zeros(p);
         let mut out = vec![Vec::with_capacity(len); p];
         for k in 0..len {
             for j in 0..m {
                 u[j] = inputs[j][k];
             }
-            let y = &self.c * &x + &self.d * &u;
+            y.gemv(1.0, &self.c, &x, 0.0);
+            y.gemv(1.0, &self.d, &u, 1.0);
             for i in 0..p {
                 out[i].push(y[i]);
             }
-            x = &self.a * &x + &self.b * &u;
+            xn.gemv(1.0, &self.a, &x, 0.0);
+            xn.gemv(1.0, &self.b, &u, 1.0);
+            std::mem::swap(&mut x, &mut xn);
         }
         out
     }
