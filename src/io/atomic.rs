@@ -19,11 +19,36 @@ pub enum Overwrite {
 
 /// Write `bytes` to `path` atomically.
 pub fn write_atomic(path: &Path, bytes: &[u8], overwrite: Overwrite) -> Result<()> {
+    let dir = target_dir(path, overwrite)?;
+    let tmp = staged(path, dir, bytes)?;
+    match overwrite {
+        Overwrite::Allow => tmp
+            .persist(path)
+            .map(|_| ())
+            .map_err(|e| Error::io(path, e.error)),
+        // No-clobber rename: a file that appeared since the check is kept too.
+        Overwrite::Refuse => tmp.persist_noclobber(path).map(|_| ()).map_err(|e| {
+            if e.error.kind() == std::io::ErrorKind::AlreadyExists {
+                exists(path)
+            } else {
+                Error::io(path, e.error)
+            }
+        }),
+    }
+}
+
+fn exists(path: &Path) -> Error {
+    Error::Usage(format!(
+        "{}: already exists; milc does not replace it unless you pass --force",
+        path.display()
+    ))
+}
+
+/// The folder a target is written in: it must exist, and with
+/// `Overwrite::Refuse` the target must not.
+fn target_dir(path: &Path, overwrite: Overwrite) -> Result<&Path> {
     if overwrite == Overwrite::Refuse && path.exists() {
-        return Err(Error::Usage(format!(
-            "{}: already exists; milc does not replace it unless you pass --force",
-            path.display()
-        )));
+        return Err(exists(path));
     }
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
@@ -38,23 +63,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8], overwrite: Overwrite) -> Result<(
             ),
         ));
     }
-    let tmp = staged(path, dir, bytes)?;
-    match overwrite {
-        Overwrite::Allow => tmp
-            .persist(path)
-            .map(|_| ())
-            .map_err(|e| Error::io(path, e.error)),
-        Overwrite::Refuse => tmp.persist_noclobber(path).map(|_| ()).map_err(|e| {
-            if e.error.kind() == std::io::ErrorKind::AlreadyExists {
-                Error::Usage(format!(
-                    "{}: already exists; milc does not replace it unless you pass --force",
-                    path.display()
-                ))
-            } else {
-                Error::io(path, e.error)
-            }
-        }),
-    }
+    Ok(dir)
 }
 
 /// A synced temporary file beside `path` holding `bytes`, readable like any
@@ -83,16 +92,7 @@ fn staged(path: &Path, dir: &Path, bytes: &[u8]) -> Result<tempfile::NamedTempFi
 pub fn write_all_atomic(files: &[(&Path, &[u8])], overwrite: Overwrite) -> Result<()> {
     let mut staged = Vec::with_capacity(files.len());
     for (path, bytes) in files {
-        if overwrite == Overwrite::Refuse && path.exists() {
-            return Err(Error::Usage(format!(
-                "{}: already exists; milc does not replace it unless you pass --force",
-                path.display()
-            )));
-        }
-        let dir = match path.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d,
-            _ => Path::new("."),
-        };
+        let dir = target_dir(path, overwrite)?;
         staged.push((*path, self::staged(path, dir, bytes)?));
     }
     for (path, tmp) in staged {
