@@ -55,6 +55,9 @@ fn make_trial(cfg: &AxisConfig, root: &Path, n: usize) -> (PathBuf, Trial) {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("trial_00.csv");
     std::fs::write(&path, trial.to_csv()).unwrap();
+    // The feedforward that was played lies beside its trial, as in a user's
+    // folder: `learn` reads it too, to check the trial against it.
+    std::fs::write(dir.join("ff_00.csv"), trial.feedforward().to_csv()).unwrap();
     (path, trial)
 }
 

@@ -201,3 +201,41 @@ fn learn_matches_reference_ff01() {
         b.cost
     );
 }
+
+/// A table large enough to be formatted on two threads reads back bit for
+/// bit, in order (the shortest round-trip float text, ryu).
+#[test]
+fn large_csv_round_trips_exactly() {
+    use rand::Rng;
+    let mut r = rng(99);
+    let n = 150_001;
+    let a: Vec<f64> = (0..n).map(|_| r.random_range(-1e3..1e3)).collect();
+    let b: Vec<f64> = (0..n)
+        .map(|k| {
+            if k % 7 == 0 {
+                0.0
+            } else {
+                r.random::<f64>() * 1e-9
+            }
+        })
+        .collect();
+    let bytes = milc::io::table::format_csv(&[("a", &a), ("b", &b)]);
+    let t = milc::io::table::parse_csv(&bytes, std::path::Path::new("mem.csv"), &["a", "b"], &[])
+        .unwrap();
+    assert_eq!(t.len(), n);
+    assert!(
+        t.col("a")
+            .iter()
+            .zip(&a)
+            .all(|(x, y)| x.to_bits() == y.to_bits()),
+        "column a changed"
+    );
+    assert!(
+        t.col("b")
+            .iter()
+            .zip(&b)
+            .all(|(x, y)| x.to_bits() == y.to_bits()),
+        "column b changed"
+    );
+    assert_eq!(bytes.iter().filter(|&&c| c == b'\n').count(), n + 1);
+}

@@ -180,11 +180,19 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let mut trials = Vec::with_capacity(a.trial.len());
     let mut alignments: Vec<Alignment> = Vec::new();
     for (p, ffp) in a.trial.iter().zip(&played) {
-        let t = Trial::read(p, Some(model.ts()))?;
-        let ff = match ffp {
-            Some(fp) => Some(Feedforward::read(fp, Some(model.ts()))?),
-            None => None,
-        };
+        // The trial and the feedforward it played are read side by side (two
+        // cores; a million-sample trial is ~90 MB of text, its ff ~60 MB).
+        let ts = model.ts();
+        let (t, ff) = std::thread::scope(|sc| {
+            let ffh = ffp
+                .as_ref()
+                .map(|fp| sc.spawn(move || Feedforward::read(fp, Some(ts))));
+            let t = Trial::read(p, Some(ts));
+            let ff = ffh.map(|h| h.join().expect("feedforward reader panicked"));
+            (t, ff)
+        });
+        let t = t?;
+        let ff = ff.transpose()?;
         let (mut al, aligned) = align::analyse(&t, ff.as_ref(), predictor.as_ref());
         let t = if a.align {
             al.applied = true;

@@ -335,6 +335,9 @@ fn csv_error(path: &Path, e: &csv::Error) -> Error {
 /// Format columns as CSV text (header, then rows). Numbers use the shortest
 /// representation that reads back to the same `f64` (ryu), so that the same
 /// inputs always give byte-identical files.
+///
+/// Large tables are formatted in two halves on two threads (the rows are
+/// independent); the bytes are the same as from one thread.
 pub fn format_csv(columns: &[(&str, &[f64])]) -> Vec<u8> {
     let n = columns.first().map_or(0, |c| c.1.len());
     debug_assert!(columns.iter().all(|c| c.1.len() == n));
@@ -346,8 +349,27 @@ pub fn format_csv(columns: &[(&str, &[f64])]) -> Vec<u8> {
         out.extend_from_slice(name.as_bytes());
     }
     out.push(b'\n');
+    if n < 100_000 {
+        format_rows(columns, 0..n, &mut out);
+        return out;
+    }
+    let half = n / 2;
+    let second = std::thread::scope(|sc| {
+        let h = sc.spawn(|| {
+            let mut v = Vec::with_capacity((n - half) * columns.len() * 22);
+            format_rows(columns, half..n, &mut v);
+            v
+        });
+        format_rows(columns, 0..half, &mut out);
+        h.join().expect("CSV formatter panicked")
+    });
+    out.extend_from_slice(&second);
+    out
+}
+
+fn format_rows(columns: &[(&str, &[f64])], rows: std::ops::Range<usize>, out: &mut Vec<u8>) {
     let mut buf = ryu::Buffer::new();
-    for k in 0..n {
+    for k in rows {
         for (i, (_, col)) in columns.iter().enumerate() {
             if i > 0 {
                 out.push(b',');
@@ -361,7 +383,6 @@ pub fn format_csv(columns: &[(&str, &[f64])]) -> Vec<u8> {
         }
         out.push(b'\n');
     }
-    out
 }
 
 /// The time column `t_k = k Ts`.
