@@ -49,12 +49,10 @@ pub enum Error {
     #[error("numerical failure: {0}")]
     Numeric(String),
     /// The file system failed us (cannot read, cannot write, rename failed).
-    #[error("{path}: {source}", path = path.display())]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    /// (The OS error is part of the message, not a `source`: printed with
+    /// its chain, it would otherwise appear twice.)
+    #[error("{path}: {err}", path = path.display())]
+    Io { path: PathBuf, err: std::io::Error },
 }
 
 pub type Result<T> = std::result::Result<T, Error>;
@@ -64,7 +62,7 @@ impl Error {
     pub fn exit_code(&self) -> i32 {
         match self {
             Error::Input { .. } | Error::Config { .. } | Error::Usage(_) => 2,
-            Error::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => 2,
+            Error::Io { err, .. } if err.kind() == std::io::ErrorKind::NotFound => 2,
             Error::Io { .. } | Error::Model(_) | Error::Numeric(_) => 1,
         }
     }
@@ -90,10 +88,10 @@ impl Error {
         }
     }
 
-    pub fn io(path: &Path, source: std::io::Error) -> Self {
+    pub fn io(path: &Path, err: std::io::Error) -> Self {
         Error::Io {
             path: path.to_path_buf(),
-            source,
+            err,
         }
     }
 }

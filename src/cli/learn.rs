@@ -290,6 +290,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             let prev_side = first.with_file_name(format!("ff_{nn:0width$}.json"));
             if prev_side.is_file() {
                 let rep = guard::read_sidecar(&prev_side)?;
+                if rep.method != model.method {
+                    eprintln!(
+                        "milc: warning: {} was computed with {:?}, this update uses {:?}: \
+                         pass the same --method (or [learning] method) every iteration of a run",
+                        prev_side.display(),
+                        rep.method,
+                        model.method
+                    );
+                }
                 // A prediction for another length is of another task.
                 (rep.samples == trial.len()).then_some((
                     prev_side,
