@@ -49,11 +49,32 @@ fn figures_match_hand_computation() {
     let d = tempfile::tempdir().unwrap();
     write_trial(d.path(), 0, 1.0, true);
     write_trial(d.path(), 1, 0.5, true);
-    // Not trials of this run: a suffixed repeat and another name.
-    std::fs::write(d.path().join("trial_01b.csv"), "garbage").unwrap();
+    // Not a trial of this run: another name.
     std::fs::write(d.path().join("ff_01.csv"), "garbage").unwrap();
+    // Iteration 2 recorded twice (errors x0.25 and x0.75): averaged as
+    // `learn` averages repeats, so its figures are those of scale 0.5.
+    write_trial(d.path(), 2, 0.25, true);
+    std::fs::rename(
+        d.path().join("trial_02.csv"),
+        d.path().join("trial_02a.csv"),
+    )
+    .unwrap();
+    write_trial(d.path(), 2, 0.75, true);
+    std::fs::rename(
+        d.path().join("trial_02.csv"),
+        d.path().join("trial_02b.csv"),
+    )
+    .unwrap();
     let run = milc::report::run_report(d.path(), None).unwrap();
-    assert_eq!(run.iterations.len(), 2);
+    assert_eq!(run.iterations.len(), 3);
+    let i2 = &run.iterations[2];
+    assert_eq!(i2.repeats.len(), 2, "{:?}", i2.repeats);
+    assert!(
+        close(i2.rms_e_z_um, 0.5 * (0.75f64).sqrt()),
+        "{}",
+        i2.rms_e_z_um
+    );
+    assert!(close(i2.max_e_c_um, 1.0), "{}", i2.max_e_c_um);
     let (i0, i1) = (&run.iterations[0], &run.iterations[1]);
     assert_eq!((i0.iteration, i1.iteration), (0, 1));
     // e_z = [0, 1, 1, -1] um: RMS = sqrt(3/4), MAX = 1; e_c = [2, 0, 0, 0]: RMS = 1, MAX = 2.

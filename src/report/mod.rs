@@ -45,8 +45,12 @@ pub struct IterationFigures {
     /// known; absent otherwise.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub rms_u_c: Option<f64>,
-    /// The trial file.
+    /// The trial file (the first of the repeats, when there are several).
     pub file: String,
+    /// Repeated trials of this iteration (`trial_NNa.csv`, `trial_NNb.csv`,
+    /// ...), averaged as `milc learn` averages them; empty for one trial.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub repeats: Vec<String>,
     /// Number of samples.
     pub samples: usize,
 }
@@ -161,34 +165,28 @@ impl Comparison {
     }
 }
 
-/// The `trial_NN.csv` files of a folder (exactly that form), by iteration.
-pub fn trial_files(dir: &Path) -> Result<Vec<(u32, PathBuf)>> {
+/// The trial files of a folder by iteration: `trial_NN.csv`, or repeats of
+/// one iteration `trial_NNa.csv`, `trial_NNb.csv`, ... (`io::naming`).
+pub fn trial_files(dir: &Path) -> Result<Vec<(u32, Vec<PathBuf>)>> {
     let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
-    let mut out = Vec::new();
+    let mut found = Vec::new();
     for entry in rd {
         let entry = entry.map_err(|e| Error::io(dir, e))?;
-        let name = entry.file_name();
-        let Some(name) = name.to_str() else { continue };
-        let Some(digits) = name
-            .strip_prefix("trial_")
-            .and_then(|s| s.strip_suffix(".csv"))
-        else {
+        let path = entry.path();
+        if path.extension().and_then(|e| e.to_str()) != Some("csv") {
             continue;
-        };
-        if digits.len() >= 2 && digits.bytes().all(|b| b.is_ascii_digit()) {
-            if let Ok(nn) = digits.parse::<u32>() {
-                out.push((nn, entry.path()));
-            }
+        }
+        if let Some((nn, _)) = crate::io::naming::trial_index(&path) {
+            found.push((nn, path));
         }
     }
-    out.sort();
-    if let Some(w) = out.windows(2).find(|w| w[0].0 == w[1].0) {
-        return Err(Error::Usage(format!(
-            "{} and {} are the same iteration {}: keep one",
-            w[0].1.display(),
-            w[1].1.display(),
-            w[0].0
-        )));
+    found.sort();
+    let mut out: Vec<(u32, Vec<PathBuf>)> = Vec::new();
+    for (nn, p) in found {
+        match out.last_mut() {
+            Some((last, group)) if *last == nn => group.push(p),
+            _ => out.push((nn, vec![p])),
+        }
     }
     Ok(out)
 }
@@ -230,6 +228,48 @@ impl TrialSignals {
         })
     }
 
+    /// The mean of repeated trials of one iteration (same length and time
+    /// base; the errors average as the positions do, for one `r_d`, `r`).
+    pub fn read_group(paths: &[PathBuf], kpp: Option<f64>) -> Result<Self> {
+        let mut it = paths.iter();
+        let first = it
+            .next()
+            .ok_or_else(|| Error::Usage("no trial file".into()))?;
+        let mut acc = Self::read(first, kpp)?;
+        for p in it {
+            let t = Self::read(p, kpp)?;
+            if t.e_z.len() != acc.e_z.len() {
+                return Err(Error::Usage(format!(
+                    "{} has {} samples, {} has {}: repeats of one iteration must have the same length",
+                    p.display(),
+                    t.e_z.len(),
+                    first.display(),
+                    acc.e_z.len()
+                )));
+            }
+            let add = |a: &mut Vec<f64>, b: &[f64]| a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+            add(&mut acc.e_z, &t.e_z);
+            add(&mut acc.e_c, &t.e_c);
+            acc.u_c = match (acc.u_c.take(), t.u_c) {
+                (Some(mut a), Some(b)) => {
+                    add(&mut a, &b);
+                    Some(a)
+                }
+                _ => None,
+            };
+        }
+        let k = paths.len() as f64;
+        if k > 1.0 {
+            let scale = |v: &mut Vec<f64>| v.iter_mut().for_each(|x| *x /= k);
+            scale(&mut acc.e_z);
+            scale(&mut acc.e_c);
+            if let Some(u) = acc.u_c.as_mut() {
+                scale(u);
+            }
+        }
+        Ok(acc)
+    }
+
     /// The figures of this trial.
     pub fn figures(&self, iteration: u32, file: &Path) -> IterationFigures {
         IterationFigures {
@@ -240,6 +280,7 @@ impl TrialSignals {
             max_e_c_um: max_abs(&self.e_c) * UM_PER_MM,
             rms_u_c: self.u_c.as_deref().map(rms),
             file: file.display().to_string(),
+            repeats: vec![],
             samples: self.e_z.len(),
         }
     }
@@ -263,8 +304,14 @@ pub fn run_report(dir: &Path, kpp: Option<f64>) -> Result<RunReport> {
         let chunk = files.len().div_ceil(threads);
         for (fs, rs) in files.chunks(chunk).zip(results.chunks_mut(chunk)) {
             s.spawn(move || {
-                for ((nn, p), slot) in fs.iter().zip(rs.iter_mut()) {
-                    *slot = Some(TrialSignals::read(p, kpp).map(|t| t.figures(*nn, p)));
+                for ((nn, group), slot) in fs.iter().zip(rs.iter_mut()) {
+                    *slot = Some(TrialSignals::read_group(group, kpp).map(|t| {
+                        let mut f = t.figures(*nn, &group[0]);
+                        if group.len() > 1 {
+                            f.repeats = group.iter().map(|p| p.display().to_string()).collect();
+                        }
+                        f
+                    }));
                 }
             });
         }

@@ -35,7 +35,12 @@ impl PlotData {
         let mut last = Vec::new();
         for run in &report.runs {
             if let Some(it) = run.iterations.last() {
-                let s = TrialSignals::read(Path::new(&it.file), kpp)?;
+                let group: Vec<std::path::PathBuf> = if it.repeats.is_empty() {
+                    vec![Path::new(&it.file).to_path_buf()]
+                } else {
+                    it.repeats.iter().map(std::path::PathBuf::from).collect()
+                };
+                let s = TrialSignals::read_group(&group, kpp)?;
                 last.push((run.dir.clone(), it.iteration, s));
             }
         }
