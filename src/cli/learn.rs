@@ -341,7 +341,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             eprintln!("milc: warning: the divergence guard tripped; learning anyway (--force)");
         } else {
             let e = guard::refusal(&guard_report, &first, &model.weights, &weights_file);
-            return Err(at_line(e, a.config.as_deref()).into());
+            let e = anyhow::Error::new(at_line(e, a.config.as_deref()));
+            // An uncorrected delay or offset also makes the error "grow":
+            // say so before the weights are blamed.
+            if !a.align && alignments.iter().any(|al| al.found_something()) {
+                return Err(e.context(
+                    "a recording delay, encoder delay or encoder offset was detected and not corrected: \
+                     try --align first; raise the weights only if the guard still trips",
+                ));
+            }
+            return Err(e);
         }
     }
 
