@@ -66,23 +66,33 @@ impl TwoMassParams {
     /// `P_z = (W + (z-1) G_d) / W`, with no pole-zero cancellation done
     /// numerically.
     pub fn discrete_blocks(&self, ts: f64) -> Result<(StateSpace, TransferFunction)> {
-        let (mm, mt, k, c, cm, ct) = (
-            self.m_motor,
-            self.m_table,
-            self.k_s,
-            self.c_s,
-            self.c_motor,
-            self.c_table,
-        );
+        // eq. (10) in the coordinates x_rel = T x, T: [y_m, y_t, v_m, v_t] ->
+        // [y_m, y_t - y_m, v_m, v_t]; the y_m column of T A T^-1 is then zero
+        // exactly (forces depend on the deflection and the velocities only).
+        let abs = self.continuous();
         #[rustfmt::skip]
-        let a = DMatrix::from_row_slice(4, 4, &[
+        let t = DMatrix::from_row_slice(4, 4, &[
+            1.0, 0.0, 0.0, 0.0,
+            -1.0, 1.0, 0.0, 0.0,
             0.0, 0.0, 1.0, 0.0,
-            0.0, 0.0, -1.0, 1.0,
-            0.0, k / mm, -(cm + c) / mm, c / mm,
-            0.0, -k / mt, c / mt, -(ct + c) / mt,
+            0.0, 0.0, 0.0, 1.0,
         ]);
-        let b = DMatrix::from_column_slice(4, 1, &[0.0, 0.0, 1.0 / mm, 0.0]);
-        let cont = StateSpace::new(a, b, DMatrix::zeros(1, 4), DMatrix::zeros(1, 1), None)?;
+        #[rustfmt::skip]
+        let t_inv = DMatrix::from_row_slice(4, 4, &[
+            1.0, 0.0, 0.0, 0.0,
+            1.0, 1.0, 0.0, 0.0,
+            0.0, 0.0, 1.0, 0.0,
+            0.0, 0.0, 0.0, 1.0,
+        ]);
+        let mut a = &t * &abs.a * &t_inv;
+        a.column_mut(0).fill(0.0);
+        let cont = StateSpace::new(
+            a,
+            &t * &abs.b,
+            DMatrix::zeros(1, 4),
+            DMatrix::zeros(1, 1),
+            None,
+        )?;
         let d = cont.c2d(ts)?;
         let a_xi = d.a.view((1, 1), (3, 3)).into_owned();
         let b_xi = d.b.view((1, 0), (3, 1)).into_owned();
