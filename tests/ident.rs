@@ -880,20 +880,7 @@ fn learning_with_identified_model_within_1_5x_of_nominal() {
     };
     let e_nom = milc_run(&b_nom, &cfg, &truth, &r_d, imp);
     let e_id = milc_run(&b_id, &cfg_id, &truth, &r_d, imp);
-    eprintln!(
-        "RMS e_z um nominal {:?}",
-        e_nom.iter().map(|v| v * 1e3).collect::<Vec<_>>()
-    );
-    eprintln!(
-        "RMS e_z um ident   {:?}",
-        e_id.iter().map(|v| v * 1e3).collect::<Vec<_>>()
-    );
-    // Both learn (e_z(10) far below e_z(0)); the identified model does at
-    // least nearly as well as the nominal one (issue 4: within 1.5x).
-    assert!(
-        e_nom[10] < 0.05 * e_nom[0],
-        "nominal model did not learn: {e_nom:?}"
-    );
+    assert_nominal_learns(&e_nom, &e_id);
     // The check can fail: a model with k_s 30 % low (the table mode 16 %
     // low) does not stay within 1.5x (it diverges slowly on this axis).
     {
@@ -912,6 +899,22 @@ fn learning_with_identified_model_within_1_5x_of_nominal() {
             "a wrong model passed: {e_bad:?}"
         );
     }
+    assert_identified_within_1_5x(&e_nom, &e_id);
+}
+
+/// Both runs printed (um); the nominal model learns (e_z(10) < 5 % of e_z(0)).
+fn assert_nominal_learns(e_nom: &[f64], e_id: &[f64]) {
+    let um = |e: &[f64]| e.iter().map(|v| v * 1e3).collect::<Vec<_>>();
+    eprintln!("RMS e_z um nominal {:?}", um(e_nom));
+    eprintln!("RMS e_z um ident   {:?}", um(e_id));
+    assert!(
+        e_nom[10] < 0.05 * e_nom[0],
+        "nominal model did not learn: {e_nom:?}"
+    );
+}
+
+/// Issue 4: the identified model's RMS e_z(10) within 1.5x of the nominal's.
+fn assert_identified_within_1_5x(e_nom: &[f64], e_id: &[f64]) {
     assert!(
         e_id[10] < 1.5 * e_nom[10],
         "identified {} um vs nominal {} um",
@@ -1114,22 +1117,6 @@ fn learning_on_the_simulator_with_the_identified_model() {
     let r_d = common::raised_cosine(2000, 1.0);
     let e_nom = milc_run_sim(&sim, &cfg, &r_d);
     let e_id = milc_run_sim(&sim, &cfg_id, &r_d);
-    eprintln!(
-        "sim RMS e_z um nominal {:?}",
-        e_nom.iter().map(|v| v * 1e3).collect::<Vec<_>>()
-    );
-    eprintln!(
-        "sim RMS e_z um ident   {:?}",
-        e_id.iter().map(|v| v * 1e3).collect::<Vec<_>>()
-    );
-    assert!(
-        e_nom[10] < 0.05 * e_nom[0],
-        "nominal model did not learn: {e_nom:?}"
-    );
-    assert!(
-        e_id[10] < 1.5 * e_nom[10],
-        "identified {} um vs nominal {} um",
-        e_id[10] * 1e3,
-        e_nom[10] * 1e3
-    );
+    assert_nominal_learns(&e_nom, &e_id);
+    assert_identified_within_1_5x(&e_nom, &e_id);
 }

@@ -152,12 +152,12 @@ fn milc_cmd() -> assert_cmd::Command {
 /// `milc simulate` end to end: the trial has the SPEC's columns, its `u_c`
 /// is `kpp (r - y_m)` of its own columns, `--ideal` gives the library's ideal
 /// run, and a recorded trial is never replaced without `--force`.
-#[test]
-fn simulate_cli_writes_a_trial_and_keeps_it() {
-    let d = tempfile::tempdir().unwrap();
-    let cfg_path = root().join("configs/axis_x.toml");
-    let cfg = axis_x();
-    let ts = cfg.ts();
+/// A feedforward `r = r_d` (the short move), `u = 0`, written to `dir/name`.
+fn write_plain_ff(
+    dir: &std::path::Path,
+    name: &str,
+) -> (std::path::PathBuf, milc::io::Feedforward) {
+    let ts = axis_x().ts();
     let r_d = short_move().sample(ts).unwrap();
     let ff = milc::io::Feedforward {
         ts,
@@ -165,8 +165,18 @@ fn simulate_cli_writes_a_trial_and_keeps_it() {
         r: r_d.clone(),
         u: vec![0.0; r_d.len()],
     };
-    let ff_path = d.path().join("ff_00.csv");
-    std::fs::write(&ff_path, ff.to_csv()).unwrap();
+    let path = dir.join(name);
+    std::fs::write(&path, ff.to_csv()).unwrap();
+    (path, ff)
+}
+
+#[test]
+fn simulate_cli_writes_a_trial_and_keeps_it() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg_path = root().join("configs/axis_x.toml");
+    let (ff_path, ff) = write_plain_ff(d.path(), "ff_00.csv");
+    let cfg = axis_x();
+    let (ts, r_d) = (ff.ts, ff.r_d.clone());
     let out = d.path().join("trial_00.csv");
     let args = |extra: &[&str]| {
         let mut v = vec![
@@ -262,16 +272,7 @@ fn excitation_record_is_linear_on_the_ideal_axis() {
 fn noise_seed_follows_the_iteration() {
     let d = tempfile::tempdir().unwrap();
     let cfg_path = root().join("configs/axis_x.toml");
-    let ts = axis_x().ts();
-    let r_d = short_move().sample(ts).unwrap();
-    let ff = milc::io::Feedforward {
-        ts,
-        r_d: r_d.clone(),
-        r: r_d.clone(),
-        u: vec![0.0; r_d.len()],
-    };
-    let ff_path = d.path().join("ff.csv");
-    std::fs::write(&ff_path, ff.to_csv()).unwrap();
+    let (ff_path, _) = write_plain_ff(d.path(), "ff.csv");
     let sim = |name: &str| {
         let out = d.path().join(name);
         milc_cmd()

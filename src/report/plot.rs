@@ -14,6 +14,7 @@
 
 use std::path::{Path, PathBuf};
 
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -124,16 +125,16 @@ fn lin_tick(v: f64, span: f64) -> String {
     format!("{v:.decimals$}")
 }
 
-/// Figure 8: the reference.
-fn fig_reference(area: &Area, data: &PlotData) -> Result<()> {
-    let Some((_, _, s)) = data.last.first() else {
-        return Ok(());
-    };
-    let pts = envelope(&s.r_d, s.ts, 1500);
-    let t_end = (s.r_d.len().max(2) - 1) as f64 * s.ts;
-    let (lo, hi) = range(pts.iter().map(|p| p.1));
+/// A chart over time `[0, t_end]` s with a linear y axis `lo..hi` and its mesh drawn.
+fn time_chart<'a, 'b>(
+    area: &'a Area<'b>,
+    caption: &str,
+    y_desc: &str,
+    t_end: f64,
+    (lo, hi): (f64, f64),
+) -> Result<ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>> {
     let mut chart = ChartBuilder::on(area)
-        .caption("Desired trajectory r_d (Fig. 8)", ("sans-serif", 20))
+        .caption(caption, ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(60)
@@ -142,10 +143,28 @@ fn fig_reference(area: &Area, data: &PlotData) -> Result<()> {
     chart
         .configure_mesh()
         .x_desc("time t [s]")
-        .y_desc("position r_d [mm]")
+        .y_desc(y_desc)
         .y_label_formatter(&|v| lin_tick(*v, hi - lo))
         .draw()
         .map_err(perr)?;
+    Ok(chart)
+}
+
+/// Figure 8: the reference.
+fn fig_reference(area: &Area, data: &PlotData) -> Result<()> {
+    let Some((_, _, s)) = data.last.first() else {
+        return Ok(());
+    };
+    let pts = envelope(&s.r_d, s.ts, 1500);
+    let t_end = (s.r_d.len().max(2) - 1) as f64 * s.ts;
+    let (lo, hi) = range(pts.iter().map(|p| p.1));
+    let mut chart = time_chart(
+        area,
+        "Desired trajectory r_d (Fig. 8)",
+        "position r_d [mm]",
+        t_end,
+        (lo, hi),
+    )?;
     chart
         .draw_series(LineSeries::new(pts, color(0).stroke_width(2)))
         .map_err(perr)?;
@@ -279,21 +298,8 @@ fn fig_overlay(
         .map(|(_, _, s)| (s.e_z.len().max(2) - 1) as f64 * s.ts)
         .fold(0.0, f64::max)
         .max(1e-9);
-    let (lo, hi) = range(series.iter().flat_map(|(_, p)| p.iter().map(|q| q.1)));
-    let mut chart = ChartBuilder::on(area)
-        .caption(caption, ("sans-serif", 20))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..t_end, lo..hi)
-        .map_err(perr)?;
-    chart
-        .configure_mesh()
-        .x_desc("time t [s]")
-        .y_desc(y_desc)
-        .y_label_formatter(&|v| lin_tick(*v, hi - lo))
-        .draw()
-        .map_err(perr)?;
+    let range_y = range(series.iter().flat_map(|(_, p)| p.iter().map(|q| q.1)));
+    let mut chart = time_chart(area, caption, y_desc, t_end, range_y)?;
     for (i, (label, pts)) in series.into_iter().enumerate() {
         let c = color(i);
         chart
