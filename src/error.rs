@@ -95,3 +95,13 @@ impl Error {
         }
     }
 }
+
+/// A number for a message: plain where that is short, else in e-notation.
+pub fn num(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() || (1e-4..1e9).contains(&v.abs()) {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
+    }
+}
+

@@ -19,8 +19,13 @@
 use nalgebra::{Complex, DMatrix};
 
 use crate::error::{Error, Result};
-use crate::io::config::{AxisConfig, ControllerSection, PlantConfig, TwoMassParams};
 use crate::lti::{polymul, StateSpace, TransferFunction};
+
+mod params;
+pub use params::{
+    ControllerSection, PlantConfig, TfConfig, TwoMassParams, MAX_RATE_TS, MAX_TF_LEN, PARAM_MAX,
+    PARAM_MIN,
+};
 
 impl TwoMassParams {
     /// Eq. (10) in continuous time, force -> `[y_m, y_t]`, state
@@ -167,17 +172,16 @@ pub struct Blocks {
 }
 
 impl Blocks {
-    /// The blocks of an axis configuration.
-    pub fn from_config(cfg: &AxisConfig) -> Result<Self> {
-        let ts = cfg.ts();
-        let (px, pz_tf) = match &cfg.plant {
+    /// The blocks of a plant and controller configuration at sample period `ts`.
+    pub fn from_sections(plant: &PlantConfig, controller: &ControllerSection, ts: f64) -> Result<Self> {
+        let (px, pz_tf) = match plant {
             PlantConfig::TwoMass(p) => p.discrete_blocks(ts)?,
             PlantConfig::TransferFunctions { px, pz } => (
                 TransferFunction::new(px.num.clone(), px.den.clone(), Some(ts))?.to_ss()?,
                 TransferFunction::new(pz.num.clone(), pz.den.clone(), Some(ts))?,
             ),
         };
-        Self::new(ts, px, pz_tf, &cfg.controller)
+        Self::new(ts, px, pz_tf, controller)
     }
 
     /// The blocks from a discrete `P_x`, `P_z` and the controller gains.

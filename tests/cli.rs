@@ -6,7 +6,8 @@
 
 use std::path::Path;
 
-use milc::io::{AxisConfig, Feedforward, Trial};
+use milc::config::AxisConfig;
+use milc::io::{Feedforward, Trial};
 
 use crate::common::*;
 

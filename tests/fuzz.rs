@@ -10,7 +10,8 @@
 use std::path::Path;
 
 use milc::io::table::{parse_csv, MAX_ABS_VALUE};
-use milc::io::{AxisConfig, Feedforward, Trial};
+use milc::config::AxisConfig;
+use milc::io::{Feedforward, Trial};
 use proptest::prelude::*;
 
 /// Cases per property, scaled by `MILC_FUZZ_SCALE` (scripts/fuzz.sh).
@@ -229,7 +230,7 @@ proptest! {
         );
         let p = Path::new("axis.toml");
         let Ok(cfg) = AxisConfig::parse(&text, p) else { return Ok(()) };
-        let Ok((_, model)) = milc::ilc::model::from_config(&cfg, p, cfg.learning.method) else {
+        let Ok((_, model)) = cfg.learning_model(p, cfg.learning.method) else {
             return Ok(());
         };
         let n = 40;

@@ -8,8 +8,8 @@ use std::path::Path;
 use nalgebra::{Complex, DMatrix};
 
 use milc::ident::{self, fit, frf, FrfOptions, IdentOptions, ModelKind, Record};
-use milc::io::config::{ControllerSection, PlantConfig, TwoMassParams};
-use milc::io::AxisConfig;
+use milc::plant::{ControllerSection, PlantConfig, TwoMassParams};
+use milc::config::AxisConfig;
 use milc::lti::{StateSpace, TransferFunction};
 
 use crate::common::{self, Imperfections};
@@ -536,7 +536,7 @@ fn tf_fit_reproduces_two_mass_frfs() {
 // ---------------------------------------------------------------------------
 
 fn real_record_path() -> std::path::PathBuf {
-    common::shared().join("data/twomass_multisine_a.csv")
+    common::data_dir().join("twomass_multisine_a.csv")
 }
 
 /// `|P_x(f)|` on the excited lines computed the plain way: a direct DFT of
@@ -690,7 +690,7 @@ fn cli_identify_real_record_json_and_plant_file() {
         panic!()
     };
     assert!((p.k_s - v["plant"]["k_s"].as_f64().unwrap()).abs() <= 1e-12 * p.k_s);
-    milc::plant::Blocks::from_config(&cfg).unwrap();
+    cfg.blocks().unwrap();
     let svg_text = std::fs::read_to_string(&svg).unwrap();
     assert!(svg_text.starts_with("<svg") && svg_text.contains("coherence"));
     // The file is not replaced without --force.
@@ -747,8 +747,8 @@ fn cli_identify_tf_model_and_config_check() {
     // The identified transfer functions reproduce the nominal P_x within
     // 5 % in the band (10 % at 10 Hz, where the closed position loop keeps
     // the motor still and the encoder quantisation dominates).
-    let blocks = milc::plant::Blocks::from_config(&cfg).unwrap();
-    let nominal = milc::plant::Blocks::from_config(&common::axis_x()).unwrap();
+    let blocks = cfg.blocks().unwrap();
+    let nominal = common::axis_x().blocks().unwrap();
     let fs = [10.0, 40.0, 150.0, 400.0];
     let w: Vec<f64> = fs.iter().map(|f| TWO_PI * f).collect();
     for ((a, b), f) in blocks
@@ -806,7 +806,7 @@ fn milc_run(
     imp: Imperfections,
 ) -> Vec<f64> {
     use milc::ilc::{step::learn_step, LearningModel, Solver};
-    use milc::io::config::{Method, Solver as SolverKind};
+    use milc::ilc::{Method, SolverKind as SolverKind};
     let ts = blocks.ts;
     let model = LearningModel::new(Method::Milc, blocks, &cfg.learning).unwrap();
     let solver = Solver::new(SolverKind::Riccati, &model.h, &model.weights, r_d.len()).unwrap();
@@ -868,8 +868,8 @@ fn learning_with_identified_model_within_1_5x_of_nominal() {
     let id = ident::identify(&rec, &IdentOptions::default()).unwrap();
     let mut cfg_id = cfg.clone();
     cfg_id.plant = id.plant.clone();
-    let b_nom = milc::plant::Blocks::from_config(&cfg).unwrap();
-    let b_id = milc::plant::Blocks::from_config(&cfg_id).unwrap();
+    let b_nom = cfg.blocks().unwrap();
+    let b_id = cfg_id.blocks().unwrap();
     // A 1 mm raised-cosine move out and back over 0.5 s.
     let r_d = common::raised_cosine(2000, 1.0);
     // Trials with encoder quantisation and noise, a small force disturbance.
@@ -888,7 +888,7 @@ fn learning_with_identified_model_within_1_5x_of_nominal() {
         let mut pb = nom;
         pb.k_s *= 0.7;
         cfg_bad.plant = PlantConfig::TwoMass(pb);
-        let b_bad = milc::plant::Blocks::from_config(&cfg_bad).unwrap();
+        let b_bad = cfg_bad.blocks().unwrap();
         let e_bad = milc_run(&b_bad, &cfg_bad, &truth, &r_d, imp);
         eprintln!(
             "RMS e_z um bad   {:?}",
@@ -1065,8 +1065,8 @@ fn simulator_with_friction_frequencies_hold_damping_grows() {
 /// model of `cfg`'s plant; RMS `e_z` per trial, mm.
 fn milc_run_sim(sim: &milc::sim::Simulator, cfg: &AxisConfig, r_d: &[f64]) -> Vec<f64> {
     use milc::ilc::{step::learn_step, LearningModel, Solver};
-    use milc::io::config::{Method, Solver as SolverKind};
-    let blocks = milc::plant::Blocks::from_config(cfg).unwrap();
+    use milc::ilc::{Method, SolverKind as SolverKind};
+    let blocks = cfg.blocks().unwrap();
     let ts = blocks.ts;
     let model = LearningModel::new(Method::Milc, &blocks, &cfg.learning).unwrap();
     let solver = Solver::new(SolverKind::Riccati, &model.h, &model.weights, r_d.len()).unwrap();

@@ -9,7 +9,8 @@ use milc::ilc::lifted::{contraction_factor, normal_matrix, LiftedSolver};
 use milc::ilc::model::{dilc_model, milc_model};
 use milc::ilc::riccati::RiccatiSolver;
 use milc::ilc::{LearningModel, Weights};
-use milc::io::config::{Method, PlantConfig, TfConfig, Weight};
+use milc::ilc::{Method, Weight};
+use milc::plant::{PlantConfig, TfConfig};
 use milc::lti::TransferFunction;
 use milc::plant::Blocks;
 
@@ -90,7 +91,7 @@ fn riccati_equals_lifted_on_random_systems() {
 #[test]
 fn learning_models_match_lifted_block_products() {
     let cfg = axis_x();
-    let b = Blocks::from_config(&cfg).unwrap();
+    let b = cfg.blocks().unwrap();
     let n = 150;
     let i = DMatrix::<f64>::identity(n, n);
     let pm = b.pm.lifted(n);
@@ -171,7 +172,7 @@ fn joint_loop_realisation_equals_lemma1_composition() {
         yt_out.push(yt);
         x = &plant.a * &x + &plant.b * force;
     }
-    let b = Blocks::from_config(&cfg).unwrap();
+    let b = cfg.blocks().unwrap();
     let y = milc_model(&b).unwrap().forced_response(&[&u, &rr]);
     assert!(
         rel_diff(&y[0], &ym_out) < 1e-9,
@@ -196,7 +197,7 @@ fn joint_loop_realisation_equals_lemma1_composition() {
             den: b.pz_tf.den.clone(),
         },
     };
-    let b2 = Blocks::from_config(&cfg_tf).unwrap();
+    let b2 = cfg_tf.blocks().unwrap();
     let y2 = milc_model(&b2).unwrap().forced_response(&[&u, &rr]);
     assert!(
         rel_diff(&y2[1], &yt_out) < 1e-7,
@@ -215,7 +216,7 @@ impl LinearLoop {
     fn new(
         method: Method,
         b: &Blocks,
-        learning: &milc::io::config::LearningSection,
+        learning: &milc::ilc::LearningSection,
         r_d: &[f64],
     ) -> Self {
         let model = LearningModel::new(method, b, learning).unwrap();
@@ -256,7 +257,7 @@ fn weighted_norm2(w: &[f64], e: &[Vec<f64>]) -> f64 {
 #[test]
 fn theorem2_contraction_and_monotone_convergence() {
     let cfg = axis_x();
-    let b = Blocks::from_config(&cfg).unwrap();
+    let b = cfg.blocks().unwrap();
     let n = 120;
     let r_d = raised_cosine(n, 1.0);
     for method in [Method::Milc, Method::Dilc] {
@@ -334,7 +335,7 @@ fn theorem2_contraction_and_monotone_convergence() {
 #[test]
 fn fixed_points_milc_clears_both_errors_dilc_cannot() {
     let cfg = axis_x();
-    let b = Blocks::from_config(&cfg).unwrap();
+    let b = cfg.blocks().unwrap();
     let n = 400;
     let r_d = raised_cosine(n, 2.0);
     let mut learning = cfg.learning.clone();
@@ -411,7 +412,7 @@ fn fixed_points_milc_clears_both_errors_dilc_cannot() {
 #[test]
 fn stationary_gains_equal_full_recursion() {
     let cfg = axis_x();
-    let b = Blocks::from_config(&cfg).unwrap();
+    let b = cfg.blocks().unwrap();
     let model = LearningModel::new(Method::Milc, &b, &cfg.learning).unwrap();
     let n = 6000;
     let short = RiccatiSolver::new(&model.h, &model.weights, n).unwrap();

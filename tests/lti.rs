@@ -3,7 +3,7 @@
 
 use nalgebra::{Complex, DMatrix};
 
-use milc::io::config::TwoMassParams;
+use milc::plant::TwoMassParams;
 use milc::lti::{StateSpace, TransferFunction};
 
 fn siso(a: f64, b: f64, c: f64, d: f64, ts: Option<f64>) -> StateSpace {

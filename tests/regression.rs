@@ -1,16 +1,15 @@
 //! The shipped axis against the independently computed vectors in
-//! `../shared/reference/axis_x/` (numpy / python-control, dense lifted).
+//! `tests/data/reference/axis_x/` (numpy / python-control, dense lifted).
 
 use milc::ilc::{inverse::inverse_reference, LearningModel, Solver};
-use milc::io::config::{Method, Solver as Kind};
+use milc::ilc::{Method, SolverKind as Kind};
 use milc::io::{Feedforward, Reference, Trial};
 use milc::lti::StateSpace;
-use milc::plant::Blocks;
 
 use crate::common::*;
 
 fn golden() -> serde_json::Value {
-    let p = shared().join("reference/axis_x/golden.json");
+    let p = reference_dir().join("axis_x/golden.json");
     serde_json::from_str(&std::fs::read_to_string(&p).expect("golden.json")).unwrap()
 }
 
@@ -37,7 +36,7 @@ fn assert_markov(name: &str, ours: &[f64], theirs: &serde_json::Value, tol: f64)
 #[test]
 fn markov_parameters_match_reference() {
     let g = golden();
-    let b = Blocks::from_config(&axis_x()).unwrap();
+    let b = axis_x().blocks().unwrap();
     let mk = &g["markov"];
     assert_markov(
         "P_x",
@@ -86,7 +85,7 @@ fn parse_complex(s: &str) -> (f64, f64) {
 #[test]
 fn pz_poles_zeros_and_bandwidth_match_reference() {
     let g = golden();
-    let b = Blocks::from_config(&axis_x()).unwrap();
+    let b = axis_x().blocks().unwrap();
     for (key, ours) in [("pz_poles", b.pz_tf.poles()), ("pz_zeros", b.pz_tf.zeros())] {
         let theirs: Vec<(f64, f64)> = g[key]
             .as_array()
@@ -122,8 +121,8 @@ fn pz_poles_zeros_and_bandwidth_match_reference() {
 #[test]
 fn init_matches_reference_ff00() {
     let cfg = axis_x();
-    let b = Blocks::from_config(&cfg).unwrap();
-    let dir = shared().join("reference/axis_x");
+    let b = cfg.blocks().unwrap();
+    let dir = reference_dir().join("axis_x");
     let reference = Reference::read(&dir.join("ref.csv"), Some(cfg.ts())).unwrap();
     let ff0 = Feedforward::read(&dir.join("ff_00.csv"), Some(cfg.ts())).unwrap();
     let r0 = inverse_reference(&b.pz, &reference.r_d).unwrap();
@@ -146,8 +145,8 @@ fn init_matches_reference_ff00() {
 #[test]
 fn learn_matches_reference_ff01() {
     let cfg = axis_x();
-    let b = Blocks::from_config(&cfg).unwrap();
-    let dir = shared().join("reference/axis_x");
+    let b = cfg.blocks().unwrap();
+    let dir = reference_dir().join("axis_x");
     let trial = Trial::read(&dir.join("trial_00.csv"), Some(cfg.ts())).unwrap();
     let ff1 = Feedforward::read(&dir.join("ff_01.csv"), Some(cfg.ts())).unwrap();
     let model = LearningModel::new(Method::Milc, &b, &cfg.learning).unwrap();
@@ -238,4 +237,29 @@ fn large_csv_round_trips_exactly() {
         "column b changed"
     );
     assert_eq!(bytes.iter().filter(|&&c| c == b'\n').count(), n + 1);
+}
+
+/// The repository stands alone: the reference vectors and the real record
+/// live inside it. Where the team's `../shared/` copy happens to be beside
+/// the checkout, the in-repository files must be byte-identical to it (the
+/// test passes without it: CI clones the repository alone).
+#[test]
+fn in_repository_data_is_byte_identical_to_shared_when_present() {
+    let shared = root().join("..").join("shared");
+    let pairs = [
+        ("reference/axis_x/golden.json", reference_dir().join("axis_x/golden.json")),
+        ("reference/axis_x/ref.csv", reference_dir().join("axis_x/ref.csv")),
+        ("reference/axis_x/ff_00.csv", reference_dir().join("axis_x/ff_00.csv")),
+        ("reference/axis_x/trial_00.csv", reference_dir().join("axis_x/trial_00.csv")),
+        ("reference/axis_x/ff_01.csv", reference_dir().join("axis_x/ff_01.csv")),
+        ("data/twomass_multisine_a.csv", data_dir().join("twomass_multisine_a.csv")),
+    ];
+    for (rel, ours) in pairs {
+        let mine = std::fs::read(&ours).unwrap_or_else(|e| panic!("{}: {e}", ours.display()));
+        assert!(!mine.is_empty(), "{} is empty", ours.display());
+        let theirs = shared.join(rel);
+        if let Ok(t) = std::fs::read(&theirs) {
+            assert!(t == mine, "{} differs from {}", ours.display(), theirs.display());
+        }
+    }
 }

@@ -2,7 +2,6 @@
 //! realism settings.
 
 use milc::ilc::model::milc_model;
-use milc::plant::Blocks;
 use milc::sim::{config::MOTOR_ENCODER_MM, SimulationConfig, Simulator};
 use milc::trajectory::SCurveOptions;
 
@@ -46,7 +45,7 @@ fn ideal_simulation_equals_learning_model() {
     )
     .unwrap();
     let rec = sim.run(&r, &u, None, 1, &mut |_| {}).unwrap();
-    let h = milc_model(&Blocks::from_config(&cfg).unwrap()).unwrap();
+    let h = milc_model(&cfg.blocks().unwrap()).unwrap();
     let out = h.forced_response(&[&u, &r]);
     let ym_model: Vec<f64> = out[0].iter().zip(&r).map(|(e, r)| e + r).collect();
     let dm = rel_diff(&rec.y_m, &ym_model);
@@ -83,7 +82,7 @@ fn default_realism_is_quantised_repeatable_and_near_the_model() {
             "y_m = {y} is not a multiple of the encoder step"
         );
     }
-    let h = milc_model(&Blocks::from_config(&cfg).unwrap()).unwrap();
+    let h = milc_model(&cfg.blocks().unwrap()).unwrap();
     let out = h.forced_response(&[&u, &r]);
     let e_sim: Vec<f64> = r.iter().zip(&a.y_m).map(|(r, y)| r - y).collect();
     let e_model: Vec<f64> = out[0].iter().map(|e| -e).collect();
@@ -100,14 +99,14 @@ fn unknown_simulation_key_is_named() {
     let text = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap()
         + "\n[simulation.friction]\ncolomb_motor = 0.1\n";
     let path = std::path::Path::new("bad.toml");
-    let cfg = milc::io::AxisConfig::parse(&text, path).unwrap();
+    let cfg = milc::config::AxisConfig::parse(&text, path).unwrap();
     let err = SimulationConfig::from_axis(&cfg, path).unwrap_err();
     assert_eq!(err.exit_code(), 2);
     let msg = err.to_string();
     assert!(msg.contains("simulation.friction.colomb_motor"), "{msg}");
     let text = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap()
         + "\n[simulation.noise]\nmotor = -1.0\n";
-    let cfg = milc::io::AxisConfig::parse(&text, path).unwrap();
+    let cfg = milc::config::AxisConfig::parse(&text, path).unwrap();
     let msg = SimulationConfig::from_axis(&cfg, path)
         .unwrap_err()
         .to_string();
@@ -119,7 +118,7 @@ fn unknown_simulation_key_is_named() {
 #[test]
 fn shipped_simulation_configs() {
     let p = root().join("configs/axis_x_realistic.toml");
-    let cfg = milc::io::AxisConfig::load(&p).unwrap();
+    let cfg = milc::config::AxisConfig::load(&p).unwrap();
     let s = SimulationConfig::from_axis(&cfg, &p).unwrap();
     let d = SimulationConfig::default();
     assert!((s.encoder.motor - d.encoder.motor).abs() <= 1e-15 * d.encoder.motor);
@@ -132,7 +131,7 @@ fn shipped_simulation_configs() {
         "axis_x_realistic.toml and the code's defaults differ"
     );
     let p = root().join("configs/axis_x_ideal.toml");
-    let cfg = milc::io::AxisConfig::load(&p).unwrap();
+    let cfg = milc::config::AxisConfig::load(&p).unwrap();
     assert_eq!(
         SimulationConfig::from_axis(&cfg, &p).unwrap(),
         SimulationConfig::ideal()

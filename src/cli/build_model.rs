@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use milc::io::model_file::ModelFile;
+use milc::ilc::model_file::ModelFile;
 use milc::io::{write_atomic, Overwrite};
 use nalgebra::Complex;
 use serde_json::json;
@@ -61,7 +61,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let cfg = load_config(&a.config, a.method, None)?;
     let method = cfg.learning.method;
-    let (blocks, model) = milc::ilc::model::from_config(&cfg, &a.config, method)?;
+    let (blocks, model) = cfg.learning_model(&a.config, method)?;
     if a.samples < 2 {
         return Err(milc::Error::Usage("--samples must be at least 2".into()).into());
     }

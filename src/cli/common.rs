@@ -4,8 +4,8 @@
 use std::path::Path;
 
 use clap::ValueEnum;
-use milc::io::config::{Method, Solver};
-use milc::io::AxisConfig;
+use milc::ilc::{Method, SolverKind as Solver};
+use milc::config::AxisConfig;
 
 /// `--method` values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

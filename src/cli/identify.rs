@@ -9,8 +9,9 @@ use anyhow::Context;
 use clap::ValueEnum;
 
 use milc::ident::{self, Averaging, IdentOptions, ModelKind, Reference};
-use milc::io::config::PlantConfig;
-use milc::io::{write_atomic, AxisConfig, Overwrite};
+use milc::plant::PlantConfig;
+use milc::config::AxisConfig;
+use milc::io::{write_atomic, Overwrite};
 use milc::Error;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

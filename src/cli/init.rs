@@ -38,7 +38,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let cfg = load_config(&a.config, a.method, None)?;
     let reference = Reference::read(&a.reference, Some(cfg.ts()))?;
-    let (blocks, _) = milc::ilc::model::from_config(&cfg, &a.config, cfg.learning.method)?;
+    let (blocks, _) = cfg.learning_model(&a.config, cfg.learning.method)?;
     let ff = milc::ilc::inverse::initial_feedforward(cfg.learning.method, &blocks, &reference)?;
     std::fs::create_dir_all(&a.out).map_err(|e| milc::Error::io(&a.out, e))?;
     let out = a.out.join("ff_00.csv");

@@ -26,7 +26,7 @@ use milc::ilc::limits::{LimitReport, Limits};
 use milc::ilc::step::learn_step;
 use milc::ilc::Solver;
 use milc::io::files::{average_trials, Averaging};
-use milc::io::model_file::ModelFile;
+use milc::ilc::model_file::ModelFile;
 use milc::io::naming::{is_trial_name, next_ff_path, sidecar_path, trial_index};
 use milc::io::{write_all_atomic, Feedforward, Overwrite, Trial};
 use milc::lti::StateSpace;
@@ -113,7 +113,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let (model, kind, limits, guard_cfg, predictor, weights_file) = match (&a.config, &a.model) {
         (Some(c), _) => {
             let cfg = load_config(c, a.method, a.solver)?;
-            let (blocks, model) = milc::ilc::model::from_config(&cfg, c, cfg.learning.method)?;
+            let (blocks, model) = cfg.learning_model(c, cfg.learning.method)?;
             let limits = Limits::from_table(cfg.limits.as_ref(), c)?;
             let guard_cfg = GuardConfig::from_table(cfg.guard.as_ref(), c)?;
             let predictor = milc::ilc::model::milc_model(&blocks)?;
@@ -135,7 +135,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             }
             let (model, solver) = ModelFile::load(m)?;
             let predictor: Option<StateSpace> =
-                (model.method == milc::io::config::Method::Milc).then(|| model.h.clone());
+                (model.method == milc::ilc::Method::Milc).then(|| model.h.clone());
             let kind = a.solver.map(Into::into).unwrap_or(solver);
             eprintln!(
                 "milc: note: {}: a model file has no [limits] or [guard] section: no feedforward limits are checked, the guard uses its defaults; learn with --config to check them",

@@ -6,7 +6,7 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use clap::ValueEnum;
-use milc::io::AxisConfig;
+use milc::config::AxisConfig;
 use milc::report::export::Format;
 use milc::report::plot::{write_figures, PlotData};
 

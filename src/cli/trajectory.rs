@@ -3,7 +3,8 @@
 
 use std::path::PathBuf;
 
-use milc::io::{write_atomic, AxisConfig, Overwrite, Reference};
+use milc::config::AxisConfig;
+use milc::io::{write_atomic, Overwrite, Reference};
 use milc::trajectory::SCurveOptions;
 
 #[derive(Debug, clap::Args)]

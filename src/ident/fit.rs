@@ -23,7 +23,7 @@ use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 
 use super::frf::Frf;
 use crate::error::{Error, Result};
-use crate::io::config::TwoMassParams;
+use crate::plant::TwoMassParams;
 use crate::lti::TransferFunction;
 
 /// Model values of `(P_x, P_z)` at a set of lines.

@@ -17,7 +17,7 @@ pub mod plot;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::io::config::{PlantConfig, TfConfig, TwoMassParams};
+use crate::plant::{PlantConfig, TfConfig, TwoMassParams};
 use crate::lti::TransferFunction;
 
 pub use fit::{FitError, Mode, Modes};

@@ -36,13 +36,13 @@ pub fn inverse_reference(pz: &StateSpace, r_d: &[f64]) -> Result<Vec<f64>> {
 /// The first feedforward `ff_00` for a reference: `u_0 = 0`, and
 /// `r_0 = r_d` (DILC) or `r_0 = P_z^{-1} r_d` (MILC).
 pub fn initial_feedforward(
-    method: crate::io::config::Method,
+    method: crate::ilc::Method,
     blocks: &crate::plant::Blocks,
     reference: &crate::io::Reference,
 ) -> Result<crate::io::Feedforward> {
     let r = match method {
-        crate::io::config::Method::Dilc => reference.r_d.clone(),
-        crate::io::config::Method::Milc => inverse_reference(&blocks.pz, &reference.r_d)?,
+        crate::ilc::Method::Dilc => reference.r_d.clone(),
+        crate::ilc::Method::Milc => inverse_reference(&blocks.pz, &reference.r_d)?,
     };
     Ok(crate::io::Feedforward {
         ts: reference.ts,

@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 
 use super::model::LearningModel;
 use crate::error::{Error, Result};
-use crate::io::config::Method;
+use crate::ilc::Method;
 use crate::io::{Feedforward, Trial};
 use crate::metrics::ErrorFigures;
 

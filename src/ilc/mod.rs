@@ -10,9 +10,12 @@ pub mod inverse;
 pub mod lifted;
 pub mod limits;
 pub mod model;
+pub mod model_file;
 pub mod riccati;
+pub mod settings;
 pub mod step;
 pub mod update;
 
 pub use model::{LearningModel, Weights};
+pub use settings::{LearningSection, Method, Solver as SolverKind, Weight};
 pub use update::{Solution, Solver};

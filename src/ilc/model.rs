@@ -15,7 +15,7 @@ use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
-use crate::io::config::{LearningSection, Method};
+use super::settings::{LearningSection, Method};
 use crate::lti::StateSpace;
 use crate::plant::Blocks;
 
@@ -147,31 +147,4 @@ pub fn milc_model(b: &Blocks) -> Result<StateSpace> {
     let out = StateSpace::gain(DMatrix::from_row_slice(1, 2, &[1.0, -1.0]), t)
         .vstack(&b.pz.hstack(&StateSpace::gain(DMatrix::zeros(1, 1), t))?)?;
     ym_r.series(&out)
-}
-
-/// Form the blocks and the learning model of a configuration, and refuse a
-/// configuration whose position loop is unstable (a configuration error:
-/// learning on an unstable loop is meaningless).
-pub fn from_config(
-    cfg: &crate::io::AxisConfig,
-    path: &std::path::Path,
-    method: Method,
-) -> Result<(Blocks, LearningModel)> {
-    use crate::error::Error;
-    let blocks =
-        Blocks::from_config(cfg).map_err(|e| Error::config(path, "plant", e.to_string()))?;
-    let t = blocks.position_loop()?;
-    if !t.is_stable() {
-        let worst = t.spectral_radius();
-        return Err(Error::config(
-            path,
-            "controller",
-            format!(
-                "the closed position loop is unstable (largest pole magnitude {worst:.6}); \
-                 lower kpp/kvp/kvi or check the plant"
-            ),
-        ));
-    }
-    let model = LearningModel::new(method, &blocks, &cfg.learning)?;
-    Ok((blocks, model))
 }

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use super::model::{LearningModel, Weights};
 use super::update::Solver;
 use crate::error::Result;
-use crate::io::config::{Method, Solver as SolverKind};
+use crate::ilc::{Method, SolverKind};
 use crate::io::{Feedforward, Trial};
 use crate::metrics::ErrorFigures;
 

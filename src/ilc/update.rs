@@ -11,7 +11,7 @@
 //! reused by every `solve`.
 
 use crate::error::{Error, Result};
-use crate::io::config::Solver as SolverKind;
+use crate::ilc::SolverKind;
 use crate::lti::StateSpace;
 
 use super::lifted::LiftedSolver;

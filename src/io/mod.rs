@@ -1,13 +1,13 @@
-//! Files in and out: CSV tables by header name, the axis configuration,
-//! atomic writes and the iteration naming scheme.
+//! Files in and out: CSV tables by header name, TOML text with
+//! `file:line:column` errors, atomic writes and the iteration naming scheme.
+//! `io` knows no domain: it imports nothing of `plant`, `ilc`, `sim` or
+//! `ident`; those parse their own sections through it.
 
 pub mod atomic;
 pub mod config;
 pub mod files;
-pub mod model_file;
 pub mod naming;
 pub mod table;
 
 pub use atomic::{write_all_atomic, write_atomic, Overwrite};
-pub use config::AxisConfig;
 pub use files::{Feedforward, Reference, Trial};

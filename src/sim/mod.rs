@@ -44,8 +44,8 @@ pub use config::SimulationConfig;
 use nalgebra::{DMatrix, DVector};
 
 use crate::error::{Error, Result};
-use crate::io::config::{ControllerSection, PlantConfig, TwoMassParams};
-use crate::io::AxisConfig;
+use crate::plant::{ControllerSection, PlantConfig, TwoMassParams};
+use crate::config::AxisConfig;
 use rng::Gaussian;
 
 /// What the machine recorded in one run, all at the samples `k Ts`.

@@ -1,4 +1,5 @@
-//! Shared test helpers: paths to the shipped files and `../shared/`.
+//! Shared test helpers: paths to the shipped files, the reference vectors
+//! and the real record, all inside the repository.
 
 use std::path::PathBuf;
 
@@ -7,14 +8,19 @@ pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// `../shared/` beside the checkout (CI lays a copy there).
-pub fn shared() -> PathBuf {
-    root().join("..").join("shared")
+/// The independent reference vectors (`tests/data/reference/`, see its README).
+pub fn reference_dir() -> PathBuf {
+    root().join("tests/data/reference")
+}
+
+/// The real recorded data (`data/`, with its licence and attribution).
+pub fn data_dir() -> PathBuf {
+    root().join("data")
 }
 
 /// The shipped axis configuration.
-pub fn axis_x() -> milc::io::AxisConfig {
-    milc::io::AxisConfig::load(&root().join("configs/axis_x.toml")).expect("configs/axis_x.toml")
+pub fn axis_x() -> milc::config::AxisConfig {
+    milc::config::AxisConfig::load(&root().join("configs/axis_x.toml")).expect("configs/axis_x.toml")
 }
 
 /// Relative difference `||a - b|| / ||b||` of two signals.
@@ -75,8 +81,8 @@ pub fn raised_cosine(n: usize, amp: f64) -> Vec<f64> {
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use milc::io::{AxisConfig, Feedforward, Reference, Trial};
-use milc::plant::Blocks;
+use milc::config::AxisConfig;
+use milc::io::{Feedforward, Reference, Trial};
 
 /// The `milc` binary under test.
 pub fn milc_cmd() -> assert_cmd::Command {
@@ -105,7 +111,7 @@ pub fn snapshot(dir: &Path) -> BTreeMap<String, Vec<u8>> {
 /// Play `ff` on the nominal linear axis of `cfg`: `H_M` of eq. (27) maps
 /// `[u; r]` to `[y_m - r; y_t]` from zero initial state.
 pub fn play_linear(cfg: &AxisConfig, ff: &Feedforward) -> Trial {
-    let b = Blocks::from_config(cfg).unwrap();
+    let b = cfg.blocks().unwrap();
     let h = milc::ilc::model::milc_model(&b).unwrap();
     let y = h.forced_response(&[&ff.u, &ff.r]);
     let y_m: Vec<f64> = y[0].iter().zip(&ff.r).map(|(e, r)| e + r).collect();
@@ -140,7 +146,7 @@ pub fn fixture(extra: &str) -> tempfile::TempDir {
     std::fs::write(&cfg_path, &text).unwrap();
     let cfg = AxisConfig::parse(&text, &cfg_path).unwrap();
     let reference = short_reference(&cfg, 400);
-    let b = Blocks::from_config(&cfg).unwrap();
+    let b = cfg.blocks().unwrap();
     let ff = milc::ilc::inverse::initial_feedforward(cfg.learning.method, &b, &reference).unwrap();
     let trial = play_linear(&cfg, &ff);
     std::fs::write(dir.path().join("ref.csv"), reference.to_csv()).unwrap();
@@ -173,7 +179,7 @@ pub fn assert_no_temp_files(dir: &Path) {
 // `milc simulate`).
 // ---------------------------------------------------------------------------
 
-use milc::io::config::{ControllerSection, TwoMassParams};
+use milc::plant::{ControllerSection, TwoMassParams};
 
 /// A periodic multisine of `periods` periods of `period` samples, with
 /// equal amplitudes on the lines `lines` (DFT bins of one period) and

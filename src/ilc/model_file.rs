@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::ilc::{LearningModel, Weights};
-use crate::io::config::{Method, Solver};
+use crate::ilc::{Method, SolverKind as Solver};
 use crate::lti::StateSpace;
 
 /// The format tag of this file.

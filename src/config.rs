@@ -1,0 +1,119 @@
+//! The axis as configured (SPEC "Axis configuration (TOML)"): the sections
+//! that each domain owns, composed into one `axis.toml`.
+//!
+//! Parsed with `deny_unknown_fields`, so that a misspelt key is an error that
+//! names the key, not a silently ignored setting. Each section is checked by
+//! its own type (`plant::PlantConfig::check`, `ilc::LearningSection::check`,
+//! `ilc::limits::Limits`, `ilc::guard::GuardConfig`), so that the rest of
+//! milc only ever sees a configuration that makes physical sense. `io`
+//! supplies the TOML reading with `file:line:column` errors and knows none
+//! of these types.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{num, Error, Result};
+use crate::ilc::guard::GuardConfig;
+use crate::ilc::limits::Limits;
+use crate::ilc::model::LearningModel;
+use crate::ilc::{LearningSection, Method};
+use crate::io::config::{parse_toml, with_line};
+use crate::plant::{Blocks, ControllerSection, PlantConfig};
+
+/// The whole `axis.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxisConfig {
+    pub axis: AxisSection,
+    pub controller: ControllerSection,
+    pub plant: PlantConfig,
+    pub learning: LearningSection,
+    /// `[simulation]`: the simulated machine's realism (see `sim`), checked there.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub simulation: Option<toml::Table>,
+    /// `[limits]`: feedforward limits checked by `learn` before writing.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub limits: Option<toml::Table>,
+    /// `[guard]`: the divergence guard's settings.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub guard: Option<toml::Table>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxisSection {
+    pub name: String,
+    pub sample_rate_hz: f64,
+}
+
+impl AxisConfig {
+    /// Sample period `Ts = 1 / sample_rate_hz`, s.
+    pub fn ts(&self) -> f64 {
+        1.0 / self.axis.sample_rate_hz
+    }
+
+    /// Read, parse and check a configuration file.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Self::parse(&text, path)
+    }
+
+    /// Parse and check configuration text; `path` is only used in messages.
+    pub fn parse(text: &str, path: &Path) -> Result<Self> {
+        let cfg: AxisConfig = parse_toml(text, path)?;
+        cfg.check(path).map_err(|e| with_line(e, text))?;
+        Ok(cfg)
+    }
+
+    /// The checks that a type cannot express, section by section.
+    pub fn check(&self, path: &Path) -> Result<()> {
+        let rate = self.axis.sample_rate_hz;
+        if !(rate.is_finite() && (1.0..=1e6).contains(&rate)) {
+            return Err(Error::config(
+                path,
+                "axis.sample_rate_hz",
+                format!(
+                    "must be a positive finite number between 1 and 1e6 Hz, found {}",
+                    num(rate)
+                ),
+            ));
+        }
+        self.controller.check(path)?;
+        self.plant.check(path, 1.0 / rate)?;
+        self.learning.check(path)?;
+        // `[limits]` and `[guard]` are parsed by their users; check them here
+        // so that a bad key is refused when the config is read, by every command.
+        Limits::from_table(self.limits.as_ref(), path)?;
+        GuardConfig::from_table(self.guard.as_ref(), path)?;
+        Ok(())
+    }
+
+    /// The discrete blocks of the loop (eqs. 10, 40-42).
+    pub fn blocks(&self) -> Result<Blocks> {
+        Blocks::from_sections(&self.plant, &self.controller, self.ts())
+    }
+
+    /// Form the blocks and the learning model of `method`, and refuse a
+    /// configuration whose position loop is unstable (a configuration error:
+    /// learning on an unstable loop is meaningless).
+    pub fn learning_model(&self, path: &Path, method: Method) -> Result<(Blocks, LearningModel)> {
+        let blocks = self
+            .blocks()
+            .map_err(|e| Error::config(path, "plant", e.to_string()))?;
+        let t = blocks.position_loop()?;
+        if !t.is_stable() {
+            let worst = t.spectral_radius();
+            return Err(Error::config(
+                path,
+                "controller",
+                format!(
+                    "the closed position loop is unstable (largest pole magnitude {worst:.6}); \
+                     lower kpp/kvp/kvi or check the plant"
+                ),
+            ));
+        }
+        let model = LearningModel::new(method, &blocks, &self.learning)?;
+        Ok((blocks, model))
+    }
+}

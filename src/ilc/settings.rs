@@ -1,0 +1,117 @@
+//! The `[learning]` section: method, solver and the weights of eq. (5),
+//! with the checks that keep the update well posed.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{num, Error, Result};
+
+/// Largest weight (`wq` = 2e12 per mm^2 on the shipped axis).
+pub const WEIGHT_MAX: f64 = 1e30;
+/// Largest `wq / (wr + ws)` (per channel pair).
+pub const MAX_WEIGHT_RATIO: f64 = 1e24;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    Milc,
+    Dilc,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Solver {
+    #[default]
+    Riccati,
+    Lifted,
+}
+
+/// A weight: one value for every channel, or one per channel.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Weight {
+    Scalar(f64),
+    Pair([f64; 2]),
+}
+
+impl Weight {
+    /// The weight of channel `i` of two (a scalar applies to both).
+    pub fn channel(&self, i: usize) -> f64 {
+        match self {
+            Weight::Scalar(w) => *w,
+            Weight::Pair(p) => p[i],
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LearningSection {
+    pub method: Method,
+    #[serde(default)]
+    pub solver: Solver,
+    /// Error weight: scalar or `[w_motor, w_table]` (on `[e_c, e_z]`).
+    pub wq: Weight,
+    /// Change weight: scalar or `[w_u, w_r]` (on `f_{j+1} - f_j`).
+    pub wr: Weight,
+    /// Size weight: scalar or `[w_u, w_r]` (on `f_{j+1}`).
+    pub ws: Weight,
+}
+
+impl LearningSection {
+    /// Weights in range, and `D'QD + R + S` positive definite per channel,
+    /// numerically so: beyond `wq / (wr + ws) = MAX_WEIGHT_RATIO` the normal
+    /// matrix is singular in double precision.
+    pub fn check(&self, path: &Path) -> Result<()> {
+        let l = self;
+        for (name, w) in [("wq", l.wq), ("wr", l.wr), ("ws", l.ws)] {
+            for i in 0..2 {
+                let v = w.channel(i);
+                let key = format!("learning.{name}");
+                let ok = if name == "wq" {
+                    v.is_finite() && v > 0.0 && v <= WEIGHT_MAX
+                } else {
+                    (0.0..=WEIGHT_MAX).contains(&v)
+                };
+                if !ok {
+                    let sign = if name == "wq" { "> 0" } else { ">= 0" };
+                    return Err(Error::config(
+                        path,
+                        key,
+                        format!(
+                            "must be a finite number {sign} and <= {WEIGHT_MAX:e}, found {}",
+                            num(v)
+                        ),
+                    ));
+                }
+            }
+        }
+        // The update needs `D'QD + R + S` positive definite per channel, and
+        // numerically so: beyond wq / (wr + ws) = MAX_WEIGHT_RATIO the normal
+        // matrix is singular in double precision.
+        for i in 0..2 {
+            let damp = l.wr.channel(i) + l.ws.channel(i);
+            if damp <= 0.0 {
+                return Err(Error::config(
+                    path,
+                    "learning.wr",
+                    "wr + ws must be > 0 on every channel (the update is not unique otherwise)",
+                ));
+            }
+            for j in 0..2 {
+                let ratio = l.wq.channel(j) / damp;
+                if ratio.is_nan() || ratio > MAX_WEIGHT_RATIO {
+                    return Err(Error::config(
+                        path,
+                        "learning.wr",
+                        format!(
+                            "wq / (wr + ws) = {ratio:e} exceeds {MAX_WEIGHT_RATIO:e}: the update is numerically singular; raise wr or ws (the shipped axis has 1e11)"
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,200 @@
+//! The plant and controller sections of the axis configuration
+//! (SPEC "Axis configuration (TOML)"): their types and the checks a type
+//! cannot express, beside the physics that uses them.
+//!
+//! Besides signs, every number must lie in a sane range ([`PARAM_MAX`],
+//! [`PARAM_MIN`]), and the two-mass modes must be representable at the
+//! sample rate ([`MAX_RATE_TS`]): absurd values (a mass of 1e-300, a
+//! stiffness of 1e300) are unit errors, and would overflow the
+//! discretisation into infinities on which the eigenvalue routines never
+//! converge.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{num, Error, Result};
+
+/// stiffness, damping, transfer-function coefficients), in the config's units.
+pub const PARAM_MAX: f64 = 1e9;
+/// Smallest value of a parameter that must be positive (gains, masses, stiffness).
+pub const PARAM_MIN: f64 = 1e-15;
+/// Largest two-mass mode rate (resonance, damping) times `Ts`.
+pub const MAX_RATE_TS: f64 = 1e3;
+/// Most coefficients of a transfer function.
+pub const MAX_TF_LEN: usize = 32;
+
+/// The commercial controller of eqs. (40)-(41): `C_p = kpp`,
+/// `C_v(z) = kvp + kvi Ts z/(z-1)`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerSection {
+    /// Position loop gain, 1/s.
+    pub kpp: f64,
+    /// Velocity loop proportional gain, cmd/(mm/s).
+    pub kvp: f64,
+    /// Velocity loop integral gain, cmd/mm.
+    pub kvi: f64,
+}
+
+/// The plant, in one of two forms.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum PlantConfig {
+    /// Physical two-mass parameters of eq. (10), discretised by ZOH.
+    TwoMass(TwoMassParams),
+    /// Discrete transfer functions in descending powers of z.
+    TransferFunctions {
+        /// Force command -> backward-difference motor velocity.
+        px: TfConfig,
+        /// Sampled motor position -> sampled table position.
+        pz: TfConfig,
+    },
+}
+
+/// Eq. (10): masses in cmd s^2/mm, stiffness in cmd/mm, damping in cmd s/mm.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TwoMassParams {
+    pub m_motor: f64,
+    pub m_table: f64,
+    pub k_s: f64,
+    pub c_s: f64,
+    pub c_motor: f64,
+    pub c_table: f64,
+}
+
+/// A discrete transfer function, coefficients in descending powers of z.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TfConfig {
+    pub num: Vec<f64>,
+    pub den: Vec<f64>,
+}
+
+
+/// `v` is a finite number in `[lo, PARAM_MAX]`, else a config error at `key`.
+fn in_range(path: &Path, key: &str, v: f64, lo: f64) -> Result<()> {
+    if v.is_finite() && v >= lo && v <= PARAM_MAX {
+        return Ok(());
+    }
+    let what = if lo > 0.0 {
+        format!("a positive finite number between {PARAM_MIN:e} and {PARAM_MAX:e}")
+    } else {
+        format!("a finite number >= 0 and <= {PARAM_MAX:e}")
+    };
+    Err(Error::config(
+        path,
+        key,
+        format!("must be {what}, found {}; check its units", num(v)),
+    ))
+}
+
+impl ControllerSection {
+    /// Positive gains (`kvi` may be 0: a P velocity loop).
+    pub fn check(&self, path: &Path) -> Result<()> {
+        in_range(path, "controller.kpp", self.kpp, PARAM_MIN)?;
+        in_range(path, "controller.kvp", self.kvp, PARAM_MIN)?;
+        in_range(path, "controller.kvi", self.kvi, 0.0)
+    }
+}
+
+impl PlantConfig {
+    /// Physical ranges of the two-mass parameters at sample period `ts`, or
+    /// well-formed transfer functions.
+    pub fn check(&self, path: &Path, ts: f64) -> Result<()> {
+        let pos = |key: &str, v: f64| in_range(path, key, v, PARAM_MIN);
+        let nonneg = |key: &str, v: f64| in_range(path, key, v, 0.0);
+        match self {
+            PlantConfig::TwoMass(p) => {
+                pos("plant.m_motor", p.m_motor)?;
+                pos("plant.m_table", p.m_table)?;
+                pos("plant.k_s", p.k_s)?;
+                nonneg("plant.c_s", p.c_s)?;
+                nonneg("plant.c_motor", p.c_motor)?;
+                nonneg("plant.c_table", p.c_table)?;
+                let w_res = (p.k_s * (p.m_motor + p.m_table) / (p.m_motor * p.m_table)).sqrt();
+                let rates = [
+                    (
+                        "plant.k_s",
+                        w_res,
+                        "the resonance sqrt(k_s (m_motor + m_table) / (m_motor m_table))",
+                    ),
+                    (
+                        "plant.c_s",
+                        (p.c_s + p.c_motor) / p.m_motor,
+                        "the motor-side damping rate (c_s + c_motor) / m_motor",
+                    ),
+                    (
+                        "plant.c_s",
+                        (p.c_s + p.c_table) / p.m_table,
+                        "the table-side damping rate (c_s + c_table) / m_table",
+                    ),
+                ];
+                for (key, r, what) in rates {
+                    if r.is_nan() || r * ts > MAX_RATE_TS {
+                        return Err(Error::config(
+                            path,
+                            key,
+                            format!(
+                                "{what} is {r:e} 1/s, {:e} times the sample rate: no drive samples that; check the units of the masses (cmd s^2/mm), k_s (cmd/mm) and the dampings (cmd s/mm)",
+                                r * ts
+                            ),
+                        ));
+                    }
+                }
+            }
+            PlantConfig::TransferFunctions { px, pz } => {
+                for (key, tf) in [("plant.px", px), ("plant.pz", pz)] {
+                    if tf.den.is_empty() || tf.num.is_empty() {
+                        return Err(Error::config(path, key, "num and den must not be empty"));
+                    }
+                    if tf.num.len() > MAX_TF_LEN || tf.den.len() > MAX_TF_LEN {
+                        return Err(Error::config(
+                            path,
+                            key,
+                            format!(
+                                "at most {MAX_TF_LEN} coefficients (degree {}) are supported",
+                                MAX_TF_LEN - 1
+                            ),
+                        ));
+                    }
+                    if tf
+                        .num
+                        .iter()
+                        .chain(&tf.den)
+                        .any(|v| !(v.is_finite() && v.abs() <= PARAM_MAX))
+                    {
+                        return Err(Error::config(
+                            path,
+                            key,
+                            format!(
+                                "coefficients must be finite numbers of magnitude <= {PARAM_MAX:e}"
+                            ),
+                        ));
+                    }
+                    if tf.den[0] == 0.0 {
+                        return Err(Error::config(
+                            path,
+                            key,
+                            "leading den coefficient must not be 0",
+                        ));
+                    }
+                    let lead = tf
+                        .num
+                        .iter()
+                        .position(|&v| v != 0.0)
+                        .unwrap_or(tf.num.len());
+                    if tf.num.len() - lead > tf.den.len() {
+                        return Err(Error::config(
+                            path,
+                            key,
+                            "improper transfer function: num has a higher degree than den",
+                        ));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
