@@ -16,10 +16,10 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
+use milc::config::AxisConfig;
 use milc::ilc::Solver;
 use milc::ilc::{Method, SolverKind as Kind};
-use milc::config::AxisConfig;
-use milc::io::{Trial};
+use milc::io::Trial;
 
 fn moves(n: usize, ts: f64) -> Vec<f64> {
     // 0.2 s raised-cosine moves of 4 mm out and back, repeated.
@@ -33,7 +33,9 @@ fn moves(n: usize, ts: f64) -> Vec<f64> {
 }
 
 fn make_trial(cfg: &AxisConfig, root: &Path, n: usize) -> (PathBuf, Trial) {
-    let (blocks, model) = cfg.learning_model(Path::new("configs/axis_x.toml"), Method::Milc).unwrap();
+    let (blocks, model) = cfg
+        .learning_model(Path::new("configs/axis_x.toml"), Method::Milc)
+        .unwrap();
     let ts = cfg.ts();
     let r_d = moves(n, ts);
     let r = milc::ilc::inverse::inverse_reference(&blocks.pz, &r_d).unwrap();
@@ -190,7 +192,9 @@ fn main() {
     };
     for &n in sizes {
         let (_, trial) = make_trial(&cfg, &root, n);
-        let (_, model) = cfg.learning_model(Path::new("configs/axis_x.toml"), Method::Milc).unwrap();
+        let (_, model) = cfg
+            .learning_model(Path::new("configs/axis_x.toml"), Method::Milc)
+            .unwrap();
         let (e_c, e_z) = (trial.e_c(), trial.e_z());
         let t0 = Instant::now();
         let sl = Solver::new(Kind::Lifted, &model.h, &model.weights, n).unwrap();

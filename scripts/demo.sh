@@ -57,7 +57,7 @@ for method in dilc milc; do
         progress "$method: trial $j of $ITERATIONS"
         "$MILC" simulate --config "$CONFIG" --ff "$dir/ff_$nn.csv" --out "$dir/trial_$nn.csv"
         if ((j < ITERATIONS)); then
-            "$MILC" learn "$dir/trial_$nn.csv" --config "$CONFIG" --method "$method" >/dev/null
+            "$MILC" learn "$dir/trial_$nn.csv" --method "$method" >/dev/null
         fi
     done
 done

@@ -4,20 +4,25 @@
 # trials), made by the tool itself:
 #
 #   trials/ref.csv                       milc trajectory (the desired r_d)
-#   trials/ff_00.csv                     milc init       (r_0 = P_z^-1 r_d, u_0 = 0)
+#   trials/ff_00.csv + ff_00.json        milc init       (r_0 = P_z^-1 r_d, u_0 = 0)
+#   trials/axis.toml                     milc init       (the run's copy of the axis config)
 #   trials/trial_NN.csv                  milc simulate   (stands in for the machine)
 #   trials/ff_NN.csv + ff_NN.json        milc learn      (the next feedforward and its sidecar)
 #   trials/report.txt                    milc report
 #
-#   scripts/make-trials.sh               (rebuilds milc in release mode first)
+#   scripts/make-trials.sh               (rebuilds milc in release mode first;
+#                                         MILC=path/to/milc to use another build)
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
 CONFIG=configs/axis_x.toml
 TRIALS=3
 
-cargo build --release --quiet
-MILC=target/release/milc
+MILC=${MILC:-}
+if [ -z "$MILC" ]; then
+    cargo build --release --quiet
+    MILC=target/release/milc
+fi
 
 rm -rf trials
 mkdir -p trials
@@ -27,7 +32,7 @@ mkdir -p trials
 for ((j = 0; j < TRIALS; j++)); do
     nn=$(printf '%02d' "$j")
     "$MILC" simulate --config "$CONFIG" --ff "trials/ff_$nn.csv" --out "trials/trial_$nn.csv"
-    "$MILC" learn "trials/trial_$nn.csv" --config "$CONFIG" --method milc >/dev/null
+    "$MILC" learn "trials/trial_$nn.csv" --method milc >/dev/null
 done
 "$MILC" report trials --config "$CONFIG" >trials/report.txt
 cat trials/report.txt

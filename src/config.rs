@@ -117,3 +117,15 @@ impl AxisConfig {
         Ok((blocks, model))
     }
 }
+
+impl AxisConfig {
+    /// A digest of the configuration as parsed (not its text: a comment or
+    /// the order of keys is no change of the axis). 32 hex digits of SHA-256
+    /// over the canonical JSON form.
+    pub fn digest(&self) -> String {
+        use sha2::{Digest, Sha256};
+        let json = serde_json::to_vec(self).expect("a parsed configuration serialises");
+        let d = Sha256::digest(&json);
+        d.iter().take(16).map(|b| format!("{b:02x}")).collect()
+    }
+}

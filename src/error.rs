@@ -53,6 +53,10 @@ pub enum Error {
     /// its chain, it would otherwise appear twice.)
     #[error("{path}: {err}", path = path.display())]
     Io { path: PathBuf, err: std::io::Error },
+    /// A refusal with what to try first: `context` is said before the cause,
+    /// and the exit status is the cause's.
+    #[error("{context}: {inner}")]
+    Refused { context: String, inner: Box<Error> },
 }
 
 pub type Result<T> = std::result::Result<T, Error>;
@@ -64,6 +68,7 @@ impl Error {
             Error::Input { .. } | Error::Config { .. } | Error::Usage(_) => 2,
             Error::Io { err, .. } if err.kind() == std::io::ErrorKind::NotFound => 2,
             Error::Io { .. } | Error::Model(_) | Error::Numeric(_) => 1,
+            Error::Refused { inner, .. } => inner.exit_code(),
         }
     }
 
@@ -88,6 +93,14 @@ impl Error {
         }
     }
 
+    /// This error, with what to try first said before it.
+    pub fn with_context(self, context: impl Into<String>) -> Self {
+        Error::Refused {
+            context: context.into(),
+            inner: Box::new(self),
+        }
+    }
+
     pub fn io(path: &Path, err: std::io::Error) -> Self {
         Error::Io {
             path: path.to_path_buf(),
@@ -104,4 +117,3 @@ pub fn num(v: f64) -> String {
         format!("{v:e}")
     }
 }
-

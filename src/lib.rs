@@ -30,6 +30,7 @@ pub mod lti;
 pub mod metrics;
 pub mod plant;
 pub mod report;
+pub mod run;
 pub mod sim;
 pub mod trajectory;
 

@@ -173,7 +173,11 @@ pub struct Blocks {
 
 impl Blocks {
     /// The blocks of a plant and controller configuration at sample period `ts`.
-    pub fn from_sections(plant: &PlantConfig, controller: &ControllerSection, ts: f64) -> Result<Self> {
+    pub fn from_sections(
+        plant: &PlantConfig,
+        controller: &ControllerSection,
+        ts: f64,
+    ) -> Result<Self> {
         let (px, pz_tf) = match plant {
             PlantConfig::TwoMass(p) => p.discrete_blocks(ts)?,
             PlantConfig::TransferFunctions { px, pz } => (

@@ -13,10 +13,6 @@ use crate::common::*;
 
 const LEARN: [&str; 3] = ["trial_00.csv", "--config", "axis.toml"];
 
-fn stderr_of(a: &assert_cmd::assert::Assert) -> String {
-    String::from_utf8_lossy(&a.get_output().stderr).into_owned()
-}
-
 fn stdout_of(a: &assert_cmd::assert::Assert) -> String {
     String::from_utf8_lossy(&a.get_output().stdout).into_owned()
 }
@@ -46,8 +42,12 @@ fn exit_2_for_usage_errors_and_nothing_written() {
     let dir = fixture("");
     let d = dir.path();
     let before = snapshot(d);
-    // Neither --config nor --model.
-    learn_in(d, &["trial_00.csv"]).code(2);
+    // Neither --config nor --model, and no run configuration (axis.toml)
+    // in the trial's folder: a usage error that says what to pass.
+    let bare = fixture("");
+    std::fs::remove_file(bare.path().join("axis.toml")).unwrap();
+    let a = learn_in(bare.path(), &["trial_00.csv"]).code(2);
+    assert!(stderr_of(&a).contains("--config"), "{}", stderr_of(&a));
     // A missing trial file.
     let a = learn_in(d, &["trial_07.csv", "--config", "axis.toml"]).code(2);
     assert!(stderr_of(&a).contains("trial_07.csv"));

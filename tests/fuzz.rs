@@ -9,8 +9,8 @@
 
 use std::path::Path;
 
-use milc::io::table::{parse_csv, MAX_ABS_VALUE};
 use milc::config::AxisConfig;
+use milc::io::table::{parse_csv, MAX_ABS_VALUE};
 use milc::io::{Feedforward, Trial};
 use proptest::prelude::*;
 

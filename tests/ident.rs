@@ -7,10 +7,10 @@ use std::path::Path;
 
 use nalgebra::{Complex, DMatrix};
 
-use milc::ident::{self, fit, frf, FrfOptions, IdentOptions, ModelKind, Record};
-use milc::plant::{ControllerSection, PlantConfig, TwoMassParams};
 use milc::config::AxisConfig;
+use milc::ident::{self, fit, frf, FrfOptions, IdentOptions, ModelKind, Record};
 use milc::lti::{StateSpace, TransferFunction};
+use milc::plant::{ControllerSection, PlantConfig, TwoMassParams};
 
 use crate::common::{self, Imperfections};
 
@@ -806,7 +806,7 @@ fn milc_run(
     imp: Imperfections,
 ) -> Vec<f64> {
     use milc::ilc::{step::learn_step, LearningModel, Solver};
-    use milc::ilc::{Method, SolverKind as SolverKind};
+    use milc::ilc::{Method, SolverKind};
     let ts = blocks.ts;
     let model = LearningModel::new(Method::Milc, blocks, &cfg.learning).unwrap();
     let solver = Solver::new(SolverKind::Riccati, &model.h, &model.weights, r_d.len()).unwrap();
@@ -1065,7 +1065,7 @@ fn simulator_with_friction_frequencies_hold_damping_grows() {
 /// model of `cfg`'s plant; RMS `e_z` per trial, mm.
 fn milc_run_sim(sim: &milc::sim::Simulator, cfg: &AxisConfig, r_d: &[f64]) -> Vec<f64> {
     use milc::ilc::{step::learn_step, LearningModel, Solver};
-    use milc::ilc::{Method, SolverKind as SolverKind};
+    use milc::ilc::{Method, SolverKind};
     let blocks = cfg.blocks().unwrap();
     let ts = blocks.ts;
     let model = LearningModel::new(Method::Milc, &blocks, &cfg.learning).unwrap();

@@ -10,9 +10,9 @@ use milc::ilc::model::{dilc_model, milc_model};
 use milc::ilc::riccati::RiccatiSolver;
 use milc::ilc::{LearningModel, Weights};
 use milc::ilc::{Method, Weight};
-use milc::plant::{PlantConfig, TfConfig};
 use milc::lti::TransferFunction;
 use milc::plant::Blocks;
+use milc::plant::{PlantConfig, TfConfig};
 
 use crate::common::*;
 
@@ -213,12 +213,7 @@ struct LinearLoop {
 }
 
 impl LinearLoop {
-    fn new(
-        method: Method,
-        b: &Blocks,
-        learning: &milc::ilc::LearningSection,
-        r_d: &[f64],
-    ) -> Self {
+    fn new(method: Method, b: &Blocks, learning: &milc::ilc::LearningSection, r_d: &[f64]) -> Self {
         let model = LearningModel::new(method, b, learning).unwrap();
         let e0 = match method {
             // e = [0; r_d] - H_M [u; r] (eq. 28)

@@ -9,5 +9,6 @@ mod ilc;
 mod lti;
 mod regression;
 mod report;
+mod run_folder;
 mod sim;
 mod trajectory;

@@ -3,8 +3,8 @@
 
 use nalgebra::{Complex, DMatrix};
 
-use milc::plant::TwoMassParams;
 use milc::lti::{StateSpace, TransferFunction};
+use milc::plant::TwoMassParams;
 
 fn siso(a: f64, b: f64, c: f64, d: f64, ts: Option<f64>) -> StateSpace {
     let m = |v| DMatrix::from_element(1, 1, v);

@@ -247,19 +247,42 @@ fn large_csv_round_trips_exactly() {
 fn in_repository_data_is_byte_identical_to_shared_when_present() {
     let shared = root().join("..").join("shared");
     let pairs = [
-        ("reference/axis_x/golden.json", reference_dir().join("axis_x/golden.json")),
-        ("reference/axis_x/ref.csv", reference_dir().join("axis_x/ref.csv")),
-        ("reference/axis_x/ff_00.csv", reference_dir().join("axis_x/ff_00.csv")),
-        ("reference/axis_x/trial_00.csv", reference_dir().join("axis_x/trial_00.csv")),
-        ("reference/axis_x/ff_01.csv", reference_dir().join("axis_x/ff_01.csv")),
-        ("data/twomass_multisine_a.csv", data_dir().join("twomass_multisine_a.csv")),
+        (
+            "reference/axis_x/golden.json",
+            reference_dir().join("axis_x/golden.json"),
+        ),
+        (
+            "reference/axis_x/ref.csv",
+            reference_dir().join("axis_x/ref.csv"),
+        ),
+        (
+            "reference/axis_x/ff_00.csv",
+            reference_dir().join("axis_x/ff_00.csv"),
+        ),
+        (
+            "reference/axis_x/trial_00.csv",
+            reference_dir().join("axis_x/trial_00.csv"),
+        ),
+        (
+            "reference/axis_x/ff_01.csv",
+            reference_dir().join("axis_x/ff_01.csv"),
+        ),
+        (
+            "data/twomass_multisine_a.csv",
+            data_dir().join("twomass_multisine_a.csv"),
+        ),
     ];
     for (rel, ours) in pairs {
         let mine = std::fs::read(&ours).unwrap_or_else(|e| panic!("{}: {e}", ours.display()));
         assert!(!mine.is_empty(), "{} is empty", ours.display());
         let theirs = shared.join(rel);
         if let Ok(t) = std::fs::read(&theirs) {
-            assert!(t == mine, "{} differs from {}", ours.display(), theirs.display());
+            assert!(
+                t == mine,
+                "{} differs from {}",
+                ours.display(),
+                theirs.display()
+            );
         }
     }
 }

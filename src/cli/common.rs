@@ -4,8 +4,8 @@
 use std::path::Path;
 
 use clap::ValueEnum;
-use milc::ilc::{Method, SolverKind as Solver};
 use milc::config::AxisConfig;
+use milc::ilc::{Method, SolverKind as Solver};
 
 /// `--method` values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

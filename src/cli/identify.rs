@@ -8,10 +8,10 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::ValueEnum;
 
-use milc::ident::{self, Averaging, IdentOptions, ModelKind, Reference};
-use milc::plant::PlantConfig;
 use milc::config::AxisConfig;
+use milc::ident::{self, Averaging, IdentOptions, ModelKind, Reference};
 use milc::io::{write_atomic, Overwrite};
+use milc::plant::PlantConfig;
 use milc::Error;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

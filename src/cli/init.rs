@@ -1,29 +1,31 @@
-//! `milc init --config C --reference ref.csv --out DIR`: the first
-//! feedforward `DIR/ff_00.csv` (`u_0 = 0`; DILC `r_0 = r_d`; MILC
-//! `r_0 = P_z^{-1} r_d`, noncausal, Section 4.1 Step 1).
+//! `milc init --config C --reference ref.csv --out DIR`: start a run folder:
+//! the first feedforward `DIR/ff_00.csv` (`u_0 = 0`; DILC `r_0 = r_d`; MILC
+//! `r_0 = P_z^{-1} r_d`, noncausal, Section 4.1 Step 1), its sidecar
+//! `DIR/ff_00.json` and a copy of the configuration, `DIR/axis.toml`, which
+//! `learn`, `simulate` and `report` then use without `--config`.
 
 use std::path::PathBuf;
 
-use anyhow::Context;
-use milc::io::{write_atomic, Feedforward, Overwrite, Reference};
+use milc::io::{write_all_atomic, Overwrite};
+use milc::run::{check_run_config_slot, start, RUN_CONFIG};
 
-use super::common::{load_config, MethodArg};
+use super::common::MethodArg;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Axis configuration (TOML).
+    /// Axis configuration (TOML); copied into the run folder as axis.toml.
     #[arg(long, short)]
     pub config: PathBuf,
     /// Desired table trajectory: a CSV with columns t, r_d (mm).
     #[arg(long)]
     pub reference: PathBuf,
-    /// Folder to write ff_00.csv into (created if missing).
+    /// Folder to write ff_00.csv, ff_00.json and axis.toml into (created if missing).
     #[arg(long, short)]
     pub out: PathBuf,
     /// Override the config's [learning] method.
     #[arg(long, value_enum)]
     pub method: Option<MethodArg>,
-    /// Replace an existing ff_00.csv.
+    /// Replace an existing ff_00.csv (and a different axis.toml).
     #[arg(long)]
     pub force: bool,
 }
@@ -36,30 +38,36 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ))
         .into());
     }
-    let cfg = load_config(&a.config, a.method, None)?;
-    let reference = Reference::read(&a.reference, Some(cfg.ts()))?;
-    let (blocks, _) = cfg.learning_model(&a.config, cfg.learning.method)?;
-    let ff = milc::ilc::inverse::initial_feedforward(cfg.learning.method, &blocks, &reference)?;
+    let run = start(&a.config, a.method.map(Into::into), &a.reference)?;
+    check_run_config_slot(&a.out, &run.sidecar.config_digest, a.force)?;
     std::fs::create_dir_all(&a.out).map_err(|e| milc::Error::io(&a.out, e))?;
-    let out = a.out.join("ff_00.csv");
+    let (out, side, cfg) = (
+        a.out.join("ff_00.csv"),
+        a.out.join("ff_00.json"),
+        a.out.join(RUN_CONFIG),
+    );
     let mode = if a.force {
         Overwrite::Allow
     } else {
         Overwrite::Refuse
     };
-    write_atomic(&out, &ff.to_csv(), mode).with_context(|| format!("writing {}", out.display()))?;
-    print_summary(&ff, &out, &blocks);
-    Ok(())
-}
-
-fn print_summary(ff: &Feedforward, out: &std::path::Path, blocks: &milc::plant::Blocks) {
-    let back = blocks.pz.forced_response(&[&ff.r]).remove(0);
-    let err: Vec<f64> = back.iter().zip(&ff.r_d).map(|(a, b)| a - b).collect();
+    let ff = run.ff.to_csv();
+    let json = run.sidecar_json();
+    let mut files: Vec<(&std::path::Path, &[u8])> = vec![(&out, &ff), (&side, &json)];
+    // The same configuration already in the folder stays as it is.
+    if !cfg.exists() || a.force {
+        files.push((&cfg, run.config_text.as_bytes()));
+    }
+    write_all_atomic(&files, mode)?;
+    let s = &run.sidecar;
     println!(
-        "wrote {} ({} samples, {:.3} s); RMS(P_z r_0 - r_d) = {:.3e} um",
+        "wrote {} ({} samples, {:.3} s), {} and {}; RMS(P_z r_0 - r_d) = {:.3e} um",
         out.display(),
-        ff.len(),
-        ff.len() as f64 * ff.ts,
-        milc::metrics::rms(&err) * milc::metrics::UM_PER_MM
+        s.samples,
+        s.samples as f64 * s.ts,
+        side.display(),
+        cfg.display(),
+        s.inverse_rms_um
     );
+    Ok(())
 }

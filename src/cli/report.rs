@@ -35,13 +35,22 @@ pub struct Args {
     #[arg(long)]
     pub plot: Option<PathBuf>,
     /// Axis configuration: its kpp gives u_c = kpp (r - y_m) for trials without a u_c column.
+    /// Default: the first folder's axis.toml, when there is one.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let kpp = match &a.config {
-        Some(c) => Some(AxisConfig::load(c)?.controller.kpp),
+    // Without --config, the first run folder's axis.toml (written by `milc init`).
+    let run_cfg = a.dirs.first().map(|d| d.join(milc::run::RUN_CONFIG));
+    let config = a.config.clone().or(run_cfg.filter(|p| p.is_file()));
+    let kpp = match &config {
+        Some(c) => {
+            if a.config.is_none() {
+                eprintln!("milc: using the run's configuration {}", c.display());
+            }
+            Some(AxisConfig::load(c)?.controller.kpp)
+        }
         None => None,
     };
     let report = milc::report::report(&a.dirs, kpp)?;

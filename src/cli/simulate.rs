@@ -6,9 +6,9 @@ use std::path::PathBuf;
 
 use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use milc::config::AxisConfig;
 use milc::io::naming::trial_index;
 use milc::io::table::{format_csv, time_column};
-use milc::config::AxisConfig;
 use milc::io::{write_atomic, Feedforward, Overwrite, Trial};
 use milc::sim::excite::{ExcitationKind, ExcitationSpec};
 use milc::sim::{trial_seed, SimulationConfig, Simulator};
@@ -28,8 +28,9 @@ pub enum ExciteArg {
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Axis configuration (TOML) with kind = "two_mass"; its [simulation] section sets the realism.
+    /// Default: the run folder's axis.toml (the folder of --ff, else of --out).
     #[arg(long, short)]
-    pub config: PathBuf,
+    pub config: Option<PathBuf>,
     /// The feedforward to play (t, r_d, r, u). Optional with --excite (then the axis holds 0).
     #[arg(long, required_unless_present = "excite")]
     pub ff: Option<PathBuf>,
@@ -67,16 +68,21 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = AxisConfig::load(&a.config)?;
+    let folder = milc::run::folder_of(a.ff.as_ref().unwrap_or(&a.out));
+    let rc = milc::run::resolve(a.config.as_deref(), &folder, a.force)?;
+    if rc.source == milc::run::ConfigSource::RunFolder {
+        eprintln!("milc: using the run's configuration {}", rc.path.display());
+    }
+    let (cfg, config_path): (AxisConfig, PathBuf) = (rc.config, rc.path);
     let sim_cfg = if a.ideal {
         SimulationConfig::ideal()
     } else {
-        SimulationConfig::from_axis(&cfg, &a.config)?
+        SimulationConfig::from_axis(&cfg, &config_path)?
     };
     let seed = a
         .seed
         .unwrap_or_else(|| trial_seed(sim_cfg.seed, trial_index(&a.out).map(|(nn, _)| nn)));
-    let sim = Simulator::new(&cfg, sim_cfg, &a.config)?;
+    let sim = Simulator::new(&cfg, sim_cfg, &config_path)?;
     let ts = cfg.ts();
     let fs = cfg.axis.sample_rate_hz;
     let ff = match &a.ff {

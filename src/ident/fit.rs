@@ -23,8 +23,8 @@ use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 
 use super::frf::Frf;
 use crate::error::{Error, Result};
-use crate::plant::TwoMassParams;
 use crate::lti::TransferFunction;
+use crate::plant::TwoMassParams;
 
 /// Model values of `(P_x, P_z)` at a set of lines.
 pub type FrfPair = (Vec<Complex<f64>>, Vec<Complex<f64>>);

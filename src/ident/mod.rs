@@ -17,8 +17,8 @@ pub mod plot;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::plant::{PlantConfig, TfConfig, TwoMassParams};
 use crate::lti::TransferFunction;
+use crate::plant::{PlantConfig, TfConfig, TwoMassParams};
 
 pub use fit::{FitError, Mode, Modes};
 pub use frf::{Averaging, Frf, FrfOptions, FrfSet, Record, Reference};

@@ -51,3 +51,12 @@ pub fn initial_feedforward(
         r,
     })
 }
+
+/// `RMS(P_z r_0 - r_d)`, um: how well the first feedforward's `r_0`
+/// inverts `P_z` (SPEC: at most 1e-6 of the move's span). For DILC
+/// (`r_0 = r_d`) this is `P_z`'s own error on `r_d`.
+pub fn inverse_residual_rms_um(blocks: &crate::plant::Blocks, ff: &crate::io::Feedforward) -> f64 {
+    let back = blocks.pz.forced_response(&[&ff.r]).remove(0);
+    let err: Vec<f64> = back.iter().zip(&ff.r_d).map(|(a, b)| a - b).collect();
+    crate::metrics::rms(&err) * crate::metrics::UM_PER_MM
+}

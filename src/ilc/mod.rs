@@ -7,6 +7,7 @@
 pub mod align;
 pub mod guard;
 pub mod inverse;
+pub mod iteration;
 pub mod lifted;
 pub mod limits;
 pub mod model;

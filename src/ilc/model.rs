@@ -14,8 +14,8 @@
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
-use crate::error::Result;
 use super::settings::{LearningSection, Method};
+use crate::error::Result;
 use crate::lti::StateSpace;
 use crate::plant::Blocks;
 

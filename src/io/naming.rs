@@ -5,6 +5,8 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::error::{Error, Result};
+
 /// The iteration index and digit width of `trial_NN[suffix].csv`, if the name has that form.
 pub fn trial_index(path: &Path) -> Option<(u32, usize)> {
     let stem = path.file_stem()?.to_str()?;
@@ -35,6 +37,70 @@ pub fn is_trial_name(path: &Path) -> bool {
     path.file_name()
         .and_then(|n| n.to_str())
         .is_some_and(|n| n.starts_with("trial_"))
+}
+
+/// Same file (by canonical path when both exist).
+pub fn same_file(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(x), Ok(y)) => x == y,
+        _ => a == b,
+    }
+}
+
+/// The outputs of a learning step: the feedforward (`out`, else
+/// `ff_{NN+1}.csv` beside `first`), its sidecar, and the iteration index of
+/// the feedforward. Refused (bad usage): a name that is no trial_NN.csv
+/// without `out`, a trial name as output, a sidecar that would be the
+/// feedforward, an output that is one of `inputs`, or an existing output
+/// without `force`.
+pub fn learn_outputs(
+    first: &Path,
+    out: Option<&Path>,
+    inputs: &[&Path],
+    force: bool,
+) -> Result<(PathBuf, PathBuf, Option<u32>)> {
+    let (out, iteration) = match (out, next_ff_path(first)) {
+        (Some(o), _) => (o.to_path_buf(), trial_index(first).map(|(nn, _)| nn + 1)),
+        (None, Some((p, nn))) => (p, Some(nn)),
+        (None, None) => {
+            return Err(Error::Usage(format!(
+                "{}: cannot name the output: the trial is not called trial_NN.csv; pass --out",
+                first.display()
+            )))
+        }
+    };
+    let side = sidecar_path(&out);
+    if is_trial_name(&out) || is_trial_name(&side) {
+        return Err(Error::Usage(format!(
+            "{}: refusing to write a feedforward over a trial_*.csv name (recorded trials are never written)",
+            out.display()
+        )));
+    }
+    if side == out {
+        return Err(Error::Usage(format!(
+            "{}: the feedforward and its sidecar would be the same file; name the output *.csv",
+            out.display()
+        )));
+    }
+    for inp in inputs {
+        if same_file(inp, &out) || same_file(inp, &side) {
+            return Err(Error::Usage(format!(
+                "{}: is an input of this run; milc does not write over its inputs, choose another --out",
+                out.display()
+            )));
+        }
+    }
+    if !force {
+        for p in [&out, &side] {
+            if p.exists() {
+                return Err(Error::Usage(format!(
+                    "{}: already exists; milc does not replace it unless you pass --force",
+                    p.display()
+                )));
+            }
+        }
+    }
+    Ok((out, side, iteration))
 }
 
 #[cfg(test)]

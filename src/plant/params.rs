@@ -72,7 +72,6 @@ pub struct TfConfig {
     pub den: Vec<f64>,
 }
 
-
 /// `v` is a finite number in `[lo, PARAM_MAX]`, else a config error at `key`.
 fn in_range(path: &Path, key: &str, v: f64, lo: f64) -> Result<()> {
     if v.is_finite() && v >= lo && v <= PARAM_MAX {

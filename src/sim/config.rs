@@ -46,9 +46,9 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::config::AxisConfig;
 use crate::error::{Error, Result};
 use crate::plant::TwoMassParams;
-use crate::config::AxisConfig;
 
 /// Motor encoder step: 52 urad per pulse on a 10 mm pitch screw, in mm (Section 5.1).
 pub const MOTOR_ENCODER_MM: f64 = 52e-6 * 10.0 / (2.0 * std::f64::consts::PI);

@@ -43,9 +43,9 @@ pub use config::SimulationConfig;
 
 use nalgebra::{DMatrix, DVector};
 
+use crate::config::AxisConfig;
 use crate::error::{Error, Result};
 use crate::plant::{ControllerSection, PlantConfig, TwoMassParams};
-use crate::config::AxisConfig;
 use rng::Gaussian;
 
 /// What the machine recorded in one run, all at the samples `k Ts`.

@@ -20,7 +20,8 @@ pub fn data_dir() -> PathBuf {
 
 /// The shipped axis configuration.
 pub fn axis_x() -> milc::config::AxisConfig {
-    milc::config::AxisConfig::load(&root().join("configs/axis_x.toml")).expect("configs/axis_x.toml")
+    milc::config::AxisConfig::load(&root().join("configs/axis_x.toml"))
+        .expect("configs/axis_x.toml")
 }
 
 /// Relative difference `||a - b|| / ||b||` of two signals.
@@ -153,6 +154,11 @@ pub fn fixture(extra: &str) -> tempfile::TempDir {
     std::fs::write(dir.path().join("ff_00.csv"), ff.to_csv()).unwrap();
     std::fs::write(dir.path().join("trial_00.csv"), trial.to_csv()).unwrap();
     dir
+}
+
+/// What a finished command wrote to stderr.
+pub fn stderr_of(a: &assert_cmd::assert::Assert) -> String {
+    String::from_utf8_lossy(&a.get_output().stderr).into_owned()
 }
 
 /// `milc learn` in `dir` with relative paths (so outputs are byte-comparable across folders).

@@ -1,0 +1,458 @@
+//! One learning iteration as a use case: the recorded trial(s), the
+//! feedforward they played, the run's history and the settings in; the
+//! next feedforward and every finding out, or a typed refusal
+//! ([`crate::Error`], exit status 2 for a refusal of the inputs).
+//!
+//! The steps, in order (Section 4.1, Step 2 of the paper, with the checks a
+//! real machine needs):
+//!
+//! 1. each trial against the feedforward it played (`ff_NN.csv` beside it):
+//!    the same `r_d`, and `r`, `u` as played ([`crate::io::Trial::check_played`]);
+//! 2. delays and encoder offsets detected ([`align`]), and corrected when
+//!    asked;
+//! 3. repeated trials of one iteration averaged;
+//! 4. the divergence guard: the measured error against the previous
+//!    update's prediction and the previous trial ([`guard`]);
+//! 5. the update, eq. (29) (MILC) or eq. (4) (DILC) ([`step`]);
+//! 6. the feedforward limits ([`limits`]).
+//!
+//! Reading the files is [`read_inputs`]; [`iterate`] itself touches no file,
+//! so that it can be called and tested without a process (a daemon on the
+//! machine, a binding, `certify`).
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use super::align::{self, Alignment};
+use super::guard::{self, GuardConfig, GuardReport};
+use super::limits::{self, LimitReport, Limits};
+use super::model::LearningModel;
+use super::step::{learn_step, StepReport};
+use super::update::Solver;
+use super::SolverKind;
+use crate::error::{Error, Result};
+use crate::io::files::{average_trials, first_mismatch, Averaging};
+use crate::io::naming::trial_index;
+use crate::io::{Feedforward, Trial};
+use crate::lti::StateSpace;
+use crate::metrics::{rms, UM_PER_MM};
+
+/// What the iteration learns with.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub model: LearningModel,
+    pub solver: SolverKind,
+    pub limits: Limits,
+    pub guard: GuardConfig,
+    /// `H_M`, with which alignment tells a delay from a model error.
+    pub predictor: Option<StateSpace>,
+    /// Correct detected delays and offsets before learning.
+    pub align: bool,
+    /// Learn even when the divergence guard trips.
+    pub force: bool,
+    /// The file the settings came from (config or model), named in refusals.
+    pub source: PathBuf,
+    /// Its text, when it is a config: refusals then point at the line of their key.
+    pub source_text: Option<String>,
+    /// [`crate::config::AxisConfig::digest`] of the config, recorded in the sidecar.
+    pub config_digest: Option<String>,
+}
+
+/// A recorded trial and the feedforward it played (when that is known).
+#[derive(Debug, Clone)]
+pub struct Recorded {
+    pub path: PathBuf,
+    pub trial: Trial,
+    pub played: Option<(PathBuf, Feedforward)>,
+}
+
+/// What the run holds from before this trial.
+#[derive(Debug, Clone, Default)]
+pub struct History {
+    /// The sidecar of the played feedforward: the previous update's prediction.
+    pub previous_update: Option<(PathBuf, StepReport)>,
+    /// The previous iteration's trial(s).
+    pub previous_trials: Vec<(PathBuf, Trial)>,
+}
+
+/// The sidecar `ff_{NN+1}.json`: the step's report (read back by the next
+/// run's guard), then what the checks before and after the update found.
+#[derive(Debug, Clone, Serialize)]
+pub struct Sidecar<'a> {
+    #[serde(flatten)]
+    pub report: &'a StepReport,
+    /// Digest of the axis configuration learned with (see `milc init`'s
+    /// run folder), when learned from a config.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub config_digest: Option<&'a str>,
+    /// Per trial: detected delays and offsets, and whether they were corrected.
+    pub alignment: &'a [Alignment],
+    /// With several trials: their non-repetitive part.
+    pub averaging: Option<&'a Averaging>,
+    /// The divergence guard's comparisons.
+    pub guard: &'a GuardReport,
+    /// The feedforward limits' findings.
+    pub limits: &'a LimitReport,
+}
+
+/// The outcome of an iteration.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    /// The next feedforward, as it is to be written.
+    pub ff: Feedforward,
+    pub report: StepReport,
+    pub alignment: Vec<Alignment>,
+    pub averaging: Option<Averaging>,
+    pub guard: GuardReport,
+    pub limits: LimitReport,
+    pub config_digest: Option<String>,
+    /// Findings that do not stop the iteration, one line each.
+    pub warnings: Vec<String>,
+}
+
+/// The feedforward `ff_NN.csv` played in `trial_NN[x].csv`, if it is beside it.
+pub fn played_ff_path(trial: &Path) -> Option<PathBuf> {
+    let (nn, width) = trial_index(trial)?;
+    let p = trial.with_file_name(format!("ff_{nn:0width$}.csv"));
+    p.is_file().then_some(p)
+}
+
+/// Read the trials, the feedforwards they played and the run's history
+/// (the played feedforward's sidecar, the previous iteration's trials).
+///
+/// Each trial and its feedforward are read side by side (two cores; a
+/// million-sample trial is ~90 MB of text, its ff ~60 MB).
+pub fn read_inputs(paths: &[PathBuf], ts: f64) -> Result<(Vec<Recorded>, History)> {
+    let mut recorded = Vec::with_capacity(paths.len());
+    for p in paths {
+        let ffp = played_ff_path(p);
+        let (t, ff) = std::thread::scope(|sc| {
+            let ffh = ffp
+                .as_ref()
+                .map(|fp| sc.spawn(move || Feedforward::read(fp, Some(ts))));
+            let t = Trial::read(p, Some(ts));
+            let ff = ffh.map(|h| h.join().expect("feedforward reader panicked"));
+            (t, ff)
+        });
+        let trial = t?;
+        let played = match (ffp, ff.transpose()?) {
+            (Some(fp), Some(ff)) => Some((fp, ff)),
+            _ => None,
+        };
+        recorded.push(Recorded {
+            path: p.clone(),
+            trial,
+            played,
+        });
+    }
+    let mut history = History::default();
+    if let Some((nn, width)) = paths.first().and_then(|p| trial_index(p)) {
+        let side = paths[0].with_file_name(format!("ff_{nn:0width$}.json"));
+        if side.is_file() {
+            // `milc init`'s sidecar of ff_00 holds no prediction.
+            if let Some(rep) = guard::read_sidecar_prediction(&side)? {
+                history.previous_update = Some((side, rep));
+            }
+        }
+    }
+    for p in guard::previous_trials(&paths[0]) {
+        let t = Trial::read(&p, Some(ts))?;
+        history.previous_trials.push((p, t));
+    }
+    Ok((recorded, history))
+}
+
+/// A configuration error at the line of its key, when the config's text is at hand.
+fn at_line(e: Error, s: &Settings) -> Error {
+    match &s.source_text {
+        Some(text) => crate::io::config::with_line(e, text),
+        None => e,
+    }
+}
+
+/// Trials averaged together must be repeats of one iteration, each once.
+fn check_names(trials: &[Recorded]) -> Result<()> {
+    let iteration_of = |p: &Path| trial_index(p).map(|(nn, _)| nn);
+    let first = &trials[0].path;
+    for r in &trials[1..] {
+        if iteration_of(&r.path) != iteration_of(first) || iteration_of(&r.path).is_none() {
+            return Err(Error::Usage(format!(
+                "{} and {}: trials averaged together must be repeats of one iteration, named trial_NNa.csv, trial_NNb.csv, ...",
+                first.display(),
+                r.path.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// One iteration: see the module doc. `iteration` is the index of the
+/// feedforward to be written (`NN+1`), when known.
+pub fn iterate(
+    s: &Settings,
+    trials: Vec<Recorded>,
+    history: &History,
+    iteration: Option<u32>,
+) -> Result<Outcome> {
+    if trials.is_empty() {
+        return Err(Error::Usage("no trial to learn from".into()));
+    }
+    check_names(&trials)?;
+    let names: Vec<String> = trials
+        .iter()
+        .map(|r| r.path.display().to_string())
+        .collect();
+    let first = trials[0].path.clone();
+    let mut warnings = Vec::new();
+
+    // 1-2. What was played, and alignment.
+    let mut aligned = Vec::with_capacity(trials.len());
+    let mut alignments: Vec<Alignment> = Vec::new();
+    for r in trials {
+        let ff = r.played.as_ref().map(|(_, f)| f);
+        let (mut al, shifted) = align::analyse(&r.trial, ff, s.predictor.as_ref());
+        let t = if s.align {
+            al.applied = true;
+            shifted
+        } else {
+            r.trial
+        };
+        if let Some((fp, ff)) = &r.played {
+            t.check_played(&r.path, ff, fp).map_err(|e| {
+                let lag = al.recording_delay_samples.unwrap_or(0);
+                if !s.align && lag != 0 {
+                    e.with_context(format!(
+                        "the recording of {} lags the feedforward by {lag} samples: pass --align to correct it",
+                        r.path.display()
+                    ))
+                } else {
+                    e
+                }
+            })?;
+        }
+        if al.found_something() && !s.align {
+            warnings.push(format!(
+                "{}: {}; pass --align to correct before learning",
+                r.path.display(),
+                al.describe()
+            ));
+        }
+        alignments.push(al);
+        aligned.push((r.path, t));
+    }
+
+    // 3. Repeated trials.
+    let (trial, averaging) = if aligned.len() > 1 {
+        let (t, av) = average_trials(&aligned)?;
+        (t, Some(av))
+    } else {
+        (aligned.pop().map(|x| x.1).expect("one trial"), None)
+    };
+
+    // 4. The divergence guard.
+    let measured_rms = rms(&trial.e_z()) * UM_PER_MM;
+    let prediction = history.previous_update.as_ref().and_then(|(p, rep)| {
+        if rep.method != s.model.method {
+            warnings.push(format!(
+                "{} was computed with {:?}, this update uses {:?}: \
+                 pass the same --method (or [learning] method) every iteration of a run",
+                p.display(),
+                rep.method,
+                s.model.method
+            ));
+        }
+        // A prediction for another length is of another task.
+        (rep.samples == trial.len()).then_some((
+            p.clone(),
+            rep.predicted.rms_e_z_um,
+            rep.measured.rms_e_z_um,
+        ))
+    });
+    // Only a previous trial of the same task (length, r_d) is comparable:
+    // after a new `milc init` the error may well grow.
+    let previous = if history.previous_trials.is_empty() {
+        None
+    } else {
+        let same_task = history
+            .previous_trials
+            .iter()
+            .all(|(_, t)| t.len() == trial.len() && first_mismatch(&t.r_d, &trial.r_d).is_none());
+        let mean = history
+            .previous_trials
+            .iter()
+            .map(|(_, t)| rms(&t.e_z()) * UM_PER_MM)
+            .sum::<f64>()
+            / history.previous_trials.len() as f64;
+        same_task.then(|| (history.previous_trials[0].0.clone(), mean))
+    };
+    // Without the previous trial's file, the sidecar's record of it stands in.
+    let previous = previous.or_else(|| prediction.as_ref().map(|(p, _, m)| (p.clone(), *m)));
+    let mut guard_report = guard::evaluate(
+        &s.guard,
+        measured_rms,
+        prediction.as_ref().map(|(p, v, _)| (p.as_path(), *v)),
+        previous.as_ref().map(|(p, v)| (p.as_path(), *v)),
+    );
+    if guard_report.tripped() {
+        if s.force {
+            guard_report.overridden = true;
+            warnings.push("the divergence guard tripped; learning anyway (--force)".into());
+        } else {
+            let e = at_line(
+                guard::refusal(&guard_report, &first, &s.model.weights, &s.source),
+                s,
+            );
+            // An uncorrected delay or offset also makes the error "grow":
+            // say so before the weights are blamed.
+            if !s.align && alignments.iter().any(|al| al.found_something()) {
+                return Err(e.with_context(
+                    "a recording delay, encoder delay or encoder offset was detected and not corrected: \
+                     try --align first; raise the weights only if the guard still trips",
+                ));
+            }
+            return Err(e);
+        }
+    }
+
+    // 5-6. The update, then the limits.
+    let solver = Solver::new(s.solver, &s.model.h, &s.model.weights, trial.len())?;
+    let mut step = learn_step(&s.model, s.solver, &solver, &trial)?;
+    step.report.iteration = iteration;
+    step.report.trials = names;
+    let limit_report = s
+        .limits
+        .enforce(&mut step.ff, &s.source)
+        .map_err(|e| at_line(e, s))?;
+    if limit_report.clipped {
+        step.report.predicted = limits::predicted_errors(&s.model, &trial, &step.ff);
+    }
+    Ok(Outcome {
+        ff: step.ff,
+        report: step.report,
+        alignment: alignments,
+        averaging,
+        guard: guard_report,
+        limits: limit_report,
+        config_digest: s.config_digest.clone(),
+        warnings,
+    })
+}
+
+impl Outcome {
+    /// The sidecar's JSON text (pretty, with a final newline).
+    pub fn sidecar_json(&self) -> Vec<u8> {
+        let sidecar = Sidecar {
+            report: &self.report,
+            config_digest: self.config_digest.as_deref(),
+            alignment: &self.alignment,
+            averaging: self.averaging.as_ref(),
+            guard: &self.guard,
+            limits: &self.limits,
+        };
+        let mut v = serde_json::to_vec_pretty(&sidecar).expect("the sidecar serialises");
+        v.push(b'\n');
+        v
+    }
+
+    /// The text summary `milc learn` prints after writing `out` and `side`.
+    pub fn summary_text(&self, out: &Path, side: &Path) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let r = &self.report;
+        let _ = writeln!(
+            s,
+            "{} ({:?}, {:?}, N = {}): wrote {} and {}",
+            r.trials.join(" + "),
+            r.method,
+            r.solver,
+            r.samples,
+            out.display(),
+            side.display()
+        );
+        if let Some(av) = &self.averaging {
+            let _ = writeln!(
+                s,
+                "averaged {} trials: non-repetitive RMS e_z {:.4} um, e_c {:.4} um (about {:.4} um left in the average)",
+                av.trials.len(),
+                av.nonrepetitive_rms_e_z_um,
+                av.nonrepetitive_rms_e_c_um,
+                av.averaged_rms_e_z_um
+            );
+        }
+        for (p, al) in r.trials.iter().zip(&self.alignment) {
+            if al.found_something() || al.applied {
+                let _ = writeln!(
+                    s,
+                    "alignment of {p}: {}{}",
+                    al.describe(),
+                    if al.applied { " (corrected)" } else { "" }
+                );
+            }
+        }
+        for c in &self.guard.checks {
+            let _ = writeln!(
+                s,
+                "guard: RMS e_z {:.4} um vs {} {:.4} um ({}): ratio {:.3} (limit {})",
+                c.measured_rms_e_z_um,
+                c.against.replace('_', " "),
+                c.reference_rms_e_z_um,
+                c.file,
+                c.ratio,
+                self.guard.factor
+            );
+        }
+        if self.limits.clipped {
+            for v in &self.limits.violations {
+                let _ = writeln!(
+                    s,
+                    "clipped {} sample(s) to {} = {} (indices {}..={}, worst {:.6e} at index {}, t = {:.6} s)",
+                    v.samples, v.key, v.limit, v.first_index, v.last_index, v.worst_value, v.worst_index, v.worst_time_s
+                );
+            }
+        }
+        let (m, p) = (&r.measured, &r.predicted);
+        let _ = writeln!(
+            s,
+            "                 RMS e_z    MAX e_z    RMS e_c    MAX e_c   (um)"
+        );
+        let _ = writeln!(
+            s,
+            "this trial   {:>10.4} {:>10.4} {:>10.4} {:>10.4}",
+            m.rms_e_z_um, m.max_e_z_um, m.rms_e_c_um, m.max_e_c_um
+        );
+        let _ = writeln!(
+            s,
+            "predicted    {:>10.4} {:>10.4} {:>10.4} {:>10.4}",
+            p.rms_e_z_um, p.max_e_z_um, p.rms_e_c_um, p.max_e_c_um
+        );
+        s
+    }
+}
+
+impl Settings {
+    /// The settings from a model written by `milc build-model`: it has no
+    /// `[limits]` or `[guard]` (no limits are checked, the guard uses its
+    /// defaults); a MILC model is its own alignment predictor.
+    pub fn from_model(
+        model: LearningModel,
+        solver: SolverKind,
+        path: &Path,
+        align: bool,
+        force: bool,
+    ) -> Self {
+        let predictor = (model.method == super::Method::Milc).then(|| model.h.clone());
+        Settings {
+            model,
+            solver,
+            limits: Limits::default(),
+            guard: GuardConfig::default(),
+            predictor,
+            align,
+            force,
+            source: path.to_path_buf(),
+            source_text: None,
+            config_digest: None,
+        }
+    }
+}
