@@ -186,14 +186,7 @@ pub fn detrend(v: &[f64]) -> Vec<f64> {
         .collect()
 }
 
-/// Backward difference `v[k] = (y[k] - y[k-1]) / ts`, `v[0] = 0` (SPEC physics).
-pub fn backward_difference(y: &[f64], ts: f64) -> Vec<f64> {
-    let mut v = vec![0.0; y.len()];
-    for k in 1..y.len() {
-        v[k] = (y[k] - y[k - 1]) / ts;
-    }
-    v
-}
+pub use crate::lti::backward_difference;
 
 /// The period of a periodic signal in samples, from its normalised
 /// autocorrelation: the shortest lag (at least 8, at most a third of the

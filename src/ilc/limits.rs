@@ -149,8 +149,8 @@ impl Limits {
         let ts = ff.ts;
         let mut out = Vec::new();
         let dev: Vec<f64> = ff.r.iter().zip(&ff.r_d).map(|(r, d)| r - d).collect();
-        let vel = backward_diff(&ff.r, ts);
-        let acc = backward_diff(&vel, ts);
+        let vel = crate::lti::backward_difference(&ff.r, ts);
+        let acc = crate::lti::backward_difference(&vel, ts);
         let signals: [(&str, Option<f64>, &[f64]); 4] = [
             ("limits.max_u_mm_s", self.max_u_mm_s, &ff.u),
             ("limits.max_r_dev_mm", self.max_r_dev_mm, &dev),
@@ -271,16 +271,8 @@ pub fn predicted_errors(model: &LearningModel, trial: &Trial, next: &Feedforward
     ErrorFigures::from_errors_mm(&pc, &pz)
 }
 
-/// Backward difference with `d[0] = 0` (rest before the trial).
-fn backward_diff(x: &[f64], ts: f64) -> Vec<f64> {
-    let mut d = Vec::with_capacity(x.len());
-    for k in 0..x.len() {
-        d.push(if k == 0 { 0.0 } else { (x[k] - x[k - 1]) / ts });
-    }
-    d
-}
 
-/// The worst sample of `sig` beyond `lim` (with a relative slack of 1e-12,
+/// The worst sample of `sig` beyond `lim` (with a relative slack of 1e-9,
 /// so that a clipped signal passes its own check), if any.
 fn worst(key: &str, lim: f64, sig: &[f64], ts: f64) -> Option<Violation> {
     let slack = lim * (1.0 + 1e-9);

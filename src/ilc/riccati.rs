@@ -21,7 +21,7 @@
 use nalgebra::DMatrix;
 
 use super::model::Weights;
-use super::update::{check_signals, Solution};
+use super::update::{check_signals, cost_of, Solution};
 use crate::error::{Error, Result};
 use crate::lti::StateSpace;
 
@@ -200,7 +200,6 @@ impl RiccatiSolver {
         let d: [[f64; M]; P] = std::array::from_fn(|i| std::array::from_fn(|j| self.d[i * M + j]));
         let q: [f64; P] = std::array::from_fn(|i| self.q[i]);
         let s: [f64; M] = std::array::from_fn(|i| self.s[i]);
-        let r: [f64; M] = std::array::from_fn(|i| self.r[i]);
         let gains = |k: usize| -> ([[f64; NX]; M], [[f64; M]; M]) {
             let (kk, gi) = self.gains(k);
             (
@@ -257,7 +256,6 @@ impl RiccatiSolver {
         let mut e_pred = vec![vec![0.0; n]; P];
         let mut f_next = vec![vec![0.0; n]; M];
         let mut x = [0.0; NX];
-        let mut j_cost = 0.0;
         for k in 0..n {
             let kk = if k < stationary_before {
                 k_inf
@@ -274,7 +272,6 @@ impl RiccatiSolver {
                 delta[j][k] = v;
                 let fj = f[j][k] + v;
                 f_next[j][k] = fj;
-                j_cost += r[j] * v * v + s[j] * fj * fj;
             }
             for i in 0..P {
                 let mut y = 0.0;
@@ -286,7 +283,6 @@ impl RiccatiSolver {
                 }
                 let ek = e[i][k] - y;
                 e_pred[i][k] = ek;
-                j_cost += q[i] * ek * ek;
             }
             let mut xn = [0.0; NX];
             for i in 0..NX {
@@ -301,11 +297,12 @@ impl RiccatiSolver {
             }
             x = xn;
         }
+        let cost = cost_of(&self.q, &self.r, &self.s, &e_pred, &delta, &f_next);
         Solution {
             f_next,
             delta,
             e_pred,
-            cost: j_cost,
+            cost,
         }
     }
 
@@ -362,7 +359,6 @@ impl RiccatiSolver {
         let mut x = vec![0.0; nx];
         let mut xn = vec![0.0; nx];
         let mut dk = vec![0.0; m];
-        let mut j_cost = 0.0;
         for k in 0..n {
             let (kk, _) = self.gains(k);
             for j in 0..m {
@@ -372,8 +368,6 @@ impl RiccatiSolver {
                 }
                 dk[j] = v;
                 delta[j][k] = v;
-                let fj = f[j][k] + v;
-                j_cost += self.r[j] * v * v + self.s[j] * fj * fj;
             }
             for i in 0..p {
                 let mut y = 0.0;
@@ -385,7 +379,6 @@ impl RiccatiSolver {
                 }
                 let ek = e[i][k] - y;
                 e_pred[i][k] = ek;
-                j_cost += self.q[i] * ek * ek;
             }
             for i in 0..nx {
                 let mut v = 0.0;
@@ -399,14 +392,15 @@ impl RiccatiSolver {
             }
             std::mem::swap(&mut x, &mut xn);
         }
-        let f_next = (0..m)
+        let f_next: Vec<Vec<f64>> = (0..m)
             .map(|j| f[j].iter().zip(&delta[j]).map(|(a, b)| a + b).collect())
             .collect();
+        let cost = cost_of(&self.q, &self.r, &self.s, &e_pred, &delta, &f_next);
         Solution {
             f_next,
             delta,
             e_pred,
-            cost: j_cost,
+            cost,
         }
     }
 }

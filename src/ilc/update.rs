@@ -107,16 +107,22 @@ pub(crate) fn check_signals(
 
 /// The cost of eq. (5) for a candidate update.
 pub fn cost(w: &Weights, e_next: &[Vec<f64>], delta: &[Vec<f64>], f_next: &[Vec<f64>]) -> f64 {
+    cost_of(&w.q, &w.r, &w.s, e_next, delta, f_next)
+}
+
+/// Eq. (5), `J = sum_i q_i |e_i|^2 + r_i |Delta_i|^2 + s_i |f_i|^2`, with the
+/// per-channel weights as slices: the one cost function of both solvers.
+pub fn cost_of(
+    q: &[f64],
+    r: &[f64],
+    s: &[f64],
+    e_next: &[Vec<f64>],
+    delta: &[Vec<f64>],
+    f_next: &[Vec<f64>],
+) -> f64 {
     let sq = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>();
-    let mut j = 0.0;
-    for (i, e) in e_next.iter().enumerate() {
-        j += w.q[i] * sq(e);
-    }
-    for (i, d) in delta.iter().enumerate() {
-        j += w.r[i] * sq(d);
-    }
-    for (i, f) in f_next.iter().enumerate() {
-        j += w.s[i] * sq(f);
-    }
-    j
+    let weighted = |w: &[f64], sig: &[Vec<f64>]| -> f64 {
+        sig.iter().zip(w).map(|(x, wi)| wi * sq(x)).sum()
+    };
+    weighted(q, e_next) + weighted(r, delta) + weighted(s, f_next)
 }

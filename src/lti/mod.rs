@@ -74,3 +74,15 @@ pub fn sort_roots(r: &mut [Complex<f64>]) {
             .then(a.im.partial_cmp(&b.im).unwrap_or(std::cmp::Ordering::Equal))
     });
 }
+
+/// Backward difference `v[k] = (y[k] - y[k-1]) / ts`, `v[0] = 0`: the
+/// drive's velocity from its sampled position (SPEC physics), with the axis
+/// at rest before the first sample. The one difference milc takes (limits,
+/// identification).
+pub fn backward_difference(y: &[f64], ts: f64) -> Vec<f64> {
+    let mut v = vec![0.0; y.len()];
+    for k in 1..y.len() {
+        v[k] = (y[k] - y[k - 1]) / ts;
+    }
+    v
+}

@@ -6,7 +6,7 @@
 //!
 //! A run is a folder of `trial_NN.csv` (NN two or more digits, the
 //! iteration index; files with a letter suffix, repeated trials of one
-//! iteration, are not counted). Only the needed columns are parsed, files in
+//! iteration, are averaged into that iteration, as `learn` averages them). Only the needed columns are parsed, files in
 //! parallel, so that 100 trials of 4e4 samples take well under 2 s.
 //!
 //! With several runs, [`Comparison`] puts them side by side in the form of
