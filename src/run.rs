@@ -216,7 +216,14 @@ pub fn start(cfg_path: &Path, method: Option<Method>, reference_path: &Path) -> 
     let method = method.unwrap_or(cfg.learning.method);
     let reference = crate::io::Reference::read(reference_path, Some(cfg.ts()))?;
     let (blocks, _) = cfg.learning_model(cfg_path, method)?;
-    let ff = crate::ilc::inverse::initial_feedforward(method, &blocks, &reference)?;
+    crate::ilc::inverse::check_reference_rest(&reference.r_d, cfg.ts(), reference_path)?;
+    let mut ff = crate::ilc::inverse::initial_feedforward(method, &blocks, &reference)?;
+    crate::ilc::inverse::check_initial_feedforward(&blocks.pz_tf, &ff, reference_path)?;
+    // `[limits]` hold for the first trial as for every other: a refusal
+    // points at the key's line, `on_limit = "clip"` clips.
+    Limits::from_table(cfg.limits.as_ref(), cfg_path)?
+        .enforce(&mut ff, cfg_path)
+        .map_err(|e| crate::io::config::with_line(e, &config_text))?;
     let inverse_rms_um = crate::ilc::inverse::inverse_residual_rms_um(&blocks, &ff);
     Ok(RunStart {
         sidecar: InitSidecar {

@@ -86,6 +86,9 @@ pub struct Sidecar<'a> {
     /// run folder), when learned from a config.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub config_digest: Option<&'a str>,
+    /// `r_d(0)`, mm: learned in deviation from the axis at rest there,
+    /// written in absolute coordinates.
+    pub origin_mm: f64,
     /// Per trial: detected delays and offsets, and whether they were corrected.
     pub alignment: &'a [Alignment],
     /// With several trials: their non-repetitive part.
@@ -107,6 +110,9 @@ pub struct Outcome {
     pub guard: GuardReport,
     pub limits: LimitReport,
     pub config_digest: Option<String>,
+    /// `r_d(0)`, mm: the update is computed in deviation from the axis at
+    /// rest there, and written back in absolute coordinates.
+    pub origin_mm: f64,
     /// Findings that do not stop the iteration, one line each.
     pub warnings: Vec<String>,
 }
@@ -315,9 +321,14 @@ pub fn iterate(
         }
     }
 
-    // 5-6. The update, then the limits.
+    // 5-6. The update, in deviation from the starting state (the model's
+    // zero state is the axis at rest at r_d(0); the size weight W_s then
+    // weighs the feedforward's deviation, not the machine's coordinates),
+    // written back in absolute coordinates; then the limits.
+    let origin = super::inverse::origin(&trial.r_d);
     let solver = Solver::new(s.solver, &s.model.h, &s.model.weights, trial.len())?;
-    let mut step = learn_step(&s.model, s.solver, &solver, &trial)?;
+    let mut step = learn_step(&s.model, s.solver, &solver, &trial.clone().shifted(-origin))?;
+    step.ff = step.ff.shifted(origin);
     step.report.iteration = iteration;
     step.report.trials = names;
     let limit_report = s
@@ -335,6 +346,7 @@ pub fn iterate(
         guard: guard_report,
         limits: limit_report,
         config_digest: s.config_digest.clone(),
+        origin_mm: origin,
         warnings,
     })
 }
@@ -345,6 +357,7 @@ impl Outcome {
         let sidecar = Sidecar {
             report: &self.report,
             config_digest: self.config_digest.as_deref(),
+            origin_mm: self.origin_mm,
             alignment: &self.alignment,
             averaging: self.averaging.as_ref(),
             guard: &self.guard,

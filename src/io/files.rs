@@ -57,6 +57,15 @@ impl Trial {
         self.r_d.iter().zip(&self.y_t).map(|(r, y)| r - y).collect()
     }
 
+    /// The trial with every position (`r_d`, `r`, `y_m`, `y_t`) moved by
+    /// `d` mm; the errors, `u`, `u_c` and `tau` are unchanged.
+    pub fn shifted(mut self, d: f64) -> Trial {
+        for sig in [&mut self.r_d, &mut self.r, &mut self.y_m, &mut self.y_t] {
+            sig.iter_mut().for_each(|v| *v += d);
+        }
+        self
+    }
+
     /// The feedforward that was played.
     pub fn feedforward(&self) -> Feedforward {
         Feedforward {
@@ -107,6 +116,14 @@ impl Reference {
 }
 
 impl Feedforward {
+    /// The feedforward with its positions (`r_d`, `r`) moved by `d` mm.
+    pub fn shifted(mut self, d: f64) -> Feedforward {
+        for sig in [&mut self.r_d, &mut self.r] {
+            sig.iter_mut().for_each(|v| *v += d);
+        }
+        self
+    }
+
     pub fn read(path: &Path, ts: Option<f64>) -> Result<Self> {
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
         Self::parse(&bytes, path, ts)

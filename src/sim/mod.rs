@@ -12,7 +12,7 @@
 //! 3. velocity command `v_c[k] = u_c[k] + u[k]` (`u` enters at the input of
 //!    `P_M`, SPEC "Units");
 //! 4. measured velocity, backward difference: `v[k] = (y_m[k] - y_m[k-1]) / Ts`
-//!    with `y_m[-1] = y_m[0] = 0` (the axis starts at rest at 0), so that
+//!    with `y_m[-1] = y_m[0] = r(0)` (the axis starts at rest at `r(0)`), so that
 //!    `G_i = Ts z/(z-1)` is its exact inverse;
 //! 5. PI velocity loop (eq. 41) with the current error included,
 //!    `e_v = v_c - v`, `F[k] = K_vp e_v + K_vi (xi + Ts e_v)`, `xi += Ts e_v`;
@@ -192,7 +192,7 @@ impl Simulator {
     }
 
     /// Play reference `r` and velocity-command offset `u` (equal lengths),
-    /// with an optional force excitation `x`, from rest at 0. `seed` seeds
+    /// with an optional force excitation `x`, from rest at `r(0)`. `seed` seeds
     /// the noise; `progress(k)` is called every 1024 samples.
     pub fn run(
         &self,
@@ -216,9 +216,12 @@ impl Simulator {
         let noise = self.sim.noise;
         let fr = self.sim.friction;
         let mut rng = Gaussian::new(seed);
-        let mut state = [0.0f64; 4];
+        // At rest where the trial starts, `r(0)` (a machine does not start
+        // at 0): both masses there, the spring relaxed.
+        let p0 = r.first().copied().unwrap_or(0.0);
+        let mut state = [p0, p0, 0.0, 0.0];
         let mut xi = 0.0;
-        let mut prev_ym = 0.0;
+        let mut prev_ym = p0;
         let mut rec = Record {
             y_m: Vec::with_capacity(n),
             y_t: Vec::with_capacity(n),
