@@ -63,6 +63,9 @@ pub struct Args {
     /// Replace an existing --out file.
     #[arg(long)]
     pub force: bool,
+    /// Fit no pure delay of P_x (by default one is fitted and reported).
+    #[arg(long)]
+    pub no_delay: bool,
 }
 
 /// `(nb, na)` of `P_x` and of `P_z`.
@@ -136,6 +139,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             welch_segment: a.welch,
         },
         model,
+        fit_delay: !a.no_delay,
     };
     let id = ident::identify(&rec, &opts)
         .with_context(|| format!("identifying {}", a.record.display()))?;

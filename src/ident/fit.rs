@@ -111,7 +111,8 @@ pub fn tf_frf(tf: &TransferFunction, ts: f64, omega_rad_s: &[f64]) -> Vec<Comple
         .collect()
 }
 
-/// Weights of a measured FRF's lines: `1 / sqrt(std_rel^2 + floor^2)`,
+/// Weights of a measured FRF's lines: `1 / sqrt(std_rel^2 + floor^2)`
+/// (`1 / floor` where the spread was not estimated),
 /// normalised so that the squares sum to 1 (each FRF counts the same in a
 /// joint fit, whatever its number of lines).
 fn line_weights(f: &Frf) -> Vec<f64> {
@@ -121,6 +122,9 @@ fn line_weights(f: &Frf) -> Vec<f64> {
         .map(|&s| {
             if s.is_finite() {
                 1.0 / (s * s + MODEL_FLOOR * MODEL_FLOOR).sqrt()
+            } else if s.is_nan() {
+                // Not estimated (too few periods): every line the same weight.
+                1.0 / MODEL_FLOOR
             } else {
                 0.0
             }
@@ -188,7 +192,7 @@ pub fn two_mass_modes(p: &TwoMassParams) -> Modes {
 
 /// Lightly damped complex roots of a discrete polynomial as modes
 /// (`s = ln(z) / Ts`; upper half plane, damping below 0.7).
-fn discrete_modes(roots: &[Complex<f64>], ts: f64) -> Vec<Mode> {
+pub fn discrete_modes(roots: &[Complex<f64>], ts: f64) -> Vec<Mode> {
     let mut m: Vec<Mode> = roots
         .iter()
         .filter(|z| z.im > 1e-9 && z.norm() > 1e-6)
@@ -346,6 +350,29 @@ fn to_theta(p: &TwoMassParams) -> DVector<f64> {
     ])
 }
 
+/// Delay of `P_x` in samples: the 7th entry of `theta`, when fitted.
+fn delay_of(t: &DVector<f64>) -> f64 {
+    if t.len() > 6 {
+        t[6]
+    } else {
+        0.0
+    }
+}
+
+/// A pure delay `e^{-j w tau}` applied to model values at `omega`.
+pub fn delayed(v: &mut [Complex<f64>], omega: &[f64], delay_s: f64) {
+    if delay_s != 0.0 {
+        for (x, w) in v.iter_mut().zip(omega) {
+            *x *= Complex::from_polar(1.0, -w * delay_s);
+        }
+    }
+}
+
+/// Range of the fitted delay, samples: an advance of up to 2 samples
+/// (a current sampled later than the encoder, an averaging converter) to a
+/// lag of 20 (converter, bus and computation delays of a drive).
+pub const DELAY_RANGE_SAMPLES: (f64, f64) = (-2.0, 20.0);
+
 fn from_theta(t: &DVector<f64>) -> TwoMassParams {
     TwoMassParams {
         m_motor: t[0].exp(),
@@ -376,7 +403,8 @@ struct TwoMassProblem<'a> {
 impl TwoMassProblem<'_> {
     fn residuals_at(&self, theta: &DVector<f64>) -> Option<DVector<f64>> {
         let p = from_theta(theta);
-        let (a, b) = two_mass_frf_at(&p, self.ts, &self.omega_px, &self.omega_pz).ok()?;
+        let (mut a, b) = two_mass_frf_at(&p, self.ts, &self.omega_px, &self.omega_pz).ok()?;
+        delayed(&mut a, &self.omega_px, delay_of(theta) * self.ts);
         let n1 = self.px.len();
         let n2 = self.pz.len();
         let mut r = DVector::zeros(2 * (n1 + n2));
@@ -441,25 +469,69 @@ pub struct TwoMassFit {
     pub start: TwoMassParams,
     pub px_error: FitError,
     pub pz_error: FitError,
+    /// The fitted pure delay of `P_x`, s (0 when not fitted).
+    pub delay_s: f64,
+    /// Parameters whose optimum sits at the optimiser's box (`e^±25`
+    /// around the start): the data do not determine them (see
+    /// [`bound_meaning`]).
+    pub at_bound: Vec<(&'static str, Bound)>,
     /// The weighted least-squares cost at the optimum.
     pub cost: f64,
     /// Model evaluations the optimiser used.
     pub evaluations: usize,
 }
 
-/// Fit eq. (10)'s parameters to the measured `P_x` and `P_z` (module doc).
+/// Which side of its box a parameter ended on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Bound {
+    Lower,
+    Upper,
+}
+
+/// The names of `theta`'s entries, as in the `[plant]` section.
+pub const PARAM_NAMES: [&str; 7] = [
+    "m_motor", "m_table", "k_s", "c_s", "c_motor", "c_table", "delay",
+];
+
+/// What a parameter at its bound means for the model, in plain words.
+pub fn bound_meaning(name: &str, b: Bound) -> &'static str {
+    match (name, b) {
+        ("c_s", Bound::Lower) => "no damping in the coupling: the fit puts all damping to ground (c_motor, c_table); the resonance's damping is not the spring's",
+        ("c_motor", Bound::Lower) | ("c_table", Bound::Lower) => "no viscous friction to ground on that side is visible in the band: the damping sits in the coupling",
+        ("delay", _) => "the phase asks for a delay outside -2..20 samples: check the record's time alignment (tau against the encoders)",
+        ("m_motor", _) | ("m_table", _) | ("k_s", _) => "a mass or the stiffness ran away: the FRFs do not show a two-mass shape in the band (units: the masses absorb the input's unit, e.g. A s^2/rad when tau is a current)",
+        _ => "the data do not determine it: its value is arbitrary",
+    }
+}
+
+/// Fit eq. (10)'s parameters to the measured `P_x` and `P_z` (module doc),
+/// with a pure delay of `P_x` when `fit_delay`.
 /// Runs from the FRF-based start and from starts with a third and three
 /// times its damping, keeps the lowest cost.
 pub fn fit_two_mass(px: &Frf, pz: &Frf, ts: f64) -> Result<TwoMassFit> {
+    fit_two_mass_delay(px, pz, ts, false)
+}
+
+/// [`fit_two_mass`] with the delay term (`delay_s` of the result).
+pub fn fit_two_mass_delay(px: &Frf, pz: &Frf, ts: f64, fit_delay: bool) -> Result<TwoMassFit> {
     let start = initial_two_mass(px, ts)?;
     let (omega_px, omega_pz) = (px.omega_rad_s(), pz.omega_rad_s());
-    let mut best: Option<(f64, DVector<f64>, usize)> = None;
+    #[allow(clippy::type_complexity)]
+    let mut best: Option<(f64, DVector<f64>, usize, DVector<f64>, DVector<f64>)> = None;
     for (zs, cs) in [(1.0, 1.0), (1.0 / 3.0, 1.0), (3.0, 1.0), (1.0, 0.1)] {
         let mut s = start;
         s.c_s *= zs;
         s.c_motor *= cs;
         s.c_table *= cs;
-        let theta = to_theta(&s);
+        let mut theta = to_theta(&s);
+        let mut lo = theta.add_scalar(-25.0);
+        let mut hi = theta.add_scalar(25.0);
+        if fit_delay {
+            theta = theta.push(0.0);
+            lo = lo.push(DELAY_RANGE_SAMPLES.0);
+            hi = hi.push(DELAY_RANGE_SAMPLES.1);
+        }
         let problem = TwoMassProblem {
             px,
             pz,
@@ -468,8 +540,8 @@ pub fn fit_two_mass(px: &Frf, pz: &Frf, ts: f64) -> Result<TwoMassFit> {
             omega_px: omega_px.clone(),
             omega_pz: omega_pz.clone(),
             ts,
-            lo: theta.add_scalar(-25.0),
-            hi: theta.add_scalar(25.0),
+            lo,
+            hi,
             theta,
         };
         let (p, report) = LevenbergMarquardt::new()
@@ -477,18 +549,41 @@ pub fn fit_two_mass(px: &Frf, pz: &Frf, ts: f64) -> Result<TwoMassFit> {
             .minimize(problem);
         let cost = report.objective_function;
         if cost.is_finite() && best.as_ref().is_none_or(|b| cost < b.0) {
-            best = Some((cost, p.theta.clone(), report.number_of_evaluations));
+            best = Some((
+                cost,
+                p.theta.clone(),
+                report.number_of_evaluations,
+                p.lo.clone(),
+                p.hi.clone(),
+            ));
         }
     }
-    let (cost, theta, evaluations) = best
+    let (cost, theta, evaluations, lo, hi) = best
         .ok_or_else(|| Error::Numeric("two-mass fit: the optimiser found no finite cost".into()))?;
     let params = from_theta(&theta);
-    let (a, b) = two_mass_frf_at(&params, ts, &omega_px, &omega_pz)?;
+    let delay_s = delay_of(&theta) * ts;
+    // Within 1e-3 (in log units: 0.1 %) of the box: the optimiser pressed on it.
+    let at_bound = (0..theta.len())
+        .filter_map(|i| {
+            let tol = 1e-3;
+            if theta[i] <= lo[i] + tol {
+                Some((PARAM_NAMES[i], Bound::Lower))
+            } else if theta[i] >= hi[i] - tol {
+                Some((PARAM_NAMES[i], Bound::Upper))
+            } else {
+                None
+            }
+        })
+        .collect();
+    let (mut a, b) = two_mass_frf_at(&params, ts, &omega_px, &omega_pz)?;
+    delayed(&mut a, &omega_px, delay_s);
     Ok(TwoMassFit {
         params,
         start,
         px_error: FitError::new(px, &a),
         pz_error: FitError::new(pz, &b),
+        delay_s,
+        at_bound,
         cost,
         evaluations,
     })
@@ -508,6 +603,90 @@ pub fn fit_tf(
     na: usize,
     iterations: usize,
 ) -> Result<TransferFunction> {
+    Ok(fit_tf_report(frf, ts, nb, na, iterations)?.tf)
+}
+
+/// A transfer-function fit with how it ended.
+#[derive(Debug, Clone)]
+pub struct TfFit {
+    pub tf: TransferFunction,
+    /// The Sanathanan–Koerner iterations settled: the denominator changed
+    /// by less than [`SK_TOLERANCE`] (relative) in the last iteration.
+    pub converged: bool,
+    /// Iterations run.
+    pub iterations: usize,
+    /// The fitted pure delay, s (0 when not fitted).
+    pub delay_s: f64,
+}
+
+/// Relative change of the denominator below which the SK iterations are
+/// called converged: far above the SVD solve's rounding (1e-14 relative)
+/// and far below any change that moves a mode visibly.
+pub const SK_TOLERANCE: f64 = 1e-6;
+
+/// Weighted log-ratio cost of a model against a measured FRF.
+fn log_cost(frf: &Frf, model: &[Complex<f64>]) -> f64 {
+    let w = line_weights(frf);
+    frf.value
+        .iter()
+        .zip(model)
+        .zip(&w)
+        .map(|((g, m), w)| w * w * (m / g).ln().norm_sqr())
+        .sum()
+}
+
+/// [`fit_tf_report`] with a pure delay `e^{-j w tau}` in front, when
+/// `fit_delay`: the delay minimising the weighted log error of the fit on a
+/// grid of quarter samples over [`DELAY_RANGE_SAMPLES`], refined by golden
+/// section (the SK fit itself is linear only without the delay).
+pub fn fit_tf_delay(frf: &Frf, ts: f64, nb: usize, na: usize, fit_delay: bool) -> Result<TfFit> {
+    if !fit_delay {
+        return fit_tf_report(frf, ts, nb, na, 20);
+    }
+    let omega = frf.omega_rad_s();
+    let at = |d: f64| -> Result<(f64, TfFit)> {
+        let mut g = frf.clone();
+        delayed(&mut g.value, &omega, -d * ts);
+        let mut f = fit_tf_report(&g, ts, nb, na, 20)?;
+        let mut m = tf_frf(&f.tf, ts, &omega);
+        delayed(&mut m, &omega, d * ts);
+        f.delay_s = d * ts;
+        let c = log_cost(frf, &m);
+        Ok((if c.is_finite() { c } else { f64::INFINITY }, f))
+    };
+    let (lo, hi) = DELAY_RANGE_SAMPLES;
+    let steps = ((hi - lo) * 4.0).round() as usize;
+    let mut best = (f64::INFINITY, lo);
+    for i in 0..=steps {
+        let d = lo + i as f64 * 0.25;
+        let (c, _) = at(d)?;
+        if c < best.0 {
+            best = (c, d);
+        }
+    }
+    let (mut a, mut b) = ((best.1 - 0.25).max(lo), (best.1 + 0.25).min(hi));
+    let r = 0.5 * (5f64.sqrt() - 1.0);
+    for _ in 0..30 {
+        let (x1, x2) = (b - r * (b - a), a + r * (b - a));
+        if at(x1)?.0 < at(x2)?.0 {
+            b = x2;
+        } else {
+            a = x1;
+        }
+    }
+    let (c_mid, f_mid) = at(0.5 * (a + b))?;
+    let (c_grid, f_grid) = at(best.1)?;
+    Ok(if c_mid <= c_grid { f_mid } else { f_grid })
+}
+
+/// [`fit_tf`] that also says whether the iterations converged.
+pub fn fit_tf_report(
+    frf: &Frf,
+    ts: f64,
+    nb: usize,
+    na: usize,
+    iterations: usize,
+) -> Result<TfFit> {
     if nb > na {
         return Err(Error::Usage(format!(
             "transfer function order {nb}/{na}: the numerator degree must not exceed the denominator's"
@@ -533,7 +712,9 @@ pub fn fit_tf(
         v
     };
     let mut best: Option<TransferFunction> = None;
+    let (mut converged, mut ran) = (false, 0);
     for _ in 0..iterations.max(1) {
+        ran += 1;
         let m = frf.len();
         let mut mat = DMatrix::zeros(2 * m, nu);
         let mut rhs = DVector::zeros(2 * m);
@@ -570,8 +751,24 @@ pub fn fit_tf(
         let num = x[..=nb].to_vec();
         let mut den = vec![1.0];
         den.extend_from_slice(&x[nb + 1..]);
+        let change = den
+            .iter()
+            .zip(&a_prev)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max)
+            / den.iter().map(|v| v.abs()).fold(1.0, f64::max);
         a_prev = den.clone();
         best = Some(TransferFunction::new(num, den, Some(ts))?);
+        if ran > 1 && change < SK_TOLERANCE {
+            converged = true;
+            break;
+        }
     }
-    best.ok_or_else(|| Error::Numeric("transfer-function fit did not run".into()))
+    let tf = best.ok_or_else(|| Error::Numeric("transfer-function fit did not run".into()))?;
+    Ok(TfFit {
+        tf,
+        converged,
+        iterations: ran,
+        delay_s: 0.0,
+    })
 }

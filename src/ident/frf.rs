@@ -91,9 +91,10 @@ pub struct Frf {
     /// The estimate at each line.
     pub value: Vec<Complex<f64>>,
     /// Coherence `g^2` in [0, 1] (product of the reference's coherence with
-    /// the input and with the output; 1 for a noise-free record).
+    /// the input and with the output; 1 for a noise-free record). NaN (not
+    /// estimated) with fewer than [`MIN_BLOCKS_FOR_SPREAD`] blocks.
     pub coherence: Vec<f64>,
-    /// Estimated relative standard deviation of `value`.
+    /// Estimated relative standard deviation of `value` (NaN like `coherence`).
     pub std_rel: Vec<f64>,
 }
 
@@ -253,12 +254,19 @@ pub fn detect_period(signal: &[f64]) -> Option<usize> {
     None
 }
 
+/// Fewer usable periods (or segments) than this: no coherence and no
+/// standard deviation is claimed. With `B` blocks the spread estimate has
+/// `2 (B - 1)` degrees of freedom; one block has none (its "coherence" is
+/// 1 on every line whatever the noise), two give a variance uncertain by a
+/// factor of ten either way.
+pub const MIN_BLOCKS_FOR_SPREAD: usize = 3;
+
 /// The spectra of one signal over all blocks, at lines `0..=len/2`.
-struct Blocks {
-    spectra: Vec<Vec<Complex<f64>>>,
+pub(crate) struct Blocks {
+    pub(crate) spectra: Vec<Vec<Complex<f64>>>,
 }
 
-fn block_spectra(
+pub(crate) fn block_spectra(
     sig: &[f64],
     starts: &[usize],
     len: usize,
@@ -318,6 +326,11 @@ fn ratio_estimate(
             0.0
         };
         let g = (g_ro * g_ri).clamp(0.0, 1.0);
+        if (nb as usize) < MIN_BLOCKS_FOR_SPREAD {
+            coh.push(f64::NAN);
+            sd.push(f64::NAN);
+            continue;
+        }
         coh.push(g);
         let s = if nb > 1.0 && g > 0.0 {
             ((1.0 - g).max(0.0) / (2.0 * nb * g)).sqrt()
@@ -355,7 +368,7 @@ pub fn estimate(rec: &Record, opts: &FrfOptions) -> Result<FrfSet> {
     } else {
         match opts.period {
             Some(p) => {
-                if p < 8 || 2 * p > n - 1 {
+                if p < 8 || 2 * p > n {
                     return Err(Error::Usage(format!(
                         "--period {p}: need 8 <= period and at least two whole periods in the {n} samples"
                     )));

@@ -12,7 +12,9 @@
 
 pub mod fit;
 pub mod frf;
+pub mod noise;
 pub mod plot;
+pub mod unmodelled;
 
 use serde::Serialize;
 
@@ -22,6 +24,8 @@ use crate::lti::TransferFunction;
 
 pub use fit::{FitError, Mode, Modes};
 pub use frf::{Averaging, Frf, FrfOptions, FrfSet, Record, Reference};
+pub use noise::{Evidence, SignalLevels};
+pub use unmodelled::UnmodelledMode;
 
 /// Below this coherence a line is called noisy in the warnings.
 pub const LOW_COHERENCE: f64 = 0.8;
@@ -52,6 +56,8 @@ pub enum ModelKind {
 pub struct IdentOptions {
     pub frf: FrfOptions,
     pub model: ModelKind,
+    /// Fit a pure delay of `P_x` (`identify --no-delay` turns it off).
+    pub fit_delay: bool,
 }
 
 impl Default for IdentOptions {
@@ -59,6 +65,7 @@ impl Default for IdentOptions {
         IdentOptions {
             frf: FrfOptions::default(),
             model: ModelKind::TwoMass,
+            fit_delay: true,
         }
     }
 }
@@ -77,9 +84,45 @@ pub struct Identification {
     /// Fit errors over the lines the fit used.
     pub px_error: FitError,
     pub pz_error: FitError,
+    /// The fitted pure delay of `P_x`, s (0 when not fitted).
+    pub delay_s: f64,
+    /// Noise and nonlinear distortion from the periods (`None`: Welch, or
+    /// fewer than [`frf::MIN_BLOCKS_FOR_SPREAD`] periods).
+    pub evidence: Option<Evidence>,
+    /// Resonances the measured FRFs show and the model does not.
+    pub unmodelled: Vec<UnmodelledMode>,
+    /// `P_z`'s resonance fitted from the `P_z` FRF alone (a 2/2 discrete
+    /// transfer function), to check against `P_x`'s antiresonance.
+    pub pz_own: Vec<Mode>,
+    /// Two-mass parameters at the optimiser's box, with what it means.
+    pub at_bound: Vec<(&'static str, fit::Bound, &'static str)>,
+    /// For a transfer-function fit: whether `P_x`'s and `P_z`'s SK
+    /// iterations converged.
+    pub tf_converged: Option<(bool, bool)>,
     /// Human-readable warnings (low coherence, poor fit, biased estimate).
     pub warnings: Vec<String>,
 }
+
+/// How a fit error compares with what the data can show: the RMS
+/// relative standard deviation of the lines (noise) and the output's
+/// nonlinear distortion (relative amplitude).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Judgement {
+    pub fit_rel_rms: f64,
+    pub noise_rel: Option<f64>,
+    pub distortion_rel: Option<f64>,
+    /// The fit error is within [`EXPLAINED`] times what noise and
+    /// distortion explain (`None`: neither was estimated).
+    pub explained: Option<bool>,
+}
+
+/// A fit error up to this multiple of `sqrt(noise^2 + distortion^2)` is
+/// what the data allow: with noise alone the expected RMS relative error
+/// equals the RMS relative standard deviation (the few fitted parameters
+/// take a share `p / 2N`, negligible for N >= 12 lines), and its sampling
+/// spread over `N` lines is about `1 / sqrt(2N)` of it, so twice the noise
+/// is many standard deviations away.
+pub const EXPLAINED: f64 = 2.0;
 
 /// The FRFs of a `[plant]` section at angular frequencies, `(P_x, P_z)`,
 /// as milc models them (see [`fit::two_mass_frf`]).
@@ -117,6 +160,10 @@ fn coherence_warning(name: &str, f: &Frf) -> Option<String> {
 /// The lines of a measured FRF the fit uses: coherence at least
 /// [`FIT_COHERENCE`], or the [`MIN_FIT_LINES`] most coherent ones.
 pub fn fit_lines(f: &Frf) -> Frf {
+    if f.coherence.iter().any(|c| c.is_nan()) {
+        // Too few periods to tell good lines from bad: all are used.
+        return f.clone();
+    }
     let good = f.coherence.iter().filter(|&&c| c >= FIT_COHERENCE).count();
     if good >= MIN_FIT_LINES.min(f.len()) {
         return f.select(|k| f.coherence[k] >= FIT_COHERENCE);
@@ -145,22 +192,57 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
             "no periodic excitation found: Welch averaging over {blocks} Hann segments (leakage limits the accuracy at lightly damped modes; give --period if the excitation is periodic)"
         ));
     }
+    let blocks = match frfs.averaging {
+        Averaging::Periodic { blocks, .. } | Averaging::Welch { blocks, .. } => blocks,
+    };
+    if blocks < frf::MIN_BLOCKS_FOR_SPREAD {
+        warnings.push(format!(
+            "only {blocks} usable period(s) (the first is dropped): no coherence, standard deviation or noise level can be estimated; record at least {} periods",
+            frf::MIN_BLOCKS_FOR_SPREAD + 1
+        ));
+    }
     warnings.extend(coherence_warning("P_x", &frfs.px));
     warnings.extend(coherence_warning("P_z", &frfs.pz));
+    let evidence = noise::evidence(rec, &frfs)?;
     let fit_px = fit_lines(&frfs.px);
     let fit_pz = fit_lines(&frfs.pz);
-    let (plant, start, modes) = match opts.model {
+    let mut at_bound = Vec::new();
+    let mut tf_converged = None;
+    let (plant, start, modes, delay_s) = match opts.model {
         ModelKind::TwoMass => {
-            let f = fit::fit_two_mass(&fit_px, &fit_pz, ts)?;
+            let f = fit::fit_two_mass_delay(&fit_px, &fit_pz, ts, opts.fit_delay)?;
+            for &(name, b) in &f.at_bound {
+                let meaning = fit::bound_meaning(name, b);
+                at_bound.push((name, b, meaning));
+                warnings.push(format!(
+                    "{name} at its {} bound: {meaning}",
+                    match b {
+                        fit::Bound::Lower => "lower",
+                        fit::Bound::Upper => "upper",
+                    }
+                ));
+            }
             (
                 PlantConfig::TwoMass(f.params),
                 Some(f.start),
                 fit::two_mass_modes(&f.params),
+                f.delay_s,
             )
         }
         ModelKind::TransferFunctions { px, pz } => {
-            let a = fit::fit_tf(&fit_px, ts, px.0, px.1, 20)?;
-            let b = fit::fit_tf(&fit_pz, ts, pz.0, pz.1, 20)?;
+            let fa = fit::fit_tf_delay(&fit_px, ts, px.0, px.1, opts.fit_delay)?;
+            let fb = fit::fit_tf_report(&fit_pz, ts, pz.0, pz.1, 20)?;
+            tf_converged = Some((fa.converged, fb.converged));
+            for (name, f) in [("P_x", &fa), ("P_z", &fb)] {
+                if !f.converged {
+                    warnings.push(format!(
+                        "{name}: the transfer-function fit did not converge in {} iterations (the denominator still moved by more than {:e}): the fit is the last iterate, try other orders",
+                        f.iterations,
+                        fit::SK_TOLERANCE
+                    ));
+                }
+            }
+            let (a, b) = (fa.tf, fb.tf);
             let modes = fit::tf_modes(&a, &b, ts);
             for (name, tf) in [("P_x", &a), ("P_z", &b)] {
                 if tf.poles().iter().any(|p| p.norm() >= 1.0) {
@@ -177,10 +259,11 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
                     den: b.den.clone(),
                 },
             };
-            (plant, None, modes)
+            (plant, None, modes, fa.delay_s)
         }
     };
-    let (a, _) = plant_frf(&plant, ts, &fit_px.omega_rad_s())?;
+    let (mut a, _) = plant_frf(&plant, ts, &fit_px.omega_rad_s())?;
+    fit::delayed(&mut a, &fit_px.omega_rad_s(), delay_s);
     let (_, b) = plant_frf(&plant, ts, &fit_pz.omega_rad_s())?;
     if a.iter()
         .chain(&b)
@@ -193,12 +276,63 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
     let px_error = FitError::new(&fit_px, &a);
     let pz_error = FitError::new(&fit_pz, &b);
     for (name, e) in [("P_x", &px_error), ("P_z", &pz_error)] {
-        if e.rel_rms_coh.is_nan() || e.rel_rms_coh > POOR_FIT {
+        let (v, what) = if e.rel_rms_coh.is_nan() {
+            (e.rel_rms, "relative RMS error")
+        } else {
+            (e.rel_rms_coh, "SNR-weighted relative error")
+        };
+        if v.is_nan() || v > POOR_FIT {
             warnings.push(format!(
-                "{name}: poor fit, SNR-weighted relative error {:.1} % (> {:.0} %)",
-                100.0 * e.rel_rms_coh,
+                "{name}: poor fit, {what} {:.1} % (> {:.0} %)",
+                100.0 * v,
                 100.0 * POOR_FIT
             ));
+        }
+    }
+    // Modes beyond the model, in the residual of each FRF.
+    let known: Vec<Mode> = modes
+        .px_resonances
+        .iter()
+        .chain(&modes.px_antiresonances)
+        .chain(&modes.pz_resonances)
+        .copied()
+        .collect();
+    let mut um = unmodelled::find("P_x", &fit_px, &a, &known);
+    um.extend(unmodelled::find("P_z", &fit_pz, &b, &known));
+    let unmodelled = unmodelled::merge(um);
+    for m in &unmodelled {
+        warnings.push(format!(
+            "unmodelled mode at {:.1} Hz (damping {:.3}, seen in {}): the fitted model does not describe it; \
+             learning with this model may diverge near that frequency; run `milc certify` on the measured FRF (identify --frf) before learning",
+            m.mode.freq_hz, m.mode.damping, m.frf
+        ));
+    }
+    // P_z's own resonance, against P_x's antiresonance.
+    let pz_own = fit::fit_tf_report(&fit_pz, ts, 2, 2, 20)
+        .map(|f| fit::discrete_modes(&f.tf.poles(), ts))
+        .unwrap_or_default();
+    if let (Some(o), Some(x)) = (pz_own.first(), modes.px_antiresonances.first()) {
+        // The two are one physical mode: apart by more than its half-power
+        // bandwidth (zeta f), the two FRFs disagree on it.
+        let bw = (o.damping.abs() * o.freq_hz).max(x.damping.abs() * x.freq_hz);
+        if (o.freq_hz - x.freq_hz).abs() > bw {
+            warnings.push(format!(
+                "P_z's own resonance {:.2} Hz differs from P_x's antiresonance {:.2} Hz by more than its bandwidth ({bw:.2} Hz): the two FRFs do not agree on the table mode (sensor placement, a mode between the encoders?)",
+                o.freq_hz, x.freq_hz
+            ));
+        }
+    }
+    if let Some(ev) = &evidence {
+        for (name, s) in [("tau", &ev.tau), ("y_m", &ev.y_m), ("y_t", &ev.y_t)] {
+            for (cls, l) in [("odd", &s.odd), ("even", &s.even)] {
+                if let Some(l) = l.filter(|l| l.above_noise) {
+                    warnings.push(format!(
+                        "{name}: nonlinear distortion on the non-excited {cls} lines, {:.1} dB below the excited ones and {:.1} dB above the noise: the model is the best linear approximation at this excitation level",
+                        -l.db,
+                        l.db - l.noise_db
+                    ));
+                }
+            }
         }
     }
     Ok(Identification {
@@ -209,6 +343,12 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
         modes,
         px_error,
         pz_error,
+        delay_s,
+        evidence,
+        unmodelled,
+        pz_own,
+        at_bound,
+        tf_converged,
         warnings,
     })
 }
@@ -288,6 +428,43 @@ pub struct FrfSummary {
 }
 
 impl Identification {
+    /// The fitted model's `(P_x, P_z)` at angular frequencies, with the
+    /// fitted delay of `P_x`: what the fit error and the figure compare.
+    pub fn model_frf(&self, omega_rad_s: &[f64]) -> Result<fit::FrfPair> {
+        let (mut a, b) = plant_frf(&self.plant, self.frfs.ts, omega_rad_s)?;
+        fit::delayed(&mut a, omega_rad_s, self.delay_s);
+        Ok((a, b))
+    }
+
+    /// The fit errors of `P_x` and `P_z` against noise and distortion.
+    pub fn judgement(&self) -> (Judgement, Judgement) {
+        let judge = |f: &Frf, e: &FitError, out: Option<&SignalLevels>| {
+            let lines = fit_lines(f);
+            let s: Vec<f64> = lines.std_rel.iter().copied().filter(|v| v.is_finite()).collect();
+            let noise_rel = (!s.is_empty() && s.len() == lines.len())
+                .then(|| (s.iter().map(|v| v * v).sum::<f64>() / s.len() as f64).sqrt());
+            let distortion_rel = out.and_then(Evidence::distortion_rel);
+            let explained = match (noise_rel, distortion_rel) {
+                (None, None) => None,
+                (n, d) => {
+                    let budget = (n.unwrap_or(0.0).powi(2) + d.unwrap_or(0.0).powi(2)).sqrt();
+                    Some(e.rel_rms <= EXPLAINED * budget)
+                }
+            };
+            Judgement {
+                fit_rel_rms: e.rel_rms,
+                noise_rel,
+                distortion_rel,
+                explained,
+            }
+        };
+        let ev = self.evidence.as_ref();
+        (
+            judge(&self.frfs.px, &self.px_error, ev.map(|e| &e.y_m)),
+            judge(&self.frfs.pz, &self.pz_error, ev.map(|e| &e.y_t)),
+        )
+    }
+
     pub fn summary(&self) -> Summary<'_> {
         let m = &self.modes;
         let (averaging, block_samples, blocks) = match self.frfs.averaging {

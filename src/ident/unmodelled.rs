@@ -1,0 +1,255 @@
+//! Modes the fitted model leaves out: resonances in the residual
+//! `G_meas / G_model` of each FRF.
+//!
+//! A mode the model lacks multiplies the measured FRF by a pole-zero pair
+//! (a mode of a chain of masses adds a pole pair to every transfer function
+//! of the chain and a zero pair to most; Preumont, *Vibration Control of
+//! Active Structures*, ch. 2). So the residual's complex logarithm
+//! `r_k = ln(G_k / M_k)` is fitted by the log of the unit-DC-gain factor
+//!
+//! `F(s) = (w_p² / w_z²) (s² + 2 z_z w_z s + w_z²) / (s² + 2 z_p w_p s + w_p²)`
+//!
+//! (Levenberg–Marquardt on `ln w_p, ln z_p, ln w_z, ln z_z`, started where
+//! the residual changes fastest from line to line). A candidate is kept
+//! when
+//!
+//! - it explains the residual: the F-test of the nested least-squares
+//!   problem, `((C0 - C1)/4) / (C1 / (2N - 4)) > F_crit(4, 2N - 4)` at the
+//!   level [`ALPHA`] shared (Bonferroni) among all candidates tried. The
+//!   residual's own scatter after the fit is the error scale, so a model
+//!   error spread evenly over the band is not taken for a mode;
+//! - it is a resonance: a complex pole pair with a peak, `z_p < 1/√2`, inside
+//!   the excited band;
+//! - it is not one of the model's own modes: farther than ten half-power
+//!   bandwidths (`10 z f`) and two line spacings from each. A wrong
+//!   frequency or damping of a fitted mode leaves a residual that is itself
+//!   a pole-zero pair, falling off as `z f / |f - f_0|`: within ten
+//!   bandwidths (a tenth of its peak) it cannot be told from a missing mode.
+
+use nalgebra::{Complex, DMatrix, DVector, Dyn, Owned};
+
+use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
+
+use super::fit::Mode;
+use super::frf::Frf;
+
+const TWO_PI: f64 = 2.0 * std::f64::consts::PI;
+
+/// Family-wise false-alarm level of the unmodelled-mode search.
+pub const ALPHA: f64 = 1e-3;
+/// Candidates tried per FRF and round; rounds per FRF.
+const CANDIDATES: usize = 5;
+const ROUNDS: usize = 3;
+
+/// A mode found in the residual of one FRF.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct UnmodelledMode {
+    /// The pole pair: frequency and damping.
+    pub mode: Mode,
+    /// The zero pair that comes with it in this FRF.
+    pub zero: Mode,
+    /// `P_x` or `P_z`.
+    pub frf: &'static str,
+    /// The F statistic (see the module doc) and its critical value.
+    pub f_stat: f64,
+    pub f_crit: f64,
+}
+
+/// `P(F > f)` for `F(4, d2)`: `I_x(d2/2, 2) = x^a (1 + a (1 - x))`, `x = d2 / (d2 + 4 f)`.
+fn f4_survival(f: f64, d2: f64) -> f64 {
+    let a = d2 / 2.0;
+    let x = d2 / (d2 + 4.0 * f);
+    x.powf(a) * (1.0 + a * (1.0 - x))
+}
+
+/// The `1 - alpha` quantile of `F(4, d2)`, by bisection.
+pub fn f4_critical(alpha: f64, d2: f64) -> f64 {
+    let (mut lo, mut hi) = (0.0, 1e8);
+    for _ in 0..200 {
+        let m = 0.5 * (lo + hi);
+        if f4_survival(m, d2) > alpha {
+            lo = m;
+        } else {
+            hi = m;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+/// `ln F(j w)` of the mode factor (module doc) at parameters `theta`.
+fn ln_factor(theta: &DVector<f64>, w: f64) -> Complex<f64> {
+    let (wp, zp, wz, zz) = (theta[0].exp(), theta[1].exp(), theta[2].exp(), theta[3].exp());
+    let s = Complex::new(0.0, w);
+    let num = s * s + s * (2.0 * zz * wz) + wz * wz;
+    let den = s * s + s * (2.0 * zp * wp) + wp * wp;
+    (num / den * (wp * wp / (wz * wz))).ln()
+}
+
+struct Problem<'a> {
+    r: &'a [Complex<f64>],
+    w: &'a [f64],
+    omega: &'a [f64],
+    theta: DVector<f64>,
+}
+
+impl Problem<'_> {
+    fn res(&self, t: &DVector<f64>) -> Option<DVector<f64>> {
+        let mut out = DVector::zeros(2 * self.r.len());
+        for k in 0..self.r.len() {
+            let mut d = self.r[k] - ln_factor(t, self.omega[k]);
+            // The phase residual modulo 2 pi: a pole pair turns it by up to pi.
+            d.im = (d.im + std::f64::consts::PI).rem_euclid(TWO_PI) - std::f64::consts::PI;
+            out[2 * k] = self.w[k] * d.re;
+            out[2 * k + 1] = self.w[k] * d.im;
+        }
+        out.iter().all(|v| v.is_finite()).then_some(out)
+    }
+}
+
+impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_> {
+    type ResidualStorage = Owned<f64, Dyn>;
+    type JacobianStorage = Owned<f64, Dyn, Dyn>;
+    type ParameterStorage = Owned<f64, Dyn>;
+    fn set_params(&mut self, x: &DVector<f64>) {
+        // Damping between 1e-4 and 10, frequencies within e^±3 of the start.
+        let mut t = x.clone();
+        t[1] = t[1].clamp(-9.2, 2.3);
+        t[3] = t[3].clamp(-9.2, 2.3);
+        self.theta = t;
+    }
+    fn params(&self) -> DVector<f64> {
+        self.theta.clone()
+    }
+    fn residuals(&self) -> Option<DVector<f64>> {
+        self.res(&self.theta)
+    }
+    fn jacobian(&self) -> Option<DMatrix<f64>> {
+        let h = 1e-6;
+        let r0 = self.residuals()?;
+        let mut j = DMatrix::zeros(r0.len(), 4);
+        for i in 0..4 {
+            let mut tp = self.theta.clone();
+            tp[i] += h;
+            let mut tm = self.theta.clone();
+            tm[i] -= h;
+            j.set_column(i, &((self.res(&tp)? - self.res(&tm)?) / (2.0 * h)));
+        }
+        Some(j)
+    }
+}
+
+fn cost(r: &[Complex<f64>], w: &[f64]) -> f64 {
+    r.iter().zip(w).map(|(d, w)| w * w * d.norm_sqr()).sum()
+}
+
+fn mode_of(wn: f64, z: f64) -> Mode {
+    Mode {
+        freq_hz: wn / TWO_PI,
+        damping: z,
+    }
+}
+
+/// Resonances in the residual of `meas` against `model` (values at the
+/// lines of `meas`) that are not near `known` modes (module doc).
+pub fn find(name: &'static str, meas: &Frf, model: &[Complex<f64>], known: &[Mode]) -> Vec<UnmodelledMode> {
+    let n = meas.len();
+    if n < 12 {
+        return vec![];
+    }
+    let omega = meas.omega_rad_s();
+    // Weights as the fit's (noise plus a 2 % floor), unnormalised.
+    let w: Vec<f64> = meas
+        .std_rel
+        .iter()
+        .map(|&s| if s.is_finite() { 1.0 / (s * s + 4e-4).sqrt() } else if s.is_nan() { 50.0 } else { 0.0 })
+        .collect();
+    let mut r: Vec<Complex<f64>> = meas.value.iter().zip(model).map(|(g, m)| (g / m).ln()).collect();
+    let (f_lo, f_hi) = (meas.freq_hz[0], meas.freq_hz[n - 1]);
+    let df = (f_hi - f_lo) / (n - 1) as f64;
+    let d2 = (2 * n - 4) as f64;
+    let f_crit = f4_critical(ALPHA / (2 * CANDIDATES * ROUNDS) as f64, d2);
+    let near_known = |f: f64, list: &[Mode]| {
+        list.iter()
+            .any(|m| (f - m.freq_hz).abs() < (10.0 * m.damping.abs() * m.freq_hz).max(2.0 * df))
+    };
+    let mut found = Vec::new();
+    for _ in 0..ROUNDS {
+        let c0 = cost(&r, &w);
+        // Where the residual changes fastest, away from the known modes.
+        let mut slope: Vec<(f64, usize)> = (1..n - 1)
+            .map(|k| ((w[k] * (r[k + 1] - r[k - 1])).norm(), k))
+            .filter(|&(_, k)| !near_known(meas.freq_hz[k], known))
+            .collect();
+        slope.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let mut picked: Vec<usize> = Vec::new();
+        for &(_, k) in &slope {
+            if picked.iter().all(|&p| (meas.freq_hz[p] - meas.freq_hz[k]).abs() > 3.0 * df) {
+                picked.push(k);
+            }
+            if picked.len() == CANDIDATES {
+                break;
+            }
+        }
+        let mut best: Option<(f64, DVector<f64>)> = None;
+        for &k in &picked {
+            for ratio in [0.95, 1.05] {
+                let wp = omega[k];
+                let t0 = DVector::from_vec(vec![wp.ln(), 0.02f64.ln(), (wp * ratio).ln(), 0.02f64.ln()]);
+                let p = Problem {
+                    r: &r,
+                    w: &w,
+                    omega: &omega,
+                    theta: t0,
+                };
+                let (p, rep) = LevenbergMarquardt::new().with_patience(100).minimize(p);
+                let c1 = 2.0 * rep.objective_function;
+                let t = p.theta;
+                let fp = t[0].exp() / TWO_PI;
+                // A resonance (a peak: z < 1/sqrt 2) inside the band, not a known mode.
+                let valid = t[1].exp() < std::f64::consts::FRAC_1_SQRT_2
+                    && fp >= f_lo
+                    && fp <= f_hi
+                    && !near_known(fp, known);
+                if valid && c1.is_finite() && best.as_ref().is_none_or(|b| c1 < b.0) {
+                    best = Some((c1, t));
+                }
+            }
+        }
+        let Some((c1, t)) = best else { break };
+        let f_stat = ((c0 - c1) / 4.0) / (c1 / d2).max(f64::MIN_POSITIVE);
+        let (wp, zp, wz, zz) = (t[0].exp(), t[1].exp(), t[2].exp(), t[3].exp());
+        let mode = mode_of(wp, zp);
+        if f_stat <= f_crit {
+            break;
+        }
+        found.push(UnmodelledMode {
+            mode,
+            zero: mode_of(wz, zz),
+            frf: name,
+            f_stat,
+            f_crit,
+        });
+        for (rk, &om) in r.iter_mut().zip(&omega) {
+            *rk -= ln_factor(&t, om);
+        }
+    }
+    found
+}
+
+/// The modes of both FRFs as one list: a mode seen in both (within 3 %,
+/// the spread of two independent fits of the same lightly damped mode on
+/// a 1 Hz grid) counted once, from the FRF where it is clearer (larger F).
+pub fn merge(mut all: Vec<UnmodelledMode>) -> Vec<UnmodelledMode> {
+    all.sort_by(|a, b| b.f_stat.total_cmp(&a.f_stat));
+    let mut out: Vec<UnmodelledMode> = Vec::new();
+    for m in all {
+        if out
+            .iter()
+            .all(|o| (o.mode.freq_hz - m.mode.freq_hz).abs() > 0.03 * o.mode.freq_hz)
+        {
+            out.push(m);
+        }
+    }
+    out.sort_by(|a, b| a.mode.freq_hz.total_cmp(&b.mode.freq_hz));
+    out
+}
