@@ -214,12 +214,48 @@ fn text_report(
         w.sort_by(|a, b| a.total_cmp(b));
         (w[0], w[w.len() / 2])
     };
-    let (cxm, cxd) = med(&f.px.coherence);
-    let (czm, czd) = med(&f.pz.coherence);
-    let _ = writeln!(
-        s,
-        "coherence   P_x min {cxm:.3} median {cxd:.3};  P_z min {czm:.3} median {czd:.3}"
-    );
+    if f.px.coherence.iter().any(|c| c.is_nan()) {
+        let _ = writeln!(
+            s,
+            "coherence   not estimated (fewer than {} usable periods)",
+            ident::frf::MIN_BLOCKS_FOR_SPREAD
+        );
+    } else {
+        let (cxm, cxd) = med(&f.px.coherence);
+        let (czm, czd) = med(&f.pz.coherence);
+        let _ = writeln!(
+            s,
+            "coherence   P_x min {cxm:.3} median {cxd:.3};  P_z min {czm:.3} median {czd:.3}"
+        );
+    }
+    match &id.evidence {
+        None => {
+            let _ = writeln!(s, "noise       not estimated (needs a periodic excitation and at least {} periods)", ident::frf::MIN_BLOCKS_FOR_SPREAD);
+        }
+        Some(ev) => {
+            let _ = writeln!(
+                s,
+                "noise       of the averaged spectrum, relative to the excited lines: tau {:.1} dB, y_m {:.1} dB, y_t {:.1} dB",
+                ev.tau.noise_db, ev.y_m.noise_db, ev.y_t.noise_db
+            );
+            if ev.design == ident::noise::Design::Full {
+                let _ = writeln!(s, "distortion  not measurable: every line of the band is excited (an odd-odd or random-odd multisine leaves lines out)");
+            }
+            for (name, l) in [("tau", &ev.tau), ("y_m", &ev.y_m), ("y_t", &ev.y_t)] {
+                for (cls, v) in [("odd", &l.odd), ("even", &l.even)] {
+                    if let Some(v) = v {
+                        let _ = writeln!(
+                            s,
+                            "distortion  {name:<3} non-excited {cls:<4} lines {:6.1} dB (noise there {:6.1} dB): {}",
+                            v.db,
+                            v.noise_db,
+                            if v.above_noise { "above the noise" } else { "at the noise" }
+                        );
+                    }
+                }
+            }
+        }
+    }
     let _ = writeln!(s);
     let m = &id.modes;
     let line = |s: &mut String, what: &str, v: &[ident::Mode]| {
@@ -238,20 +274,65 @@ fn text_report(
     line(&mut s, "resonance", &m.px_resonances);
     line(&mut s, "antiresonance", &m.px_antiresonances);
     let _ = writeln!(s, "P_z (y_m -> y_t)");
-    line(&mut s, "resonance", &m.pz_resonances);
+    line(&mut s, "resonance (own fit)", &id.pz_own);
+    line(&mut s, "resonance (model)", &m.pz_resonances);
+    if let (Some(o), Some(x)) = (id.pz_own.first(), m.px_antiresonances.first()) {
+        let _ = writeln!(
+            s,
+            "  model check            P_z's own resonance - P_x's antiresonance = {:+.3} Hz (0 for a two-mass plant)",
+            o.freq_hz - x.freq_hz
+        );
+    }
+    let _ = writeln!(
+        s,
+        "delay       {:.3e} s = {:.3} samples (P_x){}",
+        id.delay_s,
+        id.delay_s / f.ts,
+        if a.no_delay { ", not fitted (--no-delay)" } else { "" }
+    );
+    if id.unmodelled.is_empty() {
+        let _ = writeln!(s, "unmodelled  none found in the residuals");
+    }
+    for u in &id.unmodelled {
+        let _ = writeln!(
+            s,
+            "unmodelled  mode {:9.3} Hz   damping {:.4}   (in {}'s residual, F = {:.1} > {:.1})",
+            u.mode.freq_hz, u.mode.damping, u.frf, u.f_stat, u.f_crit
+        );
+    }
     let _ = writeln!(s);
     let _ = writeln!(
         s,
-        "fit error   (rel. RMS |G - G_model| / |G_model|; SNR-weighted; RMS dB; RMS deg)"
+        "fit error   relative RMS |G - G_model| / |G_model|; SNR-weighted relative RMS; RMS dB; RMS deg"
     );
     for (name, e) in [("P_x", &id.px_error), ("P_z", &id.pz_error)] {
+        let coh = if e.rel_rms_coh.is_nan() {
+            "     n/a ".to_string()
+        } else {
+            format!("{:6.2} %", 100.0 * e.rel_rms_coh)
+        };
         let _ = writeln!(
             s,
-            "  {name}       {:6.2} %   {:6.2} %   {:5.2} dB   {:5.2} deg",
+            "  {name}       {:6.2} %   {coh}   {:5.2} dB   {:5.2} deg",
             100.0 * e.rel_rms,
-            100.0 * e.rel_rms_coh,
             e.mag_rms_db,
             e.phase_rms_deg
+        );
+    }
+    let (jx, jz) = id.judgement();
+    for (name, j) in [("P_x", jx), ("P_z", jz)] {
+        let pct = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{:.2} %", 100.0 * v));
+        let verdict = match j.explained {
+            None => "cannot be judged (no noise estimate)",
+            Some(true) => "explained by noise and distortion",
+            Some(false) => "larger than noise and distortion explain: the model misses dynamics",
+        };
+        let _ = writeln!(
+            s,
+            "  {name} relative RMS {:.2} % against noise {} and distortion {}: {verdict}",
+            100.0 * j.fit_rel_rms,
+            pct(j.noise_rel),
+            pct(j.distortion_rel)
         );
     }
     let _ = writeln!(

@@ -374,7 +374,53 @@ pub struct Summary<'a> {
     /// The `[plant]` section's content (`kind` and its keys).
     pub plant: &'a PlantConfig,
     pub frf: FrfSummary,
+    /// The fitted pure delay of `P_x`, s, and in samples.
+    pub delay_s: f64,
+    pub delay_samples: f64,
+    /// Resonances the FRFs show and the model does not (Hz, damping).
+    pub unmodelled_modes_hz: Vec<f64>,
+    pub unmodelled_damping: Vec<f64>,
+    /// Noise of the period-averaged spectrum relative to the excited
+    /// level, dB, per signal (`null`: Welch, or fewer than 3 periods).
+    pub noise_db: Option<PerSignal<f64>>,
+    /// Levels of the non-excited odd and even lines relative to the
+    /// excited ones, dB, per signal (`null` where the design leaves no
+    /// lines out).
+    pub nonlinear_distortion: Option<PerSignal<Distortion>>,
+    /// Two-mass parameters at the optimiser's box, with their meaning.
+    pub at_bound: Vec<BoundSummary>,
+    /// The fit errors against noise and distortion.
+    pub judgement: JudgementSummary,
     pub warnings: &'a [String],
+}
+
+#[derive(Debug, Serialize)]
+pub struct PerSignal<T> {
+    pub tau: T,
+    pub y_m: T,
+    pub y_t: T,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Distortion {
+    pub odd_db: Option<f64>,
+    pub even_db: Option<f64>,
+    /// Above the noise by the test of [`noise`] (4 sigma).
+    pub odd_above_noise: Option<bool>,
+    pub even_above_noise: Option<bool>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct BoundSummary {
+    pub parameter: &'static str,
+    pub bound: fit::Bound,
+    pub meaning: &'static str,
+}
+
+#[derive(Debug, Serialize)]
+pub struct JudgementSummary {
+    pub px: Judgement,
+    pub pz: Judgement,
 }
 
 #[derive(Debug, Serialize)]
@@ -391,14 +437,24 @@ pub struct PxSummary {
 
 #[derive(Debug, Serialize)]
 pub struct PzSummary {
+    /// From `P_z`'s own FRF (a 2/2 discrete fit of it alone).
     pub resonances_hz: Vec<f64>,
     pub damping: Vec<f64>,
+    /// The fitted model's `P_z` resonance (for a two-mass fit: `P_x`'s antiresonance).
+    pub model_resonances_hz: Vec<f64>,
+    /// `P_z`'s own resonance minus `P_x`'s antiresonance, Hz: zero for a
+    /// true two-mass plant (the model check).
+    pub minus_px_antiresonance_hz: Option<f64>,
 }
 
 #[derive(Debug, Serialize)]
 pub struct FitSummary {
     /// `two_mass` or `transfer_functions`.
     pub model: &'static str,
+    /// For a transfer-function fit: whether `P_x`'s and `P_z`'s
+    /// Sanathanan–Koerner iterations converged.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub converged: Option<[bool; 2]>,
     pub px: FitError,
     pub pz: FitError,
     /// Lines the fit used (coherence >= 0.5) of `P_x` and of `P_z`.
@@ -481,14 +537,20 @@ impl Identification {
                 antiresonance_damping: m.px_antiresonances.iter().map(|m| m.damping).collect(),
             },
             pz: PzSummary {
-                resonances_hz: m.pz_resonances.iter().map(|m| m.freq_hz).collect(),
-                damping: m.pz_resonances.iter().map(|m| m.damping).collect(),
+                resonances_hz: self.pz_own.iter().map(|m| m.freq_hz).collect(),
+                damping: self.pz_own.iter().map(|m| m.damping).collect(),
+                model_resonances_hz: m.pz_resonances.iter().map(|m| m.freq_hz).collect(),
+                minus_px_antiresonance_hz: match (self.pz_own.first(), m.px_antiresonances.first()) {
+                    (Some(o), Some(x)) => Some(o.freq_hz - x.freq_hz),
+                    _ => None,
+                },
             },
             fit: FitSummary {
                 model: match self.plant {
                     PlantConfig::TwoMass(_) => "two_mass",
                     PlantConfig::TransferFunctions { .. } => "transfer_functions",
                 },
+                converged: self.tf_converged.map(|(a, b)| [a, b]),
                 px: self.px_error,
                 pz: self.pz_error,
                 lines_px: self.fit_lines.0,
@@ -513,6 +575,45 @@ impl Identification {
                 f_max_hz: f.last().copied().unwrap_or(f64::NAN),
                 px_min_coherence: minc(&self.frfs.px.coherence),
                 pz_min_coherence: minc(&self.frfs.pz.coherence),
+            },
+            delay_s: self.delay_s,
+            delay_samples: self.delay_s / self.frfs.ts,
+            unmodelled_modes_hz: self.unmodelled.iter().map(|m| m.mode.freq_hz).collect(),
+            unmodelled_damping: self.unmodelled.iter().map(|m| m.mode.damping).collect(),
+            noise_db: self.evidence.as_ref().map(|e| PerSignal {
+                tau: e.tau.noise_db,
+                y_m: e.y_m.noise_db,
+                y_t: e.y_t.noise_db,
+            }),
+            nonlinear_distortion: self
+                .evidence
+                .as_ref()
+                .filter(|e| e.design != noise::Design::Full)
+                .map(|e| {
+                    let d = |s: &SignalLevels| Distortion {
+                        odd_db: s.odd.map(|l| l.db),
+                        even_db: s.even.map(|l| l.db),
+                        odd_above_noise: s.odd.map(|l| l.above_noise),
+                        even_above_noise: s.even.map(|l| l.above_noise),
+                    };
+                    PerSignal {
+                        tau: d(&e.tau),
+                        y_m: d(&e.y_m),
+                        y_t: d(&e.y_t),
+                    }
+                }),
+            at_bound: self
+                .at_bound
+                .iter()
+                .map(|&(parameter, bound, meaning)| BoundSummary {
+                    parameter,
+                    bound,
+                    meaning,
+                })
+                .collect(),
+            judgement: {
+                let (px, pz) = self.judgement();
+                JudgementSummary { px, pz }
             },
             warnings: &self.warnings,
         }

@@ -9,7 +9,7 @@ use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
-use super::{plant_frf, Frf, Identification};
+use super::{Frf, Identification};
 use crate::error::{Error, Result};
 
 const MEAS: RGBColor = RGBColor(31, 119, 180);
@@ -68,6 +68,7 @@ fn panel<DB: DrawingBackend, X>(
     meas: &[(f64, f64)],
     used: &[bool],
     model: Option<&[(f64, f64)]>,
+    levels: &[Levels],
 ) -> Result<()>
 where
     X: AsRangedCoord<Value = f64>,
@@ -101,6 +102,29 @@ where
         .map_err(perr)?
         .label("measured")
         .legend(|(x, y)| Circle::new((x + 10, y), 3, MEAS.filled()));
+    // Noise and distortion levels under the FRF (noise/distortion module).
+    for l in levels {
+        let pts: Vec<(f64, f64)> = l
+            .points
+            .iter()
+            .copied()
+            .filter(|&(_, v)| v.is_finite() && v >= y.0 && v <= y.1)
+            .collect();
+        let c = l.color;
+        if l.line {
+            chart
+                .draw_series(LineSeries::new(pts, c.stroke_width(1)))
+                .map_err(perr)?
+                .label(l.label)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(1)));
+        } else {
+            chart
+                .draw_series(pts.into_iter().map(|p| Cross::new(p, 3, c.stroke_width(1))))
+                .map_err(perr)?
+                .label(l.label)
+                .legend(move |(x, y)| Cross::new((x + 10, y), 3, c.stroke_width(1)));
+        }
+    }
     if let Some(m) = model {
         chart
             .draw_series(LineSeries::new(m.iter().copied(), MODEL.stroke_width(2)))
@@ -118,9 +142,20 @@ where
     Ok(())
 }
 
+const NOISE: RGBColor = RGBColor(120, 120, 120);
+const ODD: RGBColor = RGBColor(44, 160, 44);
+const EVEN: RGBColor = RGBColor(148, 103, 189);
+
+/// A level drawn under the FRF: a line (noise) or crosses (distortion).
+struct Levels {
+    label: &'static str,
+    color: RGBColor,
+    line: bool,
+    points: Vec<(f64, f64)>,
+}
+
 /// The Bode figure as SVG text.
 pub fn bode_svg(id: &Identification) -> Result<String> {
-    let ts = id.frfs.ts;
     let fl = &id.frfs.px.freq_hz;
     let (f0, f1) = (fl[0], *fl.last().unwrap());
     // Dense log grid for the model lines.
@@ -132,7 +167,7 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
         .iter()
         .map(|f| 2.0 * std::f64::consts::PI * f)
         .collect();
-    let (mx, mz) = plant_frf(&id.plant, ts, &omega)?;
+    let (mx, mz) = id.model_frf(&omega)?;
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (1200, 900)).into_drawing_area();
@@ -167,7 +202,7 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
             // model phase + arg(measured / model), so a mismatch shows as
             // itself and never as a 360 deg jump.
             let ph_model = unwrap_deg(model);
-            let at_lines = plant_frf(&id.plant, ts, &m.omega_rad_s())?;
+            let at_lines = id.model_frf(&m.omega_rad_s())?;
             let model_lines = if col == 0 { &at_lines.0 } else { &at_lines.1 };
             let ph_lines = unwrap_deg(model_lines);
             let ph_meas: Vec<(f64, f64)> = m
@@ -206,15 +241,67 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
                 0.05,
             );
             let e = if col == 0 { &id.px_error } else { &id.pz_error };
+            // The noise of the estimate, |G| std_rel, and the distortion at
+            // the non-excited lines, in the FRF's units.
+            let mut levels = vec![Levels {
+                label: "noise (std of the estimate)",
+                color: NOISE,
+                line: true,
+                points: m
+                    .freq_hz
+                    .iter()
+                    .zip(&m.value)
+                    .zip(&m.std_rel)
+                    .filter(|(_, s)| s.is_finite() && **s > 0.0)
+                    .map(|((f, v), s)| (*f, db(*v * *s)))
+                    .collect(),
+            }];
+            if let Some(ev) = &id.evidence {
+                let (odd, even) = if col == 0 {
+                    (&ev.px_odd, &ev.px_even)
+                } else {
+                    (&ev.pz_odd, &ev.pz_even)
+                };
+                let to_db = |v: &[(f64, f64)]| -> Vec<(f64, f64)> {
+                    v.iter().map(|&(f, a)| (f, 20.0 * a.log10())).collect()
+                };
+                for (label, color, pts) in [
+                    ("odd non-excited lines", ODD, to_db(odd)),
+                    ("even non-excited lines", EVEN, to_db(even)),
+                ] {
+                    if !pts.is_empty() {
+                        levels.push(Levels {
+                            label,
+                            color,
+                            line: false,
+                            points: pts,
+                        });
+                    }
+                }
+            }
+            let yr_mag = (
+                levels
+                    .iter()
+                    .flat_map(|l| l.points.iter().map(|p| p.1))
+                    .filter(|v| v.is_finite())
+                    .fold(yr_mag.0, f64::min)
+                    .max(yr_mag.0 - 60.0),
+                yr_mag.1,
+            );
             panel(
                 &rows[col],
-                &format!("{name}  (fit error {:.1} %)", 100.0 * e.rel_rms_coh),
+                &if e.rel_rms_coh.is_nan() {
+                    format!("{name}  (relative RMS fit error {:.2} %)", 100.0 * e.rel_rms)
+                } else {
+                    format!("{name}  (SNR-weighted fit error {:.2} %)", 100.0 * e.rel_rms_coh)
+                },
                 "magnitude (dB)",
                 xr(),
                 yr_mag,
                 &mag,
                 &used,
                 Some(&mag_model),
+                &levels,
             )?;
             panel(
                 &rows[2 + col],
@@ -225,6 +312,7 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
                 &ph_meas,
                 &used,
                 Some(&ph_mod),
+                &[],
             )?;
             panel(
                 &rows[4 + col],
@@ -235,6 +323,7 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
                 &coh,
                 &used,
                 None,
+                &[],
             )?;
         }
         root.present().map_err(perr)?;
