@@ -19,7 +19,7 @@ pub mod unmodelled;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::io::config::{PlantConfig, TfConfig, TwoMassParams};
+use crate::plant::{PlantConfig, TfConfig, TwoMassParams};
 use crate::lti::TransferFunction;
 
 pub use fit::{FitError, Mode, Modes};
