@@ -40,6 +40,53 @@ pub struct AxisConfig {
     pub guard: Option<toml::Table>,
 }
 
+/// The sections of an `axis.toml` that describe the machine alone
+/// (`[axis]`, `[controller]`, `[plant]`): what `identify` compares with, so
+/// that a config without `[learning]` (nothing learnt yet) is accepted. The
+/// other sections may be present; they are not read.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MachineConfig {
+    pub axis: AxisSection,
+    pub controller: ControllerSection,
+    pub plant: PlantConfig,
+    #[serde(default)]
+    pub learning: Option<toml::Table>,
+    #[serde(default)]
+    pub simulation: Option<toml::Table>,
+    #[serde(default)]
+    pub limits: Option<toml::Table>,
+    #[serde(default)]
+    pub guard: Option<toml::Table>,
+}
+
+impl MachineConfig {
+    /// Read, parse and check `[axis]`, `[controller]` and `[plant]`.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let cfg: MachineConfig = parse_toml(&text, path)?;
+        let rate = cfg.axis.sample_rate_hz;
+        if !(rate.is_finite() && (1.0..=1e6).contains(&rate)) {
+            return Err(with_line(
+                Error::config(
+                    path,
+                    "axis.sample_rate_hz",
+                    format!("must be a positive finite number between 1 and 1e6 Hz, found {}", num(rate)),
+                ),
+                &text,
+            ));
+        }
+        cfg.controller.check(path).map_err(|e| with_line(e, &text))?;
+        cfg.plant.check(path, 1.0 / rate).map_err(|e| with_line(e, &text))?;
+        Ok(cfg)
+    }
+
+    /// Sample period `Ts = 1 / sample_rate_hz`, s.
+    pub fn ts(&self) -> f64 {
+        1.0 / self.axis.sample_rate_hz
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AxisSection {

@@ -5,6 +5,7 @@ mod cli;
 mod common;
 mod fuzz;
 mod ident;
+mod ident_honest;
 mod ilc;
 mod lti;
 mod regression;

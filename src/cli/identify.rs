@@ -10,7 +10,7 @@ use clap::ValueEnum;
 
 use milc::ident::{self, Averaging, IdentOptions, ModelKind, Reference};
 use milc::plant::PlantConfig;
-use milc::config::AxisConfig;
+use milc::config::MachineConfig;
 use milc::io::{write_atomic, Overwrite};
 use milc::Error;
 
@@ -117,7 +117,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let rec = ident::Record::load(&a.record)?;
     let cfg = match &a.config {
         Some(p) => {
-            let c = AxisConfig::load(p)?;
+            let c = MachineConfig::load(p)?;
             let rel = (c.ts() - rec.ts).abs() / c.ts();
             if rel > 1e-6 {
                 return Err(Error::Usage(format!(
@@ -179,7 +179,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
 fn text_report(
     a: &Args,
     id: &ident::Identification,
-    cfg: Option<&AxisConfig>,
+    cfg: Option<&MachineConfig>,
     toml_text: &str,
 ) -> String {
     let mut s = String::new();

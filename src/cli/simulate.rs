@@ -23,6 +23,8 @@ pub enum ExciteArg {
     Prbs,
     /// Logarithmic sweep over the band.
     Chirp,
+    /// Random-phase odd-odd multisine (lines k = 1 mod 4): non-excited lines show nonlinear distortion.
+    OddOdd,
 }
 
 #[derive(Debug, clap::Args)]
@@ -91,6 +93,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                     ExciteArg::Multisine => ExcitationKind::Multisine,
                     ExciteArg::Prbs => ExcitationKind::Prbs,
                     ExciteArg::Chirp => ExcitationKind::Chirp,
+                    ExciteArg::OddOdd => ExcitationKind::OddOdd,
                 },
                 amplitude: a.amplitude,
                 f_min_hz: a.f_min,

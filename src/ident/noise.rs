@@ -113,7 +113,7 @@ impl Evidence {
             .flatten()
             .filter(|l| l.above_noise)
             .map(|l| 10f64.powf(l.db / 10.0))
-            .sum();
+            .fold(0.0, |a, b| a + b);
         if s.odd.is_none() && s.even.is_none() {
             None
         } else {

@@ -19,7 +19,8 @@
 //!   residual's own scatter after the fit is the error scale, so a model
 //!   error spread evenly over the band is not taken for a mode;
 //! - it is a resonance: a complex pole pair with a peak, `z_p < 1/√2`, inside
-//!   the excited band;
+//!   the excited band, resolved by the lines (half-power band `2 z_p f_p`
+//!   at least two line spacings);
 //! - it is not one of the model's own modes: farther than ten half-power
 //!   bandwidths (`10 z f`) and two line spacings from each. A wrong
 //!   frequency or damping of a fitted mode leaves a residual that is itself
@@ -206,7 +207,11 @@ pub fn find(name: &'static str, meas: &Frf, model: &[Complex<f64>], known: &[Mod
                 let t = p.theta;
                 let fp = t[0].exp() / TWO_PI;
                 // A resonance (a peak: z < 1/sqrt 2) inside the band, not a known mode.
+                // Resolved: its half-power band 2 z f spans at least two line
+                // spacings (three lines), else its four parameters fit one or
+                // two outlying lines and the F-test's premise fails.
                 let valid = t[1].exp() < std::f64::consts::FRAC_1_SQRT_2
+                    && t[1].exp() * fp >= df
                     && fp >= f_lo
                     && fp <= f_hi
                     && !near_known(fp, known);

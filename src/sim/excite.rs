@@ -11,7 +11,10 @@
 //!   `f_max_hz`, equal amplitudes, Schroeder phases (low crest factor);
 //! - [`prbs`]: a maximum-length binary sequence (Galois LFSR), one bit held
 //!   for `round(fs / (2 f_max_hz))` samples so its power sits below `f_max_hz`;
-//! - [`chirp`]: a logarithmic sweep `f_min_hz -> f_max_hz` over each period.
+//! - [`chirp`]: a logarithmic sweep `f_min_hz -> f_max_hz` over each period;
+//! - [`odd_odd_multisine`]: random phases on the lines `k = 1 (mod 4)` only
+//!   (Pintelon & Schoukens §4.2.4): the odd lines `k = 3 (mod 4)` and the
+//!   even lines left out show odd and even nonlinear distortion.
 
 use crate::error::{Error, Result};
 
@@ -34,6 +37,7 @@ pub enum ExcitationKind {
     Multisine,
     Prbs,
     Chirp,
+    OddOdd,
 }
 
 impl ExcitationSpec {
@@ -71,6 +75,7 @@ impl ExcitationSpec {
         let one = match self.kind {
             ExcitationKind::Multisine => multisine(np, fs, self.f_min_hz, self.f_max_hz)?,
             ExcitationKind::Prbs => prbs(np, fs, self.f_max_hz),
+            ExcitationKind::OddOdd => odd_odd_multisine(np, fs, self.f_min_hz, self.f_max_hz)?,
             ExcitationKind::Chirp => chirp(
                 np,
                 fs,
@@ -106,6 +111,32 @@ pub fn multisine(n: usize, fs: f64, f_min_hz: f64, f_max_hz: f64) -> Result<Vec<
     for (i, &k) in lines.iter().enumerate() {
         // Schroeder: phi_i = -pi i (i+1) / n_lines.
         let phi = -std::f64::consts::PI * (i as f64) * (i as f64 + 1.0) / nl;
+        let w = 2.0 * std::f64::consts::PI * k as f64 / n as f64;
+        for (t, v) in x.iter_mut().enumerate() {
+            *v += (w * t as f64 + phi).cos();
+        }
+    }
+    Ok(x)
+}
+
+/// One period (`n` samples at `fs`) of a random-phase odd-odd multisine:
+/// unit amplitude on the DFT bins `k = 1 (mod 4)` in `[f_min, f_max]`,
+/// phases uniform in `[0, 2 pi)` from a fixed seed (the same signal on
+/// every call).
+pub fn odd_odd_multisine(n: usize, fs: f64, f_min_hz: f64, f_max_hz: f64) -> Result<Vec<f64>> {
+    let df = fs / n as f64;
+    let k0 = ((f_min_hz / df).ceil() as usize).max(1);
+    let k1 = ((f_max_hz / df).floor() as usize).min((n - 1) / 2);
+    let lines: Vec<usize> = (k0..=k1).filter(|k| k % 4 == 1).collect();
+    if lines.len() < 2 {
+        return Err(Error::Usage(format!(
+            "fewer than 2 odd-odd lines (k = 1 mod 4, {df} Hz spacing) lie in {f_min_hz}..{f_max_hz} Hz"
+        )));
+    }
+    let mut rng = super::rng::Gaussian::new(0x0dd0_0dd0);
+    let mut x = vec![0.0; n];
+    for &k in &lines {
+        let phi = 2.0 * std::f64::consts::PI * rng.uniform();
         let w = 2.0 * std::f64::consts::PI * k as f64 / n as f64;
         for (t, v) in x.iter_mut().enumerate() {
             *v += (w * t as f64 + phi).cos();
