@@ -680,7 +680,9 @@ fn cli_identify_real_record_json_and_plant_file() {
         "{v}"
     );
     assert!(v["px"]["damping"][0].as_f64().unwrap() > 0.0);
-    assert!((v["pz"]["resonances_hz"][0].as_f64().unwrap() - fa).abs() < 1e-9);
+    // P_z's resonance from P_z's own FRF (issue 11), not copied from P_x:
+    // within the table mode's half-power bandwidth (zeta f ~ 1.4 Hz).
+    assert!((v["pz"]["resonances_hz"][0].as_f64().unwrap() - fa).abs() < 1.4);
     assert!(v["pz"]["damping"].is_array() && v["fit"]["px"]["rel_rms"].is_number());
     assert_eq!(v["plant"]["kind"], "two_mass");
     // The [plant] file drops into a config that build-model reads as it is.

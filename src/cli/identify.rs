@@ -287,8 +287,8 @@ fn text_report(
     let _ = writeln!(
         s,
         "delay       {:.3e} s = {:.3} samples (P_x){}",
-        id.delay_s,
-        id.delay_s / f.ts,
+        id.delay_s + id.tf_delay_s,
+        (id.delay_s + id.tf_delay_s) / f.ts,
         if a.no_delay { ", not fitted (--no-delay)" } else { "" }
     );
     if id.unmodelled.is_empty() {

@@ -635,48 +635,37 @@ fn log_cost(frf: &Frf, model: &[Complex<f64>]) -> f64 {
         .sum()
 }
 
-/// [`fit_tf_report`] with a pure delay `e^{-j w tau}` in front, when
-/// `fit_delay`: the delay minimising the weighted log error of the fit on a
-/// grid of quarter samples over [`DELAY_RANGE_SAMPLES`], refined by golden
-/// section (the SK fit itself is linear only without the delay).
+/// [`fit_tf_report`] with a pure delay of whole samples `z^{-d}` in front,
+/// when `fit_delay`: the `d` in `0..=20` minimising the weighted log error.
+/// Whole samples only, because the delay is then part of the transfer
+/// function itself (`d` more powers of `z` in the denominator), so the
+/// `[plant]` written carries it exactly; a fractional delay cannot be
+/// written as a finite transfer function.
 pub fn fit_tf_delay(frf: &Frf, ts: f64, nb: usize, na: usize, fit_delay: bool) -> Result<TfFit> {
+    let mut best = fit_tf_report(frf, ts, nb, na, 20)?;
     if !fit_delay {
-        return fit_tf_report(frf, ts, nb, na, 20);
+        return Ok(best);
     }
     let omega = frf.omega_rad_s();
-    let at = |d: f64| -> Result<(f64, TfFit)> {
+    let mut best_cost = log_cost(frf, &tf_frf(&best.tf, ts, &omega));
+    for d in 1..=DELAY_RANGE_SAMPLES.1 as usize {
         let mut g = frf.clone();
-        delayed(&mut g.value, &omega, -d * ts);
-        let mut f = fit_tf_report(&g, ts, nb, na, 20)?;
-        let mut m = tf_frf(&f.tf, ts, &omega);
-        delayed(&mut m, &omega, d * ts);
-        f.delay_s = d * ts;
-        let c = log_cost(frf, &m);
-        Ok((if c.is_finite() { c } else { f64::INFINITY }, f))
-    };
-    let (lo, hi) = DELAY_RANGE_SAMPLES;
-    let steps = ((hi - lo) * 4.0).round() as usize;
-    let mut best = (f64::INFINITY, lo);
-    for i in 0..=steps {
-        let d = lo + i as f64 * 0.25;
-        let (c, _) = at(d)?;
-        if c < best.0 {
-            best = (c, d);
+        delayed(&mut g.value, &omega, -(d as f64) * ts);
+        let f = fit_tf_report(&g, ts, nb, na, 20)?;
+        let mut den = f.tf.den.clone();
+        den.extend(std::iter::repeat_n(0.0, d));
+        let tf = TransferFunction::new(f.tf.num.clone(), den, Some(ts))?;
+        let c = log_cost(frf, &tf_frf(&tf, ts, &omega));
+        if c.is_finite() && c < best_cost {
+            best_cost = c;
+            best = TfFit {
+                tf,
+                delay_s: d as f64 * ts,
+                ..f
+            };
         }
     }
-    let (mut a, mut b) = ((best.1 - 0.25).max(lo), (best.1 + 0.25).min(hi));
-    let r = 0.5 * (5f64.sqrt() - 1.0);
-    for _ in 0..30 {
-        let (x1, x2) = (b - r * (b - a), a + r * (b - a));
-        if at(x1)?.0 < at(x2)?.0 {
-            b = x2;
-        } else {
-            a = x1;
-        }
-    }
-    let (c_mid, f_mid) = at(0.5 * (a + b))?;
-    let (c_grid, f_grid) = at(best.1)?;
-    Ok(if c_mid <= c_grid { f_mid } else { f_grid })
+    Ok(best)
 }
 
 /// [`fit_tf`] that also says whether the iterations converged.

@@ -84,8 +84,12 @@ pub struct Identification {
     /// Fit errors over the lines the fit used.
     pub px_error: FitError,
     pub pz_error: FitError,
-    /// The fitted pure delay of `P_x`, s (0 when not fitted).
+    /// The fitted pure delay of `P_x`, s (0 when not fitted), applied on
+    /// top of the `[plant]` (the two-mass fit).
     pub delay_s: f64,
+    /// For a transfer-function fit: the whole-sample delay that is part of
+    /// `P_x`'s transfer function, s.
+    pub tf_delay_s: f64,
     /// Noise and nonlinear distortion from the periods (`None`: Welch, or
     /// fewer than [`frf::MIN_BLOCKS_FOR_SPREAD`] periods).
     pub evidence: Option<Evidence>,
@@ -208,6 +212,7 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
     let fit_pz = fit_lines(&frfs.pz);
     let mut at_bound = Vec::new();
     let mut tf_converged = None;
+    let mut tf_delay_s = 0.0;
     let (plant, start, modes, delay_s) = match opts.model {
         ModelKind::TwoMass => {
             let f = fit::fit_two_mass_delay(&fit_px, &fit_pz, ts, opts.fit_delay)?;
@@ -259,7 +264,10 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
                     den: b.den.clone(),
                 },
             };
-            (plant, None, modes, fa.delay_s)
+            // The whole-sample delay is inside P_x's transfer function
+            // (`fit_tf_delay`): reported, not applied a second time.
+            tf_delay_s = fa.delay_s;
+            (plant, None, modes, 0.0)
         }
     };
     let (mut a, _) = plant_frf(&plant, ts, &fit_px.omega_rad_s())?;
@@ -344,6 +352,7 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
         px_error,
         pz_error,
         delay_s,
+        tf_delay_s,
         evidence,
         unmodelled,
         pz_own,
@@ -576,8 +585,8 @@ impl Identification {
                 px_min_coherence: minc(&self.frfs.px.coherence),
                 pz_min_coherence: minc(&self.frfs.pz.coherence),
             },
-            delay_s: self.delay_s,
-            delay_samples: self.delay_s / self.frfs.ts,
+            delay_s: self.delay_s + self.tf_delay_s,
+            delay_samples: (self.delay_s + self.tf_delay_s) / self.frfs.ts,
             unmodelled_modes_hz: self.unmodelled.iter().map(|m| m.mode.freq_hz).collect(),
             unmodelled_damping: self.unmodelled.iter().map(|m| m.mode.damping).collect(),
             noise_db: self.evidence.as_ref().map(|e| PerSignal {

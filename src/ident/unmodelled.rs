@@ -20,7 +20,10 @@
 //!   error spread evenly over the band is not taken for a mode;
 //! - it is a resonance: a complex pole pair with a peak, `z_p < 1/√2`, inside
 //!   the excited band, resolved by the lines (half-power band `2 z_p f_p`
-//!   at least two line spacings);
+//!   at least two line spacings), and relevant: it changes the FRF by more
+//!   than the fit's 2 % model floor and three (median) noise standard
+//!   deviations somewhere in the band (a perfect fit's rounding residual is
+//!   "significant" to a scale-free F-test, but no mode);
 //! - it is not one of the model's own modes: farther than ten half-power
 //!   bandwidths (`10 z f`) and two line spacings from each. A wrong
 //!   frequency or damping of a fitted mode leaves a residual that is itself
@@ -173,6 +176,11 @@ pub fn find(name: &'static str, meas: &Frf, model: &[Complex<f64>], known: &[Mod
         list.iter()
             .any(|m| (f - m.freq_hz).abs() < (10.0 * m.damping.abs() * m.freq_hz).max(2.0 * df))
     };
+    let noise_sd = {
+        let mut v: Vec<f64> = meas.std_rel.iter().copied().filter(|v| v.is_finite()).collect();
+        v.sort_by(|a, b| a.total_cmp(b));
+        v.get(v.len() / 2).copied().unwrap_or(0.0)
+    };
     let mut found = Vec::new();
     for _ in 0..ROUNDS {
         let c0 = cost(&r, &w);
@@ -212,6 +220,10 @@ pub fn find(name: &'static str, meas: &Frf, model: &[Complex<f64>], known: &[Mod
                 // two outlying lines and the F-test's premise fails.
                 let valid = t[1].exp() < std::f64::consts::FRAC_1_SQRT_2
                     && t[1].exp() * fp >= df
+                    // Relevant: it changes the FRF by more than the fit's 2 %
+                    // model floor and three noise standard deviations.
+                    && omega.iter().map(|&om| ln_factor(&t, om).norm()).fold(0.0, f64::max)
+                        > 0.02f64.max(3.0 * noise_sd)
                     && fp >= f_lo
                     && fp <= f_hi
                     && !near_known(fp, known);
