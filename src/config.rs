@@ -71,13 +71,20 @@ impl MachineConfig {
                 Error::config(
                     path,
                     "axis.sample_rate_hz",
-                    format!("must be a positive finite number between 1 and 1e6 Hz, found {}", num(rate)),
+                    format!(
+                        "must be a positive finite number between 1 and 1e6 Hz, found {}",
+                        num(rate)
+                    ),
                 ),
                 &text,
             ));
         }
-        cfg.controller.check(path).map_err(|e| with_line(e, &text))?;
-        cfg.plant.check(path, 1.0 / rate).map_err(|e| with_line(e, &text))?;
+        cfg.controller
+            .check(path)
+            .map_err(|e| with_line(e, &text))?;
+        cfg.plant
+            .check(path, 1.0 / rate)
+            .map_err(|e| with_line(e, &text))?;
         Ok(cfg)
     }
 

@@ -15,7 +15,11 @@ fn identify_json(args: &[&str]) -> Value {
         .args(["--format", "json"])
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
@@ -29,8 +33,16 @@ fn real_record_reports_delay_unmodelled_mode_noise_and_checks_pz() {
     let rec = common::data_dir().join("twomass_multisine_a.csv");
     let j = identify_json(&[rec.to_str().unwrap()]);
     // The two modes as before the delay term (76.2 / 53.9 Hz), within 1 Hz.
-    assert!((f(&j["px"]["resonances_hz"][0]) - 76.2).abs() < 1.0, "{}", j["px"]);
-    assert!((f(&j["px"]["antiresonances_hz"][0]) - 53.9).abs() < 1.0, "{}", j["px"]);
+    assert!(
+        (f(&j["px"]["resonances_hz"][0]) - 76.2).abs() < 1.0,
+        "{}",
+        j["px"]
+    );
+    assert!(
+        (f(&j["px"]["antiresonances_hz"][0]) - 53.9).abs() < 1.0,
+        "{}",
+        j["px"]
+    );
     // The mode near 231-237 Hz that the two-mass model cannot describe.
     let um = j["unmodelled_modes_hz"].as_array().unwrap();
     assert!(
@@ -101,7 +113,9 @@ fn simulate(cfg: &Path, out: &Path, excite: &str, periods: usize) {
     let o = common::milc_cmd()
         .args(["simulate", "--config"])
         .arg(cfg)
-        .args(["--excite", excite, "--f-min", "5", "--f-max", "600", "--period", "0.5"])
+        .args([
+            "--excite", excite, "--f-min", "5", "--f-max", "600", "--period", "0.5",
+        ])
         .args(["--periods", &periods.to_string(), "--out"])
         .arg(out)
         .output()
@@ -125,7 +139,10 @@ fn odd_odd_design_separates_friction_from_noise() {
         let nd = &j["nonlinear_distortion"];
         for s in ["tau", "y_m", "y_t"] {
             let (odd, even) = (&nd[s]["odd_above_noise"], &nd[s]["even_above_noise"]);
-            assert!(nd[s]["odd_db"].is_number() && nd[s]["even_db"].is_number(), "{nd}");
+            assert!(
+                nd[s]["odd_db"].is_number() && nd[s]["even_db"].is_number(),
+                "{nd}"
+            );
             // Friction tanh(v / v_s) is odd: it puts nothing on even lines.
             assert_eq!(even, &Value::Bool(false), "{name} {s}: {nd}");
             assert_eq!(odd, &Value::Bool(fr > 0.0), "{name} {s}: {nd}");
@@ -136,9 +153,17 @@ fn odd_odd_design_separates_friction_from_noise() {
             }
         }
         if fr == 0.0 {
-            assert!(j["unmodelled_modes_hz"].as_array().unwrap().is_empty(), "{}", j["unmodelled_modes_hz"]);
+            assert!(
+                j["unmodelled_modes_hz"].as_array().unwrap().is_empty(),
+                "{}",
+                j["unmodelled_modes_hz"]
+            );
             // The exact linear loop: no delay beyond rounding (1 % of a sample).
-            assert!(f(&j["delay_samples"]).abs() < 0.01, "{}", j["delay_samples"]);
+            assert!(
+                f(&j["delay_samples"]).abs() < 0.01,
+                "{}",
+                j["delay_samples"]
+            );
         }
     }
 }
@@ -153,7 +178,9 @@ fn two_periods_claim_no_spread_and_config_needs_no_learning() {
     let rec = dir.path().join("two.csv");
     simulate(&cfg, &rec, "multisine", 2);
     let bare = axis_config(dir.path(), "bare.toml", 0.0, false);
-    assert!(!std::fs::read_to_string(&bare).unwrap().contains("[learning]"));
+    assert!(!std::fs::read_to_string(&bare)
+        .unwrap()
+        .contains("[learning]"));
     let j = identify_json(&[
         rec.to_str().unwrap(),
         "--period",
@@ -165,7 +192,12 @@ fn two_periods_claim_no_spread_and_config_needs_no_learning() {
     assert!(j["frf"]["px_min_coherence"].is_null(), "{}", j["frf"]);
     assert!(j["noise_db"].is_null());
     assert!(j["fit"]["px"]["rel_rms_coh"].is_null());
-    let w: Vec<&str> = j["warnings"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
+    let w: Vec<&str> = j["warnings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
     assert!(w.iter().any(|s| s.contains("no coherence")), "{w:?}");
     // The fit still finds the modes (noise-light linear loop).
     assert!(j["px"]["resonances_hz"].as_array().unwrap().len() == 1);

@@ -3,6 +3,7 @@
 mod bad_input;
 mod cli;
 mod common;
+mod first_day;
 mod fuzz;
 mod ident;
 mod ident_honest;

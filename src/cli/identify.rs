@@ -231,7 +231,11 @@ fn text_report(
     }
     match &id.evidence {
         None => {
-            let _ = writeln!(s, "noise       not estimated (needs a periodic excitation and at least {} periods)", ident::frf::MIN_BLOCKS_FOR_SPREAD);
+            let _ = writeln!(
+                s,
+                "noise       not estimated (needs a periodic excitation and at least {} periods)",
+                ident::frf::MIN_BLOCKS_FOR_SPREAD
+            );
         }
         Some(ev) => {
             let _ = writeln!(
@@ -289,7 +293,11 @@ fn text_report(
         "delay       {:.3e} s = {:.3} samples (P_x){}",
         id.delay_s + id.tf_delay_s,
         (id.delay_s + id.tf_delay_s) / f.ts,
-        if a.no_delay { ", not fitted (--no-delay)" } else { "" }
+        if a.no_delay {
+            ", not fitted (--no-delay)"
+        } else {
+            ""
+        }
     );
     if id.unmodelled.is_empty() {
         let _ = writeln!(s, "unmodelled  none found in the residuals");

@@ -669,13 +669,7 @@ pub fn fit_tf_delay(frf: &Frf, ts: f64, nb: usize, na: usize, fit_delay: bool) -
 }
 
 /// [`fit_tf`] that also says whether the iterations converged.
-pub fn fit_tf_report(
-    frf: &Frf,
-    ts: f64,
-    nb: usize,
-    na: usize,
-    iterations: usize,
-) -> Result<TfFit> {
+pub fn fit_tf_report(frf: &Frf, ts: f64, nb: usize, na: usize, iterations: usize) -> Result<TfFit> {
     if nb > na {
         return Err(Error::Usage(format!(
             "transfer function order {nb}/{na}: the numerator degree must not exceed the denominator's"

@@ -505,7 +505,12 @@ impl Identification {
     pub fn judgement(&self) -> (Judgement, Judgement) {
         let judge = |f: &Frf, e: &FitError, out: Option<&SignalLevels>| {
             let lines = fit_lines(f);
-            let s: Vec<f64> = lines.std_rel.iter().copied().filter(|v| v.is_finite()).collect();
+            let s: Vec<f64> = lines
+                .std_rel
+                .iter()
+                .copied()
+                .filter(|v| v.is_finite())
+                .collect();
             let noise_rel = (!s.is_empty() && s.len() == lines.len())
                 .then(|| (s.iter().map(|v| v * v).sum::<f64>() / s.len() as f64).sqrt());
             let distortion_rel = out.and_then(Evidence::distortion_rel);
@@ -549,7 +554,8 @@ impl Identification {
                 resonances_hz: self.pz_own.iter().map(|m| m.freq_hz).collect(),
                 damping: self.pz_own.iter().map(|m| m.damping).collect(),
                 model_resonances_hz: m.pz_resonances.iter().map(|m| m.freq_hz).collect(),
-                minus_px_antiresonance_hz: match (self.pz_own.first(), m.px_antiresonances.first()) {
+                minus_px_antiresonance_hz: match (self.pz_own.first(), m.px_antiresonances.first())
+                {
                     (Some(o), Some(x)) => Some(o.freq_hz - x.freq_hz),
                     _ => None,
                 },

@@ -37,7 +37,9 @@ use nalgebra::Complex;
 use realfft::RealFftPlanner;
 use serde::Serialize;
 
-use super::frf::{backward_difference, block_spectra, detrend, Averaging, FrfSet, Record, MIN_BLOCKS_FOR_SPREAD};
+use super::frf::{
+    backward_difference, block_spectra, detrend, Averaging, FrfSet, Record, MIN_BLOCKS_FOR_SPREAD,
+};
 use crate::error::Result;
 
 /// Standard deviations of the noise-only ratio a distortion level must
@@ -224,7 +226,13 @@ fn signal_levels(a: &Averaged, c: &Classes, periods: usize, design: Design) -> S
 }
 
 /// `|out| / sqrt(local power of in)` at the lines: an FRF-unit level.
-fn frf_level(out: &Averaged, inp: &Averaged, excited: &[usize], lines: &[usize], df: f64) -> Vec<(f64, f64)> {
+fn frf_level(
+    out: &Averaged,
+    inp: &Averaged,
+    excited: &[usize],
+    lines: &[usize],
+    df: f64,
+) -> Vec<(f64, f64)> {
     lines
         .iter()
         .map(|&k| {
@@ -241,7 +249,9 @@ fn frf_level(out: &Averaged, inp: &Averaged, excited: &[usize], lines: &[usize],
 /// (Welch averaging has no period to compare, too few periods no spread).
 pub fn evidence(rec: &Record, frfs: &FrfSet) -> Result<Option<Evidence>> {
     let (period, blocks) = match frfs.averaging {
-        Averaging::Periodic { period, blocks } if blocks >= MIN_BLOCKS_FOR_SPREAD => (period, blocks),
+        Averaging::Periodic { period, blocks } if blocks >= MIN_BLOCKS_FOR_SPREAD => {
+            (period, blocks)
+        }
         _ => return Ok(None),
     };
     let ts = frfs.ts;
@@ -252,7 +262,9 @@ pub fn evidence(rec: &Record, frfs: &FrfSet) -> Result<Option<Evidence>> {
     let v_m = backward_difference(&detrend(&rec.y_m), ts);
     let v_t = backward_difference(&detrend(&rec.y_t), ts);
     let av = |s: &[f64]| -> Result<Averaged> {
-        Ok(averaged(&block_spectra(s, &starts, period, &window, &fft)?.spectra))
+        Ok(averaged(
+            &block_spectra(s, &starts, period, &window, &fft)?.spectra,
+        ))
     };
     let (tau, ym, yt) = (av(&rec.tau)?, av(&v_m)?, av(&v_t)?);
     let excited: Vec<usize> = frfs

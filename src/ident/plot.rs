@@ -116,7 +116,9 @@ where
                 .draw_series(LineSeries::new(pts, c.stroke_width(1)))
                 .map_err(perr)?
                 .label(l.label)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(1)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(1))
+                });
         } else {
             chart
                 .draw_series(pts.into_iter().map(|p| Cross::new(p, 3, c.stroke_width(1))))
@@ -291,9 +293,15 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
             panel(
                 &rows[col],
                 &if e.rel_rms_coh.is_nan() {
-                    format!("{name}  (relative RMS fit error {:.2} %)", 100.0 * e.rel_rms)
+                    format!(
+                        "{name}  (relative RMS fit error {:.2} %)",
+                        100.0 * e.rel_rms
+                    )
                 } else {
-                    format!("{name}  (SNR-weighted fit error {:.2} %)", 100.0 * e.rel_rms_coh)
+                    format!(
+                        "{name}  (SNR-weighted fit error {:.2} %)",
+                        100.0 * e.rel_rms_coh
+                    )
                 },
                 "magnitude (dB)",
                 xr(),

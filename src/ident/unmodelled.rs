@@ -82,7 +82,12 @@ pub fn f4_critical(alpha: f64, d2: f64) -> f64 {
 
 /// `ln F(j w)` of the mode factor (module doc) at parameters `theta`.
 fn ln_factor(theta: &DVector<f64>, w: f64) -> Complex<f64> {
-    let (wp, zp, wz, zz) = (theta[0].exp(), theta[1].exp(), theta[2].exp(), theta[3].exp());
+    let (wp, zp, wz, zz) = (
+        theta[0].exp(),
+        theta[1].exp(),
+        theta[2].exp(),
+        theta[3].exp(),
+    );
     let s = Complex::new(0.0, w);
     let num = s * s + s * (2.0 * zz * wz) + wz * wz;
     let den = s * s + s * (2.0 * zp * wp) + wp * wp;
@@ -155,7 +160,12 @@ fn mode_of(wn: f64, z: f64) -> Mode {
 
 /// Resonances in the residual of `meas` against `model` (values at the
 /// lines of `meas`) that are not near `known` modes (module doc).
-pub fn find(name: &'static str, meas: &Frf, model: &[Complex<f64>], known: &[Mode]) -> Vec<UnmodelledMode> {
+pub fn find(
+    name: &'static str,
+    meas: &Frf,
+    model: &[Complex<f64>],
+    known: &[Mode],
+) -> Vec<UnmodelledMode> {
     let n = meas.len();
     if n < 12 {
         return vec![];
@@ -165,9 +175,22 @@ pub fn find(name: &'static str, meas: &Frf, model: &[Complex<f64>], known: &[Mod
     let w: Vec<f64> = meas
         .std_rel
         .iter()
-        .map(|&s| if s.is_finite() { 1.0 / (s * s + 4e-4).sqrt() } else if s.is_nan() { 50.0 } else { 0.0 })
+        .map(|&s| {
+            if s.is_finite() {
+                1.0 / (s * s + 4e-4).sqrt()
+            } else if s.is_nan() {
+                50.0
+            } else {
+                0.0
+            }
+        })
         .collect();
-    let mut r: Vec<Complex<f64>> = meas.value.iter().zip(model).map(|(g, m)| (g / m).ln()).collect();
+    let mut r: Vec<Complex<f64>> = meas
+        .value
+        .iter()
+        .zip(model)
+        .map(|(g, m)| (g / m).ln())
+        .collect();
     let (f_lo, f_hi) = (meas.freq_hz[0], meas.freq_hz[n - 1]);
     let df = (f_hi - f_lo) / (n - 1) as f64;
     let d2 = (2 * n - 4) as f64;
@@ -177,7 +200,12 @@ pub fn find(name: &'static str, meas: &Frf, model: &[Complex<f64>], known: &[Mod
             .any(|m| (f - m.freq_hz).abs() < (10.0 * m.damping.abs() * m.freq_hz).max(2.0 * df))
     };
     let noise_sd = {
-        let mut v: Vec<f64> = meas.std_rel.iter().copied().filter(|v| v.is_finite()).collect();
+        let mut v: Vec<f64> = meas
+            .std_rel
+            .iter()
+            .copied()
+            .filter(|v| v.is_finite())
+            .collect();
         v.sort_by(|a, b| a.total_cmp(b));
         v.get(v.len() / 2).copied().unwrap_or(0.0)
     };
@@ -192,7 +220,10 @@ pub fn find(name: &'static str, meas: &Frf, model: &[Complex<f64>], known: &[Mod
         slope.sort_by(|a, b| b.0.total_cmp(&a.0));
         let mut picked: Vec<usize> = Vec::new();
         for &(_, k) in &slope {
-            if picked.iter().all(|&p| (meas.freq_hz[p] - meas.freq_hz[k]).abs() > 3.0 * df) {
+            if picked
+                .iter()
+                .all(|&p| (meas.freq_hz[p] - meas.freq_hz[k]).abs() > 3.0 * df)
+            {
                 picked.push(k);
             }
             if picked.len() == CANDIDATES {
@@ -203,7 +234,8 @@ pub fn find(name: &'static str, meas: &Frf, model: &[Complex<f64>], known: &[Mod
         for &k in &picked {
             for ratio in [0.95, 1.05] {
                 let wp = omega[k];
-                let t0 = DVector::from_vec(vec![wp.ln(), 0.02f64.ln(), (wp * ratio).ln(), 0.02f64.ln()]);
+                let t0 =
+                    DVector::from_vec(vec![wp.ln(), 0.02f64.ln(), (wp * ratio).ln(), 0.02f64.ln()]);
                 let p = Problem {
                     r: &r,
                     w: &w,

@@ -142,15 +142,16 @@ pub fn check_initial_feedforward(
     let (lo, hi) = ff
         .r_d
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
     let span = hi - lo;
-    let Some((k, dev)) = ff
-        .r
-        .iter()
-        .zip(&ff.r_d)
-        .map(|(r, d)| (r - d).abs())
-        .enumerate()
-        .max_by(|a, b| a.1.total_cmp(&b.1))
+    let Some((k, dev)) =
+        ff.r.iter()
+            .zip(&ff.r_d)
+            .map(|(r, d)| (r - d).abs())
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(&b.1))
     else {
         return Ok(());
     };

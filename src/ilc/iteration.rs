@@ -89,6 +89,8 @@ pub struct Sidecar<'a> {
     /// `r_d(0)`, mm: learned in deviation from the axis at rest there,
     /// written in absolute coordinates.
     pub origin_mm: f64,
+    /// Per trial: the units-and-signs checks (slopes of the encoders on their references).
+    pub plausibility: &'a [super::plausibility::Plausibility],
     /// Per trial: detected delays and offsets, and whether they were corrected.
     pub alignment: &'a [Alignment],
     /// With several trials: their non-repetitive part.
@@ -113,6 +115,8 @@ pub struct Outcome {
     /// `r_d(0)`, mm: the update is computed in deviation from the axis at
     /// rest there, and written back in absolute coordinates.
     pub origin_mm: f64,
+    /// Per trial: the units-and-signs checks.
+    pub plausibility: Vec<super::plausibility::Plausibility>,
     /// Findings that do not stop the iteration, one line each.
     pub warnings: Vec<String>,
 }
@@ -215,6 +219,7 @@ pub fn iterate(
     // 1-2. What was played, and alignment.
     let mut aligned = Vec::with_capacity(trials.len());
     let mut alignments: Vec<Alignment> = Vec::new();
+    let mut plausibility = Vec::new();
     for r in trials {
         let ff = r.played.as_ref().map(|(_, f)| f);
         let (mut al, shifted) = align::analyse(&r.trial, ff, s.predictor.as_ref());
@@ -237,6 +242,15 @@ pub fn iterate(
                 }
             })?;
         }
+        // Units and signs before anything is learned from them.
+        let pl = super::plausibility::check(&t, &r.path)?;
+        if let Some(why) = &pl.skipped {
+            warnings.push(format!(
+                "{}: plausibility check skipped: {why}",
+                r.path.display()
+            ));
+        }
+        plausibility.push(pl);
         if al.found_something() && !s.align {
             warnings.push(format!(
                 "{}: {}; pass --align to correct before learning",
@@ -347,6 +361,7 @@ pub fn iterate(
         limits: limit_report,
         config_digest: s.config_digest.clone(),
         origin_mm: origin,
+        plausibility,
         warnings,
     })
 }
@@ -358,6 +373,7 @@ impl Outcome {
             report: &self.report,
             config_digest: self.config_digest.as_deref(),
             origin_mm: self.origin_mm,
+            plausibility: &self.plausibility,
             alignment: &self.alignment,
             averaging: self.averaging.as_ref(),
             guard: &self.guard,

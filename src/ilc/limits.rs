@@ -271,7 +271,6 @@ pub fn predicted_errors(model: &LearningModel, trial: &Trial, next: &Feedforward
     ErrorFigures::from_errors_mm(&pc, &pz)
 }
 
-
 /// The worst sample of `sig` beyond `lim` (with a relative slack of 1e-9,
 /// so that a clipped signal passes its own check), if any.
 fn worst(key: &str, lim: f64, sig: &[f64], ts: f64) -> Option<Violation> {

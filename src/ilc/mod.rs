@@ -12,6 +12,7 @@ pub mod lifted;
 pub mod limits;
 pub mod model;
 pub mod model_file;
+pub mod plausibility;
 pub mod riccati;
 pub mod settings;
 pub mod step;

@@ -121,8 +121,7 @@ pub fn cost_of(
     f_next: &[Vec<f64>],
 ) -> f64 {
     let sq = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>();
-    let weighted = |w: &[f64], sig: &[Vec<f64>]| -> f64 {
-        sig.iter().zip(w).map(|(x, wi)| wi * sq(x)).sum()
-    };
+    let weighted =
+        |w: &[f64], sig: &[Vec<f64>]| -> f64 { sig.iter().zip(w).map(|(x, wi)| wi * sq(x)).sum() };
     weighted(q, e_next) + weighted(r, delta) + weighted(s, f_next)
 }
