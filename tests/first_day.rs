@@ -224,3 +224,34 @@ fn thirty_healthy_iterations_pass_every_check() {
     let best = rms.iter().cloned().fold(f64::INFINITY, f64::min);
     assert!(rms[30] <= 1.5 * best, "no growth over 30 trials: {rms:?}");
 }
+
+/// Dense paths refuse before they allocate, with the estimate and the
+/// O(N) alternative: exit 2, no abort (exit 134) in the allocator.
+#[test]
+fn dense_paths_refuse_with_the_estimate() {
+    let cfg = root().join("configs/axis_x.toml");
+    let a = milc_cmd()
+        .args(["build-model", "-c", cfg.to_str().unwrap(), "--samples", "400000"])
+        .assert()
+        .code(2);
+    let msg = stderr_of(&a);
+    assert!(msg.contains("GiB") && msg.contains("--samples"), "{msg}");
+    let dir = tempfile::tempdir().unwrap();
+    let n = 400_000;
+    let z = vec![0.0; n];
+    let t = Trial {
+        ts: 2.5e-4,
+        r_d: z.clone(),
+        r: z.clone(),
+        u: z.clone(),
+        y_m: z.clone(),
+        y_t: z,
+        u_c: None,
+        tau: None,
+    };
+    std::fs::write(dir.path().join("trial_00.csv"), t.to_csv()).unwrap();
+    let a = learn_in(dir.path(), &["trial_00.csv", "-c", cfg.to_str().unwrap(), "--solver", "lifted"]).code(2);
+    let msg = stderr_of(&a);
+    assert!(msg.contains("GiB") && msg.contains("--solver riccati"), "{msg}");
+    assert!(!dir.path().join("ff_01.csv").exists());
+}

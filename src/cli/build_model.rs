@@ -67,7 +67,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let bw = blocks.position_bandwidth_hz()?;
     let cl = blocks.closed_loop_poles()?;
+    let h = &model.h;
+    let est = milc::ilc::budget::lifted_cost(h.n_inputs(), h.n_outputs(), a.samples);
+    let spin = super::common::spinner_for(est, "the contraction factor (dense)");
     let rho = milc::ilc::lifted::contraction_factor(&model.h, &model.weights, a.samples)?;
+    if let Some(s) = spin {
+        s.finish_and_clear();
+    }
     // How far from the horizon's end the Riccati gains still change: the
     // O(N) solver stores only these (App. A, NOTES-riccati "What this buys").
     let settle = milc::ilc::riccati::RiccatiSolver::new(&model.h, &model.weights, 10_000_000)?

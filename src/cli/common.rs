@@ -66,3 +66,26 @@ pub fn load_config(
     }
     Ok(cfg)
 }
+
+/// A spinner on stderr for a computation estimated to take more than a few
+/// seconds (indicatif hides it when stderr is not a terminal), with the
+/// estimate said once in words either way.
+pub fn spinner_for(
+    cost: milc::ilc::budget::DenseCost,
+    what: &str,
+) -> Option<indicatif::ProgressBar> {
+    use milc::ilc::budget::{available_memory, MEMORY_SHARE};
+    // Beyond the memory budget the library refuses before any work.
+    if cost.seconds < 3.0 || cost.bytes > MEMORY_SHARE * available_memory() {
+        return None;
+    }
+    let seconds = cost.seconds;
+    eprintln!(
+        "milc: {what}: about {} (dense O(N^3) work)",
+        milc::ilc::budget::human_seconds(seconds)
+    );
+    let bar = indicatif::ProgressBar::new_spinner();
+    bar.set_message(what.to_string());
+    bar.enable_steady_tick(std::time::Duration::from_millis(200));
+    Some(bar)
+}

@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 
 use milc::ilc::iteration::{iterate, read_inputs, Settings};
 use milc::ilc::model_file::ModelFile;
-use milc::io::naming::{learn_outputs, same_file};
+use milc::io::naming::learn_outputs;
 use milc::io::{write_all_atomic, Overwrite};
 use milc::run::{folder_of, resolve, ConfigSource};
 use milc::Error;
@@ -103,15 +103,6 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             rc.learning_settings(m, s, a.align, a.force)?
         }
     };
-    for (i, p) in a.trial.iter().enumerate() {
-        if a.trial[..i].iter().any(|q| same_file(p, q)) {
-            return Err(Error::Usage(format!(
-                "{}: given twice; each repeated trial counts once in the average",
-                p.display()
-            ))
-            .into());
-        }
-    }
     // Read first: a bad input file is reported at its line, whatever else is wrong.
     let (recorded, history) = read_inputs(&a.trial, settings.model.ts())?;
     let mut inputs: Vec<&Path> = a.trial.iter().map(|p| p.as_path()).collect();
@@ -122,7 +113,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     );
     inputs.push(&settings.source);
     let (out, side, iteration) = learn_outputs(&first, a.out.as_deref(), &inputs, a.force)?;
+    let spin = (settings.solver == milc::ilc::SolverKind::Lifted).then(|| {
+        let (h, n) = (&settings.model.h, recorded[0].trial.len());
+        let est = milc::ilc::budget::lifted_cost(h.n_inputs(), h.n_outputs(), n);
+        super::common::spinner_for(est, "the lifted update")
+    });
     let outcome = iterate(&settings, recorded, &history, iteration)?;
+    spin.flatten().map(|s| s.finish_and_clear());
     for w in &outcome.warnings {
         eprintln!("milc: warning: {w}");
     }

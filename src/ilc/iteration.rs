@@ -134,6 +134,17 @@ pub fn played_ff_path(trial: &Path) -> Option<PathBuf> {
 /// Each trial and its feedforward are read side by side (two cores; a
 /// million-sample trial is ~90 MB of text, its ff ~60 MB).
 pub fn read_inputs(paths: &[PathBuf], ts: f64) -> Result<(Vec<Recorded>, History)> {
+    for (i, p) in paths.iter().enumerate() {
+        if paths[..i]
+            .iter()
+            .any(|q| crate::io::naming::same_file(p, q))
+        {
+            return Err(Error::Usage(format!(
+                "{}: given twice; each repeated trial counts once in the average",
+                p.display()
+            )));
+        }
+    }
     let mut recorded = Vec::with_capacity(paths.len());
     for p in paths {
         let ffp = played_ff_path(p);

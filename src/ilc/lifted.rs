@@ -44,6 +44,13 @@ pub fn normal_matrix(h: &DMatrix<f64>, w: &Weights, n: usize) -> DMatrix<f64> {
 
 impl LiftedSolver {
     pub fn new(sys: &StateSpace, w: &Weights, n: usize) -> Result<Self> {
+        super::budget::check_lifted(
+            sys.n_inputs(),
+            sys.n_outputs(),
+            n,
+            "the lifted solver",
+            "Use --solver riccati (the default): O(N) time and memory, the same minimiser of eq. (5).",
+        )?;
         let h = sys.lifted(n);
         let x = normal_matrix(&h, w, n);
         let chol = Cholesky::new(x).ok_or_else(|| {
@@ -131,6 +138,13 @@ impl LiftedSolver {
 /// (eq. 36) for `n` samples. For `W_r = w_r I` it is `w_r / lambda_min(X)`
 /// (eq. 37); for per-channel `w_r` it is computed (largest singular value).
 pub fn contraction_factor(sys: &StateSpace, w: &Weights, n: usize) -> Result<f64> {
+    super::budget::check_lifted(
+        sys.n_inputs(),
+        sys.n_outputs(),
+        n,
+        "the contraction factor of Theorem 2 (dense)",
+        "Check it on fewer samples (build-model --samples 400: the factor hardly depends on N).",
+    )?;
     let h = sys.lifted(n);
     let x = normal_matrix(&h, w, n);
     let r0 = w.r[0];
