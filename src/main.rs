@@ -12,7 +12,9 @@ fn main() -> ExitCode {
         Err(e) => {
             let code = cli::exit_code(&e);
             if code != 0 {
-                eprintln!("milc: error: {e:#}");
+                // Never panic here: a refusal with a full stderr still exits 2.
+                use std::io::Write;
+                let _ = writeln!(std::io::stderr(), "milc: error: {e:#}");
             }
             ExitCode::from(code as u8)
         }
@@ -33,6 +35,13 @@ fn quiet_on_broken_pipe() {
             .unwrap_or("");
         if msg.contains("Broken pipe") {
             std::process::exit(0);
+        }
+        // A print that escaped `print_out` (stdout full, stderr gone): a
+        // runtime failure, said if stderr still takes it, never a crash.
+        if msg.contains("failed printing to std") {
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr(), "milc: error: {msg}");
+            std::process::exit(1);
         }
         default(info);
     }));

@@ -19,6 +19,14 @@
 
 use crate::error::{Error, Result};
 
+/// The longest reference `trajectory` writes, samples (3.5 hours at 4 kHz;
+/// a 50-million-row CSV is about 2 GB).
+pub const MAX_SAMPLES: usize = 50_000_000;
+
+/// The largest position a reference may reach: what milc's CSV readers
+/// accept ([`crate::io::table::MAX_ABS_VALUE`]).
+pub const MAX_POSITION_MM: f64 = crate::io::table::MAX_ABS_VALUE;
+
 /// The trajectory's options (all in mm and s).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SCurveOptions {
@@ -176,14 +184,31 @@ impl SCurveOptions {
                 "sample period must be > 0, found {ts}"
             )));
         }
-        let phases = self.phases();
-        let total: f64 = phases.iter().map(|p| p.dur).sum();
-        let n = (total / ts).ceil() as usize + 1;
-        if n > 50_000_000 {
+        // Bound the length *before* anything is built or cast: one step's
+        // phases give the whole duration (`--tail 1e300` or `--v-max 1e-300`
+        // otherwise wrapped the sample count to 0, issue 15), and `steps`
+        // phases are only allocated once it is known to be sane.
+        let step_s: f64 = step_phases(self.step_mm.abs(), self, 1.0)
+            .iter()
+            .map(|p| p.dur)
+            .sum();
+        let moves = 2.0 * self.steps as f64;
+        let total = self.lead_in_s + self.tail_s + moves * step_s + (moves - 1.0) * self.dwell_s;
+        let samples = total / ts;
+        if !(samples.is_finite() && samples < MAX_SAMPLES as f64) {
             return Err(Error::Usage(format!(
-                "the trajectory would have {n} samples; shorten it"
+                "the options give a trajectory of {total:e} s, {samples:e} samples at {ts} s per sample; at most {MAX_SAMPLES} samples: shorten --tail/--dwell/--lead-in/--steps or raise --v-max/--a-max/--jerk/--step-mm"
             )));
         }
+        let reach = self.steps as f64 * self.step_mm.abs();
+        if reach > MAX_POSITION_MM {
+            return Err(Error::Usage(format!(
+                "--steps {} x --step-mm {} reach {reach:e} mm, beyond the {MAX_POSITION_MM:e} mm that milc's readers accept in a file",
+                self.steps, self.step_mm
+            )));
+        }
+        let phases = self.phases();
+        let n = samples.ceil() as usize + 1;
         let mut out = Vec::with_capacity(n);
         // Walk the phases with the exact state (p, v, a) at each phase start.
         let (mut t0, mut p0, mut v0, mut a0) = (0.0, 0.0, 0.0, 0.0);

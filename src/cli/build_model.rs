@@ -4,12 +4,14 @@
 
 use std::path::PathBuf;
 
+use std::fmt::Write as _;
+
 use milc::io::model_file::ModelFile;
-use milc::io::{write_atomic, Overwrite};
+use milc::io::WritePlan;
 use nalgebra::Complex;
 use serde_json::json;
 
-use super::common::{load_config, FormatArg, MethodArg};
+use super::common::{load_config, print_out, FormatArg, MethodArg};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -28,6 +30,9 @@ pub struct Args {
     /// Output format of the summary.
     #[arg(long, value_enum, default_value_t = FormatArg::Text)]
     pub format: FormatArg,
+    /// Replace an existing --out file.
+    #[arg(long)]
+    pub force: bool,
 }
 
 fn roots_json(r: &[Complex<f64>]) -> serde_json::Value {
@@ -51,7 +56,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     // A model is regenerated freely, but never over a recording or a feedforward.
     if let Some(out) = &a.out {
         let name = out.file_name().and_then(|n| n.to_str()).unwrap_or("");
-        if name.starts_with("trial_") || name.starts_with("ff_") || out == &a.config {
+        if name.starts_with("trial_") || name.starts_with("ff_") {
             return Err(milc::Error::Usage(format!(
                 "{}: refusing to write a model over a trial, a feedforward or the config; choose another --out (e.g. model.json)",
                 out.display()
@@ -59,6 +64,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             .into());
         }
     }
+    // The config is an input (never overwritten, whatever its spelling);
+    // an existing --out needs --force. Checked before the work.
+    let mut plan = WritePlan::new(a.force);
+    plan.input(&a.config);
+    if let Some(out) = &a.out {
+        plan.output(out);
+    }
+    plan.check()?;
     let cfg = load_config(&a.config, a.method, None)?;
     let method = cfg.learning.method;
     let (blocks, model) = milc::ilc::model::from_config(&cfg, &a.config, method)?;
@@ -72,14 +85,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     // O(N) solver stores only these (App. A, NOTES-riccati "What this buys").
     let settle = milc::ilc::riccati::RiccatiSolver::new(&model.h, &model.weights, 10_000_000)?
         .settling_length();
-    let pz_zeros = blocks.pz_tf.zeros();
+    let pz_zeros = blocks.pz_tf.try_zeros()?;
     let nmp = pz_zeros.iter().filter(|z| z.norm() > 1.0).count();
     let blocks_poles = [
-        ("P_x", blocks.px.poles()),
-        ("P_z", blocks.pz_tf.poles()),
-        ("P_M", blocks.pm.poles()),
+        ("P_x", blocks.px.try_poles()?),
+        ("P_z", blocks.pz_tf.try_poles()?),
+        ("P_M", blocks.pm.try_poles()?),
         ("closed position loop", cl.clone()),
-        ("learning model H", model.h.poles()),
+        ("learning model H", model.h.try_poles()?),
     ];
     let summary = json!({
         "method": method,
@@ -98,14 +111,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "riccati_settling_samples": settle,
         "digest": model.digest(),
     });
-    if let Some(out) = &a.out {
-        let mf = ModelFile::new(&model, cfg.learning.solver, summary.clone());
-        write_atomic(out, &mf.to_json(), Overwrite::Allow)?;
-    }
+    let mut s = String::new();
     match a.format {
-        FormatArg::Json => println!("{}", serde_json::to_string_pretty(&summary)?),
+        FormatArg::Json => {
+            let _ = writeln!(s, "{}", serde_json::to_string_pretty(&summary)?);
+        }
         FormatArg::Text => {
-            println!(
+            let _ = writeln!(
+                s,
                 "axis {} at {} Hz: {:?} learning model, {} states, {} inputs, {} outputs",
                 cfg.axis.name,
                 cfg.axis.sample_rate_hz,
@@ -115,32 +128,42 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 model.h.n_outputs()
             );
             for (k, p) in &blocks_poles {
-                println!("  poles of {k}: {}", roots_text(p));
+                let _ = writeln!(s, "  poles of {k}: {}", roots_text(p));
             }
-            println!(
+            let _ = writeln!(
+                s,
                 "  zeros of P_z: {} ({} outside the unit circle: non-minimum phase, hence the noncausal r_0)",
                 roots_text(&pz_zeros),
                 nmp
             );
-            println!("  P_z DC gain: {:.12}", blocks.pz_tf.dcgain());
-            println!(
+            let _ = writeln!(s, "  P_z DC gain: {:.12}", blocks.pz_tf.dcgain());
+            let _ = writeln!(
+                s,
                 "  closed position loop: stable (largest pole magnitude {:.6}), -3 dB bandwidth {:.2} Hz",
                 blocks.position_loop()?.spectral_radius(),
                 bw
             );
-            println!(
+            let _ = writeln!(
+                s,
                 "  Theorem 2: ||L_u - L_e H||_2 = {rho:.6e} for N = {} (< 1: monotone convergence of f_j)",
                 a.samples
             );
-            println!(
+            let _ = writeln!(
+                s,
                 "  Riccati gains stationary (to 1e-13) beyond {settle} samples from the trial's end ({:.3} s)",
                 settle as f64 * blocks.ts
             );
-            println!("  model digest {}", model.digest());
+            let _ = writeln!(s, "  model digest {}", model.digest());
             if let Some(out) = &a.out {
-                println!("wrote {}", out.display());
+                let _ = writeln!(s, "wrote {}", out.display());
             }
         }
+    }
+    // Printed before the model is committed: a full stdout writes nothing.
+    print_out(&s)?;
+    if a.out.is_some() {
+        let mf = ModelFile::new(&model, cfg.learning.solver, summary.clone());
+        plan.commit(&[&mf.to_json()])?;
     }
     Ok(())
 }

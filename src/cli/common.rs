@@ -66,3 +66,33 @@ pub fn load_config(
     }
     Ok(cfg)
 }
+
+/// Print a command's result on stdout, before its files are committed, so
+/// that a full device (`>/dev/full`) fails with nothing written and a retry
+/// is not refused for files that exist (issue 15). A closed pipe
+/// (`| head`) is not a failure: the files are still written.
+pub fn print_out(text: &str) -> milc::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|_| out.flush()) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        Err(e) => Err(milc::Error::io(
+            Path::new("<stdout>"),
+            std::io::Error::new(
+                e.kind(),
+                format!("cannot print the result ({e}); nothing was written"),
+            ),
+        )),
+    }
+}
+
+/// `eprintln!` that never panics: a note or warning that cannot be printed
+/// (stderr closed or full) must not turn a result or a refusal into a crash.
+macro_rules! note {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($arg)*);
+    }};
+}
+pub(crate) use note;

@@ -10,7 +10,9 @@ use clap::ValueEnum;
 
 use milc::ident::{self, Averaging, IdentOptions, ModelKind, Reference};
 use milc::io::config::PlantConfig;
-use milc::io::{write_atomic, AxisConfig, Overwrite};
+use milc::io::{AxisConfig, WritePlan};
+
+use super::common::{note, print_out};
 use milc::Error;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -100,16 +102,17 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             ModelKind::TransferFunctions { px, pz }
         }
     };
-    // Refuse an existing --out before any work (and before the plot is written).
-    if let Some(p) = &a.out {
-        if p.exists() && !a.force {
-            return Err(Error::Usage(format!(
-                "{}: already exists; milc does not replace it unless you pass --force",
-                p.display()
-            ))
-            .into());
-        }
+    // Every output is planned and checked before any work: the plot and
+    // the [plant] file are written both or neither, never over an input.
+    let mut plan = WritePlan::new(a.force);
+    plan.input(&a.record);
+    if let Some(c) = &a.config {
+        plan.input(c);
     }
+    for p in [&a.plot, &a.out].into_iter().flatten() {
+        plan.output(p);
+    }
+    plan.check()?;
     let rec = ident::Record::load(&a.record)?;
     let cfg = match &a.config {
         Some(p) => {
@@ -147,27 +150,27 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if !toml_text.ends_with('\n') {
         toml_text.push('\n');
     }
-    if let Some(p) = &a.plot {
-        let svg = ident::plot::bode_svg(&id)?;
-        write_atomic(p, svg.as_bytes(), Overwrite::Allow)?;
-    }
-    if let Some(p) = &a.out {
-        let ow = if a.force {
-            Overwrite::Allow
-        } else {
-            Overwrite::Refuse
-        };
-        write_atomic(p, toml_text.as_bytes(), ow)?;
-    }
+    let svg = match &a.plot {
+        Some(_) => Some(ident::plot::bode_svg(&id)?),
+        None => None,
+    };
     let out = match a.format {
         Format::Json => serde_json::to_string_pretty(&id.summary())? + "\n",
         Format::Text => text_report(&a, &id, cfg.as_ref(), &toml_text),
     };
-    use std::io::Write;
-    std::io::stdout().write_all(out.as_bytes())?;
     for w in &id.warnings {
-        eprintln!("milc: warning: {w}");
+        note!("milc: warning: {w}");
     }
+    // Printed before the files are committed: a full stdout writes nothing.
+    print_out(&out)?;
+    let mut contents: Vec<&[u8]> = vec![];
+    if let Some(svg) = &svg {
+        contents.push(svg.as_bytes());
+    }
+    if a.out.is_some() {
+        contents.push(toml_text.as_bytes());
+    }
+    plan.commit(&contents)?;
     Ok(())
 }
 

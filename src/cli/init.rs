@@ -4,10 +4,9 @@
 
 use std::path::PathBuf;
 
-use anyhow::Context;
-use milc::io::{write_atomic, Feedforward, Overwrite, Reference};
+use milc::io::{Feedforward, Reference, WritePlan};
 
-use super::common::{load_config, MethodArg};
+use super::common::{load_config, print_out, MethodArg};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -36,30 +35,31 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ))
         .into());
     }
+    let out = a.out.join("ff_00.csv");
+    let mut plan = WritePlan::new(a.force);
+    plan.input(&a.config)
+        .input(&a.reference)
+        .folder(&a.out)
+        .output(&out);
     let cfg = load_config(&a.config, a.method, None)?;
     let reference = Reference::read(&a.reference, Some(cfg.ts()))?;
+    plan.check()?;
     let (blocks, _) = milc::ilc::model::from_config(&cfg, &a.config, cfg.learning.method)?;
     let ff = milc::ilc::inverse::initial_feedforward(cfg.learning.method, &blocks, &reference)?;
-    std::fs::create_dir_all(&a.out).map_err(|e| milc::Error::io(&a.out, e))?;
-    let out = a.out.join("ff_00.csv");
-    let mode = if a.force {
-        Overwrite::Allow
-    } else {
-        Overwrite::Refuse
-    };
-    write_atomic(&out, &ff.to_csv(), mode).with_context(|| format!("writing {}", out.display()))?;
-    print_summary(&ff, &out, &blocks);
+    let bytes = ff.checked_csv(&out)?;
+    print_out(&summary(&ff, &out, &blocks))?;
+    plan.commit(&[&bytes])?;
     Ok(())
 }
 
-fn print_summary(ff: &Feedforward, out: &std::path::Path, blocks: &milc::plant::Blocks) {
+fn summary(ff: &Feedforward, out: &std::path::Path, blocks: &milc::plant::Blocks) -> String {
     let back = blocks.pz.forced_response(&[&ff.r]).remove(0);
     let err: Vec<f64> = back.iter().zip(&ff.r_d).map(|(a, b)| a - b).collect();
-    println!(
-        "wrote {} ({} samples, {:.3} s); RMS(P_z r_0 - r_d) = {:.3e} um",
+    format!(
+        "wrote {} ({} samples, {:.3} s); RMS(P_z r_0 - r_d) = {:.3e} um\n",
         out.display(),
         ff.len(),
         ff.len() as f64 * ff.ts,
         milc::metrics::rms(&err) * milc::metrics::UM_PER_MM
-    );
+    )
 }

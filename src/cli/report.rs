@@ -2,13 +2,15 @@
 //! `e_z`, `e_c` and RMS of `u_c` per iteration; with two or more runs, the
 //! paper's Table 1 side by side; SVG figures (Figs. 8-11).
 
-use std::io::Write;
 use std::path::PathBuf;
 
 use clap::ValueEnum;
 use milc::io::AxisConfig;
 use milc::report::export::Format;
-use milc::report::plot::{write_figures, PlotData};
+use milc::io::WritePlan;
+use milc::report::plot::{figure_files, render_figures, PlotData};
+
+use super::common::{note, print_out};
 
 /// `--format` values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -37,9 +39,35 @@ pub struct Args {
     /// Axis configuration: its kpp gives u_c = kpp (r - y_m) for trials without a u_c column.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
+    /// Replace existing figure files.
+    #[arg(long)]
+    pub force: bool,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    // The figures are planned and checked before any work: never over a
+    // trial or another input, existing ones only with --force, all four
+    // or none.
+    let mut plan = WritePlan::new(a.force);
+    if let Some(c) = &a.config {
+        plan.input(c);
+    }
+    let figures = a.plot.as_deref().map(figure_files).unwrap_or_default();
+    if let Some(p) = &a.plot {
+        for d in &a.dirs {
+            if let Ok(rd) = std::fs::read_dir(d) {
+                for e in rd.flatten() {
+                    plan.input(e.path());
+                }
+            }
+        }
+        if figures.len() > 1 {
+            plan.folder(p);
+        }
+        for f in &figures {
+            plan.output(f);
+        }
+    }
     let kpp = match &a.config {
         Some(c) => Some(AxisConfig::load(c)?.controller.kpp),
         None => None,
@@ -52,14 +80,20 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ReportFormat::Csv => Format::Csv,
     };
     let bytes = format.exporter().serialize(&report)?;
-    if let Some(p) = &a.plot {
-        let data = PlotData::read(&report, kpp)?;
-        for f in write_figures(p, &report, &data)? {
-            eprintln!("milc: wrote {}", f.display());
+    let svgs = match &a.plot {
+        Some(p) => {
+            plan.check()?;
+            let data = PlotData::read(&report, kpp)?;
+            render_figures(p, &report, &data)?
         }
+        None => vec![],
+    };
+    // Printed before the figures are committed: a full stdout writes nothing.
+    print_out(&String::from_utf8_lossy(&bytes))?;
+    let contents: Vec<&[u8]> = svgs.iter().map(|s| s.as_bytes()).collect();
+    plan.commit(&contents)?;
+    for f in &figures {
+        note!("milc: wrote {}", f.display());
     }
-    let mut out = std::io::stdout().lock();
-    out.write_all(&bytes)?;
-    out.flush()?;
     Ok(())
 }

@@ -7,8 +7,8 @@ use std::path::PathBuf;
 use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use milc::io::naming::trial_index;
-use milc::io::table::{format_csv, time_column};
-use milc::io::{write_atomic, AxisConfig, Feedforward, Overwrite, Trial};
+use milc::io::table::{check_writable, format_csv, time_column};
+use milc::io::{AxisConfig, Feedforward, Trial, WritePlan};
 use milc::sim::excite::{ExcitationKind, ExcitationSpec};
 use milc::sim::{trial_seed, SimulationConfig, Simulator};
 use milc::Error;
@@ -66,6 +66,13 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    // The recorder is the one command that writes a trial_* file; never
+    // over its inputs, over an existing record only with --force.
+    let mut plan = WritePlan::new(a.force);
+    plan.input(&a.config).recording(&a.out);
+    if let Some(f) = &a.ff {
+        plan.input(f);
+    }
     let cfg = AxisConfig::load(&a.config)?;
     let sim_cfg = if a.ideal {
         SimulationConfig::ideal()
@@ -120,18 +127,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         Some(f) => (f.r.as_slice(), f.u.as_slice()),
         None => (zeros.as_slice(), zeros.as_slice()),
     };
-    let overwrite = if a.force {
-        Overwrite::Allow
-    } else {
-        Overwrite::Refuse
-    };
-    if overwrite == Overwrite::Refuse && a.out.exists() {
-        return Err(Error::Usage(format!(
-            "{}: already exists; milc does not replace a recorded trial unless you pass --force",
-            a.out.display()
-        ))
-        .into());
-    }
+    plan.check()?;
     let bar = progress_bar(n);
     let rec = sim.run(r, u, excitation.as_deref(), seed, &mut |k| {
         bar.set_position(k as u64)
@@ -140,13 +136,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let bytes = match (&excitation, ff) {
         (Some(x), _) => {
             let t = time_column(n, ts);
-            format_csv(&[
+            let cols: [(&str, &[f64]); 5] = [
                 ("t", &t),
                 ("tau", &rec.tau),
                 ("y_m", &rec.y_m),
                 ("y_t", &rec.y_t),
                 ("x", x),
-            ])
+            ];
+            check_writable(&a.out, &cols)?;
+            format_csv(&cols)
         }
         (None, Some(f)) => Trial {
             ts,
@@ -158,10 +156,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             u_c: Some(rec.u_c),
             tau: Some(rec.tau),
         }
-        .to_csv(),
+        .checked_csv(&a.out)?,
         (None, None) => unreachable!("n was found"),
     };
-    write_atomic(&a.out, &bytes, overwrite)?;
+    plan.commit(&[&bytes])?;
     Ok(())
 }
 

@@ -3,8 +3,10 @@
 
 use std::path::PathBuf;
 
-use milc::io::{write_atomic, AxisConfig, Overwrite, Reference};
+use milc::io::{AxisConfig, Reference, WritePlan};
 use milc::trajectory::SCurveOptions;
+
+use super::common::note;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -44,6 +46,9 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    let mut plan = WritePlan::new(a.force);
+    plan.input(&a.config).output(&a.out);
+    plan.check()?;
     let cfg = AxisConfig::load(&a.config)?;
     let opts = SCurveOptions {
         step_mm: a.step_mm,
@@ -59,13 +64,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ts: cfg.ts(),
         r_d: opts.sample(cfg.ts())?,
     };
-    let overwrite = if a.force {
-        Overwrite::Allow
-    } else {
-        Overwrite::Refuse
-    };
-    write_atomic(&a.out, &reference.to_csv(), overwrite)?;
-    eprintln!(
+    plan.commit(&[&reference.checked_csv(&a.out)?])?;
+    note!(
         "milc: wrote {} ({} samples, {:.3} s at {} Hz)",
         a.out.display(),
         reference.r_d.len(),

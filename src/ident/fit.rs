@@ -162,8 +162,7 @@ fn mode_of_s(s: Complex<f64>) -> Mode {
 pub fn two_mass_modes(p: &TwoMassParams) -> Modes {
     let sys = p.continuous();
     let mut res: Vec<Mode> = sys
-        .a
-        .complex_eigenvalues()
+        .poles()
         .iter()
         .filter(|l| l.im > 0.0)
         .map(|&l| mode_of_s(l))

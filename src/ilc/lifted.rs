@@ -127,15 +127,36 @@ impl LiftedSolver {
     }
 }
 
+/// The largest trial length for [`contraction_factor`]: with two inputs the
+/// normal matrix is 4000 x 4000 (128 MB, a few seconds of factorisation).
+pub const MAX_CONTRACTION_SAMPLES: usize = 2000;
+
 /// Theorem 2's contraction factor `||L_u - L_e H||_2 = ||X^{-1} W_r||_2`
 /// (eq. 36) for `n` samples. For `W_r = w_r I` it is `w_r / lambda_min(X)`
 /// (eq. 37); for per-channel `w_r` it is computed (largest singular value).
+///
+/// The computation is dense, O((m N)^3) time and O((p N)(m N)) memory, so `n`
+/// is bounded by [`MAX_CONTRACTION_SAMPLES`] *before* anything is allocated
+/// (`--samples 18446744073709551615` overflowed the allocator, issue 15).
 pub fn contraction_factor(sys: &StateSpace, w: &Weights, n: usize) -> Result<f64> {
+    if !(2..=MAX_CONTRACTION_SAMPLES).contains(&n) {
+        return Err(Error::Usage(format!(
+            "--samples {n}: Theorem 2's contraction factor is a dense O(N^3) computation; choose 2 <= N <= {MAX_CONTRACTION_SAMPLES} (the factor changes little with N, eq. 37)"
+        )));
+    }
     let h = sys.lifted(n);
     let x = normal_matrix(&h, w, n);
     let r0 = w.r[0];
     if w.r.iter().all(|&r| r == r0) {
-        let eig = x.symmetric_eigenvalues();
+        // Symmetric QR with a bounded iteration count (LAPACK's 30 per eigenvalue).
+        let dim = x.nrows();
+        let eig = nalgebra::SymmetricEigen::try_new(x, f64::EPSILON, 30 * dim.max(10))
+            .ok_or_else(|| {
+                Error::Numeric(format!(
+                    "the eigenvalues of X ({dim}x{dim}) did not converge"
+                ))
+            })?
+            .eigenvalues;
         let lmin = eig.iter().copied().fold(f64::INFINITY, f64::min);
         if !(lmin > 0.0) {
             return Err(Error::Numeric("X is not positive definite".into()));

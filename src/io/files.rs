@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use super::table::{format_csv, parse_csv, time_column, Table};
+use super::table::{check_writable, format_csv, parse_csv, time_column, Table};
 use crate::error::{Error, Result};
 
 /// `ref.csv`: the desired table trajectory `r_d`, mm.
@@ -104,6 +104,12 @@ impl Reference {
         let t = time_column(self.r_d.len(), self.ts);
         format_csv(&[("t", &t), ("r_d", &self.r_d)])
     }
+
+    /// [`Self::to_csv`], refused when a value is one the reader rejects.
+    pub fn checked_csv(&self, path: &Path) -> Result<Vec<u8>> {
+        check_writable(path, &[("r_d", &self.r_d)])?;
+        Ok(self.to_csv())
+    }
 }
 
 impl Feedforward {
@@ -139,6 +145,12 @@ impl Feedforward {
             ("r", &self.r),
             ("u", &self.u),
         ])
+    }
+
+    /// [`Self::to_csv`], refused when a value is one the reader rejects.
+    pub fn checked_csv(&self, path: &Path) -> Result<Vec<u8>> {
+        check_writable(path, &[("r_d", &self.r_d), ("r", &self.r), ("u", &self.u)])?;
+        Ok(self.to_csv())
     }
 }
 
@@ -186,6 +198,26 @@ impl Trial {
             cols.push(("tau", tau));
         }
         format_csv(&cols)
+    }
+
+    /// [`Self::to_csv`], refused when a value is one the reader rejects.
+    pub fn checked_csv(&self, path: &Path) -> Result<Vec<u8>> {
+        check_writable(
+            path,
+            &[
+                ("r_d", &self.r_d),
+                ("r", &self.r),
+                ("u", &self.u),
+                ("y_m", &self.y_m),
+                ("y_t", &self.y_t),
+            ],
+        )?;
+        for (name, c) in [("u_c", &self.u_c), ("tau", &self.tau)] {
+            if let Some(c) = c {
+                check_writable(path, &[(name, c)])?;
+            }
+        }
+        Ok(self.to_csv())
     }
 }
 

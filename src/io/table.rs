@@ -332,6 +332,26 @@ fn csv_error(path: &Path, e: &csv::Error) -> Error {
     }
 }
 
+/// Refuse to write what milc's own readers would reject (issue 15: a
+/// 9.99e8 mm step through `init`, or `y_t = -1e9` through `learn`, wrote
+/// files that the next command called corrupt): every value finite and
+/// within [`MAX_ABS_VALUE`]. `what` names the file in the message.
+pub fn check_writable(what: &Path, columns: &[(&str, &[f64])]) -> Result<()> {
+    for (name, col) in columns {
+        if let Some(k) = col
+            .iter()
+            .position(|v| !(v.is_finite() && v.abs() <= MAX_ABS_VALUE))
+        {
+            return Err(Error::Usage(format!(
+                "{}: not written: sample {k} of {name} would be {:e}, beyond |value| <= {MAX_ABS_VALUE:e} that milc's readers accept (mm, mm/s, cmd); check the inputs' units and size",
+                what.display(),
+                col[k]
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// Format columns as CSV text (header, then rows). Numbers use the shortest
 /// representation that reads back to the same `f64` (ryu), so that the same
 /// inputs always give byte-identical files.

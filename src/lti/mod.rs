@@ -4,6 +4,7 @@
 //! `frequency_response`) and [`TransferFunction`] (`tf2ss`, `ss2tf`), plus
 //! the polynomial helpers they share.
 
+pub mod eig;
 pub mod ss;
 pub mod tf;
 
@@ -12,12 +13,27 @@ pub use tf::TransferFunction;
 
 use nalgebra::{Complex, DMatrix};
 
-/// Roots of a polynomial in descending powers (eigenvalues of its companion matrix).
+/// Roots of a polynomial in descending powers (eigenvalues of its
+/// companion matrix, bounded QR: [`eig::eigenvalues`]). Should the
+/// iteration not converge, every root is NaN (a result no stability test
+/// passes); [`try_roots`] says so as an error.
 pub fn roots(p: &[f64]) -> Vec<Complex<f64>> {
+    try_roots(p).unwrap_or_else(|_| vec![Complex::new(f64::NAN, f64::NAN); degree(p)])
+}
+
+/// Degree of a polynomial in descending powers (leading zeros dropped).
+fn degree(p: &[f64]) -> usize {
+    let k = p.iter().position(|&x| x != 0.0).unwrap_or(p.len());
+    (p.len() - k).saturating_sub(1)
+}
+
+/// Roots of a polynomial in descending powers, or the eigenvalue
+/// routine's non-convergence.
+pub fn try_roots(p: &[f64]) -> crate::error::Result<Vec<Complex<f64>>> {
     let k = p.iter().position(|&x| x != 0.0).unwrap_or(p.len());
     let p = &p[k..];
     if p.len() < 2 {
-        return vec![];
+        return Ok(vec![]);
     }
     let n = p.len() - 1;
     let mut c = DMatrix::zeros(n, n);
@@ -27,9 +43,9 @@ pub fn roots(p: &[f64]) -> Vec<Complex<f64>> {
     for i in 1..n {
         c[(i, i - 1)] = 1.0;
     }
-    let mut r: Vec<Complex<f64>> = c.complex_eigenvalues().iter().copied().collect();
+    let mut r = eig::eigenvalues(&c)?;
     sort_roots(&mut r);
-    r
+    Ok(r)
 }
 
 /// Monic polynomial (descending powers) with the given roots; conjugate

@@ -397,14 +397,19 @@ impl StateSpace {
             .collect()
     }
 
-    /// Eigenvalues of `A` (the poles of a minimal realisation).
+    /// Eigenvalues of `A` (the poles of a minimal realisation), by the
+    /// bounded QR of [`super::eig`]; all NaN should it not converge (no
+    /// stability test passes then), [`Self::try_poles`] says so as an error.
     pub fn poles(&self) -> Vec<Complex<f64>> {
-        if self.n_states() == 0 {
-            return vec![];
-        }
-        let mut p: Vec<Complex<f64>> = self.a.complex_eigenvalues().iter().copied().collect();
+        self.try_poles()
+            .unwrap_or_else(|_| vec![Complex::new(f64::NAN, f64::NAN); self.n_states()])
+    }
+
+    /// Eigenvalues of `A`, or the eigenvalue routine's non-convergence.
+    pub fn try_poles(&self) -> crate::error::Result<Vec<Complex<f64>>> {
+        let mut p = super::eig::eigenvalues(&self.a)?;
         super::sort_roots(&mut p);
-        p
+        Ok(p)
     }
 
     /// Asymptotically stable: all poles inside the unit circle (discrete)
@@ -418,8 +423,12 @@ impl StateSpace {
     }
 
     /// Largest pole magnitude (discrete) — the spectral radius of `A`.
+    /// NaN when the poles could not be computed (`f64::max` would drop it).
     pub fn spectral_radius(&self) -> f64 {
-        self.poles().iter().map(|z| z.norm()).fold(0.0, f64::max)
+        self.poles()
+            .iter()
+            .map(|z| z.norm())
+            .fold(0.0, |m: f64, r| if r.is_nan() || m.is_nan() { f64::NAN } else { m.max(r) })
     }
 }
 

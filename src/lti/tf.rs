@@ -101,6 +101,16 @@ impl TransferFunction {
         super::roots(&self.num)
     }
 
+    /// The poles, or the root finder's non-convergence (see [`super::try_roots`]).
+    pub fn try_poles(&self) -> crate::error::Result<Vec<Complex<f64>>> {
+        super::try_roots(&self.den)
+    }
+
+    /// The zeros, or the root finder's non-convergence.
+    pub fn try_zeros(&self) -> crate::error::Result<Vec<Complex<f64>>> {
+        super::try_roots(&self.num)
+    }
+
     /// Static gain: value at z = 1 (discrete) or s = 0 (continuous).
     pub fn dcgain(&self) -> f64 {
         let p = match self.ts {

@@ -167,7 +167,21 @@ impl Comparison {
 
 /// The trial files of a folder by iteration: `trial_NN.csv`, or repeats of
 /// one iteration `trial_NNa.csv`, `trial_NNb.csv`, ... (`io::naming`).
+///
+/// Two spellings of one iteration (`trial_01.csv` and `trial_001.csv`) are
+/// refused: which of them is iteration 1 is a guess, and averaging them as
+/// repeats would be wrong if they are not (`learn` names its output by the
+/// width, so the two belong to different runs).
 pub fn trial_files(dir: &Path) -> Result<Vec<(u32, Vec<PathBuf>)>> {
+    if dir.is_file() {
+        return Err(Error::Usage(format!(
+            "{}: is a file; milc report takes the folders of runs (e.g. `milc report {}`)",
+            dir.display(),
+            dir.parent()
+                .filter(|p| !p.as_os_str().is_empty())
+                .map_or(".".to_string(), |p| p.display().to_string())
+        )));
+    }
     let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
     let mut found = Vec::new();
     for entry in rd {
@@ -176,16 +190,29 @@ pub fn trial_files(dir: &Path) -> Result<Vec<(u32, Vec<PathBuf>)>> {
         if path.extension().and_then(|e| e.to_str()) != Some("csv") {
             continue;
         }
-        if let Some((nn, _)) = crate::io::naming::trial_index(&path) {
-            found.push((nn, path));
+        if let Some((nn, width)) = crate::io::naming::trial_index(&path) {
+            found.push((nn, width, path));
         }
     }
     found.sort();
     let mut out: Vec<(u32, Vec<PathBuf>)> = Vec::new();
-    for (nn, p) in found {
+    let mut widths: Vec<usize> = Vec::new();
+    for (nn, width, p) in found {
         match out.last_mut() {
-            Some((last, group)) if *last == nn => group.push(p),
-            _ => out.push((nn, vec![p])),
+            Some((last, group)) if *last == nn => {
+                if widths.last() != Some(&width) {
+                    return Err(Error::Usage(format!(
+                        "{} and {}: two spellings of iteration {nn}; rename one (each iteration is named with one width of NN)",
+                        group[0].display(),
+                        p.display()
+                    )));
+                }
+                group.push(p)
+            }
+            _ => {
+                out.push((nn, vec![p]));
+                widths.push(width);
+            }
         }
     }
     Ok(out)
@@ -208,7 +235,13 @@ impl TrialSignals {
     /// Read only the columns needed. `kpp` (from `--config`) fills in `u_c`
     /// when the trial has no `u_c` column: `u_c = kpp (r - y_m)` (eq. 40).
     pub fn read(path: &Path, kpp: Option<f64>) -> Result<Self> {
-        let mut t = read_csv(path, &["t", "r_d", "r", "y_m", "y_t"], &["u_c"])?;
+        Self::read_played(path, kpp).map(|(t, _)| t)
+    }
+
+    /// [`Self::read`], and the `[r_d, r, u]` that were played (repeats of
+    /// one iteration must have played the same feedforward).
+    fn read_played(path: &Path, kpp: Option<f64>) -> Result<(Self, [Vec<f64>; 3])> {
+        let mut t = read_csv(path, &["t", "r_d", "r", "y_m", "y_t"], &["u_c", "u"])?;
         let ts = t.check_time(None)?;
         let r_d = t.take("r_d").unwrap_or_default();
         let r = t.take("r").unwrap_or_default();
@@ -219,13 +252,18 @@ impl TrialSignals {
         let u_c = t
             .take("u_c")
             .or_else(|| kpp.map(|k| e_c.iter().map(|e| k * e).collect()));
-        Ok(TrialSignals {
-            ts,
-            r_d,
-            e_z,
-            e_c,
-            u_c,
-        })
+        let u = t.take("u").unwrap_or_default();
+        let played = [r_d.clone(), r, u];
+        Ok((
+            TrialSignals {
+                ts,
+                r_d,
+                e_z,
+                e_c,
+                u_c,
+            },
+            played,
+        ))
     }
 
     /// The mean of repeated trials of one iteration (same length and time
@@ -235,9 +273,31 @@ impl TrialSignals {
         let first = it
             .next()
             .ok_or_else(|| Error::Usage("no trial file".into()))?;
-        let mut acc = Self::read(first, kpp)?;
+        let (mut acc, played0) = Self::read_played(first, kpp)?;
         for p in it {
-            let t = Self::read(p, kpp)?;
+            let (t, played) = Self::read_played(p, kpp)?;
+            if t.e_z.len() == acc.e_z.len() {
+                // As `learn` refuses them (io::files::average_trials).
+                for (name, a, b) in [
+                    ("r_d", &played[0], &played0[0]),
+                    ("r", &played[1], &played0[1]),
+                    ("u", &played[2], &played0[2]),
+                ] {
+                    if let Some(k) = crate::io::files::first_mismatch(a, b) {
+                        return Err(Error::input(
+                            p,
+                            crate::io::files::row_line(k),
+                            0,
+                            format!(
+                                "({name}): {} at sample {k} but {} has {}: repeats of one iteration must have played the same feedforward; rename one to another iteration or folder",
+                                a[k],
+                                first.display(),
+                                b[k]
+                            ),
+                        ));
+                    }
+                }
+            }
             if t.e_z.len() != acc.e_z.len() {
                 return Err(Error::Usage(format!(
                     "{} has {} samples, {} has {}: repeats of one iteration must have the same length",

@@ -20,7 +20,6 @@ use plotters::prelude::*;
 
 use super::{Report, TrialSignals};
 use crate::error::{Error, Result};
-use crate::io::{write_atomic, Overwrite};
 use crate::metrics::UM_PER_MM;
 
 /// The signals the time-domain figures show: the last trial of each run.
@@ -346,14 +345,27 @@ const FIGURES: [(&str, Figure); 4] = [
     ("fig11_u_c.svg", |a, _, d| fig_u_c(a, d)),
 ];
 
-/// Write the figures to `path`: one SVG of four panels if it ends in
-/// `.svg`, else a folder (created if needed) of four SVG files. Returns the
-/// files written.
-pub fn write_figures(path: &Path, report: &Report, data: &PlotData) -> Result<Vec<PathBuf>> {
-    let is_file = path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("svg"));
-    if is_file {
+/// Where the figures go: `path` itself if it ends in `.svg` (one SVG of
+/// four panels), else the four files of the folder `path`. Known before
+/// anything is drawn, so that a command can plan and check its outputs
+/// (`io::output::WritePlan`) before the work.
+pub fn figure_files(path: &Path) -> Vec<PathBuf> {
+    if is_single_file(path) {
+        vec![path.to_path_buf()]
+    } else {
+        FIGURES.iter().map(|(name, _)| path.join(name)).collect()
+    }
+}
+
+fn is_single_file(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("svg"))
+}
+
+/// Draw the figures: the SVG text of each file of [`figure_files`], in its
+/// order. Nothing is written here: the caller commits them all or none.
+pub fn render_figures(path: &Path, report: &Report, data: &PlotData) -> Result<Vec<String>> {
+    if is_single_file(path) {
         let mut buf = String::new();
         {
             let root = SVGBackend::with_string(&mut buf, (1600, 1100)).into_drawing_area();
@@ -364,12 +376,10 @@ pub fn write_figures(path: &Path, report: &Report, data: &PlotData) -> Result<Ve
             }
             root.present().map_err(perr)?;
         }
-        write_atomic(path, buf.as_bytes(), Overwrite::Allow)?;
-        Ok(vec![path.to_path_buf()])
+        Ok(vec![buf])
     } else {
-        std::fs::create_dir_all(path).map_err(|e| Error::io(path, e))?;
         let mut out = Vec::new();
-        for (name, f) in FIGURES.iter() {
+        for (_, f) in FIGURES.iter() {
             let mut buf = String::new();
             {
                 let root = SVGBackend::with_string(&mut buf, (1000, 600)).into_drawing_area();
@@ -377,9 +387,7 @@ pub fn write_figures(path: &Path, report: &Report, data: &PlotData) -> Result<Ve
                 f(&root, report, data)?;
                 root.present().map_err(perr)?;
             }
-            let p = path.join(name);
-            write_atomic(&p, buf.as_bytes(), Overwrite::Allow)?;
-            out.push(p);
+            out.push(buf);
         }
         Ok(out)
     }
