@@ -9,8 +9,9 @@ use anyhow::Context;
 use clap::ValueEnum;
 
 use milc::ident::{self, Averaging, IdentOptions, ModelKind, Reference};
-use milc::io::config::PlantConfig;
-use milc::io::{AxisConfig, WritePlan};
+use milc::config::AxisConfig;
+use milc::io::WritePlan;
+use milc::plant::PlantConfig;
 
 use super::common::{note, print_out};
 use milc::Error;

@@ -44,7 +44,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let cfg = load_config(&a.config, a.method, None)?;
     let reference = Reference::read(&a.reference, Some(cfg.ts()))?;
     plan.check()?;
-    let (blocks, _) = milc::ilc::model::from_config(&cfg, &a.config, cfg.learning.method)?;
+    let (blocks, _) = cfg.learning_model(&a.config, cfg.learning.method)?;
     let ff = milc::ilc::inverse::initial_feedforward(cfg.learning.method, &blocks, &reference)?;
     let bytes = ff.checked_csv(&out)?;
     print_out(&summary(&ff, &out, &blocks))?;

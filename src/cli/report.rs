@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 
 use clap::ValueEnum;
-use milc::io::AxisConfig;
+use milc::config::AxisConfig;
 use milc::report::export::Format;
 use milc::io::WritePlan;
 use milc::report::plot::{figure_files, render_figures, PlotData};

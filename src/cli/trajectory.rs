@@ -3,7 +3,8 @@
 
 use std::path::PathBuf;
 
-use milc::io::{AxisConfig, Reference, WritePlan};
+use milc::config::AxisConfig;
+use milc::io::{Reference, WritePlan};
 use milc::trajectory::SCurveOptions;
 
 use super::common::note;
