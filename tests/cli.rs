@@ -95,13 +95,14 @@ fn exit_2_for_usage_errors_and_nothing_written() {
 }
 
 #[test]
-fn exit_1_for_a_runtime_failure_leaves_no_file() {
+fn a_folder_where_the_output_goes_is_refused_and_leaves_no_file() {
     let dir = fixture("");
     let d = dir.path();
-    // The output path is a folder: the final rename fails at run time.
+    // The output path is a folder: refused as bad usage before any work
+    // (issue 15: exit 2, not a failed rename with exit 1), even with --force.
     std::fs::create_dir(d.join("ff_01.csv")).unwrap();
     let before = snapshot(d);
-    let a = learn_in(d, &["trial_00.csv", "--config", "axis.toml", "--force"]).code(1);
+    let a = learn_in(d, &["trial_00.csv", "--config", "axis.toml", "--force"]).code(2);
     assert!(stderr_of(&a).contains("ff_01.csv"), "{}", stderr_of(&a));
     assert!(!stderr_of(&a).contains("panicked"));
     assert_eq!(snapshot(d), before, "no sidecar, no temporary file");

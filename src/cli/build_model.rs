@@ -71,10 +71,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if let Some(out) = &a.out {
         plan.output(out);
     }
-    plan.check()?;
     let cfg = load_config(&a.config, a.method, None)?;
     let method = cfg.learning.method;
     let (blocks, model) = cfg.learning_model(&a.config, method)?;
+    plan.check()?;
     if a.samples < 2 {
         return Err(milc::Error::Usage("--samples must be at least 2".into()).into());
     }

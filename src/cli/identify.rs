@@ -113,7 +113,6 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     for p in [&a.plot, &a.out].into_iter().flatten() {
         plan.output(p);
     }
-    plan.check()?;
     let rec = ident::Record::load(&a.record)?;
     let cfg = match &a.config {
         Some(p) => {
@@ -133,6 +132,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
         None => None,
     };
+    // After the inputs' checks, before the work.
+    plan.check()?;
     let opts = IdentOptions {
         frf: ident::FrfOptions {
             period: a.period,

@@ -43,8 +43,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         .output(&out);
     let cfg = load_config(&a.config, a.method, None)?;
     let reference = Reference::read(&a.reference, Some(cfg.ts()))?;
-    plan.check()?;
     let (blocks, _) = cfg.learning_model(&a.config, cfg.learning.method)?;
+    // After the inputs' checks (a bad input is reported as such), before the work.
+    plan.check()?;
     let ff = milc::ilc::inverse::initial_feedforward(cfg.learning.method, &blocks, &reference)?;
     let bytes = ff.checked_csv(&out)?;
     print_out(&summary(&ff, &out, &blocks))?;

@@ -18,6 +18,7 @@
 //! numerics), so a script can tell "fix your files or settings" (2) from
 //! "something broke" (1).
 
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use milc::ilc::align::{self, Alignment};
@@ -27,12 +28,12 @@ use milc::ilc::step::learn_step;
 use milc::ilc::Solver;
 use milc::io::files::{average_trials, Averaging};
 use milc::ilc::model_file::ModelFile;
-use milc::io::naming::{is_trial_name, next_ff_path, sidecar_path, trial_index};
-use milc::io::{write_all_atomic, Feedforward, Overwrite, Trial};
+use milc::io::naming::{is_trial_name, next_ff_path, next_iteration, sidecar_path, trial_index};
+use milc::io::{Feedforward, Trial, WritePlan};
 use milc::lti::StateSpace;
 use milc::Error;
 
-use super::common::{load_config, FormatArg, MethodArg, SolverArg};
+use super::common::{load_config, note, print_out, FormatArg, MethodArg, SolverArg};
 
 #[derive(Debug, clap::Args)]
 #[command(group(clap::ArgGroup::new("source").required(true).args(["config", "model"])))]
@@ -137,7 +138,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             let predictor: Option<StateSpace> =
                 (model.method == milc::ilc::Method::Milc).then(|| model.h.clone());
             let kind = a.solver.map(Into::into).unwrap_or(solver);
-            eprintln!(
+            note!(
                 "milc: note: {}: a model file has no [limits] or [guard] section: no feedforward limits are checked, the guard uses its defaults; learn with --config to check them",
                 m.display()
             );
@@ -214,7 +215,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             })?;
         }
         if al.found_something() && !a.align {
-            eprintln!(
+            note!(
                 "milc: warning: {}: {}; pass --align to correct before learning",
                 p.display(),
                 al.describe()
@@ -223,8 +224,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         alignments.push(al);
         trials.push((p.clone(), t));
     }
+    let next = next_iteration(&first)?;
     let (out, iteration) = match (&a.out, next_ff_path(&first)) {
-        (Some(o), _) => (o.clone(), trial_index(&first).map(|(nn, _)| nn + 1)),
+        (Some(o), _) => (o.clone(), next),
         (None, Some((p, nn))) => (p, Some(nn)),
         (None, None) => {
             return Err(Error::Usage(format!(
@@ -249,31 +251,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ))
         .into());
     }
-    let inputs = a
-        .trial
-        .iter()
-        .chain(played.iter().flatten())
-        .chain(std::iter::once(&weights_file));
-    for inp in inputs {
-        if same_file(inp, &out) || same_file(inp, &side) {
-            return Err(Error::Usage(format!(
-                "{}: is an input of this run; milc does not write over its inputs, choose another --out",
-                out.display()
-            ))
-            .into());
-        }
+    // The pair is one write plan: never over an input (by path or file
+    // identity), existing files only with --force, both or neither, and
+    // the folder locked so that a concurrent run refuses (issue 15).
+    let mut plan = WritePlan::new(a.force);
+    for inp in a.trial.iter().chain(played.iter().flatten()) {
+        plan.input(inp);
     }
-    if !a.force {
-        for p in [&out, &side] {
-            if p.exists() {
-                return Err(Error::Usage(format!(
-                    "{}: already exists; milc does not replace it unless you pass --force",
-                    p.display()
-                ))
-                .into());
-            }
-        }
-    }
+    plan.input(&weights_file).output(&out).output(&side);
+    plan.check()?;
 
     let (trial, averaging): (Trial, Option<Averaging>) = if trials.len() > 1 {
         let (t, av) = average_trials(&trials)?;
@@ -291,7 +277,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             if prev_side.is_file() {
                 let rep = guard::read_sidecar(&prev_side)?;
                 if rep.method != model.method {
-                    eprintln!(
+                    note!(
                         "milc: warning: {} was computed with {:?}, this update uses {:?}: \
                          pass the same --method (or [learning] method) every iteration of a run",
                         prev_side.display(),
@@ -338,7 +324,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if guard_report.tripped() {
         if a.force {
             guard_report.overridden = true;
-            eprintln!("milc: warning: the divergence guard tripped; learning anyway (--force)");
+            note!("milc: warning: the divergence guard tripped; learning anyway (--force)");
         } else {
             let e = guard::refusal(&guard_report, &first, &model.weights, &weights_file);
             let e = anyhow::Error::new(at_line(e, a.config.as_deref()));
@@ -378,25 +364,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         v.push(b'\n');
         v
     };
-    let mode = if a.force {
-        Overwrite::Allow
-    } else {
-        Overwrite::Refuse
-    };
-    // Both or neither: should the second rename fail after the first, a
-    // feedforward that did not exist before is taken back.
-    let existed = out.exists();
-    if let Err(e) = write_all_atomic(&[(&out, &step.ff.to_csv()), (&side, &json)], mode) {
-        if !existed && !side.exists() {
-            let _ = std::fs::remove_file(&out);
-        }
-        return Err(e.into());
-    }
+    let ff_bytes = step.ff.checked_csv(&out)?;
+    let mut s = String::new();
     match a.format {
-        FormatArg::Json => print!("{}", String::from_utf8_lossy(&json)),
+        FormatArg::Json => s.push_str(&String::from_utf8_lossy(&json)),
         FormatArg::Text => {
             let (m, p) = (&step.report.measured, &step.report.predicted);
-            println!(
+            let _ = writeln!(
+                s,
                 "{} ({:?}, {:?}, N = {}): wrote {} and {}",
                 a.trial
                     .iter()
@@ -410,7 +385,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 side.display()
             );
             if let Some(av) = &averaging {
-                println!(
+                let _ = writeln!(
+                s,
                     "averaged {} trials: non-repetitive RMS e_z {:.4} um, e_c {:.4} um (about {:.4} um left in the average)",
                     av.trials.len(),
                     av.nonrepetitive_rms_e_z_um,
@@ -420,7 +396,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             }
             for (p, al) in a.trial.iter().zip(&alignments) {
                 if al.found_something() || a.align {
-                    println!(
+                    let _ = writeln!(
+                s,
                         "alignment of {}: {}{}",
                         p.display(),
                         al.describe(),
@@ -429,7 +406,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 }
             }
             for c in &guard_report.checks {
-                println!(
+                let _ = writeln!(
+                s,
                     "guard: RMS e_z {:.4} um vs {} {:.4} um ({}): ratio {:.3} (limit {})",
                     c.measured_rms_e_z_um,
                     c.against.replace('_', " "),
@@ -441,22 +419,29 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             }
             if limit_report.clipped {
                 for v in &limit_report.violations {
-                    println!(
+                    let _ = writeln!(
+                s,
                         "clipped {} sample(s) to {} = {} (indices {}..={}, worst {:.6e} at index {}, t = {:.6} s)",
                         v.samples, v.key, v.limit, v.first_index, v.last_index, v.worst_value, v.worst_index, v.worst_time_s
                     );
                 }
             }
-            println!("                 RMS e_z    MAX e_z    RMS e_c    MAX e_c   (um)");
-            println!(
+            let _ = writeln!(s, "                 RMS e_z    MAX e_z    RMS e_c    MAX e_c   (um)");
+            let _ = writeln!(
+                s,
                 "this trial   {:>10.4} {:>10.4} {:>10.4} {:>10.4}",
                 m.rms_e_z_um, m.max_e_z_um, m.rms_e_c_um, m.max_e_c_um
             );
-            println!(
+            let _ = writeln!(
+                s,
                 "predicted    {:>10.4} {:>10.4} {:>10.4} {:>10.4}",
                 p.rms_e_z_um, p.max_e_z_um, p.rms_e_c_um, p.max_e_c_um
             );
         }
     }
+    // Printed before the pair is committed: a full stdout writes nothing,
+    // so a retry is not refused for files that exist.
+    print_out(&s)?;
+    plan.commit(&[&ff_bytes, &json])?;
     Ok(())
 }

@@ -49,7 +49,6 @@ pub struct Args {
 pub fn run(a: Args) -> anyhow::Result<()> {
     let mut plan = WritePlan::new(a.force);
     plan.input(&a.config).output(&a.out);
-    plan.check()?;
     let cfg = AxisConfig::load(&a.config)?;
     let opts = SCurveOptions {
         step_mm: a.step_mm,
@@ -65,7 +64,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ts: cfg.ts(),
         r_d: opts.sample(cfg.ts())?,
     };
-    plan.commit(&[&reference.checked_csv(&a.out)?])?;
+    let bytes = reference.checked_csv(&a.out)?;
+    plan.check()?;
+    plan.commit(&[&bytes])?;
     note!(
         "milc: wrote {} ({} samples, {:.3} s at {} Hz)",
         a.out.display(),

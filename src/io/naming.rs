@@ -17,12 +17,27 @@ pub fn trial_index(path: &Path) -> Option<(u32, usize)> {
     Some((digits.parse().ok()?, digits.len()))
 }
 
-/// `ff_{NN+1}.csv` beside `trial_NN.csv`.
+/// `ff_{NN+1}.csv` beside `trial_NN.csv` (None for a name that is no
+/// trial's, or whose NN is the last index: the next one does not wrap to 0).
 pub fn next_ff_path(trial: &Path) -> Option<(PathBuf, u32)> {
     let (nn, width) = trial_index(trial)?;
-    let next = nn + 1;
+    let next = nn.checked_add(1)?;
     let name = format!("ff_{next:0width$}.csv");
     Some((trial.with_file_name(name), next))
+}
+
+/// The iteration after `trial_NN[x].csv`'s, refused when it would wrap
+/// (`trial_4294967295.csv` once learned into `ff_0000000000.csv`, issue 15).
+pub fn next_iteration(trial: &Path) -> crate::error::Result<Option<u32>> {
+    match trial_index(trial) {
+        None => Ok(None),
+        Some((nn, _)) => nn.checked_add(1).map(Some).ok_or_else(|| {
+            crate::error::Error::Usage(format!(
+                "{}: iteration {nn} is the last index milc numbers; start a new run (milc init) with trial_00.csv",
+                trial.display()
+            ))
+        }),
+    }
 }
 
 /// The sidecar `ff_NN.json` of `ff_NN.csv`.

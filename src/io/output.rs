@@ -235,7 +235,7 @@ impl WritePlan {
             let same_file = i.id.is_some() && i.id == target_id;
             if same_path || same_file || (i.canonical.is_none() && i.path == *p) {
                 return Err(Error::Usage(format!(
-                    "{}: is an input of this command ({}); milc never writes over its inputs, even with --force: choose another output",
+                    "{}: is an input of this command ({}); refusing to write over it (milc never writes over its inputs, even with --force): choose another output",
                     p.display(),
                     i.path.display()
                 )));
