@@ -55,7 +55,7 @@ impl AxisConfig {
 
     /// Read, parse and check a configuration file.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::io::read::read_text(path)?;
         Self::parse(&text, path)
     }
 

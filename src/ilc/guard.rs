@@ -129,7 +129,7 @@ impl GuardReport {
 
 /// Read a sidecar `ff_NN.json` (errors name the file, line and column).
 pub fn read_sidecar(path: &Path) -> Result<StepReport> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = crate::io::read::read_text(path)?;
     let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
     serde_json::from_str(text).map_err(|e| {
         Error::input(

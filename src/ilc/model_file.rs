@@ -107,7 +107,7 @@ impl ModelFile {
 
     /// Read `model.json` and rebuild the learning model; checks the digest.
     pub fn load(path: &Path) -> Result<(LearningModel, Solver)> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::io::read::read_text(path)?;
         let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
         let mf: ModelFile = serde_json::from_str(text).map_err(|e| {
             Error::input(

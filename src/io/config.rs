@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 /// text, so that later checks can point at the line of a key
 /// ([`with_line`]).
 pub fn read_toml<T: DeserializeOwned>(path: &Path) -> Result<(T, String)> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = super::read::read_text(path)?;
     let v = parse_toml(&text, path)?;
     Ok((v, text))
 }

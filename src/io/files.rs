@@ -87,7 +87,7 @@ fn parse(
 
 impl Reference {
     pub fn read(path: &Path, ts: Option<f64>) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bytes = super::read::read_input(path)?;
         Self::parse(&bytes, path, ts)
     }
 
@@ -114,7 +114,7 @@ impl Reference {
 
 impl Feedforward {
     pub fn read(path: &Path, ts: Option<f64>) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bytes = super::read::read_input(path)?;
         Self::parse(&bytes, path, ts)
     }
 
@@ -156,7 +156,7 @@ impl Feedforward {
 
 impl Trial {
     pub fn read(path: &Path, ts: Option<f64>) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bytes = super::read::read_input(path)?;
         Self::parse(&bytes, path, ts)
     }
 

@@ -8,6 +8,7 @@ pub mod config;
 pub mod files;
 pub mod naming;
 pub mod output;
+pub mod read;
 pub mod table;
 
 pub use atomic::{write_all_atomic, write_atomic, Overwrite};

@@ -140,7 +140,7 @@ impl Table {
 
 /// Read the columns `required` (an error if absent) and `optional` of a CSV file.
 pub fn read_csv(path: &Path, required: &[&str], optional: &[&str]) -> Result<Table> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = super::read::read_input(path)?;
     parse_csv(&bytes, path, required, optional)
 }
 
