@@ -9,5 +9,6 @@ mod ilc;
 mod lti;
 mod regression;
 mod report;
+mod safe_writes;
 mod sim;
 mod trajectory;
