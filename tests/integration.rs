@@ -9,6 +9,7 @@ mod ilc;
 mod lti;
 mod regression;
 mod report;
+mod run_folder;
 mod safe_writes;
 mod sim;
 mod trajectory;

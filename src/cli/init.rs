@@ -1,28 +1,31 @@
-//! `milc init --config C --reference ref.csv --out DIR`: the first
-//! feedforward `DIR/ff_00.csv` (`u_0 = 0`; DILC `r_0 = r_d`; MILC
-//! `r_0 = P_z^{-1} r_d`, noncausal, Section 4.1 Step 1).
+//! `milc init --config C --reference ref.csv --out DIR`: start a run folder:
+//! the first feedforward `DIR/ff_00.csv` (`u_0 = 0`; DILC `r_0 = r_d`; MILC
+//! `r_0 = P_z^{-1} r_d`, noncausal, Section 4.1 Step 1), its sidecar
+//! `DIR/ff_00.json` and a copy of the configuration, `DIR/axis.toml`, which
+//! `learn`, `simulate` and `report` then use without `--config`.
 
 use std::path::PathBuf;
 
-use milc::io::{Feedforward, Reference, WritePlan};
+use milc::io::WritePlan;
+use milc::run::{check_run_config_slot, start, RUN_CONFIG};
 
-use super::common::{load_config, print_out, MethodArg};
+use super::common::{print_out, MethodArg};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Axis configuration (TOML).
+    /// Axis configuration (TOML); copied into the run folder as axis.toml.
     #[arg(long, short)]
     pub config: PathBuf,
     /// Desired table trajectory: a CSV with columns t, r_d (mm).
     #[arg(long)]
     pub reference: PathBuf,
-    /// Folder to write ff_00.csv into (created if missing).
+    /// Folder to write ff_00.csv, ff_00.json and axis.toml into (created if missing).
     #[arg(long, short)]
     pub out: PathBuf,
     /// Override the config's [learning] method.
     #[arg(long, value_enum)]
     pub method: Option<MethodArg>,
-    /// Replace an existing ff_00.csv.
+    /// Replace an existing ff_00.csv (and a different axis.toml).
     #[arg(long)]
     pub force: bool,
 }
@@ -35,32 +38,47 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ))
         .into());
     }
-    let out = a.out.join("ff_00.csv");
+    let run = start(&a.config, a.method.map(Into::into), &a.reference)?;
+    check_run_config_slot(&a.out, &run.sidecar.config_digest, a.force)?;
+    let (out, side, cfg) = (
+        a.out.join("ff_00.csv"),
+        a.out.join("ff_00.json"),
+        a.out.join(RUN_CONFIG),
+    );
+    // One plan: never over the config or the reference (by path or
+    // identity), existing files only with --force, all or none, the folder
+    // created and locked (issue 15).
     let mut plan = WritePlan::new(a.force);
     plan.input(&a.config)
         .input(&a.reference)
         .folder(&a.out)
-        .output(&out);
-    let cfg = load_config(&a.config, a.method, None)?;
-    let reference = Reference::read(&a.reference, Some(cfg.ts()))?;
-    let (blocks, _) = cfg.learning_model(&a.config, cfg.learning.method)?;
-    // After the inputs' checks (a bad input is reported as such), before the work.
+        .output(&out)
+        .output(&side);
+    // The same configuration already in the folder stays as it is (and a
+    // config that *is* the folder's axis.toml is an input, never rewritten).
+    let is_input = cfg.canonicalize().ok().is_some_and(|c| a.config.canonicalize().ok() == Some(c));
+    let write_cfg = !cfg.exists() || (a.force && !is_input);
+    if write_cfg {
+        plan.output(&cfg);
+    }
     plan.check()?;
-    let ff = milc::ilc::inverse::initial_feedforward(cfg.learning.method, &blocks, &reference)?;
-    let bytes = ff.checked_csv(&out)?;
-    print_out(&summary(&ff, &out, &blocks))?;
-    plan.commit(&[&bytes])?;
-    Ok(())
-}
-
-fn summary(ff: &Feedforward, out: &std::path::Path, blocks: &milc::plant::Blocks) -> String {
-    let back = blocks.pz.forced_response(&[&ff.r]).remove(0);
-    let err: Vec<f64> = back.iter().zip(&ff.r_d).map(|(a, b)| a - b).collect();
-    format!(
-        "wrote {} ({} samples, {:.3} s); RMS(P_z r_0 - r_d) = {:.3e} um\n",
+    let ff = run.ff.checked_csv(&out)?;
+    let json = run.sidecar_json();
+    let s = &run.sidecar;
+    // Printed before the commit: a full stdout writes nothing.
+    print_out(&format!(
+        "wrote {} ({} samples, {:.3} s), {} and {}; RMS(P_z r_0 - r_d) = {:.3e} um\n",
         out.display(),
-        ff.len(),
-        ff.len() as f64 * ff.ts,
-        milc::metrics::rms(&err) * milc::metrics::UM_PER_MM
-    )
+        s.samples,
+        s.samples as f64 * s.ts,
+        side.display(),
+        cfg.display(),
+        s.inverse_rms_um
+    ))?;
+    let mut files: Vec<&[u8]> = vec![&ff, &json];
+    if write_cfg {
+        files.push(run.config_text.as_bytes());
+    }
+    plan.commit(&files)?;
+    Ok(())
 }

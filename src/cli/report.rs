@@ -37,6 +37,7 @@ pub struct Args {
     #[arg(long)]
     pub plot: Option<PathBuf>,
     /// Axis configuration: its kpp gives u_c = kpp (r - y_m) for trials without a u_c column.
+    /// Default: the first folder's axis.toml, when there is one.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
     /// Replace existing figure files.
@@ -45,11 +46,23 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    // Without --config, the first run folder's axis.toml (written by `milc init`).
+    let run_cfg = a.dirs.first().map(|d| d.join(milc::run::RUN_CONFIG));
+    let config = a.config.clone().or(run_cfg.filter(|p| p.is_file()));
+    let kpp = match &config {
+        Some(c) => {
+            if a.config.is_none() {
+                note!("milc: using the run's configuration {}", c.display());
+            }
+            Some(AxisConfig::load(c)?.controller.kpp)
+        }
+        None => None,
+    };
     // The figures are planned and checked before any work: never over a
     // trial or another input, existing ones only with --force, all four
     // or none.
     let mut plan = WritePlan::new(a.force);
-    if let Some(c) = &a.config {
+    if let Some(c) = &config {
         plan.input(c);
     }
     let figures = a.plot.as_deref().map(figure_files).unwrap_or_default();
@@ -68,10 +81,6 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             plan.output(f);
         }
     }
-    let kpp = match &a.config {
-        Some(c) => Some(AxisConfig::load(c)?.controller.kpp),
-        None => None,
-    };
     let report = milc::report::report(&a.dirs, kpp)?;
     let format = match a.format {
         ReportFormat::Text => Format::Text,
