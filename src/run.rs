@@ -126,7 +126,7 @@ pub fn resolve(given: Option<&Path>, run_folder: &Path, force: bool) -> Result<R
             (p, ConfigSource::RunFolder)
         }
     };
-    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+    let text = crate::io::read::read_text(&path)?;
     let config = AxisConfig::parse(&text, &path)?;
     let mut changed = false;
     if let Some((sidecar, start)) = run_start_digest(run_folder) {
@@ -210,7 +210,7 @@ impl RunStart {
 /// digest and the inverse's accuracy in its sidecar. `method` overrides the
 /// config's.
 pub fn start(cfg_path: &Path, method: Option<Method>, reference_path: &Path) -> Result<RunStart> {
-    let config_text = std::fs::read_to_string(cfg_path).map_err(|e| Error::io(cfg_path, e))?;
+    let config_text = crate::io::read::read_text(cfg_path)?;
     let cfg = AxisConfig::parse(&config_text, cfg_path)?;
     let digest = cfg.digest();
     let method = method.unwrap_or(cfg.learning.method);
@@ -242,7 +242,7 @@ pub fn check_run_config_slot(folder: &Path, digest: &str, force: bool) -> Result
     if force || !p.exists() {
         return Ok(());
     }
-    let text = std::fs::read_to_string(&p).map_err(|e| Error::io(&p, e))?;
+    let text = crate::io::read::read_text(&p)?;
     let theirs = AxisConfig::parse(&text, &p)?.digest();
     if theirs != digest {
         return Err(Error::Usage(format!(

@@ -144,7 +144,7 @@ pub fn read_sidecar(path: &Path) -> Result<StepReport> {
 /// The previous update's report from a sidecar, or `None` for the sidecar
 /// `milc init` writes beside `ff_00.csv` (`"kind": "init"`: no prediction).
 pub fn read_sidecar_prediction(path: &Path) -> Result<Option<StepReport>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = crate::io::read::read_text(path)?;
     let body = text.strip_prefix('\u{feff}').unwrap_or(&text);
     if let Ok(v) = serde_json::from_str::<serde_json::Value>(body) {
         if v.get("kind").and_then(|k| k.as_str()) == Some("init") {

@@ -106,16 +106,10 @@ pub fn learn_outputs(
             )));
         }
     }
-    if !force {
-        for p in [&out, &side] {
-            if p.exists() {
-                return Err(Error::Usage(format!(
-                    "{}: already exists; milc does not replace it unless you pass --force",
-                    p.display()
-                )));
-            }
-        }
-    }
+    // Existing outputs (and --force) are the write plan's to check
+    // (io::output): under the folder lock, after a dead run's torn pair
+    // has been undone.
+    let _ = force;
     Ok((out, side, iteration))
 }
 
