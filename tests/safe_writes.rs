@@ -219,7 +219,8 @@ fn no_command_writes_a_value_its_readers_reject() {
         2,
         "init big",
     );
-    assert!(e.contains("not written"), "{e}");
+    // (main's init now refuses such a reference earlier, by its edges; either refusal writes nothing)
+    assert!(e.contains("not written") || e.contains("would depart"), "{e}");
     assert!(!d.join("run").exists(), "the folder init made is taken back");
 }
 
