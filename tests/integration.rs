@@ -12,5 +12,6 @@ mod lti;
 mod regression;
 mod report;
 mod run_folder;
+mod safe_writes;
 mod sim;
 mod trajectory;

@@ -2,13 +2,15 @@
 //! `e_z`, `e_c` and RMS of `u_c` per iteration; with two or more runs, the
 //! paper's Table 1 side by side; SVG figures (Figs. 8-11).
 
-use std::io::Write;
 use std::path::PathBuf;
 
 use clap::ValueEnum;
 use milc::config::AxisConfig;
+use milc::io::WritePlan;
 use milc::report::export::Format;
-use milc::report::plot::{write_figures, PlotData};
+use milc::report::plot::{figure_files, render_figures, PlotData};
+
+use super::common::{note, print_out};
 
 /// `--format` values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -38,6 +40,9 @@ pub struct Args {
     /// Default: the first folder's axis.toml, when there is one.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
+    /// Replace existing figure files.
+    #[arg(long)]
+    pub force: bool,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
@@ -47,12 +52,35 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let kpp = match &config {
         Some(c) => {
             if a.config.is_none() {
-                eprintln!("milc: using the run's configuration {}", c.display());
+                note!("milc: using the run's configuration {}", c.display());
             }
             Some(AxisConfig::load(c)?.controller.kpp)
         }
         None => None,
     };
+    // The figures are planned and checked before any work: never over a
+    // trial or another input, existing ones only with --force, all four
+    // or none.
+    let mut plan = WritePlan::new(a.force);
+    if let Some(c) = &config {
+        plan.input(c);
+    }
+    let figures = a.plot.as_deref().map(figure_files).unwrap_or_default();
+    if let Some(p) = &a.plot {
+        for d in &a.dirs {
+            if let Ok(rd) = std::fs::read_dir(d) {
+                for e in rd.flatten() {
+                    plan.input(e.path());
+                }
+            }
+        }
+        if figures.len() > 1 {
+            plan.folder(p);
+        }
+        for f in &figures {
+            plan.output(f);
+        }
+    }
     let report = milc::report::report(&a.dirs, kpp)?;
     let format = match a.format {
         ReportFormat::Text => Format::Text,
@@ -61,14 +89,20 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ReportFormat::Csv => Format::Csv,
     };
     let bytes = format.exporter().serialize(&report)?;
-    if let Some(p) = &a.plot {
-        let data = PlotData::read(&report, kpp)?;
-        for f in write_figures(p, &report, &data)? {
-            eprintln!("milc: wrote {}", f.display());
+    let svgs = match &a.plot {
+        Some(p) => {
+            plan.check()?;
+            let data = PlotData::read(&report, kpp)?;
+            render_figures(p, &report, &data)?
         }
+        None => vec![],
+    };
+    // Printed before the figures are committed: a full stdout writes nothing.
+    print_out(&String::from_utf8_lossy(&bytes))?;
+    let contents: Vec<&[u8]> = svgs.iter().map(|s| s.as_bytes()).collect();
+    plan.commit(&contents)?;
+    for f in &figures {
+        note!("milc: wrote {}", f.display());
     }
-    let mut out = std::io::stdout().lock();
-    out.write_all(&bytes)?;
-    out.flush()?;
     Ok(())
 }

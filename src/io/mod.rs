@@ -7,7 +7,10 @@ pub mod atomic;
 pub mod config;
 pub mod files;
 pub mod naming;
+pub mod output;
+pub mod read;
 pub mod table;
 
 pub use atomic::{write_all_atomic, write_atomic, Overwrite};
 pub use files::{Feedforward, Reference, Trial};
+pub use output::WritePlan;
