@@ -36,10 +36,10 @@ pub struct Args {
     pub record: PathBuf,
     /// Axis configuration: its sample rate must match the record's; the
     /// nominal plant is printed beside the identified one.
-    #[arg(long)]
+    #[arg(long, short)]
     pub config: Option<PathBuf>,
     /// Write the identified [plant] section (TOML) here.
-    #[arg(long)]
+    #[arg(long, short)]
     pub out: Option<PathBuf>,
     /// Write a Bode figure (measured dots, fitted lines, coherence) as SVG here.
     #[arg(long)]
@@ -112,6 +112,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     plan.input(&a.record);
     if let Some(c) = &a.config {
         plan.input(c);
+    }
+    if let Some(p) = &a.plot {
+        milc::io::naming::check_plot_path(p, false)?;
     }
     for p in [&a.plot, &a.out].into_iter().flatten() {
         plan.output(p);

@@ -31,6 +31,13 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    if !a.out.exists() && a.out.extension().is_some_and(|e| e == "csv" || e == "json") {
+        return Err(milc::Error::Usage(format!(
+            "{}: --out names the run folder (init writes ff_00.csv, ff_00.json and axis.toml into it), not a file",
+            a.out.display()
+        ))
+        .into());
+    }
     if a.out.exists() && !a.out.is_dir() {
         return Err(milc::Error::Usage(format!(
             "{}: --out names the folder to write ff_00.csv into, and this is a file",

@@ -65,6 +65,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if let Some(c) = &config {
         plan.input(c);
     }
+    if let Some(p) = &a.plot {
+        milc::io::naming::check_plot_path(p, true)?;
+    }
     let figures = a.plot.as_deref().map(figure_files).unwrap_or_default();
     if let Some(p) = &a.plot {
         for d in &a.dirs {

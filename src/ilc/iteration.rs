@@ -240,6 +240,13 @@ pub fn iterate(
         } else {
             r.trial
         };
+        if r.played.is_none() {
+            warnings.push(format!(
+                "{}: check skipped: no ff_NN.csv of the same index beside it, so whether it played that feedforward is not checked{}",
+                r.path.display(),
+                if trial_index(&r.path).is_none() { " (the name is not trial_NN.csv)" } else { "" }
+            ));
+        }
         if let Some((fp, ff)) = &r.played {
             t.check_played(&r.path, ff, fp).map_err(|e| {
                 let lag = al.recording_delay_samples.unwrap_or(0);
@@ -292,6 +299,13 @@ pub fn iterate(
                 rep.method,
                 s.model.method
             ));
+        } else if rep.model_digest != s.model.digest() {
+            warnings.push(format!(
+                "{} was computed with another learning model (digest {}, this one {}): another axis, plant or                  weights mid-run; the guard's prediction is of that model",
+                p.display(),
+                rep.model_digest,
+                s.model.digest()
+            ));
         }
         // A prediction for another length is of another task.
         (rep.samples == trial.len()).then_some((
@@ -319,6 +333,20 @@ pub fn iterate(
     };
     // Without the previous trial's file, the sidecar's record of it stands in.
     let previous = previous.or_else(|| prediction.as_ref().map(|(p, _, m)| (p.clone(), *m)));
+    if prediction.is_none()
+        && previous.is_none()
+        && trial_index(&first).is_some_and(|(nn, _)| nn > 0)
+    {
+        warnings.push(format!(
+            "{}: check skipped: the divergence guard has neither the played feedforward's sidecar nor the previous trial to compare with",
+            first.display()
+        ));
+    } else if trial_index(&first).is_none() {
+        warnings.push(format!(
+            "{}: check skipped: the divergence guard needs a trial_NN.csv name to find the previous trial and sidecar",
+            first.display()
+        ));
+    }
     let mut guard_report = guard::evaluate(
         &s.guard,
         measured_rms,

@@ -54,6 +54,33 @@ pub fn is_trial_name(path: &Path) -> bool {
         .is_some_and(|n| n.starts_with("trial_"))
 }
 
+/// A `--plot` path: milc draws SVG only. `folder_ok`: a name without an
+/// extension is a folder of figures (`report --plot DIR`). Another
+/// extension (`.png`, `.pdf`) is refused rather than filled with SVG text.
+pub fn check_plot_path(path: &Path, folder_ok: bool) -> Result<()> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    match ext.as_deref() {
+        Some("svg") => Ok(()),
+        None if folder_ok => Ok(()),
+        Some(e) => Err(Error::Usage(format!(
+            "{}: milc draws SVG figures, not .{e}; name the file *.svg{}",
+            path.display(),
+            if folder_ok {
+                " (or a folder, for one SVG per figure)"
+            } else {
+                ""
+            }
+        ))),
+        None => Err(Error::Usage(format!(
+            "{}: name the figure *.svg (milc draws SVG)",
+            path.display()
+        ))),
+    }
+}
+
 /// Same file (by canonical path when both exist).
 pub fn same_file(a: &Path, b: &Path) -> bool {
     match (a.canonicalize(), b.canonicalize()) {
