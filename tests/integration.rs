@@ -6,6 +6,7 @@ mod common;
 mod fuzz;
 mod ident;
 mod ilc;
+mod init_check;
 mod lti;
 mod regression;
 mod report;

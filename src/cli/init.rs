@@ -39,7 +39,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let cfg = load_config(&a.config, a.method, None)?;
     let reference = Reference::read(&a.reference, Some(cfg.ts()))?;
     let (blocks, _) = milc::ilc::model::from_config(&cfg, &a.config, cfg.learning.method)?;
-    let ff = milc::ilc::inverse::initial_feedforward(cfg.learning.method, &blocks, &reference)?;
+    let (ff, accuracy) = milc::ilc::inverse::checked_initial_feedforward(
+        cfg.learning.method,
+        &blocks,
+        &reference,
+        &a.reference,
+    )?;
     std::fs::create_dir_all(&a.out).map_err(|e| milc::Error::io(&a.out, e))?;
     let out = a.out.join("ff_00.csv");
     let mode = if a.force {
@@ -48,18 +53,28 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         Overwrite::Refuse
     };
     write_atomic(&out, &ff.to_csv(), mode).with_context(|| format!("writing {}", out.display()))?;
-    print_summary(&ff, &out, &blocks);
+    print_summary(&ff, &out, accuracy.as_ref());
     Ok(())
 }
 
-fn print_summary(ff: &Feedforward, out: &std::path::Path, blocks: &milc::plant::Blocks) {
-    let back = blocks.pz.forced_response(&[&ff.r]).remove(0);
-    let err: Vec<f64> = back.iter().zip(&ff.r_d).map(|(a, b)| a - b).collect();
-    println!(
-        "wrote {} ({} samples, {:.3} s); RMS(P_z r_0 - r_d) = {:.3e} um",
+fn print_summary(
+    ff: &Feedforward,
+    out: &std::path::Path,
+    accuracy: Option<&milc::ilc::inverse::InverseAccuracy>,
+) {
+    print!(
+        "wrote {} ({} samples, {:.3} s)",
         out.display(),
         ff.len(),
-        ff.len() as f64 * ff.ts,
-        milc::metrics::rms(&err) * milc::metrics::UM_PER_MM
+        ff.len() as f64 * ff.ts
     );
+    match accuracy {
+        Some(acc) => println!(
+            "; RMS(P_z r_0 - r_d) = {:.3e} um ({:.1e} of the span, limit {:.0e}: ok)",
+            acc.rms_error_mm * milc::metrics::UM_PER_MM,
+            acc.relative(),
+            milc::ilc::inverse::INVERSE_TOLERANCE
+        ),
+        None => println!("; r_0 = r_d (DILC)"),
+    }
 }
