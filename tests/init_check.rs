@@ -26,7 +26,15 @@ fn init_in(dir: &std::path::Path, r_d: Vec<f64>) -> assert_cmd::assert::Assert {
     std::fs::copy(root().join("configs/axis_x.toml"), dir.join("axis.toml")).unwrap();
     milc_cmd()
         .current_dir(dir)
-        .args(["init", "--config", "axis.toml", "--reference", "ref.csv", "--out", "run"])
+        .args([
+            "init",
+            "--config",
+            "axis.toml",
+            "--reference",
+            "ref.csv",
+            "--out",
+            "run",
+        ])
         .assert()
 }
 
@@ -73,6 +81,8 @@ fn init_refuses_a_reference_it_cannot_reproduce() {
     assert!(err.contains("ref.csv"), "{err}");
     assert!(err.contains("RMS(P_z r_0 - r_d)"), "{err}");
     assert!(err.contains("at rest at 0 mm"), "the remedy: {err}");
-    assert!(!dir.path().join("run/ff_00.csv").exists(), "nothing written");
-
+    assert!(
+        !dir.path().join("run/ff_00.csv").exists(),
+        "nothing written"
+    );
 }

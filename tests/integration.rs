@@ -7,6 +7,7 @@ mod fuzz;
 mod ident;
 mod ilc;
 mod init_check;
+mod limits;
 mod lti;
 mod regression;
 mod report;

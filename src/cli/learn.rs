@@ -114,7 +114,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         (Some(c), _) => {
             let cfg = load_config(c, a.method, a.solver)?;
             let (blocks, model) = milc::ilc::model::from_config(&cfg, c, cfg.learning.method)?;
-            let limits = Limits::from_table(cfg.limits.as_ref(), c)?;
+            let limits = Limits::from_table(cfg.limits.as_ref(), c)?
+                .through_position_loop(cfg.controller.kpp);
             let guard_cfg = GuardConfig::from_table(cfg.guard.as_ref(), c)?;
             let predictor = milc::ilc::model::milc_model(&blocks)?;
             (
@@ -442,9 +443,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             if limit_report.clipped {
                 for v in &limit_report.violations {
                     println!(
-                        "clipped {} sample(s) to {} = {} (indices {}..={}, worst {:.6e} at index {}, t = {:.6} s)",
+                        "clipped: {} sample(s) were over {} = {} (indices {}..={}, worst {:.6e} at index {}, t = {:.6} s)",
                         v.samples, v.key, v.limit, v.first_index, v.last_index, v.worst_value, v.worst_index, v.worst_time_s
                     );
+                }
+                if let Some(m) = &limit_report.moved {
+                    println!("{}", m.describe());
                 }
             }
             println!("                 RMS e_z    MAX e_z    RMS e_c    MAX e_c   (um)");

@@ -73,7 +73,9 @@ impl InverseAccuracy {
         let err: Vec<f64> = back.iter().zip(r_d).map(|(a, b)| a - b).collect();
         let (lo, hi) = r_d
             .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
+                (l.min(v), h.max(v))
+            });
         InverseAccuracy {
             rms_error_mm: crate::metrics::rms(&err),
             span_mm: if r_d.is_empty() { 0.0 } else { hi - lo },

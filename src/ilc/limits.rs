@@ -6,18 +6,23 @@
 //! far from `r_d` or moves faster than the axis may, can break a tool or a
 //! part. The learning law knows nothing of these bounds, so they are checked
 //! here, after the update. By default a violation refuses the result (with
-//! the worst sample, its time, value and limit); `on_limit = "clip"` clips
-//! the signals instead and reports where.
+//! the worst sample, its time, value and limit); `on_limit = "clip"` writes
+//! instead the feasible feedforward nearest to the learned one (`u` clamped,
+//! `r` projected: [`super::projection`]) and reports how far it moved.
 //!
-//! Velocity and acceleration of `r` are backward differences at `Ts`
-//! (`v[k] = (r[k] - r[k-1]) / Ts`, `a[k] = (v[k] - v[k-1]) / Ts`), the same
-//! differences the drive's interpolator sees.
+//! Velocity and acceleration are those of `r` as the drive takes it: the
+//! setpoint path `y` of the P position loop, `r` through the lag
+//! `K_pp / (s + K_pp)` from rest at `r_d[0]` (see [`super::projection`]
+//! for why), as backward differences at `Ts` (`v[k] = (y[k] - y[k-1]) / Ts`,
+//! `a[k] = (v[k] - v[k-1]) / Ts`). Without the loop gain (a model file) the
+//! differences are of `r` itself.
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
 use super::model::LearningModel;
+use super::projection::{self, RateLimits, SetpointPath};
 use crate::error::{Error, Result};
 use crate::io::config::Method;
 use crate::io::{Feedforward, Trial};
@@ -49,6 +54,10 @@ pub struct Limits {
     /// `"refuse"` (default) or `"clip"`.
     #[serde(default)]
     pub on_limit: OnLimit,
+    /// The position-loop gain `K_pp` (1/s, `[controller] kpp`) whose lag
+    /// the rate limits are judged through; not a `[limits]` key.
+    #[serde(skip)]
+    pub position_loop_gain_per_s: Option<f64>,
 }
 
 /// One limit's worst violation (or, after clipping, where it was clipped).
@@ -93,8 +102,48 @@ pub struct LimitReport {
     pub on_limit: OnLimit,
     /// The violations found in the computed feedforward (before clipping).
     pub violations: Vec<Violation>,
-    /// True when the written feedforward was clipped.
+    /// True when the written feedforward was clipped (projected).
     pub clipped: bool,
+    /// The `K_pp` (1/s) of the lag the rate limits were judged through
+    /// (`None`: on `r` itself).
+    #[serde(default)]
+    pub position_loop_gain_per_s: Option<f64>,
+    /// How far the projection moved the feedforward (with `clipped`).
+    #[serde(default)]
+    pub moved: Option<Moved>,
+}
+
+/// How far the written feedforward is from the learned one, per channel.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Moved {
+    pub u_rms_mm_s: f64,
+    pub u_max_mm_s: f64,
+    pub r_rms_um: f64,
+    pub r_max_um: f64,
+}
+
+impl Moved {
+    fn between(learned: &Feedforward, written: &Feedforward) -> Self {
+        let d =
+            |a: &[f64], b: &[f64]| -> Vec<f64> { a.iter().zip(b).map(|(x, y)| x - y).collect() };
+        let (du, dr) = (d(&written.u, &learned.u), d(&written.r, &learned.r));
+        let max = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let um = crate::metrics::UM_PER_MM;
+        Moved {
+            u_rms_mm_s: crate::metrics::rms(&du),
+            u_max_mm_s: max(&du),
+            r_rms_um: crate::metrics::rms(&dr) * um,
+            r_max_um: max(&dr) * um,
+        }
+    }
+
+    /// One line for people.
+    pub fn describe(&self) -> String {
+        format!(
+            "the nearest feedforward within the limits moved u by RMS {:.4} MAX {:.4} mm/s and r by RMS {:.4} MAX {:.4} um",
+            self.u_rms_mm_s, self.u_max_mm_s, self.r_rms_um, self.r_max_um
+        )
+    }
 }
 
 impl Limits {
@@ -130,6 +179,19 @@ impl Limits {
         Ok(lim)
     }
 
+    /// Judge the rate limits through the lag of a P position loop with gain
+    /// `kpp` (1/s): what the drive takes (see [`super::projection`]).
+    pub fn through_position_loop(self, kpp_per_s: f64) -> Self {
+        Limits {
+            position_loop_gain_per_s: Some(kpp_per_s),
+            ..self
+        }
+    }
+
+    fn setpoint_path(&self, ts: f64) -> SetpointPath {
+        SetpointPath::new(self.position_loop_gain_per_s, ts)
+    }
+
     /// True when no limit is set.
     pub fn is_empty(&self) -> bool {
         self.entries().iter().all(|(_, v)| v.is_none())
@@ -149,8 +211,8 @@ impl Limits {
         let ts = ff.ts;
         let mut out = Vec::new();
         let dev: Vec<f64> = ff.r.iter().zip(&ff.r_d).map(|(r, d)| r - d).collect();
-        let vel = backward_diff(&ff.r, ts);
-        let acc = backward_diff(&vel, ts);
+        let rest = ff.r_d.first().copied().unwrap_or(0.0);
+        let (vel, acc) = self.setpoint_path(ts).rates(&ff.r, rest);
         let signals: [(&str, Option<f64>, &[f64]); 4] = [
             ("limits.max_u_mm_s", self.max_u_mm_s, &ff.u),
             ("limits.max_r_dev_mm", self.max_r_dev_mm, &dev),
@@ -176,6 +238,8 @@ impl Limits {
             on_limit: self.on_limit,
             violations: violations.clone(),
             clipped: false,
+            position_loop_gain_per_s: self.position_loop_gain_per_s,
+            moved: None,
         };
         if violations.is_empty() {
             return Ok(report);
@@ -194,7 +258,11 @@ impl Limits {
                 ))
             }
             OnLimit::Clip => {
-                self.clip(ff);
+                let learned = ff.clone();
+                self.project(ff).map_err(|e| match e {
+                    Error::Usage(m) => Error::config(config, "limits", m),
+                    e => e,
+                })?;
                 let left = self.violations(ff);
                 if !left.is_empty() {
                     let text: Vec<String> = left.iter().map(|v| v.describe()).collect();
@@ -208,38 +276,47 @@ impl Limits {
                     ));
                 }
                 report.clipped = true;
+                report.moved = Some(Moved::between(&learned, ff));
                 Ok(report)
             }
         }
     }
 
-    /// Clip `ff` in place: `u` to ±max_u, `r - r_d` to ±max_r_dev, then
-    /// `r` through a rate limiter (velocity, then acceleration, causal,
-    /// starting from `r[0]`).
-    pub fn clip(&self, ff: &mut Feedforward) {
+    /// The feedforward within the limits nearest to `ff` (least squares per
+    /// channel, in place): `u` clamped to ±max_u; `r` projected onto
+    /// `|r - r_d| <= max_r_dev` and the setpoint path's velocity and
+    /// acceleration limits ([`projection::project`]). An error when the
+    /// limits on `r` admit no point.
+    pub fn project(&self, ff: &mut Feedforward) -> Result<()> {
         if let Some(m) = self.max_u_mm_s {
             for u in &mut ff.u {
                 *u = u.clamp(-m, m);
             }
         }
-        if let Some(m) = self.max_r_dev_mm {
-            for (r, d) in ff.r.iter_mut().zip(&ff.r_d) {
-                *r = d + (*r - d).clamp(-m, m);
+        let lim = RateLimits {
+            dev: self.max_r_dev_mm,
+            vel: self.max_r_vel_mm_s,
+            acc: self.max_r_acc_mm_s2,
+        };
+        if lim.vel.is_none() && lim.acc.is_none() {
+            // A box alone: the projection is the clamp.
+            if let Some(m) = lim.dev {
+                for (r, d) in ff.r.iter_mut().zip(&ff.r_d) {
+                    *r = d + (*r - d).clamp(-m, m);
+                }
             }
+            return Ok(());
         }
-        if self.max_r_vel_mm_s.is_some() || self.max_r_acc_mm_s2.is_some() {
-            let ts = ff.ts;
-            let vmax = self.max_r_vel_mm_s.unwrap_or(f64::INFINITY);
-            let amax = self.max_r_acc_mm_s2.unwrap_or(f64::INFINITY);
-            let mut v_prev = 0.0;
-            for k in 1..ff.r.len() {
-                let mut v = ((ff.r[k] - ff.r[k - 1]) / ts).clamp(-vmax, vmax);
-                // The acceleration at k = 1 is measured against v[0] = 0.
-                v = v.clamp(v_prev - amax * ts, v_prev + amax * ts);
-                ff.r[k] = ff.r[k - 1] + v * ts;
-                v_prev = v;
-            }
+        if self
+            .violations(ff)
+            .iter()
+            .all(|v| v.key == "limits.max_u_mm_s")
+        {
+            return Ok(());
         }
+        let p = projection::project(&ff.r, &ff.r_d, &self.setpoint_path(ff.ts), &lim)?;
+        ff.r = p.r;
+        Ok(())
     }
 }
 
@@ -269,15 +346,6 @@ pub fn predicted_errors(model: &LearningModel, trial: &Trial, next: &Feedforward
         }
     };
     ErrorFigures::from_errors_mm(&pc, &pz)
-}
-
-/// Backward difference with `d[0] = 0` (rest before the trial).
-fn backward_diff(x: &[f64], ts: f64) -> Vec<f64> {
-    let mut d = Vec::with_capacity(x.len());
-    for k in 0..x.len() {
-        d.push(if k == 0 { 0.0 } else { (x[k] - x[k - 1]) / ts });
-    }
-    d
 }
 
 /// The worst sample of `sig` beyond `lim` (with a relative slack of 1e-12,
@@ -361,7 +429,7 @@ mod tests {
             ..Default::default()
         };
         let mut f = ff();
-        lim.clip(&mut f);
+        lim.project(&mut f).unwrap();
         assert!(lim.violations(&f).is_empty());
     }
 }
