@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 use super::model::LearningModel;
 use super::projection::{self, RateLimits, SetpointPath};
 use crate::error::{Error, Result};
-use crate::io::config::Method;
+use crate::ilc::Method;
 use crate::io::{Feedforward, Trial};
 use crate::metrics::ErrorFigures;
 
@@ -348,7 +348,7 @@ pub fn predicted_errors(model: &LearningModel, trial: &Trial, next: &Feedforward
     ErrorFigures::from_errors_mm(&pc, &pz)
 }
 
-/// The worst sample of `sig` beyond `lim` (with a relative slack of 1e-12,
+/// The worst sample of `sig` beyond `lim` (with a relative slack of 1e-9,
 /// so that a clipped signal passes its own check), if any.
 fn worst(key: &str, lim: f64, sig: &[f64], ts: f64) -> Option<Violation> {
     let slack = lim * (1.0 + 1e-9);
