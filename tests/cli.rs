@@ -373,7 +373,8 @@ fn align_detects_and_corrects_a_delay_and_an_offset() {
     // Without --align: a warning that names both.
     let a = learn_in(d, &LEARN).success();
     let err = stderr_of(&a);
-    assert!(err.contains("encoder delay 3 samples"), "{err}");
+    assert!(err.contains("motor encoder (y_m) delay 3 samples"), "{err}");
+    assert!(err.contains("table encoder (y_t) delay 3 samples"), "{err}");
     assert!(err.contains("y_t +20.000 um"), "{err}");
     std::fs::remove_file(d.join("ff_01.csv")).unwrap();
     std::fs::remove_file(d.join("ff_01.json")).unwrap();

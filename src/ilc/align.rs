@@ -9,8 +9,11 @@
 //!
 //! - **delay of the recording**: the recorded `r` against the `r` of the
 //!   feedforward that was played (`ff_NN.csv` beside `trial_NN.csv`);
-//! - **delay of the encoders**: the recorded `y_m` against the model's
-//!   prediction from the recorded `[u; r]` (`H_M`'s first output plus `r`);
+//! - **delay of each encoder, on its own**: the recorded `y_m` against the
+//!   model's prediction from the recorded `[u; r]` (`H_M`'s first output
+//!   plus `r`), and the recorded `y_t` against `H_M`'s second output: a
+//!   table scale with a latency the motor encoder has not (or the other way
+//!   round) is found, and only that encoder is shifted;
 //! - **offsets**: `y_m` and `y_t` against the model's prediction over the
 //!   first samples (up to [`OFFSET_SAMPLES`]) in which the predicted motion
 //!   stays below [`REST_MM`]: there the axis has hardly moved, and even a
@@ -23,8 +26,16 @@
 //! for the recording and [`MAX_ENCODER_LAG`] for the encoders; it is
 //! reported when the minimum lies inside the range and cuts the variance at
 //! `d = 0` by [`RECORDING_GAIN`] or [`ENCODER_GAIN`]. An offset is
-//! reported above [`OFFSET_MM`]. `apply` shifts the recorded signals by the
-//! delays (holding the edge value) and subtracts the offsets.
+//! reported above [`OFFSET_MM`]. The corrected trial has the recorded
+//! signals shifted by their delays (holding the edge value) and the offsets
+//! subtracted.
+//!
+//! A negative encoder lag (the encoder *leads* the model's prediction) is
+//! not a delay: no bus makes a measurement arrive before its cause. It is a
+//! phase error of the model (up to a sample: the ZOH's half-sample and
+//! rounding), and shifting data to hide it would teach the update a wrong
+//! model. It is reported, never corrected; beyond [`MAX_ACAUSAL_LAG`]
+//! samples `--align` refuses ([`Alignment::check_causal`]) with the figure.
 
 use serde::{Deserialize, Serialize};
 
@@ -47,6 +58,11 @@ pub const MAX_ENCODER_LAG: usize = 10;
 /// The variance of `y_m` against the prediction must drop fourfold.
 pub const ENCODER_GAIN: f64 = 4.0;
 
+/// A lead of an encoder over the model's prediction up to this many samples
+/// is a model's phase error within what sampling explains (reported, not
+/// corrected); beyond it `--align` refuses.
+pub const MAX_ACAUSAL_LAG: i64 = 1;
+
 /// Longest stretch of samples the delay search looks at (see [`estimate_delay`]).
 pub const WINDOW: usize = 1 << 14;
 
@@ -65,9 +81,12 @@ pub struct Alignment {
     /// The recorded `r` lags the played feedforward's `r` by this many
     /// samples (recorded[k + d] = played[k]); `None` without the ff file.
     pub recording_delay_samples: Option<i64>,
-    /// The recorded `y_m` lags the model's prediction by this many samples;
-    /// `None` without a model that predicts `y_m` from `[u; r]`.
-    pub encoder_delay_samples: Option<i64>,
+    /// The recorded `y_m` (motor encoder) lags the model's prediction by
+    /// this many samples; `None` without a model that predicts `y_m` from
+    /// `[u; r]`. Negative: it leads (not corrected, see the module).
+    pub motor_encoder_delay_samples: Option<i64>,
+    /// The same for `y_t` (table encoder), found on its own.
+    pub table_encoder_delay_samples: Option<i64>,
     /// `y_m` offset (recorded minus expected), mm.
     pub offset_y_m_mm: f64,
     /// `y_t` offset (recorded minus expected), mm.
@@ -80,7 +99,8 @@ impl Alignment {
     /// True when anything worth correcting was found.
     pub fn found_something(&self) -> bool {
         self.recording_delay_samples.unwrap_or(0) != 0
-            || self.encoder_delay_samples.unwrap_or(0) != 0
+            || self.motor_encoder_delay_samples.unwrap_or(0) != 0
+            || self.table_encoder_delay_samples.unwrap_or(0) != 0
             || self.offset_y_m_mm.abs() > OFFSET_MM
             || self.offset_y_t_mm.abs() > OFFSET_MM
     }
@@ -89,12 +109,34 @@ impl Alignment {
     pub fn describe(&self) -> String {
         let d = |v: Option<i64>| v.map_or("not checked".to_string(), |d| format!("{d} samples"));
         format!(
-            "recording delay {}, encoder delay {}, offsets y_m {:+.3} um, y_t {:+.3} um",
+            "recording delay {}, motor encoder (y_m) delay {}, table encoder (y_t) delay {}, offsets y_m {:+.3} um, y_t {:+.3} um",
             d(self.recording_delay_samples),
-            d(self.encoder_delay_samples),
+            d(self.motor_encoder_delay_samples),
+            d(self.table_encoder_delay_samples),
             self.offset_y_m_mm * 1e3,
             self.offset_y_t_mm * 1e3
         )
+    }
+}
+
+impl Alignment {
+    /// Refuse (exit 2) an encoder that leads the model's prediction by more
+    /// than [`MAX_ACAUSAL_LAG`] samples: `--align` would have to shift
+    /// data against causality to hide a model's phase error.
+    pub fn check_causal(&self, trial: &std::path::Path) -> crate::error::Result<()> {
+        for (name, d) in [
+            ("motor encoder y_m", self.motor_encoder_delay_samples),
+            ("table encoder y_t", self.table_encoder_delay_samples),
+        ] {
+            if let Some(d) = d.filter(|d| *d < -MAX_ACAUSAL_LAG) {
+                return Err(crate::error::Error::Usage(format!(
+                    "{}: the {name} leads the model's prediction by {} samples: no encoder delay explains a measurement                      before its cause, so --align does not shift it. The model's phase is off (check [plant] against                      a fresh identification, milc identify) or the recording's clock is; learn without --align only once that is understood",
+                    trial.display(),
+                    -d
+                )));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -169,19 +211,22 @@ pub fn shift(x: &[f64], d: i64) -> Vec<f64> {
         .collect()
 }
 
-fn shift_all(trial: &mut Trial, d: i64, all: bool) {
+/// Shift the whole recording by `d` samples (a recording delay).
+fn shift_all(trial: &mut Trial, d: i64) {
     if d == 0 {
         return;
     }
-    trial.y_m = shift(&trial.y_m, d);
-    trial.y_t = shift(&trial.y_t, d);
-    if all {
-        trial.r_d = shift(&trial.r_d, d);
-        trial.r = shift(&trial.r, d);
-        trial.u = shift(&trial.u, d);
-        trial.u_c = trial.u_c.as_ref().map(|v| shift(v, d));
-        trial.tau = trial.tau.as_ref().map(|v| shift(v, d));
+    for v in [
+        &mut trial.y_m,
+        &mut trial.y_t,
+        &mut trial.r_d,
+        &mut trial.r,
+        &mut trial.u,
+    ] {
+        *v = shift(v, d);
     }
+    trial.u_c = trial.u_c.as_ref().map(|v| shift(v, d));
+    trial.tau = trial.tau.as_ref().map(|v| shift(v, d));
 }
 
 /// The predicted `[y_m, y_t]` of `predictor` (`H_M`: `[u; r] -> [y_m - r; y_t]`).
@@ -217,7 +262,7 @@ pub fn analyse(
     if let Some(ff) = played.filter(|ff| ff.len() == trial.len()) {
         let d = estimate_delay(&ff.r, &trial.r, MAX_LAG, RECORDING_GAIN);
         a.recording_delay_samples = Some(d);
-        shift_all(&mut t, d, true);
+        shift_all(&mut t, d);
         if d != 0 {
             // The recording's ends are padded: what was played is known exactly.
             t.r_d = ff.r_d.clone();
@@ -234,15 +279,19 @@ pub fn analyse(
             .unwrap_or(0);
     let upto = moves.saturating_add(2 * WINDOW).max(OFFSET_SAMPLES);
     let pred = predictor.and_then(|p| predict(p, &t, upto));
-    if let Some((y_m_pred, _)) = &pred {
-        let d = estimate_delay(
-            y_m_pred,
-            &t.y_m[..y_m_pred.len()],
-            MAX_ENCODER_LAG,
-            ENCODER_GAIN,
-        );
-        a.encoder_delay_samples = Some(d);
-        shift_all(&mut t, d, false);
+    if let Some((y_m_pred, y_t_pred)) = &pred {
+        let m = y_m_pred.len();
+        let dm = estimate_delay(y_m_pred, &t.y_m[..m], MAX_ENCODER_LAG, ENCODER_GAIN);
+        let dt = estimate_delay(y_t_pred, &t.y_t[..m], MAX_ENCODER_LAG, ENCODER_GAIN);
+        a.motor_encoder_delay_samples = Some(dm);
+        a.table_encoder_delay_samples = Some(dt);
+        // Only a delay (the encoder lags) is corrected, each encoder by its own.
+        if dm > 0 {
+            t.y_m = shift(&t.y_m, dm);
+        }
+        if dt > 0 {
+            t.y_t = shift(&t.y_t, dt);
+        }
     }
     // The prediction depends on `[u; r]` only, which the encoder shift left alone.
     // Only the samples before the predicted motion reaches 0.1 um count:

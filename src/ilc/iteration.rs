@@ -219,6 +219,7 @@ pub fn iterate(
         let ff = r.played.as_ref().map(|(_, f)| f);
         let (mut al, shifted) = align::analyse(&r.trial, ff, s.predictor.as_ref());
         let t = if s.align {
+            al.check_causal(&r.path)?;
             al.applied = true;
             shifted
         } else {

@@ -1,0 +1,102 @@
+//! Alignment finds each encoder's delay on its own (issue 12 item 4): a
+//! latency of the table scale alone, of the motor encoder alone, or of both
+//! by different amounts; an encoder that leads the model (acausal) is
+//! reported and refused by `--align`, never shifted. The trial is the
+//! shipped axis's nominal linear response (`H_M`, eq. 27), so the clean
+//! record is known exactly and every correction can be compared with it.
+
+use milc::ilc::align::{analyse, shift};
+use milc::ilc::model::milc_model;
+use milc::ilc::Method;
+use milc::io::Trial;
+
+use crate::common::*;
+
+fn clean() -> (Trial, milc::lti::StateSpace) {
+    let cfg = axis_x();
+    let b = cfg.blocks().unwrap();
+    let reference = short_reference(&cfg, 800);
+    let ff = milc::ilc::inverse::initial_feedforward(Method::Milc, &b, &reference).unwrap();
+    (play_linear(&cfg, &ff), milc_model(&b).unwrap())
+}
+
+/// `recorded[k] = clean[k - d]`: the encoder's value arrives `d` samples late.
+fn late(x: &[f64], d: i64) -> Vec<f64> {
+    shift(x, -d)
+}
+
+/// The largest difference over all but the last `edge` samples (the
+/// correction holds the last value there, as a recording cannot hold what
+/// came after it).
+fn max_diff(a: &[f64], b: &[f64], edge: usize) -> f64 {
+    let n = a.len() - edge;
+    max_abs(
+        &a[..n]
+            .iter()
+            .zip(&b[..n])
+            .map(|(x, y)| x - y)
+            .collect::<Vec<_>>(),
+    )
+}
+
+/// The corrected trial against the clean one: the delayed encoder is moved
+/// back exactly (a pure shift of sampled data), the other one is left as
+/// recorded (bit for bit). Before this fix the delay was found from `y_m`
+/// only and applied to both: a table-only delay was never corrected, a
+/// motor-only one shifted a clean `y_t`.
+#[test]
+fn each_encoder_is_realigned_on_its_own() {
+    let (t, h) = clean();
+    for (dm, dt) in [(0i64, 3i64), (3, 0), (2, 5)] {
+        let mut rec = t.clone();
+        rec.y_m = late(&t.y_m, dm);
+        rec.y_t = late(&t.y_t, dt);
+        let (_, fixed) = analyse(&rec, None, Some(&h));
+        let e = (dm.max(dt)) as usize;
+        let em = max_diff(&fixed.y_m, &t.y_m, e);
+        let et = max_diff(&fixed.y_t, &t.y_t, e);
+        // A shift by the right whole number of samples restores the samples
+        // themselves: only rounding in the offset estimate (< 1e-12 mm) is left.
+        assert!(em < 1e-9, "delays y_m {dm}, y_t {dt}: y_m off by {em:e} mm");
+        assert!(et < 1e-9, "delays y_m {dm}, y_t {dt}: y_t off by {et:e} mm");
+        if dm == 0 {
+            assert_eq!(fixed.y_m, rec.y_m, "a clean motor encoder is not touched");
+        }
+        if dt == 0 {
+            assert_eq!(fixed.y_t, rec.y_t, "a clean table encoder is not touched");
+        }
+    }
+}
+
+/// The figures the report gives, and the refusal of an acausal lag.
+#[test]
+fn delays_are_reported_per_encoder_and_a_lead_is_refused() {
+    let (t, h) = clean();
+    let mut rec = t.clone();
+    rec.y_t = late(&t.y_t, 4);
+    let (a, _) = analyse(&rec, None, Some(&h));
+    assert_eq!(a.motor_encoder_delay_samples, Some(0), "{a:?}");
+    assert_eq!(a.table_encoder_delay_samples, Some(4), "{a:?}");
+    assert!(a.check_causal(std::path::Path::new("trial_00.csv")).is_ok());
+    // The table encoder 3 samples *ahead* of the model: no delay does that.
+    let mut lead = t.clone();
+    lead.y_t = late(&t.y_t, -3);
+    let (a, fixed) = analyse(&lead, None, Some(&h));
+    assert_eq!(a.table_encoder_delay_samples, Some(-3), "{a:?}");
+    assert_eq!(fixed.y_t, lead.y_t, "an acausal lag is never shifted away");
+    let e = a
+        .check_causal(std::path::Path::new("trial_00.csv"))
+        .unwrap_err();
+    assert_eq!(e.exit_code(), 2);
+    let text = e.to_string();
+    assert!(
+        text.contains("trial_00.csv") && text.contains("leads the model's prediction by 3 samples"),
+        "{text}"
+    );
+    // One sample of lead is within a model's sampling phase: reported, passed.
+    let mut one = t.clone();
+    one.y_m = late(&t.y_m, -1);
+    let (a, _) = analyse(&one, None, Some(&h));
+    assert!(a.motor_encoder_delay_samples.unwrap() >= -1, "{a:?}");
+    assert!(a.check_causal(std::path::Path::new("trial_00.csv")).is_ok());
+}
