@@ -100,3 +100,85 @@ fn delays_are_reported_per_encoder_and_a_lead_is_refused() {
     assert!(a.motor_encoder_delay_samples.unwrap() >= -1, "{a:?}");
     assert!(a.check_causal(std::path::Path::new("trial_00.csv")).is_ok());
 }
+
+/// The README's loop, 30 iterations on the simulated shipped axis (default
+/// realism: friction, lead error, quantisation, noise) with the README's
+/// `[limits]` example (refuse mode): no limit refuses (issue 14: the raw
+/// second difference of `r` reached 6e4 mm/s^2 on noise; through the
+/// position loop it stays under 8000), and alignment finds no encoder delay
+/// (the simulator has none) and nothing `--align` would refuse.
+#[test]
+fn thirty_iterations_of_the_readme_loop_trip_no_limit_and_no_alignment() {
+    use milc::ilc::limits::Limits;
+    use milc::ilc::step::learn_step;
+    use milc::ilc::{LearningModel, Solver, SolverKind};
+    let mut cfg = axis_x();
+    let limits: toml::Table = toml::from_str(
+        "max_u_mm_s = 200.0\nmax_r_dev_mm = 0.5\nmax_r_vel_mm_s = 150.0\nmax_r_acc_mm_s2 = 8000.0\n",
+    )
+    .unwrap();
+    cfg.limits = Some(limits);
+    let path = std::path::Path::new("axis.toml");
+    let lim = Limits::from_table(cfg.limits.as_ref(), path)
+        .unwrap()
+        .through_position_loop(cfg.controller.kpp);
+    let sim = milc::sim::Simulator::new(
+        &cfg,
+        milc::sim::SimulationConfig::from_axis(&cfg, path).unwrap(),
+        path,
+    )
+    .unwrap();
+    let b = cfg.blocks().unwrap();
+    let h = milc_model(&b).unwrap();
+    let model = LearningModel::new(Method::Milc, &b, &cfg.learning).unwrap();
+    // The README's reference: `milc trajectory` with its defaults.
+    let r_d = milc::trajectory::SCurveOptions::default()
+        .sample(cfg.ts())
+        .unwrap();
+    let reference = milc::io::Reference {
+        ts: cfg.ts(),
+        r_d: r_d.clone(),
+    };
+    let solver = Solver::new(SolverKind::Riccati, &model.h, &model.weights, r_d.len()).unwrap();
+    let mut ff = milc::ilc::inverse::initial_feedforward(Method::Milc, &b, &reference).unwrap();
+    let mut last_rms = f64::INFINITY;
+    for j in 0..30u32 {
+        let seed = milc::sim::trial_seed(1, Some(j));
+        let rec = sim.run(&ff.r, &ff.u, None, seed, &mut |_| {}).unwrap();
+        let trial = Trial {
+            ts: cfg.ts(),
+            r_d: r_d.clone(),
+            r: ff.r.clone(),
+            u: ff.u.clone(),
+            y_m: rec.y_m,
+            y_t: rec.y_t,
+            u_c: Some(rec.u_c),
+            tau: Some(rec.tau),
+        };
+        last_rms = rms(&trial.e_z());
+        let (a, _) = analyse(&trial, Some(&ff), Some(&h));
+        assert_eq!(a.recording_delay_samples, Some(0), "iteration {j}: {a:?}");
+        assert_eq!(
+            a.motor_encoder_delay_samples,
+            Some(0),
+            "iteration {j}: {a:?}"
+        );
+        assert_eq!(
+            a.table_encoder_delay_samples,
+            Some(0),
+            "iteration {j}: {a:?}"
+        );
+        a.check_causal(std::path::Path::new("trial.csv")).unwrap();
+        let mut next = learn_step(&model, SolverKind::Riccati, &solver, &trial)
+            .unwrap()
+            .ff;
+        let rep = lim
+            .enforce(&mut next, path)
+            .unwrap_or_else(|e| panic!("iteration {j}: {e}"));
+        assert!(!rep.clipped && rep.violations.is_empty());
+        ff = next;
+    }
+    // And it learnt: from ~300 um at trial 0 to below 1 um (the README's
+    // loop reaches ~0.08 um; friction and noise set that floor).
+    assert!(last_rms < 1e-3, "RMS e_z of the last trial {last_rms:e} mm");
+}
