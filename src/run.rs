@@ -174,7 +174,8 @@ impl ResolvedConfig {
         Ok(crate::ilc::iteration::Settings {
             model,
             solver: cfg.learning.solver,
-            limits: Limits::from_table(cfg.limits.as_ref(), &self.path)?,
+            limits: Limits::from_table(cfg.limits.as_ref(), &self.path)?
+                .through_position_loop(cfg.controller.kpp),
             guard: GuardConfig::from_table(cfg.guard.as_ref(), &self.path)?,
             predictor: Some(crate::ilc::model::milc_model(&blocks)?),
             align,
@@ -219,9 +220,13 @@ pub fn start(cfg_path: &Path, method: Option<Method>, reference_path: &Path) -> 
     crate::ilc::inverse::check_reference_rest(&reference.r_d, cfg.ts(), reference_path)?;
     let mut ff = crate::ilc::inverse::initial_feedforward(method, &blocks, &reference)?;
     crate::ilc::inverse::check_initial_feedforward(&blocks.pz_tf, &ff, reference_path)?;
+    if method == Method::Milc {
+        crate::ilc::inverse::check_inverse_accuracy(&blocks, &ff, reference_path)?;
+    }
     // `[limits]` hold for the first trial as for every other: a refusal
     // points at the key's line, `on_limit = "clip"` clips.
     Limits::from_table(cfg.limits.as_ref(), cfg_path)?
+        .through_position_loop(cfg.controller.kpp)
         .enforce(&mut ff, cfg_path)
         .map_err(|e| crate::io::config::with_line(e, &config_text))?;
     let inverse_rms_um = crate::ilc::inverse::inverse_residual_rms_um(&blocks, &ff);

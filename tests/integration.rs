@@ -1,5 +1,6 @@
 //! All integration tests in one binary (saves link time on small CI machines).
 
+mod alignment;
 mod bad_input;
 mod cli;
 mod common;
@@ -8,6 +9,8 @@ mod fuzz;
 mod ident;
 mod ident_honest;
 mod ilc;
+mod init_check;
+mod limits;
 mod lti;
 mod regression;
 mod report;

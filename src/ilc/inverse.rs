@@ -174,14 +174,89 @@ pub fn check_initial_feedforward(
     Ok(())
 }
 
+/// The SPEC's accuracy of the initial reference: `P_z r_0` reproduces `r_d`
+/// with an RMS error below this fraction of the reference's span.
+pub const INVERSE_TOLERANCE: f64 = 1e-6;
+
+/// How well `P_z r_0` reproduces `r_d`, in deviation from the starting
+/// state `p_0 = r_d(0)` as the inverse was taken:
+/// `RMS(P_z (r_0 - p_0) - (r_d - p_0))` against the move's span.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct InverseAccuracy {
+    /// RMS(P_z r_0 - r_d), mm.
+    pub rms_error_mm: f64,
+    /// max(r_d) - min(r_d), mm.
+    pub span_mm: f64,
+}
+
+impl InverseAccuracy {
+    pub fn of(blocks: &crate::plant::Blocks, ff: &crate::io::Feedforward) -> Self {
+        let p0 = origin(&ff.r_d);
+        let dev: Vec<f64> = ff.r.iter().map(|v| v - p0).collect();
+        let back = blocks.pz.forced_response(&[&dev]).remove(0);
+        let err: Vec<f64> = back.iter().zip(&ff.r_d).map(|(a, b)| a + p0 - b).collect();
+        let (lo, hi) = ff
+            .r_d
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
+                (l.min(v), h.max(v))
+            });
+        InverseAccuracy {
+            rms_error_mm: crate::metrics::rms(&err),
+            span_mm: if ff.r_d.is_empty() { 0.0 } else { hi - lo },
+        }
+    }
+
+    /// The RMS error as a fraction of the span (infinite for a reference
+    /// that does not move but is not reproduced exactly).
+    pub fn relative(&self) -> f64 {
+        if self.rms_error_mm == 0.0 {
+            0.0
+        } else {
+            self.rms_error_mm / self.span_mm
+        }
+    }
+
+    /// The SPEC's criterion: RMS error <= 1e-6 of the span. A NaN fails.
+    pub fn passes(&self) -> bool {
+        self.relative() <= INVERSE_TOLERANCE
+    }
+}
+
+/// Refuse (exit 2) a MILC `r_0` whose `P_z r_0` misses `r_d` by more than
+/// [`INVERSE_TOLERANCE`] of the span (SPEC), with the figure and the usual
+/// causes. The norm-optimal inverse reproduces any `r_d` that `P_z` can
+/// follow from rest (to ~1e-10 um on the shipped axis); it misses where it
+/// cannot: a zero near the unit circle leaves tails longer than the
+/// trial's rests, or the regularisation `eps` outweighs a `|P_z|^2` that is
+/// tiny in the band where `r_d` has its content (a deep anti-resonance).
+/// Call it on the inverse itself, before `[limits]` move `r_0`.
+pub fn check_inverse_accuracy(
+    blocks: &crate::plant::Blocks,
+    ff: &crate::io::Feedforward,
+    path: &std::path::Path,
+) -> Result<InverseAccuracy> {
+    let acc = InverseAccuracy::of(blocks, ff);
+    if !acc.passes() {
+        let um = crate::metrics::UM_PER_MM;
+        return Err(Error::Usage(format!(
+            "{}: the initial reference misses: RMS(P_z r_0 - r_d) = {:.3e} um is {:.1e} of the move's span {:.6} mm (SPEC: <= {:.0e}); nothing was written. \
+             P_z cannot reproduce this r_d from rest: give the reference a longer lead-in at rest before the motion and a longer dwell after it \
+             (milc trajectory --lead-in, --tail), check that r_d has no content where P_z's gain vanishes (an anti-resonance), \
+             or start with DILC (r_0 = r_d)",
+            path.display(),
+            acc.rms_error_mm * um,
+            acc.relative(),
+            acc.span_mm,
+            INVERSE_TOLERANCE
+        )));
+    }
+    Ok(acc)
+}
+
 /// `RMS(P_z (r_0 - p_0) - (r_d - p_0))`, um: how well the first feedforward's `r_0`
 /// inverts `P_z` (SPEC: at most 1e-6 of the move's span). For DILC
 /// (`r_0 = r_d`) this is `P_z`'s own error on `r_d`.
 pub fn inverse_residual_rms_um(blocks: &crate::plant::Blocks, ff: &crate::io::Feedforward) -> f64 {
-    // In deviation from the starting state, as the inverse was taken.
-    let p0 = origin(&ff.r_d);
-    let dev: Vec<f64> = ff.r.iter().map(|v| v - p0).collect();
-    let back = blocks.pz.forced_response(&[&dev]).remove(0);
-    let err: Vec<f64> = back.iter().zip(&ff.r_d).map(|(a, b)| a + p0 - b).collect();
-    crate::metrics::rms(&err) * crate::metrics::UM_PER_MM
+    InverseAccuracy::of(blocks, ff).rms_error_mm * crate::metrics::UM_PER_MM
 }

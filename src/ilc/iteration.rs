@@ -235,6 +235,7 @@ pub fn iterate(
         let ff = r.played.as_ref().map(|(_, f)| f);
         let (mut al, shifted) = align::analyse(&r.trial, ff, s.predictor.as_ref());
         let t = if s.align {
+            al.check_causal(&r.path)?;
             al.applied = true;
             shifted
         } else {
@@ -477,6 +478,9 @@ impl Outcome {
                     "clipped {} sample(s) to {} = {} (indices {}..={}, worst {:.6e} at index {}, t = {:.6} s)",
                     v.samples, v.key, v.limit, v.first_index, v.last_index, v.worst_value, v.worst_index, v.worst_time_s
                 );
+            }
+            if let Some(m) = &self.limits.moved {
+                let _ = writeln!(s, "{}", m.describe());
             }
         }
         let (m, p) = (&r.measured, &r.predicted);

@@ -14,6 +14,7 @@ pub mod limits;
 pub mod model;
 pub mod model_file;
 pub mod plausibility;
+pub mod projection;
 pub mod riccati;
 pub mod settings;
 pub mod step;
