@@ -275,6 +275,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
     }
 
+    // Each repeat's errors, for the guard's non-repeating level.
+    let repeat_errors: Vec<(Vec<f64>, Vec<f64>)> = if trials.len() > 1 {
+        trials.iter().map(|(_, t)| (t.e_c(), t.e_z())).collect()
+    } else {
+        vec![]
+    };
     let (trial, averaging): (Trial, Option<Averaging>) = if trials.len() > 1 {
         let (t, av) = average_trials(&trials)?;
         (t, Some(av))
@@ -283,7 +289,6 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     };
 
     // The divergence guard.
-    let measured_rms = milc::metrics::rms(&trial.e_z()) * milc::metrics::UM_PER_MM;
     // The sidecar of the feedforward played in this trial holds its prediction.
     let prediction = match trial_index(&first) {
         Some((nn, width)) => {
@@ -300,11 +305,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                     );
                 }
                 // A prediction for another length is of another task.
-                (rep.samples == trial.len()).then_some((
-                    prev_side,
-                    rep.predicted.rms_e_z_um,
-                    rep.measured.rms_e_z_um,
-                ))
+                (rep.samples == trial.len()).then_some((prev_side, rep))
             } else {
                 None
             }
@@ -317,28 +318,69 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     } else {
         // Only a previous trial of the same task (length, r_d) is comparable:
         // after a new `milc init` the error may well grow.
-        let mut s = 0.0;
         let mut same_task = true;
+        let mut read = Vec::with_capacity(prev_trials.len());
         for p in &prev_trials {
             let t = Trial::read(p, Some(model.ts()))?;
             same_task &= t.len() == trial.len()
                 && milc::io::files::first_mismatch(&t.r_d, &trial.r_d).is_none();
-            s += milc::metrics::rms(&t.e_z()) * milc::metrics::UM_PER_MM;
+            read.push((p.clone(), t));
         }
-        same_task.then(|| (prev_trials[0].clone(), s / prev_trials.len() as f64))
+        if same_task && read.len() > 1 {
+            let (t, _) = average_trials(&read)?;
+            Some((prev_trials[0].clone(), t, read.len()))
+        } else {
+            same_task.then(|| {
+                let (p, t) = read.pop().expect("one trial");
+                (p, t, 1)
+            })
+        }
     };
-    // Without the previous trial's file, the sidecar's record of it stands in.
-    let previous = previous.or_else(|| prediction.as_ref().map(|(p, _, m)| (p.clone(), *m)));
-    let mut guard_report: GuardReport = guard::evaluate(
-        &guard_cfg,
-        measured_rms,
-        prediction.as_ref().map(|(p, v, _)| (p.as_path(), *v)),
-        previous.as_ref().map(|(p, v)| (p.as_path(), *v)),
-    );
+    let (cur_c, cur_z) = (trial.e_c(), trial.e_z());
+    let prev_err = previous.as_ref().map(|(_, t, _)| (t.e_c(), t.e_z()));
+    let um = milc::metrics::UM_PER_MM;
+    fn errors((c, z): &(Vec<f64>, Vec<f64>)) -> guard::TrialErrors<'_> {
+        guard::TrialErrors { e_c: c, e_z: z }
+    }
+    let guard_input = guard::GuardInput {
+        ts: model.ts(),
+        q: &model.weights.q,
+        current: guard::TrialErrors {
+            e_c: &cur_c,
+            e_z: &cur_z,
+        },
+        repeats: repeat_errors.iter().map(errors).collect(),
+        previous: match (&previous, &prev_err, &prediction) {
+            (Some((p, _, n)), Some(e), _) => Some(guard::Reference {
+                file: p,
+                rms_e_z_um: milc::metrics::rms(&e.1) * um,
+                rms_e_c_um: milc::metrics::rms(&e.0) * um,
+                trials: *n,
+                errors: Some(errors(e)),
+            }),
+            // Without the previous trial's file, the sidecar's record of it stands in.
+            (None, _, Some((p, rep))) => Some(guard::Reference {
+                file: p,
+                rms_e_z_um: rep.measured.rms_e_z_um,
+                rms_e_c_um: rep.measured.rms_e_c_um,
+                trials: rep.trials.len().max(1),
+                errors: None,
+            }),
+            _ => None,
+        },
+        prediction: prediction.as_ref().map(|(p, rep)| guard::Reference {
+            file: p,
+            rms_e_z_um: rep.predicted.rms_e_z_um,
+            rms_e_c_um: rep.predicted.rms_e_c_um,
+            trials: rep.trials.len().max(1),
+            errors: None,
+        }),
+    };
+    let mut guard_report: GuardReport = guard::evaluate(&guard_cfg, &guard_input);
     if guard_report.tripped() {
         if a.force {
-            guard_report.overridden = true;
-            eprintln!("milc: warning: the divergence guard tripped; learning anyway (--force)");
+            guard_report = guard_report.overridden();
+            eprintln!("milc: warning: the divergence guard refused this trial; learning anyway (--force)");
         } else {
             let e = guard::refusal(&guard_report, &first, &model.weights, &weights_file);
             let e = anyhow::Error::new(at_line(e, a.config.as_deref()));
@@ -428,16 +470,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                     );
                 }
             }
-            for c in &guard_report.checks {
-                println!(
-                    "guard: RMS e_z {:.4} um vs {} {:.4} um ({}): ratio {:.3} (limit {})",
-                    c.measured_rms_e_z_um,
-                    c.against.replace('_', " "),
-                    c.reference_rms_e_z_um,
-                    c.file,
-                    c.ratio,
-                    guard_report.factor
-                );
+            for line in guard_report.lines() {
+                println!("{line}");
             }
             if limit_report.clipped {
                 for v in &limit_report.violations {

@@ -1,0 +1,250 @@
+//! The trial-to-trial non-repeating level of a servo error, and where an
+//! error grew: the statistics behind the divergence guard ([`super::guard`]).
+//!
+//! ILC learns what repeats. What does not repeat from one trial to the next
+//! (encoder noise, quantisation, disturbances) sets the level below which no
+//! change of the error means anything. The guard needs that level from the
+//! data of the run itself, not a fixed number: an axis with 0.6 um of
+//! table-encoder noise converges to about 0.7 um RMS, an axis with 0.05 um
+//! to 0.07 um, and a fixed floor is wrong for one of them.
+//!
+//! Three estimates of the standard deviation `sigma` per sample of the
+//! non-repeating part, best first:
+//!
+//! - [`spread_sigma`]: repeated trials of one iteration (same feedforward):
+//!   their spread about their mean is the non-repeating part itself, at every
+//!   frequency (the unbiased sample variance, `n - 1` degrees of freedom).
+//! - [`hf_floor_sigma`] of the difference of two consecutive trials: the
+//!   repeating error cancels in the difference; what the update changed lies
+//!   in the learning band (the closed loop's bandwidth, tens of Hz); above
+//!   `fs/4` the difference is the two trials' noise, so its floor is
+//!   `2 sigma^2`.
+//! - [`hf_floor_sigma`] of one trial: an upper bound (repeating
+//!   high-frequency error counts as noise), used only when nothing else is
+//!   at hand.
+//!
+//! The floor is the median of the Hann-windowed periodogram over
+//! `[fs/4, fs/2)`, divided by `ln 2`: for white noise every periodogram bin
+//! is `sigma^2` times a unit exponential variable (chi-squared with 2
+//! degrees of freedom over 2), whose median is `ln 2`. The median, not the
+//! mean, so that a narrow peak (a resonance, a spindle line) does not raise
+//! the floor (Welch 1967; Percival & Walden 1993, Sect. 6.6).
+
+use realfft::RealFftPlanner;
+
+/// The floor is taken from this fraction of the sample rate up to Nyquist.
+pub const HF_FLOOR_FROM: f64 = 0.25;
+
+/// Fewest samples for a spectral estimate: below this the median of the
+/// upper quarter of the spectrum has fewer than 16 bins.
+pub const MIN_SAMPLES: usize = 128;
+
+/// Share of the growth the located band and span hold.
+pub const LOCATED_SHARE: f64 = 0.7;
+
+/// The Hann-windowed periodogram of `x`, bins `0..=n/2`, scaled so that
+/// white noise of variance `sigma^2` has mean `sigma^2` in every bin
+/// (divided by `sum w^2`): the level reads as a per-sample variance.
+pub fn periodogram(x: &[f64]) -> Vec<f64> {
+    let n = x.len();
+    if n < 2 {
+        return vec![0.0; n / 2 + 1];
+    }
+    let w: Vec<f64> = (0..n)
+        .map(|k| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos())
+        .collect();
+    let sw2: f64 = w.iter().map(|v| v * v).sum();
+    let mut buf: Vec<f64> = x.iter().zip(&w).map(|(a, b)| a * b).collect();
+    let fft = RealFftPlanner::<f64>::new().plan_fft_forward(n);
+    let mut spec = fft.make_output_vec();
+    fft.process(&mut buf, &mut spec)
+        .expect("buffer lengths come from the plan");
+    spec.iter().map(|c| c.norm_sqr() / sw2).collect()
+}
+
+/// The white-noise standard deviation per sample that explains the floor
+/// of `x`'s spectrum over `[fs/4, fs/2)` (median / ln 2, see the module
+/// doc). `None` for fewer than [`MIN_SAMPLES`] samples.
+pub fn hf_floor_sigma(x: &[f64]) -> Option<f64> {
+    if x.len() < MIN_SAMPLES {
+        return None;
+    }
+    let p = periodogram(x);
+    let n = x.len();
+    let lo = ((HF_FLOOR_FROM * n as f64).ceil() as usize).max(1);
+    // Exclude the Nyquist bin (real-valued, chi-squared with 1 dof).
+    let hi = n.div_ceil(2);
+    let mut band: Vec<f64> = p[lo..hi].to_vec();
+    if band.is_empty() {
+        return None;
+    }
+    let mid = band.len() / 2;
+    let (_, m, _) = band.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
+    Some((*m / std::f64::consts::LN_2).sqrt())
+}
+
+/// The standard deviation per sample of repeated trials about their mean
+/// (unbiased: `sum (x_i - mean)^2 / ((n - 1) N)`). `None` for fewer than
+/// two trials or unequal lengths.
+pub fn spread_sigma(repeats: &[&[f64]]) -> Option<f64> {
+    let n = repeats.len();
+    let len = repeats.first()?.len();
+    if n < 2 || len == 0 || repeats.iter().any(|r| r.len() != len) {
+        return None;
+    }
+    let mut ss = 0.0;
+    for k in 0..len {
+        let mean = repeats.iter().map(|r| r[k]).sum::<f64>() / n as f64;
+        ss += repeats.iter().map(|r| (r[k] - mean).powi(2)).sum::<f64>();
+    }
+    Some((ss / ((n - 1) * len) as f64).sqrt())
+}
+
+/// Where an error grew from one trial to the next.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct GrowthLocation {
+    /// The narrowest band holding [`LOCATED_SHARE`] of the growth in
+    /// error power above the noise, Hz.
+    pub band_hz: [f64; 2],
+    /// The frequency of the largest growth, Hz.
+    pub peak_hz: f64,
+    /// True when the band lies within one octave (`hi <= 2 lo`): one
+    /// resonance or one badly modelled stretch of the spectrum, not the
+    /// whole learning band.
+    pub narrow: bool,
+    /// The shortest time span holding [`LOCATED_SHARE`] of the growth in
+    /// that band, s from the trial's start.
+    pub time_s: [f64; 2],
+}
+
+/// Locate the growth of `now` over `before` (equal lengths, sample period
+/// `ts`), given the non-repeating level `sigma` of the difference of their
+/// periodograms per bin (see [`locate_growth`]'s body for the threshold).
+/// `None` when no bin grew beyond the noise or the trials are too short.
+pub fn locate_growth(now: &[f64], before: &[f64], ts: f64, sigma: f64) -> Option<GrowthLocation> {
+    let n = now.len();
+    if n < MIN_SAMPLES || before.len() != n {
+        return None;
+    }
+    let df = 1.0 / (n as f64 * ts);
+    let (pn, pb) = (periodogram(now), periodogram(before));
+    // Growth per bin, smoothed over `w` bins. A noise-only bin of either
+    // periodogram has mean sigma^2 and standard deviation sigma^2; their
+    // difference sqrt(2) sigma^2; the Hann window correlates neighbours, so
+    // `w` bins average about w/2 independent ones. Only growth beyond three
+    // of those standard deviations counts.
+    let w = 9usize.min(pn.len());
+    let g: Vec<f64> = pn.iter().zip(&pb).map(|(a, b)| a - b).collect();
+    let gs = moving_average(&g, w);
+    let thr = 3.0 * std::f64::consts::SQRT_2 * sigma * sigma / ((w as f64) / 2.0).sqrt();
+    let pos: Vec<f64> = gs.iter().map(|v| (v - thr).max(0.0)).collect();
+    let (lo, hi) = shortest_span(&pos, LOCATED_SHARE)?;
+    let peak = gs
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(k, _)| k)?;
+    let (flo, fhi) = (lo as f64 * df, (hi as f64 + 1.0) * df);
+    // The time span: both trials band-limited to the band, the growth of
+    // their instantaneous power smoothed over two periods of the band's
+    // centre (at least N/200 samples), its shortest span with most of it.
+    let keep = |x: &[f64]| band_limit(x, lo, hi + 1);
+    let (bn, bb) = (keep(now), keep(before));
+    let centre = 0.5 * (flo + fhi);
+    let l = ((2.0 / (centre.max(df) * ts)).round() as usize)
+        .max(n / 200)
+        .clamp(1, n / 10);
+    let inst: Vec<f64> = bn.iter().zip(&bb).map(|(a, b)| a * a - b * b).collect();
+    let inst = moving_average(&inst, l);
+    let inst: Vec<f64> = inst.iter().map(|v| v.max(0.0)).collect();
+    let (t0, t1) = shortest_span(&inst, LOCATED_SHARE).unwrap_or((0, n - 1));
+    Some(GrowthLocation {
+        band_hz: [flo, fhi],
+        peak_hz: peak as f64 * df,
+        narrow: flo > 0.0 && fhi <= 2.0 * flo,
+        time_s: [t0 as f64 * ts, (t1 + 1) as f64 * ts],
+    })
+}
+
+/// Centred moving average over `w` samples (shorter at the ends).
+fn moving_average(x: &[f64], w: usize) -> Vec<f64> {
+    let n = x.len();
+    let h = w / 2;
+    let mut c = vec![0.0; n + 1];
+    for (k, v) in x.iter().enumerate() {
+        c[k + 1] = c[k] + v;
+    }
+    (0..n)
+        .map(|k| {
+            let (a, b) = (k.saturating_sub(h), (k + h + 1).min(n));
+            (c[b] - c[a]) / (b - a) as f64
+        })
+        .collect()
+}
+
+/// The shortest index range `[lo, hi]` of non-negative `x` whose sum is at
+/// least `share` of the total (two pointers, O(n)); `None` when the total is 0.
+fn shortest_span(x: &[f64], share: f64) -> Option<(usize, usize)> {
+    let total: f64 = x.iter().sum();
+    if total <= 0.0 || !total.is_finite() {
+        return None;
+    }
+    let target = share * total;
+    let mut best: Option<(usize, usize)> = None;
+    let (mut lo, mut sum) = (0usize, 0.0);
+    for hi in 0..x.len() {
+        sum += x[hi];
+        while lo < hi && sum - x[lo] >= target {
+            sum -= x[lo];
+            lo += 1;
+        }
+        if sum >= target && best.is_none_or(|(a, b)| hi - lo < b - a) {
+            best = Some((lo, hi));
+        }
+    }
+    best
+}
+
+/// `x` with only the DFT bins `lo..hi` kept (a brick-wall band-pass; zero
+/// phase, so the time span it gives is not shifted).
+fn band_limit(x: &[f64], lo: usize, hi: usize) -> Vec<f64> {
+    let n = x.len();
+    let mut planner = RealFftPlanner::<f64>::new();
+    let fwd = planner.plan_fft_forward(n);
+    let inv = planner.plan_fft_inverse(n);
+    let mut buf = x.to_vec();
+    let mut spec = fwd.make_output_vec();
+    fwd.process(&mut buf, &mut spec)
+        .expect("buffer lengths come from the plan");
+    for (k, c) in spec.iter_mut().enumerate() {
+        if k < lo || k >= hi {
+            *c = realfft::num_complex::Complex::new(0.0, 0.0);
+        }
+    }
+    // The DC and Nyquist bins must be real for the inverse.
+    spec[0].im = 0.0;
+    if n % 2 == 0 {
+        let last = spec.len() - 1;
+        spec[last].im = 0.0;
+    }
+    let mut out = inv.make_output_vec();
+    inv.process(&mut spec, &mut out)
+        .expect("buffer lengths come from the plan");
+    out.iter().map(|v| v / n as f64).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shortest_span_finds_the_concentrated_part() {
+        let mut x = vec![0.1; 100];
+        for v in &mut x[40..50] {
+            *v = 10.0;
+        }
+        let (lo, hi) = shortest_span(&x, 0.7).unwrap();
+        assert!(lo >= 40 && hi < 50, "{lo}..{hi}");
+        assert_eq!(shortest_span(&[0.0; 5], 0.7), None);
+    }
+}
