@@ -278,7 +278,7 @@ fn the_guard_trips_on_a_diverging_loop_and_not_on_a_healthy_one() {
     .code(2);
     let err = stderr_of(&a);
     assert!(
-        err.contains("previous trial's") && err.contains("trial_02.csv"),
+        err.contains("of the previous trial") && err.contains("trial_02.csv"),
         "{err}"
     );
     assert!(!d.join("x.csv").exists());
@@ -306,7 +306,7 @@ fn the_guard_lets_the_shipped_simulated_loop_through() {
         let a = learn_in(d, &[&format!("trial_{j:02}.csv"), "--config", cfg]);
         let a = a.success();
         assert!(
-            stdout_of(&a).contains("guard: RMS e_z"),
+            stdout_of(&a).contains("guard ok: RMS e_z"),
             "{}",
             stdout_of(&a)
         );

@@ -4,6 +4,7 @@ mod bad_input;
 mod cli;
 mod common;
 mod fuzz;
+mod guard;
 mod ident;
 mod ilc;
 mod lti;
