@@ -223,8 +223,9 @@ fn iteration_use_case_gives_the_cli_answer() {
         assert_eq!(ours[k], cli[k], "{k}");
     }
     // The guard's files are named as given (absolute here, relative there).
-    assert_eq!(ours["guard"]["checks"].as_array().map(|c| c.len()), Some(2));
-    for i in 0..2 {
+    // MILC: e_z and e_c, each against the prediction and the previous trial.
+    assert_eq!(ours["guard"]["checks"].as_array().map(|c| c.len()), Some(4));
+    for i in 0..4 {
         assert_eq!(
             ours["guard"]["checks"][i]["ratio"],
             cli["guard"]["checks"][i]["ratio"]
