@@ -304,3 +304,4 @@ fn a_noisy_converged_milc_loop_is_never_refused() {
 fn a_noisy_converged_dilc_loop_is_never_refused() {
     noisy_loop("dilc");
 }
+

@@ -40,7 +40,8 @@
 //! to 2.7 um is far beyond it.
 //!
 //! As before, missing the prediction trips only when the error also grew
-//! over the previous trial: the model's prediction is optimistic on any
+//! over the previous trial (by more than that allowance: at convergence the
+//! error wanders up and down by as much): the model's prediction is optimistic on any
 //! real machine (friction, lead error), and a first learned trial measuring
 //! 20x its prediction while improving 200x is healthy.
 //!
@@ -305,7 +306,7 @@ impl GuardReport {
                     )
                 };
                 format!(
-                    "guard {word}: RMS {} {} um vs {} {} um and {} um non-repeating ({}): {why} = {} x sqrt({}^2 + {}^2) um",
+                    "guard {word}: RMS {} {} um vs {} {} um with {} um for noise ({}): {why} = {} x sqrt({}^2 + {}^2) um",
                     c.signal,
                     short(c.measured_rms_um),
                     c.against.replace('_', " "),
@@ -451,7 +452,18 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             0.0
         };
         let figure = |r: &Reference| if name == "e_z" { r.rms_e_z_um } else { r.rms_e_c_um };
-        let grew = input.previous.as_ref().is_none_or(|p| m > figure(p));
+        let allowance_of = |r: &Reference| {
+            let noise2 = sigma * sigma * (1.0 / n_now as f64 + 1.0 / r.trials.max(1) as f64);
+            (noise2 + 2.0 * echo * echo).sqrt()
+        };
+        // Grown over the previous trial by more than noise explains: at
+        // convergence the error wanders up and down by that much, and a
+        // prediction the machine cannot meet (friction, lead error) must
+        // not turn every upward wander into a refusal.
+        let grew = input
+            .previous
+            .as_ref()
+            .is_none_or(|p| m > figure(p).hypot(allowance_of(p)));
         for (against, r) in [
             ("prediction", input.prediction.as_ref()),
             ("previous_trial", input.previous.as_ref()),
@@ -461,8 +473,7 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             if !reference.is_finite() {
                 continue;
             }
-            let noise2 = sigma * sigma * (1.0 / n_now as f64 + 1.0 / r.trials.max(1) as f64);
-            let allowance = (noise2 + 2.0 * echo * echo).sqrt();
+            let allowance = allowance_of(r);
             let limit = cfg.factor * reference.hypot(allowance);
             let tripped = m > limit && (against == "previous_trial" || grew);
             checks.push(GuardCheck {
@@ -768,5 +779,22 @@ mod tests {
         let s = r.nonrepeating[0].sigma_um;
         assert!((s - 0.6).abs() < 0.1 * 0.6, "{s}");
         assert_eq!(r.nonrepeating[0].source, LevelSource::ConsecutiveTrials);
+    }
+
+    #[test]
+    fn an_unmet_prediction_at_convergence_is_not_divergence() {
+        // A converged clean loop (0.05 um noise) whose error settles at
+        // 0.40 um of repeating error the model does not describe (friction)
+        // while it keeps predicting ~0: the error wanders up by 1 %. That
+        // is no growth beyond the noise, so the missed prediction is no
+        // refusal (a plain "grew" would refuse it: limit ~0.12 um).
+        let n = 5922;
+        let prev = signal(n, 0.400, 0.05, 21);
+        let now = signal(n, 0.404, 0.05, 22);
+        let r = check(&now, Some(&prev), Some(1e-4));
+        assert!(!r.tripped(), "{:?}", r.lines());
+        // The same trial after an error that was 5x smaller is refused.
+        let small = signal(n, 0.08, 0.05, 23);
+        assert!(check(&now, Some(&small), Some(1e-4)).tripped());
     }
 }
