@@ -6,6 +6,7 @@ mod common;
 mod fuzz;
 mod guard;
 mod ident;
+mod ident_honest;
 mod ilc;
 mod lti;
 mod regression;
