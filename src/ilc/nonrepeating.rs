@@ -42,6 +42,24 @@ pub const MIN_SAMPLES: usize = 128;
 /// Share of the growth the located band and span hold.
 pub const LOCATED_SHARE: f64 = 0.7;
 
+/// The largest length `<= n` whose only prime factors are 2, 3 and 5: a
+/// trial's length may be prime (998 841 = 3 x 332 947), and an FFT of a
+/// prime length runs through Bluestein's algorithm at several times the
+/// cost. Spectral estimates use the first `fast_len(N)` samples; for
+/// `N >= 128` that drops less than 10 % of them (the gaps between 5-smooth
+/// numbers shrink relative to their size).
+pub fn fast_len(n: usize) -> usize {
+    let smooth = |mut m: usize| {
+        for p in [2, 3, 5] {
+            while m % p == 0 {
+                m /= p;
+            }
+        }
+        m == 1
+    };
+    (1..=n.max(1)).rev().find(|&m| smooth(m)).unwrap_or(1)
+}
+
 /// The Hann-windowed periodogram of `x`, bins `0..=n/2`, scaled so that
 /// white noise of variance `sigma^2` has mean `sigma^2` in every bin
 /// (divided by `sum w^2`): the level reads as a per-sample variance.
@@ -69,6 +87,7 @@ pub fn hf_floor_sigma(x: &[f64]) -> Option<f64> {
     if x.len() < MIN_SAMPLES {
         return None;
     }
+    let x = &x[..fast_len(x.len())];
     let p = periodogram(x);
     let n = x.len();
     let lo = ((HF_FLOOR_FROM * n as f64).ceil() as usize).max(1);
@@ -122,10 +141,11 @@ pub struct GrowthLocation {
 /// periodograms per bin (see [`locate_growth`]'s body for the threshold).
 /// `None` when no bin grew beyond the noise or the trials are too short.
 pub fn locate_growth(now: &[f64], before: &[f64], ts: f64, sigma: f64) -> Option<GrowthLocation> {
-    let n = now.len();
-    if n < MIN_SAMPLES || before.len() != n {
+    if now.len() < MIN_SAMPLES || before.len() != now.len() {
         return None;
     }
+    let n = fast_len(now.len());
+    let (now, before) = (&now[..n], &before[..n]);
     let df = 1.0 / (n as f64 * ts);
     let (pn, pb) = (periodogram(now), periodogram(before));
     // Growth per bin, smoothed over `w` bins. A noise-only bin of either
@@ -246,5 +266,16 @@ mod tests {
         let (lo, hi) = shortest_span(&x, 0.7).unwrap();
         assert!(lo >= 40 && hi < 50, "{lo}..{hi}");
         assert_eq!(shortest_span(&[0.0; 5], 0.7), None);
+    }
+
+    #[test]
+    fn fast_len_is_5_smooth_and_close() {
+        assert_eq!(fast_len(998_841), 995_328); // 2^12 3^5
+        assert_eq!(fast_len(5922), 5832);
+        assert_eq!(fast_len(4096), 4096);
+        for n in 128..5000 {
+            let m = fast_len(n);
+            assert!(m <= n && m as f64 >= 0.9 * n as f64, "{n} -> {m}");
+        }
     }
 }
