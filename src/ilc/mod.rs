@@ -5,6 +5,7 @@
 //! `r_0 = P_z^{-1} r_d` ([`inverse`]).
 
 pub mod align;
+pub mod budget;
 pub mod guard;
 pub mod inverse;
 pub mod iteration;
@@ -13,6 +14,7 @@ pub mod limits;
 pub mod model;
 pub mod model_file;
 pub mod nonrepeating;
+pub mod plausibility;
 pub mod riccati;
 pub mod settings;
 pub mod step;
