@@ -6,6 +6,7 @@ mod cli;
 mod common;
 mod first_day;
 mod fuzz;
+mod guard;
 mod ident;
 mod ident_honest;
 mod ilc;

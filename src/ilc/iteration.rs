@@ -281,7 +281,13 @@ pub fn iterate(
         aligned.push((r.path, t));
     }
 
-    // 3. Repeated trials.
+    // 3. Repeated trials (each repeat's errors kept for the guard's
+    // non-repeating level).
+    let repeat_errors: Vec<(Vec<f64>, Vec<f64>)> = if aligned.len() > 1 {
+        aligned.iter().map(|(_, t)| (t.e_c(), t.e_z())).collect()
+    } else {
+        vec![]
+    };
     let (trial, averaging) = if aligned.len() > 1 {
         let (t, av) = average_trials(&aligned)?;
         (t, Some(av))
@@ -290,7 +296,6 @@ pub fn iterate(
     };
 
     // 4. The divergence guard.
-    let measured_rms = rms(&trial.e_z()) * UM_PER_MM;
     let prediction = history.previous_update.as_ref().and_then(|(p, rep)| {
         if rep.method != s.model.method {
             warnings.push(format!(
@@ -302,42 +307,32 @@ pub fn iterate(
             ));
         } else if rep.model_digest != s.model.digest() {
             warnings.push(format!(
-                "{} was computed with another learning model (digest {}, this one {}): another axis, plant or                  weights mid-run; the guard's prediction is of that model",
+                "{} was computed with another learning model (digest {}, this one {}): another axis, plant or weights mid-run; the guard's prediction is of that model",
                 p.display(),
                 rep.model_digest,
                 s.model.digest()
             ));
         }
         // A prediction for another length is of another task.
-        (rep.samples == trial.len()).then_some((
-            p.clone(),
-            rep.predicted.rms_e_z_um,
-            rep.measured.rms_e_z_um,
-        ))
+        (rep.samples == trial.len()).then_some((p.clone(), rep))
     });
     // Only a previous trial of the same task (length, r_d) is comparable:
-    // after a new `milc init` the error may well grow.
-    let previous = if history.previous_trials.is_empty() {
-        None
-    } else {
-        let same_task = history
-            .previous_trials
+    // after a new `milc init` the error may well grow. Its repeats are
+    // averaged as this trial's are.
+    let prev = &history.previous_trials;
+    let same_task = !prev.is_empty()
+        && prev
             .iter()
             .all(|(_, t)| t.len() == trial.len() && first_mismatch(&t.r_d, &trial.r_d).is_none());
-        let mean = history
-            .previous_trials
-            .iter()
-            .map(|(_, t)| rms(&t.e_z()) * UM_PER_MM)
-            .sum::<f64>()
-            / history.previous_trials.len() as f64;
-        same_task.then(|| (history.previous_trials[0].0.clone(), mean))
+    let previous: Option<(PathBuf, (Vec<f64>, Vec<f64>), usize)> = if !same_task {
+        None
+    } else if prev.len() > 1 {
+        let (t, _) = average_trials(prev)?;
+        Some((prev[0].0.clone(), (t.e_c(), t.e_z()), prev.len()))
+    } else {
+        Some((prev[0].0.clone(), (prev[0].1.e_c(), prev[0].1.e_z()), 1))
     };
-    // Without the previous trial's file, the sidecar's record of it stands in.
-    let previous = previous.or_else(|| prediction.as_ref().map(|(p, _, m)| (p.clone(), *m)));
-    if prediction.is_none()
-        && previous.is_none()
-        && trial_index(&first).is_some_and(|(nn, _)| nn > 0)
-    {
+    if prediction.is_none() && previous.is_none() && trial_index(&first).is_some_and(|(nn, _)| nn > 0) {
         warnings.push(format!(
             "{}: check skipped: the divergence guard has neither the played feedforward's sidecar nor the previous trial to compare with",
             first.display()
@@ -348,16 +343,49 @@ pub fn iterate(
             first.display()
         ));
     }
-    let mut guard_report = guard::evaluate(
-        &s.guard,
-        measured_rms,
-        prediction.as_ref().map(|(p, v, _)| (p.as_path(), *v)),
-        previous.as_ref().map(|(p, v)| (p.as_path(), *v)),
-    );
+    let (cur_c, cur_z) = (trial.e_c(), trial.e_z());
+    fn errors((c, z): &(Vec<f64>, Vec<f64>)) -> guard::TrialErrors<'_> {
+        guard::TrialErrors { e_c: c, e_z: z }
+    }
+    let guard_input = guard::GuardInput {
+        ts: s.model.ts(),
+        q: &s.model.weights.q,
+        current: guard::TrialErrors {
+            e_c: &cur_c,
+            e_z: &cur_z,
+        },
+        repeats: repeat_errors.iter().map(errors).collect(),
+        previous: match (&previous, &prediction) {
+            (Some((p, e, n)), _) => Some(guard::Reference {
+                file: p,
+                rms_e_z_um: rms(&e.1) * UM_PER_MM,
+                rms_e_c_um: rms(&e.0) * UM_PER_MM,
+                trials: *n,
+                errors: Some(errors(e)),
+            }),
+            // Without the previous trial's file, the sidecar's record of it stands in.
+            (None, Some((p, rep))) => Some(guard::Reference {
+                file: p,
+                rms_e_z_um: rep.measured.rms_e_z_um,
+                rms_e_c_um: rep.measured.rms_e_c_um,
+                trials: rep.trials.len().max(1),
+                errors: None,
+            }),
+            (None, None) => None,
+        },
+        prediction: prediction.as_ref().map(|(p, rep)| guard::Reference {
+            file: p,
+            rms_e_z_um: rep.predicted.rms_e_z_um,
+            rms_e_c_um: rep.predicted.rms_e_c_um,
+            trials: rep.trials.len().max(1),
+            errors: None,
+        }),
+    };
+    let mut guard_report = guard::evaluate(&s.guard, &guard_input);
     if guard_report.tripped() {
         if s.force {
-            guard_report.overridden = true;
-            warnings.push("the divergence guard tripped; learning anyway (--force)".into());
+            guard_report = guard_report.overridden();
+            warnings.push("the divergence guard refused this trial; learning anyway (--force)".into());
         } else {
             let e = at_line(
                 guard::refusal(&guard_report, &first, &s.model.weights, &s.source),
@@ -459,17 +487,8 @@ impl Outcome {
                 );
             }
         }
-        for c in &self.guard.checks {
-            let _ = writeln!(
-                s,
-                "guard: RMS e_z {:.4} um vs {} {:.4} um ({}): ratio {:.3} (limit {})",
-                c.measured_rms_e_z_um,
-                c.against.replace('_', " "),
-                c.reference_rms_e_z_um,
-                c.file,
-                c.ratio,
-                self.guard.factor
-            );
+        for line in self.guard.lines() {
+            let _ = writeln!(s, "{line}");
         }
         if self.limits.clipped {
             for v in &self.limits.violations {

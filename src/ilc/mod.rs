@@ -13,6 +13,7 @@ pub mod lifted;
 pub mod limits;
 pub mod model;
 pub mod model_file;
+pub mod nonrepeating;
 pub mod plausibility;
 pub mod projection;
 pub mod riccati;
