@@ -11,3 +11,4 @@ mod regression;
 mod report;
 mod sim;
 mod trajectory;
+mod certify;

@@ -38,6 +38,10 @@ pub struct Args {
     /// Write the identified [plant] section (TOML) here.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Write the measured P_x and P_z on the excited lines here (CSV: f_hz,
+    /// real and imaginary parts, coherence, standard deviation), for `milc certify`.
+    #[arg(long)]
+    pub frf: Option<PathBuf>,
     /// Write a Bode figure (measured dots, fitted lines, coherence) as SVG here.
     #[arg(long)]
     pub plot: Option<PathBuf>,
@@ -60,7 +64,7 @@ pub struct Args {
     /// Orders for --model tf: "NB_PX/NA_PX,NB_PZ/NA_PZ" (numerator/denominator degrees in z).
     #[arg(long, default_value = "3/4,3/3")]
     pub orders: String,
-    /// Replace an existing --out file.
+    /// Replace an existing --out or --frf file.
     #[arg(long)]
     pub force: bool,
 }
@@ -100,8 +104,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             ModelKind::TransferFunctions { px, pz }
         }
     };
-    // Refuse an existing --out before any work (and before the plot is written).
-    if let Some(p) = &a.out {
+    // Refuse an existing --out or --frf before any work (and before the plot is written).
+    for p in a.out.iter().chain(&a.frf) {
         if p.exists() && !a.force {
             return Err(Error::Usage(format!(
                 "{}: already exists; milc does not replace it unless you pass --force",
@@ -151,12 +155,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         let svg = ident::plot::bode_svg(&id)?;
         write_atomic(p, svg.as_bytes(), Overwrite::Allow)?;
     }
+    let ow = if a.force {
+        Overwrite::Allow
+    } else {
+        Overwrite::Refuse
+    };
+    if let Some(p) = &a.frf {
+        write_atomic(p, &ident::frf_file::frf_csv(&id.frfs), ow)?;
+    }
     if let Some(p) = &a.out {
-        let ow = if a.force {
-            Overwrite::Allow
-        } else {
-            Overwrite::Refuse
-        };
         write_atomic(p, toml_text.as_bytes(), ow)?;
     }
     let out = match a.format {

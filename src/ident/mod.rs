@@ -12,6 +12,7 @@
 
 pub mod fit;
 pub mod frf;
+pub mod frf_file;
 pub mod plot;
 
 use serde::Serialize;

@@ -146,6 +146,29 @@ pub fn read_csv(path: &Path, required: &[&str], optional: &[&str]) -> Result<Tab
 
 /// Parse CSV bytes; `path` is only used in messages.
 pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]) -> Result<Table> {
+    parse_csv_with_gaps(bytes, path, required, optional, &[])
+}
+
+/// Read a CSV file whose columns named in `gaps` may hold empty cells
+/// ("not estimated"), read as NaN; every other cell must be a number.
+pub fn read_csv_with_gaps(
+    path: &Path,
+    required: &[&str],
+    optional: &[&str],
+    gaps: &[&str],
+) -> Result<Table> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    parse_csv_with_gaps(&bytes, path, required, optional, gaps)
+}
+
+/// [`parse_csv`], with empty cells allowed (as NaN) in the columns `gaps`.
+pub fn parse_csv_with_gaps(
+    bytes: &[u8],
+    path: &Path,
+    required: &[&str],
+    optional: &[&str],
+    gaps: &[&str],
+) -> Result<Table> {
     let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
     if bytes.iter().all(|b| b.is_ascii_whitespace()) {
         return Err(Error::input(
@@ -239,6 +262,10 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
         }
         for (c, &fi) in field_index.iter().enumerate() {
             let field = &record[fi];
+            if field.trim_ascii().is_empty() && gaps.contains(&names[c].as_str()) {
+                data[c].push(f64::NAN);
+                continue;
+            }
             let v = parse_f64(field).ok_or_else(|| {
                 let s = String::from_utf8_lossy(field);
                 let msg = if s.trim().is_empty() {
@@ -375,7 +402,9 @@ fn format_rows(columns: &[(&str, &[f64])], rows: std::ops::Range<usize>, out: &m
                 out.push(b',');
             }
             let v = col[k];
-            if v == 0.0 {
+            if v.is_nan() {
+                // An empty cell: "not estimated" (read back by `read_csv_with_gaps`).
+            } else if v == 0.0 {
                 out.extend_from_slice(b"0.0");
             } else {
                 out.extend_from_slice(buf.format_finite(v).as_bytes());
