@@ -5,6 +5,7 @@
 use clap::{Parser, Subcommand};
 
 mod build_model;
+mod certify;
 mod common;
 mod identify;
 mod init;
@@ -25,6 +26,8 @@ pub struct Cli {
 pub enum Command {
     /// Form the learning model (DILC or MILC) from a config, check it, write it.
     BuildModel(build_model::Args),
+    /// Convergence factor of the learning iteration per line of a measured FRF; a robustness cutoff.
+    Certify(certify::Args),
     /// Estimate P_x and P_z from an identification record, fit a [plant] section.
     Identify(identify::Args),
     /// Write the first feedforward ff_00.csv for a reference.
@@ -51,6 +54,7 @@ pub fn run() -> anyhow::Result<()> {
     };
     match cli.command {
         Command::BuildModel(a) => build_model::run(a),
+        Command::Certify(a) => certify::run(a),
         Command::Identify(a) => identify::run(a),
         Command::Init(a) => init::run(a),
         Command::Learn(a) => learn::run(a),

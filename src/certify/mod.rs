@@ -86,6 +86,8 @@
 //! machine is assumed linear and time-invariant over the trials (friction,
 //! backlash and a drifting disturbance are not in `G`).
 
+pub mod plot;
+
 use nalgebra::{Complex, DMatrix};
 use serde::Serialize;
 
@@ -103,6 +105,11 @@ type CMat = DMatrix<C64>;
 pub const MARGIN_SIGMAS: f64 = 2.0;
 /// Phase directions in which each measured FRF is moved for the margin.
 pub const MARGIN_DIRECTIONS: usize = 8;
+
+/// Lines where `P_x` or `P_z` has a relative standard deviation above this
+/// are too noisy to certify anything (the factor of MILC moves by about
+/// the relative error of `P_z` there): they are left out and named.
+pub const MAX_STD_REL: f64 = 0.2;
 
 /// Where the robustness filter acts in the update.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -135,6 +142,8 @@ pub struct LineFactor {
     pub contraction: f64,
     /// The same with the config's filter (`None`: the config has none).
     pub contraction_with_q: Option<f64>,
+    /// The same with the recommended cutoff (`None`: none recommended).
+    pub contraction_with_recommended_q: Option<f64>,
     /// The worst `contraction` over the plants within the margin.
     pub contraction_worst: f64,
     /// Spectral radius of `T_f` (= of `T_e`), no filter.
@@ -288,6 +297,29 @@ pub fn certify(cfg: &AxisConfig, frf: &MeasuredFrf) -> Result<Certificate> {
             f[k]
         )));
     }
+    let noisy = |k: usize| frf.px.std_rel[k] > MAX_STD_REL || frf.pz.std_rel[k] > MAX_STD_REL;
+    let keep: Vec<usize> = (0..f.len()).filter(|&k| !noisy(k)).collect();
+    let mut warnings = Vec::new();
+    if keep.len() < f.len() {
+        let left: Vec<f64> = (0..f.len()).filter(|&k| noisy(k)).map(|k| f[k]).collect();
+        warnings.push(format!(
+            "{} of {} lines between {} and {} Hz have a relative standard deviation above {MAX_STD_REL} and are not certified: more periods or a larger excitation there",
+            left.len(),
+            f.len(),
+            left[0],
+            left[left.len() - 1]
+        ));
+    }
+    if keep.is_empty() {
+        return Err(Error::Usage(format!(
+            "every line of the FRF has a relative standard deviation above {MAX_STD_REL}: nothing to certify"
+        )));
+    }
+    let frf = &MeasuredFrf {
+        px: frf.px.select(|k| !noisy(k)),
+        pz: frf.pz.select(|k| !noisy(k)),
+    };
+    let f = frf.freq_hz();
     let omega: Vec<f64> = f.iter().map(|v| 2.0 * std::f64::consts::PI * v).collect();
     let hs = model.h.frequency_response(&omega);
     let cp = blocks.cp.freqresp_siso(&omega);
@@ -295,7 +327,6 @@ pub fn certify(cfg: &AxisConfig, frf: &MeasuredFrf) -> Result<Certificate> {
     let gi = blocks.gi.freqresp_siso(&omega);
     let has_std = frf.has_std();
     let k_sig = if has_std { MARGIN_SIGMAS } else { 0.0 };
-    let mut warnings = Vec::new();
     if !has_std {
         warnings.push(
             "the FRF carries no standard deviation (fewer than 3 averaged periods): the recommended cutoff has no margin for measurement error; measure more periods".to_string(),
@@ -373,6 +404,7 @@ pub fn certify(cfg: &AxisConfig, frf: &MeasuredFrf) -> Result<Certificate> {
             f_hz: l.f_hz,
             contraction,
             contraction_with_q: with_q,
+            contraction_with_recommended_q: None,
             contraction_worst: worst,
             spectral_radius: spectral_radius(&tf0),
             f_map_gain: sv_max(&tf0),
@@ -391,6 +423,17 @@ pub fn certify(cfg: &AxisConfig, frf: &MeasuredFrf) -> Result<Certificate> {
     } else {
         Some(highest_cutoff(&risky, w, n_in, f[0], f[f.len() - 1])?)
     };
+    if let Some(fc) = recommended_q_cutoff_hz {
+        for (l, gl) in out.iter_mut().zip(&lines) {
+            let tf = f_map(&gl.h, &gl.g[0], w)?;
+            let qf = vec![q_filter_gain(l.f_hz, fc); n_in];
+            l.contraction_with_recommended_q = Some(error_contraction(
+                &gl.g[0],
+                &filtered_f_map(&tf, &qf, Q_PLACEMENT),
+                w,
+            )?);
+        }
+    }
     if let Some(l) = out
         .iter()
         .filter(|l| l.contraction < 1.0 && l.contraction_worst >= 1.0)

@@ -1,0 +1,117 @@
+//! The figure of `milc certify --plot`: the per-trial convergence factor of
+//! the error against frequency, both on log axes, with the line 1 above
+//! which the error grows: measured plant without the filter, the worst
+//! plant within the margin, with the config's filter and with the
+//! recommended one.
+
+use plotters::prelude::*;
+
+use super::Certificate;
+use crate::error::{Error, Result};
+
+fn perr<E: std::fmt::Debug>(e: E) -> Error {
+    Error::Numeric(format!("plot: {e:?}"))
+}
+
+/// The figure as SVG text.
+pub fn certificate_svg(c: &Certificate) -> Result<String> {
+    let f: Vec<f64> = c.lines.iter().map(|l| l.f_hz).collect();
+    let (f0, f1) = (f[0], f[f.len() - 1].max(f[0] * 1.01));
+    let series: Vec<(&str, RGBColor, Vec<(f64, f64)>)> = [
+        (
+            "measured plant, no filter",
+            RGBColor(31, 119, 180),
+            c.lines.iter().map(|l| Some(l.contraction)).collect::<Vec<_>>(),
+        ),
+        (
+            "worst plant within the margin",
+            RGBColor(170, 170, 170),
+            c.lines.iter().map(|l| Some(l.contraction_worst)).collect(),
+        ),
+        (
+            "with the config's filter",
+            RGBColor(44, 160, 44),
+            c.lines.iter().map(|l| l.contraction_with_q).collect(),
+        ),
+        (
+            "with the recommended filter",
+            RGBColor(214, 39, 40),
+            c.lines
+                .iter()
+                .map(|l| l.contraction_with_recommended_q)
+                .collect(),
+        ),
+    ]
+    .into_iter()
+    .filter_map(|(name, col, v)| {
+        let pts: Vec<(f64, f64)> = f
+            .iter()
+            .zip(v)
+            .filter_map(|(&x, y)| y.map(|y| (x, y.max(1e-9))))
+            .collect();
+        (!pts.is_empty()).then_some((name, col, pts))
+    })
+    .collect();
+    let ymax = series
+        .iter()
+        .flat_map(|s| s.2.iter().map(|p| p.1))
+        .fold(2.0f64, f64::max)
+        * 1.5;
+    let ymin = series
+        .iter()
+        .flat_map(|s| s.2.iter().map(|p| p.1))
+        .fold(0.5f64, f64::min)
+        .max(1e-8)
+        / 1.5;
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (1000, 600)).into_drawing_area();
+        root.fill(&WHITE).map_err(perr)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(
+                format!(
+                    "{:?}: convergence factor of the Q-weighted error per trial",
+                    c.method
+                ),
+                ("sans-serif", 18),
+            )
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d((f0..f1).log_scale(), (ymin..ymax).log_scale())
+            .map_err(perr)?;
+        chart
+            .configure_mesh()
+            .x_desc("frequency (Hz)")
+            .y_desc("factor per trial")
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(perr)?;
+        chart
+            .draw_series(LineSeries::new(
+                [(f0, 1.0), (f1, 1.0)],
+                BLACK.stroke_width(1),
+            ))
+            .map_err(perr)?
+            .label("1: the error grows above")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+        for (name, col, pts) in series {
+            chart
+                .draw_series(LineSeries::new(pts, col.stroke_width(2)))
+                .map_err(perr)?
+                .label(name)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .border_style(BLACK)
+            .background_style(WHITE.mix(0.8))
+            .label_font(("sans-serif", 12))
+            .draw()
+            .map_err(perr)?;
+        root.present().map_err(perr)?;
+    }
+    Ok(svg)
+}
