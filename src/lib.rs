@@ -22,6 +22,7 @@
 //! update, the inverse `r_0 = P_z^{-1} r_d`), [`io`] (files).
 
 pub mod certify;
+pub mod config;
 pub mod error;
 pub mod ident;
 pub mod ilc;
@@ -30,6 +31,7 @@ pub mod lti;
 pub mod metrics;
 pub mod plant;
 pub mod report;
+pub mod run;
 pub mod sim;
 pub mod trajectory;
 

@@ -3,8 +3,9 @@
 use milc::certify;
 use milc::ident::frf::Frf;
 use milc::ident::frf_file::MeasuredFrf;
-use milc::io::config::{Method, PlantConfig, TwoMassParams};
-use milc::io::AxisConfig;
+use milc::config::AxisConfig;
+use milc::ilc::Method;
+use milc::plant::{PlantConfig, TwoMassParams};
 use nalgebra::Complex;
 
 use crate::common;
@@ -93,7 +94,7 @@ fn lines_hz() -> Vec<f64> {
 #[test]
 fn certify_loop_formula_equals_state_space_model() {
     let cfg = common::axis_x();
-    let b = milc::plant::Blocks::from_config(&cfg).unwrap();
+    let b = cfg.blocks().unwrap();
     let f = lines_hz();
     let own = two_mass_frf(&nominal(&cfg), cfg.ts(), &f, 0.0);
     let w: Vec<f64> = f.iter().map(|v| 2.0 * std::f64::consts::PI * v).collect();
@@ -128,7 +129,7 @@ fn certify_own_model_finds_no_band_and_no_filter() {
         let (r, s) = (l.wr.channel(0), l.ws.channel(0));
         if m == Method::Dilc {
             let q = l.wq.channel(1);
-            let b = milc::plant::Blocks::from_config(&c).unwrap();
+            let b = c.blocks().unwrap();
             let h = milc::ilc::model::dilc_model(&b).unwrap();
             for line in &cert.lines {
                 let hw = h.freqresp_siso(&[2.0 * std::f64::consts::PI * line.f_hz])[0];
@@ -188,14 +189,14 @@ fn certify_predicts_the_lifted_iteration() {
     let ts = cfg.ts();
     let mut p = nominal(&cfg);
     p.k_s *= 0.95;
-    let b_model = milc::plant::Blocks::from_config(&cfg).unwrap();
+    let b_model = cfg.blocks().unwrap();
     let (px, pz) = p.discrete_blocks(ts).unwrap();
     let b_true = milc::plant::Blocks::new(ts, px, pz, &cfg.controller).unwrap();
     let h = milc::ilc::model::milc_model(&b_model).unwrap();
     let g = milc::ilc::model::milc_model(&b_true).unwrap();
     let w = Weights::for_method(Method::Milc, &cfg.learning);
     let n = 8000;
-    let solver = Solver::new(milc::io::config::Solver::Riccati, &h, &w, n).unwrap();
+    let solver = Solver::new(milc::ilc::SolverKind::Riccati, &h, &w, n).unwrap();
     let f_hz = 50.0; // 80 samples per period: whole periods in the window
     let om = 2.0 * std::f64::consts::PI * f_hz;
     let (lo, hi) = (3000, 5000);
@@ -300,6 +301,12 @@ fn frf_file_round_trip_and_empty_cells() {
     px.std_rel = f.iter().map(|v| 1e-3 + v / 1e6).collect();
     let dir = tempfile::tempdir().unwrap();
     for blocks in [5, 1] {
+        let mut px = px.clone();
+        if blocks < 3 {
+            // As the estimator gives them with too few blocks.
+            px.coherence.iter_mut().for_each(|c| *c = f64::NAN);
+            px.std_rel.iter_mut().for_each(|c| *c = f64::NAN);
+        }
         let set = FrfSet {
             ts: cfg.ts(),
             px: px.clone(),
@@ -320,7 +327,7 @@ fn frf_file_round_trip_and_empty_cells() {
             }
         } else {
             assert!(back.px.coherence.iter().all(|c| c.is_nan()));
-            assert!(back.pz.std_rel.iter().all(|c| c.is_nan()));
+            assert!(back.px.std_rel.iter().all(|c| c.is_nan()));
             let text = std::fs::read_to_string(&path).unwrap();
             let row = text.lines().nth(1).unwrap();
             assert_eq!(row.split(',').nth(3), Some(""), "{row}");

@@ -94,9 +94,8 @@ use serde::Serialize;
 use crate::error::{Error, Result};
 use crate::ident::frf_file::MeasuredFrf;
 use crate::ilc::model::{LearningModel, Weights};
-use crate::io::config::Method;
-use crate::io::AxisConfig;
-use crate::plant::Blocks;
+use crate::config::AxisConfig;
+use crate::ilc::Method;
 
 type C64 = Complex<f64>;
 type CMat = DMatrix<C64>;
@@ -285,7 +284,7 @@ fn config_q_cutoff(cfg: &AxisConfig, method: Method) -> Option<Vec<f64>> {
 /// Certify the config's learning iteration against a measured FRF.
 pub fn certify(cfg: &AxisConfig, frf: &MeasuredFrf) -> Result<Certificate> {
     let method = cfg.learning.method;
-    let blocks = Blocks::from_config(cfg)?;
+    let blocks = cfg.blocks()?;
     let model = LearningModel::new(method, &blocks, &cfg.learning)?;
     let w = &model.weights;
     let ts = blocks.ts;

@@ -27,13 +27,9 @@ use std::path::Path;
 
 use nalgebra::Complex;
 
-use super::frf::{Averaging, Frf, FrfSet};
+use super::frf::{Averaging, Frf, FrfSet, MIN_BLOCKS_FOR_SPREAD};
 use crate::error::{Error, Result};
 use crate::io::table::{format_csv, read_csv_with_gaps};
-
-/// Fewest averaged blocks (periods after the first, or Welch segments)
-/// from which coherence and standard deviation are written.
-pub const MIN_BLOCKS_FOR_SPREAD: usize = 3;
 
 /// The columns of the file, in order.
 pub const COLUMNS: [&str; 9] = [
