@@ -10,4 +10,5 @@ mod lti;
 mod regression;
 mod report;
 mod sim;
+mod sim_flexible;
 mod trajectory;

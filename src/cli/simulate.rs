@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use milc::io::naming::trial_index;
+use milc::io::naming::{ff_index, trial_index};
 use milc::io::table::{format_csv, time_column};
 use milc::io::{write_atomic, AxisConfig, Feedforward, Overwrite, Trial};
 use milc::sim::excite::{ExcitationKind, ExcitationSpec};
@@ -38,6 +38,10 @@ pub struct Args {
     /// Noise seed (default: the config's seed mixed with the NN of trial_NN.csv).
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Trial index j of a learning run (the lead error's drift, [simulation.lead_error]
+    /// growth_per_trial); default: the NN of --ff ff_NN.csv, else of --out trial_NN.csv, else 0.
+    #[arg(long)]
+    pub trial: Option<u32>,
     /// Ignore [simulation]: the ideal linear axis of the nominal model.
     #[arg(long)]
     pub ideal: bool,
@@ -75,7 +79,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let seed = a
         .seed
         .unwrap_or_else(|| trial_seed(sim_cfg.seed, trial_index(&a.out).map(|(nn, _)| nn)));
-    let sim = Simulator::new(&cfg, sim_cfg, &a.config)?;
+    let trial = a
+        .trial
+        .or_else(|| a.ff.as_deref().and_then(ff_index))
+        .or_else(|| trial_index(&a.out).map(|(nn, _)| nn))
+        .unwrap_or(0);
+    let sim = Simulator::new(&cfg, sim_cfg, &a.config)?.at_trial(trial);
     let ts = cfg.ts();
     let fs = cfg.axis.sample_rate_hz;
     let ff = match &a.ff {

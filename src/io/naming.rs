@@ -17,6 +17,15 @@ pub fn trial_index(path: &Path) -> Option<(u32, usize)> {
     Some((digits.parse().ok()?, digits.len()))
 }
 
+/// The iteration index of `ff_NN.csv` (two or more digits), if the name has that form.
+pub fn ff_index(path: &Path) -> Option<u32> {
+    let digits = path.file_stem()?.to_str()?.strip_prefix("ff_")?;
+    if digits.len() < 2 || !digits.chars().all(|c| c.is_ascii_digit()) {
+        return None;
+    }
+    digits.parse().ok()
+}
+
 /// `ff_{NN+1}.csv` beside `trial_NN.csv`.
 pub fn next_ff_path(trial: &Path) -> Option<(PathBuf, u32)> {
     let (nn, width) = trial_index(trial)?;
@@ -47,6 +56,9 @@ mod tests {
         assert_eq!(trial_index(Path::new("trial_003b.csv")), Some((3, 3)));
         assert_eq!(trial_index(Path::new("trial_3.csv")), None);
         assert_eq!(trial_index(Path::new("ff_03.csv")), None);
+        assert_eq!(ff_index(Path::new("run/ff_07.csv")), Some(7));
+        assert_eq!(ff_index(Path::new("ff_7.csv")), None);
+        assert_eq!(ff_index(Path::new("ff_07b.csv")), None);
         assert_eq!(
             next_ff_path(Path::new("t/trial_09.csv")).unwrap().0,
             PathBuf::from("t/ff_10.csv")

@@ -41,6 +41,22 @@
 //! motor = 2.0e-5
 //! table = 5.0e-5
 //! ```
+//!
+//! Three effects the learning model does not know, off by default (see
+//! `configs/axis_x_flexible.toml`):
+//!
+//! ```toml
+//! [simulation]
+//! delay_samples = 1     # computation/amplifier delay of the force command, whole samples
+//!
+//! [simulation.extra_mode] # a share of the table mass on a lightly damped spring (a fixture)
+//! share = 0.15          # of the true table mass; the table encoder reads the rest (the table body)
+//! frequency_hz = 300.0  # sqrt(k_f / m_f) / 2 pi: the fixture ringing on a table held still
+//! damping_ratio = 0.03
+//!
+//! [simulation.lead_error]
+//! growth_per_trial = 0.02 # trial j plays (1 + j growth) times the lead error (a warming screw)
+//! ```
 
 use std::path::Path;
 
@@ -65,6 +81,13 @@ pub struct SimulationConfig {
     pub substeps: usize,
     /// Turn every effect off: the exact linear loop.
     pub ideal: bool,
+    /// Computation and amplifier delay: the force computed at sample `k`
+    /// acts on the axis over `[(k+d) Ts, (k+d+1) Ts)`. A delay the learning
+    /// model lacks turns its phase by `-d w Ts`.
+    pub delay_samples: usize,
+    /// A mode the two-mass model lacks (absent: none).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub extra_mode: Option<ExtraMode>,
     pub mismatch: Mismatch,
     pub friction: Friction,
     pub lead_error: LeadError,
@@ -101,13 +124,39 @@ pub struct Friction {
 }
 
 /// The ball screw's lead error: the nut (and with it the spring's motor-side
-/// end) sits at `y_m + amplitude sin(2 pi y_m / period) + slope y_m`.
+/// end) sits at `y_m + g_j (amplitude sin(2 pi y_m / period) + slope y_m)`,
+/// `g_j = 1 + growth_per_trial j` in trial `j`: a repeating disturbance that
+/// drifts from trial to trial (a screw warming up grows in length, and its
+/// error with it), so that the error learned in trial `j` is not quite the
+/// one met in trial `j + 1`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LeadError {
     pub amplitude: f64,
     pub period: f64,
     pub slope: f64,
+    /// Relative growth per trial (0 = the same lead error in every trial).
+    pub growth_per_trial: f64,
+}
+
+/// A mode beyond the two-mass model: a share of the table's mass (a
+/// fixture, a workpiece, a tool carriage) hangs on a spring `k_f` with
+/// damper `c_f` on the table body. The table encoder reads the table body.
+/// At low frequency the two move together and the axis is the two-mass one
+/// of the same total mass; near the fixture's frequency the table body is
+/// shaken by it, with a phase the learning model does not predict.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExtraMode {
+    /// Share of the true table mass on the spring, `m_f = share m_T`
+    /// (0 < share < 1); the table body keeps `(1 - share) m_T`.
+    pub share: f64,
+    /// `sqrt(k_f / m_f) / 2 pi`, Hz: the fixture's frequency on a table
+    /// held still. On the free axis the mode sits a little higher (the
+    /// table body moves against it): [`crate::sim::Simulator::modes_hz`].
+    pub frequency_hz: f64,
+    /// `c_f / (2 sqrt(k_f m_f))`.
+    pub damping_ratio: f64,
 }
 
 /// Encoder quantisation steps, mm; 0 turns it off.
@@ -132,6 +181,8 @@ impl Default for SimulationConfig {
             seed: 1,
             substeps: 8,
             ideal: false,
+            delay_samples: 0,
+            extra_mode: None,
             mismatch: Mismatch::default(),
             friction: Friction::default(),
             lead_error: LeadError::default(),
@@ -199,6 +250,7 @@ impl Default for LeadError {
             amplitude: 1.5e-3,
             period: 10.0,
             slope: 2.0e-5,
+            growth_per_trial: 0.0,
         }
     }
 }
@@ -231,6 +283,8 @@ impl SimulationConfig {
             seed: 1,
             substeps: 8,
             ideal: true,
+            delay_samples: 0,
+            extra_mode: None,
             mismatch: Mismatch::NONE,
             friction: Friction {
                 coulomb_motor: 0.0,
@@ -242,6 +296,7 @@ impl SimulationConfig {
                 amplitude: 0.0,
                 period: 10.0,
                 slope: 0.0,
+                growth_per_trial: 0.0,
             },
             encoder: Encoder {
                 motor: 0.0,
@@ -286,7 +341,8 @@ impl SimulationConfig {
     }
 
     /// True when the physics between samples is linear (no friction, no
-    /// lead error), so that the exact ZOH transition can be used.
+    /// lead error), so that the exact ZOH transition can be used (the delay
+    /// and the extra mode are linear).
     pub fn is_linear(&self) -> bool {
         self.friction.coulomb_motor == 0.0
             && self.friction.coulomb_table == 0.0
@@ -360,6 +416,49 @@ impl SimulationConfig {
                 ),
             ));
         }
+        if !(l.growth_per_trial.is_finite() && (0.0..=1.0).contains(&l.growth_per_trial)) {
+            return Err(Error::config(
+                path,
+                "simulation.lead_error.growth_per_trial",
+                format!(
+                    "must be a share between 0 and 1 per trial, found {}",
+                    l.growth_per_trial
+                ),
+            ));
+        }
+        if self.delay_samples > 1000 {
+            return Err(Error::config(
+                path,
+                "simulation.delay_samples",
+                format!(
+                    "must be a whole number of samples between 0 and 1000, found {}",
+                    self.delay_samples
+                ),
+            ));
+        }
+        if let Some(x) = &self.extra_mode {
+            if !(x.share.is_finite() && x.share > 0.0 && x.share < 1.0) {
+                return Err(Error::config(
+                    path,
+                    "simulation.extra_mode.share",
+                    format!(
+                        "must be a share of the table mass, 0 < share < 1, found {}",
+                        x.share
+                    ),
+                ));
+            }
+            pos("extra_mode.frequency_hz", x.frequency_hz)?;
+            if !(x.damping_ratio.is_finite() && (0.0..=2.0).contains(&x.damping_ratio)) {
+                return Err(Error::config(
+                    path,
+                    "simulation.extra_mode.damping_ratio",
+                    format!(
+                        "must be a damping ratio between 0 and 2, found {}",
+                        x.damping_ratio
+                    ),
+                ));
+            }
+        }
         nonneg("encoder.motor", self.encoder.motor)?;
         nonneg("encoder.table", self.encoder.table)?;
         nonneg("noise.motor", self.noise.motor)?;
@@ -382,6 +481,8 @@ fn check_keys(t: &toml::Table, path: &Path) -> Result<()> {
         "seed",
         "substeps",
         "ideal",
+        "delay_samples",
+        "extra_mode",
         "mismatch",
         "friction",
         "lead_error",
@@ -402,7 +503,11 @@ fn check_keys(t: &toml::Table, path: &Path) -> Result<()> {
                 "feedforward",
             ],
         ),
-        ("lead_error", &["amplitude", "period", "slope"]),
+        (
+            "lead_error",
+            &["amplitude", "period", "slope", "growth_per_trial"],
+        ),
+        ("extra_mode", &["share", "frequency_hz", "damping_ratio"]),
         ("encoder", &["motor", "table"]),
         ("noise", &["motor", "table"]),
     ];

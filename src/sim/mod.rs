@@ -18,8 +18,9 @@
 //!    `e_v = v_c - v`, `F[k] = K_vp e_v + K_vi (xi + Ts e_v)`, `xi += Ts e_v`;
 //!    plus the friction feedforward from the reference velocity (Section
 //!    5.2) and, for identification records, the excitation `x[k]`;
-//! 6. hold `F[k]` over `[k Ts, (k+1) Ts)` (zero-order hold, no extra delay)
-//!    and integrate the physics to `(k+1) Ts`.
+//! 6. hold `F[k]` over `[k Ts, (k+1) Ts)` (zero-order hold, no extra delay;
+//!    with `delay_samples = d` the axis gets `F[k-d]` instead, `F` = 0
+//!    before the start) and integrate the physics to `(k+1) Ts`.
 //!
 //! With every effect off ([`SimulationConfig::ideal`]) the physics between
 //! samples is linear and is stepped with its exact ZOH transition
@@ -34,6 +35,14 @@
 //! Coulomb friction on both masses (viscous friction is eq. 10's `c_M`,
 //! `c_T`), the friction feedforward, a position-dependent lead error between
 //! the screw and the nut, encoder quantisation and measurement noise.
+//!
+//! And what a real machine has beyond the two-mass model, off by default:
+//! a third mass (a fixture on the table, [`config::ExtraMode`]) on its own
+//! lightly damped spring, a computation/amplifier delay of whole samples
+//! between the force command and the force, and a lead error that grows
+//! from trial to trial ([`Simulator::at_trial`]). The state is then
+//! `[y_m, y_t, y_f, v_m, v_t, v_f]` (`y_f`: the fixture; without the extra
+//! mode its rows are zero and it never moves).
 
 pub mod config;
 pub mod excite;
@@ -46,6 +55,7 @@ use nalgebra::{DMatrix, DVector};
 use crate::error::{Error, Result};
 use crate::io::config::{ControllerSection, PlantConfig, TwoMassParams};
 use crate::io::AxisConfig;
+use crate::lti::StateSpace;
 use rng::Gaussian;
 
 /// What the machine recorded in one run, all at the samples `k Ts`.
@@ -70,11 +80,19 @@ pub struct Simulator {
     /// The true axis (nominal x mismatch).
     truth: TwoMassParams,
     sim: SimulationConfig,
+    /// The fixture of the extra mode, `(m_f, k_f, c_f)`; the table body is
+    /// `truth.m_table - m_f`.
+    fixture: Option<(f64, f64, f64)>,
     /// Exact ZOH transition of the true linear physics over one sample.
     ad: DMatrix<f64>,
     bd: DVector<f64>,
     substeps: usize,
+    /// The trial index `j` (the drift of the lead error).
+    trial: u32,
 }
+
+/// The number of physical states: `[y_m, y_t, y_f, v_m, v_t, v_f]`.
+const NX: usize = 6;
 
 impl Simulator {
     /// The simulated axis of a configuration. Needs the physical form of the
@@ -93,23 +111,65 @@ impl Simulator {
         };
         let ts = cfg.ts();
         let truth = sim.mismatch.apply(&nominal);
-        let d = truth.continuous().c2d(ts)?;
+        let fixture = sim.extra_mode.map(|x| {
+            let m_f = x.share * truth.m_table;
+            let w = 2.0 * std::f64::consts::PI * x.frequency_hz;
+            (m_f, m_f * w * w, 2.0 * x.damping_ratio * m_f * w)
+        });
+        let d = physics(&truth, fixture).c2d(ts)?;
         // Friction makes the ODE stiff near zero velocity: the slope
         // F_c / v_s against the smaller mass sets a time constant that one
         // RK4 substep must resolve (|lambda h| <= 1, well inside RK4's 2.78).
         let f = &sim.friction;
-        let slope = (f.coulomb_motor / truth.m_motor).max(f.coulomb_table / truth.m_table)
-            / f.velocity_scale;
+        let m_body = truth.m_table - fixture.map_or(0.0, |x| x.0);
+        let slope =
+            (f.coulomb_motor / truth.m_motor).max(f.coulomb_table / m_body) / f.velocity_scale;
         let substeps = sim.substeps.max((slope * ts).ceil() as usize);
         Ok(Simulator {
             ts,
             ctl: cfg.controller.clone(),
             truth,
+            fixture,
             ad: d.a,
             bd: d.b.column(0).into_owned(),
             substeps,
             sim,
+            trial: 0,
         })
+    }
+
+    /// The same axis in trial `j` of a learning run (`ff_NN.csv` played
+    /// in `trial_NN.csv`: `j = NN`): the lead error is `1 + j
+    /// growth_per_trial` times trial 0's.
+    pub fn at_trial(mut self, j: u32) -> Self {
+        self.trial = j;
+        self
+    }
+
+    /// The undamped natural frequencies of the true axis, Hz, ascending,
+    /// without the rigid-body motion: the two-mass resonance, and with an
+    /// extra mode the coupled fixture mode above it. What an FRF of this
+    /// machine shows as resonances of `P_x`.
+    pub fn modes_hz(&self) -> Vec<f64> {
+        let mut undamped = physics(&self.truth, self.fixture);
+        // Without damping the eigenvalues are +-j w exactly.
+        let n = NX;
+        for i in n / 2..n {
+            for j in n / 2..n {
+                undamped.a[(i, j)] = 0.0;
+            }
+        }
+        let eig = undamped.a.complex_eigenvalues();
+        // The rigid-body (and, without the fixture, its idle) eigenvalues
+        // are 0 up to rounding.
+        let scale = eig.iter().map(|z| z.norm()).fold(0.0, f64::max);
+        let mut w: Vec<f64> = eig
+            .iter()
+            .filter(|z| z.im > 1e-6 * scale)
+            .map(|z| z.im / (2.0 * std::f64::consts::PI))
+            .collect();
+        w.sort_by(|a, b| a.total_cmp(b));
+        w
     }
 
     /// Sample period, s.
@@ -122,14 +182,15 @@ impl Simulator {
         &self.truth
     }
 
-    /// The lead error `delta(y_m)`, mm: where the nut is against the screw angle.
+    /// The lead error `delta(y_m)`, mm: where the nut is against the screw
+    /// angle (in this trial, see [`Simulator::at_trial`]).
     pub fn lead_error(&self, y_m: f64) -> f64 {
         let l = &self.sim.lead_error;
         let mut d = l.slope * y_m;
         if l.amplitude != 0.0 {
             d += l.amplitude * (2.0 * std::f64::consts::PI * y_m / l.period).sin();
         }
-        d
+        d * (1.0 + l.growth_per_trial * f64::from(self.trial))
     }
 
     /// Smooth Coulomb friction force at velocity `v`.
@@ -141,26 +202,35 @@ impl Simulator {
         }
     }
 
-    /// `dx/dt` of the nonlinear two-mass axis, state `[y_m, y_t, v_m, v_t]`.
-    fn deriv(&self, x: &[f64; 4], force: f64) -> [f64; 4] {
+    /// `dx/dt` of the nonlinear axis, state `[y_m, y_t, y_f, v_m, v_t, v_f]`.
+    fn deriv(&self, x: &[f64; NX], force: f64) -> [f64; NX] {
         let p = &self.truth;
         let f = &self.sim.friction;
-        let spring = p.k_s * (x[0] + self.lead_error(x[0]) - x[1]) + p.c_s * (x[2] - x[3]);
+        let spring = p.k_s * (x[0] + self.lead_error(x[0]) - x[1]) + p.c_s * (x[3] - x[4]);
         let am = (force
-            - p.c_motor * x[2]
-            - Self::coulomb(f.coulomb_motor, x[2], f.velocity_scale)
+            - p.c_motor * x[3]
+            - Self::coulomb(f.coulomb_motor, x[3], f.velocity_scale)
             - spring)
             / p.m_motor;
-        let at =
-            (spring - p.c_table * x[3] - Self::coulomb(f.coulomb_table, x[3], f.velocity_scale))
-                / p.m_table;
-        [x[2], x[3], am, at]
+        let (fixture, af, m_body) = match self.fixture {
+            Some((m_f, k_f, c_f)) => {
+                let ff = k_f * (x[1] - x[2]) + c_f * (x[4] - x[5]);
+                (ff, ff / m_f, p.m_table - m_f)
+            }
+            None => (0.0, 0.0, p.m_table),
+        };
+        let at = (spring
+            - fixture
+            - p.c_table * x[4]
+            - Self::coulomb(f.coulomb_table, x[4], f.velocity_scale))
+            / m_body;
+        [x[3], x[4], x[5], am, at, af]
     }
 
     /// Advance the true state over one sample with `force` held.
-    fn step(&self, x: &mut [f64; 4], force: f64) {
+    fn step(&self, x: &mut [f64; NX], force: f64) {
         if self.sim.is_linear() {
-            let mut n = [0.0; 4];
+            let mut n = [0.0; NX];
             for (i, ni) in n.iter_mut().enumerate() {
                 let mut v = self.bd[i] * force;
                 for (j, xj) in x.iter().enumerate() {
@@ -177,7 +247,7 @@ impl Simulator {
             let k2 = self.deriv(&add(x, &k1, h / 2.0), force);
             let k3 = self.deriv(&add(x, &k2, h / 2.0), force);
             let k4 = self.deriv(&add(x, &k3, h), force);
-            for i in 0..4 {
+            for i in 0..NX {
                 x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
             }
         }
@@ -216,7 +286,10 @@ impl Simulator {
         let noise = self.sim.noise;
         let fr = self.sim.friction;
         let mut rng = Gaussian::new(seed);
-        let mut state = [0.0f64; 4];
+        let mut state = [0.0f64; NX];
+        // The commands still in the computation/amplifier pipeline.
+        let delay = self.sim.delay_samples;
+        let mut pipeline = std::collections::VecDeque::from(vec![0.0; delay]);
         let mut xi = 0.0;
         let mut prev_ym = 0.0;
         let mut rec = Record {
@@ -259,8 +332,14 @@ impl Simulator {
             rec.y_t.push(yt);
             rec.u_c.push(uc);
             rec.tau.push(force);
-            // 6. hold and integrate
-            self.step(&mut state, force);
+            // 6. hold and integrate (what reaches the axis: the command of d samples ago)
+            let applied = if delay == 0 {
+                force
+            } else {
+                pipeline.push_back(force);
+                pipeline.pop_front().unwrap_or(0.0)
+            };
+            self.step(&mut state, applied);
             if !state.iter().all(|v| v.is_finite()) {
                 return Err(Error::Numeric(format!(
                     "the simulated axis diverged at sample {k} (t = {} s)",
@@ -276,13 +355,46 @@ impl Simulator {
     }
 }
 
-fn add(x: &[f64; 4], d: &[f64; 4], h: f64) -> [f64; 4] {
-    [
-        x[0] + h * d[0],
-        x[1] + h * d[1],
-        x[2] + h * d[2],
-        x[3] + h * d[3],
-    ]
+fn add(x: &[f64; NX], d: &[f64; NX], h: f64) -> [f64; NX] {
+    std::array::from_fn(|i| x[i] + h * d[i])
+}
+
+/// The true axis's linear physics in continuous time, force -> `[y_m, y_t]`,
+/// state `[y_m, y_t, y_f, v_m, v_t, v_f]`: eq. (10) with, when `fixture =
+/// (m_f, k_f, c_f)` is given, the fixture's mass taken from the table and
+/// hung on its own spring. Without a fixture the `y_f`, `v_f` rows are zero.
+fn physics(p: &TwoMassParams, fixture: Option<(f64, f64, f64)>) -> StateSpace {
+    let (m_f, k_f, c_f) = fixture.unwrap_or((0.0, 0.0, 0.0));
+    let m_b = p.m_table - m_f;
+    let (mm, k, c, cm, ct) = (p.m_motor, p.k_s, p.c_s, p.c_motor, p.c_table);
+    let mut a = DMatrix::zeros(NX, NX);
+    for i in 0..3 {
+        a[(i, i + 3)] = 1.0;
+    }
+    // Motor: -k (y_m - y_t) - c (v_m - v_t) - c_M v_m.
+    a[(3, 0)] = -k / mm;
+    a[(3, 1)] = k / mm;
+    a[(3, 3)] = -(cm + c) / mm;
+    a[(3, 4)] = c / mm;
+    // Table body: the screw's spring, the guideways, the fixture's spring.
+    a[(4, 0)] = k / m_b;
+    a[(4, 1)] = -(k + k_f) / m_b;
+    a[(4, 2)] = k_f / m_b;
+    a[(4, 3)] = c / m_b;
+    a[(4, 4)] = -(ct + c + c_f) / m_b;
+    a[(4, 5)] = c_f / m_b;
+    if m_f > 0.0 {
+        a[(5, 1)] = k_f / m_f;
+        a[(5, 2)] = -k_f / m_f;
+        a[(5, 4)] = c_f / m_f;
+        a[(5, 5)] = -c_f / m_f;
+    }
+    let mut b = DMatrix::zeros(NX, 1);
+    b[(3, 0)] = 1.0 / mm;
+    let mut c_out = DMatrix::zeros(2, NX);
+    c_out[(0, 0)] = 1.0;
+    c_out[(1, 1)] = 1.0;
+    StateSpace::new(a, b, c_out, DMatrix::zeros(2, 1), None).expect("6-state axis")
 }
 
 /// The noise seed of a trial: the base seed mixed with the iteration index
