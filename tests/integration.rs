@@ -9,6 +9,7 @@ mod ilc;
 mod lti;
 mod regression;
 mod report;
+mod robust_q;
 mod sim;
 mod sim_flexible;
 mod trajectory;

@@ -10,6 +10,7 @@ pub mod inverse;
 pub mod lifted;
 pub mod limits;
 pub mod model;
+pub mod qfilter;
 pub mod riccati;
 pub mod step;
 pub mod update;

@@ -14,6 +14,7 @@
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
+use super::qfilter::QFilter;
 use crate::error::Result;
 use crate::io::config::{LearningSection, Method};
 use crate::lti::StateSpace;
@@ -61,6 +62,8 @@ pub struct LearningModel {
     /// which `H_D` does not see.
     pub motor: Option<StateSpace>,
     pub weights: Weights,
+    /// The robustness filter on the update's increment, if any.
+    pub q: Option<QFilter>,
 }
 
 impl LearningModel {
@@ -69,11 +72,20 @@ impl LearningModel {
             Method::Milc => (milc_model(blocks)?, None),
             Method::Dilc => (dilc_model(blocks)?, Some(blocks.pm_s()?)),
         };
+        let q = match learning.q_cutoff_hz {
+            Some(c) => Some(QFilter::new(
+                &[c.channel(0), c.channel(1)][..h.n_inputs()],
+                h.n_inputs(),
+                blocks.ts,
+            )?),
+            None => None,
+        };
         Ok(LearningModel {
             method,
             h,
             motor,
             weights: Weights::for_method(method, learning),
+            q,
         })
     }
 
@@ -102,6 +114,13 @@ impl LearningModel {
         }
         for w in [&self.weights.q, &self.weights.r, &self.weights.s] {
             for v in w {
+                hasher.update(v.to_le_bytes());
+            }
+        }
+        // Only when there is one: models without Q keep their digests.
+        if let Some(q) = &self.q {
+            hasher.update(b"q_cutoff_hz");
+            for v in q.cutoffs_hz() {
                 hasher.update(v.to_le_bytes());
             }
         }

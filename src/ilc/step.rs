@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::model::{LearningModel, Weights};
-use super::update::Solver;
+use super::update::{Solution, Solver};
 use crate::error::Result;
 use crate::io::config::{Method, Solver as SolverKind};
 use crate::io::{Feedforward, Trial};
@@ -59,7 +59,8 @@ pub fn learn_step(
     let e_z = trial.e_z();
     let (ff, pred_c, pred_z, cost) = match model.method {
         Method::Milc => {
-            let sol = solver.solve(&[&trial.u, &trial.r], &[&e_c, &e_z])?;
+            let (f, e): (&[&[f64]], &[&[f64]]) = (&[&trial.u, &trial.r], &[&e_c, &e_z]);
+            let sol = through_q(model, f, e, solver.solve(f, e)?);
             let mut f = sol.f_next.into_iter();
             let u = f.next().unwrap_or_default();
             let r = f.next().unwrap_or_default();
@@ -80,7 +81,8 @@ pub fn learn_step(
         }
         Method::Dilc => {
             // DILC keeps r = r_d (App. B) and learns u from e_z alone.
-            let sol = solver.solve(&[&trial.u], &[&e_z])?;
+            let (f, e): (&[&[f64]], &[&[f64]]) = (&[&trial.u], &[&e_z]);
+            let sol = through_q(model, f, e, solver.solve(f, e)?);
             let du = &sol.delta[0];
             let pc = match &model.motor {
                 Some(pm_s) => {
@@ -119,4 +121,14 @@ pub fn learn_step(
         cost,
     };
     Ok(Step { ff, report })
+}
+
+/// The update as written: with a robustness filter (`[learning]
+/// q_cutoff_hz`), the increment filtered and the prediction and cost of
+/// the filtered feedforward (`ilc::qfilter`); otherwise the solver's.
+fn through_q(model: &LearningModel, f: &[&[f64]], e: &[&[f64]], sol: Solution) -> Solution {
+    match &model.q {
+        Some(q) => q.filter_update(&model.h, &model.weights, f, e, sol),
+        None => sol,
+    }
 }

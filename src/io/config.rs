@@ -144,6 +144,10 @@ pub struct LearningSection {
     pub wr: Weight,
     /// Size weight: scalar or `[w_u, w_r]` (on `f_{j+1}`).
     pub ws: Weight,
+    /// The robustness filter's cutoff, Hz: scalar or `[u, r]`; absent = no
+    /// filter (see `ilc::qfilter`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q_cutoff_hz: Option<Weight>,
 }
 
 impl AxisConfig {
@@ -326,6 +330,23 @@ impl AxisConfig {
                         key,
                         format!(
                             "must be a finite number {sign} and <= {WEIGHT_MAX:e}, found {}",
+                            num(v)
+                        ),
+                    ));
+                }
+            }
+        }
+        if let Some(q) = l.q_cutoff_hz {
+            let nyquist = rate / 2.0;
+            for i in 0..2 {
+                let v = q.channel(i);
+                if !(v.is_finite() && v > 0.0 && v < nyquist) {
+                    return Err(Error::config(
+                        path,
+                        "learning.q_cutoff_hz",
+                        format!(
+                            "must lie between 0 and the Nyquist frequency {nyquist} Hz, found {}; \
+                             leave it out for no filter",
                             num(v)
                         ),
                     ));

@@ -78,6 +78,9 @@ pub struct ModelFile {
     pub h: Matrices,
     /// DILC: `P_M S`, for the predicted motor error.
     pub motor: Option<Matrices>,
+    /// The robustness filter's cutoff per input channel, Hz (absent: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q_cutoff_hz: Option<Vec<f64>>,
     /// Digest of the above (see `LearningModel::digest`).
     pub digest: String,
     /// What `build-model` printed, for people; not read back.
@@ -94,6 +97,7 @@ impl ModelFile {
             weights: model.weights.clone(),
             h: Matrices::from_ss(&model.h),
             motor: model.motor.as_ref().map(Matrices::from_ss),
+            q_cutoff_hz: model.q.as_ref().map(|q| q.cutoffs_hz()),
             digest: model.digest(),
             summary,
         }
@@ -141,14 +145,23 @@ impl ModelFile {
                 format!("{e}; rebuild the file with `milc build-model`"),
             )
         };
+        let h = mf.h.to_ss(mf.ts).map_err(bad)?;
+        let q = match &mf.q_cutoff_hz {
+            Some(c) => Some(
+                crate::ilc::qfilter::QFilter::new(c, h.n_inputs(), mf.ts)
+                    .map_err(|e| Error::config(path, "q_cutoff_hz", e.to_string()))?,
+            ),
+            None => None,
+        };
         let model = LearningModel {
             method: mf.method,
-            h: mf.h.to_ss(mf.ts).map_err(bad)?,
+            h,
             motor: match &mf.motor {
                 Some(m) => Some(m.to_ss(mf.ts).map_err(bad)?),
                 None => None,
             },
             weights: mf.weights.clone(),
+            q,
         };
         let (ni, no) = (model.h.n_inputs(), model.h.n_outputs());
         let want = match mf.method {

@@ -4,6 +4,7 @@
 //! `frequency_response`) and [`TransferFunction`] (`tf2ss`, `ss2tf`), plus
 //! the polynomial helpers they share.
 
+pub mod filter;
 pub mod ss;
 pub mod tf;
 
