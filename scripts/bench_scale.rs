@@ -8,6 +8,7 @@
 //!    nominal linear axis (the learning model itself), written as CSV.
 //! 2. `target/release/milc learn` on each, under `/usr/bin/time -v`:
 //!    wall, user, peak RSS; the log-log slope of wall time against N.
+//!    And at N = 1e6 the same with the robustness filter Q on, against off.
 //! 3. In process, at N = 1000, 2000 (and 4000 with `--full`): the lifted
 //!    solver against the Riccati one, times and the ratio, and the largest
 //!    relative difference of the predicted errors.
@@ -16,10 +17,10 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
-use milc::ilc::model::from_config;
+use milc::config::AxisConfig;
 use milc::ilc::Solver;
-use milc::io::config::{Method, Solver as Kind};
-use milc::io::{AxisConfig, Trial};
+use milc::ilc::{Method, SolverKind as Kind};
+use milc::io::Trial;
 
 fn moves(n: usize, ts: f64) -> Vec<f64> {
     // 0.2 s raised-cosine moves of 4 mm out and back, repeated.
@@ -33,7 +34,9 @@ fn moves(n: usize, ts: f64) -> Vec<f64> {
 }
 
 fn make_trial(cfg: &AxisConfig, root: &Path, n: usize) -> (PathBuf, Trial) {
-    let (blocks, model) = from_config(cfg, Path::new("configs/axis_x.toml"), Method::Milc).unwrap();
+    let (blocks, model) = cfg
+        .learning_model(Path::new("configs/axis_x.toml"), Method::Milc)
+        .unwrap();
     let ts = cfg.ts();
     let r_d = moves(n, ts);
     let r = milc::ilc::inverse::inverse_reference(&blocks.pz, &r_d).unwrap();
@@ -68,15 +71,51 @@ struct Run {
 }
 
 fn learn_cmd(milc: &Path, trial: &Path) -> Command {
+    learn_cmd_with(milc, trial, Path::new("configs/axis_x.toml"))
+}
+
+fn learn_cmd_with(milc: &Path, trial: &Path, config: &Path) -> Command {
     let mut c = Command::new(milc);
     c.args([
         "learn",
         trial.to_str().unwrap(),
         "--config",
-        "configs/axis_x.toml",
+        config.to_str().unwrap(),
         "--force",
     ]);
     c
+}
+
+/// `milc learn` at N = 1e6 without and with the robustness filter Q
+/// (`q_cutoff_hz = 100`): best of `reps` runs each, interleaved so that the
+/// machine's other load hits both alike. Q adds two zero-phase filter
+/// passes per channel and one forced response of `H_M` for the prediction
+/// of the filtered feedforward.
+fn time_q(milc: &Path, trial: &Path, root: &Path, reps: usize) {
+    let text = std::fs::read_to_string("configs/axis_x.toml").unwrap()
+        + "q_cutoff_hz = 100.0\n";
+    let with_q = root.join("axis_x_q.toml");
+    std::fs::write(&with_q, text).unwrap();
+    let (mut plain, mut filtered) = (f64::INFINITY, f64::INFINITY);
+    for _ in 0..reps {
+        for (cfg, best) in [
+            (Path::new("configs/axis_x.toml"), &mut plain),
+            (with_q.as_path(), &mut filtered),
+        ] {
+            let t0 = Instant::now();
+            let o = learn_cmd_with(milc, trial, cfg).output().unwrap();
+            *best = best.min(t0.elapsed().as_secs_f64());
+            assert!(
+                o.status.success(),
+                "milc learn failed: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+        }
+    }
+    println!(
+        "milc learn, N = 1e6, Q (q_cutoff_hz = 100) off / on: {plain:.4} s / {filtered:.4} s wall (best of {reps}): {:+.1} % (target <= +10 %)",
+        100.0 * (filtered / plain - 1.0)
+    );
 }
 
 /// Wall time: the best of `reps` direct runs (no wrapper), measured here.
@@ -144,6 +183,7 @@ fn main() {
     }
     let (n1, w1) = (rows[1].0 as f64, rows[1].1.wall_s);
     let (n3, w3) = (rows[3].0 as f64, rows[3].1.wall_s);
+    time_q(&milc, &root.join("n1000000/trial_00.csv"), &root, 5);
     println!(
         "log-log slope of wall time, N = 4e4 -> 1e6: {:.3}",
         (w3 / w1).ln() / (n3 / n1).ln()
@@ -190,7 +230,9 @@ fn main() {
     };
     for &n in sizes {
         let (_, trial) = make_trial(&cfg, &root, n);
-        let (_, model) = from_config(&cfg, Path::new("configs/axis_x.toml"), Method::Milc).unwrap();
+        let (_, model) = cfg
+            .learning_model(Path::new("configs/axis_x.toml"), Method::Milc)
+            .unwrap();
         let (e_c, e_z) = (trial.e_c(), trial.e_z());
         let t0 = Instant::now();
         let sl = Solver::new(Kind::Lifted, &model.h, &model.weights, n).unwrap();

@@ -10,6 +10,7 @@ mod lti;
 mod regression;
 mod report;
 mod robust_q;
+mod run_folder;
 mod sim;
 mod sim_flexible;
 mod trajectory;

@@ -198,14 +198,14 @@ fn unchanged_feedforward_comes_out_unchanged() {
         .unwrap()
         .replace("ws = 20.0", "ws = 0.0\nq_cutoff_hz = 100.0");
     let cfg_path = Path::new("axis.toml");
-    let cfg = milc::io::AxisConfig::parse(&text, cfg_path).unwrap();
-    let blocks = milc::plant::Blocks::from_config(&cfg).unwrap();
+    let cfg = milc::config::AxisConfig::parse(&text, cfg_path).unwrap();
+    let blocks = cfg.blocks().unwrap();
     let reference = short_reference(&cfg, 600);
     for method in [
-        milc::io::config::Method::Milc,
-        milc::io::config::Method::Dilc,
+        milc::ilc::settings::Method::Milc,
+        milc::ilc::settings::Method::Dilc,
     ] {
-        let (_, model) = milc::ilc::model::from_config(&cfg, cfg_path, method).unwrap();
+        let (_, model) = cfg.learning_model(cfg_path, method).unwrap();
         assert!(model.q.is_some());
         let mut ff = milc::ilc::inverse::initial_feedforward(method, &blocks, &reference).unwrap();
         // Something in u that a low-pass would change (a step at the middle).
@@ -216,13 +216,13 @@ fn unchanged_feedforward_comes_out_unchanged() {
         let trial = milc::io::Trial {
             ts: ff.ts,
             r_d: ff.r_d.clone(),
-            r: if method == milc::io::config::Method::Milc {
+            r: if method == milc::ilc::settings::Method::Milc {
                 ff.r.clone()
             } else {
                 ff.r_d.clone()
             },
             u: ff.u.clone(),
-            y_m: if method == milc::io::config::Method::Milc {
+            y_m: if method == milc::ilc::settings::Method::Milc {
                 ff.r.clone()
             } else {
                 ff.r_d.clone()
@@ -231,7 +231,7 @@ fn unchanged_feedforward_comes_out_unchanged() {
             u_c: None,
             tau: None,
         };
-        let kind = milc::io::config::Solver::Riccati;
+        let kind = milc::ilc::settings::Solver::Riccati;
         let solver = Solver::new(kind, &model.h, &model.weights, trial.len()).unwrap();
         let step = learn_step(&model, kind, &solver, &trial).unwrap();
         assert_eq!(step.ff.u, trial.u, "{method:?}: u changed");
@@ -256,7 +256,7 @@ fn sidecar_predicts_the_filtered_feedforward() {
     let plain = fixture("");
     learn_in(dir.path(), &["trial_00.csv", "--config", "axis.toml"]).success();
     learn_in(plain.path(), &["trial_00.csv", "--config", "axis.toml"]).success();
-    let cfg = milc::io::AxisConfig::load(&dir.path().join("axis.toml")).unwrap();
+    let cfg = milc::config::AxisConfig::load(&dir.path().join("axis.toml")).unwrap();
     let ts = Some(cfg.ts());
     let t0 = milc::io::Trial::read(&dir.path().join("trial_00.csv"), ts).unwrap();
     let ff1 = milc::io::Feedforward::read(&dir.path().join("ff_01.csv"), ts).unwrap();
@@ -296,7 +296,7 @@ fn q_cutoff_is_checked_at_its_line() {
     let path = Path::new("axis.toml");
     for bad in ["2000.0", "0.0", "-5.0", "[100.0, 2500.0]"] {
         let t = format!("{text}q_cutoff_hz = {bad}\n");
-        let e = milc::io::AxisConfig::parse(&t, path).unwrap_err();
+        let e = milc::config::AxisConfig::parse(&t, path).unwrap_err();
         assert_eq!(e.exit_code(), 2);
         let msg = e.to_string();
         let line = t.lines().count();
@@ -306,22 +306,28 @@ fn q_cutoff_is_checked_at_its_line() {
         );
     }
     let t = format!("{text}q_cutoff_hz = [100.0, 150.0]\n");
-    let cfg = milc::io::AxisConfig::parse(&t, path).unwrap();
-    let (_, m) = milc::ilc::model::from_config(&cfg, path, milc::io::config::Method::Milc).unwrap();
+    let cfg = milc::config::AxisConfig::parse(&t, path).unwrap();
+    let (_, m) = cfg
+        .learning_model(path, milc::ilc::settings::Method::Milc)
+        .unwrap();
     assert_eq!(m.q.as_ref().unwrap().cutoffs_hz(), vec![100.0, 150.0]);
-    let (_, m) = milc::ilc::model::from_config(&cfg, path, milc::io::config::Method::Dilc).unwrap();
+    let (_, m) = cfg
+        .learning_model(path, milc::ilc::settings::Method::Dilc)
+        .unwrap();
     assert_eq!(m.q.as_ref().unwrap().cutoffs_hz(), vec![100.0]);
     // The model file keeps Q (learn --model filters as --config does).
-    let (_, m) = milc::ilc::model::from_config(&cfg, path, milc::io::config::Method::Milc).unwrap();
+    let (_, m) = cfg
+        .learning_model(path, milc::ilc::settings::Method::Milc)
+        .unwrap();
     let d = tempfile::tempdir().unwrap();
     let mf = d.path().join("model.json");
-    let file = milc::io::model_file::ModelFile::new(
+    let file = milc::ilc::model_file::ModelFile::new(
         &m,
-        milc::io::config::Solver::Riccati,
+        milc::ilc::settings::Solver::Riccati,
         serde_json::Value::Null,
     );
     std::fs::write(&mf, file.to_json()).unwrap();
-    let (back, _) = milc::io::model_file::ModelFile::load(&mf).unwrap();
+    let (back, _) = milc::ilc::model_file::ModelFile::load(&mf).unwrap();
     assert_eq!(back, m);
 }
 
@@ -365,7 +371,7 @@ fn run_loop(config_text: &str, method: &str, trials: usize) -> Run {
         method,
     ]);
     assert_eq!(c, Some(0), "{e}");
-    let cfg = milc::io::AxisConfig::parse(config_text, Path::new("axis.toml")).unwrap();
+    let cfg = milc::config::AxisConfig::parse(config_text, Path::new("axis.toml")).unwrap();
     let mut figures = vec![];
     let mut refused = None;
     for j in 0..=trials {
@@ -436,7 +442,7 @@ fn band_share(e: &[f64], lo: f64, hi: f64) -> f64 {
 #[test]
 fn flexible_axis_diverges_without_q() {
     let p = root().join("configs/axis_x_flexible.toml");
-    let cfg = milc::io::AxisConfig::load(&p).unwrap();
+    let cfg = milc::config::AxisConfig::load(&p).unwrap();
     let sim_cfg = milc::sim::SimulationConfig::from_axis(&cfg, &p).unwrap();
     let mode = milc::sim::Simulator::new(&cfg, sim_cfg, &p)
         .unwrap()

@@ -3,7 +3,6 @@
 //! that drifts from trial to trial, and the shipped flexible axis.
 
 use milc::ilc::model::milc_model;
-use milc::plant::Blocks;
 use milc::sim::config::ExtraMode;
 use milc::sim::{SimulationConfig, Simulator};
 
@@ -83,7 +82,7 @@ fn extra_mode_is_invisible_when_stiff_and_visible_at_300_hz() {
     let path = cfg_path("axis_x.toml");
     let ts = cfg.ts();
     let (r, u) = signals(3000, ts);
-    let h = milc_model(&Blocks::from_config(&cfg).unwrap()).unwrap();
+    let h = milc_model(&cfg.blocks().unwrap()).unwrap();
     let y_t_model = h.forced_response(&[&u, &r]).remove(1);
     let run = |mode: ExtraMode| {
         let sim = Simulator::new(&cfg, ideal_with(|s| s.extra_mode = Some(mode)), &path).unwrap();
@@ -207,10 +206,10 @@ fn lead_error_drifts_with_the_trial_index() {
 #[test]
 fn shipped_flexible_config() {
     let p = cfg_path("axis_x_flexible.toml");
-    let cfg = milc::io::AxisConfig::load(&p).unwrap();
+    let cfg = milc::config::AxisConfig::load(&p).unwrap();
     let s = SimulationConfig::from_axis(&cfg, &p).unwrap();
     let pr = cfg_path("axis_x_realistic.toml");
-    let real = milc::io::AxisConfig::load(&pr).unwrap();
+    let real = milc::config::AxisConfig::load(&pr).unwrap();
     let base = SimulationConfig::from_axis(&real, &pr).unwrap();
     assert_eq!(
         (&cfg.plant, &cfg.controller),

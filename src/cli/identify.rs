@@ -8,9 +8,10 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::ValueEnum;
 
+use milc::config::AxisConfig;
 use milc::ident::{self, Averaging, IdentOptions, ModelKind, Reference};
-use milc::io::config::PlantConfig;
-use milc::io::{write_atomic, AxisConfig, Overwrite};
+use milc::io::{write_atomic, Overwrite};
+use milc::plant::PlantConfig;
 use milc::Error;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

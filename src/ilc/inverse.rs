@@ -36,13 +36,13 @@ pub fn inverse_reference(pz: &StateSpace, r_d: &[f64]) -> Result<Vec<f64>> {
 /// The first feedforward `ff_00` for a reference: `u_0 = 0`, and
 /// `r_0 = r_d` (DILC) or `r_0 = P_z^{-1} r_d` (MILC).
 pub fn initial_feedforward(
-    method: crate::io::config::Method,
+    method: crate::ilc::Method,
     blocks: &crate::plant::Blocks,
     reference: &crate::io::Reference,
 ) -> Result<crate::io::Feedforward> {
     let r = match method {
-        crate::io::config::Method::Dilc => reference.r_d.clone(),
-        crate::io::config::Method::Milc => inverse_reference(&blocks.pz, &reference.r_d)?,
+        crate::ilc::Method::Dilc => reference.r_d.clone(),
+        crate::ilc::Method::Milc => inverse_reference(&blocks.pz, &reference.r_d)?,
     };
     Ok(crate::io::Feedforward {
         ts: reference.ts,
@@ -50,4 +50,13 @@ pub fn initial_feedforward(
         u: vec![0.0; r.len()],
         r,
     })
+}
+
+/// `RMS(P_z r_0 - r_d)`, um: how well the first feedforward's `r_0`
+/// inverts `P_z` (SPEC: at most 1e-6 of the move's span). For DILC
+/// (`r_0 = r_d`) this is `P_z`'s own error on `r_d`.
+pub fn inverse_residual_rms_um(blocks: &crate::plant::Blocks, ff: &crate::io::Feedforward) -> f64 {
+    let back = blocks.pz.forced_response(&[&ff.r]).remove(0);
+    let err: Vec<f64> = back.iter().zip(&ff.r_d).map(|(a, b)| a - b).collect();
+    crate::metrics::rms(&err) * crate::metrics::UM_PER_MM
 }

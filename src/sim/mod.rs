@@ -52,10 +52,10 @@ pub use config::SimulationConfig;
 
 use nalgebra::{DMatrix, DVector};
 
+use crate::config::AxisConfig;
 use crate::error::{Error, Result};
-use crate::io::config::{ControllerSection, PlantConfig, TwoMassParams};
-use crate::io::AxisConfig;
 use crate::lti::StateSpace;
+use crate::plant::{ControllerSection, PlantConfig, TwoMassParams};
 use rng::Gaussian;
 
 /// What the machine recorded in one run, all at the samples `k Ts`.
