@@ -280,7 +280,8 @@ fn certify_flexible_axis_band_contains_the_mode() {
         assert!(fc > 50.0, "{m:?}: cutoff {fc} Hz would stop learning where the reference lives");
         for l in &cert.lines {
             let v = l.contraction_with_recommended_q.unwrap();
-            assert!(v < 1.0, "{m:?} at {} Hz: {v} with the recommended cutoff", l.f_hz);
+            // Filter on the increment: frozen lines may sit at 1 + allowance.
+            assert!(v < 1.0 + certify::growth_allowance(), "{m:?} at {} Hz: {v} with the recommended cutoff", l.f_hz);
         }
     }
 }

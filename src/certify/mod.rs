@@ -96,6 +96,7 @@ use crate::ident::frf_file::MeasuredFrf;
 use crate::ilc::model::{LearningModel, Weights};
 use crate::config::AxisConfig;
 use crate::ilc::Method;
+use crate::lti::filter::ZeroPhaseLowPass;
 
 type C64 = Complex<f64>;
 type CMat = DMatrix<C64>;
@@ -120,17 +121,31 @@ pub enum QPlacement {
     Increment,
 }
 
-/// Where `learn` applies the filter.
-pub const Q_PLACEMENT: QPlacement = QPlacement::Feedforward;
+/// Where `learn` applies the filter: on the increment (`ilc::qfilter`),
+/// so that a feedforward that does not change comes out unchanged. The
+/// filtered lines are then frozen rather than contracted: the factor there
+/// tends to 1, and where the model's phase is wrong by more than 90 deg
+/// (`Re lambda > 1`) it is `|1 + Q_f (lambda - 1)|`, just above 1 however
+/// small `Q_f` is. The certificate therefore allows a growth of at most
+/// [`GROWTH_ALLOWANCE`] per trial (10 % over [`TRIAL_BUDGET`] trials).
+pub const Q_PLACEMENT: QPlacement = QPlacement::Increment;
 
-/// Order of the Butterworth low-pass run forward and backward.
-pub const Q_ORDER: i32 = 2;
+/// Trials over which a filtered line may grow by at most 10 %.
+pub const TRIAL_BUDGET: f64 = 100.0;
 
-/// Magnitude of the zero-phase robustness filter at `f_hz` for cutoff
-/// `cutoff_hz`: a Butterworth of order [`Q_ORDER`] run forward and
-/// backward, `|B|^2 = 1 / (1 + (f/f_c)^{2n})` (real and >= 0: no phase).
-pub fn q_filter_gain(f_hz: f64, cutoff_hz: f64) -> f64 {
-    1.0 / (1.0 + (f_hz / cutoff_hz).powi(2 * Q_ORDER))
+/// Largest accepted factor minus 1 with the filter on the increment:
+/// `1.1^(1/TRIAL_BUDGET) - 1`.
+pub fn growth_allowance() -> f64 {
+    match Q_PLACEMENT {
+        QPlacement::Feedforward => 0.0,
+        QPlacement::Increment => 1.1f64.powf(1.0 / TRIAL_BUDGET) - 1.0,
+    }
+}
+
+/// Magnitude of `learn`'s zero-phase robustness filter at `f_hz` for
+/// cutoff `cutoff_hz` at sample period `ts` (`lti::filter`: real, >= 0).
+pub fn q_filter_gain(f_hz: f64, cutoff_hz: f64, ts: f64) -> Result<f64> {
+    Ok(ZeroPhaseLowPass::new(cutoff_hz, ts)?.gain(f_hz))
 }
 
 /// The certificate at one measured line.
@@ -275,10 +290,13 @@ struct Line {
 
 /// The config's `q_cutoff_hz`, one value per channel of `f` of `method`.
 fn config_q_cutoff(cfg: &AxisConfig, method: Method) -> Option<Vec<f64>> {
-    // `[learning] q_cutoff_hz` arrives with the robustness filter (branch
-    // robust-q); until then a config has none.
-    let _ = (cfg, method);
-    None
+    let n = match method {
+        Method::Milc => 2,
+        Method::Dilc => 1,
+    };
+    cfg.learning
+        .q_cutoff_hz
+        .map(|w| (0..n).map(|i| w.channel(i)).collect())
 }
 
 /// Certify the config's learning iteration against a measured FRF.
@@ -389,8 +407,8 @@ pub fn certify(cfg: &AxisConfig, frf: &MeasuredFrf) -> Result<Certificate> {
         let with_q = match &q_cfg {
             Some(fc) => {
                 let qf: Vec<f64> = (0..n_in)
-                    .map(|i| q_filter_gain(l.f_hz, fc[i.min(fc.len() - 1)]))
-                    .collect();
+                    .map(|i| q_filter_gain(l.f_hz, fc[i.min(fc.len() - 1)], ts))
+                    .collect::<Result<_>>()?;
                 Some(error_contraction(
                     &l.g[0],
                     &filtered_f_map(&tf0, &qf, Q_PLACEMENT),
@@ -420,12 +438,12 @@ pub fn certify(cfg: &AxisConfig, frf: &MeasuredFrf) -> Result<Certificate> {
     let recommended_q_cutoff_hz = if diverging_bands_hz.is_empty() {
         None
     } else {
-        Some(highest_cutoff(&risky, w, n_in, f[0], f[f.len() - 1])?)
+        Some(highest_cutoff(&risky, w, n_in, ts, f[0], f[f.len() - 1])?)
     };
     if let Some(fc) = recommended_q_cutoff_hz {
         for (l, gl) in out.iter_mut().zip(&lines) {
             let tf = f_map(&gl.h, &gl.g[0], w)?;
-            let qf = vec![q_filter_gain(l.f_hz, fc); n_in];
+            let qf = vec![q_filter_gain(l.f_hz, fc, ts)?; n_in];
             l.contraction_with_recommended_q = Some(error_contraction(
                 &gl.g[0],
                 &filtered_f_map(&tf, &qf, Q_PLACEMENT),
@@ -496,25 +514,28 @@ fn highest_cutoff(
     risky: &[(f64, CMat, CMat)],
     w: &Weights,
     n_in: usize,
+    ts: f64,
     f_lo: f64,
     f_hi: f64,
 ) -> Result<f64> {
+    let limit = 1.0 + growth_allowance();
     let ok = |fc: f64| -> Result<bool> {
+        let q = ZeroPhaseLowPass::new(fc, ts)?;
         for (f_hz, g, tf) in risky {
-            let qf = vec![q_filter_gain(*f_hz, fc); n_in];
-            if error_contraction(g, &filtered_f_map(tf, &qf, Q_PLACEMENT), w)? >= 1.0 {
+            let qf = vec![q.gain(*f_hz); n_in];
+            if error_contraction(g, &filtered_f_map(tf, &qf, Q_PLACEMENT), w)? >= limit {
                 return Ok(false);
             }
         }
         Ok(true)
     };
-    let mut lo = f_lo / 100.0;
+    let mut lo = (f_lo / 100.0).max(1e-3);
     if !ok(lo)? {
         return Err(Error::Numeric(format!(
             "no robustness filter cutoff down to {lo:.3} Hz makes the iteration contract on the measured plant: the model is wrong even at low frequency; identify the plant again"
         )));
     }
-    let mut hi = f_hi;
+    let mut hi = f_hi.min(0.49 / ts);
     for _ in 0..60 {
         let mid = (lo * hi).sqrt();
         if ok(mid)? {
