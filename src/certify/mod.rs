@@ -548,6 +548,11 @@ fn highest_cutoff(
         }
     }
     // Round down to 3 significant digits: a cutoff a user can type.
-    let mag = 10f64.powi(lo.log10().floor() as i32 - 2);
-    Ok((lo / mag).floor() * mag)
+    let e = lo.log10().floor() as i32 - 2;
+    let digits = (-e).max(0) as usize;
+    let down = (lo / 10f64.powi(e)).floor();
+    // Through text so that the value prints as typed (86.1, not 86.10000000000001).
+    Ok(format!("{:.*}", digits, down * 10f64.powi(e))
+        .parse()
+        .unwrap_or(lo))
 }
