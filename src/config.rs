@@ -136,6 +136,7 @@ impl AxisConfig {
         self.controller.check(path)?;
         self.plant.check(path, 1.0 / rate)?;
         self.learning.check(path)?;
+        self.learning.check_q_cutoff(path, rate)?;
         // `[limits]` and `[guard]` are parsed by their users; check them here
         // so that a bad key is refused when the config is read, by every command.
         Limits::from_table(self.limits.as_ref(), path)?;

@@ -102,7 +102,10 @@ fn guard_of(now: &[f64], prev: &[f64], pred_um: Option<f64>) -> GuardReport {
             rms_e_z_um: rms_um(prev),
             rms_e_c_um: rms_um(prev),
             trials: 1,
-            errors: Some(TrialErrors { e_c: prev, e_z: prev }),
+            errors: Some(TrialErrors {
+                e_c: prev,
+                e_z: prev,
+            }),
         }),
         prediction: pred_um.map(|v| Reference {
             file: Path::new("ff_03.json"),
@@ -175,8 +178,17 @@ fn a_narrow_band_growth_is_refused_and_located() {
         Some(Remedy::QFilter { below_hz }) => assert!(below_hz < 450.0),
         ref other => panic!("{other:?}"),
     }
-    let msg = refusal(&r, Path::new("trial_05.csv"), &weights(), Path::new("axis.toml")).to_string();
-    assert!(msg.contains("refused") && msg.contains("q_cutoff_hz"), "{msg}");
+    let msg = refusal(
+        &r,
+        Path::new("trial_05.csv"),
+        &weights(),
+        Path::new("axis.toml"),
+    )
+    .to_string();
+    assert!(
+        msg.contains("refused") && msg.contains("q_cutoff_hz"),
+        "{msg}"
+    );
     assert!(msg.contains("milc certify"), "{msg}");
     assert!(!msg.contains("learning.ws"), "{msg}");
 }
@@ -214,7 +226,13 @@ fn a_broadband_slow_growth_asks_for_more_weight() {
     let g = r.growth.as_ref().expect("located");
     assert!(!g.narrow, "{g:?}");
     assert_eq!(r.remedy, Some(Remedy::RaiseWeights));
-    let msg = refusal(&r, Path::new("trial_05.csv"), &weights(), Path::new("axis.toml")).to_string();
+    let msg = refusal(
+        &r,
+        Path::new("trial_05.csv"),
+        &weights(),
+        Path::new("axis.toml"),
+    )
+    .to_string();
     assert!(
         msg.contains("learning.ws") && msg.contains("broadband"),
         "{msg}"
@@ -270,18 +288,54 @@ fn noisy_loop(method: &str) {
     // (MILC) and 6 (DILC): "RMS e_z = 0.6871 um is 1.3972x the previous
     // update's prediction (0.4917 um)".
     run(&[
-        "trajectory", "--config", "noisy.toml", "--out", "ref.csv", "--steps", "1", "--step-mm",
-        "5", "--dwell", "0.05", "--tail", "0.1",
+        "trajectory",
+        "--config",
+        "noisy.toml",
+        "--out",
+        "ref.csv",
+        "--steps",
+        "1",
+        "--step-mm",
+        "5",
+        "--dwell",
+        "0.05",
+        "--tail",
+        "0.1",
     ]);
     run(&[
-        "init", "--config", "noisy.toml", "--reference", "ref.csv", "--out", "run", "--method",
+        "init",
+        "--config",
+        "noisy.toml",
+        "--reference",
+        "ref.csv",
+        "--out",
+        "run",
+        "--method",
         method,
     ]);
     let mut last = 0.0;
     for j in 0..30 {
-        let (ff, trial) = (format!("run/ff_{j:02}.csv"), format!("run/trial_{j:02}.csv"));
-        run(&["simulate", "--config", "noisy.toml", "--ff", &ff, "--out", &trial]);
-        let out = run(&["learn", &trial, "--config", "noisy.toml", "--method", method]);
+        let (ff, trial) = (
+            format!("run/ff_{j:02}.csv"),
+            format!("run/trial_{j:02}.csv"),
+        );
+        run(&[
+            "simulate",
+            "--config",
+            "noisy.toml",
+            "--ff",
+            &ff,
+            "--out",
+            &trial,
+        ]);
+        let out = run(&[
+            "learn",
+            &trial,
+            "--config",
+            "noisy.toml",
+            "--method",
+            method,
+        ]);
         let guard: Vec<&str> = out.lines().filter(|l| l.starts_with("guard")).collect();
         if j > 0 {
             assert!(!guard.is_empty(), "{out}");
@@ -304,4 +358,3 @@ fn a_noisy_converged_milc_loop_is_never_refused() {
 fn a_noisy_converged_dilc_loop_is_never_refused() {
     noisy_loop("dilc");
 }
-

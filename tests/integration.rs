@@ -2,6 +2,7 @@
 
 mod alignment;
 mod bad_input;
+mod certify;
 mod cli;
 mod common;
 mod first_day;
@@ -15,7 +16,9 @@ mod limits;
 mod lti;
 mod regression;
 mod report;
+mod robust_q;
 mod run_folder;
 mod safe_writes;
 mod sim;
+mod sim_flexible;
 mod trajectory;

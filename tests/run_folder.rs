@@ -261,7 +261,7 @@ fn iteration_refuses_a_growing_error() {
     };
     let e = iterate(&settings, vec![rec.clone()], &history, Some(2)).unwrap_err();
     assert_eq!(e.exit_code(), 2);
-    assert!(e.to_string().contains("guard"), "{e}");
+    assert!(e.to_string().contains("diverging"), "{e}");
     // With --force the same iteration learns, and says the guard was overridden.
     let mut forced = settings.clone();
     forced.force = true;

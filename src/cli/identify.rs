@@ -41,6 +41,10 @@ pub struct Args {
     /// Write the identified [plant] section (TOML) here.
     #[arg(long, short)]
     pub out: Option<PathBuf>,
+    /// Write the measured P_x and P_z on the excited lines here (CSV: f_hz,
+    /// real and imaginary parts, coherence, standard deviation), for `milc certify`.
+    #[arg(long)]
+    pub frf: Option<PathBuf>,
     /// Write a Bode figure (measured dots, fitted lines, coherence) as SVG here.
     #[arg(long)]
     pub plot: Option<PathBuf>,
@@ -63,7 +67,7 @@ pub struct Args {
     /// Orders for --model tf: "NB_PX/NA_PX,NB_PZ/NA_PZ" (numerator/denominator degrees in z).
     #[arg(long, default_value = "3/4,3/3")]
     pub orders: String,
-    /// Replace an existing --out file.
+    /// Replace an existing --out or --frf file.
     #[arg(long)]
     pub force: bool,
     /// Fit no pure delay of P_x (by default one is fitted and reported).
@@ -116,7 +120,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if let Some(p) = &a.plot {
         milc::io::naming::check_plot_path(p, false)?;
     }
-    for p in [&a.plot, &a.out].into_iter().flatten() {
+    for p in [&a.plot, &a.frf, &a.out].into_iter().flatten() {
         plan.output(p);
     }
     let rec = ident::Record::load(&a.record)?;
@@ -163,6 +167,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         Some(_) => Some(ident::plot::bode_svg(&id)?),
         None => None,
     };
+    let frf = a.frf.as_ref().map(|_| ident::frf_file::frf_csv(&id.frfs));
     let out = match a.format {
         Format::Json => serde_json::to_string_pretty(&id.summary())? + "\n",
         Format::Text => text_report(&a, &id, cfg.as_ref(), &toml_text),
@@ -175,6 +180,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let mut contents: Vec<&[u8]> = vec![];
     if let Some(svg) = &svg {
         contents.push(svg.as_bytes());
+    }
+    if let Some(f) = &frf {
+        contents.push(f);
     }
     if a.out.is_some() {
         contents.push(toml_text.as_bytes());

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use milc::config::AxisConfig;
-use milc::io::naming::trial_index;
+use milc::io::naming::{ff_index, trial_index};
 use milc::io::table::{check_writable, format_csv, time_column};
 use milc::io::{Feedforward, Trial, WritePlan};
 use milc::sim::excite::{ExcitationKind, ExcitationSpec};
@@ -44,6 +44,10 @@ pub struct Args {
     /// Noise seed (default: the config's seed mixed with the NN of trial_NN.csv).
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Trial index j of a learning run (the lead error's drift, [simulation.lead_error]
+    /// growth_per_trial); default: the NN of --ff ff_NN.csv, else of --out trial_NN.csv, else 0.
+    #[arg(long)]
+    pub trial: Option<u32>,
     /// Ignore [simulation]: the ideal linear axis of the nominal model.
     #[arg(long)]
     pub ideal: bool,
@@ -93,13 +97,22 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let seed = a
         .seed
         .unwrap_or_else(|| trial_seed(sim_cfg.seed, trial_index(&a.out).map(|(nn, _)| nn)));
-    let sim = Simulator::new(&cfg, sim_cfg, &config_path)?;
+    let trial = a
+        .trial
+        .or_else(|| a.ff.as_deref().and_then(ff_index))
+        .or_else(|| trial_index(&a.out).map(|(nn, _)| nn))
+        .unwrap_or(0);
     let ts = cfg.ts();
     let fs = cfg.axis.sample_rate_hz;
     let ff = match &a.ff {
         Some(p) => Some(Feedforward::read(p, Some(ts))?),
         None => None,
     };
+    // The axis stands at rest at r_d(0) before the trial (the model's zero state).
+    let mut sim = Simulator::new(&cfg, sim_cfg, &config_path)?.at_trial(trial);
+    if let Some(p0) = ff.as_ref().and_then(|f| f.r_d.first()) {
+        sim = sim.starting_at(*p0);
+    }
     let excitation = match a.excite {
         None => None,
         Some(kind) => {

@@ -436,12 +436,7 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             source,
         });
     }
-    let weighted: f64 = input
-        .q
-        .iter()
-        .zip(&sigma_mm)
-        .map(|(q, s)| q * s * s)
-        .sum();
+    let weighted: f64 = input.q.iter().zip(&sigma_mm).map(|(q, s)| q * s * s).sum();
     let mut checks = Vec::new();
     for &(name, qi, pick) in &signals {
         let m = crate::metrics::rms(pick(&input.current)) * um;
@@ -451,7 +446,13 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
         } else {
             0.0
         };
-        let figure = |r: &Reference| if name == "e_z" { r.rms_e_z_um } else { r.rms_e_c_um };
+        let figure = |r: &Reference| {
+            if name == "e_z" {
+                r.rms_e_z_um
+            } else {
+                r.rms_e_c_um
+            }
+        };
         let allowance_of = |r: &Reference| {
             let noise2 = sigma * sigma * (1.0 / n_now as f64 + 1.0 / r.trials.max(1) as f64);
             (noise2 + 2.0 * echo * echo).sqrt()
@@ -516,7 +517,11 @@ fn locate(report: &mut GuardReport, input: &GuardInput, sigma_mm: &[f64]) {
     else {
         return;
     };
-    let qi = if worst.signal == "e_c" { 0 } else { input.q.len() - 1 };
+    let qi = if worst.signal == "e_c" {
+        0
+    } else {
+        input.q.len() - 1
+    };
     let pick = |t: &TrialErrors<'_>| -> Vec<f64> {
         if worst.signal == "e_c" {
             t.e_c.to_vec()
@@ -533,7 +538,11 @@ fn locate(report: &mut GuardReport, input: &GuardInput, sigma_mm: &[f64]) {
         .map(|c| c.ratio)
         .next()
         .unwrap_or(worst.ratio);
-    let Some(prev) = input.previous.as_ref().and_then(|p| p.errors.map(|e| (p, e))) else {
+    let Some(prev) = input
+        .previous
+        .as_ref()
+        .and_then(|p| p.errors.map(|e| (p, e)))
+    else {
         report.remedy = Some(Remedy::NotLocated);
         return;
     };

@@ -332,7 +332,10 @@ pub fn iterate(
     } else {
         Some((prev[0].0.clone(), (prev[0].1.e_c(), prev[0].1.e_z()), 1))
     };
-    if prediction.is_none() && previous.is_none() && trial_index(&first).is_some_and(|(nn, _)| nn > 0) {
+    if prediction.is_none()
+        && previous.is_none()
+        && trial_index(&first).is_some_and(|(nn, _)| nn > 0)
+    {
         warnings.push(format!(
             "{}: check skipped: the divergence guard has neither the played feedforward's sidecar nor the previous trial to compare with",
             first.display()
@@ -385,7 +388,8 @@ pub fn iterate(
     if guard_report.tripped() {
         if s.force {
             guard_report = guard_report.overridden();
-            warnings.push("the divergence guard refused this trial; learning anyway (--force)".into());
+            warnings
+                .push("the divergence guard refused this trial; learning anyway (--force)".into());
         } else {
             let e = at_line(
                 guard::refusal(&guard_report, &first, &s.model.weights, &s.source),

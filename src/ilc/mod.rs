@@ -16,6 +16,7 @@ pub mod model_file;
 pub mod nonrepeating;
 pub mod plausibility;
 pub mod projection;
+pub mod qfilter;
 pub mod riccati;
 pub mod settings;
 pub mod step;

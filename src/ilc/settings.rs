@@ -57,9 +57,36 @@ pub struct LearningSection {
     pub wr: Weight,
     /// Size weight: scalar or `[w_u, w_r]` (on `f_{j+1}`).
     pub ws: Weight,
+    /// The robustness filter's cutoff, Hz: scalar or `[u, r]`; absent = no
+    /// filter (see `ilc::qfilter`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q_cutoff_hz: Option<Weight>,
 }
 
 impl LearningSection {
+    /// `q_cutoff_hz` strictly between 0 and the Nyquist frequency on every channel.
+    pub fn check_q_cutoff(&self, path: &Path, sample_rate_hz: f64) -> Result<()> {
+        let Some(q) = self.q_cutoff_hz else {
+            return Ok(());
+        };
+        let nyquist = sample_rate_hz / 2.0;
+        for i in 0..2 {
+            let v = q.channel(i);
+            if !(v.is_finite() && v > 0.0 && v < nyquist) {
+                return Err(Error::config(
+                    path,
+                    "learning.q_cutoff_hz",
+                    format!(
+                        "must lie between 0 and the Nyquist frequency {nyquist} Hz, found {}; \
+                         leave it out for no filter",
+                        num(v)
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// Weights in range, and `D'QD + R + S` positive definite per channel,
     /// numerically so: beyond `wq / (wr + ws) = MAX_WEIGHT_RATIO` the normal
     /// matrix is singular in double precision.

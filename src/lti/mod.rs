@@ -5,6 +5,7 @@
 //! the polynomial helpers they share.
 
 pub mod eig;
+pub mod filter;
 pub mod ss;
 pub mod tf;
 
