@@ -407,13 +407,14 @@ fn fixed_points_milc_clears_both_errors_dilc_cannot() {
 
 /// The stationary-gain shortcut (gains stored only near the horizon's end)
 /// gives the same update as keeping all N gain steps, on the shipped axis
-/// with a trial much longer than the settling length.
+/// with a trial much longer than the settling length (~6800 samples: `P`
+/// reaches the DARE solution at the rate of the slowest closed-loop mode).
 #[test]
 fn stationary_gains_equal_full_recursion() {
     let cfg = axis_x();
     let b = Blocks::from_config(&cfg).unwrap();
     let model = LearningModel::new(Method::Milc, &b, &cfg.learning).unwrap();
-    let n = 6000;
+    let n = 16000;
     let short = RiccatiSolver::new(&model.h, &model.weights, n).unwrap();
     let full = RiccatiSolver::with_tolerance(&model.h, &model.weights, n, 0.0).unwrap();
     assert!(
@@ -435,7 +436,11 @@ fn stationary_gains_equal_full_recursion() {
     for i in 0..2 {
         let d = rel_diff(&a.f_next[i], &c.f_next[i]);
         assert!(d < 1e-10, "input {i}: {d:.2e}");
-        let d = rel_diff(&a.e_pred[i], &c.e_pred[i]);
-        assert!(d < 1e-8, "predicted error {i}: {d:.2e}");
+        // The predicted error is a small difference `e - H Delta` (e_z is
+        // nearly 0 after the inverse): its change is `H` times the change of
+        // `Delta`, so it is bounded relative to the motion `r_d`, which `H`
+        // maps `f` onto (|H| ~ 1), not relative to itself.
+        let d = rel_diff(&a.e_pred[i], &c.e_pred[i]) * rms(&c.e_pred[i]) / rms(&r_d);
+        assert!(d < 1e-9, "predicted error {i}: {d:.2e} of r_d");
     }
 }

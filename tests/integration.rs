@@ -8,6 +8,7 @@ mod ident;
 mod ilc;
 mod lti;
 mod regression;
+mod riccati_trust;
 mod report;
 mod sim;
 mod trajectory;

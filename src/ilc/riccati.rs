@@ -11,8 +11,9 @@
 //!   `K = G^{-1}(N_x' + B'PA)`, `P <- Q_x + A'PA - K'GK`, backwards from
 //!   `P_N = 0`. The gains depend only on the distance to the horizon's end,
 //!   and converge (A is stable) to the stationary ones: they are stored only
-//!   until they stop changing (relative 1e-13), so memory is
-//!   `O(n m L)` for a settling length `L`, not `O(n m N)`.
+//!   until `P` has reached the stationary DARE solution (see [`gain_pass`]
+//!   for why "the gains stopped changing" is not a test of that), so memory
+//!   is `O(n m L)` for a settling length `L`, not `O(n m N)`.
 //! - Data pass (per trial, O(n m) per sample, no allocation in the loop):
 //!   backwards `rho = ru_k + B'p`, `kff_k = G^{-1} rho`,
 //!   `p <- qx_k + A'p - K'rho`; forwards `Delta_k = -K x_k - kff_k`,
@@ -20,15 +21,157 @@
 
 use nalgebra::DMatrix;
 
+use super::dare::stationary_riccati;
 use super::model::Weights;
 use super::update::{check_signals, Solution};
 use crate::error::{Error, Result};
 use crate::lti::StateSpace;
 
-/// Relative change of the gains below which they count as stationary.
+/// Distance of `P_{k+1}` to the stationary DARE solution `P_inf`, relative
+/// to `max |P_inf|`, below which the gains count as stationary.
 const STATIONARY_TOL: f64 = 1e-13;
-/// Consecutive steps the change must stay below the tolerance.
-const STATIONARY_RUN: usize = 8;
+
+/// Where the gain pass stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Settling {
+    /// `P` reached the stationary solution after this many steps from the
+    /// horizon's end: the gains of every farther step equal the last ones
+    /// (to the tolerance).
+    Stationary(usize),
+    /// `P` did not reach it within this many steps (all were kept or
+    /// probed); no stationary solution was found, or it is farther away.
+    NotWithin(usize),
+}
+
+impl Settling {
+    /// The number of gain steps computed.
+    pub fn steps(self) -> usize {
+        match self {
+            Settling::Stationary(l) | Settling::NotWithin(l) => l,
+        }
+    }
+}
+
+/// The gain pass, backwards from `P_N = 0`, for at most `max_steps` steps;
+/// `store(K, G^{-1})` receives each step's gains, nearest the horizon's end
+/// first.
+///
+/// Stationarity is decided on `P` against the stationary solution `P_inf`
+/// of the DARE ([`stationary_riccati`]), not on the change of `K` and `G`
+/// between steps: with `D = 0` and relative degree `d` (a delay on `P_z`),
+/// `K` is exactly 0 and `G = R_u` for the first `d` steps while `P` is still
+/// filling up, so "no change" there means "not started", not "converged".
+/// The comparison is sound because, from `P_N = 0`, the iterates are the
+/// optimal costs-to-go of ever longer horizons with a stage cost `>= 0`:
+/// `0 <= P_{k+1} <= P_k <= P_inf` in the Loewner order (Bertsekas, *Dynamic
+/// Programming and Optimal Control*, Vol. I, Sec. 4.1). So
+/// `max |P_inf - P_k|` (the largest diagonal entry of a positive
+/// semidefinite matrix) never increases: once `P_{k+1}` is within `tol` of
+/// `P_inf`, so is every farther `P`, and the gains computed from them are
+/// those of `P_{k+1}` to first order in `tol`. In floating point the
+/// recursion cannot come nearer `P_inf` than its own rounding band, so the
+/// threshold is `max(tol max |P_inf|, 2 band)` with the band measured (see
+/// [`rounding_band`]). `tol = 0` (or no stationary solution, or a trial too
+/// short to gain from the shortcut) keeps every step.
+pub fn gain_pass(
+    sys: &StateSpace,
+    w: &Weights,
+    max_steps: usize,
+    tol: f64,
+    mut store: impl FnMut(&DMatrix<f64>, &DMatrix<f64>),
+) -> Result<Settling> {
+    let (nx, m) = (sys.n_states(), sys.n_inputs());
+    let (a, b, c, d) = (&sys.a, &sys.b, &sys.c, &sys.d);
+    let q = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(w.q.clone()));
+    let qc = &q * c;
+    let qx = c.tr_mul(&qc);
+    let nxm = c.tr_mul(&(&q * d)); // nx x m
+    let mut ru = d.tr_mul(&(&q * d));
+    for i in 0..m {
+        ru[(i, i)] += w.r[i] + w.s[i];
+    }
+    // One step of the recursion: (K, G^{-1}) from P_{k+1}, and P_k.
+    let step_map = |pm: &DMatrix<f64>| -> Result<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)> {
+        let pb = pm * b;
+        let g = &ru + b.tr_mul(&pb);
+        let gi = g
+            .clone()
+            .cholesky()
+            .ok_or_else(|| {
+                Error::Numeric("Riccati: G = R_u + B'PB is not positive definite".into())
+            })?
+            .inverse();
+        let kk = &gi * (nxm.transpose() + pb.tr_mul(a));
+        let pn = &qx + a.tr_mul(&(pm * a)) - kk.tr_mul(&(&g * &kk));
+        Ok((kk, gi, (&pn + pn.transpose()) * 0.5))
+    };
+    let p_inf = if tol > 0.0 {
+        stationary_riccati(a, b, &qx, &nxm, &ru)
+    } else {
+        None
+    };
+    let near = match p_inf {
+        Some(pi) => rounding_band(&step_map, sys, &pi, max_steps)?.map(|band| {
+            let lim = (tol * pi.amax()).max(2.0 * band);
+            (pi, lim)
+        }),
+        None => None,
+    };
+    let mut pm = DMatrix::<f64>::zeros(nx, nx);
+    for step in 1..=max_steps {
+        let (kk, gi, pn) = step_map(&pm)?;
+        store(&kk, &gi);
+        // These gains come from P_{k+1} = pm: stationary if pm is at P_inf.
+        if let Some((pi, lim)) = &near {
+            if (pi - &pm).amax() <= *lim {
+                return Ok(Settling::Stationary(step));
+            }
+        }
+        pm = pn;
+    }
+    Ok(Settling::NotWithin(max_steps))
+}
+
+/// How far the recursion, started *at* the stationary solution `pi`, drifts
+/// from it in floating point: `max_j max |P_j - pi|` over a few time
+/// constants of the slowest closed-loop mode `rho = max |eig(A - B K_inf)|`
+/// (the error of a perturbed fixed point decays as `rho^{2j}`). At the
+/// paper's weights `P` is of order 1e10 and the recursion cancels large
+/// terms (`A'PA - K'GK`), so it cannot come nearer `P_inf` than this band
+/// (measured 1e-11 .. 5e-10 relative on the shipped axis with delays); a
+/// `P` inside it is as stationary as this arithmetic can tell, and the full
+/// recursion's gains carry the same noise. `None` (no shortcut) if the
+/// closed loop is not stable or the probe would cost more than the
+/// `max_steps` it could save.
+fn rounding_band(
+    step_map: &impl Fn(&DMatrix<f64>) -> Result<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)>,
+    sys: &StateSpace,
+    pi: &DMatrix<f64>,
+    max_steps: usize,
+) -> Result<Option<f64>> {
+    let (k_inf, _, _) = step_map(pi)?;
+    let acl = &sys.a - &sys.b * &k_inf;
+    let rho = acl
+        .complex_eigenvalues()
+        .iter()
+        .map(|z| z.norm())
+        .fold(0.0, f64::max);
+    if !(rho < 1.0) {
+        return Ok(None);
+    }
+    // Four time constants of the slowest mode of the error, rho^(2j).
+    let probe = (4.0 / (1.0 - rho * rho)).ceil().max(16.0);
+    if probe >= max_steps as f64 {
+        return Ok(None);
+    }
+    let mut band: f64 = 0.0;
+    let mut pj = pi.clone();
+    for _ in 0..probe as usize {
+        pj = step_map(&pj)?.2;
+        band = band.max((&pj - pi).amax());
+    }
+    Ok(Some(band))
+}
 
 /// Prepared Riccati gains for one model, weights and horizon.
 #[derive(Debug, Clone)]
@@ -73,58 +216,13 @@ impl RiccatiSolver {
     /// every one of the `n` gain steps (no stationary shortcut: for checking).
     pub fn with_tolerance(sys: &StateSpace, w: &Weights, n: usize, tol: f64) -> Result<Self> {
         let (nx, m, p) = (sys.n_states(), sys.n_inputs(), sys.n_outputs());
-        let (a, b, c, d) = (&sys.a, &sys.b, &sys.c, &sys.d);
-        let q = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(w.q.clone()));
-        let qc = &q * c;
-        let qx = c.tr_mul(&qc);
-        let nxm = c.tr_mul(&(&q * d)); // nx x m
-        let mut ru = d.tr_mul(&(&q * d));
-        for i in 0..m {
-            ru[(i, i)] += w.r[i] + w.s[i];
-        }
-        let mut pm = DMatrix::<f64>::zeros(nx, nx);
         let mut k_tail = Vec::new();
         let mut gi_tail = Vec::new();
-        let mut prev_k: Option<DMatrix<f64>> = None;
-        let mut prev_gi: Option<DMatrix<f64>> = None;
-        let mut quiet = 0;
-        let mut len = 0;
-        while len < n.max(1) {
-            let pb = &pm * b;
-            let g = &ru + b.tr_mul(&pb);
-            let gi = g
-                .clone()
-                .cholesky()
-                .ok_or_else(|| {
-                    Error::Numeric("Riccati: G = R_u + B'PB is not positive definite".into())
-                })?
-                .inverse();
-            let kk = &gi * (nxm.transpose() + pb.tr_mul(a));
-            let mut pn = &qx + a.tr_mul(&(&pm * a)) - kk.tr_mul(&(&g * &kk));
-            pn = (&pn + pn.transpose()) * 0.5;
-            let changed = match (&prev_k, &prev_gi) {
-                (Some(pk), Some(pg)) => {
-                    let dk = (&kk - pk).amax() / kk.amax().max(f64::MIN_POSITIVE);
-                    let dg = (&gi - pg).amax() / gi.amax().max(f64::MIN_POSITIVE);
-                    !(dk.max(dg) <= tol) || tol == 0.0
-                }
-                _ => true,
-            };
-            k_tail.extend(row_major(&kk));
-            gi_tail.extend(row_major(&gi));
-            len += 1;
-            if changed {
-                quiet = 0;
-            } else {
-                quiet += 1;
-                if quiet >= STATIONARY_RUN {
-                    break;
-                }
-            }
-            prev_k = Some(kk);
-            prev_gi = Some(gi);
-            pm = pn;
-        }
+        let settling = gain_pass(sys, w, n.max(1), tol, |kk, gi| {
+            k_tail.extend(row_major(kk));
+            gi_tail.extend(row_major(gi));
+        })?;
+        let (a, b, c, d) = (&sys.a, &sys.b, &sys.c, &sys.d);
         Ok(RiccatiSolver {
             n,
             nx,
@@ -139,7 +237,7 @@ impl RiccatiSolver {
             r: w.r.clone(),
             k_tail,
             gi_tail,
-            len,
+            len: settling.steps(),
         })
     }
 
