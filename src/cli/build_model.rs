@@ -4,6 +4,8 @@
 
 use std::path::PathBuf;
 
+use milc::ilc::convergence::{Verdict, SETTLING_PROBE_MAX};
+use milc::ilc::riccati::Settling;
 use milc::io::model_file::ModelFile;
 use milc::io::{write_atomic, Overwrite};
 use nalgebra::Complex;
@@ -67,11 +69,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let bw = blocks.position_bandwidth_hz()?;
     let cl = blocks.closed_loop_poles()?;
-    let rho = milc::ilc::lifted::contraction_factor(&model.h, &model.weights, a.samples)?;
+    let contraction = milc::ilc::convergence::contraction(&model.h, &model.weights, a.samples)?;
     // How far from the horizon's end the Riccati gains still change: the
     // O(N) solver stores only these (App. A, NOTES-riccati "What this buys").
-    let settle = milc::ilc::riccati::RiccatiSolver::new(&model.h, &model.weights, 10_000_000)?
-        .settling_length();
+    let settling = milc::ilc::convergence::gain_settling(&model.h, &model.weights)?;
+    let settle = match settling {
+        Settling::Stationary(l) => Some(l),
+        Settling::NotWithin(_) => None,
+    };
     let pz_zeros = blocks.pz_tf.zeros();
     let nmp = pz_zeros.iter().filter(|z| z.norm() > 1.0).count();
     let blocks_poles = [
@@ -93,9 +98,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "closed_loop_stable": true,
         "closed_loop_spectral_radius": blocks.position_loop()?.spectral_radius(),
         "position_loop_bw_hz": bw,
-        "contraction_factor": rho,
+        "contraction_factor": contraction.factor,
+        "contraction_relative_error": contraction.relative_error,
+        "contraction_ceiling": contraction.ceiling,
+        "monotone_convergence": contraction.verdict == Verdict::Monotone,
         "contraction_samples": a.samples,
         "riccati_settling_samples": settle,
+        "riccati_settling_probe_max": SETTLING_PROBE_MAX,
         "digest": model.digest(),
     });
     if let Some(out) = &a.out {
@@ -128,14 +137,35 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 blocks.position_loop()?.spectral_radius(),
                 bw
             );
+            let c = &contraction;
+            let digits = c.true_digits();
+            let ceiling = c
+                .ceiling
+                .map(|v| format!(", ceiling w_r/(w_r+w_s) = {v:.6e}"))
+                .unwrap_or_default();
+            let verdict = match c.verdict {
+                Verdict::Monotone => "< 1: f_j converges monotonically (checked)",
+                Verdict::NotGuaranteed => {
+                    "= 1 within its error: no contraction guaranteed (raise w_s); with w_s = 0 ||e_j||_Wq still never increases"
+                }
+            };
             println!(
-                "  Theorem 2: ||L_u - L_e H||_2 = {rho:.6e} for N = {} (< 1: monotone convergence of f_j)",
+                "  Theorem 2: ||L_u - L_e H||_2 = {:.*e} (relative error <= {:.0e}{ceiling}) for N = {}: {verdict}",
+                digits.saturating_sub(1),
+                c.factor,
+                c.relative_error,
                 a.samples
             );
-            println!(
-                "  Riccati gains stationary (to 1e-13) beyond {settle} samples from the trial's end ({:.3} s)",
-                settle as f64 * blocks.ts
-            );
+            match settle {
+                Some(l) => println!(
+                    "  Riccati gains stationary (P at the DARE solution) beyond {l} samples from the trial's end ({:.3} s)",
+                    l as f64 * blocks.ts
+                ),
+                None => println!(
+                    "  Riccati gains not stationary within {SETTLING_PROBE_MAX} samples (probe bound): a trial keeps all its N gain steps ({} bytes per sample)",
+                    8 * model.h.n_inputs() * (model.h.n_states() + model.h.n_inputs())
+                ),
+            }
             println!("  model digest {}", model.digest());
             if let Some(out) = &a.out {
                 println!("wrote {}", out.display());

@@ -5,6 +5,7 @@
 //! `r_0 = P_z^{-1} r_d` ([`inverse`]).
 
 pub mod align;
+pub mod convergence;
 pub mod dare;
 pub mod guard;
 pub mod inverse;

@@ -29,7 +29,7 @@ use crate::lti::StateSpace;
 
 /// Distance of `P_{k+1}` to the stationary DARE solution `P_inf`, relative
 /// to `max |P_inf|`, below which the gains count as stationary.
-const STATIONARY_TOL: f64 = 1e-13;
+pub(crate) const STATIONARY_TOL: f64 = 1e-13;
 
 /// Where the gain pass stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
