@@ -680,7 +680,7 @@ fn cli_identify_real_record_json_and_plant_file() {
         "{v}"
     );
     assert!(v["px"]["damping"][0].as_f64().unwrap() > 0.0);
-    assert!((v["pz"]["resonances_hz"][0].as_f64().unwrap() - fa).abs() < 1e-9);
+    let fz = v["pz"]["resonances_hz"][0].as_f64().unwrap();
     assert!(v["pz"]["damping"].is_array() && v["fit"]["px"]["rel_rms"].is_number());
     assert_eq!(v["plant"]["kind"], "two_mass");
     // The [plant] file drops into a config that build-model reads as it is.
@@ -690,7 +690,28 @@ fn cli_identify_real_record_json_and_plant_file() {
         panic!()
     };
     assert!((p.k_s - v["plant"]["k_s"].as_f64().unwrap()).abs() <= 1e-12 * p.k_s);
-    milc::plant::Blocks::from_config(&cfg).unwrap();
+    // The reported P_z mode against an independent route: the poles of the
+    // discrete P_z that build-model forms from the written [plant] file,
+    // mapped back by s = ln(z) / Ts (exact for ZOH poles). The table mode's
+    // undamped frequency |s| / 2 pi must match the report (to 1e-6: root
+    // finding of a 3rd-order polynomial) and the closed form sqrt(k_s/m_T)
+    // / 2 pi of the written parameters (|s|^2 = k_s/m_T for the roots of
+    // m_T s^2 + (c_T + c_s) s + k_s), and lie near the P_x antiresonance
+    // the fit reported from the P_x data (2%: the record's noise).
+    let b = milc::plant::Blocks::from_config(&cfg).unwrap();
+    let ts = cfg.ts();
+    let pole = b
+        .pz_tf
+        .poles()
+        .into_iter()
+        .find(|z| z.im > 1e-9)
+        .expect("P_z has a complex pole pair (the table mode)");
+    let sp = pole.ln() / ts;
+    let f_pole = sp.norm() / (2.0 * std::f64::consts::PI);
+    assert!((f_pole / fz - 1.0).abs() < 1e-6, "P_z mode {fz} Hz reported, {f_pole} Hz from the written plant");
+    let f_table = (p.k_s / p.m_table).sqrt() / (2.0 * std::f64::consts::PI);
+    assert!((f_pole / f_table - 1.0).abs() < 1e-6, "P_z mode {f_pole} Hz vs sqrt(k_s/m_T) {f_table} Hz");
+    assert!((fz / fa - 1.0).abs() < 0.02, "P_z mode {fz} Hz vs P_x antiresonance {fa} Hz");
     let svg_text = std::fs::read_to_string(&svg).unwrap();
     assert!(svg_text.starts_with("<svg") && svg_text.contains("coherence"));
     // The file is not replaced without --force.

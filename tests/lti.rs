@@ -190,3 +190,45 @@ fn append_and_channel_select_the_right_blocks() {
         .iter()
         .all(|v| *v == 0.0));
 }
+
+/// Item 7 of issue 12: eq. (10)'s continuous matrices against the two-mass
+/// transfer functions written from Newton's law, independent of
+/// `TwoMassParams::continuous()` (which the simulator, the model and the
+/// record generators all share). With `M(s) = m_M s^2 + (c_M + c_s) s + k_s`,
+/// `T(s) = m_T s^2 + (c_T + c_s) s + k_s` (the corrected eq. 12
+/// denominator), `K(s) = c_s s + k_s` and `Delta = M T - K^2`:
+/// `G_m = T / Delta`, `G_t = K / Delta`, and `P_z` (continuous) `= K / T`.
+/// Relative 1e-10 at 0.1 Hz-2 kHz: one complex 4x4 solve, well conditioned
+/// away from the rigid-body pole at 0 (`|G|` spans ~12 decades; each
+/// frequency is compared relative to itself).
+#[test]
+fn two_mass_continuous_model_equals_newtons_law() {
+    let p = TwoMassParams {
+        m_motor: 1.0e-4,
+        m_table: 1.5e-4,
+        k_s: 21.32,
+        c_s: 2.146e-3,
+        c_motor: 2.0e-4,
+        c_table: 3.0e-4,
+    };
+    let sys = p.continuous();
+    assert_eq!((sys.n_inputs(), sys.n_outputs()), (1, 2));
+    let mut checked = 0;
+    for k in 0..60 {
+        let f = 0.1 * 10f64.powf(k as f64 * 4.3 / 59.0);
+        let w = 2.0 * std::f64::consts::PI * f;
+        let s = Complex::new(0.0, w);
+        let m = s * s * p.m_motor + s * (p.c_motor + p.c_s) + p.k_s;
+        let t = s * s * p.m_table + s * (p.c_table + p.c_s) + p.k_s;
+        let kk = s * p.c_s + p.k_s;
+        let delta = m * t - kk * kk;
+        let g = &sys.frequency_response(&[w])[0];
+        let (gm, gt) = (t / delta, kk / delta);
+        let dm = (g[(0, 0)] - gm).norm() / gm.norm();
+        let dt = (g[(1, 0)] - gt).norm() / gt.norm();
+        let dz = (g[(1, 0)] / g[(0, 0)] - kk / t).norm() / (kk / t).norm();
+        assert!(dm < 1e-10 && dt < 1e-10 && dz < 1e-10, "{f:.3} Hz: G_m {dm:.1e}, G_t {dt:.1e}, P_z {dz:.1e}");
+        checked += 1;
+    }
+    assert_eq!(checked, 60);
+}

@@ -88,9 +88,14 @@ fn default_realism_is_quantised_repeatable_and_near_the_model() {
     let e_sim: Vec<f64> = r.iter().zip(&a.y_m).map(|(r, y)| r - y).collect();
     let e_model: Vec<f64> = out[0].iter().map(|e| -e).collect();
     let d = rel_diff(&e_sim, &e_model);
+    // The floor is what quantisation alone can explain: an error uniform on
+    // +-q/2 has RMS q/sqrt(12); the default's mismatch and friction must
+    // move the following error by clearly more (10x), or the "realistic"
+    // default is quantisation only.
+    let quant = MOTOR_ENCODER_MM / 12f64.sqrt() / rms(&e_model);
     assert!(
-        d > 1e-6 && d < 0.2,
-        "following error off the nominal model by {d}"
+        d > 10.0 * quant && d < 0.2,
+        "following error off the nominal model by {d:.2e} (quantisation alone {quant:.2e})"
     );
 }
 
@@ -318,4 +323,62 @@ fn simulate_needs_a_two_mass_plant() {
         .assert()
         .code(2)
         .stderr(predicates::str::contains("plant.kind"));
+}
+
+/// Item 7 of issue 12: the lead error's effect on `y_t` against its closed
+/// form. With only the lead error on, the spring's motor-side end sits at
+/// `y_m + delta(y_m)`, `delta = a sin(2 pi y_m / p) + slope y_m`. At a
+/// constant 10 mm/s and p = 5 mm the sinusoid is at 2 Hz, far below the
+/// table mode (~60 Hz), so the table follows the nut quasi-statically:
+/// `y_t(with) - y_t(without) = delta(y_m)` up to the mode's dynamic gain
+/// `(f/f_t)^2 ~ 1e-3` and the motor loop's reaction through the spring
+/// (the motor loop rejects the extra force; its effect on `y_m` is bounded
+/// below by checking `y_m` too). Tolerance: 3% of the lead error's size.
+#[test]
+fn lead_error_moves_the_table_by_its_closed_form() {
+    use milc::sim::config::LeadError;
+    let cfg = axis_x();
+    let ts = cfg.ts();
+    let path = std::path::Path::new("axis_x.toml");
+    let v = 10.0; // mm/s
+    let n = (1.5 / ts) as usize;
+    // A smooth start (0.1 s raised-cosine velocity ramp), then constant v.
+    let t_ramp = 0.1;
+    let r: Vec<f64> = (0..n)
+        .map(|k| {
+            let t = k as f64 * ts;
+            if t < t_ramp {
+                v * (t / 2.0 - t_ramp / (2.0 * std::f64::consts::PI) * (std::f64::consts::PI * t / t_ramp).sin())
+            } else {
+                v * (t - t_ramp / 2.0)
+            }
+        })
+        .collect();
+    let u = vec![0.0; n];
+    let plain = Simulator::new(&cfg, SimulationConfig::ideal(), path).unwrap();
+    let mut sc = SimulationConfig::ideal();
+    sc.ideal = false;
+    let (a, p, slope) = (2e-3, 5.0, 5e-4);
+    sc.lead_error = LeadError {
+        amplitude: a,
+        period: p,
+        slope,
+    };
+    let with = Simulator::new(&cfg, sc, path).unwrap();
+    let x = plain.run(&r, &u, None, 1, &mut |_| {}).unwrap();
+    let y = with.run(&r, &u, None, 1, &mut |_| {}).unwrap();
+    let start = (0.5 / ts) as usize; // after the ramp's transient
+    let mut worst: f64 = 0.0;
+    let mut size: f64 = 0.0;
+    for k in start..n {
+        let ym = y.y_m[k];
+        let delta = a * (2.0 * std::f64::consts::PI * ym / p).sin() + slope * ym;
+        worst = worst.max((y.y_t[k] - x.y_t[k] - delta).abs());
+        size = size.max(delta.abs());
+    }
+    assert!(size > 5e-3, "the lead error is too small to test: {size}");
+    assert!(worst < 0.03 * size, "y_t shift off delta(y_m) by {worst:.3e} of {size:.3e}");
+    // It does change y_t (a simulator ignoring it would give 0 shift).
+    let shift = (start..n).map(|k| (y.y_t[k] - x.y_t[k]).abs()).fold(0.0, f64::max);
+    assert!(shift > 0.5 * size);
 }
