@@ -6,9 +6,8 @@ use milc::ilc::convergence::{contraction, gain_settling, Verdict, SETTLING_PROBE
 use milc::ilc::lifted::LiftedSolver;
 use milc::ilc::riccati::Settling;
 use milc::ilc::{LearningModel, Weights};
-use milc::io::config::{Method, Weight};
+use milc::ilc::{Method, Weight};
 use milc::lti::StateSpace;
-use milc::plant::Blocks;
 use nalgebra::DMatrix;
 
 use crate::common::*;
@@ -62,7 +61,7 @@ fn build_model_does_not_claim_convergence_at_ws_zero() {
 #[test]
 fn contraction_closed_form_equals_learning_matrices() {
     let cfg = axis_x();
-    let b = Blocks::from_config(&cfg).unwrap();
+    let b = cfg.blocks().unwrap();
     let n = 150;
     for method in [Method::Milc, Method::Dilc] {
         let mut l = cfg.learning.clone();

@@ -7,12 +7,12 @@
 use milc::ilc::lifted::{normal_matrix, LiftedSolver};
 use milc::ilc::riccati::RiccatiSolver;
 use milc::ilc::{LearningModel, Weights};
-use milc::io::config::{Method, PlantConfig, TfConfig};
-use milc::io::AxisConfig;
+use milc::ilc::Method;
+use milc::plant::{PlantConfig, TfConfig};
+use milc::config::AxisConfig;
 use milc::lti::{StateSpace, TransferFunction};
 use nalgebra::DMatrix;
 use rand::Rng;
-use milc::plant::Blocks;
 
 use crate::common::*;
 
@@ -22,7 +22,7 @@ use crate::common::*;
 /// denominator times `z^d`: `d` trailing zeros in descending powers.
 pub fn delayed_axis(dx: usize, dz: usize) -> AxisConfig {
     let mut cfg = axis_x();
-    let b = Blocks::from_config(&cfg).unwrap();
+    let b = cfg.blocks().unwrap();
     let px = TransferFunction::from_ss(&b.px).unwrap();
     let delay = |den: &[f64], d: usize| {
         let mut v = den.to_vec();
@@ -45,7 +45,7 @@ pub fn delayed_axis(dx: usize, dz: usize) -> AxisConfig {
 /// The worst relative difference (over channels, `||a - b|| / ||b||`) of the
 /// Riccati and the lifted `f_{j+1}` for one trial of the axis.
 fn riccati_vs_lifted(cfg: &AxisConfig, method: Method, n: usize) -> f64 {
-    let b = Blocks::from_config(cfg).unwrap();
+    let b = cfg.blocks().unwrap();
     let model = LearningModel::new(method, &b, &cfg.learning).unwrap();
     let r_d = raised_cosine(n, 2.0);
     // The first trial of `init` without the inverse: u = 0, r = r_d; the
@@ -117,7 +117,7 @@ fn riccati_equals_lifted_with_delays_on_px() {
                 cfg.controller.kvp = 0.03;
                 cfg.controller.kvi = 0.3;
             }
-            let b = Blocks::from_config(&cfg).unwrap();
+            let b = cfg.blocks().unwrap();
             if !b.position_loop().unwrap().is_stable() {
                 continue;
             }
@@ -144,7 +144,7 @@ fn stationary_shortcut_on_delayed_axes_equals_full_recursion() {
     let n = 7000;
     for (dx, dz) in [(0, 10), (0, 20), (1, 20)] {
         let cfg = delayed_axis(dx, dz);
-        let b = Blocks::from_config(&cfg).unwrap();
+        let b = cfg.blocks().unwrap();
         for method in [Method::Dilc, Method::Milc] {
             let model = LearningModel::new(method, &b, &cfg.learning).unwrap();
             let w = &model.weights;

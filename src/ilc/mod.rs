@@ -9,12 +9,16 @@ pub mod convergence;
 pub mod dare;
 pub mod guard;
 pub mod inverse;
+pub mod iteration;
 pub mod lifted;
 pub mod limits;
 pub mod model;
+pub mod model_file;
 pub mod riccati;
+pub mod settings;
 pub mod step;
 pub mod update;
 
 pub use model::{LearningModel, Weights};
+pub use settings::{LearningSection, Method, Solver as SolverKind, Weight};
 pub use update::{Solution, Solver};
