@@ -71,13 +71,20 @@ impl MachineConfig {
                 Error::config(
                     path,
                     "axis.sample_rate_hz",
-                    format!("must be a positive finite number between 1 and 1e6 Hz, found {}", num(rate)),
+                    format!(
+                        "must be a positive finite number between 1 and 1e6 Hz, found {}",
+                        num(rate)
+                    ),
                 ),
                 &text,
             ));
         }
-        cfg.controller.check(path).map_err(|e| with_line(e, &text))?;
-        cfg.plant.check(path, 1.0 / rate).map_err(|e| with_line(e, &text))?;
+        cfg.controller
+            .check(path)
+            .map_err(|e| with_line(e, &text))?;
+        cfg.plant
+            .check(path, 1.0 / rate)
+            .map_err(|e| with_line(e, &text))?;
         Ok(cfg)
     }
 
@@ -102,7 +109,7 @@ impl AxisConfig {
 
     /// Read, parse and check a configuration file.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::io::read::read_text(path)?;
         Self::parse(&text, path)
     }
 

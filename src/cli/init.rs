@@ -6,10 +6,10 @@
 
 use std::path::PathBuf;
 
-use milc::io::{write_all_atomic, Overwrite};
+use milc::io::WritePlan;
 use milc::run::{check_run_config_slot, start, RUN_CONFIG};
 
-use super::common::MethodArg;
+use super::common::{print_out, MethodArg};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -40,34 +40,48 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let run = start(&a.config, a.method.map(Into::into), &a.reference)?;
     check_run_config_slot(&a.out, &run.sidecar.config_digest, a.force)?;
-    std::fs::create_dir_all(&a.out).map_err(|e| milc::Error::io(&a.out, e))?;
     let (out, side, cfg) = (
         a.out.join("ff_00.csv"),
         a.out.join("ff_00.json"),
         a.out.join(RUN_CONFIG),
     );
-    let mode = if a.force {
-        Overwrite::Allow
-    } else {
-        Overwrite::Refuse
-    };
-    let ff = run.ff.to_csv();
-    let json = run.sidecar_json();
-    let mut files: Vec<(&std::path::Path, &[u8])> = vec![(&out, &ff), (&side, &json)];
-    // The same configuration already in the folder stays as it is.
-    if !cfg.exists() || a.force {
-        files.push((&cfg, run.config_text.as_bytes()));
+    // One plan: never over the config or the reference (by path or
+    // identity), existing files only with --force, all or none, the folder
+    // created and locked (issue 15).
+    let mut plan = WritePlan::new(a.force);
+    plan.input(&a.config)
+        .input(&a.reference)
+        .folder(&a.out)
+        .output(&out)
+        .output(&side);
+    // The same configuration already in the folder stays as it is (and a
+    // config that *is* the folder's axis.toml is an input, never rewritten).
+    let is_input = cfg
+        .canonicalize()
+        .ok()
+        .is_some_and(|c| a.config.canonicalize().ok() == Some(c));
+    let write_cfg = !cfg.exists() || (a.force && !is_input);
+    if write_cfg {
+        plan.output(&cfg);
     }
-    write_all_atomic(&files, mode)?;
+    plan.check()?;
+    let ff = run.ff.checked_csv(&out)?;
+    let json = run.sidecar_json();
     let s = &run.sidecar;
-    println!(
-        "wrote {} ({} samples, {:.3} s), {} and {}; RMS(P_z r_0 - r_d) = {:.3e} um",
+    // Printed before the commit: a full stdout writes nothing.
+    print_out(&format!(
+        "wrote {} ({} samples, {:.3} s), {} and {}; RMS(P_z r_0 - r_d) = {:.3e} um\n",
         out.display(),
         s.samples,
         s.samples as f64 * s.ts,
         side.display(),
         cfg.display(),
         s.inverse_rms_um
-    );
+    ))?;
+    let mut files: Vec<&[u8]> = vec![&ff, &json];
+    if write_cfg {
+        files.push(run.config_text.as_bytes());
+    }
+    plan.commit(&files)?;
     Ok(())
 }

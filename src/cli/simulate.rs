@@ -8,11 +8,13 @@ use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use milc::config::AxisConfig;
 use milc::io::naming::trial_index;
-use milc::io::table::{format_csv, time_column};
-use milc::io::{write_atomic, Feedforward, Overwrite, Trial};
+use milc::io::table::{check_writable, format_csv, time_column};
+use milc::io::{Feedforward, Trial, WritePlan};
 use milc::sim::excite::{ExcitationKind, ExcitationSpec};
 use milc::sim::{trial_seed, SimulationConfig, Simulator};
 use milc::Error;
+
+use super::common::note;
 
 /// `--excite` values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -73,9 +75,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let folder = milc::run::folder_of(a.ff.as_ref().unwrap_or(&a.out));
     let rc = milc::run::resolve(a.config.as_deref(), &folder, a.force)?;
     if rc.source == milc::run::ConfigSource::RunFolder {
-        eprintln!("milc: using the run's configuration {}", rc.path.display());
+        note!("milc: using the run's configuration {}", rc.path.display());
     }
     let (cfg, config_path): (AxisConfig, PathBuf) = (rc.config, rc.path);
+    // The recorder is the one command that writes a trial_* file; never
+    // over its inputs, over an existing record only with --force.
+    let mut plan = WritePlan::new(a.force);
+    plan.input(&config_path).recording(&a.out);
+    if let Some(f) = &a.ff {
+        plan.input(f);
+    }
     let sim_cfg = if a.ideal {
         SimulationConfig::ideal()
     } else {
@@ -130,18 +139,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         Some(f) => (f.r.as_slice(), f.u.as_slice()),
         None => (zeros.as_slice(), zeros.as_slice()),
     };
-    let overwrite = if a.force {
-        Overwrite::Allow
-    } else {
-        Overwrite::Refuse
-    };
-    if overwrite == Overwrite::Refuse && a.out.exists() {
-        return Err(Error::Usage(format!(
-            "{}: already exists; milc does not replace a recorded trial unless you pass --force",
-            a.out.display()
-        ))
-        .into());
-    }
+    plan.check()?;
     let bar = progress_bar(n);
     let rec = sim.run(r, u, excitation.as_deref(), seed, &mut |k| {
         bar.set_position(k as u64)
@@ -150,13 +148,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let bytes = match (&excitation, ff) {
         (Some(x), _) => {
             let t = time_column(n, ts);
-            format_csv(&[
+            let cols: [(&str, &[f64]); 5] = [
                 ("t", &t),
                 ("tau", &rec.tau),
                 ("y_m", &rec.y_m),
                 ("y_t", &rec.y_t),
                 ("x", x),
-            ])
+            ];
+            check_writable(&a.out, &cols)?;
+            format_csv(&cols)
         }
         (None, Some(f)) => Trial {
             ts,
@@ -168,10 +168,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             u_c: Some(rec.u_c),
             tau: Some(rec.tau),
         }
-        .to_csv(),
+        .checked_csv(&a.out)?,
         (None, None) => unreachable!("n was found"),
     };
-    write_atomic(&a.out, &bytes, overwrite)?;
+    plan.commit(&[&bytes])?;
     Ok(())
 }
 

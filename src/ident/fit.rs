@@ -166,8 +166,7 @@ fn mode_of_s(s: Complex<f64>) -> Mode {
 pub fn two_mass_modes(p: &TwoMassParams) -> Modes {
     let sys = p.continuous();
     let mut res: Vec<Mode> = sys
-        .a
-        .complex_eigenvalues()
+        .poles()
         .iter()
         .filter(|l| l.im > 0.0)
         .map(|&l| mode_of_s(l))
@@ -669,13 +668,7 @@ pub fn fit_tf_delay(frf: &Frf, ts: f64, nb: usize, na: usize, fit_delay: bool) -
 }
 
 /// [`fit_tf`] that also says whether the iterations converged.
-pub fn fit_tf_report(
-    frf: &Frf,
-    ts: f64,
-    nb: usize,
-    na: usize,
-    iterations: usize,
-) -> Result<TfFit> {
+pub fn fit_tf_report(frf: &Frf, ts: f64, nb: usize, na: usize, iterations: usize) -> Result<TfFit> {
     if nb > na {
         return Err(Error::Usage(format!(
             "transfer function order {nb}/{na}: the numerator degree must not exceed the denominator's"

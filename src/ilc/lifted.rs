@@ -44,6 +44,13 @@ pub fn normal_matrix(h: &DMatrix<f64>, w: &Weights, n: usize) -> DMatrix<f64> {
 
 impl LiftedSolver {
     pub fn new(sys: &StateSpace, w: &Weights, n: usize) -> Result<Self> {
+        super::budget::check_lifted(
+            sys.n_inputs(),
+            sys.n_outputs(),
+            n,
+            "the lifted solver",
+            "Use --solver riccati (the default): O(N) time and memory, the same minimiser of eq. (5).",
+        )?;
         let h = sys.lifted(n);
         let x = normal_matrix(&h, w, n);
         let chol = Cholesky::new(x).ok_or_else(|| {
@@ -130,12 +137,32 @@ impl LiftedSolver {
 /// Theorem 2's contraction factor `||L_u - L_e H||_2 = ||X^{-1} W_r||_2`
 /// (eq. 36) for `n` samples. For `W_r = w_r I` it is `w_r / lambda_min(X)`
 /// (eq. 37); for per-channel `w_r` it is computed (largest singular value).
+///
+/// The computation is dense, O((m N)^3) time and O((p N)(m N)) memory, so
+/// its cost is checked against the machine's memory *before* anything is
+/// allocated ([`super::budget`]; `--samples 18446744073709551615` overflowed
+/// the allocator, issue 15).
 pub fn contraction_factor(sys: &StateSpace, w: &Weights, n: usize) -> Result<f64> {
+    super::budget::check_lifted(
+        sys.n_inputs(),
+        sys.n_outputs(),
+        n,
+        "the contraction factor of Theorem 2 (dense)",
+        "Check it on fewer samples (build-model --samples 400: the factor hardly depends on N).",
+    )?;
     let h = sys.lifted(n);
     let x = normal_matrix(&h, w, n);
     let r0 = w.r[0];
     if w.r.iter().all(|&r| r == r0) {
-        let eig = x.symmetric_eigenvalues();
+        // Symmetric QR with a bounded iteration count (LAPACK's 30 per eigenvalue).
+        let dim = x.nrows();
+        let eig = nalgebra::SymmetricEigen::try_new(x, f64::EPSILON, 30 * dim.max(10))
+            .ok_or_else(|| {
+                Error::Numeric(format!(
+                    "the eigenvalues of X ({dim}x{dim}) did not converge"
+                ))
+            })?
+            .eigenvalues;
         let lmin = eig.iter().copied().fold(f64::INFINITY, f64::min);
         if !(lmin > 0.0) {
             return Err(Error::Numeric("X is not positive definite".into()));

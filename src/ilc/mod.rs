@@ -5,6 +5,7 @@
 //! `r_0 = P_z^{-1} r_d` ([`inverse`]).
 
 pub mod align;
+pub mod budget;
 pub mod convergence;
 pub mod dare;
 pub mod guard;
@@ -14,6 +15,7 @@ pub mod lifted;
 pub mod limits;
 pub mod model;
 pub mod model_file;
+pub mod plausibility;
 pub mod riccati;
 pub mod settings;
 pub mod step;

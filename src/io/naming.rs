@@ -19,12 +19,27 @@ pub fn trial_index(path: &Path) -> Option<(u32, usize)> {
     Some((digits.parse().ok()?, digits.len()))
 }
 
-/// `ff_{NN+1}.csv` beside `trial_NN.csv`.
+/// `ff_{NN+1}.csv` beside `trial_NN.csv` (None for a name that is no
+/// trial's, or whose NN is the last index: the next one does not wrap to 0).
 pub fn next_ff_path(trial: &Path) -> Option<(PathBuf, u32)> {
     let (nn, width) = trial_index(trial)?;
-    let next = nn + 1;
+    let next = nn.checked_add(1)?;
     let name = format!("ff_{next:0width$}.csv");
     Some((trial.with_file_name(name), next))
+}
+
+/// The iteration after `trial_NN[x].csv`'s, refused when it would wrap
+/// (`trial_4294967295.csv` once learned into `ff_0000000000.csv`, issue 15).
+pub fn next_iteration(trial: &Path) -> crate::error::Result<Option<u32>> {
+    match trial_index(trial) {
+        None => Ok(None),
+        Some((nn, _)) => nn.checked_add(1).map(Some).ok_or_else(|| {
+            crate::error::Error::Usage(format!(
+                "{}: iteration {nn} is the last index milc numbers; start a new run (milc init) with trial_00.csv",
+                trial.display()
+            ))
+        }),
+    }
 }
 
 /// The sidecar `ff_NN.json` of `ff_NN.csv`.
@@ -59,8 +74,9 @@ pub fn learn_outputs(
     inputs: &[&Path],
     force: bool,
 ) -> Result<(PathBuf, PathBuf, Option<u32>)> {
+    let next = next_iteration(first)?;
     let (out, iteration) = match (out, next_ff_path(first)) {
-        (Some(o), _) => (o.to_path_buf(), trial_index(first).map(|(nn, _)| nn + 1)),
+        (Some(o), _) => (o.to_path_buf(), next),
         (None, Some((p, nn))) => (p, Some(nn)),
         (None, None) => {
             return Err(Error::Usage(format!(
@@ -90,16 +106,10 @@ pub fn learn_outputs(
             )));
         }
     }
-    if !force {
-        for p in [&out, &side] {
-            if p.exists() {
-                return Err(Error::Usage(format!(
-                    "{}: already exists; milc does not replace it unless you pass --force",
-                    p.display()
-                )));
-            }
-        }
-    }
+    // Existing outputs (and --force) are the write plan's to check
+    // (io::output): under the folder lock, after a dead run's torn pair
+    // has been undone.
+    let _ = force;
     Ok((out, side, iteration))
 }
 
