@@ -77,6 +77,9 @@ struct Sidecar<'a> {
     alignment: &'a [Alignment],
     /// With several trials: their non-repetitive part.
     averaging: Option<&'a Averaging>,
+    /// Per trial read through `[trace]`: decimation and how far the start moved.
+    #[serde(skip_serializing_if = "<[_]>::is_empty")]
+    trace: &'a [milc::io::trace::TraceReport],
     /// The divergence guard's comparisons.
     guard: &'a GuardReport,
     /// The feedforward limits' findings.
@@ -110,7 +113,7 @@ fn same_file(a: &Path, b: &Path) -> bool {
 pub fn run(a: Args) -> anyhow::Result<()> {
     let first = a.trial[0].clone();
     // The model, and with a config its limits, guard and the H_M predictor.
-    let (model, kind, limits, guard_cfg, predictor, weights_file) = match (&a.config, &a.model) {
+    let (model, kind, limits, guard_cfg, predictor, weights_file, trace_map) = match (&a.config, &a.model) {
         (Some(c), _) => {
             let cfg = load_config(c, a.method, a.solver)?;
             let (blocks, model) = milc::ilc::model::from_config(&cfg, c, cfg.learning.method)?;
@@ -124,6 +127,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 guard_cfg,
                 Some(predictor),
                 c.clone(),
+                cfg.trace.clone(),
             )
         }
         (None, Some(m)) => {
@@ -148,6 +152,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 GuardConfig::default(),
                 predictor,
                 m.clone(),
+                None,
             )
         }
         (None, None) => unreachable!("clap requires --config or --model"),
@@ -179,20 +184,29 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     // wrong. Check each trial against what was played, align.
     let mut trials = Vec::with_capacity(a.trial.len());
     let mut alignments: Vec<Alignment> = Vec::new();
+    let mut traces = Vec::new();
     for (p, ffp) in a.trial.iter().zip(&played) {
-        // The trial and the feedforward it played are read side by side (two
-        // cores; a million-sample trial is ~90 MB of text, its ff ~60 MB).
         let ts = model.ts();
-        let (t, ff) = std::thread::scope(|sc| {
-            let ffh = ffp
-                .as_ref()
-                .map(|fp| sc.spawn(move || Feedforward::read(fp, Some(ts))));
-            let t = Trial::read(p, Some(ts));
-            let ff = ffh.map(|h| h.join().expect("feedforward reader panicked"));
-            (t, ff)
-        });
-        let t = t?;
-        let ff = ff.transpose()?;
+        let (t, res, ff) = if let Some(tm) = &trace_map {
+            // A trace is cut by the played feedforward: read that first.
+            let ff = ffp.as_ref().map(|fp| Feedforward::read(fp, Some(ts))).transpose()?;
+            let (t, res, rep) = milc::io::trace::read_recorded(p, Some(tm), ts, ff.as_ref())?;
+            traces.extend(rep);
+            (t, res, ff)
+        } else {
+            // The trial and the feedforward it played are read side by side (two
+            // cores; a million-sample trial is ~90 MB of text, its ff ~60 MB).
+            let (t, ff) = std::thread::scope(|sc| {
+                let ffh = ffp
+                    .as_ref()
+                    .map(|fp| sc.spawn(move || Feedforward::read(fp, Some(ts))));
+                let t = Trial::read_with_resolution(p, Some(ts));
+                let ff = ffh.map(|h| h.join().expect("feedforward reader panicked"));
+                (t, ff)
+            });
+            let (t, res) = t?;
+            (t, res, ff.transpose()?)
+        };
         let (mut al, aligned) = align::analyse(&t, ff.as_ref(), predictor.as_ref());
         let t = if a.align {
             al.applied = true;
@@ -201,7 +215,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             t
         };
         if let (Some(ff), Some(fp)) = (&ff, ffp) {
-            t.check_played(p, ff, fp).map_err(|e| {
+            t.check_played_within(p, ff, fp, &res).map_err(|e| {
                 if !a.align && al.recording_delay_samples.unwrap_or(0) != 0 {
                     anyhow::Error::new(e).context(format!(
                         "the recording of {} lags the feedforward by {} samples: pass --align to correct it",
@@ -320,7 +334,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         let mut s = 0.0;
         let mut same_task = true;
         for p in &prev_trials {
-            let t = Trial::read(p, Some(model.ts()))?;
+            let ff = match (&trace_map, played_ff_path(p)) {
+                (Some(_), Some(fp)) => Some(Feedforward::read(&fp, Some(model.ts()))?),
+                _ => None,
+            };
+            let (t, _, _) =
+                milc::io::trace::read_recorded(p, trace_map.as_ref(), model.ts(), ff.as_ref())?;
             same_task &= t.len() == trial.len()
                 && milc::io::files::first_mismatch(&t.r_d, &trial.r_d).is_none();
             s += milc::metrics::rms(&t.e_z()) * milc::metrics::UM_PER_MM;
@@ -369,6 +388,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let sidecar = Sidecar {
         report: &step.report,
         alignment: &alignments,
+        trace: &traces,
         averaging: averaging.as_ref(),
         guard: &guard_report,
         limits: &limit_report,
@@ -427,6 +447,21 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                         if al.applied { " (corrected)" } else { "" }
                     );
                 }
+            }
+            for t in &traces {
+                println!(
+                    "trace {}: {} Hz, every {} sample(s) kept; start moved by {} trace samples ({:.6} s, {}), {} cut after the motion",
+                    t.file,
+                    t.trace_rate_hz,
+                    t.decimation,
+                    t.start_shift_samples,
+                    t.start_shift_s,
+                    match &t.matched_on {
+                        Some(on) => format!("matching {on} against the played r"),
+                        None => "by the time column".to_string(),
+                    },
+                    t.cut_after_samples
+                );
             }
             for c in &guard_report.checks {
                 println!(

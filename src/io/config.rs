@@ -42,6 +42,9 @@ pub struct AxisConfig {
     /// `[guard]`: the divergence guard's settings.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub guard: Option<toml::Table>,
+    /// `[trace]`: how the machine's trace tool lays out a recorded trial.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trace: Option<super::trace::TraceMapping>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -336,6 +339,9 @@ impl AxisConfig {
         // so that a bad key is refused when the config is read, by every command.
         crate::ilc::limits::Limits::from_table(self.limits.as_ref(), path)?;
         crate::ilc::guard::GuardConfig::from_table(self.guard.as_ref(), path)?;
+        if let Some(t) = &self.trace {
+            t.check(path)?;
+        }
         // The update needs `D'QD + R + S` positive definite per channel, and
         // numerically so: beyond wq / (wr + ws) = MAX_WEIGHT_RATIO the normal
         // matrix is singular in double precision.

@@ -150,6 +150,22 @@ impl Trial {
 
     /// Parse a trial from bytes; `path` is only used in messages.
     pub fn parse(bytes: &[u8], path: &Path, ts: Option<f64>) -> Result<Self> {
+        Self::parse_with_resolution(bytes, path, ts).map(|x| x.0)
+    }
+
+    /// [`Trial::read`], with the resolution its text records `r_d`, `r`,
+    /// `u` to (for [`Trial::check_played_within`]).
+    pub fn read_with_resolution(path: &Path, ts: Option<f64>) -> Result<(Self, Resolution)> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        Self::parse_with_resolution(&bytes, path, ts)
+    }
+
+    /// [`Trial::parse`], with the resolution of `r_d`, `r`, `u`.
+    pub fn parse_with_resolution(
+        bytes: &[u8],
+        path: &Path,
+        ts: Option<f64>,
+    ) -> Result<(Self, Resolution)> {
         let (mut t, ts) = parse(
             bytes,
             path,
@@ -157,7 +173,12 @@ impl Trial {
             &["u_c", "tau"],
             ts,
         )?;
-        Ok(Trial {
+        let res = Resolution {
+            r_d: t.quantum("r_d"),
+            r: t.quantum("r"),
+            u: t.quantum("u"),
+        };
+        let trial = Trial {
             ts,
             r_d: take(&mut t, "r_d"),
             r: take(&mut t, "r"),
@@ -166,7 +187,8 @@ impl Trial {
             y_t: take(&mut t, "y_t"),
             u_c: t.take("u_c"),
             tau: t.take("tau"),
-        })
+        };
+        Ok((trial, res))
     }
 
     pub fn to_csv(&self) -> Vec<u8> {
@@ -211,9 +233,28 @@ pub const MATCH_REL: f64 = 1e-7;
 
 /// The first sample where `a` and `b` differ beyond the match tolerance.
 pub fn first_mismatch(a: &[f64], b: &[f64]) -> Option<usize> {
+    first_mismatch_within(a, b, 0.0)
+}
+
+/// [`first_mismatch`] for a recording `a` that resolves only `quantum`
+/// (its text's last digit, or a trace's count): a played value rounded to
+/// it differs by up to half of it, so that much more is allowed. A changed
+/// trajectory still differs by far more than half a count.
+pub fn first_mismatch_within(a: &[f64], b: &[f64], quantum: f64) -> Option<usize> {
+    let q = 0.5 * quantum * (1.0 + 1e-9);
     a.iter()
         .zip(b)
-        .position(|(x, y)| (x - y).abs() > MATCH_ABS + MATCH_REL * x.abs().max(y.abs()))
+        .position(|(x, y)| (x - y).abs() > MATCH_ABS + q + MATCH_REL * x.abs().max(y.abs()))
+}
+
+/// The resolution with which a trial recorded its `r_d`, `r`, `u` (mm,
+/// mm, mm/s; 0 where it holds them to the last bit), for
+/// [`Trial::check_played_within`].
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct Resolution {
+    pub r_d: f64,
+    pub r: f64,
+    pub u: f64,
 }
 
 /// The file line of data row `k` (one header row, no blank lines).
@@ -228,6 +269,18 @@ impl Trial {
     /// means the wrong file was played or recorded, and learning from it
     /// would compute a correction for the wrong command.
     pub fn check_played(&self, path: &Path, ff: &Feedforward, ff_path: &Path) -> Result<()> {
+        self.check_played_within(path, ff, ff_path, &Resolution::default())
+    }
+
+    /// [`Trial::check_played`] for a trial that recorded `r_d`, `r`, `u`
+    /// only to `res` (see [`Trial::read_with_resolution`]).
+    pub fn check_played_within(
+        &self,
+        path: &Path,
+        ff: &Feedforward,
+        ff_path: &Path,
+        res: &Resolution,
+    ) -> Result<()> {
         if self.len() != ff.len() {
             return Err(Error::input(
                 path,
@@ -241,28 +294,31 @@ impl Trial {
                 ),
             ));
         }
-        let checks: [(&str, &[f64], &[f64], &str); 3] = [
+        let checks: [(&str, &[f64], &[f64], f64, &str); 3] = [
             (
                 "r_d",
                 &self.r_d,
                 &ff.r_d,
+                res.r_d,
                 "the desired trajectory changed between iterations; learning carries over only for the same r_d: start again with `milc init` for the new reference",
             ),
             (
                 "r",
                 &self.r,
                 &ff.r,
+                res.r,
                 "the trial did not play this feedforward; play it, or move the wrong file away (if the recording is shifted in time, --align corrects it)",
             ),
             (
                 "u",
                 &self.u,
                 &ff.u,
+                res.u,
                 "the trial did not play this feedforward; play it, or move the wrong file away (if the recording is shifted in time, --align corrects it)",
             ),
         ];
-        for (name, a, b, why) in checks {
-            if let Some(k) = first_mismatch(a, b) {
+        for (name, a, b, q, why) in checks {
+            if let Some(k) = first_mismatch_within(a, b, q) {
                 return Err(Error::input(
                     path,
                     row_line(k),

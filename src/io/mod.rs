@@ -7,6 +7,7 @@ pub mod files;
 pub mod model_file;
 pub mod naming;
 pub mod table;
+pub mod trace;
 
 pub use atomic::{write_all_atomic, write_atomic, Overwrite};
 pub use config::AxisConfig;

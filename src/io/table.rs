@@ -30,6 +30,8 @@ pub struct Table {
     /// (blank lines between them, which the reader skips), so that messages
     /// after reading still point at the right line.
     row_lines: Option<Vec<usize>>,
+    /// Per column: the step its text resolves (see [`text_quantum`]).
+    quanta: Vec<f64>,
 }
 
 impl Table {
@@ -129,6 +131,18 @@ impl Table {
         Ok(ts)
     }
 
+    /// The resolution of a column's text: the finest [`text_quantum`] of
+    /// its non-zero cells (a cell `1.2` in a column rounded to 4 decimals
+    /// just happens to lie on a coarser grid); 0 for a column not read or
+    /// all zero. A trial written with 4 decimals of mm records `r` to
+    /// 0.1 um, one from milc (ryu) to the last bit.
+    pub fn quantum(&self, name: &str) -> f64 {
+        self.names
+            .iter()
+            .position(|n| n == name)
+            .map_or(0.0, |i| self.quanta[i])
+    }
+
     /// 1-based field number of a column in the file (0 if unknown).
     pub fn column_number(&self, name: &str) -> usize {
         self.names
@@ -217,6 +231,7 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
     let mut record = csv::ByteRecord::new();
     let mut first_data_line = 0;
     let mut row_lines: Option<Vec<usize>> = None;
+    let mut quanta = vec![f64::INFINITY; names.len()];
     loop {
         match rdr.read_byte_record(&mut record) {
             Ok(false) => break,
@@ -274,6 +289,9 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
                     ),
                 ));
             }
+            if v != 0.0 {
+                quanta[c] = quanta[c].min(text_quantum(std::str::from_utf8(field).unwrap_or("")));
+            }
             data[c].push(v);
         }
     }
@@ -292,7 +310,25 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
         first_data_line,
         row_lines,
         field_index,
+        quanta: quanta
+            .into_iter()
+            .map(|q| if q.is_finite() { q } else { 0.0 })
+            .collect(),
     })
+}
+
+/// The step a number's text resolves: `10^-d` for `d` decimals (with an
+/// exponent, `10^(e-d)`), 1 for an integer. `"0.1235"` -> 1e-4, `"12"` -> 1,
+/// `"1.5e-3"` -> 1e-4. Used to allow a recording the precision it was
+/// written with (a trace in counts, a trial rounded to 0.1 um).
+pub fn text_quantum(s: &str) -> f64 {
+    let s = s.trim();
+    let (mant, exp) = match s.find(['e', 'E']) {
+        Some(i) => (&s[..i], s[i + 1..].parse::<i32>().unwrap_or(0)),
+        None => (s, 0),
+    };
+    let decimals = mant.find('.').map_or(0, |i| mant.len() - i - 1) as i32;
+    10f64.powi(exp - decimals)
 }
 
 /// A float from a CSV field, accepting surrounding spaces.
