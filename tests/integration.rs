@@ -10,4 +10,5 @@ mod lti;
 mod regression;
 mod report;
 mod sim;
+mod trace;
 mod trajectory;

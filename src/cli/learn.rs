@@ -27,6 +27,7 @@ use milc::ilc::step::learn_step;
 use milc::ilc::Solver;
 use milc::io::files::{average_trials, Averaging};
 use milc::io::model_file::ModelFile;
+use milc::io::trace::Played;
 use milc::io::naming::{is_trial_name, next_ff_path, sidecar_path, trial_index};
 use milc::io::{write_all_atomic, Feedforward, Overwrite, Trial};
 use milc::lti::StateSpace;
@@ -190,7 +191,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         let (t, res, ff) = if let Some(tm) = &trace_map {
             // A trace is cut by the played feedforward: read that first.
             let ff = ffp.as_ref().map(|fp| Feedforward::read(fp, Some(ts))).transpose()?;
-            let (t, res, rep) = milc::io::trace::read_recorded(p, Some(tm), ts, ff.as_ref())?;
+            let y_m = ff.as_ref().zip(predictor.as_ref()).and_then(|(f, h)| align::expected_y_m(h, f));
+            let played = ff.as_ref().map(|ff| Played { ff, y_m: y_m.as_deref() });
+            let (t, res, rep) = milc::io::trace::read_recorded(p, Some(tm), ts, played)?;
             traces.extend(rep);
             (t, res, ff)
         } else {
@@ -338,8 +341,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 (Some(_), Some(fp)) => Some(Feedforward::read(&fp, Some(model.ts()))?),
                 _ => None,
             };
+            let y_m = ff.as_ref().zip(predictor.as_ref()).and_then(|(f, h)| align::expected_y_m(h, f));
+            let played = ff.as_ref().map(|ff| Played { ff, y_m: y_m.as_deref() });
             let (t, _, _) =
-                milc::io::trace::read_recorded(p, trace_map.as_ref(), model.ts(), ff.as_ref())?;
+                milc::io::trace::read_recorded(p, trace_map.as_ref(), model.ts(), played)?;
             same_task &= t.len() == trial.len()
                 && milc::io::files::first_mismatch(&t.r_d, &trial.r_d).is_none();
             s += milc::metrics::rms(&t.e_z()) * milc::metrics::UM_PER_MM;
@@ -457,7 +462,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                     t.start_shift_samples,
                     t.start_shift_s,
                     match &t.matched_on {
-                        Some(on) => format!("matching {on} against the played r"),
+                        Some(on) => format!("matching {on}"),
                         None => "by the time column".to_string(),
                     },
                     t.cut_after_samples

@@ -184,6 +184,25 @@ fn shift_all(trial: &mut Trial, d: i64, all: bool) {
     }
 }
 
+/// The model's motor position `y_m` over the whole of the played `ff`:
+/// what a trace's recorded `y_m` is matched against to find where the
+/// motion starts (`io::trace`). Against the played `r` itself, the match
+/// would take the position loop's lag (`1/kpp` without velocity
+/// feedforward: 22 samples at 4 kHz for the shipped axis) for a shift.
+pub fn expected_y_m(predictor: &StateSpace, ff: &Feedforward) -> Option<Vec<f64>> {
+    let t = Trial {
+        ts: ff.ts,
+        r_d: ff.r_d.clone(),
+        r: ff.r.clone(),
+        u: ff.u.clone(),
+        y_m: Vec::new(),
+        y_t: Vec::new(),
+        u_c: None,
+        tau: None,
+    };
+    predict(predictor, &t, ff.len()).map(|p| p.0)
+}
+
 /// The predicted `[y_m, y_t]` of `predictor` (`H_M`: `[u; r] -> [y_m - r; y_t]`).
 /// The axis rests at `r_d[0]` before the trial, so the prediction is made
 /// for the motion relative to that position (zero initial state of the

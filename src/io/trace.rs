@@ -637,7 +637,9 @@ pub struct TraceReport {
     /// Every `decimation`-th trace sample is a controller sample.
     pub decimation: usize,
     pub start: Start,
-    /// With `start = "match"`: the signal matched against the played `r` (`y_m`, or `r` when recorded).
+    /// With `start = "match"`: what was matched: the recorded `r` against
+    /// the played one (exact), else the recorded `y_m` against the model's
+    /// (lag-free), else against the played `r` (biased by the loop's lag).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub matched_on: Option<String>,
     /// Trace samples before the feedforward's first sample (cut away): how far the start moved.
@@ -656,14 +658,25 @@ pub struct TraceReport {
     pub resolution: Resolution,
 }
 
+/// What was played in a trial, for cutting its trace.
+#[derive(Debug, Clone, Copy)]
+pub struct Played<'a> {
+    /// The `ff_NN.csv` played.
+    pub ff: &'a Feedforward,
+    /// The motor position the model expects from it (`ilc::align::expected_y_m`),
+    /// when a model is at hand: the recorded `y_m` is matched against it.
+    /// Without it, against the played `r`, which the position loop's lag biases.
+    pub y_m: Option<&'a [f64]>,
+}
+
 /// Read `path` through `m` and make the trial at the controller period `ts`:
-/// decimated, cut to the span of `played` (the `ff_NN.csv` played in it),
-/// with `r_d`, `r`, `u` from `played` where the trace does not record them.
+/// decimated, cut to the span of the feedforward `played` in it, with
+/// `r_d`, `r`, `u` from that feedforward where the trace does not record them.
 pub fn read_trial(
     path: &Path,
     m: &TraceMapping,
     ts: f64,
-    played: Option<&Feedforward>,
+    played: Option<Played>,
 ) -> Result<(Trial, TraceReport)> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let table = parse_trace(&bytes, path, m)?;
@@ -676,8 +689,10 @@ pub fn trial_from_trace(
     path: &Path,
     m: &TraceMapping,
     ts: f64,
-    played: Option<&Feedforward>,
+    played: Option<Played>,
 ) -> Result<(Trial, TraceReport)> {
+    let expected_y_m = played.and_then(|p| p.y_m);
+    let played = played.map(|p| p.ff);
     let n_tr = tr.len();
     let dt = tr.period.unwrap_or(ts);
     let ratio = ts / dt;
@@ -736,15 +751,17 @@ pub fn trial_from_trace(
                     path.display()
                 ))
             })?;
-            let (on, x) = match tr.signal("r") {
-                Some(r) => ("r", r),
-                None => ("y_m", tr.signal("y_m").expect("y_m is always mapped")),
+            let y_m = tr.signal("y_m").expect("y_m is always mapped");
+            let (on, x, target) = match (tr.signal("r"), expected_y_m) {
+                (Some(r), _) => ("recorded r vs played r", r, ff.r.as_slice()),
+                (None, Some(e)) if e.len() == ff.len() => ("y_m vs model y_m", y_m, e),
+                _ => ("y_m vs played r", y_m, ff.r.as_slice()),
             };
             let need = dec * (ff.len().saturating_sub(1)) + 1;
             if ff.len() < 2 || n_tr < need {
                 return Err(short_error(path, last_line, n_tr, dec, dt, ff.len()));
             }
-            let (s, rms) = best_shift(x, &ff.r, dec);
+            let (s, rms) = best_shift(x, target, dec);
             (s, Some(on.to_string()), Some(rms * 1e3))
         }
     };
@@ -912,7 +929,7 @@ pub fn read_recorded(
     path: &Path,
     mapping: Option<&TraceMapping>,
     ts: f64,
-    played: Option<&Feedforward>,
+    played: Option<Played>,
 ) -> Result<(Trial, Resolution, Option<TraceReport>)> {
     match mapping {
         Some(m) => {
