@@ -22,6 +22,7 @@
 //! update, the inverse `r_0 = P_z^{-1} r_d`), [`io`] (files).
 
 pub mod error;
+pub mod export;
 pub mod ident;
 pub mod ilc;
 pub mod io;
@@ -29,6 +30,7 @@ pub mod lti;
 pub mod metrics;
 pub mod plant;
 pub mod report;
+pub mod signal;
 pub mod sim;
 pub mod trajectory;
 

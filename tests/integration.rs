@@ -3,6 +3,7 @@
 mod bad_input;
 mod cli;
 mod common;
+mod export;
 mod fuzz;
 mod ident;
 mod ilc;

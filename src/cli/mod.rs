@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 
 mod build_model;
 mod common;
+mod export;
 mod identify;
 mod init;
 mod learn;
@@ -25,6 +26,8 @@ pub struct Cli {
 pub enum Command {
     /// Form the learning model (DILC or MILC) from a config, check it, write it.
     BuildModel(build_model::Args),
+    /// Write a feedforward in the form a controller plays (halstreamer, fixed-point tables).
+    Export(export::Args),
     /// Estimate P_x and P_z from an identification record, fit a [plant] section.
     Identify(identify::Args),
     /// Write the first feedforward ff_00.csv for a reference.
@@ -51,6 +54,7 @@ pub fn run() -> anyhow::Result<()> {
     };
     match cli.command {
         Command::BuildModel(a) => build_model::run(a),
+        Command::Export(a) => export::run(a),
         Command::Identify(a) => identify::run(a),
         Command::Init(a) => init::run(a),
         Command::Learn(a) => learn::run(a),

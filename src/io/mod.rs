@@ -3,6 +3,7 @@
 
 pub mod atomic;
 pub mod config;
+pub mod export;
 pub mod files;
 pub mod model_file;
 pub mod naming;
