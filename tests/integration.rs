@@ -10,6 +10,7 @@ mod ilc;
 mod lti;
 mod regression;
 mod report;
+mod run_folder;
 mod sim;
 mod trace;
 mod trajectory;

@@ -86,7 +86,7 @@ fn twincat_export(t: &Trial, early: usize, late: usize) -> String {
 
 fn mapping(section: &str) -> TraceMapping {
     let text = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap() + section;
-    let cfg = milc::io::AxisConfig::parse(&text, Path::new("axis.toml")).unwrap();
+    let cfg = milc::config::AxisConfig::parse(&text, Path::new("axis.toml")).unwrap();
     cfg.trace.expect("the section has [trace]")
 }
 
@@ -137,7 +137,7 @@ fn the_match_finds_every_start_at_the_trace_rate() {
     let m = mapping(TWINCAT_TRACE);
     // ff_00 has no velocity feedforward: y_m lags r by about 1/kpp (22
     // samples); the match is against the model's y_m, which has that lag.
-    let b = milc::plant::Blocks::from_config(&cfg).unwrap();
+    let b = cfg.blocks().unwrap();
     let h = milc::ilc::model::milc_model(&b).unwrap();
     let y_m = milc::ilc::align::expected_y_m(&h, &ff);
     for early in [0, 1, 7, 100, 333] {

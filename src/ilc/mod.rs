@@ -7,12 +7,16 @@
 pub mod align;
 pub mod guard;
 pub mod inverse;
+pub mod iteration;
 pub mod lifted;
 pub mod limits;
 pub mod model;
+pub mod model_file;
 pub mod riccati;
+pub mod settings;
 pub mod step;
 pub mod update;
 
 pub use model::{LearningModel, Weights};
+pub use settings::{LearningSection, Method, Solver as SolverKind, Weight};
 pub use update::{Solution, Solver};
