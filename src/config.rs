@@ -89,6 +89,9 @@ impl AxisConfig {
         // so that a bad key is refused when the config is read, by every command.
         Limits::from_table(self.limits.as_ref(), path)?;
         GuardConfig::from_table(self.guard.as_ref(), path)?;
+        if let Some(t) = &self.trace {
+            t.check(path)?;
+        }
         Ok(())
     }
 

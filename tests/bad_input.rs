@@ -26,6 +26,17 @@ struct Corpus {
     case: Vec<Case>,
 }
 
+/// The `[trace]` section the corpus' `trace_*` files are read with: a
+/// TwinCAT-Scope-like export (tab, the column row after a header block,
+/// time in ms, positions in counts).
+const CORPUS_TRACE: &str = r#"
+[trace]
+header_row = "Time"
+time = { column = "Time [ms]", scale = 1e-3 }
+y_m = { column = "ENC1.ActPos", scale = 1e-4 }
+y_t = { column = "SCALE.ActPos", scale = 5e-5 }
+"#;
+
 fn corpus_dir() -> std::path::PathBuf {
     root().join("tests/data/bad")
 }
@@ -105,6 +116,13 @@ fn every_corpus_file_is_refused_naming_file_and_line() {
                 let args = ["learn", name, "--config", "axis.toml"];
                 let at = case.at.replace("trial_00.csv", name);
                 assert_refused(d, &args, &at, &case.message, &what);
+            }
+            "trace" => {
+                let cfg = std::fs::read_to_string(d.join("axis.toml")).unwrap() + CORPUS_TRACE;
+                std::fs::write(d.join("axis.toml"), cfg).unwrap();
+                std::fs::copy(&src, d.join("trial_00.csv")).unwrap();
+                let args = ["learn", "trial_00.csv", "--config", "axis.toml"];
+                assert_refused(d, &args, &case.at, &case.message, &what);
             }
             "ff" => {
                 std::fs::copy(&src, d.join("ff_00.csv")).unwrap();

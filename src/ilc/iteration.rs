@@ -234,7 +234,7 @@ pub fn read_inputs_for(
                 }
                 // A recording to full precision is checked by `iterate`,
                 // after alignment (which may explain the mismatch).
-                Err(e) if res != Default::default() => return Err(e),
+                Err(e) if res.is_coarse() => return Err(e),
                 Err(_) => {}
             }
         }

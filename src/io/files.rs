@@ -257,6 +257,14 @@ pub struct Resolution {
     pub u: f64,
 }
 
+impl Resolution {
+    /// True when half a step of the recording exceeds [`MATCH_ABS`]: only
+    /// then does the resolution change what [`first_mismatch`] accepts.
+    pub fn is_coarse(&self) -> bool {
+        [self.r_d, self.r, self.u].iter().any(|q| 0.5 * q > MATCH_ABS)
+    }
+}
+
 /// The file line of data row `k` (one header row, no blank lines).
 pub fn row_line(k: usize) -> usize {
     k + 2

@@ -276,9 +276,10 @@ impl TraceTable {
     }
 }
 
-/// Pick the delimiter under which the last lines of the file (the data)
-/// all have the same number of fields, more than one: tab, `;`, `,`, then
-/// blanks (a `;` file with decimal commas is `;`-separated, not `,`).
+/// Pick the delimiter under which most of the last 20 lines of the file
+/// (the data) have the same number of fields as the last, more than one:
+/// tab, `;`, `,`, then blanks, in that order (a `;` file with decimal
+/// commas is `;`-separated, not `,`).
 fn sniff(lines: &[&str]) -> Option<Delimiter> {
     let data: Vec<&str> = lines
         .iter()
@@ -298,8 +299,10 @@ fn sniff(lines: &[&str]) -> Option<Delimiter> {
     ]
     .into_iter()
     .find(|d| {
+        // Most of the last lines (a short file's header block is among
+        // them) have the last line's number of fields, more than one.
         let n = d.split(data[0]).len();
-        n > 1 && data.iter().all(|l| d.split(l).len() == n)
+        n > 1 && 2 * data.iter().filter(|l| d.split(l).len() == n).count() > data.len()
     })
 }
 
