@@ -127,10 +127,15 @@ impl AxisConfig {
 impl AxisConfig {
     /// A digest of the configuration as parsed (not its text: a comment or
     /// the order of keys is no change of the axis). 32 hex digits of SHA-256
-    /// over the canonical JSON form.
+    /// over the canonical JSON form. `[trace]` is left out: it describes the
+    /// recording tool, not the axis, and a run may switch to trace exports.
     pub fn digest(&self) -> String {
         use sha2::{Digest, Sha256};
-        let json = serde_json::to_vec(self).expect("a parsed configuration serialises");
+        let axis = AxisConfig {
+            trace: None,
+            ..self.clone()
+        };
+        let json = serde_json::to_vec(&axis).expect("a parsed configuration serialises");
         let d = Sha256::digest(&json);
         d.iter().take(16).map(|b| format!("{b:02x}")).collect()
     }
