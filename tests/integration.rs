@@ -6,6 +6,7 @@ mod common;
 mod export;
 mod fuzz;
 mod ident;
+mod ident_honest;
 mod ilc;
 mod lti;
 mod regression;
