@@ -84,7 +84,7 @@ pub fn content_above(x: &[f64], ts: f64, f_hz: f64) -> (f64, f64) {
     let mut above = 0.0;
     let mut total = 0.0;
     for (k, c) in spec.iter().enumerate() {
-        let mirrored = k != 0 && !(n % 2 == 0 && k == n / 2);
+        let mirrored = k != 0 && !(n.is_multiple_of(2) && k == n / 2);
         let e = c.norm_sqr() * if mirrored { 2.0 } else { 1.0 };
         total += e;
         if k as f64 / (n as f64 * ts) > f_hz {

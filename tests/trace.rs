@@ -68,7 +68,7 @@ fn twincat_export(t: &Trial, early: usize, late: usize) -> String {
             (cm[n - 1], ct[n - 1])
         } else {
             let j = i - early;
-            if j % 2 == 0 {
+            if j.is_multiple_of(2) {
                 (cm[j / 2], ct[j / 2])
             } else {
                 let k = j / 2;
@@ -82,6 +82,15 @@ fn twincat_export(t: &Trial, early: usize, late: usize) -> String {
     }
     s.push_str("EOF\n");
     s
+}
+
+/// The fixture's native trial and the feedforward it played (the folder is kept alive).
+fn native() -> (tempfile::TempDir, milc::config::AxisConfig, Trial, Feedforward) {
+    let base = fixture("");
+    let cfg = axis_x();
+    let t = Trial::read(&base.path().join("trial_00.csv"), Some(cfg.ts())).unwrap();
+    let ff = Feedforward::read(&base.path().join("ff_00.csv"), None).unwrap();
+    (base, cfg, t, ff)
 }
 
 fn mapping(section: &str) -> TraceMapping {
@@ -189,10 +198,7 @@ fn best_shift_is_the_brute_force_least_squares_shift() {
 /// r recorded too (so the match is on r), positions in um.
 #[test]
 fn a_halsampler_record_is_read_by_field_numbers() {
-    let base = fixture("");
-    let cfg = axis_x();
-    let t = Trial::read(&base.path().join("trial_00.csv"), Some(cfg.ts())).unwrap();
-    let ff = Feedforward::read(&base.path().join("ff_00.csv"), None).unwrap();
+    let (_base, cfg, t, ff) = native();
     let m = mapping(
         r#"
 [trace]
@@ -245,10 +251,7 @@ y_t = { column = 4, scale = 1e-3 }
 /// negative times. Header names like `t [s]` are mapped.
 #[test]
 fn start_time_cuts_at_trace_time_zero() {
-    let base = fixture("");
-    let cfg = axis_x();
-    let t = Trial::read(&base.path().join("trial_00.csv"), Some(cfg.ts())).unwrap();
-    let ff = Feedforward::read(&base.path().join("ff_00.csv"), None).unwrap();
+    let (_base, cfg, t, ff) = native();
     let m = mapping(
         r#"
 [trace]

@@ -319,7 +319,9 @@ impl Trial {
                 ),
             ));
         }
-        let checks: [(&str, &[f64], &[f64], f64, &str); 3] = [
+        // (signal, recorded, played, recorded resolution, remedy)
+        type Check<'a> = (&'a str, &'a [f64], &'a [f64], f64, &'a str);
+        let checks: [Check; 3] = [
             (
                 "r_d",
                 &self.r_d,
