@@ -4,6 +4,7 @@ mod bad_input;
 mod cli;
 mod common;
 mod export;
+mod first_day;
 mod fuzz;
 mod ident;
 mod ident_honest;
