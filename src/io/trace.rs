@@ -768,6 +768,9 @@ pub fn trial_from_trace(
             (s, Some(on.to_string()), Some(rms * 1e3))
         }
     };
+    if i0 >= n_tr {
+        return Err(short_error(path, last_line, 0, dec, dt, played.map_or(0, |f| f.len())));
+    }
     let n = match played {
         Some(ff) => {
             if i0 + dec * (ff.len().saturating_sub(1)) >= n_tr {
