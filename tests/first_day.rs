@@ -231,7 +231,13 @@ fn thirty_healthy_iterations_pass_every_check() {
 fn dense_paths_refuse_with_the_estimate() {
     let cfg = root().join("configs/axis_x.toml");
     let a = milc_cmd()
-        .args(["build-model", "-c", cfg.to_str().unwrap(), "--samples", "400000"])
+        .args([
+            "build-model",
+            "-c",
+            cfg.to_str().unwrap(),
+            "--samples",
+            "400000",
+        ])
         .assert()
         .code(2);
     let msg = stderr_of(&a);
@@ -250,8 +256,21 @@ fn dense_paths_refuse_with_the_estimate() {
         tau: None,
     };
     std::fs::write(dir.path().join("trial_00.csv"), t.to_csv()).unwrap();
-    let a = learn_in(dir.path(), &["trial_00.csv", "-c", cfg.to_str().unwrap(), "--solver", "lifted"]).code(2);
+    let a = learn_in(
+        dir.path(),
+        &[
+            "trial_00.csv",
+            "-c",
+            cfg.to_str().unwrap(),
+            "--solver",
+            "lifted",
+        ],
+    )
+    .code(2);
     let msg = stderr_of(&a);
-    assert!(msg.contains("GiB") && msg.contains("--solver riccati"), "{msg}");
+    assert!(
+        msg.contains("GiB") && msg.contains("--solver riccati"),
+        "{msg}"
+    );
     assert!(!dir.path().join("ff_01.csv").exists());
 }

@@ -13,6 +13,7 @@ mod lti;
 mod regression;
 mod report;
 mod run_folder;
+mod safe_writes;
 mod sim;
 mod trace;
 mod trajectory;

@@ -24,11 +24,11 @@ use std::path::{Path, PathBuf};
 use milc::ilc::iteration::{iterate, read_inputs_for, Settings};
 use milc::ilc::model_file::ModelFile;
 use milc::io::naming::learn_outputs;
-use milc::io::{write_all_atomic, Overwrite};
+use milc::io::WritePlan;
 use milc::run::{folder_of, resolve, ConfigSource};
 use milc::Error;
 
-use super::common::{FormatArg, MethodArg, SolverArg};
+use super::common::{note, print_out, FormatArg, MethodArg, SolverArg};
 
 #[derive(Debug, clap::Args)]
 #[command(group(clap::ArgGroup::new("source").args(["config", "model"])))]
@@ -76,7 +76,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 .into());
             }
             let (model, solver) = ModelFile::load(m)?;
-            eprintln!(
+            note!(
                 "milc: note: {}: a model file has no [limits] or [guard] section: no feedforward limits are checked, the guard uses its defaults; learn with --config to check them",
                 m.display()
             );
@@ -91,10 +91,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         None => {
             let rc = resolve(a.config.as_deref(), &folder_of(&first), a.force)?;
             if rc.source == ConfigSource::RunFolder {
-                eprintln!("milc: using the run's configuration {}", rc.path.display());
+                note!("milc: using the run's configuration {}", rc.path.display());
             }
             if rc.changed_within_run {
-                eprintln!(
+                note!(
                     "milc: warning: {}: not the configuration this run started with (its digest differs)",
                     rc.path.display()
                 );
@@ -113,6 +113,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     );
     inputs.push(&settings.source);
     let (out, side, iteration) = learn_outputs(&first, a.out.as_deref(), &inputs, a.force)?;
+    // The pair is one write plan: never over an input (by path or file
+    // identity), both or neither, and the folder locked until the commit
+    // so that a concurrent run refuses (issue 15).
+    let mut plan = WritePlan::new(a.force);
+    for p in &inputs {
+        plan.input(p);
+    }
+    plan.output(&out).output(&side);
+    plan.check()?;
     let spin = (settings.solver == milc::ilc::SolverKind::Lifted).then(|| {
         let (h, n) = (&settings.model.h, recorded[0].trial.len());
         let est = milc::ilc::budget::lifted_cost(h.n_inputs(), h.n_outputs(), n);
@@ -121,26 +130,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let outcome = iterate(&settings, recorded, &history, iteration)?.with_trace(traces);
     spin.flatten().map(|s| s.finish_and_clear());
     for w in &outcome.warnings {
-        eprintln!("milc: warning: {w}");
+        note!("milc: warning: {w}");
     }
     let json = outcome.sidecar_json();
-    let mode = if a.force {
-        Overwrite::Allow
-    } else {
-        Overwrite::Refuse
-    };
-    // Both or neither: should the second rename fail after the first, a
-    // feedforward that did not exist before is taken back.
-    let existed = out.exists();
-    if let Err(e) = write_all_atomic(&[(&out, &outcome.ff.to_csv()), (&side, &json)], mode) {
-        if !existed && !side.exists() {
-            let _ = std::fs::remove_file(&out);
-        }
-        return Err(e.into());
-    }
-    match a.format {
-        FormatArg::Json => print!("{}", String::from_utf8_lossy(&json)),
-        FormatArg::Text => print!("{}", outcome.summary_text(&out, &side)),
-    }
+    let ff = outcome.ff.checked_csv(&out)?;
+    // Printed before the commit: a full stdout writes nothing, so a retry
+    // is not refused for files that exist.
+    print_out(&match a.format {
+        FormatArg::Json => String::from_utf8_lossy(&json).into_owned(),
+        FormatArg::Text => outcome.summary_text(&out, &side),
+    })?;
+    plan.commit(&[&ff, &json])?;
     Ok(())
 }

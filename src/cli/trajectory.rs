@@ -4,8 +4,10 @@
 use std::path::PathBuf;
 
 use milc::config::AxisConfig;
-use milc::io::{write_atomic, Overwrite, Reference};
+use milc::io::{Reference, WritePlan};
 use milc::trajectory::SCurveOptions;
+
+use super::common::note;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -45,6 +47,8 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    let mut plan = WritePlan::new(a.force);
+    plan.input(&a.config).output(&a.out);
     let cfg = AxisConfig::load(&a.config)?;
     let opts = SCurveOptions {
         step_mm: a.step_mm,
@@ -60,13 +64,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ts: cfg.ts(),
         r_d: opts.sample(cfg.ts())?,
     };
-    let overwrite = if a.force {
-        Overwrite::Allow
-    } else {
-        Overwrite::Refuse
-    };
-    write_atomic(&a.out, &reference.to_csv(), overwrite)?;
-    eprintln!(
+    let bytes = reference.checked_csv(&a.out)?;
+    plan.check()?;
+    plan.commit(&[&bytes])?;
+    note!(
         "milc: wrote {} ({} samples, {:.3} s at {} Hz)",
         a.out.display(),
         reference.r_d.len(),

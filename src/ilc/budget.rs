@@ -65,8 +65,8 @@ pub fn check_lifted(
             "{what} for N = {n} samples would need about {:.1} GiB of memory (dense {}x{} matrices, O(N^2)) \
              and about {} of computing (O(N^3)); this machine has {:.1} GiB available. {alternative}",
             gib(c.bytes),
-            p * n,
-            m * n,
+            p as u128 * n as u128,
+            m as u128 * n as u128,
             human_seconds(c.seconds),
             gib(avail)
         )));
@@ -95,7 +95,7 @@ mod tests {
     #[test]
     fn cost_of_the_issue_case() {
         let c = lifted_cost(2, 2, 400_000);
-        assert!((8.0 * 2.0 * 400_000.0 * 800_000.0 - 5.12e12).abs() < 1e6);
+        assert!((8.0f64 * 2.0 * 400_000.0 * 800_000.0 - 5.12e12).abs() < 1e6);
         assert!(c.bytes > 5.12e12);
         assert!(check_lifted(2, 2, 400_000, "x", "y").is_err());
         assert!(check_lifted(2, 2, 400, "x", "y").is_ok());

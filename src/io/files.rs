@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use super::table::{format_csv, parse_csv, time_column, Table};
+use super::table::{check_writable, format_csv, parse_csv, time_column, Table};
 use crate::error::{Error, Result};
 
 /// `ref.csv`: the desired table trajectory `r_d`, mm.
@@ -96,7 +96,7 @@ fn parse(
 
 impl Reference {
     pub fn read(path: &Path, ts: Option<f64>) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bytes = super::read::read_input(path)?;
         Self::parse(&bytes, path, ts)
     }
 
@@ -113,6 +113,12 @@ impl Reference {
         let t = time_column(self.r_d.len(), self.ts);
         format_csv(&[("t", &t), ("r_d", &self.r_d)])
     }
+
+    /// [`Self::to_csv`], refused when a value is one the reader rejects.
+    pub fn checked_csv(&self, path: &Path) -> Result<Vec<u8>> {
+        check_writable(path, &[("r_d", &self.r_d)])?;
+        Ok(self.to_csv())
+    }
 }
 
 impl Feedforward {
@@ -125,7 +131,7 @@ impl Feedforward {
     }
 
     pub fn read(path: &Path, ts: Option<f64>) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bytes = super::read::read_input(path)?;
         Self::parse(&bytes, path, ts)
     }
 
@@ -157,11 +163,17 @@ impl Feedforward {
             ("u", &self.u),
         ])
     }
+
+    /// [`Self::to_csv`], refused when a value is one the reader rejects.
+    pub fn checked_csv(&self, path: &Path) -> Result<Vec<u8>> {
+        check_writable(path, &[("r_d", &self.r_d), ("r", &self.r), ("u", &self.u)])?;
+        Ok(self.to_csv())
+    }
 }
 
 impl Trial {
     pub fn read(path: &Path, ts: Option<f64>) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bytes = super::read::read_input(path)?;
         Self::parse(&bytes, path, ts)
     }
 
@@ -225,6 +237,26 @@ impl Trial {
             cols.push(("tau", tau));
         }
         format_csv(&cols)
+    }
+
+    /// [`Self::to_csv`], refused when a value is one the reader rejects.
+    pub fn checked_csv(&self, path: &Path) -> Result<Vec<u8>> {
+        check_writable(
+            path,
+            &[
+                ("r_d", &self.r_d),
+                ("r", &self.r),
+                ("u", &self.u),
+                ("y_m", &self.y_m),
+                ("y_t", &self.y_t),
+            ],
+        )?;
+        for (name, c) in [("u_c", &self.u_c), ("tau", &self.tau)] {
+            if let Some(c) = c {
+                check_writable(path, &[(name, c)])?;
+            }
+        }
+        Ok(self.to_csv())
     }
 }
 
