@@ -185,7 +185,7 @@ impl Trial {
     /// [`Trial::read`], with the resolution its text records `r_d`, `r`,
     /// `u` to (for [`Trial::check_played_within`]).
     pub fn read_with_resolution(path: &Path, ts: Option<f64>) -> Result<(Self, Resolution)> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bytes = super::read::read_input(path)?;
         Self::parse_with_resolution(&bytes, path, ts)
     }
 

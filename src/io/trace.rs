@@ -681,7 +681,7 @@ pub fn read_trial(
     ts: f64,
     played: Option<Played>,
 ) -> Result<(Trial, TraceReport)> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = super::read::read_input(path)?;
     let table = parse_trace(&bytes, path, m)?;
     trial_from_trace(&table, path, m, ts, played)
 }
