@@ -38,6 +38,9 @@ pub struct AxisConfig {
     /// `[guard]`: the divergence guard's settings.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub guard: Option<toml::Table>,
+    /// `[trace]`: how the machine's trace tool lays out a recorded trial.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trace: Option<crate::io::trace::TraceMapping>,
 }
 
 /// The sections of an `axis.toml` that describe the machine alone
@@ -141,6 +144,9 @@ impl AxisConfig {
         // so that a bad key is refused when the config is read, by every command.
         Limits::from_table(self.limits.as_ref(), path)?;
         GuardConfig::from_table(self.guard.as_ref(), path)?;
+        if let Some(t) = &self.trace {
+            t.check(path)?;
+        }
         Ok(())
     }
 
@@ -176,10 +182,15 @@ impl AxisConfig {
 impl AxisConfig {
     /// A digest of the configuration as parsed (not its text: a comment or
     /// the order of keys is no change of the axis). 32 hex digits of SHA-256
-    /// over the canonical JSON form.
+    /// over the canonical JSON form. `[trace]` is left out: it describes the
+    /// recording tool, not the axis, and a run may switch to trace exports.
     pub fn digest(&self) -> String {
         use sha2::{Digest, Sha256};
-        let json = serde_json::to_vec(self).expect("a parsed configuration serialises");
+        let axis = AxisConfig {
+            trace: None,
+            ..self.clone()
+        };
+        let json = serde_json::to_vec(&axis).expect("a parsed configuration serialises");
         let d = Sha256::digest(&json);
         d.iter().take(16).map(|b| format!("{b:02x}")).collect()
     }

@@ -24,6 +24,7 @@
 pub mod certify;
 pub mod config;
 pub mod error;
+pub mod export;
 pub mod ident;
 pub mod ilc;
 pub mod io;
@@ -32,6 +33,7 @@ pub mod metrics;
 pub mod plant;
 pub mod report;
 pub mod run;
+pub mod signal;
 pub mod sim;
 pub mod trajectory;
 

@@ -183,6 +183,7 @@ impl ResolvedConfig {
             source: self.path.clone(),
             source_text: Some(self.text.clone()),
             config_digest: Some(cfg.digest()),
+            trace: cfg.trace.clone(),
         })
     }
 }

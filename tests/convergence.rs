@@ -25,7 +25,11 @@ fn build_model_json(extra_sed: (&str, &str)) -> serde_json::Value {
         .args(["--format", "json"])
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
@@ -37,7 +41,10 @@ fn build_model_factor_respects_its_ceiling() {
     let v = build_model_json(("", ""));
     let f = v["contraction_factor"].as_f64().unwrap();
     let ceiling = 1e-4 / (1e-4 + 20.0);
-    assert!(f <= ceiling * (1.0 + 1e-12), "factor {f:e} above the ceiling {ceiling:e}");
+    assert!(
+        f <= ceiling * (1.0 + 1e-12),
+        "factor {f:e} above the ceiling {ceiling:e}"
+    );
     // H_M is nearly singular, so the factor sits at its ceiling.
     assert!(f >= ceiling * (1.0 - 1e-6), "factor {f:e}");
     assert_eq!(v["monotone_convergence"], true);
@@ -50,7 +57,10 @@ fn build_model_does_not_claim_convergence_at_ws_zero() {
     let v = build_model_json(("ws = 20.0", "ws = 0.0"));
     let f = v["contraction_factor"].as_f64().unwrap();
     assert!((f - 1.0).abs() < 1e-9, "factor {f}");
-    assert_eq!(v["monotone_convergence"], false, "claims convergence at factor {f}");
+    assert_eq!(
+        v["monotone_convergence"], false,
+        "claims convergence at factor {f}"
+    );
 }
 
 /// The closed form `w_r / (w_r + w_s + sigma_min^2)` against the 2-norm of
@@ -77,7 +87,11 @@ fn contraction_closed_form_equals_learning_matrices() {
         assert!(d < 1e-9, "{method:?}: {} vs {norm}: {d:.1e}", c.factor);
         assert!(c.factor <= c.ceiling.unwrap() * (1.0 + 1e-15));
         assert_eq!(c.verdict, Verdict::Monotone);
-        assert!(c.true_digits() >= 9, "{method:?}: {} digits", c.true_digits());
+        assert!(
+            c.true_digits() >= 9,
+            "{method:?}: {} digits",
+            c.true_digits()
+        );
     }
 }
 

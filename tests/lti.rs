@@ -227,7 +227,10 @@ fn two_mass_continuous_model_equals_newtons_law() {
         let dm = (g[(0, 0)] - gm).norm() / gm.norm();
         let dt = (g[(1, 0)] - gt).norm() / gt.norm();
         let dz = (g[(1, 0)] / g[(0, 0)] - kk / t).norm() / (kk / t).norm();
-        assert!(dm < 1e-10 && dt < 1e-10 && dz < 1e-10, "{f:.3} Hz: G_m {dm:.1e}, G_t {dt:.1e}, P_z {dz:.1e}");
+        assert!(
+            dm < 1e-10 && dt < 1e-10 && dz < 1e-10,
+            "{f:.3} Hz: G_m {dm:.1e}, G_t {dt:.1e}, P_z {dz:.1e}"
+        );
         checked += 1;
     }
     assert_eq!(checked, 60);

@@ -4,13 +4,13 @@
 //! first steps from the horizon's end) and models above 16 states (the
 //! general data pass `pass_dyn`).
 
+use milc::config::AxisConfig;
 use milc::ilc::lifted::{normal_matrix, LiftedSolver};
 use milc::ilc::riccati::RiccatiSolver;
-use milc::ilc::{LearningModel, Weights};
 use milc::ilc::Method;
-use milc::plant::{PlantConfig, TfConfig};
-use milc::config::AxisConfig;
+use milc::ilc::{LearningModel, Weights};
 use milc::lti::{StateSpace, TransferFunction};
+use milc::plant::{PlantConfig, TfConfig};
 use nalgebra::DMatrix;
 use rand::Rng;
 
@@ -51,7 +51,10 @@ fn riccati_vs_lifted(cfg: &AxisConfig, method: Method, n: usize) -> f64 {
     // The first trial of `init` without the inverse: u = 0, r = r_d; the
     // error is e = e_0 - H f with e_0 = [0; r_d] (MILC, eq. 28) or r_d.
     let (f, e0): (Vec<Vec<f64>>, Vec<Vec<f64>>) = match method {
-        Method::Milc => (vec![vec![0.0; n], r_d.clone()], vec![vec![0.0; n], r_d.clone()]),
+        Method::Milc => (
+            vec![vec![0.0; n], r_d.clone()],
+            vec![vec![0.0; n], r_d.clone()],
+        ),
         Method::Dilc => (vec![vec![0.0; n]], vec![r_d.clone()]),
     };
     let fr: Vec<&[f64]> = f.iter().map(|v| v.as_slice()).collect();
@@ -69,8 +72,14 @@ fn riccati_vs_lifted(cfg: &AxisConfig, method: Method, n: usize) -> f64 {
         .collect();
     let er: Vec<&[f64]> = e.iter().map(|v| v.as_slice()).collect();
     let w = &model.weights;
-    let lifted = LiftedSolver::new(&model.h, w, n).unwrap().solve(&fr, &er).unwrap();
-    let ric = RiccatiSolver::new(&model.h, w, n).unwrap().solve(&fr, &er).unwrap();
+    let lifted = LiftedSolver::new(&model.h, w, n)
+        .unwrap()
+        .solve(&fr, &er)
+        .unwrap();
+    let ric = RiccatiSolver::new(&model.h, w, n)
+        .unwrap()
+        .solve(&fr, &er)
+        .unwrap();
     let mut worst: f64 = 0.0;
     for (a, l) in ric.f_next.iter().zip(&lifted.f_next) {
         worst = worst.max(rel_diff(a, l));
@@ -95,7 +104,10 @@ fn riccati_equals_lifted_with_delays_on_pz() {
         for method in [Method::Dilc, Method::Milc] {
             let d = riccati_vs_lifted(&cfg, method, n);
             eprintln!("P_z delay {dz:2}, {method:?}: rel diff {d:.2e}");
-            assert!(d <= 1e-6, "P_z delay {dz}, {method:?}: Riccati vs lifted {d:.2e}");
+            assert!(
+                d <= 1e-6,
+                "P_z delay {dz}, {method:?}: Riccati vs lifted {d:.2e}"
+            );
         }
     }
 }
@@ -124,8 +136,13 @@ fn riccati_equals_lifted_with_delays_on_px() {
             tried += 1;
             for method in [Method::Dilc, Method::Milc] {
                 let d = riccati_vs_lifted(&cfg, method, n);
-                eprintln!("soft {soft}: P_x delay {dx:2}, P_z delay {dz:2}, {method:?}: rel diff {d:.2e}");
-                assert!(d <= 1e-6, "soft {soft}: P_x delay {dx}, P_z delay {dz}, {method:?}: {d:.2e}");
+                eprintln!(
+                    "soft {soft}: P_x delay {dx:2}, P_z delay {dz:2}, {method:?}: rel diff {d:.2e}"
+                );
+                assert!(
+                    d <= 1e-6,
+                    "soft {soft}: P_x delay {dx}, P_z delay {dz}, {method:?}: {d:.2e}"
+                );
             }
         }
     }
@@ -153,7 +170,10 @@ fn stationary_shortcut_on_delayed_axes_equals_full_recursion() {
             let l = short.settling_length();
             // P of the shipped axis needs ~5000 steps to reach P_inf: more
             // than the relative degree (up to 22 here) by far.
-            assert!(l > 1000 && l < n, "{method:?} dx {dx} dz {dz}: settling {l}");
+            assert!(
+                l > 1000 && l < n,
+                "{method:?} dx {dx} dz {dz}: settling {l}"
+            );
             let r_d: Vec<f64> = (0..n)
                 .map(|k| 2.0 * (1.0 - (k as f64 * 0.003).cos()))
                 .collect();
@@ -166,7 +186,10 @@ fn stationary_shortcut_on_delayed_axes_equals_full_recursion() {
             let c = full.solve(&fr, &er).unwrap();
             for i in 0..m {
                 let d = rel_diff(&a.f_next[i], &c.f_next[i]);
-                assert!(d < 1e-9, "{method:?} dx {dx} dz {dz}, input {i}: {d:.2e} (settling {l})");
+                assert!(
+                    d < 1e-9,
+                    "{method:?} dx {dx} dz {dz}, input {i}: {d:.2e} (settling {l})"
+                );
             }
         }
     }
@@ -233,7 +256,10 @@ fn riccati_equals_lifted_above_16_states() {
             .collect();
         let fr: Vec<&[f64]> = f.iter().map(|v| v.as_slice()).collect();
         let er: Vec<&[f64]> = e.iter().map(|v| v.as_slice()).collect();
-        let lifted = LiftedSolver::new(&sys, &w, n).unwrap().solve(&fr, &er).unwrap();
+        let lifted = LiftedSolver::new(&sys, &w, n)
+            .unwrap()
+            .solve(&fr, &er)
+            .unwrap();
         let solver = RiccatiSolver::new(&sys, &w, n).unwrap();
         if solver.settling_length() < n {
             used_shortcut += 1;
@@ -246,10 +272,16 @@ fn riccati_equals_lifted_above_16_states() {
         for i in 0..m {
             let d = rel_diff(&ric.f_next[i], &lifted.f_next[i]);
             eprintln!("case {case}: {m}x{p} nx {nx} delayed {delayed} cond {cond:.1e} settle {}: df {d:.1e}", solver.settling_length());
-            assert!(d <= tol, "case {case} ({m}x{p}, {nx} states, delayed {delayed}): {d:.2e} > {tol:.1e}");
+            assert!(
+                d <= tol,
+                "case {case} ({m}x{p}, {nx} states, delayed {delayed}): {d:.2e} > {tol:.1e}"
+            );
         }
         let dj = (ric.cost - lifted.cost).abs() / lifted.cost;
         assert!(dj <= 1e-9, "case {case}: cost {dj:.2e}");
     }
-    assert!(used_shortcut >= 3, "the shortcut was used in only {used_shortcut} cases");
+    assert!(
+        used_shortcut >= 3,
+        "the shortcut was used in only {used_shortcut} cases"
+    );
 }

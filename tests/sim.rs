@@ -347,7 +347,9 @@ fn lead_error_moves_the_table_by_its_closed_form() {
         .map(|k| {
             let t = k as f64 * ts;
             if t < t_ramp {
-                v * (t / 2.0 - t_ramp / (2.0 * std::f64::consts::PI) * (std::f64::consts::PI * t / t_ramp).sin())
+                v * (t / 2.0
+                    - t_ramp / (2.0 * std::f64::consts::PI)
+                        * (std::f64::consts::PI * t / t_ramp).sin())
             } else {
                 v * (t - t_ramp / 2.0)
             }
@@ -362,6 +364,7 @@ fn lead_error_moves_the_table_by_its_closed_form() {
         amplitude: a,
         period: p,
         slope,
+        growth_per_trial: 0.0,
     };
     let with = Simulator::new(&cfg, sc, path).unwrap();
     let x = plain.run(&r, &u, None, 1, &mut |_| {}).unwrap();
@@ -376,8 +379,13 @@ fn lead_error_moves_the_table_by_its_closed_form() {
         size = size.max(delta.abs());
     }
     assert!(size > 5e-3, "the lead error is too small to test: {size}");
-    assert!(worst < 0.03 * size, "y_t shift off delta(y_m) by {worst:.3e} of {size:.3e}");
+    assert!(
+        worst < 0.03 * size,
+        "y_t shift off delta(y_m) by {worst:.3e} of {size:.3e}"
+    );
     // It does change y_t (a simulator ignoring it would give 0 shift).
-    let shift = (start..n).map(|k| (y.y_t[k] - x.y_t[k]).abs()).fold(0.0, f64::max);
+    let shift = (start..n)
+        .map(|k| (y.y_t[k] - x.y_t[k]).abs())
+        .fold(0.0, f64::max);
     assert!(shift > 0.5 * size);
 }

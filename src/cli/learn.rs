@@ -21,7 +21,7 @@
 
 use std::path::{Path, PathBuf};
 
-use milc::ilc::iteration::{iterate, read_inputs, Settings};
+use milc::ilc::iteration::{iterate, read_inputs_for, Settings};
 use milc::ilc::model_file::ModelFile;
 use milc::io::naming::learn_outputs;
 use milc::io::WritePlan;
@@ -104,7 +104,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
     };
     // Read first: a bad input file is reported at its line, whatever else is wrong.
-    let (recorded, history) = read_inputs(&a.trial, settings.model.ts())?;
+    let (recorded, history, traces) = read_inputs_for(&a.trial, &settings)?;
     let mut inputs: Vec<&Path> = a.trial.iter().map(|p| p.as_path()).collect();
     inputs.extend(
         recorded
@@ -127,7 +127,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         let est = milc::ilc::budget::lifted_cost(h.n_inputs(), h.n_outputs(), n);
         super::common::spinner_for(est, "the lifted update")
     });
-    let outcome = iterate(&settings, recorded, &history, iteration)?;
+    let outcome = iterate(&settings, recorded, &history, iteration)?.with_trace(traces);
     spin.flatten().map(|s| s.finish_and_clear());
     for w in &outcome.warnings {
         note!("milc: warning: {w}");

@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 mod build_model;
 mod certify;
 mod common;
+mod export;
 mod identify;
 mod init;
 mod learn;
@@ -28,6 +29,8 @@ pub enum Command {
     BuildModel(build_model::Args),
     /// Convergence factor of the learning iteration per line of a measured FRF; a robustness cutoff.
     Certify(certify::Args),
+    /// Write a feedforward in the form a controller plays (halstreamer, fixed-point tables).
+    Export(export::Args),
     /// Estimate P_x and P_z from an identification record, fit a [plant] section.
     Identify(identify::Args),
     /// Write the first feedforward ff_00.csv for a reference.
@@ -55,6 +58,7 @@ pub fn run() -> anyhow::Result<()> {
     match cli.command {
         Command::BuildModel(a) => build_model::run(a),
         Command::Certify(a) => certify::run(a),
+        Command::Export(a) => export::run(a),
         Command::Identify(a) => identify::run(a),
         Command::Init(a) => init::run(a),
         Command::Learn(a) => learn::run(a),

@@ -91,7 +91,10 @@ pub fn contraction(sys: &StateSpace, w: &Weights, n: usize) -> Result<Contractio
         if !(den > 0.0) {
             return Err(Error::Numeric("X is not positive definite".into()));
         }
-        (r / den, 2.0 * dim * eps * smin.max(eps * smax) * smax / den + eps)
+        (
+            r / den,
+            2.0 * dim * eps * smin.max(eps * smax) * smax / den + eps,
+        )
     } else {
         let x: DMatrix<f64> = normal_matrix(&sys.lifted(n), w, n);
         let eig = x.symmetric_eigenvalues();
@@ -122,5 +125,11 @@ pub fn contraction(sys: &StateSpace, w: &Weights, n: usize) -> Result<Contractio
 /// are stationary (what the O(N) solver stores), probing at most
 /// [`SETTLING_PROBE_MAX`] steps without storing any.
 pub fn gain_settling(sys: &StateSpace, w: &Weights) -> Result<Settling> {
-    gain_pass(sys, w, SETTLING_PROBE_MAX, super::riccati::STATIONARY_TOL, |_, _| {})
+    gain_pass(
+        sys,
+        w,
+        SETTLING_PROBE_MAX,
+        super::riccati::STATIONARY_TOL,
+        |_, _| {},
+    )
 }

@@ -34,6 +34,7 @@ use super::SolverKind;
 use crate::error::{Error, Result};
 use crate::io::files::{average_trials, first_mismatch, Averaging};
 use crate::io::naming::trial_index;
+use crate::io::trace::{read_recorded, Played, TraceMapping, TraceReport};
 use crate::io::{Feedforward, Trial};
 use crate::lti::StateSpace;
 use crate::metrics::{rms, UM_PER_MM};
@@ -57,6 +58,8 @@ pub struct Settings {
     pub source_text: Option<String>,
     /// [`crate::config::AxisConfig::digest`] of the config, recorded in the sidecar.
     pub config_digest: Option<String>,
+    /// `[trace]`: the trials are the machine's trace exports, read through this mapping.
+    pub trace: Option<TraceMapping>,
 }
 
 /// A recorded trial and the feedforward it played (when that is known).
@@ -95,6 +98,9 @@ pub struct Sidecar<'a> {
     pub alignment: &'a [Alignment],
     /// With several trials: their non-repetitive part.
     pub averaging: Option<&'a Averaging>,
+    /// Per trial read through `[trace]`: decimation and how far the start moved.
+    #[serde(skip_serializing_if = "<[_]>::is_empty")]
+    pub trace: &'a [TraceReport],
     /// The divergence guard's comparisons.
     pub guard: &'a GuardReport,
     /// The feedforward limits' findings.
@@ -119,6 +125,8 @@ pub struct Outcome {
     pub plausibility: Vec<super::plausibility::Plausibility>,
     /// Findings that do not stop the iteration, one line each.
     pub warnings: Vec<String>,
+    /// How each trial was read from a trace (empty for milc's own CSV).
+    pub trace: Vec<TraceReport>,
 }
 
 /// The feedforward `ff_NN.csv` played in `trial_NN[x].csv`, if it is beside it.
@@ -182,6 +190,116 @@ pub fn read_inputs(paths: &[PathBuf], ts: f64) -> Result<(Vec<Recorded>, History
         history.previous_trials.push((p, t));
     }
     Ok((recorded, history))
+}
+
+impl Outcome {
+    /// The outcome with how its trials were read from traces (for the sidecar).
+    pub fn with_trace(mut self, trace: Vec<TraceReport>) -> Self {
+        self.trace = trace;
+        self
+    }
+}
+
+/// [`read_inputs`] with the settings' `[trace]` mapping: each trial is read
+/// through it (cut by its played feedforward, matched against the model's
+/// motor position when `s.predictor` is known), and how is returned for the
+/// sidecar. A trial whose `r_d`, `r`, `u` match the played feedforward
+/// within the resolution it recorded them to (a trace in counts, a file
+/// rounded to 0.1 um) takes the played values, which are exact; a rounded
+/// one that does not is refused here, a full-precision one is left for
+/// [`iterate`]'s check (after alignment).
+pub fn read_inputs_for(
+    paths: &[PathBuf],
+    s: &Settings,
+) -> Result<(Vec<Recorded>, History, Vec<TraceReport>)> {
+    let ts = s.model.ts();
+    let mut recorded = Vec::with_capacity(paths.len());
+    let mut traces = Vec::new();
+    let mut read_one = |p: &Path, previous: bool| -> Result<Recorded> {
+        let ffp = played_ff_path(p);
+        let (mut trial, res, ff) = match &s.trace {
+            None if previous => (Trial::read(p, Some(ts))?, Default::default(), None),
+            None => {
+                // Side by side (two cores; a million-sample trial is ~90 MB of text, its ff ~60 MB).
+                let (t, ff) = std::thread::scope(|sc| {
+                    let ffh = ffp
+                        .as_ref()
+                        .map(|fp| sc.spawn(move || Feedforward::read(fp, Some(ts))));
+                    let t = Trial::read_with_resolution(p, Some(ts));
+                    (
+                        t,
+                        ffh.map(|h| h.join().expect("feedforward reader panicked")),
+                    )
+                });
+                let (t, res) = t?;
+                (t, res, ff.transpose()?)
+            }
+            Some(_) => {
+                // A trace is cut by the feedforward it played: that first.
+                let ff = ffp
+                    .as_ref()
+                    .map(|fp| Feedforward::read(fp, Some(ts)))
+                    .transpose()?;
+                let y_m = match (&ff, &s.predictor) {
+                    (Some(f), Some(h)) => align::expected_y_m(h, f),
+                    _ => None,
+                };
+                let played = ff.as_ref().map(|ff| Played {
+                    ff,
+                    y_m: y_m.as_deref(),
+                });
+                let (t, res, rep) = read_recorded(p, s.trace.as_ref(), ts, played)?;
+                if !previous {
+                    traces.extend(rep);
+                }
+                (t, res, ff)
+            }
+        };
+        if let (Some(fp), Some(f)) = (&ffp, &ff) {
+            match trial.check_played_within(p, f, fp, &res) {
+                Ok(()) => {
+                    trial.r_d.clone_from(&f.r_d);
+                    trial.r.clone_from(&f.r);
+                    trial.u.clone_from(&f.u);
+                }
+                // A recording to full precision is checked by `iterate`,
+                // after alignment (which may explain the mismatch).
+                Err(e) if res.is_coarse() => return Err(e),
+                Err(_) => {}
+            }
+        }
+        Ok(Recorded {
+            path: p.to_path_buf(),
+            trial,
+            played: ffp.zip(ff),
+        })
+    };
+    for p in paths {
+        recorded.push(read_one(p, false)?);
+    }
+    let mut history = History {
+        previous_update: previous_update(paths)?,
+        ..History::default()
+    };
+    for p in guard::previous_trials(&paths[0]) {
+        let r = read_one(&p, true)?;
+        history.previous_trials.push((p, r.trial));
+    }
+    Ok((recorded, history, traces))
+}
+
+/// The played feedforward's sidecar: the previous update's prediction.
+fn previous_update(paths: &[PathBuf]) -> Result<Option<(PathBuf, StepReport)>> {
+    if let Some((nn, width)) = paths.first().and_then(|p| trial_index(p)) {
+        let side = paths[0].with_file_name(format!("ff_{nn:0width$}.json"));
+        if side.is_file() {
+            // `milc init`'s sidecar of ff_00 holds no prediction.
+            if let Some(rep) = guard::read_sidecar_prediction(&side)? {
+                return Ok(Some((side, rep)));
+            }
+        }
+    }
+    Ok(None)
 }
 
 /// A configuration error at the line of its key, when the config's text is at hand.
@@ -435,6 +553,7 @@ pub fn iterate(
         origin_mm: origin,
         plausibility,
         warnings,
+        trace: Vec::new(),
     })
 }
 
@@ -447,6 +566,7 @@ impl Outcome {
             origin_mm: self.origin_mm,
             plausibility: &self.plausibility,
             alignment: &self.alignment,
+            trace: &self.trace,
             averaging: self.averaging.as_ref(),
             guard: &self.guard,
             limits: &self.limits,
@@ -490,6 +610,22 @@ impl Outcome {
                     if al.applied { " (corrected)" } else { "" }
                 );
             }
+        }
+        for t in &self.trace {
+            let _ = writeln!(
+                s,
+                "trace {}: {} Hz, every {} sample(s) kept; start moved by {} trace samples ({:.6} s, {}), {} cut after the motion",
+                t.file,
+                t.trace_rate_hz,
+                t.decimation,
+                t.start_shift_samples,
+                t.start_shift_s,
+                match &t.matched_on {
+                    Some(on) => format!("matching {on}"),
+                    None => "by the time column".to_string(),
+                },
+                t.cut_after_samples
+            );
         }
         for line in self.guard.lines() {
             let _ = writeln!(s, "{line}");
@@ -548,6 +684,7 @@ impl Settings {
             source: path.to_path_buf(),
             source_text: None,
             config_digest: None,
+            trace: None,
         }
     }
 }

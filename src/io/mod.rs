@@ -5,11 +5,13 @@
 
 pub mod atomic;
 pub mod config;
+pub mod export;
 pub mod files;
 pub mod naming;
 pub mod output;
 pub mod read;
 pub mod table;
+pub mod trace;
 
 pub use atomic::{write_all_atomic, write_atomic, Overwrite};
 pub use files::{Feedforward, Reference, Trial};
