@@ -490,7 +490,7 @@ fn flexible_axis_diverges_without_q() {
 /// the 0.25 um table encoder.
 ///
 /// The cutoff is chosen from physics, not from `certify`: 100 Hz is a
-/// third of the coupled fixture mode (~325 Hz); there the fixture's
+/// third of the coupled fixture mode (327 Hz); there the fixture's
 /// dynamic amplification `1 / (1 - (f / 300 Hz)^2)` is 1.13 (the model is
 /// right to ~13 % in magnitude, a few degrees in phase, plus 9 degrees of
 /// the one-sample delay), and Q's attenuation at the mode is below -70 dB.
