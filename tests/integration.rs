@@ -3,8 +3,10 @@
 mod bad_input;
 mod cli;
 mod common;
+mod first_day;
 mod fuzz;
 mod ident;
+mod ident_honest;
 mod ilc;
 mod lti;
 mod regression;

@@ -86,6 +86,11 @@ pub struct Sidecar<'a> {
     /// run folder), when learned from a config.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub config_digest: Option<&'a str>,
+    /// `r_d(0)`, mm: learned in deviation from the axis at rest there,
+    /// written in absolute coordinates.
+    pub origin_mm: f64,
+    /// Per trial: the units-and-signs checks (slopes of the encoders on their references).
+    pub plausibility: &'a [super::plausibility::Plausibility],
     /// Per trial: detected delays and offsets, and whether they were corrected.
     pub alignment: &'a [Alignment],
     /// With several trials: their non-repetitive part.
@@ -107,6 +112,11 @@ pub struct Outcome {
     pub guard: GuardReport,
     pub limits: LimitReport,
     pub config_digest: Option<String>,
+    /// `r_d(0)`, mm: the update is computed in deviation from the axis at
+    /// rest there, and written back in absolute coordinates.
+    pub origin_mm: f64,
+    /// Per trial: the units-and-signs checks.
+    pub plausibility: Vec<super::plausibility::Plausibility>,
     /// Findings that do not stop the iteration, one line each.
     pub warnings: Vec<String>,
 }
@@ -124,6 +134,17 @@ pub fn played_ff_path(trial: &Path) -> Option<PathBuf> {
 /// Each trial and its feedforward are read side by side (two cores; a
 /// million-sample trial is ~90 MB of text, its ff ~60 MB).
 pub fn read_inputs(paths: &[PathBuf], ts: f64) -> Result<(Vec<Recorded>, History)> {
+    for (i, p) in paths.iter().enumerate() {
+        if paths[..i]
+            .iter()
+            .any(|q| crate::io::naming::same_file(p, q))
+        {
+            return Err(Error::Usage(format!(
+                "{}: given twice; each repeated trial counts once in the average",
+                p.display()
+            )));
+        }
+    }
     let mut recorded = Vec::with_capacity(paths.len());
     for p in paths {
         let ffp = played_ff_path(p);
@@ -209,6 +230,7 @@ pub fn iterate(
     // 1-2. What was played, and alignment.
     let mut aligned = Vec::with_capacity(trials.len());
     let mut alignments: Vec<Alignment> = Vec::new();
+    let mut plausibility = Vec::new();
     for r in trials {
         let ff = r.played.as_ref().map(|(_, f)| f);
         let (mut al, shifted) = align::analyse(&r.trial, ff, s.predictor.as_ref());
@@ -231,6 +253,15 @@ pub fn iterate(
                 }
             })?;
         }
+        // Units and signs before anything is learned from them.
+        let pl = super::plausibility::check(&t, &r.path)?;
+        if let Some(why) = &pl.skipped {
+            warnings.push(format!(
+                "{}: plausibility check skipped: {why}",
+                r.path.display()
+            ));
+        }
+        plausibility.push(pl);
         if al.found_something() && !s.align {
             warnings.push(format!(
                 "{}: {}; pass --align to correct before learning",
@@ -315,9 +346,14 @@ pub fn iterate(
         }
     }
 
-    // 5-6. The update, then the limits.
+    // 5-6. The update, in deviation from the starting state (the model's
+    // zero state is the axis at rest at r_d(0); the size weight W_s then
+    // weighs the feedforward's deviation, not the machine's coordinates),
+    // written back in absolute coordinates; then the limits.
+    let origin = super::inverse::origin(&trial.r_d);
     let solver = Solver::new(s.solver, &s.model.h, &s.model.weights, trial.len())?;
-    let mut step = learn_step(&s.model, s.solver, &solver, &trial)?;
+    let mut step = learn_step(&s.model, s.solver, &solver, &trial.clone().shifted(-origin))?;
+    step.ff = step.ff.shifted(origin);
     step.report.iteration = iteration;
     step.report.trials = names;
     let limit_report = s
@@ -335,6 +371,8 @@ pub fn iterate(
         guard: guard_report,
         limits: limit_report,
         config_digest: s.config_digest.clone(),
+        origin_mm: origin,
+        plausibility,
         warnings,
     })
 }
@@ -345,6 +383,8 @@ impl Outcome {
         let sidecar = Sidecar {
             report: &self.report,
             config_digest: self.config_digest.as_deref(),
+            origin_mm: self.origin_mm,
+            plausibility: &self.plausibility,
             alignment: &self.alignment,
             averaging: self.averaging.as_ref(),
             guard: &self.guard,

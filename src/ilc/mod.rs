@@ -5,6 +5,7 @@
 //! `r_0 = P_z^{-1} r_d` ([`inverse`]).
 
 pub mod align;
+pub mod budget;
 pub mod guard;
 pub mod inverse;
 pub mod iteration;
@@ -12,6 +13,7 @@ pub mod lifted;
 pub mod limits;
 pub mod model;
 pub mod model_file;
+pub mod plausibility;
 pub mod qfilter;
 pub mod riccati;
 pub mod settings;
