@@ -93,6 +93,7 @@ fn the_spread_of_repeated_trials_estimates_sigma() {
 fn guard_of(now: &[f64], prev: &[f64], pred_um: Option<f64>) -> GuardReport {
     let rms_um = |v: &[f64]| rms(v) * 1e3;
     let input = GuardInput {
+        band: None,
         ts: TS,
         q: &[2e12],
         current: TrialErrors { e_c: now, e_z: now },

@@ -178,6 +178,13 @@ pub struct GuardInput<'a> {
     /// The previous update's prediction of this trial (`trials` = how many
     /// trials that update averaged).
     pub prediction: Option<Reference<'a>>,
+    /// With a Q filter: the band the update acts in. The measured RMS
+    /// figures are then taken of the errors low-passed to it (above it the
+    /// update leaves the feedforward as it is, so what the error does there
+    /// is the machine's own variation, not the learning diverging); the
+    /// non-repeating level is still estimated from the whole band. The
+    /// previous trial's figures must then be given band-limited too.
+    pub band: Option<&'a crate::lti::filter::ZeroPhaseLowPass>,
 }
 
 /// Where the non-repeating level came from.
@@ -439,7 +446,10 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
     let weighted: f64 = input.q.iter().zip(&sigma_mm).map(|(q, s)| q * s * s).sum();
     let mut checks = Vec::new();
     for &(name, qi, pick) in &signals {
-        let m = crate::metrics::rms(pick(&input.current)) * um;
+        let m = match input.band {
+            Some(f) => crate::metrics::rms(&f.apply(pick(&input.current))) * um,
+            None => crate::metrics::rms(pick(&input.current)) * um,
+        };
         let sigma = sigma_mm[qi] * um;
         let echo = if input.q[qi] > 0.0 {
             (weighted / input.q[qi]).sqrt() * um
@@ -728,6 +738,7 @@ mod tests {
         let tf = Path::new("trial_02.csv");
         let rms = |v: &[f64]| crate::metrics::rms(v) * 1e3;
         let input = GuardInput {
+            band: None,
             ts: TS,
             q: &[1.0],
             current: errors(now),

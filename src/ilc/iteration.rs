@@ -465,11 +465,30 @@ pub fn iterate(
         ));
     }
     let (cur_c, cur_z) = (trial.e_c(), trial.e_z());
+    // With a Q filter the guard judges the band the update acts in: the
+    // errors low-passed at twice the lowest cutoff (beyond it |Q| < 0.4 %:
+    // the update cannot make the error grow there by more than that per
+    // trial). See `guard::GuardInput::band`.
+    let guard_band = match &s.model.q {
+        Some(q) => {
+            let fc = q.cutoffs_hz().into_iter().fold(f64::INFINITY, f64::min);
+            let nyquist = 0.5 / s.model.ts();
+            (2.0 * fc < 0.9 * nyquist)
+                .then(|| crate::lti::filter::ZeroPhaseLowPass::new(2.0 * fc, s.model.ts()))
+                .transpose()?
+        }
+        None => None,
+    };
+    let band_rms = |v: &[f64]| match &guard_band {
+        Some(f) => rms(&f.apply(v)) * UM_PER_MM,
+        None => rms(v) * UM_PER_MM,
+    };
     fn errors((c, z): &(Vec<f64>, Vec<f64>)) -> guard::TrialErrors<'_> {
         guard::TrialErrors { e_c: c, e_z: z }
     }
     let guard_input = guard::GuardInput {
         ts: s.model.ts(),
+        band: guard_band.as_ref(),
         q: &s.model.weights.q,
         current: guard::TrialErrors {
             e_c: &cur_c,
@@ -479,8 +498,8 @@ pub fn iterate(
         previous: match (&previous, &prediction) {
             (Some((p, e, n)), _) => Some(guard::Reference {
                 file: p,
-                rms_e_z_um: rms(&e.1) * UM_PER_MM,
-                rms_e_c_um: rms(&e.0) * UM_PER_MM,
+                rms_e_z_um: band_rms(&e.1),
+                rms_e_c_um: band_rms(&e.0),
                 trials: *n,
                 errors: Some(errors(e)),
             }),
@@ -503,6 +522,12 @@ pub fn iterate(
         }),
     };
     let mut guard_report = guard::evaluate(&s.guard, &guard_input);
+    if let Some(f) = &guard_band {
+        warnings.push(format!(
+            "with q_cutoff_hz the divergence guard compares the errors below {:.1} Hz, where the update acts",
+            f.cutoff_hz()
+        ));
+    }
     if guard_report.tripped() {
         if s.force {
             guard_report = guard_report.overridden();
