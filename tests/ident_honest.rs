@@ -202,3 +202,55 @@ fn two_periods_claim_no_spread_and_config_needs_no_learning() {
     // The fit still finds the modes (noise-light linear loop).
     assert!(j["px"]["resonances_hz"].as_array().unwrap().len() == 1);
 }
+
+/// The simulated flexible axis (`configs/axis_x_flexible.toml`: a fixture
+/// mode and a one-sample delay the two-mass model lacks): `identify`
+/// reports the extra mode within 2 % of the true axis's coupled mode
+/// (`Simulator::modes_hz`, computed from the physics, not from the fit) and
+/// the delay within 20 % of one sample; the realistic axis without them
+/// shows a delay within 0.2 samples of zero.
+#[test]
+fn simulated_extra_mode_and_delay_are_found() {
+    let dir = tempfile::tempdir().unwrap();
+    let flex = common::root().join("configs/axis_x_flexible.toml");
+    let cfg = milc::config::AxisConfig::load(&flex).unwrap();
+    let sim_cfg = milc::sim::SimulationConfig::from_axis(&cfg, &flex).unwrap();
+    let mode = milc::sim::Simulator::new(&cfg, sim_cfg, &flex)
+        .unwrap()
+        .modes_hz()[1];
+    let rec = dir.path().join("flex.csv");
+    let o = common::milc_cmd()
+        .args(["simulate", "--excite", "multisine", "--periods", "6", "-c"])
+        .arg(&flex)
+        .arg("--out")
+        .arg(&rec)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v = identify_json(&[rec.to_str().unwrap(), "-c", flex.to_str().unwrap()]);
+    let modes: Vec<f64> = v["unmodelled_modes_hz"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(f)
+        .collect();
+    assert!(
+        modes.iter().any(|m| (m / mode - 1.0).abs() <= 0.02),
+        "extra mode at {mode:.1} Hz, reported {modes:?}"
+    );
+    let d = f(&v["delay_samples"]);
+    assert!((d - 1.0).abs() <= 0.2, "delay {d} samples, true 1");
+    let real = common::root().join("configs/axis_x_realistic.toml");
+    let rec = dir.path().join("real.csv");
+    let o = common::milc_cmd()
+        .args(["simulate", "--excite", "multisine", "--periods", "6", "-c"])
+        .arg(&real)
+        .arg("--out")
+        .arg(&rec)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v = identify_json(&[rec.to_str().unwrap(), "-c", real.to_str().unwrap()]);
+    let d = f(&v["delay_samples"]);
+    assert!(d.abs() <= 0.2, "delay {d} samples on an axis without delay");
+}

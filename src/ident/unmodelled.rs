@@ -41,6 +41,16 @@ const TWO_PI: f64 = 2.0 * std::f64::consts::PI;
 
 /// Family-wise false-alarm level of the unmodelled-mode search.
 pub const ALPHA: f64 = 1e-3;
+
+/// Largest damping ratio reported as an unmodelled *mode*. What makes
+/// learning diverge is a lightly damped resonance, whose phase turns by
+/// nearly 180 degrees within `+-z f` of it (a resonance peak of
+/// `1/(2 z)` = 14 dB and more at `z = 0.1`). A broad bump of the residual
+/// with more damping (friction at low velocity acting as a damper, a mild
+/// misfit of the two-mass damping) is model error the fit error already
+/// reports, not a mode: on simulated axes without an extra mode such bumps
+/// came out at 3-11 Hz with `z` = 0.17-0.6.
+pub const MAX_MODE_DAMPING: f64 = 0.1;
 /// Candidates tried per FRF and round; rounds per FRF.
 const CANDIDATES: usize = 5;
 const ROUNDS: usize = 3;
@@ -250,7 +260,7 @@ pub fn find(
                 // Resolved: its half-power band 2 z f spans at least two line
                 // spacings (three lines), else its four parameters fit one or
                 // two outlying lines and the F-test's premise fails.
-                let valid = t[1].exp() < std::f64::consts::FRAC_1_SQRT_2
+                let valid = t[1].exp() <= MAX_MODE_DAMPING
                     && t[1].exp() * fp >= df
                     // Relevant: it changes the FRF by more than the fit's 2 %
                     // model floor and three noise standard deviations.
