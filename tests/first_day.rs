@@ -274,3 +274,38 @@ fn dense_paths_refuse_with_the_estimate() {
     );
     assert!(!dir.path().join("ff_01.csv").exists());
 }
+
+/// Messages that point at the cause: `t` in ms, and `t` written with too
+/// few decimals to resolve the sample period.
+#[test]
+fn time_column_slips_are_named() {
+    for (edit, cause) in [
+        (1000.0, "looks like milliseconds"),
+        (0.0, "too few decimals"),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let t = Trial::read(&root().join("trials/trial_00.csv"), None).unwrap();
+        let text = String::from_utf8(t.to_csv()).unwrap();
+        let mut out = String::new();
+        for (i, line) in text.lines().enumerate() {
+            if i == 0 {
+                out.push_str(line);
+            } else {
+                let (t0, rest) = line.split_once(',').unwrap();
+                let v: f64 = t0.parse().unwrap();
+                let cell = if edit > 0.0 {
+                    format!("{}", v * edit)
+                } else {
+                    format!("{v:.3}")
+                };
+                out.push_str(&format!("{cell},{rest}"));
+            }
+            out.push('\n');
+        }
+        assert!(text.starts_with("t,"), "t is the first column");
+        std::fs::write(dir.path().join("trial_00.csv"), out).unwrap();
+        let cfg = root().join("configs/axis_x.toml");
+        let a = learn_in(dir.path(), &["trial_00.csv", "-c", cfg.to_str().unwrap()]).code(2);
+        assert!(stderr_of(&a).contains(cause), "{}", stderr_of(&a));
+    }
+}

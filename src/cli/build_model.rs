@@ -16,6 +16,9 @@ use serde_json::json;
 use super::common::{load_config, print_out, FormatArg, MethodArg};
 
 #[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Example:\n  milc build-model -c configs/axis_x.toml                 # check the learning model\n  milc build-model -c configs/axis_x.toml --out model.json"
+)]
 pub struct Args {
     /// Axis configuration (TOML).
     #[arg(long, short)]

@@ -12,6 +12,9 @@ use milc::io::{write_atomic, Overwrite};
 use super::common::{load_config, FormatArg, MethodArg};
 
 #[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Example (excite -> identify --frf -> certify -> learn):\n  milc simulate -c axis.toml --excite multisine --out id.csv\n  milc identify id.csv -c axis.toml --frf frf.csv\n  milc certify -c axis.toml --frf frf.csv --format json   # recommended_q_cutoff_hz"
+)]
 pub struct Args {
     /// Axis configuration (TOML): the loop, the model, the weights and the filter to certify.
     #[arg(long, short)]

@@ -22,6 +22,9 @@ pub enum To {
 }
 
 #[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Examples:\n  milc export run/ff_04.csv --to halstreamer --out ff_04.hal\n  milc export run/ff_04.csv --to table --counts r=1e-4,u=1e-3 --out ff_04.tab"
+)]
 pub struct Args {
     /// The feedforward to export (t, r_d, r, u), e.g. ff_03.csv.
     pub ff: PathBuf,

@@ -31,6 +31,9 @@ pub enum Model {
 }
 
 #[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Example:\n  milc identify data/twomass_multisine_a.csv --plot bode.svg --out plant.toml --frf frf.csv\n(--period is in samples of the record)"
+)]
 pub struct Args {
     /// Identification record: columns t, tau, y_m, y_t and optionally x (the excitation).
     pub record: PathBuf,

@@ -12,6 +12,9 @@ use milc::run::{check_run_config_slot, start, RUN_CONFIG};
 use super::common::{print_out, MethodArg};
 
 #[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Example:\n  milc trajectory -c configs/axis_x.toml --out ref.csv\n  milc init -c configs/axis_x.toml --reference ref.csv --out runs/x   # ff_00.csv, ff_00.json, axis.toml"
+)]
 pub struct Args {
     /// Axis configuration (TOML); copied into the run folder as axis.toml.
     #[arg(long, short)]

@@ -31,6 +31,9 @@ use milc::Error;
 use super::common::{note, print_out, FormatArg, MethodArg, SolverArg};
 
 #[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Examples:\n  milc learn runs/x/trial_03.csv                 # the run folder's axis.toml, writes runs/x/ff_04.csv\n  milc learn trial_03a.csv trial_03b.csv         # repeated trials, averaged\n  milc learn trial_03.csv --align --out next.csv"
+)]
 #[command(group(clap::ArgGroup::new("source").args(["config", "model"])))]
 pub struct Args {
     /// The recorded trial (t, r_d, r, u, y_m, y_t), named trial_NN.csv; several

@@ -26,6 +26,9 @@ pub enum ReportFormat {
 }
 
 #[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Examples:\n  milc report runs/dilc runs/milc                # Table 1 side by side\n  milc report runs/milc --plot figures/           # one SVG per figure (or figures.svg)"
+)]
 pub struct Args {
     /// Folders of trial_NN.csv files, one learning run each.
     #[arg(required = true)]

@@ -30,6 +30,9 @@ pub enum ExciteArg {
 }
 
 #[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Examples:\n  milc simulate --ff runs/x/ff_03.csv --out runs/x/trial_03.csv   # the run folder's axis.toml\n  milc simulate -c axis.toml --excite multisine --periods 6 --out id.csv\n(--period is in seconds, --periods a count)"
+)]
 pub struct Args {
     /// Axis configuration (TOML) with kind = "two_mass"; its [simulation] section sets the realism.
     /// Default: the run folder's axis.toml (the folder of --ff, else of --out).

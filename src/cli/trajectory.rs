@@ -10,6 +10,9 @@ use milc::trajectory::SCurveOptions;
 use super::common::note;
 
 #[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Example:\n  milc trajectory -c configs/axis_x.toml --out ref.csv --step-mm 5 --steps 1 --dwell 0.02"
+)]
 pub struct Args {
     /// Axis configuration (TOML): gives the sample rate.
     #[arg(long, short)]

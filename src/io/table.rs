@@ -107,10 +107,20 @@ impl Table {
             if (tk - want).abs() > tol * want.max(ts) {
                 let what = if k == 0 {
                     format!("(t): time must start at 0, found {tk}; t is the time since the first sample")
+                } else if tk <= t[k - 1] && given && self.time_resolution() > 0.5 * ts {
+                    format!(
+                        "(t): found {tk} after {}: t is written with too few decimals (to {} s) to resolve the sample period {ts} s; write t with more decimals (milc writes every digit)",
+                        t[k - 1],
+                        self.time_resolution()
+                    )
                 } else if tk <= t[k - 1] {
                     format!(
                         "(t): time must increase, found {tk} after {}: a duplicated or out-of-order row?",
                         t[k - 1]
+                    )
+                } else if k == 1 && given && ((tk / ts) / 1000.0 - 1.0).abs() < 1e-3 {
+                    format!(
+                        "(t): the sample period is {tk} where the config says {ts} s: t looks like milliseconds; write t in seconds (or read the file through [trace] with time = {{ column = \"...\", scale = 1e-3 }})"
                     )
                 } else if k == 1 && given {
                     format!(
@@ -141,6 +151,11 @@ impl Table {
             .iter()
             .position(|n| n == name)
             .map_or(0.0, |i| self.quanta[i])
+    }
+
+    /// The resolution of the time column's text (0 if unknown).
+    fn time_resolution(&self) -> f64 {
+        self.quantum("t")
     }
 
     /// 1-based field number of a column in the file (0 if unknown).
