@@ -96,7 +96,7 @@ impl QFilter {
         delta
             .iter()
             .zip(&self.channels)
-            .map(|(d, q)| q.apply(d))
+            .map(|(d, q)| q.apply_at_rest(d))
             .collect()
     }
 

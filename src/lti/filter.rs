@@ -170,6 +170,26 @@ impl ZeroPhaseLowPass {
         ext
     }
 
+    /// Filter a signal that is zero before and after the record (an
+    /// increment of a feedforward that rests outside the trial): zeros
+    /// extend both ends, forward and backward from rest. A one-sample spike
+    /// at an edge is then filtered like one inside, where the odd
+    /// extension of [`Self::apply`] would carry it into the extension's
+    /// level and pass it.
+    pub fn apply_at_rest(&self, x: &[f64]) -> Vec<f64> {
+        let n = x.len();
+        let pad = self.pad;
+        let mut ext = vec![0.0; n + 2 * pad];
+        ext[pad..pad + n].copy_from_slice(x);
+        self.pass(&mut ext);
+        ext.reverse();
+        self.pass(&mut ext);
+        ext.reverse();
+        ext.drain(..pad);
+        ext.truncate(n);
+        ext
+    }
+
     /// One causal pass over `x`, each section starting at rest at the first value it sees.
     fn pass(&self, x: &mut [f64]) {
         for s in &self.sections {
