@@ -119,3 +119,16 @@ macro_rules! note {
     }};
 }
 pub(crate) use note;
+
+/// The spinner of a lifted update of `n` samples (none for the O(N) solver).
+pub fn update_spinner(
+    settings: &milc::ilc::iteration::Settings,
+    n: usize,
+) -> Option<indicatif::ProgressBar> {
+    if settings.solver != milc::ilc::SolverKind::Lifted {
+        return None;
+    }
+    let h = &settings.model.h;
+    let est = milc::ilc::budget::lifted_cost(h.n_inputs(), h.n_outputs(), n);
+    spinner_for(est, "the lifted update")
+}

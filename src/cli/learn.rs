@@ -125,13 +125,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     plan.output(&out).output(&side);
     plan.check()?;
-    let spin = (settings.solver == milc::ilc::SolverKind::Lifted).then(|| {
-        let (h, n) = (&settings.model.h, recorded[0].trial.len());
-        let est = milc::ilc::budget::lifted_cost(h.n_inputs(), h.n_outputs(), n);
-        super::common::spinner_for(est, "the lifted update")
-    });
+    let spin = super::common::update_spinner(&settings, recorded[0].trial.len());
     let outcome = iterate(&settings, recorded, &history, iteration)?.with_trace(traces);
-    spin.flatten().map(|s| s.finish_and_clear());
+    spin.inspect(|s| s.finish_and_clear());
     for w in &outcome.warnings {
         note!("milc: warning: {w}");
     }
