@@ -21,7 +21,10 @@
 # 4. `milc report` of both runs: per-iteration figures in OUT/report.txt,
 #    the Table-1 comparison printed beside the paper's Table 1, the figures
 #    (Figs. 8-11) in OUT/figures/;
-# 5. checks the claims of issue 3 on our numbers and exits 1 if one fails.
+# 5. checks the claims of issue 3 on our numbers and exits 1 if one fails;
+# 6. the second scenario, scripts/demo_flexible.sh: the flexible axis
+#    (configs/axis_x_flexible.toml) refused without Q, then excite ->
+#    identify --frf -> certify -> 30 trials with the recommended cutoff.
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
@@ -93,6 +96,10 @@ awk -F, -v dilc="$OUT/dilc" -v milc="$OUT/milc" -v J="$ITERATIONS" '
         check(mz[mJ] <= mz[dJ], sprintf("MILC MAX e_z(J) = %.3f um <= DILC MAX e_z(J) = %.3f um", mz[mJ], mz[dJ]))
         exit bad
     }' "$OUT/report.csv" && claims=0 || claims=1
+
+echo
+# The second scenario: a machine the model does not describe (issue 10).
+scripts/demo_flexible.sh "$MILC" "$OUT/flexible" || claims=1
 
 echo
 echo "Per-iteration figures: $OUT/report.txt (also .md, .csv); figures: $OUT/figures/ (fig08_reference.svg, fig09_rms.svg, fig10_e_z.svg, fig11_u_c.svg)"
