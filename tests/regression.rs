@@ -240,9 +240,10 @@ fn large_csv_round_trips_exactly() {
 }
 
 /// The repository stands alone: the reference vectors and the real record
-/// live inside it. Where the team's `../shared/` copy happens to be beside
-/// the checkout, the in-repository files must be byte-identical to it (the
-/// test passes without it: CI clones the repository alone).
+/// live inside it. Where the team's copy (a folder `shared` next to the
+/// checkout) happens to be there, the in-repository files must be
+/// byte-identical to it; the test passes without it (CI clones the
+/// repository alone).
 #[test]
 fn in_repository_data_is_byte_identical_to_shared_when_present() {
     let shared = root().join("..").join("shared");
