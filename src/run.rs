@@ -75,13 +75,7 @@ pub struct ResolvedConfig {
     pub changed_within_run: bool,
 }
 
-/// The folder a file lies in (`.` for a bare name).
-pub fn folder_of(file: &Path) -> PathBuf {
-    match file.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    }
-}
+pub use crate::io::naming::folder_of;
 
 /// The digest a run folder started with: `ff_00.json`'s `config_digest`
 /// (written by `milc init`), else that of the lowest-numbered learning

@@ -19,18 +19,12 @@ fn build_model_json(extra_sed: (&str, &str)) -> serde_json::Value {
         .replace(extra_sed.0, extra_sed.1);
     let cfg = dir.path().join("axis.toml");
     std::fs::write(&cfg, text).unwrap();
-    let out = milc_cmd()
-        .args(["build-model", "--config"])
-        .arg(&cfg)
-        .args(["--format", "json"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
+    json_of(
+        milc_cmd()
+            .args(["build-model", "--config"])
+            .arg(&cfg)
+            .args(["--format", "json"]),
+    )
 }
 
 /// With scalar weights `X >= (w_r + w_s) I`, so the factor can never exceed

@@ -133,19 +133,7 @@ fn references_without_rest_are_refused_with_the_dwell() {
     };
     let p = d.join("cut.csv");
     std::fs::write(&p, cut.to_csv()).unwrap();
-    let a = milc_cmd()
-        .args([
-            "init",
-            "-c",
-            cfg.to_str().unwrap(),
-            "--reference",
-            p.to_str().unwrap(),
-        ])
-        .arg("--out")
-        .arg(d.join("cut"))
-        .assert()
-        .code(2);
-    let msg = stderr_of(&a);
+    let msg = init_refused(&cfg, &p, &d.join("cut"));
     assert!(msg.contains("after it") && msg.contains("--tail"), "{msg}");
     assert!(!d.join("cut/ff_00.csv").exists());
     // A reference that starts in the middle of its motion.
@@ -155,19 +143,23 @@ fn references_without_rest_are_refused_with_the_dwell() {
         r_d: full.r_d[mid..].to_vec(),
     };
     std::fs::write(&p, moving.to_csv()).unwrap();
+    let msg = init_refused(&cfg, &p, &d.join("mid"));
+    assert!(msg.contains("start at rest"), "{msg}");
+}
+
+/// `milc init` of `refp` into `out`, which must refuse (exit 2); its stderr.
+fn init_refused(cfg: &Path, refp: &Path, out: &Path) -> String {
     let a = milc_cmd()
-        .args([
-            "init",
-            "-c",
-            cfg.to_str().unwrap(),
-            "--reference",
-            p.to_str().unwrap(),
-        ])
+        .arg("init")
+        .arg("-c")
+        .arg(cfg)
+        .arg("--reference")
+        .arg(refp)
         .arg("--out")
-        .arg(d.join("mid"))
+        .arg(out)
         .assert()
         .code(2);
-    assert!(stderr_of(&a).contains("start at rest"), "{}", stderr_of(&a));
+    stderr_of(&a)
 }
 
 /// A copy of trials/ with trial_02.csv rewritten by `edit`; `learn` on it

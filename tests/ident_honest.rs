@@ -9,18 +9,12 @@ use serde_json::Value;
 use crate::common;
 
 fn identify_json(args: &[&str]) -> Value {
-    let out = common::milc_cmd()
-        .arg("identify")
-        .args(args)
-        .args(["--format", "json"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
+    common::json_of(
+        common::milc_cmd()
+            .arg("identify")
+            .args(args)
+            .args(["--format", "json"]),
+    )
 }
 
 fn f(v: &Value) -> f64 {

@@ -40,12 +40,8 @@ fn riccati_equals_lifted_on_random_systems() {
             r: (0..m).map(|_| dec(-4.0, 4.0)).collect(),
             s: (0..m).map(|_| dec(-4.0, 4.0)).collect(),
         };
-        let f: Vec<Vec<f64>> = (0..m)
-            .map(|_| (0..n).map(|_| r.random_range(-1.0..1.0)).collect())
-            .collect();
-        let e: Vec<Vec<f64>> = (0..p)
-            .map(|_| (0..n).map(|_| r.random_range(-1.0..1.0)).collect())
-            .collect();
+        let f = random_signals(&mut r, m, n);
+        let e = random_signals(&mut r, p, n);
         let fr: Vec<&[f64]> = f.iter().map(|v| v.as_slice()).collect();
         let er: Vec<&[f64]> = e.iter().map(|v| v.as_slice()).collect();
         let lifted = LiftedSolver::new(&sys, &w, n)

@@ -248,12 +248,8 @@ fn riccati_equals_lifted_above_16_states() {
             r: (0..m).map(|_| dec(-3.0, 1.0)).collect(),
             s: (0..m).map(|_| dec(-2.0, 1.0)).collect(),
         };
-        let f: Vec<Vec<f64>> = (0..m)
-            .map(|_| (0..n).map(|_| r.random_range(-1.0..1.0)).collect())
-            .collect();
-        let e: Vec<Vec<f64>> = (0..p)
-            .map(|_| (0..n).map(|_| r.random_range(-1.0..1.0)).collect())
-            .collect();
+        let f = random_signals(&mut r, m, n);
+        let e = random_signals(&mut r, p, n);
         let fr: Vec<&[f64]> = f.iter().map(|v| v.as_slice()).collect();
         let er: Vec<&[f64]> = e.iter().map(|v| v.as_slice()).collect();
         let lifted = LiftedSolver::new(&sys, &w, n)

@@ -92,7 +92,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             )
         }
         None => {
-            let rc = resolve(a.config.as_deref(), &folder_of(&first), a.force)?;
+            let rc = resolve(a.config.as_deref(), folder_of(&first), a.force)?;
             if rc.source == ConfigSource::RunFolder {
                 note!("milc: using the run's configuration {}", rc.path.display());
             }

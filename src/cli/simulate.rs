@@ -80,7 +80,7 @@ pub struct Args {
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     let folder = milc::run::folder_of(a.ff.as_ref().unwrap_or(&a.out));
-    let rc = milc::run::resolve(a.config.as_deref(), &folder, a.force)?;
+    let rc = milc::run::resolve(a.config.as_deref(), folder, a.force)?;
     if rc.source == milc::run::ConfigSource::RunFolder {
         note!("milc: using the run's configuration {}", rc.path.display());
     }

@@ -69,13 +69,7 @@ impl Contraction {
 /// The verdict is [`Verdict::Monotone`] only if `factor (1 + error) < 1`.
 pub fn contraction(sys: &StateSpace, w: &Weights, n: usize) -> Result<Contraction> {
     // Dense like the lifted solver: refuse before allocating (issue 15).
-    super::budget::check_lifted(
-        sys.n_inputs(),
-        sys.n_outputs(),
-        n,
-        "the contraction factor of Theorem 2 (dense)",
-        "Check it on fewer samples (build-model --samples 400: the factor hardly depends on N).",
-    )?;
+    super::lifted::check_contraction_size(sys, n)?;
     let uniform = |v: &[f64]| v.iter().all(|&x| x == v[0]);
     let dim = (sys.n_inputs() * n) as f64;
     let eps = f64::EPSILON;

@@ -677,10 +677,7 @@ pub fn previous_trials(trial: &Path) -> Vec<PathBuf> {
     if nn == 0 {
         return vec![];
     }
-    let dir = match trial.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
+    let dir = crate::io::naming::folder_of(trial);
     let stem = format!("trial_{:0width$}", nn - 1);
     let exact = dir.join(format!("{stem}.csv"));
     if exact.is_file() {

@@ -414,6 +414,7 @@ pub fn iterate(
     };
 
     // 4. The divergence guard.
+    let digest = s.model.digest();
     let prediction = history.previous_update.as_ref().and_then(|(p, rep)| {
         if rep.method != s.model.method {
             warnings.push(format!(
@@ -423,12 +424,12 @@ pub fn iterate(
                 rep.method,
                 s.model.method
             ));
-        } else if rep.model_digest != s.model.digest() {
+        } else if rep.model_digest != digest {
             warnings.push(format!(
                 "{} was computed with another learning model (digest {}, this one {}): another axis, plant or weights mid-run; the guard's prediction is of that model",
                 p.display(),
                 rep.model_digest,
-                s.model.digest()
+                digest
             ));
         }
         // A prediction for another length is of another task.

@@ -134,6 +134,19 @@ impl LiftedSolver {
     }
 }
 
+/// Refuse a dense contraction factor for `n` samples that would not fit in
+/// memory ([`super::budget::check_lifted`]), before anything is allocated.
+pub fn check_contraction_size(sys: &StateSpace, n: usize) -> Result<()> {
+    super::budget::check_lifted(
+        sys.n_inputs(),
+        sys.n_outputs(),
+        n,
+        "the contraction factor of Theorem 2 (dense)",
+        "Check it on fewer samples (build-model --samples 400: the factor hardly depends on N).",
+    )
+    .map(|_| ())
+}
+
 /// Theorem 2's contraction factor `||L_u - L_e H||_2 = ||X^{-1} W_r||_2`
 /// (eq. 36) for `n` samples. For `W_r = w_r I` it is `w_r / lambda_min(X)`
 /// (eq. 37); for per-channel `w_r` it is computed (largest singular value).
@@ -143,13 +156,7 @@ impl LiftedSolver {
 /// allocated ([`super::budget`]; `--samples 18446744073709551615` overflowed
 /// the allocator, issue 15).
 pub fn contraction_factor(sys: &StateSpace, w: &Weights, n: usize) -> Result<f64> {
-    super::budget::check_lifted(
-        sys.n_inputs(),
-        sys.n_outputs(),
-        n,
-        "the contraction factor of Theorem 2 (dense)",
-        "Check it on fewer samples (build-model --samples 400: the factor hardly depends on N).",
-    )?;
+    check_contraction_size(sys, n)?;
     let h = sys.lifted(n);
     let x = normal_matrix(&h, w, n);
     let r0 = w.r[0];

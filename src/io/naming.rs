@@ -90,6 +90,14 @@ pub fn check_plot_path(path: &Path, folder_ok: bool) -> Result<()> {
     }
 }
 
+/// The folder a file lies in (`.` for a bare name).
+pub fn folder_of(file: &Path) -> &Path {
+    match file.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    }
+}
+
 /// Same file (by canonical path when both exist).
 pub fn same_file(a: &Path, b: &Path) -> bool {
     match (a.canonicalize(), b.canonicalize()) {

@@ -38,6 +38,7 @@ use std::fs::File;
 use std::io::Write;
 use std::path::{Component, Path, PathBuf};
 
+use super::naming::folder_of;
 use crate::error::{Error, Result};
 
 /// The name of the lock file in an output folder.
@@ -348,14 +349,6 @@ fn kind_of(m: &std::fs::Metadata) -> &'static str {
         }
     }
     "not a regular file"
-}
-
-/// The folder a file is written in (`.` for a bare name).
-fn folder_of(p: &Path) -> &Path {
-    match p.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    }
 }
 
 /// The output names a file in an existing folder: not a folder name

@@ -161,13 +161,7 @@ impl ZeroPhaseLowPass {
         ext.extend((1..=pad).rev().map(|k| 2.0 * x0 - x[k]));
         ext.extend_from_slice(x);
         ext.extend((1..=pad).map(|k| 2.0 * xn - x[n - 1 - k]));
-        self.pass(&mut ext);
-        ext.reverse();
-        self.pass(&mut ext);
-        ext.reverse();
-        ext.drain(..pad);
-        ext.truncate(n);
-        ext
+        self.forward_backward(ext, pad, n)
     }
 
     /// Filter a signal that is zero before and after the record (an
@@ -181,6 +175,12 @@ impl ZeroPhaseLowPass {
         let pad = self.pad;
         let mut ext = vec![0.0; n + 2 * pad];
         ext[pad..pad + n].copy_from_slice(x);
+        self.forward_backward(ext, pad, n)
+    }
+
+    /// The zero-phase core: a record extended by `pad` samples at each
+    /// end, filtered forward then backward, cut back to its `n` samples.
+    fn forward_backward(&self, mut ext: Vec<f64>, pad: usize, n: usize) -> Vec<f64> {
         self.pass(&mut ext);
         ext.reverse();
         self.pass(&mut ext);

@@ -373,3 +373,22 @@ pub fn two_mass_trial(
     }
     (ym, yt)
 }
+
+/// `channels` signals of `n` samples, uniform in [-1, 1): the random
+/// feedforwards and errors of the solver cross-checks.
+pub fn random_signals(r: &mut impl rand::Rng, channels: usize, n: usize) -> Vec<Vec<f64>> {
+    (0..channels)
+        .map(|_| (0..n).map(|_| r.random_range(-1.0..1.0)).collect())
+        .collect()
+}
+
+/// A milc command's stdout as JSON, the command having succeeded.
+pub fn json_of(cmd: &mut assert_cmd::Command) -> serde_json::Value {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
