@@ -8,7 +8,7 @@ use serde_json::Value;
 
 use crate::common;
 
-fn identify_json(args: &[&str]) -> Value {
+pub(crate) fn identify_json(args: &[&str]) -> Value {
     common::json_of(
         common::milc_cmd()
             .arg("identify")
@@ -17,7 +17,7 @@ fn identify_json(args: &[&str]) -> Value {
     )
 }
 
-fn f(v: &Value) -> f64 {
+pub(crate) fn f(v: &Value) -> f64 {
     v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
 }
 

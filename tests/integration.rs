@@ -12,6 +12,7 @@ mod fuzz;
 mod guard;
 mod ident;
 mod ident_honest;
+mod ident_modes;
 mod ilc;
 mod init_check;
 mod limits;

@@ -11,6 +11,7 @@
 //! modes, the fit errors and warnings.
 
 pub mod fit;
+pub mod floor;
 pub mod frf;
 pub mod frf_file;
 pub mod noise;
@@ -306,8 +307,22 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
         .chain(&modes.pz_resonances)
         .copied()
         .collect();
-    let mut um = unmodelled::find("P_x", &fit_px, &a, &known);
-    um.extend(unmodelled::find("P_z", &fit_pz, &b, &known));
+    let fl = floor::floor(rec, &frfs)?;
+    let on_lines = |all: Option<&Vec<f64>>, sel: &Frf| {
+        all.map(|v| floor::at_lines(&frfs.px.freq_hz, v, &sel.freq_hz))
+    };
+    let (fl_px, fl_pz) = (
+        on_lines(fl.as_ref().map(|f| &f.px_rel), &fit_px),
+        on_lines(fl.as_ref().map(|f| &f.pz_rel), &fit_pz),
+    );
+    let mut um = unmodelled::find("P_x", &fit_px, &a, fl_px.as_deref(), &known);
+    um.extend(unmodelled::find(
+        "P_z",
+        &fit_pz,
+        &b,
+        fl_pz.as_deref(),
+        &known,
+    ));
     let unmodelled = unmodelled::merge(um);
     for m in &unmodelled {
         warnings.push(format!(

@@ -267,12 +267,7 @@ pub fn evidence(rec: &Record, frfs: &FrfSet) -> Result<Option<Evidence>> {
         ))
     };
     let (tau, ym, yt) = (av(&rec.tau)?, av(&v_m)?, av(&v_t)?);
-    let excited: Vec<usize> = frfs
-        .px
-        .freq_hz
-        .iter()
-        .map(|f| (f / df).round() as usize)
-        .collect();
+    let excited = super::floor::excited_lines(frfs, df);
     let (k0, k1) = (excited[0], *excited.last().unwrap());
     let g = excited.iter().fold(0, |a, &k| gcd(a, k));
     let odd_design = excited.iter().all(|&k| (k / g) % 2 == 1);

@@ -10,20 +10,33 @@
 //! `F(s) = (w_p² / w_z²) (s² + 2 z_z w_z s + w_z²) / (s² + 2 z_p w_p s + w_p²)`
 //!
 //! (Levenberg–Marquardt on `ln w_p, ln z_p, ln w_z, ln z_z`, started where
-//! the residual changes fastest from line to line). A candidate is kept
-//! when
+//! the residual changes fastest from line to line).
+//!
+//! Each line is weighed by its relative standard deviation: the
+//! period-to-period noise, the floor of the non-excited lines next to it
+//! ([`super::floor`]: quantisation, friction and lead-error distortion,
+//! which repeat with a periodic excitation and so are not in the noise)
+//! and the fit's 2 % model floor. Lines at [`MAX_LINE_SD`] or worse are
+//! left out: there the output is down at its floor, the measured FRF is
+//! the floor's, not the plant's, and the log residual is biased upward
+//! with a random phase. (On the shipped axis simulated with its 0.25 um
+//! table encoder, the table's response above ~800 Hz is such a floor: the
+//! log residual of `P_z` sat at +1 to +1.7 there, a factor 3-5, and was
+//! read as a mode near 960 Hz before the floor was counted.) A candidate
+//! is kept when
 //!
 //! - it explains the residual: the F-test of the nested least-squares
-//!   problem, `((C0 - C1)/4) / (C1 / (2N - 4)) > F_crit(4, 2N - 4)` at the
-//!   level [`ALPHA`] shared (Bonferroni) among all candidates tried. The
-//!   residual's own scatter after the fit is the error scale, so a model
-//!   error spread evenly over the band is not taken for a mode;
-//! - it is a resonance: a complex pole pair with a peak, `z_p < 1/√2`, inside
+//!   problem, `((C0 - C1)/4) / s² > F_crit(4, 2N - 4)` at the level
+//!   [`ALPHA`] shared (Bonferroni) among all candidates tried, with the
+//!   error scale `s² = max(C1 / (2N - 4), 1)`: the residual's own scatter
+//!   after the fit (so a model error spread evenly over the band is not
+//!   taken for a mode), but not below the lines' own uncertainty (a
+//!   scatter of 1 with weights `1 / sd`: a perfect fit's rounding residual
+//!   is no mode however small its scatter);
+//! - it is a resonance: a lightly damped pole pair (`z_p <= MAX_MODE_DAMPING`) inside
 //!   the excited band, resolved by the lines (half-power band `2 z_p f_p`
-//!   at least two line spacings), and relevant: it changes the FRF by more
-//!   than the fit's 2 % model floor and three (median) noise standard
-//!   deviations somewhere in the band (a perfect fit's rounding residual is
-//!   "significant" to a scale-free F-test, but no mode);
+//!   at least two line spacings of the design), else its four parameters
+//!   fit one or two outlying lines and the F-test's premise fails;
 //! - it is not one of the model's own modes: farther than ten half-power
 //!   bandwidths (`10 z f`) and two line spacings from each. A wrong
 //!   frequency or damping of a fitted mode leaves a residual that is itself
@@ -51,6 +64,16 @@ pub const ALPHA: f64 = 1e-3;
 /// reports, not a mode: on simulated axes without an extra mode such bumps
 /// came out at 3-11 Hz with `z` = 0.17-0.6.
 pub const MAX_MODE_DAMPING: f64 = 0.1;
+/// The fit's model floor (relative): the two-mass model is not exact to
+/// better than this on a real drive, the fit's weights carry it too.
+const MODEL_FLOOR: f64 = 0.02;
+/// Lines whose relative standard deviation reaches this are left out of
+/// the search: the log residual `ln(1 + e)` is a measurement of the FRF
+/// only while the relative error `|e| < 1`; for a circular Gaussian `e` of
+/// standard deviation `s`, `P(|e| > 1) = exp(-1/s²)`: 2 % at 0.5, 37 % at
+/// 1 (a line down at its floor), where the log is biased upward and its
+/// phase is uniform.
+pub const MAX_LINE_SD: f64 = 0.5;
 /// Candidates tried per FRF and round; rounds per FRF.
 const CANDIDATES: usize = 5;
 const ROUNDS: usize = 3;
@@ -174,50 +197,56 @@ pub fn find(
     name: &'static str,
     meas: &Frf,
     model: &[Complex<f64>],
+    floor_rel: Option<&[f64]>,
     known: &[Mode],
 ) -> Vec<UnmodelledMode> {
     let n = meas.len();
     if n < 12 {
         return vec![];
     }
-    let omega = meas.omega_rad_s();
-    // Weights as the fit's (noise plus a 2 % floor), unnormalised.
-    let w: Vec<f64> = meas
-        .std_rel
-        .iter()
-        .map(|&s| {
-            if s.is_finite() {
-                1.0 / (s * s + 4e-4).sqrt()
-            } else if s.is_nan() {
-                50.0
-            } else {
-                0.0
-            }
+    // Each line's relative standard deviation: the period-to-period noise
+    // and the floor of the non-excited lines (quantisation, friction and
+    // lead-error distortion, which repeat with the excitation and so are
+    // not in the noise; see [`super::floor`]), with the fit's 2 % model
+    // floor. Unknown noise (fewer than 3 periods) counts as zero.
+    let sd: Vec<f64> = (0..n)
+        .map(|k| {
+            let s = meas.std_rel[k];
+            let s = if s.is_nan() { 0.0 } else { s };
+            let fl = floor_rel.map_or(0.0, |f| f[k]);
+            (s * s + fl * fl + MODEL_FLOOR * MODEL_FLOOR).sqrt()
         })
         .collect();
+    // The design's line spacing: the median step between the lines (the
+    // mean would count the lines the coherence left out as spacing).
+    let df = {
+        let mut d: Vec<f64> = meas.freq_hz.windows(2).map(|p| p[1] - p[0]).collect();
+        d.sort_by(|a, b| a.total_cmp(b));
+        d[d.len() / 2]
+    };
+    // Only lines whose log residual is a measurement (module doc).
+    let keep: Vec<usize> = (0..n).filter(|&k| sd[k] < MAX_LINE_SD).collect();
+    if keep.len() < 12 {
+        return vec![];
+    }
+    let meas = &meas.select(|k| sd[k] < MAX_LINE_SD);
+    let model: Vec<Complex<f64>> = keep.iter().map(|&k| model[k]).collect();
+    let sd: Vec<f64> = keep.iter().map(|&k| sd[k]).collect();
+    let n = keep.len();
+    let omega = meas.omega_rad_s();
+    let w: Vec<f64> = sd.iter().map(|s| 1.0 / s).collect();
     let mut r: Vec<Complex<f64>> = meas
         .value
         .iter()
-        .zip(model)
+        .zip(&model)
         .map(|(g, m)| (g / m).ln())
         .collect();
     let (f_lo, f_hi) = (meas.freq_hz[0], meas.freq_hz[n - 1]);
-    let df = (f_hi - f_lo) / (n - 1) as f64;
     let d2 = (2 * n - 4) as f64;
     let f_crit = f4_critical(ALPHA / (2 * CANDIDATES * ROUNDS) as f64, d2);
     let near_known = |f: f64, list: &[Mode]| {
         list.iter()
             .any(|m| (f - m.freq_hz).abs() < (10.0 * m.damping.abs() * m.freq_hz).max(2.0 * df))
-    };
-    let noise_sd = {
-        let mut v: Vec<f64> = meas
-            .std_rel
-            .iter()
-            .copied()
-            .filter(|v| v.is_finite())
-            .collect();
-        v.sort_by(|a, b| a.total_cmp(b));
-        v.get(v.len() / 2).copied().unwrap_or(0.0)
     };
     let mut found = Vec::new();
     for _ in 0..ROUNDS {
@@ -262,10 +291,6 @@ pub fn find(
                 // two outlying lines and the F-test's premise fails.
                 let valid = t[1].exp() <= MAX_MODE_DAMPING
                     && t[1].exp() * fp >= df
-                    // Relevant: it changes the FRF by more than the fit's 2 %
-                    // model floor and three noise standard deviations.
-                    && omega.iter().map(|&om| ln_factor(&t, om).norm()).fold(0.0, f64::max)
-                        > 0.02f64.max(3.0 * noise_sd)
                     && fp >= f_lo
                     && fp <= f_hi
                     && !near_known(fp, known);
@@ -275,7 +300,12 @@ pub fn find(
             }
         }
         let Some((c1, t)) = best else { break };
-        let f_stat = ((c0 - c1) / 4.0) / (c1 / d2).max(f64::MIN_POSITIVE);
+        // The error scale: the residual's own scatter after the fit, but not
+        // below what the lines' standard deviations allow (the weights are
+        // 1 / sd, so a scatter of 1 is what the data's uncertainty
+        // explains): where the lines are better than the model floor, a
+        // scale-free test takes rounding for a mode.
+        let f_stat = ((c0 - c1) / 4.0) / (c1 / d2).max(1.0);
         let (wp, zp, wz, zz) = (t[0].exp(), t[1].exp(), t[2].exp(), t[3].exp());
         let mode = mode_of(wp, zp);
         if f_stat <= f_crit {

@@ -1,0 +1,161 @@
+//! The floor under each excited line: what a periodic record holds at the
+//! lines its excitation leaves out, read as the uncertainty of the FRF at
+//! the excited lines next to them.
+//!
+//! The period-to-period spread ([`super::frf`]'s standard deviation) sees
+//! only what does not repeat with the excitation. Encoder quantisation,
+//! Coulomb friction and the lead error of the screw are deterministic
+//! functions of a periodic motion: they repeat every period, so they are
+//! not in that spread, yet they sit on the excited lines as well. With a
+//! random-phase multisine their stochastic part has, at the excited lines,
+//! the level it has at the non-excited ones (the best linear
+//! approximation's "total variance", Pintelon & Schoukens, *System
+//! Identification: A Frequency Domain Approach*, 2nd ed., §3.4 and §4.2);
+//! quantisation error of a busy signal is white (Widrow & Kollár,
+//! *Quantization Noise*, 2008, ch. 4), so it has that level too. The
+//! non-excited lines used are those inside the band that an odd or
+//! random-odd design leaves out and those outside the band (below its
+//! lowest and above its highest line), whatever the design.
+//!
+//! For the FRF `G = Y / U` (with the excitation as instrument, `S_xy /
+//! S_xu`: the same first-order error) a floor of power `F_y` under `Y` and
+//! `F_u` under `U` gives the relative variance `F_y / |Y|² + F_u / |U|²`.
+//! A line whose output is down at its floor (relative standard deviation
+//! near 1: the table's response at 1 kHz under a 0.25 um encoder) shows
+//! the floor, not the plant, however many periods are averaged.
+
+use nalgebra::Complex;
+use realfft::RealFftPlanner;
+
+use super::frf::{backward_difference, block_spectra, detrend, Averaging, FrfSet, Record};
+use crate::error::Result;
+
+/// Non-excited lines nearest to an excited one whose mean power is its
+/// floor: eight lines give the mean within about 1/sqrt(8) = 35 % (each
+/// line's power roughly exponential), ample for a standard deviation that
+/// weighs lines and sets a threshold, and local enough to follow a floor
+/// that falls with frequency (friction harmonics).
+pub const FLOOR_LINES: usize = 8;
+
+/// The floor's relative standard deviation of `P_x` and `P_z` at each
+/// excited line (aligned with `frfs.px.freq_hz`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Floor {
+    pub px_rel: Vec<f64>,
+    pub pz_rel: Vec<f64>,
+}
+
+/// Period-averaged spectrum of a signal at lines `0..=period/2`.
+fn averaged(s: &[f64], starts: &[usize], period: usize) -> Result<Vec<Complex<f64>>> {
+    let fft = RealFftPlanner::<f64>::new().plan_fft_forward(period);
+    let b = block_spectra(s, starts, period, &vec![1.0; period], &fft)?;
+    let p = b.spectra.len() as f64;
+    Ok((0..b.spectra[0].len())
+        .map(|k| b.spectra.iter().map(|sp| sp[k]).sum::<Complex<f64>>() / p)
+        .collect())
+}
+
+/// The DFT line numbers of the excited lines (line spacing `df`).
+pub(crate) fn excited_lines(frfs: &FrfSet, df: f64) -> Vec<usize> {
+    frfs.px
+        .freq_hz
+        .iter()
+        .map(|f| (f / df).round() as usize)
+        .collect()
+}
+
+/// Mean power of the [`FLOOR_LINES`] non-excited lines nearest to `k`.
+fn floor_at(spec: &[Complex<f64>], quiet: &[usize], k: usize) -> f64 {
+    let i = quiet.partition_point(|&q| q < k);
+    let (mut lo, mut hi) = (i, i);
+    let mut sum = 0.0;
+    let mut n = 0;
+    while n < FLOOR_LINES && (lo > 0 || hi < quiet.len()) {
+        let take_lo = hi >= quiet.len() || (lo > 0 && k - quiet[lo - 1] <= quiet[hi] - k);
+        let q = if take_lo {
+            lo -= 1;
+            quiet[lo]
+        } else {
+            hi += 1;
+            quiet[hi - 1]
+        };
+        sum += spec[q].norm_sqr();
+        n += 1;
+    }
+    sum / n.max(1) as f64
+}
+
+/// The power of a signal at the excited line `excited[i]`: its own power
+/// or, if smaller, the median of the excited lines around it (the
+/// [`FLOOR_LINES`] on either side). A deterministic floor (quantisation)
+/// repeats every period, so the coherence does not flag it; where the
+/// output is down at its floor, the lines the fit keeps are the ones the
+/// floor happens to lift (their coherence passed), and their own power
+/// would call them clean. The local median does not pick.
+fn signal_power(spec: &[Complex<f64>], excited: &[usize], i: usize) -> f64 {
+    let lo = i.saturating_sub(FLOOR_LINES);
+    let hi = (i + FLOOR_LINES + 1).min(excited.len());
+    let mut p: Vec<f64> = excited[lo..hi]
+        .iter()
+        .map(|&k| spec[k].norm_sqr())
+        .collect();
+    p.sort_by(|a, b| a.total_cmp(b));
+    p[p.len() / 2]
+        .min(spec[excited[i]].norm_sqr())
+        .max(f64::MIN_POSITIVE)
+}
+
+/// The floor of a record whose FRFs were estimated by period averaging
+/// (any number of periods: the floor is read off the averaged spectrum,
+/// not the spread); `None` for Welch averaging (a window smears every line
+/// into its neighbours) or when every line up to Nyquist is excited.
+pub fn floor(rec: &Record, frfs: &FrfSet) -> Result<Option<Floor>> {
+    let Averaging::Periodic { period, blocks } = frfs.averaging else {
+        return Ok(None);
+    };
+    let ts = frfs.ts;
+    let df = 1.0 / (period as f64 * ts);
+    let starts: Vec<usize> = (1..=blocks).map(|b| b * period).collect();
+    let excited = excited_lines(frfs, df);
+    // Lines 1 .. below Nyquist (DC holds the offset, Nyquist is real-valued).
+    let top = period.div_ceil(2);
+    let quiet: Vec<usize> = (1..top)
+        .filter(|k| excited.binary_search(k).is_err())
+        .collect();
+    if quiet.is_empty() {
+        return Ok(None);
+    }
+    let v_m = backward_difference(&detrend(&rec.y_m), ts);
+    let v_t = backward_difference(&detrend(&rec.y_t), ts);
+    let (tau, vm, vt) = (
+        averaged(&rec.tau, &starts, period)?,
+        averaged(&v_m, &starts, period)?,
+        averaged(&v_t, &starts, period)?,
+    );
+    let rel = |out: &[Complex<f64>], inp: &[Complex<f64>]| -> Vec<f64> {
+        (0..excited.len())
+            .map(|i| {
+                let k = excited[i];
+                let a = floor_at(out, &quiet, k) / signal_power(out, &excited, i);
+                let b = floor_at(inp, &quiet, k) / signal_power(inp, &excited, i);
+                (a + b).sqrt()
+            })
+            .collect()
+    };
+    Ok(Some(Floor {
+        px_rel: rel(&vm, &tau),
+        pz_rel: rel(&vt, &vm),
+    }))
+}
+
+/// The values `v` (at the lines `all_hz`) at the lines `sel_hz`, a subset
+/// of them (as [`super::Frf::select`] keeps them).
+pub fn at_lines(all_hz: &[f64], v: &[f64], sel_hz: &[f64]) -> Vec<f64> {
+    sel_hz
+        .iter()
+        .map(|f| {
+            let i = all_hz.partition_point(|a| a < f).min(v.len() - 1);
+            v[i]
+        })
+        .collect()
+}
