@@ -186,6 +186,49 @@ fn q_has_no_edge_transient() {
     assert!(max_abs(&yb[..edge]) < 1e-12 && max_abs(&yb[n - edge..]) < 1e-12);
 }
 
+/// The increment's edges (`ZeroPhaseLowPass::apply_increment`): zero
+/// before the record, its last value held after. An increment that is 0 at
+/// the start and settles to a level `c` before the end (a static correction
+/// at the trial's final rest) passes that level exactly in the last 40 ms
+/// (the held extension continues it; 1e-12 is the filter's edge length),
+/// and stays 0 over the first 40 ms. The zero-extended end, obtained here
+/// independently as the same filter on the record followed by a long run of
+/// zeros, pulls the last sample to about `c / 2` (a zero-phase low-pass of
+/// a step is half-way at the step): that taper is what stopped learning at
+/// the end of the flexible axis's trials. A one-sample spike at the start
+/// is filtered as inside the record (its area spread over the filter's
+/// width), not carried into a level.
+#[test]
+fn q_increment_holds_its_end_level_and_starts_from_rest() {
+    let fc = 86.0;
+    let q = ZeroPhaseLowPass::new(fc, TS).unwrap();
+    let n = 4000;
+    let edge = (0.04 / TS) as usize;
+    let c = 0.37;
+    // A smooth rise centred at 0.5 s, 20 ms wide: 0 and c to 1e-20 at the ends.
+    let x: Vec<f64> = (0..n)
+        .map(|k| c * 0.5 * (1.0 + ((k as f64 * TS - 0.5) / 0.02).tanh()))
+        .collect();
+    let y = q.apply_increment(&x);
+    assert!(max_abs(&y[..edge]) < 1e-12, "start: {:e}", max_abs(&y[..edge]));
+    let end_err = y[n - edge..].iter().map(|v| (v - c).abs()).fold(0.0, f64::max);
+    assert!(end_err < 1e-12, "end level off by {end_err:e}");
+    let mut padded = x.clone();
+    padded.extend(std::iter::repeat(0.0).take(20 * q.edge_samples()));
+    let zero_end = q.apply_increment(&padded);
+    let last = zero_end[n - 1] / c;
+    assert!(
+        (last - 0.5).abs() < 0.05,
+        "a zero-extended end keeps {last:.3} of the level at the last sample"
+    );
+    let mut spike = vec![0.0; n];
+    spike[0] = 1.0;
+    let ys = q.apply_increment(&spike);
+    // The filter's peak gain for an impulse is about its bandwidth in
+    // samples: 2 f_c Ts ~ 0.043 (a sinc of that height); far below 1.
+    assert!(max_abs(&ys) < 0.1, "a start spike passes as {:e}", max_abs(&ys));
+}
+
 /// Q on the increment: an update that changes nothing (a trial without
 /// error, `ws = 0`, so the norm-optimal increment is exactly 0) writes the
 /// feedforward it played, bit for bit, with Q on. A filter on `f_{j+1}`
@@ -347,6 +390,11 @@ struct Run {
 /// `milc init`, then up to `trials` rounds of `simulate` + `learn` in a
 /// fresh folder, stopping at the first refusal.
 fn run_loop(config_text: &str, method: &str, trials: usize) -> Run {
+    run_loop_on(config_text, method, trials, &[])
+}
+
+/// [`run_loop`] on the reference `milc trajectory` writes with `traj`.
+fn run_loop_on(config_text: &str, method: &str, trials: usize, traj: &[&str]) -> Run {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     std::fs::write(d.join("axis.toml"), config_text).unwrap();
@@ -357,7 +405,9 @@ fn run_loop(config_text: &str, method: &str, trials: usize) -> Run {
             String::from_utf8_lossy(&o.stderr).to_string(),
         )
     };
-    let (c, e) = ok(&["trajectory", "--config", "axis.toml", "--out", "ref.csv"]);
+    let mut args = vec!["trajectory", "--config", "axis.toml", "--out", "ref.csv"];
+    args.extend_from_slice(traj);
+    let (c, e) = ok(&args);
     assert_eq!(c, Some(0), "{e}");
     let (c, e) = ok(&[
         "init",
@@ -554,5 +604,66 @@ fn flexible_axis_converges_with_q_below_the_mode() {
         let n = e.len();
         let worst = max_abs(&e[..edge]).max(max_abs(&e[n - edge..])) * 1e3;
         assert!(worst <= 0.5 + 1e-9, "{m}: {worst} um at the trial's ends");
+    }
+}
+
+/// The demo's workflow on the flexible axis (issue 10, "what it must
+/// show"): `simulate --excite` -> `identify --frf` -> `certify` gives each
+/// method's recommended cutoff; with it, on the demo's short move (5 mm
+/// and back, 60 ms of rest after it: `scripts/demo_flexible.sh`), 30
+/// trials of MILC and of DILC with no refusal; MILC's RMS e_z(30) within
+/// 1.2x of its best trial and its RMS e_c(30), u_c(30) at most 0.2x DILC's;
+/// and no growth at the trial's end: in its last 40 ms trial 30's table
+/// error stays within two steps of the 0.25 um table encoder. (With the
+/// increment's end extended by zeros this run reached 1.5x its best and
+/// 1.25 um in the last samples.)
+#[test]
+fn flexible_axis_with_the_certified_cutoff_runs_30_trials() {
+    let text = flexible_text();
+    let d = tempfile::tempdir().unwrap();
+    std::fs::write(d.path().join("axis.toml"), &text).unwrap();
+    let run = |args: &[&str]| {
+        let o = milc_cmd().current_dir(d.path()).args(args).output().unwrap();
+        assert_eq!(o.status.code(), Some(0), "{args:?}: {}", String::from_utf8_lossy(&o.stderr));
+        o.stdout
+    };
+    run(&["simulate", "-c", "axis.toml", "--excite", "multisine", "--periods", "6", "--out", "id.csv"]);
+    run(&["identify", "id.csv", "-c", "axis.toml", "--frf", "frf.csv"]);
+    let cutoff = |method: &str| {
+        let out = run(&["certify", "-c", "axis.toml", "--frf", "frf.csv", "--method", method, "--format", "json"]);
+        let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
+        v["recommended_q_cutoff_hz"].as_f64().unwrap_or_else(|| panic!("{method}: {v}"))
+    };
+    let traj = ["--step-mm", "5", "--steps", "1", "--dwell", "0.02", "--lead-in", "0.01", "--tail", "0.06"];
+    let with_q = |fc: f64| {
+        text.replace(
+            "ws = 20.0               # scalar, or [w_u, w_r]",
+            &format!("ws = 20.0               # scalar, or [w_u, w_r]\nq_cutoff_hz = {fc}"),
+        )
+    };
+    let (tm, td) = (with_q(cutoff("milc")), with_q(cutoff("dilc")));
+    assert!(tm.contains("q_cutoff_hz") && td.contains("q_cutoff_hz"));
+    let trials = 30;
+    let (milc, dilc) = std::thread::scope(|s| {
+        let a = s.spawn(|| run_loop_on(&tm, "milc", trials, &traj));
+        let b = s.spawn(|| run_loop_on(&td, "dilc", trials, &traj));
+        (a.join().unwrap(), b.join().unwrap())
+    });
+    for (m, r) in [("milc", &milc), ("dilc", &dilc)] {
+        assert!(r.refused.is_none(), "{m}: {:?}", r.refused);
+        assert_eq!(r.figures.len(), trials + 1);
+    }
+    let best = milc.figures[1..].iter().map(|f| f.0).fold(f64::INFINITY, f64::min);
+    let (ez, ec, uc) = milc.figures[trials];
+    let (_, ec_d, uc_d) = dilc.figures[trials];
+    assert!(ez <= 1.2 * best, "MILC e_z(30) {ez} vs best {best}: {:?}", milc.figures);
+    assert!(ec <= 0.2 * ec_d, "e_c(30): MILC {ec} vs DILC {ec_d}");
+    assert!(uc <= 0.2 * uc_d, "u_c(30): MILC {uc} vs DILC {uc_d}");
+    for (m, r) in [("milc", &milc), ("dilc", &dilc)] {
+        let t = milc::io::Trial::read(&r.dir.path().join("run/trial_30.csv"), Some(TS)).unwrap();
+        let e = t.e_z();
+        let edge = (0.04 / TS) as usize;
+        let worst = max_abs(&e[e.len() - edge..]) * 1e3;
+        assert!(worst <= 0.5 + 1e-9, "{m}: {worst} um in the last 40 ms");
     }
 }

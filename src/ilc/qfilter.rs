@@ -96,7 +96,7 @@ impl QFilter {
         delta
             .iter()
             .zip(&self.channels)
-            .map(|(d, q)| q.apply_at_rest(d))
+            .map(|(d, q)| q.apply_increment(d))
             .collect()
     }
 

@@ -164,17 +164,36 @@ impl ZeroPhaseLowPass {
         self.forward_backward(ext, pad, n)
     }
 
-    /// Filter a signal that is zero before and after the record (an
-    /// increment of a feedforward that rests outside the trial): zeros
-    /// extend both ends, forward and backward from rest. A one-sample spike
-    /// at an edge is then filtered like one inside, where the odd
-    /// extension of [`Self::apply`] would carry it into the extension's
-    /// level and pass it.
-    pub fn apply_at_rest(&self, x: &[f64]) -> Vec<f64> {
+    /// Filter the increment of a feedforward (`ilc::qfilter`): zero before
+    /// the record, its end level held after it.
+    ///
+    /// - Before the trial the axis is at rest in the model's zero state and
+    ///   the increment is 0: zeros extend the start, filtered forward and
+    ///   backward from rest. A one-sample spike at the start is then
+    ///   filtered like one inside, where the odd extension of
+    ///   [`Self::apply`] would carry it into the extension's level and pass
+    ///   it.
+    /// - After the trial the drive holds its last feedforward, and a trial
+    ///   ends at rest, where the increment is a static correction (the lead
+    ///   error at the end position, a friction offset): it must pass at
+    ///   full gain up to the last sample. The end is extended by the
+    ///   increment's last value, so a level passes exactly. Extended by
+    ///   zeros instead, the end becomes a step that `Q` turns into a taper
+    ///   over the last `1/f_c`, and learning there stops converging: on
+    ///   `configs/axis_x_flexible.toml` (the demo's short move, certified
+    ///   cutoff 86 Hz) the change of MILC's `u` over the last 15 ms grew to
+    ///   2.4 mm/s by trial 29 and the table error of the last samples to
+    ///   1.25 um; with the held end it stays below 0.01 mm/s and 0.4 um
+    ///   (`tests/robust_q.rs`). A mean over the last period of the cutoff
+    ///   as the held level did no better there (1 um).
+    pub fn apply_increment(&self, x: &[f64]) -> Vec<f64> {
         let n = x.len();
         let pad = self.pad;
         let mut ext = vec![0.0; n + 2 * pad];
         ext[pad..pad + n].copy_from_slice(x);
+        if let Some(&last) = x.last() {
+            ext[pad + n..].iter_mut().for_each(|v| *v = last);
+        }
         self.forward_backward(ext, pad, n)
     }
 
