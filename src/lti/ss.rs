@@ -4,7 +4,7 @@
 //! state space, never by multiplying polynomials: it keeps the realisations
 //! well conditioned and the zero initial state of every block explicit.
 
-use nalgebra::{Complex, DMatrix, DVector};
+use nalgebra::{Complex, DMatrix};
 
 use crate::error::{Error, Result};
 
@@ -335,24 +335,37 @@ impl StateSpace {
         );
         let len = inputs.first().map_or(0, |s| s.len());
         let (n, m, p) = (self.n_states(), self.n_inputs(), self.n_outputs());
-        // Preallocated state, input and output vectors: no allocation per sample.
-        let mut x = DVector::<f64>::zeros(n);
-        let mut xn = DVector::<f64>::zeros(n);
-        let mut u = DVector::<f64>::zeros(m);
-        let mut y = DVector::<f64>::zeros(p);
+        // Row-major copies of [A B; C D], one row per next state or output,
+        // and plain loops over them: for the few states of a drive model
+        // this is several times faster than a dynamic-size gemv per sample
+        // (it is on the path of every filtered update, `ilc::qfilter`).
+        let w = n + m;
+        let mut abcd = Vec::with_capacity((n + p) * w);
+        for i in 0..n {
+            abcd.extend((0..n).map(|l| self.a[(i, l)]));
+            abcd.extend((0..m).map(|l| self.b[(i, l)]));
+        }
+        for i in 0..p {
+            abcd.extend((0..n).map(|l| self.c[(i, l)]));
+            abcd.extend((0..m).map(|l| self.d[(i, l)]));
+        }
+        // The stacked vector [x; u] of this sample, and the next state.
+        let mut xu = vec![0.0; w];
+        let mut xn = vec![0.0; n];
         let mut out = vec![Vec::with_capacity(len); p];
         for k in 0..len {
             for j in 0..m {
-                u[j] = inputs[j][k];
+                xu[n + j] = inputs[j][k];
             }
-            y.gemv(1.0, &self.c, &x, 0.0);
-            y.gemv(1.0, &self.d, &u, 1.0);
-            for i in 0..p {
-                out[i].push(y[i]);
+            for (i, o) in out.iter_mut().enumerate() {
+                let row = &abcd[(n + i) * w..(n + i + 1) * w];
+                o.push(row.iter().zip(&xu).map(|(a, b)| a * b).sum());
             }
-            xn.gemv(1.0, &self.a, &x, 0.0);
-            xn.gemv(1.0, &self.b, &u, 1.0);
-            std::mem::swap(&mut x, &mut xn);
+            for (i, v) in xn.iter_mut().enumerate() {
+                let row = &abcd[i * w..(i + 1) * w];
+                *v = row.iter().zip(&xu).map(|(a, b)| a * b).sum();
+            }
+            xu[..n].copy_from_slice(&xn);
         }
         out
     }
