@@ -126,7 +126,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     plan.output(&out).output(&side);
     plan.check()?;
     let spin = super::common::update_spinner(&settings, recorded[0].trial.len());
-    let outcome = iterate(&settings, recorded, &history, iteration)?.with_trace(traces);
+    // A finding at sample k of a trace export names the trace's own line.
+    let outcome = iterate(&settings, recorded, &history, iteration)
+        .map_err(|e| milc::io::trace::relocate(e, &traces))?
+        .with_trace(traces);
     spin.inspect(|s| s.finish_and_clear());
     for w in &outcome.warnings {
         note!("milc: warning: {w}");

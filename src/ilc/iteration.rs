@@ -34,7 +34,7 @@ use super::SolverKind;
 use crate::error::{Error, Result};
 use crate::io::files::{average_trials, first_mismatch, Averaging};
 use crate::io::naming::trial_index;
-use crate::io::trace::{read_recorded, Played, TraceMapping, TraceReport};
+use crate::io::trace::{TraceMapping, TraceReport};
 use crate::io::{Feedforward, Trial};
 use crate::lti::StateSpace;
 use crate::metrics::{rms, UM_PER_MM};
@@ -217,6 +217,7 @@ pub fn read_inputs_for(
     let mut traces = Vec::new();
     let mut read_one = |p: &Path, previous: bool| -> Result<Recorded> {
         let ffp = played_ff_path(p);
+        let mut rep = None;
         let (mut trial, res, ff) = match &s.trace {
             None if previous => (Trial::read(p, Some(ts))?, Default::default(), None),
             None => {
@@ -234,39 +235,18 @@ pub fn read_inputs_for(
                 let (t, res) = t?;
                 (t, res, ff.transpose()?)
             }
-            Some(_) => {
-                // A trace is cut by the feedforward it played: that first.
-                let ff = ffp
-                    .as_ref()
-                    .map(|fp| Feedforward::read(fp, Some(ts)))
-                    .transpose()?;
-                let y_m = match (&ff, &s.predictor) {
-                    (Some(f), Some(h)) => align::expected_y_m(h, f),
-                    _ => None,
-                };
-                let played = ff.as_ref().map(|ff| Played {
-                    ff,
-                    y_m: y_m.as_deref(),
-                });
-                let (t, res, rep) = read_recorded(p, s.trace.as_ref(), ts, played)?;
-                if !previous {
-                    traces.extend(rep);
-                }
-                (t, res, ff)
+            Some(m) => {
+                // A trace is cut by the feedforward it played.
+                let tt = super::recorded::read_traced(p, m, s.predictor.as_ref(), ts)?;
+                rep = Some(tt.report);
+                (tt.trial, tt.resolution, tt.played.map(|(_, f)| f))
             }
         };
         if let (Some(fp), Some(f)) = (&ffp, &ff) {
-            match trial.check_played_within(p, f, fp, &res) {
-                Ok(()) => {
-                    trial.r_d.clone_from(&f.r_d);
-                    trial.r.clone_from(&f.r);
-                    trial.u.clone_from(&f.u);
-                }
-                // A recording to full precision is checked by `iterate`,
-                // after alignment (which may explain the mismatch).
-                Err(e) if res.is_coarse() => return Err(e),
-                Err(_) => {}
-            }
+            super::recorded::adopt_played(&mut trial, p, (fp, f), &res, rep.as_ref())?;
+        }
+        if !previous {
+            traces.extend(rep);
         }
         Ok(Recorded {
             path: p.to_path_buf(),

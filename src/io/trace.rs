@@ -107,6 +107,9 @@ pub struct TraceMapping {
     pub u_c: Option<Channel>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tau: Option<Channel>,
+    /// The excitation of an identification record (`milc identify`'s `x`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub x: Option<Channel>,
     #[serde(default)]
     pub start: Start,
 }
@@ -159,7 +162,7 @@ impl Delimiter {
 }
 
 /// The signals milc maps, in the order the config lists them.
-const SIGNALS: [&str; 7] = ["y_m", "y_t", "r_d", "r", "u", "u_c", "tau"];
+const SIGNALS: [&str; 8] = ["y_m", "y_t", "r_d", "r", "u", "u_c", "tau", "x"];
 
 impl TraceMapping {
     fn channel(&self, name: &str) -> Option<&Channel> {
@@ -171,6 +174,7 @@ impl TraceMapping {
             "u" => self.u.as_ref(),
             "u_c" => self.u_c.as_ref(),
             "tau" => self.tau.as_ref(),
+            "x" => self.x.as_ref(),
             _ => None,
         }
     }
@@ -271,6 +275,19 @@ impl TraceTable {
 
     fn column(&self, name: &str) -> Option<&Column> {
         self.signals.iter().find(|s| s.0 == name).map(|s| &s.1)
+    }
+
+    /// The 1-based field of every signal read, the time column as `t`.
+    fn fields(&self) -> Vec<(String, usize)> {
+        let mut f: Vec<(String, usize)> = self
+            .signals
+            .iter()
+            .map(|(n, c)| (n.to_string(), c.field + 1))
+            .collect();
+        if let Some(t) = &self.time {
+            f.push(("t".into(), t.field + 1));
+        }
+        f
     }
 }
 
@@ -698,6 +715,66 @@ pub struct TraceReport {
     pub from_feedforward: Vec<String>,
     /// The resolution of the recorded `r_d`, `r`, `u` (0: from the feedforward).
     pub resolution: Resolution,
+    /// The trace file's own line of each controller sample of the trial
+    /// (after the header block, every `decimation`-th from the start), so
+    /// that a finding at sample `k` names the line the user can open.
+    #[serde(skip)]
+    pub sample_lines: Vec<usize>,
+    /// The 1-based field of each signal read from the trace (and `t` for the time column).
+    #[serde(skip)]
+    pub fields: Vec<(String, usize)>,
+}
+
+impl TraceReport {
+    /// An error found in the trial read from this trace, placed by milc's
+    /// own layout (`io::files::row_line(k)`: one header row, one line per
+    /// controller sample), moved to the trace's own line of sample `k`, and
+    /// to the field of the signal it names (`(r): ...`), where the trace
+    /// holds that signal. Other errors pass unchanged.
+    pub fn relocate(&self, e: Error) -> Error {
+        match e {
+            Error::Input { loc, msg } if loc.path == Path::new(&self.file) => {
+                let first = super::files::row_line(0);
+                let Some(k) = loc.line.checked_sub(first) else {
+                    return Error::Input { loc, msg };
+                };
+                let line = match self.sample_lines.get(k) {
+                    Some(&l) => l,
+                    // One past the end (a length finding): the line after the last sample.
+                    None => self.sample_lines.last().map_or(loc.line, |l| l + 1),
+                };
+                let signal = msg
+                    .strip_prefix('(')
+                    .and_then(|m| m.split_once(')'))
+                    .map(|(name, _)| name);
+                let column = signal
+                    .and_then(|s| self.fields.iter().find(|(n, _)| n == s))
+                    .map_or(loc.column, |(_, f)| *f);
+                Error::input(&loc.path, line, column, msg)
+            }
+            Error::Refused { context, inner } => Error::Refused {
+                context,
+                inner: Box::new(self.relocate(*inner)),
+            },
+            e => e,
+        }
+    }
+}
+
+/// [`TraceReport::relocate`] by whichever of `traces` read the file the error names.
+pub fn relocate(e: Error, traces: &[TraceReport]) -> Error {
+    let file = match &e {
+        Error::Input { loc, .. } => Some(loc.path.clone()),
+        Error::Refused { inner, .. } => match inner.as_ref() {
+            Error::Input { loc, .. } => Some(loc.path.clone()),
+            _ => None,
+        },
+        _ => None,
+    };
+    match file.and_then(|f| traces.iter().find(|t| Path::new(&t.file) == f)) {
+        Some(t) => t.relocate(e),
+        None => e,
+    }
 }
 
 /// What was played in a trial, for cutting its trace.
@@ -736,25 +813,8 @@ pub fn trial_from_trace(
     let expected_y_m = played.and_then(|p| p.y_m);
     let played = played.map(|p| p.ff);
     let n_tr = tr.len();
-    let dt = tr.period.unwrap_or(ts);
-    let ratio = ts / dt;
-    let dec = ratio.round();
+    let (dec, dt) = decimation(tr, path, ts)?;
     let tcol = tr.time.as_ref();
-    let tol = 1e-6 + tcol.map_or(0.0, |t| 2.0 * t.quantum / ((n_tr - 1) as f64 * dt));
-    if dec < 1.0 || (ratio - dec).abs() > tol * dec {
-        return Err(Error::input(
-            path,
-            tr.lines[1],
-            tcol.map_or(0, |t| t.field + 1),
-            format!(
-                "(time): the trace runs at {} Hz, the controller at {} Hz ([axis] sample_rate_hz): milc decimates a trace only at an integer multiple of the controller's rate; record at {} Hz or a multiple of it",
-                1.0 / dt,
-                1.0 / ts,
-                1.0 / ts
-            ),
-        ));
-    }
-    let dec = dec as usize;
     let last_line = tr.lines[n_tr - 1];
     // The first trace sample of the feedforward.
     let (i0, matched_on, match_rms) = match m.start {
@@ -882,8 +942,102 @@ pub fn trial_from_trace(
         match_rms_um: match_rms,
         from_feedforward: from_ff,
         resolution: res,
+        sample_lines: (0..n).map(|k| tr.lines[i0 + dec * k]).collect(),
+        fields: tr.fields(),
     };
     Ok((trial, report))
+}
+
+/// A trace read whole, decimated to the controller's samples: the record
+/// of an experiment that played no feedforward (`milc identify`'s), so
+/// there is nothing to cut it by and every sample from the first line on
+/// is kept.
+#[derive(Debug, Clone)]
+pub struct WholeTrace {
+    /// The signals asked for, in milc's units, at the controller's rate.
+    signals: Vec<(&'static str, Vec<f64>)>,
+    /// Every `decimation`-th trace sample is kept.
+    pub decimation: usize,
+    /// The trace's own rate, Hz.
+    pub trace_rate_hz: f64,
+    /// The trace file's line of each kept sample.
+    pub sample_lines: Vec<usize>,
+}
+
+impl WholeTrace {
+    /// A signal asked for, when the mapping has it.
+    pub fn take(&mut self, name: &str) -> Option<Vec<f64>> {
+        let i = self.signals.iter().position(|(n, _)| *n == name)?;
+        Some(self.signals.swap_remove(i).1)
+    }
+}
+
+/// Read `path` through `m` whole, decimated to the controller period `ts`,
+/// with the signals `required` (each must be mapped: there is no played
+/// feedforward to take them from, so a missing one is refused naming its
+/// key) and those of `optional` that are mapped. `what` names the use in
+/// messages (e.g. "an identification record").
+pub fn read_whole(
+    path: &Path,
+    m: &TraceMapping,
+    ts: f64,
+    required: &[&str],
+    optional: &[&str],
+    what: &str,
+) -> Result<WholeTrace> {
+    for name in required {
+        if m.channel(name).is_none() {
+            return Err(Error::Usage(format!(
+                "{}: read through [trace] as {what}, it needs `{name}`, and [trace] maps none (there is no played ff_NN.csv to take it from): add `{name} = {{ column = \"...\", scale = ... }}` to [trace]",
+                path.display()
+            )));
+        }
+    }
+    let bytes = super::read::read_input(path)?;
+    let tr = parse_trace(&bytes, path, m)?;
+    let (dec, dt) = decimation(&tr, path, ts)?;
+    let n = (tr.len() - 1) / dec + 1;
+    let signals = required
+        .iter()
+        .chain(optional)
+        .filter_map(|name| {
+            let (key, c) = tr.signals.iter().find(|(n, _)| n == name)?;
+            Some((*key, (0..n).map(|k| c.values[dec * k]).collect()))
+        })
+        .collect();
+    Ok(WholeTrace {
+        signals,
+        decimation: dec,
+        trace_rate_hz: 1.0 / dt,
+        sample_lines: (0..n).map(|k| tr.lines[dec * k]).collect(),
+    })
+}
+
+/// The integer ratio of the trace's rate to the controller's (`1 / ts`),
+/// and the trace period; any other ratio is refused naming both rates.
+/// The ratio is allowed to miss an integer by the time column's printed
+/// resolution over the whole trace (and 1e-6 for the clocks' rounding).
+fn decimation(tr: &TraceTable, path: &Path, ts: f64) -> Result<(usize, f64)> {
+    let n_tr = tr.len();
+    let dt = tr.period.unwrap_or(ts);
+    let ratio = ts / dt;
+    let dec = ratio.round();
+    let tcol = tr.time.as_ref();
+    let tol = 1e-6 + tcol.map_or(0.0, |t| 2.0 * t.quantum / ((n_tr - 1) as f64 * dt));
+    if dec < 1.0 || (ratio - dec).abs() > tol * dec {
+        return Err(Error::input(
+            path,
+            tr.lines[1],
+            tcol.map_or(0, |t| t.field + 1),
+            format!(
+                "(time): the trace runs at {} Hz, the controller at {} Hz ([axis] sample_rate_hz): milc decimates a trace only at an integer multiple of the controller's rate; record at {} Hz or a multiple of it",
+                1.0 / dt,
+                1.0 / ts,
+                1.0 / ts
+            ),
+        ));
+    }
+    Ok((dec as usize, dt))
 }
 
 fn short_error(path: &Path, line: usize, have: usize, dec: usize, dt: f64, n_ff: usize) -> Error {
