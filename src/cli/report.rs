@@ -9,6 +9,7 @@ use milc::config::AxisConfig;
 use milc::io::WritePlan;
 use milc::report::export::Format;
 use milc::report::plot::{figure_files, render_figures, PlotData};
+use milc::report::Reading;
 
 use super::common::{note, print_out};
 
@@ -52,14 +53,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     // Without --config, the first run folder's axis.toml (written by `milc init`).
     let run_cfg = a.dirs.first().map(|d| d.join(milc::run::RUN_CONFIG));
     let config = a.config.clone().or(run_cfg.filter(|p| p.is_file()));
-    let kpp = match &config {
+    let reading = match &config {
         Some(c) => {
             if a.config.is_none() {
                 note!("milc: using the run's configuration {}", c.display());
             }
-            Some(AxisConfig::load(c)?.controller.kpp)
+            Reading::from_config(&AxisConfig::load(c)?)?
         }
-        None => None,
+        None => Reading::default(),
     };
     // The figures are planned and checked before any work: never over a
     // trial or another input, existing ones only with --force, all four
@@ -87,7 +88,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             plan.output(f);
         }
     }
-    let report = milc::report::report(&a.dirs, kpp)?;
+    let report = milc::report::report(&a.dirs, &reading)?;
     let format = match a.format {
         ReportFormat::Text => Format::Text,
         ReportFormat::Markdown => Format::Markdown,
@@ -98,7 +99,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let svgs = match &a.plot {
         Some(p) => {
             plan.check()?;
-            let data = PlotData::read(&report, kpp)?;
+            let data = PlotData::read(&report, &reading)?;
             render_figures(p, &report, &data)?
         }
         None => vec![],

@@ -18,6 +18,7 @@
 
 pub mod export;
 pub mod plot;
+pub mod reading;
 
 use std::path::{Path, PathBuf};
 
@@ -26,6 +27,8 @@ use serde::Serialize;
 use crate::error::{Error, Result};
 use crate::io::table::read_csv;
 use crate::metrics::{max_abs, rms, UM_PER_MM};
+
+pub use reading::Reading;
 
 /// The figures of one trial (one iteration of one run).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -234,13 +237,35 @@ pub struct TrialSignals {
 impl TrialSignals {
     /// Read only the columns needed. `kpp` (from `--config`) fills in `u_c`
     /// when the trial has no `u_c` column: `u_c = kpp (r - y_m)` (eq. 40).
-    pub fn read(path: &Path, kpp: Option<f64>) -> Result<Self> {
-        Self::read_played(path, kpp).map(|(t, _)| t)
+    /// With `[trace]`, the trial is read through it as `learn` reads it.
+    pub fn read(path: &Path, reading: &Reading) -> Result<Self> {
+        Self::read_played(path, reading).map(|(t, _, _)| t)
     }
 
     /// [`Self::read`], and the `[r_d, r, u]` that were played (repeats of
-    /// one iteration must have played the same feedforward).
-    fn read_played(path: &Path, kpp: Option<f64>) -> Result<(Self, [Vec<f64>; 3])> {
+    /// one iteration must have played the same feedforward), and how the
+    /// trace was read (when it was one).
+    fn read_played(
+        path: &Path,
+        reading: &Reading,
+    ) -> Result<(Self, [Vec<f64>; 3], Option<crate::io::trace::TraceReport>)> {
+        let kpp = reading.kpp;
+        if let Some(tr) = &reading.trace {
+            let (t, rep) = reading::read_trial(path, tr)?;
+            let e_z: Vec<f64> = t.r_d.iter().zip(&t.y_t).map(|(a, b)| a - b).collect();
+            let e_c: Vec<f64> = t.r.iter().zip(&t.y_m).map(|(a, b)| a - b).collect();
+            let u_c = t
+                .u_c
+                .or_else(|| kpp.map(|k| e_c.iter().map(|e| k * e).collect()));
+            let signals = TrialSignals {
+                ts: t.ts,
+                r_d: t.r_d.clone(),
+                e_z,
+                e_c,
+                u_c,
+            };
+            return Ok((signals, [t.r_d, t.r, t.u], Some(rep)));
+        }
         let mut t = read_csv(path, &["t", "r_d", "r", "y_m", "y_t"], &["u_c", "u"])?;
         let ts = t.check_time(None)?;
         let r_d = t.take("r_d").unwrap_or_default();
@@ -263,19 +288,20 @@ impl TrialSignals {
                 u_c,
             },
             played,
+            None,
         ))
     }
 
     /// The mean of repeated trials of one iteration (same length and time
     /// base; the errors average as the positions do, for one `r_d`, `r`).
-    pub fn read_group(paths: &[PathBuf], kpp: Option<f64>) -> Result<Self> {
+    pub fn read_group(paths: &[PathBuf], reading: &Reading) -> Result<Self> {
         let mut it = paths.iter();
         let first = it
             .next()
             .ok_or_else(|| Error::Usage("no trial file".into()))?;
-        let (mut acc, played0) = Self::read_played(first, kpp)?;
+        let (mut acc, played0, _) = Self::read_played(first, reading)?;
         for p in it {
-            let (t, played) = Self::read_played(p, kpp)?;
+            let (t, played, trace) = Self::read_played(p, reading)?;
             if t.e_z.len() == acc.e_z.len() {
                 // As `learn` refuses them (io::files::average_trials).
                 for (name, a, b) in [
@@ -284,7 +310,11 @@ impl TrialSignals {
                     ("u", &played[2], &played0[2]),
                 ] {
                     if let Some(k) = crate::io::files::first_mismatch(a, b) {
-                        return Err(Error::input(
+                        let relocate = |e| match &trace {
+                            Some(t) => t.relocate(e),
+                            None => e,
+                        };
+                        return Err(relocate(Error::input(
                             p,
                             crate::io::files::row_line(k),
                             0,
@@ -294,7 +324,7 @@ impl TrialSignals {
                                 first.display(),
                                 b[k]
                             ),
-                        ));
+                        )));
                     }
                 }
             }
@@ -347,7 +377,7 @@ impl TrialSignals {
 }
 
 /// The report of one folder. Files are read in parallel (one thread per core).
-pub fn run_report(dir: &Path, kpp: Option<f64>) -> Result<RunReport> {
+pub fn run_report(dir: &Path, reading: &Reading) -> Result<RunReport> {
     let files = trial_files(dir)?;
     if files.is_empty() {
         return Err(Error::Usage(format!(
@@ -365,7 +395,7 @@ pub fn run_report(dir: &Path, kpp: Option<f64>) -> Result<RunReport> {
         for (fs, rs) in files.chunks(chunk).zip(results.chunks_mut(chunk)) {
             s.spawn(move || {
                 for ((nn, group), slot) in fs.iter().zip(rs.iter_mut()) {
-                    *slot = Some(TrialSignals::read_group(group, kpp).map(|t| {
+                    *slot = Some(TrialSignals::read_group(group, reading).map(|t| {
                         let mut f = t.figures(*nn, &group[0]);
                         if group.len() > 1 {
                             f.repeats = group.iter().map(|p| p.display().to_string()).collect();
@@ -387,10 +417,10 @@ pub fn run_report(dir: &Path, kpp: Option<f64>) -> Result<RunReport> {
 }
 
 /// The report of several folders, with the comparison when there are two or more.
-pub fn report(dirs: &[PathBuf], kpp: Option<f64>) -> Result<Report> {
+pub fn report(dirs: &[PathBuf], reading: &Reading) -> Result<Report> {
     let runs = dirs
         .iter()
-        .map(|d| run_report(d, kpp))
+        .map(|d| run_report(d, reading))
         .collect::<Result<Vec<_>>>()?;
     let comparison = Comparison::new(&runs);
     Ok(Report { runs, comparison })

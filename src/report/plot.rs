@@ -18,7 +18,7 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::{Report, TrialSignals};
+use super::{Reading, Report, TrialSignals};
 use crate::error::{Error, Result};
 use crate::metrics::UM_PER_MM;
 
@@ -31,7 +31,7 @@ pub struct PlotData {
 
 impl PlotData {
     /// Read the last trial of every run of `report`.
-    pub fn read(report: &Report, kpp: Option<f64>) -> Result<Self> {
+    pub fn read(report: &Report, reading: &Reading) -> Result<Self> {
         let mut last = Vec::new();
         for run in &report.runs {
             if let Some(it) = run.iterations.last() {
@@ -40,7 +40,7 @@ impl PlotData {
                 } else {
                     it.repeats.iter().map(std::path::PathBuf::from).collect()
                 };
-                let s = TrialSignals::read_group(&group, kpp)?;
+                let s = TrialSignals::read_group(&group, reading)?;
                 last.push((run.dir.clone(), it.iteration, s));
             }
         }
