@@ -61,6 +61,9 @@ pub struct MachineConfig {
     pub limits: Option<toml::Table>,
     #[serde(default)]
     pub guard: Option<toml::Table>,
+    /// `[trace]`: `identify` reads its record through it.
+    #[serde(default)]
+    pub trace: Option<crate::io::trace::TraceMapping>,
 }
 
 impl MachineConfig {
@@ -88,6 +91,9 @@ impl MachineConfig {
         cfg.plant
             .check(path, 1.0 / rate)
             .map_err(|e| with_line(e, &text))?;
+        if let Some(t) = &cfg.trace {
+            t.check(path).map_err(|e| with_line(e, &text))?;
+        }
         Ok(cfg)
     }
 

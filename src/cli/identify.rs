@@ -126,25 +126,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     for p in [&a.plot, &a.frf, &a.out].into_iter().flatten() {
         plan.output(p);
     }
-    let rec = ident::Record::load(&a.record)?;
-    let cfg = match &a.config {
-        Some(p) => {
-            let c = MachineConfig::load(p)?;
-            let rel = (c.ts() - rec.ts).abs() / c.ts();
-            if rel > 1e-6 {
-                return Err(Error::Usage(format!(
-                    "{}: sample rate {} Hz, but {} is sampled at {} Hz",
-                    p.display(),
-                    c.axis.sample_rate_hz,
-                    a.record.display(),
-                    1.0 / rec.ts
-                ))
-                .into());
-            }
-            Some(c)
-        }
-        None => None,
-    };
+    let cfg = a.config.as_deref().map(MachineConfig::load).transpose()?;
+    // Through the config's [trace] when it has one.
+    let rec = ident::read_record(&a.record, cfg.as_ref().zip(a.config.as_deref()))?;
     // After the inputs' checks, before the work.
     plan.check()?;
     let opts = IdentOptions {

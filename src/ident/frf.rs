@@ -36,6 +36,9 @@ use realfft::{RealFftPlanner, RealToComplex};
 use crate::error::{Error, Result};
 use crate::io::table::read_csv;
 
+/// The fewest samples an identification record may hold.
+const MIN_RECORD: usize = 64;
+
 /// An identification record (SPEC "Files"): `t, tau, y_m, y_t`, optional `x`.
 #[derive(Debug, Clone)]
 pub struct Record {
@@ -57,12 +60,12 @@ impl Record {
         let mut t = read_csv(path, &["t", "tau", "y_m", "y_t"], &["x"])?;
         let ts = t.check_time(None)?;
         let n = t.len();
-        if n < 64 {
+        if n < MIN_RECORD {
             return Err(Error::input(
                 path,
                 t.line_of_row(0),
                 0,
-                format!("an identification record needs at least 64 samples, found {n}"),
+                format!("an identification record needs at least {MIN_RECORD} samples, found {n}"),
             ));
         }
         Ok(Record {
@@ -71,6 +74,37 @@ impl Record {
             y_m: t.take("y_m").unwrap_or_default(),
             y_t: t.take("y_t").unwrap_or_default(),
             x: t.take("x"),
+        })
+    }
+
+    /// Read a record that is a drive's trace export, through `[trace]`,
+    /// decimated to the controller period `ts` and used whole (no
+    /// feedforward was played, so there is none to cut it by). `tau` must
+    /// be mapped; `x` is taken when it is.
+    pub fn load_trace(path: &Path, m: &crate::io::trace::TraceMapping, ts: f64) -> Result<Self> {
+        let mut w = crate::io::trace::read_whole(
+            path,
+            m,
+            ts,
+            &["tau", "y_m", "y_t"],
+            &["x"],
+            "an identification record",
+        )?;
+        let n = w.sample_lines.len();
+        if n < MIN_RECORD {
+            return Err(Error::input(
+                path,
+                w.sample_lines[0],
+                0,
+                format!("an identification record needs at least {MIN_RECORD} samples at the controller's rate, found {n} (every {} trace sample kept)", w.decimation),
+            ));
+        }
+        Ok(Record {
+            ts,
+            tau: w.take("tau").expect("required"),
+            y_m: w.take("y_m").expect("required"),
+            y_t: w.take("y_t").expect("required"),
+            x: w.take("x"),
         })
     }
 

@@ -28,6 +28,36 @@ pub use frf::{Averaging, Frf, FrfOptions, FrfSet, Record, Reference};
 pub use noise::{Evidence, SignalLevels};
 pub use unmodelled::UnmodelledMode;
 
+/// The record as `milc identify` reads it: with a configuration that has
+/// `[trace]`, through that mapping at the configuration's rate (a drive's
+/// own trace export); else milc's CSV, whose sample rate must be the
+/// configuration's (`cfg`: the configuration and its file, for messages).
+pub fn read_record(
+    path: &std::path::Path,
+    cfg: Option<(&crate::config::MachineConfig, &std::path::Path)>,
+) -> Result<Record> {
+    match cfg {
+        Some((c, _)) if c.trace.is_some() => {
+            Record::load_trace(path, c.trace.as_ref().expect("some"), c.ts())
+        }
+        Some((c, cp)) => {
+            let rec = Record::load(path)?;
+            let rel = (c.ts() - rec.ts).abs() / c.ts();
+            if rel > 1e-6 {
+                return Err(Error::Usage(format!(
+                    "{}: sample rate {} Hz, but {} is sampled at {} Hz",
+                    cp.display(),
+                    c.axis.sample_rate_hz,
+                    path.display(),
+                    1.0 / rec.ts
+                )));
+            }
+            Ok(rec)
+        }
+        None => Record::load(path),
+    }
+}
+
 /// Below this coherence a line is called noisy in the warnings.
 pub const LOW_COHERENCE: f64 = 0.8;
 /// Lines below this coherence are left out of the parametric fit (and of
