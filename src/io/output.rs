@@ -277,10 +277,15 @@ impl WritePlan {
             s.backup()?;
         }
         let journal = Journal::write(&staged)?;
+        let fault_after = injected_fault_after();
         let mut done: Vec<usize> = vec![];
         let mut failure = None;
         for (i, s) in staged.iter_mut().enumerate() {
-            match s.rename(self.force) {
+            let renamed = match fault_after {
+                Some(n) if i >= n => Err(s.injected_fault(n)),
+                _ => s.rename(self.force),
+            };
+            match renamed {
                 Ok(()) => done.push(i),
                 Err(e) => {
                     failure = Some(e);
@@ -390,6 +395,19 @@ fn check_name(p: &Path) -> Result<&Path> {
     }
 }
 
+/// The test hook of the rollback: with `MILC_FAULT_AFTER_RENAMES=N` in
+/// the environment, the commit's rename number `N + 1` (and every later
+/// one) fails as a full disk or a vanished folder would make it fail, after
+/// `N` renames succeeded. It is read only here, in the commit step, so that
+/// the integration tests can prove through the real binary that a failed
+/// rename restores every file already replaced (both or neither). Unset (or
+/// not a number) it does nothing.
+pub const FAULT_HOOK: &str = "MILC_FAULT_AFTER_RENAMES";
+
+fn injected_fault_after() -> Option<usize> {
+    std::env::var(FAULT_HOOK).ok()?.trim().parse().ok()
+}
+
 /// `.milc-<pid>-` : the prefix of this process's temporaries.
 fn own_prefix() -> String {
     format!(".milc-{}-", std::process::id())
@@ -488,6 +506,18 @@ impl Staged {
                 Err(err)
             }
         }
+    }
+
+    /// The failure [`FAULT_HOOK`] injects in place of this rename (the
+    /// temporary is removed, as after a real failure).
+    fn injected_fault(&mut self, n: usize) -> Error {
+        drop(self.tmp.take());
+        Error::io(
+            &self.target,
+            std::io::Error::other(format!(
+                "rename failed ({FAULT_HOOK}={n}: a failure injected after {n} rename(s), for testing)"
+            )),
+        )
     }
 
     /// Take a rename back: the backup returns, or the new file goes.
