@@ -19,7 +19,7 @@ use milc::io::{Feedforward, Trial};
 use crate::common::*;
 
 /// The `[trace]` section of the TwinCAT-like export below (the keys of the issue).
-const TWINCAT_TRACE: &str = r#"
+pub(crate) const TWINCAT_TRACE: &str = r#"
 [trace]
 delimiter = "\t"
 header_row = "Time"
@@ -35,7 +35,7 @@ const Q_TABLE: f64 = 5e-5;
 
 /// The native trial quantised to the encoders' counts, as a drive records
 /// it (so that the trace in counts and the native file hold the same numbers).
-fn quantised(t: &Trial) -> Trial {
+pub(crate) fn quantised(t: &Trial) -> Trial {
     let mut q = t.clone();
     q.y_m = t
         .y_m
@@ -56,7 +56,7 @@ fn quantised(t: &Trial) -> Trial {
 /// an unmapped channel between, `EOF` at the end. The samples between two
 /// controller samples are the mean of their neighbours (what a position
 /// between two encoder readings shows); the axis rests before and after.
-fn twincat_export(t: &Trial, early: usize, late: usize) -> String {
+pub(crate) fn twincat_export(t: &Trial, early: usize, late: usize) -> String {
     let n = t.len();
     let cm: Vec<f64> = t.y_m.iter().map(|v| (v / Q_MOTOR).round()).collect();
     let ct: Vec<f64> = t.y_t.iter().map(|v| (v / Q_TABLE).round()).collect();
