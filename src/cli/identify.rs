@@ -38,7 +38,8 @@ pub struct Args {
     /// Identification record: columns t, tau, y_m, y_t and optionally x (the excitation).
     pub record: PathBuf,
     /// Axis configuration: its sample rate must match the record's; the
-    /// nominal plant is printed beside the identified one.
+    /// nominal plant is printed beside the identified one. With a [trace]
+    /// section, the record is the drive's trace export, read through it.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
     /// Write the identified [plant] section (TOML) here.

@@ -40,7 +40,8 @@ pub struct Args {
     /// Write the figures: FILE.svg (four panels in one file) or a folder (one SVG per figure).
     #[arg(long)]
     pub plot: Option<PathBuf>,
-    /// Axis configuration: its kpp gives u_c = kpp (r - y_m) for trials without a u_c column.
+    /// Axis configuration: its kpp gives u_c = kpp (r - y_m) for trials without a u_c column;
+    /// with a [trace] section, the trials are trace exports read through it (as learn reads them).
     /// Default: the first folder's axis.toml, when there is one.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
