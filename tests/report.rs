@@ -94,7 +94,8 @@ fn u_c_from_kpp_when_the_trial_lacks_it() {
     write_trial(d.path(), 0, 1.0, false);
     let without = milc::report::run_report(d.path(), &milc::report::Reading::default()).unwrap();
     assert_eq!(without.iterations[0].rms_u_c, None);
-    let with = milc::report::run_report(d.path(), &milc::report::Reading::with_kpp(Some(180.0))).unwrap();
+    let with =
+        milc::report::run_report(d.path(), &milc::report::Reading::with_kpp(Some(180.0))).unwrap();
     // u_c = 180 (r - y_m) = 180 * [2e-3, 0, 0, 0] mm/s: RMS = 0.36 / 2 = 0.18.
     assert!(close(with.iterations[0].rms_u_c.unwrap(), 0.18));
     let json = serde_json::to_value(&without).unwrap();

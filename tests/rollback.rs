@@ -24,7 +24,10 @@ fn learn_with_fault(dir: &Path, fault: Option<usize>, args: &[&str]) -> (Option<
         None => c.env_remove(FAULT_HOOK),
     };
     let o = c.output().unwrap();
-    (o.status.code(), String::from_utf8_lossy(&o.stderr).into_owned())
+    (
+        o.status.code(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
 }
 
 /// A run folder that has learned once: ff_01.csv and ff_01.json exist.
@@ -60,7 +63,11 @@ fn a_failed_second_rename_restores_the_old_pair() {
         assert_eq!(code, Some(1), "fault {fault}: {e}");
         assert!(e.contains("rename failed") && e.contains("ff_01."), "{e}");
         assert!(!e.contains("panicked"), "{e}");
-        assert_eq!(snapshot(d), before, "fault {fault}: the folder changed: {e}");
+        assert_eq!(
+            snapshot(d),
+            before,
+            "fault {fault}: the folder changed: {e}"
+        );
         assert_no_temp_files(d);
     }
     // New outputs (no --force, nothing to restore): the one renamed goes.
@@ -119,7 +126,11 @@ fn an_immutable_old_sidecar_leaves_the_old_pair() {
     let before = snapshot(d);
     let (code, e) = learn_with_fault(d, None, &["--force"]);
     let after = snapshot(d);
-    let left: Vec<String> = after.keys().filter(|k| k.contains(".milc-")).cloned().collect();
+    let left: Vec<String> = after
+        .keys()
+        .filter(|k| k.contains(".milc-"))
+        .cloned()
+        .collect();
     set("-i");
     assert_eq!(code, Some(1), "{e}");
     assert!(e.contains("ff_01.json"), "{e}");

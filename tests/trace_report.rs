@@ -77,7 +77,10 @@ fn a_twincat_scope_run_reports_the_figures_of_the_native_run() {
             "rms_u_c",
         ] {
             let (x, y) = (ia[j][key].as_f64().unwrap(), ib[j][key].as_f64().unwrap());
-            assert!(agree(y, x, 1e-9), "iteration {j} {key}: traced {y} native {x}");
+            assert!(
+                agree(y, x, 1e-9),
+                "iteration {j} {key}: traced {y} native {x}"
+            );
         }
         // Not trivially equal: the run learned (e_z of ff_01 differs from ff_00's).
         assert!(ia[j]["rms_e_z_um"].as_f64().unwrap() > 0.0);
@@ -121,8 +124,12 @@ fn report_through_trace_averages_repeats_and_places_a_mismatch_at_the_trace_line
     std::fs::write(td.join("trial_00b.csv"), &good).unwrap();
     let after = report_json(td);
     let (x, y) = (
-        before["runs"][0]["iterations"][0]["rms_e_z_um"].as_f64().unwrap(),
-        after["runs"][0]["iterations"][0]["rms_e_z_um"].as_f64().unwrap(),
+        before["runs"][0]["iterations"][0]["rms_e_z_um"]
+            .as_f64()
+            .unwrap(),
+        after["runs"][0]["iterations"][0]["rms_e_z_um"]
+            .as_f64()
+            .unwrap(),
     );
     // The mean of two equal signals is the signal (x + x) / 2 = x exactly.
     assert_eq!(y, x);
@@ -148,7 +155,10 @@ fn report_through_trace_averages_repeats_and_places_a_mismatch_at_the_trace_line
     // at twice the rate, 7 samples late, is trace sample 307: line 314,
     // and `AX1.SetPos` is the 5th field.
     assert_eq!(line, 314);
-    assert!(e.contains("trial_00b.csv:314:5") && e.contains("(r)"), "{e}");
+    assert!(
+        e.contains("trial_00b.csv:314:5") && e.contains("(r)"),
+        "{e}"
+    );
 }
 
 /// `[trace]` maps the recorded position command `r` too (in counts of 0.1 um).
@@ -168,7 +178,10 @@ fn with_recorded_r(export: &str, r: &[f64], early: usize, k: usize, bump: f64) -
     let mut i = 0usize;
     let mut line_of_k = 0;
     for (lineno, l) in export.lines().enumerate() {
-        let numeric = l.split('\t').next().is_some_and(|f| f.parse::<f64>().is_ok());
+        let numeric = l
+            .split('\t')
+            .next()
+            .is_some_and(|f| f.parse::<f64>().is_ok());
         if l.starts_with("Time") {
             out.push_str(&format!("{l}\tAX1.SetPos\n"));
         } else if numeric && l.split('\t').count() == 4 {
@@ -178,7 +191,7 @@ fn with_recorded_r(export: &str, r: &[f64], early: usize, k: usize, bump: f64) -
                 counts[n - 1]
             } else {
                 let j = i - early;
-                if j % 2 == 0 {
+                if j.is_multiple_of(2) {
                     if j / 2 == k {
                         line_of_k = lineno + 1;
                     }
@@ -213,7 +226,11 @@ fn a_finding_in_a_trace_names_the_trace_line_and_column() {
     // The untouched export with r recorded learns.
     let (good, _) = with_recorded_r(&export, &ff.r, 100, 0, 0.0);
     std::fs::write(td.join("trial_00.csv"), &good).unwrap();
-    learn_in(td, &["trial_00.csv", "--config", "axis.toml", "--out", "ok.csv"]).success();
+    learn_in(
+        td,
+        &["trial_00.csv", "--config", "axis.toml", "--out", "ok.csv"],
+    )
+    .success();
 
     // A bad value: trace sample 250 (line 7 + 250) of ENC1.ActPos (field 2).
     let bad: String = good
@@ -230,14 +247,26 @@ fn a_finding_in_a_trace_names_the_trace_line_and_column() {
         })
         .collect();
     std::fs::write(td.join("trial_00.csv"), bad).unwrap();
-    let e = stderr_of(&learn_in(td, &["trial_00.csv", "--config", "axis.toml", "--out", "x.csv"]).code(2));
+    let e = stderr_of(
+        &learn_in(
+            td,
+            &["trial_00.csv", "--config", "axis.toml", "--out", "x.csv"],
+        )
+        .code(2),
+    );
     assert!(e.contains("trial_00.csv:257:2"), "{e}");
 
     // A mismatch: controller sample 150 = trace sample 100 + 2 * 150.
     let (text, line) = with_recorded_r(&export, &ff.r, 100, 150, 1e-3);
     assert_eq!(line, 7 + 400);
     std::fs::write(td.join("trial_00.csv"), text).unwrap();
-    let e = stderr_of(&learn_in(td, &["trial_00.csv", "--config", "axis.toml", "--out", "x.csv"]).code(2));
+    let e = stderr_of(
+        &learn_in(
+            td,
+            &["trial_00.csv", "--config", "axis.toml", "--out", "x.csv"],
+        )
+        .code(2),
+    );
     assert!(e.contains("trial_00.csv:407:5") && e.contains("(r)"), "{e}");
     assert!(!td.join("x.csv").exists());
 }
@@ -286,7 +315,7 @@ fn identify_through_trace_finds_the_parameters_of_the_native_record() {
     );
     trace.push_str("Time [ms]\tDRV1.CurrentRef\tDRV1.Current\tENC1.ActPos\tENC2.ActPos\n");
     for i in 0..2 * (n - 1) + 1 {
-        let c: [f64; 4] = if i % 2 == 0 {
+        let c: [f64; 4] = if i.is_multiple_of(2) {
             counts[i / 2]
         } else {
             std::array::from_fn(|j| ((counts[i / 2][j] + counts[i / 2 + 1][j]) / 2.0).round())
@@ -341,7 +370,10 @@ y_t = { column = "ENC2.ActPos", scale = 1e-6 }
         a["px"]["resonances_hz"][0].as_f64().unwrap(),
         b["px"]["resonances_hz"][0].as_f64().unwrap(),
     );
-    assert!(agree(fb, fa, 1e-9) && (60.0..90.0).contains(&fa), "{fa} {fb}");
+    assert!(
+        agree(fb, fa, 1e-9) && (60.0..90.0).contains(&fa),
+        "{fa} {fb}"
+    );
 
     // Without tau mapped there is nothing to take it from: refused, naming it.
     let no_tau = std::fs::read_to_string(d.join("axis_trace.toml"))

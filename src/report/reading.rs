@@ -63,7 +63,13 @@ impl Reading {
 pub(super) fn read_trial(path: &Path, t: &TraceReading) -> Result<(Trial, TraceReport)> {
     let mut tt = read_traced(path, &t.mapping, t.predictor.as_ref(), t.ts)?;
     if let Some((fp, ff)) = &tt.played {
-        adopt_played(&mut tt.trial, path, (fp, ff), &tt.resolution, Some(&tt.report))?;
+        adopt_played(
+            &mut tt.trial,
+            path,
+            (fp, ff),
+            &tt.resolution,
+            Some(&tt.report),
+        )?;
     }
     Ok((tt.trial, tt.report))
 }
