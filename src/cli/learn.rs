@@ -142,6 +142,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         FormatArg::Json => String::from_utf8_lossy(&json).into_owned(),
         FormatArg::Text => outcome.summary_text(&out, &side),
     })?;
-    plan.commit(&[&ff, &json])?;
+    // The summary above said "wrote"; a failed commit must take it back.
+    plan.commit(&[&ff, &json]).map_err(|e| {
+        e.with_context("not written after all (the summary above was printed first): nothing changed")
+    })?;
     Ok(())
 }
