@@ -165,6 +165,15 @@ fn unseen_machines_extra_mode_and_delay_are_found() {
             found.len() == 1 && (found[0] / truth - 1.0).abs() <= 0.02,
             "{freq} Hz fixture: coupled mode {truth:.1} Hz, reported {found:?}"
         );
+        // The coupled mode is mostly the fixture's motion (10-20 % of the
+        // table mass on its own spring), so its modal damping is of the
+        // fixture damper's order; the coupling's damping c_s adds a little.
+        // Within a factor 2 of it, and reported beside the frequency.
+        let z = v["unmodelled_damping"].as_array().unwrap();
+        assert!(
+            z.len() == 1 && (0.5 * zeta..=2.0 * zeta).contains(&f(&z[0])),
+            "{freq} Hz fixture: damping {z:?}, fixture {zeta}"
+        );
         let d = f(&v["delay_samples"]);
         assert!(
             (d - delay as f64).abs() <= 0.2,

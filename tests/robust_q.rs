@@ -210,8 +210,15 @@ fn q_increment_holds_its_end_level_and_starts_from_rest() {
         .map(|k| c * 0.5 * (1.0 + ((k as f64 * TS - 0.5) / 0.02).tanh()))
         .collect();
     let y = q.apply_increment(&x);
-    assert!(max_abs(&y[..edge]) < 1e-12, "start: {:e}", max_abs(&y[..edge]));
-    let end_err = y[n - edge..].iter().map(|v| (v - c).abs()).fold(0.0, f64::max);
+    assert!(
+        max_abs(&y[..edge]) < 1e-12,
+        "start: {:e}",
+        max_abs(&y[..edge])
+    );
+    let end_err = y[n - edge..]
+        .iter()
+        .map(|v| (v - c).abs())
+        .fold(0.0, f64::max);
     assert!(end_err < 1e-12, "end level off by {end_err:e}");
     let mut padded = x.clone();
     padded.extend(std::iter::repeat(0.0).take(20 * q.edge_samples()));
@@ -226,7 +233,11 @@ fn q_increment_holds_its_end_level_and_starts_from_rest() {
     let ys = q.apply_increment(&spike);
     // The filter's peak gain for an impulse is about its bandwidth in
     // samples: 2 f_c Ts ~ 0.043 (a sinc of that height); far below 1.
-    assert!(max_abs(&ys) < 0.1, "a start spike passes as {:e}", max_abs(&ys));
+    assert!(
+        max_abs(&ys) < 0.1,
+        "a start spike passes as {:e}",
+        max_abs(&ys)
+    );
 }
 
 /// Q on the increment: an update that changes nothing (a trial without
@@ -623,18 +634,60 @@ fn flexible_axis_with_the_certified_cutoff_runs_30_trials() {
     let d = tempfile::tempdir().unwrap();
     std::fs::write(d.path().join("axis.toml"), &text).unwrap();
     let run = |args: &[&str]| {
-        let o = milc_cmd().current_dir(d.path()).args(args).output().unwrap();
-        assert_eq!(o.status.code(), Some(0), "{args:?}: {}", String::from_utf8_lossy(&o.stderr));
+        let o = milc_cmd()
+            .current_dir(d.path())
+            .args(args)
+            .output()
+            .unwrap();
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         o.stdout
     };
-    run(&["simulate", "-c", "axis.toml", "--excite", "multisine", "--periods", "6", "--out", "id.csv"]);
+    run(&[
+        "simulate",
+        "-c",
+        "axis.toml",
+        "--excite",
+        "multisine",
+        "--periods",
+        "6",
+        "--out",
+        "id.csv",
+    ]);
     run(&["identify", "id.csv", "-c", "axis.toml", "--frf", "frf.csv"]);
     let cutoff = |method: &str| {
-        let out = run(&["certify", "-c", "axis.toml", "--frf", "frf.csv", "--method", method, "--format", "json"]);
+        let out = run(&[
+            "certify",
+            "-c",
+            "axis.toml",
+            "--frf",
+            "frf.csv",
+            "--method",
+            method,
+            "--format",
+            "json",
+        ]);
         let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
-        v["recommended_q_cutoff_hz"].as_f64().unwrap_or_else(|| panic!("{method}: {v}"))
+        v["recommended_q_cutoff_hz"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{method}: {v}"))
     };
-    let traj = ["--step-mm", "5", "--steps", "1", "--dwell", "0.02", "--lead-in", "0.01", "--tail", "0.06"];
+    let traj = [
+        "--step-mm",
+        "5",
+        "--steps",
+        "1",
+        "--dwell",
+        "0.02",
+        "--lead-in",
+        "0.01",
+        "--tail",
+        "0.06",
+    ];
     let with_q = |fc: f64| {
         text.replace(
             "ws = 20.0               # scalar, or [w_u, w_r]",
@@ -653,10 +706,17 @@ fn flexible_axis_with_the_certified_cutoff_runs_30_trials() {
         assert!(r.refused.is_none(), "{m}: {:?}", r.refused);
         assert_eq!(r.figures.len(), trials + 1);
     }
-    let best = milc.figures[1..].iter().map(|f| f.0).fold(f64::INFINITY, f64::min);
+    let best = milc.figures[1..]
+        .iter()
+        .map(|f| f.0)
+        .fold(f64::INFINITY, f64::min);
     let (ez, ec, uc) = milc.figures[trials];
     let (_, ec_d, uc_d) = dilc.figures[trials];
-    assert!(ez <= 1.2 * best, "MILC e_z(30) {ez} vs best {best}: {:?}", milc.figures);
+    assert!(
+        ez <= 1.2 * best,
+        "MILC e_z(30) {ez} vs best {best}: {:?}",
+        milc.figures
+    );
     assert!(ec <= 0.2 * ec_d, "e_c(30): MILC {ec} vs DILC {ec_d}");
     assert!(uc <= 0.2 * uc_d, "u_c(30): MILC {uc} vs DILC {uc_d}");
     for (m, r) in [("milc", &milc), ("dilc", &dilc)] {

@@ -62,7 +62,10 @@ fn a_failed_second_rename_restores_the_old_pair() {
         let (code, e) = learn_with_fault(d, Some(fault), &["--force"]);
         assert_eq!(code, Some(1), "fault {fault}: {e}");
         assert!(e.contains("rename failed") && e.contains("ff_01."), "{e}");
-        assert!(e.contains("not written after all"), "the printed summary is taken back: {e}");
+        assert!(
+            e.contains("not written after all"),
+            "the printed summary is taken back: {e}"
+        );
         assert!(!e.contains("panicked"), "{e}");
         assert_eq!(
             snapshot(d),

@@ -144,7 +144,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     })?;
     // The summary above said "wrote"; a failed commit must take it back.
     plan.commit(&[&ff, &json]).map_err(|e| {
-        e.with_context("not written after all (the summary above was printed first): nothing changed")
+        e.with_context(
+            "not written after all (the summary above was printed first): nothing changed",
+        )
     })?;
     Ok(())
 }
