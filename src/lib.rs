@@ -25,6 +25,7 @@ pub mod certify;
 pub mod config;
 pub mod error;
 pub mod export;
+pub mod figure;
 pub mod ident;
 pub mod ilc;
 pub mod io;

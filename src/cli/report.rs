@@ -88,6 +88,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
     }
     let report = milc::report::report(&a.dirs, kpp)?;
+    for w in &report.warnings {
+        note!("milc: warning: {w}");
+    }
     let format = match a.format {
         ReportFormat::Text => Format::Text,
         ReportFormat::Markdown => Format::Markdown,

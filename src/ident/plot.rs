@@ -1,8 +1,9 @@
 //! The Bode figure of `milc identify --plot` (like the paper's Fig. 7):
-//! for `P_x` (left) and `P_z` (right), magnitude in dB, phase in degrees
+//! for `P_x` (left) and `P_z` (right), magnitude in dB (re 1 (mm/s)/cmd
+//! and 1 mm/mm), phase in degrees
 //! and coherence, against frequency on a log axis; measured lines as dots,
 //! the fitted model as a line on a dense grid (so that a mode the fit puts
-//! between two lines shows). SVG only (plotters' svg backend: pure Rust, no
+//! between two lines shows), one legend under the panels. SVG only (plotters' svg backend: pure Rust, no
 //! system fonts needed).
 
 use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
@@ -11,6 +12,7 @@ use plotters::prelude::*;
 
 use super::{Frf, Identification};
 use crate::error::{Error, Result};
+use crate::figure::{draw_row, split_bottom, LegendEntry, Mark};
 
 const MEAS: RGBColor = RGBColor(31, 119, 180);
 const MODEL: RGBColor = RGBColor(214, 39, 40);
@@ -83,7 +85,7 @@ where
         .map_err(perr)?;
     chart
         .configure_mesh()
-        .x_desc("frequency (Hz)")
+        .x_desc("frequency f [Hz]")
         .y_desc(ylabel)
         .label_style(("sans-serif", 11))
         .draw()
@@ -99,9 +101,7 @@ where
                     Circle::new((f, v), 2, if u { MEAS } else { UNUSED }.filled())
                 }),
         )
-        .map_err(perr)?
-        .label("measured")
-        .legend(|(x, y)| Circle::new((x + 10, y), 3, MEAS.filled()));
+        .map_err(perr)?;
     // Noise and distortion levels under the FRF (noise/distortion module).
     for l in levels {
         let pts: Vec<(f64, f64)> = l
@@ -114,31 +114,16 @@ where
         if l.line {
             chart
                 .draw_series(LineSeries::new(pts, c.stroke_width(1)))
-                .map_err(perr)?
-                .label(l.label)
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(1))
-                });
+                .map_err(perr)?;
         } else {
             chart
                 .draw_series(pts.into_iter().map(|p| Cross::new(p, 3, c.stroke_width(1))))
-                .map_err(perr)?
-                .label(l.label)
-                .legend(move |(x, y)| Cross::new((x + 10, y), 3, c.stroke_width(1)));
+                .map_err(perr)?;
         }
     }
     if let Some(m) = model {
         chart
             .draw_series(LineSeries::new(m.iter().copied(), MODEL.stroke_width(2)))
-            .map_err(perr)?
-            .label("fitted model")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], MODEL.stroke_width(2)));
-        chart
-            .configure_series_labels()
-            .border_style(BLACK)
-            .background_style(WHITE.mix(0.8))
-            .label_font(("sans-serif", 11))
-            .draw()
             .map_err(perr)?;
     }
     Ok(())
@@ -150,7 +135,6 @@ const EVEN: RGBColor = RGBColor(148, 103, 189);
 
 /// A level drawn under the FRF: a line (noise) or crosses (distortion).
 struct Levels {
-    label: &'static str,
     color: RGBColor,
     line: bool,
     points: Vec<(f64, f64)>,
@@ -172,18 +156,28 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
     let (mx, mz) = id.model_frf(&omega)?;
     let mut svg = String::new();
     {
-        let root = SVGBackend::with_string(&mut svg, (1200, 900)).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg, (1200, 940)).into_drawing_area();
         root.fill(&WHITE).map_err(perr)?;
-        let rows = root.split_evenly((3, 2));
+        // One legend for all six panels, in a row under them: it covers
+        // no data (figure::split_bottom).
+        let legend = legend_entries(id);
+        let (plots, legend_row) = split_bottom(&root, &legend);
+        let rows = plots.split_evenly((3, 2));
         // Labels at 1-2-5 steps per decade (plotters' log axis labels only decades otherwise).
         let keys: Vec<f64> = (-3..6)
             .flat_map(|e| [1.0, 2.0, 5.0].map(|m| m * 10f64.powi(e)))
             .filter(|&f| f >= f0 && f <= f1)
             .collect();
         let xr = || (f0..f1).log_scale().with_key_points(keys.clone());
-        for (col, (name, meas, model)) in [
-            ("P_x: tau -> v_m", &id.frfs.px, &mx),
-            ("P_z: y_m -> y_t", &id.frfs.pz, &mz),
+        for (col, (name, mag_unit, meas, model)) in [
+            // tau in cmd and y_m in mm (SPEC "Files"): v_m in mm/s.
+            (
+                "P_x: tau -> v_m",
+                "|P_x| [dB re 1 (mm/s)/cmd]",
+                &id.frfs.px,
+                &mx,
+            ),
+            ("P_z: y_m -> y_t", "|P_z| [dB re 1 mm/mm]", &id.frfs.pz, &mz),
         ]
         .into_iter()
         .enumerate()
@@ -246,7 +240,6 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
             // The noise of the estimate, |G| std_rel, and the distortion at
             // the non-excited lines, in the FRF's units.
             let mut levels = vec![Levels {
-                label: "noise (std of the estimate)",
                 color: NOISE,
                 line: true,
                 points: m
@@ -267,13 +260,10 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
                 let to_db = |v: &[(f64, f64)]| -> Vec<(f64, f64)> {
                     v.iter().map(|&(f, a)| (f, 20.0 * a.log10())).collect()
                 };
-                for (label, color, pts) in [
-                    ("odd non-excited lines", ODD, to_db(odd)),
-                    ("even non-excited lines", EVEN, to_db(even)),
-                ] {
+                // Named in legend_entries.
+                for (color, pts) in [(ODD, to_db(odd)), (EVEN, to_db(even))] {
                     if !pts.is_empty() {
                         levels.push(Levels {
-                            label,
                             color,
                             line: false,
                             points: pts,
@@ -303,7 +293,7 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
                         100.0 * e.rel_rms_coh
                     )
                 },
-                "magnitude (dB)",
+                mag_unit,
                 xr(),
                 yr_mag,
                 &mag,
@@ -314,7 +304,7 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
             panel(
                 &rows[2 + col],
                 "phase",
-                "phase (deg)",
+                "phase [deg]",
                 xr(),
                 yr_ph,
                 &ph_meas,
@@ -325,7 +315,7 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
             panel(
                 &rows[4 + col],
                 "coherence",
-                "coherence",
+                "coherence [-]",
                 xr(),
                 (0.0, 1.05),
                 &coh,
@@ -334,7 +324,40 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
                 &[],
             )?;
         }
+        if let Some(l) = legend_row {
+            draw_row(&l, &legend)?;
+        }
         root.present().map_err(perr)?;
     }
     Ok(svg)
+}
+
+/// The legend of the Bode figure: what each mark of the panels is.
+fn legend_entries(id: &Identification) -> Vec<LegendEntry> {
+    let mut v = vec![
+        LegendEntry::new("measured", MEAS, Mark::Dot),
+        LegendEntry::new(
+            format!(
+                "measured, coherence < {} (not fitted)",
+                super::FIT_COHERENCE
+            ),
+            UNUSED,
+            Mark::Dot,
+        ),
+        LegendEntry::new("noise (std of the estimate)", NOISE, Mark::Line),
+    ];
+    if let Some(ev) = &id.evidence {
+        if !(ev.px_odd.is_empty() && ev.pz_odd.is_empty()) {
+            v.push(LegendEntry::new("odd non-excited lines", ODD, Mark::Cross));
+        }
+        if !(ev.px_even.is_empty() && ev.pz_even.is_empty()) {
+            v.push(LegendEntry::new(
+                "even non-excited lines",
+                EVEN,
+                Mark::Cross,
+            ));
+        }
+    }
+    v.push(LegendEntry::new("fitted model", MODEL, Mark::Line));
+    v
 }

@@ -408,6 +408,7 @@ pub fn iterate(
     };
     let (trial, averaging) = if aligned.len() > 1 {
         let (t, av) = average_trials(&aligned)?;
+        warnings.extend(av.spread_warning());
         (t, Some(av))
     } else {
         (aligned.pop().map(|x| x.1).expect("one trial"), None)

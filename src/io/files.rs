@@ -413,6 +413,31 @@ pub struct Averaging {
     pub averaged_rms_e_z_um: f64,
 }
 
+/// Below this spread, um, repeated trials are one recording copied: a
+/// picometre, a thousandth of the finest encoder step (0.083 um, the
+/// paper's table encoder) and far above the rounding of the mean of
+/// equal values (~1e-16 of the position, 1e-10 um at 1 m).
+pub const NO_SPREAD_UM: f64 = 1e-6;
+
+impl Averaging {
+    /// The warning when the averaged trials have no spread (the same
+    /// file twice, or one recording saved under two names): then the
+    /// average suppresses no noise and the non-repetitive figures, 0,
+    /// are meaningless (Sec. 5: noise is what ILC cannot learn).
+    pub fn spread_warning(&self) -> Option<String> {
+        (self.nonrepetitive_rms_e_z_um < NO_SPREAD_UM
+            && self.nonrepetitive_rms_e_c_um < NO_SPREAD_UM)
+            .then(|| {
+                format!(
+                    "the {} averaged trials ({}) are identical (non-repetitive RMS e_z {:.4} um): copies of one recording, not repeats; the non-repetitive estimate is meaningless and the average suppresses no noise; record the iteration again, or learn from one of them",
+                    self.trials.len(),
+                    self.trials.join(", "),
+                    self.nonrepetitive_rms_e_z_um
+                )
+            })
+    }
+}
+
 /// Average repeated trials of one iteration (they must share the time
 /// base, `r_d`, `r`, `u` and the length): `y_m`, `y_t` (and `u_c`, `tau`
 /// where all have them) are averaged, which suppresses non-repetitive noise

@@ -11,13 +11,16 @@
 //!
 //! With several runs, [`Comparison`] puts them side by side in the form of
 //! the paper's Table 1: RMS e_z(0), RMS e_c(0), RMS e_z(J), RMS e_c(J),
-//! MAX e_z(J), the best of each column marked `*`.
+//! MAX e_z(J), the best of each column marked `*` among the runs that
+//! follow the same reference ([`reference`]; a note says so when the runs
+//! follow several).
 //!
 //! Output: one [`export::Exporter`] per `--format` (text, markdown, json,
 //! csv) and SVG figures ([`plot`]).
 
 pub mod export;
 pub mod plot;
+pub mod reference;
 
 use std::path::{Path, PathBuf};
 
@@ -62,6 +65,10 @@ pub struct RunReport {
     pub dir: String,
     /// One entry per `trial_NN.csv`, sorted by `iteration`.
     pub iterations: Vec<IterationFigures>,
+    /// The digest of the first iteration's reference `r_d`
+    /// ([`reference::reference_digest`]): runs with the same one follow
+    /// the same trajectory and are compared in the Table-1 form.
+    pub reference: String,
 }
 
 /// The whole report (`--format json` prints this).
@@ -72,6 +79,10 @@ pub struct Report {
     /// Table 1 side by side, with two or more runs.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub comparison: Option<Comparison>,
+    /// What makes a figure mean less than it seems: repeated trials that
+    /// are copies of one (no spread), a reference that changed within a run.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub warnings: Vec<String>,
 }
 
 /// One row of the Table-1 comparison.
@@ -94,17 +105,24 @@ pub struct ComparisonRow {
     /// RMS u_c of iteration J, mm/s (when known).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub rms_u_c_last: Option<f64>,
+    /// The run's reference group (0, 1, ...: A, B, ... in the tables):
+    /// rows are compared only within a group.
+    pub reference_group: usize,
 }
 
-/// The paper's Table 1 form, the best (smallest) value of each column marked.
+/// The paper's Table 1 form, the best (smallest) value of each column
+/// marked among the runs of one reference.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Comparison {
     /// One row per run.
     pub rows: Vec<ComparisonRow>,
     /// For each column (`rms_e_z_0_um`, `rms_e_c_0_um`, `rms_e_z_last_um`,
-    /// `rms_e_c_last_um`, `max_e_z_last_um`, `rms_u_c_last`), the index of
-    /// the best row.
+    /// `rms_e_c_last_um`, `max_e_z_last_um`, `rms_u_c_last`) and each
+    /// reference group of two or more runs, the index of the best row.
     pub best: Vec<(String, usize)>,
+    /// Set when the runs follow more than one reference: what `best` means then.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
 }
 
 impl Comparison {
@@ -113,9 +131,11 @@ impl Comparison {
         if runs.len() < 2 || runs.iter().any(|r| r.iterations.is_empty()) {
             return None;
         }
+        let group = reference::groups(&runs.iter().map(|r| &r.reference).collect::<Vec<_>>());
         let rows: Vec<ComparisonRow> = runs
             .iter()
-            .map(|r| {
+            .zip(&group)
+            .map(|(r, &reference_group)| {
                 let first = &r.iterations[0];
                 let last = r.iterations.last().expect("non-empty");
                 ComparisonRow {
@@ -127,23 +147,31 @@ impl Comparison {
                     rms_e_c_last_um: last.rms_e_c_um,
                     max_e_z_last_um: last.max_e_z_um,
                     rms_u_c_last: last.rms_u_c,
+                    reference_group,
                 }
             })
             .collect();
         let mut best = Vec::new();
+        let n_groups = group.iter().max().map_or(0, |m| m + 1);
         for (name, f) in Self::columns() {
-            let vals: Vec<Option<f64>> = rows.iter().map(f).collect();
-            if vals.iter().all(|v| v.is_some()) {
-                let i = vals
+            for g in 0..n_groups {
+                let vals: Vec<(usize, Option<f64>)> = rows
                     .iter()
                     .enumerate()
-                    .min_by(|a, b| a.1.partial_cmp(b.1).unwrap_or(std::cmp::Ordering::Equal))
-                    .map(|(i, _)| i)
-                    .unwrap_or(0);
-                best.push((name.to_string(), i));
+                    .filter(|(_, r)| r.reference_group == g)
+                    .map(|(i, r)| (i, f(r)))
+                    .collect();
+                if vals.len() > 1 && vals.iter().all(|v| v.1.is_some()) {
+                    let i = vals
+                        .iter()
+                        .min_by(|a, b| a.1.partial_cmp(&b.1).unwrap_or(std::cmp::Ordering::Equal))
+                        .map_or(0, |v| v.0);
+                    best.push((name.to_string(), i));
+                }
             }
         }
-        Some(Comparison { rows, best })
+        let note = reference::comparison_note(&group);
+        Some(Comparison { rows, best, note })
     }
 
     /// The columns: key and accessor.
@@ -157,6 +185,12 @@ impl Comparison {
             ("max_e_z_last_um", |r| Some(r.max_e_z_last_um)),
             ("rms_u_c_last", |r| r.rms_u_c_last),
         ]
+    }
+
+    /// Whether the runs follow more than one reference (the tables then
+    /// show each row's group).
+    pub fn several_references(&self) -> bool {
+        self.rows.iter().any(|r| r.reference_group > 0)
     }
 
     /// Whether row `i` is the best in column `key`.
@@ -269,13 +303,23 @@ impl TrialSignals {
     /// The mean of repeated trials of one iteration (same length and time
     /// base; the errors average as the positions do, for one `r_d`, `r`).
     pub fn read_group(paths: &[PathBuf], kpp: Option<f64>) -> Result<Self> {
+        Self::read_group_spread(paths, kpp).map(|(t, _)| t)
+    }
+
+    /// [`Self::read_group`], and whether two or more repeats are all the
+    /// same recording (`y_m` and `y_t` equal sample for sample: no two
+    /// recordings of a real axis are, their encoder noise differs).
+    pub fn read_group_spread(paths: &[PathBuf], kpp: Option<f64>) -> Result<(Self, bool)> {
         let mut it = paths.iter();
         let first = it
             .next()
             .ok_or_else(|| Error::Usage("no trial file".into()))?;
         let (mut acc, played0) = Self::read_played(first, kpp)?;
+        let (e_z0, e_c0) = (acc.e_z.clone(), acc.e_c.clone());
+        let mut identical = paths.len() > 1;
         for p in it {
             let (t, played) = Self::read_played(p, kpp)?;
+            identical &= t.e_z == e_z0 && t.e_c == e_c0;
             if t.e_z.len() == acc.e_z.len() {
                 // As `learn` refuses them (io::files::average_trials).
                 for (name, a, b) in [
@@ -327,7 +371,7 @@ impl TrialSignals {
                 scale(u);
             }
         }
-        Ok(acc)
+        Ok((acc, identical))
     }
 
     /// The figures of this trial.
@@ -348,6 +392,12 @@ impl TrialSignals {
 
 /// The report of one folder. Files are read in parallel (one thread per core).
 pub fn run_report(dir: &Path, kpp: Option<f64>) -> Result<RunReport> {
+    read_run(dir, kpp).map(|(r, _)| r)
+}
+
+/// [`run_report`], and per iteration its reference digest and whether its
+/// repeats are all one recording.
+fn read_run(dir: &Path, kpp: Option<f64>) -> Result<(RunReport, Vec<(String, bool)>)> {
     let files = trial_files(dir)?;
     if files.is_empty() {
         return Err(Error::Usage(format!(
@@ -358,40 +408,77 @@ pub fn run_report(dir: &Path, kpp: Option<f64>) -> Result<RunReport> {
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
         .min(files.len());
-    let mut results: Vec<Option<Result<IterationFigures>>> =
-        (0..files.len()).map(|_| None).collect();
+    type Read = (IterationFigures, String, bool);
+    let mut results: Vec<Option<Result<Read>>> = (0..files.len()).map(|_| None).collect();
     std::thread::scope(|s| {
         let chunk = files.len().div_ceil(threads);
         for (fs, rs) in files.chunks(chunk).zip(results.chunks_mut(chunk)) {
             s.spawn(move || {
                 for ((nn, group), slot) in fs.iter().zip(rs.iter_mut()) {
-                    *slot = Some(TrialSignals::read_group(group, kpp).map(|t| {
-                        let mut f = t.figures(*nn, &group[0]);
-                        if group.len() > 1 {
-                            f.repeats = group.iter().map(|p| p.display().to_string()).collect();
-                        }
-                        f
-                    }));
+                    *slot = Some(
+                        TrialSignals::read_group_spread(group, kpp).map(|(t, same)| {
+                            let mut f = t.figures(*nn, &group[0]);
+                            if group.len() > 1 {
+                                f.repeats = group.iter().map(|p| p.display().to_string()).collect();
+                            }
+                            (f, reference::reference_digest(t.ts, &t.r_d), same)
+                        }),
+                    );
                 }
             });
         }
     });
-    let iterations = results
+    let read = results
         .into_iter()
         .map(|r| r.expect("every file was read"))
         .collect::<Result<Vec<_>>>()?;
-    Ok(RunReport {
+    let reference = read[0].1.clone();
+    let (iterations, checks) = read.into_iter().map(|(f, d, s)| (f, (d, s))).unzip();
+    let run = RunReport {
         dir: dir.display().to_string(),
         iterations,
-    })
+        reference,
+    };
+    Ok((run, checks))
+}
+
+/// The warnings of a run read by [`read_run`]: repeats without spread,
+/// iterations that follow another reference than the first.
+fn run_warnings(run: &RunReport, read: &[(String, bool)]) -> Vec<String> {
+    let mut warnings = Vec::new();
+    for (it, (digest, same)) in run.iterations.iter().zip(read) {
+        if *same {
+            warnings.push(format!(
+                "{}: iteration {}: its {} repeats ({}) are identical, sample for sample: copies of one recording, not repeats; their average is that one trial, and their spread (the non-repetitive part) says nothing",
+                run.dir,
+                it.iteration,
+                it.repeats.len(),
+                it.repeats.join(", ")
+            ));
+        }
+        if *digest != run.reference {
+            warnings.push(format!(
+                "{}: {} follows another reference r_d than {}: a new task within the run; its figures do not compare with iteration {}'s",
+                run.dir, it.file, run.iterations[0].file, run.iterations[0].iteration
+            ));
+        }
+    }
+    warnings
 }
 
 /// The report of several folders, with the comparison when there are two or more.
 pub fn report(dirs: &[PathBuf], kpp: Option<f64>) -> Result<Report> {
-    let runs = dirs
-        .iter()
-        .map(|d| run_report(d, kpp))
-        .collect::<Result<Vec<_>>>()?;
+    let mut runs = Vec::new();
+    let mut warnings = Vec::new();
+    for d in dirs {
+        let (run, read) = read_run(d, kpp)?;
+        warnings.extend(run_warnings(&run, &read));
+        runs.push(run);
+    }
     let comparison = Comparison::new(&runs);
-    Ok(Report { runs, comparison })
+    Ok(Report {
+        runs,
+        comparison,
+        warnings,
+    })
 }

@@ -20,6 +20,7 @@ use plotters::prelude::*;
 
 use super::{Report, TrialSignals};
 use crate::error::{Error, Result};
+use crate::figure::{draw_column, split_right, IterationAxis, LegendEntry, Mark};
 use crate::metrics::UM_PER_MM;
 
 /// The signals the time-domain figures show: the last trial of each run.
@@ -62,6 +63,10 @@ fn color(i: usize) -> RGBColor {
 }
 
 type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
+
+/// The legend's first row, px below the top of its strip: level with the
+/// top of the plot area under the caption.
+const LEGEND_TOP: i32 = 48;
 
 fn perr(e: impl std::fmt::Display) -> Error {
     Error::Numeric(format!("plot: {e}"))
@@ -149,24 +154,54 @@ fn time_chart<'a, 'b>(
     Ok(chart)
 }
 
-/// Figure 8: the reference.
+/// Figure 8: the reference of every run, one series per distinct `r_d`
+/// (runs that follow the same reference share one, named by all of them),
+/// so that runs of different trajectories are seen to be different.
 fn fig_reference(area: &Area, data: &PlotData) -> Result<()> {
-    let Some((_, _, s)) = data.last.first() else {
+    let mut refs: Vec<(Vec<String>, &TrialSignals)> = Vec::new();
+    for (dir, _, s) in &data.last {
+        match refs
+            .iter_mut()
+            .find(|(_, r)| r.ts == s.ts && r.r_d == s.r_d)
+        {
+            Some((dirs, _)) => dirs.push(dir.clone()),
+            None => refs.push((vec![dir.clone()], s)),
+        }
+    }
+    if refs.is_empty() {
         return Ok(());
-    };
-    let pts = envelope(&s.r_d, s.ts, 1500);
-    let t_end = (s.r_d.len().max(2) - 1) as f64 * s.ts;
-    let (lo, hi) = range(pts.iter().map(|p| p.1));
+    }
+    let series: Vec<(String, Vec<(f64, f64)>)> = refs
+        .iter()
+        .map(|(dirs, s)| (dirs.join(", "), envelope(&s.r_d, s.ts, 1500)))
+        .collect();
+    let t_end = refs
+        .iter()
+        .map(|(_, s)| (s.r_d.len().max(2) - 1) as f64 * s.ts)
+        .fold(0.0, f64::max)
+        .max(1e-9);
+    let (lo, hi) = range(series.iter().flat_map(|(_, p)| p.iter().map(|q| q.1)));
+    let entries: Vec<LegendEntry> = series
+        .iter()
+        .enumerate()
+        .map(|(i, (l, _))| LegendEntry::new(format!("r_d of {l}"), color(i), Mark::Line))
+        .collect();
+    let (plot, legend) = split_right(area, &entries);
     let mut chart = time_chart(
-        area,
+        &plot,
         "Desired trajectory r_d (Fig. 8)",
         "position r_d [mm]",
         t_end,
         (lo, hi),
     )?;
-    chart
-        .draw_series(LineSeries::new(pts, color(0).stroke_width(2)))
-        .map_err(perr)?;
+    for (i, (_, pts)) in series.into_iter().enumerate() {
+        chart
+            .draw_series(LineSeries::new(pts, color(i).stroke_width(2)))
+            .map_err(perr)?;
+    }
+    if let Some(l) = legend {
+        draw_column(&l, &entries, LEGEND_TOP)?;
+    }
     Ok(())
 }
 
@@ -206,7 +241,27 @@ fn fig_rms(area: &Area, report: &Report) -> Result<()> {
     if !lo.is_finite() {
         (lo, hi) = (1e-3, 1.0);
     }
-    let mut chart = ChartBuilder::on(area)
+    let j_lo = report
+        .runs
+        .iter()
+        .flat_map(|r| r.iterations.iter().map(|i| i.iteration))
+        .min()
+        .unwrap_or(0);
+    let mut entries = Vec::new();
+    for (i, run) in report.runs.iter().enumerate() {
+        entries.push(LegendEntry::new(
+            format!("{} RMS e_z", run.dir),
+            color(i),
+            Mark::Line,
+        ));
+        entries.push(LegendEntry::new(
+            format!("{} RMS e_c", run.dir),
+            color(i),
+            Mark::Dashed,
+        ));
+    }
+    let (plot, legend) = split_right(area, &entries);
+    let mut chart = ChartBuilder::on(&plot)
         .caption(
             "RMS of the tracking errors per iteration (Fig. 9)",
             ("sans-serif", 20),
@@ -214,65 +269,54 @@ fn fig_rms(area: &Area, report: &Report) -> Result<()> {
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(60)
-        .build_cartesian_2d(-0.2..j_max + 0.2, (lo / 2.0..hi * 2.0).log_scale())
+        .build_cartesian_2d(
+            // Whole iterations only.
+            IterationAxis::new(j_lo, j_max as u32, 12),
+            (lo / 2.0..hi * 2.0).log_scale(),
+        )
         .map_err(perr)?;
     chart
         .configure_mesh()
         .x_desc("iteration j")
         .y_desc("RMS error [um]")
-        .x_label_formatter(&|v| format!("{v:.0}"))
         .y_label_formatter(&|v| log_tick(*v))
         .draw()
         .map_err(perr)?;
     for (i, run) in report.runs.iter().enumerate() {
         let c = color(i);
-        for (name, dashed, f) in [
+        for (dashed, f) in [
             (
-                "e_z",
                 false,
                 (|it: &super::IterationFigures| it.rms_e_z_um)
                     as fn(&super::IterationFigures) -> f64,
             ),
-            ("e_c", true, |it| it.rms_e_c_um),
+            (true, |it| it.rms_e_c_um),
         ] {
             let pts: Vec<(f64, f64)> = run
                 .iterations
                 .iter()
                 .map(|it| (it.iteration as f64, f(it).max(lo / 2.0)))
                 .collect();
-            let label = format!("{} RMS {name}", run.dir);
             if dashed {
                 chart
                     .draw_series(DashedLineSeries::new(pts.clone(), 6, 4, c.stroke_width(2)))
-                    .map_err(perr)?
-                    .label(label)
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 8, y)], c.stroke_width(2))
-                    });
+                    .map_err(perr)?;
                 chart
                     .draw_series(pts.iter().map(|&p| Circle::new(p, 3, c.filled())))
                     .map_err(perr)?;
             } else {
                 chart
                     .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))
-                    .map_err(perr)?
-                    .label(label)
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
-                    });
+                    .map_err(perr)?;
                 chart
                     .draw_series(pts.iter().map(|&p| Cross::new(p, 4, c.stroke_width(2))))
                     .map_err(perr)?;
             }
         }
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(perr)?;
+    if let Some(l) = legend {
+        draw_column(&l, &entries, LEGEND_TOP)?;
+    }
     Ok(())
 }
 
@@ -298,21 +342,21 @@ fn fig_overlay(
         .fold(0.0, f64::max)
         .max(1e-9);
     let range_y = range(series.iter().flat_map(|(_, p)| p.iter().map(|q| q.1)));
-    let mut chart = time_chart(area, caption, y_desc, t_end, range_y)?;
-    for (i, (label, pts)) in series.into_iter().enumerate() {
-        let c = color(i);
+    let entries: Vec<LegendEntry> = series
+        .iter()
+        .enumerate()
+        .map(|(i, (l, _))| LegendEntry::new(l.clone(), color(i), Mark::Line))
+        .collect();
+    let (plot, legend) = split_right(area, &entries);
+    let mut chart = time_chart(&plot, caption, y_desc, t_end, range_y)?;
+    for (i, (_, pts)) in series.into_iter().enumerate() {
         chart
-            .draw_series(LineSeries::new(pts, c.stroke_width(1)))
-            .map_err(perr)?
-            .label(label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+            .draw_series(LineSeries::new(pts, color(i).stroke_width(1)))
+            .map_err(perr)?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(perr)?;
+    if let Some(l) = legend {
+        draw_column(&l, &entries, LEGEND_TOP)?;
+    }
     Ok(())
 }
 

@@ -1,6 +1,9 @@
 //! `--format markdown`: GitHub tables, for READMEs and reports.
 
-use super::{comparison_cells, iteration_cells, Exporter, ITERATION_HEADERS, TABLE1_HEADERS};
+use super::{
+    comparison_cells, comparison_header, comparison_title, iteration_cells, Exporter,
+    ITERATION_HEADERS,
+};
 use crate::error::Result;
 use crate::report::Report;
 
@@ -37,10 +40,14 @@ impl Exporter for MarkdownExporter {
             out.push('\n');
         }
         if let Some(c) = &report.comparison {
-            out.push_str("### Table 1 form (\\* best)\n\n");
-            let mut h = vec!["run".to_string()];
-            h.extend(TABLE1_HEADERS.iter().map(|s| s.to_string()));
-            out.push_str(&table(&h, &comparison_cells(c)));
+            out.push_str(&format!(
+                "### {}\n\n",
+                comparison_title(c).replace('*', "\\*")
+            ));
+            out.push_str(&table(&comparison_header(c), &comparison_cells(c)));
+            if let Some(n) = &c.note {
+                out.push_str(&format!("\nNote: {n}\n"));
+            }
         }
         Ok(out.into_bytes())
     }

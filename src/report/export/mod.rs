@@ -88,6 +88,26 @@ pub(crate) fn iteration_cells(run: &super::RunReport) -> Vec<Vec<String>> {
         .collect()
 }
 
+/// The Table-1 header cells: `run`, the reference group when the runs
+/// follow several ([`super::reference`]), the columns.
+pub(crate) fn comparison_header(c: &super::Comparison) -> Vec<String> {
+    let mut h = vec!["run".to_string()];
+    if c.several_references() {
+        h.push("ref".to_string());
+    }
+    h.extend(TABLE1_HEADERS.iter().map(|s| s.to_string()));
+    h
+}
+
+/// The title of the Table-1 form: what `*` marks.
+pub(crate) fn comparison_title(c: &super::Comparison) -> &'static str {
+    if c.several_references() {
+        "Table 1 form (* best among runs of the same reference)"
+    } else {
+        "Table 1 form (* best)"
+    }
+}
+
 /// The rows of the Table-1 comparison as cells (`dir (J = ..)` first), best marked `*`.
 pub(crate) fn comparison_cells(c: &super::Comparison) -> Vec<Vec<String>> {
     c.rows
@@ -95,6 +115,9 @@ pub(crate) fn comparison_cells(c: &super::Comparison) -> Vec<Vec<String>> {
         .enumerate()
         .map(|(i, row)| {
             let mut cells = vec![format!("{} (J = {})", row.dir, row.last_iteration)];
+            if c.several_references() {
+                cells.push(super::reference::group_name(row.reference_group));
+            }
             for (key, f) in super::Comparison::columns() {
                 let mut s = fmt_fig(f(row));
                 if c.is_best(key, i) {

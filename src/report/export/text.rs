@@ -1,6 +1,9 @@
 //! `--format text`: aligned columns for a terminal.
 
-use super::{comparison_cells, iteration_cells, Exporter, ITERATION_HEADERS, TABLE1_HEADERS};
+use super::{
+    comparison_cells, comparison_header, comparison_title, iteration_cells, Exporter,
+    ITERATION_HEADERS,
+};
 use crate::error::Result;
 use crate::report::Report;
 
@@ -47,10 +50,12 @@ impl Exporter for TextExporter {
             out.push('\n');
         }
         if let Some(c) = &report.comparison {
-            out.push_str("Table 1 form (* best)\n");
-            let mut h = vec!["run".to_string()];
-            h.extend(TABLE1_HEADERS.iter().map(|s| s.to_string()));
-            out.push_str(&aligned(&h, &comparison_cells(c)));
+            out.push_str(comparison_title(c));
+            out.push('\n');
+            out.push_str(&aligned(&comparison_header(c), &comparison_cells(c)));
+            if let Some(n) = &c.note {
+                out.push_str(&format!("note: {n}\n"));
+            }
         }
         Ok(out.into_bytes())
     }
