@@ -7,6 +7,7 @@ mod cli;
 mod common;
 mod convergence;
 mod export;
+mod figures;
 mod first_day;
 mod fuzz;
 mod guard;

@@ -184,7 +184,7 @@ fn fig_reference(area: &Area, data: &PlotData) -> Result<()> {
     let entries: Vec<LegendEntry> = series
         .iter()
         .enumerate()
-        .map(|(i, (l, _))| LegendEntry::new(format!("r_d of {l}"), color(i), Mark::Line))
+        .map(|(i, (l, _))| LegendEntry::new(l.clone(), color(i), Mark::Line))
         .collect();
     let (plot, legend) = split_right(area, &entries);
     let mut chart = time_chart(
@@ -349,6 +349,16 @@ fn fig_overlay(
         .collect();
     let (plot, legend) = split_right(area, &entries);
     let mut chart = time_chart(&plot, caption, y_desc, t_end, range_y)?;
+    if series.is_empty() {
+        // An empty frame would read as a signal at zero.
+        let (w, h) = plot.dim_in_pixel();
+        plot.draw(&Text::new(
+            "not known: the trials have no u_c column; pass --config for u_c = kpp (r - y_m)",
+            (w as i32 / 2 - 300, h as i32 / 2),
+            ("sans-serif", 15),
+        ))
+        .map_err(perr)?;
+    }
     for (i, (_, pts)) in series.into_iter().enumerate() {
         chart
             .draw_series(LineSeries::new(pts, color(i).stroke_width(1)))

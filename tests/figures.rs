@@ -1,0 +1,477 @@
+//! Figures and tables a user reads on the first day (issue 14, item 7),
+//! checked on the SVG text as written: whole-iteration ticks, every run's
+//! reference with a legend, units on the axes, legends beside (not over)
+//! the data; the Table-1 form compares runs of one reference only; repeats
+//! that are copies of one recording are called so.
+
+use std::path::{Path, PathBuf};
+
+use milc::io::Trial;
+
+use crate::common::*;
+
+/// A text element of an SVG: its anchor point, whether it is rotated (a
+/// y-axis title), and its content (entities decoded).
+#[derive(Debug, Clone)]
+struct SvgText {
+    x: f64,
+    y: f64,
+    rotated: bool,
+    text: String,
+}
+
+fn attr(tag: &str, name: &str) -> Option<String> {
+    let key = format!(" {name}=\"");
+    let i = tag.find(&key)? + key.len();
+    let j = tag[i..].find('"')? + i;
+    Some(tag[i..j].to_string())
+}
+
+fn texts(svg: &str) -> Vec<SvgText> {
+    let mut out = Vec::new();
+    let mut rest = svg;
+    while let Some(i) = rest.find("<text") {
+        let tag_end = rest[i..].find('>').unwrap() + i;
+        let close = rest[tag_end..].find("</text>").unwrap() + tag_end;
+        let tag = &rest[i..tag_end];
+        let text = rest[tag_end + 1..close]
+            .trim()
+            .replace("&lt;", "<")
+            .replace("&gt;", ">")
+            .replace("&quot;", "\"")
+            .replace("&amp;", "&");
+        out.push(SvgText {
+            x: attr(tag, "x").unwrap().parse().unwrap(),
+            y: attr(tag, "y").unwrap().parse().unwrap(),
+            rotated: attr(tag, "transform").is_some(),
+            text,
+        });
+        rest = &rest[close..];
+    }
+    out
+}
+
+/// Every drawn point of the data: polylines of more than two points (the
+/// series; a legend's sample line has two) and circles (markers), but for
+/// the dots a legend draws left of its labels `legend`.
+fn data_points(svg: &str, legend: &[&SvgText]) -> Vec<(f64, f64)> {
+    let mut out = Vec::new();
+    for el in svg.split('<') {
+        if el.starts_with("polyline") {
+            let pts: Vec<(f64, f64)> = attr(el, "points")
+                .unwrap()
+                .split_whitespace()
+                .map(|p| {
+                    let (x, y) = p.split_once(',').unwrap();
+                    (x.parse().unwrap(), y.parse().unwrap())
+                })
+                .collect();
+            if pts.len() > 2 {
+                out.extend(pts);
+            }
+        } else if el.starts_with("circle") {
+            let c: (f64, f64) = (
+                attr(el, "cx").unwrap().parse().unwrap(),
+                attr(el, "cy").unwrap().parse().unwrap(),
+            );
+            let sample = legend
+                .iter()
+                .any(|l| (l.y - c.1).abs() < 1.0 && (0.0..=30.0).contains(&(l.x - c.0)));
+            if !sample {
+                out.push(c);
+            }
+        }
+    }
+    out
+}
+
+/// The x-axis tick labels: the numeric, unrotated texts that share one
+/// baseline (the y-axis labels each have their own), left to right.
+fn x_ticks(svg: &str) -> Vec<String> {
+    let mut by_y: Vec<(f64, Vec<(f64, String)>)> = Vec::new();
+    for t in texts(svg) {
+        if t.rotated || t.text.parse::<f64>().is_err() {
+            continue;
+        }
+        match by_y.iter_mut().find(|(y, _)| *y == t.y) {
+            Some((_, v)) => v.push((t.x, t.text)),
+            None => by_y.push((t.y, vec![(t.x, t.text)])),
+        }
+    }
+    let (_, mut row) = by_y.into_iter().max_by_key(|(_, v)| v.len()).unwrap();
+    row.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap());
+    row.into_iter().map(|(_, s)| s).collect()
+}
+
+/// A trial of `n` samples at 4 kHz: `r_d` a raised cosine of `amp` mm,
+/// errors that shrink with `j` (and differ with `seed`, as encoder noise
+/// differs between recordings).
+fn write_trial(path: &Path, amp: f64, j: u32, seed: u64) {
+    let n = 200;
+    let r_d = raised_cosine(n, amp);
+    let noise = white_noise(n, 1e-4, seed);
+    let gain = 0.5f64.powi(j as i32);
+    let y_t: Vec<f64> = r_d
+        .iter()
+        .zip(&noise)
+        .map(|(r, w)| r - gain * 0.01 * r + w)
+        .collect();
+    let y_m: Vec<f64> = r_d.iter().zip(&noise).map(|(r, w)| r + 0.5 * w).collect();
+    let t = Trial {
+        ts: 2.5e-4,
+        r_d: r_d.clone(),
+        r: r_d.clone(),
+        u: vec![0.0; n],
+        y_m,
+        y_t,
+        u_c: None,
+        tau: None,
+    };
+    std::fs::write(path, t.to_csv()).unwrap();
+}
+
+/// A run folder `name` of iterations `0..iterations` on a move of `amp` mm.
+fn run(root: &Path, name: &str, amp: f64, iterations: u32) -> PathBuf {
+    let d = root.join(name);
+    std::fs::create_dir_all(&d).unwrap();
+    for j in 0..iterations {
+        write_trial(&d.join(format!("trial_{j:02}.csv")), amp, j, 100 + j as u64);
+    }
+    d
+}
+
+/// `milc report DIRS --plot FOLDER`: the four SVGs, and stdout, stderr.
+fn report_figures(dirs: &[&Path], out: &Path) -> (Vec<String>, String, String) {
+    let a = milc_cmd()
+        .arg("report")
+        .args(dirs)
+        .arg("--plot")
+        .arg(out)
+        .assert()
+        .code(0);
+    let svgs = [
+        "fig08_reference.svg",
+        "fig09_rms.svg",
+        "fig10_e_z.svg",
+        "fig11_u_c.svg",
+    ]
+    .iter()
+    .map(|f| std::fs::read_to_string(out.join(f)).unwrap())
+    .collect();
+    let stdout = String::from_utf8_lossy(&a.get_output().stdout).into_owned();
+    (svgs, stdout, stderr_of(&a))
+}
+
+#[test]
+fn fig9_ticks_are_whole_iterations() {
+    let d = tempfile::tempdir().unwrap();
+    // 6 iterations: the issue's "0 0 1 2 2 2 3 4 4 4 5" must be 0..5.
+    let a = run(d.path(), "six", 2.0, 6);
+    let (svgs, _, _) = report_figures(&[&a], &d.path().join("f6"));
+    let want: Vec<String> = (0..6).map(|j| j.to_string()).collect();
+    assert_eq!(x_ticks(&svgs[1]), want);
+    // 31 iterations: whole, increasing, at a step of 1-2-5 and readable
+    // (at most 12 labels), first and last iteration inside the ticks' span.
+    let b = run(d.path(), "long", 2.0, 31);
+    let (svgs, _, _) = report_figures(&[&b], &d.path().join("f31"));
+    let ticks: Vec<u32> = x_ticks(&svgs[1])
+        .iter()
+        .map(|s| s.parse().unwrap_or_else(|_| panic!("not whole: {s}")))
+        .collect();
+    assert!(ticks.len() >= 4 && ticks.len() <= 12, "{ticks:?}");
+    let step = ticks[1] - ticks[0];
+    assert!([1, 2, 5, 10].contains(&step), "{ticks:?}");
+    assert!(ticks.windows(2).all(|w| w[1] - w[0] == step), "{ticks:?}");
+    assert_eq!(ticks[0], 0);
+    assert!(*ticks.last().unwrap() + step > 30, "{ticks:?}");
+}
+
+#[test]
+fn fig8_shows_every_reference_with_a_legend_beside_the_data() {
+    let d = tempfile::tempdir().unwrap();
+    // Runs a and c follow one reference (2 mm), b another (5 mm).
+    let a = run(d.path(), "run_a", 2.0, 2);
+    let b = run(d.path(), "run_b", 5.0, 2);
+    let c = run(d.path(), "run_c", 2.0, 3);
+    let (svgs, _, _) = report_figures(&[&a, &b, &c], &d.path().join("figs"));
+    let fig8 = &svgs[0];
+    let t = texts(fig8);
+    let legend: Vec<&SvgText> = t.iter().filter(|x| x.text.contains("run_")).collect();
+    assert_eq!(legend.len(), 2, "{:?}", t);
+    assert!(legend[0].text.contains("run_a") && legend[0].text.contains("run_c"));
+    assert!(legend[1].text.contains("run_b") && !legend[1].text.contains("run_a"));
+    // Two series: the 2 mm and the 5 mm move; their peaks are 2.5x apart in
+    // height above the 0 mm line, which a single series cannot show.
+    let series: Vec<&str> = fig8
+        .split('<')
+        .filter(|e| e.starts_with("polyline"))
+        .filter(|e| attr(e, "points").unwrap().split_whitespace().count() > 2)
+        .collect();
+    assert_eq!(series.len(), 2);
+    // Every legend (figs 8-11) lies right of every data point.
+    for (k, svg) in svgs.iter().enumerate() {
+        let t = texts(svg);
+        let labels: Vec<&SvgText> = t.iter().filter(|x| x.text.contains("run_")).collect();
+        if k == 3 {
+            // No u_c column and no config: said so, not drawn as zero.
+            assert!(t.iter().any(|x| x.text.contains("no u_c column")), "{t:?}");
+            continue;
+        }
+        assert!(!labels.is_empty(), "figure {k} has no legend");
+        let left = labels.iter().map(|l| l.x).fold(f64::INFINITY, f64::min);
+        let right = data_points(svg, &labels)
+            .iter()
+            .map(|p| p.0)
+            .fold(0.0, f64::max);
+        // The label starts 28 px after its sample line, which starts 4 px
+        // into the strip: data must end before the strip.
+        assert!(
+            right < left - 28.0,
+            "figure {k}: data to x = {right}, legend from {left}"
+        );
+    }
+}
+
+#[test]
+fn every_axis_has_its_unit() {
+    let d = tempfile::tempdir().unwrap();
+    let a = run(d.path(), "run_a", 2.0, 2);
+    let (svgs, _, _) = report_figures(&[&a], &d.path().join("figs"));
+    let fig = |k: usize| {
+        texts(&svgs[k])
+            .into_iter()
+            .map(|t| t.text)
+            .collect::<Vec<_>>()
+    };
+    for (k, y_unit) in [(0, "[mm]"), (1, "[um]"), (2, "[um]"), (3, "[mm/s]")] {
+        let t = fig(k);
+        assert!(t.iter().any(|s| s.ends_with(y_unit)), "figure {k}: {t:?}");
+        if k != 1 {
+            assert!(t.iter().any(|s| s == "time t [s]"), "figure {k}: {t:?}");
+        }
+    }
+    // The Bode figure of identify: magnitude, phase, coherence, frequency.
+    let bode = d.path().join("bode.svg");
+    milc_cmd()
+        .arg("identify")
+        .arg(data_dir().join("twomass_multisine_a.csv"))
+        .arg("--plot")
+        .arg(&bode)
+        .assert()
+        .code(0);
+    let svg = std::fs::read_to_string(&bode).unwrap();
+    let t = texts(&svg);
+    let y_titles: Vec<&str> = t
+        .iter()
+        .filter(|x| x.rotated)
+        .map(|x| x.text.as_str())
+        .collect();
+    assert_eq!(y_titles.len(), 6, "{y_titles:?}");
+    for want in [
+        "|P_x| [dB re 1 (mm/s)/cmd]",
+        "|P_z| [dB re 1 mm/mm]",
+        "phase [deg]",
+        "coherence [-]",
+    ] {
+        assert!(y_titles.contains(&want), "{want}: {y_titles:?}");
+    }
+    assert!(y_titles.iter().all(|s| s.contains('[') && s.ends_with(']')));
+    let freq = t.iter().filter(|x| x.text == "frequency f [Hz]").count();
+    assert_eq!(freq, 6);
+    // One legend, under all the panels: below every drawn point.
+    let legend: Vec<&SvgText> = t
+        .iter()
+        .filter(|x| {
+            x.text.starts_with("measured")
+                || x.text == "fitted model"
+                || x.text.starts_with("noise")
+        })
+        .collect();
+    assert!(legend.len() >= 3, "no legend");
+    let legend_top = legend.iter().map(|x| x.y).fold(f64::INFINITY, f64::min);
+    let bottom = data_points(&svg, &legend)
+        .iter()
+        .map(|p| p.1)
+        .fold(0.0, f64::max);
+    assert!(
+        bottom < legend_top - 5.0,
+        "data to y = {bottom}, legend at {legend_top}"
+    );
+}
+
+/// Brute force: the best of a column among the rows of one reference.
+fn best_in_group(rows: &[serde_json::Value], key: &str, group: u64) -> Option<usize> {
+    let members: Vec<usize> = (0..rows.len())
+        .filter(|&i| rows[i]["reference_group"] == group)
+        .collect();
+    if members.len() < 2 {
+        return None;
+    }
+    members.into_iter().min_by(|&i, &j| {
+        rows[i][key]
+            .as_f64()
+            .partial_cmp(&rows[j][key].as_f64())
+            .unwrap()
+    })
+}
+
+#[test]
+fn table1_marks_best_only_among_runs_of_one_reference() {
+    let d = tempfile::tempdir().unwrap();
+    // b has the smallest errors of all (its e_z scales with the 0.3 mm move),
+    // but it follows another reference: a and c are compared, b with none.
+    let a = run(d.path(), "run_a", 2.0, 2);
+    let b = run(d.path(), "run_b", 0.3, 2);
+    let c = run(d.path(), "run_c", 2.0, 3);
+    let dirs = [&a, &b, &c];
+    let mut cmd = milc_cmd();
+    cmd.arg("report").args(dirs).args(["--format", "json"]);
+    let v = json_of(&mut cmd);
+    let cmp = &v["comparison"];
+    let rows = cmp["rows"].as_array().unwrap();
+    let groups: Vec<u64> = rows
+        .iter()
+        .map(|r| r["reference_group"].as_u64().unwrap())
+        .collect();
+    assert_eq!(groups, [0, 1, 0]);
+    let best: Vec<(String, usize)> = cmp["best"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            (
+                p[0].as_str().unwrap().to_string(),
+                p[1].as_u64().unwrap() as usize,
+            )
+        })
+        .collect();
+    let keys = [
+        "rms_e_z_0_um",
+        "rms_e_c_0_um",
+        "rms_e_z_last_um",
+        "rms_e_c_last_um",
+        "max_e_z_last_um",
+    ];
+    for key in keys {
+        let want = best_in_group(rows, key, 0).unwrap();
+        let got: Vec<usize> = best.iter().filter(|(k, _)| k == key).map(|p| p.1).collect();
+        assert_eq!(got, [want], "{key}");
+    }
+    assert!(
+        best.iter().all(|(_, i)| *i != 1),
+        "b is compared with nothing: {best:?}"
+    );
+    // Run b is truly the smallest in RMS e_z(J): a comparison across
+    // references would have marked it.
+    let ez = |i: usize| rows[i]["rms_e_z_last_um"].as_f64().unwrap();
+    assert!(ez(1) < ez(0) && ez(1) < ez(2));
+    assert!(cmp["note"].as_str().unwrap().contains("same reference"));
+    // The text form says which reference each run follows, and the note.
+    let a_text = milc_cmd().arg("report").args(dirs).assert().code(0);
+    let text = String::from_utf8_lossy(&a_text.get_output().stdout).into_owned();
+    let row_b = text.lines().find(|l| l.contains("run_b (J = 1)")).unwrap();
+    assert!(!row_b.contains('*'), "{row_b}");
+    assert!(row_b.split_whitespace().any(|c| c == "B"), "{row_b}");
+    assert!(
+        text.contains("note: the runs follow 2 different references"),
+        "{text}"
+    );
+    // Runs of all different references: nothing marked, and said so.
+    let mut cmd = milc_cmd();
+    cmd.arg("report").args([&a, &b]).args(["--format", "json"]);
+    let v = json_of(&mut cmd);
+    assert_eq!(v["comparison"]["best"].as_array().unwrap().len(), 0);
+    assert!(v["comparison"]["note"]
+        .as_str()
+        .unwrap()
+        .contains("none is marked best"));
+    // One reference: as before, no note and no ref column.
+    let mut cmd = milc_cmd();
+    cmd.arg("report").args([&a, &c]).args(["--format", "json"]);
+    let v = json_of(&mut cmd);
+    assert!(v["comparison"].get("note").is_none());
+    assert_eq!(v["comparison"]["best"].as_array().unwrap().len(), 5);
+}
+
+#[test]
+fn identical_repeats_are_called_copies() {
+    let d = tempfile::tempdir().unwrap();
+    let a = run(d.path(), "run_a", 2.0, 1);
+    // Iteration 1 "recorded twice": the same file under two names.
+    write_trial(&a.join("trial_01a.csv"), 2.0, 1, 7);
+    std::fs::copy(a.join("trial_01a.csv"), a.join("trial_01b.csv")).unwrap();
+    // Iteration 2 recorded twice for real: other noise.
+    write_trial(&a.join("trial_02a.csv"), 2.0, 2, 8);
+    write_trial(&a.join("trial_02b.csv"), 2.0, 2, 9);
+    let mut cmd = milc_cmd();
+    cmd.arg("report").arg(&a).args(["--format", "json"]);
+    let v = json_of(&mut cmd);
+    let w: Vec<&str> = v["warnings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_str().unwrap())
+        .collect();
+    assert_eq!(w.len(), 1, "{w:?}");
+    assert!(
+        w[0].contains("iteration 1") && w[0].contains("identical"),
+        "{w:?}"
+    );
+    let a_text = milc_cmd().arg("report").arg(&a).assert().code(0);
+    assert!(
+        stderr_of(&a_text).contains("warning"),
+        "{}",
+        stderr_of(&a_text)
+    );
+
+    // learn: two copies of one trial; the non-repetitive estimate 0.0000 um
+    // comes with the warning, and two real repeats come without it.
+    let dir = fixture("");
+    let f = dir.path();
+    std::fs::copy(f.join("trial_00.csv"), f.join("trial_00a.csv")).unwrap();
+    std::fs::copy(f.join("trial_00.csv"), f.join("trial_00b.csv")).unwrap();
+    let out = learn_in(
+        f,
+        &[
+            "trial_00a.csv",
+            "trial_00b.csv",
+            "-c",
+            "axis.toml",
+            "--out",
+            "x.csv",
+        ],
+    )
+    .code(0);
+    let err = stderr_of(&out);
+    let stdout = String::from_utf8_lossy(&out.get_output().stdout).into_owned();
+    assert!(
+        stdout.contains("non-repetitive RMS e_z 0.0000 um"),
+        "{stdout}"
+    );
+    assert!(
+        err.contains("are identical") && err.contains("meaningless"),
+        "{err}"
+    );
+    let mut t = Trial::read(&f.join("trial_00.csv"), None).unwrap();
+    // 0.1 um of encoder noise on the second recording: a real repeat.
+    let noise = white_noise(t.len(), 1e-4, 3);
+    t.y_t.iter_mut().zip(&noise).for_each(|(y, w)| *y += w);
+    std::fs::write(f.join("trial_00b.csv"), t.to_csv()).unwrap();
+    let out = learn_in(
+        f,
+        &[
+            "trial_00a.csv",
+            "trial_00b.csv",
+            "-c",
+            "axis.toml",
+            "--out",
+            "y.csv",
+        ],
+    )
+    .code(0);
+    assert!(
+        !stderr_of(&out).contains("identical"),
+        "{}",
+        stderr_of(&out)
+    );
+}
