@@ -9,6 +9,7 @@ mod convergence;
 mod export;
 mod figures;
 mod first_day;
+mod first_day_messages;
 mod fuzz;
 mod guard;
 mod ident;

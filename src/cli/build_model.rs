@@ -13,7 +13,7 @@ use milc::io::WritePlan;
 use nalgebra::Complex;
 use serde_json::json;
 
-use super::common::{load_config, print_out, FormatArg, MethodArg};
+use super::common::{load_config, print_out, wrote, FormatArg, MethodArg};
 
 #[derive(Debug, clap::Args)]
 #[command(
@@ -204,6 +204,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if a.out.is_some() {
         let mf = ModelFile::new(&model, cfg.learning.solver, summary.clone());
         plan.commit(&[&mf.to_json()])?;
+        if let Some(out) = &a.out {
+            wrote(out, "learning model");
+        }
     }
     Ok(())
 }

@@ -9,7 +9,7 @@ use milc::certify::{self, Certificate};
 use milc::ident::frf_file::read_frf_csv;
 use milc::io::{write_atomic, Overwrite};
 
-use super::common::{load_config, FormatArg, MethodArg};
+use super::common::{load_config, wrote, FormatArg, MethodArg};
 
 #[derive(Debug, clap::Args)]
 #[command(
@@ -40,6 +40,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if let Some(p) = &a.plot {
         let svg = certify::plot::certificate_svg(&cert)?;
         write_atomic(p, svg.as_bytes(), Overwrite::Allow)?;
+        wrote(p, "figure");
     }
     let out = match a.format {
         FormatArg::Json => serde_json::to_string_pretty(&cert)? + "\n",

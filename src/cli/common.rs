@@ -120,6 +120,13 @@ macro_rules! note {
 }
 pub(crate) use note;
 
+/// Every command names each file it wrote, one line per file on stderr
+/// (stdout carries the result, which may be piped), after the files are
+/// committed (so the line is true): `milc: wrote PATH (what)`.
+pub fn wrote(path: &Path, what: &str) {
+    note!("milc: wrote {} ({what})", path.display());
+}
+
 /// The spinner of a lifted update of `n` samples (none for the O(N) solver).
 pub fn update_spinner(
     settings: &milc::ilc::iteration::Settings,

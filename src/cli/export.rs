@@ -11,7 +11,7 @@ use milc::io::export::{parse_assignments, Column, Layout, Target};
 use milc::io::{write_atomic, Feedforward, Overwrite};
 use milc::Error;
 
-use super::common::FormatArg;
+use super::common::{wrote, FormatArg};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum To {
@@ -115,6 +115,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         Overwrite::Refuse
     };
     write_atomic(&a.out, &bytes, mode)?;
+    wrote(&a.out, "the controller's feedforward table");
     match a.format {
         FormatArg::Json => println!("{}", serde_json::to_string_pretty(&report)?),
         FormatArg::Text => {

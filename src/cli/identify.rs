@@ -13,7 +13,7 @@ use milc::ident::{self, Averaging, IdentOptions, ModelKind, Reference};
 use milc::io::WritePlan;
 use milc::plant::PlantConfig;
 
-use super::common::{note, print_out};
+use super::common::{note, print_out, wrote};
 use milc::Error;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -32,7 +32,7 @@ pub enum Model {
 
 #[derive(Debug, clap::Args)]
 #[command(
-    after_help = "Example:\n  milc identify data/twomass_multisine_a.csv --plot bode.svg --out plant.toml --frf frf.csv\n(--period is in samples of the record)"
+    after_help = "Examples:\n  milc identify data/twomass_multisine_a.csv --plot bode.svg --out plant.toml --frf frf.csv\n  milc identify id.csv --period-s 0.5                # the excitation's period, as simulate --period-s wrote it\n(--period-s is in seconds, as in simulate; the old --period N, in samples, is still taken)"
 )]
 pub struct Args {
     /// Identification record: columns t, tau, y_m, y_t and optionally x (the excitation).
@@ -54,8 +54,11 @@ pub struct Args {
     /// Output format on stdout.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     pub format: Format,
-    /// Period of the excitation in samples (default: detected from x, or tau).
-    #[arg(long)]
+    /// Period of the excitation, s, a whole number of samples (default: detected from x, or tau).
+    #[arg(long = "period-s", value_name = "SECONDS", conflicts_with = "period")]
+    pub period_s: Option<f64>,
+    /// The old spelling: the period in samples.
+    #[arg(long, hide = true)]
     pub period: Option<usize>,
     /// Ignore the excitation x and use tau as the reference (the direct
     /// estimate; biased in closed loop, for comparison).
@@ -149,7 +152,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     plan.check()?;
     let opts = IdentOptions {
         frf: ident::FrfOptions {
-            period: a.period,
+            period: match a.period_s {
+                Some(p) => Some(ident::frf::period_samples(p, rec.ts)?),
+                None => a.period,
+            },
             direct: a.direct,
             welch_segment: a.welch,
         },
@@ -191,6 +197,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         contents.push(toml_text.as_bytes());
     }
     plan.commit(&contents)?;
+    for (p, what) in [
+        (&a.plot, "Bode figure"),
+        (&a.frf, "measured FRF"),
+        (&a.out, "[plant] section"),
+    ] {
+        if let Some(p) = p {
+            wrote(p, what);
+        }
+    }
     Ok(())
 }
 

@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use milc::io::WritePlan;
 use milc::run::{check_run_config_slot, start, RUN_CONFIG};
 
-use super::common::{print_out, MethodArg};
+use super::common::{print_out, wrote, MethodArg};
 
 #[derive(Debug, clap::Args)]
 #[command(
@@ -93,5 +93,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         files.push(run.config_text.as_bytes());
     }
     plan.commit(&files)?;
+    wrote(&out, "feedforward");
+    wrote(&side, "sidecar");
+    if write_cfg {
+        wrote(&cfg, "the run's configuration");
+    }
     Ok(())
 }

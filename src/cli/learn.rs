@@ -28,7 +28,7 @@ use milc::io::WritePlan;
 use milc::run::{folder_of, resolve, ConfigSource};
 use milc::Error;
 
-use super::common::{note, print_out, FormatArg, MethodArg, SolverArg};
+use super::common::{note, print_out, wrote, FormatArg, MethodArg, SolverArg};
 
 #[derive(Debug, clap::Args)]
 #[command(
@@ -140,5 +140,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         FormatArg::Text => outcome.summary_text(&out, &side),
     })?;
     plan.commit(&[&ff, &json])?;
+    wrote(&out, "feedforward");
+    wrote(&side, "sidecar");
     Ok(())
 }

@@ -10,7 +10,7 @@ use milc::io::WritePlan;
 use milc::report::export::Format;
 use milc::report::plot::{figure_files, render_figures, PlotData};
 
-use super::common::{note, print_out};
+use super::common::{note, print_out, wrote};
 
 /// `--format` values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -111,7 +111,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let contents: Vec<&[u8]> = svgs.iter().map(|s| s.as_bytes()).collect();
     plan.commit(&contents)?;
     for f in &figures {
-        note!("milc: wrote {}", f.display());
+        wrote(f, "figure");
     }
     Ok(())
 }

@@ -14,7 +14,7 @@ use milc::sim::excite::{ExcitationKind, ExcitationSpec};
 use milc::sim::{trial_seed, SimulationConfig, Simulator};
 use milc::Error;
 
-use super::common::note;
+use super::common::{note, print_out, wrote};
 
 /// `--excite` values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -31,7 +31,7 @@ pub enum ExciteArg {
 
 #[derive(Debug, clap::Args)]
 #[command(
-    after_help = "Examples:\n  milc simulate --ff runs/x/ff_03.csv --out runs/x/trial_03.csv   # the run folder's axis.toml\n  milc simulate -c axis.toml --excite multisine --periods 6 --out id.csv\n(--period is in seconds, --periods a count)"
+    after_help = "Examples:\n  milc simulate --ff runs/x/ff_03.csv --out runs/x/trial_03.csv   # the run folder's axis.toml\n  milc simulate -c axis.toml --excite multisine --periods 6 --out id.csv\n(--period-s is in seconds, as in identify; --periods a count; the old --period, s, is still taken)"
 )]
 pub struct Args {
     /// Axis configuration (TOML) with kind = "two_mass"; its [simulation] section sets the realism.
@@ -71,7 +71,12 @@ pub struct Args {
     #[arg(long, default_value_t = 1000.0)]
     pub f_max: f64,
     /// Period of the excitation, s.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(
+        long = "period-s",
+        alias = "period",
+        value_name = "SECONDS",
+        default_value_t = 1.0
+    )]
     pub period: f64,
     /// Number of periods (without --ff; with --ff the feedforward's length is used).
     #[arg(long, default_value_t = 5)]
@@ -161,7 +166,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         bar.set_position(k as u64)
     })?;
     bar.finish_and_clear();
-    let bytes = match (&excitation, ff) {
+    let (bytes, summary) = match (&excitation, ff) {
         (Some(x), _) => {
             let t = time_column(n, ts);
             let cols: [(&str, &[f64]); 5] = [
@@ -172,22 +177,38 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 ("x", x),
             ];
             check_writable(&a.out, &cols)?;
-            format_csv(&cols)
+            let line = milc::sim::summary::record_summary(&a.out, ts, &rec.tau);
+            (format_csv(&cols), line)
         }
-        (None, Some(f)) => Trial {
-            ts,
-            r_d: f.r_d,
-            r: f.r,
-            u: f.u,
-            y_m: rec.y_m,
-            y_t: rec.y_t,
-            u_c: Some(rec.u_c),
-            tau: Some(rec.tau),
+        (None, Some(f)) => {
+            let t = Trial {
+                ts,
+                r_d: f.r_d,
+                r: f.r,
+                u: f.u,
+                y_m: rec.y_m,
+                y_t: rec.y_t,
+                u_c: Some(rec.u_c),
+                tau: Some(rec.tau),
+            };
+            (
+                t.checked_csv(&a.out)?,
+                milc::sim::summary::trial_summary(&a.out, &t),
+            )
         }
-        .checked_csv(&a.out)?,
         (None, None) => unreachable!("n was found"),
     };
+    // Printed before the commit: a full stdout writes nothing.
+    print_out(&format!("{summary}\n"))?;
     plan.commit(&[&bytes])?;
+    wrote(
+        &a.out,
+        if excitation.is_some() {
+            "identification record"
+        } else {
+            "trial"
+        },
+    );
     Ok(())
 }
 

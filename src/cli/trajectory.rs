@@ -7,7 +7,7 @@ use milc::config::AxisConfig;
 use milc::io::{Reference, WritePlan};
 use milc::trajectory::SCurveOptions;
 
-use super::common::note;
+use super::common::wrote;
 
 #[derive(Debug, clap::Args)]
 #[command(
@@ -70,12 +70,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let bytes = reference.checked_csv(&a.out)?;
     plan.check()?;
     plan.commit(&[&bytes])?;
-    note!(
-        "milc: wrote {} ({} samples, {:.3} s at {} Hz)",
-        a.out.display(),
-        reference.r_d.len(),
-        (reference.r_d.len() - 1) as f64 * reference.ts,
-        cfg.axis.sample_rate_hz
+    wrote(
+        &a.out,
+        &format!(
+            "reference, {} samples, {:.3} s at {} Hz",
+            reference.r_d.len(),
+            (reference.r_d.len() - 1) as f64 * reference.ts,
+            cfg.axis.sample_rate_hz
+        ),
     );
     Ok(())
 }

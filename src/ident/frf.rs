@@ -156,6 +156,23 @@ pub struct FrfOptions {
     pub welch_segment: Option<usize>,
 }
 
+/// An excitation period given in seconds (`--period-s`, the unit
+/// `simulate --period-s` writes it in) as the whole number of samples the
+/// periodic averaging needs at the record's sample period `ts`. A period
+/// that is not a whole number of samples (to 1e-6 of a sample, far below
+/// the rounding of a typed decimal of a period of up to 1e5 samples) is
+/// refused: the averaging would cut through the period and leak.
+pub fn period_samples(period_s: f64, ts: f64) -> crate::error::Result<usize> {
+    let n = period_s / ts;
+    if !(n.is_finite() && n.round() >= 2.0 && (n - n.round()).abs() <= 1e-6 * n.max(1.0)) {
+        return Err(crate::error::Error::Usage(format!(
+            "--period-s {period_s}: {n:.4} samples at the record's {} Hz; the period must be a whole number of at least 2 samples",
+            1.0 / ts
+        )));
+    }
+    Ok(n.round() as usize)
+}
+
 /// `P_x` and `P_z` with how they were obtained.
 #[derive(Debug, Clone)]
 pub struct FrfSet {

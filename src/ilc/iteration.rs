@@ -368,14 +368,12 @@ pub fn iterate(
         }
         if let Some((fp, ff)) = &r.played {
             t.check_played(&r.path, ff, fp).map_err(|e| {
-                let lag = al.recording_delay_samples.unwrap_or(0);
-                if !s.align && lag != 0 {
-                    e.with_context(format!(
-                        "the recording of {} lags the feedforward by {lag} samples: pass --align to correct it",
-                        r.path.display()
-                    ))
-                } else {
-                    e
+                // One cause, one fix: a shift that explains it all is said as such.
+                match al.recording_delay_samples.filter(|_| !s.align) {
+                    Some(d) if super::recording_delay::delay_explains(&t, ff, d) => {
+                        super::recording_delay::refusal(&r.path, fp, &t, ff, d)
+                    }
+                    _ => e,
                 }
             })?;
         }

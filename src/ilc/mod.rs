@@ -19,6 +19,7 @@ pub mod nonrepeating;
 pub mod plausibility;
 pub mod projection;
 pub mod qfilter;
+pub mod recording_delay;
 pub mod riccati;
 pub mod settings;
 pub mod step;

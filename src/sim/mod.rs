@@ -47,6 +47,7 @@
 pub mod config;
 pub mod excite;
 pub mod rng;
+pub mod summary;
 
 pub use config::SimulationConfig;
 
