@@ -20,6 +20,7 @@
 
 pub mod export;
 pub mod plot;
+pub mod reading;
 pub mod reference;
 
 use std::path::{Path, PathBuf};
@@ -29,6 +30,8 @@ use serde::Serialize;
 use crate::error::{Error, Result};
 use crate::io::table::read_csv;
 use crate::metrics::{max_abs, rms, UM_PER_MM};
+
+pub use reading::Reading;
 
 /// The figures of one trial (one iteration of one run).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -268,13 +271,35 @@ pub struct TrialSignals {
 impl TrialSignals {
     /// Read only the columns needed. `kpp` (from `--config`) fills in `u_c`
     /// when the trial has no `u_c` column: `u_c = kpp (r - y_m)` (eq. 40).
-    pub fn read(path: &Path, kpp: Option<f64>) -> Result<Self> {
-        Self::read_played(path, kpp).map(|(t, _)| t)
+    /// With `[trace]`, the trial is read through it as `learn` reads it.
+    pub fn read(path: &Path, reading: &Reading) -> Result<Self> {
+        Self::read_played(path, reading).map(|(t, _, _)| t)
     }
 
     /// [`Self::read`], and the `[r_d, r, u]` that were played (repeats of
-    /// one iteration must have played the same feedforward).
-    fn read_played(path: &Path, kpp: Option<f64>) -> Result<(Self, [Vec<f64>; 3])> {
+    /// one iteration must have played the same feedforward), and how the
+    /// trace was read (when it was one).
+    fn read_played(
+        path: &Path,
+        reading: &Reading,
+    ) -> Result<(Self, [Vec<f64>; 3], Option<crate::io::trace::TraceReport>)> {
+        let kpp = reading.kpp;
+        if let Some(tr) = &reading.trace {
+            let (t, rep) = reading::read_trial(path, tr)?;
+            let e_z: Vec<f64> = t.r_d.iter().zip(&t.y_t).map(|(a, b)| a - b).collect();
+            let e_c: Vec<f64> = t.r.iter().zip(&t.y_m).map(|(a, b)| a - b).collect();
+            let u_c = t
+                .u_c
+                .or_else(|| kpp.map(|k| e_c.iter().map(|e| k * e).collect()));
+            let signals = TrialSignals {
+                ts: t.ts,
+                r_d: t.r_d.clone(),
+                e_z,
+                e_c,
+                u_c,
+            };
+            return Ok((signals, [t.r_d, t.r, t.u], Some(rep)));
+        }
         let mut t = read_csv(path, &["t", "r_d", "r", "y_m", "y_t"], &["u_c", "u"])?;
         let ts = t.check_time(None)?;
         let r_d = t.take("r_d").unwrap_or_default();
@@ -297,28 +322,29 @@ impl TrialSignals {
                 u_c,
             },
             played,
+            None,
         ))
     }
 
     /// The mean of repeated trials of one iteration (same length and time
     /// base; the errors average as the positions do, for one `r_d`, `r`).
-    pub fn read_group(paths: &[PathBuf], kpp: Option<f64>) -> Result<Self> {
-        Self::read_group_spread(paths, kpp).map(|(t, _)| t)
+    pub fn read_group(paths: &[PathBuf], reading: &Reading) -> Result<Self> {
+        Self::read_group_spread(paths, reading).map(|(t, _)| t)
     }
 
     /// [`Self::read_group`], and whether two or more repeats are all the
     /// same recording (`y_m` and `y_t` equal sample for sample: no two
     /// recordings of a real axis are, their encoder noise differs).
-    pub fn read_group_spread(paths: &[PathBuf], kpp: Option<f64>) -> Result<(Self, bool)> {
+    pub fn read_group_spread(paths: &[PathBuf], reading: &Reading) -> Result<(Self, bool)> {
         let mut it = paths.iter();
         let first = it
             .next()
             .ok_or_else(|| Error::Usage("no trial file".into()))?;
-        let (mut acc, played0) = Self::read_played(first, kpp)?;
+        let (mut acc, played0, _) = Self::read_played(first, reading)?;
         let (e_z0, e_c0) = (acc.e_z.clone(), acc.e_c.clone());
         let mut identical = paths.len() > 1;
         for p in it {
-            let (t, played) = Self::read_played(p, kpp)?;
+            let (t, played, trace) = Self::read_played(p, reading)?;
             identical &= t.e_z == e_z0 && t.e_c == e_c0;
             if t.e_z.len() == acc.e_z.len() {
                 // As `learn` refuses them (io::files::average_trials).
@@ -328,7 +354,11 @@ impl TrialSignals {
                     ("u", &played[2], &played0[2]),
                 ] {
                     if let Some(k) = crate::io::files::first_mismatch(a, b) {
-                        return Err(Error::input(
+                        let relocate = |e| match &trace {
+                            Some(t) => t.relocate(e),
+                            None => e,
+                        };
+                        return Err(relocate(Error::input(
                             p,
                             crate::io::files::row_line(k),
                             0,
@@ -338,7 +368,7 @@ impl TrialSignals {
                                 first.display(),
                                 b[k]
                             ),
-                        ));
+                        )));
                     }
                 }
             }
@@ -391,13 +421,13 @@ impl TrialSignals {
 }
 
 /// The report of one folder. Files are read in parallel (one thread per core).
-pub fn run_report(dir: &Path, kpp: Option<f64>) -> Result<RunReport> {
-    read_run(dir, kpp).map(|(r, _)| r)
+pub fn run_report(dir: &Path, reading: &Reading) -> Result<RunReport> {
+    read_run(dir, reading).map(|(r, _)| r)
 }
 
 /// [`run_report`], and per iteration its reference digest and whether its
 /// repeats are all one recording.
-fn read_run(dir: &Path, kpp: Option<f64>) -> Result<(RunReport, Vec<(String, bool)>)> {
+fn read_run(dir: &Path, reading: &Reading) -> Result<(RunReport, Vec<(String, bool)>)> {
     let files = trial_files(dir)?;
     if files.is_empty() {
         return Err(Error::Usage(format!(
@@ -415,15 +445,15 @@ fn read_run(dir: &Path, kpp: Option<f64>) -> Result<(RunReport, Vec<(String, boo
         for (fs, rs) in files.chunks(chunk).zip(results.chunks_mut(chunk)) {
             s.spawn(move || {
                 for ((nn, group), slot) in fs.iter().zip(rs.iter_mut()) {
-                    *slot = Some(
-                        TrialSignals::read_group_spread(group, kpp).map(|(t, same)| {
+                    *slot = Some(TrialSignals::read_group_spread(group, reading).map(
+                        |(t, same)| {
                             let mut f = t.figures(*nn, &group[0]);
                             if group.len() > 1 {
                                 f.repeats = group.iter().map(|p| p.display().to_string()).collect();
                             }
                             (f, reference::reference_digest(t.ts, &t.r_d), same)
-                        }),
-                    );
+                        },
+                    ));
                 }
             });
         }
@@ -467,11 +497,11 @@ fn run_warnings(run: &RunReport, read: &[(String, bool)]) -> Vec<String> {
 }
 
 /// The report of several folders, with the comparison when there are two or more.
-pub fn report(dirs: &[PathBuf], kpp: Option<f64>) -> Result<Report> {
+pub fn report(dirs: &[PathBuf], reading: &Reading) -> Result<Report> {
     let mut runs = Vec::new();
     let mut warnings = Vec::new();
     for d in dirs {
-        let (run, read) = read_run(d, kpp)?;
+        let (run, read) = read_run(d, reading)?;
         warnings.extend(run_warnings(&run, &read));
         runs.push(run);
     }

@@ -18,7 +18,7 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::{Report, TrialSignals};
+use super::{Reading, Report, TrialSignals};
 use crate::error::{Error, Result};
 use crate::figure::{draw_column, split_right, IterationAxis, LegendEntry, Mark};
 use crate::metrics::UM_PER_MM;
@@ -32,7 +32,7 @@ pub struct PlotData {
 
 impl PlotData {
     /// Read the last trial of every run of `report`.
-    pub fn read(report: &Report, kpp: Option<f64>) -> Result<Self> {
+    pub fn read(report: &Report, reading: &Reading) -> Result<Self> {
         let mut last = Vec::new();
         for run in &report.runs {
             if let Some(it) = run.iterations.last() {
@@ -41,7 +41,7 @@ impl PlotData {
                 } else {
                     it.repeats.iter().map(std::path::PathBuf::from).collect()
                 };
-                let s = TrialSignals::read_group(&group, kpp)?;
+                let s = TrialSignals::read_group(&group, reading)?;
                 last.push((run.dir.clone(), it.iteration, s));
             }
         }
