@@ -58,9 +58,11 @@ for method in dilc milc; do
     for ((j = 0; j <= ITERATIONS; j++)); do
         nn=$(printf '%02d' "$j")
         progress "$method: trial $j of $ITERATIONS"
-        "$MILC" simulate --config "$CONFIG" --ff "$dir/ff_$nn.csv" --out "$dir/trial_$nn.csv"
+        # Their summaries and "milc: wrote" lines are left out; warnings and errors shown.
+        "$MILC" simulate --config "$CONFIG" --ff "$dir/ff_$nn.csv" --out "$dir/trial_$nn.csv" \
+            >/dev/null 2> >(grep -v '^milc: wrote ' >&2)
         if ((j < ITERATIONS)); then
-            "$MILC" learn "$dir/trial_$nn.csv" --method "$method" >/dev/null
+            "$MILC" learn "$dir/trial_$nn.csv" --method "$method" >/dev/null 2> >(grep -v '^milc: wrote ' >&2)
         fi
     done
 done

@@ -24,7 +24,7 @@ run_loop() {
     "$MILC" init -c "$cfg" --reference "$OUT/ref.csv" --out "$dir" --method "$method" >/dev/null 2>&1
     for ((j = 0; j <= trials; j++)); do
         nn=$(printf '%02d' "$j")
-        "$MILC" simulate --ff "$dir/ff_$nn.csv" --out "$dir/trial_$nn.csv" 2>/dev/null
+        "$MILC" simulate --ff "$dir/ff_$nn.csv" --out "$dir/trial_$nn.csv" >/dev/null 2>&1
         if ((j < trials)); then
             if ! "$MILC" learn "$dir/trial_$nn.csv" --method "$method" >/dev/null 2>"$dir/refusal.txt"; then
                 echo "refused $j"
@@ -44,7 +44,7 @@ for method in milc dilc; do
     [[ $r == refused* ]] || bad=1
 done
 
-"$MILC" simulate -c "$CONFIG" --excite multisine --periods 6 --out "$OUT/id.csv" 2>/dev/null
+"$MILC" simulate -c "$CONFIG" --excite multisine --periods 6 --out "$OUT/id.csv" >/dev/null 2>&1
 "$MILC" identify "$OUT/id.csv" -c "$CONFIG" --frf "$OUT/frf.csv" >"$OUT/identify.txt" 2>&1
 echo "With the cutoff milc certify recommends from the measured FRF:"
 for method in milc dilc; do

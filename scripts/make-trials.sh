@@ -31,7 +31,7 @@ mkdir -p trials
 "$MILC" init --config "$CONFIG" --reference trials/ref.csv --out trials --method milc
 for ((j = 0; j < TRIALS; j++)); do
     nn=$(printf '%02d' "$j")
-    "$MILC" simulate --config "$CONFIG" --ff "trials/ff_$nn.csv" --out "trials/trial_$nn.csv"
+    "$MILC" simulate --config "$CONFIG" --ff "trials/ff_$nn.csv" --out "trials/trial_$nn.csv" >/dev/null
     "$MILC" learn "trials/trial_$nn.csv" --method milc >/dev/null
 done
 "$MILC" report trials --config "$CONFIG" >trials/report.txt
