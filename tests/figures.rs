@@ -257,6 +257,8 @@ fn every_axis_has_its_unit() {
         .arg(data_dir().join("twomass_multisine_a.csv"))
         .arg("--plot")
         .arg(&bode)
+        .arg("--frf")
+        .arg(d.path().join("frf.csv"))
         .assert()
         .code(0);
     let svg = std::fs::read_to_string(&bode).unwrap();
@@ -296,6 +298,36 @@ fn every_axis_has_its_unit() {
     assert!(
         bottom < legend_top - 5.0,
         "data to y = {bottom}, legend at {legend_top}"
+    );
+    // certify's figure: the factor is a ratio, the legend beside the lines.
+    let cert = d.path().join("cert.svg");
+    milc_cmd()
+        .args(["certify", "-c"])
+        .arg(root().join("configs/axis_x.toml"))
+        .arg("--frf")
+        .arg(d.path().join("frf.csv"))
+        .arg("--plot")
+        .arg(&cert)
+        .assert()
+        .code(0);
+    let svg = std::fs::read_to_string(&cert).unwrap();
+    let t = texts(&svg);
+    assert!(
+        t.iter()
+            .any(|x| x.rotated && x.text == "factor per trial [-]"),
+        "{t:?}"
+    );
+    assert!(t.iter().any(|x| x.text == "frequency f [Hz]"), "{t:?}");
+    let legend: Vec<&SvgText> = t.iter().filter(|x| x.text.contains("filter")).collect();
+    assert!(!legend.is_empty(), "{t:?}");
+    let left = legend.iter().map(|l| l.x).fold(f64::INFINITY, f64::min);
+    let right = data_points(&svg, &legend)
+        .iter()
+        .map(|p| p.0)
+        .fold(0.0, f64::max);
+    assert!(
+        right < left - 28.0,
+        "data to x = {right}, legend from {left}"
     );
 }
 

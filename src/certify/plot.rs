@@ -8,6 +8,7 @@ use plotters::prelude::*;
 
 use super::Certificate;
 use crate::error::{Error, Result};
+use crate::figure::{draw_column, split_right, LegendEntry, Mark};
 
 fn perr<E: std::fmt::Debug>(e: E) -> Error {
     Error::Numeric(format!("plot: {e:?}"))
@@ -70,7 +71,19 @@ pub fn certificate_svg(c: &Certificate) -> Result<String> {
     {
         let root = SVGBackend::with_string(&mut svg, (1000, 600)).into_drawing_area();
         root.fill(&WHITE).map_err(perr)?;
-        let mut chart = ChartBuilder::on(&root)
+        // The legend in a strip of its own: it covers no line.
+        let mut entries = vec![LegendEntry::new(
+            "1: the error grows above",
+            BLACK,
+            Mark::Line,
+        )];
+        entries.extend(
+            series
+                .iter()
+                .map(|(n, c, _)| LegendEntry::new(*n, *c, Mark::Line)),
+        );
+        let (plot, legend) = split_right(&root, &entries);
+        let mut chart = ChartBuilder::on(&plot)
             .caption(
                 format!(
                     "{:?}: convergence factor of the Q-weighted error per trial",
@@ -85,8 +98,8 @@ pub fn certificate_svg(c: &Certificate) -> Result<String> {
             .map_err(perr)?;
         chart
             .configure_mesh()
-            .x_desc("frequency (Hz)")
-            .y_desc("factor per trial")
+            .x_desc("frequency f [Hz]")
+            .y_desc("factor per trial [-]")
             .label_style(("sans-serif", 12))
             .draw()
             .map_err(perr)?;
@@ -95,25 +108,15 @@ pub fn certificate_svg(c: &Certificate) -> Result<String> {
                 [(f0, 1.0), (f1, 1.0)],
                 BLACK.stroke_width(1),
             ))
-            .map_err(perr)?
-            .label("1: the error grows above")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
-        for (name, col, pts) in series {
+            .map_err(perr)?;
+        for (_, col, pts) in series {
             chart
                 .draw_series(LineSeries::new(pts, col.stroke_width(2)))
-                .map_err(perr)?
-                .label(name)
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2))
-                });
+                .map_err(perr)?;
         }
-        chart
-            .configure_series_labels()
-            .border_style(BLACK)
-            .background_style(WHITE.mix(0.8))
-            .label_font(("sans-serif", 12))
-            .draw()
-            .map_err(perr)?;
+        if let Some(l) = legend {
+            draw_column(&l, &entries, 40)?;
+        }
         root.present().map_err(perr)?;
     }
     Ok(svg)

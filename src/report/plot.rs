@@ -327,6 +327,7 @@ fn fig_overlay(
     caption: &str,
     y_desc: &str,
     pick: fn(&TrialSignals) -> Option<Vec<f64>>,
+    missing: &str,
 ) -> Result<()> {
     let series: Vec<(String, Vec<(f64, f64)>)> = data
         .last
@@ -353,7 +354,7 @@ fn fig_overlay(
         // An empty frame would read as a signal at zero.
         let (w, h) = plot.dim_in_pixel();
         plot.draw(&Text::new(
-            "not known: the trials have no u_c column; pass --config for u_c = kpp (r - y_m)",
+            missing.to_string(),
             (w as i32 / 2 - 300, h as i32 / 2),
             ("sans-serif", 15),
         ))
@@ -377,6 +378,7 @@ fn fig_e_z(area: &Area, data: &PlotData) -> Result<()> {
         "Table error e_z = r_d - y_t, last iteration (Fig. 10)",
         "e_z [um]",
         |s| Some(s.e_z.iter().map(|v| v * UM_PER_MM).collect()),
+        "",
     )
 }
 
@@ -387,6 +389,7 @@ fn fig_u_c(area: &Area, data: &PlotData) -> Result<()> {
         "Feedback effort u_c = K_pp (r - y_m), last iteration (Fig. 11)",
         "u_c [mm/s]",
         |s| s.u_c.clone(),
+        "not known: the trials have no u_c column; pass --config for u_c = kpp (r - y_m)",
     )
 }
 
