@@ -28,7 +28,7 @@ use milc::io::WritePlan;
 use milc::run::{folder_of, resolve, ConfigSource};
 use milc::Error;
 
-use super::common::{note, print_out, FormatArg, MethodArg, SolverArg};
+use super::common::{note, print_out, wrote, FormatArg, MethodArg, SolverArg};
 
 #[derive(Debug, clap::Args)]
 #[command(
@@ -148,5 +148,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             "not written after all (the summary above was printed first): nothing changed",
         )
     })?;
+    wrote(&out, "feedforward");
+    wrote(&side, "sidecar");
     Ok(())
 }

@@ -11,7 +11,7 @@ use milc::report::export::Format;
 use milc::report::plot::{figure_files, render_figures, PlotData};
 use milc::report::Reading;
 
-use super::common::{note, print_out};
+use super::common::{note, print_out, wrote};
 
 /// `--format` values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -90,6 +90,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
     }
     let report = milc::report::report(&a.dirs, &reading)?;
+    for w in &report.warnings {
+        note!("milc: warning: {w}");
+    }
     let format = match a.format {
         ReportFormat::Text => Format::Text,
         ReportFormat::Markdown => Format::Markdown,
@@ -110,7 +113,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let contents: Vec<&[u8]> = svgs.iter().map(|s| s.as_bytes()).collect();
     plan.commit(&contents)?;
     for f in &figures {
-        note!("milc: wrote {}", f.display());
+        wrote(f, "figure");
     }
     Ok(())
 }

@@ -20,6 +20,7 @@ pub mod plausibility;
 pub mod projection;
 pub mod qfilter;
 pub mod recorded;
+pub mod recording_delay;
 pub mod riccati;
 pub mod settings;
 pub mod step;
