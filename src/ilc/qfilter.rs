@@ -113,19 +113,29 @@ impl QFilter {
         e: &[&[f64]],
         sol: Solution,
     ) -> Solution {
-        let delta = self.apply(&sol.delta);
-        let f_next: Vec<Vec<f64>> = f
-            .iter()
-            .zip(&delta)
-            .map(|(f, d)| f.iter().zip(d).map(|(a, b)| a + b).collect())
-            .collect();
+        // In place, in the solver's own buffers: at N = 1e6 every copy of
+        // a channel is 8 MB (`scripts/bench.sh`, Q).
+        let Solution {
+            mut f_next,
+            mut delta,
+            mut e_pred,
+            ..
+        } = sol;
+        for (d, q) in delta.iter_mut().zip(&self.channels) {
+            q.apply_increment_in_place(d);
+        }
+        for ((next, f), d) in f_next.iter_mut().zip(f).zip(&delta) {
+            for ((n, a), b) in next.iter_mut().zip(f.iter()).zip(d) {
+                *n = a + b;
+            }
+        }
         let inputs: Vec<&[f64]> = delta.iter().map(|d| d.as_slice()).collect();
         let dy = h.forced_response(&inputs);
-        let e_pred: Vec<Vec<f64>> = e
-            .iter()
-            .zip(&dy)
-            .map(|(e, d)| e.iter().zip(d).map(|(a, b)| a - b).collect())
-            .collect();
+        for ((p, e), d) in e_pred.iter_mut().zip(e).zip(&dy) {
+            for ((p, a), b) in p.iter_mut().zip(e.iter()).zip(d) {
+                *p = a - b;
+            }
+        }
         let cost = cost(w, &e_pred, &delta, &f_next);
         Solution {
             f_next,

@@ -46,17 +46,27 @@ impl Biquad {
         [(1.0 - self.b[0]) * c, (self.b[2] - self.a[1]) * c]
     }
 
-    /// Filter `x` in place starting from state `s`.
-    fn run(&self, x: &mut [f64], mut s: [f64; 2]) {
+    /// Filter `x` in place starting from state `s`; the state after it.
+    fn run(&self, x: &mut [f64], s: [f64; 2]) -> [f64; 2] {
+        self.run_over(x.iter_mut(), s)
+    }
+
+    /// The same, over `x` from its last sample to its first.
+    fn run_rev(&self, x: &mut [f64], s: [f64; 2]) -> [f64; 2] {
+        self.run_over(x.iter_mut().rev(), s)
+    }
+
+    fn run_over<'a>(&self, x: impl Iterator<Item = &'a mut f64>, mut s: [f64; 2]) -> [f64; 2] {
         let [b0, b1, b2] = self.b;
         let [a1, a2] = self.a;
-        for v in x.iter_mut() {
+        for v in x {
             let xin = *v;
             let y = b0 * xin + s[0];
             s[0] = b1 * xin - a1 * y + s[1];
             s[1] = b2 * xin - a2 * y;
             *v = y;
         }
+        s
     }
 }
 
@@ -187,14 +197,30 @@ impl ZeroPhaseLowPass {
     ///   (`tests/robust_q.rs`). A mean over the last period of the cutoff
     ///   as the held level did no better there (1 um).
     pub fn apply_increment(&self, x: &[f64]) -> Vec<f64> {
-        let n = x.len();
-        let pad = self.pad;
-        let mut ext = vec![0.0; n + 2 * pad];
-        ext[pad..pad + n].copy_from_slice(x);
-        if let Some(&last) = x.last() {
-            ext[pad + n..].iter_mut().for_each(|v| *v = last);
+        let mut y = x.to_vec();
+        self.apply_increment_in_place(&mut y);
+        y
+    }
+
+    /// [`Self::apply_increment`] in place, with a buffer of only the end's
+    /// extension: the zeros before the start leave every section at rest,
+    /// so the forward pass starts at the record from the zero state, and
+    /// the backward pass is run from the end's extension over the record
+    /// from its last sample to its first. The same operations in the same
+    /// order as on the extended record, so the same numbers, without two
+    /// copies of a record of a million samples (`scripts/bench.sh`, Q).
+    pub fn apply_increment_in_place(&self, x: &mut [f64]) {
+        let Some(&last) = x.last() else { return };
+        let mut tail = vec![last; self.pad];
+        for s in &self.sections {
+            let state = s.run(x, [0.0; 2]);
+            s.run(&mut tail, state);
         }
-        self.forward_backward(ext, pad, n)
+        for s in &self.sections {
+            let first = tail.last().copied().unwrap_or(x[x.len() - 1]);
+            let state = s.run_rev(&mut tail, s.rest_at(first));
+            s.run_rev(x, state);
+        }
     }
 
     /// The zero-phase core: a record extended by `pad` samples at each

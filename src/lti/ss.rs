@@ -335,6 +335,19 @@ impl StateSpace {
         );
         let len = inputs.first().map_or(0, |s| s.len());
         let (n, m, p) = (self.n_states(), self.n_inputs(), self.n_outputs());
+        macro_rules! fixed {
+            ($m:literal, $p:literal, $($nx:literal)*) => {
+                match n {
+                    $($nx => return self.forced_fixed::<$nx, $m, $p>(inputs, len),)*
+                    _ => {}
+                }
+            };
+        }
+        match (m, p) {
+            (1, 1) => fixed!(1, 1, 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16),
+            (2, 2) => fixed!(2, 2, 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16),
+            _ => {}
+        }
         // Row-major copies of [A B; C D], one row per next state or output,
         // and plain loops over them: for the few states of a drive model
         // this is several times faster than a dynamic-size gemv per sample
@@ -366,6 +379,67 @@ impl StateSpace {
                 *v = row.iter().zip(&xu).map(|(a, b)| a * b).sum();
             }
             xu[..n].copy_from_slice(&xn);
+        }
+        out
+    }
+
+    /// [`Self::forced_response`] with the dimensions fixed at compile time
+    /// (stack arrays, unrolled loops), for the shapes milc's learning
+    /// models have (SISO and 2x2, up to 16 states), as the Riccati pass does.
+    fn forced_fixed<const N: usize, const M: usize, const P: usize>(
+        &self,
+        inputs: &[&[f64]],
+        len: usize,
+    ) -> Vec<Vec<f64>> {
+        let mut a = [[0.0; N]; N];
+        let mut b = [[0.0; M]; N];
+        let mut c = [[0.0; N]; P];
+        let mut d = [[0.0; M]; P];
+        for i in 0..N {
+            for l in 0..N {
+                a[i][l] = self.a[(i, l)];
+            }
+            for l in 0..M {
+                b[i][l] = self.b[(i, l)];
+            }
+        }
+        for i in 0..P {
+            for l in 0..N {
+                c[i][l] = self.c[(i, l)];
+            }
+            for l in 0..M {
+                d[i][l] = self.d[(i, l)];
+            }
+        }
+        let mut out = vec![vec![0.0; len]; P];
+        let mut x = [0.0; N];
+        for k in 0..len {
+            let mut u = [0.0; M];
+            for j in 0..M {
+                u[j] = inputs[j][k];
+            }
+            for i in 0..P {
+                let mut y = 0.0;
+                for l in 0..N {
+                    y += c[i][l] * x[l];
+                }
+                for l in 0..M {
+                    y += d[i][l] * u[l];
+                }
+                out[i][k] = y;
+            }
+            let mut xn = [0.0; N];
+            for i in 0..N {
+                let mut v = 0.0;
+                for l in 0..N {
+                    v += a[i][l] * x[l];
+                }
+                for l in 0..M {
+                    v += b[i][l] * u[l];
+                }
+                xn[i] = v;
+            }
+            x = xn;
         }
         out
     }
