@@ -10,7 +10,7 @@ use crate::common::*;
 
 /// `milc trajectory` of a short move (0 -> `step` mm and back, 1001 samples
 /// at 4 kHz, as trials/ uses), shifted by `origin` mm.
-fn reference(dir: &Path, name: &str, step: f64, origin: f64) -> PathBuf {
+pub(crate) fn reference(dir: &Path, name: &str, step: f64, origin: f64) -> PathBuf {
     let raw = dir.join(format!("{name}.raw.csv"));
     let cfg = root().join("configs/axis_x.toml");
     milc_cmd()
@@ -38,7 +38,7 @@ fn reference(dir: &Path, name: &str, step: f64, origin: f64) -> PathBuf {
 
 /// `init` then `iterations` rounds of simulate + learn in `run`; the RMS
 /// e_z of every trial, um.
-fn run_loop(config: &Path, refp: &Path, run: &Path, iterations: usize) -> Vec<f64> {
+pub(crate) fn run_loop(config: &Path, refp: &Path, run: &Path, iterations: usize) -> Vec<f64> {
     milc_cmd()
         .args([
             "init",
@@ -116,26 +116,14 @@ fn absolute_coordinates_learn_as_from_zero() {
 }
 
 #[test]
-fn references_without_rest_are_refused_with_the_dwell() {
+fn a_reference_that_starts_moving_is_refused() {
+    // (A move that ends in its last sample is handled, one that ends moving
+    // is refused: tests/one_way.rs.)
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let cfg = root().join("configs/axis_x.toml");
     let full = Reference::read(&reference(d, "full", 20.0, 0.0), None).unwrap();
-    // The move 0 -> 20 mm cut where it ends: no time after the motion.
-    let top = full
-        .r_d
-        .iter()
-        .position(|&v| (v - 20.0).abs() < 1e-12)
-        .expect("the step reaches 20 mm");
-    let cut = Reference {
-        ts: full.ts,
-        r_d: full.r_d[..=top].to_vec(),
-    };
     let p = d.join("cut.csv");
-    std::fs::write(&p, cut.to_csv()).unwrap();
-    let msg = init_refused(&cfg, &p, &d.join("cut"));
-    assert!(msg.contains("after it") && msg.contains("--tail"), "{msg}");
-    assert!(!d.join("cut/ff_00.csv").exists());
     // A reference that starts in the middle of its motion.
     let mid = full.r_d.iter().position(|&v| v > 10.0).unwrap();
     let moving = Reference {
@@ -148,7 +136,7 @@ fn references_without_rest_are_refused_with_the_dwell() {
 }
 
 /// `milc init` of `refp` into `out`, which must refuse (exit 2); its stderr.
-fn init_refused(cfg: &Path, refp: &Path, out: &Path) -> String {
+pub(crate) fn init_refused(cfg: &Path, refp: &Path, out: &Path) -> String {
     let a = milc_cmd()
         .arg("init")
         .arg("-c")

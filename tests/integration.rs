@@ -16,6 +16,7 @@ mod ilc;
 mod init_check;
 mod limits;
 mod lti;
+mod one_way;
 mod regression;
 mod report;
 mod riccati_trust;

@@ -3,10 +3,19 @@
 //! The sampled `P_z` is non-minimum phase (a zero near z = -5.6 on the
 //! shipped axis), so its causal inverse is unstable. milc computes the
 //! inverse offline and noncausally as a norm-optimal inverse: the `r` that
-//! minimises `||r_d - P_z r||^2 + eps ||r||^2` over the whole trial, with the
-//! Riccati solver of the update (a SISO problem with `W_q = 1`, `W_r = 0`,
-//! `W_s = eps`). `eps` is tiny relative to `|P_z|^2`, so `P_z r_0`
-//! reproduces `r_d` to far better than the SPEC's 1e-6 of the span.
+//! minimises `||r_d - P_z r||^2 + eps ||r - r_d||^2` over the whole trial,
+//! with the Riccati solver of the update (a SISO problem with `W_q = 1`,
+//! `W_r = eps`, `W_s = 0`, started from `f_j = r_d`). `eps` is tiny relative
+//! to `|P_z|^2`, so `P_z r_0` reproduces `r_d` to far better than the SPEC's
+//! 1e-6 of the span.
+//!
+//! The regularisation weighs the departure from `r_d`, not the size of `r`:
+//! the non-minimum-phase zero `z_0` (near -5.6) lets an input
+//! `c z_0^(k - N)`, which grows towards the trial's end, pass `P_z` almost
+//! unseen, so a weight on `||r||` would spend it to pull the last samples of
+//! a move that ends away from its start towards 0 (a 16 mm burst in the last
+//! four samples of a 0 -> 20 mm move, whatever its dwell). Near `r_d` there
+//! is nothing to gain from it.
 
 use super::model::Weights;
 use super::riccati::RiccatiSolver;
@@ -16,20 +25,23 @@ use crate::lti::StateSpace;
 /// Regularisation of the inverse, relative to `|P_z|^2` at DC (= 1).
 pub const INVERSE_EPS: f64 = 1e-14;
 
-/// `r_0` with `P_z r_0 ~= r_d` (noncausal, norm-optimal).
+/// `r_0` with `P_z r_0 ~= r_d` (noncausal, norm-optimal), `P_z` from a
+/// zero state: the update of eq. (9) from `f_j = r_d`, whose error is
+/// `e_j = r_d - P_z r_d`, with `W_r = eps` on `r_0 - r_d`.
 pub fn inverse_reference(pz: &StateSpace, r_d: &[f64]) -> Result<Vec<f64>> {
     if pz.n_inputs() != 1 || pz.n_outputs() != 1 {
         return Err(Error::Model("P_z must be SISO".into()));
     }
     let w = Weights {
         q: vec![1.0],
-        r: vec![0.0],
-        s: vec![INVERSE_EPS],
+        r: vec![INVERSE_EPS],
+        s: vec![0.0],
     };
     let n = r_d.len();
-    let zero = vec![0.0; n];
+    let lag = pz.forced_response(&[r_d]).remove(0);
+    let e: Vec<f64> = r_d.iter().zip(&lag).map(|(a, b)| a - b).collect();
     let solver = RiccatiSolver::new(pz, &w, n)?;
-    let sol = solver.solve(&[&zero], &[r_d])?;
+    let sol = solver.solve(&[r_d], &[&e])?;
     Ok(sol.f_next.into_iter().next().unwrap_or_default())
 }
 
@@ -105,26 +117,50 @@ pub fn required_dwell(pz: &crate::lti::TransferFunction) -> Option<(usize, usize
 /// its motion, `r_0 - r_d` is the table's lag corrected by the inverse (um
 /// on the shipped axis, well under 1 % of any move); a truncated tail of
 /// the noncausal inverse at a trial's edge shows as a burst of the order of
-/// the move itself (a 16 mm step on a 20 mm move without a dwell).
+/// the move itself (a safety net: with the regularisation on `r_0 - r_d`
+/// none is known to reach it).
 pub const MAX_INVERSE_EXCURSION: f64 = 0.05;
 
-/// Refuse a reference that does not start at rest: the model's zero state
-/// is the axis at rest at `r_d(0)`. "At rest" is the first step
-/// `|r_d(1) - r_d(0)|` within 1 % of the largest step (a smooth start, such
-/// as a raised cosine's or an S-curve's, passes; a reference cut in the
-/// middle of a motion does not).
+/// Largest last step of a reference, as a share of its largest step, that
+/// counts as ending at rest. A reference cut during its motion ends at tens
+/// of per cent; a sampled raised cosine whose last sample lies one step
+/// before its rest (the SPEC's reference vectors, `tests/data/reference`)
+/// at 1.2 %: 5 % separates them with room on both sides.
+pub const END_REST_SHARE: f64 = 0.05;
+
+/// Refuse a reference that does not start at rest, or does not end at
+/// rest: the model's zero state is the axis at rest at `r_d(0)`, and after
+/// the trial the drive holds the last `r` (a reference cut at full speed
+/// would stop the axis in one sample). "At rest" is the first step within
+/// 1 % of the largest step, the last within [`END_REST_SHARE`] (a smooth
+/// start or end, such as a raised cosine's or an S-curve's, passes; a
+/// reference cut in the middle of a motion does not). No dwell is
+/// required: the inverse takes the move's end as it comes (see
+/// [`inverse_reference`]).
 pub fn check_reference_rest(r_d: &[f64], ts: f64, path: &std::path::Path) -> Result<()> {
     if r_d.len() < 2 {
         return Ok(());
     }
     let steps: Vec<f64> = r_d.windows(2).map(|w| (w[1] - w[0]).abs()).collect();
     let max = steps.iter().cloned().fold(0.0, f64::max);
+    let last = steps[steps.len() - 1];
     if max > 0.0 && steps[0] > 0.01 * max {
         return Err(Error::Usage(format!(
-            "{}: r_d moves at its first sample ({:.6} mm/s, {:.1} % of its top speed): the axis must start at rest              at r_d(0) (milc learns and inverts in deviation from that state); begin the reference with a lead-in              at rest (milc trajectory --lead-in)",
+            "{}: r_d moves at its first sample ({:.6} mm/s, {:.1} % of its top speed): the axis must start at rest \
+             at r_d(0) (milc learns and inverts in deviation from that state); begin the reference with a lead-in \
+             at rest (milc trajectory --lead-in)",
             path.display(),
             steps[0] / ts,
             100.0 * steps[0] / max
+        )));
+    }
+    if max > 0.0 && last > END_REST_SHARE * max {
+        return Err(Error::Usage(format!(
+            "{}: r_d moves at its last sample ({:.6} mm/s, {:.1} % of its top speed): the axis must end at rest \
+             (after the trial the drive holds the last r); end the reference with a rest (milc trajectory --tail)",
+            path.display(),
+            last / ts,
+            100.0 * last / max
         )));
     }
     Ok(())
@@ -165,7 +201,9 @@ pub fn check_initial_feedforward(
             None => "a P_z without zeros on the unit circle".into(),
         };
         return Err(Error::Usage(format!(
-            "{}: the first feedforward would depart from r_d by {dev:.4} mm ({:.1} % of the {span:.4} mm move) at sample {k} of {}:              the noncausal inverse P_z^-1 has no room for its tails at the trial's edges. The reference needs {dwell}              (milc trajectory --lead-in and --tail)",
+            "{}: the first feedforward would depart from r_d by {dev:.4} mm ({:.1} % of the {span:.4} mm move) at sample {k} of {}: \
+             the noncausal inverse P_z^-1 has no room for its tails at the trial's edges. The reference needs {dwell} \
+             (milc trajectory --lead-in and --tail)",
             path.display(),
             100.0 * dev / span,
             ff.len()
