@@ -74,8 +74,8 @@ fn one_way_move_at_absolute_coordinates_inits_and_learns_as_from_zero() {
     // samples went 20.09, 19.48, 22.92, 3.56 mm (above 100): a burst the
     // weight on ||r|| bought through P_z's non-minimum-phase zero.
     let n = ff.len();
-    for k in n - 4..n {
-        assert!(dev[k].abs() < 1e-6, "r_0({k}) - r_d = {} mm", dev[k]);
+    for (k, d) in dev.iter().enumerate().skip(n - 4) {
+        assert!(d.abs() < 1e-6, "r_0({k}) - r_d = {d} mm");
     }
     let acc = milc::ilc::inverse::InverseAccuracy::of(&b, &ff);
     assert!(acc.passes(), "{acc:?}");

@@ -55,7 +55,7 @@ fn one() -> f64 {
 }
 
 /// One mapped signal: milc's value is `file value * scale + offset`
-/// (mm for positions, mm/s for `u`, cmd for `u_c`, `tau`, s for time).
+/// (mm for positions, mm/s for `u` and `u_c`, cmd for `tau`, s for time).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Channel {
