@@ -14,7 +14,8 @@ use crate::first_day::{init_refused, reference, run_loop};
 /// `origin`) with the rest that follows it, and `keep` samples of that
 /// rest (all of it when `None`): a one-way move.
 fn one_way(dir: &Path, name: &str, origin: f64, keep: Option<usize>) -> PathBuf {
-    let full = Reference::read(&reference(dir, &format!("{name}.full"), 20.0, origin), None).unwrap();
+    let full =
+        Reference::read(&reference(dir, &format!("{name}.full"), 20.0, origin), None).unwrap();
     let top = full
         .r_d
         .iter()
@@ -113,7 +114,11 @@ fn a_move_that_ends_in_its_last_sample_is_handled_one_that_ends_moving_refused()
     let dev: Vec<f64> = ff.r.iter().zip(&ff.r_d).map(|(a, b)| a - b).collect();
     // The correction stays the spring's deflection (36 um on this move,
     // see the test above): 0.1 mm bounds it with room.
-    assert!(max_abs(&dev) < 0.1, "max |r_0 - r_d| = {} mm", max_abs(&dev));
+    assert!(
+        max_abs(&dev) < 0.1,
+        "max |r_0 - r_d| = {} mm",
+        max_abs(&dev)
+    );
     // At the last sample the acceleration is 0 and what is left of the
     // correction is the damper's jerk term c_s m_T / k_s^2 r_d''' (about
     // 0.35 um at this S-curve's 5e5 mm/s^3) and the inverse's causal tail
@@ -130,6 +135,9 @@ fn a_move_that_ends_in_its_last_sample_is_handled_one_that_ends_moving_refused()
     let p = d.join("mid.csv");
     std::fs::write(&p, cut.to_csv()).unwrap();
     let msg = init_refused(&cfg, &p, &d.join("mid"));
-    assert!(msg.contains("must end at rest") && msg.contains("--tail"), "{msg}");
+    assert!(
+        msg.contains("must end at rest") && msg.contains("--tail"),
+        "{msg}"
+    );
     assert!(!d.join("mid").join("ff_00.csv").exists());
 }
