@@ -28,7 +28,7 @@ use milc::io::WritePlan;
 use milc::run::{folder_of, resolve, ConfigSource};
 use milc::Error;
 
-use super::common::{note, print_out, FormatArg, MethodArg, SolverArg};
+use super::common::{note, print_out, wrote, FormatArg, MethodArg, SolverArg};
 
 #[derive(Debug, clap::Args)]
 #[command(
@@ -144,7 +144,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     })?;
     // The summary above said "wrote"; a failed commit must take it back.
     plan.commit(&[&ff, &json]).map_err(|e| {
-        e.with_context("not written after all (the summary above was printed first): nothing changed")
+        e.with_context(
+            "not written after all (the summary above was printed first): nothing changed",
+        )
     })?;
+    wrote(&out, "feedforward");
+    wrote(&side, "sidecar");
     Ok(())
 }
