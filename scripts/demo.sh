@@ -60,9 +60,9 @@ for method in dilc milc; do
         progress "$method: trial $j of $ITERATIONS"
         # Their summaries and "milc: wrote" lines are left out; warnings and errors shown.
         "$MILC" simulate --config "$CONFIG" --ff "$dir/ff_$nn.csv" --out "$dir/trial_$nn.csv" \
-            >/dev/null 2> >(grep -v '^milc: wrote ' >&2)
+            >/dev/null 2> >(grep -v -e '^milc: wrote ' -e '^milc: using the run' >&2)
         if ((j < ITERATIONS)); then
-            "$MILC" learn "$dir/trial_$nn.csv" --method "$method" >/dev/null 2> >(grep -v '^milc: wrote ' >&2)
+            "$MILC" learn "$dir/trial_$nn.csv" --method "$method" >/dev/null 2> >(grep -v -e '^milc: wrote ' -e '^milc: using the run' >&2)
         fi
     done
 done
