@@ -475,6 +475,39 @@ fn flexible_text() -> String {
     std::fs::read_to_string(root().join("configs/axis_x_flexible.toml")).unwrap()
 }
 
+/// `text` (a config with the shipped `[learning]` lines) with `q_cutoff_hz = fc`.
+fn with_cutoff(text: &str, fc: f64) -> String {
+    let ws = "ws = 20.0               # scalar, or [w_u, w_r]";
+    assert!(text.contains(ws), "the config's ws line moved");
+    text.replace(ws, &format!("{ws}\nq_cutoff_hz = {fc}"))
+}
+
+/// Both loops ran `trials` trials without a refusal; MILC's RMS e_z(J)
+/// within 1.2x of its best trial (no slow growth), and MILC's RMS e_c(J),
+/// RMS u_c(J) at most 0.2x DILC's (the paper's point: MILC learns the motor
+/// side too). Returns MILC's RMS e_z(J).
+fn assert_milc_holds(milc: &Run, dilc: &Run, trials: usize) -> f64 {
+    for (m, r) in [("milc", milc), ("dilc", dilc)] {
+        assert!(r.refused.is_none(), "{m}: {:?}", r.refused);
+        assert_eq!(r.figures.len(), trials + 1);
+    }
+    let best = milc
+        .figures
+        .iter()
+        .map(|f| f.0)
+        .fold(f64::INFINITY, f64::min);
+    let (ez, ec, uc) = milc.figures[trials];
+    let (_, ec_d, uc_d) = dilc.figures[trials];
+    assert!(
+        ez <= 1.2 * best,
+        "MILC e_z({trials}) {ez} vs best {best}: {:?}",
+        milc.figures
+    );
+    assert!(ec <= 0.2 * ec_d, "e_c({trials}): MILC {ec} vs DILC {ec_d}");
+    assert!(uc <= 0.2 * uc_d, "u_c({trials}): MILC {uc} vs DILC {uc_d}");
+    ez
+}
+
 /// The share of `e`'s energy (mean removed) between `lo` and `hi` Hz.
 fn band_share(e: &[f64], lo: f64, hi: f64) -> f64 {
     use realfft::RealFftPlanner;
@@ -573,35 +606,14 @@ fn flexible_axis_diverges_without_q() {
 /// covers everything the feedback leaves.
 #[test]
 fn flexible_axis_converges_with_q_below_the_mode() {
-    let text = flexible_text().replace(
-        "ws = 20.0               # scalar, or [w_u, w_r]",
-        "ws = 20.0               # scalar, or [w_u, w_r]\nq_cutoff_hz = 100.0",
-    );
-    assert!(text.contains("q_cutoff_hz = 100.0"));
+    let text = with_cutoff(&flexible_text(), 100.0);
     let trials = 30;
     let (milc, dilc) = std::thread::scope(|s| {
         let a = s.spawn(|| run_loop(&text, "milc", trials));
         let b = s.spawn(|| run_loop(&text, "dilc", trials));
         (a.join().unwrap(), b.join().unwrap())
     });
-    for (m, r) in [("milc", &milc), ("dilc", &dilc)] {
-        assert!(r.refused.is_none(), "{m}: {:?}", r.refused);
-        assert_eq!(r.figures.len(), trials + 1);
-    }
-    let best = milc
-        .figures
-        .iter()
-        .map(|f| f.0)
-        .fold(f64::INFINITY, f64::min);
-    let (ez, ec, uc) = milc.figures[trials];
-    let (_, ec_d, uc_d) = dilc.figures[trials];
-    assert!(
-        ez <= 1.2 * best,
-        "MILC e_z(30) {ez} vs best {best}: {:?}",
-        milc.figures
-    );
-    assert!(ec <= 0.2 * ec_d, "e_c(30): MILC {ec} vs DILC {ec_d}");
-    assert!(uc <= 0.2 * uc_d, "u_c(30): MILC {uc} vs DILC {uc_d}");
+    let ez = assert_milc_holds(&milc, &dilc, trials);
     // Converged, from ~335 um in trial 0.
     assert!(
         ez < 0.2 && dilc.figures[trials].0 < 0.2,
@@ -633,45 +645,26 @@ fn flexible_axis_with_the_certified_cutoff_runs_30_trials() {
     let text = flexible_text();
     let d = tempfile::tempdir().unwrap();
     std::fs::write(d.path().join("axis.toml"), &text).unwrap();
-    let run = |args: &[&str]| {
-        let o = milc_cmd()
-            .current_dir(d.path())
-            .args(args)
-            .output()
-            .unwrap();
-        assert_eq!(
-            o.status.code(),
-            Some(0),
-            "{args:?}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-        o.stdout
+    let milc_in = || {
+        let mut c = milc_cmd();
+        c.current_dir(d.path());
+        c
     };
-    run(&[
-        "simulate",
-        "-c",
-        "axis.toml",
-        "--excite",
-        "multisine",
-        "--periods",
-        "6",
-        "--out",
-        "id.csv",
-    ]);
-    run(&["identify", "id.csv", "-c", "axis.toml", "--frf", "frf.csv"]);
+    milc_in()
+        .args(["simulate", "-c", "axis.toml", "--excite", "multisine"])
+        .args(["--periods", "6", "--out", "id.csv"])
+        .assert()
+        .success();
+    milc_in()
+        .args(["identify", "id.csv", "-c", "axis.toml", "--frf", "frf.csv"])
+        .assert()
+        .success();
     let cutoff = |method: &str| {
-        let out = run(&[
-            "certify",
-            "-c",
-            "axis.toml",
-            "--frf",
-            "frf.csv",
-            "--method",
-            method,
-            "--format",
-            "json",
-        ]);
-        let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
+        let v = json_of(
+            milc_in()
+                .args(["certify", "-c", "axis.toml", "--frf", "frf.csv"])
+                .args(["--method", method, "--format", "json"]),
+        );
         v["recommended_q_cutoff_hz"]
             .as_f64()
             .unwrap_or_else(|| panic!("{method}: {v}"))
@@ -688,37 +681,17 @@ fn flexible_axis_with_the_certified_cutoff_runs_30_trials() {
         "--tail",
         "0.06",
     ];
-    let with_q = |fc: f64| {
-        text.replace(
-            "ws = 20.0               # scalar, or [w_u, w_r]",
-            &format!("ws = 20.0               # scalar, or [w_u, w_r]\nq_cutoff_hz = {fc}"),
-        )
-    };
-    let (tm, td) = (with_q(cutoff("milc")), with_q(cutoff("dilc")));
-    assert!(tm.contains("q_cutoff_hz") && td.contains("q_cutoff_hz"));
+    let (tm, td) = (
+        with_cutoff(&text, cutoff("milc")),
+        with_cutoff(&text, cutoff("dilc")),
+    );
     let trials = 30;
     let (milc, dilc) = std::thread::scope(|s| {
         let a = s.spawn(|| run_loop_on(&tm, "milc", trials, &traj));
         let b = s.spawn(|| run_loop_on(&td, "dilc", trials, &traj));
         (a.join().unwrap(), b.join().unwrap())
     });
-    for (m, r) in [("milc", &milc), ("dilc", &dilc)] {
-        assert!(r.refused.is_none(), "{m}: {:?}", r.refused);
-        assert_eq!(r.figures.len(), trials + 1);
-    }
-    let best = milc.figures[1..]
-        .iter()
-        .map(|f| f.0)
-        .fold(f64::INFINITY, f64::min);
-    let (ez, ec, uc) = milc.figures[trials];
-    let (_, ec_d, uc_d) = dilc.figures[trials];
-    assert!(
-        ez <= 1.2 * best,
-        "MILC e_z(30) {ez} vs best {best}: {:?}",
-        milc.figures
-    );
-    assert!(ec <= 0.2 * ec_d, "e_c(30): MILC {ec} vs DILC {ec_d}");
-    assert!(uc <= 0.2 * uc_d, "u_c(30): MILC {uc} vs DILC {uc_d}");
+    assert_milc_holds(&milc, &dilc, trials);
     for (m, r) in [("milc", &milc), ("dilc", &dilc)] {
         let t = milc::io::Trial::read(&r.dir.path().join("run/trial_30.csv"), Some(TS)).unwrap();
         let e = t.e_z();

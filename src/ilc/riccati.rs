@@ -25,6 +25,7 @@ use super::dare::stationary_riccati;
 use super::model::Weights;
 use super::update::{check_signals, cost_of, Solution};
 use crate::error::{Error, Result};
+use crate::lti::ss::FixedSs;
 use crate::lti::StateSpace;
 
 /// Distance of `P_{k+1}` to the stationary DARE solution `P_inf`, relative
@@ -292,12 +293,13 @@ impl RiccatiSolver {
         e: &[&[f64]],
     ) -> Solution {
         let n = self.n;
-        let a: [[f64; NX]; NX] =
-            std::array::from_fn(|i| std::array::from_fn(|j| self.a[i * NX + j]));
-        let b: [[f64; M]; NX] = std::array::from_fn(|i| std::array::from_fn(|j| self.b[i * M + j]));
-        let c: [[f64; NX]; P] =
-            std::array::from_fn(|i| std::array::from_fn(|j| self.c[i * NX + j]));
-        let d: [[f64; M]; P] = std::array::from_fn(|i| std::array::from_fn(|j| self.d[i * M + j]));
+        let sys = FixedSs::<NX, M, P>::from_fn(
+            |i, j| self.a[i * NX + j],
+            |i, j| self.b[i * M + j],
+            |i, j| self.c[i * NX + j],
+            |i, j| self.d[i * M + j],
+        );
+        let (a, b, c, d) = (&sys.a, &sys.b, &sys.c, &sys.d);
         let q: [f64; P] = std::array::from_fn(|i| self.q[i]);
         let s: [f64; M] = std::array::from_fn(|i| self.s[i]);
         let gains = |k: usize| -> ([[f64; NX]; M], [[f64; M]; M]) {
@@ -373,29 +375,10 @@ impl RiccatiSolver {
                 let fj = f[j][k] + v;
                 f_next[j][k] = fj;
             }
-            for i in 0..P {
-                let mut y = 0.0;
-                for l in 0..NX {
-                    y += c[i][l] * x[l];
-                }
-                for l in 0..M {
-                    y += d[i][l] * dk[l];
-                }
-                let ek = e[i][k] - y;
-                e_pred[i][k] = ek;
+            for (i, y) in sys.output(&x, &dk).into_iter().enumerate() {
+                e_pred[i][k] = e[i][k] - y;
             }
-            let mut xn = [0.0; NX];
-            for i in 0..NX {
-                let mut v = 0.0;
-                for l in 0..NX {
-                    v += a[i][l] * x[l];
-                }
-                for l in 0..M {
-                    v += b[i][l] * dk[l];
-                }
-                xn[i] = v;
-            }
-            x = xn;
+            x = sys.next(&x, &dk);
         }
         let cost = cost_of(&self.q, &self.r, &self.s, &e_pred, &delta, &f_next);
         Solution {

@@ -384,62 +384,27 @@ impl StateSpace {
     }
 
     /// [`Self::forced_response`] with the dimensions fixed at compile time
-    /// (stack arrays, unrolled loops), for the shapes milc's learning
-    /// models have (SISO and 2x2, up to 16 states), as the Riccati pass does.
+    /// ([`FixedSs`]), for the shapes milc's learning models have (SISO and
+    /// 2x2, up to 16 states), as the Riccati pass does.
     fn forced_fixed<const N: usize, const M: usize, const P: usize>(
         &self,
         inputs: &[&[f64]],
         len: usize,
     ) -> Vec<Vec<f64>> {
-        let mut a = [[0.0; N]; N];
-        let mut b = [[0.0; M]; N];
-        let mut c = [[0.0; N]; P];
-        let mut d = [[0.0; M]; P];
-        for i in 0..N {
-            for l in 0..N {
-                a[i][l] = self.a[(i, l)];
-            }
-            for l in 0..M {
-                b[i][l] = self.b[(i, l)];
-            }
-        }
-        for i in 0..P {
-            for l in 0..N {
-                c[i][l] = self.c[(i, l)];
-            }
-            for l in 0..M {
-                d[i][l] = self.d[(i, l)];
-            }
-        }
+        let sys = FixedSs::<N, M, P>::from_fn(
+            |i, j| self.a[(i, j)],
+            |i, j| self.b[(i, j)],
+            |i, j| self.c[(i, j)],
+            |i, j| self.d[(i, j)],
+        );
         let mut out = vec![vec![0.0; len]; P];
         let mut x = [0.0; N];
         for k in 0..len {
-            let mut u = [0.0; M];
-            for j in 0..M {
-                u[j] = inputs[j][k];
+            let u: [f64; M] = std::array::from_fn(|j| inputs[j][k]);
+            for (o, y) in out.iter_mut().zip(sys.output(&x, &u)) {
+                o[k] = y;
             }
-            for i in 0..P {
-                let mut y = 0.0;
-                for l in 0..N {
-                    y += c[i][l] * x[l];
-                }
-                for l in 0..M {
-                    y += d[i][l] * u[l];
-                }
-                out[i][k] = y;
-            }
-            let mut xn = [0.0; N];
-            for i in 0..N {
-                let mut v = 0.0;
-                for l in 0..N {
-                    v += a[i][l] * x[l];
-                }
-                for l in 0..M {
-                    v += b[i][l] * u[l];
-                }
-                xn[i] = v;
-            }
-            x = xn;
+            x = sys.next(&x, &u);
         }
         out
     }
@@ -533,4 +498,63 @@ pub fn block_diag(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
     m.view_mut((0, 0), (r1, c1)).copy_from(a);
     m.view_mut((r1, c1), (r2, c2)).copy_from(b);
     m
+}
+
+/// A discrete state space with its dimensions fixed at compile time: stack
+/// arrays and loops the compiler unrolls, for the per-sample recursions
+/// over a million samples (`forced_response`, the Riccati pass of
+/// `ilc::riccati`). One sample is `y = C x + D u`, `x+ = A x + B u`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct FixedSs<const N: usize, const M: usize, const P: usize> {
+    pub a: [[f64; N]; N],
+    pub b: [[f64; M]; N],
+    pub c: [[f64; N]; P],
+    pub d: [[f64; M]; P],
+}
+
+impl<const N: usize, const M: usize, const P: usize> FixedSs<N, M, P> {
+    /// From element accessors `(row, column) -> value` of each matrix.
+    pub fn from_fn(
+        a: impl Fn(usize, usize) -> f64,
+        b: impl Fn(usize, usize) -> f64,
+        c: impl Fn(usize, usize) -> f64,
+        d: impl Fn(usize, usize) -> f64,
+    ) -> Self {
+        FixedSs {
+            a: std::array::from_fn(|i| std::array::from_fn(|j| a(i, j))),
+            b: std::array::from_fn(|i| std::array::from_fn(|j| b(i, j))),
+            c: std::array::from_fn(|i| std::array::from_fn(|j| c(i, j))),
+            d: std::array::from_fn(|i| std::array::from_fn(|j| d(i, j))),
+        }
+    }
+
+    /// `C x + D u`.
+    #[inline]
+    pub fn output(&self, x: &[f64; N], u: &[f64; M]) -> [f64; P] {
+        std::array::from_fn(|i| affine(&self.c[i], &self.d[i], x, u))
+    }
+
+    /// `A x + B u`.
+    #[inline]
+    pub fn next(&self, x: &[f64; N], u: &[f64; M]) -> [f64; N] {
+        std::array::from_fn(|i| affine(&self.a[i], &self.b[i], x, u))
+    }
+}
+
+/// One row of `[A B] [x; u]`: the state's terms, then the input's.
+#[inline]
+fn affine<const N: usize, const M: usize>(
+    rx: &[f64; N],
+    ru: &[f64; M],
+    x: &[f64; N],
+    u: &[f64; M],
+) -> f64 {
+    let mut v = 0.0;
+    for l in 0..N {
+        v += rx[l] * x[l];
+    }
+    for l in 0..M {
+        v += ru[l] * u[l];
+    }
+    v
 }
