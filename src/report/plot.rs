@@ -157,6 +157,34 @@ fn time_chart<'a, 'b>(
 /// Figure 8: the reference of every run, one series per distinct `r_d`
 /// (runs that follow the same reference share one, named by all of them),
 /// so that runs of different trajectories are seen to be different.
+/// One legend entry per curve, in the curves' colours.
+fn curve_entries(series: &[(String, Vec<(f64, f64)>)]) -> Vec<LegendEntry> {
+    series
+        .iter()
+        .enumerate()
+        .map(|(i, (l, _))| LegendEntry::new(l.clone(), color(i), Mark::Line))
+        .collect()
+}
+
+/// A time chart's curves, one colour each, and their legend in its strip.
+fn draw_curves(
+    chart: &mut ChartContext<'_, SVGBackend<'_>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    series: Vec<(String, Vec<(f64, f64)>)>,
+    width: u32,
+    legend: Option<Area>,
+    entries: &[LegendEntry],
+) -> Result<()> {
+    for (i, (_, pts)) in series.into_iter().enumerate() {
+        chart
+            .draw_series(LineSeries::new(pts, color(i).stroke_width(width)))
+            .map_err(perr)?;
+    }
+    if let Some(l) = legend {
+        draw_column(&l, entries, LEGEND_TOP)?;
+    }
+    Ok(())
+}
+
 fn fig_reference(area: &Area, data: &PlotData) -> Result<()> {
     let mut refs: Vec<(Vec<String>, &TrialSignals)> = Vec::new();
     for (dir, _, s) in &data.last {
@@ -181,11 +209,7 @@ fn fig_reference(area: &Area, data: &PlotData) -> Result<()> {
         .fold(0.0, f64::max)
         .max(1e-9);
     let (lo, hi) = range(series.iter().flat_map(|(_, p)| p.iter().map(|q| q.1)));
-    let entries: Vec<LegendEntry> = series
-        .iter()
-        .enumerate()
-        .map(|(i, (l, _))| LegendEntry::new(l.clone(), color(i), Mark::Line))
-        .collect();
+    let entries = curve_entries(&series);
     let (plot, legend) = split_right(area, &entries);
     let mut chart = time_chart(
         &plot,
@@ -194,15 +218,7 @@ fn fig_reference(area: &Area, data: &PlotData) -> Result<()> {
         t_end,
         (lo, hi),
     )?;
-    for (i, (_, pts)) in series.into_iter().enumerate() {
-        chart
-            .draw_series(LineSeries::new(pts, color(i).stroke_width(2)))
-            .map_err(perr)?;
-    }
-    if let Some(l) = legend {
-        draw_column(&l, &entries, LEGEND_TOP)?;
-    }
-    Ok(())
+    draw_curves(&mut chart, series, 2, legend, &entries)
 }
 
 /// A log-axis tick with as many decimals as its size needs (0.01, 0.3, 10).
@@ -343,11 +359,7 @@ fn fig_overlay(
         .fold(0.0, f64::max)
         .max(1e-9);
     let range_y = range(series.iter().flat_map(|(_, p)| p.iter().map(|q| q.1)));
-    let entries: Vec<LegendEntry> = series
-        .iter()
-        .enumerate()
-        .map(|(i, (l, _))| LegendEntry::new(l.clone(), color(i), Mark::Line))
-        .collect();
+    let entries = curve_entries(&series);
     let (plot, legend) = split_right(area, &entries);
     let mut chart = time_chart(&plot, caption, y_desc, t_end, range_y)?;
     if series.is_empty() {
@@ -360,15 +372,7 @@ fn fig_overlay(
         ))
         .map_err(perr)?;
     }
-    for (i, (_, pts)) in series.into_iter().enumerate() {
-        chart
-            .draw_series(LineSeries::new(pts, color(i).stroke_width(1)))
-            .map_err(perr)?;
-    }
-    if let Some(l) = legend {
-        draw_column(&l, &entries, LEGEND_TOP)?;
-    }
-    Ok(())
+    draw_curves(&mut chart, series, 1, legend, &entries)
 }
 
 fn fig_e_z(area: &Area, data: &PlotData) -> Result<()> {
