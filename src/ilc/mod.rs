@@ -11,6 +11,7 @@ pub mod dare;
 pub mod guard;
 pub mod inverse;
 pub mod iteration;
+pub mod law;
 pub mod lifted;
 pub mod limits;
 pub mod model;
@@ -27,5 +28,5 @@ pub mod step;
 pub mod update;
 
 pub use model::{LearningModel, Weights};
-pub use settings::{LearningSection, Method, Solver as SolverKind, Weight};
+pub use settings::{LearningSection, Method, QForm, Solver as SolverKind, Weight};
 pub use update::{Solution, Solver};

@@ -14,6 +14,7 @@
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
+use super::law::Law;
 use super::qfilter::QFilter;
 use super::settings::{LearningSection, Method};
 use crate::error::Result;
@@ -62,8 +63,10 @@ pub struct LearningModel {
     /// which `H_D` does not see.
     pub motor: Option<StateSpace>,
     pub weights: Weights,
-    /// The robustness filter on the update's increment, if any.
+    /// The robustness filter, if any (where it acts: `law.form`).
     pub q: Option<QFilter>,
+    /// Q's form and the learning gain (`ilc::law`).
+    pub law: Law,
 }
 
 impl LearningModel {
@@ -86,6 +89,7 @@ impl LearningModel {
             motor,
             weights: Weights::for_method(method, learning),
             q,
+            law: Law::new(method, learning),
         })
     }
 
@@ -123,6 +127,10 @@ impl LearningModel {
             for v in q.cutoffs_hz() {
                 hasher.update(v.to_le_bytes());
             }
+        }
+        // The law only when it is not the paper's: older digests stay.
+        if self.law != Law::default() {
+            hasher.update(format!("{:?}", self.law).as_bytes());
         }
         let out = hasher.finalize();
         out.iter().take(16).map(|b| format!("{b:02x}")).collect()

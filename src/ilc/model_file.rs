@@ -3,6 +3,7 @@
 //! digest that is checked on reading (a hand-edited or damaged file is
 //! refused, not silently used), plus the build summary for people.
 
+use crate::ilc::law::Law;
 use std::path::Path;
 
 use nalgebra::DMatrix;
@@ -63,6 +64,17 @@ impl Matrices {
     }
 }
 
+/// The law's settings in a model file (see [`Law`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LawFile {
+    pub q_form: crate::ilc::QForm,
+    pub gain: f64,
+    pub min_gain: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_mm: Option<Vec<f64>>,
+}
+
 /// The content of `model.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -81,6 +93,9 @@ pub struct ModelFile {
     /// The robustness filter's cutoff per input channel, Hz (absent: none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub q_cutoff_hz: Option<Vec<f64>>,
+    /// The law (`ilc::law`) when it is not the paper's plain update.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub law: Option<LawFile>,
     /// Digest of the above (see `LearningModel::digest`).
     pub digest: String,
     /// What `build-model` printed, for people; not read back.
@@ -98,6 +113,12 @@ impl ModelFile {
             h: Matrices::from_ss(&model.h),
             motor: model.motor.as_ref().map(Matrices::from_ss),
             q_cutoff_hz: model.q.as_ref().map(|q| q.cutoffs_hz()),
+            law: (model.law != Law::default()).then(|| LawFile {
+                q_form: model.law.form,
+                gain: model.law.gain,
+                min_gain: model.law.min_gain,
+                noise_mm: model.law.noise_mm.clone(),
+            }),
             digest: model.digest(),
             summary,
         }
@@ -162,6 +183,15 @@ impl ModelFile {
             },
             weights: mf.weights.clone(),
             q,
+            law: match &mf.law {
+                Some(l) => Law {
+                    form: l.q_form,
+                    gain: l.gain,
+                    min_gain: l.min_gain,
+                    noise_mm: l.noise_mm.clone(),
+                },
+                None => Law::default(),
+            },
         };
         let (ni, no) = (model.h.n_inputs(), model.h.n_outputs());
         let want = match mf.method {

@@ -1,10 +1,6 @@
 //! The robustness filter `Q` of the learning update (`[learning]
 //! q_cutoff_hz`): a zero-phase low-pass ([`ZeroPhaseLowPass`]) on the
-//! increment of the feedforward,
-//!
-//! `f_{j+1} = f_j + Q Delta*_j`,
-//!
-//! where `Delta*_j` is the norm-optimal increment of eq. (5) (eqs. 7-8).
+//! learned feedforward (see `ilc::law` for the two forms).
 //!
 //! # Why a Q filter
 //!
@@ -24,40 +20,26 @@
 //! to avoid. On a finite trial a non-causal filter costs nothing (the whole
 //! trial is at hand between trials).
 //!
-//! # Why on the increment, not on `f_{j+1}`
+//! # Where it acts
 //!
-//! The survey's form filters the whole next input, `f_{j+1} = Q (f_j + L
-//! e_j)`. Here it filters only the change `Delta* = f_{j+1} - f_j`:
-//!
-//! - MILC's `f` holds the corrected reference `r`, which is the commanded
-//!   move itself (`r_0 = P_z^{-1} r_d`, mm): a low-pass on `f_{j+1}` would
-//!   cut the move's own high-frequency content in every trial and bias the
-//!   converged error (the survey's "Q trades tracking for robustness");
-//!   filtering the change leaves what the initial feedforward and earlier
-//!   trials put there untouched;
-//! - a feedforward that the update does not change comes out exactly
-//!   unchanged (`Q 0 = 0`), so a converged loop stays converged and a
-//!   constant is not filtered away at the edges;
-//! - in the stop band learning stops instead of forgetting: the
-//!   iteration's factor there tends to 1 (`f` no longer changes), so the
-//!   growth at a wrongly modelled mode is scaled down by `Q`'s attenuation
-//!   there (48 dB per octave above the cutoff) rather than removed. Over
-//!   the tens of trials of a run, with the cutoff well below the mode, that
-//!   is below the noise (`tests/robust_q.rs` runs 30 trials on
-//!   `configs/axis_x_flexible.toml`); a cutoff close to the mode is not.
+//! `ilc::law` applies it: by default on the whole learned signal (the
+//! standard form, `f_{j+1} - f_b = Q (L_u f_j + L_e e_j - f_b)`, with `f_b`
+//! the nominal feedforward `u = 0`, `r = r_d`), which contracts in the stop
+//! band whatever the model's phase there; with `q_form = "increment"` on
+//! the increment only, `f_{j+1} = f_j + Q Delta*`, which freezes the stop
+//! band instead and lets a band where the model's phase is wrong by more
+//! than 90 degrees grow slowly (`|1 - q (1 - mu)| > 1` for every `q > 0`
+//! when `Re mu > 1`; `tests/law.rs` shows it over 300 trials). See
+//! `ilc::law` for what each form gives up.
 //!
 //! Per channel: one cutoff for every channel of `f`, or one per channel
 //! (`[u, r]` for MILC; DILC's one channel `u` takes the first). What is
 //! written, and what the sidecar predicts, is after `Q`: the prediction is
-//! `e_{j+1} = e_j - H (Q Delta*)` through the model, and the cost of eq. (5)
-//! is that of the filtered update.
+//! `e_{j+1} = e_j - H (f_{j+1} - f_j)` through the model, and the cost of
+//! eq. (5) is that of the written update.
 
 use crate::error::{Error, Result};
 use crate::lti::filter::ZeroPhaseLowPass;
-use crate::lti::StateSpace;
-
-use super::model::Weights;
-use super::update::{cost, Solution};
 
 /// `Q`: one zero-phase low-pass per input channel of the learning model.
 #[derive(Debug, Clone, PartialEq)]
@@ -100,48 +82,13 @@ impl QFilter {
             .collect()
     }
 
-    /// The update as it is written: the solver's norm-optimal `sol` for
-    /// the feedforward `f` and error `e`, with its increment filtered,
-    /// `f_{j+1} = f + Q Delta*`, and the model `h`'s prediction of what
-    /// that feedforward does, `e_{j+1} = e - h (Q Delta*)` (eq. 9), with
-    /// the cost of eq. (5) for it.
-    pub fn filter_update(
-        &self,
-        h: &StateSpace,
-        w: &Weights,
-        f: &[&[f64]],
-        e: &[&[f64]],
-        sol: Solution,
-    ) -> Solution {
-        // In place, in the solver's own buffers: at N = 1e6 every copy of
-        // a channel is 8 MB (`scripts/bench.sh`, Q).
-        let Solution {
-            mut f_next,
-            mut delta,
-            mut e_pred,
-            ..
-        } = sol;
-        for (d, q) in delta.iter_mut().zip(&self.channels) {
-            q.apply_increment_in_place(d);
-        }
-        for ((next, f), d) in f_next.iter_mut().zip(f).zip(&delta) {
-            for ((n, a), b) in next.iter_mut().zip(f.iter()).zip(d) {
-                *n = a + b;
-            }
-        }
-        let inputs: Vec<&[f64]> = delta.iter().map(|d| d.as_slice()).collect();
-        let dy = h.forced_response(&inputs);
-        for ((p, e), d) in e_pred.iter_mut().zip(e).zip(&dy) {
-            for ((p, a), b) in p.iter_mut().zip(e.iter()).zip(d) {
-                *p = a - b;
-            }
-        }
-        let cost = cost(w, &e_pred, &delta, &f_next);
-        Solution {
-            f_next,
-            delta,
-            e_pred,
-            cost,
-        }
+    /// Channel `i`'s filter.
+    pub fn channel(&self, i: usize) -> &ZeroPhaseLowPass {
+        &self.channels[i]
+    }
+
+    /// The sample period the filter was designed for, s.
+    pub fn ts(&self) -> f64 {
+        self.channels[0].ts()
     }
 }

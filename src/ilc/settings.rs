@@ -61,6 +61,52 @@ pub struct LearningSection {
     /// filter (see `ilc::qfilter`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub q_cutoff_hz: Option<Weight>,
+    /// Where `Q` acts (`ilc::law`): on the whole learned signal (the
+    /// standard form, the default) or on the increment only.
+    #[serde(default, skip_serializing_if = "QForm::is_standard")]
+    pub q_form: QForm,
+    /// The learning gain `gamma_0` in (0, 1]: each trial moves the
+    /// feedforward this share of the way to the update (`ilc::law`).
+    /// Absent: 1 (the paper's full step).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gain: Option<f64>,
+    /// The non-repeating error's RMS in Q's pass band, um, `[e_c, e_z]`
+    /// (or one value for both), as `milc tune` measures it: with it, the
+    /// gain falls towards `1 / averaging_trials` once the error is down
+    /// to this floor, so that the feedforward stops taking up each
+    /// trial's noise (`ilc::law`). Absent: the gain stays `gain`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_um: Option<Weight>,
+    /// The noise-averaging horizon, trials: the smallest gain is
+    /// `1 / averaging_trials` (default [`DEFAULT_AVERAGING_TRIALS`]).
+    /// Read only with `noise_um`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub averaging_trials: Option<f64>,
+}
+
+/// Default noise-averaging horizon: the converged pass-band error is then
+/// `sqrt(1 + 1/(2M - 1)) = 1.013` times the floor (`ilc::law`), and a
+/// change of the repeating error is followed within about `M` trials.
+pub const DEFAULT_AVERAGING_TRIALS: f64 = 20.0;
+
+/// Where the robustness filter `Q` acts (`ilc::law`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum QForm {
+    /// `f_{j+1} = Q (L_u f_j + L_e e_j)` on the learned signal (Norrlof &
+    /// Gunnarsson 2002; Bristow, Tharayil & Alleyne 2006): contracts in
+    /// Q's stop band whatever the model's phase there.
+    #[default]
+    Standard,
+    /// `f_{j+1} = f_j + Q Delta*`: learning stops in the stop band instead
+    /// of forgetting; a wrongly modelled band grows slowly.
+    Increment,
+}
+
+impl QForm {
+    pub fn is_standard(&self) -> bool {
+        *self == QForm::Standard
+    }
 }
 
 impl LearningSection {
@@ -92,6 +138,45 @@ impl LearningSection {
     /// matrix is singular in double precision.
     pub fn check(&self, path: &Path) -> Result<()> {
         let l = self;
+        if let Some(g) = l.gain {
+            if !(g.is_finite() && g > 0.0 && g <= 1.0) {
+                return Err(Error::config(
+                    path,
+                    "learning.gain",
+                    format!(
+                        "must lie in (0, 1] (the share of the update taken per trial), found {}",
+                        num(g)
+                    ),
+                ));
+            }
+        }
+        if let Some(n) = l.noise_um {
+            for i in 0..2 {
+                let v = n.channel(i);
+                if !(v.is_finite() && v >= 0.0 && v < 1e6) {
+                    return Err(Error::config(
+                        path,
+                        "learning.noise_um",
+                        format!(
+                            "must be a finite RMS in um, >= 0, found {}; `milc tune` measures it",
+                            num(v)
+                        ),
+                    ));
+                }
+            }
+        }
+        if let Some(m) = l.averaging_trials {
+            if !(m.is_finite() && (1.0..=1e6).contains(&m)) {
+                return Err(Error::config(
+                    path,
+                    "learning.averaging_trials",
+                    format!(
+                        "must be a number of trials between 1 and 1e6, found {}",
+                        num(m)
+                    ),
+                ));
+            }
+        }
         for (name, w) in [("wq", l.wq), ("wr", l.wr), ("ws", l.ws)] {
             for i in 0..2 {
                 let v = w.channel(i);

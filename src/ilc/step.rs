@@ -4,6 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::law::{self, LawReport};
 use super::model::{LearningModel, Weights};
 use super::update::{Solution, Solver};
 use crate::error::Result;
@@ -39,6 +40,9 @@ pub struct StepReport {
     pub predicted: ErrorFigures,
     /// The minimised cost `J` of eq. (5).
     pub cost: f64,
+    /// What the law did: Q's form and the gain of this step (`ilc::law`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub law: Option<LawReport>,
 }
 
 /// The outcome of a step: the next feedforward and its report.
@@ -57,10 +61,14 @@ pub fn learn_step(
 ) -> Result<Step> {
     let e_c = trial.e_c();
     let e_z = trial.e_z();
+    let law;
     let (ff, pred_c, pred_z, cost) = match model.method {
         Method::Milc => {
             let (f, e): (&[&[f64]], &[&[f64]]) = (&[&trial.u, &trial.r], &[&e_c, &e_z]);
-            let sol = through_q(model, f, e, solver.solve(f, e)?);
+            let zero = vec![0.0; trial.len()];
+            let base: &[&[f64]] = &[&zero, &trial.r_d];
+            let (sol, rep) = through_law(model, base, f, e, solver.solve(f, e)?);
+            law = rep;
             let mut f = sol.f_next.into_iter();
             let u = f.next().unwrap_or_default();
             let r = f.next().unwrap_or_default();
@@ -82,7 +90,9 @@ pub fn learn_step(
         Method::Dilc => {
             // DILC keeps r = r_d (App. B) and learns u from e_z alone.
             let (f, e): (&[&[f64]], &[&[f64]]) = (&[&trial.u], &[&e_z]);
-            let sol = through_q(model, f, e, solver.solve(f, e)?);
+            let zero = vec![0.0; trial.len()];
+            let (sol, rep) = through_law(model, &[&zero], f, e, solver.solve(f, e)?);
+            law = rep;
             let du = &sol.delta[0];
             let pc = match &model.motor {
                 Some(pm_s) => {
@@ -119,16 +129,33 @@ pub fn learn_step(
         measured: ErrorFigures::from_errors_mm(&e_c, &e_z),
         predicted: ErrorFigures::from_errors_mm(&pred_c, &pred_z),
         cost,
+        law,
     };
     Ok(Step { ff, report })
 }
 
-/// The update as written: with a robustness filter (`[learning]
-/// q_cutoff_hz`), the increment filtered and the prediction and cost of
-/// the filtered feedforward (`ilc::qfilter`); otherwise the solver's.
-fn through_q(model: &LearningModel, f: &[&[f64]], e: &[&[f64]], sol: Solution) -> Solution {
-    match &model.q {
-        Some(q) => q.filter_update(&model.h, &model.weights, f, e, sol),
-        None => sol,
+/// The update as written: through the law (`ilc::law`: Q in its form,
+/// the gain), with the prediction and cost of the written feedforward; the
+/// solver's own update when the law is the paper's plain one.
+fn through_law(
+    model: &LearningModel,
+    base: &[&[f64]],
+    f: &[&[f64]],
+    e: &[&[f64]],
+    sol: Solution,
+) -> (Solution, Option<LawReport>) {
+    if model.law.is_plain(model.q.as_ref()) {
+        return (sol, None);
     }
+    let (sol, rep) = law::apply(
+        &model.law,
+        model.q.as_ref(),
+        &model.h,
+        &model.weights,
+        base,
+        f,
+        e,
+        sol,
+    );
+    (sol, Some(rep))
 }

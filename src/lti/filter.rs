@@ -138,6 +138,11 @@ impl ZeroPhaseLowPass {
         })
     }
 
+    /// The sample period, s.
+    pub fn ts(&self) -> f64 {
+        self.ts
+    }
+
     /// The -3 dB frequency of the zero-phase filter, Hz.
     pub fn cutoff_hz(&self) -> f64 {
         self.cutoff_hz

@@ -1,0 +1,273 @@
+//! The learning law as it is played on a machine: the norm-optimal update
+//! of eq. (5) (the solver's `Delta*`), the robustness filter `Q` in the
+//! standard form, and a learning gain that falls once the repeating error
+//! is learned, so that the feedforward stops taking up each trial's noise.
+//!
+//! # The law
+//!
+//! With `f_b` the feedforward the loop plays without learning (`u = 0`,
+//! `r = r_d`: the nominal loop) and `l_j = f_j - f_b` what has been
+//! learned,
+//!
+//! ```text
+//! F_j     = f_b + Q (l_j + Delta*_j)          (standard form, the default)
+//! F_j     = f_j + Q Delta*_j                  (q_form = "increment")
+//! f_{j+1} = f_j + gamma_j (F_j - f_j)         (gain gamma_j in (0, 1])
+//! ```
+//!
+//! `l_j + Delta*_j = L_u f_j + L_e e_j - f_b` is the paper's update
+//! (eqs. 7-8) less the nominal feedforward, so with `gamma = 1` the
+//! standard form is `f_{j+1} - f_b = Q (L_u f_j + L_e e_j - f_b)`, the
+//! robust ILC law of Norrlöf & Gunnarsson ("Time and frequency domain
+//! convergence properties in iterative learning control", Int. J. Control
+//! 75(14), 2002) and Bristow, Tharayil & Alleyne ("A survey of iterative
+//! learning control", IEEE CSM 26(3), 2006, eq. 12). `Q` is the zero-phase
+//! low-pass of `ilc::qfilter` with the edges of
+//! [`ZeroPhaseLowPass::apply_increment`]: zero before the start (the axis
+//! at rest in the nominal loop), the last value held after the end (a
+//! static correction passes at full gain).
+//!
+//! # Why the standard form
+//!
+//! At a frequency where the update alone has the factor `mu` (the
+//! eigenvalue of `T_f = L_u - L_e G` for the true loop `G`; `mu = 0` where
+//! the model is exact), the standard form has `q mu` and the increment form
+//! `1 - q (1 - mu)`. Where the model's phase is off by more than 90 degrees
+//! (a mode or a delay it lacks) `|mu| > 1`, and:
+//!
+//! - standard form: `|q mu| < 1` as soon as `q < 1/|mu|`: in the stop band
+//!   the learned signal is forgotten and the iteration contracts,
+//!   whatever the model's phase there;
+//! - increment form: `|1 - q (1 - mu)| > 1` for every `q > 0` when
+//!   `Re mu > 1`: `Q` slows the growth but never stops it.
+//!
+//! What the standard form gives up: its fixed point is
+//! `l_inf = q L_e e_d / (1 - q + q lambda)` per frequency (`lambda = 1 -
+//! mu`), so the converged error is `e_d (1 - q) / (1 - q + q lambda)`: in
+//! the pass band (`q = 1`) zero as without `Q`, in the stop band (`q = 0`)
+//! the error of the nominal loop without learning, and between them a
+//! share of it. With the 4th-order Butterworth passed forward and
+//! backward (`q = 1/(1 + (f/f_c)^8)`), `1 - q` is 0.4 % at half the cutoff
+//! and 50 % at the cutoff: learn below the cutoff, not at it.
+//!
+//! # The gain, and noise
+//!
+//! A trial's error is the repeating error plus the trial's own noise `n_j`
+//! (encoder noise and quantisation, vibration, drift). At `gamma = 1` the
+//! update copies `n_j` into `f_{j+1}` (the model's inverse of it, in the
+//! pass band), and the next trial's error carries `n_{j+1} - n_j`: sqrt 2
+//! of the floor, and the feedforward's content at the noise's frequencies
+//! grows. With `gamma`, the learned noise is an exponential average over
+//! about `1/gamma` trials: in the pass band, where the model is right, the
+//! error's non-repeating variance is `sigma^2 (1 + gamma / (2 - gamma))`.
+//!
+//! The gain is chosen per trial as the Wiener (James-Stein) shrinkage of
+//! the measured error towards zero: with `P_j` the pass-band mean square
+//! of this trial's error and `sigma^2` that of the noise alone
+//! (`[learning] noise_um`, which `milc tune` measures),
+//!
+//! ```text
+//! gamma_j = clamp(1 - sigma^2 / P_j,  1 / M,  gamma_0)
+//! ```
+//!
+//! (`M = averaging_trials`, `gamma_0 = gain`): the optimal scalar
+//! weight of a measurement `d + n` of the repeating part `d` is
+//! `|d|^2 / (|d|^2 + sigma^2)`, and `|d|^2 ~ P_j - sigma^2`. While the
+//! repeating error is well above the floor the gain is `gamma_0`
+//! (learning at full speed); once it is down to the floor the gain falls
+//! to `1/M` and noise is averaged over `M` trials; when the repeating error
+//! changes (a thermal drift, the lead error growing with wear, a changed
+//! load) `P_j` rises and the gain with it. This is the stochastic
+//! approximation route of Butcher, Karimi & Longchamp ("A statistical
+//! analysis of certain iterative learning control algorithms", Int. J.
+//! Control 81(1), 2008), who show that a gain decreasing to zero makes
+//! the learned input converge to the noise-free optimum, with the gain
+//! taken from the data instead of a fixed `1/j` schedule, which would stop
+//! following a repeating error that changes.
+//!
+//! Stability does not depend on the gains: the map of one trial is
+//! `(1 - gamma) I + gamma T` (`T` the map at `gamma = 1`), whose
+//! eigenvalues `1 - gamma + gamma mu` lie inside the unit circle for every
+//! `gamma` in (0, 1] when those of `T` do, and all these maps commute, so
+//! any sequence of gains converges where `T` does (`milc certify`).
+
+use serde::{Deserialize, Serialize};
+
+use super::model::Weights;
+use super::qfilter::QFilter;
+use super::settings::{LearningSection, Method, QForm, DEFAULT_AVERAGING_TRIALS};
+use super::update::{cost, Solution};
+use crate::lti::filter::ZeroPhaseLowPass;
+use crate::lti::StateSpace;
+use crate::metrics::UM_PER_MM;
+
+/// The law's settings beside the model and its weights.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Law {
+    pub form: QForm,
+    /// `gamma_0`, the largest gain.
+    pub gain: f64,
+    /// The smallest gain, `1 / averaging_trials`.
+    pub min_gain: f64,
+    /// The pass-band RMS of the non-repeating error per error channel of
+    /// the model, mm; `None`: the gain stays `gamma_0`.
+    pub noise_mm: Option<Vec<f64>>,
+}
+
+impl Default for Law {
+    /// The paper's law: full step, no noise model.
+    fn default() -> Self {
+        Law {
+            form: QForm::Standard,
+            gain: 1.0,
+            min_gain: 1.0 / DEFAULT_AVERAGING_TRIALS,
+            noise_mm: None,
+        }
+    }
+}
+
+impl Law {
+    /// From `[learning]`, for the error channels of `method` (MILC
+    /// `[e_c, e_z]`, DILC `[e_z]`).
+    pub fn new(method: Method, l: &LearningSection) -> Self {
+        let noise_mm = l.noise_um.map(|n| match method {
+            Method::Milc => vec![n.channel(0) / UM_PER_MM, n.channel(1) / UM_PER_MM],
+            Method::Dilc => vec![n.channel(1) / UM_PER_MM],
+        });
+        Law {
+            form: l.q_form,
+            gain: l.gain.unwrap_or(1.0),
+            min_gain: 1.0 / l.averaging_trials.unwrap_or(DEFAULT_AVERAGING_TRIALS),
+            noise_mm,
+        }
+    }
+
+    /// True for the paper's law with no filter: the solver's update as it is.
+    pub fn is_plain(&self, q: Option<&QFilter>) -> bool {
+        q.is_none() && self.gain == 1.0 && self.noise_mm.is_none()
+    }
+}
+
+/// What the law did in one step (in the sidecar, `law`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LawReport {
+    /// `standard` or `increment`.
+    pub q_form: QForm,
+    /// The gain `gamma_j` this step used.
+    pub gain: f64,
+    /// This trial's error RMS in Q's pass band, um, per error channel.
+    pub passband_rms_um: Vec<f64>,
+    /// The configured noise floor (`noise_um`), per error channel, when set.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_um: Option<Vec<f64>>,
+}
+
+/// The step as written: the solver's norm-optimal `sol` for the
+/// feedforward `f`, nominal feedforward `base` and error `e`, through the
+/// law (module doc), with the model `h`'s prediction of what the written
+/// feedforward does, `e_{j+1} = e_j - h (f_{j+1} - f_j)` (eq. 9), and the
+/// cost of eq. (5) for it.
+#[allow(clippy::too_many_arguments)]
+pub fn apply(
+    law: &Law,
+    q: Option<&QFilter>,
+    h: &StateSpace,
+    w: &Weights,
+    base: &[&[f64]],
+    f: &[&[f64]],
+    e: &[&[f64]],
+    sol: Solution,
+) -> (Solution, LawReport) {
+    let passband = passband_ms(q, e);
+    let gain = match &law.noise_mm {
+        Some(sigma) => {
+            let p: f64 = w.q.iter().zip(&passband).map(|(wq, ms)| wq * ms).sum();
+            let s2: f64 = w.q.iter().zip(sigma).map(|(wq, s)| wq * s * s).sum();
+            let g = if p > 0.0 { 1.0 - s2 / p } else { 0.0 };
+            g.clamp(law.min_gain.min(law.gain), law.gain)
+        }
+        None => law.gain,
+    };
+    let report = LawReport {
+        q_form: law.form,
+        gain,
+        passband_rms_um: passband.iter().map(|m| m.sqrt() * UM_PER_MM).collect(),
+        noise_um: law
+            .noise_mm
+            .as_ref()
+            .map(|s| s.iter().map(|v| v * UM_PER_MM).collect()),
+    };
+    if q.is_none() && gain == 1.0 {
+        return (sol, report);
+    }
+    // In place, in the solver's own buffers: at N = 1e6 every copy of a
+    // channel is 8 MB (`scripts/bench.sh`).
+    let Solution {
+        mut f_next,
+        mut delta,
+        mut e_pred,
+        ..
+    } = sol;
+    // F_j per channel, then f_{j+1} = f + gain (F - f); `delta` is the
+    // change written.
+    for (i, (next, d)) in f_next.iter_mut().zip(delta.iter_mut()).enumerate() {
+        if let Some(q) = q {
+            let qi = q.channel(i);
+            match law.form {
+                QForm::Standard => {
+                    // next = f + Delta*: Q acts on next - base.
+                    for (n, b) in next.iter_mut().zip(base[i]) {
+                        *n -= b;
+                    }
+                    qi.apply_increment_in_place(next);
+                    for (n, b) in next.iter_mut().zip(base[i]) {
+                        *n += b;
+                    }
+                }
+                QForm::Increment => {
+                    qi.apply_increment_in_place(d);
+                    for ((n, a), b) in next.iter_mut().zip(f[i].iter()).zip(d.iter()) {
+                        *n = a + b;
+                    }
+                }
+            }
+        }
+        for ((n, a), d) in next.iter_mut().zip(f[i].iter()).zip(d.iter_mut()) {
+            *d = gain * (*n - a);
+            *n = a + *d;
+        }
+    }
+    let inputs: Vec<&[f64]> = delta.iter().map(|d| d.as_slice()).collect();
+    let dy = h.forced_response(&inputs);
+    for ((p, e), d) in e_pred.iter_mut().zip(e).zip(&dy) {
+        for ((p, a), b) in p.iter_mut().zip(e.iter()).zip(d) {
+            *p = a - b;
+        }
+    }
+    let cost = cost(w, &e_pred, &delta, &f_next);
+    (
+        Solution {
+            f_next,
+            delta,
+            e_pred,
+            cost,
+        },
+        report,
+    )
+}
+
+/// The mean square of each error channel in Q's pass band (the lowest
+/// channel cutoff), mm^2; the whole band without Q.
+fn passband_ms(q: Option<&QFilter>, e: &[&[f64]]) -> Vec<f64> {
+    let ms = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64;
+    let lp = q.and_then(|q| {
+        let fc = q.cutoffs_hz().into_iter().fold(f64::INFINITY, f64::min);
+        ZeroPhaseLowPass::new(fc, q.ts()).ok()
+    });
+    e.iter()
+        .map(|v| match &lp {
+            Some(lp) => ms(&lp.apply(v)),
+            None => ms(v),
+        })
+        .collect()
+}
