@@ -37,5 +37,6 @@ pub mod run;
 pub mod signal;
 pub mod sim;
 pub mod trajectory;
+pub mod tune;
 
 pub use error::{Error, Result};

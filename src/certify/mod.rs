@@ -111,6 +111,10 @@ pub const MARGIN_DIRECTIONS: usize = 8;
 /// the relative error of `P_z` there): they are left out and named.
 pub const MAX_STD_REL: f64 = 0.2;
 
+/// Largest growth `max_{k <= K} ||T^k||` of the weighted error map a
+/// certified line may show within the trial budget (`milc tune`).
+pub const GROWTH_LIMIT: f64 = 1.1;
+
 /// Where the robustness filter acts in the update.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -215,7 +219,7 @@ fn diag(v: &[f64]) -> CMat {
 
 /// Largest singular value; closed form for 1x1 and 2x2 (the eigenvalues
 /// of `M^* M` from its trace `||M||_F^2` and determinant `|det M|^2`).
-fn sv_max(m: &CMat) -> f64 {
+pub fn sv_max(m: &CMat) -> f64 {
     match (m.nrows(), m.ncols()) {
         (1, 1) => m[(0, 0)].norm(),
         (2, 2) => {
@@ -234,7 +238,7 @@ fn sv_max(m: &CMat) -> f64 {
 }
 
 /// Spectral radius of a 1x1 or 2x2 complex matrix (closed form).
-fn spectral_radius(m: &CMat) -> f64 {
+pub fn spectral_radius(m: &CMat) -> f64 {
     if m.nrows() == 1 {
         return m[(0, 0)].norm();
     }

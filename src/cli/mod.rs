@@ -14,6 +14,7 @@ mod learn;
 mod report;
 mod simulate;
 mod trajectory;
+mod tune;
 
 /// Norm-optimal iterative learning control (MILC / DILC) for flexible CNC feed drives.
 #[derive(Debug, Parser)]
@@ -41,6 +42,8 @@ pub enum Command {
     Simulate(simulate::Args),
     /// Write a jerk-limited S-curve reference, forward then backward (Figure 8).
     Trajectory(trajectory::Args),
+    /// Choose [learning] (filter cutoff, gain, noise floor) from a measured FRF and trials.
+    Tune(tune::Args),
     /// RMS and MAX of e_z, e_c and u_c per iteration, tables like Table 1, SVG figures.
     Report(report::Args),
 }
@@ -65,6 +68,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Simulate(a) => simulate::run(a),
         Command::Trajectory(a) => trajectory::run(a),
         Command::Report(a) => report::run(a),
+        Command::Tune(a) => tune::run(a),
     }
 }
 

@@ -5,9 +5,10 @@
 //!
 //! # The law
 //!
-//! With `f_b` the feedforward the loop plays without learning (`u = 0`,
-//! `r = r_d`: the nominal loop) and `l_j = f_j - f_b` what has been
-//! learned,
+//! With `f_b` the feedforward the loop plays without learning (`milc
+//! init`'s `ff_00`: `u = 0` and, for MILC, the model's inverse
+//! `r_0 = P_z^{-1} r_d`; `r_d` when learning from a model file, which has no
+//! `P_z`) and `l_j = f_j - f_b` what has been learned,
 //!
 //! ```text
 //! F_j     = f_b + Q (l_j + Delta*_j)          (standard form, the default)
@@ -45,8 +46,11 @@
 //! `l_inf = q L_e e_d / (1 - q + q lambda)` per frequency (`lambda = 1 -
 //! mu`), so the converged error is `e_d (1 - q) / (1 - q + q lambda)`: in
 //! the pass band (`q = 1`) zero as without `Q`, in the stop band (`q = 0`)
-//! the error of the nominal loop without learning, and between them a
-//! share of it. With the 4th-order Butterworth passed forward and
+//! the error of the nominal feedforward `f_b` (the model's inverse: what
+//! the axis plays before any learning), and between them a share of it.
+//! With `f_b = r_d` instead, the stop band would also lose the inverse's
+//! deflection compensation: on `configs/axis_x_flexible.toml` at an 86 Hz
+//! cutoff RMS e_z(30) 0.18 um against 0.075 um. With the 4th-order Butterworth passed forward and
 //! backward (`q = 1/(1 + (f/f_c)^8)`), `1 - q` is 0.4 % at half the cutoff
 //! and 50 % at the cutoff: learn below the cutoff, not at it.
 //!

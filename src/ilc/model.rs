@@ -67,6 +67,10 @@ pub struct LearningModel {
     pub q: Option<QFilter>,
     /// Q's form and the learning gain (`ilc::law`).
     pub law: Law,
+    /// MILC from a config: `P_z`, for the standard form's nominal
+    /// feedforward `r_0 = P_z^{-1} r_d` (`ilc::law`); `None` from a model
+    /// file, where `r_d` stands in.
+    pub pz: Option<StateSpace>,
 }
 
 impl LearningModel {
@@ -90,6 +94,7 @@ impl LearningModel {
             weights: Weights::for_method(method, learning),
             q,
             law: Law::new(method, learning),
+            pz: (method == Method::Milc).then(|| blocks.pz.clone()),
         })
     }
 

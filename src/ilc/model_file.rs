@@ -192,6 +192,7 @@ impl ModelFile {
                 },
                 None => Law::default(),
             },
+            pz: None,
         };
         let (ni, no) = (model.h.n_inputs(), model.h.n_outputs());
         let want = match mf.method {

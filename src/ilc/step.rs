@@ -66,7 +66,8 @@ pub fn learn_step(
         Method::Milc => {
             let (f, e): (&[&[f64]], &[&[f64]]) = (&[&trial.u, &trial.r], &[&e_c, &e_z]);
             let zero = vec![0.0; trial.len()];
-            let base: &[&[f64]] = &[&zero, &trial.r_d];
+            let r_0 = nominal_reference(model, &trial.r_d)?;
+            let base: &[&[f64]] = &[&zero, r_0.as_deref().unwrap_or(&trial.r_d)];
             let (sol, rep) = through_law(model, base, f, e, solver.solve(f, e)?);
             law = rep;
             let mut f = sol.f_next.into_iter();
@@ -132,6 +133,24 @@ pub fn learn_step(
         law,
     };
     Ok(Step { ff, report })
+}
+
+/// MILC's nominal reference for the standard form, `r_0 = P_z^{-1} r_d`
+/// as `milc init` writes it (`ilc::inverse`), so that the stop band keeps
+/// the model's inverse instead of falling back to `r_d`; only when the law
+/// filters the whole signal (`None`: not needed, or no `P_z`).
+fn nominal_reference(model: &LearningModel, r_d: &[f64]) -> Result<Option<Vec<f64>>> {
+    if model.q.is_none() || model.law.form != crate::ilc::QForm::Standard {
+        return Ok(None);
+    }
+    let Some(pz) = &model.pz else {
+        return Ok(None);
+    };
+    let p0 = super::inverse::origin(r_d);
+    let dev: Vec<f64> = r_d.iter().map(|v| v - p0).collect();
+    let mut r = super::inverse::inverse_reference(pz, &dev)?;
+    r.iter_mut().for_each(|v| *v += p0);
+    Ok(Some(r))
 }
 
 /// The update as written: through the law (`ilc::law`: Q in its form,
