@@ -240,17 +240,33 @@ fn q_increment_holds_its_end_level_and_starts_from_rest() {
     );
 }
 
-/// Q on the increment: an update that changes nothing (a trial without
-/// error, `ws = 0`, so the norm-optimal increment is exactly 0) writes the
-/// feedforward it played, bit for bit, with Q on. A filter on `f_{j+1}`
-/// instead would low-pass the corrected reference itself (the move's edges).
+/// An update that changes nothing (a trial without error, `ws = 0`, so
+/// the norm-optimal increment is exactly 0):
+///
+/// - with Q on the increment (`q_form = "increment"`) it writes the
+///   feedforward it played, bit for bit, whatever that holds;
+/// - in the standard form (the default) Q acts on what was learned,
+///   `f - f_b` (`f_b` = `milc init`'s feedforward: `u = 0`, `r = P_z^{-1}
+///   r_d`): the nominal `r` comes out bit for bit (nothing learned in it),
+///   while a step learned in `u` comes out as `Q` of it, the same numbers
+///   as the zero-phase filter alone gives (the standard form's fixed point
+///   forgets the stop band: `ilc::law`).
 #[test]
 fn unchanged_feedforward_comes_out_unchanged() {
+    for form in ["increment", "standard"] {
+        unchanged_in_form(form);
+    }
+}
+
+fn unchanged_in_form(form: &str) {
     use milc::ilc::step::learn_step;
     use milc::ilc::Solver;
     let text = std::fs::read_to_string(root().join("configs/axis_x.toml"))
         .unwrap()
-        .replace("ws = 20.0", "ws = 0.0\nq_cutoff_hz = 100.0");
+        .replace(
+            "ws = 20.0",
+            &format!("ws = 0.0\nq_cutoff_hz = 100.0\nq_form = \"{form}\""),
+        );
     let cfg_path = Path::new("axis.toml");
     let cfg = milc::config::AxisConfig::parse(&text, cfg_path).unwrap();
     let blocks = cfg.blocks().unwrap();
@@ -288,8 +304,23 @@ fn unchanged_feedforward_comes_out_unchanged() {
         let kind = milc::ilc::settings::Solver::Riccati;
         let solver = Solver::new(kind, &model.h, &model.weights, trial.len()).unwrap();
         let step = learn_step(&model, kind, &solver, &trial).unwrap();
-        assert_eq!(step.ff.u, trial.u, "{method:?}: u changed");
-        assert_eq!(step.ff.r, trial.r, "{method:?}: r changed");
+        assert_eq!(step.ff.r, trial.r, "{form} {method:?}: r changed");
+        if form == "increment" {
+            assert_eq!(step.ff.u, trial.u, "{form} {method:?}: u changed");
+        } else {
+            let want = ZeroPhaseLowPass::new(100.0, TS)
+                .unwrap()
+                .apply_increment(&trial.u);
+            assert!(
+                rel_diff(&step.ff.u, &want) < 1e-12,
+                "{method:?}: u is not Q u: {}",
+                rel_diff(&step.ff.u, &want)
+            );
+            assert!(
+                rel_diff(&step.ff.u, &trial.u) > 1e-3,
+                "the step passed unfiltered"
+            );
+        }
     }
     // And the filter of a zero increment is exactly zero.
     let qf = QFilter::new(&[100.0], 2, TS).unwrap();

@@ -93,6 +93,9 @@ pub struct ModelFile {
     /// The robustness filter's cutoff per input channel, Hz (absent: none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub q_cutoff_hz: Option<Vec<f64>>,
+    /// MILC: `P_z`, for the standard form's nominal `r_0 = P_z^{-1} r_d`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pz: Option<Matrices>,
     /// The law (`ilc::law`) when it is not the paper's plain update.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub law: Option<LawFile>,
@@ -113,6 +116,7 @@ impl ModelFile {
             h: Matrices::from_ss(&model.h),
             motor: model.motor.as_ref().map(Matrices::from_ss),
             q_cutoff_hz: model.q.as_ref().map(|q| q.cutoffs_hz()),
+            pz: model.pz.as_ref().map(Matrices::from_ss),
             law: (model.law != Law::default()).then(|| LawFile {
                 q_form: model.law.form,
                 gain: model.law.gain,
@@ -192,7 +196,10 @@ impl ModelFile {
                 },
                 None => Law::default(),
             },
-            pz: None,
+            pz: match &mf.pz {
+                Some(m) => Some(m.to_ss(mf.ts).map_err(bad)?),
+                None => None,
+            },
         };
         let (ni, no) = (model.h.n_inputs(), model.h.n_outputs());
         let want = match mf.method {
