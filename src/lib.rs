@@ -21,6 +21,7 @@
 //! cascaded loop, eqs. 10, 40-42), [`ilc`] (learning models, weights, the
 //! update, the inverse `r_0 = P_z^{-1} r_d`), [`io`] (files).
 
+pub mod actuator;
 pub mod certify;
 pub mod config;
 pub mod error;

@@ -178,6 +178,7 @@ impl ResolvedConfig {
             source_text: Some(self.text.clone()),
             config_digest: Some(cfg.digest()),
             trace: cfg.trace.clone(),
+            bandwidth_hz: blocks.position_bandwidth_hz().ok(),
         })
     }
 }

@@ -31,6 +31,7 @@ use super::model::LearningModel;
 use super::step::{learn_step, StepReport};
 use super::update::Solver;
 use super::SolverKind;
+use crate::actuator::ActuatorReport;
 use crate::error::{Error, Result};
 use crate::io::files::{average_trials, first_mismatch, Averaging};
 use crate::io::naming::trial_index;
@@ -60,6 +61,9 @@ pub struct Settings {
     pub config_digest: Option<String>,
     /// `[trace]`: the trials are the machine's trace exports, read through this mapping.
     pub trace: Option<TraceMapping>,
+    /// The position loop's -3 dB bandwidth, Hz: the band edge of the
+    /// actuator figures ([`crate::actuator`]); unknown from a model file.
+    pub bandwidth_hz: Option<f64>,
 }
 
 /// A recorded trial and the feedforward it played (when that is known).
@@ -105,6 +109,10 @@ pub struct Sidecar<'a> {
     pub guard: &'a GuardReport,
     /// The feedforward limits' findings.
     pub limits: &'a LimitReport,
+    /// `tau` and `u` of the trial, `u` of the next feedforward: RMS, MAX,
+    /// RMS above the bandwidth and above 200 Hz ([`crate::actuator`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub actuator: Option<&'a ActuatorReport>,
 }
 
 /// The outcome of an iteration.
@@ -127,6 +135,8 @@ pub struct Outcome {
     pub warnings: Vec<String>,
     /// How each trial was read from a trace (empty for milc's own CSV).
     pub trace: Vec<TraceReport>,
+    /// What the trial and the next feedforward ask of the actuator.
+    pub actuator: Option<ActuatorReport>,
 }
 
 /// The feedforward `ff_NN.csv` played in `trial_NN[x].csv`, if it is beside it.
@@ -547,6 +557,7 @@ pub fn iterate(
     if limit_report.clipped {
         step.report.predicted = limits::predicted_errors(&s.model, &trial, &step.ff);
     }
+    let actuator = Some(ActuatorReport::new(&trial, &step.ff.u, s.bandwidth_hz));
     Ok(Outcome {
         ff: step.ff,
         report: step.report,
@@ -559,6 +570,7 @@ pub fn iterate(
         plausibility,
         warnings,
         trace: Vec::new(),
+        actuator,
     })
 }
 
@@ -575,6 +587,7 @@ impl Outcome {
             averaging: self.averaging.as_ref(),
             guard: &self.guard,
             limits: &self.limits,
+            actuator: self.actuator.as_ref(),
         };
         let mut v = serde_json::to_vec_pretty(&sidecar).expect("the sidecar serialises");
         v.push(b'\n');
@@ -662,6 +675,7 @@ impl Outcome {
             "predicted    {:>10.4} {:>10.4} {:>10.4} {:>10.4}",
             p.rms_e_z_um, p.max_e_z_um, p.rms_e_c_um, p.max_e_c_um
         );
+        s.extend(self.actuator.as_ref().map(ActuatorReport::text));
         s
     }
 }
@@ -690,6 +704,7 @@ impl Settings {
             source_text: None,
             config_digest: None,
             trace: None,
+            bandwidth_hz: None,
         }
     }
 }
