@@ -1,5 +1,6 @@
 //! All integration tests in one binary (saves link time on small CI machines).
 
+mod actuator;
 mod alignment;
 mod bad_input;
 mod certify;

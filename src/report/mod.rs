@@ -27,6 +27,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+use crate::actuator::ActuatorFigures;
 use crate::error::{Error, Result};
 use crate::io::table::read_csv;
 use crate::metrics::{max_abs, rms, UM_PER_MM};
@@ -51,6 +52,13 @@ pub struct IterationFigures {
     /// known; absent otherwise.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub rms_u_c: Option<f64>,
+    /// What the trial asked of the actuator ([`crate::actuator`]): RMS, MAX
+    /// and RMS above the position loop's bandwidth (known with a
+    /// configuration) and above 200 Hz, of the force command `tau` (cmd,
+    /// when recorded) and of the feedforward `u` (mm/s); absent for a trial
+    /// without a `u` column.
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    pub actuator: Option<ActuatorFigures>,
     /// The trial file (the first of the repeats, when there are several).
     pub file: String,
     /// Repeated trials of this iteration (`trial_NNa.csv`, `trial_NNb.csv`,
@@ -266,6 +274,10 @@ pub struct TrialSignals {
     pub e_c: Vec<f64>,
     /// The feedback effort, mm/s, when known.
     pub u_c: Option<Vec<f64>>,
+    /// The feedforward played, mm/s, when the trial has the column.
+    pub u: Option<Vec<f64>>,
+    /// The force command, cmd, when the trial records it.
+    pub tau: Option<Vec<f64>>,
 }
 
 impl TrialSignals {
@@ -297,10 +309,12 @@ impl TrialSignals {
                 e_z,
                 e_c,
                 u_c,
+                u: Some(t.u.clone()),
+                tau: t.tau,
             };
             return Ok((signals, [t.r_d, t.r, t.u], Some(rep)));
         }
-        let mut t = read_csv(path, &["t", "r_d", "r", "y_m", "y_t"], &["u_c", "u"])?;
+        let mut t = read_csv(path, &["t", "r_d", "r", "y_m", "y_t"], &["u_c", "u", "tau"])?;
         let ts = t.check_time(None)?;
         let r_d = t.take("r_d").unwrap_or_default();
         let r = t.take("r").unwrap_or_default();
@@ -311,8 +325,9 @@ impl TrialSignals {
         let u_c = t
             .take("u_c")
             .or_else(|| kpp.map(|k| e_c.iter().map(|e| k * e).collect()));
-        let u = t.take("u").unwrap_or_default();
-        let played = [r_d.clone(), r, u];
+        let u = t.take("u");
+        let tau = t.take("tau");
+        let played = [r_d.clone(), r, u.clone().unwrap_or_default()];
         Ok((
             TrialSignals {
                 ts,
@@ -320,6 +335,8 @@ impl TrialSignals {
                 e_z,
                 e_c,
                 u_c,
+                u,
+                tau,
             },
             played,
             None,
@@ -391,6 +408,14 @@ impl TrialSignals {
                 }
                 _ => None,
             };
+            // `u` is the same in every repeat (checked above); `tau` averages as `learn` averages it.
+            acc.tau = match (acc.tau.take(), t.tau) {
+                (Some(mut a), Some(b)) => {
+                    add(&mut a, &b);
+                    Some(a)
+                }
+                _ => None,
+            };
         }
         let k = paths.len() as f64;
         if k > 1.0 {
@@ -400,12 +425,21 @@ impl TrialSignals {
             if let Some(u) = acc.u_c.as_mut() {
                 scale(u);
             }
+            if let Some(tau) = acc.tau.as_mut() {
+                scale(tau);
+            }
         }
         Ok((acc, identical))
     }
 
-    /// The figures of this trial.
-    pub fn figures(&self, iteration: u32, file: &Path) -> IterationFigures {
+    /// The figures of this trial; `bandwidth_hz`, the position loop's, is
+    /// the band edge of the actuator figures.
+    pub fn figures(
+        &self,
+        iteration: u32,
+        file: &Path,
+        bandwidth_hz: Option<f64>,
+    ) -> IterationFigures {
         IterationFigures {
             iteration,
             rms_e_z_um: rms(&self.e_z) * UM_PER_MM,
@@ -413,6 +447,10 @@ impl TrialSignals {
             rms_e_c_um: rms(&self.e_c) * UM_PER_MM,
             max_e_c_um: max_abs(&self.e_c) * UM_PER_MM,
             rms_u_c: self.u_c.as_deref().map(rms),
+            actuator: self
+                .u
+                .as_deref()
+                .map(|u| ActuatorFigures::of(u, self.tau.as_deref(), self.ts, bandwidth_hz)),
             file: file.display().to_string(),
             repeats: vec![],
             samples: self.e_z.len(),
@@ -447,7 +485,7 @@ fn read_run(dir: &Path, reading: &Reading) -> Result<(RunReport, Vec<(String, bo
                 for ((nn, group), slot) in fs.iter().zip(rs.iter_mut()) {
                     *slot = Some(TrialSignals::read_group_spread(group, reading).map(
                         |(t, same)| {
-                            let mut f = t.figures(*nn, &group[0]);
+                            let mut f = t.figures(*nn, &group[0], reading.bandwidth_hz);
                             if group.len() > 1 {
                                 f.repeats = group.iter().map(|p| p.display().to_string()).collect();
                             }

@@ -22,6 +22,9 @@ pub struct Reading {
     pub kpp: Option<f64>,
     /// `[trace]`: the trials are trace exports.
     pub trace: Option<TraceReading>,
+    /// The position loop's -3 dB bandwidth, Hz: the band edge of the
+    /// actuator figures (known with a configuration).
+    pub bandwidth_hz: Option<f64>,
 }
 
 /// A `[trace]` mapping with what cutting a trace needs.
@@ -38,22 +41,35 @@ pub struct TraceReading {
 impl Reading {
     /// Only `kpp` (milc's own CSV files).
     pub fn with_kpp(kpp: Option<f64>) -> Self {
-        Reading { kpp, trace: None }
+        Reading {
+            kpp,
+            trace: None,
+            bandwidth_hz: None,
+        }
     }
 
-    /// From the run's configuration: its `kpp`, and its `[trace]` when it has one.
+    /// From the run's configuration: its `kpp`, its position loop's
+    /// bandwidth, and its `[trace]` when it has one.
     pub fn from_config(cfg: &AxisConfig) -> Result<Self> {
+        // A plant that cannot be formed leaves the band edge unknown (the
+        // error figures need no plant); a trace cannot be read without it.
+        let blocks = cfg.blocks();
+        let bandwidth_hz = blocks
+            .as_ref()
+            .ok()
+            .and_then(|b| b.position_bandwidth_hz().ok());
         let trace = match &cfg.trace {
             Some(m) => Some(TraceReading {
                 mapping: m.clone(),
                 ts: cfg.ts(),
-                predictor: Some(crate::ilc::model::milc_model(&cfg.blocks()?)?),
+                predictor: Some(crate::ilc::model::milc_model(&blocks?)?),
             }),
             None => None,
         };
         Ok(Reading {
             kpp: Some(cfg.controller.kpp),
             trace,
+            bandwidth_hz,
         })
     }
 }

@@ -1,8 +1,8 @@
 //! `--format markdown`: GitHub tables, for READMEs and reports.
 
 use super::{
-    comparison_cells, comparison_header, comparison_title, iteration_cells, Exporter,
-    ITERATION_HEADERS,
+    band_note, comparison_cells, comparison_header, comparison_title, iteration_cells,
+    iteration_header, Exporter,
 };
 use crate::error::Result;
 use crate::report::Report;
@@ -33,10 +33,12 @@ fn table(header: &[String], rows: &[Vec<String>]) -> String {
 impl Exporter for MarkdownExporter {
     fn serialize(&self, report: &Report) -> Result<Vec<u8>> {
         let mut out = String::new();
-        let header: Vec<String> = ITERATION_HEADERS.iter().map(|s| s.to_string()).collect();
         for run in &report.runs {
             out.push_str(&format!("### {}\n\n", run.dir.replace('|', "\\|")));
-            out.push_str(&table(&header, &iteration_cells(run)));
+            out.push_str(&table(&iteration_header(run), &iteration_cells(run)));
+            if let Some(n) = band_note(run) {
+                out.push_str(&format!("\n{}\n", n.replace('*', "\\*")));
+            }
             out.push('\n');
         }
         if let Some(c) = &report.comparison {

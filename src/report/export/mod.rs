@@ -7,6 +7,7 @@ mod markdown;
 mod text;
 
 use super::Report;
+use crate::actuator::ActuatorFigures;
 use crate::error::Result;
 
 pub use self::csv::CsvExporter;
@@ -71,19 +72,77 @@ pub(crate) const ITERATION_HEADERS: [&str; 6] = [
     "RMS u_c mm/s",
 ];
 
+/// The actuator columns ([`crate::actuator`]): header cell, CSV key and
+/// accessor. `f_b` is the position loop's bandwidth.
+#[allow(clippy::type_complexity)]
+pub(crate) const ACTUATOR_COLUMNS: [(&str, &str, fn(&ActuatorFigures) -> Option<f64>); 5] = [
+    ("RMS tau cmd", "rms_tau", |a| a.rms_tau),
+    ("MAX tau cmd", "max_tau", |a| a.max_tau),
+    ("tau>f_b cmd", "tau_rms_above_bw", |a| a.tau_rms_above_bw),
+    ("tau>200Hz cmd", "tau_rms_above_200hz", |a| {
+        a.tau_rms_above_200hz
+    }),
+    ("u>f_b mm/s", "u_rms_above_bw", |a| a.u_rms_above_bw),
+];
+
+/// The actuator columns a run's table shows: those with a value in some
+/// iteration (the `tau` ones when `tau` is recorded, the `f_b` ones when
+/// the bandwidth is known).
+fn actuator_shown(run: &super::RunReport) -> Vec<usize> {
+    (0..ACTUATOR_COLUMNS.len())
+        .filter(|&i| {
+            run.iterations.iter().any(|it| {
+                it.actuator
+                    .as_ref()
+                    .and_then(ACTUATOR_COLUMNS[i].2)
+                    .is_some()
+            })
+        })
+        .collect()
+}
+
+/// The per-iteration header cells of a run's table.
+pub(crate) fn iteration_header(run: &super::RunReport) -> Vec<String> {
+    let mut h: Vec<String> = ITERATION_HEADERS.iter().map(|s| s.to_string()).collect();
+    h.extend(
+        actuator_shown(run)
+            .into_iter()
+            .map(|i| ACTUATOR_COLUMNS[i].0.to_string()),
+    );
+    h
+}
+
+/// The line under a run's table that says what `f_b` is, when it is shown.
+pub(crate) fn band_note(run: &super::RunReport) -> Option<String> {
+    let f = run
+        .iterations
+        .iter()
+        .find_map(|it| it.actuator.as_ref().and_then(|a| a.bandwidth_hz))?;
+    Some(format!(
+        "tau>f_b, u>f_b: RMS above f_b = {f:.2} Hz, the position loop's -3 dB bandwidth; tau>200Hz: RMS above 200 Hz (tau in cmd, u in mm/s)"
+    ))
+}
+
 /// The rows of the per-iteration table of a run, as cells.
 pub(crate) fn iteration_cells(run: &super::RunReport) -> Vec<Vec<String>> {
+    let shown = actuator_shown(run);
     run.iterations
         .iter()
         .map(|it| {
-            vec![
+            let mut cells = vec![
                 it.iteration.to_string(),
                 fmt_fig(Some(it.rms_e_z_um)),
                 fmt_fig(Some(it.max_e_z_um)),
                 fmt_fig(Some(it.rms_e_c_um)),
                 fmt_fig(Some(it.max_e_c_um)),
                 fmt_fig(it.rms_u_c),
-            ]
+            ];
+            cells.extend(
+                shown
+                    .iter()
+                    .map(|&i| fmt_fig(it.actuator.as_ref().and_then(ACTUATOR_COLUMNS[i].2))),
+            );
+            cells
         })
         .collect()
 }

@@ -1,8 +1,8 @@
 //! `--format text`: aligned columns for a terminal.
 
 use super::{
-    comparison_cells, comparison_header, comparison_title, iteration_cells, Exporter,
-    ITERATION_HEADERS,
+    band_note, comparison_cells, comparison_header, comparison_title, iteration_cells,
+    iteration_header, Exporter,
 };
 use crate::error::Result;
 use crate::report::Report;
@@ -43,10 +43,12 @@ pub(crate) fn aligned(header: &[String], rows: &[Vec<String>]) -> String {
 impl Exporter for TextExporter {
     fn serialize(&self, report: &Report) -> Result<Vec<u8>> {
         let mut out = String::new();
-        let header: Vec<String> = ITERATION_HEADERS.iter().map(|s| s.to_string()).collect();
         for run in &report.runs {
             out.push_str(&format!("{}\n", run.dir));
-            out.push_str(&aligned(&header, &iteration_cells(run)));
+            out.push_str(&aligned(&iteration_header(run), &iteration_cells(run)));
+            if let Some(n) = band_note(run) {
+                out.push_str(&format!("{n}\n"));
+            }
             out.push('\n');
         }
         if let Some(c) = &report.comparison {
