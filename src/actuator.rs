@@ -83,7 +83,7 @@ impl BandPower {
             .enumerate()
             .map(|(k, c)| {
                 // DC and (N even) Nyquist appear once in the two-sided sum, the others twice.
-                let w = if k == 0 || (n % 2 == 0 && k == n / 2) {
+                let w = if k == 0 || (n.is_multiple_of(2) && k == n / 2) {
                     1.0
                 } else {
                     2.0
