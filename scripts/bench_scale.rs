@@ -86,24 +86,32 @@ fn learn_cmd_with(milc: &Path, trial: &Path, config: &Path) -> Command {
     c
 }
 
-/// `milc learn` at N = 1e6 without and with the robustness filter Q
-/// (`q_cutoff_hz = 100`): best of `reps` runs each, interleaved so that the
-/// machine's other load hits both alike. Q adds two zero-phase filter
-/// passes per channel and one forced response of `H_M` for the prediction
-/// of the filtered feedforward.
+/// `milc learn` at N = 1e6: the paper's plain update against the
+/// production law (`ilc::law`: Q in the standard form at 150 Hz, with the
+/// noise-aware gain) and against Q on the increment: best of `reps` runs
+/// each, interleaved so that the machine's other load hits all alike. The
+/// law adds the inverse `r_0 = P_z^{-1} r_d` (one Riccati pass on `P_z`),
+/// two zero-phase passes per channel for Q, two for the pass-band error,
+/// and one forced response of `H_M` for the prediction.
 fn time_q(milc: &Path, trial: &Path, root: &Path, reps: usize) {
-    let text = std::fs::read_to_string("configs/axis_x.toml").unwrap() + "q_cutoff_hz = 100.0\n";
-    let with_q = root.join("axis_x_q.toml");
-    std::fs::write(&with_q, text).unwrap();
-    let (mut plain, mut filtered) = (f64::INFINITY, f64::INFINITY);
+    let base = std::fs::read_to_string("configs/axis_x.toml").unwrap();
+    let law = root.join("axis_x_law.toml");
+    std::fs::write(
+        &law,
+        base.clone() + "q_cutoff_hz = 150.0\nnoise_um = [0.003, 0.014]\n",
+    )
+    .unwrap();
+    let inc = root.join("axis_x_inc.toml");
+    std::fs::write(&inc, base + "q_cutoff_hz = 150.0\nq_form = \"increment\"\n").unwrap();
+    let mut best = [f64::INFINITY; 3];
     for _ in 0..reps {
-        for (cfg, best) in [
-            (Path::new("configs/axis_x.toml"), &mut plain),
-            (with_q.as_path(), &mut filtered),
-        ] {
+        for (k, cfg) in [Path::new("configs/axis_x.toml"), law.as_path(), inc.as_path()]
+            .into_iter()
+            .enumerate()
+        {
             let t0 = Instant::now();
             let o = learn_cmd_with(milc, trial, cfg).output().unwrap();
-            *best = best.min(t0.elapsed().as_secs_f64());
+            best[k] = best[k].min(t0.elapsed().as_secs_f64());
             assert!(
                 o.status.success(),
                 "milc learn failed: {}",
@@ -111,10 +119,62 @@ fn time_q(milc: &Path, trial: &Path, root: &Path, reps: usize) {
             );
         }
     }
+    let [plain, law, inc] = best;
     println!(
-        "milc learn, N = 1e6, Q (q_cutoff_hz = 100) off / on: {plain:.4} s / {filtered:.4} s wall (best of {reps}): {:+.1} % (target <= +10 %)",
-        100.0 * (filtered / plain - 1.0)
+        "milc learn, N = 1e6, plain / production law (Q standard 150 Hz + noise-aware gain) / Q on the increment: {plain:.4} / {law:.4} / {inc:.4} s wall (best of {reps}): law {:+.1} % (target <= +10 %), increment {:+.1} %",
+        100.0 * (law / plain - 1.0),
+        100.0 * (inc / plain - 1.0)
     );
+}
+
+/// `milc tune` on the shipped axis's simulated identification record
+/// (`simulate --excite multisine` -> `identify --frf`), best of `reps`.
+fn time_tune(milc: &Path, root: &Path, reps: usize) {
+    let rec = root.join("id.csv");
+    let frf = root.join("frf.csv");
+    let run = |args: &[&std::ffi::OsStr]| {
+        let o = Command::new(milc).args(args).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let os = |s: &str| std::ffi::OsString::from(s);
+    run(&[
+        &os("simulate"),
+        &os("-c"),
+        &os("configs/axis_x.toml"),
+        &os("--excite"),
+        &os("multisine"),
+        &os("--force"),
+        &os("--out"),
+        rec.as_os_str(),
+    ]);
+    run(&[
+        &os("identify"),
+        rec.as_os_str(),
+        &os("-c"),
+        &os("configs/axis_x.toml"),
+        &os("--force"),
+        &os("--frf"),
+        frf.as_os_str(),
+    ]);
+    let lines = std::fs::read_to_string(&frf).unwrap().lines().count() - 1;
+    let out = root.join("tuned.toml");
+    let mut best = f64::INFINITY;
+    for _ in 0..reps {
+        let t0 = Instant::now();
+        let o = Command::new(milc)
+            .args(["tune", "-c", "configs/axis_x.toml", "--force", "--frf"])
+            .arg(&frf)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        best = best.min(t0.elapsed().as_secs_f64());
+        if !o.status.success() {
+            println!("milc tune: failed: {}", String::from_utf8_lossy(&o.stderr));
+            return;
+        }
+    }
+    println!("milc tune, shipped axis, {lines} measured lines, budget 1000 trials: {best:.3} s wall (best of {reps})");
 }
 
 /// Wall time: the best of `reps` direct runs (no wrapper), measured here.
@@ -183,6 +243,7 @@ fn main() {
     let (n1, w1) = (rows[1].0 as f64, rows[1].1.wall_s);
     let (n3, w3) = (rows[3].0 as f64, rows[3].1.wall_s);
     time_q(&milc, &root.join("n1000000/trial_00.csv"), &root, 5);
+    time_tune(&milc, &root, 3);
     println!(
         "log-log slope of wall time, N = 4e4 -> 1e6: {:.3}",
         (w3 / w1).ln() / (n3 / n1).ln()

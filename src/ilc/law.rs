@@ -159,7 +159,9 @@ pub struct LawReport {
     pub q_form: QForm,
     /// The gain `gamma_j` this step used.
     pub gain: f64,
-    /// This trial's error RMS in Q's pass band, um, per error channel.
+    /// This trial's error RMS in Q's pass band, um, per error channel
+    /// (with `noise_um` only: empty otherwise).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub passband_rms_um: Vec<f64>,
     /// The configured noise floor (`noise_um`), per error channel, when set.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -182,7 +184,12 @@ pub fn apply(
     e: &[&[f64]],
     sol: Solution,
 ) -> (Solution, LawReport) {
-    let passband = passband_ms(q, e);
+    // Only the noise-aware gain needs the pass band (two filter passes
+    // per error channel: `scripts/bench.sh`).
+    let passband = match law.noise_mm {
+        Some(_) => passband_ms(q, e),
+        None => vec![],
+    };
     let gain = match &law.noise_mm {
         Some(sigma) => {
             let p: f64 = w.q.iter().zip(&passband).map(|(wq, ms)| wq * ms).sum();
