@@ -251,7 +251,7 @@ fn the_guard_trips_on_a_diverging_loop_and_not_on_a_healthy_one() {
     assert_eq!(fail.get_output().status.code(), Some(2), "{err}");
     assert!(err.contains("diverging"), "{err}");
     assert!(
-        err.contains("learning.ws") && err.contains("learning.wr"),
+        err.contains("[learning") && !err.contains("raise w_s"),
         "{err}"
     );
     assert!(!err.contains("panicked"));

@@ -235,7 +235,7 @@ fn a_broadband_slow_growth_asks_for_more_weight() {
     )
     .to_string();
     assert!(
-        msg.contains("learning.ws") && msg.contains("broadband"),
+        msg.contains("learning.gain") && msg.contains("broadband") && !msg.contains("w_s"),
         "{msg}"
     );
 }

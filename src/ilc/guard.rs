@@ -243,7 +243,7 @@ pub enum Remedy {
     /// Growth within one octave: the model is wrong there; filter the
     /// update below it (`[learning] q_cutoff_hz`) or run `milc certify`.
     QFilter { below_hz: f64 },
-    /// Broadband and slow (< 2x per trial): raise `ws` (and `wr`).
+    /// Broadband and slow (< 2x per trial): a smaller learning gain, or `milc tune`.
     RaiseWeights,
     /// Broadband and fast: the model is far off (gain, units, sign);
     /// re-identify it, weights only slow the damage.
@@ -603,12 +603,16 @@ pub fn refusal(report: &GuardReport, trial: &Path, weights: &Weights, config: &P
             .collect::<Vec<_>>()
             .join(", ")
     };
-    let raise = format!(
-        "raise w_s (learning.ws, now [{}]) so the update stops amplifying what the model gets wrong, \
-         and/or w_r (learning.wr, now [{}]) to take smaller steps",
-        fmt(&weights.s),
-        fmt(&weights.r)
-    );
+    // Not "raise w_s": in eq. (5) w_s weighs the size of f_{j+1}, so it
+    // pulls r towards the start and u towards 0 (the update's own
+    // prediction gets worse); a smaller gain takes a smaller share of the
+    // same update and converges wherever gain 1 does (`ilc::law`).
+    let _ = (fmt(&weights.s), fmt(&weights.r));
+    let raise = "lower [learning] gain (e.g. 0.5: each trial then takes that share of the update; \
+         any gain in (0, 1] converges where gain 1 does), or measure the FRF \
+         (`milc identify RECORD --frf FRF.csv`) and run `milc tune --config C --frf FRF.csv --out TUNED.toml` \
+         for a certified filter and gain"
+        .to_string();
     let where_ = match (&report.growth, &report.growth_signal) {
         (Some(g), Some(sig)) => format!(
             " {sig} grew in {:.1}-{:.1} Hz (most at {:.1} Hz), between t = {:.3} and {:.3} s.",
@@ -623,27 +627,27 @@ pub fn refusal(report: &GuardReport, trial: &Path, weights: &Weights, config: &P
                 "That is a narrow band: the model is wrong there (a mode or a delay it lacks), and where its phase \
                  is off by more than 90 degrees no weight makes the update contract. Do not learn there: set \
                  [learning] q_cutoff_hz below {:.0} Hz (e.g. {:.0}), or measure the FRF (`milc identify RECORD --frf FRF.csv`) \
-                 and run `milc certify --config C --frf FRF.csv` for the cutoff it supports; raising w_s will not help",
+                 and run `milc certify --config C --frf FRF.csv` for the cutoff it supports; a smaller gain only slows the growth there",
                 below_hz,
                 0.7 * below_hz
             ),
         ),
         Some(Remedy::CheckModel) => (
-            "learning.ws",
-            format!(
-                "The growth is broadband and fast: the model is far off (gain, units or sign of a signal); \
-                 check the recording and re-identify the model; until then {raise}"
-            ),
+            "learning",
+            "The growth is broadband and fast: the model is far off (gain, units or sign of a signal); \
+             check the recording (units and signs of y_m, y_t, u against the config) and re-identify \
+             the model (`milc identify`); do not learn until then"
+                .to_string(),
         ),
         Some(Remedy::NotLocated) => (
-            "learning.ws",
+            "learning.gain",
             format!(
                 "Without the previous trial's file the growth is not located: if it grows in a narrow band, \
                  filter the update below it ([learning] q_cutoff_hz, see `milc certify`); if broadband, {raise}"
             ),
         ),
         Some(Remedy::RaiseWeights) | None => (
-            "learning.ws",
+            "learning.gain",
             format!("The growth is broadband and slow: {raise}"),
         ),
     };
