@@ -105,9 +105,13 @@ fn time_q(milc: &Path, trial: &Path, root: &Path, reps: usize) {
     std::fs::write(&inc, base + "q_cutoff_hz = 150.0\nq_form = \"increment\"\n").unwrap();
     let mut best = [f64::INFINITY; 3];
     for _ in 0..reps {
-        for (k, cfg) in [Path::new("configs/axis_x.toml"), law.as_path(), inc.as_path()]
-            .into_iter()
-            .enumerate()
+        for (k, cfg) in [
+            Path::new("configs/axis_x.toml"),
+            law.as_path(),
+            inc.as_path(),
+        ]
+        .into_iter()
+        .enumerate()
         {
             let t0 = Instant::now();
             let o = learn_cmd_with(milc, trial, cfg).output().unwrap();

@@ -65,29 +65,44 @@
 //! about `1/gamma` trials: in the pass band, where the model is right, the
 //! error's non-repeating variance is `sigma^2 (1 + gamma / (2 - gamma))`.
 //!
-//! The gain is chosen per trial as the Wiener (James-Stein) shrinkage of
-//! the measured error towards zero: with `P_j` the pass-band mean square
-//! of this trial's error and `sigma^2` that of the noise alone
-//! (`[learning] noise_um`, which `milc tune` measures),
+//! The gain is chosen per trial from the run's own steps, by Kesten's
+//! rule for stochastic approximation (H. Kesten, "Accelerated stochastic
+//! approximation", Ann. Math. Stat. 29(1), 1958), in the iteration-varying
+//! gain setting of ILC under noise (Butcher, Karimi & Longchamp, "A
+//! statistical analysis of certain iterative learning control
+//! algorithms", Int. J. Control 81(1), 2008: a gain decreasing to zero
+//! makes the learned input converge to the noise-free optimum). With
+//! `s_j = F_j - f_j` the step the update asks for and `d_{j-1} = f_j -
+//! f_{j-1}` the step the previous trial took, their correlation `c` (per
+//! channel, unit-free, averaged over the channels) says which dominates:
 //!
-//! ```text
-//! gamma_j = clamp(1 - sigma^2 / P_j,  1 / M,  gamma_0)
-//! ```
+//! - a repeating error still to learn makes successive steps agree
+//!   (`c -> +1`);
+//! - noise makes each step undo part of the last one: at gain `gamma`, in
+//!   the pass band where the model is right, `E <s_j, d_{j-1}> =
+//!   -gamma^2 |a|^2 / (2 - gamma)` (`a` the learned image of one trial's
+//!   noise), so `c ~ -gamma / 2 < 0`.
 //!
-//! (`M = averaging_trials`, `gamma_0 = gain`): the optimal scalar
-//! weight of a measurement `d + n` of the repeating part `d` is
-//! `|d|^2 / (|d|^2 + sigma^2)`, and `|d|^2 ~ P_j - sigma^2`. While the
-//! repeating error is well above the floor the gain is `gamma_0`
-//! (learning at full speed); once it is down to the floor the gain falls
-//! to `1/M` and noise is averaged over `M` trials; when the repeating error
-//! changes (a thermal drift, the lead error growing with wear, a changed
-//! load) `P_j` rises and the gain with it. This is the stochastic
-//! approximation route of Butcher, Karimi & Longchamp ("A statistical
-//! analysis of certain iterative learning control algorithms", Int. J.
-//! Control 81(1), 2008), who show that a gain decreasing to zero makes
-//! the learned input converge to the noise-free optimum, with the gain
-//! taken from the data instead of a fixed `1/j` schedule, which would stop
-//! following a repeating error that changes.
+//! A converging repeating error can also make successive steps disagree
+//! (the model's gain is off, a step overshoots and the next takes part of
+//! it back), but then the steps shrink: `|s_j| = |mu| |s_{j-1}|`, while
+//! under noise alone they do not (`|s_j| ~ |s_{j-1}|` at any gain). So, in
+//! the horizon `h = 1 / gamma` (trials averaged over): `h + 1` when
+//! `c < -gamma / 4` (half what noise alone gives), `|s_j| > STEP_SHRINK
+//! |s_{j-1}|` and the error's RMS fell by less than `STILL_LEARNING` since
+//! the previous trial (the filter's transition band learns at the gain's
+//! pace in the standard form: lowered while it still learns, the gain
+//! would leave its residual for tens of trials) (Kesten: one more sign
+//! change), `h / 2` when `c > 1/2` (the
+//! repeating error changed: a drift, wear, a new load; learn faster
+//! again), `h` otherwise; `h` between `1 / gamma_0` and `M =
+//! averaging_trials`. Under noise alone `h` climbs by one per trial, so the
+//! gains are those of a running mean, `1, 1/2, 1/3, ...`, down to `1/M`.
+//! The rule needs no noise level: a noise figure that is off (measured
+//! while moving, where the encoder's quantisation is noise, and used at
+//! rest, where it is not) cannot stop learning early. It reads the
+//! previous trial's feedforward and the previous sidecar's gain; without
+//! them (a first trial, a trial outside a run) the gain is `gamma_0`.
 //!
 //! Stability does not depend on the gains: the map of one trial is
 //! `(1 - gamma) I + gamma T` (`T` the map at `gamma = 1`), whose
@@ -114,8 +129,11 @@ pub struct Law {
     /// The smallest gain, `1 / averaging_trials`.
     pub min_gain: f64,
     /// The pass-band RMS of the non-repeating error per error channel of
-    /// the model, mm; `None`: the gain stays `gamma_0`.
+    /// the model, mm (`milc tune`): reported beside the trial's pass-band
+    /// error, so the sidecar says how far above its floor a trial is.
     pub noise_mm: Option<Vec<f64>>,
+    /// Adapt the gain (Kesten's rule, module doc); false: `gamma_0` always.
+    pub adaptive: bool,
 }
 
 impl Default for Law {
@@ -126,6 +144,7 @@ impl Default for Law {
             gain: 1.0,
             min_gain: 1.0 / DEFAULT_AVERAGING_TRIALS,
             noise_mm: None,
+            adaptive: false,
         }
     }
 }
@@ -143,12 +162,13 @@ impl Law {
             gain: l.gain.unwrap_or(1.0),
             min_gain: 1.0 / l.averaging_trials.unwrap_or(DEFAULT_AVERAGING_TRIALS),
             noise_mm,
+            adaptive: l.averaging_trials.is_some_and(|m| m > 1.0),
         }
     }
 
     /// True for the paper's law with no filter: the solver's update as it is.
     pub fn is_plain(&self, q: Option<&QFilter>) -> bool {
-        q.is_none() && self.gain == 1.0 && self.noise_mm.is_none()
+        q.is_none() && self.gain == 1.0 && !self.adaptive
     }
 }
 
@@ -159,6 +179,10 @@ pub struct LawReport {
     pub q_form: QForm,
     /// The gain `gamma_j` this step used.
     pub gain: f64,
+    /// The correlation of this step with the previous one (Kesten's rule),
+    /// when the previous trial's feedforward was at hand.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub step_correlation: Option<f64>,
     /// This trial's error RMS in Q's pass band, um, per error channel
     /// (with `noise_um` only: empty otherwise).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -183,33 +207,26 @@ pub fn apply(
     f: &[&[f64]],
     e: &[&[f64]],
     sol: Solution,
+    previous: Option<&Previous>,
 ) -> (Solution, LawReport) {
-    // Only the noise-aware gain needs the pass band (two filter passes
+    // The pass band only to report against `noise_um` (two filter passes
     // per error channel: `scripts/bench.sh`).
     let passband = match law.noise_mm {
         Some(_) => passband_ms(q, e),
         None => vec![],
     };
-    let gain = match &law.noise_mm {
-        Some(sigma) => {
-            let p: f64 = w.q.iter().zip(&passband).map(|(wq, ms)| wq * ms).sum();
-            let s2: f64 = w.q.iter().zip(sigma).map(|(wq, s)| wq * s * s).sum();
-            let g = if p > 0.0 { 1.0 - s2 / p } else { 0.0 };
-            g.clamp(law.min_gain.min(law.gain), law.gain)
-        }
-        None => law.gain,
-    };
-    let report = LawReport {
+    let report = |gain: f64, c: Option<f64>| LawReport {
         q_form: law.form,
         gain,
+        step_correlation: c,
         passband_rms_um: passband.iter().map(|m| m.sqrt() * UM_PER_MM).collect(),
         noise_um: law
             .noise_mm
             .as_ref()
             .map(|s| s.iter().map(|v| v * UM_PER_MM).collect()),
     };
-    if q.is_none() && gain == 1.0 {
-        return (sol, report);
+    if q.is_none() && !law.adaptive && law.gain == 1.0 {
+        return (sol, report(1.0, None));
     }
     // In place, in the solver's own buffers: at N = 1e6 every copy of a
     // channel is 8 MB (`scripts/bench.sh`).
@@ -219,8 +236,8 @@ pub fn apply(
         mut e_pred,
         ..
     } = sol;
-    // F_j per channel, then f_{j+1} = f + gain (F - f); `delta` is the
-    // change written.
+    // F_j per channel into `f_next`, then f_{j+1} = f + gain (F - f);
+    // `delta` is the change written.
     for (i, (next, d)) in f_next.iter_mut().zip(delta.iter_mut()).enumerate() {
         if let Some(q) = q {
             let qi = q.channel(i);
@@ -243,6 +260,9 @@ pub fn apply(
                 }
             }
         }
+    }
+    let (gain, corr) = gain_for(law, w, f, e, &f_next, previous);
+    for (i, (next, d)) in f_next.iter_mut().zip(delta.iter_mut()).enumerate() {
         for ((n, a), d) in next.iter_mut().zip(f[i].iter()).zip(d.iter_mut()) {
             *d = gain * (*n - a);
             *n = a + *d;
@@ -263,8 +283,87 @@ pub fn apply(
             e_pred,
             cost,
         },
-        report,
+        report(gain, corr),
     )
+}
+
+/// What the previous trial of the run did: its feedforward `f_{j-1}` and
+/// the gain its update used (from its sidecar).
+#[derive(Debug, Clone)]
+pub struct Previous {
+    pub f: Vec<Vec<f64>>,
+    pub gain: f64,
+    /// Its error channels (as `e`), mm.
+    pub e: Vec<Vec<f64>>,
+}
+
+/// Steps shrinking faster than this per trial are a converging repeating
+/// error (an overshoot that the next step takes back is one too), not noise.
+pub const STEP_SHRINK: f64 = 0.5;
+
+/// A trial whose error's RMS fell by more than this share since the
+/// previous one is still learning: the gain is not lowered.
+pub const STILL_LEARNING: f64 = 0.02;
+
+/// Kesten's rule (module doc): the gain for the step `F - f` after the
+/// previous step `f - f_prev`, and the correlation it was judged by.
+fn gain_for(
+    law: &Law,
+    w: &Weights,
+    f: &[&[f64]],
+    e: &[&[f64]],
+    target: &[Vec<f64>],
+    previous: Option<&Previous>,
+) -> (f64, Option<f64>) {
+    let Some(p) = previous.filter(|_| law.adaptive) else {
+        return (law.gain, None);
+    };
+    let weighted_ms = |e: &mut dyn Iterator<Item = &[f64]>| -> f64 {
+        e.zip(&w.q)
+            .map(|(x, q)| q * x.iter().map(|v| v * v).sum::<f64>() / x.len().max(1) as f64)
+            .sum()
+    };
+    let now = weighted_ms(&mut e.iter().copied());
+    let before = weighted_ms(&mut p.e.iter().map(|v| v.as_slice()));
+    // Still converging (the error's RMS fell by more than STILL_LEARNING
+    // since the previous trial, in any band, the filter's transition band
+    // included): not the time to average.
+    let converging = now < (1.0 - STILL_LEARNING).powi(2) * before;
+    let mut sum = 0.0;
+    let mut shrink = 0.0;
+    let mut channels = 0usize;
+    for ((fi, ti), pi) in f.iter().zip(target).zip(&p.f) {
+        let (mut sd, mut ss, mut dd) = (0.0, 0.0, 0.0);
+        for ((a, t), b) in fi.iter().zip(ti).zip(pi) {
+            let (s, d) = (t - a, a - b);
+            sd += s * d;
+            ss += s * s;
+            dd += d * d;
+        }
+        if ss > 0.0 && dd > 0.0 {
+            sum += sd / (ss * dd).sqrt();
+            // |s_j| / |s_{j-1}|, with |s_{j-1}| = |d_{j-1}| / gamma_{j-1}.
+            shrink += (ss / dd).sqrt() * p.gain;
+            channels += 1;
+        }
+    }
+    if channels == 0 {
+        return (p.gain.clamp(law.min_gain, law.gain), None);
+    }
+    let c = sum / channels as f64;
+    let ratio = shrink / channels as f64;
+    let h = 1.0 / p.gain.clamp(law.min_gain, law.gain);
+    // Under noise alone c ~ -gamma / 2 (module doc): half of that is the
+    // line, so that a repeating error's milder disagreement keeps the gain.
+    let h = if c < -0.25 * p.gain && ratio > STEP_SHRINK && !converging {
+        h + 1.0
+    } else if c > 0.5 {
+        h / 2.0
+    } else {
+        h
+    };
+    let h = h.clamp(1.0 / law.gain, 1.0 / law.min_gain);
+    (1.0 / h, Some(c))
 }
 
 /// The mean square of each error channel in Q's pass band (the lowest

@@ -73,6 +73,8 @@ pub struct LawFile {
     pub min_gain: f64,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub noise_mm: Option<Vec<f64>>,
+    #[serde(default)]
+    pub adaptive: bool,
 }
 
 /// The content of `model.json`.
@@ -122,6 +124,7 @@ impl ModelFile {
                 gain: model.law.gain,
                 min_gain: model.law.min_gain,
                 noise_mm: model.law.noise_mm.clone(),
+                adaptive: model.law.adaptive,
             }),
             digest: model.digest(),
             summary,
@@ -193,6 +196,7 @@ impl ModelFile {
                     gain: l.gain,
                     min_gain: l.min_gain,
                     noise_mm: l.noise_mm.clone(),
+                    adaptive: l.adaptive,
                 },
                 None => Law::default(),
             },

@@ -71,15 +71,15 @@ pub struct LearningSection {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gain: Option<f64>,
     /// The non-repeating error's RMS in Q's pass band, um, `[e_c, e_z]`
-    /// (or one value for both), as `milc tune` measures it: with it, the
-    /// gain falls towards `1 / averaging_trials` once the error is down
-    /// to this floor, so that the feedforward stops taking up each
-    /// trial's noise (`ilc::law`). Absent: the gain stays `gain`.
+    /// (or one value for both), as `milc tune` measures it: the floor the
+    /// sidecar compares each trial's pass-band error with.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub noise_um: Option<Weight>,
-    /// The noise-averaging horizon, trials: the smallest gain is
-    /// `1 / averaging_trials` (default [`DEFAULT_AVERAGING_TRIALS`]).
-    /// Read only with `noise_um`.
+    /// The noise-averaging horizon, trials: with it the gain adapts from
+    /// the run's own steps (Kesten's rule, `ilc::law`) between `gain` and
+    /// `1 / averaging_trials`, so that the feedforward stops taking up each
+    /// trial's noise once the repeating error is learned. Absent: the gain
+    /// stays `gain`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub averaging_trials: Option<f64>,
 }

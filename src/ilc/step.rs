@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::law::{self, LawReport};
+use super::law::{self, LawReport, Previous};
 use super::model::{LearningModel, Weights};
 use super::update::{Solution, Solver};
 use crate::error::Result;
@@ -59,6 +59,19 @@ pub fn learn_step(
     solver: &Solver,
     trial: &Trial,
 ) -> Result<Step> {
+    learn_step_after(model, kind, solver, trial, None)
+}
+
+/// [`learn_step`] knowing the run's previous trial: its feedforward (in
+/// the same coordinates as `trial`) and the gain its update used, for the
+/// law's adaptive gain (`ilc::law`).
+pub fn learn_step_after(
+    model: &LearningModel,
+    kind: SolverKind,
+    solver: &Solver,
+    trial: &Trial,
+    previous: Option<(&Trial, f64)>,
+) -> Result<Step> {
     let e_c = trial.e_c();
     let e_z = trial.e_z();
     let law;
@@ -68,7 +81,12 @@ pub fn learn_step(
             let zero = vec![0.0; trial.len()];
             let r_0 = nominal_reference(model, &trial.r_d)?;
             let base: &[&[f64]] = &[&zero, r_0.as_deref().unwrap_or(&trial.r_d)];
-            let (sol, rep) = through_law(model, base, f, e, solver.solve(f, e)?);
+            let prev = previous.map(|(t, g)| Previous {
+                f: vec![t.u.clone(), t.r.clone()],
+                gain: g,
+                e: vec![t.e_c(), t.e_z()],
+            });
+            let (sol, rep) = through_law(model, base, f, e, solver.solve(f, e)?, prev.as_ref());
             law = rep;
             let mut f = sol.f_next.into_iter();
             let u = f.next().unwrap_or_default();
@@ -92,7 +110,12 @@ pub fn learn_step(
             // DILC keeps r = r_d (App. B) and learns u from e_z alone.
             let (f, e): (&[&[f64]], &[&[f64]]) = (&[&trial.u], &[&e_z]);
             let zero = vec![0.0; trial.len()];
-            let (sol, rep) = through_law(model, &[&zero], f, e, solver.solve(f, e)?);
+            let prev = previous.map(|(t, g)| Previous {
+                f: vec![t.u.clone()],
+                gain: g,
+                e: vec![t.e_z()],
+            });
+            let (sol, rep) = through_law(model, &[&zero], f, e, solver.solve(f, e)?, prev.as_ref());
             law = rep;
             let du = &sol.delta[0];
             let pc = match &model.motor {
@@ -162,6 +185,7 @@ fn through_law(
     f: &[&[f64]],
     e: &[&[f64]],
     sol: Solution,
+    previous: Option<&Previous>,
 ) -> (Solution, Option<LawReport>) {
     if model.law.is_plain(model.q.as_ref()) {
         return (sol, None);
@@ -175,6 +199,7 @@ fn through_law(
         f,
         e,
         sol,
+        previous,
     );
     (sol, Some(rep))
 }
