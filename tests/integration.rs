@@ -20,6 +20,7 @@ mod init_check;
 mod limits;
 mod lti;
 mod one_way;
+mod production;
 mod regression;
 mod report;
 mod riccati_trust;
