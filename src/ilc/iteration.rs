@@ -546,26 +546,16 @@ pub fn iterate(
     // written back in absolute coordinates; then the limits.
     let origin = super::inverse::origin(&trial.r_d);
     let solver = Solver::new(s.solver, &s.model.h, &s.model.weights, trial.len())?;
-    // The adaptive gain (`ilc::law`) reads the previous trial's feedforward
-    // and the gain of the update it played.
+    // The adaptive gain (`ilc::law`) reads the previous trial.
     let prev_trial = same_task
         .then(|| history.previous_trials[0].1.clone().shifted(-origin))
         .filter(|t| t.len() == trial.len());
-    let prev_gain = history
-        .previous_update
-        .as_ref()
-        .and_then(|(_, rep)| rep.law.as_ref())
-        .map(|l| l.gain);
-    let previous = match (&prev_trial, prev_gain) {
-        (Some(t), Some(g)) => Some((t, g)),
-        _ => None,
-    };
     let mut step = learn_step_after(
         &s.model,
         s.solver,
         &solver,
         &trial.clone().shifted(-origin),
-        previous,
+        prev_trial.as_ref(),
     )?;
     step.ff = step.ff.shifted(origin);
     step.report.iteration = iteration;

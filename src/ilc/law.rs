@@ -65,44 +65,35 @@
 //! about `1/gamma` trials: in the pass band, where the model is right, the
 //! error's non-repeating variance is `sigma^2 (1 + gamma / (2 - gamma))`.
 //!
-//! The gain is chosen per trial from the run's own steps, by Kesten's
-//! rule for stochastic approximation (H. Kesten, "Accelerated stochastic
-//! approximation", Ann. Math. Stat. 29(1), 1958), in the iteration-varying
-//! gain setting of ILC under noise (Butcher, Karimi & Longchamp, "A
-//! statistical analysis of certain iterative learning control
-//! algorithms", Int. J. Control 81(1), 2008: a gain decreasing to zero
-//! makes the learned input converge to the noise-free optimum). With
-//! `s_j = F_j - f_j` the step the update asks for and `d_{j-1} = f_j -
-//! f_{j-1}` the step the previous trial took, their correlation `c` (per
-//! channel, unit-free, averaged over the channels) says which dominates:
+//! The gain is chosen per trial as the Wiener (shrinkage) weight of the
+//! measured error, estimated from the run's last two trials. With
+//! `e_j = d_j + n_j` (`d` the repeating error still to learn, `n` the
+//! trial's noise), the optimal scalar weight of the measurement is
+//! `|d|^2 / (|d|^2 + sigma^2)`; two trials give it without a noise level,
+//! `<e_j, e_{j-1}> ~ |d|^2` and `<e_j, e_j> ~ |d|^2 + sigma^2`, so
 //!
-//! - a repeating error still to learn makes successive steps agree
-//!   (`c -> +1`);
-//! - noise makes each step undo part of the last one: at gain `gamma`, in
-//!   the pass band where the model is right, `E <s_j, d_{j-1}> =
-//!   -gamma^2 |a|^2 / (2 - gamma)` (`a` the learned image of one trial's
-//!   noise), so `c ~ -gamma / 2 < 0`.
+//! ```text
+//! gamma_j = clamp(<e_j, e_{j-1}> / <e_j, e_j>,  1 / M,  gamma_0)
+//! ```
 //!
-//! A converging repeating error can also make successive steps disagree
-//! (the model's gain is off, a step overshoots and the next takes part of
-//! it back), but then the steps shrink: `|s_j| = |mu| |s_{j-1}|`, while
-//! under noise alone they do not (`|s_j| ~ |s_{j-1}|` at any gain). So, in
-//! the horizon `h = 1 / gamma` (trials averaged over): `h + 1` when
-//! `c < -gamma / 4` (half what noise alone gives), `|s_j| > STEP_SHRINK
-//! |s_{j-1}|` and the error's RMS fell by less than `STILL_LEARNING` since
-//! the previous trial (the filter's transition band learns at the gain's
-//! pace in the standard form: lowered while it still learns, the gain
-//! would leave its residual for tens of trials) (Kesten: one more sign
-//! change), `h / 2` when `c > 1/2` (the
-//! repeating error changed: a drift, wear, a new load; learn faster
-//! again), `h` otherwise; `h` between `1 / gamma_0` and `M =
-//! averaging_trials`. Under noise alone `h` climbs by one per trial, so the
-//! gains are those of a running mean, `1, 1/2, 1/3, ...`, down to `1/M`.
-//! The rule needs no noise level: a noise figure that is off (measured
-//! while moving, where the encoder's quantisation is noise, and used at
-//! rest, where it is not) cannot stop learning early. It reads the
-//! previous trial's feedforward and the previous sidecar's gain; without
-//! them (a first trial, a trial outside a run) the gain is `gamma_0`.
+//! in Q's pass band (where the update acts), weighted by `W_q`, with
+//! `M = averaging_trials`. While a repeating error is left (a loop still
+//! converging, a drift, the lead error growing with wear, a changed load)
+//! the two trials agree and the gain stays near `gamma_0`; once only noise
+//! is left they do not (under noise alone, at gain `gamma`, `<e_j,
+//! e_{j-1}> = -gamma sigma^2 / (2 - gamma)` in the pass band where the
+//! model is right: slightly negative), and the gain falls to `1/M`: the
+//! learned noise is then an average over about `M` trials. This is the
+//! iteration-varying gain of stochastic approximation in ILC (Butcher,
+//! Karimi & Longchamp, "A statistical analysis of certain iterative
+//! learning control algorithms", Int. J. Control 81(1), 2008: a gain
+//! decreasing to zero makes the learned input converge to the noise-free
+//! optimum), with the gain taken from the data instead of a fixed `1/j`
+//! schedule, which would stop following a repeating error that changes,
+//! and instead of a configured noise level, which is easily off (measured
+//! while the axis moves, where the encoder's quantisation is noise, and
+//! used at rest, where it is not). Without the previous trial (a first
+//! trial, a trial outside a run) the gain is `gamma_0`.
 //!
 //! Stability does not depend on the gains: the map of one trial is
 //! `(1 - gamma) I + gamma T` (`T` the map at `gamma = 1`), whose
@@ -132,7 +123,7 @@ pub struct Law {
     /// the model, mm (`milc tune`): reported beside the trial's pass-band
     /// error, so the sidecar says how far above its floor a trial is.
     pub noise_mm: Option<Vec<f64>>,
-    /// Adapt the gain (Kesten's rule, module doc); false: `gamma_0` always.
+    /// Adapt the gain from the last two trials (module doc); false: `gamma_0` always.
     pub adaptive: bool,
 }
 
@@ -179,10 +170,11 @@ pub struct LawReport {
     pub q_form: QForm,
     /// The gain `gamma_j` this step used.
     pub gain: f64,
-    /// The correlation of this step with the previous one (Kesten's rule),
-    /// when the previous trial's feedforward was at hand.
+    /// `<e_j, e_{j-1}> / <e_j, e_j>` in Q's pass band (W_q-weighted), the
+    /// adaptive gain's estimate of the repeating share of this trial's
+    /// error, when the previous trial was at hand.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub step_correlation: Option<f64>,
+    pub error_correlation: Option<f64>,
     /// This trial's error RMS in Q's pass band, um, per error channel
     /// (with `noise_um` only: empty otherwise).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -218,7 +210,7 @@ pub fn apply(
     let report = |gain: f64, c: Option<f64>| LawReport {
         q_form: law.form,
         gain,
-        step_correlation: c,
+        error_correlation: c,
         passband_rms_um: passband.iter().map(|m| m.sqrt() * UM_PER_MM).collect(),
         noise_um: law
             .noise_mm
@@ -261,7 +253,7 @@ pub fn apply(
             }
         }
     }
-    let (gain, corr) = gain_for(law, w, f, e, &f_next, previous);
+    let (gain, corr) = gain_for(law, q, w, e, previous);
     for (i, (next, d)) in f_next.iter_mut().zip(delta.iter_mut()).enumerate() {
         for ((n, a), d) in next.iter_mut().zip(f[i].iter()).zip(d.iter_mut()) {
             *d = gain * (*n - a);
@@ -287,93 +279,62 @@ pub fn apply(
     )
 }
 
-/// What the previous trial of the run did: its feedforward `f_{j-1}` and
-/// the gain its update used (from its sidecar).
+/// The run's previous trial (the same reference), for the adaptive gain.
 #[derive(Debug, Clone)]
 pub struct Previous {
-    pub f: Vec<Vec<f64>>,
-    pub gain: f64,
     /// Its error channels (as `e`), mm.
     pub e: Vec<Vec<f64>>,
 }
 
-/// Steps shrinking faster than this per trial are a converging repeating
-/// error (an overshoot that the next step takes back is one too), not noise.
-pub const STEP_SHRINK: f64 = 0.5;
-
-/// A trial whose error's RMS fell by more than this share since the
-/// previous one is still learning: the gain is not lowered.
-pub const STILL_LEARNING: f64 = 0.02;
-
-/// Kesten's rule (module doc): the gain for the step `F - f` after the
-/// previous step `f - f_prev`, and the correlation it was judged by.
+/// The Wiener gain from two trials (module doc): the W_q-weighted
+/// correlation of this trial's pass-band error with the previous trial's,
+/// over this trial's pass-band power, clamped to `[1/M, gamma_0]`; and the
+/// correlation it was judged by.
 fn gain_for(
     law: &Law,
+    q: Option<&QFilter>,
     w: &Weights,
-    f: &[&[f64]],
     e: &[&[f64]],
-    target: &[Vec<f64>],
     previous: Option<&Previous>,
 ) -> (f64, Option<f64>) {
     let Some(p) = previous.filter(|_| law.adaptive) else {
         return (law.gain, None);
     };
-    let weighted_ms = |e: &mut dyn Iterator<Item = &[f64]>| -> f64 {
-        e.zip(&w.q)
-            .map(|(x, q)| q * x.iter().map(|v| v * v).sum::<f64>() / x.len().max(1) as f64)
-            .sum()
+    let lp = passband_filter(q);
+    let band = |x: &[f64]| match &lp {
+        Some(lp) => lp.apply(x),
+        None => x.to_vec(),
     };
-    let now = weighted_ms(&mut e.iter().copied());
-    let before = weighted_ms(&mut p.e.iter().map(|v| v.as_slice()));
-    // Still converging (the error's RMS fell by more than STILL_LEARNING
-    // since the previous trial, in any band, the filter's transition band
-    // included): not the time to average.
-    let converging = now < (1.0 - STILL_LEARNING).powi(2) * before;
-    let mut sum = 0.0;
-    let mut shrink = 0.0;
-    let mut channels = 0usize;
-    for ((fi, ti), pi) in f.iter().zip(target).zip(&p.f) {
-        let (mut sd, mut ss, mut dd) = (0.0, 0.0, 0.0);
-        for ((a, t), b) in fi.iter().zip(ti).zip(pi) {
-            let (s, d) = (t - a, a - b);
-            sd += s * d;
-            ss += s * s;
-            dd += d * d;
+    let (mut cross, mut power) = (0.0, 0.0);
+    for ((now, before), wq) in e.iter().zip(&p.e).zip(&w.q) {
+        if now.len() != before.len() {
+            return (law.gain, None);
         }
-        if ss > 0.0 && dd > 0.0 {
-            sum += sd / (ss * dd).sqrt();
-            // |s_j| / |s_{j-1}|, with |s_{j-1}| = |d_{j-1}| / gamma_{j-1}.
-            shrink += (ss / dd).sqrt() * p.gain;
-            channels += 1;
-        }
+        let (a, b) = (band(now), band(before));
+        cross += wq * a.iter().zip(&b).map(|(x, y)| x * y).sum::<f64>();
+        power += wq * a.iter().map(|x| x * x).sum::<f64>();
     }
-    if channels == 0 {
-        return (p.gain.clamp(law.min_gain, law.gain), None);
+    if !(power > 0.0) {
+        return (law.gain, None);
     }
-    let c = sum / channels as f64;
-    let ratio = shrink / channels as f64;
-    let h = 1.0 / p.gain.clamp(law.min_gain, law.gain);
-    // Under noise alone c ~ -gamma / 2 (module doc): half of that is the
-    // line, so that a repeating error's milder disagreement keeps the gain.
-    let h = if c < -0.25 * p.gain && ratio > STEP_SHRINK && !converging {
-        h + 1.0
-    } else if c > 0.5 {
-        h / 2.0
-    } else {
-        h
-    };
-    let h = h.clamp(1.0 / law.gain, 1.0 / law.min_gain);
-    (1.0 / h, Some(c))
+    let c = cross / power;
+    (c.clamp(law.min_gain.min(law.gain), law.gain), Some(c))
+}
+
+/// The zero-phase low-pass at Q's lowest cutoff (the band the update acts
+/// in); `None` without Q (the whole band).
+fn passband_filter(q: Option<&QFilter>) -> Option<ZeroPhaseLowPass> {
+    q.and_then(|q| {
+        let fc = q.cutoffs_hz().into_iter().fold(f64::INFINITY, f64::min);
+        ZeroPhaseLowPass::new(fc, q.ts()).ok()
+    })
 }
 
 /// The mean square of each error channel in Q's pass band (the lowest
 /// channel cutoff), mm^2; the whole band without Q.
 fn passband_ms(q: Option<&QFilter>, e: &[&[f64]]) -> Vec<f64> {
     let ms = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64;
-    let lp = q.and_then(|q| {
-        let fc = q.cutoffs_hz().into_iter().fold(f64::INFINITY, f64::min);
-        ZeroPhaseLowPass::new(fc, q.ts()).ok()
-    });
+    let lp = passband_filter(q);
     e.iter()
         .map(|v| match &lp {
             Some(lp) => ms(&lp.apply(v)),

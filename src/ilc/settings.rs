@@ -76,7 +76,7 @@ pub struct LearningSection {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub noise_um: Option<Weight>,
     /// The noise-averaging horizon, trials: with it the gain adapts from
-    /// the run's own steps (Kesten's rule, `ilc::law`) between `gain` and
+    /// the run's last two trials (a Wiener weight, `ilc::law`) between `gain` and
     /// `1 / averaging_trials`, so that the feedforward stops taking up each
     /// trial's noise once the repeating error is learned. Absent: the gain
     /// stays `gain`.

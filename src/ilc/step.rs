@@ -62,15 +62,15 @@ pub fn learn_step(
     learn_step_after(model, kind, solver, trial, None)
 }
 
-/// [`learn_step`] knowing the run's previous trial: its feedforward (in
-/// the same coordinates as `trial`) and the gain its update used, for the
-/// law's adaptive gain (`ilc::law`).
+/// [`learn_step`] knowing the run's previous trial of the same reference
+/// (in the same coordinates as `trial`), for the law's adaptive gain
+/// (`ilc::law`).
 pub fn learn_step_after(
     model: &LearningModel,
     kind: SolverKind,
     solver: &Solver,
     trial: &Trial,
-    previous: Option<(&Trial, f64)>,
+    previous: Option<&Trial>,
 ) -> Result<Step> {
     let e_c = trial.e_c();
     let e_z = trial.e_z();
@@ -81,9 +81,7 @@ pub fn learn_step_after(
             let zero = vec![0.0; trial.len()];
             let r_0 = nominal_reference(model, &trial.r_d)?;
             let base: &[&[f64]] = &[&zero, r_0.as_deref().unwrap_or(&trial.r_d)];
-            let prev = previous.map(|(t, g)| Previous {
-                f: vec![t.u.clone(), t.r.clone()],
-                gain: g,
+            let prev = previous.map(|t| Previous {
                 e: vec![t.e_c(), t.e_z()],
             });
             let (sol, rep) = through_law(model, base, f, e, solver.solve(f, e)?, prev.as_ref());
@@ -110,11 +108,7 @@ pub fn learn_step_after(
             // DILC keeps r = r_d (App. B) and learns u from e_z alone.
             let (f, e): (&[&[f64]], &[&[f64]]) = (&[&trial.u], &[&e_z]);
             let zero = vec![0.0; trial.len()];
-            let prev = previous.map(|(t, g)| Previous {
-                f: vec![t.u.clone()],
-                gain: g,
-                e: vec![t.e_z()],
-            });
+            let prev = previous.map(|t| Previous { e: vec![t.e_z()] });
             let (sol, rep) = through_law(model, &[&zero], f, e, solver.solve(f, e)?, prev.as_ref());
             law = rep;
             let du = &sol.delta[0];
