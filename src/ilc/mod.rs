@@ -27,5 +27,5 @@ pub mod step;
 pub mod update;
 
 pub use model::{LearningModel, Weights};
-pub use settings::{LearningSection, Method, Solver as SolverKind, Weight};
+pub use settings::{LearningSection, Method, QForm, Solver as SolverKind, Weight};
 pub use update::{Solution, Solver};

@@ -27,6 +27,24 @@ pub enum Solver {
     Lifted,
 }
 
+/// Where the robustness filter Q acts in the update (`[learning] q_form`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum QForm {
+    /// `f_{j+1} = f_j + gain (f_base + Q (l_j + D*_j) - f_j)`.
+    #[default]
+    Standard,
+    /// `f_{j+1} = f_j + gain Q D*_j`.
+    Increment,
+}
+
+impl QForm {
+    /// The default (left out of a serialised config, so digests keep).
+    pub fn is_standard(&self) -> bool {
+        *self == QForm::Standard
+    }
+}
+
 /// A weight: one value for every channel, or one per channel.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
@@ -61,6 +79,12 @@ pub struct LearningSection {
     /// filter (see `ilc::qfilter`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub q_cutoff_hz: Option<Weight>,
+    /// Where Q acts: "standard" (default) or "increment".
+    #[serde(default, skip_serializing_if = "QForm::is_standard")]
+    pub q_form: QForm,
+    /// The largest relaxation gain of the schedule, in (0, 1]; absent = 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gain: Option<f64>,
 }
 
 impl LearningSection {
