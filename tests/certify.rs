@@ -25,14 +25,12 @@ fn two_mass_frf(p: &TwoMassParams, ts: f64, f: &[f64], sd: f64) -> MeasuredFrf {
     let (a, b) = milc::ident::fit::two_mass_frf(p, ts, &w).unwrap();
     let frf = |v: Vec<Complex<f64>>| Frf {
         freq_hz: f.to_vec(),
+        se: v.iter().map(|x| x.norm() * sd).collect(),
         value: v,
         coherence: vec![1.0; f.len()],
         std_rel: vec![sd; f.len()],
     };
-    MeasuredFrf {
-        px: frf(a),
-        pz: frf(b),
-    }
+    MeasuredFrf::new(frf(a), frf(b))
 }
 
 fn nominal(cfg: &AxisConfig) -> TwoMassParams {
@@ -94,14 +92,12 @@ fn flexible_frf(
     }
     let frf = |v: Vec<Complex<f64>>| Frf {
         freq_hz: f.to_vec(),
+        se: v.iter().map(|x| x.norm() * 0.01).collect(),
         value: v,
         coherence: vec![1.0; f.len()],
         std_rel: vec![0.01; f.len()],
     };
-    MeasuredFrf {
-        px: frf(px),
-        pz: frf(pz),
-    }
+    MeasuredFrf::new(frf(px), frf(pz))
 }
 
 fn lines_hz() -> Vec<f64> {
@@ -144,21 +140,31 @@ fn certify_loop_formula_equals_state_space_model() {
 /// The measured plant equal to the model: `T_f = X^{-1} R`. For DILC the
 /// factor is the closed form `r / (q |H|^2 + r + s)` per line; for MILC the
 /// spectral radius is at most Theorem 2's bound `r / (r + s)` (eq. 37 with
-/// `lambda_min(X) >= r + s`). No band, no filter recommended.
+/// `lambda_min(X) >= r + s`). No band, every line monotone, and with an
+/// exact FRF (no margin) no filter recommended. (With a 1 % margin MILC's
+/// weighted error map is so sensitive to `P_z` at high frequency that a
+/// plant within the margin grows there: a filter is then recommended.)
 #[test]
 fn certify_own_model_finds_no_band_and_no_filter() {
     let cfg = common::axis_x();
     let f = lines_hz();
     for m in [Method::Milc, Method::Dilc] {
         let c = with_method(cfg.clone(), m);
+        let exact = certify::certify(&c, &two_mass_frf(&nominal(&c), c.ts(), &f, 0.0)).unwrap();
+        assert_eq!(exact.recommended_q_cutoff_hz, None, "{m:?}");
+        assert!(exact.summary.certified, "{m:?}: {:?}", exact.summary);
         let own = two_mass_frf(&nominal(&c), c.ts(), &f, 0.01);
         let cert = certify::certify(&c, &own).unwrap();
         assert!(
-            cert.diverging_bands_hz.is_empty(),
-            "{m:?}: {:?}",
-            cert.diverging_bands_hz
+            cert.diverging_bands_hz.is_empty() && cert.growing_bands_hz.is_empty(),
+            "{m:?}: {:?} {:?}",
+            cert.diverging_bands_hz,
+            cert.growing_bands_hz
         );
-        assert_eq!(cert.recommended_q_cutoff_hz, None);
+        assert!(cert
+            .lines
+            .iter()
+            .all(|l| l.verdict == certify::Verdict::Monotone));
         assert!(
             cert.contraction_max < 1e-4,
             "{m:?}: {}",
@@ -200,7 +206,7 @@ fn certify_five_percent_stiffness_error() {
     let cfg = common::axis_x();
     let mut p = nominal(&cfg);
     p.k_s *= 0.95;
-    let cert = certify::certify(&cfg, &two_mass_frf(&p, cfg.ts(), &lines_hz(), 0.01)).unwrap();
+    let cert = certify::certify(&cfg, &two_mass_frf(&p, cfg.ts(), &lines_hz(), 0.0)).unwrap();
     let worst_f = cert
         .lines
         .iter()
@@ -210,6 +216,10 @@ fn certify_five_percent_stiffness_error() {
     assert!((40.0..80.0).contains(&worst_f.f_hz), "{worst_f:?}");
     assert!(cert.contraction_max < 0.5, "{}", cert.contraction_max);
     assert!(cert.diverging_bands_hz.is_empty());
+    assert!(cert
+        .lines
+        .iter()
+        .all(|l| l.verdict == certify::Verdict::Monotone));
     assert_eq!(cert.recommended_q_cutoff_hz, None);
 }
 
@@ -340,11 +350,10 @@ fn certify_flexible_axis_band_contains_the_mode() {
             "{m:?}: cutoff {fc} Hz would stop learning where the reference lives"
         );
         for l in &cert.lines {
-            let v = l.contraction_with_recommended_q.unwrap();
-            // Filter on the increment: frozen lines may sit at 1 + allowance.
+            let v = l.growth_with_recommended_q.unwrap();
             assert!(
-                v < 1.0 + certify::growth_allowance(),
-                "{m:?} at {} Hz: {v} with the recommended cutoff",
+                v <= certify::GROWTH_ALLOWANCE,
+                "{m:?} at {} Hz: growth {v} with the recommended cutoff",
                 l.f_hz
             );
         }
@@ -372,6 +381,7 @@ fn frf_file_round_trip_and_empty_cells() {
             // As the estimator gives them with too few blocks.
             px.coherence.iter_mut().for_each(|c| *c = f64::NAN);
             px.std_rel.iter_mut().for_each(|c| *c = f64::NAN);
+            px.se.iter_mut().for_each(|c| *c = f64::NAN);
         }
         let set = FrfSet {
             ts: cfg.ts(),
@@ -384,7 +394,7 @@ fn frf_file_round_trip_and_empty_cells() {
             reference: Reference::Excitation,
         };
         let path = dir.path().join(format!("frf_{blocks}.csv"));
-        std::fs::write(&path, frf_csv(&set)).unwrap();
+        std::fs::write(&path, frf_csv(&MeasuredFrf::from(&set))).unwrap();
         let back = read_frf_csv(&path).unwrap();
         assert_eq!(back.px.freq_hz, f);
         assert_eq!(back.px.value, px.value);

@@ -62,21 +62,71 @@
 //! gain ([`LineFactor::f_map_gain`]) far above 1 near the table mode, the
 //! error map below 1 at every line, and the lifted iteration converging.
 //!
-//! # The robustness filter Q
+//! # The iteration as built: Q, its form, the gain
 //!
-//! With `[learning] q_cutoff_hz`, the update is filtered by the zero-phase
-//! low-pass `Q_f(w)` (real, between 0 and 1; [`q_filter_gain`]) as `learn`
-//! applies it ([`Q_PLACEMENT`]); the map of `f` becomes `Q_f T_f` (filter
-//! on `f_{j+1}`) or `I - Q_f (I - T_f)` (filter on the increment), and the
-//! error map `G T_f^Q G^{-1}` as above.
+//! With `[learning] q_cutoff_hz` the update is filtered by the zero-phase
+//! low pass `Q_f(w)` (real, between 0 and 1 per channel of `f`;
+//! [`q_filter_gain`]), in the form `[learning] q_form` says, relaxed by the
+//! gain `gamma = [learning] gain` (default 1, the largest the schedule
+//! uses). With `D*_j = L_u f_j + L_e e_j - f_j` the increment of eq. (5):
+//!
+//! ```text
+//! standard:   f_{j+1} = f_j + gamma (f_base + Q (f_j - f_base + D*_j) - f_j)
+//!             T = (1 - gamma) I + gamma Q_f T_f
+//! increment:  f_{j+1} = f_j + gamma Q D*_j
+//!             T = I - gamma Q_f (I - T_f)
+//! ```
+//!
+//! ([`iteration_map`]; without a filter `Q_f = I`). The eigenvalues of the
+//! standard form's `T` are `1 - gamma + gamma mu_i` with `mu_i` those of
+//! `Q_f T_f`: `rho(Q_f T_f) < 1` certifies every gain in (0, 1] and every
+//! schedule of them (the maps commute).
+//!
+//! # What is certified per line
+//!
+//! With `M = W^{1/2} G T G^{-1} W^{-1/2}` the `W_q`-weighted error map of
+//! one trial (`W = W_q`, the cost's error weight):
+//!
+//! - the one-step factor `||M||_2` (below 1: the error shrinks every trial,
+//!   "monotone");
+//! - the spectral radius `rho(M) = rho(T)` (below 1: it converges in the
+//!   long run);
+//! - the growth within the trial budget `K`, `G_K = max_{1 <= k <= K}
+//!   ||M^k||_2` ([`growth`]): a non-normal `M` can make the error grow for a
+//!   while before it decays, and a `rho` just above 1 grows only by
+//!   `rho^K`. The allowance is [`GROWTH_ALLOWANCE`] (10 %).
+//!
+//! The verdict ([`Verdict`]): "monotone" (`||M|| <= 1`), "converges, not
+//! monotone" (`rho < 1`, `G_K` within the allowance), "grows" (`rho < 1`,
+//! but `G_K` above it: transient growth within `K` trials), "within the
+//! budget" (`rho >= 1` yet `G_K` within the allowance: holds for `K`
+//! trials, not beyond), "diverging" (`rho >= 1` and `G_K` above the
+//! allowance). A line with `rho < 1` is never called diverging.
 //!
 //! # The margin from the measurement
 //!
-//! The measured `P_x`, `P_z` carry a relative standard deviation per line.
-//! The recommended cutoff must keep the factor below 1 for every plant
-//! within [`MARGIN_SIGMAS`] standard deviations of the measurement: each of
-//! `P_x`, `P_z` is moved by `k sigma |P|` in [`MARGIN_DIRECTIONS`] phase
-//! directions (and not at all), and the worst factor counts.
+//! Each measured `P_x`, `P_z` lies within a 95 % confidence disc of the
+//! true one ([`MARGIN_CONFIDENCE`]): radius `se sqrt(F)` from the complex
+//! standard deviation `se` of the FRF file and the `F(2, 2 (P - 1))`
+//! quantile ([`f_quantile_2`]; `ident::frf_file`), widened to the floor
+//! where the encoder floor is the larger ([`floor_radius_rel`]). Each of
+//! `P_x`, `P_z` is moved to [`MARGIN_DIRECTIONS`] points on its disc's rim
+//! (and left at the centre), and the worst factor of those plants counts
+//! (the worst over a disc is approximated by its rim's points). An FRF file
+//! without `px_se` (written before issue 19) falls back to
+//! [`MARGIN_SIGMAS`] times its coherence-formula `std`, which the output
+//! says.
+//!
+//! # What is not certified
+//!
+//! A line whose disc reaches [`MAX_RADIUS_REL`] of `|P|` is too noisy, and
+//! a line whose output is not above the encoder's floor
+//! ([`FLOOR_MAX_REL`]: the file's `ym_amp`/`yt_amp` against
+//! `ym_floor`/`yt_floor`) is no measurement of the plant: the table's
+//! response at 600 Hz under a 0.25 um scale is the quantisation's, not the
+//! table's. Both are "uncertified", never diverging; so are the bands below
+//! the lowest and above the highest measured line (to Nyquist), which the
+//! output names.
 //!
 //! # What it does not promise
 //!
@@ -88,58 +138,57 @@
 
 pub mod plot;
 
-use nalgebra::{Complex, DMatrix};
+use nalgebra::{Complex, DMatrix, Matrix2};
 use serde::Serialize;
 
 use crate::config::AxisConfig;
 use crate::error::{Error, Result};
 use crate::ident::frf_file::MeasuredFrf;
 use crate::ilc::model::{LearningModel, Weights};
+use crate::ilc::settings::{LearningSection, QForm};
 use crate::ilc::Method;
 use crate::lti::filter::ZeroPhaseLowPass;
 
 type C64 = Complex<f64>;
 type CMat = DMatrix<C64>;
 
-/// Standard deviations of the measurement the recommended cutoff allows for.
+/// Confidence of the disc each measured FRF is moved within.
+pub const MARGIN_CONFIDENCE: f64 = 0.95;
+/// Old FRF files (no `px_se`): standard deviations of the coherence
+/// formula's `std` allowed for instead.
 pub const MARGIN_SIGMAS: f64 = 2.0;
-/// Phase directions in which each measured FRF is moved for the margin.
+/// Points on each disc's rim at which each measured FRF is placed.
 pub const MARGIN_DIRECTIONS: usize = 8;
+/// A line whose confidence disc reaches this share of `|P|` (for `P_x` or
+/// `P_z`) is too noisy to certify anything: the factor of MILC moves by
+/// about the relative error of `P_z` there. (0.5: the 95 % disc with 4
+/// periods reaches it at a relative complex standard deviation of 0.22.)
+pub const MAX_RADIUS_REL: f64 = 0.5;
+/// A line whose encoder floor is above this share of its output amplitude
+/// (`floor / amp` of `y_m` for `P_x`; of `y_m` and `y_t`, root-sum-square,
+/// for `P_z`) is at the encoder floor: not a measurement.
+pub const FLOOR_MAX_REL: f64 = 0.2;
+/// The largest growth of the weighted error within the trial budget that
+/// still counts as holding (10 %).
+pub const GROWTH_ALLOWANCE: f64 = 1.1;
+/// The trial budget `K` of `milc certify` unless `--trials` says otherwise.
+pub const DEFAULT_TRIAL_BUDGET: usize = 1000;
+/// `G_K` is not followed beyond this (the line diverges anyway; the value
+/// reported is where the count stopped).
+pub const GROWTH_CAP: f64 = 1e30;
 
-/// Lines where `P_x` or `P_z` has a relative standard deviation above this
-/// are too noisy to certify anything (the factor of MILC moves by about
-/// the relative error of `P_z` there): they are left out and named.
-pub const MAX_STD_REL: f64 = 0.2;
-
-/// Where the robustness filter acts in the update.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum QPlacement {
-    /// `f_{j+1} = Q_f (L_u f_j + L_e e_j)` (Bristow et al. 2006).
-    Feedforward,
-    /// `f_{j+1} = f_j + Q_f (L_u f_j + L_e e_j - f_j)`.
-    Increment,
+/// The `1 - alpha` quantile of `F(2, m)`: `(m / 2) (alpha^(-2/m) - 1)`
+/// (closed form: `P(F > x) = (1 + 2x/m)^(-m/2)` for 2 numerator degrees of
+/// freedom).
+pub fn f_quantile_2(m: f64, alpha: f64) -> f64 {
+    0.5 * m * (alpha.powf(-2.0 / m) - 1.0)
 }
 
-/// Where `learn` applies the filter: on the increment (`ilc::qfilter`),
-/// so that a feedforward that does not change comes out unchanged. The
-/// filtered lines are then frozen rather than contracted: the factor there
-/// tends to 1, and where the model's phase is wrong by more than 90 deg
-/// (`Re lambda > 1`) it is `|1 + Q_f (lambda - 1)|`, just above 1 however
-/// small `Q_f` is. The certificate therefore allows a growth of at most
-/// [`GROWTH_ALLOWANCE`] per trial (10 % over [`TRIAL_BUDGET`] trials).
-pub const Q_PLACEMENT: QPlacement = QPlacement::Increment;
-
-/// Trials over which a filtered line may grow by at most 10 %.
-pub const TRIAL_BUDGET: f64 = 100.0;
-
-/// Largest accepted factor minus 1 with the filter on the increment:
-/// `1.1^(1/TRIAL_BUDGET) - 1`.
-pub fn growth_allowance() -> f64 {
-    match Q_PLACEMENT {
-        QPlacement::Feedforward => 0.0,
-        QPlacement::Increment => 1.1f64.powf(1.0 / TRIAL_BUDGET) - 1.0,
-    }
+/// The 95 % radius of a circular complex Gaussian with `E |z|^2 = 1`:
+/// `sqrt(ln(1 / alpha))` (`|z|^2` is exponential), the factor a floor (an
+/// RMS amplitude) is widened by.
+pub fn floor_radius_rel() -> f64 {
+    (1.0 / (1.0 - MARGIN_CONFIDENCE)).ln().sqrt()
 }
 
 /// Magnitude of `learn`'s zero-phase robustness filter at `f_hz` for
@@ -148,47 +197,297 @@ pub fn q_filter_gain(f_hz: f64, cutoff_hz: f64, ts: f64) -> Result<f64> {
     Ok(ZeroPhaseLowPass::new(cutoff_hz, ts)?.gain(f_hz))
 }
 
+/// What a line is, for the iteration as built (module doc).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    /// `||M|| <= 1`: the weighted error never grows.
+    Monotone,
+    /// `rho < 1` and `G_K` within the allowance.
+    ConvergesNotMonotone,
+    /// `rho < 1`, but `G_K` above the allowance within the budget.
+    Grows,
+    /// `rho >= 1`, `G_K` within the allowance: holds for the budget only.
+    WithinBudget,
+    /// `rho >= 1` and `G_K` above the allowance.
+    Diverging,
+    /// The confidence disc is too wide ([`MAX_RADIUS_REL`]).
+    UncertifiedNoisy,
+    /// The output is at the encoder floor ([`FLOOR_MAX_REL`]).
+    UncertifiedFloor,
+}
+
+impl Verdict {
+    /// The words `milc certify` prints.
+    pub fn words(&self) -> &'static str {
+        match self {
+            Verdict::Monotone => "monotone",
+            Verdict::ConvergesNotMonotone => "converges, not monotone",
+            Verdict::Grows => "grows",
+            Verdict::WithinBudget => "within the trial budget (rho >= 1)",
+            Verdict::Diverging => "diverging",
+            Verdict::UncertifiedNoisy => "uncertified (too noisy)",
+            Verdict::UncertifiedFloor => "uncertified (at the encoder floor)",
+        }
+    }
+
+    pub fn is_certified(&self) -> bool {
+        !matches!(self, Verdict::UncertifiedNoisy | Verdict::UncertifiedFloor)
+    }
+
+    /// Holds within the budget (the first three and "within the budget").
+    pub fn holds(&self) -> bool {
+        matches!(
+            self,
+            Verdict::Monotone | Verdict::ConvergesNotMonotone | Verdict::WithinBudget
+        )
+    }
+
+    /// The verdict of a measured line from its numbers.
+    pub fn of(g: &Growth) -> Verdict {
+        if g.one_step <= 1.0 {
+            Verdict::Monotone
+        } else if g.rho < 1.0 {
+            if g.growth <= GROWTH_ALLOWANCE {
+                Verdict::ConvergesNotMonotone
+            } else {
+                Verdict::Grows
+            }
+        } else if g.growth <= GROWTH_ALLOWANCE {
+            Verdict::WithinBudget
+        } else {
+            Verdict::Diverging
+        }
+    }
+}
+
+/// The numbers of one weighted error map `M` over a trial budget.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Growth {
+    /// `||M||_2`.
+    pub one_step: f64,
+    /// `rho(M)`.
+    pub rho: f64,
+    /// `G_K = max_{1 <= k <= K} ||M^k||_2` (at most [`GROWTH_CAP`]).
+    pub growth: f64,
+}
+
+/// Largest singular value of a 2x2 complex matrix (closed form: the
+/// eigenvalues of `M^* M` from its trace `||M||_F^2` and determinant).
+fn sv2(m: &Matrix2<C64>) -> f64 {
+    let fro: f64 = m.iter().map(|v| v.norm_sqr()).sum();
+    let det = (m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)]).norm_sqr();
+    let disc = (fro * fro - 4.0 * det).max(0.0).sqrt();
+    (0.5 * (fro + disc)).sqrt()
+}
+
+/// The two eigenvalues of a 2x2 complex matrix.
+fn eig2(m: &Matrix2<C64>) -> (C64, C64) {
+    let tr = m[(0, 0)] + m[(1, 1)];
+    let det = m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)];
+    let disc = (tr * tr - det * 4.0).sqrt();
+    ((tr + disc) * 0.5, (tr - disc) * 0.5)
+}
+
+/// A 1x1 or 2x2 map as 2x2 (a scalar `m` as `diag(m, 0)`: the same norm,
+/// spectral radius and powers).
+fn as2(m: &CMat) -> Matrix2<C64> {
+    let z = C64::new(0.0, 0.0);
+    if m.nrows() == 1 {
+        Matrix2::new(m[(0, 0)], z, z, z)
+    } else {
+        Matrix2::new(m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)])
+    }
+}
+
+/// The growth of `M` over `budget` trials (see [`Growth`]), with two
+/// shortcuts that change no result: `||M^k|| <= ||M||^k`, so `||M|| <= 1`
+/// gives `G_K = ||M||`; and for distinct eigenvalues `M^k = l1^k P1 + l2^k
+/// P2` (spectral projectors), so once `rho < 1` and `rho^k (||P1|| +
+/// ||P2||)` is at most the running maximum no later power can exceed it.
+/// `stop_above`: stop as soon as the maximum exceeds it (the caller only
+/// asks whether it does), or when `rho^K` already does.
+pub fn growth_of(m: &Matrix2<C64>, budget: usize, stop_above: Option<f64>) -> Growth {
+    let one = sv2(m);
+    let (l1, l2) = eig2(m);
+    let rho = l1.norm().max(l2.norm());
+    let mut g = Growth {
+        one_step: one,
+        rho,
+        growth: one,
+    };
+    if one <= 1.0 || budget <= 1 {
+        return g;
+    }
+    if let Some(lim) = stop_above {
+        if one > lim || (rho > 1.0 && (budget as f64) * rho.ln() > lim.ln()) {
+            g.growth = g.growth.max(rho.powf(budget as f64)).min(GROWTH_CAP);
+            return g;
+        }
+    }
+    let id = Matrix2::<C64>::identity();
+    let gap = (l1 - l2).norm();
+    let c = if gap > 1e-9 * rho.max(f64::MIN_POSITIVE) {
+        (sv2(&(m - id * l2)) + sv2(&(m - id * l1))) / gap
+    } else {
+        f64::INFINITY
+    };
+    let mut p = *m;
+    let mut rk = rho;
+    for _ in 2..=budget {
+        p *= m;
+        rk *= rho;
+        let v = sv2(&p);
+        if v > g.growth {
+            g.growth = v;
+        }
+        if g.growth >= GROWTH_CAP {
+            g.growth = GROWTH_CAP;
+            break;
+        }
+        if stop_above.is_some_and(|lim| g.growth > lim) {
+            break;
+        }
+        if rho < 1.0 && c * rk <= g.growth {
+            break;
+        }
+    }
+    g
+}
+
+/// [`growth_of`] for a 1x1 or 2x2 map, the whole budget.
+pub fn growth(m: &CMat, budget: usize) -> Growth {
+    growth_of(&as2(m), budget, None)
+}
+
 /// The certificate at one measured line.
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct LineFactor {
     pub f_hz: f64,
-    /// `||Q^{1/2} T_e Q^{-1/2}||_2` with the measured plant, no filter.
+    /// For the iteration as built, on the measured plant (module doc).
+    pub verdict: Verdict,
+    /// `||M||_2` as built (config's filter, form and gain), measured plant.
+    pub one_step: f64,
+    /// `rho(T)` as built, measured plant.
+    pub rho: f64,
+    /// `G_K` as built, measured plant.
+    pub growth: f64,
+    /// The largest `rho` as built over the plants within the margin.
+    pub rho_worst: f64,
+    /// The largest `G_K` as built over the plants within the margin.
+    pub growth_worst: f64,
+    /// `||Q^{1/2} T_e Q^{-1/2}||_2` with the measured plant, the plain
+    /// update (no filter, gain 1).
     pub contraction: f64,
-    /// The same with the config's filter (`None`: the config has none).
+    /// The one-step factor as built when the config has a filter.
     pub contraction_with_q: Option<f64>,
-    /// The same with the recommended cutoff (`None`: none recommended).
+    /// The one-step factor with the recommended cutoff (`None`: none recommended).
     pub contraction_with_recommended_q: Option<f64>,
+    /// `G_K` with the recommended cutoff, measured plant.
+    pub growth_with_recommended_q: Option<f64>,
     /// The worst `contraction` over the plants within the margin.
     pub contraction_worst: f64,
-    /// Spectral radius of `T_f` (= of `T_e`), no filter.
+    /// Spectral radius of `T_f` (= of `T_e`), the plain update.
     pub spectral_radius: f64,
     /// `||T_f||_2` in raw units (mm/s and mm mixed for MILC): shown for
     /// comparison only; not a convergence factor (see the module doc).
     pub f_map_gain: f64,
+    /// Radius of the disc `P_x` / `P_z` was moved within, in their units.
+    pub px_radius: f64,
+    pub pz_radius: f64,
+    /// The encoder floor relative to the output (`None`: not in the file).
+    pub floor_rel: Option<f64>,
+}
+
+/// Why a band is not certified.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Uncertified {
+    /// No measured line there (below the lowest, above the highest, up to Nyquist).
+    NotMeasured,
+    /// [`Verdict::UncertifiedNoisy`].
+    Noisy,
+    /// [`Verdict::UncertifiedFloor`] (on at least one line of the run; the
+    /// others too noisy).
+    EncoderFloor,
+}
+
+/// A band the certificate says nothing about.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct UncertifiedBand {
+    pub lo_hz: f64,
+    pub hi_hz: f64,
+    pub reason: Uncertified,
+}
+
+/// How the margin was formed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MarginKind {
+    /// The F(2, 2(P-1)) disc of the complex standard deviation.
+    FQuantile,
+    /// The complex standard deviation without a period count (Welch
+    /// averaging): the Gaussian disc `se sqrt(ln(1/alpha))`.
+    Gaussian,
+    /// An old file: [`MARGIN_SIGMAS`] times the coherence formula's `std`.
+    CoherenceStd,
+    /// No standard deviation at all: no margin.
+    None,
+}
+
+/// The answer to "is this iteration certified up to `K` trials?".
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// Every certified line holds (`G_K` within the allowance) for every
+    /// plant within the margin.
+    pub certified: bool,
+    /// The largest `rho` as built over the certified lines and the margin.
+    pub worst_rho: f64,
+    pub worst_rho_hz: f64,
+    /// The largest `G_K` as built over the certified lines and the margin.
+    pub worst_growth: f64,
+    pub worst_growth_hz: f64,
+    /// Where nothing is certified, with the reason.
+    pub uncertified_bands: Vec<UncertifiedBand>,
 }
 
 /// What `milc certify` reports.
 #[derive(Debug, Clone, Serialize)]
 pub struct Certificate {
     pub method: Method,
-    /// Largest `contraction` over the measured lines (no filter).
-    pub contraction_max: f64,
-    /// Frequency of that line, Hz.
-    pub contraction_max_hz: f64,
-    /// Largest `contraction_with_q` (`None`: the config has no filter).
-    pub contraction_max_with_q: Option<f64>,
-    /// Largest spectral radius of the map of `f` (no filter).
-    pub spectral_radius_max: f64,
-    /// Runs of measured lines where `contraction >= 1`, `[first, last]` Hz.
-    pub diverging_bands_hz: Vec<[f64; 2]>,
-    /// Highest cutoff keeping every line's worst-case factor below 1
-    /// (`None`: no filter needed).
-    pub recommended_q_cutoff_hz: Option<f64>,
+    /// The form and the gain certified.
+    pub q_form: QForm,
+    pub gain: f64,
     /// The config's `q_cutoff_hz` (one per channel of `f`), if any.
     pub q_cutoff_hz: Option<Vec<f64>>,
-    pub q_placement: QPlacement,
-    /// Standard deviations allowed for (0 when the FRF has none).
-    pub margin_sigmas: f64,
+    /// `K`, the trials over which the growth is counted.
+    pub trial_budget: usize,
+    /// The largest growth that still holds ([`GROWTH_ALLOWANCE`]).
+    pub growth_allowance: f64,
+    /// The iteration as built, up to `trial_budget` trials.
+    pub summary: Summary,
+    /// Runs of certified lines that are diverging / growing (as built,
+    /// measured plant), `[first, last]` Hz.
+    pub diverging_bands_hz: Vec<[f64; 2]>,
+    pub growing_bands_hz: Vec<[f64; 2]>,
+    /// Largest `contraction` (plain update) over the certified lines.
+    pub contraction_max: f64,
+    pub contraction_max_hz: f64,
+    /// Largest one-step factor as built with the config's filter (`None`: none).
+    pub contraction_max_with_q: Option<f64>,
+    /// Largest spectral radius of the plain update's map of `f`.
+    pub spectral_radius_max: f64,
+    /// Highest cutoff (3 significant digits) at which the iteration in the
+    /// config's form and gain holds for every plant within the margin at
+    /// every certified line (`None`: no filter needed).
+    pub recommended_q_cutoff_hz: Option<f64>,
+    /// With it: the largest `G_K` over the certified lines and the margin.
+    pub recommended_growth_worst: Option<f64>,
+    pub margin: MarginKind,
+    /// Confidence of the margin's discs (0 with no margin).
+    pub margin_confidence: f64,
+    /// Periods the FRF was averaged over (`None`: not in the file).
+    pub blocks: Option<usize>,
     pub lines: Vec<LineFactor>,
     pub warnings: Vec<String>,
 }
@@ -213,37 +512,6 @@ fn diag(v: &[f64]) -> CMat {
     })
 }
 
-/// Largest singular value; closed form for 1x1 and 2x2 (the eigenvalues
-/// of `M^* M` from its trace `||M||_F^2` and determinant `|det M|^2`).
-fn sv_max(m: &CMat) -> f64 {
-    match (m.nrows(), m.ncols()) {
-        (1, 1) => m[(0, 0)].norm(),
-        (2, 2) => {
-            let fro: f64 = m.iter().map(|v| v.norm_sqr()).sum();
-            let det = (m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)]).norm_sqr();
-            let disc = (fro * fro - 4.0 * det).max(0.0).sqrt();
-            (0.5 * (fro + disc)).sqrt()
-        }
-        _ => m
-            .clone()
-            .singular_values()
-            .iter()
-            .copied()
-            .fold(0.0, f64::max),
-    }
-}
-
-/// Spectral radius of a 1x1 or 2x2 complex matrix (closed form).
-fn spectral_radius(m: &CMat) -> f64 {
-    if m.nrows() == 1 {
-        return m[(0, 0)].norm();
-    }
-    let tr = m[(0, 0)] + m[(1, 1)];
-    let det = m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)];
-    let disc = (tr * tr - det * 4.0).sqrt();
-    ((tr + disc) * 0.5).norm().max(((tr - disc) * 0.5).norm())
-}
-
 /// The frequency-domain update at one line: `T_f` for model `h`, plant `g`.
 pub fn f_map(h: &CMat, g: &CMat, w: &Weights) -> Result<CMat> {
     let q = diag(&w.q);
@@ -257,249 +525,69 @@ pub fn f_map(h: &CMat, g: &CMat, w: &Weights) -> Result<CMat> {
     Ok(xi * (r + hq * (h - g)))
 }
 
-/// The map of `f` with the filter gains `qf` (one per channel of `f`).
-pub fn filtered_f_map(tf: &CMat, qf: &[f64], placement: QPlacement) -> CMat {
+/// The map of `f` of the iteration as built (module doc) from the plain
+/// update's `T_f`, the filter gains `qf` (one per channel of `f`; all 1
+/// for no filter), the form and the gain `gamma`.
+pub fn iteration_map(tf: &CMat, qf: &[f64], form: QForm, gamma: f64) -> CMat {
     let qd = diag(qf);
-    match placement {
-        QPlacement::Feedforward => qd * tf,
-        QPlacement::Increment => {
-            let id = CMat::identity(tf.nrows(), tf.ncols());
-            &id - qd * (&id - tf)
-        }
+    let id = CMat::identity(tf.nrows(), tf.ncols());
+    match form {
+        QForm::Standard => &id * C64::new(1.0 - gamma, 0.0) + qd * tf * C64::new(gamma, 0.0),
+        QForm::Increment => &id - qd * (&id - tf) * C64::new(gamma, 0.0),
     }
 }
 
-/// `||Q^{1/2} G T_f G^{-1} Q^{-1/2}||_2`: the per-trial factor of the
-/// Q-weighted error (module doc).
-pub fn error_contraction(g: &CMat, tf: &CMat, w: &Weights) -> Result<f64> {
+/// `W^{1/2} G T G^{-1} W^{-1/2}`: the weighted error map of one trial for
+/// the map `t` of `f` (module doc).
+pub fn weighted_error_map(g: &CMat, t: &CMat, w: &Weights) -> Result<CMat> {
     let gi = g
         .clone()
         .try_inverse()
         .ok_or_else(|| Error::Numeric("the measured loop response is singular at a line".into()))?;
     let sq: Vec<f64> = w.q.iter().map(|v| v.sqrt()).collect();
     let isq: Vec<f64> = w.q.iter().map(|v| 1.0 / v.sqrt()).collect();
-    Ok(sv_max(&(diag(&sq) * g * tf * gi * diag(&isq))))
+    Ok(diag(&sq) * g * t * gi * diag(&isq))
 }
 
-/// One line's model, nominal plant and margin plants.
+/// `||W^{1/2} G T G^{-1} W^{-1/2}||_2`: the one-step factor of the
+/// weighted error (module doc).
+pub fn error_contraction(g: &CMat, t: &CMat, w: &Weights) -> Result<f64> {
+    Ok(sv2(&as2(&weighted_error_map(g, t, w)?)))
+}
+
+/// One line's model, nominal plant and margin plants with their maps.
 struct Line {
     f_hz: f64,
-    h: CMat,
-    /// The measured plant first, then the perturbed ones.
-    g: Vec<CMat>,
+    /// The measured plant first, then the perturbed ones: `(G, T_f)`.
+    plants: Vec<(CMat, CMat)>,
 }
 
-/// The config's `q_cutoff_hz`, one value per channel of `f` of `method`.
-fn config_q_cutoff(cfg: &AxisConfig, method: Method) -> Option<Vec<f64>> {
+/// The cutoff of channel `i` of `f` of `method`.
+fn cutoffs(l: &LearningSection, method: Method) -> Option<Vec<f64>> {
     let n = match method {
         Method::Milc => 2,
         Method::Dilc => 1,
     };
-    cfg.learning
-        .q_cutoff_hz
+    l.q_cutoff_hz
         .map(|w| (0..n).map(|i| w.channel(i)).collect())
 }
 
-/// Certify the config's learning iteration against a measured FRF.
-pub fn certify(cfg: &AxisConfig, frf: &MeasuredFrf) -> Result<Certificate> {
-    let method = cfg.learning.method;
-    let blocks = cfg.blocks()?;
-    let model = LearningModel::new(method, &blocks, &cfg.learning)?;
-    let w = &model.weights;
-    let ts = blocks.ts;
-    let nyq = 0.5 / ts;
-    let f = frf.freq_hz();
-    if let Some(k) = f.iter().position(|&v| v >= nyq) {
-        return Err(Error::Usage(format!(
-            "the FRF has a line at {} Hz, at or above the config's Nyquist frequency {nyq} Hz: was it measured at another sample rate?",
-            f[k]
-        )));
+/// The filter gains at a line (`None`: all 1).
+fn gains(cut: Option<&[f64]>, n: usize, f_hz: f64, ts: f64) -> Result<Vec<f64>> {
+    match cut {
+        Some(c) => (0..n)
+            .map(|i| q_filter_gain(f_hz, c[i.min(c.len() - 1)], ts))
+            .collect(),
+        None => Ok(vec![1.0; n]),
     }
-    let noisy = |k: usize| frf.px.std_rel[k] > MAX_STD_REL || frf.pz.std_rel[k] > MAX_STD_REL;
-    let keep: Vec<usize> = (0..f.len()).filter(|&k| !noisy(k)).collect();
-    let mut warnings = Vec::new();
-    if keep.len() < f.len() {
-        let left: Vec<f64> = (0..f.len()).filter(|&k| noisy(k)).map(|k| f[k]).collect();
-        warnings.push(format!(
-            "{} of {} lines between {} and {} Hz have a relative standard deviation above {MAX_STD_REL} and are not certified: more periods or a larger excitation there",
-            left.len(),
-            f.len(),
-            left[0],
-            left[left.len() - 1]
-        ));
-    }
-    if keep.is_empty() {
-        return Err(Error::Usage(format!(
-            "every line of the FRF has a relative standard deviation above {MAX_STD_REL}: nothing to certify"
-        )));
-    }
-    let frf = &MeasuredFrf {
-        px: frf.px.select(|k| !noisy(k)),
-        pz: frf.pz.select(|k| !noisy(k)),
-    };
-    let f = frf.freq_hz();
-    let omega: Vec<f64> = f.iter().map(|v| 2.0 * std::f64::consts::PI * v).collect();
-    let hs = model.h.frequency_response(&omega);
-    let cp = blocks.cp.freqresp_siso(&omega);
-    let cv = blocks.cv.freqresp_siso(&omega);
-    let gi = blocks.gi.freqresp_siso(&omega);
-    let has_std = frf.has_std();
-    let k_sig = if has_std { MARGIN_SIGMAS } else { 0.0 };
-    if !has_std {
-        warnings.push(
-            "the FRF carries no standard deviation (fewer than 3 averaged periods): the recommended cutoff has no margin for measurement error; measure more periods".to_string(),
-        );
-    }
-    let dirs: Vec<C64> = (0..MARGIN_DIRECTIONS)
-        .map(|i| {
-            C64::from_polar(
-                1.0,
-                2.0 * std::f64::consts::PI * i as f64 / MARGIN_DIRECTIONS as f64,
-            )
-        })
-        .collect();
-    let mut lines = Vec::with_capacity(f.len());
-    for k in 0..f.len() {
-        let (px, pz) = (frf.px.value[k], frf.pz.value[k]);
-        let (sx, sz) = if has_std {
-            (k_sig * frf.px.std_rel[k], k_sig * frf.pz.std_rel[k])
-        } else {
-            (0.0, 0.0)
-        };
-        let moved = |p: C64, sd: f64| -> Vec<C64> {
-            let mut v = vec![p];
-            if sd > 0.0 {
-                v.extend(dirs.iter().map(|d| p * (C64::new(1.0, 0.0) + d * sd)));
-            }
-            v
-        };
-        let mut g = Vec::new();
-        for pxp in moved(px, sx) {
-            for &pzp in &moved(pz, sz) {
-                g.push(loop_response(method, pxp, pzp, cp[k], cv[k], gi[k]));
-            }
-        }
-        lines.push(Line {
-            f_hz: f[k],
-            h: hs[k].clone(),
-            g,
-        });
-    }
-    let n_in = model.input_names().len();
-    let q_cfg = config_q_cutoff(cfg, method);
-    let mut out = Vec::with_capacity(lines.len());
-    // The plants (with their maps) whose factor is >= 1 without a filter:
-    // only they can fail with one, since a zero-phase gain 0 <= Q_f <= 1
-    // never raises a factor below 1 above 1 (`Q_f T_e`, or the convex
-    // combination `(1 - Q_f) I + Q_f T_e`).
-    let mut risky: Vec<(f64, CMat, CMat)> = Vec::new();
-    for l in &lines {
-        let mut contraction = f64::NAN;
-        let mut worst = 0.0f64;
-        let mut tf0 = None;
-        for (i, g) in l.g.iter().enumerate() {
-            let tf = f_map(&l.h, g, w)?;
-            let c = error_contraction(g, &tf, w)?;
-            worst = worst.max(c);
-            if c >= 1.0 {
-                risky.push((l.f_hz, g.clone(), tf.clone()));
-            }
-            if i == 0 {
-                contraction = c;
-                tf0 = Some(tf);
-            }
-        }
-        let tf0 = tf0.expect("the measured plant is the first");
-        let with_q = match &q_cfg {
-            Some(fc) => {
-                let qf: Vec<f64> = (0..n_in)
-                    .map(|i| q_filter_gain(l.f_hz, fc[i.min(fc.len() - 1)], ts))
-                    .collect::<Result<_>>()?;
-                Some(error_contraction(
-                    &l.g[0],
-                    &filtered_f_map(&tf0, &qf, Q_PLACEMENT),
-                    w,
-                )?)
-            }
-            None => None,
-        };
-        out.push(LineFactor {
-            f_hz: l.f_hz,
-            contraction,
-            contraction_with_q: with_q,
-            contraction_with_recommended_q: None,
-            contraction_worst: worst,
-            spectral_radius: spectral_radius(&tf0),
-            f_map_gain: sv_max(&tf0),
-        });
-    }
-    let (imax, cmax) = out
-        .iter()
-        .enumerate()
-        .map(|(i, l)| (i, l.contraction))
-        .fold((0, f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a });
-    let diverging_bands_hz = bands(&out);
-    // A filter is needed where the measured plant diverges; how far below
-    // the band its cutoff must lie allows for the measurement's spread.
-    let recommended_q_cutoff_hz = if diverging_bands_hz.is_empty() {
-        None
-    } else {
-        Some(highest_cutoff(&risky, w, n_in, ts, f[0], f[f.len() - 1])?)
-    };
-    if let Some(fc) = recommended_q_cutoff_hz {
-        for (l, gl) in out.iter_mut().zip(&lines) {
-            let tf = f_map(&gl.h, &gl.g[0], w)?;
-            let qf = vec![q_filter_gain(l.f_hz, fc, ts)?; n_in];
-            l.contraction_with_recommended_q = Some(error_contraction(
-                &gl.g[0],
-                &filtered_f_map(&tf, &qf, Q_PLACEMENT),
-                w,
-            )?);
-        }
-    }
-    if let Some(l) = out
-        .iter()
-        .filter(|l| l.contraction < 1.0 && l.contraction_worst >= 1.0)
-        .max_by(|a, b| a.contraction_worst.total_cmp(&b.contraction_worst))
-    {
-        warnings.push(format!(
-            "within {k_sig} standard deviations of the measured FRF the factor reaches {:.3} at {:.1} Hz (measured: {:.3}): the certificate is uncertain there; more periods or a larger excitation would narrow it",
-            l.contraction_worst, l.f_hz, l.contraction
-        ));
-    }
-    if let Some(fc) = recommended_q_cutoff_hz {
-        if fc <= f[0] {
-            warnings.push(format!(
-                "the recommended cutoff {fc:.3} Hz lies at or below the lowest measured line ({} Hz): learning would barely act; check the FRF and the weights",
-                f[0]
-            ));
-        }
-    }
-    Ok(Certificate {
-        method,
-        contraction_max: cmax,
-        contraction_max_hz: out[imax].f_hz,
-        contraction_max_with_q: out
-            .iter()
-            .filter_map(|l| l.contraction_with_q)
-            .reduce(f64::max),
-        spectral_radius_max: out.iter().map(|l| l.spectral_radius).fold(0.0, f64::max),
-        diverging_bands_hz,
-        recommended_q_cutoff_hz,
-        q_cutoff_hz: q_cfg,
-        q_placement: Q_PLACEMENT,
-        margin_sigmas: k_sig,
-        lines: out,
-        warnings,
-    })
 }
 
-/// Runs of consecutive lines with `contraction >= 1`.
-fn bands(lines: &[LineFactor]) -> Vec<[f64; 2]> {
+/// Runs of consecutive lines where `pick` holds, `[first, last]` Hz.
+fn runs(lines: &[LineFactor], pick: impl Fn(&LineFactor) -> bool) -> Vec<[f64; 2]> {
     let mut out: Vec<[f64; 2]> = Vec::new();
     let mut open = false;
     for l in lines {
-        if l.contraction >= 1.0 {
+        if pick(l) {
             if open {
                 out.last_mut().expect("an open band")[1] = l.f_hz;
             } else {
@@ -513,23 +601,422 @@ fn bands(lines: &[LineFactor]) -> Vec<[f64; 2]> {
     out
 }
 
+/// Certify the config's learning iteration against a measured FRF over
+/// [`DEFAULT_TRIAL_BUDGET`] trials: [`certify_with`] with the config's
+/// `[learning]`.
+pub fn certify(cfg: &AxisConfig, frf: &MeasuredFrf) -> Result<Certificate> {
+    certify_with(cfg, frf, &cfg.learning, DEFAULT_TRIAL_BUDGET)
+}
+
+/// Certify the learning iteration that `learning` describes (method,
+/// weights, `q_cutoff_hz`, `q_form`, `gain`) on the loop of `cfg` against
+/// the measured FRF, over `budget` trials: per line the verdict, `rho`
+/// and `G_K` as built, and the [`Summary`] (certified up to `budget`
+/// trials or not, worst `rho`, worst `G_K`, uncertified bands). The entry
+/// point for a command that tries candidate cutoffs, forms and gains.
+pub fn certify_with(
+    cfg: &AxisConfig,
+    frf: &MeasuredFrf,
+    learning: &LearningSection,
+    budget: usize,
+) -> Result<Certificate> {
+    let method = learning.method;
+    let gamma = learning.gain.unwrap_or(1.0);
+    if !(gamma > 0.0 && gamma <= 1.0) {
+        return Err(Error::Usage(format!(
+            "[learning] gain must lie in (0, 1], found {gamma}"
+        )));
+    }
+    if budget < 1 {
+        return Err(Error::Usage("the trial budget must be at least 1".into()));
+    }
+    let form = learning.q_form;
+    let blocks = cfg.blocks()?;
+    let model = LearningModel::new(method, &blocks, learning)?;
+    let w = &model.weights;
+    let ts = blocks.ts;
+    let nyq = 0.5 / ts;
+    let f = frf.freq_hz().to_vec();
+    if f.is_empty() {
+        return Err(Error::Usage(
+            "the FRF has no lines: nothing to certify".into(),
+        ));
+    }
+    if let Some(k) = f.iter().position(|&v| v >= nyq) {
+        return Err(Error::Usage(format!(
+            "the FRF has a line at {} Hz, at or above the config's Nyquist frequency {nyq} Hz: was it measured at another sample rate?",
+            f[k]
+        )));
+    }
+    let mut warnings = Vec::new();
+    // The margin's radii per line, absolute.
+    let (margin, conf) = if frf.has_complex_std() {
+        match frf.blocks {
+            Some(_) => (MarginKind::FQuantile, MARGIN_CONFIDENCE),
+            None => (MarginKind::Gaussian, MARGIN_CONFIDENCE),
+        }
+    } else if frf.has_std() {
+        (MarginKind::CoherenceStd, 0.0)
+    } else {
+        (MarginKind::None, 0.0)
+    };
+    let scale = match margin {
+        MarginKind::FQuantile => {
+            let p = frf.blocks.expect("periods") as f64;
+            f_quantile_2(2.0 * (p - 1.0), 1.0 - MARGIN_CONFIDENCE).sqrt()
+        }
+        MarginKind::Gaussian => floor_radius_rel(),
+        MarginKind::CoherenceStd => MARGIN_SIGMAS,
+        MarginKind::None => 0.0,
+    };
+    match margin {
+        MarginKind::CoherenceStd => warnings.push(format!(
+            "the FRF file has no complex standard deviation (px_se, pz_se: written by milc identify since issue 19): the margin is {MARGIN_SIGMAS} times the coherence formula's std, which underestimates the complex spread; run identify --frf again"
+        )),
+        MarginKind::None => warnings.push(
+            "the FRF carries no standard deviation (fewer than 3 averaged periods): no margin for measurement error; measure more periods".to_string(),
+        ),
+        MarginKind::Gaussian => warnings.push(
+            "the FRF file gives no period count (Welch averaging): the margin is the Gaussian 95 % disc of its complex standard deviation, without the small-sample F quantile".to_string(),
+        ),
+        MarginKind::FQuantile => {}
+    }
+    let radius = |p: &crate::ident::frf::Frf, k: usize| -> f64 {
+        match margin {
+            MarginKind::FQuantile | MarginKind::Gaussian => scale * p.se[k],
+            MarginKind::CoherenceStd => scale * p.std_rel[k] * p.value[k].norm(),
+            MarginKind::None => 0.0,
+        }
+    };
+    // The encoder floor relative to the outputs, per line.
+    let rel = |a: &Option<Vec<f64>>, fl: &Option<Vec<f64>>, k: usize| -> Option<f64> {
+        match (a, fl) {
+            (Some(a), Some(fl)) if fl[k].is_finite() => Some(fl[k] / a[k].max(f64::MIN_POSITIVE)),
+            _ => None,
+        }
+    };
+    let floors: Vec<(Option<f64>, Option<f64>)> = (0..f.len())
+        .map(|k| {
+            let m = rel(&frf.ym_amp, &frf.ym_floor, k);
+            let t = rel(&frf.yt_amp, &frf.yt_floor, k);
+            let z = match (m, t) {
+                (Some(m), Some(t)) => Some((m * m + t * t).sqrt()),
+                (None, t) => t,
+                (m, None) => m,
+            };
+            (m, z)
+        })
+        .collect();
+    if floors.iter().all(|(m, z)| m.is_none() && z.is_none()) {
+        warnings.push(
+            "the FRF file has no encoder levels (ym_amp .. yt_floor: written by milc identify since issue 19, periodic averaging only): lines at the encoder floor are not recognised".to_string(),
+        );
+    }
+    let omega: Vec<f64> = f.iter().map(|v| 2.0 * std::f64::consts::PI * v).collect();
+    let hs = model.h.frequency_response(&omega);
+    let cp = blocks.cp.freqresp_siso(&omega);
+    let cv = blocks.cv.freqresp_siso(&omega);
+    let gi = blocks.gi.freqresp_siso(&omega);
+    let dirs: Vec<C64> = (0..MARGIN_DIRECTIONS)
+        .map(|i| {
+            C64::from_polar(
+                1.0,
+                2.0 * std::f64::consts::PI * i as f64 / MARGIN_DIRECTIONS as f64,
+            )
+        })
+        .collect();
+    let z95 = floor_radius_rel();
+    let n_in = model.input_names().len();
+    let q_cfg = cutoffs(learning, method);
+    let mut lines = Vec::with_capacity(f.len());
+    let mut out = Vec::with_capacity(f.len());
+    for k in 0..f.len() {
+        let (px, pz) = (frf.px.value[k], frf.pz.value[k]);
+        let (fx, fz) = floors[k];
+        // The disc: the measurement's spread, or the floor where wider.
+        let rx = radius(&frf.px, k).max(fx.map_or(0.0, |r| z95 * r * px.norm()));
+        let rz = radius(&frf.pz, k).max(fz.map_or(0.0, |r| z95 * r * pz.norm()));
+        let moved = |p: C64, r: f64| -> Vec<C64> {
+            let mut v = vec![p];
+            if r > 0.0 {
+                v.extend(dirs.iter().map(|d| p + d * r));
+            }
+            v
+        };
+        let mut plants = Vec::new();
+        for pxp in moved(px, rx) {
+            for &pzp in &moved(pz, rz) {
+                let g = loop_response(method, pxp, pzp, cp[k], cv[k], gi[k]);
+                let tf = f_map(&hs[k], &g, w)?;
+                plants.push((g, tf));
+            }
+        }
+        let floor_rel = match (fx, fz) {
+            (Some(a), Some(b)) => Some(a.max(b)),
+            (a, b) => a.or(b),
+        };
+        let verdict_pre = if floor_rel.is_some_and(|r| r > FLOOR_MAX_REL) {
+            Some(Verdict::UncertifiedFloor)
+        } else if radius(&frf.px, k) > MAX_RADIUS_REL * px.norm()
+            || radius(&frf.pz, k) > MAX_RADIUS_REL * pz.norm()
+            || !(rx.is_finite() && rz.is_finite())
+        {
+            Some(Verdict::UncertifiedNoisy)
+        } else {
+            None
+        };
+        let qf = gains(q_cfg.as_deref(), n_in, f[k], ts)?;
+        let (mut rho_w, mut gk_w, mut c_w) = (0.0f64, 0.0f64, 0.0f64);
+        let mut measured = None;
+        let mut plain = (0.0, 0.0);
+        for (i, (g, tf)) in plants.iter().enumerate() {
+            let t = iteration_map(tf, &qf, form, gamma);
+            let m = as2(&weighted_error_map(g, &t, w)?);
+            let gr = growth_of(&m, budget, None);
+            let c0 = error_contraction(g, tf, w)?;
+            rho_w = rho_w.max(gr.rho);
+            gk_w = gk_w.max(gr.growth);
+            c_w = c_w.max(c0);
+            if i == 0 {
+                measured = Some(gr);
+                plain = (c0, sv2(&as2(tf)));
+            }
+            // Only the measured plant matters on an uncertified line.
+            if verdict_pre.is_some() {
+                break;
+            }
+        }
+        let gr = measured.expect("the measured plant is the first");
+        let tf0 = &plants[0].1;
+        let (l1, l2) = eig2(&as2(tf0));
+        out.push(LineFactor {
+            f_hz: f[k],
+            verdict: verdict_pre.unwrap_or_else(|| Verdict::of(&gr)),
+            one_step: gr.one_step,
+            rho: gr.rho,
+            growth: gr.growth,
+            rho_worst: rho_w,
+            growth_worst: gk_w,
+            contraction: plain.0,
+            contraction_with_q: q_cfg.as_ref().map(|_| gr.one_step),
+            contraction_with_recommended_q: None,
+            growth_with_recommended_q: None,
+            contraction_worst: c_w,
+            spectral_radius: l1.norm().max(l2.norm()),
+            f_map_gain: plain.1,
+            px_radius: rx,
+            pz_radius: rz,
+            floor_rel,
+        });
+        lines.push(Line { f_hz: f[k], plants });
+    }
+    let certified: Vec<usize> = (0..out.len())
+        .filter(|&k| out[k].verdict.is_certified())
+        .collect();
+    if certified.is_empty() {
+        return Err(Error::Usage(
+            "no line of the FRF can be certified (every one too noisy or at the encoder floor): more periods or a larger excitation".into(),
+        ));
+    }
+    // Uncertified bands: below the lowest line, runs of uncertified lines, above the highest.
+    let mut unc = vec![UncertifiedBand {
+        lo_hz: 0.0,
+        hi_hz: f[0],
+        reason: Uncertified::NotMeasured,
+    }];
+    // Runs of uncertified lines, whatever the reason: at the floor if
+    // any of its lines is (the per-line verdicts say which).
+    for [lo, hi] in runs(&out, |l| !l.verdict.is_certified()) {
+        let floor = out
+            .iter()
+            .filter(|l| l.f_hz >= lo && l.f_hz <= hi)
+            .any(|l| l.verdict == Verdict::UncertifiedFloor);
+        unc.push(UncertifiedBand {
+            lo_hz: lo,
+            hi_hz: hi,
+            reason: if floor {
+                Uncertified::EncoderFloor
+            } else {
+                Uncertified::Noisy
+            },
+        });
+    }
+    unc.push(UncertifiedBand {
+        lo_hz: f[f.len() - 1],
+        hi_hz: nyq,
+        reason: Uncertified::NotMeasured,
+    });
+    unc.sort_by(|a, b| a.lo_hz.total_cmp(&b.lo_hz));
+    let argmax = |v: &dyn Fn(&LineFactor) -> f64| -> (f64, f64) {
+        certified.iter().map(|&k| (v(&out[k]), out[k].f_hz)).fold(
+            (f64::NEG_INFINITY, f64::NAN),
+            |a, b| if b.0 > a.0 { b } else { a },
+        )
+    };
+    let (worst_rho, worst_rho_hz) = argmax(&|l| l.rho_worst);
+    let (worst_growth, worst_growth_hz) = argmax(&|l| l.growth_worst);
+    let (cmax, cmax_hz) = argmax(&|l| l.contraction);
+    let summary = Summary {
+        certified: worst_growth <= GROWTH_ALLOWANCE,
+        worst_rho,
+        worst_rho_hz,
+        worst_growth,
+        worst_growth_hz,
+        uncertified_bands: unc,
+    };
+    // The recommended cutoff for the config's form and gain. A plant whose
+    // plain map M0 (no filter, gain 1) has G_K(M0) within the allowance
+    // stays within it with any filter and gain: both forms' maps are
+    // `a I + b M0` with `a, b >= 0`, `a + b <= 1`, whose powers are convex
+    // combinations of `M0^i` (`i <= k`), norm at most `max(1, G_K(M0))`.
+    let mut risky: Vec<(f64, &CMat, &CMat)> = Vec::new();
+    for &k in &certified {
+        for (g, tf) in &lines[k].plants {
+            let m0 = as2(&weighted_error_map(g, tf, w)?);
+            if growth_of(&m0, budget, Some(GROWTH_ALLOWANCE)).growth > GROWTH_ALLOWANCE {
+                risky.push((lines[k].f_hz, g, tf));
+            }
+        }
+    }
+    let unfiltered_holds = {
+        let mut ok = true;
+        for &(f_hz, g, tf) in &risky {
+            let _ = f_hz;
+            let t = iteration_map(tf, &vec![1.0; n_in], form, gamma);
+            let m = as2(&weighted_error_map(g, &t, w)?);
+            if growth_of(&m, budget, Some(GROWTH_ALLOWANCE)).growth > GROWTH_ALLOWANCE {
+                ok = false;
+                break;
+            }
+        }
+        ok
+    };
+    let recommended_q_cutoff_hz = if unfiltered_holds {
+        None
+    } else {
+        Some(highest_cutoff(
+            &risky,
+            w,
+            n_in,
+            ts,
+            (form, gamma, budget),
+            f[0],
+            f[f.len() - 1],
+        )?)
+    };
+    let mut recommended_growth_worst = None;
+    if let Some(fc) = recommended_q_cutoff_hz {
+        let mut worst = 0.0f64;
+        for (l, gl) in out.iter_mut().zip(&lines) {
+            let qf = vec![q_filter_gain(l.f_hz, fc, ts)?; n_in];
+            for (i, (g, tf)) in gl.plants.iter().enumerate() {
+                let t = iteration_map(tf, &qf, form, gamma);
+                let m = as2(&weighted_error_map(g, &t, w)?);
+                let gr = growth_of(&m, budget, None);
+                if i == 0 {
+                    l.contraction_with_recommended_q = Some(gr.one_step);
+                    l.growth_with_recommended_q = Some(gr.growth);
+                }
+                if !l.verdict.is_certified() {
+                    break;
+                }
+                worst = worst.max(gr.growth);
+            }
+        }
+        recommended_growth_worst = Some(worst);
+        if fc <= f[0] {
+            warnings.push(format!(
+                "the recommended cutoff {fc:.3} Hz lies at or below the lowest measured line ({} Hz): learning would barely act; check the FRF and the weights",
+                f[0]
+            ));
+        }
+    }
+    if let Some(l) = certified
+        .iter()
+        .map(|&k| &out[k])
+        .filter(|l| l.verdict.holds() && l.growth_worst > GROWTH_ALLOWANCE)
+        .max_by(|a, b| a.growth_worst.total_cmp(&b.growth_worst))
+    {
+        warnings.push(format!(
+            "within the {:.0} % discs of the measured FRF the growth over {budget} trials reaches {:.3} at {:.1} Hz (measured: {:.3}): the certificate is uncertain there; more periods or a larger excitation would narrow it",
+            100.0 * conf,
+            l.growth_worst,
+            l.f_hz,
+            l.growth
+        ));
+    }
+    let n_floor = out
+        .iter()
+        .filter(|l| l.verdict == Verdict::UncertifiedFloor)
+        .count();
+    let n_noisy = out
+        .iter()
+        .filter(|l| l.verdict == Verdict::UncertifiedNoisy)
+        .count();
+    if n_floor + n_noisy > 0 {
+        warnings.push(format!(
+            "{} of {} lines are not certified ({n_floor} at the encoder floor, {n_noisy} too noisy): more periods or a larger excitation there",
+            n_floor + n_noisy,
+            f.len()
+        ));
+    }
+    Ok(Certificate {
+        method,
+        q_form: form,
+        gain: gamma,
+        q_cutoff_hz: q_cfg.clone(),
+        trial_budget: budget,
+        growth_allowance: GROWTH_ALLOWANCE,
+        diverging_bands_hz: runs(&out, |l| l.verdict == Verdict::Diverging),
+        growing_bands_hz: runs(&out, |l| l.verdict == Verdict::Grows),
+        summary,
+        contraction_max: cmax,
+        contraction_max_hz: cmax_hz,
+        contraction_max_with_q: q_cfg.as_ref().map(|_| {
+            certified
+                .iter()
+                .map(|&k| out[k].one_step)
+                .fold(0.0, f64::max)
+        }),
+        spectral_radius_max: certified
+            .iter()
+            .map(|&k| out[k].spectral_radius)
+            .fold(0.0, f64::max),
+        recommended_q_cutoff_hz,
+        recommended_growth_worst,
+        margin,
+        margin_confidence: conf,
+        blocks: frf.blocks,
+        lines: out,
+        warnings,
+    })
+}
+
 /// The highest cutoff (3 significant digits, rounded down) at which every
-/// line's worst-case filtered factor is below 1. The factor grows with the
-/// cutoff at every line (`Q_f` does), so bisection on a log scale finds it.
+/// risky plant's growth as built stays within the allowance. The growth
+/// grows with the cutoff at every line in the standard form (`Q_f` scales
+/// the map); bisection on a log scale finds it, and the rounded value is
+/// checked again (if rounding crossed a non-monotone step, the bisection's
+/// own lower end is kept).
 fn highest_cutoff(
-    risky: &[(f64, CMat, CMat)],
+    risky: &[(f64, &CMat, &CMat)],
     w: &Weights,
     n_in: usize,
     ts: f64,
+    (form, gamma, budget): (QForm, f64, usize),
     f_lo: f64,
     f_hi: f64,
 ) -> Result<f64> {
-    let limit = 1.0 + growth_allowance();
     let ok = |fc: f64| -> Result<bool> {
         let q = ZeroPhaseLowPass::new(fc, ts)?;
-        for (f_hz, g, tf) in risky {
-            let qf = vec![q.gain(*f_hz); n_in];
-            if error_contraction(g, &filtered_f_map(tf, &qf, Q_PLACEMENT), w)? >= limit {
+        for &(f_hz, g, tf) in risky {
+            let qf = vec![q.gain(f_hz); n_in];
+            let m = as2(&weighted_error_map(
+                g,
+                &iteration_map(tf, &qf, form, gamma),
+                w,
+            )?);
+            if growth_of(&m, budget, Some(GROWTH_ALLOWANCE)).growth > GROWTH_ALLOWANCE {
                 return Ok(false);
             }
         }
@@ -538,7 +1025,7 @@ fn highest_cutoff(
     let mut lo = (f_lo / 100.0).max(1e-3);
     if !ok(lo)? {
         return Err(Error::Numeric(format!(
-            "no robustness filter cutoff down to {lo:.3} Hz makes the iteration contract on the measured plant: the model is wrong even at low frequency; identify the plant again"
+            "no robustness filter cutoff down to {lo:.3} Hz makes the iteration hold on the measured plant: the model is wrong even at low frequency; identify the plant again"
         )));
     }
     let mut hi = f_hi.min(0.49 / ts);
@@ -549,7 +1036,7 @@ fn highest_cutoff(
         } else {
             hi = mid;
         }
-        if hi / lo < 1.0 + 1e-6 {
+        if hi / lo < 1.0 + 1e-4 {
             break;
         }
     }
@@ -558,7 +1045,8 @@ fn highest_cutoff(
     let digits = (-e).max(0) as usize;
     let down = (lo / 10f64.powi(e)).floor();
     // Through text so that the value prints as typed (86.1, not 86.10000000000001).
-    Ok(format!("{:.*}", digits, down * 10f64.powi(e))
+    let typed: f64 = format!("{:.*}", digits, down * 10f64.powi(e))
         .parse()
-        .unwrap_or(lo))
+        .unwrap_or(lo);
+    Ok(if ok(typed)? { typed } else { lo })
 }

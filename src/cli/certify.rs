@@ -5,8 +5,9 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use milc::certify::{self, Certificate};
+use milc::certify::{self, Certificate, MarginKind, Uncertified, Verdict};
 use milc::ident::frf_file::read_frf_csv;
+use milc::ilc::QForm;
 use milc::io::{write_atomic, Overwrite};
 
 use super::common::{load_config, wrote, FormatArg, MethodArg};
@@ -31,12 +32,15 @@ pub struct Args {
     /// Write the factor against frequency as SVG here.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Trial budget K: the growth of the error is counted over K trials.
+    #[arg(long, default_value_t = certify::DEFAULT_TRIAL_BUDGET)]
+    pub trials: usize,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     let cfg = load_config(&a.config, a.method, None)?;
     let frf = read_frf_csv(&a.frf)?;
-    let cert = certify::certify(&cfg, &frf)?;
+    let cert = certify::certify_with(&cfg, &frf, &cfg.learning, a.trials)?;
     if let Some(p) = &a.plot {
         let svg = certify::plot::certificate_svg(&cert)?;
         write_atomic(p, svg.as_bytes(), Overwrite::Allow)?;
@@ -59,17 +63,53 @@ fn bands(b: &[[f64; 2]]) -> String {
         return "none".into();
     }
     b.iter()
-        .map(|[lo, hi]| format!("{lo:.1}-{hi:.1} Hz"))
+        .map(|[lo, hi]| span(*lo, *hi))
         .collect::<Vec<_>>()
         .join(", ")
+}
+
+fn span(lo: f64, hi: f64) -> String {
+    if lo == hi {
+        format!("{lo:.1} Hz")
+    } else {
+        format!("{lo:.1}-{hi:.1} Hz")
+    }
+}
+
+/// Rows of the verdict table before it is cut short.
+const VERDICT_ROWS: usize = 16;
+
+/// Runs of lines with the same verdict.
+fn verdict_runs(c: &Certificate) -> Vec<(Verdict, f64, f64)> {
+    let mut out: Vec<(Verdict, f64, f64)> = Vec::new();
+    for l in &c.lines {
+        match out.last_mut() {
+            Some(r) if r.0 == l.verdict => r.2 = l.f_hz,
+            _ => out.push((l.verdict, l.f_hz, l.f_hz)),
+        }
+    }
+    out
 }
 
 fn text(a: &Args, c: &Certificate) -> String {
     let mut s = String::new();
     let f = &c.lines;
+    let margin = match c.margin {
+        MarginKind::FQuantile => format!(
+            "{} periods, {:.0} % discs (F quantile)",
+            c.blocks.unwrap_or(0),
+            100.0 * c.margin_confidence
+        ),
+        MarginKind::Gaussian => format!("{:.0} % Gaussian discs", 100.0 * c.margin_confidence),
+        MarginKind::CoherenceStd => format!(
+            "old FRF file: margin {} x the coherence formula's std",
+            certify::MARGIN_SIGMAS
+        ),
+        MarginKind::None => "no margin (no standard deviation)".into(),
+    };
     let _ = writeln!(
         s,
-        "certify     {} with {} ({:?}; {} lines, {:.2} .. {:.2} Hz)",
+        "certify     {} with {} ({:?}; {} lines, {:.2} .. {:.2} Hz; {margin})",
         a.config.display(),
         a.frf.display(),
         c.method,
@@ -77,38 +117,89 @@ fn text(a: &Args, c: &Certificate) -> String {
         f[0].f_hz,
         f[f.len() - 1].f_hz
     );
+    let filter = match &c.q_cutoff_hz {
+        Some(q) => format!("q_cutoff_hz = {q:?}"),
+        None => "no filter".into(),
+    };
+    let form = match c.q_form {
+        QForm::Standard => "standard form",
+        QForm::Increment => "increment form",
+    };
     let _ = writeln!(
         s,
-        "factor      largest singular value of the Q-weighted error map per trial (< 1: the error shrinks)"
+        "iteration   {form}, gain {}, {filter}; over K = {} trials, growth allowance {}",
+        c.gain, c.trial_budget, c.growth_allowance
     );
     let _ = writeln!(
         s,
-        "  no filter          {:.4} at {:.1} Hz   (spectral radius of the f-map {:.4})",
+        "  plain update (no filter, gain 1): one-step factor of the Q-weighted error up to {:.4} at {:.1} Hz, spectral radius up to {:.4}",
         c.contraction_max, c.contraction_max_hz, c.spectral_radius_max
     );
-    match (&c.q_cutoff_hz, c.contraction_max_with_q) {
-        (Some(q), Some(v)) => {
-            let _ = writeln!(s, "  config's filter    {v:.4}   (q_cutoff_hz = {q:?})");
-        }
-        _ => {
-            let _ = writeln!(s, "  config's filter    none (no [learning] q_cutoff_hz)");
-        }
+    let m = &c.summary;
+    let _ = writeln!(
+        s,
+        "certified   {} up to {} trials: worst spectral radius {:.4} at {:.1} Hz, worst growth G_K {:.4} at {:.1} Hz ({} the allowance {}; within the margin, certified lines)",
+        if m.certified { "yes" } else { "no" },
+        c.trial_budget,
+        m.worst_rho,
+        m.worst_rho_hz,
+        m.worst_growth,
+        m.worst_growth_hz,
+        if m.worst_growth <= c.growth_allowance { "within" } else { "above" },
+        c.growth_allowance
+    );
+    let _ = writeln!(s, "verdicts    (as built, measured plant)");
+    let runs = verdict_runs(c);
+    for (v, lo, hi) in runs.iter().take(VERDICT_ROWS) {
+        let _ = writeln!(s, "  {:>20}  {}", span(*lo, *hi), v.words());
+    }
+    if runs.len() > VERDICT_ROWS {
+        let _ = writeln!(
+            s,
+            "  ... {} more runs up to {:.1} Hz (--format json has every line)",
+            runs.len() - VERDICT_ROWS,
+            f[f.len() - 1].f_hz
+        );
     }
     let _ = writeln!(s, "diverging   {}", bands(&c.diverging_bands_hz));
-    match c.recommended_q_cutoff_hz {
-        Some(fc) => {
+    let _ = writeln!(s, "growing     {}", bands(&c.growing_bands_hz));
+    let unc: Vec<String> = m
+        .uncertified_bands
+        .iter()
+        .map(|b| {
+            format!(
+                "{} ({})",
+                span(b.lo_hz, b.hi_hz),
+                match b.reason {
+                    Uncertified::NotMeasured => "not measured",
+                    Uncertified::Noisy => "too noisy",
+                    Uncertified::EncoderFloor => "at the encoder floor",
+                }
+            )
+        })
+        .collect();
+    let _ = writeln!(s, "uncertified {}", unc.join(", "));
+    match (c.recommended_q_cutoff_hz, c.recommended_growth_worst) {
+        (Some(fc), Some(g)) => {
             let with = f
                 .iter()
-                .filter_map(|l| l.contraction_with_recommended_q)
+                .filter(|l| l.verdict.is_certified())
+                .filter_map(|l| l.growth_with_recommended_q)
                 .fold(0.0, f64::max);
             let _ = writeln!(
                 s,
-                "recommend   [learning] q_cutoff_hz = {fc}   (factor {with:.4} on the measured plant; below 1 within {} standard deviations of the FRF)",
-                c.margin_sigmas
+                "recommend   [learning] q_cutoff_hz = {fc}   ({form}, gain {}: growth over {} trials {with:.4} on the measured plant, {g:.4} within the margin, {} the allowance {}; certified lines only)",
+                c.gain,
+                c.trial_budget,
+                if g <= c.growth_allowance { "within" } else { "above" },
+                c.growth_allowance
             );
         }
-        None => {
-            let _ = writeln!(s, "recommend   no filter needed");
+        _ => {
+            let _ = writeln!(
+                s,
+                "recommend   no filter needed on the certified lines (the uncertified bands above are not covered)"
+            );
         }
     }
     s

@@ -161,7 +161,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         Some(_) => Some(ident::plot::bode_svg(&id)?),
         None => None,
     };
-    let frf = a.frf.as_ref().map(|_| ident::frf_file::frf_csv(&id.frfs));
+    let frf = match &a.frf {
+        Some(_) => Some(ident::frf_file::frf_csv(
+            &ident::frf_file::MeasuredFrf::from_record_with_config(
+                &rec,
+                &id.frfs,
+                cfg.as_ref().zip(a.config.as_deref()),
+            )?,
+        )),
+        None => None,
+    };
     let out = match a.format {
         Format::Json => serde_json::to_string_pretty(&id.summary())? + "\n",
         Format::Text => text_report(&a, &id, cfg.as_ref(), &toml_text),

@@ -85,6 +85,30 @@ fn floor_at(spec: &[Complex<f64>], quiet: &[usize], k: usize) -> f64 {
     sum / n.max(1) as f64
 }
 
+/// The median power of the [`FLOOR_LINES`] non-excited lines nearest to `k`.
+fn median_floor_at(spec: &[Complex<f64>], quiet: &[usize], k: usize) -> f64 {
+    let i = quiet.partition_point(|&q| q < k);
+    let (mut lo, mut hi) = (i, i);
+    let mut p = Vec::with_capacity(FLOOR_LINES);
+    while p.len() < FLOOR_LINES && (lo > 0 || hi < quiet.len()) {
+        let take_lo = hi >= quiet.len() || (lo > 0 && k - quiet[lo - 1] <= quiet[hi] - k);
+        let q = if take_lo {
+            lo -= 1;
+            quiet[lo]
+        } else {
+            hi += 1;
+            quiet[hi - 1]
+        };
+        p.push(spec[q].norm_sqr());
+    }
+    p.sort_by(|a, b| a.total_cmp(b));
+    match p.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => p[n / 2],
+        n => 0.5 * (p[n / 2 - 1] + p[n / 2]),
+    }
+}
+
 /// The power of a signal at the excited line `excited[i]`: its own power
 /// or, if smaller, the median of the excited lines around it (the
 /// [`FLOOR_LINES`] on either side). A deterministic floor (quantisation)
@@ -158,4 +182,105 @@ pub fn at_lines(all_hz: &[f64], v: &[f64], sel_hz: &[f64]) -> Vec<f64> {
             v[i]
         })
         .collect()
+}
+
+/// What one encoder signal holds at the excited lines, in its own unit
+/// (mm of position), for `certify` (is the output above its floor?) and
+/// `tune` (the non-repeating noise the learning loop will see).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SignalLines {
+    /// Amplitude of the period-averaged signal at the line, `2 |X̄_k| / N`, mm.
+    pub amp: Vec<f64>,
+    /// RMS amplitude the floor leaves at the line, mm, on the same scale
+    /// as `amp`: from the [`FLOOR_LINES`] nearest non-excited lines of the
+    /// averaged spectrum when the record has any, `2 sqrt(median |X̄_q|^2
+    /// / ln 2) / N` (the median, over `ln 2`, is the mean power of
+    /// exponentially distributed line powers, and one loud line, the
+    /// 1 Hz line below a band that holds the slow drift, does not move
+    /// it), else from the encoder step `q` as white quantisation error
+    /// `2 q / sqrt(12 N)`, else NaN (unknown).
+    pub floor: Vec<f64>,
+    /// One-sided amplitude spectral density of the non-repeating part,
+    /// mm/sqrt(Hz): `sqrt(2 Ts s_k^2 / N)` with `s_k^2 = sum_p |X_{p,k} -
+    /// X̄_k|^2 / (P - 1)`, so that for white noise of variance `sigma^2`
+    /// the integral of `asd^2` from 0 to Nyquist is `sigma^2`. NaN with
+    /// fewer than [`super::frf::MIN_BLOCKS_FOR_SPREAD`] periods.
+    pub noise_asd: Vec<f64>,
+}
+
+/// [`SignalLines`] of `y_m` and `y_t` at the excited lines of `frfs`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EncoderLines {
+    pub y_m: SignalLines,
+    pub y_t: SignalLines,
+}
+
+/// The encoder signals' levels at the excited lines of a record whose FRFs
+/// were estimated by period averaging; `None` for Welch averaging (no
+/// period, no line that is the excitation's alone). `step`: the encoder
+/// steps `[motor, table]`, mm, when known (the floor of a record whose
+/// every line up to Nyquist is excited).
+pub fn encoder_lines(
+    rec: &Record,
+    frfs: &FrfSet,
+    step: Option<[f64; 2]>,
+) -> Result<Option<EncoderLines>> {
+    let Averaging::Periodic { period, blocks } = frfs.averaging else {
+        return Ok(None);
+    };
+    let ts = frfs.ts;
+    let n = period as f64;
+    let df = 1.0 / (n * ts);
+    let starts: Vec<usize> = (1..=blocks).map(|b| b * period).collect();
+    let excited = excited_lines(frfs, df);
+    let top = period.div_ceil(2);
+    let quiet: Vec<usize> = (1..top)
+        .filter(|k| excited.binary_search(k).is_err())
+        .collect();
+    let fft = RealFftPlanner::<f64>::new().plan_fft_forward(period);
+    let one = |s: &[f64], q: Option<f64>| -> Result<SignalLines> {
+        let b = block_spectra(&detrend(s), &starts, period, &vec![1.0; period], &fft)?;
+        let p = b.spectra.len() as f64;
+        let mean: Vec<Complex<f64>> = (0..b.spectra[0].len())
+            .map(|k| b.spectra.iter().map(|sp| sp[k]).sum::<Complex<f64>>() / p)
+            .collect();
+        let amp = excited.iter().map(|&k| 2.0 * mean[k].norm() / n).collect();
+        let floor = excited
+            .iter()
+            .map(|&k| {
+                if !quiet.is_empty() {
+                    2.0 * (median_floor_at(&mean, &quiet, k) / std::f64::consts::LN_2).sqrt() / n
+                } else {
+                    match q {
+                        Some(q) if q > 0.0 => 2.0 * q / (12.0 * n).sqrt(),
+                        _ => f64::NAN,
+                    }
+                }
+            })
+            .collect();
+        let noise_asd = excited
+            .iter()
+            .map(|&k| {
+                if blocks < super::frf::MIN_BLOCKS_FOR_SPREAD {
+                    return f64::NAN;
+                }
+                let s2 = b
+                    .spectra
+                    .iter()
+                    .map(|sp| (sp[k] - mean[k]).norm_sqr())
+                    .sum::<f64>()
+                    / (p - 1.0);
+                (2.0 * ts * s2 / n).sqrt()
+            })
+            .collect();
+        Ok(SignalLines {
+            amp,
+            floor,
+            noise_asd,
+        })
+    };
+    Ok(Some(EncoderLines {
+        y_m: one(&rec.y_m, step.map(|s| s[0]))?,
+        y_t: one(&rec.y_t, step.map(|s| s[1]))?,
+    }))
 }

@@ -128,8 +128,15 @@ pub struct Frf {
     /// the input and with the output; 1 for a noise-free record). NaN (not
     /// estimated) with fewer than [`MIN_BLOCKS_FOR_SPREAD`] blocks.
     pub coherence: Vec<f64>,
-    /// Estimated relative standard deviation of `value` (NaN like `coherence`).
+    /// Estimated relative standard deviation of `value` (NaN like
+    /// `coherence`) from the coherence, `sqrt((1 - g^2) / (2 B g^2))`: the
+    /// fit's weight.
     pub std_rel: Vec<f64>,
+    /// Complex standard deviation of `value` as an estimate of the true
+    /// response, `sqrt(E |value - P|^2)`, absolute units, from the sample
+    /// covariance of the per-block residuals with `B - 1` complex degrees
+    /// of freedom (see `complex_std` in this module); NaN like `coherence`.
+    pub se: Vec<f64>,
 }
 
 impl Frf {
@@ -149,6 +156,7 @@ impl Frf {
             value: idx.iter().map(|&k| self.value[k]).collect(),
             coherence: idx.iter().map(|&k| self.coherence[k]).collect(),
             std_rel: idx.iter().map(|&k| self.std_rel[k]).collect(),
+            se: idx.iter().map(|&k| self.se[k]).collect(),
         }
     }
 
@@ -333,18 +341,52 @@ pub(crate) fn block_spectra(
     Ok(Blocks { spectra })
 }
 
-/// `P = S_{r,out} / S_{r,in}` per line, with coherence and relative std.
+/// The complex standard deviation of `P = S_{r,out} / S_{r,in}` at line
+/// `k` from the blocks' spectra (`r_p`, `i_p`, `o_p`): to first order
+/// `P - P_true = sum_p conj(r_p) e_p / sum_p conj(r_p) i_p` with the
+/// block residuals `e_p = o_p - P i_p`, whose variance is estimated by the
+/// sample variance `s_e^2 = sum_p |e_p|^2 / (B - 1)` (the residuals obey
+/// one complex constraint, `sum_p conj(r_p) e_p = 0`: `B - 1` complex
+/// degrees of freedom). So `var P = s_e^2 sum_p |r_p|^2 / |sum_p conj(r_p)
+/// i_p|^2`. For a periodic excitation as reference (the same `r` every
+/// period) that is `s_e^2 / (B |mean i|^2)`: the sample variance of the
+/// per-period estimates `o_p / i_p` about their mean, over `B` (Pintelon &
+/// Schoukens, 2nd ed., §2.5), and `B |P - P_true|^2 / s^2` is then
+/// F(2, 2 (B - 1)) distributed for circular Gaussian noise.
+pub(crate) fn complex_std(r: &Blocks, i: &Blocks, o: &Blocks, k: usize, p: Complex<f64>) -> f64 {
+    let nb = r.spectra.len();
+    if nb < 2 {
+        return f64::NAN;
+    }
+    let (mut see, mut srr, mut sri) = (0.0, 0.0, Complex::new(0.0, 0.0));
+    for b in 0..nb {
+        let (rb, ib, ob) = (r.spectra[b][k], i.spectra[b][k], o.spectra[b][k]);
+        see += (ob - p * ib).norm_sqr();
+        srr += rb.norm_sqr();
+        sri += rb.conj() * ib;
+    }
+    let den = sri.norm_sqr();
+    if den > 0.0 {
+        (see / (nb as f64 - 1.0) * srr / den).sqrt()
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// `P = S_{r,out} / S_{r,in}` per line, with coherence, relative std (from
+/// the coherence) and complex std (`complex_std`).
 fn ratio_estimate(
     r: &Blocks,
     i: &Blocks,
     o: &Blocks,
     lines: &[usize],
     same_ref_input: bool,
-) -> (Vec<Complex<f64>>, Vec<f64>, Vec<f64>) {
+) -> (Vec<Complex<f64>>, Vec<f64>, Vec<f64>, Vec<f64>) {
     let nb = r.spectra.len() as f64;
     let mut val = Vec::with_capacity(lines.len());
     let mut coh = Vec::with_capacity(lines.len());
     let mut sd = Vec::with_capacity(lines.len());
+    let mut se = Vec::with_capacity(lines.len());
     for &k in lines {
         let (mut sri, mut sro) = (Complex::new(0.0, 0.0), Complex::new(0.0, 0.0));
         let (mut srr, mut sii, mut soo) = (0.0, 0.0, 0.0);
@@ -373,8 +415,10 @@ fn ratio_estimate(
         if (nb as usize) < MIN_BLOCKS_FOR_SPREAD {
             coh.push(f64::NAN);
             sd.push(f64::NAN);
+            se.push(f64::NAN);
             continue;
         }
+        se.push(complex_std(r, i, o, k, sro / sri));
         coh.push(g);
         let s = if nb > 1.0 && g > 0.0 {
             ((1.0 - g).max(0.0) / (2.0 * nb * g)).sqrt()
@@ -385,7 +429,7 @@ fn ratio_estimate(
         };
         sd.push(s);
     }
-    (val, coh, sd)
+    (val, coh, sd, se)
 }
 
 /// Estimate `P_x` and `P_z` from a record (see the module doc).
@@ -512,8 +556,8 @@ pub fn estimate(rec: &Record, opts: &FrfOptions) -> Result<FrfSet> {
         .map(|&k| k as f64 / (len as f64 * ts))
         .collect();
     let direct = reference == Reference::Input;
-    let (px_v, px_c, px_s) = ratio_estimate(&r_b, &u_b, &vm_b, &lines, direct);
-    let (pz_v, pz_c, pz_s) = if direct {
+    let (px_v, px_c, px_s, px_e) = ratio_estimate(&r_b, &u_b, &vm_b, &lines, direct);
+    let (pz_v, pz_c, pz_s, pz_e) = if direct {
         // Direct: y_m is the reference of P_z.
         ratio_estimate(&vm_b, &vm_b, &vt_b, &lines, true)
     } else {
@@ -526,12 +570,14 @@ pub fn estimate(rec: &Record, opts: &FrfOptions) -> Result<FrfSet> {
             value: px_v,
             coherence: px_c,
             std_rel: px_s,
+            se: px_e,
         },
         pz: Frf {
             freq_hz,
             value: pz_v,
             coherence: pz_c,
             std_rel: pz_s,
+            se: pz_e,
         },
         averaging,
         reference,
