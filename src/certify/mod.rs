@@ -270,6 +270,9 @@ pub struct Growth {
     pub rho: f64,
     /// `G_K = max_{1 <= k <= K} ||M^k||_2` (at most [`GROWTH_CAP`]).
     pub growth: f64,
+    /// The `k` of that maximum (where the count stopped when capped or
+    /// when `stop_above` was exceeded).
+    pub growth_trial: usize,
 }
 
 /// Largest singular value of a 2x2 complex matrix (closed form: the
@@ -315,6 +318,7 @@ pub fn growth_of(m: &Matrix2<C64>, budget: usize, stop_above: Option<f64>) -> Gr
         one_step: one,
         rho,
         growth: one,
+        growth_trial: 1,
     };
     if one <= 1.0 || budget <= 1 {
         return g;
@@ -322,6 +326,7 @@ pub fn growth_of(m: &Matrix2<C64>, budget: usize, stop_above: Option<f64>) -> Gr
     if let Some(lim) = stop_above {
         if one > lim || (rho > 1.0 && (budget as f64) * rho.ln() > lim.ln()) {
             g.growth = g.growth.max(rho.powf(budget as f64)).min(GROWTH_CAP);
+            g.growth_trial = budget;
             return g;
         }
     }
@@ -334,12 +339,13 @@ pub fn growth_of(m: &Matrix2<C64>, budget: usize, stop_above: Option<f64>) -> Gr
     };
     let mut p = *m;
     let mut rk = rho;
-    for _ in 2..=budget {
+    for k in 2..=budget {
         p *= m;
         rk *= rho;
         let v = sv2(&p);
         if v > g.growth {
             g.growth = v;
+            g.growth_trial = k;
         }
         if g.growth >= GROWTH_CAP {
             g.growth = GROWTH_CAP;
@@ -372,6 +378,8 @@ pub struct LineFactor {
     pub rho: f64,
     /// `G_K` as built, measured plant.
     pub growth: f64,
+    /// The trial `k <= K` at which that maximum is reached.
+    pub growth_trial: usize,
     /// The largest `rho` as built over the plants within the margin.
     pub rho_worst: f64,
     /// The largest `G_K` as built over the plants within the margin.
@@ -795,6 +803,7 @@ pub fn certify_with(
             one_step: gr.one_step,
             rho: gr.rho,
             growth: gr.growth,
+            growth_trial: gr.growth_trial,
             rho_worst: rho_w,
             growth_worst: gk_w,
             contraction: plain.0,

@@ -1,8 +1,9 @@
-//! The figure of `milc certify --plot`: the per-trial convergence factor of
-//! the error against frequency, both on log axes, with the line 1 above
-//! which the error grows: measured plant without the filter, the worst
-//! plant within the margin, with the config's filter and with the
-//! recommended one.
+//! The figure of `milc certify --plot`: against frequency, both on log
+//! axes, with the line 1 above which the error grows: the plain update's
+//! one-step factor on the measured plant, the growth `G_K` over the trial
+//! budget of the iteration as built (measured plant, and the worst plant
+//! within the margin), and `G_K` with the recommended cutoff. Uncertified
+//! lines are left out of the last three.
 
 use plotters::prelude::*;
 
@@ -20,7 +21,7 @@ pub fn certificate_svg(c: &Certificate) -> Result<String> {
     let (f0, f1) = (f[0], f[f.len() - 1].max(f[0] * 1.01));
     let series: Vec<(&str, RGBColor, Vec<(f64, f64)>)> = [
         (
-            "measured plant, no filter",
+            "plain update, one trial, measured plant",
             RGBColor(31, 119, 180),
             c.lines
                 .iter()
@@ -28,21 +29,30 @@ pub fn certificate_svg(c: &Certificate) -> Result<String> {
                 .collect::<Vec<_>>(),
         ),
         (
-            "worst plant within the margin",
+            "as built: growth G_K, worst within the margin",
             RGBColor(170, 170, 170),
-            c.lines.iter().map(|l| Some(l.contraction_worst)).collect(),
+            c.lines
+                .iter()
+                .map(|l| l.verdict.is_certified().then_some(l.growth_worst))
+                .collect(),
         ),
         (
-            "with the config's filter",
+            "as built: growth G_K, measured plant",
             RGBColor(44, 160, 44),
-            c.lines.iter().map(|l| l.contraction_with_q).collect(),
+            c.lines
+                .iter()
+                .map(|l| l.verdict.is_certified().then_some(l.growth))
+                .collect(),
         ),
         (
-            "with the recommended filter",
+            "with the recommended filter: G_K",
             RGBColor(214, 39, 40),
             c.lines
                 .iter()
-                .map(|l| l.contraction_with_recommended_q)
+                .map(|l| {
+                    l.growth_with_recommended_q
+                        .filter(|_| l.verdict.is_certified())
+                })
                 .collect(),
         ),
     ]
@@ -51,7 +61,7 @@ pub fn certificate_svg(c: &Certificate) -> Result<String> {
         let pts: Vec<(f64, f64)> = f
             .iter()
             .zip(v)
-            .filter_map(|(&x, y)| y.map(|y| (x, y.max(1e-9))))
+            .filter_map(|(&x, y)| y.map(|y| (x, y.clamp(1e-9, 1e12))))
             .collect();
         (!pts.is_empty()).then_some((name, col, pts))
     })
@@ -86,8 +96,8 @@ pub fn certificate_svg(c: &Certificate) -> Result<String> {
         let mut chart = ChartBuilder::on(&plot)
             .caption(
                 format!(
-                    "{:?}: convergence factor of the Q-weighted error per trial",
-                    c.method
+                    "{:?}: growth of the Q-weighted error over {} trials",
+                    c.method, c.trial_budget
                 ),
                 ("sans-serif", 18),
             )
@@ -99,7 +109,7 @@ pub fn certificate_svg(c: &Certificate) -> Result<String> {
         chart
             .configure_mesh()
             .x_desc("frequency f [Hz]")
-            .y_desc("factor per trial [-]")
+            .y_desc("factor [-]")
             .label_style(("sans-serif", 12))
             .draw()
             .map_err(perr)?;

@@ -108,6 +108,32 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ("closed position loop", cl.clone()),
         ("learning model H", model.h.try_poles()?),
     ];
+    // Theorem 2's factor is that of the plain update `f_{j+1} = L_u f_j +
+    // L_e e_j`; what Q, its form and the gain do to it (frequency domain,
+    // model = plant): the standard form's map `(1 - g) I + g Q_f T` has
+    // norm at most `1 - g + g ||T||` (0 <= Q_f <= 1); the increment form
+    // freezes the filtered band (factor -> 1 there).
+    let gain = cfg.learning.gain.unwrap_or(1.0);
+    let has_q = cfg.learning.q_cutoff_hz.is_some();
+    let form = cfg.learning.q_form;
+    let bound_with_q = match (has_q, form) {
+        (true, milc::ilc::QForm::Increment) => None,
+        _ => Some(1.0 - gain + gain * contraction.factor),
+    };
+    let q_note = match (has_q, form) {
+        (false, _) if gain == 1.0 => "no [learning] q_cutoff_hz and gain 1: this is the iteration as built".to_string(),
+        (false, _) => format!(
+            "ignores the gain {gain}: with it the map (1 - g) I + g T has norm <= {:.6e}",
+            1.0 - gain + gain * contraction.factor
+        ),
+        (true, milc::ilc::QForm::Standard) => format!(
+            "ignores the filter [learning] q_cutoff_hz and the gain {gain}: in the standard form a zero-phase Q (0 <= Q_f <= 1) keeps the norm <= 1 - g + g x factor = {:.6e} (frequency domain, model = plant); milc certify checks the measured plant line by line",
+            1.0 - gain + gain * contraction.factor
+        ),
+        (true, milc::ilc::QForm::Increment) => format!(
+            "ignores the filter [learning] q_cutoff_hz (increment form, gain {gain}): the filtered band is frozen, its factor tends to 1 there; milc certify checks it line by line"
+        ),
+    };
     let summary = json!({
         "method": method,
         "states": model.h.n_states(),
@@ -123,6 +149,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "contraction_factor": contraction.factor,
         "contraction_relative_error": contraction.relative_error,
         "contraction_ceiling": contraction.ceiling,
+        "contraction_includes_q": !has_q && gain == 1.0,
+        "contraction_bound_with_q_and_gain": bound_with_q,
         "monotone_convergence": contraction.verdict == Verdict::Monotone,
         "contraction_samples": a.samples,
         "riccati_settling_samples": settle,
@@ -181,6 +209,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 c.relative_error,
                 a.samples
             );
+            let _ = writeln!(s, "    (the plain update: {q_note})");
             let _ = match settle {
                 Some(l) => writeln!(
                     s,

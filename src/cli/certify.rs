@@ -68,6 +68,15 @@ fn bands(b: &[[f64; 2]]) -> String {
         .join(", ")
 }
 
+/// A factor: 4 decimals, or 3 significant digits in e-notation when large.
+fn num(v: f64) -> String {
+    if v.abs() >= 1e4 {
+        format!("{v:.2e}")
+    } else {
+        format!("{v:.4}")
+    }
+}
+
 fn span(lo: f64, hi: f64) -> String {
     if lo == hi {
         format!("{lo:.1} Hz")
@@ -132,18 +141,20 @@ fn text(a: &Args, c: &Certificate) -> String {
     );
     let _ = writeln!(
         s,
-        "  plain update (no filter, gain 1): one-step factor of the Q-weighted error up to {:.4} at {:.1} Hz, spectral radius up to {:.4}",
-        c.contraction_max, c.contraction_max_hz, c.spectral_radius_max
+        "  plain update (no filter, gain 1): one-step factor of the Q-weighted error up to {} at {:.1} Hz, spectral radius up to {}",
+        num(c.contraction_max),
+        c.contraction_max_hz,
+        num(c.spectral_radius_max)
     );
     let m = &c.summary;
     let _ = writeln!(
         s,
-        "certified   {} up to {} trials: worst spectral radius {:.4} at {:.1} Hz, worst growth G_K {:.4} at {:.1} Hz ({} the allowance {}; within the margin, certified lines)",
+        "certified   {} up to {} trials: worst spectral radius {} at {:.1} Hz, worst growth G_K {} at {:.1} Hz ({} the allowance {}; within the margin, certified lines)",
         if m.certified { "yes" } else { "no" },
         c.trial_budget,
-        m.worst_rho,
+        num(m.worst_rho),
         m.worst_rho_hz,
-        m.worst_growth,
+        num(m.worst_growth),
         m.worst_growth_hz,
         if m.worst_growth <= c.growth_allowance { "within" } else { "above" },
         c.growth_allowance
@@ -188,9 +199,11 @@ fn text(a: &Args, c: &Certificate) -> String {
                 .fold(0.0, f64::max);
             let _ = writeln!(
                 s,
-                "recommend   [learning] q_cutoff_hz = {fc}   ({form}, gain {}: growth over {} trials {with:.4} on the measured plant, {g:.4} within the margin, {} the allowance {}; certified lines only)",
+                "recommend   [learning] q_cutoff_hz = {fc}   ({form}, gain {}: growth over {} trials {} on the measured plant, {} within the margin, {} the allowance {}; certified lines only)",
                 c.gain,
                 c.trial_budget,
+                num(with),
+                num(g),
                 if g <= c.growth_allowance { "within" } else { "above" },
                 c.growth_allowance
             );
