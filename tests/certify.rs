@@ -497,3 +497,535 @@ fn cli_identify_frf_then_certify() {
         .unwrap()
         .contains("<svg"));
 }
+
+// ---- issue 19, item 5: a certificate that means what it says ----
+
+/// The weighted error map of the iteration as built, formed by the test
+/// from the update law itself (not from `certify::iteration_map`): one
+/// step of `F = f_base + Q (l + D*)`, `f+ = f + gamma (F - f)` (standard)
+/// or `f+ = f + gamma Q D*` (increment) with `D* = L_u f + L_e e - f`,
+/// `e = e_d - G f`, applied to the unit vectors with `f_base = e_d = 0`.
+fn map_from_the_law(
+    h: &nalgebra::DMatrix<Complex<f64>>,
+    g: &nalgebra::DMatrix<Complex<f64>>,
+    w: &milc::ilc::Weights,
+    qf: &[f64],
+    form: milc::ilc::QForm,
+    gamma: f64,
+) -> nalgebra::DMatrix<Complex<f64>> {
+    use nalgebra::DMatrix;
+    let n = h.ncols();
+    let c = |v: f64| Complex::new(v, 0.0);
+    let d =
+        |v: &[f64]| DMatrix::from_fn(v.len(), v.len(), |i, j| c(if i == j { v[i] } else { 0.0 }));
+    let (q, r, s) = (d(&w.q), d(&w.r), d(&w.s));
+    let x = h.adjoint() * &q * h + &r + &s;
+    let xi = x.try_inverse().unwrap();
+    let lu = &xi * (h.adjoint() * &q * h + &r);
+    let le = &xi * h.adjoint() * &q;
+    let qd = d(qf);
+    let mut t = DMatrix::zeros(n, n);
+    for col in 0..n {
+        let mut f = DMatrix::zeros(n, 1);
+        f[(col, 0)] = c(1.0);
+        let e = -(g * &f);
+        let dstar = &lu * &f + &le * &e - &f;
+        let next = match form {
+            milc::ilc::QForm::Standard => {
+                let big_f = &qd * (&f + &dstar);
+                &f + (big_f - &f) * c(gamma)
+            }
+            milc::ilc::QForm::Increment => &f + &qd * &dstar * c(gamma),
+        };
+        t.set_column(col, &next.column(0));
+    }
+    let sq: Vec<f64> = w.q.iter().map(|v| v.sqrt()).collect();
+    let isq: Vec<f64> = w.q.iter().map(|v| 1.0 / v.sqrt()).collect();
+    d(&sq) * g * t * g.clone().try_inverse().unwrap() * d(&isq)
+}
+
+/// (a) Per line, `rho` and `G_K` of the certificate against an independent
+/// route: the map formed from the update law (above), its powers
+/// multiplied out one by one and their norms from nalgebra's SVD, its
+/// eigenvalues from nalgebra's Schur form. Both forms, a gain 0.6 and 1,
+/// on the flexible fixture with a 200 Hz filter (lines every 20 Hz; K =
+/// 300). Tolerance: 1e-9 relative for rho and G_K (double-precision
+/// products of a few hundred 2x2 matrices; the closed forms lose at most
+/// a few ulps per product).
+#[test]
+fn certify_rho_and_growth_match_naive_powers() {
+    use milc::ilc::QForm;
+    let cfg = common::axis_x();
+    let f = grid(20.0, 1000.0);
+    let fl = flexible_frf(&nominal(&cfg), 0.15, 300.0, 0.03, cfg.ts(), &f);
+    let fl = MeasuredFrf::new(
+        Frf {
+            se: vec![0.0; f.len()],
+            ..fl.px
+        },
+        Frf {
+            se: vec![0.0; f.len()],
+            ..fl.pz
+        },
+    );
+    let b = cfg.blocks().unwrap();
+    let w_rad: Vec<f64> = f.iter().map(|v| 2.0 * std::f64::consts::PI * v).collect();
+    let (cp, cv, gi) = (
+        b.cp.freqresp_siso(&w_rad),
+        b.cv.freqresp_siso(&w_rad),
+        b.gi.freqresp_siso(&w_rad),
+    );
+    let budget = 300;
+    let mut seen_growth = false;
+    for form in [QForm::Standard, QForm::Increment] {
+        for gamma in [1.0, 0.6] {
+            let mut l = cfg.learning.clone();
+            l.q_cutoff_hz = Some(milc::ilc::Weight::Scalar(200.0));
+            l.q_form = form;
+            l.gain = Some(gamma);
+            let cert = certify::certify_with(&cfg, &fl, &l, budget).unwrap();
+            let model = milc::ilc::LearningModel::new(Method::Milc, &b, &l).unwrap();
+            let hs = model.h.frequency_response(&w_rad);
+            for k in 0..f.len() {
+                let g = certify::loop_response(
+                    Method::Milc,
+                    fl.px.value[k],
+                    fl.pz.value[k],
+                    cp[k],
+                    cv[k],
+                    gi[k],
+                );
+                let qv = certify::q_filter_gain(f[k], 200.0, cfg.ts()).unwrap();
+                let m = map_from_the_law(&hs[k], &g, &model.weights, &[qv, qv], form, gamma);
+                let rho = m
+                    .clone()
+                    .schur()
+                    .eigenvalues()
+                    .unwrap()
+                    .iter()
+                    .map(|z| z.norm())
+                    .fold(0.0, f64::max);
+                let mut p = m.clone();
+                let mut gk = 0.0f64;
+                for _ in 0..budget {
+                    gk = gk.max(p.singular_values()[0]);
+                    p = &p * &m;
+                }
+                let line = &cert.lines[k];
+                assert!(
+                    (line.rho - rho).abs() <= 1e-9 * rho + 1e-12,
+                    "{form:?} gain {gamma} at {} Hz: rho {} vs naive {rho}",
+                    f[k],
+                    line.rho
+                );
+                // Absolute 1e-12 beside: where Q_f ~ 0 the law's route forms
+                // M ~ 1e-7 by cancelling terms of order 1.
+                assert!(
+                    (line.growth - gk).abs() <= 1e-9 * gk + 1e-12,
+                    "{form:?} gain {gamma} at {} Hz: G_K {} vs naive {gk}",
+                    f[k],
+                    line.growth
+                );
+                seen_growth |= gk > line.one_step * 1.5;
+            }
+        }
+    }
+    // The case is not trivial: somewhere G_K is well above the one-step factor.
+    assert!(seen_growth);
+}
+
+/// The F(2, m) quantile's closed form against the printed tables
+/// (F_{0.95}(2, 6) = 5.14, (2, 10) = 4.10, (2, 20) = 3.49; Abramowitz &
+/// Stegun Table 26.9) and its limit ln(1/alpha).
+#[test]
+fn certify_f_quantile_closed_form() {
+    for (m, want) in [(6.0, 5.14), (10.0, 4.10), (20.0, 3.49)] {
+        let v = certify::f_quantile_2(m, 0.05);
+        assert!((v - want).abs() < 0.006, "F(2, {m}): {v} vs {want}");
+    }
+    let v = certify::f_quantile_2(1e7, 0.05);
+    assert!((v - 20f64.ln()).abs() < 1e-5, "{v}");
+}
+
+/// The true FRF of the simulated two-mass axis (no fixture, no delay) from
+/// its own state space, discretised by zero-order hold: `P_x = (1 -
+/// z^-1)/Ts G_m`, `P_z = G_t / G_m` (a route of its own, not ident's).
+fn true_two_mass(p: &TwoMassParams, ts: f64, f: &[f64]) -> (Vec<Complex<f64>>, Vec<Complex<f64>>) {
+    use nalgebra::DMatrix;
+    let (mm, mt, k, c) = (p.m_motor, p.m_table, p.k_s, p.c_s);
+    #[rustfmt::skip]
+    let a = DMatrix::from_row_slice(4, 4, &[
+        0.0, 0.0, 1.0, 0.0,
+        0.0, 0.0, 0.0, 1.0,
+        -k / mm, k / mm, -(p.c_motor + c) / mm, c / mm,
+        k / mt, -k / mt, c / mt, -(p.c_table + c) / mt,
+    ]);
+    let b = DMatrix::from_column_slice(4, 1, &[0.0, 0.0, 1.0 / mm, 0.0]);
+    let cm = DMatrix::from_row_slice(2, 4, &[1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
+    let sys = milc::lti::StateSpace::new(a, b, cm, DMatrix::zeros(2, 1), None)
+        .unwrap()
+        .c2d(ts)
+        .unwrap();
+    let w: Vec<f64> = f.iter().map(|v| 2.0 * std::f64::consts::PI * v).collect();
+    let resp = sys.frequency_response(&w);
+    let (mut px, mut pz) = (Vec::new(), Vec::new());
+    for (r, &wk) in resp.iter().zip(&w) {
+        let z = Complex::from_polar(1.0, wk * ts);
+        px.push(r[(0, 0)] * (Complex::new(1.0, 0.0) - 1.0 / z) / ts);
+        pz.push(r[(1, 0)] / r[(0, 0)]);
+    }
+    (px, pz)
+}
+
+/// An identification record of the shipped axis's simulator with only the
+/// mismatch and the measurement noise on (a linear machine, so that it has
+/// a true FRF): a 2..1000 Hz multisine, 5 periods of 1 s.
+fn noisy_record(cfg: &AxisConfig, seed: u64) -> milc::ident::Record {
+    use milc::sim::config::{Encoder, Friction, LeadError, SimulationConfig};
+    use milc::sim::excite::{ExcitationKind, ExcitationSpec};
+    let sim_cfg = SimulationConfig {
+        friction: Friction {
+            coulomb_motor: 0.0,
+            coulomb_table: 0.0,
+            feedforward: 0.0,
+            ..Friction::default()
+        },
+        lead_error: LeadError {
+            amplitude: 0.0,
+            slope: 0.0,
+            ..LeadError::default()
+        },
+        encoder: Encoder {
+            motor: 0.0,
+            table: 0.0,
+        },
+        ..SimulationConfig::default()
+    };
+    let sim = milc::sim::Simulator::new(cfg, sim_cfg, std::path::Path::new("axis_x.toml")).unwrap();
+    let x = ExcitationSpec {
+        kind: ExcitationKind::Multisine,
+        amplitude: 10.0,
+        f_min_hz: 2.0,
+        f_max_hz: 1000.0,
+        period_s: 1.0,
+        periods: 5,
+    }
+    .generate(cfg.axis.sample_rate_hz)
+    .unwrap();
+    let z = vec![0.0; x.len()];
+    let r = sim.run(&z, &z, Some(&x), seed, &mut |_| {}).unwrap();
+    milc::ident::Record {
+        ts: cfg.ts(),
+        tau: r.tau,
+        y_m: r.y_m,
+        y_t: r.y_t,
+        x: Some(x),
+    }
+}
+
+/// (b) Over 30 noise seeds, certify's margin (the disc each measured FRF is
+/// moved within) holds the true FRF on at least 90 % of the certified lines
+/// for both P_x and P_z (it is a 95 % disc per line: with ~600 lines x 30
+/// seeds the observed share has a standard deviation of ~0.2 %, so 90 % is
+/// far below what a correct disc gives and far above the old margin's
+/// P_z share). The F-quantile disc alone (without the floor's widening)
+/// must reach 90 % too.
+#[test]
+fn certify_margin_covers_the_true_frf() {
+    let cfg = common::axis_x();
+    let truth = milc::sim::config::Mismatch::default().apply(&nominal(&cfg));
+    let (mut n, mut in_x, mut in_z, mut f_x, mut f_z, mut old_z) = (0usize, 0, 0, 0, 0, 0);
+    for seed in 0..30u64 {
+        let rec = noisy_record(&cfg, 1000 + seed);
+        let set = milc::ident::frf::estimate(&rec, &Default::default()).unwrap();
+        let m = MeasuredFrf::from_record(&rec, &set, None).unwrap();
+        assert_eq!(m.blocks, Some(4));
+        let cert = certify::certify(&cfg, &m).unwrap();
+        let (tx, tz) = true_two_mass(&truth, cfg.ts(), m.freq_hz());
+        let fq = certify::f_quantile_2(6.0, 0.05).sqrt();
+        for (k, l) in cert.lines.iter().enumerate() {
+            if !l.verdict.is_certified() {
+                continue;
+            }
+            n += 1;
+            let (dx, dz) = (
+                (m.px.value[k] - tx[k]).norm(),
+                (m.pz.value[k] - tz[k]).norm(),
+            );
+            in_x += (dx <= l.px_radius) as usize;
+            in_z += (dz <= l.pz_radius) as usize;
+            f_x += (dx <= fq * m.px.se[k]) as usize;
+            f_z += (dz <= fq * m.pz.se[k]) as usize;
+            old_z += (dz <= 2.0 * m.pz.std_rel[k] * m.pz.value[k].norm()) as usize;
+        }
+    }
+    let share = |v: usize| v as f64 / n as f64;
+    println!(
+        "certified lines {n}: margin P_x {:.4} P_z {:.4}; F disc P_x {:.4} P_z {:.4}; old 2-sigma P_z {:.4}",
+        share(in_x),
+        share(in_z),
+        share(f_x),
+        share(f_z),
+        share(old_z)
+    );
+    assert!(n > 30 * 300, "too few certified lines: {n}");
+    for (name, v) in [("P_x", in_x), ("P_z", in_z), ("F P_x", f_x), ("F P_z", f_z)] {
+        assert!(share(v) >= 0.9, "{name}: {:.4} of {n}", share(v));
+    }
+}
+
+/// The noise ASD's scaling: a record whose `y_t` carries white noise of
+/// standard deviation sigma, every line 1 .. N/2 - 1 excited, N = 1000,
+/// 6 periods (5 averaged): the sum of `yt_noise_asd^2 df` over the lines
+/// (the integral from 0 to Nyquist, less the DC and Nyquist lines: a share
+/// 1 - 2/N) is sigma^2 within 4 standard deviations of the estimate,
+/// `1 / sqrt(499 x 4) = 2.2 %` relative (each line's spread has 2 (P - 1)
+/// degrees of freedom). `y_m` carries none: its ASD is zero to rounding.
+#[test]
+fn frf_file_noise_asd_integrates_to_the_variance() {
+    use rand::{Rng, SeedableRng};
+    let (n, periods, ts) = (1000usize, 6usize, 2.5e-4);
+    let sigma = 3e-4;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    let phases: Vec<f64> = (0..n / 2)
+        .map(|_| rng.random::<f64>() * 2.0 * std::f64::consts::PI)
+        .collect();
+    let one: Vec<f64> = (0..n)
+        .map(|t| {
+            (1..n / 2)
+                .map(|k| (2.0 * std::f64::consts::PI * (k * t) as f64 / n as f64 + phases[k]).cos())
+                .sum::<f64>()
+                * 0.05
+        })
+        .collect();
+    let x: Vec<f64> = (0..n * periods).map(|t| one[t % n]).collect();
+    let y_m: Vec<f64> = x.iter().map(|v| 1e-3 * v).collect();
+    let mut gauss = || {
+        // Box-Muller.
+        let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-300), rng.random());
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    };
+    let y_t: Vec<f64> = y_m.iter().map(|v| 0.5 * v + sigma * gauss()).collect();
+    let rec = milc::ident::Record {
+        ts,
+        tau: x.clone(),
+        y_m,
+        y_t,
+        x: Some(x),
+    };
+    let opts = milc::ident::FrfOptions {
+        period: Some(n),
+        ..Default::default()
+    };
+    let set = milc::ident::frf::estimate(&rec, &opts).unwrap();
+    assert_eq!(set.px.len(), n / 2 - 1, "every line excited");
+    let m = MeasuredFrf::from_record(&rec, &set, None).unwrap();
+    let df = 1.0 / (n as f64 * ts);
+    let asd = m.yt_noise_asd.as_ref().unwrap();
+    let var: f64 = asd.iter().map(|a| a * a * df).sum();
+    let want = sigma * sigma * (1.0 - 2.0 / n as f64);
+    let sd = 1.0 / ((n as f64 / 2.0 - 1.0) * (periods as f64 - 2.0)).sqrt();
+    assert!(
+        (var / want - 1.0).abs() < 4.0 * sd,
+        "integral {var:e} vs sigma^2 {want:e} (tolerance {:.3})",
+        4.0 * sd
+    );
+    let ym = m.ym_noise_asd.as_ref().unwrap();
+    assert!(ym.iter().all(|a| *a < 1e-12 * sigma), "{:?}", &ym[..3]);
+    // Through the file and back, bit-equal (ryu).
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("frf.csv");
+    std::fs::write(&p, milc::ident::frf_file::frf_csv(&m)).unwrap();
+    let back = milc::ident::frf_file::read_frf_csv(&p).unwrap();
+    assert_eq!(back.yt_noise_asd.as_ref(), Some(asd));
+    assert_eq!(back.blocks, Some(periods - 1));
+    assert_eq!(back.pz.se, m.pz.se);
+}
+
+/// Record -> identify --frf -> certify --format json on the command line.
+fn cli_certify(
+    config: &std::path::Path,
+    periods: &str,
+    configs: &[(&str, String)],
+) -> Vec<serde_json::Value> {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    common::milc_cmd()
+        .current_dir(d)
+        .args(["simulate", "--config"])
+        .arg(config)
+        .args([
+            "--excite",
+            "multisine",
+            "--periods",
+            periods,
+            "--out",
+            "rec.csv",
+        ])
+        .assert()
+        .success();
+    common::milc_cmd()
+        .current_dir(d)
+        .args(["identify", "rec.csv", "--frf", "frf.csv", "--config"])
+        .arg(config)
+        .assert()
+        .success();
+    let base = std::fs::read_to_string(config).unwrap();
+    configs
+        .iter()
+        .map(|(extra, trials)| {
+            let text = base.replacen("\n[learning]\n", &format!("\n[learning]\n{extra}\n"), 1);
+            std::fs::write(d.join("axis.toml"), text).unwrap();
+            let out = common::milc_cmd()
+                .current_dir(d)
+                .args([
+                    "certify",
+                    "--frf",
+                    "frf.csv",
+                    "--format",
+                    "json",
+                    "--config",
+                    "axis.toml",
+                    "--trials",
+                ])
+                .arg(trials)
+                .assert()
+                .success()
+                .get_output()
+                .stdout
+                .clone();
+            serde_json::from_slice(&out).unwrap()
+        })
+        .collect()
+}
+
+/// (c), (e) The shipped axis (its default realism: quantised encoders,
+/// noise, friction, mismatch) on a full 2..1000 Hz multisine: no line is
+/// called diverging (rho < 1 on every certified line), the table's lines
+/// at the 0.25 um scale's floor are uncertified, not diverging, and the
+/// band above the top line is named; the JSON carries per line rho,
+/// growth, verdict and the trial budget.
+#[test]
+fn certify_shipped_axis_full_multisine_no_divergence() {
+    let cfg = common::root().join("configs/axis_x.toml");
+    let v = &cli_certify(&cfg, "5", &[("", "1000".into()), ("", "50".into())]);
+    let c = &v[0];
+    assert_eq!(
+        c["diverging_bands_hz"],
+        serde_json::json!([]),
+        "{}",
+        c["diverging_bands_hz"]
+    );
+    assert_eq!(c["trial_budget"], 1000);
+    assert_eq!(v[1]["trial_budget"], 50);
+    let lines = c["lines"].as_array().unwrap();
+    let mut floor_hi = 0;
+    for l in lines {
+        for key in ["rho", "growth", "verdict", "growth_worst", "px_radius"] {
+            assert!(l.get(key).is_some(), "missing {key}: {l}");
+        }
+        let verdict = l["verdict"].as_str().unwrap();
+        assert_ne!(verdict, "diverging", "{l}");
+        if verdict != "uncertified_floor" && verdict != "uncertified_noisy" {
+            assert!(l["rho"].as_f64().unwrap() < 1.0, "{l}");
+        }
+        if l["f_hz"].as_f64().unwrap() > 700.0 && verdict == "uncertified_floor" {
+            floor_hi += 1;
+        }
+    }
+    // Above 700 Hz |P_z| ~ 0.01: the table moves less than the scale resolves.
+    assert!(
+        floor_hi > 250,
+        "only {floor_hi} lines above 700 Hz at the floor"
+    );
+    let unc = c["summary"]["uncertified_bands"].as_array().unwrap();
+    let last = unc.last().unwrap();
+    assert_eq!(last["reason"], "not_measured");
+    assert_eq!(last["hi_hz"].as_f64().unwrap(), 2000.0);
+}
+
+/// (d) The flexible axis (fixture mode near 315-330 Hz, one-sample delay)
+/// with a 200 Hz filter: on the increment the filtered lines near the mode
+/// keep a spectral radius above 1 (`|1 - Q_f (1 - lambda)|` with `Re lambda
+/// > 1`): diverging there; in the standard form (`Q_f T_f`, `Q_f < 1`)
+/// the same cutoff leaves rho < 1 on every line: nothing diverges.
+#[test]
+fn certify_flexible_axis_increment_diverges_standard_does_not() {
+    let cfg = common::root().join("configs/axis_x_flexible.toml");
+    let v = cli_certify(
+        &cfg,
+        "6",
+        &[
+            ("q_cutoff_hz = 200\nq_form = \"increment\"", "1000".into()),
+            ("q_cutoff_hz = 200\nq_form = \"standard\"", "1000".into()),
+        ],
+    );
+    let lines = |c: &serde_json::Value| c["lines"].as_array().unwrap().clone();
+    let near = |l: &serde_json::Value| (305.0..=325.0).contains(&l["f_hz"].as_f64().unwrap());
+    let inc = lines(&v[0]);
+    let div: Vec<&serde_json::Value> = inc
+        .iter()
+        .filter(|l| near(l) && l["verdict"] == "diverging")
+        .collect();
+    assert!(
+        div.len() >= 5,
+        "increment: {} diverging lines near 315 Hz",
+        div.len()
+    );
+    assert!(div.iter().all(|l| l["rho"].as_f64().unwrap() > 1.0));
+    assert!(v[0]["diverging_bands_hz"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|b| b[0].as_f64().unwrap() <= 315.0 && b[1].as_f64().unwrap() >= 315.0));
+    assert_eq!(v[0]["summary"]["certified"], false);
+    let std_lines = lines(&v[1]);
+    assert_eq!(v[1]["diverging_bands_hz"], serde_json::json!([]));
+    for l in std_lines
+        .iter()
+        .filter(|l| !l["verdict"].as_str().unwrap().starts_with("uncertified"))
+    {
+        assert!(l["rho"].as_f64().unwrap() < 1.0, "standard: {l}");
+    }
+}
+
+/// An FRF file of the old 9 columns is read and certified; the margin
+/// falls back to the coherence formula's std, and the output says so.
+#[test]
+fn certify_reads_an_old_frf_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = common::axis_x();
+    let f = grid(4.0, 400.0);
+    let m = two_mass_frf(&nominal(&cfg), cfg.ts(), &f, 0.01);
+    let mut text =
+        String::from("f_hz,px_re,px_im,px_coherence,px_std,pz_re,pz_im,pz_coherence,pz_std\n");
+    for k in 0..f.len() {
+        let (a, b) = (m.px.value[k], m.pz.value[k]);
+        text += &format!(
+            "{},{},{},0.99,{},{},{},0.99,{}\n",
+            f[k],
+            a.re,
+            a.im,
+            0.01 * a.norm(),
+            b.re,
+            b.im,
+            0.01 * b.norm()
+        );
+    }
+    let p = dir.path().join("old.csv");
+    std::fs::write(&p, text).unwrap();
+    let back = milc::ident::frf_file::read_frf_csv(&p).unwrap();
+    assert!(back.blocks.is_none() && back.yt_noise_asd.is_none() && !back.has_complex_std());
+    let cert = certify::certify(&cfg, &back).unwrap();
+    assert_eq!(cert.margin, certify::MarginKind::CoherenceStd);
+    assert!(
+        cert.warnings.iter().any(|w| w.contains("px_se")),
+        "{:?}",
+        cert.warnings
+    );
+    assert!(
+        cert.warnings.iter().any(|w| w.contains("encoder levels")),
+        "{:?}",
+        cert.warnings
+    );
+}

@@ -275,21 +275,28 @@ pub struct Growth {
     pub growth_trial: usize,
 }
 
-/// Largest singular value of a 2x2 complex matrix (closed form: the
-/// eigenvalues of `M^* M` from its trace `||M||_F^2` and determinant).
+/// Largest singular value of a 2x2 complex matrix: the largest
+/// eigenvalue of the Hermitian `M^* M = [[p, q], [q^*, r]]`, `(p + r)/2 +
+/// sqrt(((p - r)/2)^2 + |q|^2)` (no cancellation when the two singular
+/// values are close, unlike the trace-determinant form).
 fn sv2(m: &Matrix2<C64>) -> f64 {
-    let fro: f64 = m.iter().map(|v| v.norm_sqr()).sum();
-    let det = (m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)]).norm_sqr();
-    let disc = (fro * fro - 4.0 * det).max(0.0).sqrt();
-    (0.5 * (fro + disc)).sqrt()
+    let (a, b, c, d) = (m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]);
+    let p = a.norm_sqr() + c.norm_sqr();
+    let r = b.norm_sqr() + d.norm_sqr();
+    let q = a.conj() * b + c.conj() * d;
+    let h = 0.5 * (p - r);
+    (0.5 * (p + r) + (h * h + q.norm_sqr()).sqrt()).sqrt()
 }
 
-/// The two eigenvalues of a 2x2 complex matrix.
+/// The two eigenvalues of a 2x2 complex matrix, `(a + d)/2 +- sqrt(((a -
+/// d)/2)^2 + b c)` (the discriminant without the cancellation of `tr^2 -
+/// 4 det` when the eigenvalues are close).
 fn eig2(m: &Matrix2<C64>) -> (C64, C64) {
-    let tr = m[(0, 0)] + m[(1, 1)];
-    let det = m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)];
-    let disc = (tr * tr - det * 4.0).sqrt();
-    ((tr + disc) * 0.5, (tr - disc) * 0.5)
+    let (a, b, c, d) = (m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]);
+    let mid = (a + d) * 0.5;
+    let h = (a - d) * 0.5;
+    let disc = (h * h + b * c).sqrt();
+    (mid + disc, mid - disc)
 }
 
 /// A 1x1 or 2x2 map as 2x2 (a scalar `m` as `diag(m, 0)`: the same norm,
