@@ -314,7 +314,7 @@ fn every_axis_has_its_unit() {
     let t = texts(&svg);
     assert!(
         t.iter()
-            .any(|x| x.rotated && x.text == "factor per trial [-]"),
+            .any(|x| x.rotated && x.text == "factor [-]"),
         "{t:?}"
     );
     assert!(t.iter().any(|x| x.text == "frequency f [Hz]"), "{t:?}");

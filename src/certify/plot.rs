@@ -21,7 +21,7 @@ pub fn certificate_svg(c: &Certificate) -> Result<String> {
     let (f0, f1) = (f[0], f[f.len() - 1].max(f[0] * 1.01));
     let series: Vec<(&str, RGBColor, Vec<(f64, f64)>)> = [
         (
-            "plain update, one trial, measured plant",
+            "plain update (no filter), one trial, measured plant",
             RGBColor(31, 119, 180),
             c.lines
                 .iter()
