@@ -313,8 +313,7 @@ fn every_axis_has_its_unit() {
     let svg = std::fs::read_to_string(&cert).unwrap();
     let t = texts(&svg);
     assert!(
-        t.iter()
-            .any(|x| x.rotated && x.text == "factor [-]"),
+        t.iter().any(|x| x.rotated && x.text == "factor [-]"),
         "{t:?}"
     );
     assert!(t.iter().any(|x| x.text == "frequency f [Hz]"), "{t:?}");

@@ -642,7 +642,16 @@ fn flexible_axis_converges_with_q_below_the_mode() {
 /// 1.25 um in the last samples.)
 #[test]
 fn flexible_axis_with_the_certified_cutoff_runs_30_trials() {
-    let text = flexible_text();
+    // Certify the form `learn` applies (`ilc::qfilter`: Q on the increment).
+    let text = flexible_text().replacen(
+        "\n[learning]\n",
+        "\n[learning]\nq_form = \"increment\"\n",
+        1,
+    );
+    assert!(
+        text.contains("q_form"),
+        "the config's [learning] header moved"
+    );
     let d = tempfile::tempdir().unwrap();
     std::fs::write(d.path().join("axis.toml"), &text).unwrap();
     let milc_in = || {
