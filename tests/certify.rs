@@ -946,8 +946,8 @@ fn certify_shipped_axis_full_multisine_no_divergence() {
 
 /// (d) The flexible axis (fixture mode near 315-330 Hz, one-sample delay)
 /// with a 200 Hz filter: on the increment the filtered lines near the mode
-/// keep a spectral radius above 1 (`|1 - Q_f (1 - lambda)|` with `Re lambda
-/// > 1`): diverging there; in the standard form (`Q_f T_f`, `Q_f < 1`)
+/// keep a spectral radius above 1 (`|1 - Q_f (1 - lambda)|` with
+/// `Re lambda > 1`): diverging there; in the standard form (`Q_f T_f`, `Q_f < 1`)
 /// the same cutoff leaves rho < 1 on every line: nothing diverges.
 #[test]
 fn certify_flexible_axis_increment_diverges_standard_does_not() {
@@ -999,11 +999,11 @@ fn certify_reads_an_old_frf_file() {
     let m = two_mass_frf(&nominal(&cfg), cfg.ts(), &f, 0.01);
     let mut text =
         String::from("f_hz,px_re,px_im,px_coherence,px_std,pz_re,pz_im,pz_coherence,pz_std\n");
-    for k in 0..f.len() {
+    for (k, fk) in f.iter().enumerate() {
         let (a, b) = (m.px.value[k], m.pz.value[k]);
         text += &format!(
             "{},{},{},0.99,{},{},{},0.99,{}\n",
-            f[k],
+            fk,
             a.re,
             a.im,
             0.01 * a.norm(),
