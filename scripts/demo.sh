@@ -10,7 +10,11 @@
 #
 # 1. builds milc (release);
 # 2. writes the reference OUT/ref.csv (S-curve steps out and back, Fig. 8);
-# 3. for DILC and for MILC: `milc init`, then 10 iterations of the shell loop
+# 3. tunes [learning] from the machine's own data, as a commissioning
+#    engineer does before the first part: `simulate --excite multisine`
+#    (the identification record) -> `identify --frf` -> `tune` per method
+#    (OUT/tuned_milc.toml, OUT/tuned_dilc.toml), and prints what it changed;
+# 4. for DILC and for MILC, with the tuned config: `milc init`, then 10 iterations of the shell loop
 #    a user writes on a real machine:
 #        milc simulate --ff ff_NN.csv --out trial_NN.csv   # the machine plays ff_NN, records trial_NN
 #        milc learn trial_NN.csv                           # -> ff_{NN+1}.csv for the next trial
@@ -18,11 +22,12 @@
 #    [simulation] section, so the simulated axis runs with its default
 #    realism: parameter mismatch, friction, lead error, encoder quantisation,
 #    noise; see src/sim/config.rs);
-# 4. `milc report` of both runs: per-iteration figures in OUT/report.txt,
+#    and MILC once more with the shipped settings, to show what tuning bought;
+# 5. `milc report` of both runs: per-iteration figures in OUT/report.txt,
 #    the Table-1 comparison printed beside the paper's Table 1, the figures
 #    (Figs. 8-11) in OUT/figures/;
-# 5. checks the claims of issue 3 on our numbers and exits 1 if one fails;
-# 6. the second scenario, scripts/demo_flexible.sh: the flexible axis
+# 6. checks the claims of issue 3 and of tuning on our numbers and exits 1 if one fails;
+# 7. the second scenario, scripts/demo_flexible.sh: the flexible axis
 #    (configs/axis_x_flexible.toml) refused without Q, then excite ->
 #    identify --frf -> certify -> 30 trials with the recommended cutoff.
 set -euo pipefail
@@ -47,19 +52,34 @@ mkdir -p "$OUT"
 # shellcheck disable=SC2086
 "$MILC" trajectory --config "$CONFIG" --out "$OUT/ref.csv" ${TRAJECTORY_ARGS:-} 2>/dev/null
 
+# Tuning from the machine's own data (the simulated axis stands in for it).
+"$MILC" simulate --config "$CONFIG" --excite multisine --out "$OUT/id.csv" >/dev/null 2>&1
+"$MILC" identify "$OUT/id.csv" --config "$CONFIG" --frf "$OUT/frf.csv" >"$OUT/identify.txt" 2>&1
+for method in milc dilc; do
+    "$MILC" tune --config "$CONFIG" --frf "$OUT/frf.csv" --method "$method" \
+        --out "$OUT/tuned_$method.toml" >"$OUT/tune_$method.txt" 2>/dev/null
+done
+echo "milc tune (MILC), from the identification record's FRF:"
+sed 's/^/  /' "$OUT/tune_milc.txt"
+echo
+
 progress() { # on a terminal only: one line, rewritten
     if [ -t 2 ]; then printf '\r%-60s' "$1" >&2; fi
 }
 
-for method in dilc milc; do
-    dir="$OUT/$method"
+for run in dilc milc shipped; do
+    case $run in
+        shipped) method=milc; cfg=$CONFIG ;;
+        *) method=$run; cfg="$OUT/tuned_$run.toml" ;;
+    esac
+    dir="$OUT/$run"
     mkdir -p "$dir"
-    "$MILC" init --config "$CONFIG" --reference "$OUT/ref.csv" --out "$dir" --method "$method" >/dev/null 2>&1
+    "$MILC" init --config "$cfg" --reference "$OUT/ref.csv" --out "$dir" --method "$method" >/dev/null 2>&1
     for ((j = 0; j <= ITERATIONS; j++)); do
         nn=$(printf '%02d' "$j")
-        progress "$method: trial $j of $ITERATIONS"
+        progress "$run: trial $j of $ITERATIONS"
         # Their summaries and "milc: wrote" lines are left out; warnings and errors shown.
-        "$MILC" simulate --config "$CONFIG" --ff "$dir/ff_$nn.csv" --out "$dir/trial_$nn.csv" \
+        "$MILC" simulate --config "$cfg" --ff "$dir/ff_$nn.csv" --out "$dir/trial_$nn.csv" \
             >/dev/null 2> >(grep -v -e '^milc: wrote ' -e '^milc: using the run' >&2)
         if ((j < ITERATIONS)); then
             "$MILC" learn "$dir/trial_$nn.csv" --method "$method" >/dev/null 2> >(grep -v -e '^milc: wrote ' -e '^milc: using the run' >&2)
@@ -72,10 +92,11 @@ if [ -t 2 ]; then printf '\r' >&2; fi
 "$MILC" report "$OUT/dilc" "$OUT/milc" --plot "$OUT/figures" >"$OUT/report.txt" 2>/dev/null
 "$MILC" report "$OUT/dilc" "$OUT/milc" --format csv >"$OUT/report.csv"
 "$MILC" report "$OUT/dilc" "$OUT/milc" --format markdown >"$OUT/report.md"
+"$MILC" report "$OUT/shipped" "$OUT/milc" --format csv >"$OUT/report_tuning.csv"
 end=$(date +%s.%N)
 
 echo
-echo "Table 1, ours (simulated X axis, realism on; um, u_c in mm/s; * best):"
+echo "Table 1, ours (simulated X axis, realism on, tuned settings; um, u_c in mm/s; * best):"
 sed -n '/^Table 1 form/,$p' "$OUT/report.txt" | tail -n +2
 echo
 echo "Table 1 of the paper (measured on the Tongtai stage; um):"
@@ -98,6 +119,20 @@ awk -F, -v dilc="$OUT/dilc" -v milc="$OUT/milc" -v J="$ITERATIONS" '
         check(mz[mJ] <= mz[dJ], sprintf("MILC MAX e_z(J) = %.3f um <= DILC MAX e_z(J) = %.3f um", mz[mJ], mz[dJ]))
         exit bad
     }' "$OUT/report.csv" && claims=0 || claims=1
+
+
+# What tuning changed, MILC trial J: the shipped settings against the tuned ones.
+echo
+awk -F, -v J="$ITERATIONS" -v shipped="$OUT/shipped" -v tuned="$OUT/milc" '
+    NR == 1 { for (i = 1; i <= NF; i++) col[$i] = i; next }
+    $2 == J { ez[$1] = $col["rms_e_z_um"]; mt[$1] = $col["max_tau"]; th[$1] = $col["tau_rms_above_200hz"]; uh[$1] = $col["u_rms_above_bw"] }
+    function check(ok, what) { printf "  [%s] %s\n", ok ? "ok" : "FAILED", what; if (!ok) bad = 1 }
+    END {
+        printf "MILC trial %d, shipped settings -> tuned:  RMS e_z %.4f -> %.4f um,  max|tau| %.2f -> %.2f cmd,  tau above 200 Hz %.3f -> %.3f cmd,  u above the loop bandwidth %.2f -> %.2f mm/s\n", J, ez[shipped], ez[tuned], mt[shipped], mt[tuned], th[shipped], th[tuned], uh[shipped], uh[tuned]
+        check(ez[tuned] <= 0.8 * ez[shipped], sprintf("tuned RMS e_z(J) %.4f um <= 0.8 x shipped %.4f um", ez[tuned], ez[shipped]))
+        check(th[tuned] <= 0.5 * th[shipped], sprintf("tuned tau above 200 Hz %.3f cmd <= 0.5 x shipped %.3f cmd", th[tuned], th[shipped]))
+        exit bad
+    }' "$OUT/report_tuning.csv" || claims=1
 
 echo
 # The second scenario: a machine the model does not describe (issue 10).

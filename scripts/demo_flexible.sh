@@ -5,9 +5,10 @@
 # lead error; the learning model is still the two-mass one.
 #
 #   1. without a Q filter: the guard refuses within 10 trials, naming the band;
-#   2. the workflow: simulate --excite -> identify --frf -> certify, which
-#      recommends a q_cutoff_hz per method;
-#   3. with that cutoff: 30 trials of MILC and of DILC without a refusal.
+#   2. the workflow: simulate --excite -> identify --frf -> tune, which
+#      writes [learning] per method from the measured FRF (the standard-form
+#      cutoff certified for 1000 trials, the adaptive gain);
+#   3. with those settings: 30 trials of MILC and of DILC without a refusal.
 #
 #   scripts/demo_flexible.sh MILC OUT     (demo.sh calls it with its build)
 set -euo pipefail
@@ -46,11 +47,11 @@ done
 
 "$MILC" simulate -c "$CONFIG" --excite multisine --periods 6 --out "$OUT/id.csv" >/dev/null 2>&1
 "$MILC" identify "$OUT/id.csv" -c "$CONFIG" --frf "$OUT/frf.csv" >"$OUT/identify.txt" 2>&1
-echo "With the cutoff milc certify recommends from the measured FRF:"
+echo "With the settings milc tune writes from the measured FRF:"
 for method in milc dilc; do
-    "$MILC" certify -c "$CONFIG" --frf "$OUT/frf.csv" --method "$method" --format json >"$OUT/certify_$method.json" 2>/dev/null
-    q=$(grep -o '"recommended_q_cutoff_hz": *[0-9.e+-]*' "$OUT/certify_$method.json" | grep -o '[0-9.e+-]*$')
-    sed "s/^\[learning\]/[learning]\nq_cutoff_hz = $q/" "$CONFIG" >"$OUT/axis_q_$method.toml"
+    "$MILC" tune -c "$CONFIG" --frf "$OUT/frf.csv" --method "$method" --format json \
+        --out "$OUT/axis_q_$method.toml" >"$OUT/tune_$method.json" 2>/dev/null
+    q=$(grep -o '"q_cutoff_hz": *[0-9.e+-]*' "$OUT/tune_$method.json" | head -1 | grep -o '[0-9.e+-]*$')
     r=$(run_loop "$OUT/axis_q_$method.toml" "$method" "$OUT/q_$method" 30)
     printf '  %s: q_cutoff_hz = %s Hz: %s\n' "$method" "$q" "$r"
     [[ $r == "ran 30" ]] || bad=1

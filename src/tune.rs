@@ -47,7 +47,7 @@ pub const CUTOFF_MARGIN: f64 = 1.25;
 /// Largest `Q` allowed at a line the data cannot certify.
 pub const Q_UNCERTIFIED: f64 = 0.1;
 /// Default trial budget of the certificate.
-pub const DEFAULT_TRIAL_BUDGET: usize = 1000;
+pub const DEFAULT_TRIAL_BUDGET: usize = crate::certify::DEFAULT_TRIAL_BUDGET;
 /// Lowest cutoff tune tries, Hz.
 pub const MIN_CUTOFF_HZ: f64 = 5.0;
 
@@ -83,12 +83,15 @@ pub enum NoiseModel {
 
 impl NoiseModel {
     /// From the FRF file's noise columns, when it has them.
-    pub fn from_frf(frf: &MeasuredFrf, asd: Option<(&[f64], &[f64])>, ts: f64) -> Option<Self> {
-        let (c, z) = asd?;
+    pub fn from_frf(frf: &MeasuredFrf, ts: f64) -> Option<Self> {
+        let (c, z) = (frf.ym_noise_asd.as_ref()?, frf.yt_noise_asd.as_ref()?);
+        if c.iter().chain(z).any(|v| !v.is_finite()) {
+            return None;
+        }
         Some(NoiseModel::Spectrum {
             f_hz: frf.freq_hz().to_vec(),
-            asd_c: c.to_vec(),
-            asd_z: z.to_vec(),
+            asd_c: c.clone(),
+            asd_z: z.clone(),
             nyquist_hz: 0.5 / ts,
         })
     }
@@ -238,8 +241,10 @@ pub struct Tuned {
     pub trial_budget: usize,
     /// Highest certified cutoff before the margin, Hz (`None`: none certified).
     pub certified_max_cutoff_hz: Option<f64>,
-    /// Lowest line the data cannot certify, Hz.
+    /// Lowest line the data cannot certify, Hz, and why
+    /// (`NotMeasured`, `Noisy`, `EncoderFloor`).
     pub uncertified_from_hz: Option<f64>,
+    pub uncertified_reason: Option<String>,
     pub noise_source: NoiseSource,
     pub candidates: Vec<Candidate>,
     /// What the config had before, for the "what changed" lines.
@@ -247,21 +252,12 @@ pub struct Tuned {
     pub warnings: Vec<String>,
 }
 
-/// The certificate's verdict for a candidate: filled by [`crate::certify`].
-pub struct Verdict {
-    pub certified: bool,
-    pub spectral_radius_max: f64,
-    pub growth_max: f64,
-    /// Lowest frequency the data cannot certify (floor lines, above the top line).
-    pub uncertified_from_hz: Option<f64>,
-}
-
 /// Tune `[learning]` of `cfg` from the FRF and trials (module doc).
 pub fn tune(cfg: &AxisConfig, frf: &MeasuredFrf, trials: &[Trial], budget: usize) -> Result<Tuned> {
     let ts = cfg.ts();
     let nyq = 0.5 / ts;
     let mut warnings = Vec::new();
-    let (noise, source) = match NoiseModel::from_frf(frf, None, ts) {
+    let (noise, source) = match NoiseModel::from_frf(frf, ts) {
         Some(n) if trials.len() < 2 => (n, NoiseSource::Frf),
         _ if trials.len() >= 2 => (
             NoiseModel::from_trials(trials)?,
@@ -275,44 +271,62 @@ pub fn tune(cfg: &AxisConfig, frf: &MeasuredFrf, trials: &[Trial], budget: usize
             ))
         }
     };
-    // Candidates: a geometric grid from MIN_CUTOFF_HZ to just below Nyquist.
-    let top = nyq * 0.9;
-    let mut grid = Vec::new();
-    let mut f = MIN_CUTOFF_HZ;
-    while f < top {
-        grid.push(f);
-        f *= 1.04;
-    }
-    // From the top down, each candidate stopping at its first failing
-    // line: the first certified one is the highest.
+    // From the top down on a coarse grid (10 % steps) to the first
+    // certified cutoff, then up from it in 1 % steps to the last one that
+    // still is: the highest certified cutoff to 1 %.
+    let first = frf.freq_hz().first().copied().unwrap_or(0.0);
     let mut candidates = Vec::new();
-    let mut best: Option<f64> = None;
     let mut unc_from = None;
-    for &fc in grid.iter().rev() {
-        let mut c = cfg.clone();
-        c.learning.q_cutoff_hz = Some(Weight::Scalar(fc));
-        c.learning.q_form = QForm::Standard;
-        c.learning.gain = Some(1.0);
-        let v = verdict_interim(&c, frf, budget)?;
-        let q_unc = match v.uncertified_from_hz {
+    let mut unc_reason = None;
+    let mut judge = |fc: f64, candidates: &mut Vec<Candidate>| -> Result<bool> {
+        let mut l = cfg.learning.clone();
+        l.q_cutoff_hz = Some(Weight::Scalar(fc));
+        l.q_form = QForm::Standard;
+        l.gain = Some(1.0);
+        let cert = crate::certify::certify_with(cfg, frf, &l, budget)?;
+        let v = &cert.summary;
+        // The lowest band the data cannot certify above the first
+        // measured line (below it, down to DC, the model holds: P_z has
+        // DC gain 1 and the loop is the model's there).
+        let band = v
+            .uncertified_bands
+            .iter()
+            .filter(|b| b.hi_hz > first)
+            .min_by(|a, b| a.lo_hz.total_cmp(&b.lo_hz));
+        let fu = band.map(|b| b.lo_hz.max(first));
+        let q_unc = match fu {
             Some(fu) => ZeroPhaseLowPass::new(fc, ts)?.gain(fu),
             None => 0.0,
         };
-        unc_from = v.uncertified_from_hz;
-        let ok = v.certified && q_unc <= Q_UNCERTIFIED;
+        unc_from = fu;
+        unc_reason = band.map(|b| format!("{:?}", b.reason));
         candidates.push(Candidate {
             q_cutoff_hz: fc,
             certified: v.certified,
-            spectral_radius_max: v.spectral_radius_max,
-            growth_max: v.growth_max,
+            spectral_radius_max: v.worst_rho,
+            growth_max: v.worst_growth,
             q_at_uncertified: q_unc,
         });
-        if ok {
+        Ok(v.certified && q_unc <= Q_UNCERTIFIED)
+    };
+    let top = nyq * 0.9;
+    let mut best: Option<f64> = None;
+    let mut fc = top;
+    while fc >= MIN_CUTOFF_HZ {
+        if judge(fc, &mut candidates)? {
             best = Some(fc);
             break;
         }
+        fc /= 1.1;
     }
-    candidates.reverse();
+    if let Some(b) = best {
+        let mut f = b * 1.01;
+        while f < (b * 1.1).min(top) && judge(f, &mut candidates)? {
+            best = Some(f);
+            f *= 1.01;
+        }
+    }
+    candidates.sort_by(|a, b| a.q_cutoff_hz.total_cmp(&b.q_cutoff_hz));
     let fc = match best {
         Some(b) => (b / CUTOFF_MARGIN).max(MIN_CUTOFF_HZ),
         None => {
@@ -384,6 +398,7 @@ pub fn tune(cfg: &AxisConfig, frf: &MeasuredFrf, trials: &[Trial], budget: usize
         trial_budget: budget,
         certified_max_cutoff_hz: best,
         uncertified_from_hz: unc_from,
+        uncertified_reason: unc_reason,
         noise_source: source,
         candidates,
         previous,
@@ -481,120 +496,4 @@ pub fn tuned_toml(text: &str, t: &Tuned) -> Result<String> {
         ),
     );
     Ok(doc.to_string())
-}
-
-/// The standard-form certificate of `cfg` (its cutoff, gain 1) on `frf`
-/// for `budget` trials. Interim: the per-line maps of `certify`, with the
-/// config's margin plants; lines above [`crate::certify::MAX_STD_REL`] and
-/// the band above the top line are uncertified.
-pub fn verdict_interim(cfg: &AxisConfig, frf: &MeasuredFrf, budget: usize) -> Result<Verdict> {
-    use crate::certify::{f_map, loop_response, MARGIN_DIRECTIONS, MARGIN_SIGMAS, MAX_STD_REL};
-    use crate::ilc::model::LearningModel;
-    use nalgebra::{Complex, DMatrix};
-    type C64 = Complex<f64>;
-    let method = cfg.learning.method;
-    let blocks = cfg.blocks()?;
-    let model = LearningModel::new(method, &blocks, &cfg.learning)?;
-    let w = &model.weights;
-    let ts = blocks.ts;
-    let f = frf.freq_hz();
-    let omega: Vec<f64> = f.iter().map(|v| 2.0 * std::f64::consts::PI * v).collect();
-    let hs = model.h.frequency_response(&omega);
-    let cp = blocks.cp.freqresp_siso(&omega);
-    let cv = blocks.cv.freqresp_siso(&omega);
-    let gi = blocks.gi.freqresp_siso(&omega);
-    let fc: Vec<f64> = model.q.as_ref().map(|q| q.cutoffs_hz()).unwrap_or_default();
-    let n_in = model.input_names().len();
-    let sq: Vec<f64> = w.q.iter().map(|v| v.sqrt()).collect();
-    let diag = |v: &[f64]| {
-        DMatrix::<C64>::from_fn(v.len(), v.len(), |i, j| {
-            C64::new(if i == j { v[i] } else { 0.0 }, 0.0)
-        })
-    };
-    let (wh, wih) = (
-        diag(&sq),
-        diag(&sq.iter().map(|v| 1.0 / v).collect::<Vec<_>>()),
-    );
-    let mut rho_max = 0.0f64;
-    let mut growth_max = 0.0f64;
-    let mut certified = true;
-    // Too noisy to certify above 50 Hz (below it a noisy line is a slow
-    // drift's, and the pass band holds it anyway), or above the top line.
-    let unc = (0..f.len())
-        .filter(|&k| {
-            f[k] > 50.0 && !(frf.px.std_rel[k] <= MAX_STD_REL && frf.pz.std_rel[k] <= MAX_STD_REL)
-        })
-        .map(|k| f[k])
-        .chain(f.last().copied())
-        .reduce(f64::min);
-    for k in 0..f.len() {
-        if !certified {
-            break;
-        }
-        let (sx, sz) = (frf.px.std_rel[k], frf.pz.std_rel[k]);
-        if !(sx <= MAX_STD_REL && sz <= MAX_STD_REL) {
-            continue;
-        }
-        let qf: Vec<f64> = (0..n_in)
-            .map(|i| {
-                if fc.is_empty() {
-                    Ok(1.0)
-                } else {
-                    Ok::<f64, Error>(ZeroPhaseLowPass::new(fc[i.min(fc.len() - 1)], ts)?.gain(f[k]))
-                }
-            })
-            .collect::<Result<_>>()?;
-        let qd = diag(&qf);
-        let ks = if sx.is_finite() { MARGIN_SIGMAS } else { 0.0 };
-        let moved = |p: C64, sd: f64| -> Vec<C64> {
-            let mut v = vec![p];
-            if sd > 0.0 && sd.is_finite() {
-                v.extend((0..MARGIN_DIRECTIONS).map(|i| {
-                    let d = C64::from_polar(
-                        1.0,
-                        2.0 * std::f64::consts::PI * i as f64 / MARGIN_DIRECTIONS as f64,
-                    );
-                    p * (C64::new(1.0, 0.0) + d * sd)
-                }));
-            }
-            v
-        };
-        for px in moved(frf.px.value[k], ks * sx) {
-            if !certified {
-                break;
-            }
-            for &pz in &moved(frf.pz.value[k], ks * sz) {
-                let g = loop_response(method, px, pz, cp[k], cv[k], gi[k]);
-                let tf = f_map(&hs[k], &g, w)?;
-                let t = &qd * tf;
-                let Some(gi_) = g.clone().try_inverse() else {
-                    continue;
-                };
-                let m = &wh * &g * &t * gi_ * &wih;
-                let rho = crate::certify::spectral_radius(&m);
-                rho_max = rho_max.max(rho);
-                let mut p = m.clone();
-                let mut worst = 0.0f64;
-                for _ in 0..budget {
-                    let n = crate::certify::sv_max(&p);
-                    worst = worst.max(n);
-                    if n < 1e-3 || n > 1e3 {
-                        break;
-                    }
-                    p = &p * &m;
-                }
-                growth_max = growth_max.max(worst);
-                if rho >= 1.0 || worst > crate::certify::GROWTH_LIMIT {
-                    certified = false;
-                    break;
-                }
-            }
-        }
-    }
-    Ok(Verdict {
-        certified,
-        spectral_radius_max: rho_max,
-        growth_max,
-        uncertified_from_hz: unc,
-    })
 }

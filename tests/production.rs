@@ -74,11 +74,9 @@ fn noise_free(text: &str) -> String {
 }
 
 /// The machine's identification data in `dir` (which holds `axis.toml`):
-/// `simulate --excite multisine` -> `identify --frf frf.csv`, and three
-/// trials of `milc init`'s `ff_00` (`noise/ff_00.csv`) with the noise seeds
-/// 101-103 (the same trial index 0, so the same lead error: they differ by
-/// the noise alone). Returns the trials' names.
-fn identification(dir: &Path, traj: &[&str]) -> Vec<String> {
+/// `simulate --excite multisine` -> `identify --frf frf.csv`, and the
+/// reference `ref.csv` (`milc trajectory` with `traj`).
+fn identification(dir: &Path, traj: &[&str]) {
     milc_ok(
         dir,
         &[
@@ -100,45 +98,12 @@ fn identification(dir: &Path, traj: &[&str]) -> Vec<String> {
     let mut args = vec!["trajectory", "--config", "axis.toml", "--out", "ref.csv"];
     args.extend_from_slice(traj);
     milc_ok(dir, &args);
-    milc_ok(
-        dir,
-        &[
-            "init",
-            "--config",
-            "axis.toml",
-            "--reference",
-            "ref.csv",
-            "--out",
-            "noise",
-        ],
-    );
-    (101..=103)
-        .map(|s| {
-            let out = format!("noise/rep_{s}.csv");
-            milc_ok(
-                dir,
-                &[
-                    "simulate",
-                    "-c",
-                    "axis.toml",
-                    "--ff",
-                    "noise/ff_00.csv",
-                    "--seed",
-                    &s.to_string(),
-                    "--out",
-                    &out,
-                ],
-            );
-            out
-        })
-        .collect()
 }
 
 /// `milc tune` of `dir/axis.toml` on `frf.csv` for `method`, writing
-/// `out`; returns its JSON report. The noise level comes from `trials`
-/// (two or more of one feedforward). When the FRF file carries its noise
-/// columns, drop the `--trial` arguments here (the one line below).
-fn tune(dir: &Path, method: &str, trials: &[String], out: &str) -> serde_json::Value {
+/// `out`; returns its JSON report. The noise level comes from the FRF
+/// file's periods (its noise columns), as a user without trials has it.
+fn tune(dir: &Path, method: &str, out: &str) -> serde_json::Value {
     let mut args = vec![
         "tune",
         "-c",
@@ -151,11 +116,6 @@ fn tune(dir: &Path, method: &str, trials: &[String], out: &str) -> serde_json::V
         out,
     ];
     args.extend(["--format", "json"]);
-    let trial_args: Vec<&str> = trials
-        .iter()
-        .flat_map(|t| ["--trial", t.as_str()])
-        .collect();
-    args.extend(trial_args); // <- the FRF-only route: remove this line
     serde_json::from_str(&milc_ok(dir, &args)).unwrap()
 }
 
@@ -305,8 +265,8 @@ fn tuned_against_shipped(config: &str) {
     let d = dir.path();
     std::fs::write(d.join("axis.toml"), &text).unwrap();
     std::fs::write(d.join("axis_nf.toml"), noise_free(&text)).unwrap();
-    let reps = identification(d, &[]);
-    let report = tune(d, "milc", &reps, "tuned.toml");
+    identification(d, &[]);
+    let report = tune(d, "milc", "tuned.toml");
     let tuned = std::fs::read_to_string(d.join("tuned.toml")).unwrap();
     std::fs::write(d.join("tuned_nf.toml"), noise_free(&tuned)).unwrap();
     let trials = 30;
@@ -372,7 +332,9 @@ fn tuned_against_shipped(config: &str) {
     // printed, not asserted (the criteria are the two above; on
     // this axis the tuned cutoff, 288 Hz, lets the pass band's tail learn
     // some noise: about 2x the noise-free run's content).
-    let learned = (tuned_f.tau_hf.powi(2) - tuned0.tau_hf.powi(2)).max(0.0).sqrt();
+    let learned = (tuned_f.tau_hf.powi(2) - tuned0.tau_hf.powi(2))
+        .max(0.0)
+        .sqrt();
     eprintln!(
         "{config}: tau > 200 Hz learned on top of trial 0's: {learned} cmd, noise-free law's {} cmd ({:.2}x)",
         tuned_nf.tau_hf,
@@ -451,9 +413,9 @@ fn flexible_axis_tuned_runs_300_trials() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     std::fs::write(d.join("axis.toml"), &text).unwrap();
-    let reps = identification(d, &[]);
-    let jm = tune(d, "milc", &reps, "tuned_milc.toml");
-    let jd = tune(d, "dilc", &reps, "tuned_dilc.toml");
+    identification(d, &[]);
+    let jm = tune(d, "milc", "tuned_milc.toml");
+    let jd = tune(d, "dilc", "tuned_dilc.toml");
     let trials = 300;
     let (milc, dilc) = std::thread::scope(|s| {
         let a = s.spawn(|| run_loop(d, "milc", "tuned_milc.toml", "milc", trials));

@@ -111,9 +111,14 @@ fn text_report(a: &Args, t: &Tuned) -> String {
         None => {}
     }
     if let Some(u) = t.uncertified_from_hz {
+        let why = match t.uncertified_reason.as_deref() {
+            Some("EncoderFloor") => "the response is at the encoder's floor",
+            Some("Noisy") => "too noisy",
+            _ => "not measured",
+        };
         let _ = writeln!(
             s,
-            "uncertified from {u:.1} Hz (no measurement there): Q passes at most {:.0} % of it",
+            "uncertified from {u:.1} Hz ({why}): Q passes at most {:.0} % there",
             tune::Q_UNCERTIFIED * 100.0
         );
     }
