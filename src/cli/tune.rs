@@ -155,7 +155,8 @@ fn text_report(a: &Args, t: &Tuned) -> String {
     );
     let _ = writeln!(
         s,
-        "floor       RMS e_z {:.4} um, e_c {:.4} um (the non-repeating error: no feedforward goes below it)",
+        "floor       RMS e_z {:.4} um, e_c {:.4} um (the non-repeating error as measured; from an identification record, \
+         taken while the axis moves all the time, an upper bound: at rest the encoder's quantisation repeats)",
         t.floor_um[1], t.floor_um[0]
     );
     let _ = writeln!(

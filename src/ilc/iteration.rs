@@ -512,7 +512,8 @@ pub fn iterate(
         }),
     };
     let mut guard_report = guard::evaluate(&s.guard, &guard_input);
-    if let Some(f) = &guard_band {
+    // Said when it matters (a refusal or an override), not every trial.
+    if let Some(f) = guard_band.as_ref().filter(|_| guard_report.tripped()) {
         warnings.push(format!(
             "with q_cutoff_hz the divergence guard compares the errors below {:.1} Hz, where the update acts",
             f.cutoff_hz()
