@@ -100,15 +100,12 @@ fn text_report(a: &Args, t: &Tuned) -> String {
         a.config.display(),
         a.frf.display()
     );
-    match t.certified_max_cutoff_hz {
-        Some(c) => {
-            let _ = writeln!(
-                s,
-                "certified   standard form, any gain <= 1, up to {c:.1} Hz for {} trials",
-                t.trial_budget
-            );
-        }
-        None => {}
+    if let Some(c) = t.certified_max_cutoff_hz {
+        let _ = writeln!(
+            s,
+            "certified   standard form, any gain <= 1, up to {c:.1} Hz for {} trials",
+            t.trial_budget
+        );
     }
     if let Some(u) = t.uncertified_from_hz {
         let why = match t.uncertified_reason.as_deref() {

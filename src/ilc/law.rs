@@ -314,7 +314,7 @@ fn gain_for(
         cross += wq * a.iter().zip(&b).map(|(x, y)| x * y).sum::<f64>();
         power += wq * a.iter().map(|x| x * x).sum::<f64>();
     }
-    if !(power > 0.0) {
+    if power.is_nan() || power <= 0.0 {
         return (law.gain, None);
     }
     let c = cross / power;
