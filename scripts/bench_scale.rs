@@ -98,7 +98,7 @@ fn time_q(milc: &Path, trial: &Path, root: &Path, reps: usize) {
     let law = root.join("axis_x_law.toml");
     std::fs::write(
         &law,
-        base.clone() + "q_cutoff_hz = 150.0\nnoise_um = [0.003, 0.014]\n",
+        base.clone() + "q_cutoff_hz = 150.0\nnoise_um = [0.003, 0.014]\naveraging_trials = 20.0\n",
     )
     .unwrap();
     let inc = root.join("axis_x_inc.toml");

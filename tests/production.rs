@@ -298,6 +298,30 @@ fn tuned_against_shipped(config: &str) {
     );
     // Every must-show checked, then all failures reported together.
     let mut failed = vec![];
+    // certify with the tuned settings: no line grows or diverges within
+    // its 1000-trial budget (tune chose the cutoff 1.25x below the highest
+    // one certified, so this holds with margin on the same FRF).
+    let cert: serde_json::Value = serde_json::from_str(&milc_ok(
+        d,
+        &[
+            "certify",
+            "-c",
+            "tuned.toml",
+            "--frf",
+            "frf.csv",
+            "--format",
+            "json",
+        ],
+    ))
+    .unwrap();
+    for key in ["growing_bands_hz", "diverging_bands_hz"] {
+        let bands = cert[key]
+            .as_array()
+            .unwrap_or_else(|| panic!("{key}: {cert}"));
+        if !bands.is_empty() {
+            failed.push(format!("certify with the tuned settings: {key} {bands:?}"));
+        }
+    }
     let mut check = |ok: bool, msg: String| {
         if !ok {
             failed.push(msg);

@@ -203,8 +203,18 @@ pub fn apply(
 ) -> (Solution, LawReport) {
     // The pass band only to report against `noise_um` (two filter passes
     // per error channel: `scripts/bench.sh`).
-    let passband = match law.noise_mm {
-        Some(_) => passband_ms(q, e),
+    // This trial's errors in the pass band, filtered once for the report
+    // against `noise_um` and for the adaptive gain (two filter passes per
+    // error channel: `scripts/bench.sh`).
+    let lp = passband_filter(q);
+    let wanted = law.noise_mm.is_some() || (law.adaptive && previous.is_some());
+    let band_now: Vec<Vec<f64>> = if wanted {
+        e.iter().map(|v| in_band(lp.as_ref(), v)).collect()
+    } else {
+        vec![]
+    };
+    let passband: Vec<f64> = match law.noise_mm {
+        Some(_) => band_now.iter().map(|v| mean_square(v)).collect(),
         None => vec![],
     };
     let report = |gain: f64, c: Option<f64>| LawReport {
@@ -253,7 +263,7 @@ pub fn apply(
             }
         }
     }
-    let (gain, corr) = gain_for(law, q, w, e, previous);
+    let (gain, corr) = gain_for(law, lp.as_ref(), w, &band_now, previous);
     for (i, (next, d)) in f_next.iter_mut().zip(delta.iter_mut()).enumerate() {
         for ((n, a), d) in next.iter_mut().zip(f[i].iter()).zip(d.iter_mut()) {
             *d = gain * (*n - a);
@@ -292,25 +302,20 @@ pub struct Previous {
 /// correlation it was judged by.
 fn gain_for(
     law: &Law,
-    q: Option<&QFilter>,
+    lp: Option<&ZeroPhaseLowPass>,
     w: &Weights,
-    e: &[&[f64]],
+    band_now: &[Vec<f64>],
     previous: Option<&Previous>,
 ) -> (f64, Option<f64>) {
     let Some(p) = previous.filter(|_| law.adaptive) else {
         return (law.gain, None);
     };
-    let lp = passband_filter(q);
-    let band = |x: &[f64]| match &lp {
-        Some(lp) => lp.apply(x),
-        None => x.to_vec(),
-    };
     let (mut cross, mut power) = (0.0, 0.0);
-    for ((now, before), wq) in e.iter().zip(&p.e).zip(&w.q) {
-        if now.len() != before.len() {
+    for ((a, before), wq) in band_now.iter().zip(&p.e).zip(&w.q) {
+        if a.len() != before.len() {
             return (law.gain, None);
         }
-        let (a, b) = (band(now), band(before));
+        let b = in_band(lp, before);
         cross += wq * a.iter().zip(&b).map(|(x, y)| x * y).sum::<f64>();
         power += wq * a.iter().map(|x| x * x).sum::<f64>();
     }
@@ -319,6 +324,17 @@ fn gain_for(
     }
     let c = cross / power;
     (c.clamp(law.min_gain.min(law.gain), law.gain), Some(c))
+}
+
+/// `x` in the pass band: through `lp` with the learned signal's edges
+/// (`ZeroPhaseLowPass::apply_increment_in_place`, one copy and no
+/// reversal: at N = 1e6 this is most of what measuring the band costs).
+fn in_band(lp: Option<&ZeroPhaseLowPass>, x: &[f64]) -> Vec<f64> {
+    let mut y = x.to_vec();
+    if let Some(lp) = lp {
+        lp.apply_increment_in_place(&mut y);
+    }
+    y
 }
 
 /// The zero-phase low-pass at Q's lowest cutoff (the band the update acts
@@ -330,15 +346,6 @@ fn passband_filter(q: Option<&QFilter>) -> Option<ZeroPhaseLowPass> {
     })
 }
 
-/// The mean square of each error channel in Q's pass band (the lowest
-/// channel cutoff), mm^2; the whole band without Q.
-fn passband_ms(q: Option<&QFilter>, e: &[&[f64]]) -> Vec<f64> {
-    let ms = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64;
-    let lp = passband_filter(q);
-    e.iter()
-        .map(|v| match &lp {
-            Some(lp) => ms(&lp.apply(v)),
-            None => ms(v),
-        })
-        .collect()
+fn mean_square(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64
 }
