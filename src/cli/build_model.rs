@@ -198,7 +198,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             let verdict = match c.verdict {
                 Verdict::Monotone => "< 1: f_j converges monotonically (checked)",
                 Verdict::NotGuaranteed => {
-                    "= 1 within its error: no contraction guaranteed (raise w_s); with w_s = 0 ||e_j||_Wq still never increases"
+                    "= 1 within its error: no contraction guaranteed by Theorem 2 on the model alone (w_s weighs the size of f, not the step: a filter and gain from `milc tune` are the robust knobs); with w_s = 0 ||e_j||_Wq still never increases"
                 }
             };
             let _ = writeln!(

@@ -534,7 +534,7 @@ pub fn iterate(
             if !s.align && alignments.iter().any(|al| al.found_something()) {
                 return Err(e.with_context(
                     "a recording delay, encoder delay or encoder offset was detected and not corrected: \
-                     try --align first; raise the weights only if the guard still trips",
+                     try --align first; change [learning] only if the guard still trips",
                 ));
             }
             return Err(e);
