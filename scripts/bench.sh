@@ -5,6 +5,7 @@
 # solver against the Riccati one in process. Prints a table and ratios.
 #   scripts/bench.sh          # N = 1000, 2000 for the lifted solver
 #   scripts/bench.sh --full   # also N = 4000 (minutes, ~2 GB)
+#   scripts/bench.sh --instructions   # also the law's cost as an instruction count (valgrind, ~3 min)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 command -v /usr/bin/time >/dev/null || { echo "needs /usr/bin/time: apt-get install -y time" >&2; exit 2; }

@@ -131,6 +131,40 @@ fn time_q(milc: &Path, trial: &Path, root: &Path, reps: usize) {
     );
 }
 
+/// Instructions of `milc learn` at N = 1e6, plain against the production
+/// law, under `valgrind --tool=callgrind` (`scripts/bench.sh
+/// --instructions`, ~3 min): a count, repeatable whatever else the machine
+/// runs, where wall times on a shared machine move by +-10 %.
+fn count_law(milc: &Path, trial: &Path, root: &Path) {
+    let count = |cfg: &Path| -> Option<f64> {
+        let out = root.join("callgrind.out");
+        let o = Command::new("valgrind")
+            .args(["--tool=callgrind"])
+            .arg(format!("--callgrind-out-file={}", out.display()))
+            .arg(milc)
+            .arg("learn")
+            .arg(trial)
+            .arg("--config")
+            .arg(cfg)
+            .arg("--force")
+            .output()
+            .ok()?;
+        let err = String::from_utf8_lossy(&o.stderr);
+        let line = err.lines().find(|l| l.contains("I   refs:"))?;
+        line.split(':').nth(1)?.trim().replace(',', "").parse().ok()
+    };
+    let law = root.join("axis_x_law.toml");
+    match (count(Path::new("configs/axis_x.toml")), count(&law)) {
+        (Some(p), Some(l)) => println!(
+            "milc learn, N = 1e6, instructions (callgrind): plain {:.3e} / production law {:.3e}: law {:+.1} % (target <= +10 %)",
+            p,
+            l,
+            100.0 * (l / p - 1.0)
+        ),
+        _ => println!("milc learn instructions: valgrind not available"),
+    }
+}
+
 /// `milc tune` on the shipped axis's simulated identification record
 /// (`simulate --excite multisine` -> `identify --frf`), best of `reps`.
 fn time_tune(milc: &Path, root: &Path, reps: usize) {
@@ -248,6 +282,9 @@ fn main() {
     let (n3, w3) = (rows[3].0 as f64, rows[3].1.wall_s);
     time_q(&milc, &root.join("n1000000/trial_00.csv"), &root, 5);
     time_tune(&milc, &root, 3);
+    if std::env::args().any(|a| a == "--instructions") {
+        count_law(&milc, &root.join("n1000000/trial_00.csv"), &root);
+    }
     println!(
         "log-log slope of wall time, N = 4e4 -> 1e6: {:.3}",
         (w3 / w1).ln() / (n3 / n1).ln()

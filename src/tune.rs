@@ -18,12 +18,13 @@
 //!   encoder (`e_c` from the motor encoder, `e_z` from the table encoder),
 //!   from the FRF file's noise spectra (the period-to-period spread of the
 //!   identification record) or from two or more trials of one feedforward
-//!   (`--trial`, their spread about their mean). With it the law's gain
-//!   falls once the error is down to this floor, so the feedforward stops
-//!   taking up each trial's noise.
-//! - **`gain`** 1 (learn at full speed while the repeating error is well
-//!   above the floor; certified for every smaller gain) and
-//!   **`averaging_trials`** [`DEFAULT_AVERAGING_TRIALS`].
+//!   (`--trial`, their spread about their mean): the floor the sidecar
+//!   reports each trial's pass-band error against, and the prediction's.
+//! - **`gain`** 1 (learn at full speed while a repeating error is left;
+//!   certified for every smaller gain) and **`averaging_trials`**
+//!   [`DEFAULT_AVERAGING_TRIALS`]: the gain then adapts from the run's last
+//!   two trials and falls to `1/M` once only noise is left (`ilc::law`), so
+//!   the feedforward stops taking up each trial's noise.
 //!
 //! The converged error it predicts (`ilc::law`): in the pass band the
 //! noise with the averaging's excess `gamma / (2 - gamma)`, above it the
@@ -478,7 +479,7 @@ pub fn tuned_toml(text: &str, t: &Tuned) -> Result<String> {
         "noise_um",
         value(arr),
         format!(
-            "milc tune: non-repeating [e_c, e_z] RMS below the cutoff, um (from {}); the gain falls to 1/averaging_trials at this floor",
+            "milc tune: non-repeating [e_c, e_z] RMS below the cutoff, um (from {}); learn reports each trial's pass-band error beside it",
             match t.noise_source {
                 NoiseSource::Frf => "the FRF file's periods".to_string(),
                 NoiseSource::Trials { n } => format!("the spread of {n} trials"),
@@ -490,7 +491,7 @@ pub fn tuned_toml(text: &str, t: &Tuned) -> Result<String> {
         "averaging_trials",
         value(t.averaging_trials),
         format!(
-            "milc tune: noise averaged over ~{} trials once converged: pass-band error {:.3} x its floor",
+            "milc tune: the gain adapts from the last two trials, down to 1/{} once only noise is left: pass-band error {:.3} x its floor",
             t.averaging_trials,
             (1.0 + 1.0 / (2.0 * t.averaging_trials - 1.0)).sqrt()
         ),
