@@ -7,7 +7,7 @@
 //!
 //! With `f_b` the feedforward the loop plays without learning (`milc
 //! init`'s `ff_00`: `u = 0` and, for MILC, the model's inverse
-//! `r_0 = P_z^{-1} r_d`; `r_d` when learning from a model file, which has no
+//! `r_0 = P_z^{-1} r_d`; `r_d` when learning from an older model file without
 //! `P_z`) and `l_j = f_j - f_b` what has been learned,
 //!
 //! ```text
@@ -201,8 +201,6 @@ pub fn apply(
     sol: Solution,
     previous: Option<&Previous>,
 ) -> (Solution, LawReport) {
-    // The pass band only to report against `noise_um` (two filter passes
-    // per error channel: `scripts/bench.sh`).
     // This trial's errors in the pass band, filtered once for the report
     // against `noise_um` and for the adaptive gain (two filter passes per
     // error channel: `scripts/bench.sh`).

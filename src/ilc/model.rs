@@ -67,9 +67,9 @@ pub struct LearningModel {
     pub q: Option<QFilter>,
     /// Q's form and the learning gain (`ilc::law`).
     pub law: Law,
-    /// MILC from a config: `P_z`, for the standard form's nominal
-    /// feedforward `r_0 = P_z^{-1} r_d` (`ilc::law`); `None` from a model
-    /// file, where `r_d` stands in.
+    /// MILC: `P_z`, for the standard form's nominal feedforward
+    /// `r_0 = P_z^{-1} r_d` (`ilc::law`); kept in the model file; `None`
+    /// for DILC and from an older model file, where `r_d` stands in.
     pub pz: Option<StateSpace>,
 }
 

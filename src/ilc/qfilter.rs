@@ -29,7 +29,7 @@
 //! the increment only, `f_{j+1} = f_j + Q Delta*`, which freezes the stop
 //! band instead and lets a band where the model's phase is wrong by more
 //! than 90 degrees grow slowly (`|1 - q (1 - mu)| > 1` for every `q > 0`
-//! when `Re mu > 1`; `tests/law.rs` shows it over 300 trials). See
+//! when `Re mu > 1`; `tests/production.rs` shows it over 200 trials). See
 //! `ilc::law` for what each form gives up.
 //!
 //! Per channel: one cutoff for every channel of `f`, or one per channel
