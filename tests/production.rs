@@ -483,6 +483,82 @@ fn flexible_axis_tuned_runs_300_trials() {
     );
 }
 
+/// Machines the tuning was not written for: two variants of the flexible
+/// axis that no setting of milc was chosen on (a lower, heavier fixture
+/// mode at 220 Hz with 20 % of the table mass and a lead error growing
+/// 3 % per trial; a fixture at 450 Hz with 10 % and three times the
+/// encoder noise), each through `identify --frf` -> `tune` -> 200 trials
+/// of MILC: no refusal, RMS e_z(200) within 1.2x of the best trial (no
+/// slow growth), and the force command's peak within 1.3x of trial 0's
+/// (the move's own acceleration: learning adds no high-frequency burst).
+#[test]
+fn unseen_variants_run_200_trials() {
+    let base = std::fs::read_to_string(root().join("configs/axis_x_flexible.toml")).unwrap();
+    let edit = |pairs: &[(&str, &str)]| {
+        let mut t = base.clone();
+        for (a, b) in pairs {
+            assert!(t.contains(a), "the flexible config's line {a:?} moved");
+            t = t.replacen(a, b, 1);
+        }
+        t
+    };
+    let variants = [
+        edit(&[
+            ("share = 0.15", "share = 0.20"),
+            ("frequency_hz = 300.0", "frequency_hz = 220.0"),
+            ("growth_per_trial = 0.02", "growth_per_trial = 0.03"),
+        ]),
+        edit(&[
+            ("share = 0.15", "share = 0.10"),
+            ("frequency_hz = 300.0", "frequency_hz = 450.0"),
+            (
+                "motor = 2.0e-5\ntable = 5.0e-5",
+                "motor = 6.0e-5\ntable = 1.5e-4",
+            ),
+        ]),
+    ];
+    let trials = 200;
+    let runs: Vec<(serde_json::Value, Run)> = std::thread::scope(|s| {
+        let handles: Vec<_> = variants
+            .iter()
+            .map(|text| {
+                s.spawn(move || {
+                    let dir = tempfile::tempdir().unwrap();
+                    let d = dir.path();
+                    std::fs::write(d.join("axis.toml"), text).unwrap();
+                    identification(d, &[]);
+                    let j = tune(d, "milc", "tuned.toml");
+                    let r = run_loop(d, "milc", "tuned.toml", "milc", trials);
+                    drop(dir);
+                    (j, r)
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    for (k, (j, r)) in runs.iter().enumerate() {
+        assert!(r.refused.is_none(), "variant {k}: refused {:?}", r.refused);
+        assert_eq!(r.figs.len(), trials + 1);
+        let best = r.figs.iter().map(|f| f.ez).fold(f64::INFINITY, f64::min);
+        let last = r.figs[trials];
+        eprintln!(
+            "variant {k}: q_cutoff_hz {} best e_z {best} um, e_z(200) {} um, max|tau| {} (trial 0 {})",
+            j["q_cutoff_hz"], last.ez, last.tau_max, r.figs[0].tau_max
+        );
+        assert!(
+            last.ez <= 1.2 * best,
+            "variant {k}: e_z(200) {} vs best {best}",
+            last.ez
+        );
+        assert!(
+            last.tau_max <= 1.3 * r.figs[0].tau_max,
+            "variant {k}: max|tau|(200) {} vs trial 0 {}",
+            last.tau_max,
+            r.figs[0].tau_max
+        );
+    }
+}
+
 // ---------------------------------------------------------------------------
 // Helpers: the library-level loop
 // ---------------------------------------------------------------------------
