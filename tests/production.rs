@@ -481,6 +481,19 @@ fn flexible_axis_tuned_runs_300_trials() {
         m.uc,
         dl.uc
     );
+    // The force command after 300 trials as quiet as before learning (trial
+    // 0: the move's acceleration and the loop's own feedback noise only).
+    for (name, r) in [("MILC", &milc), ("DILC", &dilc)] {
+        let (last, first) = (r.figs[trials], r.figs[0]);
+        assert!(
+            last.tau_max <= 1.3 * first.tau_max && last.tau_hf <= 2.0 * first.tau_hf,
+            "{name}: max|tau| {} (trial 0 {}), tau > 200 Hz {} (trial 0 {})",
+            last.tau_max,
+            first.tau_max,
+            last.tau_hf,
+            first.tau_hf
+        );
+    }
 }
 
 /// Machines the tuning was not written for: two variants of the flexible
@@ -557,6 +570,86 @@ fn unseen_variants_run_200_trials() {
             r.figs[0].tau_max
         );
     }
+}
+
+/// A low-frequency disturbance that changes from trial to trial (0.3 um
+/// RMS below a 10 Hz corner in the table's measured position: floor
+/// vibration, thermal drift; `[simulation.noise] table_low`) on the
+/// flexible axis, through `identify --frf` -> `tune` -> 200 trials of MILC:
+///
+/// - no refusal (the guard must not take a stationary loop for a diverging
+///   one; at a fixed gain of 1 this loop is refused at trial 3, issue 20);
+/// - the disturbance lies wholly in Q's pass band, so at gain 1 each update
+///   would copy it into the next feedforward, sqrt 2 of its RMS: with the
+///   rest of the flexible axis's floor (0.073 um at trial 300 of
+///   `flexible_axis_tuned_runs_300_trials`) that is
+///   `sqrt(2 0.3^2 + 0.073^2) = 0.43` um. The adaptive gain averages it
+///   (`ilc::law`: variance `1 + g/(2 - g)`, g -> 1/20): the mean RMS e_z
+///   over trials 101-200 must stay within 1.2x of the floor
+///   `sqrt(0.3^2 + 0.073^2) = 0.309` um (0.37 um: gain 1 lies above it);
+/// - no slow growth: that mean within 1.1x of the mean over trials 21-100
+///   (single trials scatter by tens of per cent with a disturbance this
+///   slow, so means, not the best trial);
+/// - the force command stays as quiet as before learning: max |tau|(200)
+///   within 1.3x of trial 0's, RMS tau above 200 Hz within 2x of trial 0's
+///   (trial 0 carries only the loop's own feedback noise).
+#[test]
+fn low_frequency_disturbance_is_averaged_not_learned() {
+    let base = std::fs::read_to_string(root().join("configs/axis_x_flexible.toml")).unwrap();
+    let noise = "[simulation.noise]      # standard deviation, mm\nmotor = 2.0e-5\ntable = 5.0e-5";
+    assert!(
+        base.contains(noise),
+        "the flexible config's noise lines moved"
+    );
+    let (sigma_low_um, rest_um) = (0.3f64, 0.073f64);
+    let text = base.replacen(
+        noise,
+        &format!(
+            "{noise}\ntable_low = {}\ntable_low_hz = 10.0",
+            sigma_low_um * 1e-3
+        ),
+        1,
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("axis.toml"), &text).unwrap();
+    identification(d, &[]);
+    tune(d, "milc", "tuned.toml");
+    let trials = 200;
+    let r = run_loop(d, "run", "tuned.toml", "milc", trials);
+    assert!(r.refused.is_none(), "refused {:?}", r.refused);
+    assert_eq!(r.figs.len(), trials + 1);
+    let mean =
+        |a: usize, b: usize| r.figs[a..=b].iter().map(|f| f.ez).sum::<f64>() / (b - a + 1) as f64;
+    let (late, mid) = (mean(101, 200), mean(21, 100));
+    let floor = (sigma_low_um.powi(2) + rest_um.powi(2)).sqrt();
+    let (last, first) = (r.figs[trials], r.figs[0]);
+    eprintln!(
+        "low-frequency disturbance: mean RMS e_z(101-200) {late} um ({:.3}x the floor {floor}), \
+         21-100 {mid} um; max|tau| {} (trial 0 {}), tau > 200 Hz {} (trial 0 {})",
+        late / floor,
+        last.tau_max,
+        first.tau_max,
+        last.tau_hf,
+        first.tau_hf
+    );
+    assert!(
+        late <= 1.2 * floor,
+        "mean RMS e_z {late} um vs floor {floor} um"
+    );
+    assert!(late <= 1.1 * mid, "grows: {mid} -> {late} um");
+    assert!(
+        last.tau_max <= 1.3 * first.tau_max,
+        "max|tau|(200) {} vs trial 0 {}",
+        last.tau_max,
+        first.tau_max
+    );
+    assert!(
+        last.tau_hf <= 2.0 * first.tau_hf,
+        "tau above 200 Hz (200) {} vs trial 0 {}",
+        last.tau_hf,
+        first.tau_hf
+    );
 }
 
 // ---------------------------------------------------------------------------

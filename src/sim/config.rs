@@ -173,6 +173,14 @@ pub struct Encoder {
 pub struct Noise {
     pub motor: f64,
     pub table: f64,
+    /// A low-frequency disturbance in the table's measured position, RMS
+    /// mm, new in every trial: floor vibration, a neighbour machine,
+    /// thermal drift between the table encoder's scale and the spindle.
+    /// The loop closes on the motor encoder and does not see it; it is a
+    /// non-repeating error learning must not take up. 0: off.
+    pub table_low: f64,
+    /// Its corner frequency, Hz: white noise through a first-order low-pass.
+    pub table_low_hz: f64,
 }
 
 impl Default for SimulationConfig {
@@ -271,6 +279,8 @@ impl Default for Noise {
         Noise {
             motor: 2.0e-5,
             table: 5.0e-5,
+            table_low: 0.0,
+            table_low_hz: 10.0,
         }
     }
 }
@@ -305,6 +315,8 @@ impl SimulationConfig {
             noise: Noise {
                 motor: 0.0,
                 table: 0.0,
+                table_low: 0.0,
+                table_low_hz: 10.0,
             },
         }
     }
@@ -463,6 +475,14 @@ impl SimulationConfig {
         nonneg("encoder.table", self.encoder.table)?;
         nonneg("noise.motor", self.noise.motor)?;
         nonneg("noise.table", self.noise.table)?;
+        nonneg("noise.table_low", self.noise.table_low)?;
+        if !(self.noise.table_low_hz > 0.0 && self.noise.table_low_hz.is_finite()) {
+            return Err(Error::config(
+                path,
+                "simulation.noise.table_low_hz",
+                "must be a positive frequency, Hz",
+            ));
+        }
         if self.substeps == 0 || self.substeps > 10_000 {
             return Err(Error::config(
                 path,
@@ -509,7 +529,7 @@ fn check_keys(t: &toml::Table, path: &Path) -> Result<()> {
         ),
         ("extra_mode", &["share", "frequency_hz", "damping_ratio"]),
         ("encoder", &["motor", "table"]),
-        ("noise", &["motor", "table"]),
+        ("noise", &["motor", "table", "table_low", "table_low_hz"]),
     ];
     for (k, v) in t {
         if !TOP.contains(&k.as_str()) {

@@ -299,6 +299,12 @@ impl Simulator {
         let noise = self.sim.noise;
         let fr = self.sim.friction;
         let mut rng = Gaussian::new(seed);
+        // The low-frequency table disturbance from its own stream, so that
+        // switching it on leaves the other noise as it was: white noise
+        // through a first-order low-pass, started stationary.
+        let mut low_rng = Gaussian::new(seed ^ 0x9e37_79b9_7f4a_7c15);
+        let a_low = (-2.0 * std::f64::consts::PI * noise.table_low_hz * ts).exp();
+        let mut low = noise.table_low * low_rng.normal();
         // At rest where the trial starts (`starting_at`, else `r(0)`; a
         // machine does not start at 0): every mass there, the springs relaxed.
         let p0 = self
@@ -326,6 +332,11 @@ impl Simulator {
             }
             if noise.table > 0.0 {
                 yt += noise.table * rng.normal();
+            }
+            if noise.table_low > 0.0 {
+                yt += low;
+                low =
+                    a_low * low + (1.0 - a_low * a_low).sqrt() * noise.table_low * low_rng.normal();
             }
             let ym = Self::quantise(ym, enc.motor);
             let yt = Self::quantise(yt, enc.table);
