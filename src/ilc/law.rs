@@ -185,7 +185,8 @@ pub struct LawReport {
 }
 
 /// The step as written: the solver's norm-optimal `sol` for the
-/// feedforward `f`, nominal feedforward `base` and error `e`, through the
+/// feedforward `f`, nominal feedforward `base` (per channel; `None`: zero)
+/// and error `e`, through the
 /// law (module doc), with the model `h`'s prediction of what the written
 /// feedforward does, `e_{j+1} = e_j - h (f_{j+1} - f_j)` (eq. 9), and the
 /// cost of eq. (5) for it.
@@ -195,7 +196,7 @@ pub fn apply(
     q: Option<&QFilter>,
     h: &StateSpace,
     w: &Weights,
-    base: &[&[f64]],
+    base: &[Option<&[f64]>],
     f: &[&[f64]],
     e: &[&[f64]],
     sol: Solution,
@@ -205,15 +206,20 @@ pub fn apply(
     // against `noise_um` and for the adaptive gain (two filter passes per
     // error channel: `scripts/bench.sh`).
     let lp = passband_filter(q);
-    let wanted = law.noise_mm.is_some() || (law.adaptive && previous.is_some());
-    let band_now: Vec<Vec<f64>> = if wanted {
+    // Kept only when the gain needs it (8 MB a channel at N = 1e6).
+    let keep = law.adaptive && previous.is_some();
+    let band_now: Vec<Vec<f64>> = if keep {
         e.iter().map(|v| in_band(lp.as_ref(), v)).collect()
     } else {
         vec![]
     };
-    let passband: Vec<f64> = match law.noise_mm {
-        Some(_) => band_now.iter().map(|v| mean_square(v)).collect(),
-        None => vec![],
+    let passband: Vec<f64> = match (&law.noise_mm, keep) {
+        (None, _) => vec![],
+        (Some(_), true) => band_now.iter().map(|v| mean_square(v)).collect(),
+        (Some(_), false) => e
+            .iter()
+            .map(|v| mean_square(&in_band(lp.as_ref(), v)))
+            .collect(),
     };
     let report = |gain: f64, c: Option<f64>| LawReport {
         q_form: law.form,
@@ -243,13 +249,14 @@ pub fn apply(
             let qi = q.channel(i);
             match law.form {
                 QForm::Standard => {
-                    // next = f + Delta*: Q acts on next - base.
-                    for (n, b) in next.iter_mut().zip(base[i]) {
-                        *n -= b;
+                    // next = f + Delta*: Q acts on next - base (`None`: 0).
+                    let b = base.get(i).copied().flatten();
+                    if let Some(b) = b {
+                        next.iter_mut().zip(b).for_each(|(n, b)| *n -= b);
                     }
                     qi.apply_increment_in_place(next);
-                    for (n, b) in next.iter_mut().zip(base[i]) {
-                        *n += b;
+                    if let Some(b) = b {
+                        next.iter_mut().zip(b).for_each(|(n, b)| *n += b);
                     }
                 }
                 QForm::Increment => {

@@ -78,13 +78,12 @@ pub fn learn_step_after(
     let (ff, pred_c, pred_z, cost) = match model.method {
         Method::Milc => {
             let (f, e): (&[&[f64]], &[&[f64]]) = (&[&trial.u, &trial.r], &[&e_c, &e_z]);
-            let zero = vec![0.0; trial.len()];
             let r_0 = nominal_reference(model, &trial.r_d)?;
-            let base: &[&[f64]] = &[&zero, r_0.as_deref().unwrap_or(&trial.r_d)];
+            let base = [None, Some(r_0.as_deref().unwrap_or(&trial.r_d))];
             let prev = previous.map(|t| Previous {
                 e: vec![t.e_c(), t.e_z()],
             });
-            let (sol, rep) = through_law(model, base, f, e, solver.solve(f, e)?, prev.as_ref());
+            let (sol, rep) = through_law(model, &base, f, e, solver.solve(f, e)?, prev.as_ref());
             law = rep;
             let mut f = sol.f_next.into_iter();
             let u = f.next().unwrap_or_default();
@@ -107,9 +106,8 @@ pub fn learn_step_after(
         Method::Dilc => {
             // DILC keeps r = r_d (App. B) and learns u from e_z alone.
             let (f, e): (&[&[f64]], &[&[f64]]) = (&[&trial.u], &[&e_z]);
-            let zero = vec![0.0; trial.len()];
             let prev = previous.map(|t| Previous { e: vec![t.e_z()] });
-            let (sol, rep) = through_law(model, &[&zero], f, e, solver.solve(f, e)?, prev.as_ref());
+            let (sol, rep) = through_law(model, &[None], f, e, solver.solve(f, e)?, prev.as_ref());
             law = rep;
             let du = &sol.delta[0];
             let pc = match &model.motor {
@@ -175,7 +173,7 @@ fn nominal_reference(model: &LearningModel, r_d: &[f64]) -> Result<Option<Vec<f6
 /// solver's own update when the law is the paper's plain one.
 fn through_law(
     model: &LearningModel,
-    base: &[&[f64]],
+    base: &[Option<&[f64]>],
     f: &[&[f64]],
     e: &[&[f64]],
     sol: Solution,
