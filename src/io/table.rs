@@ -211,7 +211,10 @@ pub fn parse_csv_with_gaps(
         .has_headers(true)
         .flexible(false)
         .from_reader(bytes);
-    let headers = rdr.byte_headers().map_err(|e| csv_error(path, &e))?.clone();
+    let headers = rdr
+        .byte_headers()
+        .map_err(|e| csv_error(path, &e, 0))?
+        .clone();
     let header_names: Vec<String> = headers
         .iter()
         .map(|h| String::from_utf8_lossy(h).trim().to_string())
@@ -265,79 +268,23 @@ pub fn parse_csv_with_gaps(
             field_index.push(i);
         }
     }
-    let mut data: Vec<Vec<f64>> = vec![Vec::with_capacity(bytes.len() / 64); names.len()];
-    let mut record = csv::ByteRecord::new();
-    let mut first_data_line = 0;
-    let mut row_lines: Option<Vec<usize>> = None;
-    let mut quanta = vec![f64::INFINITY; names.len()];
-    loop {
-        match rdr.read_byte_record(&mut record) {
-            Ok(false) => break,
-            Ok(true) => {}
-            Err(e) => return Err(csv_error(path, &e)),
-        }
-        let line = record.position().map_or(0, |p| p.line() as usize);
-        let rows = data.first().map_or(0, |c| c.len());
-        match &mut row_lines {
-            Some(lines) => lines.push(line),
-            None if first_data_line != 0 && line != first_data_line + rows => {
-                let mut lines: Vec<usize> = (0..rows).map(|k| first_data_line + k).collect();
-                lines.push(line);
-                row_lines = Some(lines);
-            }
-            None => {}
-        }
-        if first_data_line == 0 {
-            first_data_line = line;
-        }
-        for (c, &fi) in field_index.iter().enumerate() {
-            let field = &record[fi];
-            if field.trim_ascii().is_empty() && gaps.contains(&names[c].as_str()) {
-                data[c].push(f64::NAN);
-                continue;
-            }
-            let v = parse_f64(field).ok_or_else(|| {
-                let s = String::from_utf8_lossy(field);
-                let msg = if s.trim().is_empty() {
-                    format!("({}): empty cell, expected a number", names[c])
-                } else {
-                    format!(
-                        "({}): expected a number, found {:?}; write plain numbers with a `.` decimal point, no units",
-                        names[c], s
-                    )
-                };
-                Error::input(path, line, fi + 1, msg)
-            })?;
-            if !v.is_finite() {
-                return Err(Error::input(
-                    path,
-                    line,
-                    fi + 1,
-                    format!(
-                        "({}): value must be finite, found {:?}; a recording with NaN or inf is broken (sensor dropout?): re-record or repair the samples",
-                        names[c],
-                        String::from_utf8_lossy(field)
-                    ),
-                ));
-            }
-            if v.abs() > MAX_ABS_VALUE {
-                return Err(Error::input(
-                    path,
-                    line,
-                    fi + 1,
-                    format!(
-                        "({}): value {v:e} is beyond the sane bound |value| <= {MAX_ABS_VALUE:e} (mm, mm/s, cmd): a corrupt cell or wrong units; fix or re-export the file",
-                        names[c]
-                    ),
-                ));
-            }
-            if v != 0.0 {
-                quanta[c] = quanta[c].min(text_quantum(std::str::from_utf8(field).unwrap_or("")));
-            }
-            data[c].push(v);
-        }
-    }
-    if data.first().is_none_or(|c| c.is_empty()) && !names.is_empty() {
+    // The body (every row after the header) is parsed in one pass per cell:
+    // the number, its checks and its text's resolution together. A large
+    // body is split at a line end and its halves parsed on two threads
+    // (rows are independent); a quoted field could hold a line end, so a
+    // body with any `"` is parsed in one piece.
+    let pos = rdr.position();
+    let (body_start, body_line) = (pos.byte() as usize, pos.line() as usize);
+    let body = &bytes[body_start.min(bytes.len())..];
+    let cols = Columns {
+        path,
+        names: &names,
+        field_index: &field_index,
+        gap: names.iter().map(|n| gaps.contains(&n.as_str())).collect(),
+        n_fields: headers.len(),
+    };
+    let mut chunk = cols.parse_body(body, body_line, PARALLEL_PARSE_BYTES)?;
+    if chunk.rows() == 0 && !names.is_empty() {
         return Err(Error::input(
             path,
             2,
@@ -345,18 +292,423 @@ pub fn parse_csv_with_gaps(
             format!("the file has a header but no data rows: expected one row per sample with the columns {required:?}"),
         ));
     }
+    let row_lines = chunk.lines.take();
     Ok(Table {
         path: path.to_path_buf(),
         names,
-        data,
-        first_data_line,
+        first_data_line: chunk.first_line,
         row_lines,
         field_index,
-        quanta: quanta
-            .into_iter()
-            .map(|q| if q.is_finite() { q } else { 0.0 })
+        quanta: chunk
+            .min_exp
+            .iter()
+            .map(|&q| if q == i32::MAX { 0.0 } else { 10f64.powi(q) })
             .collect(),
+        data: chunk.data,
     })
+}
+
+/// A body at least this large is parsed on two threads (about 10^5 rows of
+/// a trial): below it the thread costs more than it saves.
+const PARALLEL_PARSE_BYTES: usize = 4 << 20;
+
+/// What the row parser needs to know of the header.
+struct Columns<'a> {
+    path: &'a Path,
+    names: &'a [String],
+    field_index: &'a [usize],
+    /// Per column read: may it hold empty cells (NaN)?
+    gap: Vec<bool>,
+    /// Fields in the header: every row must have as many.
+    n_fields: usize,
+}
+
+/// Rows parsed from one piece of a body.
+struct Chunk {
+    data: Vec<Vec<f64>>,
+    /// Per column: the smallest exponent `q` of a non-zero cell's text
+    /// resolution `10^q` ([`text_quantum`]); `i32::MAX` when none.
+    min_exp: Vec<i32>,
+    /// Line of the first row (0 if none).
+    first_line: usize,
+    /// Lines of every row, kept only when they are not consecutive.
+    lines: Option<Vec<usize>>,
+    /// The line just after the piece (its first line plus its line ends).
+    next_line: usize,
+}
+
+impl Chunk {
+    fn rows(&self) -> usize {
+        self.data.first().map_or(0, |c| c.len())
+    }
+
+    /// The same rows, `by` lines further down the file.
+    fn moved_by(mut self, by: usize) -> Chunk {
+        if self.first_line != 0 {
+            self.first_line += by;
+        }
+        if let Some(l) = &mut self.lines {
+            l.iter_mut().for_each(|x| *x += by);
+        }
+        self.next_line += by;
+        self
+    }
+
+    /// This chunk's rows followed by `next`'s.
+    fn append(mut self, next: Chunk) -> Chunk {
+        let rows = self.rows();
+        if next.rows() == 0 {
+            return self;
+        }
+        if rows == 0 {
+            return next;
+        }
+        let consecutive = self.lines.is_none()
+            && next.lines.is_none()
+            && next.first_line == self.first_line + rows;
+        if !consecutive {
+            let mut lines = self
+                .lines
+                .take()
+                .unwrap_or_else(|| (0..rows).map(|k| self.first_line + k).collect());
+            match next.lines {
+                Some(l) => lines.extend(l),
+                None => lines.extend((0..next.rows()).map(|k| next.first_line + k)),
+            }
+            self.lines = Some(lines);
+        }
+        for (c, col) in next.data.into_iter().enumerate() {
+            self.data[c].extend_from_slice(&col);
+            self.min_exp[c] = self.min_exp[c].min(next.min_exp[c]);
+        }
+        self.next_line = next.next_line;
+        self
+    }
+}
+
+impl Columns<'_> {
+    /// The rows of the whole body (after the header, whose end is on
+    /// line `body_line`), on two threads from `parallel_from` bytes.
+    fn parse_body(&self, body: &[u8], body_line: usize, parallel_from: usize) -> Result<Chunk> {
+        let cols = self;
+        let quoted = body.contains(&b'"');
+        let split = if body.len() >= parallel_from && !quoted {
+            body[body.len() / 2..]
+                .iter()
+                .position(|&b| b == b'\n')
+                .map(|i| body.len() / 2 + i + 1)
+        } else {
+            None
+        };
+        match split {
+            None => cols.parse_rows(body, body_line, quoted),
+            Some(at) => {
+                let (a, b) = body.split_at(at);
+                // The second half is read with its lines counted from 1 and
+                // moved once the first half has told how many lines it holds.
+                let (ra, rb) = std::thread::scope(|sc| {
+                    let h = sc.spawn(|| cols.parse_rows(b, 1, false));
+                    let ra = cols.parse_rows(a, body_line, false);
+                    (ra, h.join().expect("CSV parser panicked"))
+                });
+                // The first bad row in the file is the one reported.
+                let ra = ra?;
+                let b_line = ra.next_line;
+                let rb = match rb {
+                    Ok(rb) => rb.moved_by(b_line - 1),
+                    // Read again where it lies, for the error's line.
+                    Err(_) => cols.parse_rows(b, b_line, false)?,
+                };
+                Ok(ra.append(rb))
+            }
+        }
+    }
+
+    /// Parse the rows of `body` (no header), whose first byte is on line
+    /// `first_line` of the file: by the plain-number fast path when it
+    /// reads the whole piece, else (a bad cell, a quote, a lone `\r`) by
+    /// the csv crate, whose reading is the reference and names the error.
+    /// `quoted`: the piece holds a `"` (only the csv crate reads quotes).
+    fn parse_rows(&self, body: &[u8], first_line: usize, quoted: bool) -> Result<Chunk> {
+        match (!quoted)
+            .then(|| self.parse_plain_rows(body, first_line))
+            .flatten()
+        {
+            Some(chunk) => Ok(chunk),
+            None => self.parse_csv_rows(body, first_line),
+        }
+    }
+
+    /// The fast path for the files milc and drives write: unquoted numbers,
+    /// rows ended by `\n` or `\r\n`, blank lines skipped; exactly the csv
+    /// crate's reading of such text (RFC 4180 without quotes), in one pass
+    /// per cell with no per-field UTF-8 check. `None` at the first thing it
+    /// does not read as a good number (the csv path then reports it).
+    fn parse_plain_rows(&self, body: &[u8], first_line: usize) -> Option<Chunk> {
+        // Valid UTF-8 once for the whole piece: every cell is then a `str`.
+        std::str::from_utf8(body).ok()?;
+        let mut slot = vec![usize::MAX; self.n_fields];
+        for (c, &fi) in self.field_index.iter().enumerate() {
+            slot[fi] = c;
+        }
+        let mut data: Vec<Vec<f64>> = vec![Vec::with_capacity(body.len() / 64); self.names.len()];
+        let mut min_exp = vec![i32::MAX; self.names.len()];
+        let (mut chunk_first, mut rows) = (0usize, 0usize);
+        let mut lines: Option<Vec<usize>> = None;
+        let mut line = first_line;
+        let (mut start, mut fi, mut newlines) = (0usize, 0usize, 0usize);
+        // One scan of the bytes: a `,` ends a cell, a `\n` a cell and a row.
+        for (i, &b) in body
+            .iter()
+            .enumerate()
+            .chain(std::iter::once((body.len(), &b'\n')))
+        {
+            if b != b',' && b != b'\n' {
+                continue;
+            }
+            let mut cell = &body[start..i];
+            start = i + 1;
+            newlines += usize::from(i < body.len() && b == b'\n');
+            if b == b'\n' {
+                cell = cell.strip_suffix(b"\r").unwrap_or(cell);
+                if fi == 0 && cell.is_empty() {
+                    // A blank line (also the end of a file ending in `\n`).
+                    line += 1;
+                    continue;
+                }
+            }
+            let c = *slot.get(fi)?;
+            fi += 1;
+            if c != usize::MAX {
+                let cell = trim_blanks(cell);
+                if cell.is_empty() && self.gap[c] {
+                    data[c].push(f64::NAN);
+                } else {
+                    // SAFETY: `body` was checked to be UTF-8 above, and a cell is
+                    // cut at ASCII bytes (`,`, `\n`, `\r`, blanks), which are
+                    // always character boundaries: the cell is UTF-8 too.
+                    let text = unsafe { std::str::from_utf8_unchecked(cell) };
+                    let v: f64 = text.parse().ok()?;
+                    if !(v.is_finite() && v.abs() <= MAX_ABS_VALUE) {
+                        return None;
+                    }
+                    if v != 0.0 {
+                        min_exp[c] = min_exp[c].min(quantum_exp(cell));
+                    }
+                    data[c].push(v);
+                }
+            }
+            if b == b'\n' {
+                if fi != self.n_fields {
+                    return None;
+                }
+                fi = 0;
+                match &mut lines {
+                    Some(l) => l.push(line),
+                    None if chunk_first != 0 && line != chunk_first + rows => {
+                        let mut l: Vec<usize> = (0..rows).map(|k| chunk_first + k).collect();
+                        l.push(line);
+                        lines = Some(l);
+                    }
+                    None => {}
+                }
+                if chunk_first == 0 {
+                    chunk_first = line;
+                }
+                rows += 1;
+                line += 1;
+            }
+        }
+        Some(Chunk {
+            data,
+            min_exp,
+            first_line: chunk_first,
+            lines,
+            next_line: first_line + newlines,
+        })
+    }
+
+    /// The rows of `body` as the csv crate reads them, with every check and
+    /// its message.
+    fn parse_csv_rows(&self, body: &[u8], first_line: usize) -> Result<Chunk> {
+        let path = self.path;
+        let names = self.names;
+        let mut rdr = csv::ReaderBuilder::new()
+            .has_headers(false)
+            .flexible(true)
+            .from_reader(body);
+        let mut data: Vec<Vec<f64>> = vec![Vec::with_capacity(body.len() / 64); names.len()];
+        let mut record = csv::ByteRecord::new();
+        let mut chunk_first = 0;
+        let mut lines: Option<Vec<usize>> = None;
+        let mut min_exp = vec![i32::MAX; names.len()];
+        let mut rows = 0usize;
+        let mut at = LineCounter {
+            byte: 0,
+            line: first_line,
+        };
+        loop {
+            match rdr.read_byte_record(&mut record) {
+                Ok(false) => break,
+                Ok(true) => {}
+                Err(e) => return Err(csv_error(path, &e, first_line - 1)),
+            }
+            // The csv crate's own line count skips blank lines; the byte
+            // offset is right, so the line is counted from it.
+            let line = at.line_of(body, record.position().map_or(0, |p| p.byte() as usize));
+            if record.len() != self.n_fields {
+                return Err(Error::input(
+                    path,
+                    line,
+                    0,
+                    format!(
+                        "row has {} fields, the header has {}: a truncated or malformed line (was the recording cut off?); complete or delete the line",
+                        record.len(),
+                        self.n_fields
+                    ),
+                ));
+            }
+            match &mut lines {
+                Some(l) => l.push(line),
+                None if chunk_first != 0 && line != chunk_first + rows => {
+                    let mut l: Vec<usize> = (0..rows).map(|k| chunk_first + k).collect();
+                    l.push(line);
+                    lines = Some(l);
+                }
+                None => {}
+            }
+            if chunk_first == 0 {
+                chunk_first = line;
+            }
+            for (c, &fi) in self.field_index.iter().enumerate() {
+                let field = record[fi].trim_ascii();
+                if field.is_empty() && self.gap[c] {
+                    data[c].push(f64::NAN);
+                    continue;
+                }
+                let (v, q) = parse_cell(field).ok_or_else(|| {
+                    let s = String::from_utf8_lossy(field);
+                    let msg = if s.trim().is_empty() {
+                        format!("({}): empty cell, expected a number", names[c])
+                    } else {
+                        format!(
+                            "({}): expected a number, found {:?}; write plain numbers with a `.` decimal point, no units",
+                            names[c],
+                            shorten(&s)
+                        )
+                    };
+                    Error::input(path, line, fi + 1, msg)
+                })?;
+                if !v.is_finite() {
+                    return Err(Error::input(
+                        path,
+                        line,
+                        fi + 1,
+                        format!(
+                            "({}): value must be finite, found {:?}; a recording with NaN or inf is broken (sensor dropout?): re-record or repair the samples",
+                            names[c],
+                            shorten(&String::from_utf8_lossy(field))
+                        ),
+                    ));
+                }
+                if v.abs() > MAX_ABS_VALUE {
+                    return Err(Error::input(
+                        path,
+                        line,
+                        fi + 1,
+                        format!(
+                            "({}): value {v:e} is beyond the sane bound |value| <= {MAX_ABS_VALUE:e} (mm, mm/s, cmd): a corrupt cell or wrong units; fix or re-export the file",
+                            names[c]
+                        ),
+                    ));
+                }
+                if v != 0.0 {
+                    min_exp[c] = min_exp[c].min(q);
+                }
+                data[c].push(v);
+            }
+            rows += 1;
+        }
+        Ok(Chunk {
+            data,
+            min_exp,
+            first_line: chunk_first,
+            lines,
+            next_line: at.line_of(body, body.len()),
+        })
+    }
+}
+
+/// The line of a byte offset, counted forward (offsets only grow).
+struct LineCounter {
+    byte: usize,
+    line: usize,
+}
+
+impl LineCounter {
+    /// The line of the record that starts at or after `byte` (line ends
+    /// before it skipped, as the reader skips blank lines): `\n`, `\r\n`
+    /// and a lone `\r` each end one line.
+    fn line_of(&mut self, body: &[u8], byte: usize) -> usize {
+        let ends = |b: &[u8], k: usize| b[k] == b'\n' || (b[k] == b'\r' && b.get(k + 1) != Some(&b'\n'));
+        while self.byte < byte.min(body.len()) {
+            self.line += usize::from(ends(body, self.byte));
+            self.byte += 1;
+        }
+        while self.byte < body.len() && matches!(body[self.byte], b'\n' | b'\r') {
+            self.line += usize::from(ends(body, self.byte));
+            self.byte += 1;
+        }
+        self.line
+    }
+}
+
+/// A cell's text cut to a readable length for a message (a 5 MB cell is
+/// not echoed whole).
+fn shorten(s: &str) -> String {
+    const MAX: usize = 40;
+    if s.chars().count() <= MAX {
+        s.to_string()
+    } else {
+        let head: String = s.chars().take(MAX).collect();
+        format!("{head}... ({} characters)", s.chars().count())
+    }
+}
+
+/// A number's value and the exponent `q` of its text's resolution `10^q`
+/// ([`text_quantum`]) from a trimmed cell, in one look at its bytes; `None`
+/// when it is not a number.
+fn parse_cell(field: &[u8]) -> Option<(f64, i32)> {
+    let v = std::str::from_utf8(field).ok()?.parse::<f64>().ok()?;
+    Some((v, quantum_exp(field)))
+}
+
+/// A cell without the blanks a csv reader keeps in it (space, tab, form
+/// feed): `\r` and `\n` end rows and never stand in a cell.
+fn trim_blanks(cell: &[u8]) -> &[u8] {
+    let blank = |b: &u8| matches!(b, b' ' | b'\t' | b'\x0c');
+    let a = cell.iter().position(|b| !blank(b)).unwrap_or(cell.len());
+    let z = cell.iter().rposition(|b| !blank(b)).map_or(a, |z| z + 1);
+    &cell[a..z]
+}
+
+/// The exponent `q` of [`text_quantum`]'s `10^q` for trimmed text.
+fn quantum_exp(s: &[u8]) -> i32 {
+    let (mant, exp) = match s.iter().position(|&b| b == b'e' || b == b'E') {
+        Some(i) => (
+            &s[..i],
+            std::str::from_utf8(&s[i + 1..])
+                .ok()
+                .and_then(|e| e.parse::<i32>().ok())
+                .unwrap_or(0),
+        ),
+        None => (s, 0),
+    };
+    let decimals = mant
+        .iter()
+        .position(|&b| b == b'.')
+        .map_or(0, |i| mant.len() - i - 1) as i32;
+    exp.saturating_sub(decimals)
 }
 
 /// The step a number's text resolves: `10^-d` for `d` decimals (with an
@@ -364,32 +716,19 @@ pub fn parse_csv_with_gaps(
 /// `"1.5e-3"` -> 1e-4. Used to allow a recording the precision it was
 /// written with (a trace in counts, a trial rounded to 0.1 um).
 pub fn text_quantum(s: &str) -> f64 {
-    let s = s.trim();
-    let (mant, exp) = match s.find(['e', 'E']) {
-        Some(i) => (&s[..i], s[i + 1..].parse::<i32>().unwrap_or(0)),
-        None => (s, 0),
-    };
-    let decimals = mant.find('.').map_or(0, |i| mant.len() - i - 1) as i32;
-    10f64.powi(exp - decimals)
+    10f64.powi(quantum_exp(s.trim().as_bytes()))
 }
 
-/// A float from a CSV field, accepting surrounding spaces.
-fn parse_f64(field: &[u8]) -> Option<f64> {
-    let s = std::str::from_utf8(field).ok()?.trim();
-    if s.is_empty() {
-        return None;
-    }
-    s.parse::<f64>().ok()
-}
-
-fn csv_error(path: &Path, e: &csv::Error) -> Error {
+/// A csv error as an input error; `line_offset` is added to the reader's
+/// line (a reader over a piece of the body counts from that piece's start).
+fn csv_error(path: &Path, e: &csv::Error, line_offset: usize) -> Error {
     match e.kind() {
         csv::ErrorKind::UnequalLengths {
             pos,
             expected_len,
             len,
         } => {
-            let line = pos.as_ref().map_or(0, |p| p.line() as usize);
+            let line = pos.as_ref().map_or(0, |p| p.line() as usize + line_offset);
             Error::input(
                 path,
                 line,
@@ -400,7 +739,7 @@ fn csv_error(path: &Path, e: &csv::Error) -> Error {
             )
         }
         csv::ErrorKind::Utf8 { pos, err } => {
-            let line = pos.as_ref().map_or(0, |p| p.line() as usize);
+            let line = pos.as_ref().map_or(0, |p| p.line() as usize + line_offset);
             Error::input(path, line, err.field() + 1, "invalid UTF-8 text")
         }
         csv::ErrorKind::Io(err) => {
@@ -488,4 +827,153 @@ fn format_rows(columns: &[(&str, &[f64])], rows: std::ops::Range<usize>, out: &m
 /// The time column `t_k = k Ts`.
 pub fn time_column(n: usize, ts: f64) -> Vec<f64> {
     (0..n).map(|k| k as f64 * ts).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    //! The fast path and the two-thread split must read exactly what the
+    //! csv crate reads (values bit for bit, resolutions, line numbers, the
+    //! first error), on the text shapes that real files take.
+    use super::*;
+    use proptest::prelude::*;
+
+    fn columns<'a>(names: &'a [String], field_index: &'a [usize], n_fields: usize) -> Columns<'a> {
+        Columns {
+            path: Path::new("x.csv"),
+            names,
+            field_index,
+            gap: names.iter().map(|n| n == "g").collect(),
+            n_fields,
+        }
+    }
+
+    fn same(a: &Chunk, b: &Chunk) -> std::result::Result<(), TestCaseError> {
+        prop_assert_eq!(a.data.len(), b.data.len());
+        for (x, y) in a.data.iter().zip(&b.data) {
+            let bits = |v: &Vec<f64>| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            prop_assert_eq!(bits(x), bits(y));
+        }
+        prop_assert_eq!(&a.min_exp, &b.min_exp);
+        prop_assert_eq!(a.first_line, b.first_line);
+        prop_assert_eq!(&a.lines, &b.lines);
+        prop_assert_eq!(a.next_line, b.next_line);
+        Ok(())
+    }
+
+    /// A cell as recorders write it: ryu digits, fixed decimals, exponents,
+    /// integers, signs, zeros, surrounding blanks; and in the gap column an
+    /// empty cell.
+    fn cell() -> impl Strategy<Value = String> {
+        prop_oneof![
+            any::<f64>()
+                .prop_filter("sane", |v| v.is_finite() && v.abs() <= 1e9)
+                .prop_map(|v| ryu::Buffer::new().format_finite(v).to_string()),
+            (-1e4f64..1e4, 0usize..8).prop_map(|(v, d)| format!("{v:.d$}")),
+            (-9.99f64..9.99, -12i32..6).prop_map(|(m, e)| format!("{m:.3}e{e}")),
+            (-1000i64..1000).prop_map(|v| v.to_string()),
+            Just("0".to_string()),
+            Just("-0.0".to_string()),
+            (-100.0f64..100.0).prop_map(|v| format!("  {v}\t")),
+        ]
+    }
+
+    /// A whole body: rows of 4 fields, line ends `\n` or `\r\n`, some blank
+    /// lines, with or without a final line end.
+    fn body() -> impl Strategy<Value = String> {
+        (
+            prop::collection::vec(
+                (prop::collection::vec(cell(), 4), 0u8..10, any::<bool>()),
+                1..60,
+            ),
+            any::<bool>(),
+        )
+            .prop_map(|(rows, last_end)| {
+                let mut s = String::new();
+                let n = rows.len();
+                for (k, (cells, blank, crlf)) in rows.into_iter().enumerate() {
+                    let mut cells = cells;
+                    if blank == 1 {
+                        cells[2] = String::new(); // the gap column's empty cell
+                    }
+                    s.push_str(&cells.join(","));
+                    let end = if crlf { "\r\n" } else { "\n" };
+                    if k + 1 < n || last_end {
+                        s.push_str(end);
+                    }
+                    if blank == 0 && k + 1 < n {
+                        s.push_str(end); // a blank line
+                    }
+                }
+                s
+            })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(400))]
+
+        #[test]
+        fn fast_path_and_split_read_what_csv_reads(body in body(), line0 in 2usize..5) {
+            let names: Vec<String> = ["a", "b", "g"].iter().map(|s| s.to_string()).collect();
+            let field_index = [3, 0, 2];
+            let cols = columns(&names, &field_index, 4);
+            let reference = cols.parse_csv_rows(body.as_bytes(), line0).unwrap();
+            let fast = cols.parse_plain_rows(body.as_bytes(), line0);
+            prop_assert!(fast.is_some(), "the fast path gave up on good text {body:?}");
+            same(&fast.unwrap(), &reference)?;
+            // Split at the middle whatever the size.
+            let split = cols.parse_body(body.as_bytes(), line0, 0).unwrap();
+            same(&split, &reference)?;
+        }
+
+        #[test]
+        fn a_bad_cell_is_reported_where_csv_reports_it(
+            body in body(), at in 0usize..10_000, bad in prop_oneof![
+                Just("1.2.3"), Just("nan"), Just("inf"), Just("2e9"), Just("1,5"), Just("\"1\""),
+                Just("12 mm"), Just("\r7"), Just("")
+            ]
+        ) {
+            let names: Vec<String> = ["a", "b", "g"].iter().map(|s| s.to_string()).collect();
+            let field_index = [3, 0, 2];
+            let cols = columns(&names, &field_index, 4);
+            // Replace one cell of the first column read (field 3 or 0).
+            let mut rows: Vec<String> = body.split('\n').map(str::to_string).collect();
+            let k = at % rows.len();
+            if rows[k].trim().is_empty() {
+                return Ok(());
+            }
+            let mut cells: Vec<String> = rows[k].split(',').map(str::to_string).collect();
+            cells[0] = bad.to_string();
+            rows[k] = cells.join(",");
+            let text = rows.join("\n");
+            let reference = cols.parse_csv_rows(text.as_bytes(), 2).map(|_| ()).map_err(|e| e.to_string());
+            let split = cols.parse_body(text.as_bytes(), 2, 0).map(|_| ()).map_err(|e| e.to_string());
+            let whole = cols.parse_rows(text.as_bytes(), 2, text.contains('"')).map(|_| ()).map_err(|e| e.to_string());
+            prop_assert_eq!(&whole, &reference);
+            prop_assert_eq!(&split, &reference);
+        }
+    }
+
+    #[test]
+    fn a_bad_cell_after_blank_lines_names_its_own_line() {
+        // Header on line 1, a row on 2, blank lines 3-4 (one CRLF), the bad
+        // cell on line 5, field 4. The csv crate's own count says 3.
+        let text = b"t,a,b,g\n0,0,0,0\n\n\r\n0,0,0,x\n";
+        for quoted in [false, true] {
+            let mut t = text.to_vec();
+            if quoted {
+                t.extend_from_slice(b"\"1\",2,3,4\n"); // forces the csv path
+            }
+            let e = parse_csv(&t, Path::new("x.csv"), &["t", "a", "b", "g"], &[]).unwrap_err();
+            assert!(e.to_string().starts_with("x.csv:5:4:"), "{e}");
+        }
+    }
+
+    #[test]
+    fn text_quantum_from_its_text() {
+        // The step a cell's text resolves, by its decimals and exponent.
+        assert_eq!(text_quantum("0.1235"), 1e-4);
+        assert_eq!(text_quantum("12"), 1.0);
+        assert_eq!(text_quantum("1.5e-3"), 1e-4);
+        assert_eq!(text_quantum(" -2.50E+2 "), 1.0);
+    }
 }
