@@ -81,6 +81,19 @@ fn take(t: &mut Table, name: &str) -> Vec<f64> {
     t.take(name).unwrap_or_default()
 }
 
+/// Read and check a table (in blocks when large, see
+/// [`super::table::read_csv_with_gaps`]).
+fn read(
+    path: &Path,
+    required: &[&str],
+    optional: &[&str],
+    ts: Option<f64>,
+) -> Result<(Table, f64)> {
+    let t = super::table::read_csv(path, required, optional)?;
+    let ts = t.check_time(ts)?;
+    Ok((t, ts))
+}
+
 /// Parse and check a table's bytes; `path` is only used in messages.
 fn parse(
     bytes: &[u8],
@@ -95,18 +108,28 @@ fn parse(
 }
 
 impl Reference {
+    const COLUMNS: [&'static str; 2] = ["t", "r_d"];
+
     pub fn read(path: &Path, ts: Option<f64>) -> Result<Self> {
-        let bytes = super::read::read_input(path)?;
-        Self::parse(&bytes, path, ts)
+        Ok(Self::from_table(read(path, &Self::COLUMNS, &[], ts)?))
     }
 
     /// Parse a reference from bytes; `path` is only used in messages.
     pub fn parse(bytes: &[u8], path: &Path, ts: Option<f64>) -> Result<Self> {
-        let (mut t, ts) = parse(bytes, path, &["t", "r_d"], &[], ts)?;
-        Ok(Reference {
+        Ok(Self::from_table(parse(
+            bytes,
+            path,
+            &Self::COLUMNS,
+            &[],
+            ts,
+        )?))
+    }
+
+    fn from_table((mut t, ts): (Table, f64)) -> Self {
+        Reference {
             ts,
             r_d: take(&mut t, "r_d"),
-        })
+        }
     }
 
     pub fn to_csv(&self) -> Vec<u8> {
@@ -130,20 +153,30 @@ impl Feedforward {
         self
     }
 
+    const COLUMNS: [&'static str; 4] = ["t", "r_d", "r", "u"];
+
     pub fn read(path: &Path, ts: Option<f64>) -> Result<Self> {
-        let bytes = super::read::read_input(path)?;
-        Self::parse(&bytes, path, ts)
+        Ok(Self::from_table(read(path, &Self::COLUMNS, &[], ts)?))
     }
 
     /// Parse a feedforward from bytes; `path` is only used in messages.
     pub fn parse(bytes: &[u8], path: &Path, ts: Option<f64>) -> Result<Self> {
-        let (mut t, ts) = parse(bytes, path, &["t", "r_d", "r", "u"], &[], ts)?;
-        Ok(Feedforward {
+        Ok(Self::from_table(parse(
+            bytes,
+            path,
+            &Self::COLUMNS,
+            &[],
+            ts,
+        )?))
+    }
+
+    fn from_table((mut t, ts): (Table, f64)) -> Self {
+        Feedforward {
             ts,
             r_d: take(&mut t, "r_d"),
             r: take(&mut t, "r"),
             u: take(&mut t, "u"),
-        })
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -173,8 +206,7 @@ impl Feedforward {
 
 impl Trial {
     pub fn read(path: &Path, ts: Option<f64>) -> Result<Self> {
-        let bytes = super::read::read_input(path)?;
-        Self::parse(&bytes, path, ts)
+        Self::read_with_resolution(path, ts).map(|x| x.0)
     }
 
     /// Parse a trial from bytes; `path` is only used in messages.
@@ -185,8 +217,12 @@ impl Trial {
     /// [`Trial::read`], with the resolution its text records `r_d`, `r`,
     /// `u` to (for [`Trial::check_played_within`]).
     pub fn read_with_resolution(path: &Path, ts: Option<f64>) -> Result<(Self, Resolution)> {
-        let bytes = super::read::read_input(path)?;
-        Self::parse_with_resolution(&bytes, path, ts)
+        Ok(Self::from_table(read(
+            path,
+            &Self::COLUMNS,
+            &Self::OPTIONAL,
+            ts,
+        )?))
     }
 
     /// [`Trial::parse`], with the resolution of `r_d`, `r`, `u`.
@@ -195,13 +231,19 @@ impl Trial {
         path: &Path,
         ts: Option<f64>,
     ) -> Result<(Self, Resolution)> {
-        let (mut t, ts) = parse(
+        Ok(Self::from_table(parse(
             bytes,
             path,
-            &["t", "r_d", "r", "u", "y_m", "y_t"],
-            &["u_c", "tau"],
+            &Self::COLUMNS,
+            &Self::OPTIONAL,
             ts,
-        )?;
+        )?))
+    }
+
+    const COLUMNS: [&'static str; 6] = ["t", "r_d", "r", "u", "y_m", "y_t"];
+    const OPTIONAL: [&'static str; 2] = ["u_c", "tau"];
+
+    fn from_table((mut t, ts): (Table, f64)) -> (Self, Resolution) {
         let res = Resolution {
             r_d: t.quantum("r_d"),
             r: t.quantum("r"),
@@ -217,7 +259,7 @@ impl Trial {
             u_c: t.take("u_c"),
             tau: t.take("tau"),
         };
-        Ok((trial, res))
+        (trial, res)
     }
 
     pub fn to_csv(&self) -> Vec<u8> {

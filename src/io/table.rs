@@ -169,8 +169,7 @@ impl Table {
 
 /// Read the columns `required` (an error if absent) and `optional` of a CSV file.
 pub fn read_csv(path: &Path, required: &[&str], optional: &[&str]) -> Result<Table> {
-    let bytes = super::read::read_input(path)?;
-    parse_csv(&bytes, path, required, optional)
+    read_csv_with_gaps(path, required, optional, &[])
 }
 
 /// Parse CSV bytes; `path` is only used in messages.
@@ -180,13 +179,22 @@ pub fn parse_csv(bytes: &[u8], path: &Path, required: &[&str], optional: &[&str]
 
 /// Read a CSV file whose columns named in `gaps` may hold empty cells
 /// ("not estimated"), read as NaN; every other cell must be a number.
+///
+/// A large file is read in blocks, never whole (a 1e6-sample trial is 90 MB
+/// of text and 48 MB of numbers: holding both doubled learn's memory), its
+/// two halves on two threads; anything the block reader does not take as
+/// plain numbers (quotes, a bad cell) is read again whole by
+/// [`parse_csv_with_gaps`], which names the error.
 pub fn read_csv_with_gaps(
     path: &Path,
     required: &[&str],
     optional: &[&str],
     gaps: &[&str],
 ) -> Result<Table> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    if let Some(t) = stream::read(path, required, optional, gaps) {
+        return Ok(t);
+    }
+    let bytes = super::read::read_input(path)?;
     parse_csv_with_gaps(&bytes, path, required, optional, gaps)
 }
 
@@ -198,134 +206,36 @@ pub fn parse_csv_with_gaps(
     optional: &[&str],
     gaps: &[&str],
 ) -> Result<Table> {
-    let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
-    if bytes.iter().all(|b| b.is_ascii_whitespace()) {
-        return Err(Error::input(
-            path,
-            1,
-            0,
-            format!("the file is empty: expected a header row with the columns {required:?} and data rows below it"),
-        ));
-    }
-    let mut rdr = csv::ReaderBuilder::new()
-        .has_headers(true)
-        .flexible(false)
-        .from_reader(bytes);
-    let headers = rdr
-        .byte_headers()
-        .map_err(|e| csv_error(path, &e, 0))?
-        .clone();
-    let header_names: Vec<String> = headers
-        .iter()
-        .map(|h| String::from_utf8_lossy(h).trim().to_string())
-        .collect();
-    // Duplicated names make "the column y_t" ambiguous: refuse them.
-    for (i, h) in header_names.iter().enumerate() {
-        if let Some(j) = header_names[..i].iter().position(|o| o == h) {
-            if !h.is_empty() {
-                return Err(Error::input(
-                    path,
-                    1,
-                    i + 1,
-                    format!(
-                        "column {h:?} appears twice (fields {} and {}); rename or delete one of them",
-                        j + 1,
-                        i + 1
-                    ),
-                ));
-            }
-        }
-    }
-    let mut names = Vec::new();
-    let mut field_index = Vec::new();
-    for &want in required {
-        match header_names.iter().position(|h| h == want) {
-            Some(i) => {
-                names.push(want.to_string());
-                field_index.push(i);
-            }
-            None => {
-                let hint = if header_names.len() == 1 && header_names[0].contains(';') {
-                    "; the file looks separated by `;`: milc reads comma-separated files with a `.` decimal point"
-                } else {
-                    "; add the column or fix the header's spelling"
-                };
-                return Err(Error::input(
-                    path,
-                    1,
-                    0,
-                    format!(
-                    "missing required column {want:?}; the header has {:?}, this file needs {:?}{hint}",
-                    header_names, required
-                ),
-                ));
-            }
-        }
-    }
-    for &want in optional {
-        if let Some(i) = header_names.iter().position(|h| h == want) {
-            names.push(want.to_string());
-            field_index.push(i);
-        }
-    }
-    // The body (every row after the header) is parsed in one pass per cell:
-    // the number, its checks and its text's resolution together. A large
-    // body is split at a line end and its halves parsed on two threads
-    // (rows are independent); a quoted field could hold a line end, so a
-    // body with any `"` is parsed in one piece.
-    let pos = rdr.position();
-    let (body_start, body_line) = (pos.byte() as usize, pos.line() as usize);
-    let body = &bytes[body_start.min(bytes.len())..];
-    let cols = Columns {
-        path,
-        names: &names,
-        field_index: &field_index,
-        gap: names.iter().map(|n| gaps.contains(&n.as_str())).collect(),
-        n_fields: headers.len(),
-    };
-    let mut chunk = cols.parse_body(body, body_line, PARALLEL_PARSE_BYTES)?;
-    if chunk.rows() == 0 && !names.is_empty() {
-        return Err(Error::input(
-            path,
-            2,
-            0,
-            format!("the file has a header but no data rows: expected one row per sample with the columns {required:?}"),
-        ));
-    }
-    let row_lines = chunk.lines.take();
-    Ok(Table {
-        path: path.to_path_buf(),
-        names,
-        first_data_line: chunk.first_line,
-        row_lines,
-        field_index,
-        quanta: chunk
-            .min_exp
-            .iter()
-            .map(|&q| if q == i32::MAX { 0.0 } else { 10f64.powi(q) })
-            .collect(),
-        data: chunk.data,
-    })
+    let cols = Columns::from_header(bytes, path, required, optional, gaps)?;
+    let body = &bytes[cols.body_start.min(bytes.len())..];
+    let chunk = cols.parse_body(body, cols.body_line, PARALLEL_PARSE_BYTES)?;
+    cols.finish(chunk, required)
 }
 
 /// A body at least this large is parsed on two threads (about 10^5 rows of
 /// a trial): below it the thread costs more than it saves.
 const PARALLEL_PARSE_BYTES: usize = 4 << 20;
 
-/// What the row parser needs to know of the header.
+/// The header of a table: which fields are read, and where the body starts.
 struct Columns<'a> {
     path: &'a Path,
-    names: &'a [String],
-    field_index: &'a [usize],
+    names: Vec<String>,
+    /// 0-based field number of each column read.
+    field_index: Vec<usize>,
     /// Per column read: may it hold empty cells (NaN)?
     gap: Vec<bool>,
     /// Fields in the header: every row must have as many.
     n_fields: usize,
+    /// Byte offset of the first row in the text given (a BOM included).
+    body_start: usize,
+    /// Line of the first row's first byte.
+    body_line: usize,
 }
 
 /// Rows parsed from one piece of a body.
 struct Chunk {
     data: Vec<Vec<f64>>,
+    rows: usize,
     /// Per column: the smallest exponent `q` of a non-zero cell's text
     /// resolution `10^q` ([`text_quantum`]); `i32::MAX` when none.
     min_exp: Vec<i32>,
@@ -338,15 +248,37 @@ struct Chunk {
 }
 
 impl Chunk {
-    fn rows(&self) -> usize {
-        self.data.first().map_or(0, |c| c.len())
+    fn new(columns: usize, capacity: usize, first_line: usize) -> Chunk {
+        Chunk {
+            data: (0..columns).map(|_| Vec::with_capacity(capacity)).collect(),
+            rows: 0,
+            min_exp: vec![i32::MAX; columns],
+            first_line: 0,
+            lines: None,
+            next_line: first_line,
+        }
+    }
+
+    /// Count a row on `line`, keeping every row's line once one is skipped.
+    fn row_at(&mut self, line: usize) {
+        match &mut self.lines {
+            Some(l) => l.push(line),
+            None if self.rows > 0 && line != self.first_line + self.rows => {
+                let mut l: Vec<usize> = (0..self.rows).map(|k| self.first_line + k).collect();
+                l.push(line);
+                self.lines = Some(l);
+            }
+            None => {}
+        }
+        if self.rows == 0 {
+            self.first_line = line;
+        }
+        self.rows += 1;
     }
 
     /// The same rows, `by` lines further down the file.
     fn moved_by(mut self, by: usize) -> Chunk {
-        if self.first_line != 0 {
-            self.first_line += by;
-        }
+        self.first_line += by;
         if let Some(l) = &mut self.lines {
             l.iter_mut().for_each(|x| *x += by);
         }
@@ -356,24 +288,25 @@ impl Chunk {
 
     /// This chunk's rows followed by `next`'s.
     fn append(mut self, next: Chunk) -> Chunk {
-        let rows = self.rows();
-        if next.rows() == 0 {
+        if next.rows == 0 {
+            self.next_line = next.next_line;
             return self;
         }
-        if rows == 0 {
+        if self.rows == 0 {
             return next;
         }
         let consecutive = self.lines.is_none()
             && next.lines.is_none()
-            && next.first_line == self.first_line + rows;
+            && next.first_line == self.first_line + self.rows;
         if !consecutive {
+            let (first, rows) = (self.first_line, self.rows);
             let mut lines = self
                 .lines
                 .take()
-                .unwrap_or_else(|| (0..rows).map(|k| self.first_line + k).collect());
+                .unwrap_or_else(|| (0..rows).map(|k| first + k).collect());
             match next.lines {
                 Some(l) => lines.extend(l),
-                None => lines.extend((0..next.rows()).map(|k| next.first_line + k)),
+                None => lines.extend((0..next.rows).map(|k| next.first_line + k)),
             }
             self.lines = Some(lines);
         }
@@ -381,47 +314,168 @@ impl Chunk {
             self.data[c].extend_from_slice(&col);
             self.min_exp[c] = self.min_exp[c].min(next.min_exp[c]);
         }
+        self.rows += next.rows;
         self.next_line = next.next_line;
         self
     }
 }
 
-impl Columns<'_> {
-    /// The rows of the whole body (after the header, whose end is on
-    /// line `body_line`), on two threads from `parallel_from` bytes.
+impl<'a> Columns<'a> {
+    /// Read the header row of `bytes` (the file, or a first block of it
+    /// holding the header): every column asked for present, no name twice.
+    fn from_header(
+        bytes: &[u8],
+        path: &'a Path,
+        required: &[&str],
+        optional: &[&str],
+        gaps: &[&str],
+    ) -> Result<Columns<'a>> {
+        let bom = if bytes.starts_with(b"\xEF\xBB\xBF") {
+            3
+        } else {
+            0
+        };
+        let text = &bytes[bom..];
+        if text.iter().all(|b| b.is_ascii_whitespace()) {
+            return Err(Error::input(
+                path,
+                1,
+                0,
+                format!("the file is empty: expected a header row with the columns {required:?} and data rows below it"),
+            ));
+        }
+        let mut rdr = csv::ReaderBuilder::new()
+            .has_headers(true)
+            .flexible(false)
+            .from_reader(text);
+        let headers = rdr
+            .byte_headers()
+            .map_err(|e| csv_error(path, &e, 0))?
+            .clone();
+        let header_names: Vec<String> = headers
+            .iter()
+            .map(|h| String::from_utf8_lossy(h).trim().to_string())
+            .collect();
+        // Duplicated names make "the column y_t" ambiguous: refuse them.
+        for (i, h) in header_names.iter().enumerate() {
+            if let Some(j) = header_names[..i].iter().position(|o| o == h) {
+                if !h.is_empty() {
+                    return Err(Error::input(
+                        path,
+                        1,
+                        i + 1,
+                        format!(
+                            "column {h:?} appears twice (fields {} and {}); rename or delete one of them",
+                            j + 1,
+                            i + 1
+                        ),
+                    ));
+                }
+            }
+        }
+        let mut names = Vec::new();
+        let mut field_index = Vec::new();
+        for &want in required {
+            match header_names.iter().position(|h| h == want) {
+                Some(i) => {
+                    names.push(want.to_string());
+                    field_index.push(i);
+                }
+                None => {
+                    let hint = if header_names.len() == 1 && header_names[0].contains(';') {
+                        "; the file looks separated by `;`: milc reads comma-separated files with a `.` decimal point"
+                    } else {
+                        "; add the column or fix the header's spelling"
+                    };
+                    return Err(Error::input(
+                        path,
+                        1,
+                        0,
+                        format!(
+                            "missing required column {want:?}; the header has {:?}, this file needs {:?}{hint}",
+                            header_names, required
+                        ),
+                    ));
+                }
+            }
+        }
+        for &want in optional {
+            if let Some(i) = header_names.iter().position(|h| h == want) {
+                names.push(want.to_string());
+                field_index.push(i);
+            }
+        }
+        let pos = rdr.position();
+        Ok(Columns {
+            path,
+            gap: names.iter().map(|n| gaps.contains(&n.as_str())).collect(),
+            names,
+            field_index,
+            n_fields: headers.len(),
+            body_start: bom + pos.byte() as usize,
+            body_line: pos.line() as usize,
+        })
+    }
+
+    /// The table of the rows read, with the checks that need all of them.
+    fn finish(self, mut chunk: Chunk, required: &[&str]) -> Result<Table> {
+        if chunk.rows == 0 && !self.names.is_empty() {
+            return Err(Error::input(
+                self.path,
+                2,
+                0,
+                format!("the file has a header but no data rows: expected one row per sample with the columns {required:?}"),
+            ));
+        }
+        Ok(Table {
+            path: self.path.to_path_buf(),
+            names: self.names,
+            first_data_line: chunk.first_line,
+            row_lines: chunk.lines.take(),
+            field_index: self.field_index,
+            quanta: chunk
+                .min_exp
+                .iter()
+                .map(|&q| if q == i32::MAX { 0.0 } else { 10f64.powi(q) })
+                .collect(),
+            data: chunk.data,
+        })
+    }
+
+    /// The rows of the whole body (its first byte on line `body_line`), on
+    /// two threads from `parallel_from` bytes. A quoted field could hold a
+    /// line end, so a body with any `"` is read in one piece.
     fn parse_body(&self, body: &[u8], body_line: usize, parallel_from: usize) -> Result<Chunk> {
-        let cols = self;
         let quoted = body.contains(&b'"');
         let split = if body.len() >= parallel_from && !quoted {
-            body[body.len() / 2..]
-                .iter()
-                .position(|&b| b == b'\n')
-                .map(|i| body.len() / 2 + i + 1)
+            line_end_after(body, body.len() / 2)
         } else {
             None
         };
-        match split {
-            None => cols.parse_rows(body, body_line, quoted),
-            Some(at) => {
-                let (a, b) = body.split_at(at);
-                // The second half is read with its lines counted from 1 and
-                // moved once the first half has told how many lines it holds.
-                let (ra, rb) = std::thread::scope(|sc| {
-                    let h = sc.spawn(|| cols.parse_rows(b, 1, false));
-                    let ra = cols.parse_rows(a, body_line, false);
-                    (ra, h.join().expect("CSV parser panicked"))
-                });
-                // The first bad row in the file is the one reported.
-                let ra = ra?;
-                let b_line = ra.next_line;
-                let rb = match rb {
-                    Ok(rb) => rb.moved_by(b_line - 1),
-                    // Read again where it lies, for the error's line.
-                    Err(_) => cols.parse_rows(b, b_line, false)?,
-                };
-                Ok(ra.append(rb))
-            }
-        }
+        let Some(at) = split else {
+            return self.parse_rows(body, body_line, quoted);
+        };
+        let (a, b) = body.split_at(at);
+        let (ra, rb) = std::thread::scope(|sc| {
+            let h = sc.spawn(|| self.parse_rows(b, 1, false));
+            let ra = self.parse_rows(a, body_line, false);
+            (ra, h.join().expect("CSV parser panicked"))
+        });
+        self.joined(ra, rb, b)
+    }
+
+    /// The first half's rows and the second's (read with its lines counted
+    /// from 1, moved once the first half has told how many lines it holds).
+    /// The first bad row in the file is the one reported: a second half's
+    /// error is read again where it lies, for its line.
+    fn joined(&self, ra: Result<Chunk>, rb: Result<Chunk>, b: &[u8]) -> Result<Chunk> {
+        let ra = ra?;
+        let b_line = ra.next_line;
+        let rb = match rb {
+            Ok(rb) => rb.moved_by(b_line - 1),
+            Err(_) => self.parse_rows(b, b_line, false)?,
+        };
+        Ok(ra.append(rb))
     }
 
     /// Parse the rows of `body` (no header), whose first byte is on line
@@ -430,33 +484,31 @@ impl Columns<'_> {
     /// the csv crate, whose reading is the reference and names the error.
     /// `quoted`: the piece holds a `"` (only the csv crate reads quotes).
     fn parse_rows(&self, body: &[u8], first_line: usize, quoted: bool) -> Result<Chunk> {
-        match (!quoted)
-            .then(|| self.parse_plain_rows(body, first_line))
-            .flatten()
-        {
-            Some(chunk) => Ok(chunk),
-            None => self.parse_csv_rows(body, first_line),
+        if !quoted {
+            let mut chunk = Chunk::new(self.names.len(), body.len() / 48, first_line);
+            if self.parse_plain_into(&mut chunk, body).is_some() {
+                return Ok(chunk);
+            }
         }
+        self.parse_csv_rows(body, first_line)
     }
 
     /// The fast path for the files milc and drives write: unquoted numbers,
     /// rows ended by `\n` or `\r\n`, blank lines skipped; exactly the csv
     /// crate's reading of such text (RFC 4180 without quotes), in one pass
-    /// per cell with no per-field UTF-8 check. `None` at the first thing it
-    /// does not read as a good number (the csv path then reports it).
-    fn parse_plain_rows(&self, body: &[u8], first_line: usize) -> Option<Chunk> {
+    /// over the bytes with no per-cell UTF-8 check. Appends the rows of
+    /// `body` (which starts on line `chunk.next_line` and holds no `"`) to
+    /// `chunk`; `None` at the first thing it does not read as a good number
+    /// (the csv path then reports it), with `chunk` then half-filled.
+    fn parse_plain_into(&self, chunk: &mut Chunk, body: &[u8]) -> Option<()> {
         // Valid UTF-8 once for the whole piece: every cell is then a `str`.
         std::str::from_utf8(body).ok()?;
         let mut slot = vec![usize::MAX; self.n_fields];
         for (c, &fi) in self.field_index.iter().enumerate() {
             slot[fi] = c;
         }
-        let mut data: Vec<Vec<f64>> = vec![Vec::with_capacity(body.len() / 64); self.names.len()];
-        let mut min_exp = vec![i32::MAX; self.names.len()];
-        let (mut chunk_first, mut rows) = (0usize, 0usize);
-        let mut lines: Option<Vec<usize>> = None;
-        let mut line = first_line;
-        let (mut start, mut fi, mut newlines) = (0usize, 0usize, 0usize);
+        let mut line = chunk.next_line;
+        let (mut start, mut fi) = (0usize, 0usize);
         // One scan of the bytes: a `,` ends a cell, a `\n` a cell and a row.
         for (i, &b) in body
             .iter()
@@ -468,12 +520,11 @@ impl Columns<'_> {
             }
             let mut cell = &body[start..i];
             start = i + 1;
-            newlines += usize::from(i < body.len() && b == b'\n');
             if b == b'\n' {
                 cell = cell.strip_suffix(b"\r").unwrap_or(cell);
                 if fi == 0 && cell.is_empty() {
-                    // A blank line (also the end of a file ending in `\n`).
-                    line += 1;
+                    // A blank line (also the end of a piece ending in `\n`).
+                    line += usize::from(i < body.len());
                     continue;
                 }
             }
@@ -482,7 +533,7 @@ impl Columns<'_> {
             if c != usize::MAX {
                 let cell = trim_blanks(cell);
                 if cell.is_empty() && self.gap[c] {
-                    data[c].push(f64::NAN);
+                    chunk.data[c].push(f64::NAN);
                 } else {
                     // SAFETY: `body` was checked to be UTF-8 above, and a cell is
                     // cut at ASCII bytes (`,`, `\n`, `\r`, blanks), which are
@@ -493,9 +544,9 @@ impl Columns<'_> {
                         return None;
                     }
                     if v != 0.0 {
-                        min_exp[c] = min_exp[c].min(quantum_exp(cell));
+                        chunk.min_exp[c] = chunk.min_exp[c].min(quantum_exp(cell));
                     }
-                    data[c].push(v);
+                    chunk.data[c].push(v);
                 }
             }
             if b == b'\n' {
@@ -503,46 +554,24 @@ impl Columns<'_> {
                     return None;
                 }
                 fi = 0;
-                match &mut lines {
-                    Some(l) => l.push(line),
-                    None if chunk_first != 0 && line != chunk_first + rows => {
-                        let mut l: Vec<usize> = (0..rows).map(|k| chunk_first + k).collect();
-                        l.push(line);
-                        lines = Some(l);
-                    }
-                    None => {}
-                }
-                if chunk_first == 0 {
-                    chunk_first = line;
-                }
-                rows += 1;
-                line += 1;
+                chunk.row_at(line);
+                line += usize::from(i < body.len());
             }
         }
-        Some(Chunk {
-            data,
-            min_exp,
-            first_line: chunk_first,
-            lines,
-            next_line: first_line + newlines,
-        })
+        chunk.next_line = line;
+        Some(())
     }
 
     /// The rows of `body` as the csv crate reads them, with every check and
     /// its message.
     fn parse_csv_rows(&self, body: &[u8], first_line: usize) -> Result<Chunk> {
-        let path = self.path;
-        let names = self.names;
+        let (path, names) = (self.path, &self.names);
         let mut rdr = csv::ReaderBuilder::new()
             .has_headers(false)
             .flexible(true)
             .from_reader(body);
-        let mut data: Vec<Vec<f64>> = vec![Vec::with_capacity(body.len() / 64); names.len()];
+        let mut chunk = Chunk::new(names.len(), body.len() / 64, first_line);
         let mut record = csv::ByteRecord::new();
-        let mut chunk_first = 0;
-        let mut lines: Option<Vec<usize>> = None;
-        let mut min_exp = vec![i32::MAX; names.len()];
-        let mut rows = 0usize;
         let mut at = LineCounter {
             byte: 0,
             line: first_line,
@@ -568,22 +597,11 @@ impl Columns<'_> {
                     ),
                 ));
             }
-            match &mut lines {
-                Some(l) => l.push(line),
-                None if chunk_first != 0 && line != chunk_first + rows => {
-                    let mut l: Vec<usize> = (0..rows).map(|k| chunk_first + k).collect();
-                    l.push(line);
-                    lines = Some(l);
-                }
-                None => {}
-            }
-            if chunk_first == 0 {
-                chunk_first = line;
-            }
+            chunk.row_at(line);
             for (c, &fi) in self.field_index.iter().enumerate() {
                 let field = record[fi].trim_ascii();
                 if field.is_empty() && self.gap[c] {
-                    data[c].push(f64::NAN);
+                    chunk.data[c].push(f64::NAN);
                     continue;
                 }
                 let (v, q) = parse_cell(field).ok_or_else(|| {
@@ -623,19 +641,149 @@ impl Columns<'_> {
                     ));
                 }
                 if v != 0.0 {
-                    min_exp[c] = min_exp[c].min(q);
+                    chunk.min_exp[c] = chunk.min_exp[c].min(q);
                 }
-                data[c].push(v);
+                chunk.data[c].push(v);
             }
-            rows += 1;
         }
-        Ok(Chunk {
-            data,
-            min_exp,
-            first_line: chunk_first,
-            lines,
-            next_line: at.line_of(body, body.len()),
-        })
+        chunk.next_line = at.line_of(body, body.len());
+        Ok(chunk)
+    }
+}
+
+/// The offset just after the first `\n` at or after `from`, if any.
+fn line_end_after(body: &[u8], from: usize) -> Option<usize> {
+    body.get(from..)?
+        .iter()
+        .position(|&b| b == b'\n')
+        .map(|i| from + i + 1)
+}
+
+/// Reading a large file in blocks (see [`read_csv_with_gaps`]).
+mod stream {
+    use std::fs::File;
+    use std::io::{Read, Seek, SeekFrom};
+    use std::path::Path;
+
+    use super::{line_end_after, Chunk, Columns, Table};
+
+    /// Files smaller than this are read whole (the blocks would save
+    /// nothing worth a second open).
+    pub(super) const STREAM_FROM: u64 = 8 << 20;
+    /// Bytes read at a time by each thread.
+    const BLOCK: usize = 4 << 20;
+
+    /// The table, read in blocks; `None` for anything else (a small file,
+    /// a header this does not take, quotes, a bad cell, an I/O error): the
+    /// whole-file reader then reads it and names what is wrong.
+    pub(super) fn read(
+        path: &Path,
+        required: &[&str],
+        optional: &[&str],
+        gaps: &[&str],
+    ) -> Option<Table> {
+        let mut f = File::open(path).ok()?;
+        let meta = f.metadata().ok()?;
+        if !meta.is_file() || meta.len() < STREAM_FROM {
+            return None;
+        }
+        let len = usize::try_from(meta.len()).ok()?;
+        let mut head = vec![0u8; BLOCK.min(len)];
+        f.read_exact(&mut head).ok()?;
+        let cols = Columns::from_header(&head, path, required, optional, gaps).ok()?;
+        // The csv reader stops at the header's line end; the rows start
+        // after it. It must lie inside the first block.
+        // (The csv reader's position is past an `\n` that ends the header,
+        // but short of the `\n` of an `\r\n`.)
+        let mut start = cols.body_start;
+        let mut body_line = cols.body_line;
+        if start == 0 || head.get(start - 1) != Some(&b'\n') {
+            start += usize::from(head.get(start) == Some(&b'\r'));
+            if head.get(start) != Some(&b'\n') {
+                return None;
+            }
+            start += 1;
+            body_line += 1;
+        }
+        if start >= head.len() {
+            return None;
+        }
+        // Rows per byte from the first block, for the columns' capacity.
+        let sample = &head[start..];
+        let rows_in_sample = sample.iter().filter(|&&b| b == b'\n').count().max(1);
+        let per_row = sample.len() as f64 / rows_in_sample as f64;
+        let rows_of = |bytes: usize| (bytes as f64 / per_row * 1.02) as usize + 64;
+        let mid = start + (len - start) / 2;
+        let split = line_end_at(&mut f, mid, len)?;
+        let (ra, rb) = std::thread::scope(|sc| {
+            let h = sc.spawn(|| range(&cols, path, split, len, 1, rows_of(len - split)));
+            // The first half's columns hold the whole table's rows, so that
+            // the second half is appended without growing them.
+            let ra = range(&cols, path, start, split, body_line, rows_of(len - start));
+            (ra, h.join().ok().flatten())
+        });
+        let (ra, rb) = (ra?, rb?);
+        let b_line = ra.next_line;
+        let chunk = ra.append(rb.moved_by(b_line - 1));
+        cols.finish(chunk, required).ok()
+    }
+
+    /// The offset just after the first line end at or after `from` (or the
+    /// file's end).
+    fn line_end_at(f: &mut File, from: usize, len: usize) -> Option<usize> {
+        let mut buf = vec![0u8; 1 << 16];
+        let mut at = from;
+        while at < len {
+            f.seek(SeekFrom::Start(at as u64)).ok()?;
+            let n = f.read(&mut buf).ok()?;
+            if n == 0 {
+                break;
+            }
+            if let Some(e) = line_end_after(&buf[..n], 0) {
+                return Some(at + e);
+            }
+            at += n;
+        }
+        Some(len)
+    }
+
+    /// The rows of bytes `from..to` of the file (both on line starts), the
+    /// first on line `first_line`, read in blocks cut at line ends.
+    fn range(
+        cols: &Columns,
+        path: &Path,
+        from: usize,
+        to: usize,
+        first_line: usize,
+        capacity: usize,
+    ) -> Option<Chunk> {
+        let mut f = File::open(path).ok()?;
+        f.seek(SeekFrom::Start(from as u64)).ok()?;
+        let mut chunk = Chunk::new(cols.names.len(), capacity, first_line);
+        let mut buf: Vec<u8> = Vec::with_capacity(BLOCK + (1 << 16));
+        let mut left = to - from;
+        while left > 0 || !buf.is_empty() {
+            let kept = buf.len();
+            let want = BLOCK.min(left);
+            buf.resize(kept + want, 0);
+            f.read_exact(&mut buf[kept..]).ok()?;
+            left -= want;
+            // Parse up to the last line end (all of it at the range's end).
+            let cut = if left == 0 {
+                buf.len()
+            } else {
+                match buf.iter().rposition(|&b| b == b'\n') {
+                    Some(i) => i + 1,
+                    None => continue,
+                }
+            };
+            if buf[..cut].contains(&b'"') {
+                return None;
+            }
+            cols.parse_plain_into(&mut chunk, &buf[..cut])?;
+            buf.drain(..cut);
+        }
+        Some(chunk)
     }
 }
 
@@ -650,7 +798,8 @@ impl LineCounter {
     /// before it skipped, as the reader skips blank lines): `\n`, `\r\n`
     /// and a lone `\r` each end one line.
     fn line_of(&mut self, body: &[u8], byte: usize) -> usize {
-        let ends = |b: &[u8], k: usize| b[k] == b'\n' || (b[k] == b'\r' && b.get(k + 1) != Some(&b'\n'));
+        let ends =
+            |b: &[u8], k: usize| b[k] == b'\n' || (b[k] == b'\r' && b.get(k + 1) != Some(&b'\n'));
         while self.byte < byte.min(body.len()) {
             self.line += usize::from(ends(body, self.byte));
             self.byte += 1;
@@ -837,14 +986,23 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    fn columns<'a>(names: &'a [String], field_index: &'a [usize], n_fields: usize) -> Columns<'a> {
+    /// Fields 3, 0 and 2 of 4 read as `a`, `b` and the gap column `g`.
+    fn columns() -> Columns<'static> {
+        let names: Vec<String> = ["a", "b", "g"].iter().map(|s| s.to_string()).collect();
         Columns {
             path: Path::new("x.csv"),
-            names,
-            field_index,
             gap: names.iter().map(|n| n == "g").collect(),
-            n_fields,
+            names,
+            field_index: vec![3, 0, 2],
+            n_fields: 4,
+            body_start: 0,
+            body_line: 2,
         }
+    }
+
+    fn plain(cols: &Columns, body: &[u8], line: usize) -> Option<Chunk> {
+        let mut c = Chunk::new(cols.names.len(), 0, line);
+        cols.parse_plain_into(&mut c, body).map(|_| c)
     }
 
     fn same(a: &Chunk, b: &Chunk) -> std::result::Result<(), TestCaseError> {
@@ -853,6 +1011,7 @@ mod tests {
             let bits = |v: &Vec<f64>| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
             prop_assert_eq!(bits(x), bits(y));
         }
+        prop_assert_eq!(a.rows, b.rows);
         prop_assert_eq!(&a.min_exp, &b.min_exp);
         prop_assert_eq!(a.first_line, b.first_line);
         prop_assert_eq!(&a.lines, &b.lines);
@@ -913,11 +1072,9 @@ mod tests {
 
         #[test]
         fn fast_path_and_split_read_what_csv_reads(body in body(), line0 in 2usize..5) {
-            let names: Vec<String> = ["a", "b", "g"].iter().map(|s| s.to_string()).collect();
-            let field_index = [3, 0, 2];
-            let cols = columns(&names, &field_index, 4);
+            let cols = columns();
             let reference = cols.parse_csv_rows(body.as_bytes(), line0).unwrap();
-            let fast = cols.parse_plain_rows(body.as_bytes(), line0);
+            let fast = plain(&cols, body.as_bytes(), line0);
             prop_assert!(fast.is_some(), "the fast path gave up on good text {body:?}");
             same(&fast.unwrap(), &reference)?;
             // Split at the middle whatever the size.
@@ -932,9 +1089,7 @@ mod tests {
                 Just("12 mm"), Just("\r7"), Just("")
             ]
         ) {
-            let names: Vec<String> = ["a", "b", "g"].iter().map(|s| s.to_string()).collect();
-            let field_index = [3, 0, 2];
-            let cols = columns(&names, &field_index, 4);
+            let cols = columns();
             // Replace one cell of the first column read (field 3 or 0).
             let mut rows: Vec<String> = body.split('\n').map(str::to_string).collect();
             let k = at % rows.len();
@@ -966,6 +1121,75 @@ mod tests {
             let e = parse_csv(&t, Path::new("x.csv"), &["t", "a", "b", "g"], &[]).unwrap_err();
             assert!(e.to_string().starts_with("x.csv:5:4:"), "{e}");
         }
+    }
+
+    /// A body of `rows` rows in the shapes of [`body`], deterministic.
+    fn big_text(rows: usize, bad_at: Option<usize>, header_end: &str) -> String {
+        let mut s = format!("b,x,g,a{header_end}");
+        let mut z: u64 = 0x2545F4914F6CDD1D;
+        for k in 0..rows {
+            z ^= z << 13;
+            z ^= z >> 7;
+            z ^= z << 17;
+            let v = (z % 2_000_000) as f64 / 1000.0 - 1000.0;
+            let a = if Some(k) == bad_at {
+                "12 mm".to_string()
+            } else {
+                format!("{v:e}")
+            };
+            let g = if z % 7 == 0 {
+                String::new()
+            } else {
+                format!("{:.4}", v / 3.0)
+            };
+            s.push_str(&format!("{},{},{g}, {a}", v / 7.0, k));
+            s.push_str(if z % 3 == 0 { "\r\n" } else { "\n" });
+            if z % 1001 == 0 {
+                s.push('\n'); // a blank line now and then
+            }
+        }
+        s
+    }
+
+    #[test]
+    fn a_large_file_read_in_blocks_reads_as_the_whole_text() {
+        // 10 MB: two threads, several blocks each, above the streaming size.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("big.csv");
+        let (req, opt, gaps) = (&["a", "b"][..], &["g", "none"][..], &["g"][..]);
+        for header_end in ["\n", "\r\n"] {
+            let text = big_text(300_000, None, header_end);
+            assert!(text.len() as u64 > stream::STREAM_FROM);
+            std::fs::write(&path, &text).unwrap();
+            let streamed = stream::read(&path, req, opt, gaps).expect("read in blocks");
+            let whole = parse_csv_with_gaps(text.as_bytes(), &path, req, opt, gaps).unwrap();
+            assert_eq!(streamed.len(), 300_000);
+            assert_eq!(streamed.len(), whole.len());
+            for name in ["a", "b", "g"] {
+                let bits = |t: &Table| t.col(name).iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert!(bits(&streamed) == bits(&whole), "column {name} differs");
+                assert_eq!(streamed.quantum(name), whole.quantum(name));
+            }
+            for k in (0..300_000).step_by(997).chain([299_999]) {
+                assert_eq!(streamed.line_of_row(k), whole.line_of_row(k), "row {k}");
+            }
+            // The blank lines are in the count: the last row is below line 300001.
+            assert!(whole.line_of_row(299_999) > 300_001);
+        }
+
+        // A bad cell far down: the block reader gives up, the whole-file
+        // reader names the cell, as it does for the text in memory.
+        let text = big_text(300_000, Some(250_000), "\n");
+        std::fs::write(&path, &text).unwrap();
+        assert!(stream::read(&path, req, opt, gaps).is_none());
+        let e = read_csv_with_gaps(&path, req, opt, gaps)
+            .unwrap_err()
+            .to_string();
+        let want = parse_csv_with_gaps(text.as_bytes(), &path, req, opt, gaps)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(e, want);
+        assert!(e.contains(":4: (a): expected a number"), "{e}");
     }
 
     #[test]
