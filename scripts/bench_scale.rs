@@ -93,14 +93,23 @@ fn learn_cmd_with(milc: &Path, trial: &Path, config: &Path) -> Command {
 /// law adds the inverse `r_0 = P_z^{-1} r_d` (one Riccati pass on `P_z`),
 /// two zero-phase passes per channel for Q, two for the pass-band error,
 /// and one forced response of `H_M` for the prediction.
-fn time_q(milc: &Path, trial: &Path, root: &Path, reps: usize) {
+/// The shipped axis with the production law: Q in the standard form at
+/// 150 Hz and the noise-aware gain.
+fn write_law_config(root: &Path) -> PathBuf {
     let base = std::fs::read_to_string("configs/axis_x.toml").unwrap();
     let law = root.join("axis_x_law.toml");
+    std::fs::create_dir_all(root).unwrap();
     std::fs::write(
         &law,
-        base.clone() + "q_cutoff_hz = 150.0\nnoise_um = [0.003, 0.014]\naveraging_trials = 20.0\n",
+        base + "q_cutoff_hz = 150.0\nnoise_um = [0.003, 0.014]\naveraging_trials = 20.0\n",
     )
     .unwrap();
+    law
+}
+
+fn time_q(milc: &Path, trial: &Path, root: &Path, reps: usize) {
+    let base = std::fs::read_to_string("configs/axis_x.toml").unwrap();
+    let law = write_law_config(root);
     let inc = root.join("axis_x_inc.toml");
     std::fs::write(&inc, base + "q_cutoff_hz = 150.0\nq_form = \"increment\"\n").unwrap();
     let mut best = [f64::INFINITY; 3];
@@ -252,8 +261,192 @@ fn time_learn(milc: &Path, trial: &Path, reps: usize) -> Run {
     }
 }
 
+/// One whole-process figure: median wall of `reps` runs, and the user
+/// time and peak RSS of the median run (each run under `/usr/bin/time -v`).
+struct Figure {
+    wall_s: f64,
+    user_s: f64,
+    rss_mb: f64,
+}
+
+fn timed(cmd: &Command) -> (f64, f64, f64) {
+    let t0 = Instant::now();
+    let o = Command::new("/usr/bin/time")
+        .arg("-v")
+        .arg(cmd.get_program())
+        .args(cmd.get_args())
+        .output()
+        .expect("/usr/bin/time -v (apt-get install time)");
+    let wall = t0.elapsed().as_secs_f64();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{:?} failed: {err}", cmd.get_program());
+    let field = |key: &str| -> f64 {
+        err.lines()
+            .find_map(|l| l.trim().strip_prefix(key).map(|v| v.trim().to_string()))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(f64::NAN)
+    };
+    (
+        wall,
+        field("User time (seconds):"),
+        field("Maximum resident set size (kbytes):") / 1024.0,
+    )
+}
+
+/// The commands of `cmds` run `reps` times each, interleaved (so that the
+/// machine's other load hits all alike); per command its median run.
+fn side_by_side(cmds: &[Command], reps: usize) -> Vec<Figure> {
+    let mut runs: Vec<Vec<(f64, f64, f64)>> = vec![vec![]; cmds.len()];
+    for _ in 0..reps {
+        for (k, c) in cmds.iter().enumerate() {
+            runs[k].push(timed(c));
+        }
+    }
+    runs.into_iter()
+        .map(|mut r| {
+            r.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let m = r[r.len() / 2];
+            Figure {
+                wall_s: m.0,
+                user_s: m.1,
+                rss_mb: m.2,
+            }
+        })
+        .collect()
+}
+
+/// Where the time of one `learn` goes, in process (the library calls the
+/// CLI makes, on the production-law config): reading the trial and its
+/// played feedforward; the checks around the update (alignment,
+/// plausibility, guard, limits, actuator figures: `iterate` less the
+/// update); the update itself (`learn_step_after`: inverse, Riccati, law,
+/// prediction); formatting and writing the pair. Best of `reps`.
+fn phases(trial: &Path, config: &Path, reps: usize) -> [f64; 4] {
+    use milc::ilc::iteration::{iterate, read_inputs_for};
+    let mut best = [f64::INFINITY; 4];
+    let dir = trial.parent().unwrap();
+    let rc = milc::run::resolve(Some(config), dir, true).unwrap();
+    let s = rc.learning_settings(None, None, false, true).unwrap();
+    for _ in 0..reps {
+        let t0 = Instant::now();
+        let (recorded, history, _) = read_inputs_for(&[trial.to_path_buf()], &s).unwrap();
+        let read = t0.elapsed().as_secs_f64();
+        let played = recorded[0].trial.clone();
+        let t0 = Instant::now();
+        let outcome = iterate(&s, recorded, &history, Some(1)).unwrap();
+        let iterate_s = t0.elapsed().as_secs_f64();
+        let t0 = Instant::now();
+        let solver = Solver::new(s.solver, &s.model.h, &s.model.weights, played.len()).unwrap();
+        milc::ilc::step::learn_step_after(&s.model, s.solver, &solver, &played, None).unwrap();
+        let update = t0.elapsed().as_secs_f64();
+        let t0 = Instant::now();
+        let out = dir.join("ff_phases.csv");
+        let ff = outcome.ff.checked_csv(&out).unwrap();
+        std::fs::write(&out, ff).unwrap();
+        std::fs::write(dir.join("ff_phases.json"), outcome.sidecar_json()).unwrap();
+        let write = t0.elapsed().as_secs_f64();
+        let now = [read, (iterate_s - update).max(0.0), update, write];
+        for k in 0..4 {
+            best[k] = best[k].min(now[k]);
+        }
+    }
+    best
+}
+
+/// `--baseline BIN`: `milc learn` of this build (production law, every
+/// check) beside the baseline binary (the plain config: an older milc
+/// knows no law), N = 4e3, 4e4, 1e6 (and 1e7 with `--huge`), with each
+/// phase's share of this build's time.
+fn against_baseline(
+    cfg: &AxisConfig,
+    milc: &Path,
+    baseline: Option<&Path>,
+    root: &Path,
+    huge: bool,
+) {
+    let law = root.join("axis_x_law.toml");
+    let plain = Path::new("configs/axis_x.toml");
+    println!();
+    println!("milc learn, this build (production law: Q standard form 150 Hz, noise-aware gain, every check) beside the baseline (configs/axis_x.toml)");
+    println!("(median of 7 interleaved runs, 3 for N = 1e6, 1 for 1e7; user and peak RSS of the median run; shares: in process, best of 3)");
+    println!(
+        "{:>9} {:>9} {:>8} {:>8} | {:>9} {:>8} {:>8} | {:>7} | {:>6} {:>6} {:>6} {:>6}",
+        "N",
+        "wall s",
+        "user s",
+        "RSS MB",
+        "base s",
+        "user s",
+        "RSS MB",
+        "ratio",
+        "read",
+        "checks",
+        "update",
+        "write"
+    );
+    let mut sizes = vec![4_000usize, 40_000, 1_000_000];
+    if huge {
+        sizes.push(10_000_000);
+    }
+    let mut walls = vec![];
+    for n in sizes {
+        let (path, _) = make_trial(cfg, root, n);
+        let reps = match n {
+            0..=99_999 => 7,
+            100_000..=1_000_000 => 3,
+            _ => 1,
+        };
+        let mut cmds = vec![learn_cmd_with(milc, &path, &law)];
+        if let Some(b) = baseline {
+            cmds.push(learn_cmd_with(b, &path, plain));
+        }
+        let f = side_by_side(&cmds, reps);
+        let sh = phases(&path, &law, if n > 1_000_000 { 1 } else { 3 });
+        let total: f64 = sh.iter().sum();
+        let (bw, bu, br, ratio) = match f.get(1) {
+            Some(b) => (
+                format!("{:.4}", b.wall_s),
+                format!("{:.3}", b.user_s),
+                format!("{:.1}", b.rss_mb),
+                format!("{:.2}", f[0].wall_s / b.wall_s),
+            ),
+            None => ("-".into(), "-".into(), "-".into(), "-".into()),
+        };
+        println!(
+            "{n:>9} {:>9.4} {:>8.3} {:>8.1} | {bw:>9} {bu:>8} {br:>8} | {ratio:>7} | {:>5.0}% {:>5.0}% {:>5.0}% {:>5.0}%",
+            f[0].wall_s,
+            f[0].user_s,
+            f[0].rss_mb,
+            100.0 * sh[0] / total,
+            100.0 * sh[1] / total,
+            100.0 * sh[2] / total,
+            100.0 * sh[3] / total
+        );
+        walls.push((n, f[0].wall_s));
+    }
+    if let (Some(a), Some(b)) = (
+        walls.iter().find(|w| w.0 == 1_000_000),
+        walls.iter().find(|w| w.0 == 10_000_000),
+    ) {
+        println!(
+            "N = 1e7 / N = 1e6 wall: {:.2} (linear: 10; target < 10)",
+            b.1 / a.1
+        );
+    }
+    if baseline.is_none() {
+        println!("(no baseline: scripts/bench.sh --baseline REV builds REV beside this build and runs it side by side)");
+    }
+}
+
 fn main() {
     let full = std::env::args().any(|a| a == "--full");
+    let args: Vec<String> = std::env::args().collect();
+    let baseline = args
+        .iter()
+        .position(|a| a == "--baseline-bin")
+        .and_then(|i| args.get(i + 1))
+        .map(PathBuf::from);
+    let huge = args.iter().any(|a| a == "--huge");
     let cfg = AxisConfig::load(Path::new("configs/axis_x.toml")).unwrap();
     let milc = PathBuf::from("target/release/milc");
     assert!(
@@ -261,6 +454,11 @@ fn main() {
         "build the release binary first (scripts/bench.sh does)"
     );
     let root = PathBuf::from("target/bench");
+    if args.iter().any(|a| a == "--side-only") {
+        write_law_config(&root);
+        against_baseline(&cfg, &milc, baseline.as_deref(), &root, huge);
+        return;
+    }
     println!("milc learn, whole process (read, update, write), 2x2 MILC on configs/axis_x.toml");
     println!("(wall: best of 10 direct runs, 5 for N >= 4e5; user and peak RSS: one run under /usr/bin/time -v)");
     println!(
@@ -281,6 +479,7 @@ fn main() {
     let (n1, w1) = (rows[1].0 as f64, rows[1].1.wall_s);
     let (n3, w3) = (rows[3].0 as f64, rows[3].1.wall_s);
     time_q(&milc, &root.join("n1000000/trial_00.csv"), &root, 5);
+    against_baseline(&cfg, &milc, baseline.as_deref(), &root, huge);
     time_tune(&milc, &root, 3);
     if std::env::args().any(|a| a == "--instructions") {
         count_law(&milc, &root.join("n1000000/trial_00.csv"), &root);
