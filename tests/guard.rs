@@ -93,6 +93,8 @@ fn the_spread_of_repeated_trials_estimates_sigma() {
 fn guard_of(now: &[f64], prev: &[f64], pred_um: Option<f64>) -> GuardReport {
     let rms_um = |v: &[f64]| rms(v) * 1e3;
     let input = GuardInput {
+        residual: None,
+        history: &[],
         band: None,
         ts: TS,
         q: &[2e12],
@@ -226,7 +228,7 @@ fn a_broadband_slow_growth_asks_for_more_weight() {
     let r = refused.expect("the guard never refused a broadband growth");
     let g = r.growth.as_ref().expect("located");
     assert!(!g.narrow, "{g:?}");
-    assert_eq!(r.remedy, Some(Remedy::RaiseWeights));
+    assert_eq!(r.remedy, Some(Remedy::LowerGain));
     let msg = refusal(
         &r,
         Path::new("trial_05.csv"),

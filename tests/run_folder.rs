@@ -253,6 +253,7 @@ fn iteration_refuses_a_growing_error() {
     let history = History {
         previous_update: None,
         previous_trials: vec![(PathBuf::from("trial_00.csv"), prev)],
+        recent_guards: vec![],
     };
     let rec = Recorded {
         path: PathBuf::from("trial_01.csv"),

@@ -77,6 +77,38 @@ pub struct GuardConfig {
     /// default 0: the level comes from the data alone.
     #[serde(default = "default_floor_um")]
     pub floor_um: f64,
+    /// The trend test's window, trials (this one and the ones before it).
+    #[serde(default = "default_trend_trials")]
+    pub trend_trials: usize,
+    /// The trend test's false-alarm probability per trial on a stationary
+    /// loop, over every band and signal (see [`trend`]).
+    #[serde(default = "default_trend_false_alarm")]
+    pub trend_false_alarm: f64,
+    /// The least growth of a band's RMS per trial the trend test refuses
+    /// (0.01: 1 % per trial).
+    #[serde(default = "default_trend_min_growth")]
+    pub trend_min_growth: f64,
+    /// The least rise of a band's mean square over the window, as a share
+    /// of the signal's whole mean square at the window's best trial, the
+    /// trend test refuses (0.05: the band alone added 5 %).
+    #[serde(default = "default_trend_min_share")]
+    pub trend_min_share: f64,
+}
+
+fn default_trend_trials() -> usize {
+    10
+}
+
+fn default_trend_false_alarm() -> f64 {
+    1e-3
+}
+
+fn default_trend_min_growth() -> f64 {
+    0.01
+}
+
+fn default_trend_min_share() -> f64 {
+    0.05
 }
 
 fn default_factor() -> f64 {
@@ -92,6 +124,10 @@ impl Default for GuardConfig {
         GuardConfig {
             factor: default_factor(),
             floor_um: default_floor_um(),
+            trend_trials: default_trend_trials(),
+            trend_false_alarm: default_trend_false_alarm(),
+            trend_min_growth: default_trend_min_growth(),
+            trend_min_share: default_trend_min_share(),
         }
     }
 }
@@ -109,7 +145,9 @@ impl GuardConfig {
                     path,
                     "guard",
                     format!(
-                        "{}; the keys are factor (> 1, default 1.2) and floor_um (>= 0 um, default 0: from the data)",
+                        "{}; the keys are factor (> 1, default 1.2), floor_um (>= 0 um, default 0: from the data), \
+                         trend_trials (>= 4, default 10), trend_false_alarm (in (0, 1), default 1e-3 per trial), \
+                         trend_min_growth (>= 0, default 0.01 per trial) and trend_min_share (>= 0, default 0.05)",
                         e.message().trim()
                     ),
                 )
@@ -123,6 +161,25 @@ impl GuardConfig {
                     g.factor
                 ),
             ));
+        }
+        if !(4..=30).contains(&g.trend_trials) {
+            return Err(Error::config(
+                path,
+                "guard.trend_trials",
+                format!("must be between 4 and 30 trials (10 is the default), found {}", g.trend_trials),
+            ));
+        }
+        if !(g.trend_false_alarm > 0.0 && g.trend_false_alarm < 1.0) {
+            return Err(Error::config(
+                path,
+                "guard.trend_false_alarm",
+                format!("must lie in (0, 1) (1e-3 per trial is the default), found {}", g.trend_false_alarm),
+            ));
+        }
+        for (k, v) in [("trend_min_growth", g.trend_min_growth), ("trend_min_share", g.trend_min_share)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::config(path, format!("guard.{k}"), format!("must be a finite number >= 0, found {v}")));
+            }
         }
         if !(g.floor_um.is_finite() && g.floor_um >= 0.0) {
             return Err(Error::config(
@@ -185,6 +242,14 @@ pub struct GuardInput<'a> {
     /// non-repeating level is still estimated from the whole band. The
     /// previous trial's figures must then be given band-limited too.
     pub band: Option<&'a crate::lti::filter::ZeroPhaseLowPass>,
+    /// This trial's errors less what the model predicted from the previous
+    /// trial and the change of feedforward between them (`e_j - (e_{j-1} -
+    /// H (f_j - f_{j-1}))`, eq. 9 with the feedforwards as played): the two
+    /// trials' non-repeating parts and the model's error on the change.
+    pub residual: Option<TrialErrors<'a>>,
+    /// The guard reports of the trials before this one, newest first, as
+    /// their sidecars hold them (consecutive trials of this run).
+    pub history: &'a [GuardReport],
 }
 
 /// Where the non-repeating level came from.
@@ -193,8 +258,12 @@ pub struct GuardInput<'a> {
 pub enum LevelSource {
     /// The spread of repeated trials of this iteration.
     RepeatedTrials,
-    /// The high-frequency floor of the difference of this and the previous trial.
+    /// The high-frequency floor of the difference of this and the previous
+    /// trial (its white part, scaled to the band).
     ConsecutiveTrials,
+    /// The median of the residual levels of the last trials (their errors
+    /// less the model's predicted change, [`GuardInput::residual`]).
+    RecentTrials,
     /// The high-frequency floor of this trial alone (an upper bound).
     HighFrequencyFloor,
     /// `[guard] floor_um`, larger than any estimate.
@@ -211,6 +280,51 @@ pub struct NonRepeating {
     /// Standard deviation per sample of one trial's non-repeating part, um.
     pub sigma_um: f64,
     pub source: LevelSource,
+    /// The band: `full`, or with a Q filter `pass` (below twice its
+    /// cutoff) and `above`.
+    #[serde(default = "full_band")]
+    pub band: String,
+    /// This trial's residual level in that band (the RMS of the band's
+    /// residual over `sqrt(1/n_now + 1/n_prev)`), um: not used for this
+    /// trial (a diverging trial would raise its own allowance), but by the
+    /// next ones ([`LevelSource::RecentTrials`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual_um: Option<f64>,
+}
+
+fn full_band() -> String {
+    "full".to_string()
+}
+
+/// The mean square of a signal in one octave band (the trend test's record).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BandFigure {
+    /// `e_z` or `e_c`.
+    pub signal: String,
+    pub band_hz: [f64; 2],
+    /// um^2.
+    pub ms_um2: f64,
+}
+
+/// A band whose error grew trial after trial ([`trend`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Trend {
+    pub signal: String,
+    /// The band (the union of adjacent octaves that grew), Hz.
+    pub band_hz: [f64; 2],
+    /// Trials in the window.
+    pub trials: usize,
+    /// The Mann-Kendall statistic of the band's mean squares, and the
+    /// threshold it reached.
+    pub s: i64,
+    pub threshold: i64,
+    /// The probability of `S >= threshold` on a stationary loop, per band.
+    pub false_alarm_per_band: f64,
+    /// The band's RMS growth per trial (Theil-Sen), e.g. 0.03 = 3 %.
+    pub growth_per_trial: f64,
+    /// The band's RMS at the window's first trial and now, um.
+    pub from_um: f64,
+    pub to_um: f64,
 }
 
 /// One comparison the guard made.
@@ -218,8 +332,12 @@ pub struct NonRepeating {
 pub struct GuardCheck {
     /// `e_z` or `e_c`.
     pub signal: String,
-    /// `prediction` (from the previous sidecar) or `previous_trial`.
+    /// `prediction` (from the previous sidecar), `previous_trial`,
+    /// `trend` (the last trials) or `sign` (the previous trial's shape).
     pub against: String,
+    /// `full`, `pass` or `above` (see [`NonRepeating::band`]).
+    #[serde(default = "full_band")]
+    pub band: String,
     /// The file the reference figure came from.
     pub file: String,
     /// The reference RMS, um.
@@ -243,11 +361,18 @@ pub enum Remedy {
     /// Growth within one octave: the model is wrong there; filter the
     /// update below it (`[learning] q_cutoff_hz`) or run `milc certify`.
     QFilter { below_hz: f64 },
+    /// Growth below [`nonrepeating::LOW_BAND_HZ`]: a drift that changes
+    /// from trial to trial; average it (a lower gain, `averaging_trials`).
+    LowBand { band_hz: [f64; 2] },
     /// Broadband and slow (< 2x per trial): a smaller learning gain, or `milc tune`.
-    RaiseWeights,
-    /// Broadband and fast: the model is far off (gain, units, sign);
-    /// re-identify it, weights only slow the damage.
+    #[serde(alias = "raise_weights")]
+    LowerGain,
+    /// Broadband and fast: the model is far off (gain, units);
+    /// re-identify it, a smaller gain only slows the damage.
     CheckModel,
+    /// The error about doubled with its shape unchanged: the feedforward
+    /// was played with a sign or channel error.
+    SignFlip { correlation: f64, ratio: f64 },
     /// No previous trial at hand to compare spectra: not located.
     NotLocated,
 }
@@ -279,6 +404,13 @@ pub struct GuardReport {
     pub remedy: Option<Remedy>,
     /// True when a check tripped but `--force` overrode it.
     pub overridden: bool,
+    /// This trial's mean square per octave band, per signal (read back by
+    /// the next trials' trend test).
+    #[serde(default)]
+    pub bands: Vec<BandFigure>,
+    /// The band that grew over the last trials, when the trend test tripped.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trend: Option<Trend>,
 }
 
 impl GuardReport {
@@ -312,9 +444,16 @@ impl GuardReport {
                         short(c.limit_um)
                     )
                 };
+                if c.against == "trend" || c.against == "sign" {
+                    return format!(
+                        "guard refused: RMS {} {} {} um vs {} um ({})",
+                        c.signal, c.band, short(c.measured_rms_um), short(c.reference_rms_um), c.against
+                    );
+                }
                 format!(
-                    "guard {word}: RMS {} {} um vs {} {} um with {} um for noise ({}): {why} = {} x sqrt({}^2 + {}^2) um",
+                    "guard {word}: RMS {}{} {} um vs {} {} um with {} um for noise ({}): {why} = {} x sqrt({}^2 + {}^2) um",
                     c.signal,
+                    match c.band.as_str() { "full" => "", "pass" => " (below Q)", _ => " (above Q)" },
                     short(c.measured_rms_um),
                     c.against.replace('_', " "),
                     short(c.reference_rms_um),
@@ -356,28 +495,114 @@ pub fn read_sidecar_prediction(path: &Path) -> Result<Option<StepReport>> {
     read_sidecar(path).map(Some)
 }
 
+/// How many of the last trials' residual levels the guard takes the median
+/// of ([`LevelSource::RecentTrials`]): robust to one trial whose residual
+/// held a model error (the first learned trial's large step, friction).
+pub const LEVEL_TRIALS: usize = 5;
+
+/// A sign flip is said when the error grew by this factor range over the
+/// previous trial with its shape kept (correlation at least
+/// [`SIGN_CORRELATION`]): a feedforward played negated makes the error
+/// `e_{j-1} + H Delta` instead of `e_{j-1} - H Delta`, which for an update
+/// that would have cancelled the error (`H Delta ~ e_{j-1}`) is `2 e_{j-1}`.
+pub const SIGN_RATIO: [f64; 2] = [1.6, 2.5];
+
+/// See [`SIGN_RATIO`].
+pub const SIGN_CORRELATION: f64 = 0.9;
+
+/// Which part of the spectrum a check or level is of.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Band {
+    /// The whole band (no Q filter).
+    Full,
+    /// Q's pass band: the errors low-passed by [`GuardInput::band`].
+    Pass,
+    /// Above it: the errors less their low-passed part.
+    Above,
+}
+
+impl Band {
+    fn name(self) -> &'static str {
+        match self {
+            Band::Full => "full",
+            Band::Pass => "pass",
+            Band::Above => "above",
+        }
+    }
+
+    fn take(self, x: &[f64], f: Option<&crate::lti::filter::ZeroPhaseLowPass>) -> Vec<f64> {
+        match (self, f) {
+            (Band::Pass, Some(f)) => f.apply(x),
+            (Band::Above, Some(f)) => x.iter().zip(f.apply(x)).map(|(a, b)| a - b).collect(),
+            _ => x.to_vec(),
+        }
+    }
+
+    /// The share of white noise's variance the band passes: `(2/fs) int
+    /// |g(f)|^2 df` over `[0, fs/2]` with `g` the filter's closed-form
+    /// response (or `1 - g` above), by the midpoint rule on 4000 points.
+    fn white_share(self, f: Option<&crate::lti::filter::ZeroPhaseLowPass>) -> f64 {
+        let Some(f) = f else { return 1.0 };
+        let m = 4000;
+        let nyquist = 0.5 / f.ts();
+        (0..m)
+            .map(|i| {
+                let g = f.gain((i as f64 + 0.5) / m as f64 * nyquist);
+                match self {
+                    Band::Above => (1.0 - g).powi(2),
+                    _ => g * g,
+                }
+            })
+            .sum::<f64>()
+            / m as f64
+    }
+}
+
 /// The non-repeating standard deviation per sample of one trial (mm) of
-/// one signal, best estimate first (see [`super::nonrepeating`]):
-/// repeated trials' spread and the consecutive trials' floor (the larger
-/// of the two: neither may be fooled into a small value), else this
-/// trial's own floor; never below `floor` (mm).
+/// one signal in one band, best estimate first (see
+/// [`super::nonrepeating`]): the largest of
+///
+/// - the spread of this iteration's repeated trials in the band;
+/// - the median of the last trials' residual levels in the band
+///   ([`LEVEL_TRIALS`]; the residual is the difference of consecutive
+///   trials less the model's predicted change, so what the update changed
+///   is not counted as noise, and a low-frequency disturbance that changes
+///   from trial to trial is: the high-frequency floor alone cannot see it);
+/// - the white part: the high-frequency floor of the difference of this
+///   and the previous trial (`[fs/4, fs/2)`, where the repeating error
+///   cancels and the update changes nothing), times the share of white
+///   noise the band passes; without a previous trial, this trial's own
+///   floor (an upper bound);
+///
+/// never below `floor` (mm). This trial's own residual is not used for
+/// itself: a diverging trial would raise its own allowance.
 fn level(
     now: &[f64],
     n_now: usize,
-    repeats: &[&[f64]],
+    repeats: &[Vec<f64>],
     previous: Option<(&[f64], usize)>,
+    recent: &[f64],
+    white_share: f64,
     floor: f64,
 ) -> (f64, LevelSource) {
+    let reps: Vec<&[f64]> = repeats.iter().map(|r| r.as_slice()).collect();
     let mut found: Vec<(Option<f64>, LevelSource)> = vec![(
-        nonrepeating::spread_sigma(repeats),
+        nonrepeating::spread_sigma(&reps),
         LevelSource::RepeatedTrials,
     )];
+    if !recent.is_empty() {
+        let mut r = recent.to_vec();
+        r.sort_by(|a, b| a.total_cmp(b));
+        let m = r.len() / 2;
+        let med = if r.len() % 2 == 1 { r[m] } else { 0.5 * (r[m - 1] + r[m]) };
+        found.push((Some(med), LevelSource::RecentTrials));
+    }
     if let Some((prev, n_prev)) = previous.filter(|(p, _)| p.len() == now.len()) {
         let d: Vec<f64> = now.iter().zip(prev).map(|(a, b)| a - b).collect();
         // The difference holds sigma^2 (1/n_now + 1/n_prev).
         let scale = (1.0 / n_now as f64 + 1.0 / n_prev as f64).sqrt();
         found.push((
-            nonrepeating::hf_floor_sigma(&d).map(|s| s / scale),
+            nonrepeating::hf_floor_sigma(&d).map(|s| s / scale * white_share.sqrt()),
             LevelSource::ConsecutiveTrials,
         ));
     }
@@ -389,7 +614,7 @@ fn level(
     let mut best = largest(&found);
     if best.is_none() {
         best = largest(&[(
-            nonrepeating::hf_floor_sigma(now).map(|s| s * (n_now as f64).sqrt()),
+            nonrepeating::hf_floor_sigma(now).map(|s| s * (n_now as f64 * white_share).sqrt()),
             LevelSource::HighFrequencyFloor,
         )]);
     }
@@ -402,13 +627,19 @@ fn level(
 }
 
 /// Compare this trial with the previous update's prediction and the
-/// previous trial, each with its noise allowance (module doc).
+/// previous trial, each with its noise allowance (module doc), band by
+/// band; test the last trials for a trend ([`trend`]) and the previous
+/// trial's shape for a sign flip.
 ///
 /// - Against the previous trial: growth beyond `factor x (previous +
 ///   allowance)` trips.
 /// - Against the prediction: missing `factor x (prediction + allowance)`
 ///   trips only when the error also grew over the previous trial (without
-///   a previous trial the prediction alone decides).
+///   a previous trial the prediction alone decides). In the pass band (or
+///   the full band) only: the prediction is of that.
+/// - With a Q filter the band above it is checked against the previous
+///   trial with its own level: the update leaves the feedforward as `f_b`
+///   there, so a growth there is the machine's, or a learning that leaks.
 ///
 /// For MILC (`q` has two channels) `e_c` is checked the same way.
 pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
@@ -421,84 +652,174 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
     if milc {
         signals.push(("e_c", 0, |t| t.e_c));
     }
+    let bands: &[Band] = if input.band.is_some() {
+        &[Band::Pass, Band::Above]
+    } else {
+        &[Band::Full]
+    };
+    let f = input.band;
+    let n_prev = input.previous.as_ref().map_or(1, |p| p.trials.max(1));
+    let scale = (1.0 / n_now as f64 + 1.0 / n_prev as f64).sqrt();
     let mut levels = Vec::new();
-    let mut sigma_mm = vec![0.0; input.q.len()];
-    for &(name, qi, pick) in &signals {
-        let repeats: Vec<&[f64]> = input.repeats.iter().map(pick).collect();
-        let prev = input
-            .previous
-            .as_ref()
-            .and_then(|p| p.errors.as_ref().map(|e| (pick(e), p.trials.max(1))));
-        let (s, source) = level(
-            pick(&input.current),
-            n_now,
-            &repeats,
-            prev,
-            cfg.floor_um / um,
-        );
-        sigma_mm[qi] = s;
-        levels.push(NonRepeating {
-            signal: name.to_string(),
-            sigma_um: s * um,
-            source,
-        });
-    }
-    let weighted: f64 = input.q.iter().zip(&sigma_mm).map(|(q, s)| q * s * s).sum();
-    let mut checks = Vec::new();
-    for &(name, qi, pick) in &signals {
-        let m = match input.band {
-            Some(f) => crate::metrics::rms(&f.apply(pick(&input.current))) * um,
-            None => crate::metrics::rms(pick(&input.current)) * um,
-        };
-        let sigma = sigma_mm[qi] * um;
-        let echo = if input.q[qi] > 0.0 {
-            (weighted / input.q[qi]).sqrt() * um
-        } else {
-            0.0
-        };
-        let figure = |r: &Reference| {
-            if name == "e_z" {
-                r.rms_e_z_um
-            } else {
-                r.rms_e_c_um
-            }
-        };
-        let allowance_of = |r: &Reference| {
-            let noise2 = sigma * sigma * (1.0 / n_now as f64 + 1.0 / r.trials.max(1) as f64);
-            (noise2 + 2.0 * echo * echo).sqrt()
-        };
-        // Grown over the previous trial by more than noise explains: at
-        // convergence the error wanders up and down by that much, and a
-        // prediction the machine cannot meet (friction, lead error) must
-        // not turn every upward wander into a refusal.
-        let grew = input
-            .previous
-            .as_ref()
-            .is_none_or(|p| m > figure(p).hypot(allowance_of(p)));
-        for (against, r) in [
-            ("prediction", input.prediction.as_ref()),
-            ("previous_trial", input.previous.as_ref()),
-        ] {
-            let Some(r) = r else { continue };
-            let reference = figure(r);
-            if !reference.is_finite() {
-                continue;
-            }
-            let allowance = allowance_of(r);
-            let limit = cfg.factor * reference.hypot(allowance);
-            let tripped = m > limit && (against == "previous_trial" || grew);
-            checks.push(GuardCheck {
+    // sigma (mm) per band, per weight index.
+    let mut sigma_mm = vec![vec![0.0; input.q.len()]; bands.len()];
+    for (bi, &band) in bands.iter().enumerate() {
+        let share = band.white_share(f);
+        for &(name, qi, pick) in &signals {
+            let repeats: Vec<Vec<f64>> = input.repeats.iter().map(|r| band.take(pick(r), f)).collect();
+            let prev = input
+                .previous
+                .as_ref()
+                .and_then(|p| p.errors.as_ref().map(|e| (pick(e), p.trials.max(1))));
+            let recent: Vec<f64> = input
+                .history
+                .iter()
+                .take(LEVEL_TRIALS)
+                .flat_map(|r| &r.nonrepeating)
+                .filter(|l| l.signal == name && l.band == band.name())
+                .filter_map(|l| l.residual_um.map(|v| v / um))
+                .collect();
+            let (s, source) = level(
+                pick(&input.current),
+                n_now,
+                &repeats,
+                prev,
+                &recent,
+                share,
+                cfg.floor_um / um,
+            );
+            let residual_um = input
+                .residual
+                .as_ref()
+                .map(|r| crate::metrics::rms(&band.take(pick(r), f)) / scale * um);
+            sigma_mm[bi][qi] = s;
+            levels.push(NonRepeating {
                 signal: name.to_string(),
-                against: against.to_string(),
-                file: r.file.display().to_string(),
-                reference_rms_um: reference,
-                allowance_um: allowance,
-                limit_um: limit,
-                measured_rms_um: m,
-                ratio: m / reference.max(f64::MIN_POSITIVE),
-                tripped,
+                sigma_um: s * um,
+                source,
+                band: band.name().to_string(),
+                residual_um,
             });
         }
+    }
+    let mut checks = Vec::new();
+    for (bi, &band) in bands.iter().enumerate() {
+        let weighted: f64 = input.q.iter().zip(&sigma_mm[bi]).map(|(q, s)| q * s * s).sum();
+        for &(name, qi, pick) in &signals {
+            let now = band.take(pick(&input.current), f);
+            let m = crate::metrics::rms(&now) * um;
+            let sigma = sigma_mm[bi][qi] * um;
+            let echo = if input.q[qi] > 0.0 {
+                (weighted / input.q[qi]).sqrt() * um
+            } else {
+                0.0
+            };
+            let prev_band = input
+                .previous
+                .as_ref()
+                .and_then(|p| p.errors.as_ref())
+                .map(|e| band.take(pick(e), f));
+            // The reference figure in this band: from the errors when at
+            // hand, else the figure given (of the pass band: `band`'s doc).
+            let figure = |r: &Reference, errors_band: Option<&Vec<f64>>| -> Option<f64> {
+                match (errors_band, band) {
+                    (Some(e), _) => Some(crate::metrics::rms(e) * um),
+                    (None, Band::Above) => None,
+                    (None, _) => Some(if name == "e_z" { r.rms_e_z_um } else { r.rms_e_c_um }),
+                }
+            };
+            let allowance_of = |r: &Reference| {
+                let noise2 = sigma * sigma * (1.0 / n_now as f64 + 1.0 / r.trials.max(1) as f64);
+                (noise2 + 2.0 * echo * echo).sqrt()
+            };
+            let prev_fig = input
+                .previous
+                .as_ref()
+                .and_then(|p| figure(p, prev_band.as_ref()).map(|v| (p, v)));
+            // Grown over the previous trial by more than noise explains: at
+            // convergence the error wanders up and down by that much, and a
+            // prediction the machine cannot meet (friction, lead error) must
+            // not turn every upward wander into a refusal.
+            let grew = prev_fig.is_none_or(|(p, v)| m > v.hypot(allowance_of(p)));
+            let pred = input
+                .prediction
+                .as_ref()
+                .filter(|_| band != Band::Above)
+                .and_then(|p| figure(p, None).map(|v| (p, v)));
+            for (against, r) in [("prediction", pred), ("previous_trial", prev_fig)] {
+                let Some((r, reference)) = r else { continue };
+                if !reference.is_finite() {
+                    continue;
+                }
+                let allowance = allowance_of(r);
+                let limit = cfg.factor * reference.hypot(allowance);
+                let tripped = m > limit && (against == "previous_trial" || grew);
+                checks.push(GuardCheck {
+                    signal: name.to_string(),
+                    against: against.to_string(),
+                    band: band.name().to_string(),
+                    file: r.file.display().to_string(),
+                    reference_rms_um: reference,
+                    allowance_um: allowance,
+                    limit_um: limit,
+                    measured_rms_um: m,
+                    ratio: m / reference.max(f64::MIN_POSITIVE),
+                    tripped,
+                });
+            }
+            // The shape: doubled and the same (a feedforward played negated).
+            if let (Some(pb), Some((r, reference)), Band::Full | Band::Pass) =
+                (prev_band.as_ref(), prev_fig, band)
+            {
+                let c = correlation(&now, pb);
+                let ratio = m / reference.max(f64::MIN_POSITIVE);
+                let expected_less = pred.is_none_or(|(_, p)| p < 0.8 * reference);
+                if c >= SIGN_CORRELATION
+                    && (SIGN_RATIO[0]..=SIGN_RATIO[1]).contains(&ratio)
+                    && expected_less
+                    && m > reference.hypot(allowance_of(r))
+                {
+                    checks.push(GuardCheck {
+                        signal: name.to_string(),
+                        against: "sign".to_string(),
+                        band: band.name().to_string(),
+                        file: r.file.display().to_string(),
+                        reference_rms_um: reference,
+                        allowance_um: allowance_of(r),
+                        limit_um: SIGN_RATIO[0] * reference,
+                        measured_rms_um: m,
+                        ratio: c,
+                        tripped: true,
+                    });
+                }
+            }
+        }
+    }
+    // The octave bands of this trial, for the trend test now and later.
+    let octaves = nonrepeating::octave_bands(input.ts);
+    let mut figures = Vec::new();
+    for &(name, _, pick) in &signals {
+        let ms = nonrepeating::band_mean_squares(pick(&input.current), input.ts, &octaves);
+        figures.extend(octaves.iter().zip(ms).map(|(b, v)| BandFigure {
+            signal: name.to_string(),
+            band_hz: *b,
+            ms_um2: v * um * um,
+        }));
+    }
+    let found = trend(cfg, &figures, input.history, signals.len());
+    if let Some(t) = &found {
+        checks.push(GuardCheck {
+            signal: t.signal.clone(),
+            against: "trend".to_string(),
+            band: format!("{:.1}-{:.1} Hz", t.band_hz[0], t.band_hz[1]),
+            file: format!("the last {} trials", t.trials),
+            reference_rms_um: t.from_um,
+            allowance_um: 0.0,
+            limit_um: t.from_um,
+            measured_rms_um: t.to_um,
+            ratio: t.to_um / t.from_um.max(f64::MIN_POSITIVE),
+            tripped: true,
+        });
     }
     let mut report = GuardReport {
         verdict: Verdict::Ok,
@@ -506,17 +827,172 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
         floor_um: cfg.floor_um,
         nonrepeating: levels,
         checks,
+        bands: figures,
+        trend: found,
         ..GuardReport::default()
     };
     if report.tripped() {
         report.verdict = Verdict::Refused;
-        locate(&mut report, input, &sigma_mm);
+        let sigma_full: Vec<f64> = (0..input.q.len())
+            .map(|qi| sigma_mm.iter().map(|s| s[qi] * s[qi]).sum::<f64>().sqrt())
+            .collect();
+        locate(&mut report, input, &sigma_full);
     }
     report
 }
 
+/// The normalised correlation `<a, b> / (|a| |b|)` (0 for a zero signal).
+fn correlation(a: &[f64], b: &[f64]) -> f64 {
+    let ab: f64 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+    let (aa, bb): (f64, f64) = (a.iter().map(|x| x * x).sum(), b.iter().map(|x| x * x).sum());
+    if aa > 0.0 && bb > 0.0 {
+        ab / (aa * bb).sqrt()
+    } else {
+        0.0
+    }
+}
+
+/// The trend test: did an octave band's error grow over the last
+/// `cfg.trend_trials` trials (this one and the ones in `history`, newest
+/// first)?
+///
+/// For each signal and octave band ([`nonrepeating::octave_bands`]) the
+/// band's mean squares `y_1..y_K` of the window's trials are tested with
+/// the Mann-Kendall statistic `S = sum_{i<j} sign(y_j - y_i)`
+/// ([`nonrepeating::mann_kendall_s`]). A band trends when
+///
+/// 1. `S >= s*`, the least threshold with `P(S >= s* | H0) <= alpha`,
+///    `alpha = cfg.trend_false_alarm / (bands x signals)`;
+/// 2. its RMS grew by at least `cfg.trend_min_growth` per trial (Theil-Sen
+///    slope of `ln y`, at least `2 ln(1 + g)`);
+/// 3. its mean square rose over the window by at least `cfg.trend_min_share`
+///    of the signal's whole mean square at the window's best trial (a growth
+///    the RMS figure does not feel yet is not refused yet).
+///
+/// **False alarms.** `H0`: the loop is stationary, its trials' errors are
+/// the same repeating error plus independent, identically distributed
+/// non-repeating parts, so the `y_i` of a band are i.i.d. and every one of
+/// the `K!` orders of them is equally likely; `S = K(K-1)/2 - 2 I` with
+/// `I` the number of inversions of the order, so `P(S >= s)` is the exact
+/// Mahonian tail [`nonrepeating::mann_kendall_tail`] (no normal
+/// approximation: for `K = 10` it is 5.8e-5 at `S >= 39`). Conditions 2 and
+/// 3 only remove alarms, and by the union bound over the `bands x signals`
+/// tests of a trial, `P(false alarm per trial) <= cfg.trend_false_alarm`
+/// (default 1e-3: one per thousand trials of a stationary loop, at most).
+/// The bound is for i.i.d. trials; a learning loop's consecutive errors
+/// share the learned noise (`e_j` holds `-gamma n_{j-1}`), which correlates
+/// the `y_i` positively (for gain 1 by `rho^2 = 1/4` between neighbours)
+/// and makes runs likelier; condition 3 and the `K = 10` window keep that
+/// small (tests/guard_production.rs measures the false alarms of i.i.d.
+/// sequences against the bound, and of stationary learning loops).
+///
+/// **Detection.** A component growing at a rate `g` per trial multiplies
+/// its band's mean square by `(1 + g)^2` each trial; once it dominates its
+/// band the `y_i` rise monotonically and `S = K(K-1)/2`, the largest value
+/// (a strictly rising run of `K` trials: about `K` trials after the onset).
+pub fn trend(
+    cfg: &GuardConfig,
+    now: &[BandFigure],
+    history: &[GuardReport],
+    signals: usize,
+) -> Option<Trend> {
+    let k = cfg.trend_trials;
+    if history.len() + 1 < k {
+        return None;
+    }
+    let window: Vec<&[BandFigure]> = std::iter::once(now)
+        .chain(history.iter().take(k - 1).map(|r| r.bands.as_slice()))
+        .collect();
+    // The trials must hold the same bands (same sample rate).
+    if window.iter().any(|w| w.len() != now.len()
+        || w.iter().zip(now).any(|(a, b)| a.signal != b.signal || a.band_hz != b.band_hz))
+    {
+        return None;
+    }
+    let tests = now.len().max(1);
+    let alpha = cfg.trend_false_alarm / tests as f64;
+    let threshold = nonrepeating::mann_kendall_threshold(k, alpha)?;
+    let p_band = nonrepeating::mann_kendall_tail(k, threshold);
+    let _ = signals;
+    // Oldest first.
+    let series = |i: usize| -> Vec<f64> { window.iter().rev().map(|w| w[i].ms_um2).collect() };
+    let total = |sig: &str| -> f64 {
+        window
+            .iter()
+            .map(|w| w.iter().filter(|b| b.signal == sig).map(|b| b.ms_um2).sum::<f64>())
+            .fold(f64::INFINITY, f64::min)
+    };
+    let mut hits: Vec<(usize, f64, i64, f64)> = vec![];
+    for (i, b) in now.iter().enumerate() {
+        let y = series(i);
+        if y.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+            continue;
+        }
+        let s = nonrepeating::mann_kendall_s(&y);
+        if s < threshold {
+            continue;
+        }
+        let ln: Vec<f64> = y.iter().map(|v| v.ln()).collect();
+        let slope = nonrepeating::theil_sen_slope(&ln);
+        let rise = y[k - 1] - y[0];
+        if slope >= 2.0 * (1.0 + cfg.trend_min_growth).ln()
+            && rise >= cfg.trend_min_share * total(&b.signal)
+        {
+            hits.push((i, rise, s, slope));
+        }
+    }
+    // The band that rose most, joined with the adjacent ones of the same
+    // signal that trend too.
+    let &(best, _, s, slope) = hits.iter().max_by(|a, b| a.1.total_cmp(&b.1))?;
+    let sig = &now[best].signal;
+    let hit = |i: usize| hits.iter().any(|h| h.0 == i) && &now[i].signal == sig;
+    let (mut lo, mut hi) = (best, best);
+    while lo > 0 && hit(lo - 1) {
+        lo -= 1;
+    }
+    while hi + 1 < now.len() && hit(hi + 1) {
+        hi += 1;
+    }
+    let y: Vec<f64> = (lo..=hi).map(series).fold(vec![0.0; k], |acc, v| {
+        acc.iter().zip(v).map(|(a, b)| a + b).collect()
+    });
+    Some(Trend {
+        signal: sig.clone(),
+        band_hz: [now[lo].band_hz[0], now[hi].band_hz[1]],
+        trials: k,
+        s,
+        threshold,
+        false_alarm_per_band: p_band,
+        growth_per_trial: (0.5 * slope).exp() - 1.0,
+        from_um: y[0].sqrt(),
+        to_um: y[k - 1].sqrt(),
+    })
+}
+
 /// Where the tripped signal grew and what to do about it.
 fn locate(report: &mut GuardReport, input: &GuardInput, sigma_mm: &[f64]) {
+    // A sign flip explains everything else.
+    if let Some(c) = report.checks.iter().find(|c| c.tripped && c.against == "sign") {
+        report.remedy = Some(Remedy::SignFlip {
+            correlation: c.ratio,
+            ratio: c.measured_rms_um / c.reference_rms_um.max(f64::MIN_POSITIVE),
+        });
+        report.growth_signal = Some(c.signal.clone());
+        return;
+    }
+    // The trend test names its band.
+    if let Some(t) = report.trend.clone() {
+        let one_octave = t.band_hz[1] <= 2.0 * t.band_hz[0] || t.band_hz[1] <= 2.0;
+        report.remedy = Some(if t.band_hz[1] <= nonrepeating::LOW_BAND_HZ {
+            Remedy::LowBand { band_hz: t.band_hz }
+        } else if one_octave {
+            Remedy::QFilter { below_hz: t.band_hz[0] }
+        } else {
+            Remedy::LowerGain
+        });
+        report.growth_signal = Some(t.signal.clone());
+        return;
+    }
     // The tripped signal that grew most over its reference.
     let Some(worst) = report
         .checks
@@ -560,12 +1036,15 @@ fn locate(report: &mut GuardReport, input: &GuardInput, sigma_mm: &[f64]) {
     let sigma = sigma_mm[qi] / (n_min as f64).sqrt();
     let g = nonrepeating::locate_growth(&pick(&input.current), &pick(&prev.1), input.ts, sigma);
     report.remedy = Some(match &g {
+        Some(g) if g.narrow && g.band_hz[1] <= nonrepeating::LOW_BAND_HZ => Remedy::LowBand {
+            band_hz: g.band_hz,
+        },
         Some(g) if g.narrow => Remedy::QFilter {
             below_hz: g.band_hz[0],
         },
-        Some(_) if per_trial < 2.0 => Remedy::RaiseWeights,
+        Some(_) if per_trial < 2.0 => Remedy::LowerGain,
         Some(_) => Remedy::CheckModel,
-        None => Remedy::RaiseWeights,
+        None => Remedy::LowerGain,
     });
     report.growth = g;
     report.growth_signal = Some(worst.signal.clone());
@@ -580,47 +1059,87 @@ pub fn refusal(report: &GuardReport, trial: &Path, weights: &Weights, config: &P
         .iter()
         .filter(|c| c.tripped)
         .map(|c| {
-            format!(
-                "RMS {} = {} um is over {} x sqrt(({} um {})^2 + ({} um that noise can explain)^2) = {} um ({})",
-                c.signal,
-                short(c.measured_rms_um),
-                report.factor,
-                short(c.reference_rms_um),
-                if c.against == "prediction" {
-                    "predicted by the previous update"
-                } else {
-                    "of the previous trial"
-                },
-                short(c.allowance_um),
-                short(c.limit_um),
-                c.file,
-            )
+            let band = match c.band.as_str() {
+                "full" => String::new(),
+                "pass" => " below Q's cutoff".to_string(),
+                "above" => " above Q's cutoff".to_string(),
+                b => format!(" in {b}"),
+            };
+            match c.against.as_str() {
+                "trend" => {
+                    let t = report.trend.as_ref();
+                    format!(
+                        "RMS {}{band} grew in each of the last {} trials, {} -> {} um ({:.1} % per trial; Mann-Kendall S = {} >= {}, which a stationary loop reaches with probability {:.1e} per band)",
+                        c.signal,
+                        t.map_or(0, |t| t.trials),
+                        short(c.reference_rms_um),
+                        short(c.measured_rms_um),
+                        100.0 * t.map_or(0.0, |t| t.growth_per_trial),
+                        t.map_or(0, |t| t.s),
+                        t.map_or(0, |t| t.threshold),
+                        t.map_or(0.0, |t| t.false_alarm_per_band),
+                    )
+                }
+                "sign" => format!(
+                    "RMS {}{band} = {} um is {:.2}x the previous trial's {} um with the same shape (correlation {:.3}) ({})",
+                    c.signal,
+                    short(c.measured_rms_um),
+                    c.measured_rms_um / c.reference_rms_um.max(f64::MIN_POSITIVE),
+                    short(c.reference_rms_um),
+                    c.ratio,
+                    c.file
+                ),
+                _ => format!(
+                    "RMS {}{band} = {} um is over {} x sqrt(({} um {})^2 + ({} um that noise can explain)^2) = {} um ({})",
+                    c.signal,
+                    short(c.measured_rms_um),
+                    report.factor,
+                    short(c.reference_rms_um),
+                    if c.against == "prediction" {
+                        "predicted by the previous update"
+                    } else {
+                        "of the previous trial"
+                    },
+                    short(c.allowance_um),
+                    short(c.limit_um),
+                    c.file,
+                ),
+            }
         })
         .collect();
-    let fmt = |w: &[f64]| {
-        w.iter()
-            .map(|v| format!("{v}"))
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
     // Not "raise w_s": in eq. (5) w_s weighs the size of f_{j+1}, so it
     // pulls r towards the start and u towards 0 (the update's own
     // prediction gets worse); a smaller gain takes a smaller share of the
     // same update and converges wherever gain 1 does (`ilc::law`).
-    let _ = (fmt(&weights.s), fmt(&weights.r));
-    let raise = "lower [learning] gain (e.g. 0.5: each trial then takes that share of the update; \
-         any gain in (0, 1] converges where gain 1 does), or measure the FRF \
+    let _ = weights;
+    let lower = "lower [learning] gain (e.g. 0.5: each trial then takes that share of the update; \
+         any gain in (0, 1] converges where gain 1 does) or set [learning] averaging_trials, or measure the FRF \
          (`milc identify RECORD --frf FRF.csv`) and run `milc tune --config C --frf FRF.csv --out TUNED.toml` \
          for a certified filter and gain"
         .to_string();
-    let where_ = match (&report.growth, &report.growth_signal) {
-        (Some(g), Some(sig)) => format!(
+    let where_ = match (&report.growth, &report.growth_signal, &report.trend) {
+        (_, Some(sig), Some(t)) => format!(
+            " {sig} grew in {:.0}-{:.0} Hz.",
+            t.band_hz[0], t.band_hz[1]
+        ),
+        (Some(g), Some(sig), None) => format!(
             " {sig} grew in {:.1}-{:.1} Hz (most at {:.1} Hz), between t = {:.3} and {:.3} s.",
             g.band_hz[0], g.band_hz[1], g.peak_hz, g.time_s[0], g.time_s[1]
         ),
         _ => String::new(),
     };
     let (key, advice) = match &report.remedy {
+        Some(Remedy::SignFlip { correlation, ratio }) => {
+            return Error::Usage(format!(
+                "{}: refused: {}; nothing was written. The error is {ratio:.2}x the previous trial's with its shape \
+                 unchanged (correlation {correlation:.3}): the feedforward was played with a sign or channel error \
+                 (u or r negated, the channels swapped, or scaled): check how the controller plays ff_NN.csv \
+                 (the sign of the velocity-command offset u and of r, their units) before learning again; \
+                 no setting of [learning] cures this. Pass --force to learn anyway",
+                trial.display(),
+                what.join("; "),
+            ));
+        }
         Some(Remedy::QFilter { below_hz }) => (
             "learning",
             format!(
@@ -632,9 +1151,17 @@ pub fn refusal(report: &GuardReport, trial: &Path, weights: &Weights, config: &P
                 0.7 * below_hz
             ),
         ),
+        Some(Remedy::LowBand { band_hz }) => (
+            "learning.gain",
+            format!(
+                "That is a narrow band at {:.1}-{:.1} Hz, below any Q cutoff: a slow disturbance that changes from trial to \
+                 trial (thermal drift, an offset, floor vibration) being learned: average it instead: {lower}",
+                band_hz[0], band_hz[1]
+            ),
+        ),
         Some(Remedy::CheckModel) => (
             "learning",
-            "The growth is broadband and fast: the model is far off (gain, units or sign of a signal); \
+            "The growth is broadband and fast: the model is far off (its gain, the units of a signal, a delay); \
              check the recording (units and signs of y_m, y_t, u against the config) and re-identify \
              the model (`milc identify`); do not learn until then"
                 .to_string(),
@@ -643,12 +1170,12 @@ pub fn refusal(report: &GuardReport, trial: &Path, weights: &Weights, config: &P
             "learning.gain",
             format!(
                 "Without the previous trial's file the growth is not located: if it grows in a narrow band, \
-                 filter the update below it ([learning] q_cutoff_hz, see `milc certify`); if broadband, {raise}"
+                 filter the update below it ([learning] q_cutoff_hz, see `milc certify`); if broadband, {lower}"
             ),
         ),
-        Some(Remedy::RaiseWeights) | None => (
+        Some(Remedy::LowerGain) | None => (
             "learning.gain",
-            format!("The growth is broadband and slow: {raise}"),
+            format!("The growth is broadband and slow: {lower}"),
         ),
     };
     Error::config(
@@ -670,6 +1197,35 @@ fn short(v: f64) -> String {
     } else {
         format!("{v:.4}")
     }
+}
+
+/// The guard reports of the trials before `trial_NN*.csv`, newest first,
+/// from the sidecars `ff_NN.json` (trial `NN-1`), `ff_{NN-1}.json`, ...:
+/// at most `k`, stopping at the first that is missing, unreadable, `milc
+/// init`'s, or of another length of trial (another task). For the trend
+/// test and the recent residual levels; a sidecar written before those
+/// existed holds no bands and no residual levels, and counts as none.
+pub fn recent_reports(trial: &Path, k: usize, samples: usize) -> Vec<GuardReport> {
+    let Some((nn, width)) = crate::io::naming::trial_index(trial) else {
+        return vec![];
+    };
+    let dir = crate::io::naming::folder_of(trial);
+    let mut out = vec![];
+    for i in (1..=nn).rev().take(k) {
+        let side = dir.join(format!("ff_{i:0width$}.json"));
+        let Ok(text) = std::fs::read_to_string(&side) else { break };
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(text.trim_start_matches('\u{feff}')) else {
+            break;
+        };
+        if v.get("samples").and_then(|n| n.as_u64()) != Some(samples as u64) {
+            break;
+        }
+        let Some(Ok(g)) = v.get("guard").map(|g| serde_json::from_value::<GuardReport>(g.clone())) else {
+            break;
+        };
+        out.push(g);
+    }
+    out
 }
 
 /// `trial_{NN-1}*.csv` beside `trial_NN*.csv`: the exact name first, then
@@ -739,6 +1295,8 @@ mod tests {
         let tf = Path::new("trial_02.csv");
         let rms = |v: &[f64]| crate::metrics::rms(v) * 1e3;
         let input = GuardInput {
+            residual: None,
+            history: &[],
             band: None,
             ts: TS,
             q: &[1.0],

@@ -81,6 +81,15 @@ pub struct History {
     pub previous_update: Option<(PathBuf, StepReport)>,
     /// The previous iteration's trial(s).
     pub previous_trials: Vec<(PathBuf, Trial)>,
+    /// The guard reports of the trials before, newest first (their
+    /// sidecars; [`guard::recent_reports`]).
+    pub recent_guards: Vec<GuardReport>,
+}
+
+/// How many sidecars back the guard reads: the trend window and the
+/// recent levels.
+fn recent_guards(first: &Path, s_trend: usize, samples: usize) -> Vec<GuardReport> {
+    guard::recent_reports(first, s_trend.max(guard::LEVEL_TRIALS), samples)
 }
 
 /// The sidecar `ff_{NN+1}.json`: the step's report (read back by the next
@@ -199,6 +208,11 @@ pub fn read_inputs(paths: &[PathBuf], ts: f64) -> Result<(Vec<Recorded>, History
         let t = Trial::read(&p, Some(ts))?;
         history.previous_trials.push((p, t));
     }
+    history.recent_guards = recent_guards(
+        &paths[0],
+        GuardConfig::default().trend_trials,
+        recorded[0].trial.len(),
+    );
     Ok((recorded, history))
 }
 
@@ -275,6 +289,7 @@ pub fn read_inputs_for(
         let r = read_one(&p, true)?;
         history.previous_trials.push((p, r.trial));
     }
+    history.recent_guards = recent_guards(&paths[0], s.guard.trend_trials, recorded[0].trial.len());
     Ok((recorded, history, traces))
 }
 
@@ -432,14 +447,24 @@ pub fn iterate(
         && prev
             .iter()
             .all(|(_, t)| t.len() == trial.len() && first_mismatch(&t.r_d, &trial.r_d).is_none());
-    let previous: Option<(PathBuf, (Vec<f64>, Vec<f64>), usize)> = if !same_task {
+    let previous_trial: Option<(PathBuf, Trial, usize)> = if !same_task {
         None
     } else if prev.len() > 1 {
         let (t, _) = average_trials(prev)?;
-        Some((prev[0].0.clone(), (t.e_c(), t.e_z()), prev.len()))
+        Some((prev[0].0.clone(), t, prev.len()))
     } else {
-        Some((prev[0].0.clone(), (prev[0].1.e_c(), prev[0].1.e_z()), 1))
+        Some((prev[0].0.clone(), prev[0].1.clone(), 1))
     };
+    let previous: Option<(PathBuf, (Vec<f64>, Vec<f64>), usize)> = previous_trial
+        .as_ref()
+        .map(|(p, t, n)| (p.clone(), (t.e_c(), t.e_z()), *n));
+    // The residual: this trial less the model's prediction of it from the
+    // previous trial and the feedforwards as played (`guard::GuardInput::residual`).
+    let residual: Option<(Vec<f64>, Vec<f64>)> = previous_trial.as_ref().map(|(_, t, _)| {
+        let (pc, pz) = limits::predicted_error_signals(&s.model, t, &trial.u, &trial.r);
+        let d = |a: Vec<f64>, b: &[f64]| -> Vec<f64> { a.iter().zip(b).map(|(x, y)| x - y).collect() };
+        (d(trial.e_c(), &pc), d(trial.e_z(), &pz))
+    });
     if prediction.is_none()
         && previous.is_none()
         && trial_index(&first).is_some_and(|(nn, _)| nn > 0)
@@ -510,6 +535,8 @@ pub fn iterate(
             trials: rep.trials.len().max(1),
             errors: None,
         }),
+        residual: residual.as_ref().map(errors),
+        history: &history.recent_guards,
     };
     let mut guard_report = guard::evaluate(&s.guard, &guard_input);
     // Said when it matters (a refusal or an override), not every trial.

@@ -326,12 +326,24 @@ impl Limits {
 /// what is actually written, or the divergence guard would compare the next
 /// trial with a feedforward that was never played.
 pub fn predicted_errors(model: &LearningModel, trial: &Trial, next: &Feedforward) -> ErrorFigures {
+    let (pc, pz) = predicted_error_signals(model, trial, &next.u, &next.r);
+    ErrorFigures::from_errors_mm(&pc, &pz)
+}
+
+/// The errors `[e_c, e_z]` (mm) the model predicts for playing `(u, r)`
+/// after `trial` (eq. 9: `e - H (f_next - f_trial)`).
+pub fn predicted_error_signals(
+    model: &LearningModel,
+    trial: &Trial,
+    u: &[f64],
+    r: &[f64],
+) -> (Vec<f64>, Vec<f64>) {
     let diff = |a: &[f64], b: &[f64]| -> Vec<f64> { a.iter().zip(b).map(|(x, y)| x - y).collect() };
-    let du = diff(&next.u, &trial.u);
+    let du = diff(u, &trial.u);
     let (e_c, e_z) = (trial.e_c(), trial.e_z());
-    let (pc, pz) = match model.method {
+    match model.method {
         Method::Milc => {
-            let dr = diff(&next.r, &trial.r);
+            let dr = diff(r, &trial.r);
             let y = model.h.forced_response(&[&du, &dr]);
             // H_M's outputs are [y_m - r; y_t], the errors [e_c; e_z] = [0; r_d] - H_M f.
             (diff(&e_c, &y[0]), diff(&e_z, &y[1]))
@@ -344,8 +356,7 @@ pub fn predicted_errors(model: &LearningModel, trial: &Trial, next: &Feedforward
             };
             (pc, diff(&e_z, &y[0]))
         }
-    };
-    ErrorFigures::from_errors_mm(&pc, &pz)
+    }
 }
 
 /// The worst sample of `sig` beyond `lim` (with a relative slack of 1e-9,

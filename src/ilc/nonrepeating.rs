@@ -42,6 +42,11 @@ pub const MIN_SAMPLES: usize = 128;
 /// Share of the growth the located band and span hold.
 pub const LOCATED_SHARE: f64 = 0.7;
 
+/// A growth wholly below this frequency, Hz, is a slow drift (thermal, an
+/// offset moving between trials), narrow whatever its relative width: no
+/// `Q` cutoff lies below it, and it is averaged, not filtered.
+pub const LOW_BAND_HZ: f64 = 5.0;
+
 /// The largest length `<= n` whose only prime factors are 2, 3 and 5: a
 /// trial's length may be prime (998 841 = 3 x 332 947), and an FFT of a
 /// prime length runs through Bluestein's algorithm at several times the
@@ -127,9 +132,10 @@ pub struct GrowthLocation {
     pub band_hz: [f64; 2],
     /// The frequency of the largest growth, Hz.
     pub peak_hz: f64,
-    /// True when the band lies within one octave (`hi <= 2 lo`): one
-    /// resonance or one badly modelled stretch of the spectrum, not the
-    /// whole learning band.
+    /// True when the band lies within one octave (`hi <= 2 lo`) or below
+    /// [`LOW_BAND_HZ`]: one resonance, one badly modelled stretch of the
+    /// spectrum, or a slow drift, not the whole learning band (0-2.3 Hz is
+    /// narrow, not broadband).
     pub narrow: bool,
     /// The shortest time span holding [`LOCATED_SHARE`] of the growth in
     /// that band, s from the trial's start.
@@ -181,9 +187,134 @@ pub fn locate_growth(now: &[f64], before: &[f64], ts: f64, sigma: f64) -> Option
     Some(GrowthLocation {
         band_hz: [flo, fhi],
         peak_hz: peak as f64 * df,
-        narrow: flo > 0.0 && fhi <= 2.0 * flo,
+        narrow: fhi <= LOW_BAND_HZ || (flo > 0.0 && fhi <= 2.0 * flo),
         time_s: [t0 as f64 * ts, (t1 + 1) as f64 * ts],
     })
+}
+
+/// The octave bands the guard watches, Hz: `[0, 2)`, `[2, 4)`, ... up to
+/// the Nyquist frequency `fs/2` (the last band ends there). Octaves because
+/// a mode or a delay the model lacks makes the error grow within about one
+/// (the remedy is a cutoff below it), while a gain too high makes it grow
+/// in all of them.
+pub fn octave_bands(ts: f64) -> Vec<[f64; 2]> {
+    let nyquist = 0.5 / ts;
+    let mut bands = vec![];
+    let (mut lo, mut hi) = (0.0, 2.0);
+    while hi < nyquist {
+        bands.push([lo, hi]);
+        (lo, hi) = (hi, 2.0 * hi);
+    }
+    bands.push([lo, nyquist]);
+    bands
+}
+
+/// The mean square of `x` in each of `bands` (Hz, sample period `ts`),
+/// from the Hann-windowed periodogram: white noise of variance `sigma^2`
+/// has mean `sigma^2` in every bin, so a band holding the share `m / (N/2)`
+/// of the bins holds that share of the variance. Zero for fewer than
+/// [`MIN_SAMPLES`] samples.
+pub fn band_mean_squares(x: &[f64], ts: f64, bands: &[[f64; 2]]) -> Vec<f64> {
+    if x.len() < MIN_SAMPLES {
+        return vec![0.0; bands.len()];
+    }
+    let x = &x[..fast_len(x.len())];
+    let n = x.len();
+    let p = periodogram(x);
+    let df = 1.0 / (n as f64 * ts);
+    let half = n as f64 / 2.0;
+    bands
+        .iter()
+        .map(|[lo, hi]| {
+            p.iter()
+                .enumerate()
+                .filter(|(k, _)| {
+                    let f = *k as f64 * df;
+                    f >= *lo && (f < *hi || (*k == p.len() - 1 && f <= *hi))
+                })
+                .map(|(_, v)| v)
+                .sum::<f64>()
+                / half
+        })
+        .collect()
+}
+
+/// The Mann-Kendall statistic `S = sum_{i<j} sign(y_j - y_i)` of a series
+/// (Kendall 1975, "Rank correlation methods"): `+K(K-1)/2` for a strictly
+/// rising one.
+pub fn mann_kendall_s(y: &[f64]) -> i64 {
+    let mut s = 0i64;
+    for i in 0..y.len() {
+        for j in i + 1..y.len() {
+            s += match y[j].partial_cmp(&y[i]) {
+                Some(std::cmp::Ordering::Greater) => 1,
+                Some(std::cmp::Ordering::Less) => -1,
+                _ => 0,
+            };
+        }
+    }
+    s
+}
+
+/// The exact probability that `S >= s` for `k` independent, identically
+/// distributed (continuous) values: every one of the `k!` orders is then
+/// equally likely, and `S = k(k-1)/2 - 2 I` with `I` the order's number of
+/// inversions, whose count over the permutations of `k` is the Mahonian
+/// number `M(k, I)` (generating function `prod_{m=1}^{k} (1 + x + ... +
+/// x^{m-1})`, built here by convolution). So `P(S >= s) = sum_{I <= (k(k-1)/2
+/// - s)/2} M(k, I) / k!`. No normal approximation: exact for every `k`
+/// (k <= 30 here; f64 carries the counts' ratios).
+pub fn mann_kendall_tail(k: usize, s: i64) -> f64 {
+    let pairs = (k * k.saturating_sub(1) / 2) as i64;
+    if s > pairs {
+        return 0.0;
+    }
+    if s <= -pairs {
+        return 1.0;
+    }
+    // Probabilities of I = 0..=pairs, normalised at each step (each factor
+    // is uniform on 0..m-1), so no count overflows.
+    let mut p = vec![1.0f64];
+    for m in 1..=k {
+        let mut q = vec![0.0; p.len() + m - 1];
+        for (i, v) in p.iter().enumerate() {
+            for d in 0..m {
+                q[i + d] += v / m as f64;
+            }
+        }
+        p = q;
+    }
+    let imax = (pairs - s).div_euclid(2);
+    p.iter().take((imax + 1) as usize).sum()
+}
+
+/// The least `s` with `P(S >= s) <= alpha` for `k` i.i.d. values (see
+/// [`mann_kendall_tail`]); `None` when even a strictly rising series is
+/// more likely than `alpha` (`1/k! > alpha`: too few trials).
+pub fn mann_kendall_threshold(k: usize, alpha: f64) -> Option<i64> {
+    let pairs = (k * k.saturating_sub(1) / 2) as i64;
+    (-pairs..=pairs).find(|&s| mann_kendall_tail(k, s) <= alpha)
+}
+
+/// The Theil-Sen slope of `y` against its index: the median of the
+/// pairwise slopes (Sen 1968), robust to a single outlying trial.
+pub fn theil_sen_slope(y: &[f64]) -> f64 {
+    let mut v = vec![];
+    for i in 0..y.len() {
+        for j in i + 1..y.len() {
+            v.push((y[j] - y[i]) / (j - i) as f64);
+        }
+    }
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        0.5 * (v[m - 1] + v[m])
+    }
 }
 
 /// Centred moving average over `w` samples (shorter at the ends).
@@ -266,6 +397,42 @@ mod tests {
         let (lo, hi) = shortest_span(&x, 0.7).unwrap();
         assert!(lo >= 40 && hi < 50, "{lo}..{hi}");
         assert_eq!(shortest_span(&[0.0; 5], 0.7), None);
+    }
+
+    #[test]
+    fn mann_kendall_tail_is_exact_for_small_k() {
+        // k = 3: S in {3, 1, 1, -1, -1, -3} over the 6 orders.
+        assert!((mann_kendall_tail(3, 3) - 1.0 / 6.0).abs() < 1e-15);
+        assert!((mann_kendall_tail(3, 1) - 0.5).abs() < 1e-15);
+        assert!((mann_kendall_tail(3, 2) - 1.0 / 6.0).abs() < 1e-15);
+        // k = 4 by enumerating the 24 orders.
+        let mut count = [0usize; 13];
+        let mut perm = [0.0, 1.0, 2.0, 3.0];
+        fn heap(k: usize, a: &mut [f64; 4], c: &mut [usize; 13]) {
+            if k == 1 {
+                c[(mann_kendall_s(a) + 6) as usize] += 1;
+                return;
+            }
+            for i in 0..k {
+                heap(k - 1, a, c);
+                if k % 2 == 0 { a.swap(i, k - 1) } else { a.swap(0, k - 1) }
+            }
+        }
+        heap(4, &mut perm, &mut count);
+        for s in -6..=6i64 {
+            let want: usize = count[(s + 6) as usize..].iter().sum();
+            assert!((mann_kendall_tail(4, s) - want as f64 / 24.0).abs() < 1e-12, "{s}");
+        }
+        assert_eq!(mann_kendall_threshold(4, 1.0 / 24.0), Some(6));
+        assert_eq!(mann_kendall_threshold(4, 0.01), None);
+    }
+
+    #[test]
+    fn octave_bands_cover_to_nyquist() {
+        let b = octave_bands(2.5e-4);
+        assert_eq!(b[0], [0.0, 2.0]);
+        assert_eq!(*b.last().unwrap(), [1024.0, 2000.0]);
+        assert!(b.windows(2).all(|w| w[0][1] == w[1][0]));
     }
 
     #[test]

@@ -40,6 +40,9 @@
 //! [simulation.noise]    # white Gaussian measurement noise, standard deviation, mm
 //! motor = 2.0e-5
 //! table = 5.0e-5
+//! table_low = 0.0       # trial-varying table disturbance, RMS mm (0 = off)
+//! table_low_hz = 10.0   # its first-order low-pass corner, Hz
+//! # table_low_band_hz = [1.0, 30.0]  # instead: band-limited to [lo, hi] Hz
 //! ```
 //!
 //! Three effects the learning model does not know, off by default (see
@@ -179,8 +182,14 @@ pub struct Noise {
     /// The loop closes on the motor encoder and does not see it; it is a
     /// non-repeating error learning must not take up. 0: off.
     pub table_low: f64,
-    /// Its corner frequency, Hz: white noise through a first-order low-pass.
+    /// Its corner frequency, Hz: white noise through a first-order low-pass
+    /// (flat from DC: a drift as much as a vibration).
     pub table_low_hz: f64,
+    /// Instead of `table_low_hz`: the band `[lo, hi]` Hz the disturbance
+    /// lies in (second-order Butterworth high-pass at `lo` and low-pass at
+    /// `hi`, scaled to RMS `table_low`): floor vibration and a neighbour
+    /// machine from 1 to 30 Hz, with no DC drift.
+    pub table_low_band_hz: Option<[f64; 2]>,
 }
 
 impl Default for SimulationConfig {
@@ -281,6 +290,7 @@ impl Default for Noise {
             table: 5.0e-5,
             table_low: 0.0,
             table_low_hz: 10.0,
+            table_low_band_hz: None,
         }
     }
 }
@@ -317,6 +327,7 @@ impl SimulationConfig {
                 table: 0.0,
                 table_low: 0.0,
                 table_low_hz: 10.0,
+                table_low_band_hz: None,
             },
         }
     }
@@ -329,6 +340,14 @@ impl SimulationConfig {
             Some(t) => Self::from_table(t, path)?,
         };
         sim.check(path)?;
+        let nyquist = 0.5 * cfg.axis.sample_rate_hz;
+        if let Some([_, hi]) = sim.noise.table_low_band_hz.filter(|b| b[1] >= 0.9 * nyquist) {
+            return Err(Error::config(
+                path,
+                "simulation.noise.table_low_band_hz",
+                format!("its upper edge {hi} Hz must lie below 0.9 x Nyquist = {:.0} Hz", 0.9 * nyquist),
+            ));
+        }
         Ok(sim)
     }
 
@@ -483,6 +502,15 @@ impl SimulationConfig {
                 "must be a positive frequency, Hz",
             ));
         }
+        if let Some([lo, hi]) = self.noise.table_low_band_hz {
+            if !(lo > 0.0 && lo < hi && hi.is_finite()) {
+                return Err(Error::config(
+                    path,
+                    "simulation.noise.table_low_band_hz",
+                    format!("must be [lo, hi] Hz with 0 < lo < hi, found [{lo}, {hi}]"),
+                ));
+            }
+        }
         if self.substeps == 0 || self.substeps > 10_000 {
             return Err(Error::config(
                 path,
@@ -529,7 +557,7 @@ fn check_keys(t: &toml::Table, path: &Path) -> Result<()> {
         ),
         ("extra_mode", &["share", "frequency_hz", "damping_ratio"]),
         ("encoder", &["motor", "table"]),
-        ("noise", &["motor", "table", "table_low", "table_low_hz"]),
+        ("noise", &["motor", "table", "table_low", "table_low_hz", "table_low_band_hz"]),
     ];
     for (k, v) in t {
         if !TOP.contains(&k.as_str()) {

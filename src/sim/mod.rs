@@ -45,6 +45,7 @@
 //! mode its rows are zero and it never moves).
 
 pub mod config;
+pub mod disturbance;
 pub mod excite;
 pub mod rng;
 pub mod summary;
@@ -300,11 +301,20 @@ impl Simulator {
         let fr = self.sim.friction;
         let mut rng = Gaussian::new(seed);
         // The low-frequency table disturbance from its own stream, so that
-        // switching it on leaves the other noise as it was: white noise
-        // through a first-order low-pass, started stationary.
+        // switching it on leaves the other noise as it was.
         let mut low_rng = Gaussian::new(seed ^ 0x9e37_79b9_7f4a_7c15);
-        let a_low = (-2.0 * std::f64::consts::PI * noise.table_low_hz * ts).exp();
-        let mut low = noise.table_low * low_rng.normal();
+        let table_low = if noise.table_low > 0.0 {
+            disturbance::table_low(
+                noise.table_low,
+                noise.table_low_hz,
+                noise.table_low_band_hz,
+                ts,
+                n,
+                &mut low_rng,
+            )
+        } else {
+            vec![]
+        };
         // At rest where the trial starts (`starting_at`, else `r(0)`; a
         // machine does not start at 0): every mass there, the springs relaxed.
         let p0 = self
@@ -333,10 +343,8 @@ impl Simulator {
             if noise.table > 0.0 {
                 yt += noise.table * rng.normal();
             }
-            if noise.table_low > 0.0 {
-                yt += low;
-                low =
-                    a_low * low + (1.0 - a_low * a_low).sqrt() * noise.table_low * low_rng.normal();
+            if let Some(d) = table_low.get(k) {
+                yt += d;
             }
             let ym = Self::quantise(ym, enc.motor);
             let yt = Self::quantise(yt, enc.table);
