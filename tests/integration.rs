@@ -13,6 +13,7 @@ mod first_day;
 mod first_day_messages;
 mod fuzz;
 mod guard;
+mod guard_production;
 mod ident;
 mod ident_honest;
 mod ident_modes;

@@ -30,7 +30,7 @@ const TS: f64 = 2.5e-4; // 4 kHz, every config here
 // ---------------------------------------------------------------------------
 
 /// A `milc` command run in `dir`; panics with its stderr when it fails.
-fn milc_ok(dir: &Path, args: &[&str]) -> String {
+pub(crate) fn milc_ok(dir: &Path, args: &[&str]) -> String {
     let o = milc_cmd().current_dir(dir).args(args).output().unwrap();
     assert!(
         o.status.success(),
@@ -44,7 +44,7 @@ fn milc_ok(dir: &Path, args: &[&str]) -> String {
 /// `text` with `[simulation]` keys set (tables created when absent: a
 /// config without `[simulation]` gets the defaults for every other key,
 /// `sim::config`).
-fn with_sim(text: &str, keys: &[(&str, &str, toml_edit::Item)]) -> String {
+pub(crate) fn with_sim(text: &str, keys: &[(&str, &str, toml_edit::Item)]) -> String {
     let mut doc: toml_edit::DocumentMut = text.parse().unwrap();
     for (table, key, v) in keys {
         if table.is_empty() {
@@ -121,11 +121,11 @@ fn tune(dir: &Path, method: &str, out: &str) -> serde_json::Value {
 
 /// What one trial of a run showed.
 #[derive(Debug, Clone, Copy)]
-struct Fig {
+pub(crate) struct Fig {
     /// RMS e_z, um.
-    ez: f64,
+    pub(crate) ez: f64,
     /// RMS e_c, um.
-    ec: f64,
+    pub(crate) ec: f64,
     /// RMS u_c, mm/s.
     uc: f64,
     /// max |tau|, cmd.
@@ -134,9 +134,9 @@ struct Fig {
     tau_hf: f64,
 }
 
-struct Run {
-    figs: Vec<Fig>,
-    refused: Option<(usize, String)>,
+pub(crate) struct Run {
+    pub(crate) figs: Vec<Fig>,
+    pub(crate) refused: Option<(usize, String)>,
 }
 
 /// `milc init` in `dir/name`, then `trials` rounds of `simulate` + `learn`
@@ -144,7 +144,7 @@ struct Run {
 /// with three digits so that the names past 99 keep their order and the
 /// guard finds each trial's predecessor), stopping at the first refusal.
 /// `config` is a file in `dir`; the reference is `dir/ref.csv`.
-fn run_loop(dir: &Path, name: &str, config: &str, method: &str, trials: usize) -> Run {
+pub(crate) fn run_loop(dir: &Path, name: &str, config: &str, method: &str, trials: usize) -> Run {
     let run = dir.join(name);
     milc_ok(
         dir,

@@ -284,8 +284,9 @@ pub struct NonRepeating {
     /// cutoff) and `above`.
     #[serde(default = "full_band")]
     pub band: String,
-    /// This trial's residual level in that band (the RMS of the band's
-    /// residual over `sqrt(1/n_now + 1/n_prev)`), um: not used for this
+    /// This trial's residual level in that band (the band's residual's
+    /// level robust to narrow lines, [`nonrepeating::robust_sigma`], over
+    /// `sqrt(1/n_now + 1/n_prev)`), um: not used for this
     /// trial (a diverging trial would raise its own allowance), but by the
     /// next ones ([`LevelSource::RecentTrials`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -361,7 +362,7 @@ pub enum Remedy {
     /// Growth within one octave: the model is wrong there; filter the
     /// update below it (`[learning] q_cutoff_hz`) or run `milc certify`.
     QFilter { below_hz: f64 },
-    /// Growth below [`nonrepeating::LOW_BAND_HZ`]: a drift that changes
+    /// Narrow growth from below [`nonrepeating::LOW_BAND_HZ`]: a drift that changes
     /// from trial to trial; average it (a lower gain, `averaging_trials`).
     LowBand { band_hz: [f64; 2] },
     /// Broadband and slow (< 2x per trial): a smaller learning gain, or `milc tune`.
@@ -691,7 +692,8 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             let residual_um = input
                 .residual
                 .as_ref()
-                .map(|r| crate::metrics::rms(&band.take(pick(r), f)) / scale * um);
+                .and_then(|r| nonrepeating::robust_sigma(&band.take(pick(r), f), input.ts))
+                .map(|v| v / scale * um);
             sigma_mm[bi][qi] = s;
             levels.push(NonRepeating {
                 signal: name.to_string(),
@@ -806,7 +808,7 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             ms_um2: v * um * um,
         }));
     }
-    let found = trend(cfg, &figures, input.history, signals.len());
+    let found = trend(cfg, &figures, input.history);
     if let Some(t) = &found {
         checks.push(GuardCheck {
             signal: t.signal.clone(),
@@ -894,7 +896,6 @@ pub fn trend(
     cfg: &GuardConfig,
     now: &[BandFigure],
     history: &[GuardReport],
-    signals: usize,
 ) -> Option<Trend> {
     let k = cfg.trend_trials;
     if history.len() + 1 < k {
@@ -913,7 +914,6 @@ pub fn trend(
     let alpha = cfg.trend_false_alarm / tests as f64;
     let threshold = nonrepeating::mann_kendall_threshold(k, alpha)?;
     let p_band = nonrepeating::mann_kendall_tail(k, threshold);
-    let _ = signals;
     // Oldest first.
     let series = |i: usize| -> Vec<f64> { window.iter().rev().map(|w| w[i].ms_um2).collect() };
     let total = |sig: &str| -> f64 {
@@ -941,18 +941,21 @@ pub fn trend(
             hits.push((i, rise, s, slope));
         }
     }
-    // The band that rose most, joined with the adjacent ones of the same
-    // signal that trend too.
+    // Where it grew: the signal's shortest run of adjacent octaves holding
+    // [`nonrepeating::LOCATED_SHARE`] of the rise of all its octaves over the
+    // window (each octave's rise its Theil-Sen slope times the window, 0 when
+    // falling), as `locate_growth` does within one trial: one octave is a
+    // narrow band, more a broadband growth.
     let &(best, _, s, slope) = hits.iter().max_by(|a, b| a.1.total_cmp(&b.1))?;
     let sig = &now[best].signal;
-    let hit = |i: usize| hits.iter().any(|h| h.0 == i) && &now[i].signal == sig;
-    let (mut lo, mut hi) = (best, best);
-    while lo > 0 && hit(lo - 1) {
-        lo -= 1;
-    }
-    while hi + 1 < now.len() && hit(hi + 1) {
-        hi += 1;
-    }
+    let idx: Vec<usize> = (0..now.len()).filter(|&i| &now[i].signal == sig).collect();
+    let rises: Vec<f64> = idx
+        .iter()
+        .map(|&i| (nonrepeating::theil_sen_slope(&series(i)) * (k - 1) as f64).max(0.0))
+        .collect();
+    let (lo, hi) = nonrepeating::shortest_span(&rises, nonrepeating::LOCATED_SHARE)
+        .map(|(a, b)| (idx[a], idx[b]))
+        .unwrap_or((best, best));
     let y: Vec<f64> = (lo..=hi).map(series).fold(vec![0.0; k], |acc, v| {
         acc.iter().zip(v).map(|(a, b)| a + b).collect()
     });
@@ -983,7 +986,7 @@ fn locate(report: &mut GuardReport, input: &GuardInput, sigma_mm: &[f64]) {
     // The trend test names its band.
     if let Some(t) = report.trend.clone() {
         let one_octave = t.band_hz[1] <= 2.0 * t.band_hz[0] || t.band_hz[1] <= 2.0;
-        report.remedy = Some(if t.band_hz[1] <= nonrepeating::LOW_BAND_HZ {
+        report.remedy = Some(if t.band_hz[0] < nonrepeating::LOW_BAND_HZ {
             Remedy::LowBand { band_hz: t.band_hz }
         } else if one_octave {
             Remedy::QFilter { below_hz: t.band_hz[0] }
@@ -1036,7 +1039,7 @@ fn locate(report: &mut GuardReport, input: &GuardInput, sigma_mm: &[f64]) {
     let sigma = sigma_mm[qi] / (n_min as f64).sqrt();
     let g = nonrepeating::locate_growth(&pick(&input.current), &pick(&prev.1), input.ts, sigma);
     report.remedy = Some(match &g {
-        Some(g) if g.narrow && g.band_hz[1] <= nonrepeating::LOW_BAND_HZ => Remedy::LowBand {
+        Some(g) if g.narrow && g.band_hz[0] < nonrepeating::LOW_BAND_HZ => Remedy::LowBand {
             band_hz: g.band_hz,
         },
         Some(g) if g.narrow => Remedy::QFilter {
@@ -1061,8 +1064,8 @@ pub fn refusal(report: &GuardReport, trial: &Path, weights: &Weights, config: &P
         .map(|c| {
             let band = match c.band.as_str() {
                 "full" => String::new(),
-                "pass" => " below Q's cutoff".to_string(),
-                "above" => " above Q's cutoff".to_string(),
+                "pass" => " in Q's pass band (below twice its cutoff)".to_string(),
+                "above" => " above Q's pass band (twice its cutoff)".to_string(),
                 b => format!(" in {b}"),
             };
             match c.against.as_str() {
@@ -1154,7 +1157,7 @@ pub fn refusal(report: &GuardReport, trial: &Path, weights: &Weights, config: &P
         Some(Remedy::LowBand { band_hz }) => (
             "learning.gain",
             format!(
-                "That is a narrow band at {:.1}-{:.1} Hz, below any Q cutoff: a slow disturbance that changes from trial to \
+                "That is a narrow band at {:.1}-{:.1} Hz, where no Q cutoff can lie below it: a slow disturbance that changes from trial to \
                  trial (thermal drift, an offset, floor vibration) being learned: average it instead: {lower}",
                 band_hz[0], band_hz[1]
             ),

@@ -239,6 +239,46 @@ pub fn band_mean_squares(x: &[f64], ts: f64, bands: &[[f64; 2]]) -> Vec<f64> {
         .collect()
 }
 
+/// The standard deviation per sample of the non-repeating part of `x`
+/// (a residual of consecutive trials, [`super::guard::GuardInput::residual`]),
+/// robust to narrow lines in it: per octave band ([`octave_bands`]) the
+/// median of its periodogram bins over `ln 2` (each bin of a noise whose
+/// spectrum is smooth across the band is its level times a unit
+/// exponential, median `ln 2`: the module doc), times the band's share of
+/// the bins, summed. A mode the model lacks grows in a few bins of one
+/// octave (a line 15 Hz wide among 380 bins of 0.67 Hz): the median does
+/// not see it, so a diverging mode does not raise its own allowance; a
+/// coloured disturbance (1-30 Hz vibration) fills its octaves and is
+/// counted. `None` for fewer than [`MIN_SAMPLES`] samples.
+pub fn robust_sigma(x: &[f64], ts: f64) -> Option<f64> {
+    if x.len() < MIN_SAMPLES {
+        return None;
+    }
+    let x = &x[..fast_len(x.len())];
+    let n = x.len();
+    let p = periodogram(x);
+    let df = 1.0 / (n as f64 * ts);
+    let mut var = 0.0;
+    for [lo, hi] in octave_bands(ts) {
+        let mut bins: Vec<f64> = p
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| {
+                let f = *k as f64 * df;
+                *k > 0 && f >= lo && f < hi
+            })
+            .map(|(_, v)| *v)
+            .collect();
+        if bins.is_empty() {
+            continue;
+        }
+        let m = bins.len() / 2;
+        let (_, med, _) = bins.select_nth_unstable_by(m, |a, b| a.total_cmp(b));
+        var += *med / std::f64::consts::LN_2 * bins.len() as f64;
+    }
+    Some((var / (n as f64 / 2.0)).sqrt())
+}
+
 /// The Mann-Kendall statistic `S = sum_{i<j} sign(y_j - y_i)` of a series
 /// (Kendall 1975, "Rank correlation methods"): `+K(K-1)/2` for a strictly
 /// rising one.
@@ -335,7 +375,7 @@ fn moving_average(x: &[f64], w: usize) -> Vec<f64> {
 
 /// The shortest index range `[lo, hi]` of non-negative `x` whose sum is at
 /// least `share` of the total (two pointers, O(n)); `None` when the total is 0.
-fn shortest_span(x: &[f64], share: f64) -> Option<(usize, usize)> {
+pub fn shortest_span(x: &[f64], share: f64) -> Option<(usize, usize)> {
     let total: f64 = x.iter().sum();
     if total <= 0.0 || !total.is_finite() {
         return None;
@@ -423,7 +463,8 @@ mod tests {
             let want: usize = count[(s + 6) as usize..].iter().sum();
             assert!((mann_kendall_tail(4, s) - want as f64 / 24.0).abs() < 1e-12, "{s}");
         }
-        assert_eq!(mann_kendall_threshold(4, 1.0 / 24.0), Some(6));
+        // S has the parity of k(k-1)/2: S >= 5 is S = 6.
+        assert_eq!(mann_kendall_threshold(4, 1.0 / 24.0), Some(5));
         assert_eq!(mann_kendall_threshold(4, 0.01), None);
     }
 
