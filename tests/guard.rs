@@ -197,7 +197,7 @@ fn a_narrow_band_growth_is_refused_and_located() {
 }
 
 #[test]
-fn a_broadband_slow_growth_asks_for_more_weight() {
+fn a_broadband_slow_growth_asks_for_a_lower_gain() {
     // A repeating broadband error (a fixed realisation of noise low-passed
     // at ~400 Hz, i.e. the learning band and beyond) growing 1.5x per trial.
     let n = 6000;

@@ -15,13 +15,26 @@
 //!
 //! **Noise is not divergence.** Each comparison allows for what does not
 //! repeat from trial to trial, estimated from the run's own data
-//! ([`super::nonrepeating`]): write the measured error of trial `j` as its
+//! ([`super::nonrepeating`]) in the band the comparison is made in: write
+//! the measured error of trial `j` as its
 //! repeating part plus non-repeating noise `n_j` (standard deviation
 //! `sigma` per sample, independent between trials). For the exact model the
 //! update's prediction of trial `j` is `e_{j-1} - H Delta_{j-1}` (eq. 9),
 //! and the trial measures `e_{j-1} - H Delta_{j-1} + n_j - n_{j-1}`: the two
 //! differ by both trials' noise, `sigma^2 (1/n_a + 1/n_b)` in mean square
-//! (`n_a`, `n_b` trials averaged in each). The update also learned trial
+//! (`n_a`, `n_b` trials averaged in each). That difference, the
+//! *residual* ([`GuardInput::residual`]), is what the level is estimated
+//! from when no repeated trials are given: it holds the noise at every
+//! frequency (a 1-30 Hz disturbance as much as encoder noise), and not
+//! what the update changed; its model error on a diverging mode is a few
+//! lines of one octave, which the per-octave median
+//! ([`nonrepeating::robust_sigma`]) does not see, and the level used is the
+//! median of the last trials' residual levels ([`LEVEL_TRIALS`]), not this
+//! trial's own. With a Q filter the level, the measured RMS and the
+//! reference are all taken in Q's pass band (below twice the cutoff), and
+//! the band above it is checked on its own the same way.
+//!
+//! The update also learned trial
 //! `j-1`'s noise and the machine plays it back (its "echo", `-H L
 //! n_{j-1}`): for the norm-optimal gain `L = (H'QH + R + S)^{-1} H'Q` the map
 //! `H L` has Q-weighted norm <= 1 (its singular values are `s^2 / (s^2 +
@@ -33,11 +46,13 @@
 //! noise being independent of the repeating error, mean squares add: the
 //! guard refuses only when the measured RMS exceeds `factor x sqrt(ref^2 +
 //! allowance^2)`, `allowance^2 = sigma^2 (1/n_a + 1/n_b) + 2 echo_c^2`, with
-//! `factor` (default 1.2) the model error it tolerates beyond that. On an
-//! axis with 0.6 um of table-encoder noise the loop settles at RMS e_z
-//! ~ 0.70 um while the model predicts 0.49 um: the allowance (~1.2 um) says
-//! the miss is noise. On a clean axis (sigma ~ 0.07 um) a growth from 0.39
-//! to 2.7 um is far beyond it.
+//! `factor` (default 1.2) the model error it tolerates beyond that.
+//!
+//! **Slow growth** passes every comparison of one trial with the last (a
+//! few per cent is within the noise): the trend test ([`trend`]) reads the
+//! octave-band mean squares of the last `trend_trials` trials from their
+//! sidecars and refuses a band that rose in (nearly) every one of them,
+//! with a false-alarm probability per trial derived in its doc.
 //!
 //! As before, missing the prediction trips only when the error also grew
 //! over the previous trial (by more than that allowance: at convergence the
@@ -45,14 +60,20 @@
 //! real machine (friction, lead error), and a first learned trial measuring
 //! 20x its prediction while improving 200x is healthy.
 //!
-//! **When it trips it says where** ([`super::nonrepeating::locate_growth`]):
-//! the band of the spectrum of the error's increase and the time span where
-//! it grew, and the remedy that fits: a growth within one octave is a band
-//! where the model is wrong (a mode it lacks, a delay): no weight helps
-//! there, a Q filter below the band does (`[learning] q_cutoff_hz`, Bristow,
-//! Tharayil & Alleyne 2006, Sect. on Q-filters), and `milc certify` on a
-//! measured FRF tells the cutoff. Only a broadband, slow growth (< 2x per
-//! trial) is what raising `ws` (and `wr`) cures.
+//! **When it trips it says where** ([`super::nonrepeating::locate_growth`],
+//! or the trend's band): the band of the error's increase and the remedy
+//! that fits. The error doubled with its shape kept: the feedforward was
+//! played with a sign or channel error. A growth within one octave is a
+//! band where the model is wrong (a mode it lacks, a delay): no weight
+//! helps there, a Q filter below the band does (`[learning] q_cutoff_hz`,
+//! Bristow, Tharayil & Alleyne 2006, Sect. on Q-filters), and `milc
+//! certify` on a measured FRF tells the cutoff. A narrow band from below
+//! [`nonrepeating::LOW_BAND_HZ`] (0-2.3 Hz: a drift) and a broadband slow
+//! growth (< 2x per trial) call for a smaller learning gain or averaging
+//! (`[learning] gain`, `averaging_trials`, `ilc::law`); a broadband fast
+//! one for the units and the model. `ws` is never the advice: it weighs
+//! the size of `f_{j+1}` in eq. (5) and pulls the feedforward towards
+//! zero.
 
 use std::path::{Path, PathBuf};
 
@@ -146,7 +167,7 @@ impl GuardConfig {
                     "guard",
                     format!(
                         "{}; the keys are factor (> 1, default 1.2), floor_um (>= 0 um, default 0: from the data), \
-                         trend_trials (>= 4, default 10), trend_false_alarm (in (0, 1), default 1e-3 per trial), \
+                         trend_trials (4 to 30, default 10), trend_false_alarm (in (0, 1), default 1e-3 per trial), \
                          trend_min_growth (>= 0, default 0.01 per trial) and trend_min_share (>= 0, default 0.05)",
                         e.message().trim()
                     ),
