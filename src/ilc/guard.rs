@@ -654,7 +654,8 @@ fn level(
 /// trial's shape for a sign flip.
 ///
 /// - Against the previous trial: growth beyond `factor x (previous +
-///   allowance)` trips.
+///   allowance)` trips, unless the previous update predicted it (the
+///   measured error within its prediction check's limit).
 /// - Against the prediction: missing `factor x (prediction + allowance)`
 ///   trips only when the error also grew over the previous trial (without
 ///   a previous trial the prediction alone decides). In the pass band (or
@@ -769,6 +770,13 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
                 .as_ref()
                 .filter(|_| band != Band::Above)
                 .and_then(|p| figure(p, None).map(|v| (p, v)));
+            // Beyond what the update itself predicted (or no prediction): a
+            // growth over the previous trial that the model predicted is the
+            // law's own trade (e.g. error moved within the trial), not a
+            // model that fails; the machine then did what the model said.
+            let unpredicted = pred.is_none_or(|(p, v)| {
+                !v.is_finite() || m > cfg.factor * v.hypot(allowance_of(p))
+            });
             for (against, r) in [("prediction", pred), ("previous_trial", prev_fig)] {
                 let Some((r, reference)) = r else { continue };
                 if !reference.is_finite() {
@@ -776,7 +784,8 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
                 }
                 let allowance = allowance_of(r);
                 let limit = cfg.factor * reference.hypot(allowance);
-                let tripped = m > limit && (against == "previous_trial" || grew);
+                let tripped = m > limit
+                    && if against == "previous_trial" { unpredicted } else { grew };
                 checks.push(GuardCheck {
                     signal: name.to_string(),
                     against: against.to_string(),
@@ -1093,7 +1102,7 @@ pub fn refusal(report: &GuardReport, trial: &Path, weights: &Weights, config: &P
                 "trend" => {
                     let t = report.trend.as_ref();
                     format!(
-                        "RMS {}{band} grew in each of the last {} trials, {} -> {} um ({:.1} % per trial; Mann-Kendall S = {} >= {}, which a stationary loop reaches with probability {:.1e} per band)",
+                        "RMS {}{band} rose over the last {} trials, {} -> {} um ({:.1} % per trial; Mann-Kendall S = {} >= {}, which a stationary loop reaches with probability {:.1e} per band)",
                         c.signal,
                         t.map_or(0, |t| t.trials),
                         short(c.reference_rms_um),
