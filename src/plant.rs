@@ -61,7 +61,8 @@ impl TwoMassParams {
         (self.k_s / self.m_table).sqrt()
     }
 
-    /// The discrete `P_x` and `P_z` at `ts` (see the module doc).
+    /// The discrete `P_x` and `P_z` at `ts` (see the module doc); `P_x`
+    /// with the factor `z^-d` of [`TwoMassParams::delay_samples`].
     ///
     /// Built in relative coordinates `[y_m, d = y_t - y_m, v_m, v_t]`, where
     /// no state depends on `y_m`: after ZOH, `xi = [d, v_m, v_t]` evolves on
@@ -112,6 +113,10 @@ impl TwoMassParams {
         bx[(3, 0)] = w_d / ts;
         let cx = DMatrix::from_row_slice(1, 4, &[0.0, 0.0, 0.0, 1.0]);
         let px = StateSpace::new(ax, bx, cx, DMatrix::zeros(1, 1), Some(ts))?;
+        let px = match self.delay_samples {
+            0 => px,
+            d => sample_delay(d, ts)?.series(&px)?,
+        };
         // P_z from W and G_d over the common denominator det(zI - A_xi).
         let w_sys = StateSpace::new(
             a_xi.clone(),
@@ -149,6 +154,21 @@ impl TwoMassParams {
         )?;
         Ok((px, pz))
     }
+}
+
+/// `z^-d` as a state space: a shift register of `d` states, `q_1[k+1] =
+/// u[k]`, `q_i[k+1] = q_{i-1}[k]`, output `q_d` (the force command of `d`
+/// samples ago, as the simulator's pipeline plays it).
+fn sample_delay(d: usize, ts: f64) -> Result<StateSpace> {
+    let mut a = DMatrix::zeros(d, d);
+    for i in 1..d {
+        a[(i, i - 1)] = 1.0;
+    }
+    let mut b = DMatrix::zeros(d, 1);
+    b[(0, 0)] = 1.0;
+    let mut c = DMatrix::zeros(1, d);
+    c[(0, d - 1)] = 1.0;
+    StateSpace::new(a, b, c, DMatrix::zeros(1, 1), Some(ts))
 }
 
 /// The discrete blocks of the loop at one sample period (eqs. 40-42).

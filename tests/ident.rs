@@ -370,6 +370,7 @@ fn axes() -> Vec<(&'static str, TwoMassParams, ControllerSection)> {
                 c_s: 6.0e-3,
                 c_motor: 3.0e-4,
                 c_table: 5.0e-4,
+                delay_samples: 0,
             },
             ControllerSection {
                 kpp: 150.0,
@@ -386,6 +387,7 @@ fn axes() -> Vec<(&'static str, TwoMassParams, ControllerSection)> {
                 c_s: 2.0e-3,
                 c_motor: 1.0e-4,
                 c_table: 1.0e-4,
+                delay_samples: 0,
             },
             ControllerSection {
                 kpp: 200.0,
@@ -865,6 +867,7 @@ fn learning_with_identified_model_within_1_5x_of_nominal() {
         c_s: 1.3 * nom.c_s,
         c_motor: 1.2 * nom.c_motor,
         c_table: 1.2 * nom.c_table,
+        delay_samples: 0,
     };
     let rec = axis_record(&truth, &cfg.controller, noisy());
     let id = ident::identify(&rec, &IdentOptions::default()).unwrap();
@@ -940,7 +943,7 @@ fn config_with(p: &TwoMassParams, ctl: &ControllerSection) -> AxisConfig {
 /// An identification record of the simulated axis: a multisine of `amp`
 /// cmd peak on every 1 Hz line from 2 Hz to `f_max` Hz added to the force
 /// command, 1 + 8 periods of 1 s, the axis holding position 0.
-fn sim_record(sim: &milc::sim::Simulator, amp: f64, f_max: f64, seed: u64) -> Record {
+pub(crate) fn sim_record(sim: &milc::sim::Simulator, amp: f64, f_max: f64, seed: u64) -> Record {
     use milc::sim::excite::{ExcitationKind, ExcitationSpec};
     let fs = 1.0 / sim.ts();
     let x = ExcitationSpec {
@@ -1065,7 +1068,7 @@ fn simulator_with_friction_frequencies_hold_damping_grows() {
 
 /// Ten MILC iterations on the simulated machine `sim` with the learning
 /// model of `cfg`'s plant; RMS `e_z` per trial, mm.
-fn milc_run_sim(sim: &milc::sim::Simulator, cfg: &AxisConfig, r_d: &[f64]) -> Vec<f64> {
+pub(crate) fn milc_run_sim(sim: &milc::sim::Simulator, cfg: &AxisConfig, r_d: &[f64]) -> Vec<f64> {
     use milc::ilc::{step::learn_step, LearningModel, Solver};
     use milc::ilc::{Method, SolverKind};
     let blocks = cfg.blocks().unwrap();

@@ -14,6 +14,7 @@ mod first_day_messages;
 mod fuzz;
 mod guard;
 mod ident;
+mod ident_delay;
 mod ident_honest;
 mod ident_modes;
 mod ilc;

@@ -45,6 +45,7 @@ fn c2d_two_mass_modes_match_closed_forms() {
         c_s: 0.0,
         c_motor: 0.0,
         c_table: 0.0,
+        delay_samples: 0,
     };
     let w_r = (p.k_s * (p.m_motor + p.m_table) / (p.m_motor * p.m_table)).sqrt();
     let w_ar = (p.k_s / p.m_table).sqrt();
@@ -210,6 +211,7 @@ fn two_mass_continuous_model_equals_newtons_law() {
         c_s: 2.146e-3,
         c_motor: 2.0e-4,
         c_table: 3.0e-4,
+        delay_samples: 0,
     };
     let sys = p.continuous();
     assert_eq!((sys.n_inputs(), sys.n_outputs()), (1, 2));

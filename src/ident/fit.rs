@@ -335,6 +335,7 @@ pub fn initial_two_mass(px: &Frf, ts: f64) -> Result<TwoMassParams> {
         c_s,
         c_motor: 0.5 * c_tot,
         c_table: 0.5 * c_tot,
+        delay_samples: 0,
     })
 }
 
@@ -380,6 +381,7 @@ fn from_theta(t: &DVector<f64>) -> TwoMassParams {
         c_s: t[3].exp(),
         c_motor: t[4].exp(),
         c_table: t[5].exp(),
+        delay_samples: 0,
     }
 }
 
@@ -512,9 +514,49 @@ pub fn fit_two_mass(px: &Frf, pz: &Frf, ts: f64) -> Result<TwoMassFit> {
     fit_two_mass_delay(px, pz, ts, false)
 }
 
-/// [`fit_two_mass`] with the delay term (`delay_s` of the result).
+/// The whole-sample delay of `P_x` in [`DELAY_RANGE_SAMPLES`] that best
+/// explains its phase, and the two-mass start read off `P_x` with that
+/// delay taken out: for each `d` the start of [`initial_two_mass`] (its
+/// masses and stiffness come from the magnitude, which no delay moves)
+/// against `P_x e^{j w d Ts}`, scored by the weighted log error. A
+/// gradient fit started at 0 sees the phase only modulo 2 pi: from
+/// `|d| w Ts > pi` at the top line on, it settles on a wrong branch
+/// (3 and 4 samples came back as -2 and -1.08 at 4 kHz with lines to
+/// 1 kHz). On the grid, a whole sample off turns the top line by `w Ts`
+/// (90 degrees at a quarter of the sample rate), so the nearest whole
+/// sample wins; the optimiser then refines the fraction from there.
+pub fn delay_grid(px: &Frf, ts: f64) -> Result<(i32, TwoMassParams)> {
+    let omega = px.omega_rad_s();
+    let mut best: Option<(f64, i32, TwoMassParams)> = None;
+    let (lo, hi) = (DELAY_RANGE_SAMPLES.0 as i32, DELAY_RANGE_SAMPLES.1 as i32);
+    for d in lo..=hi {
+        let mut g = px.clone();
+        delayed(&mut g.value, &omega, -(d as f64) * ts);
+        let Ok(s) = initial_two_mass(&g, ts) else {
+            continue;
+        };
+        let Ok((m, _)) = two_mass_frf_at(&s, ts, &omega, &[]) else {
+            continue;
+        };
+        let c = log_cost(&g, &m);
+        if c.is_finite() && best.as_ref().is_none_or(|b| c < b.0) {
+            best = Some((c, d, s));
+        }
+    }
+    match best {
+        Some((_, d, s)) => Ok((d, s)),
+        None => Ok((0, initial_two_mass(px, ts)?)),
+    }
+}
+
+/// [`fit_two_mass`] with the delay term (`delay_s` of the result), started
+/// from [`delay_grid`]'s whole sample.
 pub fn fit_two_mass_delay(px: &Frf, pz: &Frf, ts: f64, fit_delay: bool) -> Result<TwoMassFit> {
-    let start = initial_two_mass(px, ts)?;
+    let (d0, start) = if fit_delay {
+        delay_grid(px, ts)?
+    } else {
+        (0, initial_two_mass(px, ts)?)
+    };
     let (omega_px, omega_pz) = (px.omega_rad_s(), pz.omega_rad_s());
     #[allow(clippy::type_complexity)]
     let mut best: Option<(f64, DVector<f64>, usize, DVector<f64>, DVector<f64>)> = None;
@@ -527,7 +569,7 @@ pub fn fit_two_mass_delay(px: &Frf, pz: &Frf, ts: f64, fit_delay: bool) -> Resul
         let mut lo = theta.add_scalar(-25.0);
         let mut hi = theta.add_scalar(25.0);
         if fit_delay {
-            theta = theta.push(0.0);
+            theta = theta.push(d0 as f64);
             lo = lo.push(DELAY_RANGE_SAMPLES.0);
             hi = hi.push(DELAY_RANGE_SAMPLES.1);
         }

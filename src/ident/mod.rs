@@ -116,8 +116,9 @@ pub struct Identification {
     /// Fit errors over the lines the fit used.
     pub px_error: FitError,
     pub pz_error: FitError,
-    /// The fitted pure delay of `P_x`, s (0 when not fitted), applied on
-    /// top of the `[plant]` (the two-mass fit).
+    /// The fitted pure delay of `P_x`, s (0 when not fitted): for the
+    /// two-mass fit, its whole samples are the `[plant]`'s `delay_samples`
+    /// and the rest is applied on top ([`delay_on_top`]).
     pub delay_s: f64,
     /// For a transfer-function fit: the whole-sample delay that is part of
     /// `P_x`'s transfer function, s.
@@ -137,6 +138,28 @@ pub struct Identification {
     pub tf_converged: Option<(bool, bool)>,
     /// Human-readable warnings (low coherence, poor fit, biased estimate).
     pub warnings: Vec<String>,
+}
+
+/// The whole samples of a fitted delay a two-mass `[plant]` carries
+/// (`delay_samples`): the nearest whole sample, 0 for an advance (the
+/// model cannot run ahead of its input). The fraction is reported with
+/// the delay and, for the fit error and the figure, applied on top
+/// ([`delay_on_top`]).
+pub fn whole_delay_samples(samples: f64) -> usize {
+    if samples.is_finite() && samples > 0.5 {
+        samples.round() as usize
+    } else {
+        0
+    }
+}
+
+/// The part of the fitted delay `delay_s` that the `[plant]` does not
+/// carry itself, s.
+pub fn delay_on_top(plant: &PlantConfig, delay_s: f64, ts: f64) -> f64 {
+    match plant {
+        PlantConfig::TwoMass(p) => delay_s - p.delay_samples as f64 * ts,
+        _ => delay_s,
+    }
 }
 
 /// How a fit error compares with what the data can show: the RMS
@@ -259,8 +282,10 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
                     }
                 ));
             }
+            let mut params = f.params;
+            params.delay_samples = whole_delay_samples(f.delay_s / ts);
             (
-                PlantConfig::TwoMass(f.params),
+                PlantConfig::TwoMass(params),
                 Some(f.start),
                 fit::two_mass_modes(&f.params),
                 f.delay_s,
@@ -303,7 +328,7 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
         }
     };
     let (mut a, _) = plant_frf(&plant, ts, &fit_px.omega_rad_s())?;
-    fit::delayed(&mut a, &fit_px.omega_rad_s(), delay_s);
+    fit::delayed(&mut a, &fit_px.omega_rad_s(), delay_on_top(&plant, delay_s, ts));
     let (_, b) = plant_frf(&plant, ts, &fit_pz.omega_rad_s())?;
     if a.iter()
         .chain(&b)
@@ -543,7 +568,8 @@ impl Identification {
     /// fitted delay of `P_x`: what the fit error and the figure compare.
     pub fn model_frf(&self, omega_rad_s: &[f64]) -> Result<fit::FrfPair> {
         let (mut a, b) = plant_frf(&self.plant, self.frfs.ts, omega_rad_s)?;
-        fit::delayed(&mut a, omega_rad_s, self.delay_s);
+        let on_top = delay_on_top(&self.plant, self.delay_s, self.frfs.ts);
+        fit::delayed(&mut a, omega_rad_s, on_top);
         Ok((a, b))
     }
 

@@ -62,7 +62,22 @@ pub struct TwoMassParams {
     pub c_s: f64,
     pub c_motor: f64,
     pub c_table: f64,
+    /// Whole samples between the force command and the force acting on the
+    /// axis (converter, bus and computation delays): `P_x` gets a factor
+    /// `z^-d` (`P_z = G_t / G_m` does not change: the delay cancels). The
+    /// model, the learning and the simulator all carry it. Default 0;
+    /// `milc identify` writes what it fitted.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub delay_samples: usize,
 }
+
+fn is_zero(v: &usize) -> bool {
+    *v == 0
+}
+
+/// Largest `delay_samples` of a two-mass plant: each sample is a state of
+/// the learning model; a drive's delays are a few to twenty samples.
+pub const MAX_DELAY_SAMPLES: usize = 1000;
 
 /// A discrete transfer function, coefficients in descending powers of z.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -112,6 +127,16 @@ impl PlantConfig {
                 nonneg("plant.c_s", p.c_s)?;
                 nonneg("plant.c_motor", p.c_motor)?;
                 nonneg("plant.c_table", p.c_table)?;
+                if p.delay_samples > MAX_DELAY_SAMPLES {
+                    return Err(Error::config(
+                        path,
+                        "plant.delay_samples",
+                        format!(
+                            "must be at most {MAX_DELAY_SAMPLES} samples, found {}",
+                            p.delay_samples
+                        ),
+                    ));
+                }
                 let w_res = (p.k_s * (p.m_motor + p.m_table) / (p.m_motor * p.m_table)).sqrt();
                 let rates = [
                     (

@@ -235,6 +235,7 @@ impl Mismatch {
             c_s: p.c_s * self.c_s,
             c_motor: p.c_motor * self.c_motor,
             c_table: p.c_table * self.c_table,
+            delay_samples: p.delay_samples,
         }
     }
 }

@@ -19,7 +19,7 @@
 //!    plus the friction feedforward from the reference velocity (Section
 //!    5.2) and, for identification records, the excitation `x[k]`;
 //! 6. hold `F[k]` over `[k Ts, (k+1) Ts)` (zero-order hold, no extra delay;
-//!    with `delay_samples = d` the axis gets `F[k-d]` instead, `F` = 0
+//!    with `delay_samples = d`, the `[plant]`'s plus `[simulation]`'s, the axis gets `F[k-d]` instead, `F` = 0
 //!    before the start) and integrate the physics to `(k+1) Ts`.
 //!
 //! With every effect off ([`SimulationConfig::ideal`]) the physics between
@@ -313,7 +313,9 @@ impl Simulator {
         let mut state = [0.0f64; NX];
         state[..3].fill(p0);
         // The commands still in the computation/amplifier pipeline.
-        let delay = self.sim.delay_samples;
+        // The plant's own delay (the model knows it) and the one only the
+        // simulated machine has.
+        let delay = self.sim.delay_samples + self.truth.delay_samples;
         let mut pipeline = std::collections::VecDeque::from(vec![0.0; delay]);
         let mut xi = 0.0;
         let mut prev_ym = p0;
