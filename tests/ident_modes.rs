@@ -228,3 +228,47 @@ fn parameter_at_bound_is_named_with_its_meaning() {
         );
     }
 }
+
+/// Issue 20: a lightly damped mode among the distortion lines of an
+/// odd-odd record (lines 1, 5, 9, ... Hz excited: 4 Hz apart). Fixtures of
+/// 15 % of the table mass at 230 and 280 Hz with damping 0.01 couple to
+/// modes near 251 and 305 Hz whose half-power half-width `z f` (about 3 Hz)
+/// is narrower than the excited lines' spacing: the excited lines alone
+/// do not resolve them (before, such a candidate was dropped), the
+/// non-excited lines, 1 Hz apart, show their peak. Each found within 2 %
+/// of the physics (the residual fit on lines 4 Hz apart places a peak of
+/// half-width 3 Hz to a fraction of it, well under 1 %), with a damping
+/// within a factor 2 of the fixture's, nothing else reported, and the
+/// y_m distortion level printed.
+#[test]
+fn mode_among_the_distortion_lines_is_found() {
+    let dir = tempfile::tempdir().unwrap();
+    for freq in [230.0, 280.0] {
+        let zeta = 0.01;
+        let cfg = machine(dir.path(), 0.15, freq, zeta, 0, None);
+        let truth = true_extra_mode(&cfg);
+        assert!(zeta * truth < 4.0, "not narrower than the excited spacing");
+        let rec = dir.path().join(format!("m{freq}.csv"));
+        simulate(&cfg, &rec, &["--excite", "odd-odd", "--periods", "6"]);
+        let v = identify_json(&[rec.to_str().unwrap(), "-c", cfg.to_str().unwrap()]);
+        let found = modes(&v);
+        assert!(
+            found.len() == 1 && (found[0] / truth - 1.0).abs() <= 0.02,
+            "{freq} Hz fixture: coupled mode {truth:.1} Hz, reported {found:?}"
+        );
+        let z = f(&v["unmodelled_damping"][0]);
+        assert!((0.5 * zeta..=2.0 * zeta).contains(&z), "damping {z}");
+        let o = common::milc_cmd()
+            .arg("identify")
+            .arg(&rec)
+            .arg("-c")
+            .arg(&cfg)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            text.contains("distortion  y_m non-excited odd  lines"),
+            "{text}"
+        );
+    }
+}

@@ -64,25 +64,41 @@ pub(crate) fn excited_lines(frfs: &FrfSet, df: f64) -> Vec<usize> {
         .collect()
 }
 
-/// Mean power of the [`FLOOR_LINES`] non-excited lines nearest to `k`.
-fn floor_at(spec: &[Complex<f64>], quiet: &[usize], k: usize) -> f64 {
-    let i = quiet.partition_point(|&q| q < k);
-    let (mut lo, mut hi) = (i, i);
-    let mut sum = 0.0;
-    let mut n = 0;
-    while n < FLOOR_LINES && (lo > 0 || hi < quiet.len()) {
-        let take_lo = hi >= quiet.len() || (lo > 0 && k - quiet[lo - 1] <= quiet[hi] - k);
-        let q = if take_lo {
-            lo -= 1;
-            quiet[lo]
-        } else {
-            hi += 1;
-            quiet[hi - 1]
-        };
-        sum += spec[q].norm_sqr();
-        n += 1;
+/// The non-excited lines (1 .. below Nyquist: DC holds the offset, Nyquist
+/// is real-valued) whose distortion can fall on the excited lines. In an
+/// odd design (every excited line an odd multiple of their gcd `g`) only
+/// the odd multiples of `g`: an even nonlinearity puts its distortion on
+/// the even lines only (Pintelon & Schoukens §4.2.4), so even-line
+/// distortion is no uncertainty of the odd excited lines. Otherwise every
+/// non-excited line.
+pub(crate) fn same_class_quiet(excited: &[usize], period: usize) -> Vec<usize> {
+    let top = period.div_ceil(2);
+    let g = excited.iter().fold(0, |a, &k| gcd(a, k));
+    let odd = g > 0 && excited.iter().all(|&k| (k / g) % 2 == 1);
+    let left_out_inside = excited
+        .windows(2)
+        .any(|w| w[1] - w[0] > g.max(1));
+    (1..top)
+        .filter(|k| excited.binary_search(k).is_err())
+        .filter(|&k| !(odd && left_out_inside) || (k % g == 0 && (k / g) % 2 == 1))
+        .collect()
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 {
+        a
+    } else {
+        gcd(b, a % b)
     }
-    sum / n.max(1) as f64
+}
+
+/// Mean power of the [`FLOOR_LINES`] non-excited lines nearest to `k`, as
+/// their median over ln 2 (the median of exponentially distributed line
+/// powers is ln 2 times their mean): a lightly damped mode that lifts one
+/// or two distortion lines near it does not lift the floor of the excited
+/// lines around it, which would hide the mode's own misfit there.
+fn robust_floor_at(spec: &[Complex<f64>], quiet: &[usize], k: usize) -> f64 {
+    median_floor_at(spec, quiet, k) / std::f64::consts::LN_2
 }
 
 /// The median power of the [`FLOOR_LINES`] non-excited lines nearest to `k`.
@@ -141,11 +157,7 @@ pub fn floor(rec: &Record, frfs: &FrfSet) -> Result<Option<Floor>> {
     let df = 1.0 / (period as f64 * ts);
     let starts: Vec<usize> = (1..=blocks).map(|b| b * period).collect();
     let excited = excited_lines(frfs, df);
-    // Lines 1 .. below Nyquist (DC holds the offset, Nyquist is real-valued).
-    let top = period.div_ceil(2);
-    let quiet: Vec<usize> = (1..top)
-        .filter(|k| excited.binary_search(k).is_err())
-        .collect();
+    let quiet = same_class_quiet(&excited, period);
     if quiet.is_empty() {
         return Ok(None);
     }
@@ -160,8 +172,8 @@ pub fn floor(rec: &Record, frfs: &FrfSet) -> Result<Option<Floor>> {
         (0..excited.len())
             .map(|i| {
                 let k = excited[i];
-                let a = floor_at(out, &quiet, k) / signal_power(out, &excited, i);
-                let b = floor_at(inp, &quiet, k) / signal_power(inp, &excited, i);
+                let a = robust_floor_at(out, &quiet, k) / signal_power(out, &excited, i);
+                let b = robust_floor_at(inp, &quiet, k) / signal_power(inp, &excited, i);
                 (a + b).sqrt()
             })
             .collect()

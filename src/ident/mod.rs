@@ -233,6 +233,34 @@ pub fn fit_lines(f: &Frf) -> Frf {
     f.select(|k| f.coherence[k] >= cut)
 }
 
+/// The non-excited lines of `P_x` and `P_z` by class, over the fitted
+/// model's magnitude there ([`unmodelled::QuietLines`]); none without
+/// the evidence of a design that leaves lines out.
+fn quiet_lines(
+    plant: &PlantConfig,
+    ts: f64,
+    ev: Option<&Evidence>,
+) -> Result<(Vec<unmodelled::QuietLines>, Vec<unmodelled::QuietLines>)> {
+    let Some(ev) = ev else {
+        return Ok((vec![], vec![]));
+    };
+    let over_model = |lines: &[(f64, f64)], px: bool| -> Result<unmodelled::QuietLines> {
+        let omega: Vec<f64> = lines.iter().map(|(f, _)| 2.0 * std::f64::consts::PI * f).collect();
+        let (a, b) = plant_frf(plant, ts, &omega)?;
+        let m = if px { a } else { b };
+        Ok(lines
+            .iter()
+            .zip(&m)
+            .filter(|(_, g)| g.norm() > 0.0 && g.norm().is_finite())
+            .map(|(&(f, v), g)| (f, v / g.norm()))
+            .collect())
+    };
+    Ok((
+        vec![over_model(&ev.px_odd, true)?, over_model(&ev.px_even, true)?],
+        vec![over_model(&ev.pz_odd, false)?, over_model(&ev.pz_even, false)?],
+    ))
+}
+
 /// Estimate the FRFs, fit the model, collect the modes and warnings.
 pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
     let frfs = frf::estimate(rec, &opts.frf)?;
@@ -370,13 +398,15 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
         on_lines(fl.as_ref().map(|f| &f.px_rel), &fit_px),
         on_lines(fl.as_ref().map(|f| &f.pz_rel), &fit_pz),
     );
-    let mut um = unmodelled::find("P_x", &fit_px, &a, fl_px.as_deref(), &known);
+    let (q_px, q_pz) = quiet_lines(&plant, ts, evidence.as_ref())?;
+    let mut um = unmodelled::find("P_x", &fit_px, &a, fl_px.as_deref(), &known, &q_px);
     um.extend(unmodelled::find(
         "P_z",
         &fit_pz,
         &b,
         fl_pz.as_deref(),
         &known,
+        &q_pz,
     ));
     let unmodelled = unmodelled::merge(um);
     for m in &unmodelled {
@@ -585,7 +615,8 @@ impl Identification {
                 .collect();
             let noise_rel = (!s.is_empty() && s.len() == lines.len())
                 .then(|| (s.iter().map(|v| v * v).sum::<f64>() / s.len() as f64).sqrt());
-            let distortion_rel = out.and_then(Evidence::distortion_rel);
+            let design = self.evidence.as_ref().map_or(noise::Design::Full, |e| e.design);
+            let distortion_rel = out.and_then(|s| Evidence::distortion_rel(s, design));
             let explained = match (noise_rel, distortion_rel) {
                 (None, None) => None,
                 (n, d) => {

@@ -109,8 +109,14 @@ impl Evidence {
     /// approximation cannot explain, at the excited lines as well (P&S
     /// §3.4: for a random-phase multisine the stochastic distortion at
     /// the excited lines has the level of the non-excited ones).
-    pub fn distortion_rel(s: &SignalLevels) -> Option<f64> {
-        let p: f64 = [s.odd, s.even]
+    ///
+    /// In an odd design only the odd lines count: the excited lines are
+    /// odd, and an even nonlinearity puts its distortion on the even lines
+    /// only (P&S §4.2.4), so the even lines' level is no error of the odd
+    /// excited ones.
+    pub fn distortion_rel(s: &SignalLevels, design: Design) -> Option<f64> {
+        let even = if design == Design::Odd { None } else { s.even };
+        let p: f64 = [s.odd, even]
             .iter()
             .flatten()
             .filter(|l| l.above_noise)

@@ -77,6 +77,9 @@ pub const MAX_LINE_SD: f64 = 0.5;
 /// Candidates tried per FRF and round; rounds per FRF.
 const CANDIDATES: usize = 5;
 const ROUNDS: usize = 3;
+/// Starts taken per class of non-excited lines: where they stand out most
+/// from the lines around them ([`quiet_peaks`]).
+const QUIET_SEEDS: usize = 2;
 
 /// A mode found in the residual of one FRF.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -191,14 +194,109 @@ fn mode_of(wn: f64, z: f64) -> Mode {
     }
 }
 
+/// A mode's peak in the non-excited lines, relative to the lines around
+/// it, at least this (power ratio, 6 dB) confirms a candidate too narrow
+/// for the excited lines (see [`confirmed_by_quiet_lines`]). A fixture
+/// mode at 250 Hz (damping 0.011, lines 1 Hz apart) lifted its two
+/// nearest odd lines 8 dB.
+pub const QUIET_PEAK: f64 = 4.0;
+
+/// The non-excited lines of one class (odd or even) of an FRF's output,
+/// in the FRF's units over the model's magnitude at each line: `(Hz,
+/// |Y_q| / |U_local| / |G_model(f_q)|)`. Nonlinear distortion and noise
+/// that enter before the plant pass its dynamics like the excitation does;
+/// divided by the model, they are flat where the model is right and
+/// show a mode the model lacks as a peak.
+pub type QuietLines = Vec<(f64, f64)>;
+
+/// Whether the non-excited lines show a resonance at `fp` (Hz) with
+/// half-power half-width `hw = z fp`: in one class, the mean power of the
+/// lines within `max(hw, df0)` of `fp` is at least [`QUIET_PEAK`] times
+/// the mean power of the lines 3 to 15 half-widths away (estimated from
+/// their median over ln 2, the median of exponentially distributed line
+/// powers, so that another peak in the ring does not lift it). Without a
+/// mode the near lines' mean power reaches 4 times the ring's with
+/// probability `P(Gamma(2) >= 8)` = 3e-3 for two lines (less for more):
+/// this is no test on its own but tells a peak the non-excited lines
+/// show from one or two outlying excited lines; the candidate must pass
+/// the F-test besides.
+pub fn confirmed_by_quiet_lines(quiet: &[QuietLines], fp: f64, hw: f64, df0: f64) -> bool {
+    quiet.iter().any(|lines| {
+        let near: Vec<f64> = lines
+            .iter()
+            .filter(|(f, _)| (f - fp).abs() <= hw.max(df0))
+            .map(|(_, r)| r * r)
+            .collect();
+        let mut ring: Vec<f64> = lines
+            .iter()
+            .filter(|(f, _)| {
+                let d = (f - fp).abs();
+                d >= 3.0 * hw && d <= 15.0 * hw.max(df0)
+            })
+            .map(|(_, r)| r * r)
+            .collect();
+        if near.len() < 2 || ring.len() < 6 {
+            return false;
+        }
+        ring.sort_by(|a, b| a.total_cmp(b));
+        let base = ring[ring.len() / 2] / std::f64::consts::LN_2;
+        let peak = near.iter().sum::<f64>() / near.len() as f64;
+        base > 0.0 && peak >= QUIET_PEAK * base
+    })
+}
+
+/// Frequencies where the non-excited lines of a class stand out most from
+/// their neighbours (power over the median of the 15 lines on either
+/// side), [`QUIET_SEEDS`] per class: a mode among the distortion lines,
+/// narrower than the excited lines' spacing, lifts them there while the
+/// slope of the excited lines' residual, which picks the other starts,
+/// may not point at it.
+fn quiet_peaks(quiet: &[QuietLines]) -> Vec<f64> {
+    let mut out = Vec::new();
+    for lines in quiet {
+        let p: Vec<f64> = lines.iter().map(|(_, r)| r * r).collect();
+        let mut score: Vec<(f64, f64)> = (0..p.len())
+            .filter_map(|i| {
+                let lo = i.saturating_sub(15);
+                let hi = (i + 16).min(p.len());
+                let mut around: Vec<f64> = (lo..hi).filter(|&j| j != i).map(|j| p[j]).collect();
+                if around.len() < 10 {
+                    return None;
+                }
+                around.sort_by(|a, b| a.total_cmp(b));
+                let m = around[around.len() / 2];
+                (m > 0.0).then(|| (p[i] / m, lines[i].0))
+            })
+            .collect();
+        score.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let mut taken: Vec<f64> = Vec::new();
+        for (_, f) in score {
+            if taken.len() == QUIET_SEEDS {
+                break;
+            }
+            if taken.iter().all(|t| (t - f).abs() > 10.0) {
+                taken.push(f);
+            }
+        }
+        out.extend(taken);
+    }
+    out
+}
+
 /// Resonances in the residual of `meas` against `model` (values at the
-/// lines of `meas`) that are not near `known` modes (module doc).
+/// lines of `meas`) that are not near `known` modes (module doc). `quiet`:
+/// the output's non-excited lines by class ([`QuietLines`]), which
+/// resolve a mode narrower than the excited lines' spacing (an odd-odd
+/// design excites every fourth line): such a candidate is kept when its
+/// half-power band spans two lines of the record's own grid and the
+/// non-excited lines show its peak ([`confirmed_by_quiet_lines`]).
 pub fn find(
     name: &'static str,
     meas: &Frf,
     model: &[Complex<f64>],
     floor_rel: Option<&[f64]>,
     known: &[Mode],
+    quiet: &[QuietLines],
 ) -> Vec<UnmodelledMode> {
     let n = meas.len();
     if n < 12 {
@@ -242,8 +340,22 @@ pub fn find(
         .map(|(g, m)| (g / m).ln())
         .collect();
     let (f_lo, f_hi) = (meas.freq_hz[0], meas.freq_hz[n - 1]);
+    // The record's own line spacing: the finest step between any two of
+    // its lines, excited or not.
+    let df0 = {
+        let mut all: Vec<f64> = meas.freq_hz.clone();
+        all.extend(quiet.iter().flatten().map(|(f, _)| *f));
+        all.sort_by(|a, b| a.total_cmp(b));
+        all.windows(2)
+            .map(|p| p[1] - p[0])
+            .filter(|d| *d > 1e-9)
+            .fold(df, f64::min)
+    };
     let d2 = (2 * n - 4) as f64;
-    let f_crit = f4_critical(ALPHA / (2 * CANDIDATES * ROUNDS) as f64, d2);
+    let f_crit = f4_critical(
+        ALPHA / (2 * (CANDIDATES + 2 * QUIET_SEEDS) * ROUNDS) as f64,
+        d2,
+    );
     let near_known = |f: f64, list: &[Mode]| {
         list.iter()
             .any(|m| (f - m.freq_hz).abs() < (10.0 * m.damping.abs() * m.freq_hz).max(2.0 * df))
@@ -269,10 +381,17 @@ pub fn find(
                 break;
             }
         }
+        let mut starts: Vec<f64> = picked.iter().map(|&k| omega[k]).collect();
+        starts.extend(
+            quiet_peaks(quiet)
+                .into_iter()
+                .filter(|&f| f >= f_lo && f <= f_hi && !near_known(f, known))
+                .filter(|&f| found.iter().all(|m: &UnmodelledMode| (m.mode.freq_hz - f).abs() > 3.0 * df))
+                .map(|f| TWO_PI * f),
+        );
         let mut best: Option<(f64, DVector<f64>)> = None;
-        for &k in &picked {
+        for &wp in &starts {
             for ratio in [0.95, 1.05] {
-                let wp = omega[k];
                 let t0 =
                     DVector::from_vec(vec![wp.ln(), 0.02f64.ln(), (wp * ratio).ln(), 0.02f64.ln()]);
                 let p = Problem {
@@ -289,8 +408,11 @@ pub fn find(
                 // Resolved: its half-power band 2 z f spans at least two line
                 // spacings (three lines), else its four parameters fit one or
                 // two outlying lines and the F-test's premise fails.
+                let hw = t[1].exp() * fp;
+                let resolved = hw >= df
+                    || (hw >= df0 && confirmed_by_quiet_lines(quiet, fp, hw, df0));
                 let valid = t[1].exp() <= MAX_MODE_DAMPING
-                    && t[1].exp() * fp >= df
+                    && resolved
                     && fp >= f_lo
                     && fp <= f_hi
                     && !near_known(fp, known);
