@@ -270,8 +270,10 @@ fn every_axis_has_its_unit() {
         .collect();
     assert_eq!(y_titles.len(), 6, "{y_titles:?}");
     for want in [
-        "|P_x| [dB re 1 (mm/s)/cmd]",
-        "|P_z| [dB re 1 mm/mm]",
+        // The bench record is in A and rad, and no config maps it to cmd and
+        // mm: the axes say the units are the record's own.
+        "|P_x| [dB re 1 (y_m/s)/tau, as recorded]",
+        "|P_z| [dB re 1 y_t/y_m, as recorded]",
         "phase [deg]",
         "coherence [-]",
     ] {

@@ -248,3 +248,49 @@ fn simulated_extra_mode_and_delay_are_found() {
     let d = f(&v["delay_samples"]);
     assert!(d.abs() <= 0.2, "delay {d} samples on an axis without delay");
 }
+
+/// Issue 20: a record read without a configuration is in its own units
+/// (the bench record: A and rad), and the text and the written `[plant]`
+/// say so instead of offering it for pasting into an axis config (in
+/// cmd and mm); with a configuration, cmd and mm.
+#[test]
+fn units_are_named_from_the_record_without_a_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("plant.toml");
+    let o = common::milc_cmd()
+        .arg("identify")
+        .arg(common::data_dir().join("twomass_multisine_a.csv"))
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("units       as recorded: tau -> y_m"), "{text}");
+    let plant = std::fs::read_to_string(&out).unwrap();
+    assert!(!plant.contains("paste into an axis config"), "{plant}");
+    assert!(plant.contains("units as recorded"), "{plant}");
+    // The written section still reads as a [plant] (same numbers).
+    assert!(plant.contains("kind = \"two_mass\""), "{plant}");
+    // A simulated record read through a config: milc's units.
+    let cfg = common::root().join("configs/axis_x.toml");
+    let rec = dir.path().join("ms.csv");
+    let s = common::milc_cmd()
+        .args(["simulate", "--excite", "multisine", "--periods", "3", "-c"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&rec)
+        .output()
+        .unwrap();
+    assert!(s.status.success());
+    let o = common::milc_cmd()
+        .arg("identify")
+        .arg(&rec)
+        .arg("-c")
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("units       cmd and mm"), "{text}");
+    assert!(text.contains("paste into an axis config"), "{text}");
+}

@@ -149,16 +149,21 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     };
     let id = ident::identify(&rec, &opts)
         .with_context(|| format!("identifying {}", a.record.display()))?;
+    let units = if cfg.is_some() {
+        ident::RecordUnits::Machine
+    } else {
+        ident::RecordUnits::AsRecorded
+    };
     let mut toml_text = format!(
-        "# identified by `milc identify {}`; paste into an axis config\n{}",
-        a.record.display(),
+        "{}\n{}",
+        units.plant_header(&a.record.display().to_string()),
         ident::plant_toml(&id.plant)?
     );
     if !toml_text.ends_with('\n') {
         toml_text.push('\n');
     }
     let svg = match &a.plot {
-        Some(_) => Some(ident::plot::bode_svg(&id)?),
+        Some(_) => Some(ident::plot::bode_svg(&id, units)?),
         None => None,
     };
     let frf = match &a.frf {
@@ -173,7 +178,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     };
     let out = match a.format {
         Format::Json => serde_json::to_string_pretty(&id.summary())? + "\n",
-        Format::Text => text_report(&a, &id, cfg.as_ref(), &toml_text),
+        Format::Text => text_report(&a, &id, cfg.as_ref(), units, &toml_text),
     };
     for w in &id.warnings {
         note!("milc: warning: {w}");
@@ -207,6 +212,7 @@ fn text_report(
     a: &Args,
     id: &ident::Identification,
     cfg: Option<&MachineConfig>,
+    units: ident::RecordUnits,
     toml_text: &str,
 ) -> String {
     let mut s = String::new();
@@ -230,6 +236,7 @@ fn text_report(
     );
     let _ = writeln!(s, "averaging   {kind}: {blocks} blocks of {len} samples");
     let _ = writeln!(s, "reference   {reference}");
+    let _ = writeln!(s, "units       {}", units.describe());
     let _ = writeln!(
         s,
         "lines       {} excited, {:.2} .. {:.2} Hz",

@@ -59,6 +59,58 @@ pub fn read_record(
     }
 }
 
+/// The units a record's signals are in, as `identify` names them. A
+/// record says nothing of its units; only a configuration maps them to
+/// milc's cmd and mm (SPEC "Files"). Without one, the FRFs and the
+/// two-mass parameters are in whatever the record holds (the bench record
+/// `data/twomass_multisine_a.csv` is in A and rad: `P_x` in (rad/s)/A,
+/// masses in A s^2/rad), and are named so.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RecordUnits {
+    /// A configuration reads the record: cmd and mm.
+    Machine,
+    /// No configuration maps them: as recorded, `tau -> y_m`.
+    AsRecorded,
+}
+
+impl RecordUnits {
+    /// `P_x`'s unit, for the Bode axis.
+    pub fn px(self) -> &'static str {
+        match self {
+            RecordUnits::Machine => "(mm/s)/cmd",
+            RecordUnits::AsRecorded => "(y_m/s)/tau, as recorded",
+        }
+    }
+
+    /// `P_z`'s unit, for the Bode axis.
+    pub fn pz(self) -> &'static str {
+        match self {
+            RecordUnits::Machine => "mm/mm",
+            RecordUnits::AsRecorded => "y_t/y_m, as recorded",
+        }
+    }
+
+    /// One line for the text report.
+    pub fn describe(self) -> &'static str {
+        match self {
+            RecordUnits::Machine => "cmd and mm (the configuration's): P_x in (mm/s)/cmd, masses in cmd s^2/mm",
+            RecordUnits::AsRecorded => "as recorded: tau -> y_m (no configuration maps them to cmd and mm): P_x in (y_m unit/s)/(tau unit), e.g. (rad/s)/A; masses in tau s^2/y_m, e.g. A s^2/rad",
+        }
+    }
+
+    /// The comment above the written `[plant]` section.
+    pub fn plant_header(self, record: &str) -> String {
+        match self {
+            RecordUnits::Machine => {
+                format!("# identified by `milc identify {record}`; paste into an axis config")
+            }
+            RecordUnits::AsRecorded => format!(
+                "# identified by `milc identify {record}`; units as recorded (tau -> y_m, e.g. A -> rad), not cmd and mm: an axis config needs the record in its units (identify -c with a [trace] mapping)"
+            ),
+        }
+    }
+}
+
 /// Below this coherence a line is called noisy in the warnings.
 pub const LOW_COHERENCE: f64 = 0.8;
 /// Lines below this coherence are left out of the parametric fit (and of

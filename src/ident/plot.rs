@@ -1,6 +1,7 @@
 //! The Bode figure of `milc identify --plot` (like the paper's Fig. 7):
 //! for `P_x` (left) and `P_z` (right), magnitude in dB (re 1 (mm/s)/cmd
-//! and 1 mm/mm), phase in degrees
+//! and 1 mm/mm with a configuration, else in the record's own units, see
+//! [`RecordUnits`]), phase in degrees
 //! and coherence, against frequency on a log axis; measured lines as dots,
 //! the fitted model as a line on a dense grid (so that a mode the fit puts
 //! between two lines shows), one legend under the panels. SVG only (plotters' svg backend: pure Rust, no
@@ -10,7 +11,7 @@ use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
-use super::{Frf, Identification};
+use super::{Frf, Identification, RecordUnits};
 use crate::error::{Error, Result};
 use crate::figure::{draw_row, split_bottom, LegendEntry, Mark};
 
@@ -140,8 +141,8 @@ struct Levels {
     points: Vec<(f64, f64)>,
 }
 
-/// The Bode figure as SVG text.
-pub fn bode_svg(id: &Identification) -> Result<String> {
+/// The Bode figure as SVG text, its magnitude axes in `units`.
+pub fn bode_svg(id: &Identification, units: RecordUnits) -> Result<String> {
     let fl = &id.frfs.px.freq_hz;
     let (f0, f1) = (fl[0], *fl.last().unwrap());
     // Dense log grid for the model lines.
@@ -170,14 +171,20 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
             .collect();
         let xr = || (f0..f1).log_scale().with_key_points(keys.clone());
         for (col, (name, mag_unit, meas, model)) in [
-            // tau in cmd and y_m in mm (SPEC "Files"): v_m in mm/s.
+            // tau in cmd and y_m in mm with a configuration (SPEC
+            // "Files"), else as recorded.
             (
                 "P_x: tau -> v_m",
-                "|P_x| [dB re 1 (mm/s)/cmd]",
+                format!("|P_x| [dB re 1 {}]", units.px()),
                 &id.frfs.px,
                 &mx,
             ),
-            ("P_z: y_m -> y_t", "|P_z| [dB re 1 mm/mm]", &id.frfs.pz, &mz),
+            (
+                "P_z: y_m -> y_t",
+                format!("|P_z| [dB re 1 {}]", units.pz()),
+                &id.frfs.pz,
+                &mz,
+            ),
         ]
         .into_iter()
         .enumerate()
@@ -293,7 +300,7 @@ pub fn bode_svg(id: &Identification) -> Result<String> {
                         100.0 * e.rel_rms_coh
                     )
                 },
-                mag_unit,
+                &mag_unit,
                 xr(),
                 yr_mag,
                 &mag,
