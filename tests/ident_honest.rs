@@ -17,6 +17,13 @@ pub(crate) fn identify_json(args: &[&str]) -> Value {
     )
 }
 
+/// `milc identify` with `args`: its text report (stdout), after success.
+pub(crate) fn identify_text(args: &[&std::ffi::OsStr]) -> String {
+    let o = common::milc_cmd().arg("identify").args(args).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
 pub(crate) fn f(v: &Value) -> f64 {
     v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
 }
@@ -257,15 +264,8 @@ fn simulated_extra_mode_and_delay_are_found() {
 fn units_are_named_from_the_record_without_a_config() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("plant.toml");
-    let o = common::milc_cmd()
-        .arg("identify")
-        .arg(common::data_dir().join("twomass_multisine_a.csv"))
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success());
-    let text = String::from_utf8_lossy(&o.stdout);
+    let bench = common::data_dir().join("twomass_multisine_a.csv");
+    let text = identify_text(&[bench.as_os_str(), "-o".as_ref(), out.as_os_str()]);
     assert!(text.contains("units       as recorded: tau -> y_m"), "{text}");
     let plant = std::fs::read_to_string(&out).unwrap();
     assert!(!plant.contains("paste into an axis config"), "{plant}");
@@ -283,14 +283,7 @@ fn units_are_named_from_the_record_without_a_config() {
         .output()
         .unwrap();
     assert!(s.status.success());
-    let o = common::milc_cmd()
-        .arg("identify")
-        .arg(&rec)
-        .arg("-c")
-        .arg(&cfg)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&o.stdout);
+    let text = identify_text(&[rec.as_os_str(), "-c".as_ref(), cfg.as_os_str()]);
     assert!(text.contains("units       cmd and mm"), "{text}");
     assert!(text.contains("paste into an axis config"), "{text}");
 }

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use serde_json::Value;
 
 use crate::common;
-use crate::ident_honest::{f, identify_json};
+use crate::ident_honest::{f, identify_json, identify_text};
 
 /// `milc simulate --excite` with the CLI's defaults beside `extra`.
 fn simulate(cfg: &Path, out: &Path, extra: &[&str]) {
@@ -258,14 +258,7 @@ fn mode_among_the_distortion_lines_is_found() {
         );
         let z = f(&v["unmodelled_damping"][0]);
         assert!((0.5 * zeta..=2.0 * zeta).contains(&z), "damping {z}");
-        let o = common::milc_cmd()
-            .arg("identify")
-            .arg(&rec)
-            .arg("-c")
-            .arg(&cfg)
-            .output()
-            .unwrap();
-        let text = String::from_utf8_lossy(&o.stdout);
+        let text = identify_text(&[rec.as_os_str(), "-c".as_ref(), cfg.as_os_str()]);
         assert!(
             text.contains("distortion  y_m non-excited odd  lines"),
             "{text}"
