@@ -15,6 +15,7 @@ mod fuzz;
 mod guard;
 mod guard_production;
 mod ident;
+mod ident_delay;
 mod ident_honest;
 mod ident_modes;
 mod ilc;

@@ -59,6 +59,58 @@ pub fn read_record(
     }
 }
 
+/// The units a record's signals are in, as `identify` names them. A
+/// record says nothing of its units; only a configuration maps them to
+/// milc's cmd and mm (SPEC "Files"). Without one, the FRFs and the
+/// two-mass parameters are in whatever the record holds (the bench record
+/// `data/twomass_multisine_a.csv` is in A and rad: `P_x` in (rad/s)/A,
+/// masses in A s^2/rad), and are named so.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RecordUnits {
+    /// A configuration reads the record: cmd and mm.
+    Machine,
+    /// No configuration maps them: as recorded, `tau -> y_m`.
+    AsRecorded,
+}
+
+impl RecordUnits {
+    /// `P_x`'s unit, for the Bode axis.
+    pub fn px(self) -> &'static str {
+        match self {
+            RecordUnits::Machine => "(mm/s)/cmd",
+            RecordUnits::AsRecorded => "(y_m/s)/tau, as recorded",
+        }
+    }
+
+    /// `P_z`'s unit, for the Bode axis.
+    pub fn pz(self) -> &'static str {
+        match self {
+            RecordUnits::Machine => "mm/mm",
+            RecordUnits::AsRecorded => "y_t/y_m, as recorded",
+        }
+    }
+
+    /// One line for the text report.
+    pub fn describe(self) -> &'static str {
+        match self {
+            RecordUnits::Machine => "cmd and mm (the configuration's): P_x in (mm/s)/cmd, masses in cmd s^2/mm",
+            RecordUnits::AsRecorded => "as recorded: tau -> y_m (no configuration maps them to cmd and mm): P_x in (y_m unit/s)/(tau unit), e.g. (rad/s)/A; masses in tau s^2/y_m, e.g. A s^2/rad",
+        }
+    }
+
+    /// The comment above the written `[plant]` section.
+    pub fn plant_header(self, record: &str) -> String {
+        match self {
+            RecordUnits::Machine => {
+                format!("# identified by `milc identify {record}`; paste into an axis config")
+            }
+            RecordUnits::AsRecorded => format!(
+                "# identified by `milc identify {record}`; units as recorded (tau -> y_m, e.g. A -> rad), not cmd and mm: an axis config needs the record in its units (identify -c with a [trace] mapping)"
+            ),
+        }
+    }
+}
+
 /// Below this coherence a line is called noisy in the warnings.
 pub const LOW_COHERENCE: f64 = 0.8;
 /// Lines below this coherence are left out of the parametric fit (and of
@@ -116,8 +168,9 @@ pub struct Identification {
     /// Fit errors over the lines the fit used.
     pub px_error: FitError,
     pub pz_error: FitError,
-    /// The fitted pure delay of `P_x`, s (0 when not fitted), applied on
-    /// top of the `[plant]` (the two-mass fit).
+    /// The fitted pure delay of `P_x`, s (0 when not fitted): for the
+    /// two-mass fit, its whole samples are the `[plant]`'s `delay_samples`
+    /// and the rest is applied on top ([`delay_on_top`]).
     pub delay_s: f64,
     /// For a transfer-function fit: the whole-sample delay that is part of
     /// `P_x`'s transfer function, s.
@@ -137,6 +190,28 @@ pub struct Identification {
     pub tf_converged: Option<(bool, bool)>,
     /// Human-readable warnings (low coherence, poor fit, biased estimate).
     pub warnings: Vec<String>,
+}
+
+/// The whole samples of a fitted delay a two-mass `[plant]` carries
+/// (`delay_samples`): the nearest whole sample, 0 for an advance (the
+/// model cannot run ahead of its input). The fraction is reported with
+/// the delay and, for the fit error and the figure, applied on top
+/// ([`delay_on_top`]).
+pub fn whole_delay_samples(samples: f64) -> usize {
+    if samples.is_finite() && samples > 0.5 {
+        samples.round() as usize
+    } else {
+        0
+    }
+}
+
+/// The part of the fitted delay `delay_s` that the `[plant]` does not
+/// carry itself, s.
+pub fn delay_on_top(plant: &PlantConfig, delay_s: f64, ts: f64) -> f64 {
+    match plant {
+        PlantConfig::TwoMass(p) => delay_s - p.delay_samples as f64 * ts,
+        _ => delay_s,
+    }
 }
 
 /// How a fit error compares with what the data can show: the RMS
@@ -210,6 +285,34 @@ pub fn fit_lines(f: &Frf) -> Frf {
     f.select(|k| f.coherence[k] >= cut)
 }
 
+/// The non-excited lines of `P_x` and `P_z` by class, over the fitted
+/// model's magnitude there ([`unmodelled::QuietLines`]); none without
+/// the evidence of a design that leaves lines out.
+fn quiet_lines(
+    plant: &PlantConfig,
+    ts: f64,
+    ev: Option<&Evidence>,
+) -> Result<(Vec<unmodelled::QuietLines>, Vec<unmodelled::QuietLines>)> {
+    let Some(ev) = ev else {
+        return Ok((vec![], vec![]));
+    };
+    let over_model = |lines: &[(f64, f64)], px: bool| -> Result<unmodelled::QuietLines> {
+        let omega: Vec<f64> = lines.iter().map(|(f, _)| 2.0 * std::f64::consts::PI * f).collect();
+        let (a, b) = plant_frf(plant, ts, &omega)?;
+        let m = if px { a } else { b };
+        Ok(lines
+            .iter()
+            .zip(&m)
+            .filter(|(_, g)| g.norm() > 0.0 && g.norm().is_finite())
+            .map(|(&(f, v), g)| (f, v / g.norm()))
+            .collect())
+    };
+    Ok((
+        vec![over_model(&ev.px_odd, true)?, over_model(&ev.px_even, true)?],
+        vec![over_model(&ev.pz_odd, false)?, over_model(&ev.pz_even, false)?],
+    ))
+}
+
 /// Estimate the FRFs, fit the model, collect the modes and warnings.
 pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
     let frfs = frf::estimate(rec, &opts.frf)?;
@@ -259,8 +362,10 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
                     }
                 ));
             }
+            let mut params = f.params;
+            params.delay_samples = whole_delay_samples(f.delay_s / ts);
             (
-                PlantConfig::TwoMass(f.params),
+                PlantConfig::TwoMass(params),
                 Some(f.start),
                 fit::two_mass_modes(&f.params),
                 f.delay_s,
@@ -303,7 +408,7 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
         }
     };
     let (mut a, _) = plant_frf(&plant, ts, &fit_px.omega_rad_s())?;
-    fit::delayed(&mut a, &fit_px.omega_rad_s(), delay_s);
+    fit::delayed(&mut a, &fit_px.omega_rad_s(), delay_on_top(&plant, delay_s, ts));
     let (_, b) = plant_frf(&plant, ts, &fit_pz.omega_rad_s())?;
     if a.iter()
         .chain(&b)
@@ -345,13 +450,15 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
         on_lines(fl.as_ref().map(|f| &f.px_rel), &fit_px),
         on_lines(fl.as_ref().map(|f| &f.pz_rel), &fit_pz),
     );
-    let mut um = unmodelled::find("P_x", &fit_px, &a, fl_px.as_deref(), &known);
+    let (q_px, q_pz) = quiet_lines(&plant, ts, evidence.as_ref())?;
+    let mut um = unmodelled::find("P_x", &fit_px, &a, fl_px.as_deref(), &known, &q_px);
     um.extend(unmodelled::find(
         "P_z",
         &fit_pz,
         &b,
         fl_pz.as_deref(),
         &known,
+        &q_pz,
     ));
     let unmodelled = unmodelled::merge(um);
     for m in &unmodelled {
@@ -543,7 +650,8 @@ impl Identification {
     /// fitted delay of `P_x`: what the fit error and the figure compare.
     pub fn model_frf(&self, omega_rad_s: &[f64]) -> Result<fit::FrfPair> {
         let (mut a, b) = plant_frf(&self.plant, self.frfs.ts, omega_rad_s)?;
-        fit::delayed(&mut a, omega_rad_s, self.delay_s);
+        let on_top = delay_on_top(&self.plant, self.delay_s, self.frfs.ts);
+        fit::delayed(&mut a, omega_rad_s, on_top);
         Ok((a, b))
     }
 
@@ -559,7 +667,8 @@ impl Identification {
                 .collect();
             let noise_rel = (!s.is_empty() && s.len() == lines.len())
                 .then(|| (s.iter().map(|v| v * v).sum::<f64>() / s.len() as f64).sqrt());
-            let distortion_rel = out.and_then(Evidence::distortion_rel);
+            let design = self.evidence.as_ref().map_or(noise::Design::Full, |e| e.design);
+            let distortion_rel = out.and_then(|s| Evidence::distortion_rel(s, design));
             let explained = match (noise_rel, distortion_rel) {
                 (None, None) => None,
                 (n, d) => {
