@@ -52,6 +52,129 @@ pub struct InitSidecar {
     /// `RMS(P_z r_0 - r_d)`, um: how well `r_0` inverts `P_z` (SPEC asks
     /// <= 1e-6 of the span).
     pub inverse_rms_um: f64,
+    /// What `milc init` was given on its command line (beyond the files):
+    /// part of the run, so that `learn` uses it without being told again.
+    #[serde(default)]
+    pub command_line: InitCommandLine,
+    /// The configuration the run started with, as parsed ([`settings_record`]):
+    /// `learn` names the keys that changed since (absent in runs started
+    /// before issue 22, which are compared by digest only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub settings: Option<serde_json::Value>,
+}
+
+/// The settings `milc init` was given on its command line.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct InitCommandLine {
+    /// `--method`: the run's method whatever a later config says.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub method: Option<Method>,
+}
+
+/// A configuration as a sidecar records it: the parsed config (with the
+/// run's method) as JSON, so that two records compare key by key.
+pub fn settings_record(cfg: &AxisConfig) -> serde_json::Value {
+    serde_json::to_value(cfg).expect("a parsed configuration serialises")
+}
+
+/// One key whose value differs between two settings records.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SettingChange {
+    /// Dotted key, `learning.q_cutoff_hz`, `plant.k_s`.
+    pub key: String,
+    /// Its value before (None: unset).
+    pub before: Option<serde_json::Value>,
+    /// Its value now (None: unset).
+    pub now: Option<serde_json::Value>,
+}
+
+impl SettingChange {
+    /// A change of the learning model: the plant, the loop around it, the
+    /// sample rate, the method (issue 22). Learning across one mixes two
+    /// models. `[learning]`'s weights, cutoff, gain and horizon, `[limits]`,
+    /// `[guard]`, `[trace]` and `[simulation]` change how the next step is
+    /// learned or checked, not what is learned about: they may change
+    /// between trials (the guard and the limits advise exactly that).
+    pub fn is_model(&self) -> bool {
+        let k = self.key.as_str();
+        ["axis.", "controller.", "plant."]
+            .iter()
+            .any(|p| k.starts_with(p))
+            || k == "learning.method"
+    }
+
+    /// `key: before -> now`, unset values said as such.
+    pub fn describe(&self) -> String {
+        let v = |x: &Option<serde_json::Value>| match x {
+            None => "(unset)".to_string(),
+            Some(v) => v.to_string(),
+        };
+        format!("{}: {} -> {}", self.key, v(&self.before), v(&self.now))
+    }
+}
+
+/// The keys whose values differ between two settings records, in key order.
+pub fn setting_changes(before: &serde_json::Value, now: &serde_json::Value) -> Vec<SettingChange> {
+    use std::collections::BTreeMap;
+    fn flatten(v: &serde_json::Value, key: String, out: &mut BTreeMap<String, serde_json::Value>) {
+        match v {
+            serde_json::Value::Object(m) => {
+                for (k, x) in m {
+                    let key = if key.is_empty() { k.clone() } else { format!("{key}.{k}") };
+                    flatten(x, key, out);
+                }
+            }
+            serde_json::Value::Null => {}
+            _ => {
+                out.insert(key, v.clone());
+            }
+        }
+    }
+    let (mut a, mut b) = (BTreeMap::new(), BTreeMap::new());
+    flatten(before, String::new(), &mut a);
+    flatten(now, String::new(), &mut b);
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    keys.into_iter()
+        .filter(|k| a.get(*k) != b.get(*k))
+        .map(|k| SettingChange {
+            key: k.clone(),
+            before: a.get(k).cloned(),
+            now: b.get(k).cloned(),
+        })
+        .collect()
+}
+
+/// The run's method and where it is recorded: `ff_00.json` (`milc init`).
+pub fn run_method(folder: &Path) -> Option<(Method, PathBuf, bool)> {
+    let p = folder.join("ff_00.json");
+    let text = std::fs::read_to_string(&p).ok()?;
+    let s: InitSidecar = serde_json::from_str(&text).ok()?;
+    let from_cli = s.command_line.method.is_some();
+    Some((s.method, p, from_cli))
+}
+
+/// The settings record a step is compared with: that of the newest
+/// sidecar in `folder` (`ff_NN.json`, NN <= `upto` when given) that holds
+/// one. A change accepted once (`--accept-changed-model`) is then the
+/// run's from there on.
+pub fn settings_before(folder: &Path, upto: Option<u32>) -> Option<(PathBuf, serde_json::Value)> {
+    let mut sidecars: Vec<(u32, PathBuf)> = std::fs::read_dir(folder)
+        .ok()?
+        .flatten()
+        .map(|e| e.path())
+        .filter_map(|p| {
+            let n = p.file_name()?.to_str()?;
+            let nn: u32 = n.strip_prefix("ff_")?.strip_suffix(".json")?.parse().ok()?;
+            upto.is_none_or(|u| nn <= u).then_some((nn, p))
+        })
+        .collect();
+    sidecars.sort();
+    sidecars.into_iter().rev().find_map(|(_, p)| {
+        let text = std::fs::read_to_string(&p).ok()?;
+        let mut v: serde_json::Value = serde_json::from_str(&text).ok()?;
+        let s = v.get_mut("settings")?.take();
+        s.is_object().then_some((p, s))
+    })
 }
 
 /// Where a command's configuration came from.
@@ -71,8 +194,16 @@ pub struct ResolvedConfig {
     /// The file's text, for refusals that point at the line of a key.
     pub text: String,
     pub source: ConfigSource,
-    /// The run's starting digest differs (only with `--force` or `--config`).
+    /// The run's starting digest differs (only with `--accept-changed-model` or `--config`).
     pub changed_within_run: bool,
+    /// The keys that changed since the sidecar named (the run's last
+    /// settings record), model keys and settings alike.
+    pub changes: Vec<SettingChange>,
+    /// The sidecar `changes` are relative to.
+    pub compared_with: Option<PathBuf>,
+    /// The run's method (`ff_00.json`), where it was recorded, and whether
+    /// `milc init` was given it on its command line.
+    pub run_method: Option<(Method, PathBuf, bool)>,
 }
 
 pub use crate::io::naming::folder_of;
@@ -102,11 +233,20 @@ pub fn run_start_digest(folder: &Path) -> Option<(PathBuf, String)> {
 }
 
 /// Resolve a command's configuration: `given` (`--config`) when present,
-/// else the run folder's [`RUN_CONFIG`]. A configuration whose digest
-/// differs from the one the run started with is refused (exit 2), unless
-/// `force`; with `--config` it is the user's explicit choice and only
-/// flagged (`changed_within_run`).
-pub fn resolve(given: Option<&Path>, run_folder: &Path, force: bool) -> Result<ResolvedConfig> {
+/// else the run folder's [`RUN_CONFIG`]; compared with the run's last
+/// settings record ([`settings_before`] `upto`, the played feedforward's
+/// index). A change of the model ([`SettingChange::is_model`]) in the run's
+/// own `axis.toml` is refused (exit 2) naming the keys, unless
+/// `accept_changed_model`; with `--config` it is the user's explicit choice
+/// and only flagged. Other keys may change (issue 22); they are listed in
+/// `changes`. A run without settings records (started before issue 22) is
+/// compared by digest.
+pub fn resolve_upto(
+    given: Option<&Path>,
+    run_folder: &Path,
+    upto: Option<u32>,
+    accept_changed_model: bool,
+) -> Result<ResolvedConfig> {
     let (path, source) = match given {
         Some(p) => (p.to_path_buf(), ConfigSource::Given),
         None => {
@@ -122,15 +262,33 @@ pub fn resolve(given: Option<&Path>, run_folder: &Path, force: bool) -> Result<R
     };
     let text = crate::io::read::read_text(&path)?;
     let config = AxisConfig::parse(&text, &path)?;
+    let refuse = source == ConfigSource::RunFolder && !accept_changed_model;
     let mut changed = false;
-    if let Some((sidecar, start)) = run_start_digest(run_folder) {
+    let mut changes = Vec::new();
+    let mut compared_with = None;
+    if let Some((sidecar, before)) = settings_before(run_folder, upto) {
+        changes = setting_changes(&before, &settings_record(&config));
+        let model: Vec<&SettingChange> = changes.iter().filter(|c| c.is_model()).collect();
+        changed = !model.is_empty();
+        if changed && refuse {
+            return Err(Error::Usage(format!(
+                "{}: the model changed since {} ({}): learning across a changed model mixes two models. \
+                 Start a new run with milc init, restore the keys, or pass --accept-changed-model to go on with the edited model",
+                path.display(),
+                sidecar.display(),
+                model.iter().map(|c| c.describe()).collect::<Vec<_>>().join("; ")
+            )));
+        }
+        compared_with = Some(sidecar);
+    } else if let Some((sidecar, start)) = run_start_digest(run_folder) {
         if start != config.digest() {
             changed = true;
-            if source == ConfigSource::RunFolder && !force {
+            if refuse {
                 return Err(Error::Usage(format!(
                     "{}: the run's configuration changed since the run started \
-                     (digest {} now, {} in {}): learning across a changed axis mixes two models. \
-                     Start a new run with milc init, restore the file, or pass --force to go on with the edited one",
+                     (digest {} now, {} in {}; this run predates the key-by-key record, so which keys is not known): \
+                     learning across a changed axis mixes two models. \
+                     Start a new run with milc init, restore the file, or pass --accept-changed-model to go on with the edited one",
                     path.display(),
                     config.digest(),
                     start,
@@ -145,23 +303,32 @@ pub fn resolve(given: Option<&Path>, run_folder: &Path, force: bool) -> Result<R
         text,
         source,
         changed_within_run: changed,
+        changes,
+        compared_with,
+        run_method: run_method(run_folder),
     })
+}
+
+/// [`resolve_upto`] against the run's newest settings record.
+pub fn resolve(given: Option<&Path>, run_folder: &Path, accept_changed_model: bool) -> Result<ResolvedConfig> {
+    resolve_upto(given, run_folder, None, accept_changed_model)
 }
 
 impl ResolvedConfig {
     /// The settings of a learning iteration from this configuration: the
     /// model of its `[learning]` method, its `[limits]` and `[guard]`, and
-    /// `H_M` as the alignment's predictor; `method` and `solver` override
-    /// the config's (the digest stays the file's).
+    /// `H_M` as the alignment's predictor; `solver` overrides the config's
+    /// (the digest stays the file's). The method is the run's
+    /// ([`Self::method`]). `override_guard`: learn through a guard refusal.
     pub fn learning_settings(
         &self,
         method: Option<Method>,
         solver: Option<crate::ilc::SolverKind>,
         align: bool,
-        force: bool,
+        override_guard: bool,
     ) -> Result<crate::ilc::iteration::Settings> {
         let mut cfg = self.config.clone();
-        cfg.learning.method = method.unwrap_or(cfg.learning.method);
+        cfg.learning.method = self.method(method)?;
         cfg.learning.solver = solver.unwrap_or(cfg.learning.solver);
         let cfg = &cfg;
         let (blocks, model) = cfg.learning_model(&self.path, cfg.learning.method)?;
@@ -173,13 +340,47 @@ impl ResolvedConfig {
             guard: GuardConfig::from_table(cfg.guard.as_ref(), &self.path)?,
             predictor: Some(crate::ilc::model::milc_model(&blocks)?),
             align,
-            force,
+            override_guard,
+            accepted_changed_model: self.changed_within_run && self.source == ConfigSource::RunFolder,
             source: self.path.clone(),
             source_text: Some(self.text.clone()),
             config_digest: Some(cfg.digest()),
             trace: cfg.trace.clone(),
+            settings: Some(settings_record(cfg)),
+            changes: self.changes.clone(),
+            compared_with: self.compared_with.clone(),
             bandwidth_hz: blocks.position_bandwidth_hz().ok(),
         })
+    }
+}
+
+impl ResolvedConfig {
+    /// The method to learn with: the run's (`ff_00.json`, what `milc init`
+    /// formed `ff_00` for), else the config's. A `--method` other than the
+    /// run's is refused (exit 2): a run keeps its method, a new one is
+    /// started with `milc init --method`.
+    pub fn method(&self, asked: Option<Method>) -> Result<Method> {
+        match (&self.run_method, asked) {
+            (Some((run, p, _)), Some(m)) if *run != m => Err(Error::Usage(format!(
+                "--method {}: this run learns with {} ({} says so: ff_00 was formed for it); \
+                 a run keeps its method: start a new run with milc init --method {} to learn with it",
+                method_name(m),
+                method_name(*run),
+                p.display(),
+                method_name(m)
+            ))),
+            (Some((run, _, _)), _) => Ok(*run),
+            (None, Some(m)) => Ok(m),
+            (None, None) => Ok(self.config.learning.method),
+        }
+    }
+}
+
+/// `milc` / `dilc`, as the command line and the config spell it.
+pub fn method_name(m: Method) -> &'static str {
+    match m {
+        Method::Milc => "milc",
+        Method::Dilc => "dilc",
     }
 }
 
@@ -207,10 +408,17 @@ impl RunStart {
 /// digest and the inverse's accuracy in its sidecar. `method` overrides the
 /// config's.
 pub fn start(cfg_path: &Path, method: Option<Method>, reference_path: &Path) -> Result<RunStart> {
-    let config_text = crate::io::read::read_text(cfg_path)?;
-    let cfg = AxisConfig::parse(&config_text, cfg_path)?;
-    let digest = cfg.digest();
+    let mut config_text = crate::io::read::read_text(cfg_path)?;
+    let mut cfg = AxisConfig::parse(&config_text, cfg_path)?;
+    let asked = method;
     let method = method.unwrap_or(cfg.learning.method);
+    // The run folder's copy says the run's method: `init --method dilc`
+    // on a milc config must not leave a copy that says milc (issue 22).
+    if method != cfg.learning.method {
+        config_text = with_method(&config_text, cfg_path, method, cfg.learning.method)?;
+        cfg = AxisConfig::parse(&config_text, cfg_path)?;
+    }
+    let digest = cfg.digest();
     let reference = crate::io::Reference::read(reference_path, Some(cfg.ts()))?;
     let (blocks, _) = cfg.learning_model(cfg_path, method)?;
     crate::ilc::inverse::check_reference_rest(&reference.r_d, cfg.ts(), reference_path)?;
@@ -237,10 +445,33 @@ pub fn start(cfg_path: &Path, method: Option<Method>, reference_path: &Path) -> 
             config_digest: digest,
             reference: reference_path.display().to_string(),
             inverse_rms_um,
+            command_line: InitCommandLine { method: asked },
+            settings: Some(settings_record(&cfg)),
         },
         ff,
         config_text,
     })
+}
+
+/// `text` with `[learning] method` set to `method` (comments and layout
+/// kept), and a comment saying it was `milc init --method`'s.
+fn with_method(text: &str, path: &Path, method: Method, was: Method) -> Result<String> {
+    let mut doc: toml_edit::DocumentMut = text
+        .parse()
+        .map_err(|e| Error::config(path, "learning", format!("cannot edit: {e}")))?;
+    let learning = doc
+        .entry("learning")
+        .or_insert_with(toml_edit::table)
+        .as_table_like_mut()
+        .ok_or_else(|| Error::config(path, "learning", "is not a table"))?;
+    let mut v = toml_edit::Value::from(method_name(method));
+    v.decor_mut().set_suffix(format!(
+        "  # milc init --method {} (the config said \"{}\")",
+        method_name(method),
+        method_name(was)
+    ));
+    learning.insert("method", toml_edit::Item::Value(v));
+    Ok(doc.to_string())
 }
 
 /// The run folder's `axis.toml` may be written: absent, or holding the
@@ -255,7 +486,7 @@ pub fn check_run_config_slot(folder: &Path, digest: &str, force: bool) -> Result
     if theirs != digest {
         return Err(Error::Usage(format!(
             "{}: this run folder already holds another axis configuration (digest {theirs}, the new one {digest}); \
-             start the run in a new folder, or pass --force to replace it",
+             start the run in a new folder, or pass --overwrite to replace it",
             p.display()
         )));
     }

@@ -64,7 +64,7 @@ fn learn_in_a_run_folder_equals_learn_with_the_config() {
 }
 
 #[test]
-fn an_edited_run_config_is_refused_unless_forced() {
+fn an_edited_config_of_a_run_without_records_is_refused_unless_accepted() {
     let dir = trials_copy();
     let d = dir.path();
     let p = d.join(RUN_CONFIG);
@@ -85,7 +85,7 @@ fn an_edited_run_config_is_refused_unless_forced() {
         "names the sidecar it compared with: {msg}"
     );
     assert_eq!(snapshot(d), before, "a refusal writes nothing");
-    learn_in(d, &["trial_02.csv", "--out", "e.csv", "--force"]).code(0);
+    learn_in(d, &["trial_02.csv", "--out", "e.csv", "--accept-changed-model"]).code(0);
     // The explicit --config overrides the run's (with a warning).
     let cfg = root().join("configs/axis_x_ideal.toml");
     let a = learn_in(
@@ -264,7 +264,7 @@ fn iteration_refuses_a_growing_error() {
     assert!(e.to_string().contains("diverging"), "{e}");
     // With --force the same iteration learns, and says the guard was overridden.
     let mut forced = settings.clone();
-    forced.force = true;
+    forced.override_guard = true;
     let out = iterate(&forced, vec![rec], &history, Some(2)).unwrap();
     assert!(out.guard.overridden);
     let back = Feedforward::parse(&out.ff.to_csv(), Path::new("x.csv"), Some(cfg.ts()));

@@ -35,9 +35,8 @@ pub struct Args {
     /// Output format of the summary.
     #[arg(long, value_enum, default_value_t = FormatArg::Text)]
     pub format: FormatArg,
-    /// Replace an existing --out file.
-    #[arg(long)]
-    pub force: bool,
+    #[command(flatten)]
+    pub overwrite: super::common::Overwrite,
 }
 
 fn roots_json(r: &[Complex<f64>]) -> serde_json::Value {
@@ -70,8 +69,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
     }
     // The config is an input (never overwritten, whatever its spelling);
-    // an existing --out needs --force. Checked before the work.
-    let mut plan = WritePlan::new(a.force);
+    // an existing --out needs --overwrite. Checked before the work.
+    let mut plan = WritePlan::new(a.overwrite.get());
     plan.input(&a.config);
     if let Some(out) = &a.out {
         plan.output(out);

@@ -139,3 +139,36 @@ pub fn update_spinner(
     let est = milc::ilc::budget::lifted_cost(h.n_inputs(), h.n_outputs(), n);
     spinner_for(est, "the lifted update")
 }
+
+/// `--overwrite` (and its old name `--force`): replace existing outputs,
+/// and nothing else (issue 22: one flag, one meaning). Never an input, never
+/// a recorded trial. `--force` once also silenced the divergence guard and
+/// accepted a changed model: those are `learn --override-guard` and
+/// `learn --accept-changed-model` now, so that redoing a step never
+/// silences a safety check by the way.
+#[derive(Debug, Clone, Copy, Default, clap::Args)]
+pub struct Overwrite {
+    /// Replace existing output files (never an input or a recorded trial).
+    #[arg(long)]
+    overwrite: bool,
+    /// Old name of --overwrite (replaces existing outputs only).
+    #[arg(long, hide = true)]
+    force: bool,
+}
+
+impl Overwrite {
+    /// Whether existing outputs may be replaced; `--force` says once per
+    /// command that it is `--overwrite` now and nothing more.
+    pub fn get(&self) -> bool {
+        static NOTED: std::sync::Once = std::sync::Once::new();
+        if self.force {
+            NOTED.call_once(|| {
+                note!(
+                    "milc: note: --force is --overwrite now: it replaces existing outputs and nothing else \
+                     (learn: --override-guard learns through a guard refusal, --accept-changed-model across a model change)"
+                )
+            });
+        }
+        self.overwrite || self.force
+    }
+}

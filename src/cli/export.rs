@@ -1,7 +1,7 @@
 //! `milc export ff_NN.csv --to halstreamer|table --out FILE`: the
 //! feedforward in the form the controller plays (the layout, rounding and
 //! resampling are in `milc::export`). Written atomically; an existing
-//! file is replaced only with `--force`.
+//! file is replaced only with `--overwrite`.
 
 use std::path::PathBuf;
 
@@ -52,9 +52,8 @@ pub struct Args {
     /// Resample to this cycle rate, Hz (cubic; refused where it would alias what the feedforward holds).
     #[arg(long)]
     pub rate: Option<f64>,
-    /// Replace an existing output file.
-    #[arg(long)]
-    pub force: bool,
+    #[command(flatten)]
+    pub overwrite: super::common::Overwrite,
     /// Output format of the summary.
     #[arg(long, value_enum, default_value_t = FormatArg::Text)]
     pub format: FormatArg,
@@ -93,9 +92,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             }
         }
     };
-    if a.out.exists() && !a.force {
+    if a.out.exists() && !a.overwrite.get() {
         return Err(Error::Usage(format!(
-            "{}: already exists; milc does not replace it unless you pass --force",
+            "{}: already exists; milc does not replace it unless you pass --overwrite",
             a.out.display()
         ))
         .into());
@@ -109,7 +108,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             rate_hz: a.rate,
         },
     )?;
-    let mode = if a.force {
+    let mode = if a.overwrite.get() {
         Overwrite::Allow
     } else {
         Overwrite::Refuse

@@ -74,9 +74,8 @@ pub struct Args {
     /// Orders for --model tf: "NB_PX/NA_PX,NB_PZ/NA_PZ" (numerator/denominator degrees in z).
     #[arg(long, default_value = "3/4,3/3")]
     pub orders: String,
-    /// Replace an existing --out or --frf file.
-    #[arg(long)]
-    pub force: bool,
+    #[command(flatten)]
+    pub overwrite: super::common::Overwrite,
     /// Fit no pure delay of P_x (by default one is fitted and reported).
     #[arg(long)]
     pub no_delay: bool,
@@ -119,7 +118,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     };
     // Every output is planned and checked before any work: the plot and
     // the [plant] file are written both or neither, never over an input.
-    let mut plan = WritePlan::new(a.force);
+    let mut plan = WritePlan::new(a.overwrite.get());
     plan.input(&a.record);
     if let Some(c) = &a.config {
         plan.input(c);

@@ -25,12 +25,12 @@ pub struct Args {
     /// Folder to write ff_00.csv, ff_00.json and axis.toml into (created if missing).
     #[arg(long, short)]
     pub out: PathBuf,
-    /// Override the config's [learning] method.
+    /// Override the config's [learning] method: the run's method from then on
+    /// (recorded in ff_00.json, and the copied axis.toml says it).
     #[arg(long, value_enum)]
     pub method: Option<MethodArg>,
-    /// Replace an existing ff_00.csv (and a different axis.toml).
-    #[arg(long)]
-    pub force: bool,
+    #[command(flatten)]
+    pub overwrite: super::common::Overwrite,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
@@ -49,16 +49,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         .into());
     }
     let run = start(&a.config, a.method.map(Into::into), &a.reference)?;
-    check_run_config_slot(&a.out, &run.sidecar.config_digest, a.force)?;
+    check_run_config_slot(&a.out, &run.sidecar.config_digest, a.overwrite.get())?;
     let (out, side, cfg) = (
         a.out.join("ff_00.csv"),
         a.out.join("ff_00.json"),
         a.out.join(RUN_CONFIG),
     );
     // One plan: never over the config or the reference (by path or
-    // identity), existing files only with --force, all or none, the folder
+    // identity), existing files only with --overwrite, all or none, the folder
     // created and locked (issue 15).
-    let mut plan = WritePlan::new(a.force);
+    let mut plan = WritePlan::new(a.overwrite.get());
     plan.input(&a.config)
         .input(&a.reference)
         .folder(&a.out)
@@ -70,7 +70,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         .canonicalize()
         .ok()
         .is_some_and(|c| a.config.canonicalize().ok() == Some(c));
-    let write_cfg = !cfg.exists() || (a.force && !is_input);
+    let write_cfg = !cfg.exists() || (a.overwrite.get() && !is_input);
     if write_cfg {
         plan.output(&cfg);
     }

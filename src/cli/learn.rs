@@ -14,7 +14,7 @@
 //! Refusals of a computed result (a feedforward beyond `[limits]`, a
 //! tripped divergence guard) exit with status 2, like bad input: nothing
 //! failed at run time, and the remedy is a change of the inputs (weights,
-//! limits, `on_limit = "clip"`, `--align`, or `--force` for the guard).
+//! limits, `on_limit = "clip"`, `--align`, or `--override-guard` for the guard).
 //! Status 1 stays reserved for failures of the machine running milc (I/O,
 //! numerics), so a script can tell "fix your files or settings" (2) from
 //! "something broke" (1).
@@ -25,7 +25,7 @@ use milc::ilc::iteration::{iterate, read_inputs_for, Settings};
 use milc::ilc::model_file::ModelFile;
 use milc::io::naming::learn_outputs;
 use milc::io::WritePlan;
-use milc::run::{folder_of, resolve, ConfigSource};
+use milc::run::{folder_of, resolve_upto, ConfigSource};
 use milc::Error;
 
 use super::common::{note, print_out, wrote, FormatArg, MethodArg, SolverArg};
@@ -47,7 +47,8 @@ pub struct Args {
     /// A model written by `milc build-model` (no [limits]; the guard uses its defaults).
     #[arg(long, short)]
     pub model: Option<PathBuf>,
-    /// Override the config's [learning] method (with --config).
+    /// The method: a run keeps the one `milc init` started it with (ff_00.json);
+    /// another is refused. Outside a run it overrides the config's.
     #[arg(long, value_enum)]
     pub method: Option<MethodArg>,
     /// Override the solver.
@@ -56,10 +57,15 @@ pub struct Args {
     /// Where to write the next feedforward (default: ff_{NN+1}.csv beside the trial).
     #[arg(long, short)]
     pub out: Option<PathBuf>,
-    /// Replace an existing feedforward file, learn even when the divergence guard trips,
-    /// and with a run folder's axis.toml edited since the run started.
+    #[command(flatten)]
+    pub overwrite: super::common::Overwrite,
+    /// Learn even when the divergence guard refuses the trial (the sidecar records it).
     #[arg(long)]
-    pub force: bool,
+    pub override_guard: bool,
+    /// Learn although the run's [plant], [controller], [axis] or method changed
+    /// since its last step (the sidecar records it).
+    #[arg(long)]
+    pub accept_changed_model: bool,
     /// Correct a detected recording delay, encoder delay and encoder offsets before learning.
     #[arg(long)]
     pub align: bool,
@@ -88,22 +94,38 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 a.solver.map(Into::into).unwrap_or(solver),
                 m,
                 a.align,
-                a.force,
+                a.override_guard,
             )
         }
         None => {
-            let rc = resolve(a.config.as_deref(), folder_of(&first), a.force)?;
+            let folder = folder_of(&first);
+            let upto = milc::io::naming::trial_index(&first).map(|(nn, _)| nn);
+            let rc = resolve_upto(a.config.as_deref(), folder, upto, a.accept_changed_model)?;
             if rc.source == ConfigSource::RunFolder {
                 note!("milc: using the run's configuration {}", rc.path.display());
             }
+            if let Some(p) = &rc.compared_with {
+                for c in &rc.changes {
+                    note!("milc: changed since {}: {}", p.display(), c.describe());
+                }
+            }
             if rc.changed_within_run {
                 note!(
-                    "milc: warning: {}: not the configuration this run started with (its digest differs)",
-                    rc.path.display()
+                    "milc: warning: {}: the model is not the one this run learned with so far{}",
+                    rc.path.display(),
+                    if a.accept_changed_model { " (--accept-changed-model)" } else { "" }
                 );
             }
             let (m, s) = (a.method.map(Into::into), a.solver.map(Into::into));
-            rc.learning_settings(m, s, a.align, a.force)?
+            let settings = rc.learning_settings(m, s, a.align, a.override_guard)?;
+            if let Some((method, p, _)) = &rc.run_method {
+                note!(
+                    "milc: the run's method: {} ({})",
+                    milc::run::method_name(*method),
+                    p.display()
+                );
+            }
+            settings
         }
     };
     // Read first: a bad input file is reported at its line, whatever else is wrong.
@@ -115,11 +137,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             .filter_map(|r| r.played.as_ref().map(|(p, _)| p.as_path())),
     );
     inputs.push(&settings.source);
-    let (out, side, iteration) = learn_outputs(&first, a.out.as_deref(), &inputs, a.force)?;
+    let (out, side, iteration) = learn_outputs(&first, a.out.as_deref(), &inputs, a.overwrite.get())?;
     // The pair is one write plan: never over an input (by path or file
     // identity), both or neither, and the folder locked until the commit
     // so that a concurrent run refuses (issue 15).
-    let mut plan = WritePlan::new(a.force);
+    let mut plan = WritePlan::new(a.overwrite.get());
     for p in &inputs {
         plan.input(p);
     }

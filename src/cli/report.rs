@@ -45,9 +45,8 @@ pub struct Args {
     /// Default: the first folder's axis.toml, when there is one.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
-    /// Replace existing figure files.
-    #[arg(long)]
-    pub force: bool,
+    #[command(flatten)]
+    pub overwrite: super::common::Overwrite,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
@@ -64,9 +63,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         None => Reading::default(),
     };
     // The figures are planned and checked before any work: never over a
-    // trial or another input, existing ones only with --force, all four
+    // trial or another input, existing ones only with --overwrite, all four
     // or none.
-    let mut plan = WritePlan::new(a.force);
+    let mut plan = WritePlan::new(a.overwrite.get());
     if let Some(c) = &config {
         plan.input(c);
     }

@@ -54,9 +54,11 @@ pub struct Args {
     /// Ignore [simulation]: the ideal linear axis of the nominal model.
     #[arg(long)]
     pub ideal: bool,
-    /// Replace an existing output (a recorded trial is otherwise never overwritten).
+    #[command(flatten)]
+    pub overwrite: super::common::Overwrite,
+    /// Simulate although the run's [plant], [controller], [axis] or method changed since its last step.
     #[arg(long)]
-    pub force: bool,
+    pub accept_changed_model: bool,
     /// Record an identification run: this excitation is added to the force command; writes t, tau, y_m, y_t, x.
     #[arg(long, value_enum)]
     pub excite: Option<ExciteArg>,
@@ -85,14 +87,14 @@ pub struct Args {
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     let folder = milc::run::folder_of(a.ff.as_ref().unwrap_or(&a.out));
-    let rc = milc::run::resolve(a.config.as_deref(), folder, a.force)?;
+    let rc = milc::run::resolve(a.config.as_deref(), folder, a.accept_changed_model)?;
     if rc.source == milc::run::ConfigSource::RunFolder {
         note!("milc: using the run's configuration {}", rc.path.display());
     }
     let (cfg, config_path): (AxisConfig, PathBuf) = (rc.config, rc.path);
     // The recorder is the one command that writes a trial_* file; never
-    // over its inputs, over an existing record only with --force.
-    let mut plan = WritePlan::new(a.force);
+    // over its inputs, over an existing record only with --overwrite.
+    let mut plan = WritePlan::new(a.overwrite.get());
     plan.input(&config_path).recording(&a.out);
     if let Some(f) = &a.ff {
         plan.input(f);

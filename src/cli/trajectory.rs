@@ -44,13 +44,12 @@ pub struct Args {
     /// Rest after the last step, s (the axis settles within the trial).
     #[arg(long, default_value_t = SCurveOptions::default().tail_s)]
     pub tail: f64,
-    /// Replace an existing output file.
-    #[arg(long)]
-    pub force: bool,
+    #[command(flatten)]
+    pub overwrite: super::common::Overwrite,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let mut plan = WritePlan::new(a.force);
+    let mut plan = WritePlan::new(a.overwrite.get());
     plan.input(&a.config).output(&a.out);
     let cfg = AxisConfig::load(&a.config)?;
     let opts = SCurveOptions {

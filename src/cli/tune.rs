@@ -40,13 +40,12 @@ pub struct Args {
     /// Output format on stdout.
     #[arg(long, value_enum, default_value_t = FormatArg::Text)]
     pub format: FormatArg,
-    /// Replace --out if it exists.
-    #[arg(long)]
-    pub force: bool,
+    #[command(flatten)]
+    pub overwrite: super::common::Overwrite,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    // The output must not be one of the inputs, whatever --force says.
+    // The output must not be one of the inputs, whatever --overwrite says.
     let same = |p: &PathBuf| match (a.out.canonicalize(), p.canonicalize()) {
         (Ok(x), Ok(y)) => x == y,
         _ => false,
@@ -73,7 +72,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         .collect::<milc::Result<Vec<_>>>()?;
     let t = tune::tune(&cfg, &frf, &trials, a.trials_budget)?;
     let toml = tune::tuned_toml(&text, &t)?;
-    let ow = if a.force {
+    let ow = if a.overwrite.get() {
         Overwrite::Allow
     } else {
         Overwrite::Refuse

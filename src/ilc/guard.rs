@@ -259,7 +259,7 @@ pub enum Verdict {
     #[default]
     Ok,
     Refused,
-    /// Tripped, and `--force` learned anyway.
+    /// Tripped, and `--override-guard` learned anyway.
     Overridden,
 }
 
@@ -277,7 +277,7 @@ pub struct GuardReport {
     /// Which signal `growth` is of.
     pub growth_signal: Option<String>,
     pub remedy: Option<Remedy>,
-    /// True when a check tripped but `--force` overrode it.
+    /// True when a check tripped but `--override-guard` overrode it.
     pub overridden: bool,
 }
 
@@ -286,7 +286,7 @@ impl GuardReport {
         self.checks.iter().any(|c| c.tripped)
     }
 
-    /// `--force`: learn anyway, and say so in the sidecar.
+    /// `--override-guard`: learn anyway, and say so in the sidecar.
     pub fn overridden(mut self) -> Self {
         if self.tripped() {
             self.overridden = true;
@@ -656,7 +656,7 @@ pub fn refusal(report: &GuardReport, trial: &Path, weights: &Weights, config: &P
         key,
         format!(
             "{}: refused: the loop is diverging: {}; nothing was written.{where_} {advice}; \
-             then re-learn from the last good trial. Pass --force to learn anyway",
+             then re-learn from the last good trial. Pass --override-guard to learn anyway (the sidecar records it)",
             trial.display(),
             what.join("; "),
         ),

@@ -51,8 +51,11 @@ pub struct Settings {
     pub predictor: Option<StateSpace>,
     /// Correct detected delays and offsets before learning.
     pub align: bool,
-    /// Learn even when the divergence guard trips.
-    pub force: bool,
+    /// Learn even when the divergence guard trips (`--override-guard`).
+    pub override_guard: bool,
+    /// The model changed within the run and the user accepted it
+    /// (`--accept-changed-model`): recorded in the sidecar.
+    pub accepted_changed_model: bool,
     /// The file the settings came from (config or model), named in refusals.
     pub source: PathBuf,
     /// Its text, when it is a config: refusals then point at the line of their key.
@@ -64,6 +67,12 @@ pub struct Settings {
     /// The position loop's -3 dB bandwidth, Hz: the band edge of the
     /// actuator figures ([`crate::actuator`]); unknown from a model file.
     pub bandwidth_hz: Option<f64>,
+    /// The configuration learned with, recorded in the sidecar
+    /// ([`crate::run::settings_record`]); none from a model file.
+    pub settings: Option<serde_json::Value>,
+    /// The keys that changed since `compared_with` (the run's previous record).
+    pub changes: Vec<crate::run::SettingChange>,
+    pub compared_with: Option<PathBuf>,
 }
 
 /// A recorded trial and the feedforward it played (when that is known).
@@ -109,6 +118,19 @@ pub struct Sidecar<'a> {
     pub guard: &'a GuardReport,
     /// The feedforward limits' findings.
     pub limits: &'a LimitReport,
+    /// The configuration learned with (issue 22): `milc report` shows
+    /// where it changed within a run.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub settings: Option<&'a serde_json::Value>,
+    /// The keys that changed since the run's previous record, and which record.
+    #[serde(skip_serializing_if = "<[_]>::is_empty")]
+    pub settings_changed: &'a [crate::run::SettingChange],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub settings_compared_with: Option<String>,
+    /// The safety checks learned through on the user's word:
+    /// `--override-guard`, `--accept-changed-model`.
+    #[serde(skip_serializing_if = "<[_]>::is_empty")]
+    pub overrides: &'a [String],
     /// `tau` and `u` of the trial, `u` of the next feedforward: RMS, MAX,
     /// RMS above the bandwidth and above 200 Hz ([`crate::actuator`]).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -137,6 +159,12 @@ pub struct Outcome {
     pub trace: Vec<TraceReport>,
     /// What the trial and the next feedforward ask of the actuator.
     pub actuator: Option<ActuatorReport>,
+    /// The settings record and changes (see [`Sidecar`]).
+    pub settings: Option<serde_json::Value>,
+    pub settings_changed: Vec<crate::run::SettingChange>,
+    pub settings_compared_with: Option<PathBuf>,
+    /// The checks learned through on the user's word (see [`Sidecar`]).
+    pub overrides: Vec<String>,
 }
 
 /// The feedforward `ff_NN.csv` played in `trial_NN[x].csv`, if it is beside it.
@@ -520,10 +548,12 @@ pub fn iterate(
         ));
     }
     if guard_report.tripped() {
-        if s.force {
+        if s.override_guard {
             guard_report = guard_report.overridden();
-            warnings
-                .push("the divergence guard refused this trial; learning anyway (--force)".into());
+            warnings.push(
+                "the divergence guard refused this trial; learning anyway (--override-guard, recorded in the sidecar)"
+                    .into(),
+            );
         } else {
             let e = at_line(
                 guard::refusal(&guard_report, &first, &s.model.weights, &s.source),
@@ -569,6 +599,7 @@ pub fn iterate(
         step.report.predicted = limits::predicted_errors(&s.model, &trial, &step.ff);
     }
     let actuator = Some(ActuatorReport::new(&trial, &step.ff.u, s.bandwidth_hz));
+    let overrides = overrides(s, &guard_report);
     Ok(Outcome {
         ff: step.ff,
         report: step.report,
@@ -582,7 +613,23 @@ pub fn iterate(
         warnings,
         trace: Vec::new(),
         actuator,
+        settings: s.settings.clone(),
+        settings_changed: s.changes.clone(),
+        settings_compared_with: s.compared_with.clone(),
+        overrides,
     })
+}
+
+/// The safety checks this step went through on the user's word.
+fn overrides(s: &Settings, guard: &GuardReport) -> Vec<String> {
+    let mut v = Vec::new();
+    if guard.overridden {
+        v.push("--override-guard: the divergence guard refused this trial".to_string());
+    }
+    if s.accepted_changed_model {
+        v.push("--accept-changed-model: the model changed within the run".to_string());
+    }
+    v
 }
 
 impl Outcome {
@@ -599,6 +646,13 @@ impl Outcome {
             guard: &self.guard,
             limits: &self.limits,
             actuator: self.actuator.as_ref(),
+            settings: self.settings.as_ref(),
+            settings_changed: &self.settings_changed,
+            settings_compared_with: self
+                .settings_compared_with
+                .as_ref()
+                .map(|p| p.display().to_string()),
+            overrides: &self.overrides,
         };
         let mut v = serde_json::to_vec_pretty(&sidecar).expect("the sidecar serialises");
         v.push(b'\n');
@@ -700,7 +754,7 @@ impl Settings {
         solver: SolverKind,
         path: &Path,
         align: bool,
-        force: bool,
+        override_guard: bool,
     ) -> Self {
         let predictor = (model.method == super::Method::Milc).then(|| model.h.clone());
         Settings {
@@ -710,12 +764,16 @@ impl Settings {
             guard: GuardConfig::default(),
             predictor,
             align,
-            force,
+            override_guard,
+            accepted_changed_model: false,
             source: path.to_path_buf(),
             source_text: None,
             config_digest: None,
             trace: None,
             bandwidth_hz: None,
+            settings: None,
+            changes: Vec::new(),
+            compared_with: None,
         }
     }
 }

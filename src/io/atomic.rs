@@ -11,9 +11,9 @@ use crate::error::Result;
 /// What to do when the target exists.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Overwrite {
-    /// Replace it (the command was given `--force`).
+    /// Replace it (the command was given `--overwrite`).
     Allow,
-    /// Refuse with a usage error that names the file and `--force`.
+    /// Refuse with a usage error that names the file and `--overwrite`.
     Refuse,
 }
 

@@ -150,7 +150,7 @@ pub fn learn_outputs(
             )));
         }
     }
-    // Existing outputs (and --force) are the write plan's to check
+    // Existing outputs (and --overwrite) are the write plan's to check
     // (io::output): under the folder lock, after a dead run's torn pair
     // has been undone.
     let _ = force;

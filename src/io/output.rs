@@ -5,16 +5,16 @@
 //! The promises (issue 15), and how each is kept:
 //!
 //! * **Nothing is clobbered.** An output that exists is refused unless the
-//!   command was given `--force`; an output that *is an input* of the same
+//!   command was given `--overwrite`; an output that *is an input* of the same
 //!   command (same canonical path, or same file identity `(dev, inode)`:
-//!   a hard link, a symlink, `./x` vs `x`) is refused even with `--force`;
+//!   a hard link, a symlink, `./x` vs `x`) is refused even with `--overwrite`;
 //!   a recorded trial `trial_*.csv` is never written except by the
 //!   recorder itself ([`WritePlan::recording`]); only regular files are
 //!   ever replaced (a folder, FIFO, device or symlink is refused).
 //! * **Both or neither.** Every file is first written to a temporary in its
 //!   target's folder and synced; replaced files are kept as hard-linked
 //!   backups; a journal names them all; then the temporaries are renamed
-//!   into place, without `--force` by a no-clobber rename (`renameat2
+//!   into place, without `--overwrite` by a no-clobber rename (`renameat2
 //!   (RENAME_NOREPLACE)` or `link` + `unlink`, through
 //!   `tempfile::NamedTempFile::persist_noclobber`), so a file that appeared
 //!   meanwhile is never replaced. Should a rename fail, the files already
@@ -90,7 +90,7 @@ pub struct WritePlan {
 }
 
 impl WritePlan {
-    /// A plan; `force`: the command's `--force` (existing outputs may be
+    /// A plan; `force`: the command's `--overwrite` (existing outputs may be
     /// replaced; inputs and recorded trials still may not).
     pub fn new(force: bool) -> Self {
         WritePlan {
@@ -236,7 +236,7 @@ impl WritePlan {
             let same_file = i.id.is_some() && i.id == target_id;
             if same_path || same_file || (i.canonical.is_none() && i.path == *p) {
                 return Err(Error::Usage(format!(
-                    "{}: is an input of this command ({}); refusing to write over it (milc never writes over its inputs, even with --force): choose another output",
+                    "{}: is an input of this command ({}); refusing to write over it (milc never writes over its inputs, even with --overwrite): choose another output",
                     p.display(),
                     i.path.display()
                 )));
@@ -245,7 +245,7 @@ impl WritePlan {
         if let Some(m) = meta {
             if !m.file_type().is_file() {
                 return Err(Error::Usage(format!(
-                    "{}: exists and is {}; milc replaces only regular files, even with --force",
+                    "{}: exists and is {}; milc replaces only regular files, even with --overwrite",
                     p.display(),
                     kind_of(&m)
                 )));
@@ -271,7 +271,7 @@ impl WritePlan {
         for (o, bytes) in outputs.iter().zip(contents) {
             staged.push(Staged::new(&o.path, bytes)?);
         }
-        // Backups of the files --force replaces, then the journal that
+        // Backups of the files --overwrite replaces, then the journal that
         // lets the next run finish or undo a commit a crash interrupted.
         for s in &mut staged {
             s.backup()?;
@@ -327,7 +327,7 @@ impl Drop for WritePlan {
 
 fn exists(p: &Path) -> Error {
     Error::Usage(format!(
-        "{}: already exists; milc does not replace it unless you pass --force",
+        "{}: already exists; milc does not replace it unless you pass --overwrite",
         p.display()
     ))
 }
