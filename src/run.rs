@@ -492,3 +492,112 @@ pub fn check_run_config_slot(folder: &Path, digest: &str, force: bool) -> Result
     }
     Ok(())
 }
+
+/// The run's files after trial `nn`: `ff_MM.csv`, `ff_MM.json` for
+/// MM > NN and `trial_MM*.csv` for MM > NN, in name order. Re-learning from
+/// trial NN supersedes them (issue 22).
+pub fn later_files(folder: &Path, nn: u32) -> Vec<PathBuf> {
+    let Ok(rd) = std::fs::read_dir(folder) else {
+        return vec![];
+    };
+    let mut v: Vec<PathBuf> = rd
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.is_file())
+        .filter(|p| {
+            let Some(name) = p.file_name().and_then(|n| n.to_str()) else {
+                return false;
+            };
+            let ff = name
+                .strip_prefix("ff_")
+                .and_then(|r| r.strip_suffix(".csv").or_else(|| r.strip_suffix(".json")))
+                .and_then(|d| d.parse::<u32>().ok());
+            let trial = crate::io::naming::trial_index(p).map(|(m, _)| m);
+            ff.or(trial).is_some_and(|m| m > nn)
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+/// Whether `out` and `side` already hold this step: the same feedforward
+/// bytes, and the sidecar's settings record equal to `settings`.
+pub fn already_learned(out: &Path, side: &Path, ff: &[u8], settings: Option<&serde_json::Value>) -> bool {
+    let same_ff = std::fs::read(out).is_ok_and(|b| b == ff);
+    let recorded = std::fs::read_to_string(side)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .map(|v| v.get("settings").cloned());
+    same_ff && recorded.is_some_and(|r| r.as_ref() == settings)
+}
+
+/// The refusal of a step already taken with other settings or data: what
+/// differs, and the two ways on (`--relearn`, `--overwrite`).
+pub fn relearn_refusal(
+    trial: &Path,
+    out: &Path,
+    side: &Path,
+    later: &[PathBuf],
+    settings: Option<&serde_json::Value>,
+) -> Error {
+    let before = std::fs::read_to_string(side)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|mut v| v.get_mut("settings").map(|s| s.take()));
+    let what = match (before, settings) {
+        (Some(b), Some(now)) => {
+            let ch = setting_changes(&b, now);
+            if ch.is_empty() {
+                "with these settings but another result (the trial or the played feedforward differs)".to_string()
+            } else {
+                format!(
+                    "with other settings ({})",
+                    ch.iter().map(|c| c.describe()).collect::<Vec<_>>().join("; ")
+                )
+            }
+        }
+        _ => "by another step".to_string(),
+    };
+    let names: Vec<String> = later
+        .iter()
+        .map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
+        .collect();
+    Error::Usage(format!(
+        "{}: already exists, learned from {} {what}. To re-learn from {} with the settings now, pass --relearn: \
+         the later files ({}) are moved into a new aside_KK/ folder of the run, never deleted; \
+         or --overwrite to replace {} alone",
+        out.display(),
+        trial.display(),
+        trial.display(),
+        names.join(", "),
+        out.display()
+    ))
+}
+
+/// Move `files` into a new folder `aside_KK` of `folder` (the first free
+/// KK from 01), never over anything; on a failure the files already moved
+/// are moved back. Returns the folder and the files' old paths.
+pub fn move_aside(folder: &Path, files: &[PathBuf]) -> Result<(PathBuf, Vec<PathBuf>)> {
+    let mut k = 1;
+    let dir = loop {
+        let d = folder.join(format!("aside_{k:02}"));
+        match std::fs::create_dir(&d) {
+            Ok(()) => break d,
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && k < 999 => k += 1,
+            Err(e) => return Err(Error::io(&d, e)),
+        }
+    };
+    let mut moved: Vec<(PathBuf, PathBuf)> = Vec::new();
+    for f in files {
+        let to = dir.join(f.file_name().expect("a file name"));
+        if let Err(e) = std::fs::rename(f, &to) {
+            for (from, to) in moved.iter().rev() {
+                let _ = std::fs::rename(to, from);
+            }
+            let _ = std::fs::remove_dir(&dir);
+            return Err(Error::io(f, e));
+        }
+        moved.push((f.clone(), to));
+    }
+    Ok((dir, files.to_vec()))
+}

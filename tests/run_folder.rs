@@ -100,7 +100,7 @@ fn an_edited_config_of_a_run_without_records_is_refused_unless_accepted() {
     )
     .code(0);
     assert!(
-        stderr_of(&a).contains("not the configuration this run started with"),
+        stderr_of(&a).contains("not the model this run learned with"),
         "{}",
         stderr_of(&a)
     );

@@ -66,6 +66,11 @@ pub struct Args {
     /// since its last step (the sidecar records it).
     #[arg(long)]
     pub accept_changed_model: bool,
+    /// Re-learn from this trial with the settings now: the run's later files
+    /// (ff_{NN+1}.*, trial_{NN+1}.csv and after) are moved into a new
+    /// aside_KK/ folder of the run (never deleted) and named.
+    #[arg(long)]
+    pub relearn: bool,
     /// Correct a detected recording delay, encoder delay and encoder offsets before learning.
     #[arg(long)]
     pub align: bool,
@@ -111,7 +116,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             }
             if rc.changed_within_run {
                 note!(
-                    "milc: warning: {}: the model is not the one this run learned with so far{}",
+                    "milc: warning: {}: not the model this run learned with so far (the configuration this run started with differs){}",
                     rc.path.display(),
                     if a.accept_changed_model { " (--accept-changed-model)" } else { "" }
                 );
@@ -138,10 +143,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     );
     inputs.push(&settings.source);
     let (out, side, iteration) = learn_outputs(&first, a.out.as_deref(), &inputs, a.overwrite.get())?;
+    // A step already taken (ff_{NN+1} beside the trial) is recognised,
+    // re-learned with --relearn, or replaced with --overwrite; decided
+    // once the step is computed.
+    let taken = a.out.is_none() && !a.overwrite.get() && (out.exists() || side.exists());
     // The pair is one write plan: never over an input (by path or file
     // identity), both or neither, and the folder locked until the commit
     // so that a concurrent run refuses (issue 15).
-    let mut plan = WritePlan::new(a.overwrite.get());
+    let mut plan = WritePlan::new(a.overwrite.get() || taken);
     for p in &inputs {
         plan.input(p);
     }
@@ -158,6 +167,24 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let json = outcome.sidecar_json();
     let ff = outcome.ff.checked_csv(&out)?;
+    let mut aside = None;
+    if taken {
+        let nn = iteration.map(|n| n.saturating_sub(1));
+        let later = nn.map(|nn| milc::run::later_files(folder_of(&first), nn)).unwrap_or_default();
+        if milc::run::already_learned(&out, &side, &ff, outcome.settings.as_ref()) {
+            print_out(&format!(
+                "{}: already learned: {} and {} hold this step with these settings; nothing written\n",
+                first.display(),
+                out.display(),
+                side.display()
+            ))?;
+            return Ok(());
+        }
+        if !a.relearn {
+            return Err(milc::run::relearn_refusal(&first, &out, &side, &later, outcome.settings.as_ref()).into());
+        }
+        aside = Some(milc::run::move_aside(folder_of(&first), &later)?);
+    }
     // Printed before the commit: a full stdout writes nothing, so a retry
     // is not refused for files that exist.
     print_out(&match a.format {
@@ -170,6 +197,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             "not written after all (the summary above was printed first): nothing changed",
         )
     })?;
+    if let Some((dir, moved)) = &aside {
+        for m in moved {
+            note!("milc: moved {} to {} (re-learned from {})", m.display(), dir.display(), first.display());
+        }
+    }
     wrote(&out, "feedforward");
     wrote(&side, "sidecar");
     Ok(())
