@@ -601,3 +601,42 @@ pub fn move_aside(folder: &Path, files: &[PathBuf]) -> Result<(PathBuf, Vec<Path
     }
     Ok((dir, files.to_vec()))
 }
+
+/// Where a run's settings changed: per sidecar `ff_NN.json` (in index
+/// order) whose settings record differs from the previous one's, the keys
+/// that changed. `milc report` prints it.
+pub fn settings_history(folder: &Path) -> Vec<(PathBuf, Vec<SettingChange>)> {
+    let Ok(rd) = std::fs::read_dir(folder) else {
+        return vec![];
+    };
+    let mut sidecars: Vec<(u32, PathBuf)> = rd
+        .flatten()
+        .map(|e| e.path())
+        .filter_map(|p| {
+            let n = p.file_name()?.to_str()?;
+            let nn: u32 = n.strip_prefix("ff_")?.strip_suffix(".json")?.parse().ok()?;
+            Some((nn, p))
+        })
+        .collect();
+    sidecars.sort();
+    let mut out = Vec::new();
+    let mut prev: Option<serde_json::Value> = None;
+    for (_, p) in sidecars {
+        let Some(s) = std::fs::read_to_string(&p)
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|mut v| v.get_mut("settings").map(|s| s.take()))
+            .filter(|s| s.is_object())
+        else {
+            continue;
+        };
+        if let Some(b) = &prev {
+            let ch = setting_changes(b, &s);
+            if !ch.is_empty() {
+                out.push((p, ch));
+            }
+        }
+        prev = Some(s);
+    }
+    out
+}

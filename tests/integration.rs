@@ -5,6 +5,7 @@ mod alignment;
 mod bad_input;
 mod certify;
 mod cli;
+mod commissioning;
 mod common;
 mod convergence;
 mod export;

@@ -199,7 +199,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     })?;
     if let Some((dir, moved)) = &aside {
         for m in moved {
-            note!("milc: moved {} to {} (re-learned from {})", m.display(), dir.display(), first.display());
+            note!(
+                "milc: moved {} to {} (re-learned from {})",
+                m.file_name().map(|n| n.to_string_lossy()).unwrap_or_default(),
+                dir.display(),
+                first.display()
+            );
         }
     }
     wrote(&out, "feedforward");

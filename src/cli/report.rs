@@ -31,8 +31,8 @@ pub enum ReportFormat {
     after_help = "Examples:\n  milc report runs/dilc runs/milc                # Table 1 side by side\n  milc report runs/milc --plot figures/           # one SVG per figure (or figures.svg)"
 )]
 pub struct Args {
-    /// Folders of trial_NN.csv files, one learning run each.
-    #[arg(required = true)]
+    /// Folders of trial_NN.csv files, one learning run each (default: the current folder).
+    #[arg(default_value = ".")]
     pub dirs: Vec<PathBuf>,
     /// Output format.
     #[arg(long, value_enum, default_value_t = ReportFormat::Text)]
@@ -107,8 +107,20 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
         None => vec![],
     };
+    // Where each run's settings changed (issue 22), under the table in the
+    // formats people read; JSON and CSV stay one table.
+    let mut text = String::from_utf8_lossy(&bytes).into_owned();
+    if matches!(format, Format::Text | Format::Markdown) {
+        for d in &a.dirs {
+            for (side, changes) in milc::run::settings_history(d) {
+                for c in changes {
+                    text.push_str(&format!("settings changed at {}: {}\n", side.display(), c.describe()));
+                }
+            }
+        }
+    }
     // Printed before the figures are committed: a full stdout writes nothing.
-    print_out(&String::from_utf8_lossy(&bytes))?;
+    print_out(&text)?;
     let contents: Vec<&[u8]> = svgs.iter().map(|s| s.as_bytes()).collect();
     plan.commit(&contents)?;
     for f in &figures {

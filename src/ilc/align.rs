@@ -69,6 +69,23 @@ pub const WINDOW: usize = 1 << 14;
 /// Smallest offset reported (and corrected), mm: 1 um.
 pub const OFFSET_MM: f64 = 1e-3;
 
+/// Offset beyond which `learn` refuses a trial it is not asked to align,
+/// mm: 5 um, a few steps of a coarse (1 um) encoder and far beyond the
+/// rest window's noise (the mean of up to [`OFFSET_SAMPLES`] quantised
+/// samples). An absolute encoder's raw position (+100 mm) would otherwise
+/// go straight into the feedforward (issue 22): the update reads it as a
+/// tracking error of that size.
+pub const REFUSE_OFFSET_MM: f64 = 5e-3;
+
+/// An offset as it is corrected: in whole micrometres ([`OFFSET_MM`], the
+/// smallest reported). What is left below half a micrometre is the rest
+/// window's noise, not an offset; rounding it away makes a trial with an
+/// absolute encoder's offset learn the same feedforward as the trial
+/// without it (the recorded values differ by exactly that many um).
+pub fn correction_mm(offset_mm: f64) -> f64 {
+    (offset_mm / OFFSET_MM).round() / (1.0 / OFFSET_MM).round()
+}
+
 /// Most samples at the start over which offsets are estimated.
 pub const OFFSET_SAMPLES: usize = 20;
 
@@ -120,6 +137,35 @@ impl Alignment {
 }
 
 impl Alignment {
+    /// Refuse (exit 2) an encoder offset beyond [`REFUSE_OFFSET_MM`] of a
+    /// trial learned without `--align`: name the encoder, the offset, and
+    /// the two fixes (`--align`, or the `[trace]` offset of that signal;
+    /// `trace` is the mapping the trial was read through, if any).
+    pub fn check_offsets(
+        &self,
+        trial: &std::path::Path,
+        trace: Option<&crate::io::trace::TraceMapping>,
+    ) -> crate::error::Result<()> {
+        for (name, what, off, ch) in [
+            ("y_m", "motor encoder", self.offset_y_m_mm, trace.map(|t| &t.y_m)),
+            ("y_t", "table encoder", self.offset_y_t_mm, trace.map(|t| &t.y_t)),
+        ] {
+            if off.abs() <= REFUSE_OFFSET_MM {
+                continue;
+            }
+            let now = ch.map_or(0.0, |c| c.offset);
+            return Err(crate::error::Error::Usage(format!(
+                "{}: {name} ({what}) is offset by {off:+.6} mm from where the played reference puts it \
+                 (at rest before the motion, against the model's prediction): an absolute encoder's position \
+                 or a homing offset, which would be learned as a tracking error of that size; nothing was written. \
+                 Pass --align to remove it, or set [trace] {name} = {{ ..., offset = {} }} so that the recording is relative",
+                trial.display(),
+                crate::error::num(now - correction_mm(off))
+            )));
+        }
+        Ok(())
+    }
+
     /// Refuse (exit 2) an encoder that leads the model's prediction by more
     /// than [`MAX_ACAUSAL_LAG`] samples: `--align` would have to shift
     /// data against causality to hide a model's phase error.
@@ -335,10 +381,12 @@ pub fn analyse(
         }
     }
     if a.offset_y_m_mm.abs() > OFFSET_MM {
-        t.y_m.iter_mut().for_each(|y| *y -= a.offset_y_m_mm);
+        let c = correction_mm(a.offset_y_m_mm);
+        t.y_m.iter_mut().for_each(|y| *y -= c);
     }
     if a.offset_y_t_mm.abs() > OFFSET_MM {
-        t.y_t.iter_mut().for_each(|y| *y -= a.offset_y_t_mm);
+        let c = correction_mm(a.offset_y_t_mm);
+        t.y_t.iter_mut().for_each(|y| *y -= c);
     }
     (a, t)
 }

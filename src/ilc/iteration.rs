@@ -395,6 +395,11 @@ pub fn iterate(
                 }
             })?;
         }
+        // An encoder offset is refused, not warned about: learned, it
+        // goes straight into the feedforward (issue 22).
+        if !s.align {
+            al.check_offsets(&r.path, s.trace.as_ref())?;
+        }
         // Units and signs before anything is learned from them.
         let pl = super::plausibility::check(&t, &r.path)?;
         if let Some(why) = &pl.skipped {

@@ -1,0 +1,295 @@
+//! A commissioning engineer's run (issue 22): encoder offsets refused, the
+//! run remembers its method, settings change mid-run while a model change
+//! is refused by key, one flag one meaning.
+//!
+//! Every run here is `milc init` on the shipped axis and the 800-sample
+//! test reference, trials played by `milc simulate` (the simulated axis
+//! with its default realism: noise, quantisation, mismatch).
+
+use std::path::Path;
+
+use milc::io::{Feedforward, Trial};
+
+use crate::common::{milc_cmd, root, snapshot, stderr_of};
+
+const TS: f64 = 2.5e-4;
+
+/// `milc` in `dir` with `args`.
+fn milc_in(dir: &Path, args: &[&str]) -> assert_cmd::assert::Assert {
+    milc_cmd().current_dir(dir).args(args).assert()
+}
+
+/// A run folder `dir/run` of `config` (extra `init` arguments `init`) with
+/// trial_00.csv played.
+fn run_folder(config: &Path, init: &[&str]) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    let refp = root().join("tests/data/reference/axis_x/ref.csv");
+    let mut args = vec![
+        "init",
+        "--config",
+        config.to_str().unwrap(),
+        "--reference",
+        refp.to_str().unwrap(),
+        "--out",
+        "run",
+    ];
+    args.extend_from_slice(init);
+    milc_in(dir.path(), &args).code(0);
+    play(&dir.path().join("run"), 0);
+    dir
+}
+
+/// `milc simulate --ff ff_NN.csv --out trial_NN.csv` in the run folder.
+fn play(run: &Path, nn: u32) {
+    let (ff, trial) = (format!("ff_{nn:02}.csv"), format!("trial_{nn:02}.csv"));
+    milc_in(run, &["simulate", "--ff", &ff, "--out", &trial]).code(0);
+}
+
+/// Learn trial_NN and play ff_{NN+1}, `n` times from trial_00.
+fn iterate(run: &Path, n: u32) {
+    for nn in 0..n {
+        milc_in(run, &["learn", &format!("trial_{nn:02}.csv")]).code(0);
+        play(run, nn + 1);
+    }
+}
+
+fn json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+}
+
+fn shipped() -> std::path::PathBuf {
+    root().join("configs/axis_x.toml")
+}
+
+/// Largest difference of two feedforwards' `r` and `u`, relative to their
+/// largest magnitude.
+fn ff_rel_diff(a: &Path, b: &Path) -> f64 {
+    let (a, b) = (
+        Feedforward::read(a, Some(TS)).unwrap(),
+        Feedforward::read(b, Some(TS)).unwrap(),
+    );
+    let mut d: f64 = 0.0;
+    let mut s: f64 = 0.0;
+    for (x, y) in [(&a.r, &b.r), (&a.u, &b.u)] {
+        for (p, q) in x.iter().zip(y) {
+            d = d.max((p - q).abs());
+            s = s.max(q.abs());
+        }
+    }
+    d / s
+}
+
+/// Must show 1: a trace whose `y_m` carries an absolute encoder's position
+/// (+100 mm, and +15 mm) is refused with exit 2 naming y_m and the offset,
+/// writing nothing; with --align it learns the feedforward the trial without
+/// the offset learns.
+#[test]
+fn an_encoder_offset_is_refused_and_align_learns_as_without_it() {
+    let dir = run_folder(&shipped(), &[]);
+    let run = dir.path().join("run");
+    milc_in(&run, &["learn", "trial_00.csv", "--align", "--out", "clean.csv"]).code(0);
+    let clean = Trial::read(&run.join("trial_00.csv"), Some(TS)).unwrap();
+    for offset in [100.0, 15.0] {
+        let mut t = clean.clone();
+        t.y_m.iter_mut().for_each(|y| *y += offset);
+        std::fs::write(run.join("trial_00.csv"), t.to_csv()).unwrap();
+        let before = snapshot(&run);
+        let a = milc_in(&run, &["learn", "trial_00.csv"]).code(2);
+        let e = stderr_of(&a);
+        assert!(e.contains("y_m (motor encoder) is offset by"), "{e}");
+        // The figure said is the offset within the rest window's noise
+        // (the simulated encoder's quantisation, well below 1 um).
+        let said: f64 = e
+            .split("offset by ")
+            .nth(1)
+            .and_then(|s| s.split(" mm").next())
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| panic!("no figure in: {e}"));
+        assert!((said - offset).abs() < 1e-3, "{said} vs {offset}: {e}");
+        assert!(e.contains("--align") && e.contains("[trace] y_m"), "{e}");
+        assert_eq!(snapshot(&run), before, "a refusal writes nothing");
+        let out = format!("off_{offset}.csv");
+        milc_in(&run, &["learn", "trial_00.csv", "--align", "--out", &out]).code(0);
+        // The correction is the offset in whole micrometres, exactly `offset`:
+        // what differs from the clean trial is the rounding of y + offset - offset
+        // (<= 2^-52 * 100 mm = 2e-14 mm on positions of ~100 mm at most), which
+        // the linear update carries into the feedforward far below 1e-9.
+        let d = ff_rel_diff(&run.join(&out), &run.join("clean.csv"));
+        assert!(d <= 1e-9, "offset {offset}: relative difference {d:e}");
+    }
+}
+
+/// Must show 2: `init --method dilc` then a plain `learn` runs DILC (the
+/// sidecar says so), and `learn --method milc` in that run exits 2.
+#[test]
+fn the_run_remembers_the_method_init_was_given() {
+    let dir = run_folder(&shipped(), &["--method", "dilc"]);
+    let run = dir.path().join("run");
+    let a = milc_in(&run, &["learn", "trial_00.csv"]).code(0);
+    assert!(stderr_of(&a).contains("the run's method: dilc"), "{}", stderr_of(&a));
+    assert_eq!(json(&run.join("ff_01.json"))["method"], "dilc");
+    assert_eq!(json(&run.join("ff_00.json"))["command_line"]["method"], "dilc");
+    // The run's copy of the config says it too (the shipped one says milc).
+    let copy = std::fs::read_to_string(run.join("axis.toml")).unwrap();
+    assert!(copy.contains("method = \"dilc\""), "{copy}");
+    let before = snapshot(&run);
+    let a = milc_in(&run, &["learn", "trial_00.csv", "--method", "milc", "--out", "m.csv"]).code(2);
+    let e = stderr_of(&a);
+    assert!(e.contains("--method milc") && e.contains("milc init --method milc"), "{e}");
+    assert_eq!(snapshot(&run), before);
+    // The same method as the run's is no conflict.
+    milc_in(&run, &["learn", "trial_00.csv", "--method", "dilc", "--out", "d.csv"]).code(0);
+    assert_eq!(
+        std::fs::read(run.join("d.csv")).unwrap(),
+        std::fs::read(run.join("ff_01.csv")).unwrap()
+    );
+}
+
+/// Replace `from` by `to` once in the run's axis.toml.
+fn edit_config(run: &Path, from: &str, to: &str) {
+    let p = run.join("axis.toml");
+    let text = std::fs::read_to_string(&p).unwrap();
+    assert!(text.contains(from), "{from} in {text}");
+    std::fs::write(&p, text.replacen(from, to, 1)).unwrap();
+}
+
+/// Must show 3: settings that do not change the model (`q_cutoff_hz`,
+/// `[limits]`) may change after trial 3, and the sidecar records them;
+/// a changed `k_s` is refused naming `plant.k_s`.
+#[test]
+fn settings_change_mid_run_and_a_model_change_is_refused_by_key() {
+    let dir = run_folder(&shipped(), &[]);
+    let run = dir.path().join("run");
+    iterate(&run, 3);
+    edit_config(&run, "ws = 20.0", "ws = 20.0\nq_cutoff_hz = 600.0");
+    std::fs::write(
+        run.join("axis.toml"),
+        std::fs::read_to_string(run.join("axis.toml")).unwrap()
+            + "\n[limits]\nmax_u_mm_s = 5000.0\n",
+    )
+    .unwrap();
+    let a = milc_in(&run, &["learn", "trial_03.csv"]).code(0);
+    assert!(
+        stderr_of(&a).contains("learning.q_cutoff_hz: (unset) -> 600.0"),
+        "{}",
+        stderr_of(&a)
+    );
+    let side = json(&run.join("ff_04.json"));
+    assert_eq!(side["settings"]["learning"]["q_cutoff_hz"], 600.0);
+    assert_eq!(side["settings"]["limits"]["max_u_mm_s"], 5000.0);
+    let keys: Vec<&str> = side["settings_changed"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["key"].as_str().unwrap())
+        .collect();
+    assert_eq!(keys, ["learning.q_cutoff_hz", "limits.max_u_mm_s"]);
+    assert!(side["settings_compared_with"].as_str().unwrap().ends_with("ff_03.json"));
+    // The report shows where they changed.
+    let a = milc_in(&run, &["report", "."]).code(0);
+    let out = String::from_utf8_lossy(&a.get_output().stdout).into_owned();
+    assert!(
+        out.contains("ff_04.json") && out.contains("learning.q_cutoff_hz: (unset) -> 600.0"),
+        "{out}"
+    );
+    // A model key is refused, by name, and nothing is written.
+    play(&run, 4);
+    edit_config(&run, "k_s = 21.32", "k_s = 25.0");
+    let before = snapshot(&run);
+    let a = milc_in(&run, &["learn", "trial_04.csv"]).code(2);
+    let e = stderr_of(&a);
+    assert!(e.contains("plant.k_s: 21.32 -> 25.0"), "{e}");
+    assert!(!e.contains("q_cutoff_hz"), "only the model's keys are blamed: {e}");
+    assert_eq!(snapshot(&run), before);
+    // Accepted on the user's word, and recorded. (The guard refuses
+    // trial_04 here: a Q filter added mid-run drops what ff_03 had learned
+    // above the cutoff, and ff_04.json predicted that; learned through too.)
+    milc_in(
+        &run,
+        &["learn", "trial_04.csv", "--accept-changed-model", "--override-guard"],
+    )
+    .code(0);
+    let o = json(&run.join("ff_05.json"))["overrides"].clone();
+    assert!(o[1].as_str().unwrap().starts_with("--accept-changed-model"), "{o}");
+}
+
+/// trial_01 as ff_01 played it, but from sample 40 on (after the rest
+/// window the offsets are estimated in) with three times trial_00's errors:
+/// the divergence guard refuses it.
+fn diverged_trial_01(run: &Path) {
+    play(run, 1);
+    let t0 = Trial::read(&run.join("trial_00.csv"), Some(TS)).unwrap();
+    let mut t = Trial::read(&run.join("trial_01.csv"), Some(TS)).unwrap();
+    let (ec, ez) = (t0.e_c(), t0.e_z());
+    for k in 40..t.len() {
+        t.y_m[k] = t.r[k] - 3.0 * ec[k];
+        t.y_t[k] = t.r_d[k] - 3.0 * ez[k];
+    }
+    std::fs::write(run.join("trial_01.csv"), t.to_csv()).unwrap();
+}
+
+/// Must show 4: `--overwrite` (and its old name `--force`) on a trial that
+/// trips the guard still exits 2 and writes nothing; `--override-guard`
+/// learns and its sidecar says so.
+#[test]
+fn overwrite_never_silences_the_guard_override_guard_does_and_says_so() {
+    let dir = run_folder(&shipped(), &[]);
+    let run = dir.path().join("run");
+    milc_in(&run, &["learn", "trial_00.csv"]).code(0);
+    diverged_trial_01(&run);
+    std::fs::write(run.join("ff_02.csv"), b"an older ff_02\n").unwrap();
+    let before = snapshot(&run);
+    for flag in ["--overwrite", "--force"] {
+        let a = milc_in(&run, &["learn", "trial_01.csv", flag]).code(2);
+        let e = stderr_of(&a);
+        assert!(e.contains("refused") && e.contains("--override-guard"), "{flag}: {e}");
+        assert_eq!(snapshot(&run), before, "{flag}: nothing written");
+        assert_eq!(
+            e.matches("--force is --overwrite now").count(),
+            usize::from(flag == "--force"),
+            "{e}"
+        );
+    }
+    // Without --overwrite the old ff_02.csv is not replaced, even through the guard.
+    milc_in(&run, &["learn", "trial_01.csv", "--override-guard"]).code(2);
+    assert_eq!(snapshot(&run), before);
+    milc_in(&run, &["learn", "trial_01.csv", "--override-guard", "--overwrite"]).code(0);
+    let side = json(&run.join("ff_02.json"));
+    assert_eq!(side["guard"]["verdict"], "overridden");
+    assert!(
+        side["overrides"][0].as_str().unwrap().starts_with("--override-guard"),
+        "{side}"
+    );
+}
+
+/// The way back: re-learning from trial NN with new settings moves the
+/// later files aside (never deleted) and names them; the same step with
+/// the same settings is recognised, not refused.
+#[test]
+fn relearn_moves_the_later_files_aside_and_a_repeat_is_recognised() {
+    let dir = run_folder(&shipped(), &[]);
+    let run = dir.path().join("run");
+    iterate(&run, 2);
+    let before = snapshot(&run);
+    let a = milc_in(&run, &["learn", "trial_01.csv"]).code(0);
+    let out = String::from_utf8_lossy(&a.get_output().stdout).into_owned();
+    assert!(out.contains("already learned"), "{out}");
+    assert_eq!(snapshot(&run), before, "recognised: nothing written");
+    edit_config(&run, "ws = 20.0", "ws = 20.0\nq_cutoff_hz = 600.0");
+    let before = snapshot(&run);
+    let a = milc_in(&run, &["learn", "trial_01.csv"]).code(2);
+    assert!(stderr_of(&a).contains("--relearn"), "{}", stderr_of(&a));
+    assert_eq!(snapshot(&run), before);
+    let a = milc_in(&run, &["learn", "trial_01.csv", "--relearn"]).code(0);
+    let e = stderr_of(&a);
+    for f in ["ff_02.csv", "ff_02.json", "trial_02.csv"] {
+        assert!(e.contains(&format!("moved {f} to ")), "{f}: {e}");
+        assert_eq!(
+            std::fs::read(run.join("aside_01").join(f)).unwrap(),
+            before[f],
+            "{f} moved intact"
+        );
+    }
+    assert!(!run.join("trial_02.csv").exists());
+    assert_eq!(json(&run.join("ff_02.json"))["settings"]["learning"]["q_cutoff_hz"], 600.0);
+}
