@@ -180,6 +180,7 @@ impl Blocks {
     ) -> Result<Self> {
         let (px, pz_tf) = match plant {
             PlantConfig::TwoMass(p) => p.discrete_blocks(ts)?,
+            PlantConfig::Physical(p) => p.two_mass().discrete_blocks(ts)?,
             PlantConfig::TransferFunctions { px, pz } => (
                 TransferFunction::new(px.num.clone(), px.den.clone(), Some(ts))?.to_ss()?,
                 TransferFunction::new(pz.num.clone(), pz.den.clone(), Some(ts))?,

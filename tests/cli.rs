@@ -115,7 +115,7 @@ fn only_force_replaces_an_existing_feedforward() {
     let d = dir.path();
     std::fs::write(d.join("ff_01.csv"), b"old\n").unwrap();
     let a = learn_in(d, &LEARN).code(2);
-    assert!(stderr_of(&a).contains("--force"));
+    assert!(stderr_of(&a).contains("--overwrite"));
     assert_eq!(std::fs::read(d.join("ff_01.csv")).unwrap(), b"old\n");
     assert!(!d.join("ff_01.json").exists());
     // An existing sidecar alone also blocks.
@@ -211,7 +211,7 @@ fn iterate(
         let out = milc_cmd()
             .current_dir(dir)
             .args(["learn", &name, "--config", learn_cfg])
-            .args(force.then_some("--force"))
+            .args(force.then_some("--override-guard"))
             .output()
             .unwrap();
         if !out.status.success() {
@@ -258,7 +258,7 @@ fn the_guard_trips_on_a_diverging_loop_and_not_on_a_healthy_one() {
     // The refusal wrote nothing for the trial it refused.
     let last = rms_bad.len() - 1;
     assert!(!d.join(format!("ff_{:02}.csv", last + 1)).exists());
-    // --force learns anyway; forced on, the loop grows trial after trial.
+    // --override-guard learns anyway; forced on, the loop grows trial after trial.
     let dir = fixture("");
     let d = dir.path();
     config_with(&text, &d.join("wrong.toml"));
@@ -371,14 +371,15 @@ fn align_detects_and_corrects_a_delay_and_an_offset() {
         .map(|y| y + 0.020)
         .collect();
     std::fs::write(d.join("trial_00.csv"), late.to_csv()).unwrap();
-    // Without --align: a warning that names both.
-    let a = learn_in(d, &LEARN).success();
+    // Without --align: refused for the offset (issue 22: beyond a few
+    // encoder steps it would go into the feedforward), naming what
+    // alignment found, and nothing written.
+    let a = learn_in(d, &LEARN).code(2);
     let err = stderr_of(&a);
     assert!(err.contains("motor encoder (y_m) delay 3 samples"), "{err}");
     assert!(err.contains("table encoder (y_t) delay 3 samples"), "{err}");
-    assert!(err.contains("y_t +20.000 um"), "{err}");
-    std::fs::remove_file(d.join("ff_01.csv")).unwrap();
-    std::fs::remove_file(d.join("ff_01.json")).unwrap();
+    assert!(err.contains("y_t (table encoder) is offset by +0.0200"), "{err}");
+    assert!(!d.join("ff_01.csv").exists());
     // With --align: corrected, and the update is the one from the clean
     // trial, but for the last samples (the shift pads 3 samples at the end by
     // holding the last value; the stiff weights react there).

@@ -217,7 +217,7 @@ fn simulate_cli_writes_a_trial_and_keeps_it() {
         .args(args(&[]))
         .assert()
         .code(2)
-        .stderr(predicates::str::contains("--force"));
+        .stderr(predicates::str::contains("--overwrite"));
     assert_eq!(std::fs::read(&out).unwrap(), before);
     // ...unless asked: the realistic axis then gives another trial.
     milc_cmd().args(args(&["--force"])).assert().success();

@@ -133,6 +133,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             "ignores the filter [learning] q_cutoff_hz (increment form, gain {gain}): the filtered band is frozen, its factor tends to 1 there; milc certify checks it line by line"
         ),
     };
+    // A plant from the datasheet: the two-mass values it stands for, in
+    // the units a `kind = "two_mass"` section takes (issue 22).
+    let derived = match &cfg.plant {
+        milc::plant::PlantConfig::Physical(ph) => Some(json!({
+            "newton_per_cmd": ph.newton_per_cmd(),
+            "params": ph.two_mass(),
+        })),
+        _ => None,
+    };
     let summary = json!({
         "method": method,
         "states": model.h.n_states(),
@@ -155,6 +164,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "riccati_settling_samples": settle,
         "riccati_settling_probe_max": SETTLING_PROBE_MAX,
         "digest": model.digest(),
+        "two_mass_derived": derived,
     });
     let mut s = String::new();
     match a.format {
@@ -172,6 +182,20 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 model.h.n_inputs(),
                 model.h.n_outputs()
             );
+            if let milc::plant::PlantConfig::Physical(ph) = &cfg.plant {
+                let t = ph.two_mass();
+                let _ = writeln!(
+                    s,
+                    "  [plant] physical: {:.10e} N per cmd at the nut; as kind = \"two_mass\": m_motor = {:.10e}, m_table = {:.10e} (cmd s^2/mm), k_s = {:.10e} (cmd/mm), c_s = {:.10e}, c_motor = {:.10e}, c_table = {:.10e} (cmd s/mm)",
+                    ph.newton_per_cmd(),
+                    t.m_motor,
+                    t.m_table,
+                    t.k_s,
+                    t.c_s,
+                    t.c_motor,
+                    t.c_table
+                );
+            }
             for (k, p) in &blocks_poles {
                 let _ = writeln!(s, "  poles of {k}: {}", roots_text(p));
             }

@@ -383,8 +383,8 @@ fn text_report(
         let _ = writeln!(s, "  k_s / m_T   {:.6e} 1/s^2", p.k_s / p.m_table);
     }
     if let Some(c) = cfg {
-        if let PlantConfig::TwoMass(n) = &c.plant {
-            let nm = ident::fit::two_mass_modes(n);
+        if let Some(n) = c.plant.two_mass() {
+            let nm = ident::fit::two_mass_modes(&n);
             let _ = writeln!(s);
             let _ = writeln!(s, "nominal plant of the config:");
             line(&mut s, "P_x resonance", &nm.px_resonances);

@@ -165,6 +165,7 @@ pub const EXPLAINED: f64 = 2.0;
 pub fn plant_frf(plant: &PlantConfig, ts: f64, omega_rad_s: &[f64]) -> Result<fit::FrfPair> {
     match plant {
         PlantConfig::TwoMass(p) => fit::two_mass_frf(p, ts, omega_rad_s),
+        PlantConfig::Physical(p) => fit::two_mass_frf(&p.two_mass(), ts, omega_rad_s),
         PlantConfig::TransferFunctions { px, pz } => {
             let a = TransferFunction::new(px.num.clone(), px.den.clone(), Some(ts))?;
             let b = TransferFunction::new(pz.num.clone(), pz.den.clone(), Some(ts))?;
@@ -609,6 +610,7 @@ impl Identification {
             fit: FitSummary {
                 model: match self.plant {
                     PlantConfig::TwoMass(_) => "two_mass",
+                    PlantConfig::Physical(_) => "physical",
                     PlantConfig::TransferFunctions { .. } => "transfer_functions",
                 },
                 converged: self.tf_converged.map(|(a, b)| [a, b]),
@@ -616,10 +618,7 @@ impl Identification {
                 pz: self.pz_error,
                 lines_px: self.fit_lines.0,
                 lines_pz: self.fit_lines.1,
-                k_s_over_m_table: match &self.plant {
-                    PlantConfig::TwoMass(p) => Some(p.k_s / p.m_table),
-                    _ => None,
-                },
+                k_s_over_m_table: self.plant.two_mass().map(|p| p.k_s / p.m_table),
             },
             plant: &self.plant,
             frf: FrfSummary {

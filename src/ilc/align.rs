@@ -158,9 +158,11 @@ impl Alignment {
                 "{}: {name} ({what}) is offset by {off:+.6} mm from where the played reference puts it \
                  (at rest before the motion, against the model's prediction): an absolute encoder's position \
                  or a homing offset, which would be learned as a tracking error of that size; nothing was written. \
-                 Pass --align to remove it, or set [trace] {name} = {{ ..., offset = {} }} so that the recording is relative",
+                 Pass --align to remove it, or set [trace] {name} = {{ ..., offset = {} }} so that the recording is relative \
+                 (alignment found: {})",
                 trial.display(),
-                crate::error::num(now - correction_mm(off))
+                crate::error::num(now - correction_mm(off)),
+                self.describe()
             )));
         }
         Ok(())

@@ -37,12 +37,15 @@ pub struct ControllerSection {
     pub kvi: f64,
 }
 
-/// The plant, in one of two forms.
+/// The plant, in one of three forms.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum PlantConfig {
     /// Physical two-mass parameters of eq. (10), discretised by ZOH.
     TwoMass(TwoMassParams),
+    /// A ball-screw drive from its datasheet (SI units), converted to the
+    /// two-mass values in cmd units ([`PhysicalParams::two_mass`]).
+    Physical(PhysicalParams),
     /// Discrete transfer functions in descending powers of z.
     TransferFunctions {
         /// Force command -> backward-difference motor velocity.
@@ -62,6 +65,103 @@ pub struct TwoMassParams {
     pub c_s: f64,
     pub c_motor: f64,
     pub c_table: f64,
+}
+
+/// `[plant] kind = "physical"`: a rotary motor driving a ball screw, the
+/// table on the nut, in the units of a datasheet. The two masses of eq.
+/// (10) are the motor side (rotor and screw inertia, reflected through the
+/// lead) and the table; the spring is the axial stiffness of screw, nut and
+/// bearings in series; positions are the table's travel in mm and the
+/// force is in the drive's command units (cmd, e.g. A of torque current).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PhysicalParams {
+    /// Table (with workpiece and fixture) moved by the nut, kg.
+    pub table_mass_kg: f64,
+    /// Motor rotor inertia, kg m^2.
+    pub rotor_inertia_kg_m2: f64,
+    /// Screw (and coupling) inertia, kg m^2, counted on the motor side.
+    pub screw_inertia_kg_m2: f64,
+    /// Screw lead: table travel per motor revolution, mm.
+    pub screw_lead_mm: f64,
+    /// Axial stiffness between motor and table (screw, nut, bearings in series), N/um.
+    pub axial_stiffness_n_per_um: f64,
+    /// Damping of that spring, N s/m.
+    #[serde(default)]
+    pub axial_damping_n_s_per_m: f64,
+    /// Viscous friction of motor and screw bearings, N m s/rad.
+    #[serde(default)]
+    pub motor_damping_n_m_s_per_rad: f64,
+    /// Viscous friction of the table's guides, N s/m.
+    #[serde(default)]
+    pub table_damping_n_s_per_m: f64,
+    /// Motor torque per unit of the drive's command, N m per cmd (the
+    /// torque constant in N m/A when the command is a current in A).
+    pub torque_constant_n_m_per_cmd: f64,
+}
+
+impl PhysicalParams {
+    /// Reflection of rotation into table travel: `2 pi / lead`, rad/m.
+    fn rad_per_m(&self) -> f64 {
+        2.0 * std::f64::consts::PI / (self.screw_lead_mm * 1e-3)
+    }
+
+    /// The force one cmd gives at the nut, N: `k_T 2 pi / lead`.
+    pub fn newton_per_cmd(&self) -> f64 {
+        self.torque_constant_n_m_per_cmd * self.rad_per_m()
+    }
+
+    /// Eq. (10)'s values in cmd units. With `g` = N per cmd and 1 mm =
+    /// 1e-3 m: a mass `m` kg (`F = m a`, `a` in mm/s^2) is `m / (1000 g)`
+    /// cmd s^2/mm; an inertia `J` is the mass `J (2 pi / lead)^2`; a
+    /// stiffness `k` N/um (= 1e6 N/m) is `1000 k / g` cmd/mm; a damping `c`
+    /// N s/m is `c / (1000 g)` cmd s/mm and a rotary one `b (2 pi/lead)^2`
+    /// N s/m.
+    pub fn two_mass(&self) -> TwoMassParams {
+        let g = self.newton_per_cmd();
+        let w2 = self.rad_per_m().powi(2);
+        let per_cmd = |newton_units: f64| newton_units / (1e3 * g);
+        TwoMassParams {
+            m_motor: per_cmd((self.rotor_inertia_kg_m2 + self.screw_inertia_kg_m2) * w2),
+            m_table: per_cmd(self.table_mass_kg),
+            k_s: 1e3 * self.axial_stiffness_n_per_um / g,
+            c_s: per_cmd(self.axial_damping_n_s_per_m),
+            c_motor: per_cmd(self.motor_damping_n_m_s_per_rad * w2),
+            c_table: per_cmd(self.table_damping_n_s_per_m),
+        }
+    }
+
+    /// Positive masses, lead, stiffness and torque constant (an inertia may
+    /// be 0, not both), dampings >= 0, each within [`PARAM_MAX`].
+    pub fn check(&self, path: &Path) -> Result<()> {
+        let pos = |key: &str, v: f64| in_range(path, key, v, PARAM_MIN);
+        let nonneg = |key: &str, v: f64| in_range(path, key, v, 0.0);
+        pos("plant.table_mass_kg", self.table_mass_kg)?;
+        nonneg("plant.rotor_inertia_kg_m2", self.rotor_inertia_kg_m2)?;
+        nonneg("plant.screw_inertia_kg_m2", self.screw_inertia_kg_m2)?;
+        pos(
+            "plant.rotor_inertia_kg_m2",
+            self.rotor_inertia_kg_m2 + self.screw_inertia_kg_m2,
+        )?;
+        pos("plant.screw_lead_mm", self.screw_lead_mm)?;
+        pos("plant.axial_stiffness_n_per_um", self.axial_stiffness_n_per_um)?;
+        nonneg("plant.axial_damping_n_s_per_m", self.axial_damping_n_s_per_m)?;
+        nonneg("plant.motor_damping_n_m_s_per_rad", self.motor_damping_n_m_s_per_rad)?;
+        nonneg("plant.table_damping_n_s_per_m", self.table_damping_n_s_per_m)?;
+        pos("plant.torque_constant_n_m_per_cmd", self.torque_constant_n_m_per_cmd)
+    }
+}
+
+impl PlantConfig {
+    /// The two-mass values of eq. (10) in cmd units, when the plant is
+    /// given physically (as such, or from a datasheet).
+    pub fn two_mass(&self) -> Option<TwoMassParams> {
+        match self {
+            PlantConfig::TwoMass(p) => Some(*p),
+            PlantConfig::Physical(p) => Some(p.two_mass()),
+            PlantConfig::TransferFunctions { .. } => None,
+        }
+    }
 }
 
 /// A discrete transfer function, coefficients in descending powers of z.
@@ -105,6 +205,21 @@ impl PlantConfig {
         let pos = |key: &str, v: f64| in_range(path, key, v, PARAM_MIN);
         let nonneg = |key: &str, v: f64| in_range(path, key, v, 0.0);
         match self {
+            PlantConfig::Physical(ph) => {
+                ph.check(path)?;
+                // The derived values must make a drive at this rate too
+                // (the keys named are the derived ones: the message says so).
+                PlantConfig::TwoMass(ph.two_mass())
+                    .check(path, ts)
+                    .map_err(|e| match e {
+                        Error::Config { .. } => Error::config(
+                            path,
+                            "plant",
+                            format!("the two-mass values derived from the physical ones: {e}"),
+                        ),
+                        e => e,
+                    })?;
+            }
             PlantConfig::TwoMass(p) => {
                 pos("plant.m_motor", p.m_motor)?;
                 pos("plant.m_table", p.m_table)?;

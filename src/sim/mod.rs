@@ -104,6 +104,7 @@ impl Simulator {
     pub fn new(cfg: &AxisConfig, sim: SimulationConfig, path: &std::path::Path) -> Result<Self> {
         let nominal = match &cfg.plant {
             PlantConfig::TwoMass(p) => *p,
+            PlantConfig::Physical(p) => p.two_mass(),
             PlantConfig::TransferFunctions { .. } => {
                 return Err(Error::config(
                     path,
