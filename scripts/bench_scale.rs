@@ -81,7 +81,7 @@ fn learn_cmd_with(milc: &Path, trial: &Path, config: &Path) -> Command {
         trial.to_str().unwrap(),
         "--config",
         config.to_str().unwrap(),
-        "--force",
+        "--overwrite",
     ]);
     c
 }
@@ -146,7 +146,7 @@ fn count_law(milc: &Path, trial: &Path, root: &Path) {
             .arg(trial)
             .arg("--config")
             .arg(cfg)
-            .arg("--force")
+            .arg("--overwrite")
             .output()
             .ok()?;
         let err = String::from_utf8_lossy(&o.stderr);
@@ -181,7 +181,7 @@ fn time_tune(milc: &Path, root: &Path, reps: usize) {
         &os("configs/axis_x.toml"),
         &os("--excite"),
         &os("multisine"),
-        &os("--force"),
+        &os("--overwrite"),
         &os("--out"),
         rec.as_os_str(),
     ]);
@@ -190,7 +190,7 @@ fn time_tune(milc: &Path, root: &Path, reps: usize) {
         rec.as_os_str(),
         &os("-c"),
         &os("configs/axis_x.toml"),
-        &os("--force"),
+        &os("--overwrite"),
         &os("--frf"),
         frf.as_os_str(),
     ]);
@@ -200,7 +200,7 @@ fn time_tune(milc: &Path, root: &Path, reps: usize) {
     for _ in 0..reps {
         let t0 = Instant::now();
         let o = Command::new(milc)
-            .args(["tune", "-c", "configs/axis_x.toml", "--force", "--frf"])
+            .args(["tune", "-c", "configs/axis_x.toml", "--overwrite", "--frf"])
             .arg(&frf)
             .arg("--out")
             .arg(&out)

@@ -569,7 +569,7 @@ pub fn relearn_refusal(
         out.display(),
         trial.display(),
         trial.display(),
-        names.join(", "),
+        if names.is_empty() { "none".to_string() } else { names.join(", ") },
         out.display()
     ))
 }

@@ -293,3 +293,88 @@ fn relearn_moves_the_later_files_aside_and_a_repeat_is_recognised() {
     assert!(!run.join("trial_02.csv").exists());
     assert_eq!(json(&run.join("ff_02.json"))["settings"]["learning"]["q_cutoff_hz"], 600.0);
 }
+
+/// The shipped axis with its `[plant]` section replaced by `plant`.
+fn with_plant(plant: &str) -> String {
+    let text = std::fs::read_to_string(shipped()).unwrap();
+    let (a, rest) = text.split_once("[plant]").unwrap();
+    let (_, b) = rest.split_once("[learning]").unwrap();
+    format!("{a}{plant}\n[learning]{b}")
+}
+
+/// The README's worked example: its TOML block with `kind = "physical"`.
+fn readme_physical_plant() -> String {
+    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
+    readme
+        .split("```toml\n")
+        .skip(1)
+        .filter_map(|b| b.split_once("```").map(|(b, _)| b.to_string()))
+        .find(|b| b.contains("kind = \"physical\""))
+        .expect("a physical [plant] example in the README")
+}
+
+/// Must show 5a: the README's datasheet example gives the shipped axis's
+/// two-mass values to 1e-9 relative (the conversion is a few products of
+/// exact decimal inputs: ~1e-16 is expected, 1e-9 is the issue's bar), and
+/// `build-model` prints what it derived.
+#[test]
+fn the_readme_datasheet_example_is_the_shipped_axis() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("physical.toml");
+    std::fs::write(&p, with_plant(&readme_physical_plant())).unwrap();
+    let physical = milc::config::AxisConfig::load(&p).unwrap();
+    assert!(matches!(physical.plant, milc::plant::PlantConfig::Physical(_)));
+    let got = physical.plant.two_mass().unwrap();
+    let want = milc::config::AxisConfig::load(&shipped()).unwrap().plant.two_mass().unwrap();
+    for (k, a, b) in [
+        ("m_motor", got.m_motor, want.m_motor),
+        ("m_table", got.m_table, want.m_table),
+        ("k_s", got.k_s, want.k_s),
+        ("c_s", got.c_s, want.c_s),
+        ("c_motor", got.c_motor, want.c_motor),
+        ("c_table", got.c_table, want.c_table),
+    ] {
+        assert!((a - b).abs() <= 1e-9 * b.abs(), "{k}: {a:e} vs {b:e}");
+    }
+    let a = milc_in(dir.path(), &["build-model", "--config", "physical.toml"]).code(0);
+    let out = String::from_utf8_lossy(&a.get_output().stdout).into_owned();
+    assert!(out.contains("[plant] physical") && out.contains("m_motor = 1.0000000000e-4"), "{out}");
+    // An impossible datasheet (no lead) is refused at its key.
+    let bad = with_plant(&readme_physical_plant().replace("screw_lead_mm = 20.0", "screw_lead_mm = 0.0"));
+    std::fs::write(&p, bad).unwrap();
+    let a = milc_in(dir.path(), &["build-model", "--config", "physical.toml"]).code(2);
+    assert!(stderr_of(&a).contains("plant.screw_lead_mm"), "{}", stderr_of(&a));
+}
+
+/// Must show 5b: a physical config of another drive (a heavier table on a
+/// 16 mm lead, another motor) learns 10 trials on the simulated axis (its
+/// default realism: mismatch, friction, noise), and the error falls.
+#[test]
+fn a_physical_config_of_another_drive_learns_ten_trials() {
+    let plant = r#"[plant]
+kind = "physical"
+table_mass_kg = 220.0
+rotor_inertia_kg_m2 = 9.0e-4
+screw_inertia_kg_m2 = 2.0e-4
+screw_lead_mm = 16.0
+axial_stiffness_n_per_um = 40.0
+axial_damping_n_s_per_m = 3000.0
+motor_damping_n_m_s_per_rad = 1.5e-3
+table_damping_n_s_per_m = 250.0
+torque_constant_n_m_per_cmd = 2.5
+"#;
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("other.toml");
+    std::fs::write(&p, with_plant(plant)).unwrap();
+    let d = run_folder(&p, &[]);
+    let run = d.path().join("run");
+    iterate(&run, 10);
+    let e = |nn: u32| {
+        let t = Trial::read(&run.join(format!("trial_{nn:02}.csv")), Some(TS)).unwrap();
+        crate::common::rms(&t.e_z())
+    };
+    let (first, last) = (e(0), e(10));
+    // ff_00 inverts P_z only (u = 0): the first trial has the velocity
+    // loop's lag, hundreds of um; learning must remove most of it.
+    assert!(last < 0.01 * first, "RMS e_z {first:e} -> {last:e} mm");
+}

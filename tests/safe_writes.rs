@@ -112,7 +112,7 @@ fn no_command_writes_over_its_own_input_even_with_force() {
         2,
         "bm ref",
     );
-    assert!(e.contains("--force"), "{e}");
+    assert!(e.contains("--overwrite"), "{e}");
     for args in [
         &[
             "simulate",

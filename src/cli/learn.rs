@@ -146,16 +146,19 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     // A step already taken (ff_{NN+1} beside the trial) is recognised,
     // re-learned with --relearn, or replaced with --overwrite; decided
     // once the step is computed.
-    let taken = a.out.is_none() && !a.overwrite.get() && (out.exists() || side.exists());
+    let existing = || a.out.is_none() && !a.overwrite.get() && (out.exists() || side.exists());
+    let maybe_taken = existing();
     // The pair is one write plan: never over an input (by path or file
     // identity), both or neither, and the folder locked until the commit
     // so that a concurrent run refuses (issue 15).
-    let mut plan = WritePlan::new(a.overwrite.get() || taken);
+    let mut plan = WritePlan::new(a.overwrite.get() || maybe_taken);
     for p in &inputs {
         plan.input(p);
     }
     plan.output(&out).output(&side);
     plan.check()?;
+    // After the check: it undoes a dead run's torn pair.
+    let taken = maybe_taken && existing();
     let spin = super::common::update_spinner(&settings, recorded[0].trial.len());
     // A finding at sample k of a trace export names the trace's own line.
     let outcome = iterate(&settings, recorded, &history, iteration)
