@@ -392,6 +392,9 @@ pub struct RunStart {
     pub sidecar: InitSidecar,
     /// The configuration file's text, copied byte for byte to `axis.toml`.
     pub config_text: String,
+    /// The config has no `[limits]`: nothing would stop a gross error (an
+    /// encoder offset, a unit slip) from reaching the machine; `init` warns.
+    pub no_limits: bool,
 }
 
 impl RunStart {
@@ -449,6 +452,7 @@ pub fn start(cfg_path: &Path, method: Option<Method>, reference_path: &Path) -> 
             settings: Some(settings_record(&cfg)),
         },
         ff,
+        no_limits: cfg.limits.is_none(),
         config_text,
     })
 }

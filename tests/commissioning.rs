@@ -162,12 +162,7 @@ fn settings_change_mid_run_and_a_model_change_is_refused_by_key() {
     let run = dir.path().join("run");
     iterate(&run, 3);
     edit_config(&run, "ws = 20.0", "ws = 20.0\nq_cutoff_hz = 600.0");
-    std::fs::write(
-        run.join("axis.toml"),
-        std::fs::read_to_string(run.join("axis.toml")).unwrap()
-            + "\n[limits]\nmax_u_mm_s = 5000.0\n",
-    )
-    .unwrap();
+    edit_config(&run, "max_u_mm_s = 500.0", "max_u_mm_s = 5000.0");
     let a = milc_in(&run, &["learn", "trial_03.csv"]).code(0);
     assert!(
         stderr_of(&a).contains("learning.q_cutoff_hz: (unset) -> 600.0"),
@@ -177,6 +172,7 @@ fn settings_change_mid_run_and_a_model_change_is_refused_by_key() {
     let side = json(&run.join("ff_04.json"));
     assert_eq!(side["settings"]["learning"]["q_cutoff_hz"], 600.0);
     assert_eq!(side["settings"]["limits"]["max_u_mm_s"], 5000.0);
+    assert_eq!(side["settings"]["limits"]["max_r_dev_mm"], 5.0);
     let keys: Vec<&str> = side["settings_changed"]
         .as_array()
         .unwrap()
@@ -237,6 +233,9 @@ fn overwrite_never_silences_the_guard_override_guard_does_and_says_so() {
     let run = dir.path().join("run");
     milc_in(&run, &["learn", "trial_00.csv"]).code(0);
     diverged_trial_01(&run);
+    // The made-up trial's jump at sample 40 asks for a large u: the shipped
+    // [limits] would refuse it after the guard; this test is about the guard.
+    edit_config(&run, "max_u_mm_s = 500.0", "max_u_mm_s = 1.0e6");
     std::fs::write(run.join("ff_02.csv"), b"an older ff_02\n").unwrap();
     let before = snapshot(&run);
     for flag in ["--overwrite", "--force"] {
@@ -377,4 +376,59 @@ torque_constant_n_m_per_cmd = 2.5
     // ff_00 inverts P_z only (u = 0): the first trial has the velocity
     // loop's lag, hundreds of um; learning must remove most of it.
     assert!(last < 0.01 * first, "RMS e_z {first:e} -> {last:e} mm");
+}
+
+fn stdout_of(a: &assert_cmd::assert::Assert) -> String {
+    String::from_utf8_lossy(&a.get_output().stdout).into_owned()
+}
+
+/// Must show 6: `milc report` in a run folder reports it; `build-model`,
+/// `certify` and `tune` there use its axis.toml (here with a Q filter the
+/// shipped config has not, so that the two give different answers).
+#[test]
+fn report_certify_tune_and_build_model_in_a_run_folder_use_it() {
+    use milc::ident::frf_file::frf_csv;
+    let dir = run_folder(&shipped(), &[]);
+    let run = dir.path().join("run");
+    let plain = milc_in(&run, &["report"]).code(0);
+    assert_eq!(stdout_of(&plain), stdout_of(&milc_in(&run, &["report", "."]).code(0)));
+    assert!(stdout_of(&plain).contains("\n0   "), "iteration 0: {}", stdout_of(&plain));
+    edit_config(&run, "ws = 20.0", "ws = 20.0\nq_cutoff_hz = 300.0");
+    // A measured FRF that is the nominal plant (lines every 4 Hz to 1 kHz).
+    let cfg = milc::config::AxisConfig::load(&run.join("axis.toml")).unwrap();
+    let f: Vec<f64> = (1..=250).map(|k| 4.0 * k as f64).collect();
+    let w: Vec<f64> = f.iter().map(|v| 2.0 * std::f64::consts::PI * v).collect();
+    let (px, pz) = milc::ident::fit::two_mass_frf(&cfg.plant.two_mass().unwrap(), TS, &w).unwrap();
+    let frf = |v: Vec<nalgebra::Complex<f64>>| milc::ident::Frf {
+        freq_hz: f.clone(),
+        se: v.iter().map(|x| x.norm() * 0.01).collect(),
+        value: v,
+        coherence: vec![1.0; f.len()],
+        std_rel: vec![0.01; f.len()],
+    };
+    let m = milc::ident::frf_file::MeasuredFrf::new(frf(px), frf(pz));
+    std::fs::write(run.join("frf.csv"), frf_csv(&m)).unwrap();
+    let other = shipped();
+    for cmd in [vec!["certify", "--frf", "frf.csv"], vec!["build-model"]] {
+        let own = milc_in(&run, &cmd).code(0);
+        assert!(stderr_of(&own).contains("using the run's configuration axis.toml"), "{}", stderr_of(&own));
+        let given = milc_in(&run, &[&cmd[..], &["--config", "axis.toml"]].concat()).code(0);
+        assert_eq!(stdout_of(&own), stdout_of(&given), "{cmd:?}");
+        let shipped =
+            milc_in(&run, &[&cmd[..], &["--config", other.to_str().unwrap()]].concat()).code(0);
+        let s = stdout_of(&shipped).replace(other.to_str().unwrap(), "axis.toml");
+        assert_ne!(stdout_of(&own), s, "{cmd:?}: the run's Q filter shows");
+    }
+    // tune takes the noise level from two trials of one feedforward.
+    milc_in(&run, &["simulate", "--ff", "ff_00.csv", "--trial", "1", "--out", "again.csv"]).code(0);
+    let tune = ["tune", "--frf", "frf.csv", "--trial", "trial_00.csv", "--trial", "again.csv"];
+    milc_in(&run, &[&tune[..], &["--out", "t1.toml"]].concat()).code(0);
+    milc_in(&run, &[&tune[..], &["--out", "t2.toml", "-c", "axis.toml"]].concat()).code(0);
+    assert_eq!(
+        std::fs::read(run.join("t1.toml")).unwrap(),
+        std::fs::read(run.join("t2.toml")).unwrap()
+    );
+    // Outside a run folder, no config is a usage error naming --config.
+    let a = milc_in(dir.path(), &["build-model"]).code(2);
+    assert!(stderr_of(&a).contains("--config"), "{}", stderr_of(&a));
 }

@@ -21,8 +21,9 @@ use super::common::{load_config, print_out, wrote, FormatArg, MethodArg};
 )]
 pub struct Args {
     /// Axis configuration (TOML).
+    /// Default: the run folder's axis.toml, when the current folder is one.
     #[arg(long, short)]
-    pub config: PathBuf,
+    pub config: Option<PathBuf>,
     /// Write the model here (JSON).
     #[arg(long, short)]
     pub out: Option<PathBuf>,
@@ -57,6 +58,7 @@ fn roots_text(r: &[Complex<f64>]) -> String {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    let config = super::common::config_or_run(a.config.as_deref())?;
     // A model is regenerated freely, but never over a recording or a feedforward.
     if let Some(out) = &a.out {
         let name = out.file_name().and_then(|n| n.to_str()).unwrap_or("");
@@ -71,13 +73,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     // The config is an input (never overwritten, whatever its spelling);
     // an existing --out needs --overwrite. Checked before the work.
     let mut plan = WritePlan::new(a.overwrite.get());
-    plan.input(&a.config);
+    plan.input(&config);
     if let Some(out) = &a.out {
         plan.output(out);
     }
-    let cfg = load_config(&a.config, a.method, None)?;
+    let cfg = load_config(&config, a.method, None)?;
     let method = cfg.learning.method;
-    let (blocks, model) = cfg.learning_model(&a.config, method)?;
+    let (blocks, model) = cfg.learning_model(&config, method)?;
     plan.check()?;
     if a.samples < 2 {
         return Err(milc::Error::Usage("--samples must be at least 2".into()).into());

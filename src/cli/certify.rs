@@ -18,8 +18,9 @@ use super::common::{load_config, wrote, FormatArg, MethodArg};
 )]
 pub struct Args {
     /// Axis configuration (TOML): the loop, the model, the weights and the filter to certify.
+    /// Default: the run folder's axis.toml, when the current folder is one.
     #[arg(long, short)]
-    pub config: PathBuf,
+    pub config: Option<PathBuf>,
     /// Measured FRF, as written by `milc identify REC --frf FRF.csv`.
     #[arg(long)]
     pub frf: PathBuf,
@@ -38,7 +39,8 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = load_config(&a.config, a.method, None)?;
+    let config = super::common::config_or_run(a.config.as_deref())?;
+    let cfg = load_config(&config, a.method, None)?;
     let frf = read_frf_csv(&a.frf)?;
     let cert = certify::certify_with(&cfg, &frf, &cfg.learning, a.trials)?;
     if let Some(p) = &a.plot {
@@ -48,7 +50,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let out = match a.format {
         FormatArg::Json => serde_json::to_string_pretty(&cert)? + "\n",
-        FormatArg::Text => text(&a, &cert),
+        FormatArg::Text => text(&a, &config, &cert),
     };
     use std::io::Write;
     std::io::stdout().write_all(out.as_bytes())?;
@@ -100,7 +102,7 @@ fn verdict_runs(c: &Certificate) -> Vec<(Verdict, f64, f64)> {
     out
 }
 
-fn text(a: &Args, c: &Certificate) -> String {
+fn text(a: &Args, config: &std::path::Path, c: &Certificate) -> String {
     let mut s = String::new();
     let f = &c.lines;
     let margin = match c.margin {
@@ -119,7 +121,7 @@ fn text(a: &Args, c: &Certificate) -> String {
     let _ = writeln!(
         s,
         "certify     {} with {} ({:?}; {} lines, {:.2} .. {:.2} Hz; {margin})",
-        a.config.display(),
+        config.display(),
         a.frf.display(),
         c.method,
         f.len(),

@@ -172,3 +172,21 @@ impl Overwrite {
         self.overwrite || self.force
     }
 }
+
+/// `--config`, else the run folder's `axis.toml` when the current folder is
+/// a run folder (`build-model`, `certify` and `tune` in a run use its axis,
+/// as `learn` does), said on stderr; else a usage error.
+pub fn config_or_run(given: Option<&Path>) -> milc::Result<std::path::PathBuf> {
+    if let Some(p) = given {
+        return Ok(p.to_path_buf());
+    }
+    let p = Path::new(milc::run::RUN_CONFIG);
+    if p.is_file() {
+        note!("milc: using the run's configuration {}", p.display());
+        return Ok(p.to_path_buf());
+    }
+    Err(milc::Error::Usage(format!(
+        "no --config given and no {} in the current folder (a run folder has one): pass --config axis.toml",
+        milc::run::RUN_CONFIG
+    )))
+}

@@ -49,6 +49,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         .into());
     }
     let run = start(&a.config, a.method.map(Into::into), &a.reference)?;
+    if run.no_limits {
+        super::common::note!(
+            "milc: warning: {}: no [limits]: nothing stops a feedforward far beyond what the machine takes \
+             (an encoder offset, a unit slip); add e.g. [limits] max_u_mm_s = 500.0 and max_r_dev_mm = 5.0 (see the README's Safety section)",
+            a.config.display()
+        );
+    }
     check_run_config_slot(&a.out, &run.sidecar.config_digest, a.overwrite.get())?;
     let (out, side, cfg) = (
         a.out.join("ff_00.csv"),

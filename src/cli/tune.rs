@@ -18,8 +18,9 @@ use super::common::{load_config, wrote, FormatArg, MethodArg};
 )]
 pub struct Args {
     /// Axis configuration (TOML) to tune; it is not changed.
+    /// Default: the run folder's axis.toml, when the current folder is one.
     #[arg(long, short)]
-    pub config: PathBuf,
+    pub config: Option<PathBuf>,
     /// Measured FRF, as written by `milc identify REC --frf FRF.csv`.
     #[arg(long)]
     pub frf: PathBuf,
@@ -45,12 +46,13 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    let config = super::common::config_or_run(a.config.as_deref())?;
     // The output must not be one of the inputs, whatever --overwrite says.
     let same = |p: &PathBuf| match (a.out.canonicalize(), p.canonicalize()) {
         (Ok(x), Ok(y)) => x == y,
         _ => false,
     };
-    if let Some(p) = std::iter::once(&a.config)
+    if let Some(p) = std::iter::once(&config)
         .chain([&a.frf])
         .chain(&a.trials)
         .find(|p| same(p))
@@ -62,8 +64,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ))
         .into());
     }
-    let cfg = load_config(&a.config, a.method, None)?;
-    let text = read_text(&a.config)?;
+    let cfg = load_config(&config, a.method, None)?;
+    let text = read_text(&config)?;
     let frf = read_frf_csv(&a.frf)?;
     let trials = a
         .trials
@@ -81,7 +83,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     wrote(&a.out, "tuned config");
     let out = match a.format {
         FormatArg::Json => serde_json::to_string_pretty(&t)? + "\n",
-        FormatArg::Text => text_report(&a, &t),
+        FormatArg::Text => text_report(&a, &config, &t),
     };
     use std::io::Write;
     std::io::stdout().write_all(out.as_bytes())?;
@@ -91,12 +93,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn text_report(a: &Args, t: &Tuned) -> String {
+fn text_report(a: &Args, config: &std::path::Path, t: &Tuned) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
         "tune        {} with {}",
-        a.config.display(),
+        config.display(),
         a.frf.display()
     );
     if let Some(c) = t.certified_max_cutoff_hz {

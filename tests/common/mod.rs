@@ -142,7 +142,13 @@ pub fn short_reference(cfg: &AxisConfig, n: usize) -> Reference {
 /// `trial_00.csv` (ff_00 played on the nominal linear axis), N = 400.
 pub fn fixture(extra: &str) -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
-    let text = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap() + extra;
+    let mut text = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap();
+    // An `extra` with its own [limits] replaces the shipped one (a TOML
+    // table is defined once).
+    if extra.contains("[limits]") {
+        text = text.split("\n[limits]").next().unwrap().to_string() + "\n";
+    }
+    let text = text + extra;
     let cfg_path = dir.path().join("axis.toml");
     std::fs::write(&cfg_path, &text).unwrap();
     let cfg = AxisConfig::parse(&text, &cfg_path).unwrap();
