@@ -162,7 +162,12 @@ fn settings_change_mid_run_and_a_model_change_is_refused_by_key() {
     let run = dir.path().join("run");
     iterate(&run, 3);
     edit_config(&run, "ws = 20.0", "ws = 20.0\nq_cutoff_hz = 600.0");
-    edit_config(&run, "max_u_mm_s = 500.0", "max_u_mm_s = 5000.0");
+    std::fs::write(
+        run.join("axis.toml"),
+        std::fs::read_to_string(run.join("axis.toml")).unwrap()
+            + "\n[limits]\nmax_u_mm_s = 5000.0\n",
+    )
+    .unwrap();
     let a = milc_in(&run, &["learn", "trial_03.csv"]).code(0);
     assert!(
         stderr_of(&a).contains("learning.q_cutoff_hz: (unset) -> 600.0"),
@@ -172,7 +177,6 @@ fn settings_change_mid_run_and_a_model_change_is_refused_by_key() {
     let side = json(&run.join("ff_04.json"));
     assert_eq!(side["settings"]["learning"]["q_cutoff_hz"], 600.0);
     assert_eq!(side["settings"]["limits"]["max_u_mm_s"], 5000.0);
-    assert_eq!(side["settings"]["limits"]["max_r_dev_mm"], 5.0);
     let keys: Vec<&str> = side["settings_changed"]
         .as_array()
         .unwrap()
@@ -233,9 +237,6 @@ fn overwrite_never_silences_the_guard_override_guard_does_and_says_so() {
     let run = dir.path().join("run");
     milc_in(&run, &["learn", "trial_00.csv"]).code(0);
     diverged_trial_01(&run);
-    // The made-up trial's jump at sample 40 asks for a large u: the shipped
-    // [limits] would refuse it after the guard; this test is about the guard.
-    edit_config(&run, "max_u_mm_s = 500.0", "max_u_mm_s = 1.0e6");
     std::fs::write(run.join("ff_02.csv"), b"an older ff_02\n").unwrap();
     let before = snapshot(&run);
     for flag in ["--overwrite", "--force"] {
@@ -325,14 +326,12 @@ fn the_readme_datasheet_example_is_the_shipped_axis() {
     assert!(matches!(physical.plant, milc::plant::PlantConfig::Physical(_)));
     let got = physical.plant.two_mass().unwrap();
     let want = milc::config::AxisConfig::load(&shipped()).unwrap().plant.two_mass().unwrap();
-    for (k, a, b) in [
-        ("m_motor", got.m_motor, want.m_motor),
-        ("m_table", got.m_table, want.m_table),
-        ("k_s", got.k_s, want.k_s),
-        ("c_s", got.c_s, want.c_s),
-        ("c_motor", got.c_motor, want.c_motor),
-        ("c_table", got.c_table, want.c_table),
-    ] {
+    // Every field of eq. (10), by name (a field added later is compared too).
+    let (got, want) = (serde_json::to_value(got).unwrap(), serde_json::to_value(want).unwrap());
+    let want = want.as_object().unwrap();
+    assert_eq!(want.len(), got.as_object().unwrap().len());
+    for (k, b) in want {
+        let (a, b) = (got[k].as_f64().unwrap(), b.as_f64().unwrap());
         assert!((a - b).abs() <= 1e-9 * b.abs(), "{k}: {a:e} vs {b:e}");
     }
     let a = milc_in(dir.path(), &["build-model", "--config", "physical.toml"]).code(0);
@@ -431,4 +430,19 @@ fn report_certify_tune_and_build_model_in_a_run_folder_use_it() {
     // Outside a run folder, no config is a usage error naming --config.
     let a = milc_in(dir.path(), &["build-model"]).code(2);
     assert!(stderr_of(&a).contains("--config"), "{}", stderr_of(&a));
+}
+
+/// Issue 22, smaller item: `simulate --ff ref.csv` (a reference, not a
+/// feedforward) is refused with exit 2 and points at `milc init`.
+#[test]
+fn simulating_a_reference_suggests_init() {
+    let refp = root().join("tests/data/reference/axis_x/ref.csv");
+    let dir = tempfile::tempdir().unwrap();
+    let a = milc_in(
+        dir.path(),
+        &["simulate", "-c", shipped().to_str().unwrap(), "--ff", refp.to_str().unwrap(), "--out", "t.csv"],
+    )
+    .code(2);
+    assert!(stderr_of(&a).contains("milc init --config C --reference"), "{}", stderr_of(&a));
+    assert!(!dir.path().join("t.csv").exists());
 }

@@ -115,7 +115,18 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let ts = cfg.ts();
     let fs = cfg.axis.sample_rate_hz;
     let ff = match &a.ff {
-        Some(p) => Some(Feedforward::read(p, Some(ts))?),
+        Some(p) => Some(Feedforward::read(p, Some(ts)).map_err(|e| {
+            // A reference (t, r_d) is what `init` turns into ff_00.csv.
+            if milc::io::Reference::read(p, Some(ts)).is_ok() {
+                e.with_context(format!(
+                    "{} is a reference (t, r_d), not a feedforward: start a run with `milc init --config C --reference {} --out DIR` and play DIR/ff_00.csv",
+                    p.display(),
+                    p.display()
+                ))
+            } else {
+                e
+            }
+        })?),
         None => None,
     };
     // The axis stands at rest at r_d(0) before the trial (the model's zero state).
