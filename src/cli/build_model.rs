@@ -21,8 +21,9 @@ use super::common::{load_config, print_out, wrote, FormatArg, MethodArg};
 )]
 pub struct Args {
     /// Axis configuration (TOML).
+    /// Default: the run folder's axis.toml, when the current folder is one.
     #[arg(long, short)]
-    pub config: PathBuf,
+    pub config: Option<PathBuf>,
     /// Write the model here (JSON).
     #[arg(long, short)]
     pub out: Option<PathBuf>,
@@ -35,9 +36,8 @@ pub struct Args {
     /// Output format of the summary.
     #[arg(long, value_enum, default_value_t = FormatArg::Text)]
     pub format: FormatArg,
-    /// Replace an existing --out file.
-    #[arg(long)]
-    pub force: bool,
+    #[command(flatten)]
+    pub overwrite: super::common::Overwrite,
 }
 
 fn roots_json(r: &[Complex<f64>]) -> serde_json::Value {
@@ -58,6 +58,7 @@ fn roots_text(r: &[Complex<f64>]) -> String {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    let config = super::common::config_or_run(a.config.as_deref())?;
     // A model is regenerated freely, but never over a recording or a feedforward.
     if let Some(out) = &a.out {
         let name = out.file_name().and_then(|n| n.to_str()).unwrap_or("");
@@ -70,15 +71,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
     }
     // The config is an input (never overwritten, whatever its spelling);
-    // an existing --out needs --force. Checked before the work.
-    let mut plan = WritePlan::new(a.force);
-    plan.input(&a.config);
+    // an existing --out needs --overwrite. Checked before the work.
+    let mut plan = WritePlan::new(a.overwrite.get());
+    plan.input(&config);
     if let Some(out) = &a.out {
         plan.output(out);
     }
-    let cfg = load_config(&a.config, a.method, None)?;
+    let cfg = load_config(&config, a.method, None)?;
     let method = cfg.learning.method;
-    let (blocks, model) = cfg.learning_model(&a.config, method)?;
+    let (blocks, model) = cfg.learning_model(&config, method)?;
     plan.check()?;
     if a.samples < 2 {
         return Err(milc::Error::Usage("--samples must be at least 2".into()).into());
@@ -134,6 +135,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             "ignores the filter [learning] q_cutoff_hz (increment form, gain {gain}): the filtered band is frozen, its factor tends to 1 there; milc certify checks it line by line"
         ),
     };
+    // A plant from the datasheet: the two-mass values it stands for, in
+    // the units a `kind = "two_mass"` section takes (issue 22).
+    let derived = match &cfg.plant {
+        milc::plant::PlantConfig::Physical(ph) => Some(json!({
+            "newton_per_cmd": ph.newton_per_cmd(),
+            "params": ph.two_mass(),
+        })),
+        _ => None,
+    };
     let summary = json!({
         "method": method,
         "states": model.h.n_states(),
@@ -156,6 +166,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "riccati_settling_samples": settle,
         "riccati_settling_probe_max": SETTLING_PROBE_MAX,
         "digest": model.digest(),
+        "two_mass_derived": derived,
     });
     let mut s = String::new();
     match a.format {
@@ -173,6 +184,20 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 model.h.n_inputs(),
                 model.h.n_outputs()
             );
+            if let milc::plant::PlantConfig::Physical(ph) = &cfg.plant {
+                let t = ph.two_mass();
+                let _ = writeln!(
+                    s,
+                    "  [plant] physical: {:.10e} N per cmd at the nut; as kind = \"two_mass\": m_motor = {:.10e}, m_table = {:.10e} (cmd s^2/mm), k_s = {:.10e} (cmd/mm), c_s = {:.10e}, c_motor = {:.10e}, c_table = {:.10e} (cmd s/mm)",
+                    ph.newton_per_cmd(),
+                    t.m_motor,
+                    t.m_table,
+                    t.k_s,
+                    t.c_s,
+                    t.c_motor,
+                    t.c_table
+                );
+            }
             for (k, p) in &blocks_poles {
                 let _ = writeln!(s, "  poles of {k}: {}", roots_text(p));
             }

@@ -54,9 +54,11 @@ pub struct Args {
     /// Ignore [simulation]: the ideal linear axis of the nominal model.
     #[arg(long)]
     pub ideal: bool,
-    /// Replace an existing output (a recorded trial is otherwise never overwritten).
+    #[command(flatten)]
+    pub overwrite: super::common::Overwrite,
+    /// Simulate although the run's [plant], [controller], [axis] or method changed since its last step.
     #[arg(long)]
-    pub force: bool,
+    pub accept_changed_model: bool,
     /// Record an identification run: this excitation is added to the force command; writes t, tau, y_m, y_t, x.
     #[arg(long, value_enum)]
     pub excite: Option<ExciteArg>,
@@ -85,14 +87,14 @@ pub struct Args {
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     let folder = milc::run::folder_of(a.ff.as_ref().unwrap_or(&a.out));
-    let rc = milc::run::resolve(a.config.as_deref(), folder, a.force)?;
+    let rc = milc::run::resolve(a.config.as_deref(), folder, a.accept_changed_model)?;
     if rc.source == milc::run::ConfigSource::RunFolder {
         note!("milc: using the run's configuration {}", rc.path.display());
     }
     let (cfg, config_path): (AxisConfig, PathBuf) = (rc.config, rc.path);
     // The recorder is the one command that writes a trial_* file; never
-    // over its inputs, over an existing record only with --force.
-    let mut plan = WritePlan::new(a.force);
+    // over its inputs, over an existing record only with --overwrite.
+    let mut plan = WritePlan::new(a.overwrite.get());
     plan.input(&config_path).recording(&a.out);
     if let Some(f) = &a.ff {
         plan.input(f);
@@ -113,7 +115,18 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let ts = cfg.ts();
     let fs = cfg.axis.sample_rate_hz;
     let ff = match &a.ff {
-        Some(p) => Some(Feedforward::read(p, Some(ts))?),
+        Some(p) => Some(Feedforward::read(p, Some(ts)).map_err(|e| {
+            // A reference (t, r_d) is what `init` turns into ff_00.csv.
+            if milc::io::Reference::read(p, Some(ts)).is_ok() {
+                e.with_context(format!(
+                    "{} is a reference (t, r_d), not a feedforward: start a run with `milc init --config C --reference {} --out DIR` and play DIR/ff_00.csv",
+                    p.display(),
+                    p.display()
+                ))
+            } else {
+                e
+            }
+        })?),
         None => None,
     };
     // The axis stands at rest at r_d(0) before the trial (the model's zero state).

@@ -406,7 +406,7 @@ pub enum Verdict {
     #[default]
     Ok,
     Refused,
-    /// Tripped, and `--force` learned anyway.
+    /// Tripped, and `--override-guard` learned anyway.
     Overridden,
 }
 
@@ -424,7 +424,7 @@ pub struct GuardReport {
     /// Which signal `growth` is of.
     pub growth_signal: Option<String>,
     pub remedy: Option<Remedy>,
-    /// True when a check tripped but `--force` overrode it.
+    /// True when a check tripped but `--override-guard` overrode it.
     pub overridden: bool,
     /// This trial's mean square per octave band, per signal (read back by
     /// the next trials' trend test).
@@ -440,7 +440,7 @@ impl GuardReport {
         self.checks.iter().any(|c| c.tripped)
     }
 
-    /// `--force`: learn anyway, and say so in the sidecar.
+    /// `--override-guard`: learn anyway, and say so in the sidecar.
     pub fn overridden(mut self) -> Self {
         if self.tripped() {
             self.overridden = true;
@@ -1168,7 +1168,7 @@ pub fn refusal(report: &GuardReport, trial: &Path, weights: &Weights, config: &P
                  unchanged (correlation {correlation:.3}): the feedforward was played with a sign or channel error \
                  (u or r negated, the channels swapped, or scaled): check how the controller plays ff_NN.csv \
                  (the sign of the velocity-command offset u and of r, their units) before learning again; \
-                 no setting of [learning] cures this. Pass --force to learn anyway",
+                 no setting of [learning] cures this. Pass --override-guard to learn anyway",
                 trial.display(),
                 what.join("; "),
             ));
@@ -1216,7 +1216,7 @@ pub fn refusal(report: &GuardReport, trial: &Path, weights: &Weights, config: &P
         key,
         format!(
             "{}: refused: the loop is diverging: {}; nothing was written.{where_} {advice}; \
-             then re-learn from the last good trial. Pass --force to learn anyway",
+             then re-learn from the last good trial. Pass --override-guard to learn anyway (the sidecar records it)",
             trial.display(),
             what.join("; "),
         ),
