@@ -12,6 +12,10 @@
 //! 3. In process, at N = 1000, 2000 (and 4000 with `--full`): the lifted
 //!    solver against the Riccati one, times and the ratio, and the largest
 //!    relative difference of the predicted errors.
+//! 4. With `--baseline-bin BIN` (`scripts/bench.sh --baseline REV` builds
+//!    it): learn of this build with the production law beside BIN, N =
+//!    4e3, 4e4, 1e6 (1e7 with `--huge`): median wall, user, peak RSS, the
+//!    ratio, and the share of read / checks / update / write in process.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -238,26 +242,11 @@ fn time_learn(milc: &Path, trial: &Path, reps: usize) -> Run {
             String::from_utf8_lossy(&o.stderr)
         );
     }
-    let cmd = learn_cmd(milc, trial);
-    let o = Command::new("/usr/bin/time")
-        .arg("-v")
-        .arg(cmd.get_program())
-        .args(cmd.get_args())
-        .output()
-        .expect("/usr/bin/time -v (apt-get install time)");
-    let err = String::from_utf8_lossy(&o.stderr);
-    let field = |key: &str| -> String {
-        err.lines()
-            .find_map(|l| l.trim().strip_prefix(key).map(|v| v.trim().to_string()))
-            .unwrap_or_default()
-    };
+    let (_, user_s, rss_mb) = timed(&learn_cmd(milc, trial));
     Run {
         wall_s,
-        user_s: field("User time (seconds):").parse().unwrap_or(0.0),
-        rss_mb: field("Maximum resident set size (kbytes):")
-            .parse::<f64>()
-            .unwrap_or(0.0)
-            / 1024.0,
+        user_s,
+        rss_mb,
     }
 }
 
