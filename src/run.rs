@@ -179,6 +179,10 @@ impl ResolvedConfig {
             config_digest: Some(cfg.digest()),
             trace: cfg.trace.clone(),
             bandwidth_hz: blocks.position_bandwidth_hz().ok(),
+            tau_model: Some(crate::ilc::constrained::tau_model(
+                cfg.learning.method,
+                &blocks,
+            )?),
         })
     }
 }

@@ -6,6 +6,7 @@ mod bad_input;
 mod certify;
 mod cli;
 mod common;
+mod constrain;
 mod convergence;
 mod export;
 mod figures;

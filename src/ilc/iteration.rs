@@ -64,6 +64,10 @@ pub struct Settings {
     /// The position loop's -3 dB bandwidth, Hz: the band edge of the
     /// actuator figures ([`crate::actuator`]); unknown from a model file.
     pub bandwidth_hz: Option<f64>,
+    /// The force command's model from the feedforward channels
+    /// ([`super::constrained::tau_model`]), for `limits.max_tau_cmd`;
+    /// unknown from a model file.
+    pub tau_model: Option<StateSpace>,
 }
 
 /// A recorded trial and the feedforward it played (when that is known).
@@ -551,20 +555,46 @@ pub fn iterate(
     let prev_trial = same_task
         .then(|| history.previous_trials[0].1.clone().shifted(-origin))
         .filter(|t| t.len() == trial.len());
-    let mut step = learn_step_after(
-        &s.model,
-        s.solver,
-        &solver,
-        &trial.clone().shifted(-origin),
-        prev_trial.as_ref(),
-    )?;
+    let local = trial.clone().shifted(-origin);
+    let mut step = learn_step_after(&s.model, s.solver, &solver, &local, prev_trial.as_ref())?;
+    // `constrain` replaces the law's step by the best one within the
+    // limits, in the update's coordinates (`ilc::constrained`).
+    let constrained = if s.limits.on_limit == limits::OnLimit::Constrain && !s.limits.is_empty() {
+        let rep = super::constrained::apply(
+            &s.model,
+            s.tau_model.as_ref(),
+            &s.limits,
+            &local,
+            &mut step.ff,
+            &s.source,
+        )
+        .map_err(|e| at_line(e, s))?;
+        if !rep.unconstrained_feasible {
+            step.report.predicted = limits::predicted_errors(&s.model, &local, &step.ff);
+            step.report.cost = rep.cost;
+        }
+        Some(rep)
+    } else {
+        None
+    };
+    drop(local);
     step.ff = step.ff.shifted(origin);
     step.report.iteration = iteration;
     step.report.trials = names;
-    let limit_report = s
-        .limits
-        .enforce(&mut step.ff, &s.source)
-        .map_err(|e| at_line(e, s))?;
+    let limit_report = match constrained {
+        Some(c) => LimitReport {
+            on_limit: limits::OnLimit::Constrain,
+            violations: s.limits.violations(&step.ff),
+            clipped: false,
+            position_loop_gain_per_s: s.limits.position_loop_gain_per_s,
+            moved: None,
+            constrained: Some(c),
+        },
+        None => s
+            .limits
+            .enforce(&mut step.ff, &s.source)
+            .map_err(|e| at_line(e, s))?,
+    };
     if limit_report.clipped {
         step.report.predicted = limits::predicted_errors(&s.model, &trial, &step.ff);
     }
@@ -671,6 +701,9 @@ impl Outcome {
                 let _ = writeln!(s, "{}", m.describe());
             }
         }
+        if let Some(c) = &self.limits.constrained {
+            let _ = writeln!(s, "{}", c.describe());
+        }
         let (m, p) = (&r.measured, &r.predicted);
         let _ = writeln!(
             s,
@@ -716,6 +749,7 @@ impl Settings {
             config_digest: None,
             trace: None,
             bandwidth_hz: None,
+            tau_model: None,
         }
     }
 }

@@ -35,8 +35,13 @@ pub enum OnLimit {
     /// Refuse to write the feedforward (the default: nothing unsafe is written).
     #[default]
     Refuse,
-    /// Clip the offending samples and write the clipped feedforward.
+    /// Write the Euclidean projection of the update onto the limits (per
+    /// channel, least squares in the signal's own units: `u` clamped, `r`
+    /// projected), not the best feedforward within them.
     Clip,
+    /// Write the minimiser of the norm-optimal cost within the limits
+    /// (`ilc::constrained`: an interior-point method, O(N)).
+    Constrain,
 }
 
 /// `[limits]`: every limit is optional; an absent limit is not checked.
@@ -51,7 +56,14 @@ pub struct Limits {
     pub max_r_vel_mm_s: Option<f64>,
     /// Max |d^2r/dt^2| (second backward difference), mm/s^2.
     pub max_r_acc_mm_s2: Option<f64>,
-    /// `"refuse"` (default) or `"clip"`.
+    /// Max |u_k - u_{k-1}| / Ts, the rate of `u` (from rest), mm/s^2;
+    /// with `on_limit = "constrain"` only.
+    pub max_du_mm_s2: Option<f64>,
+    /// Max |tau|, the velocity controller's force command (the unit of the
+    /// trial's `tau` column), predicted by the model from the trial's
+    /// `tau`; with `on_limit = "constrain"` only.
+    pub max_tau_cmd: Option<f64>,
+    /// `"refuse"` (default), `"clip"` or `"constrain"`.
     #[serde(default)]
     pub on_limit: OnLimit,
     /// The position-loop gain `K_pp` (1/s, `[controller] kpp`) whose lag
@@ -111,6 +123,10 @@ pub struct LimitReport {
     /// How far the projection moved the feedforward (with `clipped`).
     #[serde(default)]
     pub moved: Option<Moved>,
+    /// With `on_limit = "constrain"`: where each limit binds, its
+    /// multipliers and the KKT residuals (`ilc::constrained`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub constrained: Option<super::constrained::ConstrainReport>,
 }
 
 /// How far the written feedforward is from the learned one, per channel.
@@ -160,7 +176,7 @@ impl Limits {
                     path,
                     "limits",
                     format!(
-                        "{}; the keys are max_u_mm_s, max_r_dev_mm, max_r_vel_mm_s, max_r_acc_mm_s2 (positive numbers) and on_limit = \"refuse\" or \"clip\"",
+                        "{}; the keys are max_u_mm_s, max_r_dev_mm, max_r_vel_mm_s, max_r_acc_mm_s2, max_du_mm_s2, max_tau_cmd (positive numbers) and on_limit = \"refuse\", \"clip\" or \"constrain\"",
                         e.message().trim()
                     ),
                 )
@@ -174,6 +190,23 @@ impl Limits {
                         format!("must be a positive finite number, found {v}; remove the key to disable this limit"),
                     ));
                 }
+            }
+        }
+        // Each key is judged where its signal is known (module doc).
+        let constrain = lim.on_limit == OnLimit::Constrain;
+        for (key, v, needs_constrain) in [
+            ("limits.max_du_mm_s2", lim.max_du_mm_s2, true),
+            ("limits.max_tau_cmd", lim.max_tau_cmd, true),
+            ("limits.max_r_vel_mm_s", lim.max_r_vel_mm_s, false),
+            ("limits.max_r_acc_mm_s2", lim.max_r_acc_mm_s2, false),
+        ] {
+            if v.is_some() && needs_constrain != constrain {
+                let msg = if needs_constrain {
+                    "is judged on the model's prediction of the next trial: it needs on_limit = \"constrain\""
+                } else {
+                    "is judged on r through the position loop's lag, which on_limit = \"constrain\" does not model: use on_limit = \"refuse\" or \"clip\" with it, or max_r_dev_mm and max_tau_cmd with constrain"
+                };
+                return Err(Error::config(path, key, msg));
             }
         }
         Ok(lim)
@@ -197,12 +230,14 @@ impl Limits {
         self.entries().iter().all(|(_, v)| v.is_none())
     }
 
-    fn entries(&self) -> [(&'static str, Option<f64>); 4] {
+    fn entries(&self) -> [(&'static str, Option<f64>); 6] {
         [
             ("limits.max_u_mm_s", self.max_u_mm_s),
             ("limits.max_r_dev_mm", self.max_r_dev_mm),
             ("limits.max_r_vel_mm_s", self.max_r_vel_mm_s),
             ("limits.max_r_acc_mm_s2", self.max_r_acc_mm_s2),
+            ("limits.max_du_mm_s2", self.max_du_mm_s2),
+            ("limits.max_tau_cmd", self.max_tau_cmd),
         ]
     }
 
@@ -240,6 +275,7 @@ impl Limits {
             clipped: false,
             position_loop_gain_per_s: self.position_loop_gain_per_s,
             moved: None,
+            constrained: None,
         };
         if violations.is_empty() {
             return Ok(report);
@@ -257,7 +293,9 @@ impl Limits {
                     ),
                 ))
             }
-            OnLimit::Clip => {
+            // `milc init`'s ff_00 is no update (there is no cost to
+            // minimise): with constrain it is clipped like clip does.
+            OnLimit::Clip | OnLimit::Constrain => {
                 let learned = ff.clone();
                 self.project(ff).map_err(|e| match e {
                     Error::Usage(m) => Error::config(config, "limits", m),

@@ -6,6 +6,8 @@
 
 pub mod align;
 pub mod budget;
+pub mod constrain;
+pub mod constrained;
 pub mod convergence;
 pub mod dare;
 pub mod guard;

@@ -1,0 +1,401 @@
+//! `on_limit = "constrain"` (issue 24): the O(N) interior-point update
+//! against a dense QP solved independently (the `clarabel` crate, a
+//! dev-dependency: a conic interior-point solver on the dense lifted
+//! problem, with its own KKT factorisation), on MILC and DILC with and
+//! without a delay on `P_z`; the KKT residuals of the report recomputed
+//! here from the dense model and the report's windows.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, ZeroConeT,
+};
+use milc::config::AxisConfig;
+use milc::ilc::constrained::{self, ConstrainReport};
+use milc::ilc::limits::{Limits, OnLimit};
+use milc::ilc::step::learn_step;
+use milc::ilc::{LearningModel, Method, Solver, SolverKind, Weight};
+use milc::io::{Feedforward, Trial};
+use nalgebra::DMatrix;
+
+use crate::common::*;
+
+const N: usize = 300;
+
+/// A first trial of `cfg` without the inverse (`u = 0`, `r = r_d`) on the
+/// nominal linear axis, with the force command of the model (`tau`).
+fn first_trial(cfg: &AxisConfig, method: Method, n: usize) -> Trial {
+    let r_d = raised_cosine(n, 2.0);
+    let ff = Feedforward {
+        ts: cfg.ts(),
+        r_d: r_d.clone(),
+        r: r_d.clone(),
+        u: vec![0.0; n],
+    };
+    let mut t = play_linear(cfg, &ff);
+    let b = cfg.blocks().unwrap();
+    let tm = constrained::tau_model(Method::Milc, &b).unwrap();
+    t.tau = Some(tm.forced_response(&[&ff.u, &ff.r]).remove(0));
+    let _ = method;
+    t
+}
+
+/// The dense limit rows `z = z0 + Hz Delta` (physical units) with their
+/// limits, built from the definitions (not from the QP's state space).
+struct DenseLimits {
+    hz: DMatrix<f64>,
+    z0: Vec<f64>,
+    lim: Vec<f64>,
+}
+
+fn dense_limits(cfg: &AxisConfig, method: Method, lim: &Limits, trial: &Trial) -> DenseLimits {
+    let n = trial.len();
+    let m = if method == Method::Milc { 2 } else { 1 };
+    let mut rows: Vec<(Vec<f64>, f64, f64)> = Vec::new();
+    if let Some(l) = lim.max_u_mm_s {
+        for k in 0..n {
+            let mut g = vec![0.0; m * n];
+            g[k] = 1.0;
+            rows.push((g, trial.u[k], l));
+        }
+    }
+    if let (Some(l), Method::Milc) = (lim.max_r_dev_mm, method) {
+        for k in 0..n {
+            let mut g = vec![0.0; m * n];
+            g[n + k] = 1.0;
+            rows.push((g, trial.r[k] - trial.r_d[k], l));
+        }
+    }
+    if let Some(l) = lim.max_du_mm_s2 {
+        let ts = trial.ts;
+        for k in 0..n {
+            let mut g = vec![0.0; m * n];
+            g[k] = 1.0 / ts;
+            if k > 0 {
+                g[k - 1] = -1.0 / ts;
+            }
+            let prev = if k > 0 { trial.u[k - 1] } else { 0.0 };
+            rows.push((g, (trial.u[k] - prev) / ts, l));
+        }
+    }
+    if let Some(l) = lim.max_tau_cmd {
+        let b = cfg.blocks().unwrap();
+        let ht = constrained::tau_model(method, &b).unwrap().lifted(n);
+        let tau = trial.tau.as_ref().unwrap();
+        for k in 0..n {
+            rows.push((ht.row(k).iter().copied().collect(), tau[k], l));
+        }
+    }
+    let hz = DMatrix::from_fn(rows.len(), m * n, |i, j| rows[i].0[j]);
+    DenseLimits {
+        hz,
+        z0: rows.iter().map(|r| r.1).collect(),
+        lim: rows.iter().map(|r| r.2).collect(),
+    }
+}
+
+/// Column-major dense to CSC (only entries with `keep(i, j)`).
+fn csc(a: &DMatrix<f64>, keep: impl Fn(usize, usize) -> bool) -> CscMatrix<f64> {
+    let (mut colptr, mut rowval, mut nzval) = (vec![0], vec![], vec![]);
+    for j in 0..a.ncols() {
+        for i in 0..a.nrows() {
+            if keep(i, j) && a[(i, j)] != 0.0 {
+                rowval.push(i);
+                nzval.push(a[(i, j)]);
+            }
+        }
+        colptr.push(rowval.len());
+    }
+    CscMatrix::new(a.nrows(), a.ncols(), colptr, rowval, nzval)
+}
+
+struct Dense {
+    h: DMatrix<f64>,
+    q: Vec<f64>,
+    rs: Vec<f64>,
+    s: Vec<f64>,
+    e: Vec<f64>,
+    f: Vec<f64>,
+    lim: DenseLimits,
+}
+
+impl Dense {
+    fn new(cfg: &AxisConfig, model: &LearningModel, lim: &Limits, trial: &Trial) -> Self {
+        let n = trial.len();
+        let h = model.h.lifted(n);
+        let w = &model.weights;
+        let per = |v: &[f64]| -> Vec<f64> { v.iter().flat_map(|x| std::iter::repeat_n(*x, n)).collect() };
+        let (e, f): (Vec<f64>, Vec<f64>) = match model.method {
+            Method::Milc => (
+                trial.e_c().into_iter().chain(trial.e_z()).collect(),
+                trial.u.iter().chain(&trial.r).copied().collect(),
+            ),
+            Method::Dilc => (trial.e_z(), trial.u.clone()),
+        };
+        Dense {
+            h,
+            q: per(&w.q),
+            rs: per(&w.r.iter().zip(&w.s).map(|(a, b)| a + b).collect::<Vec<_>>()),
+            s: per(&w.s),
+            e,
+            f,
+            lim: dense_limits(cfg, model.method, lim, trial),
+        }
+    }
+
+    /// Eq. (5) at `delta` (stacked).
+    fn cost(&self, delta: &[f64]) -> f64 {
+        let hd = &self.h * nalgebra::DVector::from_column_slice(delta);
+        let mut j = 0.0;
+        for i in 0..self.e.len() {
+            j += self.q[i] * (self.e[i] - hd[i]).powi(2);
+        }
+        for i in 0..delta.len() {
+            let r = self.rs[i] - self.s[i];
+            j += r * delta[i] * delta[i] + self.s[i] * (self.f[i] + delta[i]).powi(2);
+        }
+        j
+    }
+
+    /// Clarabel on eq. (5) in its least-squares form, which keeps the
+    /// dense problem well conditioned (the normal matrix `X` of the shipped
+    /// weights has cond ~ 1e11, too much for a conic solver's KKT system):
+    /// variables `d = sqrt(R+S) Delta` and `eps = sqrt(Q) (e - H Delta)`,
+    /// `min 1/2 |eps|^2 + 1/2 |d|^2 + (S f / sqrt(R+S))' d` subject to
+    /// `sqrt(Q) H Delta + eps = sqrt(Q) e` and `|z0 + Hz Delta| <= lim`,
+    /// each limit row divided by its limit. Returns `Delta`.
+    fn solve(&self) -> Vec<f64> {
+        let nv = self.h.ncols();
+        let ne = self.h.nrows();
+        let sr: Vec<f64> = self.rs.iter().map(|v| v.sqrt()).collect();
+        let nr = self.lim.hz.nrows();
+        let nx = nv + ne;
+        let rows = ne + 2 * nr;
+        let mut a = DMatrix::zeros(rows, nx);
+        let mut b = vec![0.0; rows];
+        for i in 0..ne {
+            let sq = self.q[i].sqrt();
+            for j in 0..nv {
+                a[(i, j)] = sq * self.h[(i, j)] / sr[j];
+            }
+            a[(i, nv + i)] = 1.0;
+            b[i] = sq * self.e[i];
+        }
+        for i in 0..nr {
+            let l = self.lim.lim[i];
+            for j in 0..nv {
+                a[(ne + i, j)] = self.lim.hz[(i, j)] / l / sr[j];
+                a[(ne + nr + i, j)] = -self.lim.hz[(i, j)] / l / sr[j];
+            }
+            b[ne + i] = 1.0 - self.lim.z0[i] / l;
+            b[ne + nr + i] = 1.0 + self.lim.z0[i] / l;
+        }
+        let p = csc(&DMatrix::identity(nx, nx), |i, j| i <= j);
+        let ac = csc(&a, |_, _| true);
+        let mut g = vec![0.0; nx];
+        for j in 0..nv {
+            g[j] = self.s[j] * self.f[j] / sr[j];
+        }
+        let settings = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .max_iter(400)
+            .tol_gap_abs(1e-14)
+            .tol_gap_rel(1e-14)
+            .tol_feas(1e-13)
+            .tol_ktratio(1e-10)
+            .build()
+            .unwrap();
+        let mut solver = DefaultSolver::new(
+            &p,
+            &g,
+            &ac,
+            &b,
+            &[ZeroConeT(ne), NonnegativeConeT(2 * nr)],
+            settings,
+        )
+        .unwrap();
+        solver.solve();
+        assert!(
+            matches!(solver.solution.status, SolverStatus::Solved),
+            "clarabel: {:?}",
+            solver.solution.status
+        );
+        (0..nv).map(|j| solver.solution.x[j] / sr[j]).collect()
+    }
+
+    /// The limit outputs, scaled by their limits.
+    fn z(&self, delta: &[f64]) -> Vec<f64> {
+        let hz = &self.lim.hz * nalgebra::DVector::from_column_slice(delta);
+        (0..hz.len()).map(|i| (self.lim.z0[i] + hz[i]) / self.lim.lim[i]).collect()
+    }
+
+    /// Relative stationarity of eq. (5)'s Lagrangian with the report's
+    /// multipliers (`dJ/dlimit`, signed), from the dense model: over the
+    /// largest of its three terms.
+    fn stationarity(&self, delta: &[f64], lam: &[f64]) -> f64 {
+        let d = nalgebra::DVector::from_column_slice(delta);
+        let res = nalgebra::DVector::from_iterator(
+            self.e.len(),
+            (0..self.e.len()).map(|i| self.q[i] * ((&self.h * &d)[i] - self.e[i])),
+        );
+        let ge = 2.0 * (self.h.transpose() * res);
+        let gi: Vec<f64> = (0..delta.len())
+            .map(|i| 2.0 * ((self.rs[i] - self.s[i]) * delta[i] + self.s[i] * (self.f[i] + delta[i])))
+            .collect();
+        let gl = self.lim.hz.transpose() * nalgebra::DVector::from_column_slice(lam);
+        // Per input channel (their scales differ by orders of magnitude).
+        let n = delta.len() / (self.h.ncols() / N).max(1);
+        let mut worst: f64 = 0.0;
+        for c in 0..delta.len() / n {
+            let r = c * n..(c + 1) * n;
+            let amax = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            let ge_c: Vec<f64> = r.clone().map(|i| ge[i]).collect();
+            let gl_c: Vec<f64> = r.clone().map(|i| gl[i]).collect();
+            let big = amax(&ge_c).max(amax(&gl_c)).max(amax(&gi[r.clone()]));
+            let res = r.clone().fold(0.0f64, |m, i| m.max((ge[i] + gi[i] + gl[i]).abs()));
+            worst = worst.max(res / big);
+        }
+        worst
+    }
+}
+
+/// The report's multipliers, stacked as the dense rows (limit by limit, sample by sample).
+fn report_multipliers(rep: &ConstrainReport, n: usize) -> Vec<f64> {
+    let mut out = Vec::new();
+    for b in &rep.limits {
+        let mut v = vec![0.0; n];
+        for w in &b.windows {
+            for (k, l) in (w.first..=w.last).zip(&w.multipliers) {
+                v[k] = *l;
+            }
+        }
+        out.extend(v);
+    }
+    out
+}
+
+/// One config: the IPM's update against clarabel's.
+fn check_against_dense(cfg: &AxisConfig, method: Method, lim_of: impl Fn(&Feedforward, &[f64]) -> Limits) {
+    let b = cfg.blocks().unwrap();
+    let model = LearningModel::new(method, &b, &cfg.learning).unwrap();
+    let trial = first_trial(cfg, method, N);
+    let solver = Solver::new(SolverKind::Riccati, &model.h, &model.weights, N).unwrap();
+    let step = learn_step(&model, SolverKind::Riccati, &solver, &trial).unwrap();
+    let tm = constrained::tau_model(method, &b).unwrap();
+    // The unconstrained update's force command, to set limits that bind.
+    let du: Vec<f64> = step.ff.u.iter().zip(&trial.u).map(|(a, b)| a - b).collect();
+    let dr: Vec<f64> = step.ff.r.iter().zip(&trial.r).map(|(a, b)| a - b).collect();
+    let dtau = match method {
+        Method::Milc => tm.forced_response(&[&du, &dr]).remove(0),
+        Method::Dilc => tm.forced_response(&[&du]).remove(0),
+    };
+    let tau: Vec<f64> = trial.tau.as_ref().unwrap().iter().zip(&dtau).map(|(a, b)| a + b).collect();
+    let lim = lim_of(&step.ff, &tau);
+    let mut next = step.ff.clone();
+    let rep = constrained::apply(&model, Some(&tm), &lim, &trial, &mut next, std::path::Path::new("c.toml")).unwrap();
+    assert!(!rep.unconstrained_feasible, "the limits were chosen to bind");
+    let dense = Dense::new(cfg, &model, &lim, &trial);
+    let x_cl = dense.solve();
+    {
+        let zc = dense.z(&x_cl);
+        let worst = zc.iter().fold(0.0f64, |a, z| a.max(z.abs() - 1.0));
+        eprintln!("clarabel: primal violation {worst:.3e}");
+    }
+    let mine: Vec<f64> = match method {
+        Method::Milc => next.u.iter().zip(&trial.u).map(|(a, b)| a - b).chain(next.r.iter().zip(&trial.r).map(|(a, b)| a - b)).collect(),
+        Method::Dilc => next.u.iter().zip(&trial.u).map(|(a, b)| a - b).collect(),
+    };
+    // f = f_j + Delta: relative to |f_{j+1}| per channel.
+    let f_mine: Vec<f64> = dense.f.iter().zip(&mine).map(|(a, b)| a + b).collect();
+    let f_cl: Vec<f64> = dense.f.iter().zip(&x_cl).map(|(a, b)| a + b).collect();
+    let m = mine.len() / N;
+    {
+        let zm = dense.z(&mine);
+        let nr = zm.len() / N;
+        for r in 0..nr {
+            let w = zm[r * N..(r + 1) * N].iter().fold(0.0f64, |a, z| a.max(z.abs() - 1.0));
+            eprintln!("mine: limit {r} dense violation {w:.3e}");
+        }
+    }
+    let (jm, jc) = (dense.cost(&mine), dense.cost(&x_cl));
+    eprintln!("{method:?}: cost {jm:.12e} vs clarabel {jc:.12e}; report {:.12e}; kkt {:?}; iterations {}", rep.cost, rep.kkt, rep.iterations);
+    for c in 0..m {
+        let d = rel_diff(&f_mine[c * N..(c + 1) * N], &f_cl[c * N..(c + 1) * N]);
+        eprintln!("{method:?} channel {c}: f rel diff {d:.3e}");
+        assert!(d < 1e-6, "{method:?} channel {c}: f differs by {d:.3e} relative");
+    }
+    assert!(((jm - jc) / jc).abs() < 1e-9, "cost {jm} vs {jc}");
+    assert!(((rep.cost - jm) / jm).abs() < 1e-9, "the report's cost {} vs {jm}", rep.cost);
+    // The same active set: the samples at their limit (to 1e-6 of it) in
+    // both, and the report's windows are exactly those.
+    let (zm, zc) = (dense.z(&mine), dense.z(&x_cl));
+    let act = |z: &[f64]| -> Vec<usize> { (0..z.len()).filter(|&i| z[i].abs() > 1.0 - 1e-6).collect() };
+    assert_eq!(act(&zm), act(&zc), "active sets differ");
+    let lam = report_multipliers(&rep, N);
+    let windows: Vec<usize> = (0..lam.len()).filter(|&i| lam[i] != 0.0).collect();
+    assert_eq!(windows, act(&zm), "the report's windows are the active set");
+    // KKT from the report, re-checked on the dense model.
+    for v in [rep.kkt.stationarity, rep.kkt.primal_feasibility, rep.kkt.complementarity] {
+        assert!(v < 1e-8, "{:?}", rep.kkt);
+    }
+    let st = dense.stationarity(&mine, &lam);
+    assert!(st < 1e-8, "stationarity recomputed from the report: {st:.3e}");
+    let worst = zm.iter().fold(0.0f64, |a, z| a.max(z.abs() - 1.0));
+    assert!(worst < 1e-8, "primal feasibility {worst:.3e}");
+    // Complementarity: sum |lambda| * slack over eq. (5)'s cost.
+    let gap: f64 = (0..lam.len()).map(|i| lam[i].abs() * (1.0 - zm[i].abs()).abs() * dense.lim.lim[i]).sum();
+    assert!(gap / jm < 1e-8, "complementarity {:.3e}", gap / jm);
+}
+
+fn peak(v: &[f64]) -> f64 {
+    v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
+}
+
+fn milc_limits(ff: &Feedforward, tau: &[f64]) -> Limits {
+    let dev: Vec<f64> = ff.r.iter().zip(&ff.r_d).map(|(a, b)| a - b).collect();
+    Limits {
+        max_u_mm_s: Some(0.7 * peak(&ff.u)),
+        max_r_dev_mm: Some(0.8 * peak(&dev)),
+        max_tau_cmd: Some(0.7 * peak(tau)),
+        on_limit: OnLimit::Constrain,
+        ..Default::default()
+    }
+}
+
+fn dilc_limits(ff: &Feedforward, tau: &[f64]) -> Limits {
+    let du: Vec<f64> = (0..ff.u.len()).map(|k| (ff.u[k] - if k > 0 { ff.u[k - 1] } else { 0.0 }) / ff.ts).collect();
+    Limits {
+        max_u_mm_s: Some(0.8 * peak(&ff.u)),
+        max_du_mm_s2: Some(0.7 * peak(&du)),
+        max_tau_cmd: Some(0.7 * peak(tau)),
+        on_limit: OnLimit::Constrain,
+        ..Default::default()
+    }
+}
+
+/// The axis with `wq` per um^2 (so `wq * 1e6` per mm^2, as the shipped
+/// config's 2e6 per um^2) and `ws` on both channels.
+fn weighted(mut cfg: AxisConfig, wq_um: f64, ws: f64) -> AxisConfig {
+    cfg.learning.wq = Weight::Scalar(wq_um * 1e6);
+    cfg.learning.ws = Weight::Scalar(ws);
+    cfg
+}
+
+#[test]
+fn constrain_equals_dense_qp_milc() {
+    check_against_dense(&weighted(axis_x(), 2e4, 20.0), Method::Milc, milc_limits);
+}
+
+#[test]
+fn constrain_equals_dense_qp_dilc() {
+    check_against_dense(&weighted(axis_x(), 2e4, 20.0), Method::Dilc, dilc_limits);
+}
+
+#[test]
+fn constrain_equals_dense_qp_milc_delay() {
+    check_against_dense(&weighted(crate::riccati_trust::delayed_axis(0, 3), 2e4, 20.0), Method::Milc, milc_limits);
+}
+
+#[test]
+fn constrain_equals_dense_qp_dilc_delay() {
+    check_against_dense(&weighted(crate::riccati_trust::delayed_axis(0, 3), 2e4, 20.0), Method::Dilc, dilc_limits);
+}
