@@ -218,10 +218,14 @@ fn time_tune(milc: &Path, root: &Path, reps: usize) {
 /// Wall time: the best of `reps` direct runs (no wrapper), measured here.
 /// User time and peak RSS: one run under `/usr/bin/time -v`.
 fn time_learn(milc: &Path, trial: &Path, reps: usize) -> Run {
+    time_learn_with(milc, trial, Path::new("configs/axis_x.toml"), reps)
+}
+
+fn time_learn_with(milc: &Path, trial: &Path, config: &Path, reps: usize) -> Run {
     let mut wall_s = f64::INFINITY;
     for _ in 0..reps {
         let t0 = Instant::now();
-        let o = learn_cmd(milc, trial).output().unwrap();
+        let o = learn_cmd_with(milc, trial, config).output().unwrap();
         wall_s = wall_s.min(t0.elapsed().as_secs_f64());
         assert!(
             o.status.success(),
@@ -229,7 +233,7 @@ fn time_learn(milc: &Path, trial: &Path, reps: usize) -> Run {
             String::from_utf8_lossy(&o.stderr)
         );
     }
-    let cmd = learn_cmd(milc, trial);
+    let cmd = learn_cmd_with(milc, trial, config);
     let o = Command::new("/usr/bin/time")
         .arg("-v")
         .arg(cmd.get_program())
@@ -261,6 +265,10 @@ fn main() {
         "build the release binary first (scripts/bench.sh does)"
     );
     let root = PathBuf::from("target/bench");
+    if std::env::args().any(|a| a == "--constrained") {
+        constrained(&cfg, &milc, &root);
+        return;
+    }
     println!("milc learn, whole process (read, update, write), 2x2 MILC on configs/axis_x.toml");
     println!("(wall: best of 10 direct runs, 5 for N >= 4e5; user and peak RSS: one run under /usr/bin/time -v)");
     println!(
@@ -376,4 +384,41 @@ fn main() {
             tl / tr
         );
     }
+}
+
+/// `scripts/bench.sh --constrained` (issue 24): `milc learn` with
+/// `on_limit = "constrain"` at N = 1e5 and 1e6 (2x2 MILC on
+/// `configs/axis_x.toml`, the trial's `tau` from the model), with
+/// `max_u_mm_s` at 0.7 x and `max_tau_cmd` at 0.7 x the unconstrained
+/// update's peaks, so that both bind: wall time (best of 3) and peak RSS,
+/// against the unconstrained learn on the same trial.
+fn constrained(cfg: &AxisConfig, milc: &Path, root: &Path) {
+    let b = cfg.blocks().unwrap();
+    let tm = milc::ilc::constrained::tau_model(Method::Milc, &b).unwrap();
+    println!("milc learn with on_limit = \"constrain\" (max_u_mm_s, max_tau_cmd at 0.7 x the unconstrained peaks)");
+    println!("{:>9} {:>12} {:>12} {:>10} {:>12}", "N", "plain s", "constrain s", "RSS MB", "plain RSS");
+    for n in [100_000usize, 1_000_000] {
+        let (path, mut trial) = make_trial(cfg, &root.join("constrained"), n);
+        trial.tau = Some(tm.forced_response(&[&trial.u, &trial.r]).remove(0));
+        std::fs::write(&path, trial.to_csv()).unwrap();
+        let plain = time_learn(milc, &path, 1);
+        let next = milc::io::Feedforward::read(&path.with_file_name("ff_01.csv"), Some(cfg.ts())).unwrap();
+        let du: Vec<f64> = next.u.iter().zip(&trial.u).map(|(a, b)| a - b).collect();
+        let dr: Vec<f64> = next.r.iter().zip(&trial.r).map(|(a, b)| a - b).collect();
+        let dt = tm.forced_response(&[&du, &dr]).remove(0);
+        let peak = |v: &mut dyn Iterator<Item = f64>| v.fold(0.0f64, |m, x| m.max(x.abs()));
+        let tau_peak = peak(&mut trial.tau.as_ref().unwrap().iter().zip(&dt).map(|(a, b)| a + b));
+        let u_peak = peak(&mut next.u.iter().copied());
+        let text = std::fs::read_to_string("configs/axis_x.toml").unwrap()
+            + &format!(
+                "\n[limits]\non_limit = \"constrain\"\nmax_u_mm_s = {}\nmax_tau_cmd = {}\n",
+                0.7 * u_peak,
+                0.7 * tau_peak
+            );
+        let c = root.join("constrained").join("axis.toml");
+        std::fs::write(&c, text).unwrap();
+        let r = time_learn_with(milc, &path, &c, if n < 1_000_000 { 3 } else { 1 });
+        println!("{n:>9} {:>12.3} {:>12.3} {:>10.1} {:>12.1}", plain.wall_s, r.wall_s, r.rss_mb, plain.rss_mb);
+    }
+    println!("targets: N = 1e5 <= 3 s (goal 1 s), N = 1e6 <= 60 s; RSS linear in N");
 }

@@ -464,21 +464,21 @@ pub fn apply(
     })
 }
 
-/// The windows where `z` (scaled) binds: a multiplier on the side of a
-/// slack below 1e-6 of the limit; the multipliers elsewhere (the
-/// iteration's `mu / s`, vanishing) are dropped and returned as zero, so
-/// that the KKT residuals are those of what the sidecar records.
+/// The windows where the limit acts: its multiplier above 1e-9 of its
+/// largest (the iteration's `mu / s` of the samples away from the limit,
+/// vanishing, are dropped and returned as zero, so that the KKT residuals
+/// are those of what the sidecar records).
 fn windows_of(z: &[f64], nu: &[f64], limit: f64, ts: f64) -> (Vec<Window>, Vec<f64>) {
     let mut kept = vec![0.0; z.len()];
     let mut out: Vec<Window> = Vec::new();
+    let big = nu.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     for k in 0..z.len() {
-        let side = if nu[k] > 0.0 && z[k] > 1.0 - 1e-6 {
-            "upper"
-        } else if nu[k] < 0.0 && z[k] < -1.0 + 1e-6 {
-            "lower"
-        } else {
+        // The multipliers' support: where the limit acts on the cost.
+        if !(nu[k].abs() > 1e-9 * big) {
             continue;
-        };
+        }
+        let side = if nu[k] > 0.0 { "upper" } else { "lower" };
+        let _ = z;
         kept[k] = nu[k];
         // dJ/dlimit of this sample: J = 2 phi, z scaled by 1/limit.
         let lam = 2.0 * nu[k] / limit;
