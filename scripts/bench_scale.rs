@@ -70,10 +70,6 @@ struct Run {
     rss_mb: f64,
 }
 
-fn learn_cmd(milc: &Path, trial: &Path) -> Command {
-    learn_cmd_with(milc, trial, Path::new("configs/axis_x.toml"))
-}
-
 fn learn_cmd_with(milc: &Path, trial: &Path, config: &Path) -> Command {
     let mut c = Command::new(milc);
     c.args([
