@@ -17,6 +17,13 @@ pub(crate) fn identify_json(args: &[&str]) -> Value {
     )
 }
 
+/// `milc identify` with `args`: its text report (stdout), after success.
+pub(crate) fn identify_text(args: &[&std::ffi::OsStr]) -> String {
+    let o = common::milc_cmd().arg("identify").args(args).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
 pub(crate) fn f(v: &Value) -> f64 {
     v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
 }
@@ -247,4 +254,36 @@ fn simulated_extra_mode_and_delay_are_found() {
     let v = identify_json(&[rec.to_str().unwrap(), "-c", real.to_str().unwrap()]);
     let d = f(&v["delay_samples"]);
     assert!(d.abs() <= 0.2, "delay {d} samples on an axis without delay");
+}
+
+/// Issue 20: a record read without a configuration is in its own units
+/// (the bench record: A and rad), and the text and the written `[plant]`
+/// say so instead of offering it for pasting into an axis config (in
+/// cmd and mm); with a configuration, cmd and mm.
+#[test]
+fn units_are_named_from_the_record_without_a_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("plant.toml");
+    let bench = common::data_dir().join("twomass_multisine_a.csv");
+    let text = identify_text(&[bench.as_os_str(), "-o".as_ref(), out.as_os_str()]);
+    assert!(text.contains("units       as recorded: tau -> y_m"), "{text}");
+    let plant = std::fs::read_to_string(&out).unwrap();
+    assert!(!plant.contains("paste into an axis config"), "{plant}");
+    assert!(plant.contains("units as recorded"), "{plant}");
+    // The written section still reads as a [plant] (same numbers).
+    assert!(plant.contains("kind = \"two_mass\""), "{plant}");
+    // A simulated record read through a config: milc's units.
+    let cfg = common::root().join("configs/axis_x.toml");
+    let rec = dir.path().join("ms.csv");
+    let s = common::milc_cmd()
+        .args(["simulate", "--excite", "multisine", "--periods", "3", "-c"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&rec)
+        .output()
+        .unwrap();
+    assert!(s.status.success());
+    let text = identify_text(&[rec.as_os_str(), "-c".as_ref(), cfg.as_os_str()]);
+    assert!(text.contains("units       cmd and mm"), "{text}");
+    assert!(text.contains("paste into an axis config"), "{text}");
 }

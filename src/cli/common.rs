@@ -139,3 +139,54 @@ pub fn update_spinner(
     let est = milc::ilc::budget::lifted_cost(h.n_inputs(), h.n_outputs(), n);
     spinner_for(est, "the lifted update")
 }
+
+/// `--overwrite` (and its old name `--force`): replace existing outputs,
+/// and nothing else (issue 22: one flag, one meaning). Never an input, never
+/// a recorded trial. `--force` once also silenced the divergence guard and
+/// accepted a changed model: those are `learn --override-guard` and
+/// `learn --accept-changed-model` now, so that redoing a step never
+/// silences a safety check by the way.
+#[derive(Debug, Clone, Copy, Default, clap::Args)]
+pub struct Overwrite {
+    /// Replace existing output files (never an input or a recorded trial).
+    #[arg(long)]
+    overwrite: bool,
+    /// Old name of --overwrite (replaces existing outputs only).
+    #[arg(long, hide = true)]
+    force: bool,
+}
+
+impl Overwrite {
+    /// Whether existing outputs may be replaced; `--force` says once per
+    /// command that it is `--overwrite` now and nothing more.
+    pub fn get(&self) -> bool {
+        static NOTED: std::sync::Once = std::sync::Once::new();
+        if self.force {
+            NOTED.call_once(|| {
+                note!(
+                    "milc: note: --force is --overwrite now: it replaces existing outputs and nothing else \
+                     (learn: --override-guard learns through a guard refusal, --accept-changed-model across a model change)"
+                )
+            });
+        }
+        self.overwrite || self.force
+    }
+}
+
+/// `--config`, else the run folder's `axis.toml` when the current folder is
+/// a run folder (`build-model`, `certify` and `tune` in a run use its axis,
+/// as `learn` does), said on stderr; else a usage error.
+pub fn config_or_run(given: Option<&Path>) -> milc::Result<std::path::PathBuf> {
+    if let Some(p) = given {
+        return Ok(p.to_path_buf());
+    }
+    let p = Path::new(milc::run::RUN_CONFIG);
+    if p.is_file() {
+        note!("milc: using the run's configuration {}", p.display());
+        return Ok(p.to_path_buf());
+    }
+    Err(milc::Error::Usage(format!(
+        "no --config given and no {} in the current folder (a run folder has one): pass --config axis.toml",
+        milc::run::RUN_CONFIG
+    )))
+}

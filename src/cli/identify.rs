@@ -74,9 +74,8 @@ pub struct Args {
     /// Orders for --model tf: "NB_PX/NA_PX,NB_PZ/NA_PZ" (numerator/denominator degrees in z).
     #[arg(long, default_value = "3/4,3/3")]
     pub orders: String,
-    /// Replace an existing --out or --frf file.
-    #[arg(long)]
-    pub force: bool,
+    #[command(flatten)]
+    pub overwrite: super::common::Overwrite,
     /// Fit no pure delay of P_x (by default one is fitted and reported).
     #[arg(long)]
     pub no_delay: bool,
@@ -119,7 +118,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     };
     // Every output is planned and checked before any work: the plot and
     // the [plant] file are written both or neither, never over an input.
-    let mut plan = WritePlan::new(a.force);
+    let mut plan = WritePlan::new(a.overwrite.get());
     plan.input(&a.record);
     if let Some(c) = &a.config {
         plan.input(c);
@@ -149,16 +148,21 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     };
     let id = ident::identify(&rec, &opts)
         .with_context(|| format!("identifying {}", a.record.display()))?;
+    let units = if cfg.is_some() {
+        ident::RecordUnits::Machine
+    } else {
+        ident::RecordUnits::AsRecorded
+    };
     let mut toml_text = format!(
-        "# identified by `milc identify {}`; paste into an axis config\n{}",
-        a.record.display(),
+        "{}\n{}",
+        units.plant_header(&a.record.display().to_string()),
         ident::plant_toml(&id.plant)?
     );
     if !toml_text.ends_with('\n') {
         toml_text.push('\n');
     }
     let svg = match &a.plot {
-        Some(_) => Some(ident::plot::bode_svg(&id)?),
+        Some(_) => Some(ident::plot::bode_svg(&id, units)?),
         None => None,
     };
     let frf = match &a.frf {
@@ -173,7 +177,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     };
     let out = match a.format {
         Format::Json => serde_json::to_string_pretty(&id.summary())? + "\n",
-        Format::Text => text_report(&a, &id, cfg.as_ref(), &toml_text),
+        Format::Text => text_report(&a, &id, cfg.as_ref(), units, &toml_text),
     };
     for w in &id.warnings {
         note!("milc: warning: {w}");
@@ -207,6 +211,7 @@ fn text_report(
     a: &Args,
     id: &ident::Identification,
     cfg: Option<&MachineConfig>,
+    units: ident::RecordUnits,
     toml_text: &str,
 ) -> String {
     let mut s = String::new();
@@ -230,6 +235,7 @@ fn text_report(
     );
     let _ = writeln!(s, "averaging   {kind}: {blocks} blocks of {len} samples");
     let _ = writeln!(s, "reference   {reference}");
+    let _ = writeln!(s, "units       {}", units.describe());
     let _ = writeln!(
         s,
         "lines       {} excited, {:.2} .. {:.2} Hz",
@@ -384,8 +390,8 @@ fn text_report(
         let _ = writeln!(s, "  k_s / m_T   {:.6e} 1/s^2", p.k_s / p.m_table);
     }
     if let Some(c) = cfg {
-        if let PlantConfig::TwoMass(n) = &c.plant {
-            let nm = ident::fit::two_mass_modes(n);
+        if let Some(n) = c.plant.two_mass() {
+            let nm = ident::fit::two_mass_modes(&n);
             let _ = writeln!(s);
             let _ = writeln!(s, "nominal plant of the config:");
             line(&mut s, "P_x resonance", &nm.px_resonances);

@@ -14,7 +14,7 @@
 //! Refusals of a computed result (a feedforward beyond `[limits]`, a
 //! tripped divergence guard) exit with status 2, like bad input: nothing
 //! failed at run time, and the remedy is a change of the inputs (weights,
-//! limits, `on_limit = "clip"`, `--align`, or `--force` for the guard).
+//! limits, `on_limit = "clip"`, `--align`, or `--override-guard` for the guard).
 //! Status 1 stays reserved for failures of the machine running milc (I/O,
 //! numerics), so a script can tell "fix your files or settings" (2) from
 //! "something broke" (1).
@@ -25,7 +25,7 @@ use milc::ilc::iteration::{iterate, read_inputs_for, Settings};
 use milc::ilc::model_file::ModelFile;
 use milc::io::naming::learn_outputs;
 use milc::io::WritePlan;
-use milc::run::{folder_of, resolve, ConfigSource};
+use milc::run::{folder_of, resolve_upto, ConfigSource};
 use milc::Error;
 
 use super::common::{note, print_out, wrote, FormatArg, MethodArg, SolverArg};
@@ -47,7 +47,8 @@ pub struct Args {
     /// A model written by `milc build-model` (no [limits]; the guard uses its defaults).
     #[arg(long, short)]
     pub model: Option<PathBuf>,
-    /// Override the config's [learning] method (with --config).
+    /// The method: a run keeps the one `milc init` started it with (ff_00.json);
+    /// another is refused. Outside a run it overrides the config's.
     #[arg(long, value_enum)]
     pub method: Option<MethodArg>,
     /// Override the solver.
@@ -56,10 +57,20 @@ pub struct Args {
     /// Where to write the next feedforward (default: ff_{NN+1}.csv beside the trial).
     #[arg(long, short)]
     pub out: Option<PathBuf>,
-    /// Replace an existing feedforward file, learn even when the divergence guard trips,
-    /// and with a run folder's axis.toml edited since the run started.
+    #[command(flatten)]
+    pub overwrite: super::common::Overwrite,
+    /// Learn even when the divergence guard refuses the trial (the sidecar records it).
     #[arg(long)]
-    pub force: bool,
+    pub override_guard: bool,
+    /// Learn although the run's [plant], [controller], [axis] or method changed
+    /// since its last step (the sidecar records it).
+    #[arg(long)]
+    pub accept_changed_model: bool,
+    /// Re-learn from this trial with the settings now: the run's later files
+    /// (ff_{NN+1}.*, trial_{NN+1}.csv and after) are moved into a new
+    /// aside_KK/ folder of the run (never deleted) and named.
+    #[arg(long)]
+    pub relearn: bool,
     /// Correct a detected recording delay, encoder delay and encoder offsets before learning.
     #[arg(long)]
     pub align: bool,
@@ -88,22 +99,38 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 a.solver.map(Into::into).unwrap_or(solver),
                 m,
                 a.align,
-                a.force,
+                a.override_guard,
             )
         }
         None => {
-            let rc = resolve(a.config.as_deref(), folder_of(&first), a.force)?;
+            let folder = folder_of(&first);
+            let upto = milc::io::naming::trial_index(&first).map(|(nn, _)| nn);
+            let rc = resolve_upto(a.config.as_deref(), folder, upto, a.accept_changed_model)?;
             if rc.source == ConfigSource::RunFolder {
                 note!("milc: using the run's configuration {}", rc.path.display());
             }
+            if let Some(p) = &rc.compared_with {
+                for c in &rc.changes {
+                    note!("milc: changed since {}: {}", p.display(), c.describe());
+                }
+            }
             if rc.changed_within_run {
                 note!(
-                    "milc: warning: {}: not the configuration this run started with (its digest differs)",
-                    rc.path.display()
+                    "milc: warning: {}: not the model this run learned with so far (the configuration this run started with differs){}",
+                    rc.path.display(),
+                    if a.accept_changed_model { " (--accept-changed-model)" } else { "" }
                 );
             }
             let (m, s) = (a.method.map(Into::into), a.solver.map(Into::into));
-            rc.learning_settings(m, s, a.align, a.force)?
+            let settings = rc.learning_settings(m, s, a.align, a.override_guard)?;
+            if let Some((method, p, _)) = &rc.run_method {
+                note!(
+                    "milc: the run's method: {} ({})",
+                    milc::run::method_name(*method),
+                    p.display()
+                );
+            }
+            settings
         }
     };
     // Read first: a bad input file is reported at its line, whatever else is wrong.
@@ -115,16 +142,23 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             .filter_map(|r| r.played.as_ref().map(|(p, _)| p.as_path())),
     );
     inputs.push(&settings.source);
-    let (out, side, iteration) = learn_outputs(&first, a.out.as_deref(), &inputs, a.force)?;
+    let (out, side, iteration) = learn_outputs(&first, a.out.as_deref(), &inputs, a.overwrite.get())?;
+    // A step already taken (ff_{NN+1} beside the trial) is recognised,
+    // re-learned with --relearn, or replaced with --overwrite; decided
+    // once the step is computed.
+    let existing = || a.out.is_none() && !a.overwrite.get() && (out.exists() || side.exists());
+    let maybe_taken = existing();
     // The pair is one write plan: never over an input (by path or file
     // identity), both or neither, and the folder locked until the commit
     // so that a concurrent run refuses (issue 15).
-    let mut plan = WritePlan::new(a.force);
+    let mut plan = WritePlan::new(a.overwrite.get() || maybe_taken);
     for p in &inputs {
         plan.input(p);
     }
     plan.output(&out).output(&side);
     plan.check()?;
+    // After the check: it undoes a dead run's torn pair.
+    let taken = maybe_taken && existing();
     let spin = super::common::update_spinner(&settings, recorded[0].trial.len());
     // A finding at sample k of a trace export names the trace's own line.
     let outcome = iterate(&settings, recorded, &history, iteration)
@@ -136,6 +170,24 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let json = outcome.sidecar_json();
     let ff = outcome.ff.checked_csv(&out)?;
+    let mut aside = None;
+    if taken {
+        let nn = iteration.map(|n| n.saturating_sub(1));
+        let later = nn.map(|nn| milc::run::later_files(folder_of(&first), nn)).unwrap_or_default();
+        if milc::run::already_learned(&out, &side, &ff, outcome.settings.as_ref()) {
+            print_out(&format!(
+                "{}: already learned: {} and {} hold this step with these settings; nothing written\n",
+                first.display(),
+                out.display(),
+                side.display()
+            ))?;
+            return Ok(());
+        }
+        if !a.relearn {
+            return Err(milc::run::relearn_refusal(&first, &out, &side, &later, outcome.settings.as_ref()).into());
+        }
+        aside = Some(milc::run::move_aside(folder_of(&first), &later)?);
+    }
     // Printed before the commit: a full stdout writes nothing, so a retry
     // is not refused for files that exist.
     print_out(&match a.format {
@@ -148,6 +200,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             "not written after all (the summary above was printed first): nothing changed",
         )
     })?;
+    if let Some((dir, moved)) = &aside {
+        for m in moved {
+            note!(
+                "milc: moved {} to {} (re-learned from {})",
+                m.file_name().map(|n| n.to_string_lossy()).unwrap_or_default(),
+                dir.display(),
+                first.display()
+            );
+        }
+    }
     wrote(&out, "feedforward");
     wrote(&side, "sidecar");
     Ok(())

@@ -645,9 +645,6 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
             .map(|i| lu[i].iter().zip(&ll[i]).map(|(a, b)| a - b).collect())
             .collect();
         let stat = stationarity(qp, data, &delta, &y, &nu, &mut scratch);
-        if std::env::var_os("MILC_IPM_TRACE").is_some() {
-            eprintln!("ipm {iterations}: stat {stat:.3e} primal {rp:.3e} comp {:.3e}", gap / scale);
-        }
         if stat <= TOL_STAT && rp <= TOL_PRIMAL && gap / scale <= TOL_COMP {
             break;
         }
@@ -757,9 +754,6 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
                     alpha = 1.0;
                 }
             }
-        }
-        if std::env::var_os("MILC_IPM_TRACE").is_some() {
-            eprintln!("    alpha {alpha:.3e} mu {mu:.3e}");
         }
         for i in 0..m {
             for (a, b) in delta[i].iter_mut().zip(&d_new[i]) {

@@ -51,8 +51,11 @@ pub struct Settings {
     pub predictor: Option<StateSpace>,
     /// Correct detected delays and offsets before learning.
     pub align: bool,
-    /// Learn even when the divergence guard trips.
-    pub force: bool,
+    /// Learn even when the divergence guard trips (`--override-guard`).
+    pub override_guard: bool,
+    /// The model changed within the run and the user accepted it
+    /// (`--accept-changed-model`): recorded in the sidecar.
+    pub accepted_changed_model: bool,
     /// The file the settings came from (config or model), named in refusals.
     pub source: PathBuf,
     /// Its text, when it is a config: refusals then point at the line of their key.
@@ -68,6 +71,12 @@ pub struct Settings {
     /// ([`super::constrained::tau_model`]), for `limits.max_tau_cmd`;
     /// unknown from a model file.
     pub tau_model: Option<StateSpace>,
+    /// The configuration learned with, recorded in the sidecar
+    /// ([`crate::run::settings_record`]); none from a model file.
+    pub settings: Option<serde_json::Value>,
+    /// The keys that changed since `compared_with` (the run's previous record).
+    pub changes: Vec<crate::run::SettingChange>,
+    pub compared_with: Option<PathBuf>,
 }
 
 /// A recorded trial and the feedforward it played (when that is known).
@@ -85,6 +94,15 @@ pub struct History {
     pub previous_update: Option<(PathBuf, StepReport)>,
     /// The previous iteration's trial(s).
     pub previous_trials: Vec<(PathBuf, Trial)>,
+    /// The guard reports of the trials before, newest first (their
+    /// sidecars; [`guard::recent_reports`]).
+    pub recent_guards: Vec<GuardReport>,
+}
+
+/// How many sidecars back the guard reads: the trend window and the
+/// recent levels.
+fn recent_guards(first: &Path, s_trend: usize, samples: usize) -> Vec<GuardReport> {
+    guard::recent_reports(first, s_trend.max(guard::LEVEL_TRIALS), samples)
 }
 
 /// The sidecar `ff_{NN+1}.json`: the step's report (read back by the next
@@ -113,6 +131,19 @@ pub struct Sidecar<'a> {
     pub guard: &'a GuardReport,
     /// The feedforward limits' findings.
     pub limits: &'a LimitReport,
+    /// The configuration learned with (issue 22): `milc report` shows
+    /// where it changed within a run.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub settings: Option<&'a serde_json::Value>,
+    /// The keys that changed since the run's previous record, and which record.
+    #[serde(skip_serializing_if = "<[_]>::is_empty")]
+    pub settings_changed: &'a [crate::run::SettingChange],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub settings_compared_with: Option<String>,
+    /// The safety checks learned through on the user's word:
+    /// `--override-guard`, `--accept-changed-model`.
+    #[serde(skip_serializing_if = "<[_]>::is_empty")]
+    pub overrides: &'a [String],
     /// `tau` and `u` of the trial, `u` of the next feedforward: RMS, MAX,
     /// RMS above the bandwidth and above 200 Hz ([`crate::actuator`]).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -141,6 +172,12 @@ pub struct Outcome {
     pub trace: Vec<TraceReport>,
     /// What the trial and the next feedforward ask of the actuator.
     pub actuator: Option<ActuatorReport>,
+    /// The settings record and changes (see [`Sidecar`]).
+    pub settings: Option<serde_json::Value>,
+    pub settings_changed: Vec<crate::run::SettingChange>,
+    pub settings_compared_with: Option<PathBuf>,
+    /// The checks learned through on the user's word (see [`Sidecar`]).
+    pub overrides: Vec<String>,
 }
 
 /// The feedforward `ff_NN.csv` played in `trial_NN[x].csv`, if it is beside it.
@@ -203,6 +240,11 @@ pub fn read_inputs(paths: &[PathBuf], ts: f64) -> Result<(Vec<Recorded>, History
         let t = Trial::read(&p, Some(ts))?;
         history.previous_trials.push((p, t));
     }
+    history.recent_guards = recent_guards(
+        &paths[0],
+        GuardConfig::default().trend_trials,
+        recorded[0].trial.len(),
+    );
     Ok((recorded, history))
 }
 
@@ -279,6 +321,7 @@ pub fn read_inputs_for(
         let r = read_one(&p, true)?;
         history.previous_trials.push((p, r.trial));
     }
+    history.recent_guards = recent_guards(&paths[0], s.guard.trend_trials, recorded[0].trial.len());
     Ok((recorded, history, traces))
 }
 
@@ -371,6 +414,11 @@ pub fn iterate(
                 }
             })?;
         }
+        // An encoder offset is refused, not warned about: learned, it
+        // goes straight into the feedforward (issue 22).
+        if !s.align {
+            al.check_offsets(&r.path, s.trace.as_ref())?;
+        }
         // Units and signs before anything is learned from them.
         let pl = super::plausibility::check(&t, &r.path)?;
         if let Some(why) = &pl.skipped {
@@ -436,14 +484,24 @@ pub fn iterate(
         && prev
             .iter()
             .all(|(_, t)| t.len() == trial.len() && first_mismatch(&t.r_d, &trial.r_d).is_none());
-    let previous: Option<(PathBuf, (Vec<f64>, Vec<f64>), usize)> = if !same_task {
+    let previous_trial: Option<(PathBuf, Trial, usize)> = if !same_task {
         None
     } else if prev.len() > 1 {
         let (t, _) = average_trials(prev)?;
-        Some((prev[0].0.clone(), (t.e_c(), t.e_z()), prev.len()))
+        Some((prev[0].0.clone(), t, prev.len()))
     } else {
-        Some((prev[0].0.clone(), (prev[0].1.e_c(), prev[0].1.e_z()), 1))
+        Some((prev[0].0.clone(), prev[0].1.clone(), 1))
     };
+    let previous: Option<(PathBuf, (Vec<f64>, Vec<f64>), usize)> = previous_trial
+        .as_ref()
+        .map(|(p, t, n)| (p.clone(), (t.e_c(), t.e_z()), *n));
+    // The residual: this trial less the model's prediction of it from the
+    // previous trial and the feedforwards as played (`guard::GuardInput::residual`).
+    let residual: Option<(Vec<f64>, Vec<f64>)> = previous_trial.as_ref().map(|(_, t, _)| {
+        let (pc, pz) = limits::predicted_error_signals(&s.model, t, &trial.u, &trial.r);
+        let d = |a: Vec<f64>, b: &[f64]| -> Vec<f64> { a.iter().zip(b).map(|(x, y)| x - y).collect() };
+        (d(trial.e_c(), &pc), d(trial.e_z(), &pz))
+    });
     if prediction.is_none()
         && previous.is_none()
         && trial_index(&first).is_some_and(|(nn, _)| nn > 0)
@@ -514,6 +572,8 @@ pub fn iterate(
             trials: rep.trials.len().max(1),
             errors: None,
         }),
+        residual: residual.as_ref().map(errors),
+        history: &history.recent_guards,
     };
     let mut guard_report = guard::evaluate(&s.guard, &guard_input);
     // Said when it matters (a refusal or an override), not every trial.
@@ -524,10 +584,12 @@ pub fn iterate(
         ));
     }
     if guard_report.tripped() {
-        if s.force {
+        if s.override_guard {
             guard_report = guard_report.overridden();
-            warnings
-                .push("the divergence guard refused this trial; learning anyway (--force)".into());
+            warnings.push(
+                "the divergence guard refused this trial; learning anyway (--override-guard, recorded in the sidecar)"
+                    .into(),
+            );
         } else {
             let e = at_line(
                 guard::refusal(&guard_report, &first, &s.model.weights, &s.source),
@@ -599,6 +661,7 @@ pub fn iterate(
         step.report.predicted = limits::predicted_errors(&s.model, &trial, &step.ff);
     }
     let actuator = Some(ActuatorReport::new(&trial, &step.ff.u, s.bandwidth_hz));
+    let overrides = overrides(s, &guard_report);
     Ok(Outcome {
         ff: step.ff,
         report: step.report,
@@ -612,7 +675,23 @@ pub fn iterate(
         warnings,
         trace: Vec::new(),
         actuator,
+        settings: s.settings.clone(),
+        settings_changed: s.changes.clone(),
+        settings_compared_with: s.compared_with.clone(),
+        overrides,
     })
+}
+
+/// The safety checks this step went through on the user's word.
+fn overrides(s: &Settings, guard: &GuardReport) -> Vec<String> {
+    let mut v = Vec::new();
+    if guard.overridden {
+        v.push("--override-guard: the divergence guard refused this trial".to_string());
+    }
+    if s.accepted_changed_model {
+        v.push("--accept-changed-model: the model changed within the run".to_string());
+    }
+    v
 }
 
 impl Outcome {
@@ -629,6 +708,13 @@ impl Outcome {
             guard: &self.guard,
             limits: &self.limits,
             actuator: self.actuator.as_ref(),
+            settings: self.settings.as_ref(),
+            settings_changed: &self.settings_changed,
+            settings_compared_with: self
+                .settings_compared_with
+                .as_ref()
+                .map(|p| p.display().to_string()),
+            overrides: &self.overrides,
         };
         let mut v = serde_json::to_vec_pretty(&sidecar).expect("the sidecar serialises");
         v.push(b'\n');
@@ -733,7 +819,7 @@ impl Settings {
         solver: SolverKind,
         path: &Path,
         align: bool,
-        force: bool,
+        override_guard: bool,
     ) -> Self {
         let predictor = (model.method == super::Method::Milc).then(|| model.h.clone());
         Settings {
@@ -743,13 +829,17 @@ impl Settings {
             guard: GuardConfig::default(),
             predictor,
             align,
-            force,
+            override_guard,
+            accepted_changed_model: false,
             source: path.to_path_buf(),
             source_text: None,
             config_digest: None,
             trace: None,
             bandwidth_hz: None,
             tau_model: None,
+            settings: None,
+            changes: Vec::new(),
+            compared_with: None,
         }
     }
 }

@@ -19,7 +19,7 @@
 //!    plus the friction feedforward from the reference velocity (Section
 //!    5.2) and, for identification records, the excitation `x[k]`;
 //! 6. hold `F[k]` over `[k Ts, (k+1) Ts)` (zero-order hold, no extra delay;
-//!    with `delay_samples = d` the axis gets `F[k-d]` instead, `F` = 0
+//!    with `delay_samples = d`, the `[plant]`'s plus `[simulation]`'s, the axis gets `F[k-d]` instead, `F` = 0
 //!    before the start) and integrate the physics to `(k+1) Ts`.
 //!
 //! With every effect off ([`SimulationConfig::ideal`]) the physics between
@@ -45,6 +45,7 @@
 //! mode its rows are zero and it never moves).
 
 pub mod config;
+pub mod disturbance;
 pub mod excite;
 pub mod rng;
 pub mod summary;
@@ -104,6 +105,7 @@ impl Simulator {
     pub fn new(cfg: &AxisConfig, sim: SimulationConfig, path: &std::path::Path) -> Result<Self> {
         let nominal = match &cfg.plant {
             PlantConfig::TwoMass(p) => *p,
+            PlantConfig::Physical(p) => p.two_mass(),
             PlantConfig::TransferFunctions { .. } => {
                 return Err(Error::config(
                     path,
@@ -300,11 +302,20 @@ impl Simulator {
         let fr = self.sim.friction;
         let mut rng = Gaussian::new(seed);
         // The low-frequency table disturbance from its own stream, so that
-        // switching it on leaves the other noise as it was: white noise
-        // through a first-order low-pass, started stationary.
+        // switching it on leaves the other noise as it was.
         let mut low_rng = Gaussian::new(seed ^ 0x9e37_79b9_7f4a_7c15);
-        let a_low = (-2.0 * std::f64::consts::PI * noise.table_low_hz * ts).exp();
-        let mut low = noise.table_low * low_rng.normal();
+        let table_low = if noise.table_low > 0.0 {
+            disturbance::table_low(
+                noise.table_low,
+                noise.table_low_hz,
+                noise.table_low_band_hz,
+                ts,
+                n,
+                &mut low_rng,
+            )
+        } else {
+            vec![]
+        };
         // At rest where the trial starts (`starting_at`, else `r(0)`; a
         // machine does not start at 0): every mass there, the springs relaxed.
         let p0 = self
@@ -313,7 +324,9 @@ impl Simulator {
         let mut state = [0.0f64; NX];
         state[..3].fill(p0);
         // The commands still in the computation/amplifier pipeline.
-        let delay = self.sim.delay_samples;
+        // The plant's own delay (the model knows it) and the one only the
+        // simulated machine has.
+        let delay = self.sim.delay_samples + self.truth.delay_samples;
         let mut pipeline = std::collections::VecDeque::from(vec![0.0; delay]);
         let mut xi = 0.0;
         let mut prev_ym = p0;
@@ -333,10 +346,8 @@ impl Simulator {
             if noise.table > 0.0 {
                 yt += noise.table * rng.normal();
             }
-            if noise.table_low > 0.0 {
-                yt += low;
-                low =
-                    a_low * low + (1.0 - a_low * a_low).sqrt() * noise.table_low * low_rng.normal();
+            if let Some(d) = table_low.get(k) {
+                yt += d;
             }
             let ym = Self::quantise(ym, enc.motor);
             let yt = Self::quantise(yt, enc.table);
