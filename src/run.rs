@@ -350,6 +350,10 @@ impl ResolvedConfig {
             changes: self.changes.clone(),
             compared_with: self.compared_with.clone(),
             bandwidth_hz: blocks.position_bandwidth_hz().ok(),
+            tau_model: Some(crate::ilc::constrained::tau_model(
+                cfg.learning.method,
+                &blocks,
+            )?),
         })
     }
 }

@@ -7,6 +7,7 @@ mod certify;
 mod cli;
 mod commissioning;
 mod common;
+mod constrain;
 mod convergence;
 mod export;
 mod figures;
