@@ -989,6 +989,15 @@ pub fn trend(
     let y: Vec<f64> = (lo..=hi).map(series).fold(vec![0.0; k], |acc, v| {
         acc.iter().zip(v).map(|(a, b)| a + b).collect()
     });
+    // The located span must itself have grown over the window: a band that
+    // rose while the error around it fell (a converging loop whose octaves
+    // trade places; its trials are correlated by the learned noise, beyond
+    // the i.i.d. bound above) is no divergence. Seen on the flexible axis's
+    // tuned DILC loop: one octave's run of rises while RMS e_z fell from
+    // 0.103 to 0.073 um over the window.
+    if y[k - 1] <= y[0] {
+        return None;
+    }
     Some(Trend {
         signal: sig.clone(),
         band_hz: [now[lo].band_hz[0], now[hi].band_hz[1]],
