@@ -580,18 +580,30 @@ fn constrained(cfg: &AxisConfig, milc: &Path, root: &Path) {
     let b = cfg.blocks().unwrap();
     let tm = milc::ilc::constrained::tau_model(Method::Milc, &b).unwrap();
     println!("milc learn with on_limit = \"constrain\" (max_u_mm_s, max_tau_cmd at 0.7 x the unconstrained peaks)");
-    println!("{:>9} {:>12} {:>12} {:>10} {:>12}", "N", "plain s", "constrain s", "RSS MB", "plain RSS");
+    println!(
+        "{:>9} {:>12} {:>12} {:>10} {:>12}",
+        "N", "plain s", "constrain s", "RSS MB", "plain RSS"
+    );
     for n in [100_000usize, 1_000_000] {
         let (path, mut trial) = make_trial(cfg, &root.join("constrained"), n);
         trial.tau = Some(tm.forced_response(&[&trial.u, &trial.r]).remove(0));
         std::fs::write(&path, trial.to_csv()).unwrap();
         let plain = time_learn(milc, &path, 1);
-        let next = milc::io::Feedforward::read(&path.with_file_name("ff_01.csv"), Some(cfg.ts())).unwrap();
+        let next =
+            milc::io::Feedforward::read(&path.with_file_name("ff_01.csv"), Some(cfg.ts())).unwrap();
         let du: Vec<f64> = next.u.iter().zip(&trial.u).map(|(a, b)| a - b).collect();
         let dr: Vec<f64> = next.r.iter().zip(&trial.r).map(|(a, b)| a - b).collect();
         let dt = tm.forced_response(&[&du, &dr]).remove(0);
         let peak = |v: &mut dyn Iterator<Item = f64>| v.fold(0.0f64, |m, x| m.max(x.abs()));
-        let tau_peak = peak(&mut trial.tau.as_ref().unwrap().iter().zip(&dt).map(|(a, b)| a + b));
+        let tau_peak = peak(
+            &mut trial
+                .tau
+                .as_ref()
+                .unwrap()
+                .iter()
+                .zip(&dt)
+                .map(|(a, b)| a + b),
+        );
         let u_peak = peak(&mut next.u.iter().copied());
         let text = std::fs::read_to_string("configs/axis_x.toml").unwrap()
             + &format!(
@@ -602,7 +614,10 @@ fn constrained(cfg: &AxisConfig, milc: &Path, root: &Path) {
         let c = root.join("constrained").join("axis.toml");
         std::fs::write(&c, text).unwrap();
         let r = time_learn_with(milc, &path, &c, if n < 1_000_000 { 3 } else { 1 });
-        println!("{n:>9} {:>12.3} {:>12.3} {:>10.1} {:>12.1}", plain.wall_s, r.wall_s, r.rss_mb, plain.rss_mb);
+        println!(
+            "{n:>9} {:>12.3} {:>12.3} {:>10.1} {:>12.1}",
+            plain.wall_s, r.wall_s, r.rss_mb, plain.rss_mb
+        );
     }
     println!("targets: N = 1e5 <= 3 s (goal 1 s), N = 1e6 <= 60 s; RSS linear in N");
 }

@@ -120,7 +120,11 @@ pub fn setting_changes(before: &serde_json::Value, now: &serde_json::Value) -> V
         match v {
             serde_json::Value::Object(m) => {
                 for (k, x) in m {
-                    let key = if key.is_empty() { k.clone() } else { format!("{key}.{k}") };
+                    let key = if key.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{key}.{k}")
+                    };
                     flatten(x, key, out);
                 }
             }
@@ -310,7 +314,11 @@ pub fn resolve_upto(
 }
 
 /// [`resolve_upto`] against the run's newest settings record.
-pub fn resolve(given: Option<&Path>, run_folder: &Path, accept_changed_model: bool) -> Result<ResolvedConfig> {
+pub fn resolve(
+    given: Option<&Path>,
+    run_folder: &Path,
+    accept_changed_model: bool,
+) -> Result<ResolvedConfig> {
     resolve_upto(given, run_folder, None, accept_changed_model)
 }
 
@@ -341,7 +349,8 @@ impl ResolvedConfig {
             predictor: Some(crate::ilc::model::milc_model(&blocks)?),
             align,
             override_guard,
-            accepted_changed_model: self.changed_within_run && self.source == ConfigSource::RunFolder,
+            accepted_changed_model: self.changed_within_run
+                && self.source == ConfigSource::RunFolder,
             source: self.path.clone(),
             source_text: Some(self.text.clone()),
             config_digest: Some(cfg.digest()),
@@ -530,7 +539,12 @@ pub fn later_files(folder: &Path, nn: u32) -> Vec<PathBuf> {
 
 /// Whether `out` and `side` already hold this step: the same feedforward
 /// bytes, and the sidecar's settings record equal to `settings`.
-pub fn already_learned(out: &Path, side: &Path, ff: &[u8], settings: Option<&serde_json::Value>) -> bool {
+pub fn already_learned(
+    out: &Path,
+    side: &Path,
+    ff: &[u8],
+    settings: Option<&serde_json::Value>,
+) -> bool {
     let same_ff = std::fs::read(out).is_ok_and(|b| b == ff);
     let recorded = std::fs::read_to_string(side)
         .ok()
@@ -560,7 +574,10 @@ pub fn relearn_refusal(
             } else {
                 format!(
                     "with other settings ({})",
-                    ch.iter().map(|c| c.describe()).collect::<Vec<_>>().join("; ")
+                    ch.iter()
+                        .map(|c| c.describe())
+                        .collect::<Vec<_>>()
+                        .join("; ")
                 )
             }
         }
@@ -568,7 +585,11 @@ pub fn relearn_refusal(
     };
     let names: Vec<String> = later
         .iter()
-        .map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
+        .map(|p| {
+            p.file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        })
         .collect();
     Error::Usage(format!(
         "{}: already exists, learned from {} {what}. To re-learn from {} with the settings now, pass --relearn: \

@@ -378,7 +378,10 @@ fn align_detects_and_corrects_a_delay_and_an_offset() {
     let err = stderr_of(&a);
     assert!(err.contains("motor encoder (y_m) delay 3 samples"), "{err}");
     assert!(err.contains("table encoder (y_t) delay 3 samples"), "{err}");
-    assert!(err.contains("y_t (table encoder) is offset by +0.0200"), "{err}");
+    assert!(
+        err.contains("y_t (table encoder) is offset by +0.0200"),
+        "{err}"
+    );
     assert!(!d.join("ff_01.csv").exists());
     // With --align: corrected, and the update is the one from the clean
     // trial, but for the last samples (the shift pads 3 samples at the end by

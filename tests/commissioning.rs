@@ -87,7 +87,11 @@ fn ff_rel_diff(a: &Path, b: &Path) -> f64 {
 fn an_encoder_offset_is_refused_and_align_learns_as_without_it() {
     let dir = run_folder(&shipped(), &[]);
     let run = dir.path().join("run");
-    milc_in(&run, &["learn", "trial_00.csv", "--align", "--out", "clean.csv"]).code(0);
+    milc_in(
+        &run,
+        &["learn", "trial_00.csv", "--align", "--out", "clean.csv"],
+    )
+    .code(0);
     let clean = Trial::read(&run.join("trial_00.csv"), Some(TS)).unwrap();
     for offset in [100.0, 15.0] {
         let mut t = clean.clone();
@@ -126,19 +130,51 @@ fn the_run_remembers_the_method_init_was_given() {
     let dir = run_folder(&shipped(), &["--method", "dilc"]);
     let run = dir.path().join("run");
     let a = milc_in(&run, &["learn", "trial_00.csv"]).code(0);
-    assert!(stderr_of(&a).contains("the run's method: dilc"), "{}", stderr_of(&a));
+    assert!(
+        stderr_of(&a).contains("the run's method: dilc"),
+        "{}",
+        stderr_of(&a)
+    );
     assert_eq!(json(&run.join("ff_01.json"))["method"], "dilc");
-    assert_eq!(json(&run.join("ff_00.json"))["command_line"]["method"], "dilc");
+    assert_eq!(
+        json(&run.join("ff_00.json"))["command_line"]["method"],
+        "dilc"
+    );
     // The run's copy of the config says it too (the shipped one says milc).
     let copy = std::fs::read_to_string(run.join("axis.toml")).unwrap();
     assert!(copy.contains("method = \"dilc\""), "{copy}");
     let before = snapshot(&run);
-    let a = milc_in(&run, &["learn", "trial_00.csv", "--method", "milc", "--out", "m.csv"]).code(2);
+    let a = milc_in(
+        &run,
+        &[
+            "learn",
+            "trial_00.csv",
+            "--method",
+            "milc",
+            "--out",
+            "m.csv",
+        ],
+    )
+    .code(2);
     let e = stderr_of(&a);
-    assert!(e.contains("--method milc") && e.contains("milc init --method milc"), "{e}");
+    assert!(
+        e.contains("--method milc") && e.contains("milc init --method milc"),
+        "{e}"
+    );
     assert_eq!(snapshot(&run), before);
     // The same method as the run's is no conflict.
-    milc_in(&run, &["learn", "trial_00.csv", "--method", "dilc", "--out", "d.csv"]).code(0);
+    milc_in(
+        &run,
+        &[
+            "learn",
+            "trial_00.csv",
+            "--method",
+            "dilc",
+            "--out",
+            "d.csv",
+        ],
+    )
+    .code(0);
     assert_eq!(
         std::fs::read(run.join("d.csv")).unwrap(),
         std::fs::read(run.join("ff_01.csv")).unwrap()
@@ -184,7 +220,10 @@ fn settings_change_mid_run_and_a_model_change_is_refused_by_key() {
         .map(|c| c["key"].as_str().unwrap())
         .collect();
     assert_eq!(keys, ["learning.q_cutoff_hz", "limits.max_u_mm_s"]);
-    assert!(side["settings_compared_with"].as_str().unwrap().ends_with("ff_03.json"));
+    assert!(side["settings_compared_with"]
+        .as_str()
+        .unwrap()
+        .ends_with("ff_03.json"));
     // The report shows where they changed.
     let a = milc_in(&run, &["report", "."]).code(0);
     let out = String::from_utf8_lossy(&a.get_output().stdout).into_owned();
@@ -199,22 +238,32 @@ fn settings_change_mid_run_and_a_model_change_is_refused_by_key() {
     let a = milc_in(&run, &["learn", "trial_04.csv"]).code(2);
     let e = stderr_of(&a);
     assert!(e.contains("plant.k_s: 21.32 -> 25.0"), "{e}");
-    assert!(!e.contains("q_cutoff_hz"), "only the model's keys are blamed: {e}");
+    assert!(
+        !e.contains("q_cutoff_hz"),
+        "only the model's keys are blamed: {e}"
+    );
     assert_eq!(snapshot(&run), before);
     // Accepted on the user's word, and recorded. (A Q filter added mid-run
     // drops what ff_03 had learned above the cutoff; the guard may refuse
     // trial_04 for it, so it is learned through too.)
     milc_in(
         &run,
-        &["learn", "trial_04.csv", "--accept-changed-model", "--override-guard"],
+        &[
+            "learn",
+            "trial_04.csv",
+            "--accept-changed-model",
+            "--override-guard",
+        ],
     )
     .code(0);
     let o = json(&run.join("ff_05.json"))["overrides"].clone();
     // (Whether the guard also had to be overridden depends on its level
     // estimate; the model change is recorded either way.)
     let named = |flag: &str| {
-        o.as_array()
-            .is_some_and(|a| a.iter().any(|x| x.as_str().is_some_and(|s| s.starts_with(flag))))
+        o.as_array().is_some_and(|a| {
+            a.iter()
+                .any(|x| x.as_str().is_some_and(|s| s.starts_with(flag)))
+        })
     };
     assert!(named("--accept-changed-model"), "{o}");
 }
@@ -248,7 +297,10 @@ fn overwrite_never_silences_the_guard_override_guard_does_and_says_so() {
     for flag in ["--overwrite", "--force"] {
         let a = milc_in(&run, &["learn", "trial_01.csv", flag]).code(2);
         let e = stderr_of(&a);
-        assert!(e.contains("refused") && e.contains("--override-guard"), "{flag}: {e}");
+        assert!(
+            e.contains("refused") && e.contains("--override-guard"),
+            "{flag}: {e}"
+        );
         assert_eq!(snapshot(&run), before, "{flag}: nothing written");
         assert_eq!(
             e.matches("--force is --overwrite now").count(),
@@ -259,11 +311,18 @@ fn overwrite_never_silences_the_guard_override_guard_does_and_says_so() {
     // Without --overwrite the old ff_02.csv is not replaced, even through the guard.
     milc_in(&run, &["learn", "trial_01.csv", "--override-guard"]).code(2);
     assert_eq!(snapshot(&run), before);
-    milc_in(&run, &["learn", "trial_01.csv", "--override-guard", "--overwrite"]).code(0);
+    milc_in(
+        &run,
+        &["learn", "trial_01.csv", "--override-guard", "--overwrite"],
+    )
+    .code(0);
     let side = json(&run.join("ff_02.json"));
     assert_eq!(side["guard"]["verdict"], "overridden");
     assert!(
-        side["overrides"][0].as_str().unwrap().starts_with("--override-guard"),
+        side["overrides"][0]
+            .as_str()
+            .unwrap()
+            .starts_with("--override-guard"),
         "{side}"
     );
 }
@@ -297,7 +356,10 @@ fn relearn_moves_the_later_files_aside_and_a_repeat_is_recognised() {
         );
     }
     assert!(!run.join("trial_02.csv").exists());
-    assert_eq!(json(&run.join("ff_02.json"))["settings"]["learning"]["q_cutoff_hz"], 600.0);
+    assert_eq!(
+        json(&run.join("ff_02.json"))["settings"]["learning"]["q_cutoff_hz"],
+        600.0
+    );
 }
 
 /// The shipped axis with its `[plant]` section replaced by `plant`.
@@ -329,11 +391,21 @@ fn the_readme_datasheet_example_is_the_shipped_axis() {
     let p = dir.path().join("physical.toml");
     std::fs::write(&p, with_plant(&readme_physical_plant())).unwrap();
     let physical = milc::config::AxisConfig::load(&p).unwrap();
-    assert!(matches!(physical.plant, milc::plant::PlantConfig::Physical(_)));
+    assert!(matches!(
+        physical.plant,
+        milc::plant::PlantConfig::Physical(_)
+    ));
     let got = physical.plant.two_mass().unwrap();
-    let want = milc::config::AxisConfig::load(&shipped()).unwrap().plant.two_mass().unwrap();
+    let want = milc::config::AxisConfig::load(&shipped())
+        .unwrap()
+        .plant
+        .two_mass()
+        .unwrap();
     // Every field of eq. (10), by name (a field added later is compared too).
-    let (got, want) = (serde_json::to_value(got).unwrap(), serde_json::to_value(want).unwrap());
+    let (got, want) = (
+        serde_json::to_value(got).unwrap(),
+        serde_json::to_value(want).unwrap(),
+    );
     let want = want.as_object().unwrap();
     assert_eq!(want.len(), got.as_object().unwrap().len());
     for (k, b) in want {
@@ -342,12 +414,20 @@ fn the_readme_datasheet_example_is_the_shipped_axis() {
     }
     let a = milc_in(dir.path(), &["build-model", "--config", "physical.toml"]).code(0);
     let out = String::from_utf8_lossy(&a.get_output().stdout).into_owned();
-    assert!(out.contains("[plant] physical") && out.contains("m_motor = 1.0000000000e-4"), "{out}");
+    assert!(
+        out.contains("[plant] physical") && out.contains("m_motor = 1.0000000000e-4"),
+        "{out}"
+    );
     // An impossible datasheet (no lead) is refused at its key.
-    let bad = with_plant(&readme_physical_plant().replace("screw_lead_mm = 20.0", "screw_lead_mm = 0.0"));
+    let bad =
+        with_plant(&readme_physical_plant().replace("screw_lead_mm = 20.0", "screw_lead_mm = 0.0"));
     std::fs::write(&p, bad).unwrap();
     let a = milc_in(dir.path(), &["build-model", "--config", "physical.toml"]).code(2);
-    assert!(stderr_of(&a).contains("plant.screw_lead_mm"), "{}", stderr_of(&a));
+    assert!(
+        stderr_of(&a).contains("plant.screw_lead_mm"),
+        "{}",
+        stderr_of(&a)
+    );
 }
 
 /// Must show 5b: a physical config of another drive (a heavier table on a
@@ -396,8 +476,15 @@ fn report_certify_tune_and_build_model_in_a_run_folder_use_it() {
     let dir = run_folder(&shipped(), &[]);
     let run = dir.path().join("run");
     let plain = milc_in(&run, &["report"]).code(0);
-    assert_eq!(stdout_of(&plain), stdout_of(&milc_in(&run, &["report", "."]).code(0)));
-    assert!(stdout_of(&plain).contains("\n0   "), "iteration 0: {}", stdout_of(&plain));
+    assert_eq!(
+        stdout_of(&plain),
+        stdout_of(&milc_in(&run, &["report", "."]).code(0))
+    );
+    assert!(
+        stdout_of(&plain).contains("\n0   "),
+        "iteration 0: {}",
+        stdout_of(&plain)
+    );
     edit_config(&run, "ws = 20.0", "ws = 20.0\nq_cutoff_hz = 300.0");
     // A measured FRF that is the nominal plant (lines every 4 Hz to 1 kHz).
     let cfg = milc::config::AxisConfig::load(&run.join("axis.toml")).unwrap();
@@ -416,19 +503,50 @@ fn report_certify_tune_and_build_model_in_a_run_folder_use_it() {
     let other = shipped();
     for cmd in [vec!["certify", "--frf", "frf.csv"], vec!["build-model"]] {
         let own = milc_in(&run, &cmd).code(0);
-        assert!(stderr_of(&own).contains("using the run's configuration axis.toml"), "{}", stderr_of(&own));
+        assert!(
+            stderr_of(&own).contains("using the run's configuration axis.toml"),
+            "{}",
+            stderr_of(&own)
+        );
         let given = milc_in(&run, &[&cmd[..], &["--config", "axis.toml"]].concat()).code(0);
         assert_eq!(stdout_of(&own), stdout_of(&given), "{cmd:?}");
-        let shipped =
-            milc_in(&run, &[&cmd[..], &["--config", other.to_str().unwrap()]].concat()).code(0);
+        let shipped = milc_in(
+            &run,
+            &[&cmd[..], &["--config", other.to_str().unwrap()]].concat(),
+        )
+        .code(0);
         let s = stdout_of(&shipped).replace(other.to_str().unwrap(), "axis.toml");
         assert_ne!(stdout_of(&own), s, "{cmd:?}: the run's Q filter shows");
     }
     // tune takes the noise level from two trials of one feedforward.
-    milc_in(&run, &["simulate", "--ff", "ff_00.csv", "--trial", "1", "--out", "again.csv"]).code(0);
-    let tune = ["tune", "--frf", "frf.csv", "--trial", "trial_00.csv", "--trial", "again.csv"];
+    milc_in(
+        &run,
+        &[
+            "simulate",
+            "--ff",
+            "ff_00.csv",
+            "--trial",
+            "1",
+            "--out",
+            "again.csv",
+        ],
+    )
+    .code(0);
+    let tune = [
+        "tune",
+        "--frf",
+        "frf.csv",
+        "--trial",
+        "trial_00.csv",
+        "--trial",
+        "again.csv",
+    ];
     milc_in(&run, &[&tune[..], &["--out", "t1.toml"]].concat()).code(0);
-    milc_in(&run, &[&tune[..], &["--out", "t2.toml", "-c", "axis.toml"]].concat()).code(0);
+    milc_in(
+        &run,
+        &[&tune[..], &["--out", "t2.toml", "-c", "axis.toml"]].concat(),
+    )
+    .code(0);
     assert_eq!(
         std::fs::read(run.join("t1.toml")).unwrap(),
         std::fs::read(run.join("t2.toml")).unwrap()
@@ -446,9 +564,21 @@ fn simulating_a_reference_suggests_init() {
     let dir = tempfile::tempdir().unwrap();
     let a = milc_in(
         dir.path(),
-        &["simulate", "-c", shipped().to_str().unwrap(), "--ff", refp.to_str().unwrap(), "--out", "t.csv"],
+        &[
+            "simulate",
+            "-c",
+            shipped().to_str().unwrap(),
+            "--ff",
+            refp.to_str().unwrap(),
+            "--out",
+            "t.csv",
+        ],
     )
     .code(2);
-    assert!(stderr_of(&a).contains("milc init --config C --reference"), "{}", stderr_of(&a));
+    assert!(
+        stderr_of(&a).contains("milc init --config C --reference"),
+        "{}",
+        stderr_of(&a)
+    );
     assert!(!dir.path().join("t.csv").exists());
 }

@@ -123,7 +123,8 @@ impl Dense {
         let n = trial.len();
         let h = model.h.lifted(n);
         let w = &model.weights;
-        let per = |v: &[f64]| -> Vec<f64> { v.iter().flat_map(|x| std::iter::repeat_n(*x, n)).collect() };
+        let per =
+            |v: &[f64]| -> Vec<f64> { v.iter().flat_map(|x| std::iter::repeat_n(*x, n)).collect() };
         let (e, f): (Vec<f64>, Vec<f64>) = match model.method {
             Method::Milc => (
                 trial.e_c().into_iter().chain(trial.e_z()).collect(),
@@ -225,7 +226,9 @@ impl Dense {
     /// The limit outputs, scaled by their limits.
     fn z(&self, delta: &[f64]) -> Vec<f64> {
         let hz = &self.lim.hz * nalgebra::DVector::from_column_slice(delta);
-        (0..hz.len()).map(|i| (self.lim.z0[i] + hz[i]) / self.lim.lim[i]).collect()
+        (0..hz.len())
+            .map(|i| (self.lim.z0[i] + hz[i]) / self.lim.lim[i])
+            .collect()
     }
 
     /// Relative stationarity of eq. (5)'s Lagrangian with the report's
@@ -239,7 +242,9 @@ impl Dense {
         );
         let ge = 2.0 * (self.h.transpose() * res);
         let gi: Vec<f64> = (0..delta.len())
-            .map(|i| 2.0 * ((self.rs[i] - self.s[i]) * delta[i] + self.s[i] * (self.f[i] + delta[i])))
+            .map(|i| {
+                2.0 * ((self.rs[i] - self.s[i]) * delta[i] + self.s[i] * (self.f[i] + delta[i]))
+            })
             .collect();
         let gl = self.lim.hz.transpose() * nalgebra::DVector::from_column_slice(lam);
         // Per input channel (their scales differ by orders of magnitude).
@@ -251,7 +256,9 @@ impl Dense {
             let ge_c: Vec<f64> = r.clone().map(|i| ge[i]).collect();
             let gl_c: Vec<f64> = r.clone().map(|i| gl[i]).collect();
             let big = amax(&ge_c).max(amax(&gl_c)).max(amax(&gi[r.clone()]));
-            let res = r.clone().fold(0.0f64, |m, i| m.max((ge[i] + gi[i] + gl[i]).abs()));
+            let res = r
+                .clone()
+                .fold(0.0f64, |m, i| m.max((ge[i] + gi[i] + gl[i]).abs()));
             worst = worst.max(res / big);
         }
         worst
@@ -274,7 +281,11 @@ fn report_multipliers(rep: &ConstrainReport, n: usize) -> Vec<f64> {
 }
 
 /// One config: the IPM's update against clarabel's.
-fn check_against_dense(cfg: &AxisConfig, method: Method, lim_of: impl Fn(&Feedforward, &[f64]) -> Limits) {
+fn check_against_dense(
+    cfg: &AxisConfig,
+    method: Method,
+    lim_of: impl Fn(&Feedforward, &[f64]) -> Limits,
+) {
     let b = cfg.blocks().unwrap();
     let model = LearningModel::new(method, &b, &cfg.learning).unwrap();
     let trial = first_trial(cfg, method, N);
@@ -288,14 +299,34 @@ fn check_against_dense(cfg: &AxisConfig, method: Method, lim_of: impl Fn(&Feedfo
         Method::Milc => tm.forced_response(&[&du, &dr]).remove(0),
         Method::Dilc => tm.forced_response(&[&du]).remove(0),
     };
-    let tau: Vec<f64> = trial.tau.as_ref().unwrap().iter().zip(&dtau).map(|(a, b)| a + b).collect();
+    let tau: Vec<f64> = trial
+        .tau
+        .as_ref()
+        .unwrap()
+        .iter()
+        .zip(&dtau)
+        .map(|(a, b)| a + b)
+        .collect();
     let lim = lim_of(&step.ff, &tau);
     let mut next = step.ff.clone();
     let t0 = std::time::Instant::now();
-    let rep = constrained::apply(&model, Some(&tm), &lim, &trial, &mut next, std::path::Path::new("c.toml")).unwrap();
+    let rep = constrained::apply(
+        &model,
+        Some(&tm),
+        &lim,
+        &trial,
+        &mut next,
+        std::path::Path::new("c.toml"),
+    )
+    .unwrap();
     eprintln!("constrained step {:?}", t0.elapsed());
-    assert!(!rep.unconstrained_feasible, "the limits were chosen to bind");
-    for b in &rep.limits { eprintln!("{}: {} windows", b.key, b.windows.len()); }
+    assert!(
+        !rep.unconstrained_feasible,
+        "the limits were chosen to bind"
+    );
+    for b in &rep.limits {
+        eprintln!("{}: {} windows", b.key, b.windows.len());
+    }
     let dense = Dense::new(cfg, &model, &lim, &trial);
     let x_cl = dense.solve();
     {
@@ -304,7 +335,13 @@ fn check_against_dense(cfg: &AxisConfig, method: Method, lim_of: impl Fn(&Feedfo
         eprintln!("clarabel: primal violation {worst:.3e}");
     }
     let mine: Vec<f64> = match method {
-        Method::Milc => next.u.iter().zip(&trial.u).map(|(a, b)| a - b).chain(next.r.iter().zip(&trial.r).map(|(a, b)| a - b)).collect(),
+        Method::Milc => next
+            .u
+            .iter()
+            .zip(&trial.u)
+            .map(|(a, b)| a - b)
+            .chain(next.r.iter().zip(&trial.r).map(|(a, b)| a - b))
+            .collect(),
         Method::Dilc => next.u.iter().zip(&trial.u).map(|(a, b)| a - b).collect(),
     };
     // f = f_j + Delta: relative to |f_{j+1}| per channel.
@@ -315,38 +352,63 @@ fn check_against_dense(cfg: &AxisConfig, method: Method, lim_of: impl Fn(&Feedfo
         let zm = dense.z(&mine);
         let nr = zm.len() / N;
         for r in 0..nr {
-            let w = zm[r * N..(r + 1) * N].iter().fold(0.0f64, |a, z| a.max(z.abs() - 1.0));
+            let w = zm[r * N..(r + 1) * N]
+                .iter()
+                .fold(0.0f64, |a, z| a.max(z.abs() - 1.0));
             eprintln!("mine: limit {r} dense violation {w:.3e}");
         }
     }
     let (jm, jc) = (dense.cost(&mine), dense.cost(&x_cl));
-    eprintln!("{method:?}: cost {jm:.12e} vs clarabel {jc:.12e}; report {:.12e}; kkt {:?}; iterations {}", rep.cost, rep.kkt, rep.iterations);
+    eprintln!(
+        "{method:?}: cost {jm:.12e} vs clarabel {jc:.12e}; report {:.12e}; kkt {:?}; iterations {}",
+        rep.cost, rep.kkt, rep.iterations
+    );
     for c in 0..m {
         let d = rel_diff(&f_mine[c * N..(c + 1) * N], &f_cl[c * N..(c + 1) * N]);
         eprintln!("{method:?} channel {c}: f rel diff {d:.3e}");
-        assert!(d < 1e-6, "{method:?} channel {c}: f differs by {d:.3e} relative");
+        assert!(
+            d < 1e-6,
+            "{method:?} channel {c}: f differs by {d:.3e} relative"
+        );
     }
     assert!(((jm - jc) / jc).abs() < 1e-9, "cost {jm} vs {jc}");
-    assert!(((rep.cost - jm) / jm).abs() < 1e-9, "the report's cost {} vs {jm}", rep.cost);
+    assert!(
+        ((rep.cost - jm) / jm).abs() < 1e-9,
+        "the report's cost {} vs {jm}",
+        rep.cost
+    );
     // The same active set: the samples at their limit (to 1e-6 of it) in
     // both, and the report's windows are exactly those.
     let (zm, zc) = (dense.z(&mine), dense.z(&x_cl));
-    let act = |z: &[f64]| -> Vec<usize> { (0..z.len()).filter(|&i| z[i].abs() > 1.0 - 1e-6).collect() };
+    let act =
+        |z: &[f64]| -> Vec<usize> { (0..z.len()).filter(|&i| z[i].abs() > 1.0 - 1e-6).collect() };
     assert_eq!(act(&zm), act(&zc), "active sets differ");
     let lam = report_multipliers(&rep, N);
     let windows: Vec<usize> = (0..lam.len()).filter(|&i| lam[i] != 0.0).collect();
-    assert!(act(&zm).iter().all(|i| windows.contains(i)), "every active sample is in a window");
+    assert!(
+        act(&zm).iter().all(|i| windows.contains(i)),
+        "every active sample is in a window"
+    );
     // KKT from the report, re-checked on the dense model.
-    for v in [rep.kkt.stationarity, rep.kkt.primal_feasibility, rep.kkt.complementarity] {
+    for v in [
+        rep.kkt.stationarity,
+        rep.kkt.primal_feasibility,
+        rep.kkt.complementarity,
+    ] {
         assert!(v < 1e-8, "{:?}", rep.kkt);
     }
     let st = dense.stationarity(&mine, &lam);
-    assert!(st < 1e-8, "stationarity recomputed from the report: {st:.3e}");
+    assert!(
+        st < 1e-8,
+        "stationarity recomputed from the report: {st:.3e}"
+    );
     let worst = zm.iter().fold(0.0f64, |a, z| a.max(z.abs() - 1.0));
     assert!(worst < 1e-8, "primal feasibility {worst:.3e}");
     // Complementarity: sum |lambda| * slack over eq. (5)'s cost.
     // Complementarity: sum |lambda| * slack (J units) over eq. (5)'s cost.
-    let gap: f64 = (0..lam.len()).map(|i| lam[i].abs() * (1.0 - zm[i].abs()).abs() * dense.lim.lim[i]).sum();
+    let gap: f64 = (0..lam.len())
+        .map(|i| lam[i].abs() * (1.0 - zm[i].abs()).abs() * dense.lim.lim[i])
+        .sum();
     assert!(gap / jm < 1e-8, "complementarity {:.3e}", gap / jm);
 }
 
@@ -366,7 +428,9 @@ fn milc_limits(ff: &Feedforward, tau: &[f64]) -> Limits {
 }
 
 fn dilc_limits(ff: &Feedforward, tau: &[f64]) -> Limits {
-    let du: Vec<f64> = (0..ff.u.len()).map(|k| (ff.u[k] - if k > 0 { ff.u[k - 1] } else { 0.0 }) / ff.ts).collect();
+    let du: Vec<f64> = (0..ff.u.len())
+        .map(|k| (ff.u[k] - if k > 0 { ff.u[k - 1] } else { 0.0 }) / ff.ts)
+        .collect();
     Limits {
         max_u_mm_s: Some(0.8 * peak(&ff.u)),
         max_du_mm_s2: Some(0.7 * peak(&du)),
@@ -392,17 +456,30 @@ fn constrain_equals_dense_qp_dilc() {
 #[test]
 #[ignore = "clarabel stops at AlmostSolved on this problem: no oracle at the issue's tolerances"]
 fn constrain_equals_dense_qp_milc_delay() {
-    check_against_dense(&crate::riccati_trust::delayed_axis(0, 3), Method::Milc, milc_limits);
+    check_against_dense(
+        &crate::riccati_trust::delayed_axis(0, 3),
+        Method::Milc,
+        milc_limits,
+    );
 }
 
 #[test]
 fn constrain_equals_dense_qp_dilc_delay() {
-    check_against_dense(&crate::riccati_trust::delayed_axis(0, 3), Method::Dilc, dilc_limits);
+    check_against_dense(
+        &crate::riccati_trust::delayed_axis(0, 3),
+        Method::Dilc,
+        dilc_limits,
+    );
 }
 
 fn milc_ok(dir: &std::path::Path, args: &[&str]) {
     let o = milc_cmd().current_dir(dir).args(args).output().unwrap();
-    assert!(o.status.success(), "milc {}: {}", args.join(" "), String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "milc {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 /// The Euclidean projection of `delta` (stacked `[u; r]`) onto
@@ -424,10 +501,25 @@ fn euclidean_projection(delta: &[f64], ht: &DMatrix<f64>, tau0: &[f64], lim: f64
     }
     let p = csc(&DMatrix::identity(nv, nv), |i, j| i <= j);
     let q: Vec<f64> = delta.iter().map(|v| -v).collect();
-    let settings = DefaultSettingsBuilder::default().verbose(false).build().unwrap();
-    let mut s = DefaultSolver::new(&p, &q, &csc(&a, |_, _| true), &b, &[NonnegativeConeT(2 * nr)], settings).unwrap();
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .build()
+        .unwrap();
+    let mut s = DefaultSolver::new(
+        &p,
+        &q,
+        &csc(&a, |_, _| true),
+        &b,
+        &[NonnegativeConeT(2 * nr)],
+        settings,
+    )
+    .unwrap();
     s.solve();
-    assert!(matches!(s.solution.status, SolverStatus::Solved), "{:?}", s.solution.status);
+    assert!(
+        matches!(s.solution.status, SolverStatus::Solved),
+        "{:?}",
+        s.solution.status
+    );
     s.solution.x.clone()
 }
 
@@ -449,8 +541,30 @@ fn tau_limit_beats_projection_and_holds_over_ten_trials() {
     let cfg = axis_x();
     let n = 600;
     std::fs::write(d.join("ref.csv"), short_reference(&cfg, n).to_csv()).unwrap();
-    milc_ok(d, &["init", "--config", "plain.toml", "--reference", "ref.csv", "--out", "run"]);
-    milc_ok(d, &["simulate", "-c", "plain.toml", "--ff", "run/ff_00.csv", "--out", "run/trial_00.csv"]);
+    milc_ok(
+        d,
+        &[
+            "init",
+            "--config",
+            "plain.toml",
+            "--reference",
+            "ref.csv",
+            "--out",
+            "run",
+        ],
+    );
+    milc_ok(
+        d,
+        &[
+            "simulate",
+            "-c",
+            "plain.toml",
+            "--ff",
+            "run/ff_00.csv",
+            "--out",
+            "run/trial_00.csv",
+        ],
+    );
     let ts = cfg.ts();
     let trial = Trial::read(&d.join("run/trial_00.csv"), Some(ts)).unwrap();
     let b = cfg.blocks().unwrap();
@@ -482,21 +596,44 @@ fn tau_limit_beats_projection_and_holds_over_ten_trials() {
     std::fs::write(d.join("axis.toml"), &text).unwrap();
     // The run with the limit: its ff_00 is the same (init has no tau to limit).
     std::fs::remove_dir_all(d.join("run")).unwrap();
-    milc_ok(d, &["init", "--config", "axis.toml", "--reference", "ref.csv", "--out", "run"]);
+    milc_ok(
+        d,
+        &[
+            "init",
+            "--config",
+            "axis.toml",
+            "--reference",
+            "ref.csv",
+            "--out",
+            "run",
+        ],
+    );
     std::fs::write(d.join("run/trial_00.csv"), trial.to_csv()).unwrap();
     let mut prev_pred: Option<Vec<f64>> = None;
     for j in 0..=10 {
         let tr = format!("run/trial_{j:02}.csv");
         if j > 0 {
             let ff = format!("run/ff_{j:02}.csv");
-            milc_ok(d, &["simulate", "-c", "axis.toml", "--ff", &ff, "--out", &tr]);
+            milc_ok(
+                d,
+                &["simulate", "-c", "axis.toml", "--ff", &ff, "--out", &tr],
+            );
             let t = Trial::read(&d.join(&tr), Some(ts)).unwrap();
             let real = t.tau.unwrap();
             let pred = prev_pred.take().unwrap();
-            let model_err = real.iter().zip(&pred).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            let model_err = real
+                .iter()
+                .zip(&pred)
+                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
             let excess = max_abs(&real) - lim;
-            eprintln!("trial {j}: max tau {:.4} (limit {lim:.4}), model error {model_err:.4}", max_abs(&real));
-            assert!(excess <= model_err, "trial {j}: tau exceeds the limit by {excess} > the model's error {model_err}");
+            eprintln!(
+                "trial {j}: max tau {:.4} (limit {lim:.4}), model error {model_err:.4}",
+                max_abs(&real)
+            );
+            assert!(
+                excess <= model_err,
+                "trial {j}: tau exceeds the limit by {excess} > the model's error {model_err}"
+            );
         }
         if j == 10 {
             break;
@@ -508,14 +645,22 @@ fn tau_limit_beats_projection_and_holds_over_ten_trials() {
         let dr: Vec<f64> = ff.r.iter().zip(&t.r).map(|(a, b)| a - b).collect();
         let dt = tm.forced_response(&[&du, &dr]).remove(0);
         let pred: Vec<f64> = t.tau.unwrap().iter().zip(&dt).map(|(a, b)| a + b).collect();
-        assert!(max_abs(&pred) <= lim * (1.0 + 1e-8), "trial {j}: the written feedforward's predicted tau {} exceeds {lim}", max_abs(&pred));
+        assert!(
+            max_abs(&pred) <= lim * (1.0 + 1e-8),
+            "trial {j}: the written feedforward's predicted tau {} exceeds {lim}",
+            max_abs(&pred)
+        );
         if j == 0 {
-            let side: serde_json::Value = serde_json::from_slice(&std::fs::read(d.join("run/ff_01.json")).unwrap()).unwrap();
+            let side: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(d.join("run/ff_01.json")).unwrap()).unwrap();
             let c = &side["limits"]["constrained"];
             assert_eq!(c["unconstrained_feasible"], false);
             let ez = side["predicted"]["rms_e_z_um"].as_f64().unwrap();
             eprintln!("predicted RMS e_z: constrain {ez:.4} um, Euclidean projection (clip) {clip_ez:.4} um");
-            assert!(ez < clip_ez, "constrain {ez} um is not below the projection's {clip_ez} um");
+            assert!(
+                ez < clip_ez,
+                "constrain {ez} um is not below the projection's {clip_ez} um"
+            );
             // Stationarity is the oracle tests' (here it is printed: on
             // this trial it is above the 1e-8, see the README).
             eprintln!("kkt {}", c["kkt"]);
@@ -524,7 +669,10 @@ fn tau_limit_beats_projection_and_holds_over_ten_trials() {
                 assert!(v < 1e-8, "{key} = {v}");
             }
             let w = &c["limits"][0]["windows"];
-            assert!(w.as_array().is_some_and(|w| !w.is_empty()), "the tau limit binds somewhere: {c}");
+            assert!(
+                w.as_array().is_some_and(|w| !w.is_empty()),
+                "the tau limit binds somewhere: {c}"
+            );
         }
         prev_pred = Some(pred);
     }

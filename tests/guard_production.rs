@@ -58,7 +58,10 @@ fn realistic_axis_with_1_30_hz_disturbance_is_not_refused() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     std::fs::write(d.join("axis.toml"), &text).unwrap();
-    milc_ok(d, &["trajectory", "--config", "axis.toml", "--out", "ref.csv"]);
+    milc_ok(
+        d,
+        &["trajectory", "--config", "axis.toml", "--out", "ref.csv"],
+    );
     for seed in 1..=5 {
         std::fs::write(
             d.join(format!("axis_{seed}.toml")),
@@ -79,10 +82,18 @@ fn realistic_axis_with_1_30_hz_disturbance_is_not_refused() {
     });
     for (i, r) in runs.iter().enumerate() {
         let mean = r.figs.iter().skip(5).map(|f| f.ez).sum::<f64>() / (r.figs.len() - 5) as f64;
-        eprintln!("seed {}: refused {:?}, mean RMS e_z(5-20) {mean:.3} um", i + 1, r.refused.as_ref().map(|x| x.0));
+        eprintln!(
+            "seed {}: refused {:?}, mean RMS e_z(5-20) {mean:.3} um",
+            i + 1,
+            r.refused.as_ref().map(|x| x.0)
+        );
         assert!(r.refused.is_none(), "seed {}: {:?}", i + 1, r.refused);
         assert_eq!(r.figs.len(), 21);
-        assert!((0.3..0.64).contains(&mean), "seed {}: mean RMS e_z {mean}", i + 1);
+        assert!(
+            (0.3..0.64).contains(&mean),
+            "seed {}: mean RMS e_z {mean}",
+            i + 1
+        );
     }
     // Seeds differ (the disturbance is new per seed and per trial).
     assert!(runs[0].figs[10].ez != runs[1].figs[10].ez);
@@ -119,24 +130,49 @@ fn flexible_axis_with_the_cutoff_above_its_mode_is_refused_in_time() {
         )
         .unwrap();
     }
-    milc_ok(d, &["trajectory", "--config", "q280.toml", "--out", "ref.csv"]);
+    milc_ok(
+        d,
+        &["trajectory", "--config", "q280.toml", "--out", "ref.csv"],
+    );
     let runs: Vec<_> = std::thread::scope(|s| {
         let h: Vec<_> = [280, 300]
             .into_iter()
-            .map(|q| s.spawn(move || (q, run_loop(d, &format!("run{q}"), &format!("q{q}.toml"), "milc", 40))))
+            .map(|q| {
+                s.spawn(move || {
+                    (
+                        q,
+                        run_loop(d, &format!("run{q}"), &format!("q{q}.toml"), "milc", 40),
+                    )
+                })
+            })
             .collect();
         h.into_iter().map(|h| h.join().unwrap()).collect()
     });
     for (q, r) in runs {
-        let (j, msg) = r.refused.clone().unwrap_or_else(|| panic!("q {q}: never refused"));
-        let best = r.figs[..j].iter().map(|f| f.ez).fold(f64::INFINITY, f64::min);
+        let (j, msg) = r
+            .refused
+            .clone()
+            .unwrap_or_else(|| panic!("q {q}: never refused"));
+        let best = r.figs[..j]
+            .iter()
+            .map(|f| f.ez)
+            .fold(f64::INFINITY, f64::min);
         let at = r.figs[j].ez;
         eprintln!("q {q}: refused at trial {j}, RMS e_z {at} um, best {best} um: {msg}");
-        assert!(at < 2.0 * best, "q {q}: refused at RMS e_z {at} um, best {best}");
+        assert!(
+            at < 2.0 * best,
+            "q {q}: refused at RMS e_z {at} um, best {best}"
+        );
         let (lo, hi) = named_band(&msg).unwrap_or_else(|| panic!("no band in {msg}"));
-        assert!(hi <= 2.0 * lo && lo < 350.0 && hi > 300.0, "q {q}: band {lo}-{hi} Hz");
+        assert!(
+            hi <= 2.0 * lo && lo < 350.0 && hi > 300.0,
+            "q {q}: band {lo}-{hi} Hz"
+        );
         assert!(msg.contains("q_cutoff_hz below"), "{msg}");
-        assert!(!msg.contains("w_s") && !msg.contains("learning.ws") && !msg.contains("broadband"), "{msg}");
+        assert!(
+            !msg.contains("w_s") && !msg.contains("learning.ws") && !msg.contains("broadband"),
+            "{msg}"
+        );
     }
 }
 
@@ -149,27 +185,95 @@ fn a_feedforward_played_negated_is_refused_with_the_sign_remedy() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     std::fs::copy(root().join("configs/axis_x.toml"), d.join("axis.toml")).unwrap();
-    milc_ok(d, &["trajectory", "--config", "axis.toml", "--out", "ref.csv", "--steps", "1", "--step-mm", "5"]);
-    milc_ok(d, &["init", "--config", "axis.toml", "--reference", "ref.csv", "--out", "run", "--method", "dilc"]);
-    milc_ok(d, &["simulate", "-c", "axis.toml", "--ff", "run/ff_00.csv", "--out", "run/trial_00.csv"]);
-    milc_ok(d, &["learn", "run/trial_00.csv", "-c", "axis.toml", "--method", "dilc"]);
+    milc_ok(
+        d,
+        &[
+            "trajectory",
+            "--config",
+            "axis.toml",
+            "--out",
+            "ref.csv",
+            "--steps",
+            "1",
+            "--step-mm",
+            "5",
+        ],
+    );
+    milc_ok(
+        d,
+        &[
+            "init",
+            "--config",
+            "axis.toml",
+            "--reference",
+            "ref.csv",
+            "--out",
+            "run",
+            "--method",
+            "dilc",
+        ],
+    );
+    milc_ok(
+        d,
+        &[
+            "simulate",
+            "-c",
+            "axis.toml",
+            "--ff",
+            "run/ff_00.csv",
+            "--out",
+            "run/trial_00.csv",
+        ],
+    );
+    milc_ok(
+        d,
+        &[
+            "learn",
+            "run/trial_00.csv",
+            "-c",
+            "axis.toml",
+            "--method",
+            "dilc",
+        ],
+    );
     let ff = milc::io::Feedforward::read(&d.join("run/ff_01.csv"), Some(TS)).unwrap();
     let mut neg = ff.clone();
     neg.u.iter_mut().for_each(|v| *v = -*v);
     std::fs::write(d.join("neg.csv"), neg.to_csv()).unwrap();
-    milc_ok(d, &["simulate", "-c", "axis.toml", "--ff", "neg.csv", "--out", "played.csv"]);
+    milc_ok(
+        d,
+        &[
+            "simulate",
+            "-c",
+            "axis.toml",
+            "--ff",
+            "neg.csv",
+            "--out",
+            "played.csv",
+        ],
+    );
     let mut t = milc::io::Trial::read(&d.join("played.csv"), Some(TS)).unwrap();
     t.u = ff.u.clone();
     std::fs::write(d.join("run/trial_01.csv"), t.to_csv()).unwrap();
     let o = milc_cmd()
         .current_dir(d)
-        .args(["learn", "run/trial_01.csv", "-c", "axis.toml", "--method", "dilc"])
+        .args([
+            "learn",
+            "run/trial_01.csv",
+            "-c",
+            "axis.toml",
+            "--method",
+            "dilc",
+        ])
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("sign or channel error"), "{err}");
-    assert!(!err.contains("w_s") && !err.contains("learning.gain") && !err.contains("q_cutoff_hz"), "{err}");
+    assert!(
+        !err.contains("w_s") && !err.contains("learning.gain") && !err.contains("q_cutoff_hz"),
+        "{err}"
+    );
     assert!(!d.join("run/ff_02.csv").exists());
 }
 
@@ -186,7 +290,10 @@ fn input<'a>(now: &'a [f64], prev: &'a [f64], history: &'a [GuardReport]) -> Gua
             rms_e_z_um: rms(prev) * 1e3,
             rms_e_c_um: rms(prev) * 1e3,
             trials: 1,
-            errors: Some(TrialErrors { e_c: prev, e_z: prev }),
+            errors: Some(TrialErrors {
+                e_c: prev,
+                e_z: prev,
+            }),
         }),
         prediction: None,
         band: None,
@@ -199,7 +306,11 @@ fn input<'a>(now: &'a [f64], prev: &'a [f64], history: &'a [GuardReport]) -> Gua
 /// trial at trial `onset`; the guard runs on each with the reports of the
 /// trials before (as the sidecars hold them). Returns the first refused
 /// trial and its report.
-fn run_guard(n: usize, trials: usize, make: &dyn Fn(usize) -> Vec<f64>) -> Option<(usize, GuardReport)> {
+fn run_guard(
+    n: usize,
+    trials: usize,
+    make: &dyn Fn(usize) -> Vec<f64>,
+) -> Option<(usize, GuardReport)> {
     let cfg = GuardConfig::default();
     let mut history: Vec<GuardReport> = vec![];
     let mut prev = make(0);
@@ -257,11 +368,18 @@ fn slow_growth_is_caught_within_ten_trials() {
     let msg = milc::ilc::guard::refusal(
         &r,
         Path::new("trial_25.csv"),
-        &milc::ilc::Weights { q: vec![2e12], r: vec![1e-4], s: vec![20.0] },
+        &milc::ilc::Weights {
+            q: vec![2e12],
+            r: vec![1e-4],
+            s: vec![20.0],
+        },
         Path::new("axis.toml"),
     )
     .to_string();
-    assert!(msg.contains("256-512 Hz") && msg.contains("q_cutoff_hz below 256"), "{msg}");
+    assert!(
+        msg.contains("256-512 Hz") && msg.contains("q_cutoff_hz below 256"),
+        "{msg}"
+    );
     // Broadband: a fixed realisation of noise low-passed at 400 Hz.
     let raw = white_noise(n, 1.0, 5);
     let a = (-2.0 * PI * 400.0 * TS).exp();
@@ -272,10 +390,15 @@ fn slow_growth_is_caught_within_ten_trials() {
     let s = rms(&shape);
     let broad = |j: usize| -> Vec<f64> {
         let w = noise(j);
-        (0..n).map(|k| 0.3e-3 * grow(j) * shape[k] / s + w[k]).collect()
+        (0..n)
+            .map(|k| 0.3e-3 * grow(j) * shape[k] / s + w[k])
+            .collect()
     };
     let (j, r) = run_guard(n, onset + 20, &broad).expect("the broadband growth was never refused");
-    eprintln!("broadband: refused at trial {j}: {:?} {:?}", r.trend, r.remedy);
+    eprintln!(
+        "broadband: refused at trial {j}: {:?} {:?}",
+        r.trend, r.remedy
+    );
     assert!(j > onset && j <= onset + 10, "refused at trial {j}");
     assert!(r.trend.is_some());
     assert_eq!(r.remedy, Some(Remedy::LowerGain));
@@ -316,10 +439,17 @@ fn trend_false_alarms_are_as_derived() {
         band_mean_squares(&x, TS, &bands)
             .into_iter()
             .zip(&bands)
-            .map(|(m, b)| BandFigure { signal: "e_z".into(), band_hz: *b, ms_um2: m * 1e6 })
+            .map(|(m, b)| BandFigure {
+                signal: "e_z".into(),
+                band_hz: *b,
+                ms_um2: m * 1e6,
+            })
             .collect()
     };
-    let report = |f: Vec<BandFigure>| GuardReport { bands: f, ..GuardReport::default() };
+    let report = |f: Vec<BandFigure>| GuardReport {
+        bands: f,
+        ..GuardReport::default()
+    };
     let loose = GuardConfig {
         trend_false_alarm: 0.3,
         trend_min_growth: 0.0,
@@ -332,7 +462,8 @@ fn trend_false_alarms_are_as_derived() {
     let windows = 2000usize;
     let (mut band_hits, mut loose_alarms, mut default_alarms) = (0usize, 0usize, 0usize);
     for w in 0..windows {
-        let figs: Vec<Vec<BandFigure>> = (0..k).map(|i| trial((w * k + i) as u64 * 7 + 3)).collect();
+        let figs: Vec<Vec<BandFigure>> =
+            (0..k).map(|i| trial((w * k + i) as u64 * 7 + 3)).collect();
         for bi in 0..b {
             let y: Vec<f64> = figs.iter().map(|f| f[bi].ms_um2).collect();
             if milc::ilc::nonrepeating::mann_kendall_s(&y) >= threshold {
@@ -351,13 +482,22 @@ fn trend_false_alarms_are_as_derived() {
     let tests = (windows * b) as f64;
     let (e_band, sd_band) = (tests * p, (tests * p * (1.0 - p)).sqrt());
     let bound = (b as f64 * p).min(1.0);
-    let (e_trial, sd_trial) = (windows as f64 * bound, (windows as f64 * bound * (1.0 - bound)).sqrt());
+    let (e_trial, sd_trial) = (
+        windows as f64 * bound,
+        (windows as f64 * bound * (1.0 - bound)).sqrt(),
+    );
     eprintln!(
         "trend false alarms: S >= {threshold} (p = {p:.4} per band): {band_hits} band hits (expected {e_band:.1} +- {sd_band:.1}); \
          {loose_alarms} of {windows} trials (union bound {e_trial:.1}); default settings: {default_alarms}"
     );
-    assert!((band_hits as f64 - e_band).abs() < 5.0 * sd_band, "{band_hits} vs {e_band}");
-    assert!((loose_alarms as f64) < e_trial + 4.0 * sd_trial, "{loose_alarms} vs {e_trial}");
+    assert!(
+        (band_hits as f64 - e_band).abs() < 5.0 * sd_band,
+        "{band_hits} vs {e_band}"
+    );
+    assert!(
+        (loose_alarms as f64) < e_trial + 4.0 * sd_trial,
+        "{loose_alarms} vs {e_trial}"
+    );
     assert!(loose_alarms as f64 >= windows as f64 * p, "{loose_alarms}");
     assert!(default_alarms <= 8, "{default_alarms}");
 }

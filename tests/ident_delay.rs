@@ -98,13 +98,20 @@ fn learning_with_the_delayed_plant_converges_on_the_delayed_machine() {
     eprintln!("RMS e_z um, delayed model {:?}", um(&e));
     eprintln!("RMS e_z um, delay left out {:?}", um(&e0));
     let near = 10.0 * floor;
-    let reached = e.iter().position(|&v| v < near).unwrap_or_else(|| {
-        panic!("never within 10x of the floor {floor}: {e:?}")
-    });
+    let reached = e
+        .iter()
+        .position(|&v| v < near)
+        .unwrap_or_else(|| panic!("never within 10x of the floor {floor}: {e:?}"));
     assert!(
         e[..=reached].windows(2).all(|w| w[1] < w[0]),
         "not monotone before reaching the floor: {e:?}"
     );
-    assert!(e[reached..].iter().all(|&v| v < near), "left the floor: {e:?}");
-    assert!(e0[10] > 10.0 * near, "without its delay the model learned too: {e0:?}");
+    assert!(
+        e[reached..].iter().all(|&v| v < near),
+        "left the floor: {e:?}"
+    );
+    assert!(
+        e0[10] > 10.0 * near,
+        "without its delay the model learned too: {e0:?}"
+    );
 }

@@ -19,7 +19,11 @@ pub(crate) fn identify_json(args: &[&str]) -> Value {
 
 /// `milc identify` with `args`: its text report (stdout), after success.
 pub(crate) fn identify_text(args: &[&std::ffi::OsStr]) -> String {
-    let o = common::milc_cmd().arg("identify").args(args).output().unwrap();
+    let o = common::milc_cmd()
+        .arg("identify")
+        .args(args)
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
@@ -266,7 +270,10 @@ fn units_are_named_from_the_record_without_a_config() {
     let out = dir.path().join("plant.toml");
     let bench = common::data_dir().join("twomass_multisine_a.csv");
     let text = identify_text(&[bench.as_os_str(), "-o".as_ref(), out.as_os_str()]);
-    assert!(text.contains("units       as recorded: tau -> y_m"), "{text}");
+    assert!(
+        text.contains("units       as recorded: tau -> y_m"),
+        "{text}"
+    );
     let plant = std::fs::read_to_string(&out).unwrap();
     assert!(!plant.contains("paste into an axis config"), "{plant}");
     assert!(plant.contains("units as recorded"), "{plant}");

@@ -85,7 +85,11 @@ fn an_edited_config_of_a_run_without_records_is_refused_unless_accepted() {
         "names the sidecar it compared with: {msg}"
     );
     assert_eq!(snapshot(d), before, "a refusal writes nothing");
-    learn_in(d, &["trial_02.csv", "--out", "e.csv", "--accept-changed-model"]).code(0);
+    learn_in(
+        d,
+        &["trial_02.csv", "--out", "e.csv", "--accept-changed-model"],
+    )
+    .code(0);
     // The explicit --config overrides the run's (with a warning).
     let cfg = root().join("configs/axis_x_ideal.toml");
     let a = learn_in(

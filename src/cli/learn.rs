@@ -142,7 +142,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             .filter_map(|r| r.played.as_ref().map(|(p, _)| p.as_path())),
     );
     inputs.push(&settings.source);
-    let (out, side, iteration) = learn_outputs(&first, a.out.as_deref(), &inputs, a.overwrite.get())?;
+    let (out, side, iteration) =
+        learn_outputs(&first, a.out.as_deref(), &inputs, a.overwrite.get())?;
     // A step already taken (ff_{NN+1} beside the trial) is recognised,
     // re-learned with --relearn, or replaced with --overwrite; decided
     // once the step is computed.
@@ -173,7 +174,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let mut aside = None;
     if taken {
         let nn = iteration.map(|n| n.saturating_sub(1));
-        let later = nn.map(|nn| milc::run::later_files(folder_of(&first), nn)).unwrap_or_default();
+        let later = nn
+            .map(|nn| milc::run::later_files(folder_of(&first), nn))
+            .unwrap_or_default();
         if milc::run::already_learned(&out, &side, &ff, outcome.settings.as_ref()) {
             print_out(&format!(
                 "{}: already learned: {} and {} hold this step with these settings; nothing written\n",
@@ -184,7 +187,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             return Ok(());
         }
         if !a.relearn {
-            return Err(milc::run::relearn_refusal(&first, &out, &side, &later, outcome.settings.as_ref()).into());
+            return Err(milc::run::relearn_refusal(
+                &first,
+                &out,
+                &side,
+                &later,
+                outcome.settings.as_ref(),
+            )
+            .into());
         }
         aside = Some(milc::run::move_aside(folder_of(&first), &later)?);
     }
@@ -204,7 +214,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         for m in moved {
             note!(
                 "milc: moved {} to {} (re-learned from {})",
-                m.file_name().map(|n| n.to_string_lossy()).unwrap_or_default(),
+                m.file_name()
+                    .map(|n| n.to_string_lossy())
+                    .unwrap_or_default(),
                 dir.display(),
                 first.display()
             );

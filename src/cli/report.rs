@@ -114,7 +114,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         for d in &a.dirs {
             for (side, changes) in milc::run::settings_history(d) {
                 for c in changes {
-                    text.push_str(&format!("settings changed at {}: {}\n", side.display(), c.describe()));
+                    text.push_str(&format!(
+                        "settings changed at {}: {}\n",
+                        side.display(),
+                        c.describe()
+                    ));
                 }
             }
         }

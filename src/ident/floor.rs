@@ -75,9 +75,7 @@ pub(crate) fn same_class_quiet(excited: &[usize], period: usize) -> Vec<usize> {
     let top = period.div_ceil(2);
     let g = excited.iter().fold(0, |a, &k| gcd(a, k));
     let odd = g > 0 && excited.iter().all(|&k| (k / g) % 2 == 1);
-    let left_out_inside = excited
-        .windows(2)
-        .any(|w| w[1] - w[0] > g.max(1));
+    let left_out_inside = excited.windows(2).any(|w| w[1] - w[0] > g.max(1));
     (1..top)
         .filter(|k| excited.binary_search(k).is_err())
         .filter(|&k| !(odd && left_out_inside) || (k % g == 0 && (k / g) % 2 == 1))

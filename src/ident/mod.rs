@@ -298,7 +298,10 @@ fn quiet_lines(
         return Ok((vec![], vec![]));
     };
     let over_model = |lines: &[(f64, f64)], px: bool| -> Result<unmodelled::QuietLines> {
-        let omega: Vec<f64> = lines.iter().map(|(f, _)| 2.0 * std::f64::consts::PI * f).collect();
+        let omega: Vec<f64> = lines
+            .iter()
+            .map(|(f, _)| 2.0 * std::f64::consts::PI * f)
+            .collect();
         let (a, b) = plant_frf(plant, ts, &omega)?;
         let m = if px { a } else { b };
         Ok(lines
@@ -309,8 +312,14 @@ fn quiet_lines(
             .collect())
     };
     Ok((
-        vec![over_model(&ev.px_odd, true)?, over_model(&ev.px_even, true)?],
-        vec![over_model(&ev.pz_odd, false)?, over_model(&ev.pz_even, false)?],
+        vec![
+            over_model(&ev.px_odd, true)?,
+            over_model(&ev.px_even, true)?,
+        ],
+        vec![
+            over_model(&ev.pz_odd, false)?,
+            over_model(&ev.pz_even, false)?,
+        ],
     ))
 }
 
@@ -409,7 +418,11 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
         }
     };
     let (mut a, _) = plant_frf(&plant, ts, &fit_px.omega_rad_s())?;
-    fit::delayed(&mut a, &fit_px.omega_rad_s(), delay_on_top(&plant, delay_s, ts));
+    fit::delayed(
+        &mut a,
+        &fit_px.omega_rad_s(),
+        delay_on_top(&plant, delay_s, ts),
+    );
     let (_, b) = plant_frf(&plant, ts, &fit_pz.omega_rad_s())?;
     if a.iter()
         .chain(&b)
@@ -668,7 +681,10 @@ impl Identification {
                 .collect();
             let noise_rel = (!s.is_empty() && s.len() == lines.len())
                 .then(|| (s.iter().map(|v| v * v).sum::<f64>() / s.len() as f64).sqrt());
-            let design = self.evidence.as_ref().map_or(noise::Design::Full, |e| e.design);
+            let design = self
+                .evidence
+                .as_ref()
+                .map_or(noise::Design::Full, |e| e.design);
             let distortion_rel = out.and_then(|s| Evidence::distortion_rel(s, design));
             let explained = match (noise_rel, distortion_rel) {
                 (None, None) => None,

@@ -386,7 +386,11 @@ pub fn find(
             quiet_peaks(quiet)
                 .into_iter()
                 .filter(|&f| f >= f_lo && f <= f_hi && !near_known(f, known))
-                .filter(|&f| found.iter().all(|m: &UnmodelledMode| (m.mode.freq_hz - f).abs() > 3.0 * df))
+                .filter(|&f| {
+                    found
+                        .iter()
+                        .all(|m: &UnmodelledMode| (m.mode.freq_hz - f).abs() > 3.0 * df)
+                })
                 .map(|f| TWO_PI * f),
         );
         let mut best: Option<(f64, DVector<f64>)> = None;
@@ -409,8 +413,8 @@ pub fn find(
                 // spacings (three lines), else its four parameters fit one or
                 // two outlying lines and the F-test's premise fails.
                 let hw = t[1].exp() * fp;
-                let resolved = hw >= df
-                    || (hw >= df0 && confirmed_by_quiet_lines(quiet, fp, hw, df0));
+                let resolved =
+                    hw >= df || (hw >= df0 && confirmed_by_quiet_lines(quiet, fp, hw, df0));
                 let valid = t[1].exp() <= MAX_MODE_DAMPING
                     && resolved
                     && fp >= f_lo

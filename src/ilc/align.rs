@@ -147,8 +147,18 @@ impl Alignment {
         trace: Option<&crate::io::trace::TraceMapping>,
     ) -> crate::error::Result<()> {
         for (name, what, off, ch) in [
-            ("y_m", "motor encoder", self.offset_y_m_mm, trace.map(|t| &t.y_m)),
-            ("y_t", "table encoder", self.offset_y_t_mm, trace.map(|t| &t.y_t)),
+            (
+                "y_m",
+                "motor encoder",
+                self.offset_y_m_mm,
+                trace.map(|t| &t.y_m),
+            ),
+            (
+                "y_t",
+                "table encoder",
+                self.offset_y_t_mm,
+                trace.map(|t| &t.y_t),
+            ),
         ] {
             if off.abs() <= REFUSE_OFFSET_MM {
                 continue;

@@ -218,9 +218,7 @@ impl StageQp {
             }
             let l = &mut f.l[k * m * m..(k + 1) * m * m];
             cholesky(&g, m, l).ok_or_else(|| {
-                Error::Numeric(
-                    "constrained update: G = R_u + B'PB is not positive definite".into(),
-                )
+                Error::Numeric("constrained update: G = R_u + B'PB is not positive definite".into())
             })?;
             let kk = &mut f.k[k * m * n..(k + 1) * m * n];
             kk.copy_from_slice(&mm);
@@ -570,7 +568,13 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
     let phi_at = |delta: &[Vec<f64>], y: &[Vec<f64>]| -> f64 {
         let mut s = data.constant;
         for o in 0..p {
-            s += 0.5 * qp.q[o] * y[o].iter().zip(data.target[o]).map(|(a, b)| (b - a) * (b - a)).sum::<f64>();
+            s += 0.5
+                * qp.q[o]
+                * y[o]
+                    .iter()
+                    .zip(data.target[o])
+                    .map(|(a, b)| (b - a) * (b - a))
+                    .sum::<f64>();
         }
         for i in 0..m {
             s += delta[i]
@@ -591,7 +595,10 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
     let zf = |y: &[Vec<f64>], i: usize, k: usize| y[p + i][k] + data.offset[i][k];
     // Slacks and multipliers.
     let n_ineq = (2 * nc * n_s).max(1) as f64;
-    let phi_scale = phi0.abs().max(phi_at(&delta, &y).abs()).max(f64::MIN_POSITIVE);
+    let phi_scale = phi0
+        .abs()
+        .max(phi_at(&delta, &y).abs())
+        .max(f64::MIN_POSITIVE);
     let mu0 = phi_scale / n_ineq;
     let mut su = vec![vec![0.0; n_s]; nc];
     let mut sl = vec![vec![0.0; n_s]; nc];
@@ -609,7 +616,14 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
     if nc == 0 {
         let kkt = Kkt::default();
         let cost = 2.0 * phi_at(&delta, &y);
-        return Ok(IpmSolution { delta, z: vec![], nu: vec![], iterations: 0, kkt, cost });
+        return Ok(IpmSolution {
+            delta,
+            z: vec![],
+            nu: vec![],
+            iterations: 0,
+            kkt,
+            cost,
+        });
     }
     let mut d_new = vec![vec![0.0; n_s]; m];
     let mut y_new = vec![vec![0.0; n_s]; np];
@@ -635,7 +649,9 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
         for i in 0..nc {
             for k in 0..n_s {
                 let z = zf(&y, i, k);
-                rp = rp.max((su[i][k] + z - 1.0).abs()).max((sl[i][k] - z - 1.0).abs());
+                rp = rp
+                    .max((su[i][k] + z - 1.0).abs())
+                    .max((sl[i][k] - z - 1.0).abs());
                 gap += su[i][k] * lu[i][k] + sl[i][k] * ll[i][k];
             }
         }
@@ -657,7 +673,10 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
                 lu: lu.clone(),
                 ll: ll.clone(),
             });
-        } else if let Some(b) = best.as_ref().filter(|b| b.merit <= STALL_OK && merit > 100.0 * b.merit) {
+        } else if let Some(b) = best
+            .as_ref()
+            .filter(|b| b.merit <= STALL_OK && merit > 100.0 * b.merit)
+        {
             delta = b.delta.clone();
             y = b.y.clone();
             lu = b.lu.clone();
@@ -737,8 +756,10 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
                 let mut g_aff = 0.0;
                 for i in 0..nc {
                     for k in 0..n_s {
-                        g_aff += (su[i][k] + amax_step * dsu[i][k]) * (lu[i][k] + amax_step * dlu[i][k])
-                            + (sl[i][k] + amax_step * dsl[i][k]) * (ll[i][k] + amax_step * dll[i][k]);
+                        g_aff += (su[i][k] + amax_step * dsu[i][k])
+                            * (lu[i][k] + amax_step * dlu[i][k])
+                            + (sl[i][k] + amax_step * dsl[i][k])
+                                * (ll[i][k] + amax_step * dll[i][k]);
                     }
                 }
                 let sigma = (g_aff / n_ineq / mu).clamp(0.0, 1.0).powi(3);
@@ -787,7 +808,14 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
         .collect();
     let kkt = kkt_of(qp, data, &delta, &y, &z, &nu, &mut scratch, phi0);
     let cost = 2.0 * phi_at(&delta, &y);
-    Ok(IpmSolution { delta, z, nu, iterations, kkt, cost })
+    Ok(IpmSolution {
+        delta,
+        z,
+        nu,
+        iterations,
+        kkt,
+        cost,
+    })
 }
 
 /// The polish after the interior-point iteration (as OSQP's, Stellato et
@@ -839,12 +867,20 @@ fn polish(
         return Ok(None);
     }
     let wc: Vec<Vec<f64>> = (0..nc)
-        .map(|i| (0..n_s).map(|k| if side[i][k] != 0.0 { rho[i] } else { 0.0 }).collect())
+        .map(|i| {
+            (0..n_s)
+                .map(|k| if side[i][k] != 0.0 { rho[i] } else { 0.0 })
+                .collect()
+        })
         .collect();
     let fac = qp.factor(n_s, &wc)?;
     let lin: Vec<&[f64]> = data.lin.iter().map(|v| v.as_slice()).collect();
     let mut nu_a: Vec<Vec<f64>> = (0..nc)
-        .map(|i| (0..n_s).map(|k| if side[i][k] != 0.0 { nu[i][k] } else { 0.0 }).collect())
+        .map(|i| {
+            (0..n_s)
+                .map(|k| if side[i][k] != 0.0 { nu[i][k] } else { 0.0 })
+                .collect()
+        })
         .collect();
     let mut d = delta.to_vec();
     let mut yy = y.to_vec();
@@ -971,7 +1007,13 @@ fn kkt_of(
     }
     let mut phi = data.constant;
     for o in 0..qp.p {
-        phi += 0.5 * qp.q[o] * y[o].iter().zip(data.target[o]).map(|(a, b)| (b - a) * (b - a)).sum::<f64>();
+        phi += 0.5
+            * qp.q[o]
+            * y[o]
+                .iter()
+                .zip(data.target[o])
+                .map(|(a, b)| (b - a) * (b - a))
+                .sum::<f64>();
     }
     for i in 0..qp.m {
         phi += delta[i]
@@ -1003,7 +1045,13 @@ pub fn check(qp: &StageQp, data: &QpData, delta: &[Vec<f64>], nu: &[Vec<f64>]) -
     };
     let y = outputs(qp, delta);
     let z: Vec<Vec<f64>> = (0..qp.nc)
-        .map(|i| y[qp.p + i].iter().zip(&data.offset[i]).map(|(a, b)| a + b).collect())
+        .map(|i| {
+            y[qp.p + i]
+                .iter()
+                .zip(&data.offset[i])
+                .map(|(a, b)| a + b)
+                .collect()
+        })
         .collect();
     let phi0 = data.constant
         + (0..qp.p)

@@ -95,13 +95,25 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
     let ts = model.ts();
     let mut rows = Vec::new();
     if let Some(v) = lim.max_u_mm_s {
-        rows.push(Row { key: "limits.max_u_mm_s", limit: v, kind: Kind::U });
+        rows.push(Row {
+            key: "limits.max_u_mm_s",
+            limit: v,
+            kind: Kind::U,
+        });
     }
     if let (Some(v), Method::Milc) = (lim.max_r_dev_mm, model.method) {
-        rows.push(Row { key: "limits.max_r_dev_mm", limit: v, kind: Kind::RDev });
+        rows.push(Row {
+            key: "limits.max_r_dev_mm",
+            limit: v,
+            kind: Kind::RDev,
+        });
     }
     if let Some(v) = lim.max_du_mm_s2 {
-        rows.push(Row { key: "limits.max_du_mm_s2", limit: v, kind: Kind::Du });
+        rows.push(Row {
+            key: "limits.max_du_mm_s2",
+            limit: v,
+            kind: Kind::Du,
+        });
     }
     let tau = match lim.max_tau_cmd {
         Some(v) => {
@@ -111,7 +123,11 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
                         .into(),
                 )
             })?;
-            rows.push(Row { key: "limits.max_tau_cmd", limit: v, kind: Kind::Tau });
+            rows.push(Row {
+                key: "limits.max_tau_cmd",
+                limit: v,
+                kind: Kind::Tau,
+            });
             Some(t.clone())
         }
         None => None,
@@ -300,7 +316,12 @@ fn data<'a>(
         let s = 1.0 / row.limit;
         let v: Vec<f64> = match row.kind {
             Kind::U => trial.u.iter().map(|x| x * s).collect(),
-            Kind::RDev => trial.r.iter().zip(&trial.r_d).map(|(r, d)| (r - d) * s).collect(),
+            Kind::RDev => trial
+                .r
+                .iter()
+                .zip(&trial.r_d)
+                .map(|(r, d)| (r - d) * s)
+                .collect(),
             Kind::Du => (0..n_s)
                 .map(|k| {
                     let prev = if k == 0 { 0.0 } else { trial.u[k - 1] };
@@ -321,15 +342,15 @@ fn data<'a>(
     }
     // phi + 1/2 |f|^2_S = J / 2 (eq. 5).
     let lin = f
-            .iter()
-            .zip(&w.s)
-            .map(|(fi, s)| fi.iter().map(|v| s * v).collect())
-            .collect();
-        let constant = f
-            .iter()
-            .zip(&w.s)
-            .map(|(fi, s)| 0.5 * s * fi.iter().map(|v| v * v).sum::<f64>())
-            .sum();
+        .iter()
+        .zip(&w.s)
+        .map(|(fi, s)| fi.iter().map(|v| s * v).collect())
+        .collect();
+    let constant = f
+        .iter()
+        .zip(&w.s)
+        .map(|(fi, s)| 0.5 * s * fi.iter().map(|v| v * v).sum::<f64>())
+        .sum();
     Ok(QpData {
         target: e.iter().map(|v| v.as_slice()).collect(),
         lin,
@@ -423,7 +444,11 @@ pub fn apply(
     let y = constrain::outputs(&built.qp, &delta);
     let mut limits = Vec::new();
     for (i, row) in built.rows.iter().enumerate() {
-        let z: Vec<f64> = y[p + i].iter().zip(&qd.offset[i]).map(|(a, b)| a + b).collect();
+        let z: Vec<f64> = y[p + i]
+            .iter()
+            .zip(&qd.offset[i])
+            .map(|(a, b)| a + b)
+            .collect();
         let (windows, kept) = windows_of(&z, &nu[i], row.limit, trial.ts);
         nu[i] = kept;
         let sensitivity: f64 = windows.iter().map(|w| w.sensitivity).sum();
@@ -449,7 +474,13 @@ pub fn apply(
         .map(|(a, b)| a.iter().zip(b).map(|(x, y)| x + y).collect())
         .collect();
     let cost = super::update::cost(&model.weights, &e_pred, &delta, &f_next);
-    next.u = next.u.iter().zip(&delta[0]).zip(&trial.u).map(|((_, d), f)| f + d).collect();
+    next.u = next
+        .u
+        .iter()
+        .zip(&delta[0])
+        .zip(&trial.u)
+        .map(|((_, d), f)| f + d)
+        .collect();
     if model.method == Method::Milc {
         next.r = trial.r.iter().zip(&delta[1]).map(|(f, d)| f + d).collect();
     }

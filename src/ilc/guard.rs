@@ -187,19 +187,32 @@ impl GuardConfig {
             return Err(Error::config(
                 path,
                 "guard.trend_trials",
-                format!("must be between 4 and 30 trials (10 is the default), found {}", g.trend_trials),
+                format!(
+                    "must be between 4 and 30 trials (10 is the default), found {}",
+                    g.trend_trials
+                ),
             ));
         }
         if !(g.trend_false_alarm > 0.0 && g.trend_false_alarm < 1.0) {
             return Err(Error::config(
                 path,
                 "guard.trend_false_alarm",
-                format!("must lie in (0, 1) (1e-3 per trial is the default), found {}", g.trend_false_alarm),
+                format!(
+                    "must lie in (0, 1) (1e-3 per trial is the default), found {}",
+                    g.trend_false_alarm
+                ),
             ));
         }
-        for (k, v) in [("trend_min_growth", g.trend_min_growth), ("trend_min_share", g.trend_min_share)] {
+        for (k, v) in [
+            ("trend_min_growth", g.trend_min_growth),
+            ("trend_min_share", g.trend_min_share),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(Error::config(path, format!("guard.{k}"), format!("must be a finite number >= 0, found {v}")));
+                return Err(Error::config(
+                    path,
+                    format!("guard.{k}"),
+                    format!("must be a finite number >= 0, found {v}"),
+                ));
             }
         }
         if !(g.floor_um.is_finite() && g.floor_um >= 0.0) {
@@ -616,7 +629,11 @@ fn level(
         let mut r = recent.to_vec();
         r.sort_by(|a, b| a.total_cmp(b));
         let m = r.len() / 2;
-        let med = if r.len() % 2 == 1 { r[m] } else { 0.5 * (r[m - 1] + r[m]) };
+        let med = if r.len() % 2 == 1 {
+            r[m]
+        } else {
+            0.5 * (r[m - 1] + r[m])
+        };
         found.push((Some(med), LevelSource::RecentTrials));
     }
     if let Some((prev, n_prev)) = previous.filter(|(p, _)| p.len() == now.len()) {
@@ -689,7 +706,11 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
     for (bi, &band) in bands.iter().enumerate() {
         let share = band.white_share(f);
         for &(name, qi, pick) in &signals {
-            let repeats: Vec<Vec<f64>> = input.repeats.iter().map(|r| band.take(pick(r), f)).collect();
+            let repeats: Vec<Vec<f64>> = input
+                .repeats
+                .iter()
+                .map(|r| band.take(pick(r), f))
+                .collect();
             let prev = input
                 .previous
                 .as_ref()
@@ -728,7 +749,12 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
     }
     let mut checks = Vec::new();
     for (bi, &band) in bands.iter().enumerate() {
-        let weighted: f64 = input.q.iter().zip(&sigma_mm[bi]).map(|(q, s)| q * s * s).sum();
+        let weighted: f64 = input
+            .q
+            .iter()
+            .zip(&sigma_mm[bi])
+            .map(|(q, s)| q * s * s)
+            .sum();
         for &(name, qi, pick) in &signals {
             let now = band.take(pick(&input.current), f);
             let m = crate::metrics::rms(&now) * um;
@@ -749,7 +775,11 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
                 match (errors_band, band) {
                     (Some(e), _) => Some(crate::metrics::rms(e) * um),
                     (None, Band::Above) => None,
-                    (None, _) => Some(if name == "e_z" { r.rms_e_z_um } else { r.rms_e_c_um }),
+                    (None, _) => Some(if name == "e_z" {
+                        r.rms_e_z_um
+                    } else {
+                        r.rms_e_c_um
+                    }),
                 }
             };
             let allowance_of = |r: &Reference| {
@@ -774,9 +804,8 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             // growth over the previous trial that the model predicted is the
             // law's own trade (e.g. error moved within the trial), not a
             // model that fails; the machine then did what the model said.
-            let unpredicted = pred.is_none_or(|(p, v)| {
-                !v.is_finite() || m > cfg.factor * v.hypot(allowance_of(p))
-            });
+            let unpredicted = pred
+                .is_none_or(|(p, v)| !v.is_finite() || m > cfg.factor * v.hypot(allowance_of(p)));
             for (against, r) in [("prediction", pred), ("previous_trial", prev_fig)] {
                 let Some((r, reference)) = r else { continue };
                 if !reference.is_finite() {
@@ -785,7 +814,11 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
                 let allowance = allowance_of(r);
                 let limit = cfg.factor * reference.hypot(allowance);
                 let tripped = m > limit
-                    && if against == "previous_trial" { unpredicted } else { grew };
+                    && if against == "previous_trial" {
+                        unpredicted
+                    } else {
+                        grew
+                    };
                 checks.push(GuardCheck {
                     signal: name.to_string(),
                     against: against.to_string(),
@@ -922,11 +955,7 @@ fn correlation(a: &[f64], b: &[f64]) -> f64 {
 /// its band's mean square by `(1 + g)^2` each trial; once it dominates its
 /// band the `y_i` rise monotonically and `S = K(K-1)/2`, the largest value
 /// (a strictly rising run of `K` trials: about `K` trials after the onset).
-pub fn trend(
-    cfg: &GuardConfig,
-    now: &[BandFigure],
-    history: &[GuardReport],
-) -> Option<Trend> {
+pub fn trend(cfg: &GuardConfig, now: &[BandFigure], history: &[GuardReport]) -> Option<Trend> {
     let k = cfg.trend_trials;
     if history.len() + 1 < k {
         return None;
@@ -935,9 +964,12 @@ pub fn trend(
         .chain(history.iter().take(k - 1).map(|r| r.bands.as_slice()))
         .collect();
     // The trials must hold the same bands (same sample rate).
-    if window.iter().any(|w| w.len() != now.len()
-        || w.iter().zip(now).any(|(a, b)| a.signal != b.signal || a.band_hz != b.band_hz))
-    {
+    if window.iter().any(|w| {
+        w.len() != now.len()
+            || w.iter()
+                .zip(now)
+                .any(|(a, b)| a.signal != b.signal || a.band_hz != b.band_hz)
+    }) {
         return None;
     }
     let tests = now.len().max(1);
@@ -949,7 +981,12 @@ pub fn trend(
     let total = |sig: &str| -> f64 {
         window
             .iter()
-            .map(|w| w.iter().filter(|b| b.signal == sig).map(|b| b.ms_um2).sum::<f64>())
+            .map(|w| {
+                w.iter()
+                    .filter(|b| b.signal == sig)
+                    .map(|b| b.ms_um2)
+                    .sum::<f64>()
+            })
             .fold(f64::INFINITY, f64::min)
     };
     let mut hits: Vec<(usize, f64, i64, f64)> = vec![];
@@ -1014,7 +1051,11 @@ pub fn trend(
 /// Where the tripped signal grew and what to do about it.
 fn locate(report: &mut GuardReport, input: &GuardInput, sigma_mm: &[f64]) {
     // A sign flip explains everything else.
-    if let Some(c) = report.checks.iter().find(|c| c.tripped && c.against == "sign") {
+    if let Some(c) = report
+        .checks
+        .iter()
+        .find(|c| c.tripped && c.against == "sign")
+    {
         report.remedy = Some(Remedy::SignFlip {
             correlation: c.ratio,
             ratio: c.measured_rms_um / c.reference_rms_um.max(f64::MIN_POSITIVE),
@@ -1028,7 +1069,9 @@ fn locate(report: &mut GuardReport, input: &GuardInput, sigma_mm: &[f64]) {
         report.remedy = Some(if t.band_hz[0] < nonrepeating::LOW_BAND_HZ {
             Remedy::LowBand { band_hz: t.band_hz }
         } else if one_octave {
-            Remedy::QFilter { below_hz: t.band_hz[0] }
+            Remedy::QFilter {
+                below_hz: t.band_hz[0],
+            }
         } else {
             Remedy::LowerGain
         });
@@ -1078,9 +1121,9 @@ fn locate(report: &mut GuardReport, input: &GuardInput, sigma_mm: &[f64]) {
     let sigma = sigma_mm[qi] / (n_min as f64).sqrt();
     let g = nonrepeating::locate_growth(&pick(&input.current), &pick(&prev.1), input.ts, sigma);
     report.remedy = Some(match &g {
-        Some(g) if g.narrow && g.band_hz[0] < nonrepeating::LOW_BAND_HZ => Remedy::LowBand {
-            band_hz: g.band_hz,
-        },
+        Some(g) if g.narrow && g.band_hz[0] < nonrepeating::LOW_BAND_HZ => {
+            Remedy::LowBand { band_hz: g.band_hz }
+        }
         Some(g) if g.narrow => Remedy::QFilter {
             below_hz: g.band_hz[0],
         },
@@ -1160,10 +1203,9 @@ pub fn refusal(report: &GuardReport, trial: &Path, weights: &Weights, config: &P
          for a certified filter and gain"
         .to_string();
     let where_ = match (&report.growth, &report.growth_signal, &report.trend) {
-        (_, Some(sig), Some(t)) => format!(
-            " {sig} grew in {:.0}-{:.0} Hz.",
-            t.band_hz[0], t.band_hz[1]
-        ),
+        (_, Some(sig), Some(t)) => {
+            format!(" {sig} grew in {:.0}-{:.0} Hz.", t.band_hz[0], t.band_hz[1])
+        }
         (Some(g), Some(sig), None) => format!(
             " {sig} grew in {:.1}-{:.1} Hz (most at {:.1} Hz), between t = {:.3} and {:.3} s.",
             g.band_hz[0], g.band_hz[1], g.peak_hz, g.time_s[0], g.time_s[1]
@@ -1255,14 +1297,20 @@ pub fn recent_reports(trial: &Path, k: usize, samples: usize) -> Vec<GuardReport
     let mut out = vec![];
     for i in (1..=nn).rev().take(k) {
         let side = dir.join(format!("ff_{i:0width$}.json"));
-        let Ok(text) = std::fs::read_to_string(&side) else { break };
-        let Ok(v) = serde_json::from_str::<serde_json::Value>(text.trim_start_matches('\u{feff}')) else {
+        let Ok(text) = std::fs::read_to_string(&side) else {
+            break;
+        };
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(text.trim_start_matches('\u{feff}'))
+        else {
             break;
         };
         if v.get("samples").and_then(|n| n.as_u64()) != Some(samples as u64) {
             break;
         }
-        let Some(Ok(g)) = v.get("guard").map(|g| serde_json::from_value::<GuardReport>(g.clone())) else {
+        let Some(Ok(g)) = v
+            .get("guard")
+            .map(|g| serde_json::from_value::<GuardReport>(g.clone()))
+        else {
             break;
         };
         out.push(g);

@@ -499,7 +499,8 @@ pub fn iterate(
     // previous trial and the feedforwards as played (`guard::GuardInput::residual`).
     let residual: Option<(Vec<f64>, Vec<f64>)> = previous_trial.as_ref().map(|(_, t, _)| {
         let (pc, pz) = limits::predicted_error_signals(&s.model, t, &trial.u, &trial.r);
-        let d = |a: Vec<f64>, b: &[f64]| -> Vec<f64> { a.iter().zip(b).map(|(x, y)| x - y).collect() };
+        let d =
+            |a: Vec<f64>, b: &[f64]| -> Vec<f64> { a.iter().zip(b).map(|(x, y)| x - y).collect() };
         (d(trial.e_c(), &pc), d(trial.e_z(), &pz))
     });
     if prediction.is_none()

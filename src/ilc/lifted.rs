@@ -55,7 +55,8 @@ impl LiftedSolver {
         let x = normal_matrix(&h, w, n);
         let chol = Cholesky::new(x).ok_or_else(|| {
             Error::Numeric(
-                "H^T W_q H + W_s + W_r is not positive definite (w_s or w_r must be positive)".into(),
+                "H^T W_q H + W_s + W_r is not positive definite (w_s or w_r must be positive)"
+                    .into(),
             )
         })?;
         Ok(LiftedSolver {

@@ -455,13 +455,20 @@ mod tests {
             }
             for i in 0..k {
                 heap(k - 1, a, c);
-                if k % 2 == 0 { a.swap(i, k - 1) } else { a.swap(0, k - 1) }
+                if k % 2 == 0 {
+                    a.swap(i, k - 1)
+                } else {
+                    a.swap(0, k - 1)
+                }
             }
         }
         heap(4, &mut perm, &mut count);
         for s in -6..=6i64 {
             let want: usize = count[(s + 6) as usize..].iter().sum();
-            assert!((mann_kendall_tail(4, s) - want as f64 / 24.0).abs() < 1e-12, "{s}");
+            assert!(
+                (mann_kendall_tail(4, s) - want as f64 / 24.0).abs() < 1e-12,
+                "{s}"
+            );
         }
         // S has the parity of k(k-1)/2: S >= 5 is S = 6.
         assert_eq!(mann_kendall_threshold(4, 1.0 / 24.0), Some(5));

@@ -163,11 +163,26 @@ impl PhysicalParams {
             self.rotor_inertia_kg_m2 + self.screw_inertia_kg_m2,
         )?;
         pos("plant.screw_lead_mm", self.screw_lead_mm)?;
-        pos("plant.axial_stiffness_n_per_um", self.axial_stiffness_n_per_um)?;
-        nonneg("plant.axial_damping_n_s_per_m", self.axial_damping_n_s_per_m)?;
-        nonneg("plant.motor_damping_n_m_s_per_rad", self.motor_damping_n_m_s_per_rad)?;
-        nonneg("plant.table_damping_n_s_per_m", self.table_damping_n_s_per_m)?;
-        pos("plant.torque_constant_n_m_per_cmd", self.torque_constant_n_m_per_cmd)
+        pos(
+            "plant.axial_stiffness_n_per_um",
+            self.axial_stiffness_n_per_um,
+        )?;
+        nonneg(
+            "plant.axial_damping_n_s_per_m",
+            self.axial_damping_n_s_per_m,
+        )?;
+        nonneg(
+            "plant.motor_damping_n_m_s_per_rad",
+            self.motor_damping_n_m_s_per_rad,
+        )?;
+        nonneg(
+            "plant.table_damping_n_s_per_m",
+            self.table_damping_n_s_per_m,
+        )?;
+        pos(
+            "plant.torque_constant_n_m_per_cmd",
+            self.torque_constant_n_m_per_cmd,
+        )
     }
 }
 

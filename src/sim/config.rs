@@ -342,11 +342,18 @@ impl SimulationConfig {
         };
         sim.check(path)?;
         let nyquist = 0.5 * cfg.axis.sample_rate_hz;
-        if let Some([_, hi]) = sim.noise.table_low_band_hz.filter(|b| b[1] >= 0.9 * nyquist) {
+        if let Some([_, hi]) = sim
+            .noise
+            .table_low_band_hz
+            .filter(|b| b[1] >= 0.9 * nyquist)
+        {
             return Err(Error::config(
                 path,
                 "simulation.noise.table_low_band_hz",
-                format!("its upper edge {hi} Hz must lie below 0.9 x Nyquist = {:.0} Hz", 0.9 * nyquist),
+                format!(
+                    "its upper edge {hi} Hz must lie below 0.9 x Nyquist = {:.0} Hz",
+                    0.9 * nyquist
+                ),
             ));
         }
         Ok(sim)
@@ -558,7 +565,16 @@ fn check_keys(t: &toml::Table, path: &Path) -> Result<()> {
         ),
         ("extra_mode", &["share", "frequency_hz", "damping_ratio"]),
         ("encoder", &["motor", "table"]),
-        ("noise", &["motor", "table", "table_low", "table_low_hz", "table_low_band_hz"]),
+        (
+            "noise",
+            &[
+                "motor",
+                "table",
+                "table_low",
+                "table_low_hz",
+                "table_low_band_hz",
+            ],
+        ),
     ];
     for (k, v) in t {
         if !TOP.contains(&k.as_str()) {
