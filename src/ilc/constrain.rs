@@ -324,26 +324,7 @@ impl StageQp {
                 dk[i] = -s;
                 delta[i][k] = -s;
             }
-            for o in 0..np {
-                let mut s = 0.0;
-                for j in 0..n {
-                    s += c[o * n + j] * x[j];
-                }
-                for i in 0..m {
-                    s += d[o * m + i] * dk[i];
-                }
-                y[o][k] = s;
-            }
-            for r in 0..n {
-                let mut s = 0.0;
-                for j in 0..n {
-                    s += a[r * n + j] * x[j];
-                }
-                for i in 0..m {
-                    s += b[r * m + i] * dk[i];
-                }
-                xn[r] = s;
-            }
+            stage(self, &x, &dk, |o, v| y[o][k] = v, &mut xn);
             std::mem::swap(&mut x, &mut xn);
         }
     }
@@ -1067,30 +1048,41 @@ pub fn outputs(qp: &StageQp, delta: &[Vec<f64>]) -> Vec<Vec<f64>> {
     let mut y = vec![vec![0.0; n_s]; np];
     let mut x = vec![0.0; n];
     let mut xn = vec![0.0; n];
+    let mut dk = vec![0.0; m];
     for k in 0..n_s {
-        for o in 0..np {
-            let mut s = 0.0;
-            for j in 0..n {
-                s += qp.c[o * n + j] * x[j];
-            }
-            for i in 0..m {
-                s += qp.d[o * m + i] * delta[i][k];
-            }
-            y[o][k] = s;
+        for (i, v) in dk.iter_mut().enumerate() {
+            *v = delta[i][k];
         }
-        for r in 0..n {
-            let mut s = 0.0;
-            for j in 0..n {
-                s += qp.a[r * n + j] * x[j];
-            }
-            for i in 0..m {
-                s += qp.b[r * m + i] * delta[i][k];
-            }
-            xn[r] = s;
-        }
+        stage(qp, &x, &dk, |o, v| y[o][k] = v, &mut xn);
         std::mem::swap(&mut x, &mut xn);
     }
     y
+}
+
+/// One sample of the QP's system: the outputs `C x + D d` (each handed to
+/// `out(o, value)`) and the next state `A x + B d` into `xn`.
+fn stage(qp: &StageQp, x: &[f64], dk: &[f64], mut out: impl FnMut(usize, f64), xn: &mut [f64]) {
+    let (n, m, np) = (qp.n, qp.m, qp.np());
+    for o in 0..np {
+        let mut s = 0.0;
+        for j in 0..n {
+            s += qp.c[o * n + j] * x[j];
+        }
+        for i in 0..m {
+            s += qp.d[o * m + i] * dk[i];
+        }
+        out(o, s);
+    }
+    for r in 0..n {
+        let mut s = 0.0;
+        for j in 0..n {
+            s += qp.a[r * n + j] * x[j];
+        }
+        for i in 0..m {
+            s += qp.b[r * m + i] * dk[i];
+        }
+        xn[r] = s;
+    }
 }
 
 /// Where the primal residual of the last iterate is largest: the limit
