@@ -582,3 +582,93 @@ fn simulating_a_reference_suggests_init() {
     );
     assert!(!dir.path().join("t.csv").exists());
 }
+
+/// The learn summary's model row is the model's noise-free floor, labelled
+/// so, and printed so that a floor of 1e-4 um is not "0.0000" (issue 22:
+/// "predicted" read as a forecast and missed by 10-230x on early trials).
+/// Its figures are the sidecar's `predicted` ones to the 4 digits printed.
+#[test]
+fn model_floor_row_is_labelled_and_not_rounded_to_zero() {
+    let dir = run_folder(&shipped(), &[]);
+    let run = dir.path().join("run");
+    let out = milc_cmd()
+        .current_dir(&run)
+        .args(["learn", "trial_00.csv"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(!text.contains("\npredicted"), "{text}");
+    let row = text
+        .lines()
+        .find(|l| l.starts_with("model floor  "))
+        .unwrap_or_else(|| panic!("no model floor row in {text}"));
+    let figs: Vec<f64> = row["model floor".len()..]
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    let side = json(&run.join("ff_01.json"));
+    let p = &side["predicted"];
+    for (got, key) in figs.iter().zip(["rms_e_z_um", "max_e_z_um", "rms_e_c_um", "max_e_c_um"]) {
+        let want = p[key].as_f64().unwrap();
+        assert!(want > 0.0, "{key}: {want}");
+        // Half a unit of the last digit printed: 4 decimals for a figure
+        // >= 1e-3 um, 4 significant digits (e-notation) below.
+        let half_ulp = if want >= 1e-3 { 5e-5 } else { 5e-4 * want };
+        assert!((got - want).abs() <= half_ulp * (1.0 + 1e-9), "{key}: printed {got}, sidecar {want}");
+    }
+    assert!(text.contains("not a forecast"), "{text}");
+}
+
+/// `trajectory` and `init` give one duration for one file: the last
+/// sample's time, (N - 1) Ts (issue 22: 2.163 s and 2.164 s for one
+/// reference). 8653 intervals of 0.25 ms end at 2.16325 s, where N Ts would
+/// print 2.164 s.
+#[test]
+fn init_and_trajectory_say_one_duration() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    milc_in(
+        d,
+        &["trajectory", "--config", shipped().to_str().unwrap(), "--out", "ref.csv", "--steps", "2", "--dwell", "0.2"],
+    )
+    .code(0);
+    let text = std::fs::read_to_string(d.join("ref.csv")).unwrap();
+    let last_t: f64 = text.lines().last().unwrap().split(',').next().unwrap().parse().unwrap();
+    let want = format!("{last_t:.3} s");
+    let traj = milc_cmd()
+        .current_dir(d)
+        .args(["trajectory", "--config", shipped().to_str().unwrap(), "--out", "ref2.csv", "--steps", "2", "--dwell", "0.2"])
+        .output()
+        .unwrap();
+    let init = milc_cmd()
+        .current_dir(d)
+        .args(["init", "--config", shipped().to_str().unwrap(), "--reference", "ref.csv", "--out", "run"])
+        .output()
+        .unwrap();
+    assert!(traj.status.success() && init.status.success());
+    let both = [traj.stderr, traj.stdout, init.stdout].concat();
+    let both = String::from_utf8_lossy(&both);
+    assert_eq!(both.matches(&want).count(), 2, "both name {want}: {both}");
+    // And a file whose N Ts rounds otherwise than (N - 1) Ts: the
+    // reference padded with rest until it does (a last time of x.xxx25 s,
+    // where N Ts = x.xxx5 s rounds up).
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let last = lines.last().unwrap().split(',').nth(1).unwrap().to_string();
+    let differ = |n: usize| format!("{:.3}", n as f64 * TS) != format!("{:.3}", (n - 1) as f64 * TS);
+    while !differ(lines.len() - 1) {
+        let k = lines.len() - 1;
+        lines.push(format!("{},{last}", k as f64 * TS));
+    }
+    let n = lines.len() - 1;
+    std::fs::write(d.join("odd.csv"), lines.join("\n") + "\n").unwrap();
+    let init = milc_cmd()
+        .current_dir(d)
+        .args(["init", "--config", shipped().to_str().unwrap(), "--reference", "odd.csv", "--out", "run2"])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&init.stdout);
+    assert!(init.status.success(), "{}", String::from_utf8_lossy(&init.stderr));
+    let end = (n - 1) as f64 * TS;
+    assert!(out.contains(&format!("{n} samples, {end:.3} s")), "{out}");
+}

@@ -393,3 +393,35 @@ fn a_trial_rounded_to_a_tenth_of_a_micrometre_played_its_feedforward() {
         "{msg}"
     );
 }
+
+/// A trace at twice the controller's rate that ends early is reported in
+/// one unit (issue 22: "5995 samples" of the trace against "4328" of the
+/// feedforward): the controller samples it holds, beside its own count.
+#[test]
+fn a_short_decimated_trace_is_counted_in_controller_samples() {
+    let (_base, _cfg, t, ff) = native();
+    let traced = fixture(TWINCAT_TRACE);
+    let td = traced.path();
+    let full = twincat_export(&t, 100, 37);
+    let lines: Vec<&str> = full.lines().collect();
+    // The header block is 6 lines; keep 100 rest rows and 60 % of the motion.
+    let keep = 6 + 100 + (2 * (t.len() - 1)) * 6 / 10;
+    std::fs::write(td.join("trial_00.csv"), lines[..keep].join("\n") + "\n").unwrap();
+    let a = learn_in(td, &["trial_00.csv", "--config", "axis.toml"]).code(2);
+    let err = stderr_of(&a);
+    let num = |before: &str| -> usize {
+        let i = err.find(before).unwrap_or_else(|| panic!("no '{before}' in {err}"));
+        err[..i].split_whitespace().last().unwrap().trim_start_matches('(').parse().unwrap()
+    };
+    let ctrl = num(" controller samples");
+    let trace = num(" at the trace's 8000 Hz");
+    assert!(ctrl < ff.len(), "{err}");
+    assert_eq!(ctrl, trace / 2, "{err}");
+    // The trace's own count: too short to look for the start in, all its
+    // data rows, said so.
+    assert_eq!(trace, keep - 6, "{err}");
+    let secs = format!("Hz, {:.6} s) in all", (keep - 6) as f64 / 8000.0);
+    assert!(err.contains(&secs), "{err}");
+    assert!(err.contains(&format!("the played feedforward {} samples", ff.len())), "{err}");
+    assert!(!td.join("ff_01.csv").exists());
+}

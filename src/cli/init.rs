@@ -90,7 +90,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "wrote {} ({} samples, {:.3} s), {} and {}; RMS(P_z r_0 - r_d) = {:.3e} um\n",
         out.display(),
         s.samples,
-        s.samples as f64 * s.ts,
+        // The last sample's time, as `trajectory`, `simulate` and the t
+        // column say (N samples span (N - 1) Ts).
+        s.samples.saturating_sub(1) as f64 * s.ts,
         side.display(),
         cfg.display(),
         s.inverse_rms_um

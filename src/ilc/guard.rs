@@ -469,24 +469,30 @@ impl GuardReport {
             .map(|c| {
                 let within = c.measured_rms_um <= c.limit_um;
                 let word = if c.tripped { "refused" } else { "ok" };
-                let why = if c.tripped {
-                    format!("over the limit {}", short(c.limit_um))
-                } else if within {
-                    format!("within the limit {}", short(c.limit_um))
-                } else {
-                    format!(
-                        "over the limit {}, but it fell since the previous trial",
-                        short(c.limit_um)
-                    )
-                };
                 if c.against == "trend" || c.against == "sign" {
                     return format!(
                         "guard refused: RMS {} {} {} um vs {} um ({})",
                         c.signal, c.band, short(c.measured_rms_um), short(c.reference_rms_um), c.against
                     );
                 }
+                // The formula stays beside the limit it defines, also when
+                // a clause follows ("but it fell ...").
+                let limit = format!(
+                    "the limit {} = {} x sqrt({}^2 + {}^2) um",
+                    short(c.limit_um),
+                    self.factor,
+                    short(c.reference_rms_um),
+                    short(c.allowance_um),
+                );
+                let why = if c.tripped {
+                    format!("over {limit}")
+                } else if within {
+                    format!("within {limit}")
+                } else {
+                    format!("over {limit}, but it fell since the previous trial")
+                };
                 format!(
-                    "guard {word}: RMS {}{} {} um vs {} {} um with {} um for noise ({}): {why} = {} x sqrt({}^2 + {}^2) um",
+                    "guard {word}: RMS {}{} {} um vs {} {} um with {} um for noise ({}): {why}",
                     c.signal,
                     match c.band.as_str() { "full" => "", "pass" => " (below Q)", _ => " (above Q)" },
                     short(c.measured_rms_um),
@@ -494,9 +500,6 @@ impl GuardReport {
                     short(c.reference_rms_um),
                     short(c.allowance_um),
                     c.file,
-                    self.factor,
-                    short(c.reference_rms_um),
-                    short(c.allowance_um),
                 )
             })
             .collect()
@@ -1048,6 +1051,22 @@ pub fn trend(cfg: &GuardConfig, now: &[BandFigure], history: &[GuardReport]) -> 
     })
 }
 
+/// The remedy for a trend located in `band_hz`: narrow (one octave, or all
+/// of it below [`nonrepeating::LOW_BAND_HZ`], the rule `locate_growth` uses
+/// within one trial) from below `LOW_BAND_HZ` is a drift being learned;
+/// narrow above it, a band the model gets wrong (a cutoff below it); wider,
+/// a broadband slow growth (the gain). A span from 0 Hz up to 1 kHz starts
+/// in the low band but is broadband: it gets the gain, not "a narrow band".
+fn trend_remedy(band_hz: [f64; 2]) -> Remedy {
+    let [lo, hi] = band_hz;
+    let narrow = hi <= nonrepeating::LOW_BAND_HZ || (lo > 0.0 && hi <= 2.0 * lo);
+    match narrow {
+        true if lo < nonrepeating::LOW_BAND_HZ => Remedy::LowBand { band_hz },
+        true => Remedy::QFilter { below_hz: lo },
+        false => Remedy::LowerGain,
+    }
+}
+
 /// Where the tripped signal grew and what to do about it.
 fn locate(report: &mut GuardReport, input: &GuardInput, sigma_mm: &[f64]) {
     // A sign flip explains everything else.
@@ -1065,16 +1084,7 @@ fn locate(report: &mut GuardReport, input: &GuardInput, sigma_mm: &[f64]) {
     }
     // The trend test names its band.
     if let Some(t) = report.trend.clone() {
-        let one_octave = t.band_hz[1] <= 2.0 * t.band_hz[0] || t.band_hz[1] <= 2.0;
-        report.remedy = Some(if t.band_hz[0] < nonrepeating::LOW_BAND_HZ {
-            Remedy::LowBand { band_hz: t.band_hz }
-        } else if one_octave {
-            Remedy::QFilter {
-                below_hz: t.band_hz[0],
-            }
-        } else {
-            Remedy::LowerGain
-        });
+        report.remedy = Some(trend_remedy(t.band_hz));
         report.growth_signal = Some(t.signal.clone());
         return;
     }
@@ -1275,7 +1285,7 @@ pub fn refusal(report: &GuardReport, trial: &Path, weights: &Weights, config: &P
 }
 
 /// A figure for a message: 4 decimals, or e-notation when that would hide it.
-fn short(v: f64) -> String {
+pub(crate) fn short(v: f64) -> String {
     if v != 0.0 && !(1e-3..1e5).contains(&v.abs()) {
         format!("{v:.3e}")
     } else {
@@ -1357,6 +1367,60 @@ mod tests {
     use super::*;
 
     const TS: f64 = 2.5e-4;
+
+    /// A trend's remedy follows its located span's width, not only where it
+    /// starts: the span from 0 Hz to 1 kHz (the flexible axis's tuned DILC
+    /// loop's octaves) was called "a narrow band" and told to average.
+    /// The limit's formula is printed beside the limit, before a clause
+    /// that qualifies the verdict (issue 22: it was attached to "the
+    /// previous trial"); and the formula is the limit's value.
+    #[test]
+    fn guard_line_keeps_the_formula_beside_the_limit() {
+        let (reference, allowance, factor) = (0.30_f64, 0.40_f64, 1.2);
+        let limit = factor * (reference * reference + allowance * allowance).sqrt();
+        let check = GuardCheck {
+            signal: "e_z".into(),
+            against: "prediction".into(),
+            band: "full".into(),
+            file: "ff_02.json".into(),
+            reference_rms_um: reference,
+            allowance_um: allowance,
+            limit_um: limit,
+            measured_rms_um: 1.1 * limit,
+            ratio: 1.1 * limit / reference,
+            tripped: false,
+        };
+        let report = GuardReport {
+            factor,
+            checks: vec![check],
+            ..Default::default()
+        };
+        let line = &report.lines()[0];
+        let expected = format!(
+            "over the limit {} = 1.2 x sqrt(0.3000^2 + 0.4000^2) um, but it fell since the previous trial",
+            short(limit)
+        );
+        assert!(line.ends_with(&expected), "{line}");
+        assert_eq!(short(limit), "0.6000");
+    }
+
+    #[test]
+    fn trend_remedy_follows_the_span() {
+        assert_eq!(trend_remedy([0.0, 1024.0]), Remedy::LowerGain);
+        assert_eq!(trend_remedy([2.0, 256.0]), Remedy::LowerGain);
+        assert_eq!(
+            trend_remedy([0.0, 2.0]),
+            Remedy::LowBand { band_hz: [0.0, 2.0] }
+        );
+        assert_eq!(
+            trend_remedy([2.0, 4.0]),
+            Remedy::LowBand { band_hz: [2.0, 4.0] }
+        );
+        assert_eq!(
+            trend_remedy([256.0, 512.0]),
+            Remedy::QFilter { below_hz: 256.0 }
+        );
+    }
 
     /// A smooth repeating error (two low-frequency sines, nothing above
     /// 10 Hz) of RMS `rms_um`, plus white noise of `noise_um` (seeded), mm.

@@ -801,10 +801,22 @@ impl Outcome {
             "this trial   {:>10.4} {:>10.4} {:>10.4} {:>10.4}",
             m.rms_e_z_um, m.max_e_z_um, m.rms_e_c_um, m.max_e_c_um
         );
+        // Not a forecast of the next measurement: what the model predicts
+        // for a noise-free machine that is the model (the update's floor);
+        // on early trials the measured error is far above it. Small figures
+        // in e-notation, so that a floor of 1e-4 um does not print "0.0000".
+        let f = |v: f64| guard::short(v);
         let _ = writeln!(
             s,
-            "predicted    {:>10.4} {:>10.4} {:>10.4} {:>10.4}",
-            p.rms_e_z_um, p.max_e_z_um, p.rms_e_c_um, p.max_e_c_um
+            "model floor  {:>10} {:>10} {:>10} {:>10}",
+            f(p.rms_e_z_um),
+            f(p.max_e_z_um),
+            f(p.rms_e_c_um),
+            f(p.max_e_c_um)
+        );
+        let _ = writeln!(
+            s,
+            "model floor: the next trial's error if the machine were the model and had no noise (not a forecast)"
         );
         s.extend(self.actuator.as_ref().map(ActuatorReport::text));
         s

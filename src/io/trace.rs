@@ -861,7 +861,7 @@ pub fn trial_from_trace(
             };
             let need = dec * (ff.len().saturating_sub(1)) + 1;
             if ff.len() < 2 || n_tr < need {
-                return Err(short_error(path, last_line, n_tr, dec, dt, ff.len()));
+                return Err(short_error(path, last_line, n_tr, dec, dt, ff.len(), "in all"));
             }
             let (s, rms) = best_shift(x, target, dec);
             (s, Some(on.to_string()), Some(rms * 1e3))
@@ -875,6 +875,7 @@ pub fn trial_from_trace(
             dec,
             dt,
             played.map_or(0, |f| f.len()),
+            FROM_START,
         ));
     }
     let n = match played {
@@ -887,6 +888,7 @@ pub fn trial_from_trace(
                     dec,
                     dt,
                     ff.len(),
+                    FROM_START,
                 ));
             }
             ff.len()
@@ -1040,13 +1042,21 @@ fn decimation(tr: &TraceTable, path: &Path, ts: f64) -> Result<(usize, f64)> {
     Ok((dec as usize, dt))
 }
 
-fn short_error(path: &Path, line: usize, have: usize, dec: usize, dt: f64, n_ff: usize) -> Error {
+const FROM_START: &str = "from the start of the motion on";
+
+/// `have` trace samples (`whence`: counted from the located start, or "in
+/// all" before a start is found) against the played feedforward's `n_ff`.
+fn short_error(path: &Path, line: usize, have: usize, dec: usize, dt: f64, n_ff: usize, whence: &str) -> Error {
     Error::input(
         path,
         line,
         0,
+        // One unit for both counts: the controller's samples (a trace at
+        // twice the rate held "5995 samples" against "4328").
         format!(
-            "the trace holds {have} samples ({:.6} s) from the start of the motion on, the played feedforward {n_ff} samples ({:.6} s): the trace ends before the motion does; record the whole trial",
+            "the trace holds {} controller samples ({have} at the trace's {:.0} Hz, {:.6} s) {whence}, the played feedforward {n_ff} samples ({:.6} s): the trace ends before the motion does; record the whole trial",
+            have / dec.max(1),
+            1.0 / dt,
             have as f64 * dt,
             (n_ff as f64) * dec as f64 * dt
         ),
