@@ -21,7 +21,6 @@
 //! the motion; and a fixed [`FIXED_EDGE_HZ`] = 200 Hz, the figure issue 19
 //! quotes ("RMS tau above 200 Hz").
 
-use realfft::RealFftPlanner;
 use serde::{Deserialize, Serialize};
 
 use crate::metrics::{max_abs, rms};
@@ -73,7 +72,7 @@ impl BandPower {
             };
         }
         let mut x = detrended(v);
-        let fft = RealFftPlanner::<f64>::new().plan_fft_forward(n);
+        let fft = crate::signal::forward_fft(n);
         let mut spec = fft.make_output_vec();
         fft.process(&mut x, &mut spec)
             .expect("buffers of the planned length");

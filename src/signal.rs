@@ -12,7 +12,30 @@
 //! but the interpolation's small images. Down-sampling below what the
 //! feedforward holds would alias, so [`content_above`] measures it first.
 
-use realfft::RealFftPlanner;
+use std::cell::RefCell;
+use std::sync::Arc;
+
+use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
+
+thread_local! {
+    /// One planner per thread: it keeps every plan it made, so a length is
+    /// planned once (its twiddles computed once) however many signals of
+    /// that length a step transforms. A trial of awkward length runs
+    /// through Bluestein's algorithm, whose plan costs about as much as a
+    /// transform; `learn` takes several spectra of one length (the
+    /// actuator's figures, the guard's levels).
+    static PLANNER: RefCell<RealFftPlanner<f64>> = RefCell::new(RealFftPlanner::new());
+}
+
+/// The forward real FFT of length `n`, from this thread's planner.
+pub fn forward_fft(n: usize) -> Arc<dyn RealToComplex<f64>> {
+    PLANNER.with(|p| p.borrow_mut().plan_fft_forward(n))
+}
+
+/// The inverse real FFT of length `n`, from this thread's planner.
+pub fn inverse_fft(n: usize) -> Arc<dyn ComplexToReal<f64>> {
+    PLANNER.with(|p| p.borrow_mut().plan_fft_inverse(n))
+}
 
 /// `x` (period `ts`) at the instants `j ts_new`, `j = 0 .. n_new`
 /// (Catmull-Rom cubic; beyond the ends the signal is continued linearly).
@@ -75,8 +98,7 @@ pub fn content_above(x: &[f64], ts: f64, f_hz: f64) -> (f64, f64) {
         .enumerate()
         .map(|(k, v)| v - (a + (b - a) * k as f64 / (n - 1) as f64))
         .collect();
-    let mut planner = RealFftPlanner::<f64>::new();
-    let fft = planner.plan_fft_forward(n);
+    let fft = forward_fft(n);
     let mut spec = fft.make_output_vec();
     fft.process(&mut d, &mut spec).expect("fft sizes");
     // Parseval: sum |x|^2 = (1/n) sum over all n bins |X|^2; the real

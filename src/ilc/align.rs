@@ -227,20 +227,21 @@ pub fn estimate_delay(reference: &[f64], recorded: &[f64], max_lag: usize, gain:
         );
     }
     let max_lag = max_lag.min(n / 4) as i64;
+    // Over the overlap `k` in `[max(0, -d), min(n, n - d))`, as slices: no
+    // bounds test per sample (the same sums in the same order).
     let var_at = |d: i64| -> f64 {
-        let (mut s, mut s2, mut m) = (0.0, 0.0, 0usize);
-        for k in 0..n as i64 {
-            let j = k + d;
-            if j < 0 || j >= n as i64 {
-                continue;
-            }
-            let x = recorded[j as usize] - reference[k as usize];
+        let lo = (-d).max(0) as usize;
+        let hi = (n as i64 - d.max(0)) as usize;
+        let rec = &recorded[(lo as i64 + d) as usize..(hi as i64 + d) as usize];
+        let (mut s, mut s2) = (0.0, 0.0);
+        for (x, r) in rec.iter().zip(&reference[lo..hi]) {
+            let x = x - r;
             s += x;
             s2 += x * x;
-            m += 1;
         }
-        let mean = s / m as f64;
-        (s2 / m as f64 - mean * mean).max(0.0)
+        let m = (hi - lo) as f64;
+        let mean = s / m;
+        (s2 / m - mean * mean).max(0.0)
     };
     let v0 = var_at(0);
     let (mut best, mut best_v) = (0i64, v0);

@@ -30,7 +30,6 @@
 //! mean, so that a narrow peak (a resonance, a spindle line) does not raise
 //! the floor (Welch 1967; Percival & Walden 1993, Sect. 6.6).
 
-use realfft::RealFftPlanner;
 
 /// The floor is taken from this fraction of the sample rate up to Nyquist.
 pub const HF_FLOOR_FROM: f64 = 0.25;
@@ -78,7 +77,7 @@ pub fn periodogram(x: &[f64]) -> Vec<f64> {
         .collect();
     let sw2: f64 = w.iter().map(|v| v * v).sum();
     let mut buf: Vec<f64> = x.iter().zip(&w).map(|(a, b)| a * b).collect();
-    let fft = RealFftPlanner::<f64>::new().plan_fft_forward(n);
+    let fft = crate::signal::forward_fft(n);
     let mut spec = fft.make_output_vec();
     fft.process(&mut buf, &mut spec)
         .expect("buffer lengths come from the plan");
@@ -400,9 +399,8 @@ pub fn shortest_span(x: &[f64], share: f64) -> Option<(usize, usize)> {
 /// phase, so the time span it gives is not shifted).
 fn band_limit(x: &[f64], lo: usize, hi: usize) -> Vec<f64> {
     let n = x.len();
-    let mut planner = RealFftPlanner::<f64>::new();
-    let fwd = planner.plan_fft_forward(n);
-    let inv = planner.plan_fft_inverse(n);
+    let fwd = crate::signal::forward_fft(n);
+    let inv = crate::signal::inverse_fft(n);
     let mut buf = x.to_vec();
     let mut spec = fwd.make_output_vec();
     fwd.process(&mut buf, &mut spec)
