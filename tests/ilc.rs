@@ -399,8 +399,8 @@ fn fixed_points_milc_clears_both_errors_dilc_cannot() {
 
 /// The stationary-gain shortcut (gains stored only near the horizon's end)
 /// gives the same update as keeping all N gain steps, on the shipped axis
-/// with a trial much longer than the settling length (~7000 samples: `P`
-/// reaches the DARE solution at the rate of the slowest closed-loop mode).
+/// with a trial much longer than the settling length (~700 samples: the
+/// gains reach the DARE solution's to 1e-12 long before `P` does).
 #[test]
 fn stationary_gains_equal_full_recursion() {
     let cfg = axis_x();

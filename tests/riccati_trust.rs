@@ -153,9 +153,9 @@ fn riccati_equals_lifted_with_delays_on_px() {
 /// The stationary shortcut on the delayed axes: a trial longer than the
 /// settling length gives the same update with the shortcut as with all N
 /// gain steps kept (`tol = 0`), so the shortcut starts where `P` has
-/// converged, not where `K` has not yet moved. Agreement to 1e-9: the
-/// shortcut's gains lie within the recursion's own rounding band (~1e-10
-/// relative in `P`), which the full recursion carries as well.
+/// converged, not where `K` has not yet moved. Agreement to 1e-9 (the
+/// solver's stated accuracy): the shortcut's gains lie within 1e-12 of the
+/// stationary ones, and the update is linear in them.
 #[test]
 fn stationary_shortcut_on_delayed_axes_equals_full_recursion() {
     let n = 7000;
@@ -168,10 +168,13 @@ fn stationary_shortcut_on_delayed_axes_equals_full_recursion() {
             let short = RiccatiSolver::new(&model.h, w, n).unwrap();
             let full = RiccatiSolver::with_tolerance(&model.h, w, n, 0.0).unwrap();
             let l = short.settling_length();
-            // P of the shipped axis needs ~5000 steps to reach P_inf: more
-            // than the relative degree (up to 22 here) by far.
+            // The gains are 0 (K) and R_u^{-1} (G^{-1}) for the first
+            // relative-degree steps (up to 22 here) and then take hundreds
+            // of steps to reach the stationary ones: a shortcut taken while
+            // K had not started would stop at the relative degree plus the
+            // confirmation run of 32 steps.
             assert!(
-                l > 1000 && l < n,
+                l > 100 + dx + dz && l < n,
                 "{method:?} dx {dx} dz {dz}: settling {l}"
             );
             let r_d: Vec<f64> = (0..n)

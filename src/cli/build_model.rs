@@ -238,7 +238,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             let _ = match settle {
                 Some(l) => writeln!(
                     s,
-                    "  Riccati gains stationary (P at the DARE solution) beyond {l} samples from the trial's end ({:.3} s)",
+                    "  Riccati gains stationary (within 1e-12 of the DARE solution's) beyond {l} samples from the trial's end ({:.3} s)",
                     l as f64 * blocks.ts
                 ),
                 None => writeln!(

@@ -11,8 +11,9 @@
 //!   `K = G^{-1}(N_x' + B'PA)`, `P <- Q_x + A'PA - K'GK`, backwards from
 //!   `P_N = 0`. The gains depend only on the distance to the horizon's end,
 //!   and converge (A is stable) to the stationary ones: they are stored only
-//!   until `P` has reached the stationary DARE solution (see [`gain_pass`]
-//!   for why "the gains stopped changing" is not a test of that), so memory
+//!   until they are within [`STATIONARY_TOL`] of the gains of the
+//!   stationary DARE solution (see [`gain_pass`] for why "the gains stopped
+//!   changing" is not a test of that), so memory
 //!   is `O(n m L)` for a settling length `L`, not `O(n m N)`.
 //! - Data pass (per trial, O(n m) per sample, no allocation in the loop):
 //!   backwards `rho = ru_k + B'p`, `kff_k = G^{-1} rho`,
@@ -28,9 +29,20 @@ use crate::error::{Error, Result};
 use crate::lti::ss::FixedSs;
 use crate::lti::StateSpace;
 
-/// Distance of `P_{k+1}` to the stationary DARE solution `P_inf`, relative
-/// to `max |P_inf|`, below which the gains count as stationary.
-pub(crate) const STATIONARY_TOL: f64 = 1e-15;
+/// Distance of the gains `K_k`, `G_k^{-1}` to the stationary ones (from the
+/// DARE solution `P_inf`), relative to the largest entry of each, below
+/// which they count as stationary. The update is linear in the gains, so a
+/// relative gain error `tol` moves the update by about `tol` of its size:
+/// 1e-12 is three decades below the solver's stated accuracy (1e-9 of the
+/// lifted solution, `tests/ilc.rs`) and two above the recursion's own
+/// rounding of the gains (~1e-14 on the shipped axis).
+pub(crate) const STATIONARY_TOL: f64 = 1e-12;
+
+/// Consecutive gain steps that must lie within the tolerance before the
+/// gains count as stationary: once in the asymptotic regime the gains'
+/// error decays geometrically with the slowest mode that reaches them, so a
+/// run of steps inside the band is not a crossing on the way.
+const STATIONARY_RUN: usize = 32;
 
 /// Where the gain pass stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -57,23 +69,23 @@ impl Settling {
 /// `store(K, G^{-1})` receives each step's gains, nearest the horizon's end
 /// first.
 ///
-/// Stationarity is decided on `P` against the stationary solution `P_inf`
-/// of the DARE ([`stationary_riccati`]), not on the change of `K` and `G`
-/// between steps: with `D = 0` and relative degree `d` (a delay on `P_z`),
-/// `K` is exactly 0 and `G = R_u` for the first `d` steps while `P` is still
-/// filling up, so "no change" there means "not started", not "converged".
-/// The comparison is sound because, from `P_N = 0`, the iterates are the
-/// optimal costs-to-go of ever longer horizons with a stage cost `>= 0`:
-/// `0 <= P_{k+1} <= P_k <= P_inf` in the Loewner order (Bertsekas, *Dynamic
-/// Programming and Optimal Control*, Vol. I, Sec. 4.1). So
-/// `max |P_inf - P_k|` (the largest diagonal entry of a positive
-/// semidefinite matrix) never increases: once `P_{k+1}` is within `tol` of
-/// `P_inf`, so is every farther `P`, and the gains computed from them are
-/// those of `P_{k+1}` to first order in `tol`. In floating point the
-/// recursion cannot come nearer `P_inf` than its own rounding band, so the
-/// threshold is `max(tol max |P_inf|, band)` with the band measured (see
-/// [`rounding_band`]). `tol = 0` (or no stationary solution, or a trial too
-/// short to gain from the shortcut) keeps every step.
+/// Stationarity is decided on what the update uses, the gains `K_k` and
+/// `G_k^{-1}`, against the stationary gains computed from the DARE solution
+/// `P_inf` ([`stationary_riccati`]), not on their change between steps:
+/// with `D = 0` and relative degree `d` (a delay on `P_z`), `K` is exactly 0
+/// and `G = R_u` for the first `d` steps while `P` is still filling up, so
+/// "no change" there means "not started", not "converged"; against `K_inf`
+/// those steps are far off. Nor on `P` itself: `P`'s slowest error mode
+/// (rho^(2j) with rho ~ 0.9976 on the shipped axis, 7152 steps to 1e-15)
+/// hardly reaches the gains, which are within 1e-12 after ~600 steps
+/// (measured: K 7.7e-12 at 400 steps, 7.6e-14 at 890). The update is linear
+/// in the gains, so the tolerance on them is the accuracy kept (see
+/// [`STATIONARY_TOL`]); they must stay inside it for [`STATIONARY_RUN`]
+/// consecutive steps. In floating point the recursion cannot come nearer
+/// than its own rounding band, so the threshold is `max(tol, 2 band)`
+/// with the band measured (see [`rounding_band`]). `tol = 0` (or no
+/// stationary solution, or a trial too short to gain from the shortcut)
+/// keeps every step.
 pub fn gain_pass(
     sys: &StateSpace,
     w: &Weights,
@@ -111,20 +123,28 @@ pub fn gain_pass(
     } else {
         None
     };
+    // The stationary gains and how near the recursion can come to them.
     let near = match p_inf {
-        Some(pi) => rounding_band(&step_map, sys, &pi, max_steps)?.map(|band| {
-            let lim = (tol * pi.amax()).max(band);
-            (pi, lim)
-        }),
+        Some(pi) => {
+            let (k_inf, gi_inf, _) = step_map(&pi)?;
+            rounding_band(&step_map, sys, &pi, &k_inf, &gi_inf, max_steps)?.map(|(bk, bg)| {
+                let scale_k = k_inf.amax().max(f64::MIN_POSITIVE);
+                let scale_g = gi_inf.amax().max(f64::MIN_POSITIVE);
+                (k_inf, gi_inf, scale_k, scale_g, tol.max(2.0 * bk), tol.max(2.0 * bg))
+            })
+        }
         None => None,
     };
     let mut pm = DMatrix::<f64>::zeros(nx, nx);
+    let mut run = 0;
     for step in 1..=max_steps {
         let (kk, gi, pn) = step_map(&pm)?;
         store(&kk, &gi);
-        // These gains come from P_{k+1} = pm: stationary if pm is at P_inf.
-        if let Some((pi, lim)) = &near {
-            if (pi - &pm).amax() <= *lim {
+        if let Some((k_inf, gi_inf, sk, sg, lk, lg)) = &near {
+            let ek = (&kk - k_inf).amax() / sk;
+            let eg = (&gi - gi_inf).amax() / sg;
+            run = if ek <= *lk && eg <= *lg { run + 1 } else { 0 };
+            if run >= STATIONARY_RUN {
                 return Ok(Settling::Stationary(step));
             }
         }
@@ -133,27 +153,25 @@ pub fn gain_pass(
     Ok(Settling::NotWithin(max_steps))
 }
 
-/// How far the recursion, started *at* the stationary solution `pi`, drifts
-/// from it in floating point: `max_j max |P_j - pi|` over a few time
-/// constants of the slowest closed-loop mode `rho = max |eig(A - B K_inf)|`
-/// (the error of a perturbed fixed point decays as `rho^{2j}`). At the
-/// paper's weights `P` is of order 1e10 and the recursion cancels large
-/// terms (`A'PA - K'GK`), so it cannot come nearer `P_inf` than this band
-/// (measured 1e-11 .. 5e-10 relative on the shipped axis with delays); a
-/// `P` inside it is as stationary as this arithmetic can tell, and the full
-/// recursion's gains carry the same noise (on the random systems of
-/// `tests/ilc.rs` the shortcut's difference to the lifted solution is
-/// within 1.2x of the full recursion's). `None` (no shortcut) if the
-/// closed loop is not stable or the probe would cost more than the
-/// `max_steps` it could save.
+/// How far the gains drift from the stationary ones `k_inf`, `gi_inf` in
+/// floating point when the recursion starts *at* the stationary solution
+/// `pi`: the largest relative deviation of `K_j` and of `G_j^{-1}` over a
+/// few time constants of the slowest closed-loop mode `rho = max |eig(A -
+/// B K_inf)|`. At the paper's weights `P` is of order 1e10 and the
+/// recursion cancels large terms (`A'PA - K'GK`), so no gain comes nearer
+/// than this band; gains inside it are as stationary as this arithmetic
+/// can tell, and the full recursion's carry the same noise. `None` (no
+/// shortcut) if the closed loop is not stable or the probe would cost more
+/// than the `max_steps` it could save.
 fn rounding_band(
     step_map: &impl Fn(&DMatrix<f64>) -> Result<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)>,
     sys: &StateSpace,
     pi: &DMatrix<f64>,
+    k_inf: &DMatrix<f64>,
+    gi_inf: &DMatrix<f64>,
     max_steps: usize,
-) -> Result<Option<f64>> {
-    let (k_inf, _, _) = step_map(pi)?;
-    let acl = &sys.a - &sys.b * &k_inf;
+) -> Result<Option<(f64, f64)>> {
+    let acl = &sys.a - &sys.b * k_inf;
     let rho = acl
         .complex_eigenvalues()
         .iter()
@@ -167,13 +185,17 @@ fn rounding_band(
     if probe >= max_steps as f64 {
         return Ok(None);
     }
-    let mut band: f64 = 0.0;
+    let sk = k_inf.amax().max(f64::MIN_POSITIVE);
+    let sg = gi_inf.amax().max(f64::MIN_POSITIVE);
+    let (mut bk, mut bg): (f64, f64) = (0.0, 0.0);
     let mut pj = pi.clone();
     for _ in 0..probe as usize {
-        pj = step_map(&pj)?.2;
-        band = band.max((&pj - pi).amax());
+        let (kk, gi, pn) = step_map(&pj)?;
+        bk = bk.max((&kk - k_inf).amax() / sk);
+        bg = bg.max((&gi - gi_inf).amax() / sg);
+        pj = pn;
     }
-    Ok(Some(band))
+    Ok(Some((bk, bg)))
 }
 
 /// Prepared Riccati gains for one model, weights and horizon.
