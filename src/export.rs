@@ -53,16 +53,46 @@ pub struct ExportReport {
 
 /// The exported file's bytes and the report; `path` (the feedforward's
 /// file) only names it in messages.
+/// Memory one exported sample takes, bytes: `r_d`, `r`, `u` resampled
+/// (f64 each) and the text of its row (up to five numbers of up to 24
+/// characters and their delimiters).
+const EXPORT_BYTES_PER_SAMPLE: f64 = 3.0 * 8.0 + 5.0 * 25.0;
+
+/// Refuse, with the estimate, an export at `to_hz` that would not fit in
+/// the memory this process may take (issue 23: `--rate 1000000` on a
+/// million-sample feedforward ran on to an abort under a 3 GB limit).
+fn check_export_size(ff: &Feedforward, to_hz: f64, path: &Path) -> Result<()> {
+    let n2 = ff.len() as f64 * ff.ts * to_hz;
+    let bytes = n2 * EXPORT_BYTES_PER_SAMPLE;
+    let avail = crate::ilc::budget::available_memory();
+    if !(bytes <= crate::ilc::budget::MEMORY_SHARE * avail) {
+        let gib = |b: f64| b / (1u64 << 30) as f64;
+        return Err(Error::Usage(format!(
+            "{}: --rate {to_hz} makes {n2:.3e} samples of {} s: about {:.1} GiB to resample and write, and this process has {:.1} GiB available; export at a lower --rate",
+            path.display(),
+            ff.len() as f64 * ff.ts,
+            gib(bytes),
+            gib(avail)
+        )));
+    }
+    Ok(())
+}
+
 pub fn export(ff: &Feedforward, path: &Path, spec: &ExportSpec) -> Result<(Vec<u8>, ExportReport)> {
     spec.layout.check()?;
     let rate = 1.0 / ff.ts;
+    if let Some(to) = spec.rate_hz {
+        // Checked first: a NaN once compared "equal" to the rate and was
+        // exported unresampled with exit 0 (issue 23).
+        if !(to.is_finite() && (1.0..=1e6).contains(&to)) {
+            return Err(Error::Usage(format!(
+                "--rate {to}: must be between 1 Hz and 1 MHz"
+            )));
+        }
+        check_export_size(ff, to, path)?;
+    }
     let (ff2, resampled) = match spec.rate_hz {
         Some(to) if (to - rate).abs() > 1e-9 * rate => {
-            if !(to.is_finite() && (1.0..=1e6).contains(&to)) {
-                return Err(Error::Usage(format!(
-                    "--rate {to}: must be between 1 Hz and 1 MHz"
-                )));
-            }
             if to < rate {
                 let nyq = to / 2.0;
                 for (name, x, unit) in [

@@ -79,7 +79,7 @@ fn exit_2_for_usage_errors_and_nothing_written() {
         )
         .code(2);
         assert!(
-            stderr_of(&a).contains("input of this run"),
+            stderr_of(&a).contains("is an input of this"),
             "{}",
             stderr_of(&a)
         );

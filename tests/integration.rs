@@ -2,6 +2,7 @@
 
 mod actuator;
 mod alignment;
+mod attack2;
 mod bad_input;
 mod certify;
 mod cli;
@@ -14,6 +15,7 @@ mod figures;
 mod first_day;
 mod first_day_messages;
 mod fuzz;
+mod fuzz_args;
 mod guard;
 mod guard_production;
 mod ident;

@@ -19,7 +19,7 @@ fn stderr(o: &std::process::Output) -> String {
 
 /// Run `milc args` in `dir`; assert exit status `code`, no panic, and
 /// (for a refusal) an unchanged folder; return stderr.
-fn expect(dir: &Path, args: &[&str], code: i32, what: &str) -> String {
+pub(crate) fn expect(dir: &Path, args: &[&str], code: i32, what: &str) -> String {
     let before = snapshot(dir);
     let o = milc_cmd()
         .current_dir(dir)
@@ -43,7 +43,7 @@ fn expect(dir: &Path, args: &[&str], code: i32, what: &str) -> String {
 
 /// A short identification record (the first 500 samples of the shipped
 /// bench record: enough for the reader, which wants 64).
-fn small_record(dir: &Path) {
+pub(crate) fn small_record(dir: &Path) {
     let text = std::fs::read_to_string(data_dir().join("twomass_multisine_a.csv")).unwrap();
     let head: Vec<&str> = text.lines().take(501).collect();
     std::fs::write(dir.join("rec.csv"), head.join("\n") + "\n").unwrap();

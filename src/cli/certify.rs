@@ -8,9 +8,9 @@ use std::path::PathBuf;
 use milc::certify::{self, Certificate, MarginKind, Uncertified, Verdict};
 use milc::ident::frf_file::read_frf_csv;
 use milc::ilc::QForm;
-use milc::io::{write_atomic, Overwrite};
+use milc::io::WritePlan;
 
-use super::common::{load_config, wrote, FormatArg, MethodArg};
+use super::common::{load_config, note, print_out, wrote, FormatArg, MethodArg};
 
 #[derive(Debug, clap::Args)]
 #[command(
@@ -36,26 +36,41 @@ pub struct Args {
     /// Trial budget K: the growth of the error is counted over K trials.
     #[arg(long, default_value_t = certify::DEFAULT_TRIAL_BUDGET)]
     pub trials: usize,
+    #[command(flatten)]
+    pub overwrite: super::common::Overwrite,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     let config = super::common::config_or_run(a.config.as_deref())?;
+    // The figure is one write plan, checked before the computation (issue
+    // 23): never over the config or the FRF (by path or identity), an
+    // existing file only with --overwrite, the folder locked.
+    let mut plan = WritePlan::new(a.overwrite.get());
+    plan.input(&config).input(&a.frf);
+    if let Some(p) = &a.plot {
+        milc::io::naming::check_plot_path(p, false)?;
+        plan.output(p);
+        plan.check()?;
+    }
     let cfg = load_config(&config, a.method, None)?;
     let frf = read_frf_csv(&a.frf)?;
     let cert = certify::certify_with(&cfg, &frf, &cfg.learning, a.trials)?;
-    if let Some(p) = &a.plot {
-        let svg = certify::plot::certificate_svg(&cert)?;
-        write_atomic(p, svg.as_bytes(), Overwrite::Allow)?;
-        wrote(p, "figure");
-    }
+    let svg = match &a.plot {
+        Some(_) => Some(certify::plot::certificate_svg(&cert)?),
+        None => None,
+    };
     let out = match a.format {
         FormatArg::Json => serde_json::to_string_pretty(&cert)? + "\n",
         FormatArg::Text => text(&a, &config, &cert),
     };
-    use std::io::Write;
-    std::io::stdout().write_all(out.as_bytes())?;
+    // Printed before the commit: a full stdout writes nothing.
+    print_out(&out)?;
+    if let (Some(p), Some(svg)) = (&a.plot, svg) {
+        plan.commit(&[svg.as_bytes()])?;
+        wrote(p, "figure");
+    }
     for w in &cert.warnings {
-        eprintln!("milc: warning: {w}");
+        note!("milc: warning: {w}");
     }
     Ok(())
 }

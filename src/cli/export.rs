@@ -8,10 +8,10 @@ use std::path::PathBuf;
 use clap::ValueEnum;
 use milc::export::{export, ExportSpec};
 use milc::io::export::{parse_assignments, Column, Layout, Target};
-use milc::io::{write_atomic, Feedforward, Overwrite};
+use milc::io::{Feedforward, WritePlan};
 use milc::Error;
 
-use super::common::{wrote, FormatArg};
+use super::common::{print_out, wrote, FormatArg};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum To {
@@ -92,13 +92,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             }
         }
     };
-    if a.out.exists() && !a.overwrite.get() {
-        return Err(Error::Usage(format!(
-            "{}: already exists; milc does not replace it unless you pass --overwrite",
-            a.out.display()
-        ))
-        .into());
-    }
+    // One write plan, as learn's (issue 23): never over the feedforward it
+    // exports (by path or identity: `./x/../x/ff.csv`, a hard link), an
+    // existing file only with --overwrite, the folder locked and a torn pair
+    // beside the input repaired before the input is read.
+    let mut plan = WritePlan::new(a.overwrite.get());
+    plan.input(&a.ff).output(&a.out);
+    plan.check()?;
     let ff = Feedforward::read(&a.ff, None)?;
     let (bytes, report) = export(
         &ff,
@@ -108,47 +108,50 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             rate_hz: a.rate,
         },
     )?;
-    let mode = if a.overwrite.get() {
-        Overwrite::Allow
-    } else {
-        Overwrite::Refuse
-    };
-    write_atomic(&a.out, &bytes, mode)?;
+    // Printed before the commit: a full stdout writes nothing.
+    print_out(&match a.format {
+        FormatArg::Json => serde_json::to_string_pretty(&report)? + "\n",
+        FormatArg::Text => summary(&a, &report),
+    })?;
+    plan.commit(&[&bytes])?;
     wrote(&a.out, "the controller's feedforward table");
-    match a.format {
-        FormatArg::Json => println!("{}", serde_json::to_string_pretty(&report)?),
-        FormatArg::Text => {
-            println!(
-                "{}: wrote {} ({:?}, {} samples at {} Hz, columns {})",
-                a.ff.display(),
-                a.out.display(),
-                report.target,
-                report.samples,
-                report.rate_hz,
-                report
-                    .columns
-                    .iter()
-                    .map(|c| c.name())
-                    .collect::<Vec<_>>()
-                    .join(" ")
-            );
-            if let Some(r) = &report.resampled {
-                println!(
-                    "resampled from {} Hz ({} samples): {}",
-                    r.from_hz, r.samples_before, r.method
-                );
-            }
-            let ro = &report.rounding;
-            for (name, v, unit) in [
-                ("r_d", ro.r_d_um, "um"),
-                ("r", ro.r_um, "um"),
-                ("u", ro.u_mm_s, "mm/s"),
-            ] {
-                if let Some(v) = v {
-                    println!("largest rounding error of {name}: {v:.6e} {unit}");
-                }
-            }
+    Ok(())
+}
+
+fn summary(a: &Args, report: &milc::export::ExportReport) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{} -> {} ({:?}, {} samples at {} Hz, columns {})",
+        a.ff.display(),
+        a.out.display(),
+        report.target,
+        report.samples,
+        report.rate_hz,
+        report
+            .columns
+            .iter()
+            .map(|c| c.name())
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+    if let Some(r) = &report.resampled {
+        let _ = writeln!(
+            s,
+            "resampled from {} Hz ({} samples): {}",
+            r.from_hz, r.samples_before, r.method
+        );
+    }
+    let ro = &report.rounding;
+    for (name, v, unit) in [
+        ("r_d", ro.r_d_um, "um"),
+        ("r", ro.r_um, "um"),
+        ("u", ro.u_mm_s, "mm/s"),
+    ] {
+        if let Some(v) = v {
+            let _ = writeln!(s, "largest rounding error of {name}: {v:.6e} {unit}");
         }
     }
-    Ok(())
+    s
 }

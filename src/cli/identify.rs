@@ -137,7 +137,20 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let opts = IdentOptions {
         frf: ident::FrfOptions {
             period: match a.period_s {
-                Some(p) => Some(ident::frf::period_samples(p, rec.ts)?),
+                Some(p) => {
+                    // Named as given (issue 23: 1e300 s was reported as
+                    // "--period 18446744073709551615").
+                    if p / rec.ts > rec.tau.len() as f64 {
+                        return Err(milc::Error::Usage(format!(
+                            "--period-s {p:?}: {:.6e} samples, longer than the record ({} samples, {:.3} s); give the excitation's period",
+                            p / rec.ts,
+                            rec.tau.len(),
+                            rec.tau.len() as f64 * rec.ts
+                        ))
+                        .into());
+                    }
+                    Some(ident::frf::period_samples(p, rec.ts)?)
+                }
                 None => a.period,
             },
             direct: a.direct,

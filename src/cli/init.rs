@@ -87,7 +87,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let s = &run.sidecar;
     // Printed before the commit: a full stdout writes nothing.
     print_out(&format!(
-        "wrote {} ({} samples, {:.3} s), {} and {}; RMS(P_z r_0 - r_d) = {:.3e} um\n",
+        "init -> {} ({} samples, {:.3} s), {} and {}; RMS(P_z r_0 - r_d) = {:.3e} um\n",
         out.display(),
         s.samples,
         s.samples as f64 * s.ts,

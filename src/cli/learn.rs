@@ -81,6 +81,34 @@ pub struct Args {
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     let first = a.trial[0].clone();
+    let trials: Vec<&Path> = a.trial.iter().map(|p| p.as_path()).collect();
+    // Unnamed outputs (a trial not called trial_NN.csv, no --out) are
+    // reported after the inputs are read, so that a bad file is reported
+    // at its line; nothing is written then, and no folder is locked.
+    let named = learn_outputs(&first, a.out.as_deref(), &trials, a.overwrite.get());
+    // A step already taken (ff_{NN+1} beside the trial) is recognised,
+    // re-learned with --relearn, or replaced with --overwrite; decided
+    // once the step is computed.
+    let existing = |(out, side): (&Path, &Path)| {
+        a.out.is_none() && !a.overwrite.get() && (out.exists() || side.exists())
+    };
+    let maybe_taken = named
+        .as_ref()
+        .is_ok_and(|(o, s, _)| existing((o.as_path(), s.as_path())));
+    // The pair is one write plan: never over an input (by path or file
+    // identity: the trials, the run's feedforwards and sidecars, the
+    // config), both or neither, and the folder locked from before the
+    // first input is read until the commit, so that a concurrent run
+    // (`init --overwrite` into this folder) cannot change the inputs under
+    // this step (issues 15, 23).
+    let mut plan = WritePlan::new(a.overwrite.get() || maybe_taken);
+    for p in &trials {
+        plan.input(p);
+    }
+    if let Ok((out, side, _)) = &named {
+        plan.output(out).output(side);
+        plan.lock()?;
+    }
     let settings = match &a.model {
         Some(m) => {
             if a.method.is_some() {
@@ -135,31 +163,24 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     };
     // Read first: a bad input file is reported at its line, whatever else is wrong.
     let (recorded, history, traces) = read_inputs_for(&a.trial, &settings)?;
-    let mut inputs: Vec<&Path> = a.trial.iter().map(|p| p.as_path()).collect();
-    inputs.extend(
-        recorded
-            .iter()
-            .filter_map(|r| r.played.as_ref().map(|(p, _)| p.as_path())),
-    );
-    inputs.push(&settings.source);
-    let (out, side, iteration) =
-        learn_outputs(&first, a.out.as_deref(), &inputs, a.overwrite.get())?;
-    // A step already taken (ff_{NN+1} beside the trial) is recognised,
-    // re-learned with --relearn, or replaced with --overwrite; decided
-    // once the step is computed.
-    let existing = || a.out.is_none() && !a.overwrite.get() && (out.exists() || side.exists());
-    let maybe_taken = existing();
-    // The pair is one write plan: never over an input (by path or file
-    // identity), both or neither, and the folder locked until the commit
-    // so that a concurrent run refuses (issue 15).
-    let mut plan = WritePlan::new(a.overwrite.get() || maybe_taken);
+    let (out, side, iteration) = named?;
+    let history_files = milc::io::naming::run_history(&first);
+    let mut inputs: Vec<PathBuf> = a.trial.clone();
+    for r in &recorded {
+        if let Some((p, _)) = &r.played {
+            inputs.push(p.clone());
+            inputs.push(milc::io::naming::sidecar_path(p));
+        }
+    }
+    inputs.extend(history_files);
+    inputs.push(settings.source.clone());
+    inputs.push(folder_of(&first).join(milc::run::RUN_CONFIG));
     for p in &inputs {
         plan.input(p);
     }
-    plan.output(&out).output(&side);
     plan.check()?;
     // After the check: it undoes a dead run's torn pair.
-    let taken = maybe_taken && existing();
+    let taken = maybe_taken && existing((&out, &side));
     let spin = super::common::update_spinner(&settings, recorded[0].trial.len());
     // A finding at sample k of a trace export names the trace's own line.
     let outcome = iterate(&settings, recorded, &history, iteration)

@@ -52,9 +52,19 @@ pub fn run() -> anyhow::Result<()> {
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
-            // --help and --version are not errors.
-            let code = if e.use_stderr() { 2 } else { 0 };
-            e.print().ok();
+            // --help and --version are not errors, unless they cannot be
+            // printed (stdout on a full device: issue 23).
+            use std::io::Write;
+            let printed = e.print().and_then(|_| std::io::stdout().flush());
+            let code = match (e.use_stderr(), printed) {
+                (true, _) => 2,
+                (false, Ok(())) => 0,
+                (false, Err(ref p)) if p.kind() == std::io::ErrorKind::BrokenPipe => 0,
+                (false, Err(p)) => {
+                    let _ = writeln!(std::io::stderr(), "milc: error: <stdout>: cannot print ({p})");
+                    1
+                }
+            };
             std::process::exit(code);
         }
     };

@@ -86,19 +86,24 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    // The recorder is the one command that writes a trial_* file; never
+    // over its inputs, over an existing record only with --overwrite. The
+    // folder is locked, and a torn pair beside the feedforward repaired,
+    // before the first input is read (issue 23: a torn ff_03.csv was once
+    // played, then removed by this run's own repair, its trial kept).
+    let mut plan = WritePlan::new(a.overwrite.get());
+    plan.recording(&a.out);
+    if let Some(f) = &a.ff {
+        plan.input(f);
+    }
+    plan.lock()?;
     let folder = milc::run::folder_of(a.ff.as_ref().unwrap_or(&a.out));
     let rc = milc::run::resolve(a.config.as_deref(), folder, a.accept_changed_model)?;
     if rc.source == milc::run::ConfigSource::RunFolder {
         note!("milc: using the run's configuration {}", rc.path.display());
     }
     let (cfg, config_path): (AxisConfig, PathBuf) = (rc.config, rc.path);
-    // The recorder is the one command that writes a trial_* file; never
-    // over its inputs, over an existing record only with --overwrite.
-    let mut plan = WritePlan::new(a.overwrite.get());
-    plan.input(&config_path).recording(&a.out);
-    if let Some(f) = &a.ff {
-        plan.input(f);
-    }
+    plan.input(&config_path);
     let sim_cfg = if a.ideal {
         SimulationConfig::ideal()
     } else {

@@ -68,13 +68,29 @@ impl Record {
                 format!("an identification record needs at least {MIN_RECORD} samples, found {n}"),
             ));
         }
-        Ok(Record {
+        let rec = Record {
             ts,
             tau: t.take("tau").unwrap_or_default(),
             y_m: t.take("y_m").unwrap_or_default(),
             y_t: t.take("y_t").unwrap_or_default(),
             x: t.take("x"),
-        })
+        };
+        // A constant column carries no response: bad input, named (issue
+        // 23: an all-zero y_t ended as a "numerical failure", exit 1).
+        for (name, v) in [("tau", &rec.tau), ("y_m", &rec.y_m), ("y_t", &rec.y_t)] {
+            if v.iter().all(|x| *x == v[0]) {
+                return Err(Error::input(
+                    path,
+                    t.line_of_row(0),
+                    0,
+                    format!(
+                        "({name}): every sample is {}: the column recorded nothing (an encoder not connected, a wrong column mapped); record it",
+                        v[0]
+                    ),
+                ));
+            }
+        }
+        Ok(rec)
     }
 
     /// Read a record that is a drive's trace export, through `[trace]`,

@@ -34,17 +34,77 @@ pub fn lifted_cost(m: usize, p: usize, n: usize) -> DenseCost {
     }
 }
 
-/// Memory this machine has available now (`MemAvailable`), bytes.
+/// Memory this process may still take, bytes: the least of the machine's
+/// `MemAvailable`, what its address-space limit (`ulimit -v`,
+/// `RLIMIT_AS`, from `/proc/self/limits`) leaves above its current size,
+/// and what its cgroup's `memory.max` leaves above `memory.current` (a
+/// container, a systemd slice). The machine alone once let a dense learn
+/// abort (134) or be OOM-killed (137) under a 2 GB limit (issue 23).
 pub fn available_memory() -> f64 {
-    std::fs::read_to_string("/proc/meminfo")
+    let machine = std::fs::read_to_string("/proc/meminfo")
         .ok()
-        .and_then(|t| {
-            t.lines()
-                .find(|l| l.starts_with("MemAvailable:"))
-                .and_then(|l| l.split_whitespace().nth(1))
-                .and_then(|kb| kb.parse::<f64>().ok())
-        })
-        .map_or(FALLBACK_MEMORY, |kb| kb * 1024.0)
+        .and_then(|t| field_kib(&t, "MemAvailable:"))
+        .map_or(FALLBACK_MEMORY, |kb| kb * 1024.0);
+    [machine, rlimit_room(), cgroup_room()]
+        .into_iter()
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// `NAME:   123 kB` in a /proc file, in KiB.
+fn field_kib(text: &str, name: &str) -> Option<f64> {
+    text.lines()
+        .find(|l| l.starts_with(name))
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|kb| kb.parse::<f64>().ok())
+}
+
+/// `RLIMIT_AS` (soft) minus this process's virtual size; infinite when unlimited.
+fn rlimit_room() -> f64 {
+    let limit = std::fs::read_to_string("/proc/self/limits").ok().and_then(|t| {
+        let l = t.lines().find(|l| l.starts_with("Max address space"))?;
+        l["Max address space".len()..]
+            .split_whitespace()
+            .next()?
+            .parse::<f64>()
+            .ok()
+    });
+    let Some(limit) = limit else {
+        return f64::INFINITY;
+    };
+    let used = std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|t| field_kib(&t, "VmSize:"))
+        .map_or(0.0, |kb| kb * 1024.0);
+    (limit - used).max(0.0)
+}
+
+/// The cgroup (v2, else v1) memory limit minus its usage; infinite when none.
+fn cgroup_room() -> f64 {
+    let read = |p: &str| -> Option<f64> { std::fs::read_to_string(p).ok()?.trim().parse().ok() };
+    let own = std::fs::read_to_string("/proc/self/cgroup").ok().and_then(|t| {
+        t.lines()
+            .find_map(|l| l.strip_prefix("0::"))
+            .map(|p| p.trim().to_string())
+    });
+    let mut candidates = vec![];
+    if let Some(p) = own {
+        candidates.push(format!("/sys/fs/cgroup{}", p.trim_end_matches('/')));
+    }
+    candidates.push("/sys/fs/cgroup".into());
+    for dir in candidates {
+        if let Some(max) = read(&format!("{dir}/memory.max")) {
+            let cur = read(&format!("{dir}/memory.current")).unwrap_or(0.0);
+            return (max - cur).max(0.0);
+        }
+    }
+    match read("/sys/fs/cgroup/memory/memory.limit_in_bytes") {
+        // v1 says "no limit" with a huge number (2^63 rounded to pages).
+        Some(max) if max < 1e18 => {
+            let cur = read("/sys/fs/cgroup/memory/memory.usage_in_bytes").unwrap_or(0.0);
+            (max - cur).max(0.0)
+        }
+        _ => f64::INFINITY,
+    }
 }
 
 /// Refuse (exit 2) a lifted computation that would not fit in
@@ -63,7 +123,7 @@ pub fn check_lifted(
         let gib = |b: f64| b / (1u64 << 30) as f64;
         return Err(Error::Usage(format!(
             "{what} for N = {n} samples would need about {:.1} GiB of memory (dense {}x{} matrices, O(N^2)) \
-             and about {} of computing (O(N^3)); this machine has {:.1} GiB available. {alternative}",
+             and about {} of computing (O(N^3)); this process has {:.1} GiB available (the machine's free memory, its ulimit -v and cgroup limit). {alternative}",
             gib(c.bytes),
             p as u128 * n as u128,
             m as u128 * n as u128,

@@ -70,6 +70,14 @@ impl Contraction {
 pub fn contraction(sys: &StateSpace, w: &Weights, n: usize) -> Result<Contraction> {
     // Dense like the lifted solver: refuse before allocating (issue 15).
     super::lifted::check_contraction_size(sys, n)?;
+    // An unstable model's lifted matrix overflows, and an SVD of
+    // non-finite numbers does not return (issue 23): refused by name.
+    let radius = sys.spectral_radius();
+    if !(radius < 1.0) {
+        return Err(Error::Usage(format!(
+            "the learning model is unstable (largest pole |p| = {radius:.6} >= 1): Theorem 2's contraction factor does not exist for it"
+        )));
+    }
     let uniform = |v: &[f64]| v.iter().all(|&x| x == v[0]);
     let dim = (sys.n_inputs() * n) as f64;
     let eps = f64::EPSILON;

@@ -507,14 +507,45 @@ impl GuardReport {
 pub fn read_sidecar(path: &Path) -> Result<StepReport> {
     let text = crate::io::read::read_text(path)?;
     let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
-    serde_json::from_str(text).map_err(|e| {
+    let rep: StepReport = serde_json::from_str(text).map_err(|e| {
         Error::input(
             path,
             e.line(),
             e.column(),
             format!("{e}; this sidecar was written by `milc learn`: restore it, or move it away to learn without the divergence guard's prediction check"),
         )
-    })
+    })?;
+    check_figures(path, &rep)?;
+    Ok(rep)
+}
+
+/// The largest error figure a sidecar may hold, um: a kilometre, beyond
+/// any feed drive's travel; above it the guard's squared limits lose all
+/// meaning (1e308 squared is infinite and switched the check off).
+pub const MAX_SIDECAR_UM: f64 = 1e9;
+
+/// The sidecar's error figures are RMS and MAX values: finite, `>= 0` and
+/// at most [`MAX_SIDECAR_UM`] (issue 23: `predicted.rms_e_z_um = -5` was
+/// taken, its square making a limit).
+fn check_figures(path: &Path, rep: &StepReport) -> Result<()> {
+    for (part, f) in [("measured", &rep.measured), ("predicted", &rep.predicted)] {
+        for (name, v) in [
+            ("rms_e_z_um", f.rms_e_z_um),
+            ("max_e_z_um", f.max_e_z_um),
+            ("rms_e_c_um", f.rms_e_c_um),
+            ("max_e_c_um", f.max_e_c_um),
+        ] {
+            if !(0.0..=MAX_SIDECAR_UM).contains(&v) {
+                return Err(Error::input(
+                    path,
+                    0,
+                    0,
+                    format!("{part}.{name} = {v}: an RMS or MAX error is a number of um between 0 and {MAX_SIDECAR_UM:e}; this sidecar was not written so by `milc learn`: restore it, or move it away to learn without the divergence guard's prediction check"),
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The previous update's report from a sidecar, or `None` for the sidecar

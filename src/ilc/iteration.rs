@@ -722,14 +722,16 @@ impl Outcome {
         v
     }
 
-    /// The text summary `milc learn` prints after writing `out` and `side`.
+    /// The text summary `milc learn` prints before it commits `out` and
+    /// `side` (so it does not say "wrote": the `milc: wrote` lines on stderr
+    /// follow the commit, issue 23).
     pub fn summary_text(&self, out: &Path, side: &Path) -> String {
         use std::fmt::Write;
         let mut s = String::new();
         let r = &self.report;
         let _ = writeln!(
             s,
-            "{} ({:?}, {:?}, N = {}): wrote {} and {}",
+            "{} ({:?}, {:?}, N = {}) -> {} and {}",
             r.trials.join(" + "),
             r.method,
             r.solver,

@@ -139,8 +139,20 @@ impl Layout {
                 )));
             }
         }
-        if self.delimiter.is_empty() {
-            return Err(Error::Usage("--delimiter: must not be empty".into()));
+        // One character that cannot occur in a number (digits, sign,
+        // point, exponent) or a line: else the rows cannot be split (issue 23).
+        let mut chars = self.delimiter.chars();
+        let ok = match (chars.next(), chars.next()) {
+            (Some(c), None) => {
+                !(c.is_ascii_alphanumeric() || "+-.\"\n\r".contains(c) || (c.is_control() && c != '\t'))
+            }
+            _ => false,
+        };
+        if !ok {
+            return Err(Error::Usage(format!(
+                "--delimiter {:?}: must be one character that is not part of a number or a line (not a digit, letter, sign or point), e.g. , ; | tab space",
+                self.delimiter
+            )));
         }
         Ok(())
     }
@@ -160,6 +172,12 @@ pub fn parse_assignments(s: &str, what: &str) -> Result<Vec<(Column, f64)>> {
             .filter(|c| *c != Column::K)
             .ok_or_else(|| bad(part))?;
         let v: f64 = v.trim().parse().map_err(|_| bad(part))?;
+        if out.iter().any(|(d, _)| *d == c) {
+            return Err(Error::Usage(format!(
+                "{what} {s:?}: {} is given twice; give each column once",
+                c.name()
+            )));
+        }
         out.push((c, v));
     }
     Ok(out)
@@ -198,14 +216,24 @@ pub fn format(ff: &Feedforward, layout: &Layout) -> Result<(Vec<u8>, Rounding)> 
             }
             (_, Some(v), Some(q)) => {
                 let mut worst: f64 = 0.0;
-                let out = v
-                    .iter()
-                    .map(|x| {
-                        let i = (x / q).round();
-                        worst = worst.max((i * q - x).abs());
-                        format!("{}", i as i64)
-                    })
-                    .collect();
+                // Counts are 64-bit integers: a value beyond that range is
+                // refused, never written saturated (issue 23: r=1e-20 wrote
+                // i64::MAX with a "rounding error" of 4e-13 um).
+                const I64_RANGE: f64 = 9.223_372_036_854_775_808e18;
+                let mut out = Vec::with_capacity(v.len());
+                for (k, x) in v.iter().enumerate() {
+                    let i = (x / q).round();
+                    if !(i > -I64_RANGE && i < I64_RANGE) {
+                        return Err(Error::Usage(format!(
+                            "--counts {}={q:e}: {} = {x} at sample {k} is {:e} counts, beyond the 64-bit integer range (+-9.22e18); choose a larger count",
+                            c.name(),
+                            c.name(),
+                            x / q
+                        )));
+                    }
+                    worst = worst.max((i * q - x).abs());
+                    out.push(format!("{}", i as i64));
+                }
                 match c {
                     Column::RD => rounding.r_d_um = Some(worst * 1e3),
                     Column::R => rounding.r_um = Some(worst * 1e3),
@@ -215,6 +243,14 @@ pub fn format(ff: &Feedforward, layout: &Layout) -> Result<(Vec<u8>, Rounding)> 
             }
             (_, Some(v), None) => {
                 let s = layout.scale_of(c);
+                // A scale so small the value overflows would write "inf".
+                if let Some((k, x)) = v.iter().enumerate().find(|(_, x)| !(*x / s).is_finite()) {
+                    return Err(Error::Usage(format!(
+                        "--scale {}={s:e}: {} = {x} at sample {k} is beyond the largest number a file holds; choose a larger scale",
+                        c.name(),
+                        c.name()
+                    )));
+                }
                 v.iter().map(|x| fmt_f64(&mut buf, x / s)).collect()
             }
             (_, None, _) => unreachable!("t and k have no values"),

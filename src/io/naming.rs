@@ -57,10 +57,14 @@ pub fn sidecar_path(ff: &Path) -> PathBuf {
 }
 
 /// True for a file name that is a recorded trial (never written by `learn`).
+/// In any case (`TRIAL_05.csv`): on a case-insensitive file system (macOS,
+/// Windows, a FAT stick) that name is the recorded trial (issue 23).
 pub fn is_trial_name(path: &Path) -> bool {
-    path.file_name()
-        .and_then(|n| n.to_str())
-        .is_some_and(|n| n.starts_with("trial_"))
+    path.file_name().is_some_and(|n| {
+        n.to_string_lossy()
+            .get(..6)
+            .is_some_and(|p| p.eq_ignore_ascii_case("trial_"))
+    })
 }
 
 /// A `--plot` path: milc draws SVG only. `folder_ok`: a name without an
@@ -104,6 +108,34 @@ pub fn same_file(a: &Path, b: &Path) -> bool {
         (Ok(x), Ok(y)) => x == y,
         _ => a == b,
     }
+}
+
+/// The run's files a learning step from `trial` reads (issue 23): the
+/// feedforwards and sidecars `ff_MM.csv` / `ff_MM.json` beside it with
+/// `MM <= NN` (the played pair, the guard's history). They are inputs of
+/// the step, never its outputs: `--out ff_02.bak` once replaced the played
+/// `ff_02.json` the guard had just read.
+pub fn run_history(trial: &Path) -> Vec<PathBuf> {
+    let Some((nn, _)) = trial_index(trial) else {
+        return vec![];
+    };
+    let Ok(rd) = std::fs::read_dir(folder_of(trial)) else {
+        return vec![];
+    };
+    let mut v: Vec<PathBuf> = rd
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.extension().is_some_and(|e| e == "csv" || e == "json")
+                && ff_index(p).is_some_and(|mm| mm <= nn)
+        })
+        .map(|p| match trial.parent() {
+            Some(d) => d.join(p.file_name().unwrap_or_default()),
+            None => p,
+        })
+        .collect();
+    v.sort();
+    v
 }
 
 /// The outputs of a learning step: the feedforward (`out`, else

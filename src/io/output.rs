@@ -170,6 +170,20 @@ impl WritePlan {
                 )));
             }
         }
+        self.lock()?;
+        for o in &self.outputs {
+            self.check_output(o)?;
+        }
+        Ok(())
+    }
+
+    /// Lock the output folders (and finish or undo a dead run's commit
+    /// there), and repair a torn commit in the folder of any input
+    /// registered so far: call it before the first input is read (issue 23:
+    /// a concurrent `init --overwrite` cannot change the inputs under a
+    /// learn, and a torn pair is never read). Idempotent; [`check`](Self::check)
+    /// calls it.
+    pub fn lock(&mut self) -> Result<()> {
         if self.locks.is_empty() {
             let dirs: BTreeSet<PathBuf> = self
                 .outputs
@@ -182,8 +196,33 @@ impl WritePlan {
                 recover(&d);
             }
         }
-        for o in &self.outputs {
-            self.check_output(o)?;
+        self.repair_inputs()
+    }
+
+    /// A folder an input lies in that holds a dead run's journal (a
+    /// commit a kill interrupted) is repaired under its lock, taken
+    /// briefly; if another run holds that lock the input may be torn and is
+    /// refused. Folders the plan already locked were repaired by
+    /// [`lock`](Self::lock).
+    fn repair_inputs(&mut self) -> Result<()> {
+        let locked: BTreeSet<PathBuf> = self.locks.iter().map(|l| l.dir.clone()).collect();
+        let dirs: BTreeSet<PathBuf> = self
+            .inputs
+            .iter()
+            .filter_map(|i| folder_of(&i.path).canonicalize().ok())
+            .filter(|d| !locked.contains(d))
+            .collect();
+        for d in dirs {
+            if dead_journals(&d).is_empty() {
+                continue;
+            }
+            let _lock = FolderLock::acquire(&d)?;
+            recover(&d);
+        }
+        // Identities as they are now (a repair may have changed a file).
+        for i in &mut self.inputs {
+            i.canonical = i.path.canonicalize().ok();
+            i.id = std::fs::metadata(&i.path).ok().and_then(|m| file_id(&m));
         }
         Ok(())
     }
@@ -651,6 +690,20 @@ fn alive(pid: u32) -> bool {
     }
 }
 
+/// The journals in `dir` of runs that are gone.
+fn dead_journals(dir: &Path) -> Vec<PathBuf> {
+    let Ok(rd) = std::fs::read_dir(dir) else {
+        return vec![];
+    };
+    rd.flatten()
+        .filter(|e| {
+            let name = e.file_name().to_string_lossy().to_string();
+            name.ends_with(".journal") && pid_of(&name).is_some_and(|p| !alive(p))
+        })
+        .map(|e| e.path())
+        .collect()
+}
+
 /// Finish or undo the commits of dead runs in `dir` (from their journals),
 /// remove their temporaries, and say so on stderr. Runs under the folder
 /// lock, so no live milc is writing there.
@@ -755,11 +808,66 @@ fn list(entries: &[JournalEntry]) -> String {
 }
 
 /// An advisory lock on `<dir>/.milc.lock`, held while the plan lives; the
-/// file holds the holder's pid and is removed on release.
+/// file holds the holder's pid and is removed on release. The lock file is
+/// never opened through a link (issue 23: `ln -s trial_00.csv .milc.lock`
+/// once had the pid written into the trial): a symbolic link, a second name
+/// of another file (a hard link) or anything but a regular file is refused.
 #[derive(Debug)]
 struct FolderLock {
+    dir: PathBuf,
     path: PathBuf,
     file: File,
+}
+
+/// `.milc.lock` opened without following a link: `None` when it vanished
+/// or appeared meanwhile (try again).
+fn open_lock(path: &Path) -> Result<Option<File>> {
+    let mut o = std::fs::OpenOptions::new();
+    o.read(true).write(true);
+    let r = match std::fs::symlink_metadata(path) {
+        Ok(m) => {
+            check_lock_file(path, &m)?;
+            o.open(path)
+        }
+        // O_CREAT | O_EXCL: fails on any existing name, a dangling link included.
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => o.create_new(true).open(path),
+        Err(e) => return Err(Error::io(path, e)),
+    };
+    match r {
+        Ok(f) => Ok(Some(f)),
+        Err(e)
+            if matches!(
+                e.kind(),
+                std::io::ErrorKind::NotFound | std::io::ErrorKind::AlreadyExists
+            ) =>
+        {
+            Ok(None)
+        }
+        Err(e) => Err(Error::io(path, e)),
+    }
+}
+
+/// The lock file is a regular file with one name.
+fn check_lock_file(path: &Path, m: &std::fs::Metadata) -> Result<()> {
+    #[cfg(unix)]
+    let links = {
+        use std::os::unix::fs::MetadataExt;
+        m.nlink()
+    };
+    #[cfg(not(unix))]
+    let links = 1;
+    let what = if !m.file_type().is_file() {
+        kind_of(m).to_string()
+    } else if links > 1 {
+        format!("a file with {links} names (a hard link)")
+    } else {
+        return Ok(());
+    };
+    Err(Error::Usage(format!(
+        "{}: milc's folder lock is {what}; milc never writes through it (it could be another file): remove {} and run again",
+        path.display(),
+        path.display()
+    )))
 }
 
 impl FolderLock {
@@ -768,13 +876,9 @@ impl FolderLock {
         // A holder removes the file while it still holds the lock; a file
         // we locked after its removal is not the one others see: retry.
         for _ in 0..100 {
-            let file = std::fs::OpenOptions::new()
-                .read(true)
-                .write(true)
-                .create(true)
-                .truncate(false)
-                .open(&path)
-                .map_err(|e| Error::io(&path, e))?;
+            let Some(file) = open_lock(&path)? else {
+                continue;
+            };
             match file.try_lock() {
                 Ok(()) => {}
                 Err(std::fs::TryLockError::WouldBlock) => {
@@ -783,7 +887,7 @@ impl FolderLock {
                     return Err(Error::Usage(format!(
                         "{}: another milc run{} is writing in this folder; wait until it has finished (two runs writing the same files cannot both win)",
                         dir.display(),
-                        if holder.is_empty() {
+                        if holder.is_empty() || holder.len() > 20 {
                             String::new()
                         } else {
                             format!(" (pid {holder})")
@@ -792,8 +896,13 @@ impl FolderLock {
                 }
                 Err(std::fs::TryLockError::Error(e)) => return Err(Error::io(&path, e)),
             }
-            let same = match (file.metadata(), std::fs::metadata(&path)) {
-                (Ok(a), Ok(b)) => file_id(&a) == file_id(&b),
+            let now = match std::fs::symlink_metadata(&path) {
+                Ok(m) => m,
+                Err(_) => continue,
+            };
+            check_lock_file(&path, &now)?;
+            let same = match file.metadata() {
+                Ok(a) => file_id(&a) == file_id(&now),
                 _ => false,
             };
             if !same {
@@ -803,7 +912,11 @@ impl FolderLock {
             let _ = file.set_len(0);
             let _ = write!(f, "{}", std::process::id());
             let _ = f.flush();
-            return Ok(FolderLock { path, file });
+            return Ok(FolderLock {
+                dir: dir.to_path_buf(),
+                path,
+                file,
+            });
         }
         Err(Error::io(
             &path,

@@ -18,6 +18,18 @@
 
 use crate::error::{Error, Result};
 
+/// Memory a recorded sample of an identification run takes while
+/// `simulate` runs, bytes: the excitation and the recorded `tau`, `y_m`,
+/// `y_t`, the time column (f64 each) and the CSV text of its row (five
+/// numbers of up to 24 characters and their separators).
+pub const RECORD_BYTES_PER_SAMPLE: f64 = 5.0 * 8.0 + 5.0 * 25.0;
+/// The longest record, samples: a day at 4 kHz (3.5e8), beyond any
+/// identification experiment; the memory bound usually binds first.
+pub const MAX_RECORD_SAMPLES: f64 = 4.0e8;
+/// Most cosine terms one multisine period may take (lines x samples, one
+/// `cos` each, ~1e8 per second): a minute and a half.
+pub const MAX_MULTISINE_TERMS: f64 = 1.0e10;
+
 /// Which excitation, with its band.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ExcitationSpec {
@@ -46,8 +58,50 @@ impl ExcitationSpec {
         (self.period_s * fs).round() as usize
     }
 
+    /// Refuse, before anything is allocated, a record that would not fit
+    /// in the memory this process may take, or a multisine whose period
+    /// would take minutes to compute (issue 23: `--period-s 1e300`
+    /// panicked with "capacity overflow", `--periods 100000000` aborted in
+    /// the allocator, a long odd-odd period grew without bound).
+    pub fn check_size(&self, fs: f64) -> Result<()> {
+        if !(self.period_s.is_finite() && self.period_s > 0.0) {
+            return Err(Error::Usage(format!(
+                "--period-s {}: the excitation period must be a positive number of seconds",
+                self.period_s
+            )));
+        }
+        let np = (self.period_s * fs).round();
+        let total = np * self.periods as f64;
+        let bytes = total * RECORD_BYTES_PER_SAMPLE;
+        let avail = crate::ilc::budget::available_memory();
+        let share = crate::ilc::budget::MEMORY_SHARE;
+        if !(bytes <= share * avail) || !(total <= MAX_RECORD_SAMPLES) {
+            let gib = |b: f64| b / (1u64 << 30) as f64;
+            return Err(Error::Usage(format!(
+                "--period-s {} x --periods {} at {fs} Hz is {total:.3e} samples: the record would need about                  {:.3e} GiB, and this process has {:.1} GiB available (at most {MAX_RECORD_SAMPLES:.0e} samples);                  shorten --period-s or lower --periods",
+                self.period_s,
+                self.periods,
+                gib(bytes),
+                gib(avail)
+            )));
+        }
+        let lines = ((self.f_max_hz.min(fs / 2.0) - self.f_min_hz.max(0.0)) * self.period_s).max(1.0);
+        let terms = lines * np;
+        if matches!(self.kind, ExcitationKind::Multisine | ExcitationKind::OddOdd)
+            && terms > MAX_MULTISINE_TERMS
+        {
+            return Err(Error::Usage(format!(
+                "--period-s {}: a multisine of about {lines:.0} lines over {np:.0} samples per period is {terms:.1e}                  cosine terms (about {}); shorten --period-s or narrow --f-min..--f-max",
+                self.period_s,
+                crate::ilc::budget::human_seconds(terms / 1e8)
+            )));
+        }
+        Ok(())
+    }
+
     /// The whole signal at sample rate `fs`: `periods` repetitions of one period.
     pub fn generate(&self, fs: f64) -> Result<Vec<f64>> {
+        self.check_size(fs)?;
         let np = self.period_samples(fs);
         if np < 4 {
             return Err(Error::Usage(format!(
