@@ -185,27 +185,29 @@ impl AxisConfig {
         // a feed drive: its lifted matrices grow like |p|^N, and the dense
         // checks ran on in an SVD of overflowed numbers (issue 23). Refused
         // here, by name, before any of that.
-        let pz_radius = blocks.pz.spectral_radius();
-        if !(pz_radius < 1.0) {
-            return Err(Error::config(
+        let unstable = |what: &str, radius: f64, remedy: &str| {
+            Error::config(
                 path,
                 "plant",
                 format!(
-                    "P_z (motor -> table) is unstable: its largest pole has |p| = {pz_radius:.6} (>= 1);                      a table that follows the motor through a spring is stable: refit it with lower orders                      (milc identify --orders) or use a two-mass [plant]"
+                    "{what} is unstable: its largest pole has |p| = {radius:.6} (>= 1); {remedy}"
                 ),
+            )
+        };
+        let pz_radius = blocks.pz.spectral_radius();
+        if !(pz_radius < 1.0) {
+            return Err(unstable(
+                "P_z (motor -> table)",
+                pz_radius,
+                "a table that follows the motor through a spring is stable: refit it with lower orders \
+                 (milc identify --orders) or use a two-mass [plant]",
             ));
         }
         let model = LearningModel::new(method, &blocks, &self.learning)?;
         let h_radius = model.h.spectral_radius();
         if !(h_radius < 1.0) {
-            return Err(Error::config(
-                path,
-                "plant",
-                format!(
-                    "the learning model ({}) is unstable: its largest pole has |p| = {h_radius:.6} (>= 1); check [plant] and [controller]",
-                    crate::run::method_name(method)
-                ),
-            ));
+            let what = format!("the learning model ({})", crate::run::method_name(method));
+            return Err(unstable(&what, h_radius, "check [plant] and [controller]"));
         }
         Ok((blocks, model))
     }

@@ -97,7 +97,14 @@ fn export_never_replaces_its_input() {
     // Without --overwrite an existing file is refused too, and named.
     let e = expect(
         d,
-        &["export", "ff_00.csv", "--to", "halstreamer", "--out", "ref.csv"],
+        &[
+            "export",
+            "ff_00.csv",
+            "--to",
+            "halstreamer",
+            "--out",
+            "ref.csv",
+        ],
         2,
         "existing",
     );
@@ -130,7 +137,12 @@ fn certify_plot_is_a_checked_output() {
         assert!(e.contains(plot) && e.contains(says), "{plot}: {e}");
     }
     // With --overwrite an existing figure is replaced by an SVG.
-    expect(d, &[&base[..], &["frf.csv", "--plot", "old.svg", "--overwrite"]].concat(), 0, "ok");
+    expect(
+        d,
+        &[&base[..], &["frf.csv", "--plot", "old.svg", "--overwrite"]].concat(),
+        0,
+        "ok",
+    );
     let svg = std::fs::read_to_string(d.join("old.svg")).unwrap();
     assert!(svg.len() > 100 && svg.contains("<svg"), "{svg}");
 }
@@ -146,7 +158,10 @@ fn the_lock_file_is_never_a_link() {
     let learn = ["learn", "trial_00.csv", "-c", "axis.toml"];
     std::os::unix::fs::symlink("trial_00.csv", &lock).unwrap();
     let e = expect(d, &learn, 2, "symlink");
-    assert!(e.contains(".milc.lock") && e.contains("symbolic link") && e.contains("remove"), "{e}");
+    assert!(
+        e.contains(".milc.lock") && e.contains("symbolic link") && e.contains("remove"),
+        "{e}"
+    );
     std::fs::remove_file(&lock).unwrap();
     std::fs::hard_link(d.join("trial_00.csv"), &lock).unwrap();
     let e = expect(d, &learn, 2, "hard link");
@@ -155,7 +170,12 @@ fn the_lock_file_is_never_a_link() {
     // A dangling link: opening it to create would create trial_07.csv.
     std::os::unix::fs::symlink("trial_07.csv", &lock).unwrap();
     let o = milc_cmd().current_dir(d).args(learn).output().unwrap();
-    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     assert!(!d.join("trial_07.csv").exists() && !d.join("ff_01.csv").exists());
 }
 
@@ -170,11 +190,28 @@ fn learn_locks_before_reading() {
     std::fs::write(d.join("trial_01.csv"), "not a table\n").unwrap();
     let holder = std::fs::File::create(d.join(".milc.lock")).unwrap();
     holder.try_lock().unwrap();
-    let e = expect(d, &["learn", "trial_01.csv", "-c", "axis.toml"], 2, "locked");
-    assert!(e.contains("another milc run") && !e.contains("trial_01.csv:1"), "{e}");
     let e = expect(
         d,
-        &["init", "-c", "axis.toml", "--reference", "ref.csv", "--out", ".", "--overwrite"],
+        &["learn", "trial_01.csv", "-c", "axis.toml"],
+        2,
+        "locked",
+    );
+    assert!(
+        e.contains("another milc run") && !e.contains("trial_01.csv:1"),
+        "{e}"
+    );
+    let e = expect(
+        d,
+        &[
+            "init",
+            "-c",
+            "axis.toml",
+            "--reference",
+            "ref.csv",
+            "--out",
+            ".",
+            "--overwrite",
+        ],
         2,
         "init",
     );
@@ -194,12 +231,23 @@ fn a_torn_pair_is_never_read() {
     torn_journal(d, "01");
     let o = milc_cmd()
         .current_dir(d)
-        .args(["simulate", "-c", "axis.toml", "--ff", "ff_01.csv", "--out", "trial_01.csv"])
+        .args([
+            "simulate",
+            "-c",
+            "axis.toml",
+            "--ff",
+            "ff_01.csv",
+            "--out",
+            "trial_01.csv",
+        ])
         .output()
         .unwrap();
     let e = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{e}");
-    assert!(e.contains("partial write was undone") && e.contains("ff_01.csv"), "{e}");
+    assert!(
+        e.contains("partial write was undone") && e.contains("ff_01.csv"),
+        "{e}"
+    );
     assert!(!d.join("trial_01.csv").exists() && !d.join("ff_01.csv").exists());
     // Export, from the parent folder into another one.
     std::fs::write(d.join("ff_01.csv"), &ff).unwrap();
@@ -227,10 +275,33 @@ fn a_full_stdout_writes_nothing() {
     let d = dir.path();
     measured_frf(d);
     let cases: [&[&str]; 4] = [
-        &["export", "ff_00.csv", "--to", "halstreamer", "--out", "ff.hal"],
-        &["certify", "-c", "axis.toml", "--frf", "frf.csv", "--plot", "c.svg"],
+        &[
+            "export",
+            "ff_00.csv",
+            "--to",
+            "halstreamer",
+            "--out",
+            "ff.hal",
+        ],
+        &[
+            "certify",
+            "-c",
+            "axis.toml",
+            "--frf",
+            "frf.csv",
+            "--plot",
+            "c.svg",
+        ],
         &["learn", "trial_00.csv", "-c", "axis.toml"],
-        &["init", "-c", "axis.toml", "--reference", "ref.csv", "--out", "run"],
+        &[
+            "init",
+            "-c",
+            "axis.toml",
+            "--reference",
+            "ref.csv",
+            "--out",
+            "run",
+        ],
     ];
     for args in cases {
         let before = snapshot(d);
@@ -242,7 +313,10 @@ fn a_full_stdout_writes_nothing() {
             .unwrap();
         let e = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(1), "{args:?}: {e}");
-        assert!(e.contains("<stdout>") && !e.contains("milc: wrote"), "{args:?}: {e}");
+        assert!(
+            e.contains("<stdout>") && !e.contains("milc: wrote"),
+            "{args:?}: {e}"
+        );
         assert_eq!(snapshot(d), before, "{args:?}");
     }
     let o = milc_cmd()
@@ -250,8 +324,15 @@ fn a_full_stdout_writes_nothing() {
         .args(["learn", "trial_00.csv", "-c", "axis.toml"])
         .output()
         .unwrap();
-    let first = String::from_utf8_lossy(&o.stdout).lines().next().unwrap_or("").to_string();
-    assert!(first.contains("ff_01.csv") && !first.contains("wrote"), "{first}");
+    let first = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .next()
+        .unwrap_or("")
+        .to_string();
+    assert!(
+        first.contains("ff_01.csv") && !first.contains("wrote"),
+        "{first}"
+    );
 }
 
 /// Item 16 (first part): --help and --version that cannot be printed are
@@ -280,9 +361,20 @@ fn trial_names_in_any_case_are_recorded_trials() {
     let d = dir.path();
     std::fs::copy(d.join("trial_00.csv"), d.join("TRIAL_05.csv")).unwrap();
     for out in ["TRIAL_05.csv", "Trial_06.csv"] {
-        let args = ["export", "ff_00.csv", "--to", "halstreamer", "--out", out, "--overwrite"];
+        let args = [
+            "export",
+            "ff_00.csv",
+            "--to",
+            "halstreamer",
+            "--out",
+            out,
+            "--overwrite",
+        ];
         let e = expect(d, &args, 2, out);
-        assert!(e.contains(out) && e.contains("recorded trial"), "{out}: {e}");
+        assert!(
+            e.contains(out) && e.contains("recorded trial"),
+            "{out}: {e}"
+        );
     }
 }
 
@@ -308,15 +400,30 @@ fn huge_excitations_are_refused_before_allocation() {
         // Fits in memory (4e6 samples), but 2e5 lines x 4e6 samples of cosines is hours.
         ("multisine", "1000", "1", "--f-min"),
     ] {
-        let args = [&base[..], &[kind, "--period-s", period, "--periods", periods][..]].concat();
+        let args = [
+            &base[..],
+            &[kind, "--period-s", period, "--periods", periods][..],
+        ]
+        .concat();
         let e = expect(d, &args, 2, &format!("{kind} {period} {periods}"));
         assert!(e.contains(names), "{kind} {period} {periods}: {e}");
     }
     // A record from a trial's feedforward with a huge period: refused too.
     let e = expect(
         d,
-        &["simulate", "-c", "axis.toml", "--ff", "ff_00.csv", "--out", "trial_00x.csv",
-          "--excite", "prbs", "--period-s", "1e300"],
+        &[
+            "simulate",
+            "-c",
+            "axis.toml",
+            "--ff",
+            "ff_00.csv",
+            "--out",
+            "trial_00x.csv",
+            "--excite",
+            "prbs",
+            "--period-s",
+            "1e300",
+        ],
         2,
         "with --ff",
     );
@@ -335,16 +442,30 @@ fn an_unstable_pz_is_refused_by_name() {
     let text = std::fs::read_to_string(d.join("axis.toml")).unwrap();
     let (head, rest) = text.split_once("[plant]").unwrap();
     let tail = &rest[rest.find("[learning]").unwrap()..];
-    for (name, den, code) in [("bad.toml", "[1.0, 8.0]", 2), ("good.toml", "[1.0, -0.5]", 0)] {
+    for (name, den, code) in [
+        ("bad.toml", "[1.0, 8.0]", 2),
+        ("good.toml", "[1.0, -0.5]", 0),
+    ] {
         let cfg = format!(
             "{head}[plant]\nkind = \"transfer_functions\"\npx = {{ num = [0,0,0,0,0,0,1e-3], den = [1,0,0,0,0,0,-0.5] }}\npz = {{ num = [0.1, 0.1], den = {den} }}\n\n{tail}"
         );
         std::fs::write(d.join(name), cfg).unwrap();
         let e = expect(d, &["build-model", "-c", name], code, name);
         if code == 2 {
-            assert!(e.contains("P_z") && e.contains("unstable") && e.contains("8.0000"), "{e}");
-            let e = expect(d, &["init", "-c", name, "--reference", "ref.csv", "--out", "run"], 2, "init");
-            assert!(e.contains("P_z") && e.contains("unstable") && !e.contains("NaN"), "{e}");
+            assert!(
+                e.contains("P_z") && e.contains("unstable") && e.contains("8.0000"),
+                "{e}"
+            );
+            let e = expect(
+                d,
+                &["init", "-c", name, "--reference", "ref.csv", "--out", "run"],
+                2,
+                "init",
+            );
+            assert!(
+                e.contains("P_z") && e.contains("unstable") && !e.contains("NaN"),
+                "{e}"
+            );
         }
     }
 }
@@ -364,14 +485,51 @@ fn exports_are_sized_before_they_are_made() {
     std::fs::write(d.join("slow.csv"), slow.to_csv()).unwrap();
     let e = expect(
         d,
-        &["export", "slow.csv", "--to", "halstreamer", "--out", "x.hal", "--rate", "1000000"],
+        &[
+            "export",
+            "slow.csv",
+            "--to",
+            "halstreamer",
+            "--out",
+            "x.hal",
+            "--rate",
+            "1000000",
+        ],
         2,
         "huge",
     );
     assert!(e.contains("--rate") && e.contains("GiB"), "{e}");
-    expect(d, &["export", "ff_00.csv", "--to", "halstreamer", "--out", "x.hal", "--rate", "1000000"], 0, "small");
+    expect(
+        d,
+        &[
+            "export",
+            "ff_00.csv",
+            "--to",
+            "halstreamer",
+            "--out",
+            "x.hal",
+            "--rate",
+            "1000000",
+        ],
+        0,
+        "small",
+    );
     // NaN is no rate.
-    let e = expect(d, &["export", "ff_00.csv", "--to", "halstreamer", "--out", "y.hal", "--rate", "NaN"], 2, "NaN");
+    let e = expect(
+        d,
+        &[
+            "export",
+            "ff_00.csv",
+            "--to",
+            "halstreamer",
+            "--out",
+            "y.hal",
+            "--rate",
+            "NaN",
+        ],
+        2,
+        "NaN",
+    );
     assert!(e.contains("--rate"), "{e}");
 }
 
@@ -429,14 +587,42 @@ fn counts_beyond_64_bits_are_refused() {
     for counts in ["r=1e-20", "r=1e-300"] {
         let e = expect(
             d,
-            &["export", "ff_00.csv", "--to", "table", "--columns", "k,r,u", "--counts", counts, "--out", "c.tab"],
+            &[
+                "export",
+                "ff_00.csv",
+                "--to",
+                "table",
+                "--columns",
+                "k,r,u",
+                "--counts",
+                counts,
+                "--out",
+                "c.tab",
+            ],
             2,
             counts,
         );
-        assert!(e.contains("--counts") && e.contains("64-bit"), "{counts}: {e}");
+        assert!(
+            e.contains("--counts") && e.contains("64-bit"),
+            "{counts}: {e}"
+        );
     }
     // A sane count still works and rounds to within half a count.
-    expect(d, &["export", "ff_00.csv", "--to", "table", "--counts", "r=1e-4", "--out", "c.tab"], 0, "ok");
+    expect(
+        d,
+        &[
+            "export",
+            "ff_00.csv",
+            "--to",
+            "table",
+            "--counts",
+            "r=1e-4",
+            "--out",
+            "c.tab",
+        ],
+        0,
+        "ok",
+    );
 }
 
 /// Item 14: a delimiter that can occur in a number or is more than one
@@ -448,18 +634,51 @@ fn delimiters_that_cannot_split_rows_are_refused() {
     for delim in ["1", ".", "-", "ab", "e", "+"] {
         let e = expect(
             d,
-            &["export", "ff_00.csv", "--to", "table", "--delimiter", delim, "--out", "d.tab"],
+            &[
+                "export",
+                "ff_00.csv",
+                "--to",
+                "table",
+                "--delimiter",
+                delim,
+                "--out",
+                "d.tab",
+            ],
             2,
             delim,
         );
         assert!(e.contains("--delimiter"), "{delim}: {e}");
     }
     for delim in [";", "tab", "space", "|"] {
-        expect(d, &["export", "ff_00.csv", "--to", "table", "--delimiter", delim, "--out", "d.tab", "--overwrite"], 0, delim);
+        expect(
+            d,
+            &[
+                "export",
+                "ff_00.csv",
+                "--to",
+                "table",
+                "--delimiter",
+                delim,
+                "--out",
+                "d.tab",
+                "--overwrite",
+            ],
+            0,
+            delim,
+        );
     }
     let e = expect(
         d,
-        &["export", "ff_00.csv", "--to", "table", "--scale", "r=1e-3,r=1", "--out", "s.tab"],
+        &[
+            "export",
+            "ff_00.csv",
+            "--to",
+            "table",
+            "--scale",
+            "r=1e-3,r=1",
+            "--out",
+            "s.tab",
+        ],
         2,
         "scale twice",
     );
@@ -477,8 +696,16 @@ fn absurd_sidecar_figures_are_refused() {
     for bad in [-5.0, 1e308] {
         v["predicted"]["rms_e_z_um"] = serde_json::json!(bad);
         std::fs::write(d.join("ff_01.json"), v.to_string()).unwrap();
-        let e = expect(d, &["learn", "trial_01.csv", "-c", "axis.toml"], 2, "sidecar");
-        assert!(e.contains("ff_01.json") && e.contains("predicted.rms_e_z_um"), "{bad}: {e}");
+        let e = expect(
+            d,
+            &["learn", "trial_01.csv", "-c", "axis.toml"],
+            2,
+            "sidecar",
+        );
+        assert!(
+            e.contains("ff_01.json") && e.contains("predicted.rms_e_z_um"),
+            "{bad}: {e}"
+        );
     }
 }
 
@@ -501,8 +728,51 @@ fn identify_names_a_dead_column_and_its_period() {
         out.push(cells.join(","));
     }
     std::fs::write(d.join("dead.csv"), out.join("\n") + "\n").unwrap();
-    let e = expect(d, &["identify", "dead.csv", "-c", "axis.toml", "--out", "p.toml"], 2, "dead y_t");
+    let e = expect(
+        d,
+        &["identify", "dead.csv", "-c", "axis.toml", "--out", "p.toml"],
+        2,
+        "dead y_t",
+    );
     assert!(e.contains("dead.csv") && e.contains("(y_t)"), "{e}");
-    let e = expect(d, &["identify", "rec.csv", "-c", "axis.toml", "--period-s", "1e300"], 2, "period");
-    assert!(e.contains("--period-s 1e300") && !e.contains("18446744073709551615"), "{e}");
+    let e = expect(
+        d,
+        &[
+            "identify",
+            "rec.csv",
+            "-c",
+            "axis.toml",
+            "--period-s",
+            "1e300",
+        ],
+        2,
+        "period",
+    );
+    assert!(
+        e.contains("--period-s 1e300") && !e.contains("18446744073709551615"),
+        "{e}"
+    );
+}
+
+/// Item 10 (identify's side): a fitted [plant] whose P_z is unstable is
+/// refused before it is written, naming --orders; a stable one passes.
+#[test]
+fn identify_refuses_to_write_an_unstable_pz() {
+    use milc::plant::{PlantConfig, TfConfig};
+    let plant = |den: Vec<f64>| PlantConfig::TransferFunctions {
+        px: TfConfig {
+            num: vec![0.0, 1e-3],
+            den: vec![1.0, -0.5],
+        },
+        pz: TfConfig {
+            num: vec![0.1, 0.1],
+            den,
+        },
+    };
+    // Pole at -7.996, as the 5/6 fit: |p| well above 1.
+    let e = milc::ident::check_fitted_pz(&plant(vec![1.0, 7.996]), 2.5e-4).unwrap_err();
+    let msg = e.to_string();
+    assert!(msg.contains("--orders") && msg.contains("7.996"), "{msg}");
+    assert_eq!(e.exit_code(), 2);
+    milc::ident::check_fitted_pz(&plant(vec![1.0, -0.5]), 2.5e-4).unwrap();
 }

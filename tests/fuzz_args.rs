@@ -72,7 +72,11 @@ fn kind() -> impl Strategy<Value = ExcitationKind> {
 /// 64 samples at 4 kHz, positions of up to 10 mm, velocities of 100 mm/s.
 fn small_ff() -> Feedforward {
     let n = 64;
-    let s = |a: f64| (0..n).map(|k| a * (k as f64 * 0.1).sin()).collect::<Vec<_>>();
+    let s = |a: f64| {
+        (0..n)
+            .map(|k| a * (k as f64 * 0.1).sin())
+            .collect::<Vec<_>>()
+    };
     Feedforward {
         ts: 2.5e-4,
         r_d: s(10.0),

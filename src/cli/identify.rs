@@ -161,6 +161,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     };
     let id = ident::identify(&rec, &opts)
         .with_context(|| format!("identifying {}", a.record.display()))?;
+    if a.out.is_some() {
+        ident::check_fitted_pz(&id.plant, rec.ts)?;
+    }
     let units = if cfg.is_some() {
         ident::RecordUnits::Machine
     } else {

@@ -61,7 +61,10 @@ pub fn run() -> anyhow::Result<()> {
                 (false, Ok(())) => 0,
                 (false, Err(ref p)) if p.kind() == std::io::ErrorKind::BrokenPipe => 0,
                 (false, Err(p)) => {
-                    let _ = writeln!(std::io::stderr(), "milc: error: <stdout>: cannot print ({p})");
+                    let _ = writeln!(
+                        std::io::stderr(),
+                        "milc: error: <stdout>: cannot print ({p})"
+                    );
                     1
                 }
             };

@@ -529,6 +529,25 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
     })
 }
 
+/// A fitted `[plant]` whose `P_z` is unstable is refused before it is
+/// written (issue 23: `--orders 5/6,5/6` once wrote a pole at -8, which
+/// build-model then hung on): a table that follows the motor through a
+/// spring is stable, so the fit is over-parameterised.
+pub fn check_fitted_pz(plant: &PlantConfig, ts: f64) -> Result<()> {
+    if let PlantConfig::TransferFunctions { pz, .. } = plant {
+        let tf = TransferFunction::new(pz.num.clone(), pz.den.clone(), Some(ts))?;
+        let radius = tf.to_ss()?.spectral_radius();
+        if !(radius < 1.0) {
+            return Err(Error::Usage(format!(
+                "--orders: the fitted P_z (motor -> table) is unstable, its largest pole has |p| = {radius:.6} (>= 1); \
+                 no axis has such a table path and build-model, init and learn refuse it: fit lower orders for P_z \
+                 (e.g. --orders 2/2,2/2) or --model two-mass"
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// The `[plant]` section as TOML text, ready to paste into an axis config.
 pub fn plant_toml(plant: &PlantConfig) -> Result<String> {
     #[derive(Serialize)]

@@ -60,14 +60,16 @@ fn field_kib(text: &str, name: &str) -> Option<f64> {
 
 /// `RLIMIT_AS` (soft) minus this process's virtual size; infinite when unlimited.
 fn rlimit_room() -> f64 {
-    let limit = std::fs::read_to_string("/proc/self/limits").ok().and_then(|t| {
-        let l = t.lines().find(|l| l.starts_with("Max address space"))?;
-        l["Max address space".len()..]
-            .split_whitespace()
-            .next()?
-            .parse::<f64>()
-            .ok()
-    });
+    let limit = std::fs::read_to_string("/proc/self/limits")
+        .ok()
+        .and_then(|t| {
+            let l = t.lines().find(|l| l.starts_with("Max address space"))?;
+            l["Max address space".len()..]
+                .split_whitespace()
+                .next()?
+                .parse::<f64>()
+                .ok()
+        });
     let Some(limit) = limit else {
         return f64::INFINITY;
     };
@@ -81,11 +83,13 @@ fn rlimit_room() -> f64 {
 /// The cgroup (v2, else v1) memory limit minus its usage; infinite when none.
 fn cgroup_room() -> f64 {
     let read = |p: &str| -> Option<f64> { std::fs::read_to_string(p).ok()?.trim().parse().ok() };
-    let own = std::fs::read_to_string("/proc/self/cgroup").ok().and_then(|t| {
-        t.lines()
-            .find_map(|l| l.strip_prefix("0::"))
-            .map(|p| p.trim().to_string())
-    });
+    let own = std::fs::read_to_string("/proc/self/cgroup")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find_map(|l| l.strip_prefix("0::"))
+                .map(|p| p.trim().to_string())
+        });
     let mut candidates = vec![];
     if let Some(p) = own {
         candidates.push(format!("/sys/fs/cgroup{}", p.trim_end_matches('/')));

@@ -144,7 +144,9 @@ impl Layout {
         let mut chars = self.delimiter.chars();
         let ok = match (chars.next(), chars.next()) {
             (Some(c), None) => {
-                !(c.is_ascii_alphanumeric() || "+-.\"\n\r".contains(c) || (c.is_control() && c != '\t'))
+                !(c.is_ascii_alphanumeric()
+                    || "+-.\"\n\r".contains(c)
+                    || (c.is_control() && c != '\t'))
             }
             _ => false,
         };

@@ -85,10 +85,13 @@ impl ExcitationSpec {
                 gib(avail)
             )));
         }
-        let lines = ((self.f_max_hz.min(fs / 2.0) - self.f_min_hz.max(0.0)) * self.period_s).max(1.0);
+        let lines =
+            ((self.f_max_hz.min(fs / 2.0) - self.f_min_hz.max(0.0)) * self.period_s).max(1.0);
         let terms = lines * np;
-        if matches!(self.kind, ExcitationKind::Multisine | ExcitationKind::OddOdd)
-            && terms > MAX_MULTISINE_TERMS
+        if matches!(
+            self.kind,
+            ExcitationKind::Multisine | ExcitationKind::OddOdd
+        ) && terms > MAX_MULTISINE_TERMS
         {
             return Err(Error::Usage(format!(
                 "--period-s {}: a multisine of about {lines:.0} lines over {np:.0} samples per period is {terms:.1e}                  cosine terms (about {}); shorten --period-s or narrow --f-min..--f-max",
