@@ -168,7 +168,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let frf = match &a.frf {
         Some(_) => Some(ident::frf_file::frf_csv(
             &ident::frf_file::MeasuredFrf::from_record_with_config(
-                &rec,
+                &id.record,
                 &id.frfs,
                 cfg.as_ref().zip(a.config.as_deref()),
             )?,

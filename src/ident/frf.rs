@@ -432,6 +432,26 @@ fn ratio_estimate(
     (val, coh, sd, se)
 }
 
+/// The period the averaging uses, samples: `opts.period` (checked against
+/// the record), else detected from `x` (or `tau`); `None` for Welch.
+pub fn resolve_period(rec: &Record, opts: &FrfOptions) -> Result<Option<usize>> {
+    let n = rec.len();
+    if opts.welch_segment.is_some() {
+        return Ok(None);
+    }
+    Ok(match opts.period {
+        Some(p) => {
+            if p < 8 || 2 * p > n {
+                return Err(Error::Usage(format!(
+                    "--period {p}: need 8 <= period and at least two whole periods in the {n} samples"
+                )));
+            }
+            Some(p)
+        }
+        None => detect_period(rec.x.as_deref().unwrap_or(&rec.tau)),
+    })
+}
+
 /// Estimate `P_x` and `P_z` from a record (see the module doc).
 pub fn estimate(rec: &Record, opts: &FrfOptions) -> Result<FrfSet> {
     let n = rec.len();
@@ -451,21 +471,7 @@ pub fn estimate(rec: &Record, opts: &FrfOptions) -> Result<FrfSet> {
         (Some(x), false) => (Reference::Excitation, x),
         _ => (Reference::Input, &rec.tau),
     };
-    let period = if opts.welch_segment.is_some() {
-        None
-    } else {
-        match opts.period {
-            Some(p) => {
-                if p < 8 || 2 * p > n {
-                    return Err(Error::Usage(format!(
-                        "--period {p}: need 8 <= period and at least two whole periods in the {n} samples"
-                    )));
-                }
-                Some(p)
-            }
-            None => detect_period(rec.x.as_deref().unwrap_or(&rec.tau)),
-        }
-    };
+    let period = resolve_period(rec, opts)?;
     let mut planner = RealFftPlanner::<f64>::new();
     let (len, starts, window, averaging) = match period {
         Some(p) => {

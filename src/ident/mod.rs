@@ -10,6 +10,7 @@
 //! section (a [`PlantConfig`], which `build-model` reads as it is), the
 //! modes, the fit errors and warnings.
 
+pub mod drift;
 pub mod fit;
 pub mod floor;
 pub mod frf;
@@ -157,6 +158,9 @@ impl Default for IdentOptions {
 /// Everything `milc identify` reports.
 #[derive(Debug, Clone)]
 pub struct Identification {
+    /// The record as analysed: each signal's drift over the periods used
+    /// taken out ([`drift::remove`]; as read for Welch averaging).
+    pub record: Record,
     pub frfs: FrfSet,
     /// The fitted plant, as the config's `[plant]` section.
     pub plant: PlantConfig,
@@ -325,7 +329,18 @@ fn quiet_lines(
 
 /// Estimate the FRFs, fit the model, collect the modes and warnings.
 pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
-    let frfs = frf::estimate(rec, &opts.frf)?;
+    // Drift and slow transients out first (a periodic record), so that the
+    // FRF, the noise and the floor all see the same signals.
+    let mut frf_opts = opts.frf.clone();
+    let cleaned = match frf::resolve_period(rec, &opts.frf)? {
+        Some(p) if rec.len() >= 2 * p && rec.y_m.len() == rec.len() && rec.y_t.len() == rec.len() => {
+            frf_opts.period = Some(p);
+            drift::remove(rec, p, rec.len() / p - 1)
+        }
+        _ => rec.clone(),
+    };
+    let rec = &cleaned;
+    let frfs = frf::estimate(rec, &frf_opts)?;
     let ts = frfs.ts;
     let mut warnings = Vec::new();
     if frfs.reference == Reference::Input {
@@ -511,6 +526,7 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
         }
     }
     Ok(Identification {
+        record: cleaned,
         fit_lines: (fit_px.len(), fit_pz.len()),
         frfs,
         plant,

@@ -60,6 +60,15 @@
 //! [simulation.lead_error]
 //! growth_per_trial = 0.02 # trial j plays (1 + j growth) times the lead error (a warming screw)
 //! ```
+//!
+//! An open-loop identification run (a stage driven by its force command
+//! alone, as a lab identifies it before any loop is tuned), off by default:
+//!
+//! ```toml
+//! [simulation]
+//! open_loop = true      # the cascade is off: the force is the excitation (+ force_offset)
+//! force_offset = 0.002  # a constant force-command offset, cmd (an amplifier's offset): the stage drifts
+//! ```
 
 use std::path::Path;
 
@@ -88,6 +97,16 @@ pub struct SimulationConfig {
     /// acts on the axis over `[(k+d) Ts, (k+d+1) Ts)`. A delay the learning
     /// model lacks turns its phase by `-d w Ts`.
     pub delay_samples: usize,
+    /// The cascade switched off: the force command is the excitation
+    /// `x` plus [`SimulationConfig::force_offset`] (no position or
+    /// velocity loop, no friction feedforward). Open loop, nothing holds
+    /// the axis: a force offset or friction makes it drift.
+    pub open_loop: bool,
+    /// A constant added to the force command, cmd: the offset of an
+    /// amplifier or a DAC. In closed loop the velocity integrator takes
+    /// it out; in open loop it accelerates the axis until viscous friction
+    /// balances it (a drift of `force_offset / (c_M + c_T)` mm/s).
+    pub force_offset: f64,
     /// A mode the two-mass model lacks (absent: none).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub extra_mode: Option<ExtraMode>,
@@ -199,6 +218,8 @@ impl Default for SimulationConfig {
             substeps: 8,
             ideal: false,
             delay_samples: 0,
+            open_loop: false,
+            force_offset: 0.0,
             extra_mode: None,
             mismatch: Mismatch::default(),
             friction: Friction::default(),
@@ -305,6 +326,8 @@ impl SimulationConfig {
             substeps: 8,
             ideal: true,
             delay_samples: 0,
+            open_loop: false,
+            force_offset: 0.0,
             extra_mode: None,
             mismatch: Mismatch::NONE,
             friction: Friction {
@@ -372,6 +395,8 @@ impl SimulationConfig {
             SimulationConfig {
                 seed: sim.seed,
                 substeps: sim.substeps,
+                open_loop: sim.open_loop,
+                force_offset: sim.force_offset,
                 ..SimulationConfig::ideal()
             }
         } else {
@@ -465,6 +490,13 @@ impl SimulationConfig {
                 ),
             ));
         }
+        if !self.force_offset.is_finite() {
+            return Err(Error::config(
+                path,
+                "simulation.force_offset",
+                format!("must be a finite number, cmd, found {}", self.force_offset),
+            ));
+        }
         if self.delay_samples > 1000 {
             return Err(Error::config(
                 path,
@@ -538,6 +570,8 @@ fn check_keys(t: &toml::Table, path: &Path) -> Result<()> {
         "substeps",
         "ideal",
         "delay_samples",
+        "open_loop",
+        "force_offset",
         "extra_mode",
         "mismatch",
         "friction",

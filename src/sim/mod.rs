@@ -351,15 +351,21 @@ impl Simulator {
             }
             let ym = Self::quantise(ym, enc.motor);
             let yt = Self::quantise(yt, enc.table);
-            // 2.-5. the cascade
-            let uc = kpp * (r[k] - ym);
-            let vc = uc + u[k];
-            let v = (ym - prev_ym) / ts;
-            prev_ym = ym;
-            let ev = vc - v;
-            let mut force = kvp * ev + kvi * (xi + ts * ev);
-            xi += ts * ev;
-            if fr.feedforward > 0.0 {
+            // 2.-5. the cascade (off in open loop: the force is the excitation)
+            let (uc, mut force) = if self.sim.open_loop {
+                (0.0, 0.0)
+            } else {
+                let uc = kpp * (r[k] - ym);
+                let vc = uc + u[k];
+                let v = (ym - prev_ym) / ts;
+                prev_ym = ym;
+                let ev = vc - v;
+                let f = kvp * ev + kvi * (xi + ts * ev);
+                xi += ts * ev;
+                (uc, f)
+            };
+            force += self.sim.force_offset;
+            if fr.feedforward > 0.0 && !self.sim.open_loop {
                 // Look-up table on the reference velocity (central difference).
                 let vr = (r[(k + 1).min(n - 1)] - r[k.saturating_sub(1)]) / (2.0 * ts);
                 force += fr.feedforward
