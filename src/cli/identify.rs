@@ -79,6 +79,10 @@ pub struct Args {
     /// Fit no pure delay of P_x (by default one is fitted and reported).
     #[arg(long)]
     pub no_delay: bool,
+    /// Print and write the [plant] section even when the fit does not
+    /// explain the lines (by default it is then commented out).
+    #[arg(long)]
+    pub force_plant: bool,
 }
 
 /// `(nb, na)` of `P_x` and of `P_z`.
@@ -153,14 +157,26 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     } else {
         ident::RecordUnits::AsRecorded
     };
-    let mut toml_text = format!(
-        "{}\n{}",
-        units.plant_header(&a.record.display().to_string()),
-        ident::plant_toml(&id.plant)?
-    );
-    if !toml_text.ends_with('\n') {
-        toml_text.push('\n');
+    let mut section = ident::plant_toml(&id.plant)?;
+    if !section.ends_with('\n') {
+        section.push('\n');
     }
+    let header = units.plant_header(&a.record.display().to_string());
+    let toml_text = if id.plant_offered {
+        format!("{header}\n{section}")
+    } else if a.force_plant {
+        format!(
+            "{header}\n# written with --force-plant although the fit does not explain the lines: {}\n{section}",
+            id.not_offered.join("; ")
+        )
+    } else {
+        // Commented out: nobody learns with a wrong model by copy-paste.
+        let commented: String = section.lines().map(|l| format!("# {l}\n")).collect();
+        format!(
+            "# NOT offered for pasting: the fit does not explain the lines ({}); `milc identify --force-plant` writes it\n{commented}",
+            id.not_offered.join("; ")
+        )
+    };
     let svg = match &a.plot {
         Some(_) => Some(ident::plot::bode_svg(&id, units)?),
         None => None,
@@ -331,6 +347,23 @@ fn text_report(
         } else {
             ""
         }
+    );
+    let hz = |v: &[f64]| {
+        if v.is_empty() {
+            "none".to_string()
+        } else {
+            v.iter()
+                .map(|f| format!("{f:.2}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        }
+    };
+    let _ = writeln!(
+        s,
+        "line grid   P_x peaks {} Hz, dips {} Hz; P_z peaks {} Hz (|P_x| w and |P_z| on the lines, most prominent first)",
+        hz(&id.grid.px_peaks_hz),
+        hz(&id.grid.px_dips_hz),
+        hz(&id.grid.pz_peaks_hz)
     );
     if id.unmodelled.is_empty() {
         let _ = writeln!(s, "unmodelled  none found in the residuals");

@@ -53,6 +53,17 @@ pub struct FitError {
 }
 
 impl FitError {
+    /// Above [`super::POOR_FIT`]: the SNR-weighted error, or the plain one
+    /// where no coherence was estimated (what the "poor fit" warning says).
+    pub fn poor(&self) -> bool {
+        let v = if self.rel_rms_coh.is_nan() {
+            self.rel_rms
+        } else {
+            self.rel_rms_coh
+        };
+        v.is_nan() || v > super::POOR_FIT
+    }
+
     /// Compare a measured FRF with model values at its lines.
     pub fn new(meas: &Frf, model: &[Complex<f64>]) -> Self {
         let n = meas.len().max(1) as f64;
@@ -265,6 +276,97 @@ pub fn frf_peaks(px: &Frf) -> Option<(f64, f64)> {
     Some((fa, fr))
 }
 
+/// Peaks and dips the measured lines themselves show, before any model:
+/// what `identify` reports when no two-mass fit explains them, and where
+/// the fit's further starts come from.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct LineGrid {
+    /// Local maxima of `|P_x| w` (the rigid body's `1/(M s)` taken out),
+    /// Hz, the most prominent first.
+    pub px_peaks_hz: Vec<f64>,
+    /// Local minima of `|P_x| w`, Hz, the most prominent first.
+    pub px_dips_hz: Vec<f64>,
+    /// Local maxima of `|P_z|`, Hz, the most prominent first.
+    pub pz_peaks_hz: Vec<f64>,
+}
+
+/// At most this many extrema of each kind are kept.
+const GRID_EXTREMA: usize = 3;
+/// An extremum counts when it stands out by this much (natural log of the
+/// magnitude: 0.23 = 2 dB) from the lowest (highest) line between it and
+/// the next more extreme line on either side (its topographic
+/// prominence): a two-mass resonance of damping 0.1 stands out by ~14 dB,
+/// the scatter of lines of coherence 0.5 over 3 periods by ~1 dB.
+const GRID_PROMINENCE: f64 = 0.23;
+
+/// The line frequencies of the most prominent local maxima of `g`.
+fn prominent_maxima(freq: &[f64], g: &[f64]) -> Vec<f64> {
+    let n = g.len();
+    let mut found: Vec<(f64, f64)> = Vec::new();
+    for i in 1..n.saturating_sub(1) {
+        if !(g[i] > g[i - 1] && g[i] >= g[i + 1]) {
+            continue;
+        }
+        // Walk out to the next higher line on each side; the base is the
+        // higher of the two minima on the way (or the end of the band).
+        let side = |it: &mut dyn Iterator<Item = usize>| {
+            let mut lo = g[i];
+            for j in it {
+                if g[j] > g[i] {
+                    return lo;
+                }
+                lo = lo.min(g[j]);
+            }
+            lo
+        };
+        let left = side(&mut (0..i).rev());
+        let right = side(&mut (i + 1..n));
+        let prom = g[i] - left.max(right);
+        if prom >= GRID_PROMINENCE {
+            let x = interp(freq, parabolic_peak(g, i));
+            found.push((prom, x));
+        }
+    }
+    found.sort_by(|a, b| b.0.total_cmp(&a.0));
+    found.into_iter().take(GRID_EXTREMA).map(|p| p.1).collect()
+}
+
+/// The line grid's peaks and dips (see [`LineGrid`]).
+pub fn line_grid(px: &Frf, pz: &Frf) -> LineGrid {
+    let gx: Vec<f64> = px
+        .value
+        .iter()
+        .zip(&px.freq_hz)
+        .map(|(v, f)| (v.norm() * f).ln())
+        .collect();
+    let neg: Vec<f64> = gx.iter().map(|v| -v).collect();
+    let gz: Vec<f64> = pz.value.iter().map(|v| v.norm().ln()).collect();
+    LineGrid {
+        px_peaks_hz: prominent_maxima(&px.freq_hz, &gx),
+        px_dips_hz: prominent_maxima(&px.freq_hz, &neg),
+        pz_peaks_hz: prominent_maxima(&pz.freq_hz, &gz),
+    }
+}
+
+/// Further `(antiresonance, resonance)` pairs to start the two-mass fit
+/// from, read off the line grid: `P_z`'s peak (the table mode, which is
+/// `P_x`'s antiresonance) with the `P_x` peaks above it, then `P_x`'s
+/// dips with the peaks above them. A friction-damped low band can put
+/// the lowest `|P_x| w` below the antiresonance's dip, and a noisy line
+/// can be the global maximum: the first start, from the global extrema,
+/// then fails where these do not.
+pub fn grid_pairs(grid: &LineGrid) -> Vec<(f64, f64)> {
+    let mut out: Vec<(f64, f64)> = Vec::new();
+    for &fa in grid.pz_peaks_hz.iter().chain(&grid.px_dips_hz) {
+        for &fr in &grid.px_peaks_hz {
+            if fr > fa * 1.01 && !out.iter().any(|&(a, r)| (a / fa - 1.0).abs() < 0.01 && (r / fr - 1.0).abs() < 0.01) {
+                out.push((fa, fr));
+            }
+        }
+    }
+    out
+}
+
 /// A start for the two-mass fit from the measured FRFs (eq. 10):
 /// `w_a^2 = k_s / m_T`, `w_r^2 / w_a^2 = M / m_M` with `M = m_M + m_T`
 /// the total mass, read from `|P_x|` away from the modes against the
@@ -276,6 +378,11 @@ pub fn initial_two_mass(px: &Frf, ts: f64) -> Result<TwoMassParams> {
     let (fa, fr) = frf_peaks(px).ok_or_else(|| {
         Error::Numeric("P_x shows no resonance above an antiresonance in the excited band".into())
     })?;
+    two_mass_start(px, ts, fa, fr)
+}
+
+/// [`initial_two_mass`] from a given antiresonance `fa` and resonance `fr`, Hz.
+pub fn two_mass_start(px: &Frf, ts: f64, fa: f64, fr: f64) -> Result<TwoMassParams> {
     if !(fa > 0.0 && fr > fa) {
         return Err(Error::Numeric(format!(
             "P_x: antiresonance {fa:.1} Hz not below resonance {fr:.1} Hz: not a two-mass plant (try --model tf)"
@@ -303,8 +410,9 @@ pub fn initial_two_mass(px: &Frf, ts: f64) -> Result<TwoMassParams> {
         .zip(&px.freq_hz)
         .map(|(v, f)| v.norm() * f)
         .collect();
+    // The line nearest the resonance (the global maximum for the first start).
     let ir = (0..g.len())
-        .max_by(|&a, &b| g[a].total_cmp(&g[b]))
+        .min_by(|&a, &b| (px.freq_hz[a] - fr).abs().total_cmp(&(px.freq_hz[b] - fr).abs()))
         .unwrap_or(0);
     let half = g[ir] / std::f64::consts::SQRT_2;
     let lo = (0..ir).rev().find(|&i| g[i] < half).map(|i| px.freq_hz[i]);
@@ -557,11 +665,84 @@ pub fn fit_two_mass_delay(px: &Frf, pz: &Frf, ts: f64, fit_delay: bool) -> Resul
     } else {
         (0, initial_two_mass(px, ts)?)
     };
+    let variants = [(1.0, 1.0), (1.0 / 3.0, 1.0), (3.0, 1.0), (1.0, 0.1)];
+    let mut best = run_lm(px, pz, ts, &start, d0, fit_delay, &variants);
+    let mut start_used = start;
+    // Several starts when the first does not fit: the line grid's own
+    // peaks and dips (P_z's peak is the antiresonance), judged by the same
+    // weighted cost.
+    let poor = |b: &Option<LmBest>| {
+        b.as_ref().is_none_or(|b| {
+            let (ex, ez) = lm_errors(px, pz, ts, b);
+            [ex, ez].iter().any(|e| e.poor())
+        })
+    };
+    if poor(&best) {
+        for (fa, fr) in grid_pairs(&line_grid(px, pz)) {
+            let Ok(s) = two_mass_start(px, ts, fa, fr) else {
+                continue;
+            };
+            let b = run_lm(px, pz, ts, &s, d0, fit_delay, &variants[..2]);
+            if let Some(b) = b {
+                if best.as_ref().is_none_or(|x| b.0 < x.0) {
+                    best = Some(b);
+                    start_used = s;
+                }
+            }
+        }
+    }
+    let start = start_used;
+    let (cost, theta, evaluations, lo, hi) = best
+        .ok_or_else(|| Error::Numeric("two-mass fit: the optimiser found no finite cost".into()))?;
     let (omega_px, omega_pz) = (px.omega_rad_s(), pz.omega_rad_s());
-    #[allow(clippy::type_complexity)]
-    let mut best: Option<(f64, DVector<f64>, usize, DVector<f64>, DVector<f64>)> = None;
-    for (zs, cs) in [(1.0, 1.0), (1.0 / 3.0, 1.0), (3.0, 1.0), (1.0, 0.1)] {
-        let mut s = start;
+    let params = from_theta(&theta);
+    let delay_s = delay_of(&theta) * ts;
+    // Within 1e-3 (in log units: 0.1 %) of the box: the optimiser pressed on it.
+    let at_bound = (0..theta.len())
+        .filter_map(|i| {
+            let tol = 1e-3;
+            if theta[i] <= lo[i] + tol {
+                Some((PARAM_NAMES[i], Bound::Lower))
+            } else if theta[i] >= hi[i] - tol {
+                Some((PARAM_NAMES[i], Bound::Upper))
+            } else {
+                None
+            }
+        })
+        .collect();
+    let (mut a, b) = two_mass_frf_at(&params, ts, &omega_px, &omega_pz)?;
+    delayed(&mut a, &omega_px, delay_s);
+    Ok(TwoMassFit {
+        params,
+        start,
+        px_error: FitError::new(px, &a),
+        pz_error: FitError::new(pz, &b),
+        delay_s,
+        at_bound,
+        cost,
+        evaluations,
+    })
+}
+
+/// The optimiser's best: cost, `theta`, evaluations, box.
+type LmBest = (f64, DVector<f64>, usize, DVector<f64>, DVector<f64>);
+
+/// Levenberg–Marquardt from `start` (and the damping `variants` of it:
+/// factors on `c_s` and on `c_motor`, `c_table`), the delay from `d0`
+/// samples when fitted; the lowest finite cost.
+fn run_lm(
+    px: &Frf,
+    pz: &Frf,
+    ts: f64,
+    start: &TwoMassParams,
+    d0: i32,
+    fit_delay: bool,
+    variants: &[(f64, f64)],
+) -> Option<LmBest> {
+    let (omega_px, omega_pz) = (px.omega_rad_s(), pz.omega_rad_s());
+    let mut best: Option<LmBest> = None;
+    for &(zs, cs) in variants {
+        let mut s = *start;
         s.c_s *= zs;
         s.c_motor *= cs;
         s.c_table *= cs;
@@ -599,35 +780,28 @@ pub fn fit_two_mass_delay(px: &Frf, pz: &Frf, ts: f64, fit_delay: bool) -> Resul
             ));
         }
     }
-    let (cost, theta, evaluations, lo, hi) = best
-        .ok_or_else(|| Error::Numeric("two-mass fit: the optimiser found no finite cost".into()))?;
-    let params = from_theta(&theta);
-    let delay_s = delay_of(&theta) * ts;
-    // Within 1e-3 (in log units: 0.1 %) of the box: the optimiser pressed on it.
-    let at_bound = (0..theta.len())
-        .filter_map(|i| {
-            let tol = 1e-3;
-            if theta[i] <= lo[i] + tol {
-                Some((PARAM_NAMES[i], Bound::Lower))
-            } else if theta[i] >= hi[i] - tol {
-                Some((PARAM_NAMES[i], Bound::Upper))
-            } else {
-                None
-            }
-        })
-        .collect();
-    let (mut a, b) = two_mass_frf_at(&params, ts, &omega_px, &omega_pz)?;
-    delayed(&mut a, &omega_px, delay_s);
-    Ok(TwoMassFit {
-        params,
-        start,
-        px_error: FitError::new(px, &a),
-        pz_error: FitError::new(pz, &b),
-        delay_s,
-        at_bound,
-        cost,
-        evaluations,
-    })
+    best
+}
+
+/// The fit errors of `P_x` and `P_z` at an optimiser's result.
+fn lm_errors(px: &Frf, pz: &Frf, ts: f64, b: &LmBest) -> (FitError, FitError) {
+    let p = from_theta(&b.1);
+    let (omega_px, omega_pz) = (px.omega_rad_s(), pz.omega_rad_s());
+    match two_mass_frf_at(&p, ts, &omega_px, &omega_pz) {
+        Ok((mut a, m)) => {
+            delayed(&mut a, &omega_px, delay_of(&b.1) * ts);
+            (FitError::new(px, &a), FitError::new(pz, &m))
+        }
+        Err(_) => {
+            let bad = FitError {
+                rel_rms: f64::INFINITY,
+                rel_rms_coh: f64::INFINITY,
+                mag_rms_db: f64::INFINITY,
+                phase_rms_deg: f64::INFINITY,
+            };
+            (bad, bad)
+        }
+    }
 }
 
 /// A discrete transfer function `B(z) / A(z)` (descending powers, `A`

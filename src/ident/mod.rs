@@ -194,6 +194,65 @@ pub struct Identification {
     pub tf_converged: Option<(bool, bool)>,
     /// Human-readable warnings (low coherence, poor fit, biased estimate).
     pub warnings: Vec<String>,
+    /// The `[plant]` is fit for pasting: no poor fit, no mass, stiffness
+    /// or coupling damping at the optimiser's box. When false, `identify`
+    /// writes the section commented out (unless `--force-plant`), so that
+    /// nobody learns with a wrong model by copy-paste.
+    pub plant_offered: bool,
+    /// Why not (empty when offered).
+    pub not_offered: Vec<String>,
+    /// The peaks and dips the measured lines show (what is reported when
+    /// no `[plant]` is offered).
+    pub grid: fit::LineGrid,
+}
+
+/// Unmodelled modes well away from the two-mass modes (above 1.5 times the
+/// resonance or below the antiresonance over 1.5) with the half-width of
+/// the lines they spoil, Hz: five half-power half-widths `zeta f`, at
+/// least 2 % of the frequency (a resonance of damping 0.01 misfits a
+/// model by over 10 % out to about five half-widths).
+fn far_modes(unmodelled: &[UnmodelledMode], modes: &Modes) -> Vec<(f64, f64)> {
+    let fa = modes.px_antiresonances.first().map(|m| m.freq_hz);
+    let fr = modes.px_resonances.first().map(|m| m.freq_hz);
+    let (Some(fa), Some(fr)) = (fa, fr) else {
+        return vec![];
+    };
+    unmodelled
+        .iter()
+        .filter(|u| u.mode.freq_hz > 1.5 * fr || u.mode.freq_hz < fa / 1.5)
+        .map(|u| {
+            let f = u.mode.freq_hz;
+            (f, (5.0 * u.mode.damping.abs() * f).max(0.02 * f))
+        })
+        .collect()
+}
+
+/// The fit error over the lines farther than the half-widths from the
+/// modes `away`, with the number of lines left out (`e` as it is when
+/// none is).
+fn error_away_from(
+    sel: &Frf,
+    model: &[nalgebra::Complex<f64>],
+    away: &[(f64, f64)],
+    e: &FitError,
+) -> (FitError, usize) {
+    let keep: Vec<bool> = sel
+        .freq_hz
+        .iter()
+        .map(|f| away.iter().all(|(m, h)| (f - m).abs() > *h))
+        .collect();
+    let left_out = keep.iter().filter(|k| !**k).count();
+    if left_out == 0 || left_out == keep.len() {
+        return (*e, 0);
+    }
+    let kept = sel.select(|k| keep[k]);
+    let m: Vec<_> = model
+        .iter()
+        .zip(&keep)
+        .filter(|(_, k)| **k)
+        .map(|(v, _)| *v)
+        .collect();
+    (FitError::new(&kept, &m), left_out)
 }
 
 /// The whole samples of a fitted delay a two-mass `[plant]` carries
@@ -449,20 +508,6 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
     }
     let px_error = FitError::new(&fit_px, &a);
     let pz_error = FitError::new(&fit_pz, &b);
-    for (name, e) in [("P_x", &px_error), ("P_z", &pz_error)] {
-        let (v, what) = if e.rel_rms_coh.is_nan() {
-            (e.rel_rms, "relative RMS error")
-        } else {
-            (e.rel_rms_coh, "SNR-weighted relative error")
-        };
-        if v.is_nan() || v > POOR_FIT {
-            warnings.push(format!(
-                "{name}: poor fit, {what} {:.1} % (> {:.0} %)",
-                100.0 * v,
-                100.0 * POOR_FIT
-            ));
-        }
-    }
     // Modes beyond the model, in the residual of each FRF.
     let known: Vec<Mode> = modes
         .px_resonances
@@ -501,6 +546,69 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
     let pz_own = fit::fit_tf_report(&fit_pz, ts, 2, 2, 20)
         .map(|f| fit::discrete_modes(&f.tf.poles(), ts))
         .unwrap_or_default();
+    // The fit's verdict: poor where the model misses what the lines show.
+    // The lines next to an unmodelled mode well away from the two-mass
+    // modes carry that mode's misfit, which is reported as the mode
+    // itself (the bench record's 230 Hz mode against 54 / 76 Hz): they do
+    // not make the two-mass fit poor.
+    let away = far_modes(&unmodelled, &modes);
+    let mut poor = Vec::new();
+    for (name, sel, model, e) in [
+        ("P_x", &fit_px, &a, &px_error),
+        ("P_z", &fit_pz, &b, &pz_error),
+    ] {
+        let (e_kept, left_out) = error_away_from(sel, model, &away, e);
+        if e_kept.poor() {
+            let (v, what) = if e_kept.rel_rms_coh.is_nan() {
+                (e_kept.rel_rms, "relative RMS error")
+            } else {
+                (e_kept.rel_rms_coh, "SNR-weighted relative error")
+            };
+            let note = if left_out > 0 {
+                format!(" on the lines away from the unmodelled mode(s) ({left_out} lines left out)")
+            } else {
+                String::new()
+            };
+            let w = format!(
+                "{name}: poor fit, {what} {:.1} % (> {:.0} %){note}",
+                100.0 * v,
+                100.0 * POOR_FIT
+            );
+            warnings.push(w.clone());
+            poor.push(w);
+        }
+    }
+    let grid = fit::line_grid(&fit_px, &fit_pz);
+    let mut not_offered: Vec<String> = poor;
+    for (name, b, meaning) in &at_bound {
+        let structural = matches!(*name, "m_motor" | "m_table" | "k_s")
+            || (*name == "c_s" && *b == fit::Bound::Upper);
+        if structural {
+            not_offered.push(format!("{name} at its bound ({meaning})"));
+        }
+    }
+    let plant_offered = not_offered.is_empty();
+    if !plant_offered {
+        let hz = |v: &[f64]| {
+            if v.is_empty() {
+                "none".to_string()
+            } else {
+                v.iter()
+                    .map(|f| format!("{f:.2}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+                    + " Hz"
+            }
+        };
+        warnings.push(format!(
+            "no [plant] offered for pasting (the fit does not explain the lines: {}); what the lines show: P_x peaks {}, dips {}; P_z peaks {}; P_z's own fit {}; `identify --force-plant` writes the section anyway",
+            not_offered.join("; "),
+            hz(&grid.px_peaks_hz),
+            hz(&grid.px_dips_hz),
+            hz(&grid.pz_peaks_hz),
+            hz(&pz_own.iter().map(|m| m.freq_hz).collect::<Vec<_>>()),
+        ));
+    }
     if let (Some(o), Some(x)) = (pz_own.first(), modes.px_antiresonances.first()) {
         // The two are one physical mode: apart by more than its half-power
         // bandwidth (zeta f), the two FRFs disagree on it.
@@ -526,6 +634,9 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
         }
     }
     Ok(Identification {
+        plant_offered,
+        not_offered,
+        grid,
         record: cleaned,
         fit_lines: (fit_px.len(), fit_pz.len()),
         frfs,
@@ -584,6 +695,11 @@ pub struct Summary<'a> {
     /// The fit errors against noise and distortion.
     pub judgement: JudgementSummary,
     pub warnings: &'a [String],
+    /// The `[plant]` is fit for pasting (see [`Identification::plant_offered`]).
+    pub plant_offered: bool,
+    pub not_offered_because: &'a [String],
+    /// The peaks and dips of the measured lines, Hz.
+    pub line_grid: &'a fit::LineGrid,
 }
 
 #[derive(Debug, Serialize)]
@@ -817,6 +933,9 @@ impl Identification {
                 JudgementSummary { px, pz }
             },
             warnings: &self.warnings,
+            plant_offered: self.plant_offered,
+            not_offered_because: &self.not_offered,
+            line_grid: &self.grid,
         }
     }
 }
