@@ -18,6 +18,7 @@ mod guard;
 mod guard_production;
 mod ident;
 mod ident_delay;
+mod ident_drift;
 mod ident_honest;
 mod ident_modes;
 mod ilc;
