@@ -171,8 +171,9 @@ fn drifting_open_loop_stages_low_and_high_modes_within_2_percent() {
 /// drift, so their fitted frequencies agree to a small fraction of a line
 /// (0.2 %, against 0.2 Hz lines at 15 Hz: 1.3 %), and the drifting
 /// record's fit error is within 1.5 times the drift-free one's (both are
-/// the noise's; before the trend was removed it was 7.6 times: a velocity
-/// ramp leaks into every line of each period).
+/// the noise's; before the trend was removed, a like record of an 11.6 /
+/// 14 Hz stage drifting 340 mm had 7.6 times the drift-free error: a
+/// velocity ramp leaks into every line of each period).
 #[test]
 fn a_drift_removed_is_not_noise() {
     let dir = tempfile::tempdir().unwrap();

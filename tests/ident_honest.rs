@@ -279,11 +279,14 @@ fn units_are_named_from_the_record_without_a_config() {
     assert!(plant.contains("units as recorded"), "{plant}");
     // The written section still reads as a [plant] (same numbers).
     assert!(plant.contains("kind = \"two_mass\""), "{plant}");
-    // A simulated record read through a config: milc's units.
+    // A simulated record read through a config: milc's units. Four
+    // periods (three used): with two, no coherence weighs the lines, the
+    // table's lines near 1 kHz at its encoder floor make the fit "poor"
+    // and no [plant] is offered (issue 27).
     let cfg = common::root().join("configs/axis_x.toml");
     let rec = dir.path().join("ms.csv");
     let s = common::milc_cmd()
-        .args(["simulate", "--excite", "multisine", "--periods", "3", "-c"])
+        .args(["simulate", "--excite", "multisine", "--periods", "4", "-c"])
         .arg(&cfg)
         .arg("--out")
         .arg(&rec)
