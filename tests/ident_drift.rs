@@ -112,8 +112,9 @@ fn errors(v: &Value, (fr, fa): (f64, f64)) -> [f64; 3] {
 /// two-mass frequencies within 2 % of their physics, with the `[plant]`
 /// offered. 2 %: the lines are 0.2 Hz (low) and 1 Hz (high) apart, and a
 /// fit of a resonance of damping 0.02-0.03 on such lines places it to a
-/// fraction of its half-power half-width (0.3-0.6 %); friction, the best
-/// linear approximation's bias at this level, moves it by less than 1 %.
+/// fraction of its half-power half-width (0.3-0.6 %); the rest of the 2 %
+/// is left to friction, which shifts the best linear approximation at
+/// this excitation level.
 #[test]
 fn drifting_open_loop_stages_low_and_high_modes_within_2_percent() {
     let dir = tempfile::tempdir().unwrap();
@@ -143,12 +144,34 @@ fn drifting_open_loop_stages_low_and_high_modes_within_2_percent() {
         (
             "low",
             low,
-            ["--f-min", "0.2", "--f-max", "40", "--period-s", "5", "--periods", "12", "--amplitude", "0.02"],
+            [
+                "--f-min",
+                "0.2",
+                "--f-max",
+                "40",
+                "--period-s",
+                "5",
+                "--periods",
+                "12",
+                "--amplitude",
+                "0.02",
+            ],
         ),
         (
             "high",
             high,
-            ["--f-min", "5", "--f-max", "800", "--period-s", "1", "--periods", "8", "--amplitude", "1"],
+            [
+                "--f-min",
+                "5",
+                "--f-max",
+                "800",
+                "--period-s",
+                "1",
+                "--periods",
+                "8",
+                "--amplitude",
+                "1",
+            ],
         ),
     ] {
         let (cfg, rec, excursion) = record(dir.path(), name, &text, &excite);
@@ -190,18 +213,39 @@ fn a_drift_removed_is_not_noise() {
             7,
         )
     };
-    let excite = ["--f-min", "0.2", "--f-max", "40", "--period-s", "5", "--periods", "12", "--amplitude", "0.02"];
+    let excite = [
+        "--f-min",
+        "0.2",
+        "--f-max",
+        "40",
+        "--period-s",
+        "5",
+        "--periods",
+        "12",
+        "--amplitude",
+        "0.02",
+    ];
     let (_, still, ex0) = record(dir.path(), "still", &mk(0.0), &excite);
     let (_, drifting, ex1) = record(dir.path(), "drifting", &mk(1e-5), &excite);
     assert!(ex1 > ex0 + 20.0, "drift {ex1} mm against {ex0} mm");
     let a = identify_json(&[still.to_str().unwrap()]);
     let b = identify_json(&[drifting.to_str().unwrap()]);
-    for key in [("px", "resonances_hz"), ("px", "antiresonances_hz"), ("pz", "resonances_hz")] {
+    for key in [
+        ("px", "resonances_hz"),
+        ("px", "antiresonances_hz"),
+        ("pz", "resonances_hz"),
+    ] {
         let (x, y) = (first(&a[key.0][key.1]), first(&b[key.0][key.1]));
-        assert!((y / x - 1.0).abs() < 0.002, "{key:?}: {x} Hz still, {y} Hz drifting");
+        assert!(
+            (y / x - 1.0).abs() < 0.002,
+            "{key:?}: {x} Hz still, {y} Hz drifting"
+        );
     }
     let (ea, eb) = (f(&a["fit"]["px"]["rel_rms"]), f(&b["fit"]["px"]["rel_rms"]));
-    assert!(eb <= 1.5 * ea, "P_x fit error {eb} drifting against {ea} still");
+    assert!(
+        eb <= 1.5 * ea,
+        "P_x fit error {eb} drifting against {ea} still"
+    );
 }
 
 /// Must show, on a stand-in of the second bench: four records of a 1 kHz
@@ -217,7 +261,18 @@ fn a_drift_removed_is_not_noise() {
 #[test]
 fn stand_in_of_the_second_bench_is_identified() {
     let dir = tempfile::tempdir().unwrap();
-    let excite = ["--f-min", "0.2", "--f-max", "20", "--period-s", "5", "--periods", "20", "--amplitude", "0.02"];
+    let excite = [
+        "--f-min",
+        "0.2",
+        "--f-max",
+        "20",
+        "--period-s",
+        "5",
+        "--periods",
+        "20",
+        "--amplitude",
+        "0.02",
+    ];
     for (i, (fa, fr, fc, vs, off, d)) in [
         (11.6, 13.6, 5e-4, 0.5, 4e-5, 0),
         (12.0, 14.0, 1e-3, 1.0, 6e-5, 1),
@@ -271,8 +326,21 @@ fn a_poor_fit_offers_no_plant_unless_forced() {
         0,
         3,
     );
-    text.push_str("\n[simulation.extra_mode]\nshare = 0.4\nfrequency_hz = 16.0\ndamping_ratio = 0.02\n");
-    let excite = ["--f-min", "0.2", "--f-max", "20", "--period-s", "5", "--periods", "10", "--amplitude", "0.02"];
+    text.push_str(
+        "\n[simulation.extra_mode]\nshare = 0.4\nfrequency_hz = 16.0\ndamping_ratio = 0.02\n",
+    );
+    let excite = [
+        "--f-min",
+        "0.2",
+        "--f-max",
+        "20",
+        "--period-s",
+        "5",
+        "--periods",
+        "10",
+        "--amplitude",
+        "0.02",
+    ];
     let (_, rec, _) = record(dir.path(), "three", &text, &excite);
     let v = identify_json(&[rec.to_str().unwrap(), "--period-s", "5"]);
     assert!(poor_fit_warned(&v), "{}", v["warnings"]);
@@ -296,10 +364,7 @@ fn a_poor_fit_offers_no_plant_unless_forced() {
     assert!(stdout.contains("line grid   P_x peaks"), "{stdout}");
     assert!(stderr.contains("no [plant] offered"), "{stderr}");
     let written = std::fs::read_to_string(&out).unwrap();
-    assert!(
-        written.lines().all(|l| l.starts_with('#')),
-        "{written}"
-    );
+    assert!(written.lines().all(|l| l.starts_with('#')), "{written}");
     let forced = dir.path().join("forced.toml");
     let o = common::milc_cmd()
         .arg("identify")

@@ -348,22 +348,10 @@ fn text_report(
             ""
         }
     );
-    let hz = |v: &[f64]| {
-        if v.is_empty() {
-            "none".to_string()
-        } else {
-            v.iter()
-                .map(|f| format!("{f:.2}"))
-                .collect::<Vec<_>>()
-                .join(", ")
-        }
-    };
     let _ = writeln!(
         s,
-        "line grid   P_x peaks {} Hz, dips {} Hz; P_z peaks {} Hz (|P_x| w and |P_z| on the lines, most prominent first)",
-        hz(&id.grid.px_peaks_hz),
-        hz(&id.grid.px_dips_hz),
-        hz(&id.grid.pz_peaks_hz)
+        "line grid   {} (|P_x| w and |P_z| on the lines, most prominent first)",
+        id.grid.describe()
     );
     if id.unmodelled.is_empty() {
         let _ = writeln!(s, "unmodelled  none found in the residuals");

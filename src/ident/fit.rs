@@ -176,10 +176,14 @@ fn mode_of_s(s: Complex<f64>) -> Mode {
 /// (the corrected eq. 12 denominator).
 pub fn two_mass_modes(p: &TwoMassParams) -> Modes {
     let sys = p.continuous();
-    let mut res: Vec<Mode> = sys
-        .poles()
+    let poles = sys.poles();
+    // The rigid body's double pole at 0 (and the real friction pole near
+    // it) can come out of the eigensolver as a pair `+-1e-9 j`: no
+    // resonance, though it printed as one at "0.000 Hz" (issue 20).
+    let scale = poles.iter().map(|l| l.norm()).fold(0.0, f64::max);
+    let mut res: Vec<Mode> = poles
         .iter()
-        .filter(|l| l.im > 0.0)
+        .filter(|l| l.im > 1e-6 * scale)
         .map(|&l| mode_of_s(l))
         .collect();
     res.sort_by(|a, b| a.freq_hz.total_cmp(&b.freq_hz));
@@ -290,6 +294,30 @@ pub struct LineGrid {
     pub pz_peaks_hz: Vec<f64>,
 }
 
+impl LineGrid {
+    /// One line of text: `P_x peaks .., dips ..; P_z peaks ..`.
+    pub fn describe(&self) -> String {
+        format!(
+            "P_x peaks {}, dips {}; P_z peaks {}",
+            hz_list(&self.px_peaks_hz),
+            hz_list(&self.px_dips_hz),
+            hz_list(&self.pz_peaks_hz)
+        )
+    }
+}
+
+/// Frequencies as `12.25, 1.95 Hz` (`none` for none).
+pub fn hz_list(v: &[f64]) -> String {
+    if v.is_empty() {
+        return "none".to_string();
+    }
+    v.iter()
+        .map(|f| format!("{f:.2}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+        + " Hz"
+}
+
 /// At most this many extrema of each kind are kept.
 const GRID_EXTREMA: usize = 3;
 /// An extremum counts when it stands out by this much (natural log of the
@@ -359,7 +387,11 @@ pub fn grid_pairs(grid: &LineGrid) -> Vec<(f64, f64)> {
     let mut out: Vec<(f64, f64)> = Vec::new();
     for &fa in grid.pz_peaks_hz.iter().chain(&grid.px_dips_hz) {
         for &fr in &grid.px_peaks_hz {
-            if fr > fa * 1.01 && !out.iter().any(|&(a, r)| (a / fa - 1.0).abs() < 0.01 && (r / fr - 1.0).abs() < 0.01) {
+            if fr > fa * 1.01
+                && !out
+                    .iter()
+                    .any(|&(a, r)| (a / fa - 1.0).abs() < 0.01 && (r / fr - 1.0).abs() < 0.01)
+            {
                 out.push((fa, fr));
             }
         }
@@ -412,7 +444,11 @@ pub fn two_mass_start(px: &Frf, ts: f64, fa: f64, fr: f64) -> Result<TwoMassPara
         .collect();
     // The line nearest the resonance (the global maximum for the first start).
     let ir = (0..g.len())
-        .min_by(|&a, &b| (px.freq_hz[a] - fr).abs().total_cmp(&(px.freq_hz[b] - fr).abs()))
+        .min_by(|&a, &b| {
+            (px.freq_hz[a] - fr)
+                .abs()
+                .total_cmp(&(px.freq_hz[b] - fr).abs())
+        })
         .unwrap_or(0);
     let half = g[ir] / std::f64::consts::SQRT_2;
     let lo = (0..ir).rev().find(|&i| g[i] < half).map(|i| px.freq_hz[i]);
@@ -969,4 +1005,43 @@ pub fn fit_tf_report(frf: &Frf, ts: f64, nb: usize, na: usize, iterations: usize
         iterations: ran,
         delay_s: 0.0,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A two-mass plant has one resonance, whatever its dampings: with
+    /// none at all (the rigid body a double pole at 0) or at the
+    /// optimiser's lower bound (1e-16), no "0.000 Hz" pair. The
+    /// resonance is eq. (10)'s `sqrt(k_s / mu)`, `mu = m_M m_T / M`,
+    /// to rounding when undamped.
+    #[test]
+    fn one_resonance_and_none_at_zero() {
+        for (cs, cm, ct) in [(0.0, 0.0, 0.0), (1e-16, 1e-16, 1e-16), (1e-3, 1e-16, 2e-4)] {
+            let p = TwoMassParams {
+                m_motor: 1e-4,
+                m_table: 1.5e-4,
+                k_s: 21.32,
+                c_s: cs,
+                c_motor: cm,
+                c_table: ct,
+                delay_samples: 0,
+            };
+            let m = two_mass_modes(&p);
+            assert_eq!(
+                m.px_resonances.len(),
+                1,
+                "{cs} {cm} {ct}: {:?}",
+                m.px_resonances
+            );
+            let mu = p.m_motor * p.m_table / (p.m_motor + p.m_table);
+            let f = (p.k_s / mu).sqrt() / TWO_PI;
+            assert!(
+                (m.px_resonances[0].freq_hz / f - 1.0).abs() < 1e-3,
+                "{:?} vs {f}",
+                m.px_resonances
+            );
+        }
+    }
 }

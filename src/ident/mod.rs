@@ -392,7 +392,9 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
     // FRF, the noise and the floor all see the same signals.
     let mut frf_opts = opts.frf.clone();
     let cleaned = match frf::resolve_period(rec, &opts.frf)? {
-        Some(p) if rec.len() >= 2 * p && rec.y_m.len() == rec.len() && rec.y_t.len() == rec.len() => {
+        Some(p)
+            if rec.len() >= 2 * p && rec.y_m.len() == rec.len() && rec.y_t.len() == rec.len() =>
+        {
             frf_opts.period = Some(p);
             drift::remove(rec, p, rec.len() / p - 1)
         }
@@ -565,7 +567,9 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
                 (e_kept.rel_rms_coh, "SNR-weighted relative error")
             };
             let note = if left_out > 0 {
-                format!(" on the lines away from the unmodelled mode(s) ({left_out} lines left out)")
+                format!(
+                    " on the lines away from the unmodelled mode(s) ({left_out} lines left out)"
+                )
             } else {
                 String::new()
             };
@@ -589,24 +593,11 @@ pub fn identify(rec: &Record, opts: &IdentOptions) -> Result<Identification> {
     }
     let plant_offered = not_offered.is_empty();
     if !plant_offered {
-        let hz = |v: &[f64]| {
-            if v.is_empty() {
-                "none".to_string()
-            } else {
-                v.iter()
-                    .map(|f| format!("{f:.2}"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-                    + " Hz"
-            }
-        };
         warnings.push(format!(
-            "no [plant] offered for pasting (the fit does not explain the lines: {}); what the lines show: P_x peaks {}, dips {}; P_z peaks {}; P_z's own fit {}; `identify --force-plant` writes the section anyway",
+            "no [plant] offered for pasting (the fit does not explain the lines: {}); what the lines show: {}; P_z's own fit {}; `identify --force-plant` writes the section anyway",
             not_offered.join("; "),
-            hz(&grid.px_peaks_hz),
-            hz(&grid.px_dips_hz),
-            hz(&grid.pz_peaks_hz),
-            hz(&pz_own.iter().map(|m| m.freq_hz).collect::<Vec<_>>()),
+            grid.describe(),
+            fit::hz_list(&pz_own.iter().map(|m| m.freq_hz).collect::<Vec<_>>()),
         ));
     }
     if let (Some(o), Some(x)) = (pz_own.first(), modes.px_antiresonances.first()) {

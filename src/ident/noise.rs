@@ -66,7 +66,8 @@ pub enum Design {
 /// The level of one class of non-excited lines of one signal.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Level {
-    /// Power mean of `|X̄_k|² / local excited power`, dB.
+    /// Typical `|X̄_k|² / local excited power`, dB: the median over `ln 2`
+    /// (a robust mean, see `robust_mean`; the detection test uses the sums).
     pub db: f64,
     /// The noise at the same lines, same measure, dB.
     pub noise_db: f64,
@@ -182,6 +183,37 @@ fn local_power(a: &Averaged, excited: &[usize], k: usize) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
 }
 
+/// Fewer lines than this: the level is their mean (a median of one or
+/// two lines is no safer).
+const MEDIAN_LINES: usize = 5;
+
+/// The typical value of per-line power ratios: their median, over `ln 2`
+/// when `exponential` (the median of exponentially distributed powers, a
+/// noise-like or random-phase distortion line, is `ln 2` times their
+/// mean), else the median itself (a noise variance estimate with many
+/// degrees of freedom has its median near its mean); `mean` for fewer
+/// than [`MEDIAN_LINES`] lines. A lightly damped mode that lifts a few
+/// distortion lines by 20-30 dB raises a power mean by as much over a few
+/// dozen lines; it does not move the median (issue 20: the bench's y_m).
+fn robust_mean(mut v: Vec<f64>, mean: f64, exponential: bool) -> f64 {
+    v.retain(|x| x.is_finite());
+    if v.len() < MEDIAN_LINES {
+        return mean;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    let med = if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    };
+    if exponential {
+        med / std::f64::consts::LN_2
+    } else {
+        med
+    }
+}
+
 fn level(a: &Averaged, excited: &[usize], lines: &[usize], periods: usize) -> Option<Level> {
     if lines.is_empty() {
         return None;
@@ -197,9 +229,15 @@ fn level(a: &Averaged, excited: &[usize], lines: &[usize], periods: usize) -> Op
     let m = lines.len() as f64;
     let m_eff = if w2 > 0.0 { n * n / w2 } else { m };
     let sd = ((1.0 + 1.0 / (periods as f64 - 1.0)) / m_eff).sqrt();
+    let ratios = |f: &dyn Fn(usize) -> f64| -> Vec<f64> {
+        lines
+            .iter()
+            .map(|&k| f(k) / local_power(a, excited, k).max(f64::MIN_POSITIVE))
+            .collect()
+    };
     Some(Level {
-        db: 10.0 * (s / m).log10(),
-        noise_db: 10.0 * (n / m).log10(),
+        db: 10.0 * robust_mean(ratios(&|k| a.mean[k].norm_sqr()), s / m, true).log10(),
+        noise_db: 10.0 * robust_mean(ratios(&|k| a.noise[k]), n / m, false).log10(),
         lines: lines.len(),
         above_noise: s > n * (1.0 + DETECT_SIGMAS * sd),
     })
@@ -309,4 +347,38 @@ pub fn evidence(rec: &Record, frfs: &FrfSet) -> Result<Option<Evidence>> {
         pz_odd: frf_level(&yt, &ym, &c.excited, &c.odd, df),
         pz_even: frf_level(&yt, &ym, &c.excited, &c.even, df),
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Distortion lines at one level, a few of them lifted 30 dB by a
+    /// mode: the level reported is the common one (within 1 dB: the
+    /// median of 40 values of which 4 are lifted sits among the others),
+    /// where the power mean would read 20 dB higher.
+    #[test]
+    fn a_few_lifted_distortion_lines_do_not_raise_the_level() {
+        let nl = 200;
+        let mut mean = vec![Complex::new(0.0, 0.0); nl];
+        let noise = vec![1e-12; nl];
+        let excited: Vec<usize> = (1..nl).step_by(4).collect();
+        let odd: Vec<usize> = (3..nl - 1).step_by(4).take(40).collect();
+        for &k in &excited {
+            mean[k] = Complex::new(1.0, 0.0);
+        }
+        for (i, &k) in odd.iter().enumerate() {
+            // |X|^2 = 1e-4 * ln 2 (a median of exponential powers of mean 1e-4).
+            let p: f64 = if i % 10 == 3 {
+                1e-1
+            } else {
+                1e-4 * std::f64::consts::LN_2
+            };
+            mean[k] = Complex::new(p.sqrt(), 0.0);
+        }
+        let a = Averaged { mean, noise };
+        let l = level(&a, &excited, &odd, 10).unwrap();
+        assert!((l.db - -40.0).abs() < 1.0, "level {} dB", l.db);
+        assert!(l.above_noise);
+    }
 }
