@@ -146,6 +146,9 @@ impl AxisConfig {
         self.plant.check(path, 1.0 / rate)?;
         self.learning.check(path)?;
         self.learning.check_q_cutoff(path, rate)?;
+        if let Some(b) = &self.learning.basis {
+            b.check(path, self.learning.method)?;
+        }
         // `[limits]` and `[guard]` are parsed by their users; check them here
         // so that a bad key is refused when the config is read, by every command.
         Limits::from_table(self.limits.as_ref(), path)?;
@@ -186,6 +189,30 @@ impl AxisConfig {
 }
 
 impl AxisConfig {
+    /// The two-mass parameters of the plant, in cmd units (none for a
+    /// transfer-function plant).
+    pub fn two_mass(&self) -> Option<crate::plant::TwoMassParams> {
+        match &self.plant {
+            PlantConfig::TwoMass(p) => Some(*p),
+            PlantConfig::Physical(p) => Some(p.two_mass()),
+            PlantConfig::TransferFunctions { .. } => None,
+        }
+    }
+
+    /// `[learning.basis]` for `method` on these blocks, if the config has one.
+    pub fn basis(
+        &self,
+        path: &Path,
+        method: Method,
+        blocks: &Blocks,
+    ) -> Result<Option<crate::ilc::basis::Basis>> {
+        let Some(b) = &self.learning.basis else {
+            return Ok(None);
+        };
+        let delay = self.two_mass().map_or(0, |p| p.delay_samples);
+        crate::ilc::basis::Basis::new(b, method, &blocks.cv, self.ts(), delay, path).map(Some)
+    }
+
     /// A digest of the configuration as parsed (not its text: a comment or
     /// the order of keys is no change of the axis). 32 hex digits of SHA-256
     /// over the canonical JSON form. `[trace]` is left out: it describes the

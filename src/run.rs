@@ -340,7 +340,10 @@ impl ResolvedConfig {
         cfg.learning.solver = solver.unwrap_or(cfg.learning.solver);
         let cfg = &cfg;
         let (blocks, model) = cfg.learning_model(&self.path, cfg.learning.method)?;
+        let basis = cfg.basis(&self.path, cfg.learning.method, &blocks)?;
         Ok(crate::ilc::iteration::Settings {
+            basis,
+            plant: cfg.two_mass(),
             model,
             solver: cfg.learning.solver,
             limits: Limits::from_table(cfg.limits.as_ref(), &self.path)?

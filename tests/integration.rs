@@ -2,6 +2,7 @@
 
 mod actuator;
 mod alignment;
+mod basis;
 mod bad_input;
 mod certify;
 mod cli;

@@ -77,6 +77,10 @@ pub struct Settings {
     /// The keys that changed since `compared_with` (the run's previous record).
     pub changes: Vec<crate::run::SettingChange>,
     pub compared_with: Option<PathBuf>,
+    /// `[learning.basis]`: learn parameters of functions of `r_d` (`ilc::basis`).
+    pub basis: Option<super::basis::Basis>,
+    /// The config's two-mass plant, for the basis's physical check.
+    pub plant: Option<crate::plant::TwoMassParams>,
 }
 
 /// A recorded trial and the feedforward it played (when that is known).
@@ -148,6 +152,10 @@ pub struct Sidecar<'a> {
     /// RMS above the bandwidth and above 200 Hz ([`crate::actuator`]).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub actuator: Option<&'a ActuatorReport>,
+    /// `[learning.basis]`: `theta` by name with units, the basis/residual
+    /// split and the physical check (`ilc::basis`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub basis: Option<&'a super::basis::BasisReport>,
 }
 
 /// The outcome of an iteration.
@@ -178,6 +186,8 @@ pub struct Outcome {
     pub settings_compared_with: Option<PathBuf>,
     /// The checks learned through on the user's word (see [`Sidecar`]).
     pub overrides: Vec<String>,
+    /// `[learning.basis]`: the learned parameters and the split.
+    pub basis: Option<super::basis::BasisReport>,
 }
 
 /// The feedforward `ff_NN.csv` played in `trial_NN[x].csv`, if it is beside it.
@@ -619,7 +629,17 @@ pub fn iterate(
         .then(|| history.previous_trials[0].1.clone().shifted(-origin))
         .filter(|t| t.len() == trial.len());
     let local = trial.clone().shifted(-origin);
-    let mut step = learn_step_after(&s.model, s.solver, &solver, &local, prev_trial.as_ref())?;
+    let (mut step, basis_report) = match &s.basis {
+        Some(b) => {
+            let (st, rep) =
+                super::basis::learn_step(b, &s.model, s.solver, &solver, &local, s.plant.as_ref())?;
+            (st, Some(rep))
+        }
+        None => (
+            learn_step_after(&s.model, s.solver, &solver, &local, prev_trial.as_ref())?,
+            None,
+        ),
+    };
     // `constrain` replaces the law's step by the best one within the
     // limits, in the update's coordinates (`ilc::constrained`).
     let constrained = if s.limits.on_limit == limits::OnLimit::Constrain && !s.limits.is_empty() {
@@ -680,6 +700,7 @@ pub fn iterate(
         settings_changed: s.changes.clone(),
         settings_compared_with: s.compared_with.clone(),
         overrides,
+        basis: basis_report,
     })
 }
 
@@ -716,6 +737,7 @@ impl Outcome {
                 .as_ref()
                 .map(|p| p.display().to_string()),
             overrides: &self.overrides,
+            basis: self.basis.as_ref(),
         };
         let mut v = serde_json::to_vec_pretty(&sidecar).expect("the sidecar serialises");
         v.push(b'\n');
@@ -807,6 +829,9 @@ impl Outcome {
             p.rms_e_z_um, p.max_e_z_um, p.rms_e_c_um, p.max_e_c_um
         );
         s.extend(self.actuator.as_ref().map(ActuatorReport::text));
+        for line in self.basis.iter().flat_map(|b| b.lines()) {
+            let _ = writeln!(s, "{line}");
+        }
         s
     }
 }
@@ -841,6 +866,8 @@ impl Settings {
             settings: None,
             changes: Vec::new(),
             compared_with: None,
+            basis: None,
+            plant: None,
         }
     }
 }

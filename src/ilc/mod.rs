@@ -5,6 +5,7 @@
 //! `r_0 = P_z^{-1} r_d` ([`inverse`]).
 
 pub mod align;
+pub mod basis;
 pub mod budget;
 pub mod constrain;
 pub mod constrained;

@@ -82,6 +82,10 @@ pub struct LearningSection {
     /// stays `gain`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub averaging_trials: Option<f64>,
+    /// `[learning.basis]`: learn the feedforward as parameters of named
+    /// functions of `r_d` (`ilc::basis`, issue 25).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub basis: Option<super::basis::BasisSection>,
 }
 
 /// Default noise-averaging horizon: the converged pass-band error is then
