@@ -61,6 +61,10 @@ pub struct InitSidecar {
     /// before issue 22, which are compared by digest only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub settings: Option<serde_json::Value>,
+    /// `init --params`: `ff_00` is `f_0 + Psi theta` of these learned
+    /// parameters (`ilc::basis`), no trial needed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub basis: Option<crate::ilc::basis::InitBasis>,
 }
 
 /// The settings `milc init` was given on its command line.
@@ -426,7 +430,16 @@ impl RunStart {
 /// `r_0 = P_z^{-1} r_d`, Section 4.1 Step 1), with the configuration's
 /// digest and the inverse's accuracy in its sidecar. `method` overrides the
 /// config's.
-pub fn start(cfg_path: &Path, method: Option<Method>, reference_path: &Path) -> Result<RunStart> {
+///
+/// With `params` (a sidecar holding learned basis parameters, `init
+/// --params`), `ff_00` is instead `f_0 + Psi theta` for this reference
+/// (`ilc::basis`): the feedforward learned on another part program.
+pub fn start(
+    cfg_path: &Path,
+    method: Option<Method>,
+    reference_path: &Path,
+    params: Option<&Path>,
+) -> Result<RunStart> {
     let mut config_text = crate::io::read::read_text(cfg_path)?;
     let mut cfg = AxisConfig::parse(&config_text, cfg_path)?;
     let asked = method;
@@ -441,11 +454,22 @@ pub fn start(cfg_path: &Path, method: Option<Method>, reference_path: &Path) -> 
     let reference = crate::io::Reference::read(reference_path, Some(cfg.ts()))?;
     let (blocks, _) = cfg.learning_model(cfg_path, method)?;
     crate::ilc::inverse::check_reference_rest(&reference.r_d, cfg.ts(), reference_path)?;
-    let mut ff = crate::ilc::inverse::initial_feedforward(method, &blocks, &reference)?;
-    crate::ilc::inverse::check_initial_feedforward(&blocks.pz_tf, &ff, reference_path)?;
-    if method == Method::Milc {
-        crate::ilc::inverse::check_inverse_accuracy(&blocks, &ff, reference_path)?;
-    }
+    let (mut ff, basis) = match params {
+        None => {
+            let ff = crate::ilc::inverse::initial_feedforward(method, &blocks, &reference)?;
+            crate::ilc::inverse::check_initial_feedforward(&blocks.pz_tf, &ff, reference_path)?;
+            if method == Method::Milc {
+                crate::ilc::inverse::check_inverse_accuracy(&blocks, &ff, reference_path)?;
+            }
+            (ff, None)
+        }
+        Some(p) => {
+            let delay = cfg.two_mass().map_or(0, |t| t.delay_samples);
+            let (ff, b) =
+                crate::ilc::basis::from_params(p, method, &blocks.cv, delay, &reference, cfg_path)?;
+            (ff, Some(b))
+        }
+    };
     // `[limits]` hold for the first trial as for every other: a refusal
     // points at the key's line, `on_limit = "clip"` clips.
     Limits::from_table(cfg.limits.as_ref(), cfg_path)?
@@ -466,6 +490,7 @@ pub fn start(cfg_path: &Path, method: Option<Method>, reference_path: &Path) -> 
             inverse_rms_um,
             command_line: InitCommandLine { method: asked },
             settings: Some(settings_record(&cfg)),
+            basis,
         },
         ff,
         no_limits: cfg.limits.is_none(),

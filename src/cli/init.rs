@@ -17,8 +17,9 @@ use super::common::{print_out, wrote, MethodArg};
 )]
 pub struct Args {
     /// Axis configuration (TOML); copied into the run folder as axis.toml.
+    /// With --params it defaults to the axis.toml beside the parameters' sidecar.
     #[arg(long, short)]
-    pub config: PathBuf,
+    pub config: Option<PathBuf>,
     /// Desired table trajectory: a CSV with columns t, r_d (mm).
     #[arg(long)]
     pub reference: PathBuf,
@@ -29,11 +30,38 @@ pub struct Args {
     /// (recorded in ff_00.json, and the copied axis.toml says it).
     #[arg(long, value_enum)]
     pub method: Option<MethodArg>,
+    /// Learned basis parameters (a sidecar ff_NN.json of a run learned with
+    /// [learning.basis]): ff_00 is their feedforward for this reference, no trial.
+    #[arg(long)]
+    pub params: Option<PathBuf>,
     #[command(flatten)]
     pub overwrite: super::common::Overwrite,
 }
 
-pub fn run(a: Args) -> anyhow::Result<()> {
+pub fn run(mut a: Args) -> anyhow::Result<()> {
+    let config = match (&a.config, &a.params) {
+        (Some(c), _) => c.clone(),
+        (None, Some(p)) => {
+            let c = p.with_file_name(RUN_CONFIG);
+            if !c.is_file() {
+                return Err(milc::Error::Usage(format!(
+                    "--params {}: no {RUN_CONFIG} beside it: give the axis with --config",
+                    p.display()
+                ))
+                .into());
+            }
+            super::common::note!("milc: using the parameters' run configuration {}", c.display());
+            c
+        }
+        (None, None) => {
+            return Err(milc::Error::Usage(
+                "--config is required (the axis configuration), unless --params names a sidecar in a run folder".into(),
+            )
+            .into())
+        }
+    };
+    a.config = Some(config);
+    let config = a.config.as_ref().expect("set above");
     if !a.out.exists() && a.out.extension().is_some_and(|e| e == "csv" || e == "json") {
         return Err(milc::Error::Usage(format!(
             "{}: --out names the run folder (init writes ff_00.csv, ff_00.json and axis.toml into it), not a file",
@@ -48,12 +76,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ))
         .into());
     }
-    let run = start(&a.config, a.method.map(Into::into), &a.reference)?;
+    let run = start(config, a.method.map(Into::into), &a.reference, a.params.as_deref())?;
     if run.no_limits {
         super::common::note!(
             "milc: warning: {}: no [limits]: nothing stops a feedforward far beyond what the machine takes \
              (an encoder offset, a unit slip); add e.g. [limits] max_u_mm_s = 500.0 and max_r_dev_mm = 5.0 (see the README's Safety section)",
-            a.config.display()
+            config.display()
         );
     }
     check_run_config_slot(&a.out, &run.sidecar.config_digest, a.overwrite.get())?;
@@ -66,8 +94,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     // identity), existing files only with --overwrite, all or none, the folder
     // created and locked (issue 15).
     let mut plan = WritePlan::new(a.overwrite.get());
-    plan.input(&a.config)
-        .input(&a.reference)
+    plan.input(config).input(&a.reference);
+    if let Some(p) = &a.params {
+        plan.input(p);
+    }
+    plan
         .folder(&a.out)
         .output(&out)
         .output(&side);
@@ -76,7 +107,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let is_input = cfg
         .canonicalize()
         .ok()
-        .is_some_and(|c| a.config.canonicalize().ok() == Some(c));
+        .is_some_and(|c| config.canonicalize().ok() == Some(c));
     let write_cfg = !cfg.exists() || (a.overwrite.get() && !is_input);
     if write_cfg {
         plan.output(&cfg);
