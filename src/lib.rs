@@ -24,6 +24,7 @@
 pub mod actuator;
 pub mod certify;
 pub mod config;
+pub mod controllers;
 pub mod error;
 pub mod export;
 pub mod figure;

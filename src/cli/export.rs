@@ -19,21 +19,41 @@ pub enum To {
     Halstreamer,
     /// A table: --columns, --delimiter, header or --no-header, --counts for fixed point.
     Table,
+    /// (export params) Every learned parameter: channel,name,value,unit,meaning.
+    Generic,
+    /// (export params) Kollmorgen AKD: VL.KVFF, IL.KACCFF, IL.FRICTION (--amps-per-cmd).
+    Kollmorgen,
+    /// (export params) LinuxCNC pid cascade: pid.p.FF1, pid.v.FF0..FF3 (setp lines).
+    Linuxcnc,
+    /// (export params) SINUMERIK 840D sl: MD32610 VELO_FFW_WEIGHT, MD32650 AX_INERTIA (--nm-per-cmd, --lead-mm).
+    Sinumerik,
 }
 
 #[derive(Debug, clap::Args)]
 #[command(
-    after_help = "Examples:\n  milc export run/ff_04.csv --to halstreamer --out ff_04.hal\n  milc export run/ff_04.csv --to table --counts r=1e-4,u=1e-3 --out ff_04.tab"
+    after_help = "Examples:\n  milc export run/ff_04.csv --to halstreamer --out ff_04.hal\n  milc export run/ff_04.csv --to table --counts r=1e-4,u=1e-3 --out ff_04.tab\n  milc export params run/ff_04.json --to linuxcnc        # learned [learning.basis] parameters"
 )]
 pub struct Args {
-    /// The feedforward to export (t, r_d, r, u), e.g. ff_03.csv.
+    /// The feedforward to export (t, r_d, r, u), e.g. ff_03.csv; or the word
+    /// `params` followed by a sidecar with learned basis parameters.
     pub ff: PathBuf,
+    /// With `params`: the sidecar (ff_NN.json) holding the learned parameters.
+    pub sidecar: Option<PathBuf>,
     /// The form to write.
     #[arg(long, value_enum)]
     pub to: To,
-    /// Where to write it.
+    /// Where to write it (export params: standard output without it).
     #[arg(long, short)]
-    pub out: PathBuf,
+    pub out: Option<PathBuf>,
+    /// export params, kollmorgen: Arms per cmd (1 when cmd is the current command in Arms).
+    #[arg(long, default_value_t = 1.0)]
+    pub amps_per_cmd: f64,
+    /// export params, sinumerik: motor torque per cmd, N m.
+    #[arg(long)]
+    pub nm_per_cmd: Option<f64>,
+    /// export params, sinumerik: screw lead, mm per motor revolution.
+    #[arg(long)]
+    pub lead_mm: Option<f64>,
     /// Units of the file: NAME=S means file value * S = mm (r_d, r), mm/s (u), s (t); e.g. r=1e-3 writes um.
     #[arg(long, default_value = "")]
     pub scale: String,
@@ -60,11 +80,32 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    if let Some(side) = &a.sidecar {
+        if a.ff.as_os_str() != "params" {
+            return Err(Error::Usage(format!(
+                "{}: one feedforward at a time (export FF --to ...), or `export params SIDECAR.json --to NAME`",
+                side.display()
+            ))
+            .into());
+        }
+        return params(&a, side);
+    }
+    let Some(out) = a.out.clone() else {
+        return Err(Error::Usage("--out is required: the file to write".into()).into());
+    };
+    let family = matches!(a.to, To::Generic | To::Kollmorgen | To::Linuxcnc | To::Sinumerik);
+    if family {
+        return Err(Error::Usage(format!(
+            "--to {}: a controller's parameters come from learned basis parameters: milc export params SIDECAR.json --to ...",
+            format!("{:?}", a.to).to_lowercase()
+        ))
+        .into());
+    }
     let scale = parse_assignments(&a.scale, "--scale")?;
     let counts = parse_assignments(&a.counts, "--counts")?;
     let layout = match a.to {
         To::Halstreamer => Layout::halstreamer(scale, counts),
-        To::Table => {
+        _ => {
             let columns = a
                 .columns
                 .split(',')
@@ -92,10 +133,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             }
         }
     };
-    if a.out.exists() && !a.overwrite.get() {
+    if out.exists() && !a.overwrite.get() {
         return Err(Error::Usage(format!(
             "{}: already exists; milc does not replace it unless you pass --overwrite",
-            a.out.display()
+            out.display()
         ))
         .into());
     }
@@ -113,15 +154,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     } else {
         Overwrite::Refuse
     };
-    write_atomic(&a.out, &bytes, mode)?;
-    wrote(&a.out, "the controller's feedforward table");
+    write_atomic(&out, &bytes, mode)?;
+    wrote(&out, "the controller's feedforward table");
     match a.format {
         FormatArg::Json => println!("{}", serde_json::to_string_pretty(&report)?),
         FormatArg::Text => {
             println!(
                 "{}: wrote {} ({:?}, {} samples at {} Hz, columns {})",
                 a.ff.display(),
-                a.out.display(),
+                out.display(),
                 report.target,
                 report.samples,
                 report.rate_hz,
@@ -147,6 +188,56 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 if let Some(v) = v {
                     println!("largest rounding error of {name}: {v:.6e} {unit}");
                 }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `export params SIDECAR --to FAMILY`: the learned parameters in the
+/// controller's names (`milc::controllers`).
+fn params(a: &Args, side: &std::path::Path) -> anyhow::Result<()> {
+    use milc::controllers::{rows, text, Family, Units};
+    let family = match a.to {
+        To::Generic => Family::Generic,
+        To::Kollmorgen => Family::Kollmorgen,
+        To::Linuxcnc => Family::Linuxcnc,
+        To::Sinumerik => Family::Sinumerik,
+        To::Halstreamer | To::Table => {
+            return Err(Error::Usage(format!(
+                "--to {}: writes a feedforward signal; export params takes generic, kollmorgen, linuxcnc or sinumerik",
+                format!("{:?}", a.to).to_lowercase()
+            ))
+            .into())
+        }
+    };
+    let (theta, _) = milc::ilc::basis::read_params(side)?;
+    let units = Units {
+        amps_per_cmd: a.amps_per_cmd,
+        nm_per_cmd: a.nm_per_cmd,
+        lead_mm: a.lead_mm,
+    };
+    let export = rows(&theta, family, &units)?;
+    let body = text(&export);
+    match &a.out {
+        None => super::common::print_out(&body)?,
+        Some(out) => {
+            if milc::io::naming::same_file(out, side) {
+                return Err(Error::Usage(format!(
+                    "--out {}: is the sidecar read; write the parameters elsewhere",
+                    out.display()
+                ))
+                .into());
+            }
+            let mode = if a.overwrite.get() {
+                Overwrite::Allow
+            } else {
+                Overwrite::Refuse
+            };
+            write_atomic(out, body.as_bytes(), mode)?;
+            wrote(out, "the controller's feedforward parameters");
+            if a.format == FormatArg::Json {
+                println!("{}", serde_json::to_string_pretty(&export)?);
             }
         }
     }
