@@ -107,13 +107,22 @@ fn key(ch: Channel, f: Function) -> String {
 }
 
 /// The map of a family: `(param, name, unit, factor, formula, source)`.
-type Map = Vec<((Channel, Function), &'static str, &'static str, f64, String, &'static str)>;
+type Map = Vec<(
+    (Channel, Function),
+    &'static str,
+    &'static str,
+    f64,
+    String,
+    &'static str,
+)>;
 
 fn map(family: Family, units: &Units) -> Result<Map> {
     use Channel::U;
     use Function::*;
-    const AKD: &str = "Kollmorgen AKD parameter reference, IL.FF / IL.KACCFF / VL.KVFF / IL.FRICTION";
-    const LCNC: &str = "LinuxCNC pid(9): output += FF0*command + FF1*command' + FF2*command'' + FF3*command'''";
+    const AKD: &str =
+        "Kollmorgen AKD parameter reference, IL.FF / IL.KACCFF / VL.KVFF / IL.FRICTION";
+    const LCNC: &str =
+        "LinuxCNC pid(9): output += FF0*command + FF1*command' + FF2*command'' + FF3*command'''";
     const SIN: &str = "SINUMERIK 840D sl list manual (machine data), MD32610 / MD32650";
     Ok(match family {
         Family::Generic => vec![],
@@ -127,13 +136,41 @@ fn map(family: Family, units: &Units) -> Result<Map> {
             }
             vec![
                 ((U, V), "VL.KVFF", "1", 1.0, "u.v".into(), AKD),
-                ((U, A), "IL.KACCFF", "Arms/(mm/s^2)", a, format!("u.a * {a} Arms/cmd"), AKD),
-                ((U, SignV), "IL.FRICTION", "Arms", a, format!("u.sign_v * {a} Arms/cmd"), AKD),
+                (
+                    (U, A),
+                    "IL.KACCFF",
+                    "Arms/(mm/s^2)",
+                    a,
+                    format!("u.a * {a} Arms/cmd"),
+                    AKD,
+                ),
+                (
+                    (U, SignV),
+                    "IL.FRICTION",
+                    "Arms",
+                    a,
+                    format!("u.sign_v * {a} Arms/cmd"),
+                    AKD,
+                ),
             ]
         }
         Family::Linuxcnc => vec![
-            ((U, V), "pid.p.FF1", "(mm/s)/(mm/s)", 1.0, "u.v".into(), LCNC),
-            ((U, Visc), "pid.v.FF0", "cmd/(mm/s)", 1.0, "u.visc".into(), LCNC),
+            (
+                (U, V),
+                "pid.p.FF1",
+                "(mm/s)/(mm/s)",
+                1.0,
+                "u.v".into(),
+                LCNC,
+            ),
+            (
+                (U, Visc),
+                "pid.v.FF0",
+                "cmd/(mm/s)",
+                1.0,
+                "u.visc".into(),
+                LCNC,
+            ),
             ((U, A), "pid.v.FF1", "cmd/(mm/s^2)", 1.0, "u.a".into(), LCNC),
             ((U, J), "pid.v.FF2", "cmd/(mm/s^3)", 1.0, "u.j".into(), LCNC),
             ((U, S), "pid.v.FF3", "cmd/(mm/s^4)", 1.0, "u.s".into(), LCNC),
@@ -146,13 +183,23 @@ fn map(family: Family, units: &Units) -> Result<Map> {
             };
             for (what, v) in [("--nm-per-cmd", kt), ("--lead-mm", l)] {
                 if !(v.is_finite() && v > 0.0) {
-                    return Err(Error::Usage(format!("{what} {}: must be a positive number", num(v))));
+                    return Err(Error::Usage(format!(
+                        "{what} {}: must be a positive number",
+                        num(v)
+                    )));
                 }
             }
             // cmd s^2/mm * N m/cmd * mm/rad = N m s^2/rad = kg m^2.
             let f = kt * l / (2.0 * std::f64::consts::PI);
             vec![
-                ((U, V), "MD32610 VELO_FFW_WEIGHT", "1", 1.0, "u.v".into(), SIN),
+                (
+                    (U, V),
+                    "MD32610 VELO_FFW_WEIGHT",
+                    "1",
+                    1.0,
+                    "u.v".into(),
+                    SIN,
+                ),
                 (
                     (U, A),
                     "MD32650 AX_INERTIA",
@@ -220,7 +267,10 @@ pub fn text(export: &ParamsExport) -> String {
         s.push_str("channel,name,value,unit,meaning\n");
         for r in &export.rows {
             let (ch, name) = r.name.split_once('.').unwrap_or(("", &r.name));
-            s.push_str(&format!("{ch},{name},{:e},{},\"{}\"\n", r.value, r.unit, r.formula));
+            s.push_str(&format!(
+                "{ch},{name},{:e},{},\"{}\"\n",
+                r.value, r.unit, r.formula
+            ));
         }
         return s;
     }
@@ -238,7 +288,10 @@ pub fn text(export: &ParamsExport) -> String {
             }
             _ => format!("{} {:e}", r.name, r.value),
         };
-        s.push_str(&format!("{line}   {c} {}: {} = {}; {}\n", r.unit, r.name, r.formula, r.source));
+        s.push_str(&format!(
+            "{line}   {c} {}: {} = {}; {}\n",
+            r.unit, r.name, r.formula, r.source
+        ));
     }
     if !export.not_mapped.is_empty() {
         s.push_str(&format!(
@@ -286,7 +339,9 @@ pub fn import(text: &str, family: Family, units: &Units) -> Result<Vec<(Channel,
                 (w[1].to_string(), w[2])
             }
             Family::Sinumerik => {
-                let (l, r) = body.split_once('=').ok_or_else(|| bad("expected $MA_NAME[AX1]=VALUE"))?;
+                let (l, r) = body
+                    .split_once('=')
+                    .ok_or_else(|| bad("expected $MA_NAME[AX1]=VALUE"))?;
                 let md = l.trim().trim_start_matches("$MA_");
                 let md = md.split('[').next().unwrap_or(md);
                 (md.to_string(), r.trim())

@@ -2,8 +2,8 @@
 
 mod actuator;
 mod alignment;
-mod basis;
 mod bad_input;
+mod basis;
 mod certify;
 mod cli;
 mod commissioning;

@@ -93,7 +93,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let Some(out) = a.out.clone() else {
         return Err(Error::Usage("--out is required: the file to write".into()).into());
     };
-    let family = matches!(a.to, To::Generic | To::Kollmorgen | To::Linuxcnc | To::Sinumerik);
+    let family = matches!(
+        a.to,
+        To::Generic | To::Kollmorgen | To::Linuxcnc | To::Sinumerik
+    );
     if family {
         return Err(Error::Usage(format!(
             "--to {}: a controller's parameters come from learned basis parameters: milc export params SIDECAR.json --to ...",

@@ -76,7 +76,12 @@ pub fn run(mut a: Args) -> anyhow::Result<()> {
         ))
         .into());
     }
-    let run = start(config, a.method.map(Into::into), &a.reference, a.params.as_deref())?;
+    let run = start(
+        config,
+        a.method.map(Into::into),
+        &a.reference,
+        a.params.as_deref(),
+    )?;
     if run.no_limits {
         super::common::note!(
             "milc: warning: {}: no [limits]: nothing stops a feedforward far beyond what the machine takes \
@@ -98,10 +103,7 @@ pub fn run(mut a: Args) -> anyhow::Result<()> {
     if let Some(p) = &a.params {
         plan.input(p);
     }
-    plan
-        .folder(&a.out)
-        .output(&out)
-        .output(&side);
+    plan.folder(&a.out).output(&out).output(&side);
     // The same configuration already in the folder stays as it is (and a
     // config that *is* the folder's axis.toml is an input, never rewritten).
     let is_input = cfg

@@ -102,6 +102,12 @@ pub enum Function {
     S,
     /// Smooth sign of the velocity, Coulomb friction (`u` only).
     SignV,
+    /// Position `r_d` from the start (`r` only): the lead error's slope.
+    Pos,
+    /// `sin`, `cos` of `2 pi r_d / lead_period_mm` in absolute position
+    /// (`r` only): a ball screw's periodic lead error.
+    LeadSin,
+    LeadCos,
 }
 
 impl Function {
@@ -113,6 +119,9 @@ impl Function {
             Function::J => "j",
             Function::S => "s",
             Function::SignV => "sign_v",
+            Function::Pos => "pos",
+            Function::LeadSin => "lead_sin",
+            Function::LeadCos => "lead_cos",
         }
     }
     /// The derivative order of `r_d` it is made of (sign: of `v`).
@@ -122,6 +131,7 @@ impl Function {
             Function::A => 2,
             Function::J => 3,
             Function::S => 4,
+            Function::Pos | Function::LeadSin | Function::LeadCos => 0,
         }
     }
 }
@@ -151,6 +161,10 @@ pub struct BasisSection {
     /// basis cannot express ("basis plus residual").
     #[serde(default)]
     pub residual: bool,
+    /// The period of `lead_sin`, `lead_cos`, mm: the screw's lead (the
+    /// lead error repeats every revolution).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lead_period_mm: Option<f64>,
 }
 
 impl BasisSection {
@@ -182,6 +196,28 @@ impl BasisSection {
                         path,
                         key(c),
                         format!("lists {:?} twice", f.name()),
+                    ));
+                }
+                if c == "u" && matches!(f, Function::Pos | Function::LeadSin | Function::LeadCos) {
+                    return Err(Error::config(
+                        path,
+                        key(c),
+                        format!("{:?} is a position correction (r channel only)", f.name()),
+                    ));
+                }
+                let lead = matches!(f, Function::LeadSin | Function::LeadCos);
+                if lead
+                    && !self
+                        .lead_period_mm
+                        .is_some_and(|p| p.is_finite() && p > 0.0)
+                {
+                    return Err(Error::config(
+                        path,
+                        "learning.basis.lead_period_mm",
+                        format!(
+                            "{:?} needs the screw's lead in mm (> 0), e.g. lead_period_mm = 10.0",
+                            f.name()
+                        ),
                     ));
                 }
                 if c == "r" && matches!(f, Function::Visc | Function::SignV) {
@@ -224,7 +260,10 @@ pub fn describe(channel: Channel, f: Function) -> (&'static str, &'static str) {
     match (channel, f) {
         (Channel::U, Function::V) => ("1", "velocity feedforward gain (ideal 1)"),
         (Channel::U, Function::Visc) => ("cmd s/mm", "viscous friction c_M + c_T"),
-        (Channel::U, Function::A) => ("cmd s^2/mm", "total mass m_M + m_T (acceleration feedforward)"),
+        (Channel::U, Function::A) => (
+            "cmd s^2/mm",
+            "total mass m_M + m_T (acceleration feedforward)",
+        ),
         (Channel::U, Function::J) => ("cmd s^3/mm", "jerk feedforward (damping of the deflection)"),
         (Channel::U, Function::S) => ("cmd s^4/mm", "snap feedforward m_M m_T / k_s"),
         (Channel::U, Function::SignV) => ("cmd", "Coulomb friction"),
@@ -232,7 +271,10 @@ pub fn describe(channel: Channel, f: Function) -> (&'static str, &'static str) {
         (Channel::R, Function::A) => ("s^2", "deflection per acceleration m_T / k_s"),
         (Channel::R, Function::J) => ("s^3", "deflection per jerk"),
         (Channel::R, Function::S) => ("s^4", "deflection per snap"),
-        (Channel::R, _) => ("-", "-"),
+        (Channel::R, Function::Pos) => ("1", "lead error slope (position correction per mm)"),
+        (Channel::R, Function::LeadSin) => ("mm", "periodic lead error, sine part"),
+        (Channel::R, Function::LeadCos) => ("mm", "periodic lead error, cosine part"),
+        _ => ("-", "-"),
     }
 }
 
@@ -345,8 +387,9 @@ impl Basis {
         }
     }
 
-    /// The columns of `Psi` for `r_d` (see the module doc).
-    pub fn columns(&self, r_d: &[f64]) -> Columns {
+    /// The columns of `Psi` for `r_d` in the update's coordinates (at rest
+    /// at 0), `origin` its absolute start (for the lead error's phase).
+    pub fn columns(&self, r_d: &[f64], origin: f64) -> Columns {
         let ts = self.ts;
         let n = r_d.len();
         let mut derivs: [Option<Vec<f64>>; 5] = Default::default();
@@ -374,6 +417,22 @@ impl Basis {
                             vec![0.0; n],
                         )
                     }
+                    (Channel::R, Function::LeadSin | Function::LeadCos) => {
+                        let w =
+                            2.0 * std::f64::consts::PI / self.section.lead_period_mm.unwrap_or(1.0);
+                        let psi: Vec<f64> = r_d
+                            .iter()
+                            .map(|x| {
+                                let ph = w * (x + origin);
+                                if f == Function::LeadSin {
+                                    ph.sin()
+                                } else {
+                                    ph.cos()
+                                }
+                            })
+                            .collect();
+                        (backward(&psi, ts), psi)
+                    }
                     (Channel::R, _) => {
                         let psi = der(f.order());
                         (backward(&psi, ts), psi)
@@ -390,8 +449,8 @@ impl Basis {
 
     /// The feedforward `f_0 + Psi theta` for `r_d` (absolute coordinates:
     /// every column is a derivative, `f_0`'s `r` is `r_d` itself).
-    pub fn feedforward(&self, r_d: &[f64], theta: &[f64]) -> Feedforward {
-        let c = self.columns(r_d);
+    pub fn feedforward(&self, r_d: &[f64], origin: f64, theta: &[f64]) -> Feedforward {
+        let c = self.columns(r_d, origin);
         let psi = c.combine(theta);
         let mut it = psi.into_iter();
         let u = it.next().unwrap_or_default();
@@ -452,7 +511,11 @@ impl Columns {
     /// `Psi theta`, per channel.
     pub fn combine(&self, theta: &[f64]) -> Vec<Vec<f64>> {
         let ch = self.cols.first().map_or(0, |c| c.len());
-        let n = self.cols.first().and_then(|c| c.first()).map_or(0, |v| v.len());
+        let n = self
+            .cols
+            .first()
+            .and_then(|c| c.first())
+            .map_or(0, |v| v.len());
         let mut out = vec![vec![0.0; n]; ch];
         for (col, &t) in self.cols.iter().zip(theta) {
             for (o, c) in out.iter_mut().zip(col) {
@@ -516,10 +579,11 @@ pub fn update(
     basis: &Basis,
     model: &LearningModel,
     r_d: &[f64],
+    origin: f64,
     played: &[&[f64]],
     e: &[&[f64]],
 ) -> Result<ParamUpdate> {
-    let c = basis.columns(r_d);
+    let c = basis.columns(r_d, origin);
     let w = &model.weights;
     let h = &model.h;
     // d = f_j - f_0.
@@ -726,6 +790,8 @@ pub struct BasisReport {
     /// The learned parameters, by name, with units.
     pub theta: Vec<Parameter>,
     pub sign_scale_mm_s: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lead_period_mm: Option<f64>,
     pub delay_samples: usize,
     /// RMS of the basis part `Psi theta`: `u` mm/s, `r` um.
     pub rms_basis_u_mm_s: f64,
@@ -816,10 +882,16 @@ pub fn physical_check(
     let config_deflection_s2 = plant.map(|p| p.m_table / p.k_s);
     let rel = |a: f64, b: f64| a / b - 1.0;
     if let (Some(l), Some(c)) = (learned_total_mass, config_total_mass) {
-        discrepancies.push(("learned total mass vs the config's m_M + m_T".into(), rel(l, c)));
+        discrepancies.push((
+            "learned total mass vs the config's m_M + m_T".into(),
+            rel(l, c),
+        ));
     }
     if let (Some(l), Some(c)) = (learned_deflection_s2, config_deflection_s2) {
-        discrepancies.push(("learned deflection vs the config's m_T / k_s".into(), rel(l, c)));
+        discrepancies.push((
+            "learned deflection vs the config's m_T / k_s".into(),
+            rel(l, c),
+        ));
     }
     for e in &data {
         let l = if e.unit == "s^2" {
@@ -828,13 +900,15 @@ pub fn physical_check(
             learned_total_mass
         };
         if let Some(l) = l {
-            discrepancies.push((format!("learned {} vs the trial's IV", e.name), rel(l, e.instrumental)));
+            discrepancies.push((
+                format!("learned {} vs the trial's IV", e.name),
+                rel(l, e.instrumental),
+            ));
         }
     }
-    let skipped = trial
-        .tau
-        .is_none()
-        .then(|| "the trial has no tau column: the total mass is not estimated from the data".to_string());
+    let skipped = trial.tau.is_none().then(|| {
+        "the trial has no tau column: the total mass is not estimated from the data".to_string()
+    });
     Ok(PhysicalCheck {
         learned_total_mass,
         learned_deflection_s2,
@@ -866,6 +940,7 @@ pub fn learn_step(
     kind: super::SolverKind,
     solver: &super::Solver,
     trial: &Trial,
+    origin: f64,
     plant: Option<&crate::plant::TwoMassParams>,
 ) -> Result<(super::step::Step, BasisReport)> {
     let e_c = trial.e_c();
@@ -874,7 +949,7 @@ pub fn learn_step(
         Method::Milc => (vec![&trial.u, &trial.r], vec![&e_c, &e_z]),
         Method::Dilc => (vec![&trial.u], vec![&e_z]),
     };
-    let up = update(basis, model, &trial.r_d, &played, &e)?;
+    let up = update(basis, model, &trial.r_d, origin, &played, &e)?;
     // f_0 + Psi theta, per channel.
     let mut next: Vec<Vec<f64>> = up.learned.clone();
     if let Some(r) = next.get_mut(1) {
@@ -923,7 +998,12 @@ pub fn learn_step(
     let predicted_basis_only = figures(&up.e_pred, &up.learned[0]);
     let theta = basis.named(&up.theta);
     let (bu, br) = rms_channels(&up.learned);
-    let physical = Some(physical_check(&theta, trial, basis.section.sign_scale(), plant)?);
+    let physical = Some(physical_check(
+        &theta,
+        trial,
+        basis.section.sign_scale(),
+        plant,
+    )?);
     let report = super::step::StepReport {
         tool: format!("milc {}", env!("CARGO_PKG_VERSION")),
         method: model.method,
@@ -952,6 +1032,7 @@ pub fn learn_step(
         BasisReport {
             theta,
             sign_scale_mm_s: basis.section.sign_scale(),
+            lead_period_mm: basis.section.lead_period_mm,
             delay_samples: basis.delay,
             rms_basis_u_mm_s: bu,
             rms_basis_r_um: br,
@@ -972,13 +1053,21 @@ pub struct InitBasis {
     pub from: String,
     pub theta: Vec<Parameter>,
     pub sign_scale_mm_s: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lead_period_mm: Option<f64>,
 }
 
 /// The learned parameters of a sidecar (`basis.theta`, `basis.sign_scale_mm_s`).
-pub fn read_params(path: &Path) -> Result<(Vec<Parameter>, f64)> {
+pub fn read_params(path: &Path) -> Result<(Vec<Parameter>, BasisSection)> {
     let text = crate::io::read::read_text(path)?;
-    let v: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|e| Error::input(path, e.line(), e.column(), format!("not a JSON sidecar: {e}")))?;
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
+        Error::input(
+            path,
+            e.line(),
+            e.column(),
+            format!("not a JSON sidecar: {e}"),
+        )
+    })?;
     let Some(b) = v.get("basis") else {
         return Err(Error::Usage(format!(
             "{}: holds no learned parameters (no \"basis\"): give the sidecar ff_NN.json of a trial learned with [learning.basis]",
@@ -993,7 +1082,10 @@ pub fn read_params(path: &Path) -> Result<(Vec<Parameter>, f64)> {
         .map_err(|e| Error::Usage(format!("{}: basis.theta: {e}", path.display())))?
         .unwrap_or_default();
     if theta.is_empty() {
-        return Err(Error::Usage(format!("{}: basis.theta lists no parameter", path.display())));
+        return Err(Error::Usage(format!(
+            "{}: basis.theta lists no parameter",
+            path.display()
+        )));
     }
     for p in &theta {
         if !p.value.is_finite() {
@@ -1009,17 +1101,30 @@ pub fn read_params(path: &Path) -> Result<(Vec<Parameter>, f64)> {
         .get("sign_scale_mm_s")
         .and_then(|s| s.as_f64())
         .unwrap_or(DEFAULT_SIGN_SCALE_MM_S);
-    Ok((theta, scale))
+    let lead = b.get("lead_period_mm").and_then(|s| s.as_f64());
+    let section = section_of(&theta, scale, lead);
+    Ok((theta, section))
 }
 
 /// The basis a parameter list was learned in.
-pub fn section_of(theta: &[Parameter], sign_scale: f64) -> BasisSection {
-    let of = |c| theta.iter().filter(|p| p.channel == c).map(|p| p.name).collect();
+pub fn section_of(
+    theta: &[Parameter],
+    sign_scale: f64,
+    lead_period_mm: Option<f64>,
+) -> BasisSection {
+    let of = |c| {
+        theta
+            .iter()
+            .filter(|p| p.channel == c)
+            .map(|p| p.name)
+            .collect()
+    };
     BasisSection {
         u: of(Channel::U),
         r: of(Channel::R),
         sign_scale_mm_s: Some(sign_scale),
         residual: false,
+        lead_period_mm,
     }
 }
 
@@ -1033,8 +1138,7 @@ pub fn from_params(
     reference: &crate::io::Reference,
     cfg_path: &Path,
 ) -> Result<(Feedforward, InitBasis)> {
-    let (theta, scale) = read_params(params)?;
-    let section = section_of(&theta, scale);
+    let (theta, section) = read_params(params)?;
     if method == Method::Dilc && !section.r.is_empty() {
         return Err(Error::Usage(format!(
             "{}: holds r-channel parameters (MILC's), and {} learns with DILC, which keeps r = r_d: init with --method milc",
@@ -1048,13 +1152,14 @@ pub fn from_params(
     let values = basis.theta_from(&theta, params).unwrap_or(values);
     let origin = super::inverse::origin(&reference.r_d);
     let local: Vec<f64> = reference.r_d.iter().map(|v| v - origin).collect();
-    let ff = basis.feedforward(&local, &values).shifted(origin);
+    let ff = basis.feedforward(&local, origin, &values).shifted(origin);
     Ok((
         ff,
         InitBasis {
             from: params.display().to_string(),
             theta: basis.named(&values),
-            sign_scale_mm_s: scale,
+            sign_scale_mm_s: section.sign_scale(),
+            lead_period_mm: section.lead_period_mm,
         },
     ))
 }

@@ -631,8 +631,15 @@ pub fn iterate(
     let local = trial.clone().shifted(-origin);
     let (mut step, basis_report) = match &s.basis {
         Some(b) => {
-            let (st, rep) =
-                super::basis::learn_step(b, &s.model, s.solver, &solver, &local, s.plant.as_ref())?;
+            let (st, rep) = super::basis::learn_step(
+                b,
+                &s.model,
+                s.solver,
+                &solver,
+                &local,
+                origin,
+                s.plant.as_ref(),
+            )?;
             (st, Some(rep))
         }
         None => (
