@@ -1004,21 +1004,7 @@ pub fn learn_step(
         basis.section.sign_scale(),
         plant,
     )?);
-    let report = super::step::StepReport {
-        tool: format!("milc {}", env!("CARGO_PKG_VERSION")),
-        method: model.method,
-        solver: kind,
-        weights: model.weights.clone(),
-        model_digest: model.digest(),
-        iteration: None,
-        trials: vec![],
-        samples: trial.len(),
-        ts: trial.ts,
-        measured: ErrorFigures::from_errors_mm(&e_c, &e_z),
-        predicted,
-        cost,
-        law: None,
-    };
+    let report = super::step::StepReport::new(model, kind, trial, predicted, cost, None);
     Ok((
         super::step::Step {
             ff: Feedforward {

@@ -45,6 +45,35 @@ pub struct StepReport {
     pub law: Option<LawReport>,
 }
 
+impl StepReport {
+    /// The report of a step on `trial` (iteration and trial names left for
+    /// the caller), with the model's prediction of the next trial.
+    pub fn new(
+        model: &LearningModel,
+        kind: SolverKind,
+        trial: &Trial,
+        predicted: ErrorFigures,
+        cost: f64,
+        law: Option<LawReport>,
+    ) -> Self {
+        StepReport {
+            tool: format!("milc {}", env!("CARGO_PKG_VERSION")),
+            method: model.method,
+            solver: kind,
+            weights: model.weights.clone(),
+            model_digest: model.digest(),
+            iteration: None,
+            trials: vec![],
+            samples: trial.len(),
+            ts: trial.ts,
+            measured: ErrorFigures::from_errors_mm(&trial.e_c(), &trial.e_z()),
+            predicted,
+            cost,
+            law,
+        }
+    }
+}
+
 /// The outcome of a step: the next feedforward and its report.
 #[derive(Debug, Clone)]
 pub struct Step {
@@ -132,21 +161,8 @@ pub fn learn_step_after(
             )
         }
     };
-    let report = StepReport {
-        tool: format!("milc {}", env!("CARGO_PKG_VERSION")),
-        method: model.method,
-        solver: kind,
-        weights: model.weights.clone(),
-        model_digest: model.digest(),
-        iteration: None,
-        trials: vec![],
-        samples: trial.len(),
-        ts: trial.ts,
-        measured: ErrorFigures::from_errors_mm(&e_c, &e_z),
-        predicted: ErrorFigures::from_errors_mm(&pred_c, &pred_z),
-        cost,
-        law,
-    };
+    let predicted = ErrorFigures::from_errors_mm(&pred_c, &pred_z);
+    let report = StepReport::new(model, kind, trial, predicted, cost, law);
     Ok(Step { ff, report })
 }
 
