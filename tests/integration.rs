@@ -4,6 +4,7 @@ mod actuator;
 mod alignment;
 mod attack2;
 mod bad_input;
+mod basis;
 mod certify;
 mod cli;
 mod commissioning;

@@ -19,21 +19,41 @@ pub enum To {
     Halstreamer,
     /// A table: --columns, --delimiter, header or --no-header, --counts for fixed point.
     Table,
+    /// (export params) Every learned parameter: channel,name,value,unit,meaning.
+    Generic,
+    /// (export params) Kollmorgen AKD: VL.KVFF, IL.KACCFF, IL.FRICTION (--amps-per-cmd).
+    Kollmorgen,
+    /// (export params) LinuxCNC pid cascade: pid.p.FF1, pid.v.FF0..FF3 (setp lines).
+    Linuxcnc,
+    /// (export params) SINUMERIK 840D sl: MD32610 VELO_FFW_WEIGHT, MD32650 AX_INERTIA (--nm-per-cmd, --lead-mm).
+    Sinumerik,
 }
 
 #[derive(Debug, clap::Args)]
 #[command(
-    after_help = "Examples:\n  milc export run/ff_04.csv --to halstreamer --out ff_04.hal\n  milc export run/ff_04.csv --to table --counts r=1e-4,u=1e-3 --out ff_04.tab"
+    after_help = "Examples:\n  milc export run/ff_04.csv --to halstreamer --out ff_04.hal\n  milc export run/ff_04.csv --to table --counts r=1e-4,u=1e-3 --out ff_04.tab\n  milc export params run/ff_04.json --to linuxcnc        # learned [learning.basis] parameters"
 )]
 pub struct Args {
-    /// The feedforward to export (t, r_d, r, u), e.g. ff_03.csv.
+    /// The feedforward to export (t, r_d, r, u), e.g. ff_03.csv; or the word
+    /// `params` followed by a sidecar with learned basis parameters.
     pub ff: PathBuf,
+    /// With `params`: the sidecar (ff_NN.json) holding the learned parameters.
+    pub sidecar: Option<PathBuf>,
     /// The form to write.
     #[arg(long, value_enum)]
     pub to: To,
-    /// Where to write it.
+    /// Where to write it (export params: standard output without it).
     #[arg(long, short)]
-    pub out: PathBuf,
+    pub out: Option<PathBuf>,
+    /// export params, kollmorgen: Arms per cmd (1 when cmd is the current command in Arms).
+    #[arg(long, default_value_t = 1.0)]
+    pub amps_per_cmd: f64,
+    /// export params, sinumerik: motor torque per cmd, N m.
+    #[arg(long)]
+    pub nm_per_cmd: Option<f64>,
+    /// export params, sinumerik: screw lead, mm per motor revolution.
+    #[arg(long)]
+    pub lead_mm: Option<f64>,
     /// Units of the file: NAME=S means file value * S = mm (r_d, r), mm/s (u), s (t); e.g. r=1e-3 writes um.
     #[arg(long, default_value = "")]
     pub scale: String,
@@ -60,11 +80,35 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    if let Some(side) = &a.sidecar {
+        if a.ff.as_os_str() != "params" {
+            return Err(Error::Usage(format!(
+                "{}: one feedforward at a time (export FF --to ...), or `export params SIDECAR.json --to NAME`",
+                side.display()
+            ))
+            .into());
+        }
+        return params(&a, side);
+    }
+    let Some(out) = a.out.clone() else {
+        return Err(Error::Usage("--out is required: the file to write".into()).into());
+    };
+    let family = matches!(
+        a.to,
+        To::Generic | To::Kollmorgen | To::Linuxcnc | To::Sinumerik
+    );
+    if family {
+        return Err(Error::Usage(format!(
+            "--to {}: a controller's parameters come from learned basis parameters: milc export params SIDECAR.json --to ...",
+            format!("{:?}", a.to).to_lowercase()
+        ))
+        .into());
+    }
     let scale = parse_assignments(&a.scale, "--scale")?;
     let counts = parse_assignments(&a.counts, "--counts")?;
     let layout = match a.to {
         To::Halstreamer => Layout::halstreamer(scale, counts),
-        To::Table => {
+        _ => {
             let columns = a
                 .columns
                 .split(',')
@@ -97,7 +141,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     // existing file only with --overwrite, the folder locked and a torn pair
     // beside the input repaired before the input is read.
     let mut plan = WritePlan::new(a.overwrite.get());
-    plan.input(&a.ff).output(&a.out);
+    plan.input(&a.ff).output(&out);
     plan.check()?;
     let ff = Feedforward::read(&a.ff, None)?;
     let (bytes, report) = export(
@@ -111,21 +155,21 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     // Printed before the commit: a full stdout writes nothing.
     print_out(&match a.format {
         FormatArg::Json => serde_json::to_string_pretty(&report)? + "\n",
-        FormatArg::Text => summary(&a, &report),
+        FormatArg::Text => summary(&a, &out, &report),
     })?;
     plan.commit(&[&bytes])?;
-    wrote(&a.out, "the controller's feedforward table");
+    wrote(&out, "the controller's feedforward table");
     Ok(())
 }
 
-fn summary(a: &Args, report: &milc::export::ExportReport) -> String {
+fn summary(a: &Args, out: &std::path::Path, report: &milc::export::ExportReport) -> String {
     use std::fmt::Write as _;
     let mut s = String::new();
     let _ = writeln!(
         s,
         "{} -> {} ({:?}, {} samples at {} Hz, columns {})",
         a.ff.display(),
-        a.out.display(),
+        out.display(),
         report.target,
         report.samples,
         report.rate_hz,
@@ -154,4 +198,46 @@ fn summary(a: &Args, report: &milc::export::ExportReport) -> String {
         }
     }
     s
+}
+
+/// `export params SIDECAR --to FAMILY`: the learned parameters in the
+/// controller's names (`milc::controllers`).
+fn params(a: &Args, side: &std::path::Path) -> anyhow::Result<()> {
+    use milc::controllers::{rows, text, Family, Units};
+    let family = match a.to {
+        To::Generic => Family::Generic,
+        To::Kollmorgen => Family::Kollmorgen,
+        To::Linuxcnc => Family::Linuxcnc,
+        To::Sinumerik => Family::Sinumerik,
+        To::Halstreamer | To::Table => {
+            return Err(Error::Usage(format!(
+                "--to {}: writes a feedforward signal; export params takes generic, kollmorgen, linuxcnc or sinumerik",
+                format!("{:?}", a.to).to_lowercase()
+            ))
+            .into())
+        }
+    };
+    let (theta, _) = milc::ilc::basis::read_params(side)?;
+    let units = Units {
+        amps_per_cmd: a.amps_per_cmd,
+        nm_per_cmd: a.nm_per_cmd,
+        lead_mm: a.lead_mm,
+    };
+    let export = rows(&theta, family, &units)?;
+    let body = text(&export);
+    match &a.out {
+        None => super::common::print_out(&body)?,
+        Some(out) => {
+            // The same plan as every output: never over the sidecar read.
+            let mut plan = WritePlan::new(a.overwrite.get());
+            plan.input(side).output(out);
+            plan.check()?;
+            if a.format == FormatArg::Json {
+                print_out(&(serde_json::to_string_pretty(&export)? + "\n"))?;
+            }
+            plan.commit(&[body.as_bytes()])?;
+            wrote(out, "the controller's feedforward parameters");
+        }
+    }
+    Ok(())
 }
