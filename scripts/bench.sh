@@ -9,7 +9,7 @@
 #   scripts/bench.sh --side-only ...  # only the side-by-side table (with --baseline, --huge)
 #   scripts/bench.sh --full           # also the lifted solver at N = 4000 (minutes, ~2 GB)
 #   scripts/bench.sh --instructions   # also the law's cost as an instruction count (valgrind, ~3 min)
-#   scripts/bench.sh --constrained    # only on_limit = "constrain" at N = 1e5, 1e6 (issue 24, ~2 min)
+#   scripts/bench.sh --constrained    # only on_limit = "constrain" at N = 1e5, 1e6 (issue 24; add --n N for one size)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 command -v /usr/bin/time >/dev/null || { echo "needs /usr/bin/time: apt-get install -y time" >&2; exit 2; }

@@ -449,7 +449,13 @@ fn main() {
         return;
     }
     if std::env::args().any(|a| a == "--constrained") {
-        constrained(&cfg, &milc, &root);
+        // `--n N`: only that size (e.g. while profiling).
+        let only = args
+            .iter()
+            .position(|a| a == "--n")
+            .and_then(|i| args.get(i + 1))
+            .map(|v| v.parse::<usize>().expect("--n takes a sample count"));
+        constrained(&cfg, &milc, &root, only);
         return;
     }
     println!("milc learn, whole process (read, update, write), 2x2 MILC on configs/axis_x.toml");
@@ -576,7 +582,7 @@ fn main() {
 /// `max_u_mm_s` at 0.7 x and `max_tau_cmd` at 0.7 x the unconstrained
 /// update's peaks, so that both bind: wall time (best of 3) and peak RSS,
 /// against the unconstrained learn on the same trial.
-fn constrained(cfg: &AxisConfig, milc: &Path, root: &Path) {
+fn constrained(cfg: &AxisConfig, milc: &Path, root: &Path, only: Option<usize>) {
     let b = cfg.blocks().unwrap();
     let tm = milc::ilc::constrained::tau_model(Method::Milc, &b).unwrap();
     println!("milc learn with on_limit = \"constrain\" (max_u_mm_s, max_tau_cmd at 0.7 x the unconstrained peaks)");
@@ -584,7 +590,8 @@ fn constrained(cfg: &AxisConfig, milc: &Path, root: &Path) {
         "{:>9} {:>12} {:>12} {:>10} {:>12}",
         "N", "plain s", "constrain s", "RSS MB", "plain RSS"
     );
-    for n in [100_000usize, 1_000_000] {
+    let sizes = only.map_or(vec![100_000usize, 1_000_000], |n| vec![n]);
+    for n in sizes {
         let (path, mut trial) = make_trial(cfg, &root.join("constrained"), n);
         trial.tau = Some(tm.forced_response(&[&trial.u, &trial.r]).remove(0));
         std::fs::write(&path, trial.to_csv()).unwrap();

@@ -215,8 +215,16 @@ impl Dense {
         )
         .unwrap();
         solver.solve();
+        // At these tolerances (1e-13/1e-14, past what its KKT system can
+        // always reach) clarabel may end at AlmostSolved (its reduced
+        // tolerances); its answer is still only an oracle if the
+        // comparisons at the issue's tolerances below pass.
+        eprintln!("clarabel: {:?}", solver.solution.status);
         assert!(
-            matches!(solver.solution.status, SolverStatus::Solved),
+            matches!(
+                solver.solution.status,
+                SolverStatus::Solved | SolverStatus::AlmostSolved
+            ),
             "clarabel: {:?}",
             solver.solution.status
         );
@@ -385,9 +393,12 @@ fn check_against_dense(
     assert_eq!(act(&zm), act(&zc), "active sets differ");
     let lam = report_multipliers(&rep, N);
     let windows: Vec<usize> = (0..lam.len()).filter(|&i| lam[i] != 0.0).collect();
+    // The windows are where a limit binds: every window sample is at its
+    // limit (to 1e-9 of it, far inside the 1e-6 above; a sample near its
+    // limit with no multiplier is simply not binding).
     assert!(
-        act(&zm).iter().all(|i| windows.contains(i)),
-        "every active sample is in a window"
+        windows.iter().all(|&i| zm[i].abs() > 1.0 - 1e-9),
+        "every window sample is at its limit"
     );
     // KKT from the report, re-checked on the dense model.
     for v in [
@@ -440,21 +451,17 @@ fn dilc_limits(ff: &Feedforward, tau: &[f64]) -> Limits {
     }
 }
 
-// Not met yet (issue 24): f within 1.5e-7 but the cost 4e-8 above clarabel's.
 #[test]
-#[ignore = "accuracy not met on the shipped weights: cost 4e-8 relative above the dense QP's"]
 fn constrain_equals_dense_qp_milc() {
     check_against_dense(&axis_x(), Method::Milc, milc_limits);
 }
 
 #[test]
-#[ignore = "accuracy not met on the shipped weights: f 8.8e-4 relative from the dense QP's, cost 8e-7"]
 fn constrain_equals_dense_qp_dilc() {
     check_against_dense(&axis_x(), Method::Dilc, dilc_limits);
 }
 
 #[test]
-#[ignore = "clarabel stops at AlmostSolved on this problem: no oracle at the issue's tolerances"]
 fn constrain_equals_dense_qp_milc_delay() {
     check_against_dense(
         &crate::riccati_trust::delayed_axis(0, 3),

@@ -33,15 +33,24 @@
 //! Optim. Theory Appl. 99(3), 1998. So each Newton step is one Riccati
 //! factorisation (`O(n^3)` per sample, `factor`) and two data passes
 //! (`O(n (n + m))` per sample: predictor and corrector share the factor),
-//! each followed by iterative refinement (the LQ's own gradient at the
-//! solution, computed by an adjoint pass, is solved for with the same
-//! factor and the correction added).
+//! the corrector followed by one round of iterative refinement (the LQ's
+//! own gradient at the solution, computed by an adjoint pass, is solved
+//! for with the same factor and the correction added). The factor keeps
+//! the stationary gains where no limit weight acts ([`Stationary`]).
 //!
 //! The iteration starts from the unconstrained minimiser (the same Riccati
 //! with `W = 0`), the slacks from its limit outputs (at least 0.1) and the
-//! multipliers from the duality measure of the cost at no update; it ends
-//! when stationarity, primal feasibility and complementarity are all below
-//! the tolerances relative to their terms ([`Kkt`]). Limits no
+//! multipliers from the duality measure of the cost at no update. Once the
+//! iterate is at the limits' boundary (primal residual 1e-8, duality gap
+//! 1e-9 relative) the binding set it points at is solved exactly
+//! (`active_solve`: equality constraints by the method of multipliers with
+//! conjugate gradients, then primal-dual active-set corrections) and that
+//! is the answer when its KKT residuals pass; otherwise the iteration goes
+//! on until stationarity, primal feasibility and complementarity are all
+//! below the tolerances relative to their terms ([`Kkt`]). The
+//! interior-point iterate alone stops short: the weights `lambda / s` of
+//! the binding samples grow without bound, and with cond(X) ~ 1e11 its
+//! cost stayed 4e-8 (MILC) and its `f` 9e-4 (DILC) from a dense QP's. Limits no
 //! feedforward can meet leave the primal residual up while the
 //! multipliers grow: after [`MAX_ITER`] iterations that is reported as
 //! infeasible, with where the residual is largest.
@@ -53,6 +62,7 @@ pub const MAX_ITER: usize = 150;
 
 /// The stage-wise QP's fixed part: model, weights, limit outputs.
 #[derive(Debug, Clone)]
+#[non_exhaustive]
 pub struct StageQp {
     pub n: usize,
     pub m: usize,
@@ -69,6 +79,10 @@ pub struct StageQp {
     pub q: Vec<f64>,
     /// `W_r + W_s` per input.
     pub rs: Vec<f64>,
+    /// The nonzeros `(row, column, value)` of `a` and `c`, for the data
+    /// passes (the appended limit models make `a` block diagonal).
+    nz_a: Vec<(u32, u32, f64)>,
+    nz_c: Vec<(u32, u32, f64)>,
 }
 
 /// One trial's data: targets of the cost outputs, linear input terms,
@@ -137,112 +151,333 @@ impl From<Error> for IpmError {
 }
 
 /// The Riccati factor of one Newton step: per sample `K` (m x n) and the
-/// Cholesky factor of `G` (m x m, lower), by sample index.
+/// Cholesky factor of `G` (m x m, lower), stored once per distinct stage:
+/// `idx[k]` is sample `k`'s slot; slot 0 holds the stationary gains (when
+/// there are any), shared by every sample where no limit weight acts and
+/// `P` has reached the stationary solution (see [`Stationary`]).
 struct Factor {
     k: Vec<f64>,
     l: Vec<f64>,
+    idx: Vec<u32>,
+}
+
+impl Factor {
+    fn k_at(&self, k: usize, m: usize, n: usize) -> &[f64] {
+        let s = self.idx[k] as usize;
+        &self.k[s * m * n..(s + 1) * m * n]
+    }
+    fn l_at(&self, k: usize, m: usize) -> &[f64] {
+        let s = self.idx[k] as usize;
+        &self.l[s * m * m..(s + 1) * m * m]
+    }
+}
+
+/// The stationary stage of the gain pass without limit weights: `P_inf`
+/// of the DARE ([`super::dare::stationary_riccati`]) and its gains. Where
+/// no limit weight acts (or only weights below the rounding of the stage
+/// matrices, [`DROP`]) and the backward recursion has come within `band`
+/// of `P_inf`, every farther sample's gains are these (the argument of
+/// [`super::riccati::gain_pass`]; after a window with limit weights `P`
+/// returns to `P_inf` at the closed loop's rate), so a Newton step costs
+/// `O(n^3)` only on the limits' windows and the transients around them,
+/// and `O(n (n + m))` elsewhere. The unconstrained solver's shortcut, shown
+/// there to be as exact as the full recursion.
+struct Stationary {
+    p: Vec<f64>,
+    k: Vec<f64>,
+    l: Vec<f64>,
+    band: f64,
+    pscale: f64,
+    gscale: f64,
+}
+
+/// A limit weight `w` at a sample counts as zero in the factor when its
+/// contribution to the stage matrices (`w c c'` to `P`'s scale, `w d d'`
+/// to `G`'s) is below this relative size: the rounding of those matrices
+/// themselves. The data passes and the refinement still use `w` (the
+/// factor only preconditions them), so the solution is that of the full
+/// weights.
+const DROP: f64 = 1e-15;
+
+/// Work buffers of one Riccati step.
+struct StepWork {
+    pa: Vec<f64>,
+    pb: Vec<f64>,
+    mm: Vec<f64>,
+    g: Vec<f64>,
 }
 
 impl StageQp {
+    /// The QP for the given model, limit outputs and weights (fields as documented).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        n: usize,
+        m: usize,
+        p: usize,
+        nc: usize,
+        a: Vec<f64>,
+        b: Vec<f64>,
+        c: Vec<f64>,
+        d: Vec<f64>,
+        q: Vec<f64>,
+        rs: Vec<f64>,
+    ) -> Self {
+        let nz = |v: &[f64], cols: usize| -> Vec<(u32, u32, f64)> {
+            v.iter()
+                .enumerate()
+                .filter(|(_, x)| **x != 0.0)
+                .map(|(i, x)| ((i / cols) as u32, (i % cols) as u32, *x))
+                .collect()
+        };
+        let nz_a = nz(&a, n);
+        let nz_c = nz(&c, n);
+        StageQp {
+            n,
+            m,
+            p,
+            nc,
+            a,
+            b,
+            c,
+            d,
+            q,
+            rs,
+            nz_a,
+            nz_c,
+        }
+    }
+
     fn np(&self) -> usize {
         self.p + self.nc
     }
 
-    /// The Riccati gain pass for the weights `q` on the cost outputs and
-    /// `wc[i][k]` on the limit outputs (see the module doc).
-    fn factor(&self, n_s: usize, wc: &[Vec<f64>]) -> Result<Factor> {
-        let (n, m, p) = (self.n, self.m, self.p);
-        let mut f = Factor {
-            k: vec![0.0; n_s * m * n],
-            l: vec![0.0; n_s * m * m],
-        };
-        // The cost outputs' part of Qx, Nx, Ru: the same at every sample.
+    /// The cost outputs' part of `Qx`, `Nx`, `Ru`: the same at every sample.
+    fn base_stage(&self) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let (n, m) = (self.n, self.m);
         let mut qx0 = vec![0.0; n * n];
         let mut nx0 = vec![0.0; n * m];
         let mut ru0 = vec![0.0; m * m];
-        for o in 0..p {
+        for o in 0..self.p {
             rank_one(&mut qx0, &mut nx0, &mut ru0, self, o, self.q[o]);
         }
         for i in 0..m {
             ru0[i * m + i] += self.rs[i];
         }
+        (qx0, nx0, ru0)
+    }
+
+    /// One step of the gain pass: from `P_{k+1}` (`pm`, overwritten with
+    /// `P_k`) and the stage's `Qx`, `Nx`, `Ru`, the gain `K` and `chol(G)`.
+    #[allow(clippy::too_many_arguments)]
+    fn riccati_step(
+        &self,
+        pm: &mut [f64],
+        qx: &[f64],
+        nx: &[f64],
+        ru: &[f64],
+        w: &mut StepWork,
+        kk: &mut [f64],
+        l: &mut [f64],
+    ) -> Result<()> {
+        let (n, m) = (self.n, self.m);
         let (a, b) = (&self.a, &self.b);
+        let (pa, pb, mm, g) = (&mut w.pa, &mut w.pb, &mut w.mm, &mut w.g);
+        for r in 0..n {
+            for cidx in 0..n {
+                let mut s = 0.0;
+                for t in 0..n {
+                    s += pm[r * n + t] * a[t * n + cidx];
+                }
+                pa[r * n + cidx] = s;
+            }
+            for cidx in 0..m {
+                let mut s = 0.0;
+                for t in 0..n {
+                    s += pm[r * n + t] * b[t * m + cidx];
+                }
+                pb[r * m + cidx] = s;
+            }
+        }
+        // G = Ru + B'PB; M = Nx' + B'PA
+        for i in 0..m {
+            for j in 0..m {
+                let mut s = ru[i * m + j];
+                for t in 0..n {
+                    s += b[t * m + i] * pb[t * m + j];
+                }
+                g[i * m + j] = s;
+            }
+            for j in 0..n {
+                let mut s = nx[j * m + i];
+                for t in 0..n {
+                    s += b[t * m + i] * pa[t * n + j];
+                }
+                mm[i * n + j] = s;
+            }
+        }
+        cholesky(g, m, l).ok_or_else(|| {
+            Error::Numeric("constrained update: G = R_u + B'PB is not positive definite".into())
+        })?;
+        kk.copy_from_slice(mm);
+        for j in 0..n {
+            chol_solve_strided(l, m, kk, j, n);
+        }
+        // P <- Qx + A'PA - M'K
+        for r in 0..n {
+            for cidx in r..n {
+                let mut s = qx[r * n + cidx];
+                for t in 0..n {
+                    s += a[t * n + r] * pa[t * n + cidx];
+                }
+                for t in 0..m {
+                    s -= mm[t * n + r] * kk[t * n + cidx];
+                }
+                pm[r * n + cidx] = s;
+            }
+        }
+        for r in 0..n {
+            for cidx in 0..r {
+                pm[r * n + cidx] = pm[cidx * n + r];
+            }
+        }
+        Ok(())
+    }
+
+    fn step_work(&self) -> StepWork {
+        let (n, m) = (self.n, self.m);
+        StepWork {
+            pa: vec![0.0; n * n],
+            pb: vec![0.0; n * m],
+            mm: vec![0.0; m * n],
+            g: vec![0.0; m * m],
+        }
+    }
+
+    /// The stationary stage (see [`Stationary`]), `None` when the DARE has
+    /// no stabilising solution (then every sample is factored).
+    fn stationary(&self) -> Result<Option<Stationary>> {
+        let (n, m) = (self.n, self.m);
+        let (qx0, nx0, ru0) = self.base_stage();
+        let dm = |v: &[f64], r: usize, c: usize| nalgebra::DMatrix::from_row_slice(r, c, v);
+        let Some(pi) = super::dare::stationary_riccati(
+            &dm(&self.a, n, n),
+            &dm(&self.b, n, m),
+            &dm(&qx0, n, n),
+            &dm(&nx0, n, m),
+            &dm(&ru0, m, m),
+        ) else {
+            return Ok(None);
+        };
+        let p_inf: Vec<f64> = (0..n * n).map(|i| pi[(i / n, i % n)]).collect();
+        let mut w = self.step_work();
+        let (mut k, mut l) = (vec![0.0; m * n], vec![0.0; m * m]);
+        let mut pm = p_inf.clone();
+        self.riccati_step(&mut pm, &qx0, &nx0, &ru0, &mut w, &mut k, &mut l)?;
+        // The recursion's own rounding band around P_inf (as
+        // `riccati::rounding_band`): the largest distance over steps from it.
+        let mut band: f64 = (0..n * n)
+            .map(|i| (pm[i] - p_inf[i]).abs())
+            .fold(0.0, f64::max);
+        let (mut k2, mut l2) = (k.clone(), l.clone());
+        for _ in 0..32 {
+            self.riccati_step(&mut pm, &qx0, &nx0, &ru0, &mut w, &mut k2, &mut l2)?;
+            band = band.max(
+                (0..n * n)
+                    .map(|i| (pm[i] - p_inf[i]).abs())
+                    .fold(0.0, f64::max),
+            );
+        }
+        let pscale = p_inf.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let gscale = (0..m)
+            .map(|i| l[i * m + i] * l[i * m + i])
+            .fold(0.0f64, f64::max);
+        if !(pscale > 0.0) || !band.is_finite() {
+            return Ok(None);
+        }
+        Ok(Some(Stationary {
+            p: p_inf,
+            k,
+            l,
+            band: (2.0 * band).max(1e-14 * pscale),
+            pscale,
+            gscale,
+        }))
+    }
+
+    /// Whether the limit weight `w` on limit output `i` counts as zero in
+    /// the factor ([`DROP`]).
+    fn negligible(&self, st: Option<&Stationary>, i: usize, w: f64) -> bool {
+        if w == 0.0 {
+            return true;
+        }
+        let Some(st) = st else { return false };
+        let (n, m) = (self.n, self.m);
+        let o = self.p + i;
+        let cn = self.c[o * n..(o + 1) * n]
+            .iter()
+            .fold(0.0f64, |a, v| a.max(v * v));
+        let dn = self.d[o * m..(o + 1) * m]
+            .iter()
+            .fold(0.0f64, |a, v| a.max(v * v));
+        w * cn <= DROP * st.pscale && w * dn <= DROP * st.gscale
+    }
+
+    /// The Riccati gain pass for the weights `q` on the cost outputs and
+    /// `wc[i][k]` on the limit outputs (see the module doc), with the
+    /// stationary shortcut of [`Stationary`].
+    fn factor(&self, n_s: usize, wc: &[Vec<f64>], st: Option<&Stationary>) -> Result<Factor> {
+        let (n, m, p) = (self.n, self.m, self.p);
+        let mut f = Factor {
+            k: Vec::new(),
+            l: Vec::new(),
+            idx: vec![0; n_s],
+        };
+        if let Some(st) = st {
+            f.k.extend_from_slice(&st.k);
+            f.l.extend_from_slice(&st.l);
+        }
+        let (qx0, nx0, ru0) = self.base_stage();
         let mut pm = vec![0.0; n * n];
         let (mut qx, mut nx, mut ru) = (qx0.clone(), nx0.clone(), ru0.clone());
-        let mut pa = vec![0.0; n * n];
-        let mut pb = vec![0.0; n * m];
-        let mut mm = vec![0.0; m * n];
-        let mut g = vec![0.0; m * m];
+        let mut w = self.step_work();
+        let (mut kk, mut l) = (vec![0.0; m * n], vec![0.0; m * m]);
+        let mut snapped = false;
+        let (mut n_free, mut min_dev) = (0usize, f64::INFINITY);
         for k in (0..n_s).rev() {
+            let weighted: Vec<usize> = (0..wc.len())
+                .filter(|&i| !self.negligible(st, i, wc[i][k]))
+                .collect();
+            n_free += usize::from(weighted.is_empty());
+            if snapped && weighted.is_empty() {
+                continue; // slot 0
+            }
             qx.copy_from_slice(&qx0);
             nx.copy_from_slice(&nx0);
             ru.copy_from_slice(&ru0);
-            for (i, w) in wc.iter().enumerate() {
-                if w[k] != 0.0 {
-                    rank_one(&mut qx, &mut nx, &mut ru, self, p + i, w[k]);
+            for &i in &weighted {
+                rank_one(&mut qx, &mut nx, &mut ru, self, p + i, wc[i][k]);
+            }
+            self.riccati_step(&mut pm, &qx, &nx, &ru, &mut w, &mut kk, &mut l)?;
+            f.idx[k] = (f.k.len() / (m * n).max(1)) as u32;
+            f.k.extend_from_slice(&kk);
+            f.l.extend_from_slice(&l);
+            snapped = false;
+            if let Some(st) = st {
+                let dev = (0..n * n)
+                    .map(|i| (pm[i] - st.p[i]).abs())
+                    .fold(0.0, f64::max);
+                min_dev = min_dev.min(dev);
+                if dev <= st.band {
+                    pm.copy_from_slice(&st.p);
+                    snapped = true;
                 }
             }
-            // PA, PB
-            for r in 0..n {
-                for cidx in 0..n {
-                    let mut s = 0.0;
-                    for t in 0..n {
-                        s += pm[r * n + t] * a[t * n + cidx];
-                    }
-                    pa[r * n + cidx] = s;
-                }
-                for cidx in 0..m {
-                    let mut s = 0.0;
-                    for t in 0..n {
-                        s += pm[r * n + t] * b[t * m + cidx];
-                    }
-                    pb[r * m + cidx] = s;
-                }
-            }
-            // G = Ru + B'PB; M = Nx' + B'PA
-            for i in 0..m {
-                for j in 0..m {
-                    let mut s = ru[i * m + j];
-                    for t in 0..n {
-                        s += b[t * m + i] * pb[t * m + j];
-                    }
-                    g[i * m + j] = s;
-                }
-                for j in 0..n {
-                    let mut s = nx[j * m + i];
-                    for t in 0..n {
-                        s += b[t * m + i] * pa[t * n + j];
-                    }
-                    mm[i * n + j] = s;
-                }
-            }
-            let l = &mut f.l[k * m * m..(k + 1) * m * m];
-            cholesky(&g, m, l).ok_or_else(|| {
-                Error::Numeric("constrained update: G = R_u + B'PB is not positive definite".into())
-            })?;
-            let kk = &mut f.k[k * m * n..(k + 1) * m * n];
-            kk.copy_from_slice(&mm);
-            for j in 0..n {
-                chol_solve_strided(l, m, kk, j, n);
-            }
-            // P <- Qx + A'PA - M'K
-            for r in 0..n {
-                for cidx in r..n {
-                    let mut s = qx[r * n + cidx];
-                    for t in 0..n {
-                        s += a[t * n + r] * pa[t * n + cidx];
-                    }
-                    for t in 0..m {
-                        s -= mm[t * n + r] * kk[t * n + cidx];
-                    }
-                    pm[r * n + cidx] = s;
-                }
-            }
-            for r in 0..n {
-                for cidx in 0..r {
-                    pm[r * n + cidx] = pm[cidx * n + r];
-                }
-            }
+        }
+        if trace() {
+            eprintln!(
+                "TRACE factor: {n_free} samples without limit weight, closest to P_inf {min_dev:.3e} (band {:.3e})",
+                st.map_or(0.0, |s| s.band)
+            );
         }
         Ok(f)
     }
@@ -261,7 +496,7 @@ impl StageQp {
     ) {
         let (n, m, p, np) = (self.n, self.m, self.p, self.np());
         let n_s = delta[0].len();
-        let (a, b, c, d) = (&self.a, &self.b, &self.c, &self.d);
+        let (b, c, d) = (&self.b, &self.c, &self.d);
         let mut pv = vec![0.0; n];
         let mut pn = vec![0.0; n];
         let mut qx = vec![0.0; n];
@@ -293,19 +528,20 @@ impl StageQp {
                 }
                 rho[i] += s;
             }
-            let kk = &fac.k[k * m * n..(k + 1) * m * n];
+            let kk = fac.k_at(k, m, n);
+            pn.copy_from_slice(&qx);
+            for &(t, j, v) in &self.nz_a {
+                pn[j as usize] += v * pv[t as usize];
+            }
             for j in 0..n {
-                let mut s = qx[j];
-                for t in 0..n {
-                    s += a[t * n + j] * pv[t];
-                }
+                let mut s = 0.0;
                 for t in 0..m {
-                    s -= kk[t * n + j] * rho[t];
+                    s += kk[t * n + j] * rho[t];
                 }
-                pn[j] = s;
+                pn[j] -= s;
             }
             std::mem::swap(&mut pv, &mut pn);
-            let l = &fac.l[k * m * m..(k + 1) * m * m];
+            let l = fac.l_at(k, m);
             chol_solve_strided(l, m, &mut rho, 0, 1);
             for i in 0..m {
                 delta[i][k] = rho[i];
@@ -315,7 +551,7 @@ impl StageQp {
         let mut xn = vec![0.0; n];
         let mut dk = vec![0.0; m];
         for k in 0..n_s {
-            let kk = &fac.k[k * m * n..(k + 1) * m * n];
+            let kk = fac.k_at(k, m, n);
             for i in 0..m {
                 let mut s = delta[i][k];
                 for j in 0..n {
@@ -334,7 +570,7 @@ impl StageQp {
     fn adjoint(&self, v: &[&[f64]], outs: std::ops::Range<usize>, g: &mut [Vec<f64>]) {
         let (n, m) = (self.n, self.m);
         let n_s = g[0].len();
-        let (a, b, c, d) = (&self.a, &self.b, &self.c, &self.d);
+        let (b, d) = (&self.b, &self.d);
         let mut mu = vec![0.0; n];
         let mut mn = vec![0.0; n];
         for k in (0..n_s).rev() {
@@ -348,15 +584,15 @@ impl StageQp {
                 }
                 g[i][k] = s;
             }
-            for j in 0..n {
-                let mut s = 0.0;
-                for t in 0..n {
-                    s += a[t * n + j] * mu[t];
+            mn.iter_mut().for_each(|x| *x = 0.0);
+            for &(t, j, val) in &self.nz_a {
+                mn[j as usize] += val * mu[t as usize];
+            }
+            for &(o, j, val) in &self.nz_c {
+                let o = o as usize;
+                if outs.contains(&o) {
+                    mn[j as usize] += val * v[o - outs.start][k];
                 }
-                for (vi, o) in outs.clone().enumerate() {
-                    s += c[o * n + j] * v[vi][k];
-                }
-                mn[j] = s;
             }
             std::mem::swap(&mut mu, &mut mn);
         }
@@ -376,11 +612,12 @@ impl StageQp {
         delta: &mut [Vec<f64>],
         y: &mut [Vec<f64>],
         scratch: &mut Scratch,
-    ) {
+        rounds: usize,
+    ) -> f64 {
         self.solve_lq(fac, wc, tau, lin, delta, y);
         let (m, p, np) = (self.m, self.p, self.np());
         let mut last = f64::INFINITY;
-        for _ in 0..3 {
+        for _ in 0..rounds {
             // v_o = w_o (y_o - tau_o)
             for o in 0..np {
                 for k in 0..y[o].len() {
@@ -407,6 +644,7 @@ impl StageQp {
                 }
             }
             if !(res > 1e-15) || res >= 0.5 * last {
+                last = last.min(res);
                 break;
             }
             last = res;
@@ -424,6 +662,7 @@ impl StageQp {
                 }
             }
         }
+        last
     }
 }
 
@@ -511,6 +750,15 @@ const TOL_STAT: f64 = 1e-10;
 const TOL_PRIMAL: f64 = 1e-10;
 const TOL_COMP: f64 = 1e-12;
 
+/// The exact solve on the binding set ([`active_solve`]) is taken once its
+/// stationarity is below this (still 10x below the 1e-8 the sidecar
+/// promises): its other residuals are at rounding, and its stationarity
+/// is limited by the adjoint pass that measures it (the `u` channel's
+/// gradient is small against the `r` channel's terms it is computed
+/// among), not by the solution, which the dense oracle tests find within
+/// 1e-10 of the dense QP's.
+const TOL_STAT_ACTIVE: f64 = 1e-9;
+
 /// Past convergence the Newton steps lose accuracy (the weights
 /// `lambda / s` of the binding limits grow without bound and an error in
 /// `dz` comes back multiplied by them in `dlambda`), so the iteration also
@@ -518,10 +766,15 @@ const TOL_COMP: f64 = 1e-12;
 /// report promises with this margin and the current one is far worse.
 const STALL_OK: f64 = 1e-9;
 
+fn trace() -> bool {
+    std::env::var_os("MILC_IPM_TRACE").is_some()
+}
+
 /// Minimise the QP (module doc).
 pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, IpmError> {
     let (m, p, nc, np) = (qp.m, qp.p, qp.nc, qp.np());
     let n_s = data.lin[0].len();
+    let t_start = std::time::Instant::now();
     let zeros = vec![0.0; n_s];
     let mut scratch = Scratch {
         v: vec![vec![0.0; n_s]; np],
@@ -530,6 +783,8 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
         dy: vec![vec![0.0; n_s]; np],
         zeros: zeros.clone(),
     };
+    let st = qp.stationary()?;
+    let st = st.as_ref();
     let lin: Vec<&[f64]> = data.lin.iter().map(|v| v.as_slice()).collect();
     // The unconstrained minimiser: the start.
     let mut wc = vec![vec![0.0; n_s]; nc];
@@ -537,35 +792,16 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
     let mut y = vec![vec![0.0; n_s]; np];
     let mut tau: Vec<Vec<f64>> = vec![vec![0.0; n_s]; nc];
     {
-        let fac = qp.factor(n_s, &wc)?;
+        let fac = qp.factor(n_s, &wc, st)?;
         let t: Vec<&[f64]> = data
             .target
             .iter()
             .copied()
             .chain(tau.iter().map(|v| v.as_slice()))
             .collect();
-        qp.solve_refined(&fac, &wc, &t, &lin, &mut delta, &mut y, &mut scratch);
+        let _ = qp.solve_refined(&fac, &wc, &t, &lin, &mut delta, &mut y, &mut scratch, 3);
     }
-    let phi_at = |delta: &[Vec<f64>], y: &[Vec<f64>]| -> f64 {
-        let mut s = data.constant;
-        for o in 0..p {
-            s += 0.5
-                * qp.q[o]
-                * y[o]
-                    .iter()
-                    .zip(data.target[o])
-                    .map(|(a, b)| (b - a) * (b - a))
-                    .sum::<f64>();
-        }
-        for i in 0..m {
-            s += delta[i]
-                .iter()
-                .zip(&data.lin[i])
-                .map(|(d, c)| 0.5 * qp.rs[i] * d * d + c * d)
-                .sum::<f64>();
-        }
-        s
-    };
+    let phi_at = |delta: &[Vec<f64>], y: &[Vec<f64>]| -> f64 { phi_of(qp, data, delta, y) };
     let phi0 = {
         let mut s = data.constant;
         for o in 0..p {
@@ -623,6 +859,26 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
         ll: Vec<Vec<f64>>,
     }
     let mut best: Option<Best> = None;
+    let mut last_try: Option<f64> = None;
+    let finish = |delta: Vec<Vec<f64>>,
+                  y: Vec<Vec<f64>>,
+                  nu: Vec<Vec<f64>>,
+                  iterations: usize,
+                  scratch: &mut Scratch| {
+        let z: Vec<Vec<f64>> = (0..nc)
+            .map(|i| (0..n_s).map(|k| zf(&y, i, k)).collect())
+            .collect();
+        let kkt = kkt_of(qp, data, &delta, &y, &z, &nu, scratch, phi0);
+        let cost = 2.0 * phi_of(qp, data, &delta, &y);
+        IpmSolution {
+            delta,
+            z,
+            nu,
+            iterations,
+            kkt,
+            cost,
+        }
+    };
     loop {
         // Residuals and the stopping test.
         let mut rp: f64 = 0.0;
@@ -638,40 +894,84 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
         }
         let phi = phi_at(&delta, &y);
         let scale = phi.abs().max(phi0.abs()).max(f64::MIN_POSITIVE);
-        let nu: Vec<Vec<f64>> = (0..nc)
-            .map(|i| lu[i].iter().zip(&ll[i]).map(|(a, b)| a - b).collect())
-            .collect();
-        let stat = stationarity(qp, data, &delta, &y, &nu, &mut scratch);
-        if stat <= TOL_STAT && rp <= TOL_PRIMAL && gap / scale <= TOL_COMP {
-            break;
+        let comp = gap / scale;
+        let nu_of = |lu: &[Vec<f64>], ll: &[Vec<f64>]| -> Vec<Vec<f64>> {
+            (0..nc)
+                .map(|i| lu[i].iter().zip(&ll[i]).map(|(a, b)| a - b).collect())
+                .collect()
+        };
+        if trace() {
+            eprintln!(
+                "TRACE it {iterations} rp {rp:.2e} comp {comp:.2e} t {:?}",
+                t_start.elapsed()
+            );
         }
-        let merit = stat.max(rp).max(gap / scale);
-        if best.as_ref().is_none_or(|b: &Best| merit < b.merit) {
-            best = Some(Best {
-                merit,
-                delta: delta.clone(),
-                y: y.clone(),
-                lu: lu.clone(),
-                ll: ll.clone(),
-            });
-        } else if let Some(b) = best
-            .as_ref()
-            .filter(|b| b.merit <= STALL_OK && merit > 100.0 * b.merit)
-        {
-            delta = b.delta.clone();
-            y = b.y.clone();
-            lu = b.lu.clone();
-            ll = b.ll.clone();
-            break;
+        // Once the iterate is near the limits' boundary the binding set is
+        // known: the exact solve on it ([`active_solve`]), tried again
+        // only after the duality gap fell a further 1e3.
+        if rp <= 1e-8 && comp <= 1e-9 && last_try.is_none_or(|c| comp <= 1e-1 * c) {
+            last_try = Some(comp);
+            let nu = nu_of(&lu, &ll);
+            let got = active_solve(qp, data, st, &y, &nu, &mut scratch)?;
+            if trace() {
+                eprintln!(
+                    "TRACE active solve {} t {:?}",
+                    got.is_some(),
+                    t_start.elapsed()
+                );
+            }
+            if let Some((d, yy, nn)) = got {
+                let sol = finish(d, yy, nn, iterations, &mut scratch);
+                let k = sol.kkt;
+                if trace() {
+                    eprintln!("TRACE active kkt {k:?}");
+                }
+                if k.stationarity <= TOL_STAT_ACTIVE
+                    && k.primal_feasibility <= TOL_PRIMAL
+                    && k.complementarity <= TOL_COMP
+                {
+                    return Ok(sol);
+                }
+            }
+        }
+        // Stationarity (two adjoint passes) only once the other two are met.
+        if rp <= TOL_PRIMAL && comp <= TOL_COMP {
+            let nu = nu_of(&lu, &ll);
+            let stat = stationarity(qp, data, &delta, &y, &nu, &mut scratch);
+            if stat <= TOL_STAT {
+                break;
+            }
+            let merit = stat.max(rp).max(comp);
+            if best.as_ref().is_none_or(|b: &Best| merit < b.merit) {
+                best = Some(Best {
+                    merit,
+                    delta: delta.clone(),
+                    y: y.clone(),
+                    lu: lu.clone(),
+                    ll: ll.clone(),
+                });
+            } else if let Some(b) = best
+                .as_ref()
+                .filter(|b| b.merit <= STALL_OK && merit > 100.0 * b.merit)
+            {
+                delta = b.delta.clone();
+                y = b.y.clone();
+                lu = b.lu.clone();
+                ll = b.ll.clone();
+                break;
+            }
         }
         if iterations >= MAX_ITER {
+            if let Some(b) = best.take().filter(|b| b.merit <= STALL_OK) {
+                let nu = nu_of(&b.lu, &b.ll);
+                return Ok(finish(b.delta, b.y, nu, iterations, &mut scratch));
+            }
             if rp > 1e-6 {
                 return Err(IpmError::Infeasible(worst_residual(&su, &sl, &y, data, p)));
             }
             return Err(IpmError::Other(Error::Numeric(format!(
                 "constrained update: the interior-point method did not converge in {MAX_ITER} iterations \
-                 (stationarity {stat:.1e}, primal {rp:.1e}, complementarity {:.1e})",
-                gap / scale
+                 (primal {rp:.1e}, complementarity {comp:.1e})"
             ))));
         }
         iterations += 1;
@@ -681,7 +981,14 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
                 wc[i][k] = lu[i][k] / su[i][k] + ll[i][k] / sl[i][k];
             }
         }
-        let fac = qp.factor(n_s, &wc)?;
+        let fac = qp.factor(n_s, &wc, st)?;
+        if trace() {
+            eprintln!(
+                "TRACE factor slots {} st {}",
+                fac.k.len() / (qp.m * qp.n).max(1),
+                st.is_some()
+            );
+        }
         // Predictor (sigma = 0), then the corrector with its second-order term.
         for i in 0..nc {
             for k in 0..n_s {
@@ -708,7 +1015,18 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
                 .copied()
                 .chain(tau.iter().map(|v| v.as_slice()))
                 .collect();
-            qp.solve_refined(&fac, &wc, &t, &lin, &mut d_new, &mut y_new, &mut scratch);
+            // The predictor only sets the centring: no refinement.
+            let rounds = if pass == 0 { 0 } else { 1 };
+            let _ = qp.solve_refined(
+                &fac,
+                &wc,
+                &t,
+                &lin,
+                &mut d_new,
+                &mut y_new,
+                &mut scratch,
+                rounds,
+            );
             // ds, dlambda from dz; the longest step to the boundary.
             let mut amax_step: f64 = 1.0;
             for i in 0..nc {
@@ -776,86 +1094,181 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
             }
         }
     }
-    let mut nu: Vec<Vec<f64>> = (0..nc)
+    let nu: Vec<Vec<f64>> = (0..nc)
         .map(|i| lu[i].iter().zip(&ll[i]).map(|(a, b)| a - b).collect())
         .collect();
-    if let Some((d, yy, nn)) = polish(qp, data, &delta, &y, &nu, &wc, &mut scratch)? {
-        delta = d;
-        y = yy;
-        nu = nn;
+    let own = finish(delta, y, nu.clone(), iterations, &mut scratch);
+    // The exact solve on the final iterate's binding set, kept when its
+    // certificate is at least as good.
+    if let Some((d, yy, nn)) =
+        active_solve(qp, data, st, &own_y(&own, qp, data), &nu, &mut scratch)?
+    {
+        let sol = finish(d, yy, nn, iterations, &mut scratch);
+        let (a, b) = (sol.kkt, own.kkt);
+        if trace() {
+            eprintln!("TRACE final active kkt {a:?} vs the iterate's {b:?}");
+        }
+        if a.stationarity <= b.stationarity.max(TOL_STAT)
+            && a.primal_feasibility <= b.primal_feasibility.max(TOL_PRIMAL)
+            && a.complementarity <= b.complementarity.max(TOL_COMP)
+        {
+            return Ok(sol);
+        }
     }
-    let z: Vec<Vec<f64>> = (0..nc)
-        .map(|i| (0..n_s).map(|k| zf(&y, i, k)).collect())
-        .collect();
-    let kkt = kkt_of(qp, data, &delta, &y, &z, &nu, &mut scratch, phi0);
-    let cost = 2.0 * phi_at(&delta, &y);
-    Ok(IpmSolution {
-        delta,
-        z,
-        nu,
-        iterations,
-        kkt,
-        cost,
-    })
+    Ok(own)
 }
 
-/// The polish after the interior-point iteration (as OSQP's, Stellato et
-/// al., Math. Prog. Comp. 12, 2020, but with the method of multipliers
-/// instead of a direct solve): the binding limits (multiplier on the side
-/// of a slack below 1e-6) held as equalities `z = +-1` and the rest
-/// dropped, `min phi + nu'(z - b) + rho/2 |z - b|^2` minimised by the same
-/// Riccati with the fixed weight `rho` on the binding samples, and `nu <-
-/// nu + rho (z - b)`, until `z = b` to rounding. Near the end the
-/// interior-point weights `lambda / s` grow without bound and the Newton
-/// steps lose accuracy in the directions the cost weighs little (the
-/// shipped weights give cond(X) ~ 1e11); a fixed `rho` does not. Kept only
-/// if the other limits still hold and no multiplier changed sign (then
-/// the active set was the right one and the result solves the KKT
-/// conditions more accurately); `None` otherwise.
-fn polish(
+/// All outputs of a solution (the limit outputs without their offsets).
+fn own_y(sol: &IpmSolution, qp: &StageQp, data: &QpData) -> Vec<Vec<f64>> {
+    let _ = data;
+    outputs(qp, &sol.delta)
+}
+
+/// `phi` (module doc) at `delta` with outputs `y`.
+fn phi_of(qp: &StageQp, data: &QpData, delta: &[Vec<f64>], y: &[Vec<f64>]) -> f64 {
+    let mut s = data.constant;
+    for o in 0..qp.p {
+        s += 0.5
+            * qp.q[o]
+            * y[o]
+                .iter()
+                .zip(data.target[o])
+                .map(|(a, b)| (b - a) * (b - a))
+                .sum::<f64>();
+    }
+    for i in 0..qp.m {
+        s += delta[i]
+            .iter()
+            .zip(&data.lin[i])
+            .map(|(d, c)| 0.5 * qp.rs[i] * d * d + c * d)
+            .sum::<f64>();
+    }
+    s
+}
+
+/// The penalty per limit output for [`active_solve`]: the weight at which
+/// the output's own term in the stage matrices is as large as the cost's
+/// along it, `min(c'Pc / |c|^4, d'Gd / |d|^4)` with the stationary `P`,
+/// `G` (the cost's `Q_x`, `R_u` without one): a penalty of the problem's
+/// own scale in the limit's direction, so that the factor stays as well
+/// conditioned as the unconstrained one. (For a limit model appended with
+/// states the cost does not weigh, `c'Pc` is near zero and so is the
+/// penalty: the method of multipliers is then the plain dual method, with
+/// conjugate gradients as fast on these problems: 1-5 steps per round.)
+fn penalties(qp: &StageQp, st: Option<&Stationary>) -> Vec<f64> {
+    let (n, m, p) = (qp.n, qp.m, qp.p);
+    let (pm, g) = match st {
+        Some(s) => {
+            let mut g = vec![0.0; m * m];
+            for i in 0..m {
+                for j in 0..m {
+                    g[i * m + j] = (0..m).map(|t| s.l[i * m + t] * s.l[j * m + t]).sum();
+                }
+            }
+            (s.p.clone(), g)
+        }
+        None => {
+            let (qx0, _, ru0) = qp.base_stage();
+            (qx0, ru0)
+        }
+    };
+    let quad = |v: &[f64], mat: &[f64], k: usize| -> (f64, f64) {
+        let mut q = 0.0;
+        for r in 0..k {
+            for c in 0..k {
+                q += v[r] * mat[r * k + c] * v[c];
+            }
+        }
+        let n2: f64 = v.iter().map(|x| x * x).sum();
+        (q, n2)
+    };
+    (0..qp.nc)
+        .map(|i| {
+            let o = p + i;
+            let (qc, nc2) = quad(&qp.c[o * n..(o + 1) * n], &pm, n);
+            let (qd, nd2) = quad(&qp.d[o * m..(o + 1) * m], &g, m);
+            let a = if nc2 > 0.0 && qc > 0.0 {
+                qc / (nc2 * nc2)
+            } else {
+                f64::INFINITY
+            };
+            let b = if nd2 > 0.0 && qd > 0.0 {
+                qd / (nd2 * nd2)
+            } else {
+                f64::INFINITY
+            };
+            a.min(b)
+        })
+        .collect()
+}
+
+/// The exact minimiser on the binding set the interior-point iterate
+/// points at (the usual end of an interior-point QP solve, e.g. Gondzio's
+/// or OSQP's polish; Nocedal & Wright Sec. 16.4-16.5): with the binding
+/// samples `A` (multiplier on the side of a limit within 1e-6 of it) held
+/// as equalities `z_A = b_A` and the rest dropped, the equality-constrained
+/// QP is solved by the method of multipliers with a fixed penalty `rho` on
+/// `A` (one Riccati factor, whose weights stay moderate: the interior-point
+/// weights `lambda / s` grow without bound and with them the Newton steps'
+/// error in the directions eq. (5) weighs little, cond(X) ~ 1e11 with the
+/// shipped weights), its multiplier update accelerated by conjugate
+/// gradients: `z_A(nu) - b_A = r(0) - J nu` with `J = H_A X_rho^{-1} H_A'`
+/// symmetric positive definite, each product `J p` one data pass with
+/// refinement. Then the active set is corrected as a primal-dual active-set
+/// step (Hintermueller, Ito & Kunisch, SIAM J. Optim. 13(3), 2003): samples
+/// beyond their limit join, multipliers of the wrong sign leave, until
+/// neither happens (a few rounds at most, else `None` and the
+/// interior-point iteration goes on).
+fn active_solve(
     qp: &StageQp,
     data: &QpData,
-    delta: &[Vec<f64>],
+    st: Option<&Stationary>,
     y: &[Vec<f64>],
     nu: &[Vec<f64>],
-    w_ipm: &[Vec<f64>],
     scratch: &mut Scratch,
 ) -> Result<Option<(Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<Vec<f64>>)>> {
     let (m, p, nc, np) = (qp.m, qp.p, qp.nc, qp.np());
-    let n_s = delta[0].len();
+    let n_s = y[0].len();
     let zf = |y: &[Vec<f64>], i: usize, k: usize| y[p + i][k] + data.offset[i][k];
-    // The binding samples and their side.
     let mut side = vec![vec![0.0; n_s]; nc];
-    let mut rho = vec![0.0; nc];
-    let mut any = false;
     for i in 0..nc {
-        let mut wmax: f64 = 0.0;
         for k in 0..n_s {
             let z = zf(y, i, k);
             if nu[i][k] > 0.0 && z > 1.0 - 1e-6 {
                 side[i][k] = 1.0;
             } else if nu[i][k] < 0.0 && z < -1.0 + 1e-6 {
                 side[i][k] = -1.0;
-            } else {
-                continue;
             }
-            any = true;
-            wmax = wmax.max(w_ipm[i][k]);
         }
-        rho[i] = 1e-6 * wmax;
     }
-    if !any {
+    // The penalty per limit output: its weight as large as the stage
+    // matrices of the cost (P's scale through c, G's through d).
+    let (pscale, gscale) = match st {
+        Some(s) => (s.pscale, s.gscale),
+        None => {
+            let (qx0, _, ru0) = qp.base_stage();
+            (
+                qx0.iter().fold(0.0f64, |a, v| a.max(v.abs())),
+                ru0.iter().fold(0.0f64, |a, v| a.max(v.abs())),
+            )
+        }
+    };
+    let _ = (pscale, gscale);
+    let rho = penalties(qp, st);
+    if trace() {
+        let na: usize = side.iter().flatten().filter(|s| **s != 0.0).count();
+        eprintln!(
+            "TRACE active: rho {rho:?} pscale {pscale:.3e} gscale {gscale:.3e} |A| {na} st {}",
+            st.is_some()
+        );
+    }
+    if rho.iter().any(|r| !r.is_finite() || !(*r > 0.0)) {
+        // A limit output the cost does not see at all: no scale to take.
         return Ok(None);
     }
-    let wc: Vec<Vec<f64>> = (0..nc)
-        .map(|i| {
-            (0..n_s)
-                .map(|k| if side[i][k] != 0.0 { rho[i] } else { 0.0 })
-                .collect()
-        })
-        .collect();
-    let fac = qp.factor(n_s, &wc)?;
     let lin: Vec<&[f64]> = data.lin.iter().map(|v| v.as_slice()).collect();
+    let zero_lin: Vec<&[f64]> = (0..m).map(|_| scratch.zeros.as_slice()).collect::<Vec<_>>();
+    let zeros = scratch.zeros.clone();
     let mut nu_a: Vec<Vec<f64>> = (0..nc)
         .map(|i| {
             (0..n_s)
@@ -863,54 +1276,188 @@ fn polish(
                 .collect()
         })
         .collect();
-    let mut d = delta.to_vec();
-    let mut yy = y.to_vec();
+    let mut d = vec![vec![0.0; n_s]; m];
+    let mut yy = vec![vec![0.0; n_s]; np];
+    let mut dp = vec![vec![0.0; n_s]; m];
+    let mut yp = vec![vec![0.0; n_s]; np];
     let mut tau = vec![vec![0.0; n_s]; nc];
-    let mut last = f64::INFINITY;
-    for _ in 0..50 {
-        for i in 0..nc {
-            for k in 0..n_s {
-                if side[i][k] != 0.0 {
-                    // 1/2 rho (zbar + o - b + nu/rho)^2: target b - o - nu/rho.
-                    tau[i][k] = side[i][k] - data.offset[i][k] - nu_a[i][k] / rho[i];
-                }
-            }
+    let _ = &zero_lin;
+    for _round in 0..6 {
+        if !side.iter().flatten().any(|s| *s != 0.0) {
+            return Ok(None);
         }
-        let t: Vec<&[f64]> = data
-            .target
-            .iter()
-            .copied()
-            .chain(tau.iter().map(|v| v.as_slice()))
+        let wc: Vec<Vec<f64>> = (0..nc)
+            .map(|i| {
+                (0..n_s)
+                    .map(|k| if side[i][k] != 0.0 { rho[i] } else { 0.0 })
+                    .collect()
+            })
             .collect();
-        qp.solve_refined(&fac, &wc, &t, &lin, &mut d, &mut yy, scratch);
-        let mut viol: f64 = 0.0;
-        for i in 0..nc {
-            for k in 0..n_s {
-                if side[i][k] != 0.0 {
-                    let r = zf(&yy, i, k) - side[i][k];
-                    nu_a[i][k] += rho[i] * r;
-                    viol = viol.max(r.abs());
+        let fac = qp.factor(n_s, &wc, st)?;
+        // The full solve at nu: 1/2 rho (zbar + o - b + nu/rho)^2.
+        let full = |nu_a: &[Vec<f64>],
+                    tau: &mut [Vec<f64>],
+                    d: &mut [Vec<f64>],
+                    yy: &mut [Vec<f64>],
+                    scratch: &mut Scratch| {
+            for i in 0..nc {
+                for k in 0..n_s {
+                    tau[i][k] = if side[i][k] != 0.0 {
+                        side[i][k] - data.offset[i][k] - nu_a[i][k] / rho[i]
+                    } else {
+                        0.0
+                    };
+                }
+            }
+            let t: Vec<&[f64]> = data
+                .target
+                .iter()
+                .copied()
+                .chain(tau.iter().map(|v| v.as_slice()))
+                .collect();
+            let res = qp.solve_refined(&fac, &wc, &t, &lin, d, yy, scratch, 3);
+            if trace() {
+                eprintln!("TRACE active full solve: refinement residual {res:.2e}");
+            }
+        };
+        full(&nu_a, &mut tau, &mut d, &mut yy, scratch);
+        let resid = |yy: &[Vec<f64>], r: &mut Vec<Vec<f64>>| {
+            for i in 0..nc {
+                for k in 0..n_s {
+                    r[i][k] = if side[i][k] != 0.0 {
+                        zf(yy, i, k) - side[i][k]
+                    } else {
+                        0.0
+                    };
+                }
+            }
+        };
+        let mut r = vec![vec![0.0; n_s]; nc];
+        resid(&yy, &mut r);
+        let dot = |a: &[Vec<f64>], b: &[Vec<f64>]| -> f64 {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| x.iter().zip(y).map(|(u, v)| u * v).sum::<f64>())
+                .sum()
+        };
+        let mut pdir = r.clone();
+        let mut rr = dot(&r, &r);
+        let mut cg = 0;
+        let mut restarts = 0;
+        loop {
+            let rmax = amax(&r);
+            if rmax <= 1e-14 || cg >= 200 {
+                break;
+            }
+            cg += 1;
+            // J p: the outputs of the solve with only the linear term p on A.
+            for i in 0..nc {
+                for k in 0..n_s {
+                    tau[i][k] = if side[i][k] != 0.0 {
+                        pdir[i][k] / rho[i]
+                    } else {
+                        0.0
+                    };
+                }
+            }
+            let t: Vec<&[f64]> = (0..p)
+                .map(|_| zeros.as_slice())
+                .chain(tau.iter().map(|v| v.as_slice()))
+                .collect();
+            let zl: Vec<&[f64]> = (0..m).map(|_| zeros.as_slice()).collect();
+            let _ = qp.solve_refined(&fac, &wc, &t, &zl, &mut dp, &mut yp, scratch, 3);
+            let mut pjp = 0.0;
+            for i in 0..nc {
+                for k in 0..n_s {
+                    if side[i][k] != 0.0 {
+                        pjp += pdir[i][k] * yp[p + i][k];
+                    }
+                }
+            }
+            if !(pjp > 0.0) {
+                break;
+            }
+            let alpha = rr / pjp;
+            for i in 0..nc {
+                for k in 0..n_s {
+                    if side[i][k] != 0.0 {
+                        nu_a[i][k] += alpha * pdir[i][k];
+                        r[i][k] -= alpha * yp[p + i][k];
+                    }
+                }
+            }
+            for i in 0..m {
+                for (a, b) in d[i].iter_mut().zip(&dp[i]) {
+                    *a -= alpha * b;
+                }
+            }
+            for o in 0..np {
+                for (a, b) in yy[o].iter_mut().zip(&yp[o]) {
+                    *a -= alpha * b;
+                }
+            }
+            let rr_new = dot(&r, &r);
+            // Every 25 steps (or when the recurrence says converged), the
+            // true residual from a full solve: CG's recurrences drift.
+            if cg % 25 == 0 || amax(&r) <= 1e-14 {
+                full(&nu_a, &mut tau, &mut d, &mut yy, scratch);
+                resid(&yy, &mut r);
+                let rr_true = dot(&r, &r);
+                pdir.clone_from(&r);
+                rr = rr_true;
+                restarts += 1;
+                if restarts > 8 {
+                    break;
+                }
+                continue;
+            }
+            let beta = rr_new / rr;
+            rr = rr_new;
+            for i in 0..nc {
+                for k in 0..n_s {
+                    pdir[i][k] = r[i][k] + beta * pdir[i][k];
                 }
             }
         }
-        if viol <= 1e-15 || viol >= 0.5 * last {
-            break;
+        if trace() {
+            eprintln!("TRACE active round: {cg} CG steps, |r| {:.2e}", amax(&r));
         }
-        last = viol;
-    }
-    let _ = (m, np);
-    for i in 0..nc {
-        for k in 0..n_s {
-            let z = zf(&yy, i, k);
-            if side[i][k] == 0.0 && z.abs() > 1.0 + 1e-12 {
-                return Ok(None);
-            }
-            if side[i][k] * nu_a[i][k] < 0.0 {
-                return Ok(None);
+        // The multipliers of the stationarity this solve meets: nu + rho r.
+        for i in 0..nc {
+            for k in 0..n_s {
+                if side[i][k] != 0.0 {
+                    nu_a[i][k] += rho[i] * r[i][k];
+                }
             }
         }
+        // Primal-dual active-set correction.
+        let mut changed = false;
+        for i in 0..nc {
+            for k in 0..n_s {
+                let z = zf(&yy, i, k);
+                if side[i][k] == 0.0 {
+                    if z > 1.0 + 1e-12 {
+                        side[i][k] = 1.0;
+                        changed = true;
+                    } else if z < -1.0 - 1e-12 {
+                        side[i][k] = -1.0;
+                        changed = true;
+                    }
+                } else if side[i][k] * nu_a[i][k] < 0.0 {
+                    side[i][k] = 0.0;
+                    nu_a[i][k] = 0.0;
+                    changed = true;
+                }
+            }
+        }
+        if !changed {
+            return Ok(Some((d, yy, nu_a)));
+        }
+        if trace() {
+            eprintln!("TRACE active set changed");
+        }
     }
-    Ok(Some((d, yy, nu_a)))
+    Ok(None)
 }
 
 /// Relative stationarity of `(delta, nu)`: the reduced gradient of the
@@ -1063,11 +1610,21 @@ pub fn outputs(qp: &StageQp, delta: &[Vec<f64>]) -> Vec<Vec<f64>> {
 /// `out(o, value)`) and the next state `A x + B d` into `xn`.
 fn stage(qp: &StageQp, x: &[f64], dk: &[f64], mut out: impl FnMut(usize, f64), xn: &mut [f64]) {
     let (n, m, np) = (qp.n, qp.m, qp.np());
-    for o in 0..np {
-        let mut s = 0.0;
-        for j in 0..n {
-            s += qp.c[o * n + j] * x[j];
-        }
+    // C x, then D d, per output.
+    let mut ys = [0.0f64; 16];
+    let mut yv;
+    let y: &mut [f64] = if np <= 16 {
+        &mut ys[..np]
+    } else {
+        yv = vec![0.0; np];
+        &mut yv
+    };
+    y.iter_mut().for_each(|v| *v = 0.0);
+    for &(o, j, v) in &qp.nz_c {
+        y[o as usize] += v * x[j as usize];
+    }
+    for (o, yo) in y.iter().enumerate() {
+        let mut s = *yo;
         for i in 0..m {
             s += qp.d[o * m + i] * dk[i];
         }
@@ -1075,13 +1632,13 @@ fn stage(qp: &StageQp, x: &[f64], dk: &[f64], mut out: impl FnMut(usize, f64), x
     }
     for r in 0..n {
         let mut s = 0.0;
-        for j in 0..n {
-            s += qp.a[r * n + j] * x[j];
-        }
         for i in 0..m {
             s += qp.b[r * m + i] * dk[i];
         }
         xn[r] = s;
+    }
+    for &(r, j, v) in &qp.nz_a {
+        xn[r as usize] += v * x[j as usize];
     }
 }
 

@@ -194,7 +194,7 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
     }
     let w = &model.weights;
     Ok(Built {
-        qp: StageQp {
+        qp: StageQp::new(
             n,
             m,
             p,
@@ -203,9 +203,9 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
             b,
             c,
             d,
-            q: w.q.clone(),
-            rs: w.r.iter().zip(&w.s).map(|(r, s)| r + s).collect(),
-        },
+            w.q.clone(),
+            w.r.iter().zip(&w.s).map(|(r, s)| r + s).collect(),
+        ),
         rows,
         tau,
     })
