@@ -766,6 +766,8 @@ const TOL_STAT_ACTIVE: f64 = 1e-9;
 /// report promises with this margin and the current one is far worse.
 const STALL_OK: f64 = 1e-9;
 
+/// `MILC_IPM_TRACE=1` prints the iteration's residuals, the factor's
+/// shortcut and the exact solve's rounds to stderr (for profiling).
 fn trace() -> bool {
     std::env::var_os("MILC_IPM_TRACE").is_some()
 }
@@ -1101,7 +1103,7 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
     // The exact solve on the final iterate's binding set, kept when its
     // certificate is at least as good.
     if let Some((d, yy, nn)) =
-        active_solve(qp, data, st, &own_y(&own, qp, data), &nu, &mut scratch)?
+        active_solve(qp, data, st, &outputs(qp, &own.delta), &nu, &mut scratch)?
     {
         let sol = finish(d, yy, nn, iterations, &mut scratch);
         let (a, b) = (sol.kkt, own.kkt);
@@ -1116,12 +1118,6 @@ pub fn solve(qp: &StageQp, data: &QpData) -> std::result::Result<IpmSolution, Ip
         }
     }
     Ok(own)
-}
-
-/// All outputs of a solution (the limit outputs without their offsets).
-fn own_y(sol: &IpmSolution, qp: &StageQp, data: &QpData) -> Vec<Vec<f64>> {
-    let _ = data;
-    outputs(qp, &sol.delta)
 }
 
 /// `phi` (module doc) at `delta` with outputs `y`.
@@ -1241,33 +1237,16 @@ fn active_solve(
             }
         }
     }
-    // The penalty per limit output: its weight as large as the stage
-    // matrices of the cost (P's scale through c, G's through d).
-    let (pscale, gscale) = match st {
-        Some(s) => (s.pscale, s.gscale),
-        None => {
-            let (qx0, _, ru0) = qp.base_stage();
-            (
-                qx0.iter().fold(0.0f64, |a, v| a.max(v.abs())),
-                ru0.iter().fold(0.0f64, |a, v| a.max(v.abs())),
-            )
-        }
-    };
-    let _ = (pscale, gscale);
     let rho = penalties(qp, st);
     if trace() {
         let na: usize = side.iter().flatten().filter(|s| **s != 0.0).count();
-        eprintln!(
-            "TRACE active: rho {rho:?} pscale {pscale:.3e} gscale {gscale:.3e} |A| {na} st {}",
-            st.is_some()
-        );
+        eprintln!("TRACE active: rho {rho:?} |A| {na}");
     }
     if rho.iter().any(|r| !r.is_finite() || !(*r > 0.0)) {
         // A limit output the cost does not see at all: no scale to take.
         return Ok(None);
     }
     let lin: Vec<&[f64]> = data.lin.iter().map(|v| v.as_slice()).collect();
-    let zero_lin: Vec<&[f64]> = (0..m).map(|_| scratch.zeros.as_slice()).collect::<Vec<_>>();
     let zeros = scratch.zeros.clone();
     let mut nu_a: Vec<Vec<f64>> = (0..nc)
         .map(|i| {
@@ -1281,7 +1260,6 @@ fn active_solve(
     let mut dp = vec![vec![0.0; n_s]; m];
     let mut yp = vec![vec![0.0; n_s]; np];
     let mut tau = vec![vec![0.0; n_s]; nc];
-    let _ = &zero_lin;
     for _round in 0..6 {
         if !side.iter().flatten().any(|s| *s != 0.0) {
             return Ok(None);
@@ -1533,23 +1511,7 @@ fn kkt_of(
             }
         }
     }
-    let mut phi = data.constant;
-    for o in 0..qp.p {
-        phi += 0.5
-            * qp.q[o]
-            * y[o]
-                .iter()
-                .zip(data.target[o])
-                .map(|(a, b)| (b - a) * (b - a))
-                .sum::<f64>();
-    }
-    for i in 0..qp.m {
-        phi += delta[i]
-            .iter()
-            .zip(&data.lin[i])
-            .map(|(d, c)| 0.5 * qp.rs[i] * d * d + c * d)
-            .sum::<f64>();
-    }
+    let phi = phi_of(qp, data, delta, y);
     let scale = phi.abs().max(phi0.abs()).max(f64::MIN_POSITIVE);
     Kkt {
         stationarity: stat,

@@ -504,12 +504,16 @@ fn windows_of(z: &[f64], nu: &[f64], limit: f64, ts: f64) -> (Vec<Window>, Vec<f
     let mut out: Vec<Window> = Vec::new();
     let big = nu.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     for k in 0..z.len() {
-        // The multipliers' support: where the limit acts on the cost.
-        if !(nu[k].abs() > 1e-9 * big) {
+        // The multipliers' support: where the limit acts on the cost. A
+        // sample at its limit keeps its multiplier however small (the exact
+        // solve on the binding set has exact zeros elsewhere, and dropping
+        // a binding sample's multiplier of 1e-9 of the largest cost 1e-8 of
+        // stationarity at N = 1e5).
+        let at_limit = z[k] * nu[k].signum() > 1.0 - 1e-9;
+        if nu[k] == 0.0 || !(nu[k].abs() > 1e-9 * big || at_limit) {
             continue;
         }
         let side = if nu[k] > 0.0 { "upper" } else { "lower" };
-        let _ = z;
         kept[k] = nu[k];
         // dJ/dlimit of this sample: J = 2 phi, z scaled by 1/limit.
         let lam = 2.0 * nu[k] / limit;
