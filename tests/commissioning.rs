@@ -609,13 +609,19 @@ fn model_floor_row_is_labelled_and_not_rounded_to_zero() {
         .collect();
     let side = json(&run.join("ff_01.json"));
     let p = &side["predicted"];
-    for (got, key) in figs.iter().zip(["rms_e_z_um", "max_e_z_um", "rms_e_c_um", "max_e_c_um"]) {
+    for (got, key) in figs
+        .iter()
+        .zip(["rms_e_z_um", "max_e_z_um", "rms_e_c_um", "max_e_c_um"])
+    {
         let want = p[key].as_f64().unwrap();
         assert!(want > 0.0, "{key}: {want}");
         // Half a unit of the last digit printed: 4 decimals for a figure
         // >= 1e-3 um, 4 significant digits (e-notation) below.
         let half_ulp = if want >= 1e-3 { 5e-5 } else { 5e-4 * want };
-        assert!((got - want).abs() <= half_ulp * (1.0 + 1e-9), "{key}: printed {got}, sidecar {want}");
+        assert!(
+            (got - want).abs() <= half_ulp * (1.0 + 1e-9),
+            "{key}: printed {got}, sidecar {want}"
+        );
     }
     assert!(text.contains("not a forecast"), "{text}");
 }
@@ -630,20 +636,56 @@ fn init_and_trajectory_say_one_duration() {
     let d = dir.path();
     milc_in(
         d,
-        &["trajectory", "--config", shipped().to_str().unwrap(), "--out", "ref.csv", "--steps", "2", "--dwell", "0.2"],
+        &[
+            "trajectory",
+            "--config",
+            shipped().to_str().unwrap(),
+            "--out",
+            "ref.csv",
+            "--steps",
+            "2",
+            "--dwell",
+            "0.2",
+        ],
     )
     .code(0);
     let text = std::fs::read_to_string(d.join("ref.csv")).unwrap();
-    let last_t: f64 = text.lines().last().unwrap().split(',').next().unwrap().parse().unwrap();
+    let last_t: f64 = text
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
     let want = format!("{last_t:.3} s");
     let traj = milc_cmd()
         .current_dir(d)
-        .args(["trajectory", "--config", shipped().to_str().unwrap(), "--out", "ref2.csv", "--steps", "2", "--dwell", "0.2"])
+        .args([
+            "trajectory",
+            "--config",
+            shipped().to_str().unwrap(),
+            "--out",
+            "ref2.csv",
+            "--steps",
+            "2",
+            "--dwell",
+            "0.2",
+        ])
         .output()
         .unwrap();
     let init = milc_cmd()
         .current_dir(d)
-        .args(["init", "--config", shipped().to_str().unwrap(), "--reference", "ref.csv", "--out", "run"])
+        .args([
+            "init",
+            "--config",
+            shipped().to_str().unwrap(),
+            "--reference",
+            "ref.csv",
+            "--out",
+            "run",
+        ])
         .output()
         .unwrap();
     assert!(traj.status.success() && init.status.success());
@@ -655,7 +697,8 @@ fn init_and_trajectory_say_one_duration() {
     // where N Ts = x.xxx5 s rounds up).
     let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
     let last = lines.last().unwrap().split(',').nth(1).unwrap().to_string();
-    let differ = |n: usize| format!("{:.3}", n as f64 * TS) != format!("{:.3}", (n - 1) as f64 * TS);
+    let differ =
+        |n: usize| format!("{:.3}", n as f64 * TS) != format!("{:.3}", (n - 1) as f64 * TS);
     while !differ(lines.len() - 1) {
         let k = lines.len() - 1;
         lines.push(format!("{},{last}", k as f64 * TS));
@@ -664,11 +707,23 @@ fn init_and_trajectory_say_one_duration() {
     std::fs::write(d.join("odd.csv"), lines.join("\n") + "\n").unwrap();
     let init = milc_cmd()
         .current_dir(d)
-        .args(["init", "--config", shipped().to_str().unwrap(), "--reference", "odd.csv", "--out", "run2"])
+        .args([
+            "init",
+            "--config",
+            shipped().to_str().unwrap(),
+            "--reference",
+            "odd.csv",
+            "--out",
+            "run2",
+        ])
         .output()
         .unwrap();
     let out = String::from_utf8_lossy(&init.stdout);
-    assert!(init.status.success(), "{}", String::from_utf8_lossy(&init.stderr));
+    assert!(
+        init.status.success(),
+        "{}",
+        String::from_utf8_lossy(&init.stderr)
+    );
     let end = (n - 1) as f64 * TS;
     assert!(out.contains(&format!("{n} samples, {end:.3} s")), "{out}");
 }

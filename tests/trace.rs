@@ -410,8 +410,16 @@ fn a_short_decimated_trace_is_counted_in_controller_samples() {
     let a = learn_in(td, &["trial_00.csv", "--config", "axis.toml"]).code(2);
     let err = stderr_of(&a);
     let num = |before: &str| -> usize {
-        let i = err.find(before).unwrap_or_else(|| panic!("no '{before}' in {err}"));
-        err[..i].split_whitespace().last().unwrap().trim_start_matches('(').parse().unwrap()
+        let i = err
+            .find(before)
+            .unwrap_or_else(|| panic!("no '{before}' in {err}"));
+        err[..i]
+            .split_whitespace()
+            .last()
+            .unwrap()
+            .trim_start_matches('(')
+            .parse()
+            .unwrap()
     };
     let ctrl = num(" controller samples");
     let trace = num(" at the trace's 8000 Hz");
@@ -422,6 +430,9 @@ fn a_short_decimated_trace_is_counted_in_controller_samples() {
     assert_eq!(trace, keep - 6, "{err}");
     let secs = format!("Hz, {:.6} s) in all", (keep - 6) as f64 / 8000.0);
     assert!(err.contains(&secs), "{err}");
-    assert!(err.contains(&format!("the played feedforward {} samples", ff.len())), "{err}");
+    assert!(
+        err.contains(&format!("the played feedforward {} samples", ff.len())),
+        "{err}"
+    );
     assert!(!td.join("ff_01.csv").exists());
 }

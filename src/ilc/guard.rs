@@ -472,7 +472,11 @@ impl GuardReport {
                 if c.against == "trend" || c.against == "sign" {
                     return format!(
                         "guard refused: RMS {} {} {} um vs {} um ({})",
-                        c.signal, c.band, short(c.measured_rms_um), short(c.reference_rms_um), c.against
+                        c.signal,
+                        c.band,
+                        short(c.measured_rms_um),
+                        short(c.reference_rms_um),
+                        c.against
                     );
                 }
                 // The formula stays beside the limit it defines, also when
@@ -494,7 +498,11 @@ impl GuardReport {
                 format!(
                     "guard {word}: RMS {}{} {} um vs {} {} um with {} um for noise ({}): {why}",
                     c.signal,
-                    match c.band.as_str() { "full" => "", "pass" => " (below Q)", _ => " (above Q)" },
+                    match c.band.as_str() {
+                        "full" => "",
+                        "pass" => " (below Q)",
+                        _ => " (above Q)",
+                    },
                     short(c.measured_rms_um),
                     c.against.replace('_', " "),
                     short(c.reference_rms_um),
@@ -1441,11 +1449,15 @@ mod tests {
         assert_eq!(trend_remedy([2.0, 256.0]), Remedy::LowerGain);
         assert_eq!(
             trend_remedy([0.0, 2.0]),
-            Remedy::LowBand { band_hz: [0.0, 2.0] }
+            Remedy::LowBand {
+                band_hz: [0.0, 2.0]
+            }
         );
         assert_eq!(
             trend_remedy([2.0, 4.0]),
-            Remedy::LowBand { band_hz: [2.0, 4.0] }
+            Remedy::LowBand {
+                band_hz: [2.0, 4.0]
+            }
         );
         assert_eq!(
             trend_remedy([256.0, 512.0]),

@@ -30,7 +30,6 @@
 //! mean, so that a narrow peak (a resonance, a spindle line) does not raise
 //! the floor (Welch 1967; Percival & Walden 1993, Sect. 6.6).
 
-
 /// The floor is taken from this fraction of the sample rate up to Nyquist.
 pub const HF_FLOOR_FROM: f64 = 0.25;
 

@@ -130,7 +130,14 @@ pub fn gain_pass(
             rounding_band(&step_map, sys, &pi, &k_inf, &gi_inf, max_steps)?.map(|(bk, bg)| {
                 let scale_k = k_inf.amax().max(f64::MIN_POSITIVE);
                 let scale_g = gi_inf.amax().max(f64::MIN_POSITIVE);
-                (k_inf, gi_inf, scale_k, scale_g, tol.max(2.0 * bk), tol.max(2.0 * bg))
+                (
+                    k_inf,
+                    gi_inf,
+                    scale_k,
+                    scale_g,
+                    tol.max(2.0 * bk),
+                    tol.max(2.0 * bg),
+                )
             })
         }
         None => None,

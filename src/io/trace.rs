@@ -861,7 +861,15 @@ pub fn trial_from_trace(
             };
             let need = dec * (ff.len().saturating_sub(1)) + 1;
             if ff.len() < 2 || n_tr < need {
-                return Err(short_error(path, last_line, n_tr, dec, dt, ff.len(), "in all"));
+                return Err(short_error(
+                    path,
+                    last_line,
+                    n_tr,
+                    dec,
+                    dt,
+                    ff.len(),
+                    "in all",
+                ));
             }
             let (s, rms) = best_shift(x, target, dec);
             (s, Some(on.to_string()), Some(rms * 1e3))
@@ -1046,7 +1054,15 @@ const FROM_START: &str = "from the start of the motion on";
 
 /// `have` trace samples (`whence`: counted from the located start, or "in
 /// all" before a start is found) against the played feedforward's `n_ff`.
-fn short_error(path: &Path, line: usize, have: usize, dec: usize, dt: f64, n_ff: usize, whence: &str) -> Error {
+fn short_error(
+    path: &Path,
+    line: usize,
+    have: usize,
+    dec: usize,
+    dt: f64,
+    n_ff: usize,
+    whence: &str,
+) -> Error {
     Error::input(
         path,
         line,
