@@ -89,7 +89,10 @@ fn learn_cmd_with(milc: &Path, trial: &Path, config: &Path) -> Command {
 /// The flag that replaces an existing output: `--overwrite` since issue 22,
 /// `--force` in older builds (a baseline such as c7aa274).
 fn overwrite_flag(milc: &Path) -> &'static str {
-    let help = Command::new(milc).args(["learn", "--help"]).output().unwrap();
+    let help = Command::new(milc)
+        .args(["learn", "--help"])
+        .output()
+        .unwrap();
     if String::from_utf8_lossy(&help.stdout).contains("--overwrite") {
         "--overwrite"
     } else {

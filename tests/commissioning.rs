@@ -634,21 +634,34 @@ fn model_floor_row_is_labelled_and_not_rounded_to_zero() {
 fn init_and_trajectory_say_one_duration() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    milc_in(
-        d,
-        &[
+    let cfg = shipped();
+    let cfg = cfg.to_str().unwrap();
+    let run = |args: &[&str]| milc_cmd().current_dir(d).args(args).output().unwrap();
+    let trajectory = |out: &str| {
+        run(&[
             "trajectory",
             "--config",
-            shipped().to_str().unwrap(),
+            cfg,
             "--out",
-            "ref.csv",
+            out,
             "--steps",
             "2",
             "--dwell",
             "0.2",
-        ],
-    )
-    .code(0);
+        ])
+    };
+    let init = |reference: &str, out: &str| {
+        run(&[
+            "init",
+            "--config",
+            cfg,
+            "--reference",
+            reference,
+            "--out",
+            out,
+        ])
+    };
+    assert!(trajectory("ref.csv").status.success());
     let text = std::fs::read_to_string(d.join("ref.csv")).unwrap();
     let last_t: f64 = text
         .lines()
@@ -660,36 +673,9 @@ fn init_and_trajectory_say_one_duration() {
         .parse()
         .unwrap();
     let want = format!("{last_t:.3} s");
-    let traj = milc_cmd()
-        .current_dir(d)
-        .args([
-            "trajectory",
-            "--config",
-            shipped().to_str().unwrap(),
-            "--out",
-            "ref2.csv",
-            "--steps",
-            "2",
-            "--dwell",
-            "0.2",
-        ])
-        .output()
-        .unwrap();
-    let init = milc_cmd()
-        .current_dir(d)
-        .args([
-            "init",
-            "--config",
-            shipped().to_str().unwrap(),
-            "--reference",
-            "ref.csv",
-            "--out",
-            "run",
-        ])
-        .output()
-        .unwrap();
-    assert!(traj.status.success() && init.status.success());
-    let both = [traj.stderr, traj.stdout, init.stdout].concat();
+    let (traj, first) = (trajectory("ref2.csv"), init("ref.csv", "run"));
+    assert!(traj.status.success() && first.status.success());
+    let both = [traj.stderr, traj.stdout, first.stdout].concat();
     let both = String::from_utf8_lossy(&both);
     assert_eq!(both.matches(&want).count(), 2, "both name {want}: {both}");
     // And a file whose N Ts rounds otherwise than (N - 1) Ts: the
@@ -705,24 +691,12 @@ fn init_and_trajectory_say_one_duration() {
     }
     let n = lines.len() - 1;
     std::fs::write(d.join("odd.csv"), lines.join("\n") + "\n").unwrap();
-    let init = milc_cmd()
-        .current_dir(d)
-        .args([
-            "init",
-            "--config",
-            shipped().to_str().unwrap(),
-            "--reference",
-            "odd.csv",
-            "--out",
-            "run2",
-        ])
-        .output()
-        .unwrap();
-    let out = String::from_utf8_lossy(&init.stdout);
+    let second = init("odd.csv", "run2");
+    let out = String::from_utf8_lossy(&second.stdout);
     assert!(
-        init.status.success(),
+        second.status.success(),
         "{}",
-        String::from_utf8_lossy(&init.stderr)
+        String::from_utf8_lossy(&second.stderr)
     );
     let end = (n - 1) as f64 * TS;
     assert!(out.contains(&format!("{n} samples, {end:.3} s")), "{out}");
