@@ -701,3 +701,84 @@ fn init_and_trajectory_say_one_duration() {
     let end = (n - 1) as f64 * TS;
     assert!(out.contains(&format!("{n} samples, {end:.3} s")), "{out}");
 }
+
+/// identify with a config given physically writes the `[plant]` back in
+/// that form (issue 22, item 5): the datasheet's lead and torque constant
+/// convert the fitted two-mass values back, so the written section's
+/// two-mass values are the fit's, and on an ideal simulated record of the
+/// README's physical axis it reads back the datasheet's table mass,
+/// inertia and stiffness within the fit's accuracy (2 %: the noise-free
+/// record of the exact model leaves only the fit's own error).
+#[test]
+fn identify_writes_a_physical_plant_back_for_a_physical_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let text = with_plant(&readme_physical_plant());
+    std::fs::write(d.join("physical.toml"), &text).unwrap();
+    milc_in(
+        d,
+        &[
+            "simulate",
+            "-c",
+            "physical.toml",
+            "--ideal",
+            "--excite",
+            "multisine",
+            "--out",
+            "rec.csv",
+        ],
+    )
+    .code(0);
+    milc_in(
+        d,
+        &[
+            "identify",
+            "rec.csv",
+            "-c",
+            "physical.toml",
+            "--out",
+            "plant.toml",
+        ],
+    )
+    .code(0);
+    let written = std::fs::read_to_string(d.join("plant.toml")).unwrap();
+    assert!(written.contains("kind = \"physical\""), "{written}");
+    let fitted = milc::config::AxisConfig::parse(&with_plant(&written), &d.join("x.toml")).unwrap();
+    let given = milc::config::AxisConfig::parse(&text, &d.join("physical.toml")).unwrap();
+    let (milc::plant::PlantConfig::Physical(f), milc::plant::PlantConfig::Physical(g)) =
+        (&fitted.plant, &given.plant)
+    else {
+        panic!("both physical: {written}");
+    };
+    // The conversion is the datasheet's, exactly.
+    assert_eq!(f.screw_lead_mm, g.screw_lead_mm);
+    assert_eq!(f.torque_constant_n_m_per_cmd, g.torque_constant_n_m_per_cmd);
+    let close = |a: f64, b: f64, what: &str| {
+        assert!(
+            (a - b).abs() <= 0.02 * b.abs(),
+            "{what}: {a} vs {b}\n{written}"
+        );
+    };
+    close(f.table_mass_kg, g.table_mass_kg, "table mass");
+    close(
+        f.rotor_inertia_kg_m2 + f.screw_inertia_kg_m2,
+        g.rotor_inertia_kg_m2 + g.screw_inertia_kg_m2,
+        "motor-side inertia",
+    );
+    close(
+        f.axial_stiffness_n_per_um,
+        g.axial_stiffness_n_per_um,
+        "stiffness",
+    );
+    // The inverse of the datasheet conversion, on the fitted values.
+    let back = g.with_two_mass(&f.two_mass()).two_mass();
+    let t = f.two_mass();
+    for (a, b) in [
+        (back.m_motor, t.m_motor),
+        (back.m_table, t.m_table),
+        (back.k_s, t.k_s),
+        (back.c_s, t.c_s),
+    ] {
+        assert!((a - b).abs() <= 1e-12 * b.abs().max(1e-300), "{a} vs {b}");
+    }
+}

@@ -173,7 +173,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     } else {
         ident::RecordUnits::AsRecorded
     };
-    let mut section = ident::plant_toml(&id.plant)?;
+    // In the config's form: physical when it gives its plant so (issue 22).
+    let plant = cfg
+        .as_ref()
+        .map_or(id.plant.clone(), |c| id.plant.in_form_of(&c.plant));
+    let mut section = ident::plant_toml(&plant)?;
     if !section.ends_with('\n') {
         section.push('\n');
     }

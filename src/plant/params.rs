@@ -150,6 +150,35 @@ impl PhysicalParams {
         }
     }
 
+    /// The inverse of [`two_mass`](Self::two_mass): two-mass values `t` in
+    /// cmd units (an identification's) in this plant's physical form, with
+    /// the lead and torque constant of `self` (the datasheet's conversion)
+    /// and the motor-side inertia split between rotor and screw as in
+    /// `self`. What `identify` writes for a config given physically.
+    pub fn with_two_mass(&self, t: &TwoMassParams) -> PhysicalParams {
+        let g = self.newton_per_cmd();
+        let w2 = self.rad_per_m().powi(2);
+        let newton = |per_cmd: f64| per_cmd * 1e3 * g;
+        let inertia = newton(t.m_motor) / w2;
+        let total = self.rotor_inertia_kg_m2 + self.screw_inertia_kg_m2;
+        let rotor_share = if total > 0.0 {
+            self.rotor_inertia_kg_m2 / total
+        } else {
+            1.0
+        };
+        PhysicalParams {
+            table_mass_kg: newton(t.m_table),
+            rotor_inertia_kg_m2: inertia * rotor_share,
+            screw_inertia_kg_m2: inertia * (1.0 - rotor_share),
+            axial_stiffness_n_per_um: t.k_s * g / 1e3,
+            axial_damping_n_s_per_m: newton(t.c_s),
+            motor_damping_n_m_s_per_rad: newton(t.c_motor) / w2,
+            table_damping_n_s_per_m: newton(t.c_table),
+            delay_samples: t.delay_samples,
+            ..*self
+        }
+    }
+
     /// Positive masses, lead, stiffness and torque constant (an inertia may
     /// be 0, not both), dampings >= 0, each within [`PARAM_MAX`].
     pub fn check(&self, path: &Path) -> Result<()> {
@@ -187,6 +216,19 @@ impl PhysicalParams {
 }
 
 impl PlantConfig {
+    /// A fitted plant in the form of `like` (a config's `[plant]`): a
+    /// two-mass fit becomes physical when `like` is physical (its lead,
+    /// torque constant and inertia split converting back); otherwise as
+    /// fitted.
+    pub fn in_form_of(&self, like: &PlantConfig) -> PlantConfig {
+        match (self, like) {
+            (PlantConfig::TwoMass(t), PlantConfig::Physical(p)) => {
+                PlantConfig::Physical(p.with_two_mass(t))
+            }
+            _ => self.clone(),
+        }
+    }
+
     /// The two-mass values of eq. (10) in cmd units, when the plant is
     /// given physically (as such, or from a datasheet).
     pub fn two_mass(&self) -> Option<TwoMassParams> {
