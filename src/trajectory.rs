@@ -88,8 +88,12 @@ fn step_phases(d: f64, o: &SCurveOptions, sign: f64) -> Vec<Phase> {
     let (mut v, a_max, j) = (o.v_max, o.a_max, o.jerk);
     let (_, _, dist) = accel_to(v, a_max, j);
     if 2.0 * dist > d {
-        // Lower the peak velocity until acceleration + deceleration = d.
-        let (mut lo, mut hi) = (0.0, v);
+        // Lower the peak velocity until acceleration + deceleration = d,
+        // bisecting from `sqrt(a_max d)`, the peak of the acceleration-only
+        // triangle, which bounds the jerk-limited one (its distance is at
+        // least `v^2 / a_max`): a `--v-max` far above what the step reaches
+        // (1e300) left the bisection at 0 and the trajectory infinite.
+        let (mut lo, mut hi) = (0.0, v.min((a_max * d).sqrt()));
         for _ in 0..200 {
             let mid = 0.5 * (lo + hi);
             if 2.0 * accel_to(mid, a_max, j).2 > d {
@@ -121,6 +125,10 @@ fn step_phases(d: f64, o: &SCurveOptions, sign: f64) -> Vec<Phase> {
     ]
 }
 
+/// The shortest step `trajectory` writes, mm: a nanometre, below the
+/// resolution of any feed drive's encoder.
+pub const MIN_STEP_MM: f64 = 1e-6;
+
 impl SCurveOptions {
     /// Check the options (a usage error names the bad one).
     pub fn check(&self) -> Result<()> {
@@ -149,6 +157,14 @@ impl SCurveOptions {
         }
         if self.steps == 0 {
             return Err(Error::Usage("--steps must be at least 1".into()));
+        }
+        // A step no encoder resolves is no motion to learn (and a step of
+        // 1e-300 mm is a unit slip, not a move).
+        if self.step_mm.abs() < MIN_STEP_MM {
+            return Err(Error::Usage(format!(
+                "--step-mm {:e}: below {MIN_STEP_MM:e} mm (a nanometre), finer than any encoder resolves: give the step's length in mm",
+                self.step_mm
+            )));
         }
         Ok(())
     }

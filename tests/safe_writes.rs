@@ -273,7 +273,6 @@ fn trajectory_refuses_options_that_give_no_or_absurdly_many_samples() {
         ("--v-max", "1e-300"),
         ("--a-max", "1e-300"),
         ("--jerk", "1e-300"),
-        ("--step-mm", "1e-300"),
         ("--steps", "18446744073709551615"),
     ] {
         let e = expect(
@@ -292,6 +291,25 @@ fn trajectory_refuses_options_that_give_no_or_absurdly_many_samples() {
         );
         assert!(e.contains("samples") || e.contains("reach"), "{opt}: {e}");
     }
+    // A step no encoder resolves is refused by name.
+    let e = expect(
+        d,
+        &[
+            "trajectory",
+            "--config",
+            "axis.toml",
+            "--out",
+            "r.csv",
+            "--step-mm",
+            "1e-300",
+        ],
+        2,
+        "--step-mm",
+    );
+    assert!(
+        e.contains("--step-mm 1e-300") && e.contains("nanometre"),
+        "{e}"
+    );
     // A step whose positions milc's readers would reject is not written.
     expect(
         d,

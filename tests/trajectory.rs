@@ -120,3 +120,37 @@ fn trajectory_cli_writes_the_reference() {
     assert_eq!(r.r_d, o.sample(1.0 / 4000.0).unwrap());
     run().code(2);
 }
+
+/// A velocity limit the step never reaches gives the same trajectory
+/// however large it is (issue 23 item 17: `--v-max 1e300` was "a
+/// trajectory of inf s"): 1e4 mm/s is already above the sqrt(a_max d) =
+/// 224 mm/s the default 10 mm step can reach at 5000 mm/s^2. The
+/// bisection's 200 halvings end at the same double from either bound.
+#[test]
+fn an_unreachable_velocity_limit_does_not_change_the_trajectory() {
+    let ts = 1.0 / 4000.0;
+    let at = |v_max: f64| {
+        SCurveOptions {
+            v_max,
+            ..SCurveOptions::default()
+        }
+        .sample(ts)
+        .unwrap()
+    };
+    let (a, b) = (at(1e4), at(1e300));
+    assert_eq!(a.len(), b.len());
+    let d = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    assert!(d <= 1e-12, "{d:e} mm");
+    check_limits(
+        &SCurveOptions {
+            v_max: 1e300,
+            ..SCurveOptions::default()
+        },
+        ts,
+        false,
+    );
+}
