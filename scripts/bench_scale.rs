@@ -22,9 +22,9 @@ use std::process::Command;
 use std::time::Instant;
 
 use milc::config::AxisConfig;
-use milc::ilc::Solver;
-use milc::ilc::{Method, SolverKind as Kind};
 use milc::io::Trial;
+use milc::law::Solver;
+use milc::law::{Method, SolverKind as Kind};
 
 fn moves(n: usize, ts: f64) -> Vec<f64> {
     // 0.2 s raised-cosine moves of 4 mm out and back, repeated.
@@ -43,7 +43,7 @@ fn make_trial(cfg: &AxisConfig, root: &Path, n: usize) -> (PathBuf, Trial) {
         .unwrap();
     let ts = cfg.ts();
     let r_d = moves(n, ts);
-    let r = milc::ilc::inverse::inverse_reference(&blocks.pz, &r_d).unwrap();
+    let r = milc::law::inverse::inverse_reference(&blocks.pz, &r_d).unwrap();
     let u = vec![0.0; n];
     let y = model.h.forced_response(&[&u, &r]);
     let y_m: Vec<f64> = y[0].iter().zip(&r).map(|(a, b)| a + b).collect();
@@ -101,7 +101,7 @@ fn overwrite_flag(milc: &Path) -> &'static str {
 }
 
 /// `milc learn` at N = 1e6: the paper's plain update against the
-/// production law (`ilc::law`: Q in the standard form at 150 Hz, with the
+/// production law (`law`: Q in the standard form at 150 Hz, with the
 /// noise-aware gain) and against Q on the increment: best of `reps` runs
 /// each, interleaved so that the machine's other load hits all alike. The
 /// law adds the inverse `r_0 = P_z^{-1} r_d` (one Riccati pass on `P_z`),
@@ -325,7 +325,7 @@ fn side_by_side(cmds: &[Command], reps: usize) -> Vec<Figure> {
 /// update); the update itself (`learn_step_after`: inverse, Riccati, law,
 /// prediction); formatting and writing the pair. Best of `reps`.
 fn phases(trial: &Path, config: &Path, reps: usize) -> [f64; 4] {
-    use milc::ilc::iteration::{iterate, read_inputs_for};
+    use milc::iteration::{iterate, read_inputs_for};
     let mut best = [f64::INFINITY; 4];
     let dir = trial.parent().unwrap();
     let rc = milc::run::resolve(Some(config), dir, true).unwrap();
@@ -340,7 +340,7 @@ fn phases(trial: &Path, config: &Path, reps: usize) -> [f64; 4] {
         let iterate_s = t0.elapsed().as_secs_f64();
         let t0 = Instant::now();
         let solver = Solver::new(s.solver, &s.model.h, &s.model.weights, played.len()).unwrap();
-        milc::ilc::step::learn_step_after(&s.model, s.solver, &solver, &played, None).unwrap();
+        milc::law::step::learn_step_after(&s.model, s.solver, &solver, &played, None).unwrap();
         let update = t0.elapsed().as_secs_f64();
         let t0 = Instant::now();
         let out = dir.join("ff_phases.csv");
@@ -598,7 +598,7 @@ fn main() {
 /// against the unconstrained learn on the same trial.
 fn constrained(cfg: &AxisConfig, milc: &Path, root: &Path, only: Option<usize>) {
     let b = cfg.blocks().unwrap();
-    let tm = milc::ilc::constrained::tau_model(Method::Milc, &b).unwrap();
+    let tm = milc::limits::constrained::tau_model(Method::Milc, &b).unwrap();
     println!("milc learn with on_limit = \"constrain\" (max_u_mm_s, max_tau_cmd at 0.7 x the unconstrained peaks)");
     println!(
         "{:>9} {:>12} {:>12} {:>10} {:>12}",

@@ -3,8 +3,8 @@
 //!
 //! Parsed with `deny_unknown_fields`, so that a misspelt key is an error that
 //! names the key, not a silently ignored setting. Each section is checked by
-//! its own type (`plant::PlantConfig::check`, `ilc::LearningSection::check`,
-//! `ilc::limits::Limits`, `ilc::guard::GuardConfig`), so that the rest of
+//! its own type (`plant::PlantConfig::check`, `law::LearningSection::check`,
+//! `limits::Limits`, `iteration::guard::GuardConfig`), so that the rest of
 //! milc only ever sees a configuration that makes physical sense. `io`
 //! supplies the TOML reading with `file:line:column` errors and knows none
 //! of these types.
@@ -14,11 +14,11 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{num, Error, Result};
-use crate::ilc::guard::GuardConfig;
-use crate::ilc::limits::Limits;
-use crate::ilc::model::LearningModel;
-use crate::ilc::{LearningSection, Method};
 use crate::io::config::{parse_toml, with_line};
+use crate::iteration::guard::GuardConfig;
+use crate::law::model::LearningModel;
+use crate::law::{LearningSection, Method};
+use crate::limits::Limits;
 use crate::plant::{Blocks, ControllerSection, PlantConfig};
 
 /// The whole `axis.toml`.
@@ -233,12 +233,12 @@ impl AxisConfig {
         path: &Path,
         method: Method,
         blocks: &Blocks,
-    ) -> Result<Option<crate::ilc::basis::Basis>> {
+    ) -> Result<Option<crate::law::basis::Basis>> {
         let Some(b) = &self.learning.basis else {
             return Ok(None);
         };
         let delay = self.two_mass().map_or(0, |p| p.delay_samples);
-        crate::ilc::basis::Basis::new(b, method, &blocks.cv, self.ts(), delay, path).map(Some)
+        crate::law::basis::Basis::new(b, method, &blocks.cv, self.ts(), delay, path).map(Some)
     }
 
     /// A digest of the configuration as parsed (not its text: a comment or

@@ -1,4 +1,4 @@
-//! Learned basis parameters (`ilc::basis`) in the names, units and
+//! Learned basis parameters (`law::basis`) in the names, units and
 //! formulas of a controller family's own feedforward (`milc export params`,
 //! issue 25), and back ([`import`], for the round trip).
 //!
@@ -34,7 +34,7 @@
 use serde::Serialize;
 
 use crate::error::{num, Error, Result};
-use crate::ilc::basis::{Channel, Function, Parameter};
+use crate::law::basis::{Channel, Function, Parameter};
 
 /// A controller family.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -226,7 +226,7 @@ pub fn rows(params: &[Parameter], family: Family, units: &Units) -> Result<Param
                     value: p.value,
                     unit: p.unit.clone(),
                     formula: p.meaning.clone(),
-                    source: "milc (ilc::basis)".into(),
+                    source: "milc (law::basis)".into(),
                     from: key(p.channel, p.name),
                     factor: 1.0,
                     param: (p.channel, p.name),

@@ -64,8 +64,8 @@ const EXPORT_BYTES_PER_SAMPLE: f64 = 3.0 * 8.0 + 5.0 * 25.0;
 fn check_export_size(ff: &Feedforward, to_hz: f64, path: &Path) -> Result<()> {
     let n2 = ff.len() as f64 * ff.ts * to_hz;
     let bytes = n2 * EXPORT_BYTES_PER_SAMPLE;
-    let avail = crate::ilc::budget::available_memory();
-    if !(bytes <= crate::ilc::budget::MEMORY_SHARE * avail) {
+    let avail = crate::law::budget::available_memory();
+    if !(bytes <= crate::law::budget::MEMORY_SHARE * avail) {
         let gib = |b: f64| b / (1u64 << 30) as f64;
         return Err(Error::Usage(format!(
             "{}: --rate {to_hz} makes {n2:.3e} samples of {} s: about {:.1} GiB to resample and write, and this process has {:.1} GiB available; export at a lower --rate",

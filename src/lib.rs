@@ -13,13 +13,26 @@
 //!   (App. B), which fights the feedback loop (Proposition 1).
 //!
 //! The update minimises eq. (5) exactly (eqs. 7-8), either densely
-//! ([`ilc::lifted`], O(N^3), for checking) or as a finite-horizon LQ problem
-//! ([`ilc::riccati`], O(N)).
+//! ([`law::lifted`], O(N^3), for checking) or as a finite-horizon LQ problem
+//! ([`law::riccati`], O(N)).
 //!
-//! Layout: [`lti`] (discrete LTI systems: `StateSpace`, `series`,
-//! `feedback`, `c2d`, lifted matrices), [`plant`] (the two-mass drive and the
-//! cascaded loop, eqs. 10, 40-42), [`ilc`] (learning models, weights, the
-//! update, the inverse `r_0 = P_z^{-1} r_d`), [`io`] (files).
+//! Layout, one concept per folder:
+//! - [`lti`]: discrete LTI systems (`StateSpace`, `series`, `feedback`,
+//!   `c2d`, lifted matrices); [`plant`]: the two-mass drive and the
+//!   cascaded loop (eqs. 10, 40-42);
+//! - [`law`]: the learning law, a pure function of a trial's errors: the
+//!   learning models, the weights of eq. (5), the exact update by two routes,
+//!   the robustness filter and gain, convergence, the inverse
+//!   `r_0 = P_z^{-1} r_d`, the basis-parameter update;
+//! - [`limits`]: what the drive may be asked to play, and the update under
+//!   those limits (clip, or the constrained optimum);
+//! - [`iteration`]: everything around one trial on a machine: reading and
+//!   checking the recording, alignment, plausibility, the divergence guard,
+//!   and [`iteration::iterate`], which calls the law;
+//! - [`ident`] identification from records; [`certify`] the robustness
+//!   certificate; [`sim`] the simulator; [`report`] the reports and figures;
+//! - [`io`]: files (it knows nothing of learning); [`export`]: a
+//!   feedforward in a controller's own format.
 
 pub mod actuator;
 pub mod certify;
@@ -29,8 +42,10 @@ pub mod error;
 pub mod export;
 pub mod figure;
 pub mod ident;
-pub mod ilc;
 pub mod io;
+pub mod iteration;
+pub mod law;
+pub mod limits;
 pub mod lti;
 pub mod metrics;
 pub mod plant;

@@ -19,9 +19,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::AxisConfig;
 use crate::error::{Error, Result};
-use crate::ilc::guard::GuardConfig;
-use crate::ilc::limits::Limits;
-use crate::ilc::Method;
+use crate::iteration::guard::GuardConfig;
+use crate::law::Method;
+use crate::limits::Limits;
 
 /// The run folder's own copy of the axis configuration, written by
 /// `milc init` beside `ff_00.csv`: a run folder knows its axis, so that
@@ -62,9 +62,9 @@ pub struct InitSidecar {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub settings: Option<serde_json::Value>,
     /// `init --params`: `ff_00` is `f_0 + Psi theta` of these learned
-    /// parameters (`ilc::basis`), no trial needed.
+    /// parameters (`law::basis`), no trial needed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub basis: Option<crate::ilc::basis::InitBasis>,
+    pub basis: Option<crate::law::basis::InitBasis>,
 }
 
 /// The settings `milc init` was given on its command line.
@@ -335,17 +335,17 @@ impl ResolvedConfig {
     pub fn learning_settings(
         &self,
         method: Option<Method>,
-        solver: Option<crate::ilc::SolverKind>,
+        solver: Option<crate::law::SolverKind>,
         align: bool,
         override_guard: bool,
-    ) -> Result<crate::ilc::iteration::Settings> {
+    ) -> Result<crate::iteration::Settings> {
         let mut cfg = self.config.clone();
         cfg.learning.method = self.method(method)?;
         cfg.learning.solver = solver.unwrap_or(cfg.learning.solver);
         let cfg = &cfg;
         let (blocks, model) = cfg.learning_model(&self.path, cfg.learning.method)?;
         let basis = cfg.basis(&self.path, cfg.learning.method, &blocks)?;
-        Ok(crate::ilc::iteration::Settings {
+        Ok(crate::iteration::Settings {
             basis,
             plant: cfg.two_mass(),
             model,
@@ -353,7 +353,7 @@ impl ResolvedConfig {
             limits: Limits::from_table(cfg.limits.as_ref(), &self.path)?
                 .through_position_loop(cfg.controller.kpp),
             guard: GuardConfig::from_table(cfg.guard.as_ref(), &self.path)?,
-            predictor: Some(crate::ilc::model::milc_model(&blocks)?),
+            predictor: Some(crate::law::model::milc_model(&blocks)?),
             align,
             override_guard,
             accepted_changed_model: self.changed_within_run
@@ -366,7 +366,7 @@ impl ResolvedConfig {
             changes: self.changes.clone(),
             compared_with: self.compared_with.clone(),
             bandwidth_hz: blocks.position_bandwidth_hz().ok(),
-            tau_model: Some(crate::ilc::constrained::tau_model(
+            tau_model: Some(crate::limits::constrained::tau_model(
                 cfg.learning.method,
                 &blocks,
             )?),
@@ -433,7 +433,7 @@ impl RunStart {
 ///
 /// With `params` (a sidecar holding learned basis parameters, `init
 /// --params`), `ff_00` is instead `f_0 + Psi theta` for this reference
-/// (`ilc::basis`): the feedforward learned on another part program.
+/// (`law::basis`): the feedforward learned on another part program.
 pub fn start(
     cfg_path: &Path,
     method: Option<Method>,
@@ -453,20 +453,20 @@ pub fn start(
     let digest = cfg.digest();
     let reference = crate::io::Reference::read(reference_path, Some(cfg.ts()))?;
     let (blocks, _) = cfg.learning_model(cfg_path, method)?;
-    crate::ilc::inverse::check_reference_rest(&reference.r_d, cfg.ts(), reference_path)?;
+    crate::law::inverse::check_reference_rest(&reference.r_d, cfg.ts(), reference_path)?;
     let (mut ff, basis) = match params {
         None => {
-            let ff = crate::ilc::inverse::initial_feedforward(method, &blocks, &reference)?;
-            crate::ilc::inverse::check_initial_feedforward(&blocks.pz_tf, &ff, reference_path)?;
+            let ff = crate::law::inverse::initial_feedforward(method, &blocks, &reference)?;
+            crate::law::inverse::check_initial_feedforward(&blocks.pz_tf, &ff, reference_path)?;
             if method == Method::Milc {
-                crate::ilc::inverse::check_inverse_accuracy(&blocks, &ff, reference_path)?;
+                crate::law::inverse::check_inverse_accuracy(&blocks, &ff, reference_path)?;
             }
             (ff, None)
         }
         Some(p) => {
             let delay = cfg.two_mass().map_or(0, |t| t.delay_samples);
             let (ff, b) =
-                crate::ilc::basis::from_params(p, method, &blocks.cv, delay, &reference, cfg_path)?;
+                crate::law::basis::from_params(p, method, &blocks.cv, delay, &reference, cfg_path)?;
             (ff, Some(b))
         }
     };
@@ -476,7 +476,7 @@ pub fn start(
         .through_position_loop(cfg.controller.kpp)
         .enforce(&mut ff, cfg_path)
         .map_err(|e| crate::io::config::with_line(e, &config_text))?;
-    let inverse_rms_um = crate::ilc::inverse::inverse_residual_rms_um(&blocks, &ff);
+    let inverse_rms_um = crate::law::inverse::inverse_residual_rms_um(&blocks, &ff);
     Ok(RunStart {
         sidecar: InitSidecar {
             tool: format!("milc {}", env!("CARGO_PKG_VERSION")),

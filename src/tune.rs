@@ -2,7 +2,7 @@
 //! commissioning engineer who is not an ILC expert.
 //!
 //! From a measured FRF (`milc identify --frf`) and, optionally, recorded
-//! trials, tune picks what the law of `ilc::law` needs:
+//! trials, tune picks what the law of `law` needs:
 //!
 //! - **`q_cutoff_hz`**: the highest cutoff at which the standard-form
 //!   iteration is certified on every measured line for the trial budget
@@ -23,10 +23,10 @@
 //! - **`gain`** 1 (learn at full speed while a repeating error is left;
 //!   certified for every smaller gain) and **`averaging_trials`**
 //!   [`DEFAULT_AVERAGING_TRIALS`]: the gain then adapts from the run's last
-//!   two trials and falls to `1/M` once only noise is left (`ilc::law`), so
+//!   two trials and falls to `1/M` once only noise is left (`law`), so
 //!   the feedforward stops taking up each trial's noise.
 //!
-//! The converged error it predicts (`ilc::law`): in the pass band the
+//! The converged error it predicts (`law`): in the pass band the
 //! noise with the averaging's excess `gamma / (2 - gamma)`, above it the
 //! noise as it is (learning does not act there) plus, with `--trial`, the
 //! repeating error the filter gives up (`(1 - q)` of the trial's error
@@ -37,9 +37,9 @@ use serde::Serialize;
 use crate::config::AxisConfig;
 use crate::error::{Error, Result};
 use crate::ident::frf_file::MeasuredFrf;
-use crate::ilc::settings::DEFAULT_AVERAGING_TRIALS;
-use crate::ilc::{QForm, Weight};
 use crate::io::Trial;
+use crate::law::settings::DEFAULT_AVERAGING_TRIALS;
+use crate::law::{QForm, Weight};
 use crate::lti::filter::ZeroPhaseLowPass;
 use crate::metrics::UM_PER_MM;
 
@@ -133,7 +133,7 @@ impl NoiseModel {
 
     /// RMS of the non-repeating `[e_c, e_z]`, mm, through the zero-phase
     /// low-pass at `cutoff_hz` (`None`: the whole band), as the law
-    /// measures its pass band (`ilc::law`).
+    /// measures its pass band (`law`).
     pub fn rms_mm(&self, cutoff_hz: Option<f64>) -> Result<[f64; 2]> {
         match self {
             NoiseModel::Spectrum {
@@ -408,7 +408,7 @@ pub fn tune(cfg: &AxisConfig, frf: &MeasuredFrf, trials: &[Trial], budget: usize
 }
 
 /// Mean square of `(1 - Q) e`, mm^2: what the standard form's fixed point
-/// leaves of the error `e` where the model is right (`ilc::law`).
+/// leaves of the error `e` where the model is right (`law`).
 fn stop_band_ms(e: &[f64], fc: f64, ts: f64) -> Result<f64> {
     let lp = ZeroPhaseLowPass::new(fc, ts)?;
     let low = lp.apply_increment(e);

@@ -5,10 +5,10 @@
 //! shipped axis's nominal linear response (`H_M`, eq. 27), so the clean
 //! record is known exactly and every correction can be compared with it.
 
-use milc::ilc::align::{analyse, shift};
-use milc::ilc::model::milc_model;
-use milc::ilc::Method;
 use milc::io::Trial;
+use milc::iteration::align::{analyse, shift};
+use milc::law::model::milc_model;
+use milc::law::Method;
 
 use crate::common::*;
 
@@ -16,7 +16,7 @@ fn clean() -> (Trial, milc::lti::StateSpace) {
     let cfg = axis_x();
     let b = cfg.blocks().unwrap();
     let reference = short_reference(&cfg, 800);
-    let ff = milc::ilc::inverse::initial_feedforward(Method::Milc, &b, &reference).unwrap();
+    let ff = milc::law::inverse::initial_feedforward(Method::Milc, &b, &reference).unwrap();
     (play_linear(&cfg, &ff), milc_model(&b).unwrap())
 }
 
@@ -109,9 +109,9 @@ fn delays_are_reported_per_encoder_and_a_lead_is_refused() {
 /// (the simulator has none) and nothing `--align` would refuse.
 #[test]
 fn thirty_iterations_of_the_readme_loop_trip_no_limit_and_no_alignment() {
-    use milc::ilc::limits::Limits;
-    use milc::ilc::step::learn_step;
-    use milc::ilc::{LearningModel, Solver, SolverKind};
+    use milc::law::step::learn_step;
+    use milc::law::{LearningModel, Solver, SolverKind};
+    use milc::limits::Limits;
     let mut cfg = axis_x();
     let limits: toml::Table = toml::from_str(
         "max_u_mm_s = 200.0\nmax_r_dev_mm = 0.5\nmax_r_vel_mm_s = 150.0\nmax_r_acc_mm_s2 = 8000.0\n",
@@ -140,7 +140,7 @@ fn thirty_iterations_of_the_readme_loop_trip_no_limit_and_no_alignment() {
         r_d: r_d.clone(),
     };
     let solver = Solver::new(SolverKind::Riccati, &model.h, &model.weights, r_d.len()).unwrap();
-    let mut ff = milc::ilc::inverse::initial_feedforward(Method::Milc, &b, &reference).unwrap();
+    let mut ff = milc::law::inverse::initial_feedforward(Method::Milc, &b, &reference).unwrap();
     let mut last_rms = f64::INFINITY;
     for j in 0..30u32 {
         let seed = milc::sim::trial_seed(1, Some(j));

@@ -1,13 +1,13 @@
 //! Issue 25: feedforward parameters in a basis of the reference
-//! (`milc::ilc::basis`): the learned physics against the simulated plant's
+//! (`milc::law::basis`): the learned physics against the simulated plant's
 //! truth, the parameters carried to other references, the controller
 //! export's round trip, and the command line (`learn`, `init --params`,
 //! `export params`).
 
 use milc::config::AxisConfig;
-use milc::ilc::basis::{self, Basis, BasisSection, Channel, Function, Parameter};
-use milc::ilc::{LearningModel, Method, Solver, SolverKind};
 use milc::io::{Feedforward, Trial};
+use milc::law::basis::{self, Basis, BasisSection, Channel, Function, Parameter};
+use milc::law::{LearningModel, Method, Solver, SolverKind};
 use milc::sim::{SimulationConfig, Simulator};
 use milc::trajectory::SCurveOptions;
 use std::path::Path;

@@ -4,7 +4,7 @@ use milc::certify;
 use milc::config::AxisConfig;
 use milc::ident::frf::Frf;
 use milc::ident::frf_file::MeasuredFrf;
-use milc::ilc::Method;
+use milc::law::Method;
 use milc::plant::{PlantConfig, TwoMassParams};
 use nalgebra::Complex;
 
@@ -122,7 +122,7 @@ fn certify_loop_formula_equals_state_space_model() {
         b.gi.freqresp_siso(&w),
     );
     for m in [Method::Milc, Method::Dilc] {
-        let model = milc::ilc::LearningModel::new(m, &b, &cfg.learning).unwrap();
+        let model = milc::law::LearningModel::new(m, &b, &cfg.learning).unwrap();
         let hs = model.h.frequency_response(&w);
         for k in 0..f.len() {
             let g =
@@ -175,7 +175,7 @@ fn certify_own_model_finds_no_band_and_no_filter() {
         if m == Method::Dilc {
             let q = l.wq.channel(1);
             let b = c.blocks().unwrap();
-            let h = milc::ilc::model::dilc_model(&b).unwrap();
+            let h = milc::law::model::dilc_model(&b).unwrap();
             for line in &cert.lines {
                 let hw = h.freqresp_siso(&[2.0 * std::f64::consts::PI * line.f_hz])[0];
                 let want = r / (q * hw.norm_sqr() + r + s);
@@ -233,7 +233,7 @@ fn certify_five_percent_stiffness_error() {
 /// well below the 1e-3 tolerance.
 #[test]
 fn certify_predicts_the_lifted_iteration() {
-    use milc::ilc::{Solver, Weights};
+    use milc::law::{Solver, Weights};
     let cfg = common::axis_x();
     let ts = cfg.ts();
     let mut p = nominal(&cfg);
@@ -241,11 +241,11 @@ fn certify_predicts_the_lifted_iteration() {
     let b_model = cfg.blocks().unwrap();
     let (px, pz) = p.discrete_blocks(ts).unwrap();
     let b_true = milc::plant::Blocks::new(ts, px, pz, &cfg.controller).unwrap();
-    let h = milc::ilc::model::milc_model(&b_model).unwrap();
-    let g = milc::ilc::model::milc_model(&b_true).unwrap();
+    let h = milc::law::model::milc_model(&b_model).unwrap();
+    let g = milc::law::model::milc_model(&b_true).unwrap();
     let w = Weights::for_method(Method::Milc, &cfg.learning);
     let n = 8000;
-    let solver = Solver::new(milc::ilc::SolverKind::Riccati, &h, &w, n).unwrap();
+    let solver = Solver::new(milc::law::SolverKind::Riccati, &h, &w, n).unwrap();
     let f_hz = 50.0; // 80 samples per period: whole periods in the window
     let om = 2.0 * std::f64::consts::PI * f_hz;
     let (lo, hi) = (3000, 5000);
@@ -508,9 +508,9 @@ fn cli_identify_frf_then_certify() {
 fn map_from_the_law(
     h: &nalgebra::DMatrix<Complex<f64>>,
     g: &nalgebra::DMatrix<Complex<f64>>,
-    w: &milc::ilc::Weights,
+    w: &milc::law::Weights,
     qf: &[f64],
-    form: milc::ilc::QForm,
+    form: milc::law::QForm,
     gamma: f64,
 ) -> nalgebra::DMatrix<Complex<f64>> {
     use nalgebra::DMatrix;
@@ -531,11 +531,11 @@ fn map_from_the_law(
         let e = -(g * &f);
         let dstar = &lu * &f + &le * &e - &f;
         let next = match form {
-            milc::ilc::QForm::Standard => {
+            milc::law::QForm::Standard => {
                 let big_f = &qd * (&f + &dstar);
                 &f + (big_f - &f) * c(gamma)
             }
-            milc::ilc::QForm::Increment => &f + &qd * &dstar * c(gamma),
+            milc::law::QForm::Increment => &f + &qd * &dstar * c(gamma),
         };
         t.set_column(col, &next.column(0));
     }
@@ -554,7 +554,7 @@ fn map_from_the_law(
 /// a few ulps per product).
 #[test]
 fn certify_rho_and_growth_match_naive_powers() {
-    use milc::ilc::QForm;
+    use milc::law::QForm;
     let cfg = common::axis_x();
     let f = grid(20.0, 1000.0);
     let fl = flexible_frf(&nominal(&cfg), 0.15, 300.0, 0.03, cfg.ts(), &f);
@@ -580,11 +580,11 @@ fn certify_rho_and_growth_match_naive_powers() {
     for form in [QForm::Standard, QForm::Increment] {
         for gamma in [1.0, 0.6] {
             let mut l = cfg.learning.clone();
-            l.q_cutoff_hz = Some(milc::ilc::Weight::Scalar(200.0));
+            l.q_cutoff_hz = Some(milc::law::Weight::Scalar(200.0));
             l.q_form = form;
             l.gain = Some(gamma);
             let cert = certify::certify_with(&cfg, &fl, &l, budget).unwrap();
-            let model = milc::ilc::LearningModel::new(Method::Milc, &b, &l).unwrap();
+            let model = milc::law::LearningModel::new(Method::Milc, &b, &l).unwrap();
             let hs = model.h.frequency_response(&w_rad);
             for k in 0..f.len() {
                 let g = certify::loop_response(

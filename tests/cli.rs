@@ -365,8 +365,8 @@ fn align_detects_and_corrects_a_delay_and_an_offset() {
     // Encoder signals recorded 3 samples late, the table encoder 20 um off.
     let t = Trial::read(&d.join("trial_00.csv"), None).unwrap();
     let mut late = t.clone();
-    late.y_m = milc::ilc::align::shift(&t.y_m, -3);
-    late.y_t = milc::ilc::align::shift(&t.y_t, -3)
+    late.y_m = milc::iteration::align::shift(&t.y_m, -3);
+    late.y_t = milc::iteration::align::shift(&t.y_t, -3)
         .iter()
         .map(|y| y + 0.020)
         .collect();
@@ -409,7 +409,7 @@ fn align_detects_and_corrects_a_delay_and_an_offset() {
         &mut shifted.y_m,
         &mut shifted.y_t,
     ] {
-        *v = milc::ilc::align::shift(v, 5);
+        *v = milc::iteration::align::shift(v, 5);
     }
     std::fs::write(d.join("trial_00.csv"), shifted.to_csv()).unwrap();
     let a = learn_in(d, &LEARN).code(2);

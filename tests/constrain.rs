@@ -10,11 +10,11 @@ use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, ZeroConeT,
 };
 use milc::config::AxisConfig;
-use milc::ilc::constrained::{self, ConstrainReport};
-use milc::ilc::limits::{Limits, OnLimit};
-use milc::ilc::step::learn_step;
-use milc::ilc::{LearningModel, Method, Solver, SolverKind};
 use milc::io::{Feedforward, Trial};
+use milc::law::step::learn_step;
+use milc::law::{LearningModel, Method, Solver, SolverKind};
+use milc::limits::constrained::{self, ConstrainReport};
+use milc::limits::{Limits, OnLimit};
 use nalgebra::DMatrix;
 
 use crate::common::*;

@@ -2,11 +2,11 @@
 //! checked, printed with the digits that are true, and its gain-settling
 //! probe is bounded.
 
-use milc::ilc::convergence::{contraction, gain_settling, Verdict, SETTLING_PROBE_MAX};
-use milc::ilc::lifted::LiftedSolver;
-use milc::ilc::riccati::Settling;
-use milc::ilc::{LearningModel, Weights};
-use milc::ilc::{Method, Weight};
+use milc::law::convergence::{contraction, gain_settling, Verdict, SETTLING_PROBE_MAX};
+use milc::law::lifted::LiftedSolver;
+use milc::law::riccati::Settling;
+use milc::law::{LearningModel, Weights};
+use milc::law::{Method, Weight};
 use milc::lti::StateSpace;
 use nalgebra::DMatrix;
 

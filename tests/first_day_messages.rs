@@ -5,8 +5,8 @@
 
 use std::path::Path;
 
-use milc::ilc::align::shift;
 use milc::io::Trial;
+use milc::iteration::align::shift;
 
 use crate::common::*;
 

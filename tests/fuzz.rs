@@ -234,7 +234,7 @@ proptest! {
             return Ok(());
         };
         let n = 40;
-        if let Ok(solver) = milc::ilc::Solver::new(cfg.learning.solver, &model.h, &model.weights, n) {
+        if let Ok(solver) = milc::law::Solver::new(cfg.learning.solver, &model.h, &model.weights, n) {
             let r_d: Vec<f64> = (0..n).map(|k| (k as f64 / n as f64).powi(2)).collect();
             let zero = vec![0.0; n];
             let (f, e): (Vec<&[f64]>, Vec<&[f64]>) = if model.h.n_inputs() == 2 {

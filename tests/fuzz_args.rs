@@ -103,7 +103,7 @@ proptest! {
         let spec = ExcitationSpec { kind, amplitude, f_min_hz: f_min, f_max_hz: f_max, period_s, periods };
         if spec.check_size(fs).is_ok() {
             let total = (period_s * fs).round() * periods as f64;
-            let avail = milc::ilc::budget::available_memory();
+            let avail = milc::law::budget::available_memory();
             prop_assert!(total * RECORD_BYTES_PER_SAMPLE <= 0.5 * avail && total <= MAX_RECORD_SAMPLES);
             // Generate only what is quick to check here.
             if total <= 20_000.0 {

@@ -6,12 +6,12 @@
 
 use std::path::Path;
 
-use milc::ilc::guard::{
+use milc::iteration::guard::{
     evaluate, refusal, GuardConfig, GuardInput, GuardReport, LevelSource, Reference, Remedy,
     TrialErrors, Verdict,
 };
-use milc::ilc::nonrepeating::{hf_floor_sigma, spread_sigma};
-use milc::ilc::Weights;
+use milc::iteration::nonrepeating::{hf_floor_sigma, spread_sigma};
+use milc::law::Weights;
 
 use crate::common::*;
 

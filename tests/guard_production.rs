@@ -18,11 +18,11 @@
 
 use std::path::Path;
 
-use milc::ilc::guard::{
+use milc::iteration::guard::{
     evaluate, trend, BandFigure, GuardConfig, GuardInput, GuardReport, Reference, Remedy,
     TrialErrors,
 };
-use milc::ilc::nonrepeating::{band_mean_squares, mann_kendall_tail, octave_bands};
+use milc::iteration::nonrepeating::{band_mean_squares, mann_kendall_tail, octave_bands};
 
 use crate::common::*;
 use crate::production::{milc_ok, run_loop};
@@ -365,10 +365,10 @@ fn slow_growth_is_caught_within_ten_trials() {
     assert_eq!(t.band_hz, [256.0, 512.0]);
     assert!((t.growth_per_trial - 0.03).abs() < 0.015, "{t:?}");
     assert_eq!(r.remedy, Some(Remedy::QFilter { below_hz: 256.0 }));
-    let msg = milc::ilc::guard::refusal(
+    let msg = milc::iteration::guard::refusal(
         &r,
         Path::new("trial_25.csv"),
-        &milc::ilc::Weights {
+        &milc::law::Weights {
             q: vec![2e12],
             r: vec![1e-4],
             s: vec![20.0],
@@ -457,7 +457,8 @@ fn trend_false_alarms_are_as_derived() {
         ..GuardConfig::default()
     };
     let b = bands.len();
-    let threshold = milc::ilc::nonrepeating::mann_kendall_threshold(k, 0.3 / b as f64).unwrap();
+    let threshold =
+        milc::iteration::nonrepeating::mann_kendall_threshold(k, 0.3 / b as f64).unwrap();
     let p = mann_kendall_tail(k, threshold);
     let windows = 2000usize;
     let (mut band_hits, mut loose_alarms, mut default_alarms) = (0usize, 0usize, 0usize);
@@ -466,7 +467,7 @@ fn trend_false_alarms_are_as_derived() {
             (0..k).map(|i| trial((w * k + i) as u64 * 7 + 3)).collect();
         for bi in 0..b {
             let y: Vec<f64> = figs.iter().map(|f| f[bi].ms_um2).collect();
-            if milc::ilc::nonrepeating::mann_kendall_s(&y) >= threshold {
+            if milc::iteration::nonrepeating::mann_kendall_s(&y) >= threshold {
                 band_hits += 1;
             }
         }

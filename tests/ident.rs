@@ -809,8 +809,8 @@ fn milc_run(
     r_d: &[f64],
     imp: Imperfections,
 ) -> Vec<f64> {
-    use milc::ilc::{step::learn_step, LearningModel, Solver};
-    use milc::ilc::{Method, SolverKind};
+    use milc::law::{step::learn_step, LearningModel, Solver};
+    use milc::law::{Method, SolverKind};
     let ts = blocks.ts;
     let model = LearningModel::new(Method::Milc, blocks, &cfg.learning).unwrap();
     let solver = Solver::new(SolverKind::Riccati, &model.h, &model.weights, r_d.len()).unwrap();
@@ -818,7 +818,7 @@ fn milc_run(
         ts,
         r_d: r_d.to_vec(),
     };
-    let mut ff = milc::ilc::inverse::initial_feedforward(Method::Milc, blocks, &reference).unwrap();
+    let mut ff = milc::law::inverse::initial_feedforward(Method::Milc, blocks, &reference).unwrap();
     let mut out = Vec::new();
     for j in 0..=10u64 {
         let (y_m, y_t) = common::two_mass_trial(
@@ -1069,8 +1069,8 @@ fn simulator_with_friction_frequencies_hold_damping_grows() {
 /// Ten MILC iterations on the simulated machine `sim` with the learning
 /// model of `cfg`'s plant; RMS `e_z` per trial, mm.
 pub(crate) fn milc_run_sim(sim: &milc::sim::Simulator, cfg: &AxisConfig, r_d: &[f64]) -> Vec<f64> {
-    use milc::ilc::{step::learn_step, LearningModel, Solver};
-    use milc::ilc::{Method, SolverKind};
+    use milc::law::{step::learn_step, LearningModel, Solver};
+    use milc::law::{Method, SolverKind};
     let blocks = cfg.blocks().unwrap();
     let ts = blocks.ts;
     let model = LearningModel::new(Method::Milc, &blocks, &cfg.learning).unwrap();
@@ -1080,7 +1080,7 @@ pub(crate) fn milc_run_sim(sim: &milc::sim::Simulator, cfg: &AxisConfig, r_d: &[
         r_d: r_d.to_vec(),
     };
     let mut ff =
-        milc::ilc::inverse::initial_feedforward(Method::Milc, &blocks, &reference).unwrap();
+        milc::law::inverse::initial_feedforward(Method::Milc, &blocks, &reference).unwrap();
     let mut out = Vec::new();
     for j in 0..=10u64 {
         let rec = sim.run(&ff.r, &ff.u, None, 1000 + j, &mut |_| {}).unwrap();

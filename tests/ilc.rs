@@ -5,11 +5,11 @@
 use nalgebra::{DMatrix, DVector};
 use rand::Rng;
 
-use milc::ilc::lifted::{contraction_factor, normal_matrix, LiftedSolver};
-use milc::ilc::model::{dilc_model, milc_model};
-use milc::ilc::riccati::RiccatiSolver;
-use milc::ilc::{LearningModel, Weights};
-use milc::ilc::{Method, Weight};
+use milc::law::lifted::{contraction_factor, normal_matrix, LiftedSolver};
+use milc::law::model::{dilc_model, milc_model};
+use milc::law::riccati::RiccatiSolver;
+use milc::law::{LearningModel, Weights};
+use milc::law::{Method, Weight};
 use milc::lti::TransferFunction;
 use milc::plant::Blocks;
 use milc::plant::{PlantConfig, TfConfig};
@@ -209,7 +209,7 @@ struct LinearLoop {
 }
 
 impl LinearLoop {
-    fn new(method: Method, b: &Blocks, learning: &milc::ilc::LearningSection, r_d: &[f64]) -> Self {
+    fn new(method: Method, b: &Blocks, learning: &milc::law::LearningSection, r_d: &[f64]) -> Self {
         let model = LearningModel::new(method, b, learning).unwrap();
         let e0 = match method {
             // e = [0; r_d] - H_M [u; r] (eq. 28)
@@ -338,7 +338,7 @@ fn fixed_points_milc_clears_both_errors_dilc_cannot() {
         let m = lp.model.h.n_inputs();
         let mut f = vec![vec![0.0; n]; m];
         if method == Method::Milc {
-            f[1] = milc::ilc::inverse::inverse_reference(&b.pz, &r_d).unwrap();
+            f[1] = milc::law::inverse::inverse_reference(&b.pz, &r_d).unwrap();
         }
         let first = lp.error(&f);
         for _ in 0..10 {
@@ -418,7 +418,7 @@ fn stationary_gains_equal_full_recursion() {
     let r_d: Vec<f64> = (0..n)
         .map(|k| 2.0 * (1.0 - (k as f64 * 0.004).cos()))
         .collect();
-    let r = milc::ilc::inverse::inverse_reference(&b.pz, &r_d).unwrap();
+    let r = milc::law::inverse::inverse_reference(&b.pz, &r_d).unwrap();
     let u = vec![0.0; n];
     let y = model.h.forced_response(&[&u, &r]);
     let e_c: Vec<f64> = y[0].iter().map(|v| -v).collect();

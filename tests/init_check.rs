@@ -124,8 +124,8 @@ fn init_writes_a_spec_accurate_inverse_or_refuses() {
 /// microns on a 5 mm move, far above 1e-6 of it; the exact inverse passes.
 #[test]
 fn the_accuracy_check_refuses_an_r0_that_misses() {
-    use milc::ilc::inverse::{check_inverse_accuracy, initial_feedforward};
-    use milc::ilc::Method;
+    use milc::law::inverse::{check_inverse_accuracy, initial_feedforward};
+    use milc::law::Method;
     let cfg = axis_x();
     let b = cfg.blocks().unwrap();
     let reference = Reference {

@@ -7,9 +7,9 @@
 
 use std::path::Path;
 
-use milc::ilc::limits::{Limits, OnLimit};
-use milc::ilc::projection::{project, Kind, RateLimits, SetpointPath};
 use milc::io::Feedforward;
+use milc::limits::projection::{project, Kind, RateLimits, SetpointPath};
+use milc::limits::{Limits, OnLimit};
 
 use crate::common::*;
 

@@ -78,7 +78,7 @@ fn one_way_move_at_absolute_coordinates_inits_and_learns_as_from_zero() {
     for (k, d) in dev.iter().enumerate().skip(n - 4) {
         assert!(d.abs() < 1e-6, "r_0({k}) - r_d = {d} mm");
     }
-    let acc = milc::ilc::inverse::InverseAccuracy::of(&b, &ff);
+    let acc = milc::law::inverse::InverseAccuracy::of(&b, &ff);
     assert!(acc.passes(), "{acc:?}");
     // 10 iterations converge as the same move from 0 does (the lead error's
     // 10 mm pitch puts 100 mm at the phase of 0; the runs differ by its

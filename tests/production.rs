@@ -1,4 +1,4 @@
-//! Issue 19, "Must show": the learning law of `ilc::law` (standard-form Q,
+//! Issue 19, "Must show": the learning law of `law` (standard-form Q,
 //! noise-aware gain) as `milc tune` sets it up, in production-length runs.
 //!
 //! 1. [`tuned_shipped_axis_beats_the_shipped_weights`],
@@ -378,7 +378,7 @@ fn tuned_against_shipped(config: &str) {
 ///   gain 1 each update copies the trial's noise into the next
 ///   feedforward: the pass-band error variance is `sigma^2 (1 + 1)`; the
 ///   tuned law's gain falls to `1/20` at the floor, `sigma^2 (1 +
-///   0.026)` (`ilc::law`). Where the noise lies in the pass band that is
+///   0.026)` (`law`). Where the noise lies in the pass band that is
 ///   sqrt(2 / 1.026) = 1.40x, a 28 % reduction; 20 % leaves room for the
 ///   repeating error Q gives up above its cutoff.
 /// - max |tau|(30) at most 1.3x, and RMS tau above 200 Hz at most 2x, a
@@ -584,7 +584,7 @@ fn unseen_variants_run_200_trials() {
 ///   rest of the flexible axis's floor (0.073 um at trial 300 of
 ///   `flexible_axis_tuned_runs_300_trials`) that is
 ///   `sqrt(2 0.3^2 + 0.073^2) = 0.43` um. The adaptive gain averages it
-///   (`ilc::law`: variance `1 + g/(2 - g)`, g -> 1/20): the mean RMS e_z
+///   (`law`: variance `1 + g/(2 - g)`, g -> 1/20): the mean RMS e_z
 ///   over trials 101-200 must stay within 1.2x of the floor
 ///   `sqrt(0.3^2 + 0.073^2) = 0.309` um (0.37 um: gain 1 lies above it);
 /// - no slow growth: that mean within 1.1x of the mean over trials 21-100
@@ -701,7 +701,7 @@ fn delayed(v: &[f64], d: usize) -> Vec<f64> {
 /// `1/(4 D Ts) = 125 Hz`, in Q's stop band (`q(125 Hz) < 0.5`), beyond
 /// which it exceeds 90 up to Nyquist (asserted). Per frequency the update
 /// maps the feedforward by `mu = (wq |H|^2 + wr - wq conj(H) G) / (wq
-/// |H|^2 + wr + ws)` with `G = H e^{-j theta}` (`ilc::law`), so
+/// |H|^2 + wr + ws)` with `G = H e^{-j theta}` (`law`), so
 ///
 /// - the increment form's per-trial factor `|1 - q (1 - mu)|` exceeds 1
 ///   for any `q > 0` where `Re(1 - mu) < 0`, i.e. where the phase is
@@ -720,9 +720,9 @@ fn delayed(v: &[f64], d: usize) -> Vec<f64> {
 ///   stays bounded (max |u| at 200 at most 1.05x its value at trial 100).
 #[test]
 fn standard_form_contracts_where_the_increment_form_grows() {
-    use milc::ilc::settings::{Method, Solver as Kind};
-    use milc::ilc::step::learn_step;
-    use milc::ilc::Solver;
+    use milc::law::settings::{Method, Solver as Kind};
+    use milc::law::step::learn_step;
+    use milc::law::Solver;
     use nalgebra::Complex;
     let t0 = std::time::Instant::now();
     let d = 8usize;
@@ -740,11 +740,11 @@ fn standard_form_contracts_where_the_increment_form_grows() {
     let run = |form: &str| -> (Vec<Trial>, Vec<Feedforward>) {
         let (cfg, p) = axis_with(&format!("q_cutoff_hz = {fc}\nq_form = \"{form}\"\n"));
         let (blocks, model) = cfg.learning_model(&p, Method::Dilc).unwrap();
-        let h = milc::ilc::model::milc_model(&blocks).unwrap();
+        let h = milc::law::model::milc_model(&blocks).unwrap();
         let kind = Kind::Riccati;
         let solver = Solver::new(kind, &model.h, &model.weights, n).unwrap();
         let r = reference(n);
-        let mut ff = milc::ilc::inverse::initial_feedforward(Method::Dilc, &blocks, &r).unwrap();
+        let mut ff = milc::law::inverse::initial_feedforward(Method::Dilc, &blocks, &r).unwrap();
         let (mut ts, mut fs) = (vec![], vec![]);
         for _ in 0..=trials {
             // The true plant: the model, then D samples of delay.
@@ -884,7 +884,7 @@ fn band_rms(e: &[f64], lo: f64, hi: f64) -> f64 {
 /// Per frequency, with the update's share `kappa = wq |H|^2 / (wq |H|^2 +
 /// wr + ws)` of the error it takes and the gain `gamma`, the learned
 /// feedforward's noise part is an exponential average of `gamma q kappa
-/// n_j` (`ilc::law`), whose variance is `gamma q^2 kappa^2 sigma^2 / (2 -
+/// n_j` (`law`), whose variance is `gamma q^2 kappa^2 sigma^2 / (2 -
 /// gamma)`; it adds to the trial's own noise, so the converged error's
 /// variance is `r^2 + sigma^2 (1 + s gamma / (2 - gamma))` with `s` the
 /// mean of `q^2 kappa^2` over the band (computed here from the model's
@@ -893,7 +893,7 @@ fn band_rms(e: &[f64], lo: f64, hi: f64) -> f64 {
 /// the same run without noise).
 ///
 /// - With `averaging_trials = M = 20` the gain adapts from the run's last
-///   two trials (`ilc::law`) and falls to `1/M` once only noise is left: the converged RMS e_z (mean of
+///   two trials (`law`) and falls to `1/M` once only noise is left: the converged RMS e_z (mean of
 ///   the last 50 trials) is within 10 % of `sigma_eff = sqrt(r^2 +
 ///   sigma^2 (1 + s gamma / (2 - gamma)))`, `gamma = 1/M`.
 /// - With gain 1 and no `noise_um` (`gamma = 1`, excess `s`), the error is
@@ -906,9 +906,9 @@ fn band_rms(e: &[f64], lo: f64, hi: f64) -> f64 {
 ///   gamma))` of the gain-1 run's `sqrt 2` copies, about 1/20).
 #[test]
 fn noise_aware_gain_averages_the_noise() {
-    use milc::ilc::settings::{Method, Solver as Kind};
-    use milc::ilc::step::learn_step_after;
-    use milc::ilc::Solver;
+    use milc::law::settings::{Method, Solver as Kind};
+    use milc::law::step::learn_step_after;
+    use milc::law::Solver;
     let t0 = std::time::Instant::now();
     let n = 8000;
     let trials = 200;
@@ -928,7 +928,7 @@ fn noise_aware_gain_averages_the_noise() {
         let kind = Kind::Riccati;
         let solver = Solver::new(kind, &model.h, &model.weights, n).unwrap();
         let r = reference(n);
-        let mut ff = milc::ilc::inverse::initial_feedforward(Method::Dilc, &blocks, &r).unwrap();
+        let mut ff = milc::law::inverse::initial_feedforward(Method::Dilc, &blocks, &r).unwrap();
         let mut ez = vec![];
         let mut du = 0.0;
         // The run's memory, as `learn` reads it from the run folder: the

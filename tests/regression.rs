@@ -1,9 +1,9 @@
 //! The shipped axis against the independently computed vectors in
 //! `tests/data/reference/axis_x/` (numpy / python-control, dense lifted).
 
-use milc::ilc::{inverse::inverse_reference, LearningModel, Solver};
-use milc::ilc::{Method, SolverKind as Kind};
 use milc::io::{Feedforward, Reference, Trial};
+use milc::law::{inverse::inverse_reference, LearningModel, Solver};
+use milc::law::{Method, SolverKind as Kind};
 use milc::lti::StateSpace;
 
 use crate::common::*;

@@ -5,10 +5,10 @@
 //! general data pass `pass_dyn`).
 
 use milc::config::AxisConfig;
-use milc::ilc::lifted::{normal_matrix, LiftedSolver};
-use milc::ilc::riccati::RiccatiSolver;
-use milc::ilc::Method;
-use milc::ilc::{LearningModel, Weights};
+use milc::law::lifted::{normal_matrix, LiftedSolver};
+use milc::law::riccati::RiccatiSolver;
+use milc::law::Method;
+use milc::law::{LearningModel, Weights};
 use milc::lti::{StateSpace, TransferFunction};
 use milc::plant::{PlantConfig, TfConfig};
 use nalgebra::DMatrix;

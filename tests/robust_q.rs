@@ -8,7 +8,7 @@
 use std::f64::consts::PI;
 use std::path::Path;
 
-use milc::ilc::qfilter::QFilter;
+use milc::law::qfilter::QFilter;
 use milc::lti::filter::ZeroPhaseLowPass;
 
 use crate::common::*;
@@ -250,7 +250,7 @@ fn q_increment_holds_its_end_level_and_starts_from_rest() {
 ///   r_d`): the nominal `r` comes out bit for bit (nothing learned in it),
 ///   while a step learned in `u` comes out as `Q` of it, the same numbers
 ///   as the zero-phase filter alone gives (the standard form's fixed point
-///   forgets the stop band: `ilc::law`).
+///   forgets the stop band: `law`).
 #[test]
 fn unchanged_feedforward_comes_out_unchanged() {
     for form in ["increment", "standard"] {
@@ -259,8 +259,8 @@ fn unchanged_feedforward_comes_out_unchanged() {
 }
 
 fn unchanged_in_form(form: &str) {
-    use milc::ilc::step::learn_step;
-    use milc::ilc::Solver;
+    use milc::law::step::learn_step;
+    use milc::law::Solver;
     let text = std::fs::read_to_string(root().join("configs/axis_x.toml"))
         .unwrap()
         .replace(
@@ -272,12 +272,12 @@ fn unchanged_in_form(form: &str) {
     let blocks = cfg.blocks().unwrap();
     let reference = short_reference(&cfg, 600);
     for method in [
-        milc::ilc::settings::Method::Milc,
-        milc::ilc::settings::Method::Dilc,
+        milc::law::settings::Method::Milc,
+        milc::law::settings::Method::Dilc,
     ] {
         let (_, model) = cfg.learning_model(cfg_path, method).unwrap();
         assert!(model.q.is_some());
-        let mut ff = milc::ilc::inverse::initial_feedforward(method, &blocks, &reference).unwrap();
+        let mut ff = milc::law::inverse::initial_feedforward(method, &blocks, &reference).unwrap();
         // Something in u that a low-pass would change (a step at the middle).
         for (k, v) in ff.u.iter_mut().enumerate() {
             *v = if k > 300 { 0.7 } else { 0.0 };
@@ -286,13 +286,13 @@ fn unchanged_in_form(form: &str) {
         let trial = milc::io::Trial {
             ts: ff.ts,
             r_d: ff.r_d.clone(),
-            r: if method == milc::ilc::settings::Method::Milc {
+            r: if method == milc::law::settings::Method::Milc {
                 ff.r.clone()
             } else {
                 ff.r_d.clone()
             },
             u: ff.u.clone(),
-            y_m: if method == milc::ilc::settings::Method::Milc {
+            y_m: if method == milc::law::settings::Method::Milc {
                 ff.r.clone()
             } else {
                 ff.r_d.clone()
@@ -301,7 +301,7 @@ fn unchanged_in_form(form: &str) {
             u_c: None,
             tau: None,
         };
-        let kind = milc::ilc::settings::Solver::Riccati;
+        let kind = milc::law::settings::Solver::Riccati;
         let solver = Solver::new(kind, &model.h, &model.weights, trial.len()).unwrap();
         let step = learn_step(&model, kind, &solver, &trial).unwrap();
         assert_eq!(step.ff.r, trial.r, "{form} {method:?}: r changed");
@@ -393,26 +393,26 @@ fn q_cutoff_is_checked_at_its_line() {
     let t = format!("{text}q_cutoff_hz = [100.0, 150.0]\n");
     let cfg = milc::config::AxisConfig::parse(&t, path).unwrap();
     let (_, m) = cfg
-        .learning_model(path, milc::ilc::settings::Method::Milc)
+        .learning_model(path, milc::law::settings::Method::Milc)
         .unwrap();
     assert_eq!(m.q.as_ref().unwrap().cutoffs_hz(), vec![100.0, 150.0]);
     let (_, m) = cfg
-        .learning_model(path, milc::ilc::settings::Method::Dilc)
+        .learning_model(path, milc::law::settings::Method::Dilc)
         .unwrap();
     assert_eq!(m.q.as_ref().unwrap().cutoffs_hz(), vec![100.0]);
     // The model file keeps Q (learn --model filters as --config does).
     let (_, m) = cfg
-        .learning_model(path, milc::ilc::settings::Method::Milc)
+        .learning_model(path, milc::law::settings::Method::Milc)
         .unwrap();
     let d = tempfile::tempdir().unwrap();
     let mf = d.path().join("model.json");
-    let file = milc::ilc::model_file::ModelFile::new(
+    let file = milc::law::model_file::ModelFile::new(
         &m,
-        milc::ilc::settings::Solver::Riccati,
+        milc::law::settings::Solver::Riccati,
         serde_json::Value::Null,
     );
     std::fs::write(&mf, file.to_json()).unwrap();
-    let (back, _) = milc::ilc::model_file::ModelFile::load(&mf).unwrap();
+    let (back, _) = milc::law::model_file::ModelFile::load(&mf).unwrap();
     assert_eq!(back, m);
 }
 
@@ -673,7 +673,7 @@ fn flexible_axis_converges_with_q_below_the_mode() {
 /// 1.25 um in the last samples.)
 #[test]
 fn flexible_axis_with_the_certified_cutoff_runs_30_trials() {
-    // Certify the form `learn` applies (`ilc::qfilter`: Q on the increment).
+    // Certify the form `learn` applies (`law::qfilter`: Q on the increment).
     let text = flexible_text().replacen(
         "\n[learning]\n",
         "\n[learning]\nq_form = \"increment\"\n",

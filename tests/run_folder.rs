@@ -6,8 +6,8 @@
 use std::path::{Path, PathBuf};
 
 use milc::config::AxisConfig;
-use milc::ilc::iteration::{iterate, read_inputs, History, Recorded};
 use milc::io::{Feedforward, Trial};
+use milc::iteration::{iterate, read_inputs, History, Recorded};
 use milc::run::{resolve, ConfigSource, RUN_CONFIG};
 
 use crate::common::*;
@@ -247,7 +247,7 @@ fn iteration_refuses_a_growing_error() {
     let settings = rc.learning_settings(None, None, false, false).unwrap();
     let reference = short_reference(&cfg, 400);
     let b = cfg.blocks().unwrap();
-    let ff = milc::ilc::inverse::initial_feedforward(cfg.learning.method, &b, &reference).unwrap();
+    let ff = milc::law::inverse::initial_feedforward(cfg.learning.method, &b, &reference).unwrap();
     let played: Trial = play_linear(&cfg, &ff);
     // The previous trial: the same task, with a tenth of this trial's error.
     let mut prev = played.clone();

@@ -697,7 +697,7 @@ pub fn kills(kills: usize, samples: usize) {
     let cfg = milc::config::AxisConfig::load(&d.join("axis.toml")).unwrap();
     let reference = short_reference(&cfg, samples);
     let b = cfg.blocks().unwrap();
-    let ff = milc::ilc::inverse::initial_feedforward(cfg.learning.method, &b, &reference).unwrap();
+    let ff = milc::law::inverse::initial_feedforward(cfg.learning.method, &b, &reference).unwrap();
     std::fs::write(d.join("ff_00.csv"), ff.to_csv()).unwrap();
     std::fs::write(d.join("trial_00.csv"), play_linear(&cfg, &ff).to_csv()).unwrap();
     // How long one undisturbed run takes: the kills fall within it.

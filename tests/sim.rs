@@ -1,7 +1,7 @@
 //! The simulated machine (`milc::sim`) against the learning model, and its
 //! realism settings.
 
-use milc::ilc::model::milc_model;
+use milc::law::model::milc_model;
 use milc::sim::{config::MOTOR_ENCODER_MM, SimulationConfig, Simulator};
 use milc::trajectory::SCurveOptions;
 

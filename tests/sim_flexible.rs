@@ -2,7 +2,7 @@
 //! extra mode (a fixture on the table), a computation delay, a lead error
 //! that drifts from trial to trial, and the shipped flexible axis.
 
-use milc::ilc::model::milc_model;
+use milc::law::model::milc_model;
 use milc::sim::config::ExtraMode;
 use milc::sim::{SimulationConfig, Simulator};
 

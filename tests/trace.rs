@@ -164,8 +164,8 @@ fn the_match_finds_every_start_at_the_trace_rate() {
     // ff_00 has no velocity feedforward: y_m lags r by about 1/kpp (22
     // samples); the match is against the model's y_m, which has that lag.
     let b = cfg.blocks().unwrap();
-    let h = milc::ilc::model::milc_model(&b).unwrap();
-    let y_m = milc::ilc::align::expected_y_m(&h, &ff);
+    let h = milc::law::model::milc_model(&b).unwrap();
+    let y_m = milc::iteration::align::expected_y_m(&h, &ff);
     for early in [0, 1, 7, 100, 333] {
         let text = twincat_export(&t, early, 5);
         let tab = trace::parse_trace(text.as_bytes(), Path::new("trace.csv"), &m).unwrap();

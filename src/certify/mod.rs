@@ -144,9 +144,9 @@ use serde::Serialize;
 use crate::config::AxisConfig;
 use crate::error::{Error, Result};
 use crate::ident::frf_file::MeasuredFrf;
-use crate::ilc::model::{LearningModel, Weights};
-use crate::ilc::settings::{LearningSection, QForm};
-use crate::ilc::Method;
+use crate::law::model::{LearningModel, Weights};
+use crate::law::settings::{LearningSection, QForm};
+use crate::law::Method;
 use crate::lti::filter::ZeroPhaseLowPass;
 
 type C64 = Complex<f64>;

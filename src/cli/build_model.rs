@@ -6,10 +6,10 @@ use std::path::PathBuf;
 
 use std::fmt::Write as _;
 
-use milc::ilc::convergence::{Verdict, SETTLING_PROBE_MAX};
-use milc::ilc::model_file::ModelFile;
-use milc::ilc::riccati::Settling;
 use milc::io::WritePlan;
+use milc::law::convergence::{Verdict, SETTLING_PROBE_MAX};
+use milc::law::model_file::ModelFile;
+use milc::law::riccati::Settling;
 use nalgebra::Complex;
 use serde_json::json;
 
@@ -87,15 +87,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let bw = blocks.position_bandwidth_hz()?;
     let cl = blocks.closed_loop_poles()?;
     let h = &model.h;
-    let est = milc::ilc::budget::lifted_cost(h.n_inputs(), h.n_outputs(), a.samples);
+    let est = milc::law::budget::lifted_cost(h.n_inputs(), h.n_outputs(), a.samples);
     let spin = super::common::spinner_for(est, "the contraction factor (dense)");
-    let contraction = milc::ilc::convergence::contraction(&model.h, &model.weights, a.samples)?;
+    let contraction = milc::law::convergence::contraction(&model.h, &model.weights, a.samples)?;
     if let Some(s) = spin {
         s.finish_and_clear();
     }
     // How far from the horizon's end the Riccati gains still change: the
     // O(N) solver stores only these (App. A, NOTES-riccati "What this buys").
-    let settling = milc::ilc::convergence::gain_settling(&model.h, &model.weights)?;
+    let settling = milc::law::convergence::gain_settling(&model.h, &model.weights)?;
     let settle = match settling {
         Settling::Stationary(l) => Some(l),
         Settling::NotWithin(_) => None,
@@ -118,7 +118,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let has_q = cfg.learning.q_cutoff_hz.is_some();
     let form = cfg.learning.q_form;
     let bound_with_q = match (has_q, form) {
-        (true, milc::ilc::QForm::Increment) => None,
+        (true, milc::law::QForm::Increment) => None,
         _ => Some(1.0 - gain + gain * contraction.factor),
     };
     let q_note = match (has_q, form) {
@@ -127,11 +127,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             "ignores the gain {gain}: with it the map (1 - g) I + g T has norm <= {:.6e}",
             1.0 - gain + gain * contraction.factor
         ),
-        (true, milc::ilc::QForm::Standard) => format!(
+        (true, milc::law::QForm::Standard) => format!(
             "ignores the filter [learning] q_cutoff_hz and the gain {gain}: in the standard form a zero-phase Q (0 <= Q_f <= 1) keeps the norm <= 1 - g + g x factor = {:.6e} (frequency domain, model = plant); milc certify checks the measured plant line by line",
             1.0 - gain + gain * contraction.factor
         ),
-        (true, milc::ilc::QForm::Increment) => format!(
+        (true, milc::law::QForm::Increment) => format!(
             "ignores the filter [learning] q_cutoff_hz (increment form, gain {gain}): the filtered band is frozen, its factor tends to 1 there; milc certify checks it line by line"
         ),
     };

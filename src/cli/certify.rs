@@ -7,8 +7,8 @@ use std::path::PathBuf;
 
 use milc::certify::{self, Certificate, MarginKind, Uncertified, Verdict};
 use milc::ident::frf_file::read_frf_csv;
-use milc::ilc::QForm;
 use milc::io::WritePlan;
+use milc::law::QForm;
 
 use super::common::{load_config, note, print_out, wrote, FormatArg, MethodArg};
 

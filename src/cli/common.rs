@@ -5,7 +5,7 @@ use std::path::Path;
 
 use clap::ValueEnum;
 use milc::config::AxisConfig;
-use milc::ilc::{Method, SolverKind as Solver};
+use milc::law::{Method, SolverKind as Solver};
 
 /// `--method` values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -71,10 +71,10 @@ pub fn load_config(
 /// seconds (indicatif hides it when stderr is not a terminal), with the
 /// estimate said once in words either way.
 pub fn spinner_for(
-    cost: milc::ilc::budget::DenseCost,
+    cost: milc::law::budget::DenseCost,
     what: &str,
 ) -> Option<indicatif::ProgressBar> {
-    use milc::ilc::budget::{available_memory, MEMORY_SHARE};
+    use milc::law::budget::{available_memory, MEMORY_SHARE};
     // Beyond the memory budget the library refuses before any work.
     if cost.seconds < 3.0 || cost.bytes > MEMORY_SHARE * available_memory() {
         return None;
@@ -82,7 +82,7 @@ pub fn spinner_for(
     let seconds = cost.seconds;
     note!(
         "milc: {what}: about {} (dense O(N^3) work)",
-        milc::ilc::budget::human_seconds(seconds)
+        milc::law::budget::human_seconds(seconds)
     );
     let bar = indicatif::ProgressBar::new_spinner();
     bar.set_message(what.to_string());
@@ -129,14 +129,14 @@ pub fn wrote(path: &Path, what: &str) {
 
 /// The spinner of a lifted update of `n` samples (none for the O(N) solver).
 pub fn update_spinner(
-    settings: &milc::ilc::iteration::Settings,
+    settings: &milc::iteration::Settings,
     n: usize,
 ) -> Option<indicatif::ProgressBar> {
-    if settings.solver != milc::ilc::SolverKind::Lifted {
+    if settings.solver != milc::law::SolverKind::Lifted {
         return None;
     }
     let h = &settings.model.h;
-    let est = milc::ilc::budget::lifted_cost(h.n_inputs(), h.n_outputs(), n);
+    let est = milc::law::budget::lifted_cost(h.n_inputs(), h.n_outputs(), n);
     spinner_for(est, "the lifted update")
 }
 

@@ -217,7 +217,7 @@ fn params(a: &Args, side: &std::path::Path) -> anyhow::Result<()> {
             .into())
         }
     };
-    let (theta, _) = milc::ilc::basis::read_params(side)?;
+    let (theta, _) = milc::law::basis::read_params(side)?;
     let units = Units {
         amps_per_cmd: a.amps_per_cmd,
         nm_per_cmd: a.nm_per_cmd,

@@ -21,10 +21,10 @@
 
 use std::path::{Path, PathBuf};
 
-use milc::ilc::iteration::{iterate, read_inputs_for, Settings};
-use milc::ilc::model_file::ModelFile;
 use milc::io::naming::learn_outputs;
 use milc::io::WritePlan;
+use milc::iteration::{iterate, read_inputs_for, Settings};
+use milc::law::model_file::ModelFile;
 use milc::run::{folder_of, resolve_upto, ConfigSource};
 use milc::Error;
 

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use clap::ValueEnum;
 use milc::config::AxisConfig;
 use milc::io::WritePlan;
-use milc::report::export::Format;
+use milc::report::format::Format;
 use milc::report::plot::{figure_files, render_figures, PlotData};
 use milc::report::Reading;
 
@@ -98,7 +98,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ReportFormat::Json => Format::Json,
         ReportFormat::Csv => Format::Csv,
     };
-    let bytes = format.exporter().serialize(&report)?;
+    let bytes = format.formatter().serialize(&report)?;
     let svgs = match &a.plot {
         Some(p) => {
             plan.check()?;

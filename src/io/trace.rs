@@ -782,7 +782,7 @@ pub fn relocate(e: Error, traces: &[TraceReport]) -> Error {
 pub struct Played<'a> {
     /// The `ff_NN.csv` played.
     pub ff: &'a Feedforward,
-    /// The motor position the model expects from it (`ilc::align::expected_y_m`),
+    /// The motor position the model expects from it (`iteration::align::expected_y_m`),
     /// when a model is at hand: the recorded `y_m` is matched against it.
     /// Without it, against the played `r`, which the position loop's lag biases.
     pub y_m: Option<&'a [f64]>,

@@ -179,7 +179,7 @@ impl ZeroPhaseLowPass {
         self.forward_backward(ext, pad, n)
     }
 
-    /// Filter the increment of a feedforward (`ilc::qfilter`): zero before
+    /// Filter the increment of a feedforward (`law::qfilter`): zero before
     /// the record, its end level held after it.
     ///
     /// - Before the trial the axis is at rest in the model's zero state and

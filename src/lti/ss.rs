@@ -351,7 +351,7 @@ impl StateSpace {
         // Row-major copies of [A B; C D], one row per next state or output,
         // and plain loops over them: for the few states of a drive model
         // this is several times faster than a dynamic-size gemv per sample
-        // (it is on the path of every filtered update, `ilc::qfilter`).
+        // (it is on the path of every filtered update, `law::qfilter`).
         let w = n + m;
         let mut abcd = Vec::with_capacity((n + p) * w);
         for i in 0..n {
@@ -503,7 +503,7 @@ pub fn block_diag(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
 /// A discrete state space with its dimensions fixed at compile time: stack
 /// arrays and loops the compiler unrolls, for the per-sample recursions
 /// over a million samples (`forced_response`, the Riccati pass of
-/// `ilc::riccati`). One sample is `y = C x + D u`, `x+ = A x + B u`.
+/// `law::riccati`). One sample is `y = C x + D u`, `x+ = A x + B u`.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct FixedSs<const N: usize, const M: usize, const P: usize> {
     pub a: [[f64; N]; N],

@@ -15,10 +15,10 @@
 //! follow the same reference ([`reference`]; a note says so when the runs
 //! follow several).
 //!
-//! Output: one [`export::Exporter`] per `--format` (text, markdown, json,
+//! Output: one [`export::Formatter`] per `--format` (text, markdown, json,
 //! csv) and SVG figures ([`plot`]).
 
-pub mod export;
+pub mod format;
 pub mod plot;
 pub mod reading;
 pub mod reference;

@@ -9,9 +9,9 @@ use std::path::Path;
 
 use crate::config::AxisConfig;
 use crate::error::Result;
-use crate::ilc::recorded::{adopt_played, read_traced};
 use crate::io::trace::{TraceMapping, TraceReport};
 use crate::io::Trial;
+use crate::iteration::recorded::{adopt_played, read_traced};
 use crate::lti::StateSpace;
 
 /// What the trials are read with.
@@ -62,7 +62,7 @@ impl Reading {
             Some(m) => Some(TraceReading {
                 mapping: m.clone(),
                 ts: cfg.ts(),
-                predictor: Some(crate::ilc::model::milc_model(&blocks?)?),
+                predictor: Some(crate::law::model::milc_model(&blocks?)?),
             }),
             None => None,
         };

@@ -123,7 +123,7 @@ mod tests {
         for _ in 0..trials {
             let x = table_low(1.0, 10.0, Some([1.0, 30.0]), ts, n, &mut rng);
             ms += x.iter().map(|v| v * v).sum::<f64>() / n as f64;
-            let p = crate::ilc::nonrepeating::periodogram(&x);
+            let p = crate::iteration::nonrepeating::periodogram(&x);
             let df = 1.0 / (n as f64 * ts);
             for (k, v) in p.iter().enumerate() {
                 let f = k as f64 * df;

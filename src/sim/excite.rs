@@ -73,8 +73,8 @@ impl ExcitationSpec {
         let np = (self.period_s * fs).round();
         let total = np * self.periods as f64;
         let bytes = total * RECORD_BYTES_PER_SAMPLE;
-        let avail = crate::ilc::budget::available_memory();
-        let share = crate::ilc::budget::MEMORY_SHARE;
+        let avail = crate::law::budget::available_memory();
+        let share = crate::law::budget::MEMORY_SHARE;
         if !(bytes <= share * avail) || !(total <= MAX_RECORD_SAMPLES) {
             let gib = |b: f64| b / (1u64 << 30) as f64;
             return Err(Error::Usage(format!(
@@ -96,7 +96,7 @@ impl ExcitationSpec {
             return Err(Error::Usage(format!(
                 "--period-s {}: a multisine of about {lines:.0} lines over {np:.0} samples per period is {terms:.1e}                  cosine terms (about {}); shorten --period-s or narrow --f-min..--f-max",
                 self.period_s,
-                crate::ilc::budget::human_seconds(terms / 1e8)
+                crate::law::budget::human_seconds(terms / 1e8)
             )));
         }
         Ok(())

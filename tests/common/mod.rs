@@ -113,7 +113,7 @@ pub fn snapshot(dir: &Path) -> BTreeMap<String, Vec<u8>> {
 /// `[u; r]` to `[y_m - r; y_t]` from zero initial state.
 pub fn play_linear(cfg: &AxisConfig, ff: &Feedforward) -> Trial {
     let b = cfg.blocks().unwrap();
-    let h = milc::ilc::model::milc_model(&b).unwrap();
+    let h = milc::law::model::milc_model(&b).unwrap();
     let y = h.forced_response(&[&ff.u, &ff.r]);
     let y_m: Vec<f64> = y[0].iter().zip(&ff.r).map(|(e, r)| e + r).collect();
     Trial {
@@ -154,7 +154,7 @@ pub fn fixture(extra: &str) -> tempfile::TempDir {
     let cfg = AxisConfig::parse(&text, &cfg_path).unwrap();
     let reference = short_reference(&cfg, 400);
     let b = cfg.blocks().unwrap();
-    let ff = milc::ilc::inverse::initial_feedforward(cfg.learning.method, &b, &reference).unwrap();
+    let ff = milc::law::inverse::initial_feedforward(cfg.learning.method, &b, &reference).unwrap();
     let trial = play_linear(&cfg, &ff);
     std::fs::write(dir.path().join("ref.csv"), reference.to_csv()).unwrap();
     std::fs::write(dir.path().join("ff_00.csv"), ff.to_csv()).unwrap();

@@ -9,13 +9,13 @@
 //! with
 //!
 //! - the prediction the previous update made for it (the sidecar
-//!   `ff_NN.json` beside `trial_NN.csv`, [`super::step::StepReport`]), and
+//!   `ff_NN.json` beside `trial_NN.csv`, [`crate::law::step::StepReport`]), and
 //! - the measured RMS of the previous trial (`trial_{NN-1}.csv`; when that
 //!   file is gone, the previous sidecar's `measured` figure).
 //!
 //! **Noise is not divergence.** Each comparison allows for what does not
 //! repeat from trial to trial, estimated from the run's own data
-//! ([`super::nonrepeating`]) in the band the comparison is made in: write
+//! ([`crate::iteration::nonrepeating`]) in the band the comparison is made in: write
 //! the measured error of trial `j` as its
 //! repeating part plus non-repeating noise `n_j` (standard deviation
 //! `sigma` per sample, independent between trials). For the exact model the
@@ -60,7 +60,7 @@
 //! real machine (friction, lead error), and a first learned trial measuring
 //! 20x its prediction while improving 200x is healthy.
 //!
-//! **When it trips it says where** ([`super::nonrepeating::locate_growth`],
+//! **When it trips it says where** ([`crate::iteration::nonrepeating::locate_growth`],
 //! or the trend's band): the band of the error's increase and the remedy
 //! that fits. The error doubled with its shape kept: the feedforward was
 //! played with a sign or channel error. A growth within one octave is a
@@ -70,7 +70,7 @@
 //! certify` on a measured FRF tells the cutoff. A narrow band from below
 //! [`nonrepeating::LOW_BAND_HZ`] (0-2.3 Hz: a drift) and a broadband slow
 //! growth (< 2x per trial) call for a smaller learning gain or averaging
-//! (`[learning] gain`, `averaging_trials`, `ilc::law`); a broadband fast
+//! (`[learning] gain`, `averaging_trials`, `law`); a broadband fast
 //! one for the units and the model. `ws` is never the advice: it weighs
 //! the size of `f_{j+1}` in eq. (5) and pulls the feedforward towards
 //! zero.
@@ -79,10 +79,10 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::model::Weights;
-use super::nonrepeating;
-use super::step::StepReport;
 use crate::error::{Error, Result};
+use crate::iteration::nonrepeating;
+use crate::law::model::Weights;
+use crate::law::step::StepReport;
 
 /// `[guard]`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -433,7 +433,7 @@ pub struct GuardReport {
     pub nonrepeating: Vec<NonRepeating>,
     pub checks: Vec<GuardCheck>,
     /// Where the error grew, when the guard tripped and the previous trial was at hand.
-    pub growth: Option<super::nonrepeating::GrowthLocation>,
+    pub growth: Option<crate::iteration::nonrepeating::GrowthLocation>,
     /// Which signal `growth` is of.
     pub growth_signal: Option<String>,
     pub remedy: Option<Remedy>,
@@ -637,7 +637,7 @@ impl Band {
 
 /// The non-repeating standard deviation per sample of one trial (mm) of
 /// one signal in one band, best estimate first (see
-/// [`super::nonrepeating`]): the largest of
+/// [`crate::iteration::nonrepeating`]): the largest of
 ///
 /// - the spread of this iteration's repeated trials in the band;
 /// - the median of the last trials' residual levels in the band
@@ -1244,7 +1244,7 @@ pub fn refusal(report: &GuardReport, trial: &Path, weights: &Weights, config: &P
     // Not "raise w_s": in eq. (5) w_s weighs the size of f_{j+1}, so it
     // pulls r towards the start and u towards 0 (the update's own
     // prediction gets worse); a smaller gain takes a smaller share of the
-    // same update and converges wherever gain 1 does (`ilc::law`).
+    // same update and converges wherever gain 1 does (`law`).
     let _ = weights;
     let lower = "lower [learning] gain (e.g. 0.5: each trial then takes that share of the update; \
          any gain in (0, 1] converges where gain 1 does) or set [learning] averaging_trials, or measure the FRF \

@@ -5,10 +5,10 @@
 
 use nalgebra::DMatrix;
 
-use super::lifted::{contraction_factor, normal_matrix};
-use super::model::Weights;
-use super::riccati::{gain_pass, Settling};
 use crate::error::{Error, Result};
+use crate::law::lifted::{contraction_factor, normal_matrix};
+use crate::law::model::Weights;
+use crate::law::riccati::{gain_pass, Settling};
 use crate::lti::StateSpace;
 
 /// The longest gain pass the settling probe runs (no gains are stored:
@@ -69,7 +69,7 @@ impl Contraction {
 /// The verdict is [`Verdict::Monotone`] only if `factor (1 + error) < 1`.
 pub fn contraction(sys: &StateSpace, w: &Weights, n: usize) -> Result<Contraction> {
     // Dense like the lifted solver: refuse before allocating (issue 15).
-    super::lifted::check_contraction_size(sys, n)?;
+    crate::law::lifted::check_contraction_size(sys, n)?;
     // An unstable model's lifted matrix overflows, and an SVD of
     // non-finite numbers does not return (issue 23): refused by name.
     let radius = sys.spectral_radius();
@@ -131,7 +131,7 @@ pub fn gain_settling(sys: &StateSpace, w: &Weights) -> Result<Settling> {
         sys,
         w,
         SETTLING_PROBE_MAX,
-        super::riccati::STATIONARY_TOL,
+        crate::law::riccati::STATIONARY_TOL,
         |_, _| {},
     )
 }

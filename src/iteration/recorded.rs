@@ -9,11 +9,11 @@
 
 use std::path::{Path, PathBuf};
 
-use super::align;
 use crate::error::Result;
 use crate::io::files::Resolution;
 use crate::io::trace::{read_recorded, Played, TraceMapping, TraceReport};
 use crate::io::{Feedforward, Trial};
+use crate::iteration::align;
 use crate::lti::StateSpace;
 
 /// A trace export read as a trial.
@@ -38,7 +38,7 @@ pub fn read_traced(
     predictor: Option<&StateSpace>,
     ts: f64,
 ) -> Result<TracedTrial> {
-    let ffp = super::iteration::played_ff_path(path);
+    let ffp = crate::iteration::played_ff_path(path);
     let ff = ffp
         .as_ref()
         .map(|fp| Feedforward::read(fp, Some(ts)))

@@ -1,6 +1,6 @@
 //! `[limits] on_limit = "constrain"`: the update is the minimiser of the
 //! norm-optimal cost subject to the limits, solved by the O(N)
-//! interior-point method of [`super::constrain`] on the learning model's
+//! interior-point method of [`crate::limits::constrain`] on the learning model's
 //! state space, extended by what the limits need.
 //!
 //! # The limits, on the signals the drive sees
@@ -20,11 +20,11 @@
 //!   its states appended to the learning model's.
 //!
 //! `max_r_vel_mm_s` and `max_r_acc_mm_s2` stay with `refuse` and `clip`
-//! (judged on `r` through the position loop's lag, [`super::projection`]).
+//! (judged on `r` through the position loop's lag, [`crate::limits::projection`]).
 //!
 //! # With the production law
 //!
-//! The law (`ilc::law`: Q filter, gain) turns the norm-optimal `Delta*`
+//! The law (`law`: Q filter, gain) turns the norm-optimal `Delta*`
 //! into the step it plays, `Delta_L`. The constrained step is the feasible
 //! `Delta` nearest to `Delta_L` in eq. (5)'s own metric,
 //! `X = H' W_q H + W_r + W_s`: `min |Delta - Delta_L|^2_X` under the limits.
@@ -41,12 +41,12 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::constrain::{self, IpmError, Kkt, QpData, StageQp};
-use super::limits::Limits;
-use super::model::LearningModel;
 use crate::error::{Error, Result};
-use crate::ilc::Method;
 use crate::io::{Feedforward, Trial};
+use crate::law::model::LearningModel;
+use crate::law::Method;
+use crate::limits::constrain::{self, IpmError, Kkt, QpData, StageQp};
+use crate::limits::Limits;
 use crate::lti::StateSpace;
 use crate::plant::Blocks;
 
@@ -473,7 +473,7 @@ pub fn apply(
         .zip(&delta)
         .map(|(a, b)| a.iter().zip(b).map(|(x, y)| x + y).collect())
         .collect();
-    let cost = super::update::cost(&model.weights, &e_pred, &delta, &f_next);
+    let cost = crate::law::update::cost(&model.weights, &e_pred, &delta, &f_next);
     next.u = next
         .u
         .iter()

@@ -16,7 +16,7 @@
 //! ```
 //!
 //! With `tau_k = e_k` (this trial's error) and `c_k = S f_k`, `2 phi + const`
-//! is eq. (5) (`shared/NOTES-riccati.md`'s stage cost); [`super::limits`]
+//! is eq. (5) (`shared/NOTES-riccati.md`'s stage cost); [`crate::limits`]
 //! also uses it re-centred on the production law's step.
 //!
 //! # The method
@@ -173,11 +173,11 @@ impl Factor {
 }
 
 /// The stationary stage of the gain pass without limit weights: `P_inf`
-/// of the DARE ([`super::dare::stationary_riccati`]) and its gains. Where
+/// of the DARE ([`crate::law::dare::stationary_riccati`]) and its gains. Where
 /// no limit weight acts (or only weights below the rounding of the stage
 /// matrices, [`DROP`]) and the backward recursion has come within `band`
 /// of `P_inf`, every farther sample's gains are these (the argument of
-/// [`super::riccati::gain_pass`]; after a window with limit weights `P`
+/// [`crate::law::riccati::gain_pass`]; after a window with limit weights `P`
 /// returns to `P_inf` at the closed loop's rate), so a Newton step costs
 /// `O(n^3)` only on the limits' windows and the transients around them,
 /// and `O(n (n + m))` elsewhere. The unconstrained solver's shortcut, shown
@@ -359,7 +359,7 @@ impl StageQp {
         let (n, m) = (self.n, self.m);
         let (qx0, nx0, ru0) = self.base_stage();
         let dm = |v: &[f64], r: usize, c: usize| nalgebra::DMatrix::from_row_slice(r, c, v);
-        let Some(pi) = super::dare::stationary_riccati(
+        let Some(pi) = crate::law::dare::stationary_riccati(
             &dm(&self.a, n, n),
             &dm(&self.b, n, m),
             &dm(&qx0, n, n),

@@ -1,5 +1,5 @@
 //! The trial-to-trial non-repeating level of a servo error, and where an
-//! error grew: the statistics behind the divergence guard ([`super::guard`]).
+//! error grew: the statistics behind the divergence guard ([`crate::iteration::guard`]).
 //!
 //! ILC learns what repeats. What does not repeat from one trial to the next
 //! (encoder noise, quantisation, disturbances) sets the level below which no
@@ -238,7 +238,7 @@ pub fn band_mean_squares(x: &[f64], ts: f64, bands: &[[f64; 2]]) -> Vec<f64> {
 }
 
 /// The standard deviation per sample of the non-repeating part of `x`
-/// (a residual of consecutive trials, [`super::guard::GuardInput::residual`]),
+/// (a residual of consecutive trials, [`crate::iteration::guard::GuardInput::residual`]),
 /// robust to narrow lines in it: per octave band ([`octave_bands`]) the
 /// median of its periodogram bins over `ln 2` (each bin of a noise whose
 /// spectrum is smooth across the band is its level times a unit

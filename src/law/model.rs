@@ -14,10 +14,10 @@
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
-use super::law::Law;
-use super::qfilter::QFilter;
-use super::settings::{LearningSection, Method};
 use crate::error::Result;
+use crate::law::qfilter::QFilter;
+use crate::law::settings::{LearningSection, Method};
+use crate::law::Law;
 use crate::lti::StateSpace;
 use crate::plant::Blocks;
 
@@ -65,10 +65,10 @@ pub struct LearningModel {
     pub weights: Weights,
     /// The robustness filter, if any (where it acts: `law.form`).
     pub q: Option<QFilter>,
-    /// Q's form and the learning gain (`ilc::law`).
+    /// Q's form and the learning gain (`law`).
     pub law: Law,
     /// MILC: `P_z`, for the standard form's nominal feedforward
-    /// `r_0 = P_z^{-1} r_d` (`ilc::law`); kept in the model file; `None`
+    /// `r_0 = P_z^{-1} r_d` (`law`); kept in the model file; `None`
     /// for DILC and from an older model file, where `r_d` stands in.
     pub pz: Option<StateSpace>,
 }

@@ -2,7 +2,7 @@
 //! discrete algebraic Riccati equation, DARE), which the O(N) solver uses to
 //! decide where its gains have stopped changing.
 //!
-//! The gain pass of [`super::riccati`] iterates, backwards from `P_N = 0`,
+//! The gain pass of [`crate::law::riccati`] iterates, backwards from `P_N = 0`,
 //!
 //! `P <- Q_x + A'PA - (N_x + A'PB) (R_u + B'PB)^{-1} (N_x' + B'PA)`.
 //!

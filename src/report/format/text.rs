@@ -2,12 +2,12 @@
 
 use super::{
     band_note, comparison_cells, comparison_header, comparison_title, iteration_cells,
-    iteration_header, Exporter,
+    iteration_header, Formatter,
 };
 use crate::error::Result;
 use crate::report::Report;
 
-pub struct TextExporter;
+pub struct TextFormatter;
 
 /// Right-aligned columns (the first left-aligned), two spaces apart.
 pub(crate) fn aligned(header: &[String], rows: &[Vec<String>]) -> String {
@@ -40,7 +40,7 @@ pub(crate) fn aligned(header: &[String], rows: &[Vec<String>]) -> String {
     out
 }
 
-impl Exporter for TextExporter {
+impl Formatter for TextFormatter {
     fn serialize(&self, report: &Report) -> Result<Vec<u8>> {
         let mut out = String::new();
         for run in &report.runs {

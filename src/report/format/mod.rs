@@ -1,4 +1,4 @@
-//! One exporter per `--format` (as hyperfine does it): each turns a
+//! One formatter per `--format` (as hyperfine does it): each turns a
 //! [`Report`] into bytes, and nothing else.
 
 mod csv;
@@ -10,13 +10,13 @@ use super::Report;
 use crate::actuator::ActuatorFigures;
 use crate::error::Result;
 
-pub use self::csv::CsvExporter;
-pub use json::JsonExporter;
-pub use markdown::MarkdownExporter;
-pub use text::TextExporter;
+pub use self::csv::CsvFormatter;
+pub use json::JsonFormatter;
+pub use markdown::MarkdownFormatter;
+pub use text::TextFormatter;
 
 /// A report output format.
-pub trait Exporter {
+pub trait Formatter {
     /// The report as this format's bytes.
     fn serialize(&self, report: &Report) -> Result<Vec<u8>>;
 }
@@ -31,13 +31,13 @@ pub enum Format {
 }
 
 impl Format {
-    /// The exporter of this format.
-    pub fn exporter(self) -> Box<dyn Exporter> {
+    /// The formatter of this format.
+    pub fn formatter(self) -> Box<dyn Formatter> {
         match self {
-            Format::Text => Box::new(TextExporter),
-            Format::Markdown => Box::new(MarkdownExporter),
-            Format::Json => Box::new(JsonExporter),
-            Format::Csv => Box::new(CsvExporter),
+            Format::Text => Box::new(TextFormatter),
+            Format::Markdown => Box::new(MarkdownFormatter),
+            Format::Json => Box::new(JsonFormatter),
+            Format::Csv => Box::new(CsvFormatter),
         }
     }
 }

@@ -3,15 +3,15 @@
 //! digest that is checked on reading (a hand-edited or damaged file is
 //! refused, not silently used), plus the build summary for people.
 
-use crate::ilc::law::Law;
+use crate::law::Law;
 use std::path::Path;
 
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::ilc::{LearningModel, Weights};
-use crate::ilc::{Method, SolverKind as Solver};
+use crate::law::{LearningModel, Weights};
+use crate::law::{Method, SolverKind as Solver};
 use crate::lti::StateSpace;
 
 /// The format tag of this file.
@@ -68,7 +68,7 @@ impl Matrices {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LawFile {
-    pub q_form: crate::ilc::QForm,
+    pub q_form: crate::law::QForm,
     pub gain: f64,
     pub min_gain: f64,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -98,7 +98,7 @@ pub struct ModelFile {
     /// MILC: `P_z`, for the standard form's nominal `r_0 = P_z^{-1} r_d`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pz: Option<Matrices>,
-    /// The law (`ilc::law`) when it is not the paper's plain update.
+    /// The law (`law`) when it is not the paper's plain update.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub law: Option<LawFile>,
     /// Digest of the above (see `LearningModel::digest`).
@@ -176,7 +176,7 @@ impl ModelFile {
         let h = mf.h.to_ss(mf.ts).map_err(bad)?;
         let q = match &mf.q_cutoff_hz {
             Some(c) => Some(
-                crate::ilc::qfilter::QFilter::new(c, h.n_inputs(), mf.ts)
+                crate::law::qfilter::QFilter::new(c, h.n_inputs(), mf.ts)
                     .map_err(|e| Error::config(path, "q_cutoff_hz", e.to_string()))?,
             ),
             None => None,

@@ -58,15 +58,15 @@ pub struct LearningSection {
     /// Size weight: scalar or `[w_u, w_r]` (on `f_{j+1}`).
     pub ws: Weight,
     /// The robustness filter's cutoff, Hz: scalar or `[u, r]`; absent = no
-    /// filter (see `ilc::qfilter`).
+    /// filter (see `law::qfilter`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub q_cutoff_hz: Option<Weight>,
-    /// Where `Q` acts (`ilc::law`): on the whole learned signal (the
+    /// Where `Q` acts (`law`): on the whole learned signal (the
     /// standard form, the default) or on the increment only.
     #[serde(default, skip_serializing_if = "QForm::is_standard")]
     pub q_form: QForm,
     /// The learning gain `gamma_0` in (0, 1]: each trial moves the
-    /// feedforward this share of the way to the update (`ilc::law`).
+    /// feedforward this share of the way to the update (`law`).
     /// Absent: 1 (the paper's full step).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gain: Option<f64>,
@@ -76,24 +76,24 @@ pub struct LearningSection {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub noise_um: Option<Weight>,
     /// The noise-averaging horizon, trials: with it the gain adapts from
-    /// the run's last two trials (a Wiener weight, `ilc::law`) between `gain` and
+    /// the run's last two trials (a Wiener weight, `law`) between `gain` and
     /// `1 / averaging_trials`, so that the feedforward stops taking up each
     /// trial's noise once the repeating error is learned. Absent: the gain
     /// stays `gain`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub averaging_trials: Option<f64>,
     /// `[learning.basis]`: learn the feedforward as parameters of named
-    /// functions of `r_d` (`ilc::basis`, issue 25).
+    /// functions of `r_d` (`law::basis`, issue 25).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub basis: Option<super::basis::BasisSection>,
+    pub basis: Option<crate::law::basis::BasisSection>,
 }
 
 /// Default noise-averaging horizon: the converged pass-band error is then
-/// `sqrt(1 + 1/(2M - 1)) = 1.013` times the floor (`ilc::law`), and a
+/// `sqrt(1 + 1/(2M - 1)) = 1.013` times the floor (`law`), and a
 /// change of the repeating error is followed within about `M` trials.
 pub const DEFAULT_AVERAGING_TRIALS: f64 = 20.0;
 
-/// Where the robustness filter `Q` acts (`ilc::law`).
+/// Where the robustness filter `Q` acts (`law`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum QForm {

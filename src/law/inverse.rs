@@ -17,9 +17,9 @@
 //! four samples of a 0 -> 20 mm move, whatever its dwell). Near `r_d` there
 //! is nothing to gain from it.
 
-use super::model::Weights;
-use super::riccati::RiccatiSolver;
 use crate::error::{Error, Result};
+use crate::law::model::Weights;
+use crate::law::riccati::RiccatiSolver;
 use crate::lti::StateSpace;
 
 /// Regularisation of the inverse, relative to `|P_z|^2` at DC (= 1).
@@ -56,14 +56,14 @@ pub fn inverse_reference(pz: &StateSpace, r_d: &[f64]) -> Result<Vec<f64>> {
 /// zero-state model for a 100 mm step at `t = 0` (`r` of 9 m in the first
 /// samples).
 pub fn initial_feedforward(
-    method: crate::ilc::Method,
+    method: crate::law::Method,
     blocks: &crate::plant::Blocks,
     reference: &crate::io::Reference,
 ) -> Result<crate::io::Feedforward> {
     let p0 = origin(&reference.r_d);
     let r = match method {
-        crate::ilc::Method::Dilc => reference.r_d.clone(),
-        crate::ilc::Method::Milc => {
+        crate::law::Method::Dilc => reference.r_d.clone(),
+        crate::law::Method::Milc => {
             let dev: Vec<f64> = reference.r_d.iter().map(|v| v - p0).collect();
             let mut r = inverse_reference(&blocks.pz, &dev)?;
             r.iter_mut().for_each(|v| *v += p0);

@@ -3,13 +3,13 @@
 //! (empty when unknown); the actuator ones follow `rms_u_c`, with
 //! `bandwidth_hz`, the band edge of their `*_above_bw`.
 
-use super::{Exporter, ACTUATOR_COLUMNS};
+use super::{Formatter, ACTUATOR_COLUMNS};
 use crate::error::{Error, Result};
 use crate::report::Report;
 
-pub struct CsvExporter;
+pub struct CsvFormatter;
 
-impl Exporter for CsvExporter {
+impl Formatter for CsvFormatter {
     fn serialize(&self, report: &Report) -> Result<Vec<u8>> {
         let mut w = csv::Writer::from_writer(Vec::new());
         let err = |e: csv::Error| Error::Numeric(format!("CSV: {e}"));

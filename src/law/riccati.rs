@@ -22,10 +22,10 @@
 
 use nalgebra::DMatrix;
 
-use super::dare::stationary_riccati;
-use super::model::Weights;
-use super::update::{check_signals, cost_of, Solution};
 use crate::error::{Error, Result};
+use crate::law::dare::stationary_riccati;
+use crate::law::model::Weights;
+use crate::law::update::{check_signals, cost_of, Solution};
 use crate::lti::ss::FixedSs;
 use crate::lti::StateSpace;
 

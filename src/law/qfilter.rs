@@ -1,6 +1,6 @@
 //! The robustness filter `Q` of the learning update (`[learning]
 //! q_cutoff_hz`): a zero-phase low-pass ([`ZeroPhaseLowPass`]) on the
-//! learned feedforward (see `ilc::law` for the two forms).
+//! learned feedforward (see `law` for the two forms).
 //!
 //! # Why a Q filter
 //!
@@ -22,7 +22,7 @@
 //!
 //! # Where it acts
 //!
-//! `ilc::law` applies it: by default on the whole learned signal (the
+//! `law` applies it: by default on the whole learned signal (the
 //! standard form, `f_{j+1} - f_b = Q (L_u f_j + L_e e_j - f_b)`, with `f_b`
 //! the nominal feedforward `u = 0`, `r = r_d`), which contracts in the stop
 //! band whatever the model's phase there; with `q_form = "increment"` on
@@ -30,7 +30,7 @@
 //! band instead and lets a band where the model's phase is wrong by more
 //! than 90 degrees grow slowly (`|1 - q (1 - mu)| > 1` for every `q > 0`
 //! when `Re mu > 1`; `tests/production.rs` shows it over 200 trials). See
-//! `ilc::law` for what each form gives up.
+//! `law` for what each form gives up.
 //!
 //! Per channel: one cutoff for every channel of `f`, or one per channel
 //! (`[u, r]` for MILC; DILC's one channel `u` takes the first). What is

@@ -79,10 +79,10 @@ use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-use super::model::LearningModel;
-use super::settings::Method;
 use crate::error::{num, Error, Result};
 use crate::io::{Feedforward, Trial};
+use crate::law::model::LearningModel;
+use crate::law::settings::Method;
 use crate::lti::StateSpace;
 use crate::metrics::{rms, ErrorFigures};
 
@@ -942,7 +942,7 @@ pub fn learn_step(
     trial: &Trial,
     origin: f64,
     plant: Option<&crate::plant::TwoMassParams>,
-) -> Result<(super::step::Step, BasisReport)> {
+) -> Result<(crate::law::step::Step, BasisReport)> {
     let e_c = trial.e_c();
     let e_z = trial.e_z();
     let (played, e): (Vec<&[f64]>, Vec<&[f64]>) = match model.method {
@@ -1004,9 +1004,9 @@ pub fn learn_step(
         basis.section.sign_scale(),
         plant,
     )?);
-    let report = super::step::StepReport::new(model, kind, trial, predicted, cost, None);
+    let report = crate::law::step::StepReport::new(model, kind, trial, predicted, cost, None);
     Ok((
-        super::step::Step {
+        crate::law::step::Step {
             ff: Feedforward {
                 ts: trial.ts,
                 r_d: trial.r_d.clone(),
@@ -1136,7 +1136,7 @@ pub fn from_params(
     let values: Vec<f64> = theta.iter().map(|p| p.value).collect();
     // `section_of` keeps theta's order within each channel, u before r: the same as `params()`.
     let values = basis.theta_from(&theta, params).unwrap_or(values);
-    let origin = super::inverse::origin(&reference.r_d);
+    let origin = crate::law::inverse::origin(&reference.r_d);
     let local: Vec<f64> = reference.r_d.iter().map(|v| v - origin).collect();
     let ff = basis.feedforward(&local, origin, &values).shifted(origin);
     Ok((

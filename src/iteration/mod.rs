@@ -20,23 +20,30 @@
 //! so that it can be called and tested without a process (a daemon on the
 //! machine, a binding, `certify`).
 
+pub mod align;
+pub mod guard;
+pub mod nonrepeating;
+pub mod plausibility;
+pub mod recorded;
+pub mod recording_delay;
+
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use super::align::{self, Alignment};
-use super::guard::{self, GuardConfig, GuardReport};
-use super::limits::{self, LimitReport, Limits};
-use super::model::LearningModel;
-use super::step::{learn_step_after, StepReport};
-use super::update::Solver;
-use super::SolverKind;
 use crate::actuator::ActuatorReport;
 use crate::error::{Error, Result};
 use crate::io::files::{average_trials, first_mismatch, Averaging};
 use crate::io::naming::trial_index;
 use crate::io::trace::{TraceMapping, TraceReport};
 use crate::io::{Feedforward, Trial};
+use crate::iteration::align::Alignment;
+use crate::iteration::guard::{GuardConfig, GuardReport};
+use crate::law::model::LearningModel;
+use crate::law::step::{learn_step_after, StepReport};
+use crate::law::update::Solver;
+use crate::law::SolverKind;
+use crate::limits::{self, LimitReport, Limits};
 use crate::lti::StateSpace;
 use crate::metrics::{rms, UM_PER_MM};
 
@@ -68,7 +75,7 @@ pub struct Settings {
     /// actuator figures ([`crate::actuator`]); unknown from a model file.
     pub bandwidth_hz: Option<f64>,
     /// The force command's model from the feedforward channels
-    /// ([`super::constrained::tau_model`]), for `limits.max_tau_cmd`;
+    /// ([`crate::limits::constrained::tau_model`]), for `limits.max_tau_cmd`;
     /// unknown from a model file.
     pub tau_model: Option<StateSpace>,
     /// The configuration learned with, recorded in the sidecar
@@ -77,8 +84,8 @@ pub struct Settings {
     /// The keys that changed since `compared_with` (the run's previous record).
     pub changes: Vec<crate::run::SettingChange>,
     pub compared_with: Option<PathBuf>,
-    /// `[learning.basis]`: learn parameters of functions of `r_d` (`ilc::basis`).
-    pub basis: Option<super::basis::Basis>,
+    /// `[learning.basis]`: learn parameters of functions of `r_d` (`law::basis`).
+    pub basis: Option<crate::law::basis::Basis>,
     /// The config's two-mass plant, for the basis's physical check.
     pub plant: Option<crate::plant::TwoMassParams>,
 }
@@ -123,7 +130,7 @@ pub struct Sidecar<'a> {
     /// written in absolute coordinates.
     pub origin_mm: f64,
     /// Per trial: the units-and-signs checks (slopes of the encoders on their references).
-    pub plausibility: &'a [super::plausibility::Plausibility],
+    pub plausibility: &'a [crate::iteration::plausibility::Plausibility],
     /// Per trial: detected delays and offsets, and whether they were corrected.
     pub alignment: &'a [Alignment],
     /// With several trials: their non-repetitive part.
@@ -153,9 +160,9 @@ pub struct Sidecar<'a> {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub actuator: Option<&'a ActuatorReport>,
     /// `[learning.basis]`: `theta` by name with units, the basis/residual
-    /// split and the physical check (`ilc::basis`).
+    /// split and the physical check (`law::basis`).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub basis: Option<&'a super::basis::BasisReport>,
+    pub basis: Option<&'a crate::law::basis::BasisReport>,
 }
 
 /// The outcome of an iteration.
@@ -173,7 +180,7 @@ pub struct Outcome {
     /// rest there, and written back in absolute coordinates.
     pub origin_mm: f64,
     /// Per trial: the units-and-signs checks.
-    pub plausibility: Vec<super::plausibility::Plausibility>,
+    pub plausibility: Vec<crate::iteration::plausibility::Plausibility>,
     /// Findings that do not stop the iteration, one line each.
     pub warnings: Vec<String>,
     /// How each trial was read from a trace (empty for milc's own CSV).
@@ -187,7 +194,7 @@ pub struct Outcome {
     /// The checks learned through on the user's word (see [`Sidecar`]).
     pub overrides: Vec<String>,
     /// `[learning.basis]`: the learned parameters and the split.
-    pub basis: Option<super::basis::BasisReport>,
+    pub basis: Option<crate::law::basis::BasisReport>,
 }
 
 /// The feedforward `ff_NN.csv` played in `trial_NN[x].csv`, if it is beside it.
@@ -303,13 +310,13 @@ pub fn read_inputs_for(
             }
             Some(m) => {
                 // A trace is cut by the feedforward it played.
-                let tt = super::recorded::read_traced(p, m, s.predictor.as_ref(), ts)?;
+                let tt = crate::iteration::recorded::read_traced(p, m, s.predictor.as_ref(), ts)?;
                 rep = Some(tt.report);
                 (tt.trial, tt.resolution, tt.played.map(|(_, f)| f))
             }
         };
         if let (Some(fp), Some(f)) = (&ffp, &ff) {
-            super::recorded::adopt_played(&mut trial, p, (fp, f), &res, rep.as_ref())?;
+            crate::iteration::recorded::adopt_played(&mut trial, p, (fp, f), &res, rep.as_ref())?;
         }
         if !previous {
             traces.extend(rep);
@@ -417,8 +424,8 @@ pub fn iterate(
             t.check_played(&r.path, ff, fp).map_err(|e| {
                 // One cause, one fix: a shift that explains it all is said as such.
                 match al.recording_delay_samples.filter(|_| !s.align) {
-                    Some(d) if super::recording_delay::delay_explains(&t, ff, d) => {
-                        super::recording_delay::refusal(&r.path, fp, &t, ff, d)
+                    Some(d) if crate::iteration::recording_delay::delay_explains(&t, ff, d) => {
+                        crate::iteration::recording_delay::refusal(&r.path, fp, &t, ff, d)
                     }
                     _ => e,
                 }
@@ -430,7 +437,7 @@ pub fn iterate(
             al.check_offsets(&r.path, s.trace.as_ref())?;
         }
         // Units and signs before anything is learned from them.
-        let pl = super::plausibility::check(&t, &r.path)?;
+        let pl = crate::iteration::plausibility::check(&t, &r.path)?;
         if let Some(why) = &pl.skipped {
             warnings.push(format!(
                 "{}: plausibility check skipped: {why}",
@@ -622,16 +629,16 @@ pub fn iterate(
     // zero state is the axis at rest at r_d(0); the size weight W_s then
     // weighs the feedforward's deviation, not the machine's coordinates),
     // written back in absolute coordinates; then the limits.
-    let origin = super::inverse::origin(&trial.r_d);
+    let origin = crate::law::inverse::origin(&trial.r_d);
     let solver = Solver::new(s.solver, &s.model.h, &s.model.weights, trial.len())?;
-    // The adaptive gain (`ilc::law`) reads the previous trial.
+    // The adaptive gain (`law`) reads the previous trial.
     let prev_trial = same_task
         .then(|| history.previous_trials[0].1.clone().shifted(-origin))
         .filter(|t| t.len() == trial.len());
     let local = trial.clone().shifted(-origin);
     let (mut step, basis_report) = match &s.basis {
         Some(b) => {
-            let (st, rep) = super::basis::learn_step(
+            let (st, rep) = crate::law::basis::learn_step(
                 b,
                 &s.model,
                 s.solver,
@@ -648,9 +655,9 @@ pub fn iterate(
         ),
     };
     // `constrain` replaces the law's step by the best one within the
-    // limits, in the update's coordinates (`ilc::constrained`).
+    // limits, in the update's coordinates (`limits::constrained`).
     let constrained = if s.limits.on_limit == limits::OnLimit::Constrain && !s.limits.is_empty() {
-        let rep = super::constrained::apply(
+        let rep = crate::limits::constrained::apply(
             &s.model,
             s.tau_model.as_ref(),
             &s.limits,
@@ -868,7 +875,7 @@ impl Settings {
         align: bool,
         override_guard: bool,
     ) -> Self {
-        let predictor = (model.method == super::Method::Milc).then(|| model.h.clone());
+        let predictor = (model.method == crate::law::Method::Milc).then(|| model.h.clone());
         Settings {
             model,
             solver,

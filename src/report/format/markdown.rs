@@ -2,12 +2,12 @@
 
 use super::{
     band_note, comparison_cells, comparison_header, comparison_title, iteration_cells,
-    iteration_header, Exporter,
+    iteration_header, Formatter,
 };
 use crate::error::Result;
 use crate::report::Report;
 
-pub struct MarkdownExporter;
+pub struct MarkdownFormatter;
 
 fn table(header: &[String], rows: &[Vec<String>]) -> String {
     let mut out = format!("| {} |\n", header.join(" | "));
@@ -30,7 +30,7 @@ fn table(header: &[String], rows: &[Vec<String>]) -> String {
     out
 }
 
-impl Exporter for MarkdownExporter {
+impl Formatter for MarkdownFormatter {
     fn serialize(&self, report: &Report) -> Result<Vec<u8>> {
         let mut out = String::new();
         for run in &report.runs {

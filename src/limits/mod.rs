@@ -8,24 +8,28 @@
 //! here, after the update. By default a violation refuses the result (with
 //! the worst sample, its time, value and limit); `on_limit = "clip"` writes
 //! instead the feasible feedforward nearest to the learned one (`u` clamped,
-//! `r` projected: [`super::projection`]) and reports how far it moved.
+//! `r` projected: [`crate::limits::projection`]) and reports how far it moved.
 //!
 //! Velocity and acceleration are those of `r` as the drive takes it: the
 //! setpoint path `y` of the P position loop, `r` through the lag
-//! `K_pp / (s + K_pp)` from rest at `r_d[0]` (see [`super::projection`]
+//! `K_pp / (s + K_pp)` from rest at `r_d[0]` (see [`crate::limits::projection`]
 //! for why), as backward differences at `Ts` (`v[k] = (y[k] - y[k-1]) / Ts`,
 //! `a[k] = (v[k] - v[k-1]) / Ts`). Without the loop gain (a model file) the
 //! differences are of `r` itself.
+
+pub mod constrain;
+pub mod constrained;
+pub mod projection;
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::model::LearningModel;
-use super::projection::{self, RateLimits, SetpointPath};
 use crate::error::{Error, Result};
-use crate::ilc::Method;
 use crate::io::{Feedforward, Trial};
+use crate::law::model::LearningModel;
+use crate::law::Method;
+use crate::limits::projection::{RateLimits, SetpointPath};
 use crate::metrics::ErrorFigures;
 
 /// What `learn` does when the new feedforward exceeds a limit.
@@ -40,7 +44,7 @@ pub enum OnLimit {
     /// projected), not the best feedforward within them.
     Clip,
     /// Write the minimiser of the norm-optimal cost within the limits
-    /// (`ilc::constrained`: an interior-point method, O(N)).
+    /// (`limits::constrained`: an interior-point method, O(N)).
     Constrain,
 }
 
@@ -124,9 +128,9 @@ pub struct LimitReport {
     #[serde(default)]
     pub moved: Option<Moved>,
     /// With `on_limit = "constrain"`: where each limit binds, its
-    /// multipliers and the KKT residuals (`ilc::constrained`).
+    /// multipliers and the KKT residuals (`limits::constrained`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub constrained: Option<super::constrained::ConstrainReport>,
+    pub constrained: Option<crate::limits::constrained::ConstrainReport>,
 }
 
 /// How far the written feedforward is from the learned one, per channel.
@@ -213,7 +217,7 @@ impl Limits {
     }
 
     /// Judge the rate limits through the lag of a P position loop with gain
-    /// `kpp` (1/s): what the drive takes (see [`super::projection`]).
+    /// `kpp` (1/s): what the drive takes (see [`crate::limits::projection`]).
     pub fn through_position_loop(self, kpp_per_s: f64) -> Self {
         Limits {
             position_loop_gain_per_s: Some(kpp_per_s),

@@ -1,3 +1,9 @@
+//! Norm-optimal iterative learning control: the learning models (`H_D`,
+//! App. B; `H_M`, eq. 27 / Lemma 1), the weights of eq. (5), the exact
+//! minimiser by two routes (dense [`lifted`], eqs. 7-8; O(N) [`riccati`]),
+//! the update step on trial data ([`update`]) and the noncausal inverse
+//! `r_0 = P_z^{-1} r_d` ([`inverse`]).
+//!
 //! The learning law as it is played on a machine: the norm-optimal update
 //! of eq. (5) (the solver's `Delta*`), the robustness filter `Q` in the
 //! standard form, and a learning gain that falls once the repeating error
@@ -23,7 +29,7 @@
 //! convergence properties in iterative learning control", Int. J. Control
 //! 75(14), 2002) and Bristow, Tharayil & Alleyne ("A survey of iterative
 //! learning control", IEEE CSM 26(3), 2006, eq. 12). `Q` is the zero-phase
-//! low-pass of `ilc::qfilter` with the edges of
+//! low-pass of `law::qfilter` with the edges of
 //! [`ZeroPhaseLowPass::apply_increment`]: zero before the start (the axis
 //! at rest in the nominal loop), the last value held after the end (a
 //! static correction passes at full gain).
@@ -101,12 +107,28 @@
 //! `gamma` in (0, 1] when those of `T` do, and all these maps commute, so
 //! any sequence of gains converges where `T` does (`milc certify`).
 
+pub mod basis;
+pub mod budget;
+pub mod convergence;
+pub mod dare;
+pub mod inverse;
+pub mod lifted;
+pub mod model;
+pub mod model_file;
+pub mod qfilter;
+pub mod riccati;
+pub mod settings;
+pub mod step;
+pub mod update;
+pub use model::{LearningModel, Weights};
+pub use settings::{LearningSection, Method, QForm, Solver as SolverKind, Weight};
+pub use update::{Solution, Solver};
+
 use serde::{Deserialize, Serialize};
 
-use super::model::Weights;
-use super::qfilter::QFilter;
-use super::settings::{LearningSection, Method, QForm, DEFAULT_AVERAGING_TRIALS};
-use super::update::{cost, Solution};
+use crate::law::qfilter::QFilter;
+use crate::law::settings::DEFAULT_AVERAGING_TRIALS;
+use crate::law::update::cost;
 use crate::lti::filter::ZeroPhaseLowPass;
 use crate::lti::StateSpace;
 use crate::metrics::UM_PER_MM;

@@ -11,12 +11,12 @@
 //! reused by every `solve`.
 
 use crate::error::{Error, Result};
-use crate::ilc::SolverKind;
+use crate::law::SolverKind;
 use crate::lti::StateSpace;
 
-use super::lifted::LiftedSolver;
-use super::model::Weights;
-use super::riccati::RiccatiSolver;
+use crate::law::lifted::LiftedSolver;
+use crate::law::model::Weights;
+use crate::law::riccati::RiccatiSolver;
 
 /// The result of one update.
 #[derive(Debug, Clone, PartialEq)]

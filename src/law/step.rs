@@ -4,12 +4,12 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::law::{self, LawReport, Previous};
-use super::model::{LearningModel, Weights};
-use super::update::{Solution, Solver};
 use crate::error::Result;
-use crate::ilc::{Method, SolverKind};
 use crate::io::{Feedforward, Trial};
+use crate::law::model::{LearningModel, Weights};
+use crate::law::update::{Solution, Solver};
+use crate::law::{self, LawReport, Previous};
+use crate::law::{Method, SolverKind};
 use crate::metrics::ErrorFigures;
 
 /// The sidecar `ff_NN.json` written beside each `ff_NN.csv` (and what
@@ -40,7 +40,7 @@ pub struct StepReport {
     pub predicted: ErrorFigures,
     /// The minimised cost `J` of eq. (5).
     pub cost: f64,
-    /// What the law did: Q's form and the gain of this step (`ilc::law`).
+    /// What the law did: Q's form and the gain of this step (`law`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub law: Option<LawReport>,
 }
@@ -93,7 +93,7 @@ pub fn learn_step(
 
 /// [`learn_step`] knowing the run's previous trial of the same reference
 /// (in the same coordinates as `trial`), for the law's adaptive gain
-/// (`ilc::law`).
+/// (`law`).
 pub fn learn_step_after(
     model: &LearningModel,
     kind: SolverKind,
@@ -167,24 +167,24 @@ pub fn learn_step_after(
 }
 
 /// MILC's nominal reference for the standard form, `r_0 = P_z^{-1} r_d`
-/// as `milc init` writes it (`ilc::inverse`), so that the stop band keeps
+/// as `milc init` writes it (`law::inverse`), so that the stop band keeps
 /// the model's inverse instead of falling back to `r_d`; only when the law
 /// filters the whole signal (`None`: not needed, or no `P_z`).
 fn nominal_reference(model: &LearningModel, r_d: &[f64]) -> Result<Option<Vec<f64>>> {
-    if model.q.is_none() || model.law.form != crate::ilc::QForm::Standard {
+    if model.q.is_none() || model.law.form != crate::law::QForm::Standard {
         return Ok(None);
     }
     let Some(pz) = &model.pz else {
         return Ok(None);
     };
-    let p0 = super::inverse::origin(r_d);
+    let p0 = crate::law::inverse::origin(r_d);
     let dev: Vec<f64> = r_d.iter().map(|v| v - p0).collect();
-    let mut r = super::inverse::inverse_reference(pz, &dev)?;
+    let mut r = crate::law::inverse::inverse_reference(pz, &dev)?;
     r.iter_mut().for_each(|v| *v += p0);
     Ok(Some(r))
 }
 
-/// The update as written: through the law (`ilc::law`: Q in its form,
+/// The update as written: through the law (`law`: Q in its form,
 /// the gain), with the prediction and cost of the written feedforward; the
 /// solver's own update when the law is the paper's plain one.
 fn through_law(

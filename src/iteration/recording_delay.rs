@@ -2,15 +2,15 @@
 //! feedforward it played (a trigger or buffer offset of the drive's
 //! trace): the played-ff check then finds `r_d` "changed", which has
 //! another cause (a new reference) and another fix (`milc init`). When the
-//! delay [`super::align`] found explains the whole difference, that is
+//! delay [`crate::iteration::align`] found explains the whole difference, that is
 //! the one cause said, with its one fix, `--align`.
 
 use std::path::Path;
 
-use super::align::shift;
 use crate::error::Error;
 use crate::io::files::{first_mismatch, row_line};
 use crate::io::{Feedforward, Trial};
+use crate::iteration::align::shift;
 
 /// Whether the recording, shifted back by `d` samples
 /// (`recorded[k + d] = played[k]`, as `Alignment::recording_delay_samples`

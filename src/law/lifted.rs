@@ -5,9 +5,9 @@
 
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
 
-use super::model::Weights;
-use super::update::{check_signals, cost, Solution};
 use crate::error::{Error, Result};
+use crate::law::model::Weights;
+use crate::law::update::{check_signals, cost, Solution};
 use crate::lti::StateSpace;
 
 /// The lifted solver: `H`, the weights and the factor of `X`.
@@ -44,7 +44,7 @@ pub fn normal_matrix(h: &DMatrix<f64>, w: &Weights, n: usize) -> DMatrix<f64> {
 
 impl LiftedSolver {
     pub fn new(sys: &StateSpace, w: &Weights, n: usize) -> Result<Self> {
-        super::budget::check_lifted(
+        crate::law::budget::check_lifted(
             sys.n_inputs(),
             sys.n_outputs(),
             n,
@@ -136,9 +136,9 @@ impl LiftedSolver {
 }
 
 /// Refuse a dense contraction factor for `n` samples that would not fit in
-/// memory ([`super::budget::check_lifted`]), before anything is allocated.
+/// memory ([`crate::law::budget::check_lifted`]), before anything is allocated.
 pub fn check_contraction_size(sys: &StateSpace, n: usize) -> Result<()> {
-    super::budget::check_lifted(
+    crate::law::budget::check_lifted(
         sys.n_inputs(),
         sys.n_outputs(),
         n,
@@ -154,7 +154,7 @@ pub fn check_contraction_size(sys: &StateSpace, n: usize) -> Result<()> {
 ///
 /// The computation is dense, O((m N)^3) time and O((p N)(m N)) memory, so
 /// its cost is checked against the machine's memory *before* anything is
-/// allocated ([`super::budget`]; `--samples 18446744073709551615` overflowed
+/// allocated ([`crate::law::budget`]; `--samples 18446744073709551615` overflowed
 /// the allocator, issue 15).
 pub fn contraction_factor(sys: &StateSpace, w: &Weights, n: usize) -> Result<f64> {
     check_contraction_size(sys, n)?;
