@@ -21,12 +21,8 @@
 
 use std::path::{Path, PathBuf};
 
-use milc::io::naming::learn_outputs;
-use milc::io::WritePlan;
-use milc::iteration::{iterate, read_inputs_for, Settings};
-use milc::law::model_file::ModelFile;
-use milc::run::{folder_of, resolve_upto, ConfigSource};
-use milc::Error;
+use milc::iteration::{Outcome, Settings};
+use milc::run::learn::{learn, LearnOutput, LearnRequest, Learned};
 
 use super::common::{note, print_out, wrote, FormatArg, MethodArg, SolverArg};
 
@@ -80,170 +76,67 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let first = a.trial[0].clone();
-    let trials: Vec<&Path> = a.trial.iter().map(|p| p.as_path()).collect();
-    // Unnamed outputs (a trial not called trial_NN.csv, no --out) are
-    // reported after the inputs are read, so that a bad file is reported
-    // at its line; nothing is written then, and no folder is locked.
-    let named = learn_outputs(&first, a.out.as_deref(), &trials, a.overwrite.get());
-    // A step already taken (ff_{NN+1} beside the trial) is recognised,
-    // re-learned with --relearn, or replaced with --overwrite; decided
-    // once the step is computed.
-    let existing = |(out, side): (&Path, &Path)| {
-        a.out.is_none() && !a.overwrite.get() && (out.exists() || side.exists())
+    let req = LearnRequest {
+        trials: a.trial,
+        config: a.config,
+        model: a.model,
+        method: a.method.map(Into::into),
+        solver: a.solver.map(Into::into),
+        out: a.out,
+        overwrite: a.overwrite.get(),
+        override_guard: a.override_guard,
+        accept_changed_model: a.accept_changed_model,
+        relearn: a.relearn,
+        align: a.align,
     };
-    let maybe_taken = named
-        .as_ref()
-        .is_ok_and(|(o, s, _)| existing((o.as_path(), s.as_path())));
-    // The pair is one write plan: never over an input (by path or file
-    // identity: the trials, the run's feedforwards and sidecars, the
-    // config), both or neither, and the folder locked from before the
-    // first input is read until the commit, so that a concurrent run
-    // (`init --overwrite` into this folder) cannot change the inputs under
-    // this step (issues 15, 23).
-    let mut plan = WritePlan::new(a.overwrite.get() || maybe_taken);
-    for p in &trials {
-        plan.input(p);
-    }
-    if let Ok((out, side, _)) = &named {
-        plan.output(out).output(side);
-        plan.lock()?;
-    }
-    let settings = match &a.model {
-        Some(m) => {
-            if a.method.is_some() {
-                return Err(Error::Usage(
-                    "--method goes with --config; a model file has its method".into(),
-                )
-                .into());
-            }
-            let (model, solver) = ModelFile::load(m)?;
-            note!(
-                "milc: note: {}: a model file has no [limits] or [guard] section: no feedforward limits are checked, the guard uses its defaults; learn with --config to check them",
-                m.display()
-            );
-            Settings::from_model(
-                model,
-                a.solver.map(Into::into).unwrap_or(solver),
-                m,
-                a.align,
-                a.override_guard,
-            )
-        }
-        None => {
-            let folder = folder_of(&first);
-            let upto = milc::io::naming::trial_index(&first).map(|(nn, _)| nn);
-            let rc = resolve_upto(a.config.as_deref(), folder, upto, a.accept_changed_model)?;
-            if rc.source == ConfigSource::RunFolder {
-                note!("milc: using the run's configuration {}", rc.path.display());
-            }
-            if let Some(p) = &rc.compared_with {
-                for c in &rc.changes {
-                    note!("milc: changed since {}: {}", p.display(), c.describe());
-                }
-            }
-            if rc.changed_within_run {
-                note!(
-                    "milc: warning: {}: not the model this run learned with so far (the configuration this run started with differs){}",
-                    rc.path.display(),
-                    if a.accept_changed_model { " (--accept-changed-model)" } else { "" }
-                );
-            }
-            let (m, s) = (a.method.map(Into::into), a.solver.map(Into::into));
-            let settings = rc.learning_settings(m, s, a.align, a.override_guard)?;
-            if let Some((method, p, _)) = &rc.run_method {
-                note!(
-                    "milc: the run's method: {} ({})",
-                    milc::run::method_name(*method),
-                    p.display()
-                );
-            }
-            settings
-        }
+    let mut term = Terminal {
+        format: a.format,
+        spinner: None,
     };
-    // Read first: a bad input file is reported at its line, whatever else is wrong.
-    let (recorded, history, traces) = read_inputs_for(&a.trial, &settings)?;
-    let (out, side, iteration) = named?;
-    let history_files = milc::io::naming::run_history(&first);
-    let mut inputs: Vec<PathBuf> = a.trial.clone();
-    for r in &recorded {
-        if let Some((p, _)) = &r.played {
-            inputs.push(p.clone());
-            inputs.push(milc::io::naming::sidecar_path(p));
-        }
-    }
-    inputs.extend(history_files);
-    inputs.push(settings.source.clone());
-    inputs.push(folder_of(&first).join(milc::run::RUN_CONFIG));
-    for p in &inputs {
-        plan.input(p);
-    }
-    plan.check()?;
-    // After the check: it undoes a dead run's torn pair.
-    let taken = maybe_taken && existing((&out, &side));
-    let spin = super::common::update_spinner(&settings, recorded[0].trial.len());
-    // A finding at sample k of a trace export names the trace's own line.
-    let outcome = iterate(&settings, recorded, &history, iteration)
-        .map_err(|e| milc::io::trace::relocate(e, &traces))?
-        .with_trace(traces);
-    spin.inspect(|s| s.finish_and_clear());
-    for w in &outcome.warnings {
-        note!("milc: warning: {w}");
-    }
-    let json = outcome.sidecar_json();
-    let ff = outcome.ff.checked_csv(&out)?;
-    let mut aside = None;
-    if taken {
-        let nn = iteration.map(|n| n.saturating_sub(1));
-        let later = nn
-            .map(|nn| milc::run::later_files(folder_of(&first), nn))
-            .unwrap_or_default();
-        if milc::run::already_learned(&out, &side, &ff, outcome.settings.as_ref()) {
-            print_out(&format!(
-                "{}: already learned: {} and {} hold this step with these settings; nothing written\n",
-                first.display(),
-                out.display(),
-                side.display()
-            ))?;
-            return Ok(());
-        }
-        if !a.relearn {
-            return Err(milc::run::relearn_refusal(
-                &first,
-                &out,
-                &side,
-                &later,
-                outcome.settings.as_ref(),
-            )
-            .into());
-        }
-        aside = Some(milc::run::move_aside(folder_of(&first), &later)?);
-    }
-    // Printed before the commit: a full stdout writes nothing, so a retry
-    // is not refused for files that exist.
-    print_out(&match a.format {
-        FormatArg::Json => String::from_utf8_lossy(&json).into_owned(),
-        FormatArg::Text => outcome.summary_text(&out, &side),
-    })?;
-    // The summary above said "wrote"; a failed commit must take it back.
-    plan.commit(&[&ff, &json]).map_err(|e| {
-        e.with_context(
-            "not written after all (the summary above was printed first): nothing changed",
-        )
-    })?;
-    if let Some((dir, moved)) = &aside {
-        for m in moved {
-            note!(
-                "milc: moved {} to {} (re-learned from {})",
-                m.file_name()
+    if let Learned::Written { out, side, aside } = learn(&req, &mut term)? {
+        for m in aside
+            .iter()
+            .flat_map(|(dir, moved)| moved.iter().map(move |m| (dir, m)))
+        {
+            let name =
+                m.1.file_name()
                     .map(|n| n.to_string_lossy())
-                    .unwrap_or_default(),
-                dir.display(),
-                first.display()
+                    .unwrap_or_default();
+            note!(
+                "milc: moved {name} to {} (re-learned from {})",
+                m.0.display(),
+                req.trials[0].display()
             );
         }
+        wrote(&out, "feedforward");
+        wrote(&side, "sidecar");
     }
-    wrote(&out, "feedforward");
-    wrote(&side, "sidecar");
     Ok(())
+}
+
+/// Notes on stderr, the summary on stdout, a spinner for a lifted update.
+struct Terminal {
+    format: FormatArg,
+    spinner: Option<indicatif::ProgressBar>,
+}
+
+impl LearnOutput for Terminal {
+    fn note(&mut self, line: &str) {
+        note!("{line}");
+    }
+    fn update_started(&mut self, settings: &Settings, samples: usize) {
+        self.spinner = super::common::update_spinner(settings, samples);
+    }
+    fn update_finished(&mut self) {
+        self.spinner.take().inspect(|s| s.finish_and_clear());
+    }
+    fn summary(&mut self, outcome: &Outcome, out: &Path, side: &Path) -> milc::Result<()> {
+        print_out(&match self.format {
+            FormatArg::Json => String::from_utf8_lossy(&outcome.sidecar_json()).into_owned(),
+            FormatArg::Text => outcome.summary_text(out, side),
+        })
+    }
+    fn print(&mut self, text: &str) -> milc::Result<()> {
+        print_out(text)
+    }
 }

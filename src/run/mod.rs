@@ -13,6 +13,8 @@
 //! `axis.toml` there, and refuse it when its digest differs from the one
 //! the run started with (the axis changed under the run).
 
+pub mod learn;
+
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
