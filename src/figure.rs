@@ -99,6 +99,9 @@ pub struct LegendEntry {
     pub label: String,
     pub color: RGBColor,
     pub mark: Mark,
+    /// The line's width, px, and its opacity: the series' own (see [`overlay_stroke`]).
+    pub width: u32,
+    pub opacity: f64,
 }
 
 impl LegendEntry {
@@ -107,12 +110,94 @@ impl LegendEntry {
             label: label.into(),
             color,
             mark,
+            width: 2,
+            opacity: 1.0,
         }
+    }
+
+    /// The entry drawn with the series' stroke `(width, opacity)`.
+    pub fn with_stroke(mut self, (width, opacity): (u32, f64)) -> Self {
+        self.width = width;
+        self.opacity = opacity;
+        self
     }
 }
 
-/// The legend's font size, px.
-const FONT: f64 = 13.0;
+/// The stroke of series `i` of `n` drawn over each other on one time axis
+/// (Figs. 8, 10, 11): `(width, opacity)`. Two quantised error traces of
+/// about the same size (DILC's and MILC's e_z at the table encoder's 0.25
+/// um steps) cover each other sample for sample when drawn alike: the last
+/// drawn hides the first. So the first is drawn widest and translucent and
+/// each later one narrower on top: where they coincide the first shows as
+/// a halo around the second, where they differ each is seen.
+pub fn overlay_stroke(i: usize, n: usize, base: u32) -> (u32, f64) {
+    let later = n.saturating_sub(i + 1) as u32;
+    (base + 2 * later, if later > 0 { 0.55 } else { 1.0 })
+}
+
+/// Font sizes, in plotters' units (its SVG writes `size / 1.24` px): the
+/// smallest text of a figure (tick labels, legend) is then 12.9 px, legible
+/// when a four-panel figure of 1600 px is shown at half its size.
+pub const LABEL_FONT: f64 = 16.0;
+/// A figure's or panel's caption.
+pub const CAPTION_FONT: f64 = 22.0;
+
+/// The caption's font size for `text` over `width` px: [`CAPTION_FONT`],
+/// smaller when the caption would not fit (a panel of the four-panel
+/// figure beside a wide legend strip), never below [`LABEL_FONT`]. Glyphs
+/// taken as 0.65 em wide (a wide sans-serif averages 0.55-0.6 em).
+pub fn caption_font(text: &str, width: u32) -> f64 {
+    let chars = text.chars().count().max(1) as f64;
+    // plotters writes `size / 1.24` px; 24 px of margin.
+    let fit = (width as f64 - 24.0) * 1.24 / (chars * 0.65);
+    fit.clamp(LABEL_FONT, CAPTION_FONT)
+}
+
+/// Key points for a log axis over `[lo, hi]`: 1, 2 and 5 of each decade
+/// when they are few, else the decades; in either case at least one label
+/// in every decade the axis touches (plotters' log axis labels only the
+/// powers of ten, so an axis from 11 to 99 Hz had no label at all).
+pub fn log_key_points(lo: f64, hi: f64) -> Vec<f64> {
+    if !(lo > 0.0 && hi > lo) {
+        return vec![];
+    }
+    let (e0, e1) = (lo.log10().floor() as i32, hi.log10().floor() as i32);
+    let in_range = |v: f64| v >= lo * (1.0 - 1e-12) && v <= hi * (1.0 + 1e-12);
+    let all: Vec<f64> = (e0..=e1)
+        .flat_map(|e| [1.0, 2.0, 5.0].map(|m| m * 10f64.powi(e)))
+        .filter(|&v| in_range(v))
+        .collect();
+    if all.len() <= 12 {
+        return all;
+    }
+    // Many decades: the powers of ten, and the first 1-2-5 value of a
+    // decade that holds no power of ten within the range (the lowest one).
+    (e0..=e1)
+        .filter_map(|e| {
+            [1.0, 2.0, 5.0]
+                .map(|m| m * 10f64.powi(e))
+                .into_iter()
+                .find(|&v| in_range(v))
+        })
+        .collect()
+}
+
+/// A log-axis tick label with as many decimals as its size needs (0.01,
+/// 0.3, 20, 1e6 in e-notation beyond 1e5 or below 1e-4).
+pub fn log_tick(v: f64) -> String {
+    if v > 0.0 && !(1e-4..1e5).contains(&v) {
+        return format!("{v:e}");
+    }
+    let decimals = if v > 0.0 {
+        (-v.log10().floor()).max(0.0) as usize
+    } else {
+        0
+    };
+    format!("{v:.decimals$}")
+}
+
+/// The legend's font size.
+const FONT: f64 = LABEL_FONT;
 /// The width of one character of that font, px: plotters' SVG writes the
 /// size as `FONT / 1.24`, and a glyph of a wide sans-serif (DejaVu Sans,
 /// what browsers and rsvg fall back to) is about 0.65 of the size wide on
@@ -205,7 +290,7 @@ fn draw_entry<DB: DrawingBackend>(
     label: &str,
 ) -> Result<()> {
     let c = e.color;
-    let style = c.stroke_width(2);
+    let style = c.mix(e.opacity).stroke_width(e.width);
     match e.mark {
         Mark::Line => area
             .draw(&PathElement::new(vec![(x, y), (x + 20, y)], style))
@@ -279,5 +364,22 @@ mod tests {
         );
         assert_eq!(integer_ticks(3, 3, 12), vec![3.0]);
         assert_eq!(integer_ticks(0, 1000, 12).len(), 11);
+    }
+
+    #[test]
+    fn log_keys_label_every_decade() {
+        // 11..250 Hz (the bench record): 20 and 50 below 100 Hz, then 100, 200.
+        assert_eq!(log_key_points(11.0, 250.0), vec![20.0, 50.0, 100.0, 200.0]);
+        // Nine decades: one label per decade, none left empty.
+        let k = log_key_points(0.03, 2.0e7);
+        for e in -2..=7 {
+            let d = 10f64.powi(e);
+            assert!(
+                k.iter().any(|&v| v >= d * 0.999 && v < 10.0 * d * 0.999),
+                "decade {d}: {k:?}"
+            );
+        }
+        assert_eq!(log_tick(0.02), "0.02");
+        assert_eq!(log_tick(200.0), "200");
     }
 }

@@ -508,3 +508,241 @@ fn identical_repeats_are_called_copies() {
         stderr_of(&out)
     );
 }
+
+// ---- Issue 26: the figure defects ----
+
+/// A drawn element's attributes, for every `<polyline>` of the SVG:
+/// (stroke colour, stroke width, opacity, points).
+fn polylines(svg: &str) -> Vec<(String, f64, f64, Vec<(f64, f64)>)> {
+    svg.split('<')
+        .filter(|el| el.starts_with("polyline"))
+        .map(|el| {
+            let pts = attr(el, "points")
+                .unwrap()
+                .split_whitespace()
+                .map(|p| {
+                    let (x, y) = p.split_once(',').unwrap();
+                    (x.parse().unwrap(), y.parse().unwrap())
+                })
+                .collect();
+            (
+                attr(el, "stroke").unwrap(),
+                attr(el, "stroke-width").unwrap().parse().unwrap(),
+                attr(el, "opacity").map_or(1.0, |o| o.parse().unwrap()),
+                pts,
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn fig10_overlapping_traces_stay_distinguishable() {
+    // Two runs whose last trials are the same recording: drawn alike, the
+    // second would hide the first sample for sample (issue 26, Fig. 10's
+    // two quantised traces).
+    let d = tempfile::tempdir().unwrap();
+    let a = run(d.path(), "run_a", 2.0, 3);
+    let b = run(d.path(), "run_b", 2.0, 3);
+    let (svgs, _, _) = report_figures(&[&a, &b], &d.path().join("figs"));
+    for (k, fig) in [(2, "fig10"), (3, "fig11")] {
+        if k == 3 && !svgs[3].contains("polyline fill=\"none\" opacity=\"0.55\"") {
+            continue; // no u_c in these trials: Fig. 11 shows a note instead
+        }
+        let series: Vec<_> = polylines(&svgs[k])
+            .into_iter()
+            .filter(|p| p.3.len() > 2 && p.0 != "#000000")
+            .collect();
+        assert_eq!(series.len(), 2, "{fig}: {series:?}");
+        let (first, second) = (&series[0], &series[1]);
+        assert_ne!(first.0, second.0, "{fig}: one colour");
+        // The one drawn first is wider (it shows around the one on top)
+        // and translucent (the one under it shows through).
+        assert!(first.1 >= second.1 + 2.0, "{fig}: widths {} {}", first.1, second.1);
+        assert!(first.2 < 1.0 && second.2 == 1.0, "{fig}: opacities");
+        assert_eq!(first.3, second.3, "{fig}: the test's traces should coincide");
+        // The legend's sample lines carry each series' stroke.
+        for s in [first, second] {
+            let sample = polylines(&svgs[k])
+                .into_iter()
+                .find(|p| p.3.len() == 2 && p.0 == s.0)
+                .unwrap_or_else(|| panic!("{fig}: no legend sample for {}", s.0));
+            assert_eq!((sample.1, sample.2), (s.1, s.2), "{fig}: legend stroke");
+        }
+    }
+}
+
+/// A text element's box, estimated from its font size (a glyph of a wide
+/// sans-serif is at most about 0.62 em wide on average over a label: DejaVu
+/// Sans, what browsers and rsvg fall back to, averages 0.55-0.6 em on
+/// lower-case text and digits), anchor, baseline shift and rotation:
+/// (left, top, right, bottom).
+fn text_box(tag: &str, content: &str) -> (f64, f64, f64, f64) {
+    let num = |n: &str| attr(tag, n).unwrap().parse::<f64>().unwrap();
+    let (x, y, size) = (num("x"), num("y"), num("font-size"));
+    let w = content.chars().count() as f64 * 0.62 * size;
+    let (a, b) = match attr(tag, "text-anchor").as_deref() {
+        Some("middle") => (-w / 2.0, w / 2.0),
+        Some("end") => (-w, 0.0),
+        _ => (0.0, w),
+    };
+    // dy: 0.76em puts the top at y, 0.5ex the middle, -0.5ex the bottom.
+    let (top, bottom) = match attr(tag, "dy").as_deref() {
+        Some("0.76em") => (0.0, size),
+        Some("-0.5ex") => (-size, 0.0),
+        _ => (-size / 2.0, size / 2.0),
+    };
+    if attr(tag, "transform").is_some_and(|t| t.starts_with("rotate(270")) {
+        // Read bottom to top: the run along -y, the height along +x.
+        (x + top, y - b, x + bottom, y - a)
+    } else {
+        (x + a, y + top, x + b, y + bottom)
+    }
+}
+
+#[test]
+fn four_panel_text_lies_inside_the_canvas_and_is_legible() {
+    let d = tempfile::tempdir().unwrap();
+    // Long run names, and trials without u_c (Fig. 11 shows its note).
+    let a = run(d.path(), "a_long_folder_name_for_the_dilc_run", 2.0, 4);
+    let b = run(d.path(), "a_long_folder_name_for_the_milc_run", 2.0, 4);
+    let svg_path = d.path().join("four.svg");
+    milc_cmd()
+        .arg("report")
+        .args([&a, &b])
+        .arg("--plot")
+        .arg(&svg_path)
+        .assert()
+        .code(0);
+    let svg = std::fs::read_to_string(&svg_path).unwrap();
+    let head = &svg[..svg.find('>').unwrap()];
+    let vb: Vec<f64> = attr(head, "viewBox")
+        .unwrap()
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    let mut n = 0;
+    let mut rest = svg.as_str();
+    while let Some(i) = rest.find("<text") {
+        let end = rest[i..].find('>').unwrap() + i;
+        let close = rest[end..].find("</text>").unwrap() + end;
+        let tag = &rest[i..end];
+        let content = rest[end + 1..close].trim();
+        let size: f64 = attr(tag, "font-size").unwrap().parse().unwrap();
+        // 12 px: legible when the 1600 px figure is shown at half its size.
+        assert!(size >= 12.0, "{content:?}: font {size} px");
+        let (l, t, r, bt) = text_box(tag, content);
+        assert!(
+            l >= vb[0] && t >= vb[1] && r <= vb[0] + vb[2] && bt <= vb[1] + vb[3],
+            "{content:?} at ({l:.0}, {t:.0})-({r:.0}, {bt:.0}) leaves the canvas {vb:?}"
+        );
+        n += 1;
+        rest = &rest[close..];
+    }
+    assert!(n > 40, "only {n} texts");
+    // The legends are there, named by the runs (cut at their start if need be).
+    assert!(svg.contains("milc_run RMS e_z"), "no Fig. 9 legend");
+    assert!(svg.contains("pass --config"), "no Fig. 11 note");
+}
+
+#[test]
+fn certify_plot_labels_every_decade() {
+    // The bench record's lines run from 11 to 250 Hz: plotters' log axis
+    // labelled only 100 Hz (issue 26: "no tick labels below 100 Hz").
+    let d = tempfile::tempdir().unwrap();
+    let frf = d.path().join("frf.csv");
+    milc_cmd()
+        .arg("identify")
+        .arg(data_dir().join("twomass_multisine_a.csv"))
+        .arg("--frf")
+        .arg(&frf)
+        .assert()
+        .code(0);
+    let cert = d.path().join("cert.svg");
+    milc_cmd()
+        .args(["certify", "-c"])
+        .arg(root().join("configs/axis_x.toml"))
+        .arg("--frf")
+        .arg(&frf)
+        .arg("--plot")
+        .arg(&cert)
+        .assert()
+        .code(0);
+    let svg = std::fs::read_to_string(&cert).unwrap();
+    let ticks: Vec<f64> = x_ticks(&svg).iter().map(|s| s.parse().unwrap()).collect();
+    for (lo, hi) in [(10.0, 100.0), (100.0, 1000.0)] {
+        assert!(
+            ticks.iter().any(|&f| f >= lo && f < hi),
+            "no label in {lo}..{hi} Hz: {ticks:?}"
+        );
+    }
+    // In the band, increasing.
+    assert!(ticks.iter().all(|&f| (11.0..=250.0).contains(&f)), "{ticks:?}");
+    assert!(ticks.windows(2).all(|w| w[1] > w[0]), "{ticks:?}");
+}
+
+#[test]
+fn fig9_segments_are_straight_on_the_log_axis() {
+    // On a log axis the segment between two iterations is straight between
+    // the points' positions, which are linear in log10 of the value: the
+    // markers on the log map, every stroke of a series on its chords.
+    let d = tempfile::tempdir().unwrap();
+    let a = run(d.path(), "six", 2.0, 6);
+    let (svgs, stdout, _) = report_figures(&[&a], &d.path().join("f"));
+    let svg = &svgs[1];
+    let json = json_of(milc_cmd().arg("report").arg(&a).args(["--format", "json"]));
+    let its = json["runs"][0]["iterations"].as_array().unwrap();
+    let rms_z: Vec<f64> = its.iter().map(|i| i["rms_e_z_um"].as_f64().unwrap()).collect();
+    assert_eq!(rms_z.len(), 6, "{stdout}");
+    // The e_z series: one solid polyline through its six points (falling
+    // by 2x per iteration in these trials, so the log map spans a decade).
+    let colour = polylines(svg)
+        .into_iter()
+        .find(|p| p.3.len() > 2 && p.0 != "#000000")
+        .unwrap()
+        .0;
+    let line = polylines(svg)
+        .into_iter()
+        .find(|p| p.0 == colour && p.3.len() == 6)
+        .expect("the e_z series");
+    // y = a + b log10(rms) through the first and last: the others within
+    // 1 px (the backend rounds to whole pixels).
+    let pts = &line.3;
+    let (l0, l5) = (rms_z[0].log10(), rms_z[5].log10());
+    assert!(l0 - l5 > 1.0, "{rms_z:?}");
+    let b = (pts[5].1 - pts[0].1) / (l5 - l0);
+    for (c, v) in pts.iter().zip(&rms_z) {
+        let y = pts[0].1 + b * (v.log10() - l0);
+        assert!((c.1 - y).abs() <= 1.0, "point at {c:?}, log map {y:.1}");
+    }
+    // The e_c markers (circles; the legend draws none for lines).
+    let circles: Vec<(f64, f64)> = svg
+        .split('<')
+        .filter(|el| el.starts_with("circle"))
+        .map(|el| {
+            (
+                attr(el, "cx").unwrap().parse().unwrap(),
+                attr(el, "cy").unwrap().parse().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(circles.len(), 6, "{circles:?}");
+    // Every dash of the e_c series lies on the chord of its segment.
+    let dashes: Vec<_> = polylines(svg)
+        .into_iter()
+        .filter(|p| p.0 == colour && p.3.len() == 2 && p.3[0].0 >= circles[0].0 - 0.5)
+        .filter(|p| p.3[0].0 <= circles[5].0 + 0.5)
+        .collect();
+    assert!(dashes.len() > 10, "{}", dashes.len());
+    for (_, _, _, pts) in &dashes {
+        for &(x, y) in pts {
+            let seg = circles
+                .windows(2)
+                .find(|w| x >= w[0].0 - 0.5 && x <= w[1].0 + 0.5)
+                .unwrap();
+            let (p, q) = (seg[0], seg[1]);
+            let dist = ((q.1 - p.1) * x - (q.0 - p.0) * y + q.0 * p.1 - q.1 * p.0).abs()
+                / (q.1 - p.1).hypot(q.0 - p.0);
+            assert!(dist <= 1.5, "dash point ({x}, {y}) {dist:.1} px off its chord {p:?}-{q:?}");
+        }
+    }
+}

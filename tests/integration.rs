@@ -7,6 +7,7 @@ mod bad_input;
 mod basis;
 mod certify;
 mod cli;
+mod docs;
 mod commissioning;
 mod common;
 mod constrain;

@@ -9,7 +9,10 @@ use plotters::prelude::*;
 
 use super::Certificate;
 use crate::error::{Error, Result};
-use crate::figure::{draw_column, split_right, LegendEntry, Mark};
+use crate::figure::{
+    draw_column, log_key_points, log_tick, split_right, LegendEntry, Mark, CAPTION_FONT,
+    LABEL_FONT,
+};
 
 fn perr<E: std::fmt::Debug>(e: E) -> Error {
     Error::Numeric(format!("plot: {e:?}"))
@@ -99,18 +102,28 @@ pub fn certificate_svg(c: &Certificate) -> Result<String> {
                     "{:?}: growth of the Q-weighted error over {} trials",
                     c.method, c.trial_budget
                 ),
-                ("sans-serif", 18),
+                ("sans-serif", CAPTION_FONT),
             )
             .margin(10)
-            .x_label_area_size(40)
-            .y_label_area_size(70)
-            .build_cartesian_2d((f0..f1).log_scale(), (ymin..ymax).log_scale())
+            .x_label_area_size(44)
+            .y_label_area_size(80)
+            .build_cartesian_2d(
+                // A label in every decade of the band (plotters' own log
+                // axis labels only powers of ten: none below 100 Hz for a
+                // band from 11 Hz).
+                (f0..f1)
+                    .log_scale()
+                    .with_key_points(log_key_points(f0, f1)),
+                (ymin..ymax).log_scale(),
+            )
             .map_err(perr)?;
         chart
             .configure_mesh()
             .x_desc("frequency f [Hz]")
             .y_desc("factor [-]")
-            .label_style(("sans-serif", 12))
+            .label_style(("sans-serif", LABEL_FONT))
+            .axis_desc_style(("sans-serif", LABEL_FONT))
+            .x_label_formatter(&|v| log_tick(*v))
             .draw()
             .map_err(perr)?;
         chart

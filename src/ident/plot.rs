@@ -78,17 +78,18 @@ where
     X::CoordDescType: ValueFormatter<f64>,
 {
     let mut chart = ChartBuilder::on(area)
-        .caption(title, ("sans-serif", 16))
+        .caption(title, ("sans-serif", crate::figure::CAPTION_FONT * 0.8))
         .margin(6)
-        .x_label_area_size(32)
-        .y_label_area_size(56)
+        .x_label_area_size(36)
+        .y_label_area_size(64)
         .build_cartesian_2d(x, RangedCoordf64::from(y.0..y.1))
         .map_err(perr)?;
     chart
         .configure_mesh()
         .x_desc("frequency f [Hz]")
         .y_desc(ylabel)
-        .label_style(("sans-serif", 11))
+        .label_style(("sans-serif", crate::figure::LABEL_FONT))
+        .axis_desc_style(("sans-serif", crate::figure::LABEL_FONT))
         .draw()
         .map_err(perr)?;
     // Lines the fit left out (low coherence) in grey; points off the
@@ -165,10 +166,7 @@ pub fn bode_svg(id: &Identification, units: RecordUnits) -> Result<String> {
         let (plots, legend_row) = split_bottom(&root, &legend);
         let rows = plots.split_evenly((3, 2));
         // Labels at 1-2-5 steps per decade (plotters' log axis labels only decades otherwise).
-        let keys: Vec<f64> = (-3..6)
-            .flat_map(|e| [1.0, 2.0, 5.0].map(|m| m * 10f64.powi(e)))
-            .filter(|&f| f >= f0 && f <= f1)
-            .collect();
+        let keys = crate::figure::log_key_points(f0, f1);
         let xr = || (f0..f1).log_scale().with_key_points(keys.clone());
         for (col, (name, mag_unit, meas, model)) in [
             // tau in cmd and y_m in mm with a configuration (SPEC

@@ -20,7 +20,10 @@ use plotters::prelude::*;
 
 use super::{Reading, Report, TrialSignals};
 use crate::error::{Error, Result};
-use crate::figure::{draw_column, split_right, IterationAxis, LegendEntry, Mark};
+use crate::figure::{
+    caption_font, draw_column, log_tick, overlay_stroke, split_right, IterationAxis, LegendEntry,
+    Mark, LABEL_FONT,
+};
 use crate::metrics::UM_PER_MM;
 
 /// The signals the time-domain figures show: the last trial of each run.
@@ -138,16 +141,21 @@ fn time_chart<'a, 'b>(
     (lo, hi): (f64, f64),
 ) -> Result<ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>> {
     let mut chart = ChartBuilder::on(area)
-        .caption(caption, ("sans-serif", 20))
+        .caption(
+            caption,
+            ("sans-serif", caption_font(caption, area.dim_in_pixel().0)),
+        )
         .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
+        .x_label_area_size(44)
+        .y_label_area_size(72)
         .build_cartesian_2d(0.0..t_end, lo..hi)
         .map_err(perr)?;
     chart
         .configure_mesh()
         .x_desc("time t [s]")
         .y_desc(y_desc)
+        .label_style(("sans-serif", LABEL_FONT))
+        .axis_desc_style(("sans-serif", LABEL_FONT))
         .y_label_formatter(&|v| lin_tick(*v, hi - lo))
         .draw()
         .map_err(perr)?;
@@ -157,26 +165,35 @@ fn time_chart<'a, 'b>(
 /// Figure 8: the reference of every run, one series per distinct `r_d`
 /// (runs that follow the same reference share one, named by all of them),
 /// so that runs of different trajectories are seen to be different.
-/// One legend entry per curve, in the curves' colours.
-fn curve_entries(series: &[(String, Vec<(f64, f64)>)]) -> Vec<LegendEntry> {
+/// One legend entry per curve, in the curves' colours and strokes
+/// ([`overlay_stroke`] of `base` px).
+fn curve_entries(series: &[(String, Vec<(f64, f64)>)], base: u32) -> Vec<LegendEntry> {
+    let n = series.len();
     series
         .iter()
         .enumerate()
-        .map(|(i, (l, _))| LegendEntry::new(l.clone(), color(i), Mark::Line))
+        .map(|(i, (l, _))| {
+            LegendEntry::new(l.clone(), color(i), Mark::Line)
+                .with_stroke(overlay_stroke(i, n, base))
+        })
         .collect()
 }
 
-/// A time chart's curves, one colour each, and their legend in its strip.
+/// A time chart's curves, one colour and stroke each (the legend's
+/// `entries`: the first widest and translucent, so that curves that
+/// coincide are all seen), and their legend in its strip.
 fn draw_curves(
     chart: &mut ChartContext<'_, SVGBackend<'_>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
     series: Vec<(String, Vec<(f64, f64)>)>,
-    width: u32,
     legend: Option<Area>,
     entries: &[LegendEntry],
 ) -> Result<()> {
-    for (i, (_, pts)) in series.into_iter().enumerate() {
+    for ((_, pts), e) in series.into_iter().zip(entries) {
         chart
-            .draw_series(LineSeries::new(pts, color(i).stroke_width(width)))
+            .draw_series(LineSeries::new(
+                pts,
+                e.color.mix(e.opacity).stroke_width(e.width),
+            ))
             .map_err(perr)?;
     }
     if let Some(l) = legend {
@@ -209,7 +226,7 @@ fn fig_reference(area: &Area, data: &PlotData) -> Result<()> {
         .fold(0.0, f64::max)
         .max(1e-9);
     let (lo, hi) = range(series.iter().flat_map(|(_, p)| p.iter().map(|q| q.1)));
-    let entries = curve_entries(&series);
+    let entries = curve_entries(&series, 2);
     let (plot, legend) = split_right(area, &entries);
     let mut chart = time_chart(
         &plot,
@@ -218,18 +235,10 @@ fn fig_reference(area: &Area, data: &PlotData) -> Result<()> {
         t_end,
         (lo, hi),
     )?;
-    draw_curves(&mut chart, series, 2, legend, &entries)
+    draw_curves(&mut chart, series, legend, &entries)
 }
 
-/// A log-axis tick with as many decimals as its size needs (0.01, 0.3, 10).
-fn log_tick(v: f64) -> String {
-    let decimals = if v > 0.0 {
-        (-v.log10().floor()).max(0.0) as usize
-    } else {
-        0
-    };
-    format!("{v:.decimals$}")
-}
+const FIG9_CAPTION: &str = "RMS of the tracking errors per iteration (Fig. 9)";
 
 /// Figure 9: RMS per iteration, log scale.
 fn fig_rms(area: &Area, report: &Report) -> Result<()> {
@@ -279,12 +288,12 @@ fn fig_rms(area: &Area, report: &Report) -> Result<()> {
     let (plot, legend) = split_right(area, &entries);
     let mut chart = ChartBuilder::on(&plot)
         .caption(
-            "RMS of the tracking errors per iteration (Fig. 9)",
-            ("sans-serif", 20),
+            FIG9_CAPTION,
+            ("sans-serif", caption_font(FIG9_CAPTION, plot.dim_in_pixel().0)),
         )
         .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
+        .x_label_area_size(44)
+        .y_label_area_size(72)
         .build_cartesian_2d(
             // Whole iterations only.
             IterationAxis::new(j_lo, j_max as u32, 12),
@@ -295,6 +304,8 @@ fn fig_rms(area: &Area, report: &Report) -> Result<()> {
         .configure_mesh()
         .x_desc("iteration j")
         .y_desc("RMS error [um]")
+        .label_style(("sans-serif", LABEL_FONT))
+        .axis_desc_style(("sans-serif", LABEL_FONT))
         .y_label_formatter(&|v| log_tick(*v))
         .draw()
         .map_err(perr)?;
@@ -359,20 +370,29 @@ fn fig_overlay(
         .fold(0.0, f64::max)
         .max(1e-9);
     let range_y = range(series.iter().flat_map(|(_, p)| p.iter().map(|q| q.1)));
-    let entries = curve_entries(&series);
+    let entries = curve_entries(&series, 1);
     let (plot, legend) = split_right(area, &entries);
     let mut chart = time_chart(&plot, caption, y_desc, t_end, range_y)?;
     if series.is_empty() {
-        // An empty frame would read as a signal at zero.
+        // An empty frame would read as a signal at zero. The note centred,
+        // broken at its "; " into lines, so that it stays inside the panel.
         let (w, h) = plot.dim_in_pixel();
-        plot.draw(&Text::new(
-            missing.to_string(),
-            (w as i32 / 2 - 300, h as i32 / 2),
-            ("sans-serif", 15),
-        ))
-        .map_err(perr)?;
+        let style = ("sans-serif", LABEL_FONT).into_font().color(&BLACK).pos(
+            plotters::style::text_anchor::Pos::new(
+                plotters::style::text_anchor::HPos::Center,
+                plotters::style::text_anchor::VPos::Center,
+            ),
+        );
+        for (k, line) in missing.split("; ").enumerate() {
+            plot.draw(&Text::new(
+                line.to_string(),
+                (w as i32 / 2, h as i32 / 2 + 22 * k as i32),
+                style.clone(),
+            ))
+            .map_err(perr)?;
+        }
     }
-    draw_curves(&mut chart, series, 1, legend, &entries)
+    draw_curves(&mut chart, series, legend, &entries)
 }
 
 fn fig_e_z(area: &Area, data: &PlotData) -> Result<()> {
