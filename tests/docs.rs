@@ -220,7 +220,10 @@ fn check_long_block(name: &str, b: &Block) -> Vec<String> {
             .metadata()
             .is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o111 != 0);
         if !ok {
-            errors.push(format!("{name}:{}: {cmd} is not an executable script", b.line));
+            errors.push(format!(
+                "{name}:{}: {cmd} is not an executable script",
+                b.line
+            ));
         }
     }
     errors
@@ -241,7 +244,11 @@ fn guide_blocks_run() {
 #[test]
 fn how_it_works_reference_and_internals_blocks_run() {
     let mut e = Vec::new();
-    for f in ["docs/how-it-works.md", "docs/reference.md", "docs/internals.md"] {
+    for f in [
+        "docs/how-it-works.md",
+        "docs/reference.md",
+        "docs/internals.md",
+    ] {
         e.extend(run_file(&root().join(f)));
     }
     assert!(e.is_empty(), "{}", e.join("\n"));
@@ -267,7 +274,12 @@ fn every_block_is_marked() {
                     Some(w) => w.starts_with("exit="),
                 };
                 if !ok {
-                    e.push(format!("{}:{}: unknown sh mark `{}`", f.display(), b.line, b.info));
+                    e.push(format!(
+                        "{}:{}: unknown sh mark `{}`",
+                        f.display(),
+                        b.line,
+                        b.info
+                    ));
                 }
             }
         }
@@ -281,15 +293,43 @@ fn every_block_is_marked() {
 /// pointer). The program's own output, so a number in the text that the
 /// program no longer gives fails.
 const FIGURES: &[(&str, &str, &str)] = &[
-    ("loop_samples", "loop_report.json", "/runs/0/iterations/0/samples"),
-    ("loop_rms_e_z_0", "loop_report.json", "/runs/0/iterations/0/rms_e_z_um"),
-    ("loop_rms_e_z_5", "loop_report.json", "/runs/0/iterations/5/rms_e_z_um"),
-    ("loop_rms_e_c_5", "loop_report.json", "/runs/0/iterations/5/rms_e_c_um"),
+    (
+        "loop_samples",
+        "loop_report.json",
+        "/runs/0/iterations/0/samples",
+    ),
+    (
+        "loop_rms_e_z_0",
+        "loop_report.json",
+        "/runs/0/iterations/0/rms_e_z_um",
+    ),
+    (
+        "loop_rms_e_z_5",
+        "loop_report.json",
+        "/runs/0/iterations/5/rms_e_z_um",
+    ),
+    (
+        "loop_rms_e_c_5",
+        "loop_report.json",
+        "/runs/0/iterations/5/rms_e_c_um",
+    ),
     ("bandwidth_hz", "build_model.json", "/position_loop_bw_hz"),
-    ("riccati_settle", "build_model.json", "/riccati_settling_samples"),
+    (
+        "riccati_settle",
+        "build_model.json",
+        "/riccati_settling_samples",
+    ),
     ("bench_res_hz", "bench_identify.json", "/px/resonances_hz/0"),
-    ("bench_antires_hz", "bench_identify.json", "/px/antiresonances_hz/0"),
-    ("bench_mode_hz", "bench_identify.json", "/unmodelled_modes_hz/0"),
+    (
+        "bench_antires_hz",
+        "bench_identify.json",
+        "/px/antiresonances_hz/0",
+    ),
+    (
+        "bench_mode_hz",
+        "bench_identify.json",
+        "/unmodelled_modes_hz/0",
+    ),
 ];
 
 /// Every `NUMBER<!--n:KEY-->` of a text: (line, the number as written, KEY).
@@ -403,7 +443,10 @@ fn a_wrong_number_fails_the_check() {
     assert!(agrees("42.1", 42.1304) && agrees("42", 42.1304) && !agrees("42.0", 42.1304));
     assert!(agrees("4.2e1", 42.1304) && !agrees("4.3e1", 42.1304));
     // An expected output line that the program does not print is found.
-    assert_eq!(missing_lines("a\n...\nb c\n", "x\na\nb c  \n"), Vec::<String>::new());
+    assert_eq!(
+        missing_lines("a\n...\nb c\n", "x\na\nb c  \n"),
+        Vec::<String>::new()
+    );
     assert_eq!(missing_lines("a 1\n", "a 2\n"), vec!["a 1".to_string()]);
 }
 
@@ -477,7 +520,10 @@ fn check_links(file: &Path) -> Vec<String> {
         if !anchor.is_empty() {
             let text = std::fs::read_to_string(&dest).unwrap();
             if !anchors(&text).iter().any(|a| a == anchor) {
-                e.push(format!("{}:{line}: {target}: no such section", file.display()));
+                e.push(format!(
+                    "{}:{line}: {target}: no such section",
+                    file.display()
+                ));
             }
         }
     }
@@ -494,7 +540,11 @@ fn links_and_anchors_resolve() {
     // The checker itself: a missing section is found.
     let d = tempfile::tempdir().unwrap();
     let f = d.path().join("a.md");
-    std::fs::write(&f, "# Top\n## A `b`: c's\n[x](#a-b-cs) [y](#nothing) [z](b.md)\n").unwrap();
+    std::fs::write(
+        &f,
+        "# Top\n## A `b`: c's\n[x](#a-b-cs) [y](#nothing) [z](b.md)\n",
+    )
+    .unwrap();
     assert_eq!(check_links(&f).len(), 2, "{:?}", check_links(&f));
 }
 

@@ -58,14 +58,7 @@ fn data_points(svg: &str, legend: &[&SvgText]) -> Vec<(f64, f64)> {
     let mut out = Vec::new();
     for el in svg.split('<') {
         if el.starts_with("polyline") {
-            let pts: Vec<(f64, f64)> = attr(el, "points")
-                .unwrap()
-                .split_whitespace()
-                .map(|p| {
-                    let (x, y) = p.split_once(',').unwrap();
-                    (x.parse().unwrap(), y.parse().unwrap())
-                })
-                .collect();
+            let pts = polyline_points(el);
             if pts.len() > 2 {
                 out.extend(pts);
             }
@@ -83,6 +76,18 @@ fn data_points(svg: &str, legend: &[&SvgText]) -> Vec<(f64, f64)> {
         }
     }
     out
+}
+
+/// The `points` of a `<polyline` element's text.
+fn polyline_points(el: &str) -> Vec<(f64, f64)> {
+    attr(el, "points")
+        .unwrap()
+        .split_whitespace()
+        .map(|p| {
+            let (x, y) = p.split_once(',').unwrap();
+            (x.parse().unwrap(), y.parse().unwrap())
+        })
+        .collect()
 }
 
 /// The x-axis tick labels: the numeric, unrotated texts that share one
@@ -517,14 +522,7 @@ fn polylines(svg: &str) -> Vec<(String, f64, f64, Vec<(f64, f64)>)> {
     svg.split('<')
         .filter(|el| el.starts_with("polyline"))
         .map(|el| {
-            let pts = attr(el, "points")
-                .unwrap()
-                .split_whitespace()
-                .map(|p| {
-                    let (x, y) = p.split_once(',').unwrap();
-                    (x.parse().unwrap(), y.parse().unwrap())
-                })
-                .collect();
+            let pts = polyline_points(el);
             (
                 attr(el, "stroke").unwrap(),
                 attr(el, "stroke-width").unwrap().parse().unwrap(),
@@ -541,9 +539,11 @@ fn fig10_overlapping_traces_stay_distinguishable() {
     // second would hide the first sample for sample (issue 26, Fig. 10's
     // two quantised traces).
     let d = tempfile::tempdir().unwrap();
-    let a = run(d.path(), "run_a", 2.0, 3);
-    let b = run(d.path(), "run_b", 2.0, 3);
-    let (svgs, _, _) = report_figures(&[&a, &b], &d.path().join("figs"));
+    let runs: Vec<PathBuf> = ["run_a", "run_b"]
+        .iter()
+        .map(|name| run(d.path(), name, 2.0, 3))
+        .collect();
+    let (svgs, _, _) = report_figures(&[&runs[0], &runs[1]], &d.path().join("figs"));
     for (k, fig) in [(2, "fig10"), (3, "fig11")] {
         if k == 3 && !svgs[3].contains("polyline fill=\"none\" opacity=\"0.55\"") {
             continue; // no u_c in these trials: Fig. 11 shows a note instead
@@ -557,9 +557,17 @@ fn fig10_overlapping_traces_stay_distinguishable() {
         assert_ne!(first.0, second.0, "{fig}: one colour");
         // The one drawn first is wider (it shows around the one on top)
         // and translucent (the one under it shows through).
-        assert!(first.1 >= second.1 + 2.0, "{fig}: widths {} {}", first.1, second.1);
+        assert!(
+            first.1 >= second.1 + 2.0,
+            "{fig}: widths {} {}",
+            first.1,
+            second.1
+        );
         assert!(first.2 < 1.0 && second.2 == 1.0, "{fig}: opacities");
-        assert_eq!(first.3, second.3, "{fig}: the test's traces should coincide");
+        assert_eq!(
+            first.3, second.3,
+            "{fig}: the test's traces should coincide"
+        );
         // The legend's sample lines carry each series' stroke.
         for s in [first, second] {
             let sample = polylines(&svgs[k])
@@ -676,7 +684,10 @@ fn certify_plot_labels_every_decade() {
         );
     }
     // In the band, increasing.
-    assert!(ticks.iter().all(|&f| (11.0..=250.0).contains(&f)), "{ticks:?}");
+    assert!(
+        ticks.iter().all(|&f| (11.0..=250.0).contains(&f)),
+        "{ticks:?}"
+    );
     assert!(ticks.windows(2).all(|w| w[1] > w[0]), "{ticks:?}");
 }
 
@@ -691,7 +702,10 @@ fn fig9_segments_are_straight_on_the_log_axis() {
     let svg = &svgs[1];
     let json = json_of(milc_cmd().arg("report").arg(&a).args(["--format", "json"]));
     let its = json["runs"][0]["iterations"].as_array().unwrap();
-    let rms_z: Vec<f64> = its.iter().map(|i| i["rms_e_z_um"].as_f64().unwrap()).collect();
+    let rms_z: Vec<f64> = its
+        .iter()
+        .map(|i| i["rms_e_z_um"].as_f64().unwrap())
+        .collect();
     assert_eq!(rms_z.len(), 6, "{stdout}");
     // The e_z series: one solid polyline through its six points (falling
     // by 2x per iteration in these trials, so the log map spans a decade).
@@ -742,7 +756,10 @@ fn fig9_segments_are_straight_on_the_log_axis() {
             let (p, q) = (seg[0], seg[1]);
             let dist = ((q.1 - p.1) * x - (q.0 - p.0) * y + q.0 * p.1 - q.1 * p.0).abs()
                 / (q.1 - p.1).hypot(q.0 - p.0);
-            assert!(dist <= 1.5, "dash point ({x}, {y}) {dist:.1} px off its chord {p:?}-{q:?}");
+            assert!(
+                dist <= 1.5,
+                "dash point ({x}, {y}) {dist:.1} px off its chord {p:?}-{q:?}"
+            );
         }
     }
 }

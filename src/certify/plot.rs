@@ -10,8 +10,7 @@ use plotters::prelude::*;
 use super::Certificate;
 use crate::error::{Error, Result};
 use crate::figure::{
-    draw_column, log_key_points, log_tick, split_right, LegendEntry, Mark, CAPTION_FONT,
-    LABEL_FONT,
+    draw_column, log_key_points, log_tick, split_right, LegendEntry, Mark, CAPTION_FONT, LABEL_FONT,
 };
 
 fn perr<E: std::fmt::Debug>(e: E) -> Error {
@@ -111,9 +110,7 @@ pub fn certificate_svg(c: &Certificate) -> Result<String> {
                 // A label in every decade of the band (plotters' own log
                 // axis labels only powers of ten: none below 100 Hz for a
                 // band from 11 Hz).
-                (f0..f1)
-                    .log_scale()
-                    .with_key_points(log_key_points(f0, f1)),
+                (f0..f1).log_scale().with_key_points(log_key_points(f0, f1)),
                 (ymin..ymax).log_scale(),
             )
             .map_err(perr)?;

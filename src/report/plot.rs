@@ -289,7 +289,10 @@ fn fig_rms(area: &Area, report: &Report) -> Result<()> {
     let mut chart = ChartBuilder::on(&plot)
         .caption(
             FIG9_CAPTION,
-            ("sans-serif", caption_font(FIG9_CAPTION, plot.dim_in_pixel().0)),
+            (
+                "sans-serif",
+                caption_font(FIG9_CAPTION, plot.dim_in_pixel().0),
+            ),
         )
         .margin(12)
         .x_label_area_size(44)
