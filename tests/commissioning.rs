@@ -370,15 +370,16 @@ fn with_plant(plant: &str) -> String {
     format!("{a}{plant}\n[learning]{b}")
 }
 
-/// The README's worked example: its TOML block with `kind = "physical"`.
+/// The manual's worked example (docs/guide.md, moved there from the
+/// README by issue 26): its TOML block with `kind = "physical"`.
 fn readme_physical_plant() -> String {
-    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
+    let readme = std::fs::read_to_string(root().join("docs/guide.md")).unwrap();
     readme
         .split("```toml\n")
         .skip(1)
         .filter_map(|b| b.split_once("```").map(|(b, _)| b.to_string()))
         .find(|b| b.contains("kind = \"physical\""))
-        .expect("a physical [plant] example in the README")
+        .expect("a physical [plant] example in docs/guide.md")
 }
 
 /// Must show 5a: the README's datasheet example gives the shipped axis's
