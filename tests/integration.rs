@@ -11,6 +11,7 @@ mod commissioning;
 mod common;
 mod constrain;
 mod convergence;
+mod docs;
 mod export;
 mod figures;
 mod first_day;
