@@ -26,7 +26,7 @@ fn section() -> BasisSection {
     use Function::*;
     BasisSection {
         u: vec![V, Visc, A, J, S, SignV],
-        r: vec![V, A, Pos, LeadSin, LeadCos],
+        r: vec![V, A, J, SignV, Pos, LeadSin, LeadCos],
         sign_scale_mm_s: None,
         residual: false,
         // The simulated axes' lead error repeats every 10 mm (`[simulation.lead_error] period`).
@@ -35,6 +35,10 @@ fn section() -> BasisSection {
 }
 
 fn axis(file: &str) -> Axis {
+    axis_with(file, &section())
+}
+
+fn axis_with(file: &str, section: &BasisSection) -> Axis {
     let path = root().join("configs").join(file);
     let cfg = AxisConfig::load(&path).unwrap();
     let sim = Simulator::new(
@@ -44,7 +48,7 @@ fn axis(file: &str) -> Axis {
     )
     .unwrap();
     let (blocks, model) = cfg.learning_model(&path, Method::Milc).unwrap();
-    let basis = Basis::new(&section(), Method::Milc, &blocks.cv, cfg.ts(), 0, &path).unwrap();
+    let basis = Basis::new(section, Method::Milc, &blocks.cv, cfg.ts(), 0, &path).unwrap();
     Axis {
         cfg,
         sim,
@@ -68,8 +72,14 @@ fn play(a: &Axis, ff: &Feedforward, seed: u64) -> Trial {
     }
 }
 
-/// `trials` parameter updates from no feedforward on `r_d` (at rest at 0).
-fn learn(a: &Axis, r_d: &[f64], trials: u32, seed: u64) -> (Vec<f64>, Trial, basis::BasisReport) {
+/// `trials` parameter updates from no feedforward on `r_d` (at rest at 0):
+/// the last update's feedforward, the last trial played and its report.
+fn learn_ff(
+    a: &Axis,
+    r_d: &[f64],
+    trials: u32,
+    seed: u64,
+) -> (Feedforward, Trial, basis::BasisReport) {
     let ts = a.cfg.ts();
     let solver = Solver::new(SolverKind::Riccati, &a.model.h, &a.model.weights, r_d.len()).unwrap();
     let mut ff = Feedforward {
@@ -95,6 +105,12 @@ fn learn(a: &Axis, r_d: &[f64], trials: u32, seed: u64) -> (Vec<f64>, Trial, bas
         out = Some((t, rep));
     }
     let (t, rep) = out.unwrap();
+    (ff, t, rep)
+}
+
+/// [`learn_ff`]'s parameter values, last trial and report.
+fn learn(a: &Axis, r_d: &[f64], trials: u32, seed: u64) -> (Vec<f64>, Trial, basis::BasisReport) {
+    let (_, t, rep) = learn_ff(a, r_d, trials, seed);
     let theta = rep.theta.iter().map(|p| p.value).collect();
     (theta, t, rep)
 }
@@ -168,6 +184,10 @@ fn learned_mass_and_deflection_match_the_plant_over_ten_seeds() {
             10.0 * ls_err
         );
         assert!(iv_err < ls_err, "{file}: IV {iv_err} not below LS {ls_err}");
+        // With the table's friction and the lead error in the regression
+        // (they were missing: -1.2 % before) the IV has no bias left above
+        // its noise: 0.5 % is the mean |error| the seeds' spread allows.
+        assert!(iv_err / 10.0 <= 0.005, "{file}: IV deflection off by {:.3} % on average", 10.0 * iv_err);
     }
 }
 
@@ -312,7 +332,8 @@ fn derivatives_are_exact_on_polynomials_and_force_columns_invert_the_pi() {
 fn sample_params() -> Vec<Parameter> {
     let a = axis("axis_x.toml");
     let theta = [
-        1.0003, 4.1e-4, 2.4712e-4, -2.3e-8, 5.8e-10, 4.1e-2, 2.1e-5, 6.43e-6, 2e-5, -1.5e-3, 1e-5,
+        1.0003, 4.1e-4, 2.4712e-4, -2.3e-8, 5.8e-10, 4.1e-2, 1.1e-5, 6.43e-6, -8.0e-10, 8.9e-4,
+        2e-5, -1.5e-3, 1e-5,
     ];
     a.basis.named(&theta)
 }
@@ -345,7 +366,7 @@ fn export_round_trips_through_each_controller_formula() {
             params.len(),
             "{family:?}"
         );
-        assert!(back.len() >= if family == Family::Generic { 11 } else { 2 });
+        assert!(back.len() >= if family == Family::Generic { 13 } else { 2 });
         for (ch, f, v) in back {
             let p = params
                 .iter()
@@ -382,7 +403,7 @@ fn learn_init_params_and_export_params_on_the_command_line() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let mut text = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap();
-    text += "\n[learning.basis]\nu = [\"v\", \"visc\", \"a\", \"j\", \"s\", \"sign_v\"]\nr = [\"v\", \"a\", \"pos\", \"lead_sin\", \"lead_cos\"]\nlead_period_mm = 10.0\n";
+    text += "\n[learning.basis]\nu = [\"v\", \"visc\", \"a\", \"j\", \"s\", \"sign_v\"]\nr = [\"v\", \"a\", \"j\", \"sign_v\", \"pos\", \"lead_sin\", \"lead_cos\"]\nlead_period_mm = 10.0\n";
     std::fs::write(d.join("ax.toml"), &text).unwrap();
     let run = |args: &[&str]| milc_cmd().current_dir(d).args(args).assert();
     run(&["trajectory", "--config", "ax.toml", "--out", "ref.csv"]).code(0);
@@ -430,7 +451,8 @@ fn learn_init_params_and_export_params_on_the_command_line() {
     let side: serde_json::Value =
         serde_json::from_slice(&std::fs::read(d.join("run/ff_02.json")).unwrap()).unwrap();
     let theta = side["basis"]["theta"].as_array().unwrap();
-    assert_eq!(theta.len(), 11);
+    assert_eq!(theta.len(), 13);
+    assert!(side["basis"].get("limited").is_none(), "no limit binds here");
     assert_eq!(theta[2]["unit"], "cmd s^2/mm");
     run(&[
         "init",
@@ -469,7 +491,7 @@ fn learn_init_params_and_export_params_on_the_command_line() {
     assert!(String::from_utf8_lossy(&e.get_output().stderr).contains("run/ff_00.json"));
     std::fs::write(
         d.join("bad.toml"),
-        text.replace("r = [\"v\", \"a\",", "r = [\"sign_v\","),
+        text.replace("r = [\"v\", \"a\",", "r = [\"visc\","),
     )
     .unwrap();
     let e = run(&[
@@ -486,4 +508,160 @@ fn learn_init_params_and_export_params_on_the_command_line() {
     assert!(err.contains("learning.basis.r"), "{err}");
     assert!(!d.join("run3").exists());
     let _ = Path::new("");
+}
+
+/// Issue 25 item "basis plus residual": with `residual = true` the
+/// time-domain update on top takes what the basis cannot express, so after
+/// the same trials on the same noise the training reference's RMS e_z is
+/// lower than the basis alone leaves; and the split the sidecar reports
+/// adds up to the written feedforward: `ff - (f_0 + Psi theta)` (theta as
+/// reported, its columns rebuilt here) is the residual, whose RMS is the
+/// reported one, and `Psi theta`'s RMS is the reported basis part. Both to
+/// 1e-9 relative: the same sums in another order, rounding only.
+#[test]
+#[ignore = "checkpoint: the residual update is being reworked to act on what the basis leaves"]
+fn residual_on_top_of_the_basis_lowers_the_error_and_the_split_adds_up() {
+    let mut sec = section();
+    sec.residual = true;
+    let plain = axis("axis_x.toml");
+    let with = axis_with("axis_x.toml", &sec);
+    let r_d = SCurveOptions::default().sample(plain.cfg.ts()).unwrap();
+    let (ff_b, _, _) = learn_ff(&plain, &r_d, 5, 7);
+    let (ff_r, _, rep) = learn_ff(&with, &r_d, 5, 7);
+    let e_b = rms(&play(&plain, &ff_b, 99).e_z());
+    let e_r = rms(&play(&with, &ff_r, 99).e_z());
+    println!("RMS e_z after 5 trials: basis alone {:.4} um, basis + residual {:.4} um", e_b * 1e3, e_r * 1e3);
+    assert!(e_r < 0.9 * e_b, "the residual did not lower e_z: {e_r} vs {e_b}");
+    let theta: Vec<f64> = rep.theta.iter().map(|p| p.value).collect();
+    let part = with.basis.feedforward(&r_d, 0.0, &theta);
+    let du: Vec<f64> = ff_r.u.iter().zip(&part.u).map(|(a, b)| a - b).collect();
+    let dr: Vec<f64> = ff_r.r.iter().zip(&part.r).map(|(a, b)| a - b).collect();
+    let pr: Vec<f64> = part.r.iter().zip(&r_d).map(|(a, b)| a - b).collect();
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1e-12);
+    let res_u = rep.rms_residual_u_mm_s.unwrap();
+    let res_r = rep.rms_residual_r_um.unwrap();
+    assert!(res_u > 0.0 && res_r > 0.0, "no residual part: {res_u} {res_r}");
+    assert!(close(rms(&du), res_u), "{} vs {res_u}", rms(&du));
+    assert!(close(rms(&dr) * 1e3, res_r), "{} vs {res_r}", rms(&dr) * 1e3);
+    assert!(close(rms(&part.u), rep.rms_basis_u_mm_s), "{} vs {}", rms(&part.u), rep.rms_basis_u_mm_s);
+    let br = rep.rms_basis_r_um.unwrap();
+    assert!(close(rms(&pr) * 1e3, br), "{} vs {br}", rms(&pr) * 1e3);
+}
+
+/// Issue 25 item: with `on_limit = "clip"` the written feedforward is not
+/// `f_0 + Psi theta`, and the sidecar says so (`basis.limited`, with how far
+/// and where); without a binding limit it says nothing. The limit, 90 mm/s
+/// on `u`, is below what the learned velocity feedforward needs on the
+/// README's 100 mm/s reference (`u.v` ~ 1), so it binds for sure.
+#[test]
+fn a_clipped_basis_feedforward_is_flagged_in_the_sidecar() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mut text = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap();
+    text += "\n[learning.basis]\nu = [\"v\", \"visc\", \"a\", \"j\", \"s\", \"sign_v\"]\nr = [\"v\", \"a\"]\n";
+    let clipped = text.clone() + "\n[limits]\nmax_u_mm_s = 90.0\non_limit = \"clip\"\n";
+    for (name, cfg, flagged) in [("free", &text, false), ("clip", &clipped, true)] {
+        std::fs::write(d.join(format!("{name}.toml")), cfg).unwrap();
+        let run = |args: &[&str]| milc_cmd().current_dir(d).args(args).assert();
+        let reference = format!("{name}_ref.csv");
+        run(&["trajectory", "--config", &format!("{name}.toml"), "--out", &reference]).code(0);
+        run(&["init", "--config", &format!("{name}.toml"), "--reference", &reference, "--out", name]).code(0);
+        run(&["simulate", "--ff", &format!("{name}/ff_00.csv"), "--out", &format!("{name}/trial_00.csv")]).code(0);
+        let out = run(&["learn", &format!("{name}/trial_00.csv")]).code(0);
+        let side: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(d.join(format!("{name}/ff_01.json"))).unwrap()).unwrap();
+        let lim = &side["basis"]["limited"];
+        assert_eq!(!lim.is_null(), flagged, "{name}: {lim}");
+        if flagged {
+            let ff = Feedforward::read(&d.join("clip/ff_01.csv"), Some(1.0 / 4000.0)).unwrap();
+            let top = ff.u.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(top <= 90.0 + 1e-9, "clip did not hold: {top}");
+            assert!(lim["samples_changed"].as_u64().unwrap() > 0, "{lim}");
+            // The written u is at most 90 where the update asked for more than that.
+            assert!(lim["max_change_u_mm_s"].as_f64().unwrap() > 0.0, "{lim}");
+            let said = String::from_utf8_lossy(&out.get_output().stdout).into_owned()
+                + &String::from_utf8_lossy(&out.get_output().stderr);
+            assert!(said.contains("not f_0 + Psi theta"), "{said}");
+        }
+    }
+}
+
+/// DIAGNOSTIC (temporary): learned theta vs the plant's, and each played on the references.
+fn phys_theta(a: &Axis, file: &str) -> Vec<f64> {
+    let path = root().join("configs").join(file);
+    let simc = SimulationConfig::from_axis(&a.cfg, &path).unwrap();
+    let p = *a.sim.truth();
+    let k = p.k_s;
+    let fr = simc.friction;
+    a.basis
+        .params()
+        .iter()
+        .map(|&(ch, f)| match (ch, f) {
+            (Channel::U, Function::V) => 1.0,
+            (Channel::U, Function::Visc) => p.c_motor + p.c_table,
+            (Channel::U, Function::A) => p.m_motor + p.m_table + p.c_motor * p.c_table / k,
+            (Channel::U, Function::J) => (p.m_motor * p.c_table + p.c_motor * p.m_table) / k,
+            (Channel::U, Function::S) => p.m_motor * p.m_table / k,
+            (Channel::U, Function::SignV) => (1.0 - fr.feedforward) * (fr.coulomb_motor + fr.coulomb_table),
+            (Channel::R, Function::V) => p.c_table / k,
+            (Channel::R, Function::A) => p.m_table / k - p.c_s * p.c_table / (k * k),
+            (Channel::R, Function::J) => -p.c_s * p.m_table / (k * k),
+            (Channel::R, Function::SignV) => fr.coulomb_table / k,
+            (Channel::R, Function::Pos) => -simc.lead_error.slope,
+            (Channel::R, Function::LeadSin) => -simc.lead_error.amplitude,
+            _ => 0.0,
+        })
+        .collect()
+}
+
+fn diag_refs() -> Vec<SCurveOptions> {
+    let train = SCurveOptions::default();
+    vec![
+        train,
+        SCurveOptions { step_mm: 5.0, steps: 2, v_max: 150.0, a_max: 8000.0, jerk: 8e5, ..train },
+        SCurveOptions { step_mm: 20.0, steps: 1, v_max: 60.0, a_max: 2500.0, jerk: 2e5, ..train },
+        SCurveOptions { step_mm: 30.0, steps: 1, v_max: 300.0, ..train },
+    ]
+}
+
+fn diag_one(file: &str, r_extra: &[Function], quiet: bool, ws0: bool, train_i: usize) {
+    let mut sec = section();
+    sec.r.retain(|f| !r_extra.contains(f));
+    let mut a = axis_with(file, &sec);
+    if quiet {
+        let path = root().join("configs").join(file);
+        let mut simc = SimulationConfig::from_axis(&a.cfg, &path).unwrap();
+        simc.encoder.motor = 0.0;
+        simc.encoder.table = 0.0;
+        simc.noise.motor = 0.0;
+        simc.noise.table = 0.0;
+        a.sim = Simulator::new(&a.cfg, simc, &path).unwrap();
+    }
+    if ws0 {
+        a.model.weights.s.iter_mut().for_each(|s| *s = 0.0);
+    }
+    println!("==== {file} r-{r_extra:?} quiet {quiet} ws0 {ws0} trained on {train_i}");
+    let phys = phys_theta(&a, file);
+    let ts = a.cfg.ts();
+    let refs = diag_refs();
+    let r_train = refs[train_i].sample(ts).unwrap();
+    let (theta, t, _) = learn(&a, &r_train, 5, 1);
+    let tr = rms(&t.e_z());
+    println!("  training RMS e_z {:.4} um", tr * 1e3);
+    for ((pp, l), ph) in a.basis.params().iter().zip(&theta).zip(&phys) {
+        println!("   {:?}.{:8} learned {:+.5e} physical {:+.5e}", pp.0, pp.1.name(), l, ph);
+    }
+    for (i, o) in refs.iter().enumerate() {
+        let r = o.sample(ts).unwrap();
+        let el = rms(&play(&a, &a.basis.feedforward(&r, 0.0, &theta), 1000 + i as u64).e_z());
+        let ep = rms(&play(&a, &a.basis.feedforward(&r, 0.0, &phys), 1000 + i as u64).e_z());
+        println!("  ref {i}: learned {:.4} um ({:.2}x), physical {:.4} um", el * 1e3, el / tr, ep * 1e3);
+    }
+}
+
+#[test]
+#[ignore]
+fn diag_transfer() {
+    diag_one("axis_x.toml", &[], true, false, 0);
+    diag_one("axis_x.toml", &[], true, false, 3);
 }

@@ -636,7 +636,7 @@ pub fn iterate(
         .then(|| history.previous_trials[0].1.clone().shifted(-origin))
         .filter(|t| t.len() == trial.len());
     let local = trial.clone().shifted(-origin);
-    let (mut step, basis_report) = match &s.basis {
+    let (mut step, mut basis_report) = match &s.basis {
         Some(b) => {
             let (st, rep) = crate::law::basis::learn_step(
                 b,
@@ -654,6 +654,11 @@ pub fn iterate(
             None,
         ),
     };
+    // The basis's feedforward before the limits, to say in the sidecar
+    // whether they changed it (then it is not `f_0 + Psi theta`).
+    let unlimited = basis_report
+        .is_some()
+        .then(|| step.ff.clone().shifted(origin));
     // `constrain` replaces the law's step by the best one within the
     // limits, in the update's coordinates (`limits::constrained`).
     let constrained = if s.limits.on_limit == limits::OnLimit::Constrain && !s.limits.is_empty() {
@@ -694,6 +699,9 @@ pub fn iterate(
     };
     if limit_report.clipped {
         step.report.predicted = limits::predicted_errors(&s.model, &trial, &step.ff);
+    }
+    if let (Some(b), Some(before)) = (basis_report.as_mut(), &unlimited) {
+        b.note_limits(before, &step.ff);
     }
     let actuator = Some(ActuatorReport::new(&trial, &step.ff.u, s.bandwidth_hz));
     let overrides = overrides(s, &guard_report);
