@@ -90,12 +90,17 @@ impl Basis {
                 let (u, r) = match (ch, f) {
                     (Channel::U, Function::V) => (backward(r_d, ts), vec![0.0; n]),
                     (Channel::U, _) => {
-                        let base = der(f.order());
-                        let g = if f == Function::SignV {
-                            let e = self.section.sign_scale();
-                            base.iter().map(|v| (v / e).tanh()).collect()
-                        } else {
-                            base
+                        // The force's shape: a derivative of r_d, its smooth
+                        // sign, or the lead error's acceleration along r_d.
+                        let g = match f {
+                            Function::SignV => {
+                                let e = self.section.sign_scale();
+                                der(1).iter().map(|v| (v / e).tanh()).collect()
+                            }
+                            Function::LeadSin | Function::LeadCos => {
+                                derivative(&self.lead_wave(r_d, origin, f), 2, ts)
+                            }
+                            _ => der(f.order()),
                         };
                         (
                             cv_inverse(&self.cv, &ahead_half(&g, self.delay)),
@@ -103,19 +108,7 @@ impl Basis {
                         )
                     }
                     (Channel::R, Function::LeadSin | Function::LeadCos) => {
-                        let w =
-                            2.0 * std::f64::consts::PI / self.section.lead_period_mm.unwrap_or(1.0);
-                        let psi: Vec<f64> = r_d
-                            .iter()
-                            .map(|x| {
-                                let ph = w * (x + origin);
-                                if f == Function::LeadSin {
-                                    ph.sin()
-                                } else {
-                                    ph.cos()
-                                }
-                            })
-                            .collect();
+                        let psi = self.lead_wave(r_d, origin, f);
                         (backward(&psi, ts), psi)
                     }
                     (Channel::R, Function::SignV) => {
@@ -135,6 +128,14 @@ impl Basis {
             })
             .collect();
         Columns { params, cols }
+    }
+
+    /// `sin` or `cos` of `2 pi (r_d + origin) / lead_period_mm`: the phase
+    /// of the screw's periodic lead error along the reference.
+    fn lead_wave(&self, r_d: &[f64], origin: f64, f: Function) -> Vec<f64> {
+        let w = 2.0 * std::f64::consts::PI / self.section.lead_period_mm.unwrap_or(1.0);
+        let g = if f == Function::LeadSin { f64::sin } else { f64::cos };
+        r_d.iter().map(|x| g(w * (x + origin))).collect()
     }
 
     /// The feedforward `f_0 + Psi theta` for `r_d` (absolute coordinates:

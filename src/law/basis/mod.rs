@@ -32,6 +32,14 @@
 //! | r       | `j`      | `[D j_d; j_d]`                        | s^3            | `-c_s m_T / k_s^2`     |
 //! | r       | `s`      | `[D s_d; s_d]`                        | s^4            | ~0                     |
 //! | r       | `sign_v` | `[D tanh(v_d/v_eps); tanh(v_d/v_eps)]`| mm             | `F_cT / k_s`           |
+//! | r       | `lead_sin`, `lead_cos` | `[D psi; psi]`, `psi = sin, cos(w r_d)` | mm | `-A`, 0 (lead error `A sin(w y_m)`) |
+//! | u       | `lead_sin`, `lead_cos` | `[C_v^-1 psi''; 0]`     | cmd s^2        | `-m_M A`, 0            |
+//!
+//! The `r` lead columns move the motor along the lead error (`w = 2 pi /
+//! lead_period_mm`); their `u` part is the velocity only, the force that
+//! accelerates the motor along it, `m_M psi''`, is `u`'s own lead column:
+//! it grows with the square of the speed (`m_M A (w v)^2`, 5e-3 cmd at
+//! 300 mm/s on the shipped axis, 0.1 um of position error at 30 Hz).
 //!
 //! `r.j` and `r.sign_v` are small (on the shipped axis `-8e-10 s^3`, 0.4
 //! um at the README's jerk; `9e-4 mm`, 0.9 um while moving) but without
@@ -222,7 +230,7 @@ impl BasisSection {
                         format!("lists {:?} twice", f.name()),
                     ));
                 }
-                if c == "u" && matches!(f, Function::Pos | Function::LeadSin | Function::LeadCos) {
+                if c == "u" && *f == Function::Pos {
                     return Err(Error::config(
                         path,
                         key(c),
@@ -291,6 +299,14 @@ pub fn describe(channel: Channel, f: Function) -> (&'static str, &'static str) {
         (Channel::U, Function::J) => ("cmd s^3/mm", "jerk feedforward (damping of the deflection)"),
         (Channel::U, Function::S) => ("cmd s^4/mm", "snap feedforward m_M m_T / k_s"),
         (Channel::U, Function::SignV) => ("cmd", "Coulomb friction"),
+        (Channel::U, Function::LeadSin) => (
+            "cmd s^2",
+            "force moving the motor through the lead error, sine part (-m_M x its amplitude)",
+        ),
+        (Channel::U, Function::LeadCos) => (
+            "cmd s^2",
+            "force moving the motor through the lead error, cosine part",
+        ),
         (Channel::R, Function::V) => ("s", "deflection per velocity c_T / k_s"),
         (Channel::R, Function::A) => ("s^2", "deflection per acceleration m_T / k_s"),
         (Channel::R, Function::J) => ("s^3", "deflection per jerk"),

@@ -3,7 +3,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::{physical_check, Basis, BasisReport, Method};
+use super::{physical_check, Basis, BasisReport, Columns, Method};
 use crate::error::{Error, Result};
 use crate::io::{Feedforward, Trial};
 use crate::law::model::LearningModel;
@@ -151,6 +151,84 @@ pub(crate) fn rms_channels(learned: &[Vec<f64>]) -> (f64, Option<f64>) {
     )
 }
 
+/// The coefficients `c` of the `W_r`-weighted projection of `x` (per
+/// channel) on the columns: `min_c sum_ch wr_ch ||x_ch - (Psi c)_ch||^2`.
+fn project(c: &Columns, x: &[Vec<f64>], wr: &[f64]) -> Result<Vec<f64>> {
+    let p = c.cols.len();
+    let a = DMatrix::from_fn(p, p, |i, k| {
+        (0..x.len())
+            .map(|ch| wr[ch] * dot(&c.cols[i][ch], &c.cols[k][ch]))
+            .sum()
+    });
+    let b = DVector::from_fn(p, |i, _| {
+        (0..x.len())
+            .map(|ch| wr[ch] * dot(&c.cols[i][ch], &x[ch]))
+            .sum()
+    });
+    Ok(solve_scaled(&a, &b)?.iter().copied().collect())
+}
+
+/// `x - Psi c`, per channel.
+fn minus(x: &[Vec<f64>], psi: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    x.iter()
+        .zip(psi)
+        .map(|(a, b)| a.iter().zip(b).map(|(x, y)| x - y).collect())
+        .collect()
+}
+
+/// "Basis plus residual": the time-domain update (eq. 5, `solver`) on what
+/// the basis step leaves. The residual is kept orthogonal to the columns
+/// (`W_r` metric), so the played feedforward splits back exactly into
+/// `f_0 + Psi theta_j + rho_j`; the basis moves at once to `theta_{j+1}`
+/// (`up`), the residual learns from the error predicted after that move,
+/// `e_j - H Psi (theta_{j+1} - theta_j)`, starting from `rho_j` (so its
+/// `W_r` term slows the residual only, not the basis). What the new residual
+/// holds in the columns' span goes to `theta` (`up` is updated). Returns the
+/// residual per channel, the predicted error and the cost.
+#[allow(clippy::type_complexity)]
+fn residual_step(
+    basis: &Basis,
+    model: &LearningModel,
+    solver: &crate::law::Solver,
+    trial: &Trial,
+    origin: f64,
+    played: &[&[f64]],
+    up: &mut ParamUpdate,
+) -> Result<(Vec<Vec<f64>>, Vec<Vec<f64>>, f64)> {
+    let cols = basis.columns(&trial.r_d, origin);
+    let wr = &model.weights.r;
+    // d = f_j - f_0 = Psi theta_j + rho_j.
+    let d: Vec<Vec<f64>> = played
+        .iter()
+        .enumerate()
+        .map(|(i, f)| match i {
+            1 => f.iter().zip(&trial.r_d).map(|(a, b)| a - b).collect(),
+            _ => f.to_vec(),
+        })
+        .collect();
+    let theta_j = project(&cols, &d, wr)?;
+    let rho_j = minus(&d, &cols.combine(&theta_j));
+    // The error after the basis step with rho_j kept: up.e_pred is f_0 +
+    // Psi theta_{j+1}'s, and rho_j adds -H rho_j.
+    let rref: Vec<&[f64]> = rho_j.iter().map(|v| v.as_slice()).collect();
+    let h_rho = model.h.forced_response(&rref);
+    let e_b = minus(&up.e_pred, &h_rho);
+    let eref: Vec<&[f64]> = e_b.iter().map(|v| v.as_slice()).collect();
+    let sol = solver.solve(&rref, &eref)?;
+    // Its share in the columns' span belongs to theta.
+    let c = project(&cols, &sol.f_next, wr)?;
+    let moved = cols.combine(&c);
+    let rho_next = minus(&sol.f_next, &moved);
+    let mref: Vec<&[f64]> = moved.iter().map(|v| v.as_slice()).collect();
+    let h_moved = model.h.forced_response(&mref);
+    up.e_pred = minus(&up.e_pred, &h_moved);
+    for (t, ci) in up.theta.iter_mut().zip(&c) {
+        *t += ci;
+    }
+    up.learned = cols.combine(&up.theta);
+    Ok((rho_next, sol.e_pred, sol.cost))
+}
+
 /// A learning step in the basis: the parameter update, and with
 /// `residual = true` the time-domain update (`solver`, eq. 5 on the
 /// remaining signal) on top; the step's report as the plain step's, and the
@@ -172,32 +250,31 @@ pub fn learn_step(
         Method::Milc => (vec![&trial.u, &trial.r], vec![&e_c, &e_z]),
         Method::Dilc => (vec![&trial.u], vec![&e_z]),
     };
-    let up = update(basis, model, &trial.r_d, origin, &played, &e)?;
-    // f_0 + Psi theta, per channel.
+    let mut up = update(basis, model, &trial.r_d, origin, &played, &e)?;
+    let mut e_pred = up.e_pred.clone();
+    let mut cost = up.cost;
+    let mut residual = None;
+    if basis.section.residual {
+        let (res, ep, c) = residual_step(basis, model, solver, trial, origin, &played, &mut up)?;
+        residual = Some(res);
+        e_pred = ep;
+        cost = c;
+    }
+    // f_0 + Psi theta (+ the residual), per channel.
     let mut next: Vec<Vec<f64>> = up.learned.clone();
     if let Some(r) = next.get_mut(1) {
         r.iter_mut().zip(&trial.r_d).for_each(|(a, b)| *a += b);
     }
-    let mut e_pred = up.e_pred.clone();
-    let mut cost = up.cost;
-    let mut residual_rms = (None, None);
-    if basis.section.residual {
-        // rho_j: what the played feedforward holds beyond f_0 + Psi theta.
-        let rho: Vec<Vec<f64>> = played
-            .iter()
-            .zip(&next)
-            .map(|(p, n)| p.iter().zip(n).map(|(a, b)| a - b).collect())
-            .collect();
-        let rref: Vec<&[f64]> = rho.iter().map(|v| v.as_slice()).collect();
-        let sol = solver.solve(&rref, &e)?;
-        let (u, r) = rms_channels(&sol.f_next);
-        residual_rms = (Some(u), r);
-        for (n, f) in next.iter_mut().zip(&sol.f_next) {
-            n.iter_mut().zip(f).for_each(|(a, b)| *a += b);
+    let residual_rms = match &residual {
+        Some(res) => {
+            for (n, f) in next.iter_mut().zip(res) {
+                n.iter_mut().zip(f).for_each(|(a, b)| *a += b);
+            }
+            let (u, r) = rms_channels(res);
+            (Some(u), r)
         }
-        e_pred = sol.e_pred;
-        cost = sol.cost;
-    }
+        None => (None, None),
+    };
     let mut it = next.into_iter();
     let u = it.next().unwrap_or_default();
     let r = it.next().unwrap_or_else(|| trial.r_d.clone());
