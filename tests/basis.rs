@@ -287,7 +287,8 @@ fn learned_on_one_reference_carries_to_three_others() {
 /// leave 0.0558 um, the learned 0.0555 um): learned `r.v` 1.156e-5 s
 /// against 1.072e-5 s, `r.sign_v` 8.36e-4 mm against 8.93e-4 mm, the same
 /// with no noise (so not noise), with `ws = 0` (not the size weight) and
-/// after 10 trials (not convergence). Train on a reference with two speeds.
+/// after 10 trials (not convergence). A training reference with more than
+/// one cruise speed should pin the split (not tested here).
 #[test]
 #[ignore = "issue 25 must-show 2 is met on the flexible axis, not at 3x the speed on the shipped one (2.07x); see the doc comment"]
 fn learned_on_one_reference_is_within_1_5x_on_all_three_others() {
