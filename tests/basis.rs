@@ -25,8 +25,8 @@ struct Axis {
 fn section() -> BasisSection {
     use Function::*;
     BasisSection {
-        u: vec![V, Visc, A, J, S, SignV],
-        r: vec![V, A, Pos, LeadSin, LeadCos],
+        u: vec![V, Visc, A, J, S, SignV, LeadSin, LeadCos],
+        r: vec![V, A, J, SignV, Pos, LeadSin, LeadCos],
         sign_scale_mm_s: None,
         residual: false,
         // The simulated axes' lead error repeats every 10 mm (`[simulation.lead_error] period`).
@@ -35,6 +35,10 @@ fn section() -> BasisSection {
 }
 
 fn axis(file: &str) -> Axis {
+    axis_with(file, &section())
+}
+
+fn axis_with(file: &str, section: &BasisSection) -> Axis {
     let path = root().join("configs").join(file);
     let cfg = AxisConfig::load(&path).unwrap();
     let sim = Simulator::new(
@@ -44,7 +48,7 @@ fn axis(file: &str) -> Axis {
     )
     .unwrap();
     let (blocks, model) = cfg.learning_model(&path, Method::Milc).unwrap();
-    let basis = Basis::new(&section(), Method::Milc, &blocks.cv, cfg.ts(), 0, &path).unwrap();
+    let basis = Basis::new(section, Method::Milc, &blocks.cv, cfg.ts(), 0, &path).unwrap();
     Axis {
         cfg,
         sim,
@@ -68,18 +72,39 @@ fn play(a: &Axis, ff: &Feedforward, seed: u64) -> Trial {
     }
 }
 
-/// `trials` parameter updates from no feedforward on `r_d` (at rest at 0).
-fn learn(a: &Axis, r_d: &[f64], trials: u32, seed: u64) -> (Vec<f64>, Trial, basis::BasisReport) {
-    let ts = a.cfg.ts();
-    let solver = Solver::new(SolverKind::Riccati, &a.model.h, &a.model.weights, r_d.len()).unwrap();
-    let mut ff = Feedforward {
-        ts,
+/// `trials` parameter updates from no feedforward on `r_d` (at rest at 0):
+/// the last update's feedforward, the last trial played and its report.
+fn learn_ff(
+    a: &Axis,
+    r_d: &[f64],
+    trials: u32,
+    seed: u64,
+) -> (Feedforward, Trial, basis::BasisReport) {
+    let ff = Feedforward {
+        ts: a.cfg.ts(),
         r_d: r_d.to_vec(),
         r: r_d.to_vec(),
         u: vec![0.0; r_d.len()],
     };
+    learn_from(a, ff, 0..trials, seed)
+}
+
+/// Parameter updates from `ff`, trials `js` (their noise seeds).
+fn learn_from(
+    a: &Axis,
+    mut ff: Feedforward,
+    js: std::ops::Range<u32>,
+    seed: u64,
+) -> (Feedforward, Trial, basis::BasisReport) {
+    let solver = Solver::new(
+        SolverKind::Riccati,
+        &a.model.h,
+        &a.model.weights,
+        ff.r_d.len(),
+    )
+    .unwrap();
     let mut out = None;
-    for j in 0..trials {
+    for j in js {
         let t = play(a, &ff, milc::sim::trial_seed(seed, Some(j)));
         let (step, rep) = basis::learn_step(
             &a.basis,
@@ -95,6 +120,12 @@ fn learn(a: &Axis, r_d: &[f64], trials: u32, seed: u64) -> (Vec<f64>, Trial, bas
         out = Some((t, rep));
     }
     let (t, rep) = out.unwrap();
+    (ff, t, rep)
+}
+
+/// [`learn_ff`]'s parameter values, last trial and report.
+fn learn(a: &Axis, r_d: &[f64], trials: u32, seed: u64) -> (Vec<f64>, Trial, basis::BasisReport) {
+    let (_, t, rep) = learn_ff(a, r_d, trials, seed);
     let theta = rep.theta.iter().map(|p| p.value).collect();
     (theta, t, rep)
 }
@@ -168,6 +199,14 @@ fn learned_mass_and_deflection_match_the_plant_over_ten_seeds() {
             10.0 * ls_err
         );
         assert!(iv_err < ls_err, "{file}: IV {iv_err} not below LS {ls_err}");
+        // With the table's friction and the lead error in the regression
+        // (they were missing: -1.2 % before) the IV has no bias left above
+        // its noise: 0.5 % is the mean |error| the seeds' spread allows.
+        assert!(
+            iv_err / 10.0 <= 0.005,
+            "{file}: IV deflection off by {:.3} % on average",
+            10.0 * iv_err
+        );
     }
 }
 
@@ -229,28 +268,39 @@ fn transfer(file: &str) -> Vec<(f64, f64, f64)> {
 /// Must-show 2, the part that holds: learned on one reference and played
 /// with no trial on three others, RMS e_z at least 5x below no learned
 /// feedforward (`u = 0`, `r = r_d`) on each, and within 1.5x the training
-/// reference's on the 5 mm one, on the shipped axis and on the flexible one
-/// (a fixture mode at 300 Hz and a delay the model does not know). The
-/// whole must-show (1.5x on all three) is the ignored test below.
+/// reference's on the 5 mm one (faster, harder accelerations) and on the
+/// slow 20 mm one, on the shipped axis and on the flexible one (a fixture
+/// mode at 300 Hz and a delay the model does not know). Measured: 1.32x,
+/// 0.98x (shipped), 1.41x, 0.90x (flexible). The whole must-show (1.5x on
+/// all three) is the ignored test below.
 #[test]
 fn learned_on_one_reference_carries_to_three_others() {
     for file in ["axis_x.toml", "axis_x_flexible.toml"] {
         let v = transfer(file);
-        for (i, (_, e, e0)) in v.iter().enumerate() {
+        for (i, (tr, e, e0)) in v.iter().enumerate() {
             assert!(*e0 >= 5.0 * e, "{file} reference {i}: {e0} < 5 x {e}");
+            if i < 2 {
+                assert!(*e <= 1.5 * tr, "{file} reference {i}: {e} > 1.5 x {tr}");
+            }
         }
-        let (tr, e, _) = v[0];
-        assert!(e <= 1.5 * tr, "{file} reference 0: {e} > 1.5 x {tr}");
     }
 }
 
 /// Must-show 2 whole: within 1.5x the training reference's RMS e_z on all
-/// three. Not met yet (measured: 1.54x on the slow 20 mm step, 5.1x at 3x
-/// the speed, where a velocity-proportional error remains that one
-/// cruise speed cannot tell apart: viscous from Coulomb friction, the
-/// deflection per velocity).
+/// three. Met on the flexible axis (1.16x at 3x the speed); not on the
+/// shipped one at 3x the speed (2.07x). There the plant's own parameters
+/// (computed from the simulator's truth) do carry, 0.062 um = 1.17x, and
+/// the learned ones do not: an estimation limit, not the basis. One cruise
+/// speed sees the split between `r.v` (deflection per velocity) and
+/// `r.sign_v` (the friction's deflection) only in the short acceleration
+/// phases, where the training error is flat along it (the plant's values
+/// leave 0.0558 um, the learned 0.0555 um): learned `r.v` 1.156e-5 s
+/// against 1.072e-5 s, `r.sign_v` 8.36e-4 mm against 8.93e-4 mm, the same
+/// with no noise (so not noise), with `ws = 0` (not the size weight) and
+/// after 10 trials (not convergence). A training reference with more than
+/// one cruise speed should pin the split (not tested here).
 #[test]
-#[ignore = "issue 25 must-show 2 is not met at 3x the training speed (5.1x); see the report"]
+#[ignore = "issue 25 must-show 2 is met on the flexible axis, not at 3x the speed on the shipped one (2.07x); see the doc comment"]
 fn learned_on_one_reference_is_within_1_5x_on_all_three_others() {
     for file in ["axis_x.toml", "axis_x_flexible.toml"] {
         for (i, (tr, e, _)) in transfer(file).into_iter().enumerate() {
@@ -312,7 +362,8 @@ fn derivatives_are_exact_on_polynomials_and_force_columns_invert_the_pi() {
 fn sample_params() -> Vec<Parameter> {
     let a = axis("axis_x.toml");
     let theta = [
-        1.0003, 4.1e-4, 2.4712e-4, -2.3e-8, 5.8e-10, 4.1e-2, 2.1e-5, 6.43e-6, 2e-5, -1.5e-3, 1e-5,
+        1.0003, 4.1e-4, 2.4712e-4, -2.3e-8, 5.8e-10, 4.1e-2, -1.5e-7, 2e-9, 1.1e-5, 6.43e-6,
+        -8.0e-10, 8.9e-4, 2e-5, -1.5e-3, 1e-5,
     ];
     a.basis.named(&theta)
 }
@@ -345,7 +396,7 @@ fn export_round_trips_through_each_controller_formula() {
             params.len(),
             "{family:?}"
         );
-        assert!(back.len() >= if family == Family::Generic { 11 } else { 2 });
+        assert!(back.len() >= if family == Family::Generic { 15 } else { 2 });
         for (ch, f, v) in back {
             let p = params
                 .iter()
@@ -382,7 +433,7 @@ fn learn_init_params_and_export_params_on_the_command_line() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let mut text = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap();
-    text += "\n[learning.basis]\nu = [\"v\", \"visc\", \"a\", \"j\", \"s\", \"sign_v\"]\nr = [\"v\", \"a\", \"pos\", \"lead_sin\", \"lead_cos\"]\nlead_period_mm = 10.0\n";
+    text += "\n[learning.basis]\nu = [\"v\", \"visc\", \"a\", \"j\", \"s\", \"sign_v\"]\nr = [\"v\", \"a\", \"j\", \"sign_v\", \"pos\", \"lead_sin\", \"lead_cos\"]\nlead_period_mm = 10.0\n";
     std::fs::write(d.join("ax.toml"), &text).unwrap();
     let run = |args: &[&str]| milc_cmd().current_dir(d).args(args).assert();
     run(&["trajectory", "--config", "ax.toml", "--out", "ref.csv"]).code(0);
@@ -430,7 +481,11 @@ fn learn_init_params_and_export_params_on_the_command_line() {
     let side: serde_json::Value =
         serde_json::from_slice(&std::fs::read(d.join("run/ff_02.json")).unwrap()).unwrap();
     let theta = side["basis"]["theta"].as_array().unwrap();
-    assert_eq!(theta.len(), 11);
+    assert_eq!(theta.len(), 13);
+    assert!(
+        side["basis"].get("limited").is_none(),
+        "no limit binds here"
+    );
     assert_eq!(theta[2]["unit"], "cmd s^2/mm");
     run(&[
         "init",
@@ -469,7 +524,7 @@ fn learn_init_params_and_export_params_on_the_command_line() {
     assert!(String::from_utf8_lossy(&e.get_output().stderr).contains("run/ff_00.json"));
     std::fs::write(
         d.join("bad.toml"),
-        text.replace("r = [\"v\", \"a\",", "r = [\"sign_v\","),
+        text.replace("r = [\"v\", \"a\",", "r = [\"visc\","),
     )
     .unwrap();
     let e = run(&[
@@ -486,4 +541,152 @@ fn learn_init_params_and_export_params_on_the_command_line() {
     assert!(err.contains("learning.basis.r"), "{err}");
     assert!(!d.join("run3").exists());
     let _ = Path::new("");
+}
+
+/// The same axis with no encoder quantisation and no measurement noise
+/// (mismatch, friction and lead error kept): the error left is what
+/// repeats, all of it learnable.
+fn make_quiet(a: &mut Axis, file: &str) {
+    let path = root().join("configs").join(file);
+    let mut simc = SimulationConfig::from_axis(&a.cfg, &path).unwrap();
+    simc.encoder.motor = 0.0;
+    simc.encoder.table = 0.0;
+    simc.noise.motor = 0.0;
+    simc.noise.table = 0.0;
+    a.sim = Simulator::new(&a.cfg, simc, &path).unwrap();
+}
+
+/// Issue 25 item "basis plus residual": the basis learns first (4
+/// trials), then `residual = true` adds the time-domain update on top for 4
+/// more; against 8 trials of the basis alone on the same noise. On the axis
+/// without encoder noise or quantisation the error left is repeating and
+/// the residual must take 10 % or more of it off; with them the residual
+/// also learns the noise (a time-domain update's floor, the plain MILC's),
+/// which is only printed. And the split the sidecar reports adds up to the
+/// written feedforward: `ff - (f_0 + Psi theta)` (theta as reported, its
+/// columns rebuilt here) is the residual, whose RMS is the reported one, and
+/// `Psi theta`'s RMS is the reported basis part. Both to 1e-9 relative:
+/// the same sums in another order, rounding only.
+#[test]
+fn residual_on_top_of_the_basis_lowers_the_error_and_the_split_adds_up() {
+    let mut sec = section();
+    sec.residual = true;
+    let r_d = SCurveOptions::default()
+        .sample(axis("axis_x.toml").cfg.ts())
+        .unwrap();
+    let mut last = None;
+    for quiet in [false, true] {
+        let mut plain = axis("axis_x.toml");
+        let mut with = axis_with("axis_x.toml", &sec);
+        if quiet {
+            make_quiet(&mut plain, "axis_x.toml");
+            make_quiet(&mut with, "axis_x.toml");
+        }
+        let (ff4, _, _) = learn_ff(&plain, &r_d, 4, 7);
+        let (ff_b, _, _) = learn_from(&plain, ff4.clone(), 4..8, 7);
+        let (ff_r, _, rep) = learn_from(&with, ff4, 4..8, 7);
+        let e_b = rms(&play(&plain, &ff_b, 99).e_z());
+        let e_r = rms(&play(&with, &ff_r, 99).e_z());
+        println!(
+            "quiet {quiet}: RMS e_z after 8 trials: basis alone {:.4} um, the last 4 with the residual {:.4} um",
+            e_b * 1e3,
+            e_r * 1e3
+        );
+        if quiet {
+            assert!(
+                e_r < 0.9 * e_b,
+                "the residual did not lower e_z: {e_r} vs {e_b}"
+            );
+        }
+        last = Some((with, ff_r, rep));
+    }
+    let (with, ff_r, rep) = last.unwrap();
+    let theta: Vec<f64> = rep.theta.iter().map(|p| p.value).collect();
+    let part = with.basis.feedforward(&r_d, 0.0, &theta);
+    let du: Vec<f64> = ff_r.u.iter().zip(&part.u).map(|(a, b)| a - b).collect();
+    let dr: Vec<f64> = ff_r.r.iter().zip(&part.r).map(|(a, b)| a - b).collect();
+    let pr: Vec<f64> = part.r.iter().zip(&r_d).map(|(a, b)| a - b).collect();
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1e-12);
+    let res_u = rep.rms_residual_u_mm_s.unwrap();
+    let res_r = rep.rms_residual_r_um.unwrap();
+    assert!(
+        res_u > 0.0 && res_r > 0.0,
+        "no residual part: {res_u} {res_r}"
+    );
+    assert!(close(rms(&du), res_u), "{} vs {res_u}", rms(&du));
+    assert!(
+        close(rms(&dr) * 1e3, res_r),
+        "{} vs {res_r}",
+        rms(&dr) * 1e3
+    );
+    assert!(
+        close(rms(&part.u), rep.rms_basis_u_mm_s),
+        "{} vs {}",
+        rms(&part.u),
+        rep.rms_basis_u_mm_s
+    );
+    let br = rep.rms_basis_r_um.unwrap();
+    assert!(close(rms(&pr) * 1e3, br), "{} vs {br}", rms(&pr) * 1e3);
+}
+
+/// Issue 25 item: with `on_limit = "clip"` the written feedforward is not
+/// `f_0 + Psi theta`, and the sidecar says so (`basis.limited`, with how far
+/// and where); without a binding limit it says nothing. The limit, 90 mm/s
+/// on `u`, is below what the learned velocity feedforward needs on the
+/// README's 100 mm/s reference (`u.v` ~ 1), so it binds for sure.
+#[test]
+fn a_clipped_basis_feedforward_is_flagged_in_the_sidecar() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mut text = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap();
+    text += "\n[learning.basis]\nu = [\"v\", \"visc\", \"a\", \"j\", \"s\", \"sign_v\"]\nr = [\"v\", \"a\"]\n";
+    let clipped = text.clone() + "\n[limits]\nmax_u_mm_s = 90.0\non_limit = \"clip\"\n";
+    for (name, cfg, flagged) in [("free", &text, false), ("clip", &clipped, true)] {
+        std::fs::write(d.join(format!("{name}.toml")), cfg).unwrap();
+        let run = |args: &[&str]| milc_cmd().current_dir(d).args(args).assert();
+        let reference = format!("{name}_ref.csv");
+        run(&[
+            "trajectory",
+            "--config",
+            &format!("{name}.toml"),
+            "--out",
+            &reference,
+        ])
+        .code(0);
+        run(&[
+            "init",
+            "--config",
+            &format!("{name}.toml"),
+            "--reference",
+            &reference,
+            "--out",
+            name,
+        ])
+        .code(0);
+        run(&[
+            "simulate",
+            "--ff",
+            &format!("{name}/ff_00.csv"),
+            "--out",
+            &format!("{name}/trial_00.csv"),
+        ])
+        .code(0);
+        let out = run(&["learn", &format!("{name}/trial_00.csv")]).code(0);
+        let side: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(d.join(format!("{name}/ff_01.json"))).unwrap())
+                .unwrap();
+        let lim = &side["basis"]["limited"];
+        assert_eq!(!lim.is_null(), flagged, "{name}: {lim}");
+        if flagged {
+            let ff = Feedforward::read(&d.join("clip/ff_01.csv"), Some(1.0 / 4000.0)).unwrap();
+            let top = ff.u.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(top <= 90.0 + 1e-9, "clip did not hold: {top}");
+            assert!(lim["samples_changed"].as_u64().unwrap() > 0, "{lim}");
+            // The written u is at most 90 where the update asked for more than that.
+            assert!(lim["max_change_u_mm_s"].as_f64().unwrap() > 0.0, "{lim}");
+            let said = String::from_utf8_lossy(&out.get_output().stdout).into_owned()
+                + &String::from_utf8_lossy(&out.get_output().stderr);
+            assert!(said.contains("not f_0 + Psi theta"), "{said}");
+        }
+    }
 }

@@ -54,6 +54,10 @@ pub fn iterate(
     let learned = update(s, history, &combined.trial, compared.same_task)?;
     // 6. The limits.
     let (mut step, limits) = limit(s, learned.step, learned.constrained, &combined.trial)?;
+    let mut basis = learned.basis;
+    if let (Some(b), Some(before)) = (basis.as_mut(), &learned.unlimited) {
+        b.note_limits(before, &step.ff);
+    }
     step.report.iteration = iteration;
     step.report.trials = names;
     let actuator = Some(ActuatorReport::new(
@@ -79,7 +83,7 @@ pub fn iterate(
         settings_changed: s.changes.clone(),
         settings_compared_with: s.compared_with.clone(),
         overrides,
-        basis: learned.basis,
+        basis,
     })
 }
 
@@ -446,6 +450,8 @@ fn verdict(
 struct Learned {
     step: Step,
     basis: Option<BasisReport>,
+    /// With a basis: the feedforward before the limits.
+    unlimited: Option<crate::io::Feedforward>,
     constrained: Option<ConstrainReport>,
     /// `r_d(0)`, mm.
     origin: f64,
@@ -483,6 +489,9 @@ fn update(s: &Settings, history: &History, trial: &Trial, same_task: bool) -> Re
             (st, None)
         }
     };
+    // The basis's feedforward before the limits, to say in the sidecar
+    // whether they changed it (then it is not `f_0 + Psi theta`).
+    let unlimited = basis.is_some().then(|| step.ff.clone().shifted(origin));
     let constrained = if s.limits.on_limit == limits::OnLimit::Constrain && !s.limits.is_empty() {
         let rep = crate::limits::constrained::apply(
             &s.model,
@@ -506,6 +515,7 @@ fn update(s: &Settings, history: &History, trial: &Trial, same_task: bool) -> Re
     Ok(Learned {
         step,
         basis,
+        unlimited,
         constrained,
         origin,
     })

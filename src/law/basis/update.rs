@@ -1,0 +1,333 @@
+//! The norm-optimal update in parameter space (module doc of `law::basis`,
+//! eq. 5 with `f = f_0 + Psi theta`), and a learning step with it.
+
+use nalgebra::{DMatrix, DVector};
+
+use super::{physical_check, Basis, BasisReport, Columns, Method};
+use crate::error::{Error, Result};
+use crate::io::{Feedforward, Trial};
+use crate::law::model::LearningModel;
+use crate::metrics::{rms, ErrorFigures};
+
+pub(super) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Solve the small symmetric system `A x = b` after scaling to unit
+/// diagonal (the columns differ by many decades), by SVD with a relative
+/// threshold so that a column the data cannot tell apart from the others
+/// gets the least-norm value instead of noise.
+fn solve_scaled(a: &DMatrix<f64>, b: &DVector<f64>) -> Result<DVector<f64>> {
+    let n = a.nrows();
+    let s: Vec<f64> = (0..n)
+        .map(|i| {
+            let d = a[(i, i)];
+            if d > 0.0 {
+                1.0 / d.sqrt()
+            } else {
+                1.0
+            }
+        })
+        .collect();
+    let sa = DMatrix::from_fn(n, n, |i, j| a[(i, j)] * s[i] * s[j]);
+    let sb = DVector::from_fn(n, |i, _| b[i] * s[i]);
+    let y = sa
+        .svd(true, true)
+        .solve(&sb, 1e-12)
+        .map_err(|e| Error::Numeric(format!("the parameter update's system: {e}")))?;
+    let x = DVector::from_fn(n, |i, _| y[i] * s[i]);
+    if x.iter().any(|v| !v.is_finite()) {
+        return Err(Error::Numeric("the parameter update is not finite".into()));
+    }
+    Ok(x)
+}
+
+/// The outcome of a parameter update.
+#[derive(Debug, Clone)]
+pub struct ParamUpdate {
+    pub theta: Vec<f64>,
+    /// `Psi theta` per channel (the learned part, `f_0` excluded).
+    pub learned: Vec<Vec<f64>>,
+    /// The predicted next error per output channel, `e_j + H d - G theta`.
+    pub e_pred: Vec<Vec<f64>>,
+    pub cost: f64,
+}
+
+/// The parameter update of the module doc for one trial (in the update's
+/// coordinates, the axis at rest at the origin): `played` per input channel,
+/// `e` per output channel.
+pub fn update(
+    basis: &Basis,
+    model: &LearningModel,
+    r_d: &[f64],
+    origin: f64,
+    played: &[&[f64]],
+    e: &[&[f64]],
+) -> Result<ParamUpdate> {
+    let c = basis.columns(r_d, origin);
+    let w = &model.weights;
+    let h = &model.h;
+    // d = f_j - f_0.
+    let d: Vec<Vec<f64>> = played
+        .iter()
+        .enumerate()
+        .map(|(i, f)| match (basis.method, i) {
+            (Method::Milc, 1) => f.iter().zip(r_d).map(|(a, b)| a - b).collect(),
+            _ => f.to_vec(),
+        })
+        .collect();
+    let dref: Vec<&[f64]> = d.iter().map(|v| v.as_slice()).collect();
+    let hd = h.forced_response(&dref);
+    // The error f_0 would have left: e_j + H d.
+    let e0: Vec<Vec<f64>> = e
+        .iter()
+        .zip(&hd)
+        .map(|(a, b)| a.iter().zip(b).map(|(x, y)| x + y).collect())
+        .collect();
+    let g: Vec<Vec<Vec<f64>>> = c
+        .cols
+        .iter()
+        .map(|col| {
+            let r: Vec<&[f64]> = col.iter().map(|v| v.as_slice()).collect();
+            h.forced_response(&r)
+        })
+        .collect();
+    let p = g.len();
+    let mut a = DMatrix::<f64>::zeros(p, p);
+    let mut b = DVector::<f64>::zeros(p);
+    for i in 0..p {
+        for k in 0..=i {
+            let mut v = 0.0;
+            for (o, q) in w.q.iter().enumerate() {
+                v += q * dot(&g[i][o], &g[k][o]);
+            }
+            for (ch, (r, s)) in w.r.iter().zip(&w.s).enumerate() {
+                v += (r + s) * dot(&c.cols[i][ch], &c.cols[k][ch]);
+            }
+            a[(i, k)] = v;
+            a[(k, i)] = v;
+        }
+        let mut v = 0.0;
+        for (o, q) in w.q.iter().enumerate() {
+            v += q * dot(&g[i][o], &e0[o]);
+        }
+        for (ch, r) in w.r.iter().enumerate() {
+            v += r * dot(&c.cols[i][ch], &d[ch]);
+        }
+        b[i] = v;
+    }
+    let theta: Vec<f64> = solve_scaled(&a, &b)?.iter().copied().collect();
+    let learned = c.combine(&theta);
+    let mut e_pred = e0;
+    for (gi, t) in g.iter().zip(&theta) {
+        for (ep, go) in e_pred.iter_mut().zip(gi) {
+            for (x, y) in ep.iter_mut().zip(go) {
+                *x -= t * y;
+            }
+        }
+    }
+    let mut cost = 0.0;
+    for (q, ep) in w.q.iter().zip(&e_pred) {
+        cost += q * dot(ep, ep);
+    }
+    for (ch, (r, s)) in w.r.iter().zip(&w.s).enumerate() {
+        let l = &learned[ch];
+        let dd: Vec<f64> = l.iter().zip(&d[ch]).map(|(x, y)| x - y).collect();
+        cost += r * dot(&dd, &dd) + s * dot(l, l);
+    }
+    Ok(ParamUpdate {
+        theta,
+        learned,
+        e_pred,
+        cost,
+    })
+}
+
+/// RMS in the report's units: mm/s for `u`, um for `r`.
+pub(crate) fn rms_channels(learned: &[Vec<f64>]) -> (f64, Option<f64>) {
+    (
+        learned.first().map_or(0.0, |u| rms(u)),
+        learned.get(1).map(|r| rms(r) * crate::metrics::UM_PER_MM),
+    )
+}
+
+/// The coefficients `c` of the `W_r`-weighted projection of `x` (per
+/// channel) on the columns: `min_c sum_ch wr_ch ||x_ch - (Psi c)_ch||^2`.
+fn project(c: &Columns, x: &[Vec<f64>], wr: &[f64]) -> Result<Vec<f64>> {
+    let p = c.cols.len();
+    let a = DMatrix::from_fn(p, p, |i, k| {
+        (0..x.len())
+            .map(|ch| wr[ch] * dot(&c.cols[i][ch], &c.cols[k][ch]))
+            .sum()
+    });
+    let b = DVector::from_fn(p, |i, _| {
+        (0..x.len())
+            .map(|ch| wr[ch] * dot(&c.cols[i][ch], &x[ch]))
+            .sum()
+    });
+    Ok(solve_scaled(&a, &b)?.iter().copied().collect())
+}
+
+/// `x - Psi c`, per channel.
+fn minus(x: &[Vec<f64>], psi: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    x.iter()
+        .zip(psi)
+        .map(|(a, b)| a.iter().zip(b).map(|(x, y)| x - y).collect())
+        .collect()
+}
+
+/// "Basis plus residual": the time-domain update (eq. 5, `solver`) on what
+/// the basis step leaves. The residual is kept orthogonal to the columns
+/// (`W_r` metric), so the played feedforward splits back exactly into
+/// `f_0 + Psi theta_j + rho_j`; the basis moves at once to `theta_{j+1}`
+/// (`up`), the residual learns from the error predicted after that move,
+/// `e_j - H Psi (theta_{j+1} - theta_j)`, starting from `rho_j` (so its
+/// `W_r` term slows the residual only, not the basis). What the new residual
+/// holds in the columns' span goes to `theta` (`up` is updated). Returns the
+/// residual per channel, the predicted error and the cost.
+#[allow(clippy::type_complexity)]
+fn residual_step(
+    basis: &Basis,
+    model: &LearningModel,
+    solver: &crate::law::Solver,
+    trial: &Trial,
+    origin: f64,
+    played: &[&[f64]],
+    up: &mut ParamUpdate,
+) -> Result<(Vec<Vec<f64>>, Vec<Vec<f64>>, f64)> {
+    let cols = basis.columns(&trial.r_d, origin);
+    let wr = &model.weights.r;
+    // d = f_j - f_0 = Psi theta_j + rho_j.
+    let d: Vec<Vec<f64>> = played
+        .iter()
+        .enumerate()
+        .map(|(i, f)| match i {
+            1 => f.iter().zip(&trial.r_d).map(|(a, b)| a - b).collect(),
+            _ => f.to_vec(),
+        })
+        .collect();
+    let theta_j = project(&cols, &d, wr)?;
+    let rho_j = minus(&d, &cols.combine(&theta_j));
+    // The error after the basis step with rho_j kept: up.e_pred is f_0 +
+    // Psi theta_{j+1}'s, and rho_j adds -H rho_j.
+    let rref: Vec<&[f64]> = rho_j.iter().map(|v| v.as_slice()).collect();
+    let h_rho = model.h.forced_response(&rref);
+    let e_b = minus(&up.e_pred, &h_rho);
+    let eref: Vec<&[f64]> = e_b.iter().map(|v| v.as_slice()).collect();
+    let sol = solver.solve(&rref, &eref)?;
+    // Its share in the columns' span belongs to theta.
+    let c = project(&cols, &sol.f_next, wr)?;
+    let moved = cols.combine(&c);
+    let rho_next = minus(&sol.f_next, &moved);
+    let mref: Vec<&[f64]> = moved.iter().map(|v| v.as_slice()).collect();
+    let h_moved = model.h.forced_response(&mref);
+    up.e_pred = minus(&up.e_pred, &h_moved);
+    for (t, ci) in up.theta.iter_mut().zip(&c) {
+        *t += ci;
+    }
+    up.learned = cols.combine(&up.theta);
+    Ok((rho_next, sol.e_pred, sol.cost))
+}
+
+/// A learning step in the basis: the parameter update, and with
+/// `residual = true` the time-domain update (`solver`, eq. 5 on the
+/// remaining signal) on top; the step's report as the plain step's, and the
+/// basis's own. The law's `Q` and gain act on the time-domain update only
+/// (the basis functions are smooth functions of `r_d`; their parameters
+/// have no high-frequency content to filter). In the update's coordinates.
+pub fn learn_step(
+    basis: &Basis,
+    model: &LearningModel,
+    kind: crate::law::SolverKind,
+    solver: &crate::law::Solver,
+    trial: &Trial,
+    origin: f64,
+    plant: Option<&crate::plant::TwoMassParams>,
+) -> Result<(crate::law::step::Step, BasisReport)> {
+    let e_c = trial.e_c();
+    let e_z = trial.e_z();
+    let (played, e): (Vec<&[f64]>, Vec<&[f64]>) = match model.method {
+        Method::Milc => (vec![&trial.u, &trial.r], vec![&e_c, &e_z]),
+        Method::Dilc => (vec![&trial.u], vec![&e_z]),
+    };
+    let mut up = update(basis, model, &trial.r_d, origin, &played, &e)?;
+    let mut e_pred = up.e_pred.clone();
+    let mut cost = up.cost;
+    let mut residual = None;
+    if basis.section.residual {
+        let (res, ep, c) = residual_step(basis, model, solver, trial, origin, &played, &mut up)?;
+        residual = Some(res);
+        e_pred = ep;
+        cost = c;
+    }
+    // f_0 + Psi theta (+ the residual), per channel.
+    let mut next: Vec<Vec<f64>> = up.learned.clone();
+    if let Some(r) = next.get_mut(1) {
+        r.iter_mut().zip(&trial.r_d).for_each(|(a, b)| *a += b);
+    }
+    let residual_rms = match &residual {
+        Some(res) => {
+            for (n, f) in next.iter_mut().zip(res) {
+                n.iter_mut().zip(f).for_each(|(a, b)| *a += b);
+            }
+            let (u, r) = rms_channels(res);
+            (Some(u), r)
+        }
+        None => (None, None),
+    };
+    let mut it = next.into_iter();
+    let u = it.next().unwrap_or_default();
+    let r = it.next().unwrap_or_else(|| trial.r_d.clone());
+    let figures = |ep: &[Vec<f64>], u_next: &[f64]| -> ErrorFigures {
+        match model.method {
+            Method::Milc => ErrorFigures::from_errors_mm(&ep[0], &ep[1]),
+            Method::Dilc => {
+                let du: Vec<f64> = u_next.iter().zip(&trial.u).map(|(a, b)| a - b).collect();
+                let pc = match &model.motor {
+                    Some(pm_s) => {
+                        let dy = pm_s.forced_response(&[&du]).remove(0);
+                        e_c.iter().zip(&dy).map(|(e, d)| e - d).collect()
+                    }
+                    None => e_c.clone(),
+                };
+                ErrorFigures::from_errors_mm(&pc, &ep[0])
+            }
+        }
+    };
+    let predicted = figures(&e_pred, &u);
+    let predicted_basis_only = figures(&up.e_pred, &up.learned[0]);
+    let theta = basis.named(&up.theta);
+    let (bu, br) = rms_channels(&up.learned);
+    let physical = Some(physical_check(
+        &theta,
+        trial,
+        &basis.section,
+        origin,
+        plant,
+    )?);
+    let report = crate::law::step::StepReport::new(model, kind, trial, predicted, cost, None);
+    Ok((
+        crate::law::step::Step {
+            ff: Feedforward {
+                ts: trial.ts,
+                r_d: trial.r_d.clone(),
+                r,
+                u,
+            },
+            report,
+        },
+        BasisReport {
+            theta,
+            sign_scale_mm_s: basis.section.sign_scale(),
+            lead_period_mm: basis.section.lead_period_mm,
+            delay_samples: basis.delay,
+            rms_basis_u_mm_s: bu,
+            rms_basis_r_um: br,
+            rms_residual_u_mm_s: residual_rms.0,
+            rms_residual_r_um: residual_rms.1,
+            predicted_basis_only,
+            physical,
+            limited: None,
+        },
+    ))
+}
