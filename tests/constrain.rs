@@ -325,6 +325,7 @@ fn check_against_dense(
         &trial,
         &mut next,
         std::path::Path::new("c.toml"),
+        None,
     )
     .unwrap();
     eprintln!("constrained step {:?}", t0.elapsed());

@@ -356,6 +356,13 @@ fn previous_update(paths: &[PathBuf]) -> Result<Option<(PathBuf, StepReport)>> {
     Ok(None)
 }
 
+/// The `limits.constrained` record of a sidecar (`None` when it has
+/// none or it does not parse: the solve then starts cold).
+fn previous_constrained(side: &Path) -> Option<crate::limits::constrained::ConstrainReport> {
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(side).ok()?).ok()?;
+    serde_json::from_value(v.get("limits")?.get("constrained")?.clone()).ok()
+}
+
 /// A configuration error at the line of its key, when the config's text is at hand.
 fn at_line(e: Error, s: &Settings) -> Error {
     match &s.source_text {
@@ -657,6 +664,11 @@ pub fn iterate(
     // `constrain` replaces the law's step by the best one within the
     // limits, in the update's coordinates (`limits::constrained`).
     let constrained = if s.limits.on_limit == limits::OnLimit::Constrain && !s.limits.is_empty() {
+        // The played feedforward's own constrained solve starts this one.
+        let warm = history
+            .previous_update
+            .as_ref()
+            .and_then(|(p, _)| previous_constrained(p));
         let rep = crate::limits::constrained::apply(
             &s.model,
             s.tau_model.as_ref(),
@@ -664,6 +676,7 @@ pub fn iterate(
             &local,
             &mut step.ff,
             &s.source,
+            warm.as_ref(),
         )
         .map_err(|e| at_line(e, s))?;
         if !rep.unconstrained_feasible {

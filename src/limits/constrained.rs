@@ -250,8 +250,21 @@ pub struct Binding {
 pub struct ConstrainReport {
     /// True when the law's step already met every limit (no iteration run).
     pub unconstrained_feasible: bool,
-    /// Interior-point iterations.
+    /// The method's iterations: active-set rounds (`method =
+    /// "active_set"`) or interior-point Newton steps (`"interior_point"`).
     pub iterations: usize,
+    /// `active_set` (the first tried: one Riccati factor, the binding set
+    /// corrected in rounds) or `interior_point` (when that did not
+    /// settle); empty when no limit bound.
+    #[serde(default)]
+    pub method: String,
+    /// The active-set method's conjugate-gradient steps (each one O(N) solve).
+    #[serde(default)]
+    pub cg_steps: usize,
+    /// True when the binding set started from the played feedforward's
+    /// sidecar (the previous trial's windows and multipliers).
+    #[serde(default)]
+    pub warm_started: bool,
     /// KKT residuals of the written feedforward with the windows' multipliers.
     pub kkt: Kkt,
     /// The problem solved: `eq5` (the plain law) or `law_metric`
@@ -363,6 +376,10 @@ fn data<'a>(
 /// (both in the update's coordinates): the feedforward within the limits
 /// (module doc) and its report. Infeasible limits: a configuration error
 /// naming the limit and its window.
+///
+/// `warm`: the played feedforward's own report (its sidecar), whose
+/// windows and multipliers start the binding set ([`warm_start`]).
+#[allow(clippy::too_many_arguments)]
 pub fn apply(
     model: &LearningModel,
     tau: Option<&StateSpace>,
@@ -370,8 +387,10 @@ pub fn apply(
     trial: &Trial,
     next: &mut Feedforward,
     config: &std::path::Path,
+    warm: Option<&ConstrainReport>,
 ) -> Result<ConstrainReport> {
     let built = build(model, tau, lim)?;
+    let warm = warm.and_then(|w| warm_start(&built, w, trial.len()));
     let plain = model.law.is_plain(model.q.as_ref());
     let e: Vec<Vec<f64>> = match model.method {
         Method::Milc => vec![trial.e_c(), trial.e_z()],
@@ -412,12 +431,12 @@ pub fn apply(
             .zip(&qd.offset[i])
             .all(|(a, b)| (a + b).abs() <= 1.0 + 1e-12)
     });
-    let (delta, nu, iterations) = if feasible {
+    let (delta, nu, iterations, stats) = if feasible {
         let nu = vec![vec![0.0; trial.len()]; built.rows.len()];
-        (delta_l, nu, 0)
+        (delta_l, nu, 0, None)
     } else {
-        match constrain::solve(&built.qp, &qd) {
-            Ok(sol) => (sol.delta, sol.nu, sol.iterations),
+        match constrain::solve(&built.qp, &qd, warm.as_ref()) {
+            Ok(sol) => (sol.delta, sol.nu, sol.iterations, Some(sol.active_set)),
             Err(IpmError::Other(e)) => return Err(e),
             Err(IpmError::Infeasible(inf)) => {
                 let row = &built.rows[inf.output];
@@ -485,9 +504,17 @@ pub fn apply(
         next.r = trial.r.iter().zip(&delta[1]).map(|(f, d)| f + d).collect();
     }
     let _ = &built.tau;
+    let method = match stats {
+        None => "",
+        Some(Some(_)) => "active_set",
+        Some(None) => "interior_point",
+    };
     Ok(ConstrainReport {
         unconstrained_feasible: feasible,
         iterations,
+        method: method.to_string(),
+        cg_steps: stats.flatten().map_or(0, |a| a.cg_steps),
+        warm_started: warm.is_some() && !feasible,
         kkt,
         objective,
         cost,
@@ -536,4 +563,35 @@ fn windows_of(z: &[f64], nu: &[f64], limit: f64, ts: f64) -> (Vec<Window>, Vec<f
         }
     }
     (out, kept)
+}
+
+/// The binding set of a previous report (the played feedforward's
+/// sidecar) as a start for this solve: per limit of the same key, its
+/// windows' sides and multipliers (`nu = lambda * limit / 2`, the inverse
+/// of [`windows_of`]'s scaling); `None` when nothing matches or a window
+/// lies beyond this trial.
+fn warm_start(built: &Built, prev: &ConstrainReport, n_s: usize) -> Option<constrain::WarmStart> {
+    let nc = built.rows.len();
+    let mut w = constrain::WarmStart {
+        side: vec![vec![0.0; n_s]; nc],
+        nu: vec![vec![0.0; n_s]; nc],
+    };
+    let mut any = false;
+    for (i, row) in built.rows.iter().enumerate() {
+        let Some(b) = prev.limits.iter().find(|b| b.key == row.key) else {
+            continue;
+        };
+        for win in &b.windows {
+            if win.last >= n_s || win.multipliers.len() != win.last + 1 - win.first {
+                return None;
+            }
+            let side = if win.side == "upper" { 1.0 } else { -1.0 };
+            for (k, lam) in (win.first..=win.last).zip(&win.multipliers) {
+                w.side[i][k] = side;
+                w.nu[i][k] = lam * row.limit / 2.0;
+                any = true;
+            }
+        }
+    }
+    any.then_some(w)
 }

@@ -1,0 +1,301 @@
+//! The exact solve on a binding set: equality constraints by the method of
+//! multipliers with conjugate gradients, then primal-dual active-set corrections.
+
+use super::*;
+
+
+/// The penalty per limit output for [`active_solve`]: the weight at which
+/// the output's own term in the stage matrices is as large as the cost's
+/// along it, `min(c'Pc / |c|^4, d'Gd / |d|^4)` with the stationary `P`,
+/// `G` (the cost's `Q_x`, `R_u` without one): a penalty of the problem's
+/// own scale in the limit's direction, so that the factor stays as well
+/// conditioned as the unconstrained one. (For a limit model appended with
+/// states the cost does not weigh, `c'Pc` is near zero and so is the
+/// penalty: the method of multipliers is then the plain dual method, with
+/// conjugate gradients as fast on these problems: 1-5 steps per round.)
+pub(super) fn penalties(qp: &StageQp, st: Option<&Stationary>) -> Vec<f64> {
+    let (n, m, p) = (qp.n, qp.m, qp.p);
+    let (pm, g) = match st {
+        Some(s) => {
+            let mut g = vec![0.0; m * m];
+            for i in 0..m {
+                for j in 0..m {
+                    g[i * m + j] = (0..m).map(|t| s.l[i * m + t] * s.l[j * m + t]).sum();
+                }
+            }
+            (s.p.clone(), g)
+        }
+        None => {
+            let (qx0, _, ru0) = qp.base_stage();
+            (qx0, ru0)
+        }
+    };
+    let quad = |v: &[f64], mat: &[f64], k: usize| -> (f64, f64) {
+        let mut q = 0.0;
+        for r in 0..k {
+            for c in 0..k {
+                q += v[r] * mat[r * k + c] * v[c];
+            }
+        }
+        let n2: f64 = v.iter().map(|x| x * x).sum();
+        (q, n2)
+    };
+    (0..qp.nc)
+        .map(|i| {
+            let o = p + i;
+            let (qc, nc2) = quad(&qp.c[o * n..(o + 1) * n], &pm, n);
+            let (qd, nd2) = quad(&qp.d[o * m..(o + 1) * m], &g, m);
+            let a = if nc2 > 0.0 && qc > 0.0 {
+                qc / (nc2 * nc2)
+            } else {
+                f64::INFINITY
+            };
+            let b = if nd2 > 0.0 && qd > 0.0 {
+                qd / (nd2 * nd2)
+            } else {
+                f64::INFINITY
+            };
+            a.min(b)
+        })
+        .collect()
+}
+
+/// The exact minimiser on the binding set the interior-point iterate
+/// points at (the usual end of an interior-point QP solve, e.g. Gondzio's
+/// or OSQP's polish; Nocedal & Wright Sec. 16.4-16.5): with the binding
+/// samples `A` (multiplier on the side of a limit within 1e-6 of it) held
+/// as equalities `z_A = b_A` and the rest dropped, the equality-constrained
+/// QP is solved by the method of multipliers with a fixed penalty `rho` on
+/// `A` (one Riccati factor, whose weights stay moderate: the interior-point
+/// weights `lambda / s` grow without bound and with them the Newton steps'
+/// error in the directions eq. (5) weighs little, cond(X) ~ 1e11 with the
+/// shipped weights), its multiplier update accelerated by conjugate
+/// gradients: `z_A(nu) - b_A = r(0) - J nu` with `J = H_A X_rho^{-1} H_A'`
+/// symmetric positive definite, each product `J p` one data pass with
+/// refinement. Then the active set is corrected as a primal-dual active-set
+/// step (Hintermueller, Ito & Kunisch, SIAM J. Optim. 13(3), 2003): samples
+/// beyond their limit join, multipliers of the wrong sign leave, until
+/// neither happens (a few rounds at most, else `None` and the
+/// interior-point iteration goes on).
+pub(super) fn active_solve(
+    qp: &StageQp,
+    data: &QpData,
+    st: Option<&Stationary>,
+    y: &[Vec<f64>],
+    nu: &[Vec<f64>],
+    scratch: &mut Scratch,
+) -> Result<Option<(Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<Vec<f64>>)>> {
+    let (m, p, nc, np) = (qp.m, qp.p, qp.nc, qp.np());
+    let n_s = y[0].len();
+    let zf = |y: &[Vec<f64>], i: usize, k: usize| y[p + i][k] + data.offset[i][k];
+    let mut side = vec![vec![0.0; n_s]; nc];
+    for i in 0..nc {
+        for k in 0..n_s {
+            let z = zf(y, i, k);
+            if nu[i][k] > 0.0 && z > 1.0 - 1e-6 {
+                side[i][k] = 1.0;
+            } else if nu[i][k] < 0.0 && z < -1.0 + 1e-6 {
+                side[i][k] = -1.0;
+            }
+        }
+    }
+    let rho = penalties(qp, st);
+    if trace() {
+        let na: usize = side.iter().flatten().filter(|s| **s != 0.0).count();
+        eprintln!("TRACE active: rho {rho:?} |A| {na}");
+    }
+    if rho.iter().any(|r| !r.is_finite() || !(*r > 0.0)) {
+        // A limit output the cost does not see at all: no scale to take.
+        return Ok(None);
+    }
+    let lin: Vec<&[f64]> = data.lin.iter().map(|v| v.as_slice()).collect();
+    let zeros = scratch.zeros.clone();
+    let mut nu_a: Vec<Vec<f64>> = (0..nc)
+        .map(|i| {
+            (0..n_s)
+                .map(|k| if side[i][k] != 0.0 { nu[i][k] } else { 0.0 })
+                .collect()
+        })
+        .collect();
+    let mut d = vec![vec![0.0; n_s]; m];
+    let mut yy = vec![vec![0.0; n_s]; np];
+    let mut dp = vec![vec![0.0; n_s]; m];
+    let mut yp = vec![vec![0.0; n_s]; np];
+    let mut tau = vec![vec![0.0; n_s]; nc];
+    for _round in 0..6 {
+        if !side.iter().flatten().any(|s| *s != 0.0) {
+            return Ok(None);
+        }
+        let wc: Vec<Vec<f64>> = (0..nc)
+            .map(|i| {
+                (0..n_s)
+                    .map(|k| if side[i][k] != 0.0 { rho[i] } else { 0.0 })
+                    .collect()
+            })
+            .collect();
+        let fac = qp.factor(n_s, &wc, st)?;
+        // The full solve at nu: 1/2 rho (zbar + o - b + nu/rho)^2.
+        let full = |nu_a: &[Vec<f64>],
+                    tau: &mut [Vec<f64>],
+                    d: &mut [Vec<f64>],
+                    yy: &mut [Vec<f64>],
+                    scratch: &mut Scratch| {
+            for i in 0..nc {
+                for k in 0..n_s {
+                    tau[i][k] = if side[i][k] != 0.0 {
+                        side[i][k] - data.offset[i][k] - nu_a[i][k] / rho[i]
+                    } else {
+                        0.0
+                    };
+                }
+            }
+            let t: Vec<&[f64]> = data
+                .target
+                .iter()
+                .copied()
+                .chain(tau.iter().map(|v| v.as_slice()))
+                .collect();
+            let res = qp.solve_refined(&fac, &wc, &t, &lin, &[], d, yy, scratch, 3);
+            if trace() {
+                eprintln!("TRACE active full solve: refinement residual {res:.2e}");
+            }
+        };
+        full(&nu_a, &mut tau, &mut d, &mut yy, scratch);
+        let resid = |yy: &[Vec<f64>], r: &mut Vec<Vec<f64>>| {
+            for i in 0..nc {
+                for k in 0..n_s {
+                    r[i][k] = if side[i][k] != 0.0 {
+                        zf(yy, i, k) - side[i][k]
+                    } else {
+                        0.0
+                    };
+                }
+            }
+        };
+        let mut r = vec![vec![0.0; n_s]; nc];
+        resid(&yy, &mut r);
+        let dot = |a: &[Vec<f64>], b: &[Vec<f64>]| -> f64 {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| x.iter().zip(y).map(|(u, v)| u * v).sum::<f64>())
+                .sum()
+        };
+        let mut pdir = r.clone();
+        let mut rr = dot(&r, &r);
+        let mut cg = 0;
+        let mut restarts = 0;
+        loop {
+            let rmax = amax(&r);
+            if rmax <= 1e-14 || cg >= 200 {
+                break;
+            }
+            cg += 1;
+            // J p: the outputs of the solve with only the linear term p on A.
+            for i in 0..nc {
+                for k in 0..n_s {
+                    tau[i][k] = if side[i][k] != 0.0 {
+                        pdir[i][k] / rho[i]
+                    } else {
+                        0.0
+                    };
+                }
+            }
+            let t: Vec<&[f64]> = (0..p)
+                .map(|_| zeros.as_slice())
+                .chain(tau.iter().map(|v| v.as_slice()))
+                .collect();
+            let zl: Vec<&[f64]> = (0..m).map(|_| zeros.as_slice()).collect();
+            let _ = qp.solve_refined(&fac, &wc, &t, &zl, &[], &mut dp, &mut yp, scratch, 3);
+            let mut pjp = 0.0;
+            for i in 0..nc {
+                for k in 0..n_s {
+                    if side[i][k] != 0.0 {
+                        pjp += pdir[i][k] * yp[p + i][k];
+                    }
+                }
+            }
+            if !(pjp > 0.0) {
+                break;
+            }
+            let alpha = rr / pjp;
+            for i in 0..nc {
+                for k in 0..n_s {
+                    if side[i][k] != 0.0 {
+                        nu_a[i][k] += alpha * pdir[i][k];
+                        r[i][k] -= alpha * yp[p + i][k];
+                    }
+                }
+            }
+            for i in 0..m {
+                for (a, b) in d[i].iter_mut().zip(&dp[i]) {
+                    *a -= alpha * b;
+                }
+            }
+            for o in 0..np {
+                for (a, b) in yy[o].iter_mut().zip(&yp[o]) {
+                    *a -= alpha * b;
+                }
+            }
+            let rr_new = dot(&r, &r);
+            // Every 25 steps (or when the recurrence says converged), the
+            // true residual from a full solve: CG's recurrences drift.
+            if cg % 25 == 0 || amax(&r) <= 1e-14 {
+                full(&nu_a, &mut tau, &mut d, &mut yy, scratch);
+                resid(&yy, &mut r);
+                let rr_true = dot(&r, &r);
+                pdir.clone_from(&r);
+                rr = rr_true;
+                restarts += 1;
+                if restarts > 8 {
+                    break;
+                }
+                continue;
+            }
+            let beta = rr_new / rr;
+            rr = rr_new;
+            for i in 0..nc {
+                for k in 0..n_s {
+                    pdir[i][k] = r[i][k] + beta * pdir[i][k];
+                }
+            }
+        }
+        if trace() {
+            eprintln!("TRACE active round: {cg} CG steps, |r| {:.2e}", amax(&r));
+        }
+        // The multipliers of the stationarity this solve meets: nu + rho r.
+        for i in 0..nc {
+            for k in 0..n_s {
+                if side[i][k] != 0.0 {
+                    nu_a[i][k] += rho[i] * r[i][k];
+                }
+            }
+        }
+        // Primal-dual active-set correction.
+        let mut changed = false;
+        for i in 0..nc {
+            for k in 0..n_s {
+                let z = zf(&yy, i, k);
+                if side[i][k] == 0.0 {
+                    if z > 1.0 + 1e-12 {
+                        side[i][k] = 1.0;
+                        changed = true;
+                    } else if z < -1.0 - 1e-12 {
+                        side[i][k] = -1.0;
+                        changed = true;
+                    }
+                } else if side[i][k] * nu_a[i][k] < 0.0 {
+                    side[i][k] = 0.0;
+                    nu_a[i][k] = 0.0;
+                    changed = true;
+                }
+            }
+        }
+        if !changed {
+            return Ok(Some((d, yy, nu_a)));
+        }
+        if trace() {
+            eprintln!("TRACE active set changed");
+        }
+    }
+    Ok(None)
+}

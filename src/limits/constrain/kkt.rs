@@ -1,0 +1,171 @@
+//! The KKT residuals of a primal-dual pair and the system's outputs: what
+//! the iteration stops on and what the sidecar's residuals are recomputed with.
+
+use super::*;
+
+
+/// Relative stationarity of `(delta, nu)`: the reduced gradient of the
+/// Lagrangian over the largest of its terms (see [`Kkt`]).
+pub(super) fn stationarity(
+    qp: &StageQp,
+    data: &QpData,
+    delta: &[Vec<f64>],
+    y: &[Vec<f64>],
+    nu: &[Vec<f64>],
+    s: &mut Scratch,
+) -> f64 {
+    let (m, p, nc) = (qp.m, qp.p, qp.nc);
+    for o in 0..p {
+        for k in 0..y[o].len() {
+            s.v[o][k] = qp.q[o] * (y[o][k] - data.target[o][k]);
+        }
+    }
+    let vr: Vec<&[f64]> = s.v[..p].iter().map(|v| v.as_slice()).collect();
+    self_adjoint(qp, &vr, 0..p, &mut s.g);
+    let nr: Vec<&[f64]> = nu.iter().map(|v| v.as_slice()).collect();
+    self_adjoint(qp, &nr, p..p + nc, &mut s.dd);
+    // Per input channel (see `solve_refined`), the worst channel.
+    let mut worst: f64 = 0.0;
+    for i in 0..m {
+        let (mut e_part, mut in_part, mut lim_part, mut res): (f64, f64, f64, f64) =
+            (0.0, 0.0, 0.0, 0.0);
+        for k in 0..delta[i].len() {
+            let inp = qp.rs[i] * delta[i][k] + data.lin[i][k];
+            e_part = e_part.max(s.g[i][k].abs());
+            in_part = in_part.max(inp.abs());
+            lim_part = lim_part.max(s.dd[i][k].abs());
+            res = res.max((s.g[i][k] + inp + s.dd[i][k]).abs());
+        }
+        let big = e_part.max(in_part).max(lim_part);
+        if big > 0.0 {
+            worst = worst.max(res / big);
+        }
+    }
+    worst
+}
+
+pub(super) fn self_adjoint(qp: &StageQp, v: &[&[f64]], outs: std::ops::Range<usize>, g: &mut [Vec<f64>]) {
+    qp.adjoint(v, outs, g);
+}
+
+/// The KKT residuals of a primal-dual pair (see [`Kkt`]); public through
+/// [`check`] for the sidecar's recomputation.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn kkt_of(
+    qp: &StageQp,
+    data: &QpData,
+    delta: &[Vec<f64>],
+    y: &[Vec<f64>],
+    z: &[Vec<f64>],
+    nu: &[Vec<f64>],
+    s: &mut Scratch,
+    phi0: f64,
+) -> Kkt {
+    let stat = stationarity(qp, data, delta, y, nu, s);
+    let mut primal: f64 = 0.0;
+    let mut gap = 0.0;
+    let mut wrong: f64 = 0.0;
+    let nmax = amax(nu).max(f64::MIN_POSITIVE);
+    for (zi, ni) in z.iter().zip(nu) {
+        for (&zk, &nk) in zi.iter().zip(ni) {
+            primal = primal.max(zk.abs() - 1.0);
+            // nu > 0 acts on the upper limit, nu < 0 on the lower one.
+            let slack = if nk >= 0.0 { 1.0 - zk } else { 1.0 + zk };
+            gap += nk.abs() * slack.abs();
+            if slack < 0.0 {
+                wrong = wrong.max(nk.abs() / nmax);
+            }
+        }
+    }
+    let phi = phi_of(qp, data, delta, y);
+    let scale = phi.abs().max(phi0.abs()).max(f64::MIN_POSITIVE);
+    Kkt {
+        stationarity: stat,
+        primal_feasibility: primal.max(0.0),
+        complementarity: gap / scale,
+        dual_feasibility: wrong,
+    }
+}
+
+/// The KKT residuals of a given `delta` and multipliers `nu` (scaled
+/// units) for this QP: what the sidecar's residuals are recomputed with.
+pub fn check(qp: &StageQp, data: &QpData, delta: &[Vec<f64>], nu: &[Vec<f64>]) -> Kkt {
+    let (m, np) = (qp.m, qp.np());
+    let n_s = delta[0].len();
+    let mut s = Scratch {
+        v: vec![vec![0.0; n_s]; np],
+        g: vec![vec![0.0; n_s]; m],
+        dd: vec![vec![0.0; n_s]; m],
+        dy: vec![vec![0.0; n_s]; np],
+        zeros: vec![0.0; n_s],
+    };
+    let y = outputs(qp, delta);
+    let z: Vec<Vec<f64>> = (0..qp.nc)
+        .map(|i| {
+            y[qp.p + i]
+                .iter()
+                .zip(&data.offset[i])
+                .map(|(a, b)| a + b)
+                .collect()
+        })
+        .collect();
+    let phi0 = data.constant
+        + (0..qp.p)
+            .map(|o| 0.5 * qp.q[o] * data.target[o].iter().map(|v| v * v).sum::<f64>())
+            .sum::<f64>();
+    kkt_of(qp, data, delta, &y, &z, nu, &mut s, phi0)
+}
+
+/// All outputs `C x + D Delta` of the QP's system for `delta`.
+pub fn outputs(qp: &StageQp, delta: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    let (n, m, np) = (qp.n, qp.m, qp.np());
+    let n_s = delta[0].len();
+    let mut y = vec![vec![0.0; n_s]; np];
+    let mut x = vec![0.0; n];
+    let mut xn = vec![0.0; n];
+    let mut dk = vec![0.0; m];
+    for k in 0..n_s {
+        for (i, v) in dk.iter_mut().enumerate() {
+            *v = delta[i][k];
+        }
+        stage(qp, &x, &dk, |o, v| y[o][k] = v, &mut xn);
+        std::mem::swap(&mut x, &mut xn);
+    }
+    y
+}
+
+/// One sample of the QP's system: the outputs `C x + D d` (each handed to
+/// `out(o, value)`) and the next state `A x + B d` into `xn`.
+pub(super) fn stage(qp: &StageQp, x: &[f64], dk: &[f64], mut out: impl FnMut(usize, f64), xn: &mut [f64]) {
+    let (n, m, np) = (qp.n, qp.m, qp.np());
+    // C x, then D d, per output.
+    let mut ys = [0.0f64; 16];
+    let mut yv;
+    let y: &mut [f64] = if np <= 16 {
+        &mut ys[..np]
+    } else {
+        yv = vec![0.0; np];
+        &mut yv
+    };
+    y.iter_mut().for_each(|v| *v = 0.0);
+    for &(o, j, v) in &qp.nz_c {
+        y[o as usize] += v * x[j as usize];
+    }
+    for (o, yo) in y.iter().enumerate() {
+        let mut s = *yo;
+        for i in 0..m {
+            s += qp.d[o * m + i] * dk[i];
+        }
+        out(o, s);
+    }
+    for r in 0..n {
+        let mut s = 0.0;
+        for i in 0..m {
+            s += qp.b[r * m + i] * dk[i];
+        }
+        xn[r] = s;
+    }
+    for &(r, j, v) in &qp.nz_a {
+        xn[r as usize] += v * x[j as usize];
+    }
+}
