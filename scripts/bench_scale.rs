@@ -601,8 +601,8 @@ fn constrained(cfg: &AxisConfig, milc: &Path, root: &Path, only: Option<usize>) 
     let tm = milc::limits::constrained::tau_model(Method::Milc, &b).unwrap();
     println!("milc learn with on_limit = \"constrain\" (max_u_mm_s, max_tau_cmd at 0.7 x the unconstrained peaks)");
     println!(
-        "{:>9} {:>12} {:>12} {:>10} {:>12}",
-        "N", "plain s", "constrain s", "RSS MB", "plain RSS"
+        "{:>9} {:>9} {:>13} {:>13} {:>8} {:>10} {:>26}",
+        "N", "plain s", "constrain s", "constrain CPU", "RSS MB", "plain RSS", "method (iterations, CG)"
     );
     let sizes = only.map_or(vec![100_000usize, 1_000_000], |n| vec![n]);
     for n in sizes {
@@ -635,10 +635,19 @@ fn constrained(cfg: &AxisConfig, milc: &Path, root: &Path, only: Option<usize>) 
         let c = root.join("constrained").join("axis.toml");
         std::fs::write(&c, text).unwrap();
         let r = time_learn_with(milc, &path, &c, if n < 1_000_000 { 3 } else { 1 });
+        let side: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(path.with_file_name("ff_01.json")).unwrap())
+                .unwrap();
+        let k = &side["limits"]["constrained"];
+        let how = format!("{} ({}, {})", k["method"], k["iterations"], k["cg_steps"]);
         println!(
-            "{n:>9} {:>12.3} {:>12.3} {:>10.1} {:>12.1}",
-            plain.wall_s, r.wall_s, r.rss_mb, plain.rss_mb
+            "{n:>9} {:>9.3} {:>13.3} {:>13.3} {:>8.1} {:>10.1} {how:>26}",
+            plain.wall_s, r.wall_s, r.user_s, r.rss_mb, plain.rss_mb
+        );
+        println!(
+            "{:>9} sidecar KKT: stationarity {}, primal {}, complementarity {}",
+            "", k["kkt"]["stationarity"], k["kkt"]["primal_feasibility"], k["kkt"]["complementarity"]
         );
     }
-    println!("targets: N = 1e5 <= 3 s (goal 1 s), N = 1e6 <= 60 s; RSS linear in N");
+    println!("targets: N = 1e5 <= 3 s (goal 1 s), N = 1e6 <= 60 s; RSS linear in N (CPU: user time of one run under /usr/bin/time; wall is inflated by the machine's other load)");
 }

@@ -85,6 +85,41 @@ fn dense_limits(cfg: &AxisConfig, method: Method, lim: &Limits, trial: &Trial) -
             rows.push((ht.row(k).iter().copied().collect(), tau[k], l));
         }
     }
+    // The drive limits on the motor position y_m = (y_m - r) + r and the
+    // table's y_t, from H_M's lifted rows (MILC: [y_m - r; y_t]).
+    if method == Method::Milc && (lim.max_motor_vel_mm_s.is_some() || lim.max_deflection_um.is_some()) {
+        let b = cfg.blocks().unwrap();
+        let h = milc::law::model::milc_model(&b).unwrap().lifted(n);
+        let ym_row = |k: usize| -> Vec<f64> {
+            let mut g: Vec<f64> = h.row(k).iter().copied().collect();
+            g[n + k] += 1.0;
+            g
+        };
+        let ts = trial.ts;
+        if let Some(l) = lim.max_motor_vel_mm_s {
+            for k in 0..n {
+                let mut g = ym_row(k);
+                let prev_y = if k > 0 { trial.y_m[k - 1] } else { 0.0 };
+                if k > 0 {
+                    for (a, b) in g.iter_mut().zip(ym_row(k - 1)) {
+                        *a -= b;
+                    }
+                }
+                rows.push((g.iter().map(|v| v / ts).collect(), (trial.y_m[k] - prev_y) / ts, l));
+            }
+        }
+        if let Some(l) = lim.max_deflection_um {
+            // In um, as the limit.
+            for k in 0..n {
+                let g: Vec<f64> = ym_row(k)
+                    .iter()
+                    .zip(h.row(n + k).iter())
+                    .map(|(a, b)| (a - b) * 1e3)
+                    .collect();
+                rows.push((g, (trial.y_m[k] - trial.y_t[k]) * 1e3, l));
+            }
+        }
+    }
     let hz = DMatrix::from_fn(rows.len(), m * n, |i, j| rows[i].0[j]);
     DenseLimits {
         hz,
@@ -480,6 +515,129 @@ fn constrain_equals_dense_qp_dilc_delay() {
     );
 }
 
+/// The unconstrained step of `trial` and its `constrain`ed version
+/// (`warm`: the played feedforward's report), in the update's coordinates.
+fn constrained_step(
+    cfg: &AxisConfig,
+    lim: &Limits,
+    trial: &Trial,
+    warm: Option<&ConstrainReport>,
+) -> (Feedforward, ConstrainReport) {
+    let b = cfg.blocks().unwrap();
+    let model = LearningModel::new(Method::Milc, &b, &cfg.learning).unwrap();
+    let solver = Solver::new(SolverKind::Riccati, &model.h, &model.weights, trial.len()).unwrap();
+    let step = learn_step(&model, SolverKind::Riccati, &solver, trial).unwrap();
+    let tm = constrained::tau_model(Method::Milc, &b).unwrap();
+    let mut next = step.ff.clone();
+    let rep = constrained::apply(
+        &model,
+        Some(&tm),
+        lim,
+        trial,
+        &mut next,
+        std::path::Path::new("c.toml"),
+        warm,
+    )
+    .unwrap();
+    (next, rep)
+}
+
+/// Issue 24's warm start: the second trial's constrained solve, started
+/// from the first's report (the played feedforward's sidecar: where each
+/// limit bound and its multipliers), needs fewer active-set rounds or
+/// conjugate-gradient steps than the same solve started cold from the
+/// unconstrained step's violations, and ends at the same minimiser (the
+/// QP is strictly convex, X = H'W_qH + W_r + W_s > 0: the two runs can
+/// only differ by their tolerances; 1e-6 relative per channel and 1e-9
+/// on the cost are the tolerances at which the dense oracle tests call two
+/// solutions the same).
+#[test]
+fn warm_start_from_the_previous_sidecar_is_faster_and_the_same() {
+    let cfg = axis_x();
+    let trial1 = first_trial(&cfg, Method::Milc, N);
+    let (free, _) = constrained_step(&cfg, &Limits::default(), &trial1, None);
+    let peak_u = peak(&free.u);
+    let lim = Limits {
+        max_u_mm_s: Some(0.7 * peak_u),
+        on_limit: OnLimit::Constrain,
+        ..Default::default()
+    };
+    let (next1, rep1) = constrained_step(&cfg, &lim, &trial1, None);
+    assert!(!rep1.unconstrained_feasible, "the limit binds on trial 1");
+    // Trial 2: the constrained feedforward played on the linear axis.
+    let mut trial2 = play_linear(&cfg, &next1);
+    let b = cfg.blocks().unwrap();
+    let tm = constrained::tau_model(Method::Milc, &b).unwrap();
+    trial2.tau = Some(tm.forced_response(&[&next1.u, &next1.r]).remove(0));
+    let (cold_ff, cold) = constrained_step(&cfg, &lim, &trial2, None);
+    // Through the sidecar's JSON, as learn reads it.
+    let side: ConstrainReport =
+        serde_json::from_str(&serde_json::to_string(&rep1).unwrap()).unwrap();
+    let (warm_ff, warm) = constrained_step(&cfg, &lim, &trial2, Some(&side));
+    eprintln!(
+        "cold: {} {} rounds {} CG; warm: {} {} rounds {} CG (warm_started {})",
+        cold.method, cold.iterations, cold.cg_steps, warm.method, warm.iterations, warm.cg_steps,
+        warm.warm_started
+    );
+    assert!(!cold.unconstrained_feasible, "the limit binds on trial 2");
+    assert!(warm.warm_started && !cold.warm_started);
+    assert_eq!((cold.method.as_str(), warm.method.as_str()), ("active_set", "active_set"));
+    assert!(
+        warm.iterations <= cold.iterations && warm.cg_steps < cold.cg_steps,
+        "warm {} rounds {} CG vs cold {} rounds {} CG",
+        warm.iterations,
+        warm.cg_steps,
+        cold.iterations,
+        cold.cg_steps
+    );
+    for (a, b) in [(&warm_ff.u, &cold_ff.u), (&warm_ff.r, &cold_ff.r)] {
+        let d = rel_diff(a, b);
+        assert!(d < 1e-6, "warm and cold differ by {d:.3e} relative");
+    }
+    assert!(((warm.cost - cold.cost) / cold.cost).abs() < 1e-9, "{} vs {}", warm.cost, cold.cost);
+    for k in [warm.kkt, cold.kkt] {
+        assert!(k.stationarity < 1e-8 && k.primal_feasibility < 1e-8, "{k:?}");
+        assert_eq!(k.dual_feasibility, 0.0, "{k:?}");
+    }
+}
+
+/// The drive limits (issue 24): `max_deflection_um` at 0.7 x and
+/// `max_motor_vel_mm_s` at 0.9 x the unconstrained update's predicted
+/// peaks (both from the dense model here), against the dense QP.
+#[test]
+fn constrain_equals_dense_qp_milc_drive_limits() {
+    let cfg = axis_x();
+    let b = cfg.blocks().unwrap();
+    let model = LearningModel::new(Method::Milc, &b, &cfg.learning).unwrap();
+    let trial = first_trial(&cfg, Method::Milc, N);
+    let solver = Solver::new(SolverKind::Riccati, &model.h, &model.weights, N).unwrap();
+    let step = learn_step(&model, SolverKind::Riccati, &solver, &trial).unwrap();
+    let h = milc::law::model::milc_model(&b).unwrap().lifted(N);
+    let dr: Vec<f64> = step.ff.r.iter().zip(&trial.r).map(|(a, b)| a - b).collect();
+    let delta: Vec<f64> = step
+        .ff
+        .u
+        .iter()
+        .zip(&trial.u)
+        .map(|(a, b)| a - b)
+        .chain(dr.iter().copied())
+        .collect();
+    let y = &h * nalgebra::DVector::from_column_slice(&delta);
+    let ym: Vec<f64> = (0..N).map(|k| trial.y_m[k] + y[k] + dr[k]).collect();
+    let defl: Vec<f64> = (0..N).map(|k| (ym[k] - trial.y_t[k] - y[N + k]) * 1e3).collect();
+    let vel: Vec<f64> = (0..N)
+        .map(|k| (ym[k] - if k > 0 { ym[k - 1] } else { 0.0 }) / trial.ts)
+        .collect();
+    let (pd, pv) = (peak(&defl), peak(&vel));
+    eprintln!("unconstrained peaks: deflection {pd:.4} um, motor velocity {pv:.3} mm/s");
+    check_against_dense(&cfg, Method::Milc, |_, _| Limits {
+        max_deflection_um: Some(0.7 * pd),
+        max_motor_vel_mm_s: Some(0.9 * pv),
+        on_limit: OnLimit::Constrain,
+        ..Default::default()
+    });
+}
+
 fn milc_ok(dir: &std::path::Path, args: &[&str]) {
     let o = milc_cmd().current_dir(dir).args(args).output().unwrap();
     assert!(
@@ -647,6 +805,26 @@ fn tau_limit_beats_projection_and_holds_over_ten_trials() {
             break;
         }
         milc_ok(d, &["learn", &tr, "--config", "axis.toml"]);
+        // From the second learn on, the solve starts from the played
+        // feedforward's sidecar when that recorded a binding set.
+        let sidecar = |i: usize| -> serde_json::Value {
+            serde_json::from_slice(&std::fs::read(d.join(format!("run/ff_{i:02}.json"))).unwrap())
+                .unwrap()
+        };
+        if j >= 1 {
+            let (before, now) = (sidecar(j), sidecar(j + 1));
+            let (b, c) = (&before["limits"]["constrained"], &now["limits"]["constrained"]);
+            let bound = b["limits"]
+                .as_array()
+                .is_some_and(|l| l.iter().any(|x| x["windows"].as_array().is_some_and(|w| !w.is_empty())));
+            eprintln!(
+                "learn {j}: {} {} rounds {} CG, warm_started {}",
+                c["method"], c["iterations"], c["cg_steps"], c["warm_started"]
+            );
+            if bound && c["unconstrained_feasible"] == false {
+                assert_eq!(c["warm_started"], true, "learn {j}: {c}");
+            }
+        }
         let t = Trial::read(&d.join(&tr), Some(ts)).unwrap();
         let ff = Feedforward::read(&d.join(format!("run/ff_{:02}.csv", j + 1)), Some(ts)).unwrap();
         let du: Vec<f64> = ff.u.iter().zip(&t.u).map(|(a, b)| a - b).collect();

@@ -46,6 +46,7 @@ use crate::io::{Feedforward, Trial};
 use crate::law::model::LearningModel;
 use crate::law::Method;
 use crate::limits::constrain::{self, IpmError, Kkt, QpData, StageQp};
+use crate::limits::drive::{self, Drive};
 use crate::limits::Limits;
 use crate::lti::StateSpace;
 use crate::plant::Blocks;
@@ -70,6 +71,7 @@ enum Kind {
     RDev,
     Du,
     Tau,
+    Drive(Drive),
 }
 
 /// One limit output of the QP.
@@ -78,13 +80,16 @@ pub struct Row {
     pub key: &'static str,
     pub limit: f64,
     kind: Kind,
+    /// The model's signal unit per unit of the limit (um -> mm: 1e-3).
+    unit: f64,
+    /// Its appended model (`max_tau_cmd`, the drive limits), by index.
+    model: Option<usize>,
 }
 
 /// The QP's fixed part for a model and the limits, and its limit rows.
 pub struct Built {
     pub qp: StageQp,
     pub rows: Vec<Row>,
-    tau: Option<StateSpace>,
 }
 
 /// The stage-wise QP of the model and the limits (module doc); `tau` the
@@ -99,6 +104,8 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
             key: "limits.max_u_mm_s",
             limit: v,
             kind: Kind::U,
+            unit: 1.0,
+            model: None,
         });
     }
     if let (Some(v), Method::Milc) = (lim.max_r_dev_mm, model.method) {
@@ -106,6 +113,8 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
             key: "limits.max_r_dev_mm",
             limit: v,
             kind: Kind::RDev,
+            unit: 1.0,
+            model: None,
         });
     }
     if let Some(v) = lim.max_du_mm_s2 {
@@ -113,26 +122,42 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
             key: "limits.max_du_mm_s2",
             limit: v,
             kind: Kind::Du,
+            unit: 1.0,
+            model: None,
         });
     }
-    let tau = match lim.max_tau_cmd {
-        Some(v) => {
-            let t = tau.ok_or_else(|| {
-                Error::Usage(
-                    "limits.max_tau_cmd needs the drive's loop (learn with --config, not a model file)"
-                        .into(),
-                )
-            })?;
+    // The limits on other outputs than the update itself: their models
+    // appended to the learning model's states.
+    let mut models: Vec<StateSpace> = Vec::new();
+    if let Some(v) = lim.max_tau_cmd {
+        let t = tau.ok_or_else(|| {
+            Error::Usage(
+                "limits.max_tau_cmd needs the drive's loop (learn with --config, not a model file)"
+                    .into(),
+            )
+        })?;
+        rows.push(Row {
+            key: "limits.max_tau_cmd",
+            limit: v,
+            kind: Kind::Tau,
+            unit: 1.0,
+            model: Some(models.len()),
+        });
+        models.push(t.clone());
+    }
+    for dr in Drive::ALL {
+        if let Some(v) = lim.drive(dr) {
             rows.push(Row {
-                key: "limits.max_tau_cmd",
+                key: dr.key(),
                 limit: v,
-                kind: Kind::Tau,
+                kind: Kind::Drive(dr),
+                unit: dr.unit(),
+                model: Some(models.len()),
             });
-            Some(t.clone())
+            models.push(drive::model_of(dr, model, lim.position_loop_gain_per_s)?);
         }
-        None => None,
-    };
-    let nt = tau.as_ref().map_or(0, |t| t.n_states());
+    }
+    let nt: usize = models.iter().map(|t| t.n_states()).sum();
     let nd = usize::from(lim.max_du_mm_s2.is_some());
     let n = nh + nt + nd;
     let nc = rows.len();
@@ -157,15 +182,20 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
             d[o * m + j] = h.d[(o, j)];
         }
     }
-    if let Some(t) = &tau {
-        for r in 0..nt {
-            for j in 0..nt {
-                a[(nh + r) * n + nh + j] = t.a[(r, j)];
+    // Each appended model's first state, block diagonal after H's.
+    let mut first = Vec::with_capacity(models.len());
+    let mut at = nh;
+    for t in &models {
+        first.push(at);
+        for r in 0..t.n_states() {
+            for j in 0..t.n_states() {
+                a[(at + r) * n + at + j] = t.a[(r, j)];
             }
             for j in 0..m {
-                b[(nh + r) * m + j] = t.b[(r, j)];
+                b[(at + r) * m + j] = t.b[(r, j)];
             }
         }
+        at += t.n_states();
     }
     if nd == 1 {
         // xi_{k+1} = Delta_u,k
@@ -173,7 +203,7 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
     }
     for (i, row) in rows.iter().enumerate() {
         let o = p + i;
-        let s = 1.0 / row.limit;
+        let s = 1.0 / (row.limit * row.unit);
         match row.kind {
             Kind::U => d[o * m] = s,
             Kind::RDev => d[o * m + 1] = s,
@@ -181,10 +211,11 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
                 d[o * m] = s / ts;
                 c[o * n + nh + nt] = -s / ts;
             }
-            Kind::Tau => {
-                let t = tau.as_ref().expect("tau model");
-                for j in 0..nt {
-                    c[o * n + nh + j] = s * t.c[(0, j)];
+            Kind::Tau | Kind::Drive(_) => {
+                let idx = row.model.expect("an appended model");
+                let t = &models[idx];
+                for j in 0..t.n_states() {
+                    c[o * n + first[idx] + j] = s * t.c[(0, j)];
                 }
                 for j in 0..m {
                     d[o * m + j] = s * t.d[(0, j)];
@@ -207,7 +238,6 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
             w.r.iter().zip(&w.s).map(|(r, s)| r + s).collect(),
         ),
         rows,
-        tau,
     })
 }
 
@@ -281,9 +311,22 @@ impl ConstrainReport {
         if self.unconstrained_feasible {
             return "constrain: the update meets every limit as it is (no limit binds)".into();
         }
+        let how = match self.method.as_str() {
+            "active_set" => format!(
+                "{} active-set round(s), {} CG steps{}",
+                self.iterations,
+                self.cg_steps,
+                if self.warm_started {
+                    ", started from the played feedforward's binding set"
+                } else {
+                    ""
+                }
+            ),
+            _ => format!("{} interior-point iterations", self.iterations),
+        };
         let mut s = format!(
-            "constrain: the best feedforward within the limits ({} interior-point iterations; KKT residuals: stationarity {:.1e}, primal {:.1e}, complementarity {:.1e})",
-            self.iterations, self.kkt.stationarity, self.kkt.primal_feasibility, self.kkt.complementarity
+            "constrain: the best feedforward within the limits ({how}; KKT residuals: stationarity {:.1e}, primal {:.1e}, complementarity {:.1e})",
+            self.kkt.stationarity, self.kkt.primal_feasibility, self.kkt.complementarity
         );
         for b in &self.limits {
             let samples: usize = b.windows.iter().map(|w| w.last + 1 - w.first).sum();
@@ -326,7 +369,7 @@ fn data<'a>(
     let w = &model.weights;
     let mut offset = Vec::new();
     for row in &built.rows {
-        let s = 1.0 / row.limit;
+        let s = 1.0 / (row.limit * row.unit);
         let v: Vec<f64> = match row.kind {
             Kind::U => trial.u.iter().map(|x| x * s).collect(),
             Kind::RDev => trial
@@ -350,6 +393,7 @@ fn data<'a>(
                 })?;
                 tau.iter().map(|x| x * s).collect()
             }
+            Kind::Drive(dr) => drive::measured(dr, trial)?.iter().map(|x| x * s).collect(),
         };
         offset.push(v);
     }
@@ -503,7 +547,6 @@ pub fn apply(
     if model.method == Method::Milc {
         next.r = trial.r.iter().zip(&delta[1]).map(|(f, d)| f + d).collect();
     }
-    let _ = &built.tau;
     let method = match stats {
         None => "",
         Some(Some(_)) => "active_set",

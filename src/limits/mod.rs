@@ -19,6 +19,7 @@
 
 pub mod constrain;
 pub mod constrained;
+pub mod drive;
 pub mod projection;
 
 use std::path::Path;
@@ -67,6 +68,17 @@ pub struct Limits {
     /// trial's `tau` column), predicted by the model from the trial's
     /// `tau`; with `on_limit = "constrain"` only.
     pub max_tau_cmd: Option<f64>,
+    /// Max |d y_m / dt| (backward difference of the model's predicted
+    /// motor position), mm/s; with `on_limit = "constrain"` only
+    /// ([`crate::limits::drive`]).
+    pub max_motor_vel_mm_s: Option<f64>,
+    /// Max |d^2 y_m / dt^2| (second backward difference), mm/s^2; constrain only.
+    pub max_motor_acc_mm_s2: Option<f64>,
+    /// Max |u_c + u|, the total velocity command (position-loop output
+    /// plus the offset), mm/s; constrain only (needs the trial's `u_c`).
+    pub max_vcmd_mm_s: Option<f64>,
+    /// Max |y_m - y_t|, the motor-table deflection, um; constrain only.
+    pub max_deflection_um: Option<f64>,
     /// `"refuse"` (default), `"clip"` or `"constrain"`.
     #[serde(default)]
     pub on_limit: OnLimit,
@@ -180,7 +192,7 @@ impl Limits {
                     path,
                     "limits",
                     format!(
-                        "{}; the keys are max_u_mm_s, max_r_dev_mm, max_r_vel_mm_s, max_r_acc_mm_s2, max_du_mm_s2, max_tau_cmd (positive numbers) and on_limit = \"refuse\", \"clip\" or \"constrain\"",
+                        "{}; the keys are max_u_mm_s, max_r_dev_mm, max_r_vel_mm_s, max_r_acc_mm_s2, max_du_mm_s2, max_tau_cmd, max_motor_vel_mm_s, max_motor_acc_mm_s2, max_vcmd_mm_s, max_deflection_um (positive numbers) and on_limit = \"refuse\", \"clip\" or \"constrain\"",
                         e.message().trim()
                     ),
                 )
@@ -201,6 +213,10 @@ impl Limits {
         for (key, v, needs_constrain) in [
             ("limits.max_du_mm_s2", lim.max_du_mm_s2, true),
             ("limits.max_tau_cmd", lim.max_tau_cmd, true),
+            ("limits.max_motor_vel_mm_s", lim.max_motor_vel_mm_s, true),
+            ("limits.max_motor_acc_mm_s2", lim.max_motor_acc_mm_s2, true),
+            ("limits.max_vcmd_mm_s", lim.max_vcmd_mm_s, true),
+            ("limits.max_deflection_um", lim.max_deflection_um, true),
             ("limits.max_r_vel_mm_s", lim.max_r_vel_mm_s, false),
             ("limits.max_r_acc_mm_s2", lim.max_r_acc_mm_s2, false),
         ] {
@@ -234,7 +250,7 @@ impl Limits {
         self.entries().iter().all(|(_, v)| v.is_none())
     }
 
-    fn entries(&self) -> [(&'static str, Option<f64>); 6] {
+    fn entries(&self) -> [(&'static str, Option<f64>); 10] {
         [
             ("limits.max_u_mm_s", self.max_u_mm_s),
             ("limits.max_r_dev_mm", self.max_r_dev_mm),
@@ -242,7 +258,21 @@ impl Limits {
             ("limits.max_r_acc_mm_s2", self.max_r_acc_mm_s2),
             ("limits.max_du_mm_s2", self.max_du_mm_s2),
             ("limits.max_tau_cmd", self.max_tau_cmd),
+            ("limits.max_motor_vel_mm_s", self.max_motor_vel_mm_s),
+            ("limits.max_motor_acc_mm_s2", self.max_motor_acc_mm_s2),
+            ("limits.max_vcmd_mm_s", self.max_vcmd_mm_s),
+            ("limits.max_deflection_um", self.max_deflection_um),
         ]
+    }
+
+    /// The value of a drive limit ([`drive::Drive`]).
+    pub fn drive(&self, d: drive::Drive) -> Option<f64> {
+        match d {
+            drive::Drive::MotorVel => self.max_motor_vel_mm_s,
+            drive::Drive::MotorAcc => self.max_motor_acc_mm_s2,
+            drive::Drive::Vcmd => self.max_vcmd_mm_s,
+            drive::Drive::Deflection => self.max_deflection_um,
+        }
     }
 
     /// The violations of `ff`, worst sample per limit (empty: within limits).

@@ -241,10 +241,21 @@ pub(super) fn solve_active_set(
         if changed {
             continue;
         }
+        // The binding set is settled: the last solve at `nu` with its
+        // residuals in compensated arithmetic (`solve_refined_exact`), and
+        // the certificate from the same exact outputs.
+        for (gi, ni) in g.iter_mut().zip(&nu) {
+            for (a, b) in gi.iter_mut().zip(ni) {
+                *a = -b;
+            }
+        }
+        qp.solve_refined_exact(fac, &wc, &targets, &lin, &g, &mut d, &mut yy, scratch, 3);
+        let (y_exact, ey) = outputs_compensated(qp, &d, &data.target);
+        yy = y_exact;
         let z: Vec<Vec<f64>> = (0..nc)
             .map(|i| (0..n_s).map(|k| zf(&yy, i, k)).collect())
             .collect();
-        let kkt = kkt_of(qp, data, &d, &yy, &z, &nu, scratch, phi0);
+        let kkt = kkt_of(qp, data, &d, &yy, &z, &nu, Some(&ey), scratch, phi0);
         if trace() {
             eprintln!("TRACE active set kkt {kkt:?}");
         }

@@ -12,12 +12,17 @@ pub(super) fn stationarity(
     delta: &[Vec<f64>],
     y: &[Vec<f64>],
     nu: &[Vec<f64>],
+    ey: Option<&[Vec<f64>]>,
     s: &mut Scratch,
 ) -> f64 {
     let (m, p, nc) = (qp.m, qp.p, qp.nc);
     for o in 0..p {
         for k in 0..y[o].len() {
-            s.v[o][k] = qp.q[o] * (y[o][k] - data.target[o][k]);
+            let r = match ey {
+                Some(ey) => ey[o][k],
+                None => y[o][k] - data.target[o][k],
+            };
+            s.v[o][k] = qp.q[o] * r;
         }
     }
     let vr: Vec<&[f64]> = s.v[..p].iter().map(|v| v.as_slice()).collect();
@@ -58,10 +63,11 @@ pub(super) fn kkt_of(
     y: &[Vec<f64>],
     z: &[Vec<f64>],
     nu: &[Vec<f64>],
+    ey: Option<&[Vec<f64>]>,
     s: &mut Scratch,
     phi0: f64,
 ) -> Kkt {
-    let stat = stationarity(qp, data, delta, y, nu, s);
+    let stat = stationarity(qp, data, delta, y, nu, ey, s);
     let mut primal: f64 = 0.0;
     let mut gap = 0.0;
     let mut wrong: f64 = 0.0;
@@ -72,7 +78,10 @@ pub(super) fn kkt_of(
             // nu > 0 acts on the upper limit, nu < 0 on the lower one.
             let slack = if nk >= 0.0 { 1.0 - zk } else { 1.0 + zk };
             gap += nk.abs() * slack.abs();
-            if slack < 0.0 {
+            // A multiplier pushing an output away from a limit it is not
+            // even nearer to than to the opposite one (a sign error; a
+            // slack below zero by rounding is primal feasibility's).
+            if nk != 0.0 && slack > 1.0 {
                 wrong = wrong.max(nk.abs() / nmax);
             }
         }
@@ -89,6 +98,13 @@ pub(super) fn kkt_of(
 
 /// The KKT residuals of a given `delta` and multipliers `nu` (scaled
 /// units) for this QP: what the sidecar's residuals are recomputed with.
+/// The errors `y - target` are simulated in compensated arithmetic
+/// ([`outputs_compensated`]): near the optimum they are a small difference
+/// of large outputs, and in plain floating point their rounding alone,
+/// weighted by `W_q` and carried back through `H'`, are of the order
+/// of the 1e-8 promised at N = 1e5 (the iteration's own plain residual
+/// read 1.5e-10 where this one read 5e-8: hence the solver's last solve
+/// refines with these residuals, `solve_refined_exact`).
 pub fn check(qp: &StageQp, data: &QpData, delta: &[Vec<f64>], nu: &[Vec<f64>]) -> Kkt {
     let (m, np) = (qp.m, qp.np());
     let n_s = delta[0].len();
@@ -99,7 +115,7 @@ pub fn check(qp: &StageQp, data: &QpData, delta: &[Vec<f64>], nu: &[Vec<f64>]) -
         dy: vec![vec![0.0; n_s]; np],
         zeros: vec![0.0; n_s],
     };
-    let y = outputs(qp, delta);
+    let (y, ey) = outputs_compensated(qp, delta, &data.target);
     let z: Vec<Vec<f64>> = (0..qp.nc)
         .map(|i| {
             y[qp.p + i]
@@ -113,7 +129,7 @@ pub fn check(qp: &StageQp, data: &QpData, delta: &[Vec<f64>], nu: &[Vec<f64>]) -
         + (0..qp.p)
             .map(|o| 0.5 * qp.q[o] * data.target[o].iter().map(|v| v * v).sum::<f64>())
             .sum::<f64>();
-    kkt_of(qp, data, delta, &y, &z, nu, &mut s, phi0)
+    kkt_of(qp, data, delta, &y, &z, nu, Some(&ey), &mut s, phi0)
 }
 
 /// All outputs `C x + D Delta` of the QP's system for `delta`.
@@ -168,4 +184,86 @@ pub(super) fn stage(qp: &StageQp, x: &[f64], dk: &[f64], mut out: impl FnMut(usi
     for &(r, j, v) in &qp.nz_a {
         xn[r as usize] += v * x[j as usize];
     }
+}
+
+/// `a + b` exactly as `s + e` (Knuth's TwoSum).
+#[inline]
+fn two_sum(a: f64, b: f64) -> (f64, f64) {
+    let s = a + b;
+    let bb = s - a;
+    (s, (a - (s - bb)) + (b - bb))
+}
+
+/// A double-double accumulator `hi + lo` (Ogita, Rump & Oishi, "Accurate
+/// sum and dot product", SIAM J. Sci. Comput. 26(6), 2005: Dot2): every
+/// product's and sum's rounding error kept in `lo`.
+#[derive(Clone, Copy, Default)]
+struct Dd {
+    hi: f64,
+    lo: f64,
+}
+
+impl Dd {
+    #[inline]
+    fn add_prod(&mut self, a: f64, x: Dd) {
+        let p = a * x.hi;
+        let pe = a.mul_add(x.hi, -p);
+        let (s, se) = two_sum(self.hi, p);
+        self.hi = s;
+        self.lo += se + pe + a * x.lo;
+    }
+    #[inline]
+    fn norm(self) -> Dd {
+        let (hi, lo) = two_sum(self.hi, self.lo);
+        Dd { hi, lo }
+    }
+}
+
+/// All outputs of the QP's system for `delta` (as [`outputs`]) and the
+/// cost outputs' residuals `y - target`, the states and outputs carried in
+/// double-double arithmetic (about 2^-106 relative per operation), so
+/// that the residuals are exact to the rounding of the result.
+pub fn outputs_compensated(
+    qp: &StageQp,
+    delta: &[Vec<f64>],
+    target: &[&[f64]],
+) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+    let (n, m, p, np) = (qp.n, qp.m, qp.p, qp.np());
+    let n_s = delta[0].len();
+    let mut y = vec![vec![0.0; n_s]; np];
+    let mut ey = vec![vec![0.0; n_s]; p];
+    let mut x = vec![Dd::default(); n];
+    let mut xn = vec![Dd::default(); n];
+    let mut yo = vec![Dd::default(); np];
+    for k in 0..n_s {
+        yo.iter_mut().for_each(|v| *v = Dd::default());
+        for &(o, j, v) in &qp.nz_c {
+            yo[o as usize].add_prod(v, x[j as usize]);
+        }
+        for (o, acc) in yo.iter_mut().enumerate() {
+            for i in 0..m {
+                acc.add_prod(qp.d[o * m + i], Dd { hi: delta[i][k], lo: 0.0 });
+            }
+            let v = acc.norm();
+            y[o][k] = v.hi;
+            if o < p {
+                let (s, e) = two_sum(v.hi, -target[o][k]);
+                ey[o][k] = s + (e + v.lo);
+            }
+        }
+        xn.iter_mut().for_each(|v| *v = Dd::default());
+        for (r, acc) in xn.iter_mut().enumerate() {
+            for i in 0..m {
+                acc.add_prod(qp.b[r * m + i], Dd { hi: delta[i][k], lo: 0.0 });
+            }
+        }
+        for &(r, j, v) in &qp.nz_a {
+            xn[r as usize].add_prod(v, x[j as usize]);
+        }
+        for v in xn.iter_mut() {
+            *v = v.norm();
+        }
+        std::mem::swap(&mut x, &mut xn);
+    }
+    (y, ey)
 }

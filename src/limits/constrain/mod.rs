@@ -64,7 +64,7 @@ mod riccati;
 
 pub use active_set::{ActiveStats, WarmStart, MAX_ROUNDS};
 use exact::active_solve;
-pub use kkt::{check, outputs};
+pub use kkt::{check, outputs, outputs_compensated};
 use kkt::{kkt_of, stage, stationarity};
 
 /// Newton iterations before giving up (Mehrotra needs 15-40 on these problems).
@@ -118,7 +118,9 @@ pub struct Kkt {
     /// `sum |nu| * slack` (the duality gap) over `phi` (the larger of its
     /// value here and at no update), slacks from the primal solution.
     pub complementarity: f64,
-    /// Smallest multiplier sign error (`nu` on the wrong side), relative to `max |nu|`.
+    /// The largest multiplier pushing its output away from a limit it is
+    /// not nearer to than to the opposite one (a sign error), relative
+    /// to `max |nu|`: 0 for a solution.
     pub dual_feasibility: f64,
 }
 
@@ -387,7 +389,7 @@ pub fn solve(
         let z: Vec<Vec<f64>> = (0..nc)
             .map(|i| (0..n_s).map(|k| zf(&y, i, k)).collect())
             .collect();
-        let kkt = kkt_of(qp, data, &delta, &y, &z, &nu, scratch, phi0);
+        let kkt = kkt_of(qp, data, &delta, &y, &z, &nu, None, scratch, phi0);
         let cost = 2.0 * phi_of(qp, data, &delta, &y);
         IpmSolution {
             delta,
@@ -457,7 +459,7 @@ pub fn solve(
         // Stationarity (two adjoint passes) only once the other two are met.
         if rp <= TOL_PRIMAL && comp <= TOL_COMP {
             let nu = nu_of(&lu, &ll);
-            let stat = stationarity(qp, data, &delta, &y, &nu, &mut scratch);
+            let stat = stationarity(qp, data, &delta, &y, &nu, None, &mut scratch);
             if stat <= TOL_STAT {
                 break;
             }

@@ -419,15 +419,69 @@ impl StageQp {
         scratch: &mut Scratch,
         rounds: usize,
     ) -> f64 {
+        self.refine(fac, wc, tau, lin, glin, delta, y, scratch, rounds, false)
+    }
+
+    /// [`Self::solve_refined`] with each round's residual from the outputs
+    /// of `delta` simulated in compensated arithmetic
+    /// ([`super::kkt::outputs_compensated`]): mixed-precision iterative
+    /// refinement (Wilkinson; Higham, *Accuracy and Stability of
+    /// Numerical Algorithms*, 2nd ed., ch. 12). Near the optimum the cost
+    /// outputs' residuals `y - e` are a small difference of large
+    /// signals, and their plain rounding, weighted by `W_q`, left the
+    /// solution 5e-8 from stationarity at N = 1e5; `y` is returned as the
+    /// exact outputs of the returned `delta`.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn solve_refined_exact(
+        &self,
+        fac: &Factor,
+        wc: &[Vec<f64>],
+        tau: &[&[f64]],
+        lin: &[&[f64]],
+        glin: &[Vec<f64>],
+        delta: &mut [Vec<f64>],
+        y: &mut [Vec<f64>],
+        scratch: &mut Scratch,
+        rounds: usize,
+    ) -> f64 {
+        self.refine(fac, wc, tau, lin, glin, delta, y, scratch, rounds, true)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn refine(
+        &self,
+        fac: &Factor,
+        wc: &[Vec<f64>],
+        tau: &[&[f64]],
+        lin: &[&[f64]],
+        glin: &[Vec<f64>],
+        delta: &mut [Vec<f64>],
+        y: &mut [Vec<f64>],
+        scratch: &mut Scratch,
+        rounds: usize,
+        exact: bool,
+    ) -> f64 {
         self.solve_lq(fac, wc, tau, lin, glin, delta, y);
         let (m, p, np) = (self.m, self.p, self.np());
         let mut last = f64::INFINITY;
-        for _ in 0..rounds {
+        let mut ey: Vec<Vec<f64>> = Vec::new();
+        for round in 0..=rounds {
+            if exact {
+                let (yc, e) = super::kkt::outputs_compensated(self, delta, &tau[..p]);
+                for (a, b) in y.iter_mut().zip(yc) {
+                    *a = b;
+                }
+                ey = e;
+            }
+            if round == rounds {
+                break;
+            }
             // v_o = w_o (y_o - tau_o)
             for o in 0..np {
                 for k in 0..y[o].len() {
                     let w = if o < p { self.q[o] } else { wc[o - p][k] };
-                    let mut v = if w == 0.0 { 0.0 } else { w * (y[o][k] - tau[o][k]) };
+                    let r = if exact && o < p { ey[o][k] } else { y[o][k] - tau[o][k] };
+                    let mut v = if w == 0.0 { 0.0 } else { w * r };
                     if o >= p && !glin.is_empty() {
                         v -= glin[o - p][k];
                     }
