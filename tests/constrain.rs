@@ -19,11 +19,11 @@ use nalgebra::DMatrix;
 
 use crate::common::*;
 
-const N: usize = 300;
+pub(crate) const N: usize = 300;
 
 /// A first trial of `cfg` without the inverse (`u = 0`, `r = r_d`) on the
 /// nominal linear axis, with the force command of the model (`tau`).
-fn first_trial(cfg: &AxisConfig, method: Method, n: usize) -> Trial {
+pub(crate) fn first_trial(cfg: &AxisConfig, method: Method, n: usize) -> Trial {
     let r_d = raised_cosine(n, 2.0);
     let ff = Feedforward {
         ts: cfg.ts(),
@@ -459,11 +459,11 @@ fn check_against_dense(
     assert!(gap / jm < 1e-8, "complementarity {:.3e}", gap / jm);
 }
 
-fn peak(v: &[f64]) -> f64 {
+pub(crate) fn peak(v: &[f64]) -> f64 {
     v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
 }
 
-fn milc_limits(ff: &Feedforward, tau: &[f64]) -> Limits {
+pub(crate) fn milc_limits(ff: &Feedforward, tau: &[f64]) -> Limits {
     let dev: Vec<f64> = ff.r.iter().zip(&ff.r_d).map(|(a, b)| a - b).collect();
     Limits {
         max_u_mm_s: Some(0.7 * peak(&ff.u)),
@@ -513,92 +513,6 @@ fn constrain_equals_dense_qp_dilc_delay() {
         Method::Dilc,
         dilc_limits,
     );
-}
-
-/// The unconstrained step of `trial` and its `constrain`ed version
-/// (`warm`: the played feedforward's report), in the update's coordinates.
-fn constrained_step(
-    cfg: &AxisConfig,
-    lim: &Limits,
-    trial: &Trial,
-    warm: Option<&ConstrainReport>,
-) -> (Feedforward, ConstrainReport) {
-    let b = cfg.blocks().unwrap();
-    let model = LearningModel::new(Method::Milc, &b, &cfg.learning).unwrap();
-    let solver = Solver::new(SolverKind::Riccati, &model.h, &model.weights, trial.len()).unwrap();
-    let step = learn_step(&model, SolverKind::Riccati, &solver, trial).unwrap();
-    let tm = constrained::tau_model(Method::Milc, &b).unwrap();
-    let mut next = step.ff.clone();
-    let rep = constrained::apply(
-        &model,
-        Some(&tm),
-        lim,
-        trial,
-        &mut next,
-        std::path::Path::new("c.toml"),
-        warm,
-    )
-    .unwrap();
-    (next, rep)
-}
-
-/// Issue 24's warm start: the second trial's constrained solve, started
-/// from the first's report (the played feedforward's sidecar: where each
-/// limit bound and its multipliers), needs fewer active-set rounds or
-/// conjugate-gradient steps than the same solve started cold from the
-/// unconstrained step's violations, and ends at the same minimiser (the
-/// QP is strictly convex, X = H'W_qH + W_r + W_s > 0: the two runs can
-/// only differ by their tolerances; 1e-6 relative per channel and 1e-9
-/// on the cost are the tolerances at which the dense oracle tests call two
-/// solutions the same).
-#[test]
-fn warm_start_from_the_previous_sidecar_is_faster_and_the_same() {
-    let cfg = axis_x();
-    let trial1 = first_trial(&cfg, Method::Milc, N);
-    let (free, _) = constrained_step(&cfg, &Limits::default(), &trial1, None);
-    let peak_u = peak(&free.u);
-    let lim = Limits {
-        max_u_mm_s: Some(0.7 * peak_u),
-        on_limit: OnLimit::Constrain,
-        ..Default::default()
-    };
-    let (next1, rep1) = constrained_step(&cfg, &lim, &trial1, None);
-    assert!(!rep1.unconstrained_feasible, "the limit binds on trial 1");
-    // Trial 2: the constrained feedforward played on the linear axis.
-    let mut trial2 = play_linear(&cfg, &next1);
-    let b = cfg.blocks().unwrap();
-    let tm = constrained::tau_model(Method::Milc, &b).unwrap();
-    trial2.tau = Some(tm.forced_response(&[&next1.u, &next1.r]).remove(0));
-    let (cold_ff, cold) = constrained_step(&cfg, &lim, &trial2, None);
-    // Through the sidecar's JSON, as learn reads it.
-    let side: ConstrainReport =
-        serde_json::from_str(&serde_json::to_string(&rep1).unwrap()).unwrap();
-    let (warm_ff, warm) = constrained_step(&cfg, &lim, &trial2, Some(&side));
-    eprintln!(
-        "cold: {} {} rounds {} CG; warm: {} {} rounds {} CG (warm_started {})",
-        cold.method, cold.iterations, cold.cg_steps, warm.method, warm.iterations, warm.cg_steps,
-        warm.warm_started
-    );
-    assert!(!cold.unconstrained_feasible, "the limit binds on trial 2");
-    assert!(warm.warm_started && !cold.warm_started);
-    assert_eq!((cold.method.as_str(), warm.method.as_str()), ("active_set", "active_set"));
-    assert!(
-        warm.iterations <= cold.iterations && warm.cg_steps < cold.cg_steps,
-        "warm {} rounds {} CG vs cold {} rounds {} CG",
-        warm.iterations,
-        warm.cg_steps,
-        cold.iterations,
-        cold.cg_steps
-    );
-    for (a, b) in [(&warm_ff.u, &cold_ff.u), (&warm_ff.r, &cold_ff.r)] {
-        let d = rel_diff(a, b);
-        assert!(d < 1e-6, "warm and cold differ by {d:.3e} relative");
-    }
-    assert!(((warm.cost - cold.cost) / cold.cost).abs() < 1e-9, "{} vs {}", warm.cost, cold.cost);
-    for k in [warm.kkt, cold.kkt] {
-        assert!(k.stationarity < 1e-8 && k.primal_feasibility < 1e-8, "{k:?}");
-        assert_eq!(k.dual_feasibility, 0.0, "{k:?}");
-    }
 }
 
 /// The drive limits (issue 24): `max_deflection_um` at 0.7 x and

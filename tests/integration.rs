@@ -10,6 +10,7 @@ mod cli;
 mod commissioning;
 mod common;
 mod constrain;
+mod constrain_warm;
 mod convergence;
 mod export;
 mod figures;

@@ -242,14 +242,14 @@ pub(super) fn solve_active_set(
             continue;
         }
         // The binding set is settled: the last solve at `nu` with its
-        // residuals in compensated arithmetic (`solve_refined_exact`), and
+        // residuals in compensated arithmetic (`refine` with `exact`), and
         // the certificate from the same exact outputs.
         for (gi, ni) in g.iter_mut().zip(&nu) {
             for (a, b) in gi.iter_mut().zip(ni) {
                 *a = -b;
             }
         }
-        qp.solve_refined_exact(fac, &wc, &targets, &lin, &g, &mut d, &mut yy, scratch, 3);
+        qp.refine(fac, &wc, &targets, &lin, &g, &mut d, &mut yy, scratch, 3, true);
         let (y_exact, ey) = outputs_compensated(qp, &d, &data.target);
         yy = y_exact;
         let z: Vec<Vec<f64>> = (0..nc)

@@ -104,7 +104,7 @@ pub(super) fn kkt_of(
 /// weighted by `W_q` and carried back through `H'`, are of the order
 /// of the 1e-8 promised at N = 1e5 (the iteration's own plain residual
 /// read 1.5e-10 where this one read 5e-8: hence the solver's last solve
-/// refines with these residuals, `solve_refined_exact`).
+/// refines with these residuals, `StageQp::refine` with `exact`).
 pub fn check(qp: &StageQp, data: &QpData, delta: &[Vec<f64>], nu: &[Vec<f64>]) -> Kkt {
     let (m, np) = (qp.m, qp.np());
     let n_s = delta[0].len();

@@ -422,7 +422,7 @@ impl StageQp {
         self.refine(fac, wc, tau, lin, glin, delta, y, scratch, rounds, false)
     }
 
-    /// [`Self::solve_refined`] with each round's residual from the outputs
+    /// [`Self::solve_refined`]; with `exact`, each round's residual from the outputs
     /// of `delta` simulated in compensated arithmetic
     /// ([`super::kkt::outputs_compensated`]): mixed-precision iterative
     /// refinement (Wilkinson; Higham, *Accuracy and Stability of
@@ -432,23 +432,7 @@ impl StageQp {
     /// solution 5e-8 from stationarity at N = 1e5; `y` is returned as the
     /// exact outputs of the returned `delta`.
     #[allow(clippy::too_many_arguments)]
-    pub(super) fn solve_refined_exact(
-        &self,
-        fac: &Factor,
-        wc: &[Vec<f64>],
-        tau: &[&[f64]],
-        lin: &[&[f64]],
-        glin: &[Vec<f64>],
-        delta: &mut [Vec<f64>],
-        y: &mut [Vec<f64>],
-        scratch: &mut Scratch,
-        rounds: usize,
-    ) -> f64 {
-        self.refine(fac, wc, tau, lin, glin, delta, y, scratch, rounds, true)
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn refine(
+    pub(super) fn refine(
         &self,
         fac: &Factor,
         wc: &[Vec<f64>],
