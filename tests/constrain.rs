@@ -19,11 +19,11 @@ use nalgebra::DMatrix;
 
 use crate::common::*;
 
-const N: usize = 300;
+pub(crate) const N: usize = 300;
 
 /// A first trial of `cfg` without the inverse (`u = 0`, `r = r_d`) on the
 /// nominal linear axis, with the force command of the model (`tau`).
-fn first_trial(cfg: &AxisConfig, method: Method, n: usize) -> Trial {
+pub(crate) fn first_trial(cfg: &AxisConfig, method: Method, n: usize) -> Trial {
     let r_d = raised_cosine(n, 2.0);
     let ff = Feedforward {
         ts: cfg.ts(),
@@ -83,6 +83,47 @@ fn dense_limits(cfg: &AxisConfig, method: Method, lim: &Limits, trial: &Trial) -
         let tau = trial.tau.as_ref().unwrap();
         for k in 0..n {
             rows.push((ht.row(k).iter().copied().collect(), tau[k], l));
+        }
+    }
+    // The drive limits on the motor position y_m = (y_m - r) + r and the
+    // table's y_t, from H_M's lifted rows (MILC: [y_m - r; y_t]).
+    if method == Method::Milc
+        && (lim.max_motor_vel_mm_s.is_some() || lim.max_deflection_um.is_some())
+    {
+        let b = cfg.blocks().unwrap();
+        let h = milc::law::model::milc_model(&b).unwrap().lifted(n);
+        let ym_row = |k: usize| -> Vec<f64> {
+            let mut g: Vec<f64> = h.row(k).iter().copied().collect();
+            g[n + k] += 1.0;
+            g
+        };
+        let ts = trial.ts;
+        if let Some(l) = lim.max_motor_vel_mm_s {
+            for k in 0..n {
+                let mut g = ym_row(k);
+                let prev_y = if k > 0 { trial.y_m[k - 1] } else { 0.0 };
+                if k > 0 {
+                    for (a, b) in g.iter_mut().zip(ym_row(k - 1)) {
+                        *a -= b;
+                    }
+                }
+                rows.push((
+                    g.iter().map(|v| v / ts).collect(),
+                    (trial.y_m[k] - prev_y) / ts,
+                    l,
+                ));
+            }
+        }
+        if let Some(l) = lim.max_deflection_um {
+            // In um, as the limit.
+            for k in 0..n {
+                let g: Vec<f64> = ym_row(k)
+                    .iter()
+                    .zip(h.row(n + k).iter())
+                    .map(|(a, b)| (a - b) * 1e3)
+                    .collect();
+                rows.push((g, (trial.y_m[k] - trial.y_t[k]) * 1e3, l));
+            }
         }
     }
     let hz = DMatrix::from_fn(rows.len(), m * n, |i, j| rows[i].0[j]);
@@ -325,6 +366,7 @@ fn check_against_dense(
         &trial,
         &mut next,
         std::path::Path::new("c.toml"),
+        None,
     )
     .unwrap();
     eprintln!("constrained step {:?}", t0.elapsed());
@@ -423,11 +465,11 @@ fn check_against_dense(
     assert!(gap / jm < 1e-8, "complementarity {:.3e}", gap / jm);
 }
 
-fn peak(v: &[f64]) -> f64 {
+pub(crate) fn peak(v: &[f64]) -> f64 {
     v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
 }
 
-fn milc_limits(ff: &Feedforward, tau: &[f64]) -> Limits {
+pub(crate) fn milc_limits(ff: &Feedforward, tau: &[f64]) -> Limits {
     let dev: Vec<f64> = ff.r.iter().zip(&ff.r_d).map(|(a, b)| a - b).collect();
     Limits {
         max_u_mm_s: Some(0.7 * peak(&ff.u)),
@@ -477,6 +519,45 @@ fn constrain_equals_dense_qp_dilc_delay() {
         Method::Dilc,
         dilc_limits,
     );
+}
+
+/// The drive limits (issue 24): `max_deflection_um` at 0.7 x and
+/// `max_motor_vel_mm_s` at 0.9 x the unconstrained update's predicted
+/// peaks (both from the dense model here), against the dense QP.
+#[test]
+fn constrain_equals_dense_qp_milc_drive_limits() {
+    let cfg = axis_x();
+    let b = cfg.blocks().unwrap();
+    let model = LearningModel::new(Method::Milc, &b, &cfg.learning).unwrap();
+    let trial = first_trial(&cfg, Method::Milc, N);
+    let solver = Solver::new(SolverKind::Riccati, &model.h, &model.weights, N).unwrap();
+    let step = learn_step(&model, SolverKind::Riccati, &solver, &trial).unwrap();
+    let h = milc::law::model::milc_model(&b).unwrap().lifted(N);
+    let dr: Vec<f64> = step.ff.r.iter().zip(&trial.r).map(|(a, b)| a - b).collect();
+    let delta: Vec<f64> = step
+        .ff
+        .u
+        .iter()
+        .zip(&trial.u)
+        .map(|(a, b)| a - b)
+        .chain(dr.iter().copied())
+        .collect();
+    let y = &h * nalgebra::DVector::from_column_slice(&delta);
+    let ym: Vec<f64> = (0..N).map(|k| trial.y_m[k] + y[k] + dr[k]).collect();
+    let defl: Vec<f64> = (0..N)
+        .map(|k| (ym[k] - trial.y_t[k] - y[N + k]) * 1e3)
+        .collect();
+    let vel: Vec<f64> = (0..N)
+        .map(|k| (ym[k] - if k > 0 { ym[k - 1] } else { 0.0 }) / trial.ts)
+        .collect();
+    let (pd, pv) = (peak(&defl), peak(&vel));
+    eprintln!("unconstrained peaks: deflection {pd:.4} um, motor velocity {pv:.3} mm/s");
+    check_against_dense(&cfg, Method::Milc, |_, _| Limits {
+        max_deflection_um: Some(0.7 * pd),
+        max_motor_vel_mm_s: Some(0.9 * pv),
+        on_limit: OnLimit::Constrain,
+        ..Default::default()
+    });
 }
 
 fn milc_ok(dir: &std::path::Path, args: &[&str]) {
@@ -646,6 +727,30 @@ fn tau_limit_beats_projection_and_holds_over_ten_trials() {
             break;
         }
         milc_ok(d, &["learn", &tr, "--config", "axis.toml"]);
+        // From the second learn on, the solve starts from the played
+        // feedforward's sidecar when that recorded a binding set.
+        let sidecar = |i: usize| -> serde_json::Value {
+            serde_json::from_slice(&std::fs::read(d.join(format!("run/ff_{i:02}.json"))).unwrap())
+                .unwrap()
+        };
+        if j >= 1 {
+            let (before, now) = (sidecar(j), sidecar(j + 1));
+            let (b, c) = (
+                &before["limits"]["constrained"],
+                &now["limits"]["constrained"],
+            );
+            let bound = b["limits"].as_array().is_some_and(|l| {
+                l.iter()
+                    .any(|x| x["windows"].as_array().is_some_and(|w| !w.is_empty()))
+            });
+            eprintln!(
+                "learn {j}: {} {} rounds {} CG, warm_started {}",
+                c["method"], c["iterations"], c["cg_steps"], c["warm_started"]
+            );
+            if bound && c["unconstrained_feasible"] == false {
+                assert_eq!(c["warm_started"], true, "learn {j}: {c}");
+            }
+        }
         let t = Trial::read(&d.join(&tr), Some(ts)).unwrap();
         let ff = Feedforward::read(&d.join(format!("run/ff_{:02}.csv", j + 1)), Some(ts)).unwrap();
         let du: Vec<f64> = ff.u.iter().zip(&t.u).map(|(a, b)| a - b).collect();

@@ -256,6 +256,7 @@ fn iteration_refuses_a_growing_error() {
     }
     let history = History {
         previous_update: None,
+        previous_constrained: None,
         previous_trials: vec![(PathBuf::from("trial_00.csv"), prev)],
         recent_guards: vec![],
     };

@@ -500,6 +500,8 @@ fn update(s: &Settings, history: &History, trial: &Trial, same_task: bool) -> Re
             &local,
             &mut step.ff,
             &s.source,
+            // The played feedforward's own constrained solve starts this one.
+            history.previous_constrained.as_ref(),
         )
         .map_err(|e| at_line(e, s))?;
         if !rep.unconstrained_feasible {

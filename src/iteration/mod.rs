@@ -104,6 +104,9 @@ pub struct Recorded {
 pub struct History {
     /// The sidecar of the played feedforward: the previous update's prediction.
     pub previous_update: Option<(PathBuf, StepReport)>,
+    /// That sidecar's constrained solve (`limits.constrained`), which
+    /// warm-starts this one (`limits::constrain`).
+    pub previous_constrained: Option<crate::limits::constrained::ConstrainReport>,
     /// The previous iteration's trial(s).
     pub previous_trials: Vec<(PathBuf, Trial)>,
     /// The guard reports of the trials before, newest first (their
@@ -244,16 +247,11 @@ pub fn read_inputs(paths: &[PathBuf], ts: f64) -> Result<(Vec<Recorded>, History
             played,
         });
     }
-    let mut history = History::default();
-    if let Some((nn, width)) = paths.first().and_then(|p| trial_index(p)) {
-        let side = paths[0].with_file_name(format!("ff_{nn:0width$}.json"));
-        if side.is_file() {
-            // `milc init`'s sidecar of ff_00 holds no prediction.
-            if let Some(rep) = guard::read_sidecar_prediction(&side)? {
-                history.previous_update = Some((side, rep));
-            }
-        }
-    }
+    let mut history = History {
+        previous_update: previous_update(paths)?,
+        ..History::default()
+    };
+    history.previous_constrained = previous_constrained(history.previous_update.as_ref());
     for p in guard::previous_trials(&paths[0]) {
         let t = Trial::read(&p, Some(ts))?;
         history.previous_trials.push((p, t));
@@ -335,6 +333,7 @@ pub fn read_inputs_for(
         previous_update: previous_update(paths)?,
         ..History::default()
     };
+    history.previous_constrained = previous_constrained(history.previous_update.as_ref());
     for p in guard::previous_trials(&paths[0]) {
         let r = read_one(&p, true)?;
         history.previous_trials.push((p, r.trial));
@@ -357,7 +356,17 @@ fn previous_update(paths: &[PathBuf]) -> Result<Option<(PathBuf, StepReport)>> {
     Ok(None)
 }
 
-/// A configuration error at the line of its key, when the config's text is at hand.
+/// The `limits.constrained` record of the played feedforward's sidecar
+/// (`None` when it has none or it does not parse: the solve then starts
+/// cold).
+fn previous_constrained(
+    update: Option<&(PathBuf, StepReport)>,
+) -> Option<crate::limits::constrained::ConstrainReport> {
+    let side = &update?.0;
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(side).ok()?).ok()?;
+    serde_json::from_value(v.get("limits")?.get("constrained")?.clone()).ok()
+}
+
 impl Outcome {
     /// The sidecar's JSON text (pretty, with a final newline).
     pub fn sidecar_json(&self) -> Vec<u8> {

@@ -46,6 +46,7 @@ use crate::io::{Feedforward, Trial};
 use crate::law::model::LearningModel;
 use crate::law::Method;
 use crate::limits::constrain::{self, IpmError, Kkt, QpData, StageQp};
+use crate::limits::drive::{self, Drive};
 use crate::limits::Limits;
 use crate::lti::StateSpace;
 use crate::plant::Blocks;
@@ -70,6 +71,7 @@ enum Kind {
     RDev,
     Du,
     Tau,
+    Drive(Drive),
 }
 
 /// One limit output of the QP.
@@ -78,13 +80,16 @@ pub struct Row {
     pub key: &'static str,
     pub limit: f64,
     kind: Kind,
+    /// The model's signal unit per unit of the limit (um -> mm: 1e-3).
+    unit: f64,
+    /// Its appended model (`max_tau_cmd`, the drive limits), by index.
+    model: Option<usize>,
 }
 
 /// The QP's fixed part for a model and the limits, and its limit rows.
 pub struct Built {
     pub qp: StageQp,
     pub rows: Vec<Row>,
-    tau: Option<StateSpace>,
 }
 
 /// The stage-wise QP of the model and the limits (module doc); `tau` the
@@ -99,6 +104,8 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
             key: "limits.max_u_mm_s",
             limit: v,
             kind: Kind::U,
+            unit: 1.0,
+            model: None,
         });
     }
     if let (Some(v), Method::Milc) = (lim.max_r_dev_mm, model.method) {
@@ -106,6 +113,8 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
             key: "limits.max_r_dev_mm",
             limit: v,
             kind: Kind::RDev,
+            unit: 1.0,
+            model: None,
         });
     }
     if let Some(v) = lim.max_du_mm_s2 {
@@ -113,26 +122,42 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
             key: "limits.max_du_mm_s2",
             limit: v,
             kind: Kind::Du,
+            unit: 1.0,
+            model: None,
         });
     }
-    let tau = match lim.max_tau_cmd {
-        Some(v) => {
-            let t = tau.ok_or_else(|| {
-                Error::Usage(
-                    "limits.max_tau_cmd needs the drive's loop (learn with --config, not a model file)"
-                        .into(),
-                )
-            })?;
+    // The limits on other outputs than the update itself: their models
+    // appended to the learning model's states.
+    let mut models: Vec<StateSpace> = Vec::new();
+    if let Some(v) = lim.max_tau_cmd {
+        let t = tau.ok_or_else(|| {
+            Error::Usage(
+                "limits.max_tau_cmd needs the drive's loop (learn with --config, not a model file)"
+                    .into(),
+            )
+        })?;
+        rows.push(Row {
+            key: "limits.max_tau_cmd",
+            limit: v,
+            kind: Kind::Tau,
+            unit: 1.0,
+            model: Some(models.len()),
+        });
+        models.push(t.clone());
+    }
+    for dr in Drive::ALL {
+        if let Some(v) = lim.drive(dr) {
             rows.push(Row {
-                key: "limits.max_tau_cmd",
+                key: dr.key(),
                 limit: v,
-                kind: Kind::Tau,
+                kind: Kind::Drive(dr),
+                unit: dr.unit(),
+                model: Some(models.len()),
             });
-            Some(t.clone())
+            models.push(drive::model_of(dr, model, lim.position_loop_gain_per_s)?);
         }
-        None => None,
-    };
-    let nt = tau.as_ref().map_or(0, |t| t.n_states());
+    }
+    let nt: usize = models.iter().map(|t| t.n_states()).sum();
     let nd = usize::from(lim.max_du_mm_s2.is_some());
     let n = nh + nt + nd;
     let nc = rows.len();
@@ -157,15 +182,20 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
             d[o * m + j] = h.d[(o, j)];
         }
     }
-    if let Some(t) = &tau {
-        for r in 0..nt {
-            for j in 0..nt {
-                a[(nh + r) * n + nh + j] = t.a[(r, j)];
+    // Each appended model's first state, block diagonal after H's.
+    let mut first = Vec::with_capacity(models.len());
+    let mut at = nh;
+    for t in &models {
+        first.push(at);
+        for r in 0..t.n_states() {
+            for j in 0..t.n_states() {
+                a[(at + r) * n + at + j] = t.a[(r, j)];
             }
             for j in 0..m {
-                b[(nh + r) * m + j] = t.b[(r, j)];
+                b[(at + r) * m + j] = t.b[(r, j)];
             }
         }
+        at += t.n_states();
     }
     if nd == 1 {
         // xi_{k+1} = Delta_u,k
@@ -173,7 +203,7 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
     }
     for (i, row) in rows.iter().enumerate() {
         let o = p + i;
-        let s = 1.0 / row.limit;
+        let s = 1.0 / (row.limit * row.unit);
         match row.kind {
             Kind::U => d[o * m] = s,
             Kind::RDev => d[o * m + 1] = s,
@@ -181,10 +211,11 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
                 d[o * m] = s / ts;
                 c[o * n + nh + nt] = -s / ts;
             }
-            Kind::Tau => {
-                let t = tau.as_ref().expect("tau model");
-                for j in 0..nt {
-                    c[o * n + nh + j] = s * t.c[(0, j)];
+            Kind::Tau | Kind::Drive(_) => {
+                let idx = row.model.expect("an appended model");
+                let t = &models[idx];
+                for j in 0..t.n_states() {
+                    c[o * n + first[idx] + j] = s * t.c[(0, j)];
                 }
                 for j in 0..m {
                     d[o * m + j] = s * t.d[(0, j)];
@@ -207,7 +238,6 @@ pub fn build(model: &LearningModel, tau: Option<&StateSpace>, lim: &Limits) -> R
             w.r.iter().zip(&w.s).map(|(r, s)| r + s).collect(),
         ),
         rows,
-        tau,
     })
 }
 
@@ -250,8 +280,21 @@ pub struct Binding {
 pub struct ConstrainReport {
     /// True when the law's step already met every limit (no iteration run).
     pub unconstrained_feasible: bool,
-    /// Interior-point iterations.
+    /// The method's iterations: active-set rounds (`method =
+    /// "active_set"`) or interior-point Newton steps (`"interior_point"`).
     pub iterations: usize,
+    /// `active_set` (the first tried: one Riccati factor, the binding set
+    /// corrected in rounds) or `interior_point` (when that did not
+    /// settle); empty when no limit bound.
+    #[serde(default)]
+    pub method: String,
+    /// The active-set method's conjugate-gradient steps (each one O(N) solve).
+    #[serde(default)]
+    pub cg_steps: usize,
+    /// True when the binding set started from the played feedforward's
+    /// sidecar (the previous trial's windows and multipliers).
+    #[serde(default)]
+    pub warm_started: bool,
     /// KKT residuals of the written feedforward with the windows' multipliers.
     pub kkt: Kkt,
     /// The problem solved: `eq5` (the plain law) or `law_metric`
@@ -268,9 +311,22 @@ impl ConstrainReport {
         if self.unconstrained_feasible {
             return "constrain: the update meets every limit as it is (no limit binds)".into();
         }
+        let how = match self.method.as_str() {
+            "active_set" => format!(
+                "{} active-set round(s), {} CG steps{}",
+                self.iterations,
+                self.cg_steps,
+                if self.warm_started {
+                    ", started from the played feedforward's binding set"
+                } else {
+                    ""
+                }
+            ),
+            _ => format!("{} interior-point iterations", self.iterations),
+        };
         let mut s = format!(
-            "constrain: the best feedforward within the limits ({} interior-point iterations; KKT residuals: stationarity {:.1e}, primal {:.1e}, complementarity {:.1e})",
-            self.iterations, self.kkt.stationarity, self.kkt.primal_feasibility, self.kkt.complementarity
+            "constrain: the best feedforward within the limits ({how}; KKT residuals: stationarity {:.1e}, primal {:.1e}, complementarity {:.1e})",
+            self.kkt.stationarity, self.kkt.primal_feasibility, self.kkt.complementarity
         );
         for b in &self.limits {
             let samples: usize = b.windows.iter().map(|w| w.last + 1 - w.first).sum();
@@ -313,7 +369,7 @@ fn data<'a>(
     let w = &model.weights;
     let mut offset = Vec::new();
     for row in &built.rows {
-        let s = 1.0 / row.limit;
+        let s = 1.0 / (row.limit * row.unit);
         let v: Vec<f64> = match row.kind {
             Kind::U => trial.u.iter().map(|x| x * s).collect(),
             Kind::RDev => trial
@@ -337,6 +393,7 @@ fn data<'a>(
                 })?;
                 tau.iter().map(|x| x * s).collect()
             }
+            Kind::Drive(dr) => drive::measured(dr, trial)?.iter().map(|x| x * s).collect(),
         };
         offset.push(v);
     }
@@ -363,6 +420,10 @@ fn data<'a>(
 /// (both in the update's coordinates): the feedforward within the limits
 /// (module doc) and its report. Infeasible limits: a configuration error
 /// naming the limit and its window.
+///
+/// `warm`: the played feedforward's own report (its sidecar), whose
+/// windows and multipliers start the binding set ([`warm_start`]).
+#[allow(clippy::too_many_arguments)]
 pub fn apply(
     model: &LearningModel,
     tau: Option<&StateSpace>,
@@ -370,8 +431,10 @@ pub fn apply(
     trial: &Trial,
     next: &mut Feedforward,
     config: &std::path::Path,
+    warm: Option<&ConstrainReport>,
 ) -> Result<ConstrainReport> {
     let built = build(model, tau, lim)?;
+    let warm = warm.and_then(|w| warm_start(&built, w, trial.len()));
     let plain = model.law.is_plain(model.q.as_ref());
     let e: Vec<Vec<f64>> = match model.method {
         Method::Milc => vec![trial.e_c(), trial.e_z()],
@@ -412,12 +475,12 @@ pub fn apply(
             .zip(&qd.offset[i])
             .all(|(a, b)| (a + b).abs() <= 1.0 + 1e-12)
     });
-    let (delta, nu, iterations) = if feasible {
+    let (delta, nu, iterations, stats) = if feasible {
         let nu = vec![vec![0.0; trial.len()]; built.rows.len()];
-        (delta_l, nu, 0)
+        (delta_l, nu, 0, None)
     } else {
-        match constrain::solve(&built.qp, &qd) {
-            Ok(sol) => (sol.delta, sol.nu, sol.iterations),
+        match constrain::solve(&built.qp, &qd, warm.as_ref()) {
+            Ok(sol) => (sol.delta, sol.nu, sol.iterations, Some(sol.active_set)),
             Err(IpmError::Other(e)) => return Err(e),
             Err(IpmError::Infeasible(inf)) => {
                 let row = &built.rows[inf.output];
@@ -484,10 +547,17 @@ pub fn apply(
     if model.method == Method::Milc {
         next.r = trial.r.iter().zip(&delta[1]).map(|(f, d)| f + d).collect();
     }
-    let _ = &built.tau;
+    let method = match stats {
+        None => "",
+        Some(Some(_)) => "active_set",
+        Some(None) => "interior_point",
+    };
     Ok(ConstrainReport {
         unconstrained_feasible: feasible,
         iterations,
+        method: method.to_string(),
+        cg_steps: stats.flatten().map_or(0, |a| a.cg_steps),
+        warm_started: warm.is_some() && !feasible,
         kkt,
         objective,
         cost,
@@ -536,4 +606,35 @@ fn windows_of(z: &[f64], nu: &[f64], limit: f64, ts: f64) -> (Vec<Window>, Vec<f
         }
     }
     (out, kept)
+}
+
+/// The binding set of a previous report (the played feedforward's
+/// sidecar) as a start for this solve: per limit of the same key, its
+/// windows' sides and multipliers (`nu = lambda * limit / 2`, the inverse
+/// of [`windows_of`]'s scaling); `None` when nothing matches or a window
+/// lies beyond this trial.
+fn warm_start(built: &Built, prev: &ConstrainReport, n_s: usize) -> Option<constrain::WarmStart> {
+    let nc = built.rows.len();
+    let mut w = constrain::WarmStart {
+        side: vec![vec![0.0; n_s]; nc],
+        nu: vec![vec![0.0; n_s]; nc],
+    };
+    let mut any = false;
+    for (i, row) in built.rows.iter().enumerate() {
+        let Some(b) = prev.limits.iter().find(|b| b.key == row.key) else {
+            continue;
+        };
+        for win in &b.windows {
+            if win.last >= n_s || win.multipliers.len() != win.last + 1 - win.first {
+                return None;
+            }
+            let side = if win.side == "upper" { 1.0 } else { -1.0 };
+            for (k, lam) in (win.first..=win.last).zip(&win.multipliers) {
+                w.side[i][k] = side;
+                w.nu[i][k] = lam * row.limit / 2.0;
+                any = true;
+            }
+        }
+    }
+    any.then_some(w)
 }
