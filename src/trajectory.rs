@@ -93,8 +93,15 @@ fn step_phases(d: f64, o: &SCurveOptions, sign: f64) -> Vec<Phase> {
         // triangle, which bounds the jerk-limited one (its distance is at
         // least `v^2 / a_max`): a `--v-max` far above what the step reaches
         // (1e300) left the bisection at 0 and the trajectory infinite.
+        // Until the bracket is one ulp wide: from `hi` down to the answer
+        // may take up to ~2100 halvings (f64's exponent range) when the
+        // limits are absurd (v = a = j = 1e300 stopped 200 halvings short,
+        // at lo = 0: an "inf s" trajectory); a sane one takes ~60.
         let (mut lo, mut hi) = (0.0, v.min((a_max * d).sqrt()));
-        for _ in 0..200 {
+        for _ in 0..2200 {
+            if hi - lo <= f64::EPSILON * hi {
+                break;
+            }
             let mid = 0.5 * (lo + hi);
             if 2.0 * accel_to(mid, a_max, j).2 > d {
                 hi = mid;

@@ -23,9 +23,12 @@ use crate::error::{Error, Result};
 /// `y_t`, the time column (f64 each) and the CSV text of its row (five
 /// numbers of up to 24 characters and their separators).
 pub const RECORD_BYTES_PER_SAMPLE: f64 = 5.0 * 8.0 + 5.0 * 25.0;
-/// The longest record, samples: a day at 4 kHz (3.5e8), beyond any
-/// identification experiment; the memory bound usually binds first.
-pub const MAX_RECORD_SAMPLES: f64 = 4.0e8;
+/// The longest record, samples: 7 hours at 4 kHz, beyond any
+/// identification experiment. `simulate` records about 1e5 samples/s on
+/// one core (1e6 samples: 10 s, 167 MB), so this is a quarter of an hour
+/// and some 16 GB while it runs; the memory bound usually binds first.
+/// (4e8 let a random fuzz case run for minutes.)
+pub const MAX_RECORD_SAMPLES: f64 = 1.0e8;
 /// Most cosine terms one multisine period may take (lines x samples, one
 /// `cos` each, ~1e8 per second): a minute and a half.
 pub const MAX_MULTISINE_TERMS: f64 = 1.0e10;
@@ -66,7 +69,7 @@ impl ExcitationSpec {
     pub fn check_size(&self, fs: f64) -> Result<()> {
         if !(self.period_s.is_finite() && self.period_s > 0.0) {
             return Err(Error::Usage(format!(
-                "--period-s {}: the excitation period must be a positive number of seconds",
+                "--period-s {:?}: the excitation period must be a positive number of seconds",
                 self.period_s
             )));
         }
@@ -78,7 +81,7 @@ impl ExcitationSpec {
         if !(bytes <= share * avail) || !(total <= MAX_RECORD_SAMPLES) {
             let gib = |b: f64| b / (1u64 << 30) as f64;
             return Err(Error::Usage(format!(
-                "--period-s {} x --periods {} at {fs} Hz is {total:.3e} samples: the record would need about                  {:.3e} GiB, and this process has {:.1} GiB available (at most {MAX_RECORD_SAMPLES:.0e} samples);                  shorten --period-s or lower --periods",
+                "--period-s {:?} x --periods {} at {fs} Hz is {total:.3e} samples: the record would need about {:.3e} GiB, and this process has {:.1} GiB available (at most {MAX_RECORD_SAMPLES:.0e} samples); shorten --period-s or lower --periods",
                 self.period_s,
                 self.periods,
                 gib(bytes),
@@ -94,7 +97,7 @@ impl ExcitationSpec {
         ) && terms > MAX_MULTISINE_TERMS
         {
             return Err(Error::Usage(format!(
-                "--period-s {}: a multisine of about {lines:.0} lines over {np:.0} samples per period is {terms:.1e}                  cosine terms (about {}); shorten --period-s or narrow --f-min..--f-max",
+                "--period-s {:?}: a multisine of about {lines:.0} lines over {np:.0} samples per period is {terms:.1e} cosine terms (about {}); shorten --period-s or narrow --f-min..--f-max",
                 self.period_s,
                 crate::law::budget::human_seconds(terms / 1e8)
             )));
@@ -108,19 +111,19 @@ impl ExcitationSpec {
         let np = self.period_samples(fs);
         if np < 4 {
             return Err(Error::Usage(format!(
-                "excitation period {} s is shorter than 4 samples at {fs} Hz",
+                "excitation period {:?} s is shorter than 4 samples at {fs} Hz",
                 self.period_s
             )));
         }
         if !(self.amplitude.is_finite() && self.amplitude > 0.0) {
             return Err(Error::Usage(format!(
-                "excitation amplitude must be > 0, found {}",
+                "excitation amplitude must be > 0, found {:?}",
                 self.amplitude
             )));
         }
         if !(self.f_min_hz >= 0.0 && self.f_max_hz > self.f_min_hz && self.f_max_hz <= fs / 2.0) {
             return Err(Error::Usage(format!(
-                "excitation band {}..{} Hz must satisfy 0 <= f_min < f_max <= fs/2 = {} Hz",
+                "excitation band {:?}..{:?} Hz must satisfy 0 <= f_min < f_max <= fs/2 = {} Hz",
                 self.f_min_hz,
                 self.f_max_hz,
                 fs / 2.0
@@ -128,6 +131,20 @@ impl ExcitationSpec {
         }
         if self.periods == 0 {
             return Err(Error::Usage("excitation needs at least one period".into()));
+        }
+        if self.kind == ExcitationKind::Prbs {
+            // A bit held for half the period or more is a step, not a
+            // broadband signal (and `--f-max 1e-300` once held one bit for
+            // usize::MAX samples: the run never ended).
+            let hold = fs / (2.0 * self.f_max_hz);
+            if !(2.0 * hold.round().max(1.0) <= np as f64) {
+                return Err(Error::Usage(format!(
+                    "--f-max {:?} Hz: a PRBS bit would be held {hold:.3e} samples, at least half the period of {np} samples: \
+                     the signal would be a step, not a broadband excitation; raise --f-max to at least {:.3e} Hz or lengthen --period-s",
+                    self.f_max_hz,
+                    fs / np as f64
+                )));
+            }
         }
         let one = match self.kind {
             ExcitationKind::Multisine => multisine(np, fs, self.f_min_hz, self.f_max_hz)?,
@@ -242,11 +259,8 @@ pub fn prbs(n: usize, fs: f64, f_max_hz: f64) -> Vec<f64> {
             reg ^= taps;
         }
         let v = if bit == 1 { 1.0 } else { -1.0 };
-        for _ in 0..hold {
-            if out.len() < n {
-                out.push(v);
-            }
-        }
+        let k = hold.min(n - out.len());
+        out.extend(std::iter::repeat_n(v, k));
     }
     out
 }
