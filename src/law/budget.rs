@@ -80,35 +80,69 @@ fn rlimit_room() -> f64 {
     (limit - used).max(0.0)
 }
 
-/// The cgroup (v2, else v1) memory limit minus its usage; infinite when none.
+/// The cgroup (v2, else v1) memory limit minus its usage; infinite when
+/// none. A v2 limit may sit on any ancestor of the process's cgroup (a
+/// systemd slice around a service): the least room on the way up counts.
 fn cgroup_room() -> f64 {
-    let read = |p: &str| -> Option<f64> { std::fs::read_to_string(p).ok()?.trim().parse().ok() };
-    let own = std::fs::read_to_string("/proc/self/cgroup")
-        .ok()
-        .and_then(|t| {
-            t.lines()
-                .find_map(|l| l.strip_prefix("0::"))
-                .map(|p| p.trim().to_string())
-        });
-    let mut candidates = vec![];
+    let read = |p: &str| std::fs::read_to_string(p).ok();
+    let own = read("/proc/self/cgroup").and_then(|t| {
+        t.lines()
+            .find_map(|l| l.strip_prefix("0::"))
+            .map(|p| p.trim().to_string())
+    });
+    let mut v2 = None;
     if let Some(p) = own {
-        candidates.push(format!("/sys/fs/cgroup{}", p.trim_end_matches('/')));
-    }
-    candidates.push("/sys/fs/cgroup".into());
-    for dir in candidates {
-        if let Some(max) = read(&format!("{dir}/memory.max")) {
-            let cur = read(&format!("{dir}/memory.current")).unwrap_or(0.0);
-            return (max - cur).max(0.0);
+        let mut dir =
+            std::path::PathBuf::from(format!("/sys/fs/cgroup{}", p.trim_end_matches('/')));
+        loop {
+            let d = dir.display().to_string();
+            if let Some(r) = read(&format!("{d}/memory.max"))
+                .and_then(|max| limit_room(&max, read(&format!("{d}/memory.current")).as_deref()))
+            {
+                v2 = Some(v2.map_or(r, |v: f64| v.min(r)));
+            }
+            if d == "/sys/fs/cgroup" || !dir.pop() {
+                break;
+            }
         }
     }
-    match read("/sys/fs/cgroup/memory/memory.limit_in_bytes") {
-        // v1 says "no limit" with a huge number (2^63 rounded to pages).
-        Some(max) if max < 1e18 => {
-            let cur = read("/sys/fs/cgroup/memory/memory.usage_in_bytes").unwrap_or(0.0);
-            (max - cur).max(0.0)
+    // v1: the memory controller's own group (`N:memory:/path`), else its root.
+    let v1_own = read("/proc/self/cgroup").and_then(|t| {
+        t.lines()
+            .find_map(|l| l.split_once(":memory:").map(|(_, p)| p.trim().to_string()))
+    });
+    v2.or_else(|| {
+        let mut dirs = vec![];
+        if let Some(p) = v1_own {
+            dirs.push(format!("/sys/fs/cgroup/memory{}", p.trim_end_matches('/')));
         }
-        _ => f64::INFINITY,
+        dirs.push("/sys/fs/cgroup/memory".into());
+        dirs.iter().find_map(|d| {
+            let max = read(&format!("{d}/memory.limit_in_bytes"))?;
+            limit_room(&max, read(&format!("{d}/memory.usage_in_bytes")).as_deref())
+        })
+    })
+    .unwrap_or(f64::INFINITY)
+}
+
+/// The room under one cgroup limit from its files' text: `max` is v2's
+/// `memory.max` ("max": none) or v1's `memory.limit_in_bytes` (none is a
+/// huge number, 2^63 rounded down to pages), `current` the usage beside it
+/// (`memory.current`, `memory.usage_in_bytes`; missing: 0). `None` when
+/// `max` is not a limit milc can read.
+fn limit_room(max: &str, current: Option<&str>) -> Option<f64> {
+    let max = max.trim();
+    if max == "max" {
+        return Some(f64::INFINITY);
     }
+    let max: f64 = max.parse().ok().filter(|v: &f64| *v >= 0.0)?;
+    if max >= 1e18 {
+        return Some(f64::INFINITY);
+    }
+    let cur = current
+        .and_then(|c| c.trim().parse::<f64>().ok())
+        .unwrap_or(0.0);
+    Some((max - cur).max(0.0))
 }
 
 /// Refuse (exit 2) a lifted computation that would not fit in
@@ -163,5 +197,33 @@ mod tests {
         assert!(c.bytes > 5.12e12);
         assert!(check_lifted(2, 2, 400_000, "x", "y").is_err());
         assert!(check_lifted(2, 2, 400, "x", "y").is_ok());
+    }
+
+    /// The cgroup files as the kernel writes them (issue 23 item 12): a
+    /// v2 `memory.max` of 2 GiB with 0.5 GiB in use leaves 1.5 GiB; "max"
+    /// and v1's "no limit" (2^63 rounded down to 4 KiB pages) leave all;
+    /// a limit below its usage leaves nothing; garbage is no limit read.
+    #[test]
+    fn cgroup_limits_are_read_from_their_text() {
+        let gib = (1u64 << 30) as f64;
+        assert_eq!(
+            limit_room("2147483648\n", Some("536870912\n")),
+            Some(1.5 * gib)
+        );
+        assert_eq!(
+            limit_room("max\n", Some("536870912\n")),
+            Some(f64::INFINITY)
+        );
+        assert_eq!(
+            limit_room("9223372036854771712\n", Some("4096\n")),
+            Some(f64::INFINITY)
+        );
+        assert_eq!(limit_room("2147483648", None), Some(2.0 * gib));
+        assert_eq!(limit_room("1073741824", Some("2147483648")), Some(0.0));
+        assert_eq!(limit_room("", Some("1")), None);
+        assert_eq!(limit_room("-1", None), None);
+        // Whatever this machine's cgroup says, the room is a number >= 0.
+        let r = cgroup_room();
+        assert!(r >= 0.0, "{r}");
     }
 }
