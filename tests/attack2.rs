@@ -43,7 +43,7 @@ fn torn_journal(d: &Path, nn: &str) {
 
 /// `frf.csv` measured on the simulated axis of `axis.toml` (4 periods of
 /// 0.1 s: enough lines for certify, a fraction of a second).
-fn measured_frf(d: &Path) {
+pub(crate) fn measured_frf(d: &Path) {
     milc_cmd()
         .current_dir(d)
         .args(["simulate", "-c", "axis.toml", "--excite", "multisine"])

@@ -3,6 +3,7 @@
 mod actuator;
 mod alignment;
 mod attack2;
+mod attack2_leftovers;
 mod bad_input;
 mod basis;
 mod certify;

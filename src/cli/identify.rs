@@ -107,6 +107,16 @@ fn parse_orders(s: &str) -> Result<Orders, Error> {
                 "--orders {s:?}: need 1 <= NA and NB <= NA (a proper transfer function)"
             )));
         }
+        // The bound every config check applies (build-model refused the
+        // [plant] `--orders 33/33,3/3` wrote, issue 23).
+        if na >= milc::plant::MAX_TF_LEN {
+            return Err(Error::Usage(format!(
+                "--orders {s:?}: NA = {na}; a [plant] transfer function has at most {} coefficients (degree {}), the bound build-model, init and learn apply: fit NA <= {} (fewer with a fitted delay, one coefficient per sample of delay; or --no-delay)",
+                milc::plant::MAX_TF_LEN,
+                milc::plant::MAX_TF_LEN - 1,
+                milc::plant::MAX_TF_LEN - 1
+            )));
+        }
         Ok((nb, na))
     };
     Ok((one(parts[0])?, one(parts[1])?))
@@ -177,6 +187,21 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let plant = cfg
         .as_ref()
         .map_or(id.plant.clone(), |c| id.plant.in_form_of(&c.plant));
+    if let Some(out) = &a.out {
+        // What is written must load: the same check build-model applies
+        // (a fitted delay adds coefficients beyond NA).
+        plant.check(out, rec.ts).map_err(|e| {
+            milc::Error::Usage(match a.model {
+                Model::Tf => format!(
+                    "--orders {:?}: the fitted [plant] would be refused when loaded ({e}); fit lower orders",
+                    a.orders
+                ),
+                Model::TwoMass => format!(
+                    "the fitted [plant] would be refused when loaded ({e}); nothing was written: check the record's units"
+                ),
+            })
+        })?;
+    }
     let mut section = ident::plant_toml(&plant)?;
     if !section.ends_with('\n') {
         section.push('\n');

@@ -230,6 +230,16 @@ pub fn parse_trace(bytes: &[u8], path: &Path, m: &TraceMapping) -> Result<TraceT
     }
     // The data rows.
     let start = header.map_or(0, |i| i + 1);
+    // Fields a data line has: the column row's, else the last line's.
+    let expected_fields = match header {
+        Some(_) => header_fields.len(),
+        None => lines
+            .iter()
+            .rev()
+            .map(|l| l.trim())
+            .find(|l| !l.is_empty() && !l.starts_with('#') && *l != "EOF")
+            .map_or(0, |l| delim.split(l).len()),
+    };
     let mut values: Vec<Vec<f64>> = vec![Vec::with_capacity(lines.len()); wanted.len()];
     let mut quanta = vec![f64::INFINITY; wanted.len()];
     let mut row_lines = Vec::with_capacity(lines.len());
@@ -246,7 +256,21 @@ pub fn parse_trace(bytes: &[u8], path: &Path, m: &TraceMapping) -> Result<TraceT
         for (c, (&fi, (what, col))) in fields.iter().zip(&wanted).enumerate() {
             let cell = f.get(fi).copied().unwrap_or("");
             let raw = number(cell).map_err(|msg| {
-                let msg = if fi >= f.len() {
+                let foreign = (f.len() != expected_fields)
+                    .then(|| foreign_delimiter(line, &delim, expected_fields))
+                    .flatten();
+                let msg = if let Some(other) = foreign {
+                    // One `;` line in a tab trace was "a number with a unit" (issue 23).
+                    format!(
+                        "the line is {}-separated, the trace {}-separated: it has {} field(s) split at {}, {expected_fields} split at {} (a line from another tool, or an edit?); write it {}-separated or remove it",
+                        other.name(),
+                        delim.name(),
+                        f.len(),
+                        delim.name(),
+                        other.name(),
+                        delim.name()
+                    )
+                } else if fi >= f.len() {
                     format!(
                         "missing sample: the line has {} fields ({}-separated), {what} ({col}) is field {}; re-record or cut the trace before this line",
                         f.len(),
@@ -347,6 +371,19 @@ pub fn parse_trace(bytes: &[u8], path: &Path, m: &TraceMapping) -> Result<TraceT
         period,
         lines: row_lines,
     })
+}
+
+/// The delimiter other than `delim` that splits `line` into the trace's
+/// `expected` fields, if one does: the line was written by another tool.
+fn foreign_delimiter(line: &str, delim: &Delimiter, expected: usize) -> Option<Delimiter> {
+    [
+        Delimiter::Char('\t'),
+        Delimiter::Char(';'),
+        Delimiter::Char(','),
+        Delimiter::Whitespace,
+    ]
+    .into_iter()
+    .find(|d| d != delim && expected > 1 && d.split(line).len() == expected)
 }
 
 /// The error for a mapped name that no header line holds, with the nearest

@@ -35,6 +35,89 @@ pub fn read_trial(
     trial_from_trace(&table, path, m, ts, played)
 }
 
+/// What the start is matched on: the recorded `r` against the played one
+/// (exact), else the recorded `y_m` against the model's (lag-free), else
+/// against the played `r` (biased by the loop's lag).
+fn match_signals<'a>(
+    tr: &'a TraceTable,
+    ff: &'a Feedforward,
+    expected_y_m: Option<&'a [f64]>,
+) -> (&'static str, &'a [f64], &'a [f64]) {
+    let y_m = tr.signal("y_m").expect("y_m is always mapped");
+    match (tr.signal("r"), expected_y_m) {
+        (Some(r), _) => ("recorded r vs played r", r, ff.r.as_slice()),
+        (None, Some(e)) if e.len() == ff.len() => ("y_m vs model y_m", y_m, e),
+        _ => ("y_m vs played r", y_m, ff.r.as_slice()),
+    }
+}
+
+/// The smallest disagreement between the time column and the matched
+/// motion that `start = "time"` refuses, s, unless the match is on the
+/// recorded `r` (exact: two trace samples). A match of `y_m` against the
+/// played `r` is biased by the position loop's lag, at most about
+/// `1 / kpp` (5 ms for a soft loop of 200 1/s), so a smaller offset cannot
+/// be told from that lag.
+const TIME_START_TOL_S: f64 = 5e-3;
+
+/// With `start = "time"` the time column's `t = 0` is the feedforward's
+/// first sample. A trace whose clock is not the controller's (a scope
+/// started 25 ms early, its t = 0 at its own first row) was cut 25 ms
+/// early and then refused as "wrong units" (issue 23). The recorded motion
+/// is matched as with `start = "match"`; where the match is elsewhere, and
+/// at least twice as good there as at `t = 0`, the trace is refused
+/// naming the offset and the `offset` that fixes it.
+#[allow(clippy::too_many_arguments)]
+fn check_time_start(
+    tr: &TraceTable,
+    path: &Path,
+    t: &super::parse::Column,
+    dec: usize,
+    dt: f64,
+    i0: usize,
+    ff: &Feedforward,
+    expected_y_m: Option<&[f64]>,
+) -> Result<()> {
+    let n = ff.len();
+    if n < 2 || tr.len() < dec * (n - 1) + 1 || i0 + dec * (n - 1) >= tr.len() {
+        // Too short to match (or to cut at t = 0): the length check says so.
+        return Ok(());
+    }
+    let (on, x, target) = match_signals(tr, ff, expected_y_m);
+    let (s, rms_s) = best_shift(x, target, dec);
+    let rms_0 = (shift_residual(x, target, dec, i0) / n as f64).sqrt();
+    let off = (s as f64 - i0 as f64) * dt;
+    let tol = if on.starts_with("recorded r") {
+        2.0 * dt
+    } else {
+        TIME_START_TOL_S
+    };
+    if off.abs() < tol || !(rms_0 > 2.0 * rms_s) {
+        return Ok(());
+    }
+    let ms = off.abs() * 1e3;
+    let how = if off > 0.0 {
+        format!(
+            "the trace began {ms:.1} ms before the feedforward (its clock is not the controller's)"
+        )
+    } else {
+        format!("the trace's t = 0 lies {ms:.1} ms after the feedforward's first sample (its clock is not the controller's)")
+    };
+    Err(Error::input(
+        path,
+        tr.lines[s],
+        t.field + 1,
+        format!(
+            "(time): with start = \"time\" t = 0 is the played feedforward's first sample, but the recorded motion matches it ({on}) at t = {} s, {} trace samples {}: {how}; add offset = {:e} to [trace] time (s), or use start = \"match\" (residual {:.3} um RMS there, {:.3} um at t = 0)",
+            t.values[s],
+            s.abs_diff(i0),
+            if off > 0.0 { "later" } else { "earlier" },
+            -t.values[s],
+            rms_s * 1e3,
+            rms_0 * 1e3
+        ),
+    ))
+}
+
 /// [`read_trial`] on a parsed trace.
 pub fn trial_from_trace(
     tr: &TraceTable,
@@ -77,6 +160,9 @@ pub fn trial_from_trace(
                     ),
                 ));
             }
+            if let Some(ff) = played {
+                check_time_start(tr, path, t, dec, dt, i0 as usize, ff, expected_y_m)?;
+            }
             (i0 as usize, None, None)
         }
         Start::Match => {
@@ -86,12 +172,7 @@ pub fn trial_from_trace(
                     path.display()
                 ))
             })?;
-            let y_m = tr.signal("y_m").expect("y_m is always mapped");
-            let (on, x, target) = match (tr.signal("r"), expected_y_m) {
-                (Some(r), _) => ("recorded r vs played r", r, ff.r.as_slice()),
-                (None, Some(e)) if e.len() == ff.len() => ("y_m vs model y_m", y_m, e),
-                _ => ("y_m vs played r", y_m, ff.r.as_slice()),
-            };
+            let (on, x, target) = match_signals(tr, ff, expected_y_m);
             let need = dec * (ff.len().saturating_sub(1)) + 1;
             if ff.len() < 2 || n_tr < need {
                 return Err(short_error(
@@ -380,11 +461,7 @@ pub fn best_shift(x: &[f64], r: &[f64], m: usize) -> (usize, f64) {
             crit[p + m * j] = e;
         }
     }
-    let exact = |s: usize| -> f64 {
-        let d: Vec<f64> = (0..n).map(|k| xc[s + m * k] - rc[k]).collect();
-        let mean = d.iter().sum::<f64>() / n as f64;
-        d.iter().map(|v| (v - mean).powi(2)).sum::<f64>()
-    };
+    let exact = |s: usize| shift_residual(&xc, &rc, m, s);
     let mut order: Vec<usize> = (0..last).collect();
     order.sort_by(|&a, &b| crit[a].total_cmp(&crit[b]));
     let (s, e) = order
@@ -394,6 +471,15 @@ pub fn best_shift(x: &[f64], r: &[f64], m: usize) -> (usize, f64) {
         .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)))
         .expect("at least one shift");
     (s, (e / n as f64).sqrt())
+}
+
+/// `sum_k (x[s + m k] - r[k] - b)^2` at the best constant `b`: the
+/// criterion of [`best_shift`] at shift `s`.
+fn shift_residual(x: &[f64], r: &[f64], m: usize, s: usize) -> f64 {
+    let n = r.len();
+    let d: Vec<f64> = (0..n).map(|k| x[s + m * k] - r[k]).collect();
+    let mean = d.iter().sum::<f64>() / n as f64;
+    d.iter().map(|v| (v - mean).powi(2)).sum::<f64>()
 }
 
 /// A recorded trial as `learn` reads it: through `mapping` when the config
