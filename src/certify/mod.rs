@@ -136,7 +136,10 @@
 //! machine is assumed linear and time-invariant over the trials (friction,
 //! backlash and a drifting disturbance are not in `G`).
 
+mod band;
 pub mod plot;
+
+pub use band::certify_band;
 
 use nalgebra::{Complex, DMatrix, Matrix2};
 use serde::Serialize;

@@ -3,6 +3,8 @@
 //! of the model (the numerics are in `milc::certify`).
 
 use std::fmt::Write as _;
+
+use anyhow::Context as _;
 use std::path::PathBuf;
 
 use milc::certify::{self, Certificate, MarginKind, Uncertified, Verdict};
@@ -54,7 +56,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let cfg = load_config(&config, a.method, None)?;
     let frf = read_frf_csv(&a.frf)?;
-    let cert = certify::certify_with(&cfg, &frf, &cfg.learning, a.trials)?;
+    let cert = certify::certify_band(&cfg, &frf, &cfg.learning, a.trials)
+        .with_context(|| format!("certifying with {}", a.frf.display()))?;
     let svg = match &a.plot {
         Some(_) => Some(certify::plot::certificate_svg(&cert)?),
         None => None,
