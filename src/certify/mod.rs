@@ -136,10 +136,13 @@
 //! machine is assumed linear and time-invariant over the trials (friction,
 //! backlash and a drifting disturbance are not in `G`).
 
+mod band;
 mod run;
 pub use run::*;
 
 pub mod plot;
+
+pub use band::certify_band;
 
 use nalgebra::{Complex, DMatrix, Matrix2};
 use serde::Serialize;
