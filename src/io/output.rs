@@ -316,6 +316,12 @@ impl WritePlan {
             s.backup()?;
         }
         let journal = Journal::write(&staged)?;
+        // Every temporary and the journal durable before the first rename
+        // (see [`sync_staged`]).
+        if let Err(e) = sync_staged(&staged, &journal) {
+            journal.remove();
+            return Err(e);
+        }
         let fault_after = injected_fault_after();
         let mut done: Vec<usize> = vec![];
         let mut failure = None;
@@ -340,12 +346,15 @@ impl WritePlan {
             journal.remove();
             return Err(e);
         }
+        // The renames durable before the command says it wrote the files.
         sync_folders(&staged);
+        // The cleanup needs no sync of its own: should a crash lose it, the
+        // next run finds this journal with every target in place, and
+        // `recover` removes the backups and the journal.
         for s in &staged {
             s.drop_backup();
         }
         journal.remove();
-        sync_folders(&staged);
         self.committed = true;
         Ok(())
     }
@@ -464,8 +473,9 @@ struct Staged {
 }
 
 impl Staged {
-    /// A synced temporary beside `target` holding `bytes`, readable like any
-    /// file the user makes (tempfile creates 0600; milc's outputs are 0644).
+    /// A temporary beside `target` holding `bytes`, readable like any file
+    /// the user makes (tempfile creates 0600; milc's outputs are 0644); the
+    /// commit syncs it ([`sync_staged`]).
     fn new(target: &Path, bytes: &[u8]) -> Result<Self> {
         let dir = folder_of(target);
         let mut tmp = tempfile::Builder::new()
@@ -481,7 +491,6 @@ impl Staged {
                 .map_err(|e| Error::io(target, e))?;
         }
         tmp.write_all(bytes).map_err(|e| Error::io(target, e))?;
-        tmp.as_file().sync_all().map_err(|e| Error::io(target, e))?;
         let id = tmp.as_file().metadata().ok().and_then(|m| file_id(&m));
         Ok(Staged {
             target: target.to_path_buf(),
@@ -607,6 +616,45 @@ fn rand_suffix() -> String {
     format!("{:08x}", h.finish() as u32)
 }
 
+/// fsync every temporary and the journal, each once, on threads of their
+/// own: the syncs wait together (a journaling file system commits them in
+/// one transaction) instead of one after another. With the one folder sync
+/// after the renames that is two waits per commit; before issue 21 each
+/// file was synced in turn and the folder three times, six waits for a
+/// pair, a third of a short `learn`'s wall time on a busy disk.
+///
+/// No folder sync before the renames: the file syncs commit the file
+/// system's journal transaction that holds the creation of the
+/// temporaries and of our journal (made before them), and a journaling
+/// file system (ext4, XFS, btrfs) commits metadata in order, so no rename
+/// can be durable without those names. On a file system that reorders
+/// metadata a power loss between the renames could lose our journal; a
+/// killed process cannot (its writes are in the page cache), which is
+/// what `recover` and the rollback tests are about.
+fn sync_staged(staged: &[Staged], journal: &Journal) -> Result<()> {
+    let mut files: Vec<(&File, &Path)> = staged
+        .iter()
+        .filter_map(|s| s.tmp.as_ref().map(|t| (t.as_file(), s.target.as_path())))
+        .collect();
+    if let (Some(f), Some(first)) = (&journal.file, staged.first()) {
+        files.push((f, first.target.as_path()));
+    }
+    let sync = |(f, p): (&File, &Path)| f.sync_all().map_err(|e| Error::io(p, e));
+    let Some((last, rest)) = files.split_last() else {
+        return Ok(());
+    };
+    std::thread::scope(|sc| {
+        let others: Vec<_> = rest.iter().map(|&fp| sc.spawn(move || sync(fp))).collect();
+        let mine = sync(*last);
+        others
+            .into_iter()
+            .map(|h| h.join().expect("fsync thread panicked"))
+            .chain(std::iter::once(mine))
+            .collect::<Result<Vec<()>>>()
+            .map(|_| ())
+    })
+}
+
 fn sync_folders(staged: &[Staged]) {
     let dirs: BTreeSet<&Path> = staged.iter().map(|s| folder_of(&s.target)).collect();
     for d in dirs {
@@ -629,12 +677,17 @@ struct JournalEntry {
 
 struct Journal {
     path: Option<PathBuf>,
+    /// Open until the commit has synced it.
+    file: Option<File>,
 }
 
 impl Journal {
     fn write(staged: &[Staged]) -> Result<Journal> {
         let Some(first) = staged.first() else {
-            return Ok(Journal { path: None });
+            return Ok(Journal {
+                path: None,
+                file: None,
+            });
         };
         let abs =
             |p: &Path| -> PathBuf { std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf()) };
@@ -656,12 +709,11 @@ impl Journal {
         let bytes = serde_json::to_vec(&entries).map_err(|e| Error::io(&path, e.into()))?;
         let mut f = File::create(&path).map_err(|e| Error::io(&first.target, e))?;
         f.write_all(&bytes)
-            .and_then(|_| f.sync_all())
             .map_err(|e| Error::io(&first.target, e))?;
-        if let Ok(d) = File::open(dir) {
-            let _ = d.sync_all();
-        }
-        Ok(Journal { path: Some(path) })
+        Ok(Journal {
+            path: Some(path),
+            file: Some(f),
+        })
     }
 
     fn remove(&self) {
