@@ -496,35 +496,50 @@ impl<'a> Columns<'a> {
     /// The fast path for the files milc and drives write: unquoted numbers,
     /// rows ended by `\n` or `\r\n`, blank lines skipped; exactly the csv
     /// crate's reading of such text (RFC 4180 without quotes), in one pass
-    /// over the bytes with no per-cell UTF-8 check. Appends the rows of
+    /// over the bytes with no UTF-8 check (a cell [`parse_number`] reads
+    /// plainly is ASCII; any other is checked by the general parse, and
+    /// the fields not read are not looked at, as by the csv crate's byte
+    /// records). Appends the rows of
     /// `body` (which starts on line `chunk.next_line` and holds no `"`) to
     /// `chunk`; `None` at the first thing it does not read as a good number
     /// (the csv path then reports it), with `chunk` then half-filled.
     fn parse_plain_into(&self, chunk: &mut Chunk, body: &[u8]) -> Option<()> {
-        // Valid UTF-8 once for the whole piece: every cell is then a `str`.
-        std::str::from_utf8(body).ok()?;
         let mut slot = vec![usize::MAX; self.n_fields];
         for (c, &fi) in self.field_index.iter().enumerate() {
             slot[fi] = c;
         }
         let mut line = chunk.next_line;
         let (mut start, mut fi) = (0usize, 0usize);
-        // One scan of the bytes: a `,` ends a cell, a `\n` a cell and a row.
-        for (i, &b) in body
-            .iter()
-            .enumerate()
-            .chain(std::iter::once((body.len(), &b'\n')))
-        {
-            if b != b',' && b != b'\n' {
-                continue;
-            }
+        let n = body.len();
+        // One scan of the bytes: a `,` ends a cell, a `\n` a cell and a
+        // row, and so does the body's end. A cell read starts with its
+        // number: the number's scan finds the cell's end ([`read_number`]).
+        loop {
+            let wanted = slot.get(fi).copied().unwrap_or(usize::MAX);
+            let (i, parsed) = match (wanted != usize::MAX)
+                .then(|| read_number(&body[start..]))
+                .flatten()
+            {
+                Some((v, q, sep)) => (start + sep, Some((v, q))),
+                None => {
+                    let mut i = start;
+                    while i < n && body[i] != b',' && body[i] != b'\n' {
+                        i += 1;
+                    }
+                    (i, None)
+                }
+            };
+            let b = if i < n { body[i] } else { b'\n' };
             let mut cell = &body[start..i];
             start = i + 1;
             if b == b'\n' {
                 cell = cell.strip_suffix(b"\r").unwrap_or(cell);
                 if fi == 0 && cell.is_empty() {
                     // A blank line (also the end of a piece ending in `\n`).
-                    line += usize::from(i < body.len());
+                    if i >= n {
+                        break;
+                    }
+                    line += 1;
                     continue;
                 }
             }
@@ -532,19 +547,18 @@ impl<'a> Columns<'a> {
             fi += 1;
             if c != usize::MAX {
                 let cell = trim_blanks(cell);
-                if cell.is_empty() && self.gap[c] {
+                if parsed.is_none() && cell.is_empty() && self.gap[c] {
                     chunk.data[c].push(f64::NAN);
                 } else {
-                    // SAFETY: `body` was checked to be UTF-8 above, and a cell is
-                    // cut at ASCII bytes (`,`, `\n`, `\r`, blanks), which are
-                    // always character boundaries: the cell is UTF-8 too.
-                    let text = unsafe { std::str::from_utf8_unchecked(cell) };
-                    let v: f64 = text.parse().ok()?;
+                    let (v, q) = match parsed {
+                        Some(p) => p,
+                        None => parse_number(cell)?,
+                    };
                     if !(v.is_finite() && v.abs() <= MAX_ABS_VALUE) {
                         return None;
                     }
                     if v != 0.0 {
-                        chunk.min_exp[c] = chunk.min_exp[c].min(quantum_exp(cell));
+                        chunk.min_exp[c] = chunk.min_exp[c].min(q);
                     }
                     chunk.data[c].push(v);
                 }
@@ -555,7 +569,10 @@ impl<'a> Columns<'a> {
                 }
                 fi = 0;
                 chunk.row_at(line);
-                line += usize::from(i < body.len());
+                if i >= n {
+                    break;
+                }
+                line += 1;
             }
         }
         chunk.next_line = line;
@@ -689,7 +706,7 @@ impl LineCounter {
 
 mod cell;
 pub use cell::text_quantum;
-use cell::{parse_cell, quantum_exp, shorten, trim_blanks};
+use cell::{parse_cell, parse_number, read_number, shorten, trim_blanks};
 
 /// A csv error as an input error; `line_offset` is added to the reader's
 /// line (a reader over a piece of the body counts from that piece's start).

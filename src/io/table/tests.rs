@@ -210,6 +210,56 @@ fn a_large_file_read_in_blocks_reads_as_the_whole_text() {
     assert!(e.contains(":4: (a): expected a number"), "{e}");
 }
 
+/// Number-like text of every shape the one-pass reader meets or must
+/// hand on: signs, leading zeros, up to 25 digits (past the 19 it keeps
+/// and the 2^53 of the fast path), a lone or trailing `.`, exponents of
+/// 0..6 digits with or without sign, and stray characters.
+fn number_text() -> impl Strategy<Value = String> {
+    let digits = |n: std::ops::Range<usize>| {
+        prop::collection::vec(0u8..10, n).prop_map(|d| {
+            d.into_iter()
+                .map(|x| char::from(b'0' + x))
+                .collect::<String>()
+        })
+    };
+    (
+        prop_oneof![Just(""), Just("-"), Just("+")],
+        digits(0..26),
+        prop_oneof![Just(""), Just(".")],
+        digits(0..20),
+        prop_oneof![Just(""), Just("e"), Just("E"), Just("e-"), Just("E+")],
+        digits(0..7),
+        prop_oneof![
+            Just(""),
+            Just(""),
+            Just(""),
+            Just("x"),
+            Just("."),
+            Just("e")
+        ],
+    )
+        .prop_map(|(s, a, dot, b, e, x, junk)| format!("{s}{a}{dot}{b}{e}{x}{junk}"))
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(4000))]
+
+    /// The one-pass number reader gives what `str::parse` and the
+    /// separate resolution scan give, bit for bit, or refuses alike.
+    #[test]
+    fn parse_number_is_parse_and_quantum(text in number_text(), v in any::<f64>()) {
+        let got = cell::parse_number(text.as_bytes());
+        let want = parse_cell(text.as_bytes());
+        prop_assert_eq!(got.map(|(v, q)| (v.to_bits(), q)), want.map(|(v, q)| (v.to_bits(), q)), "{:?}", text);
+        // And the shortest round-trip digits milc writes.
+        if v.is_finite() {
+            let t = ryu::Buffer::new().format_finite(v).to_string();
+            let got = cell::parse_number(t.as_bytes()).map(|(v, q)| (v.to_bits(), q));
+            prop_assert_eq!(got, parse_cell(t.as_bytes()).map(|(v, q)| (v.to_bits(), q)), "{:?}", t);
+        }
+    }
+}
+
 #[test]
 fn text_quantum_from_its_text() {
     // The step a cell's text resolves, by its decimals and exponent.
