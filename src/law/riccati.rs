@@ -22,12 +22,15 @@
 
 use nalgebra::DMatrix;
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::law::dare::stationary_riccati;
 use crate::law::model::Weights;
 use crate::law::update::{check_signals, cost_of, Solution};
 use crate::lti::ss::FixedSs;
 use crate::lti::StateSpace;
+
+mod gain_step;
+use gain_step::{amax, max_diff, row_major, GainStep};
 
 /// Distance of the gains `K_k`, `G_k^{-1}` to the stationary ones (from the
 /// DARE solution `P_inf`), relative to the largest entry of each, below
@@ -66,8 +69,8 @@ impl Settling {
 }
 
 /// The gain pass, backwards from `P_N = 0`, for at most `max_steps` steps;
-/// `store(K, G^{-1})` receives each step's gains, nearest the horizon's end
-/// first.
+/// `store(K, G^{-1})` receives each step's gains (row-major `m x nx` and
+/// `m x m`), nearest the horizon's end first.
 ///
 /// Stationarity is decided on what the update uses, the gains `K_k` and
 /// `G_k^{-1}`, against the stationary gains computed from the DARE solution
@@ -91,7 +94,7 @@ pub fn gain_pass(
     w: &Weights,
     max_steps: usize,
     tol: f64,
-    mut store: impl FnMut(&DMatrix<f64>, &DMatrix<f64>),
+    mut store: impl FnMut(&[f64], &[f64]),
 ) -> Result<Settling> {
     let (nx, m) = (sys.n_states(), sys.n_inputs());
     let (a, b, c, d) = (&sys.a, &sys.b, &sys.c, &sys.d);
@@ -103,33 +106,24 @@ pub fn gain_pass(
     for i in 0..m {
         ru[(i, i)] += w.r[i] + w.s[i];
     }
-    // One step of the recursion: (K, G^{-1}) from P_{k+1}, and P_k.
-    let step_map = |pm: &DMatrix<f64>| -> Result<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)> {
-        let pb = pm * b;
-        let g = &ru + b.tr_mul(&pb);
-        let gi = g
-            .clone()
-            .cholesky()
-            .ok_or_else(|| {
-                Error::Numeric("Riccati: G = R_u + B'PB is not positive definite".into())
-            })?
-            .inverse();
-        let kk = &gi * (nxm.transpose() + pb.tr_mul(a));
-        let pn = &qx + a.tr_mul(&(pm * a)) - kk.tr_mul(&(&g * &kk));
-        Ok((kk, gi, (&pn + pn.transpose()) * 0.5))
-    };
+    let mut step = GainStep::new(a, b, &qx, &nxm, &ru);
     let p_inf = if tol > 0.0 {
         stationary_riccati(a, b, &qx, &nxm, &ru)
     } else {
         None
     };
+    let mut kk = vec![0.0; m * nx];
+    let mut gi = vec![0.0; m * m];
+    let mut pn = vec![0.0; nx * nx];
     // The stationary gains and how near the recursion can come to them.
     let near = match p_inf {
         Some(pi) => {
-            let (k_inf, gi_inf, _) = step_map(&pi)?;
-            rounding_band(&step_map, sys, &pi, &k_inf, &gi_inf, max_steps)?.map(|(bk, bg)| {
-                let scale_k = k_inf.amax().max(f64::MIN_POSITIVE);
-                let scale_g = gi_inf.amax().max(f64::MIN_POSITIVE);
+            let pi = row_major(&pi);
+            step.step(&pi, &mut kk, &mut gi, &mut pn)?;
+            let (k_inf, gi_inf) = (kk.clone(), gi.clone());
+            rounding_band(&mut step, sys, &pi, &k_inf, &gi_inf, max_steps)?.map(|(bk, bg)| {
+                let scale_k = amax(&k_inf).max(f64::MIN_POSITIVE);
+                let scale_g = amax(&gi_inf).max(f64::MIN_POSITIVE);
                 (
                     k_inf,
                     gi_inf,
@@ -142,20 +136,20 @@ pub fn gain_pass(
         }
         None => None,
     };
-    let mut pm = DMatrix::<f64>::zeros(nx, nx);
+    let mut pm = vec![0.0; nx * nx];
     let mut run = 0;
-    for step in 1..=max_steps {
-        let (kk, gi, pn) = step_map(&pm)?;
+    for s in 1..=max_steps {
+        step.step(&pm, &mut kk, &mut gi, &mut pn)?;
         store(&kk, &gi);
         if let Some((k_inf, gi_inf, sk, sg, lk, lg)) = &near {
-            let ek = (&kk - k_inf).amax() / sk;
-            let eg = (&gi - gi_inf).amax() / sg;
+            let ek = max_diff(&kk, k_inf) / sk;
+            let eg = max_diff(&gi, gi_inf) / sg;
             run = if ek <= *lk && eg <= *lg { run + 1 } else { 0 };
             if run >= STATIONARY_RUN {
-                return Ok(Settling::Stationary(step));
+                return Ok(Settling::Stationary(s));
             }
         }
-        pm = pn;
+        std::mem::swap(&mut pm, &mut pn);
     }
     Ok(Settling::NotWithin(max_steps))
 }
@@ -169,16 +163,18 @@ pub fn gain_pass(
 /// than this band; gains inside it are as stationary as this arithmetic
 /// can tell, and the full recursion's carry the same noise. `None` (no
 /// shortcut) if the closed loop is not stable or the probe would cost more
-/// than the `max_steps` it could save.
+/// than the `max_steps` it could save. All matrices row-major.
 fn rounding_band(
-    step_map: &impl Fn(&DMatrix<f64>) -> Result<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)>,
+    step: &mut GainStep,
     sys: &StateSpace,
-    pi: &DMatrix<f64>,
-    k_inf: &DMatrix<f64>,
-    gi_inf: &DMatrix<f64>,
+    pi: &[f64],
+    k_inf: &[f64],
+    gi_inf: &[f64],
     max_steps: usize,
 ) -> Result<Option<(f64, f64)>> {
-    let acl = &sys.a - &sys.b * k_inf;
+    let (nx, m) = (step.nx(), step.m());
+    let k_mat = DMatrix::from_row_slice(m, nx, k_inf);
+    let acl = &sys.a - &sys.b * k_mat;
     let rho = acl
         .complex_eigenvalues()
         .iter()
@@ -192,15 +188,16 @@ fn rounding_band(
     if probe >= max_steps as f64 {
         return Ok(None);
     }
-    let sk = k_inf.amax().max(f64::MIN_POSITIVE);
-    let sg = gi_inf.amax().max(f64::MIN_POSITIVE);
+    let sk = amax(k_inf).max(f64::MIN_POSITIVE);
+    let sg = amax(gi_inf).max(f64::MIN_POSITIVE);
     let (mut bk, mut bg): (f64, f64) = (0.0, 0.0);
-    let mut pj = pi.clone();
+    let mut pj = pi.to_vec();
+    let (mut kk, mut gi, mut pn) = (vec![0.0; m * nx], vec![0.0; m * m], vec![0.0; nx * nx]);
     for _ in 0..probe as usize {
-        let (kk, gi, pn) = step_map(&pj)?;
-        bk = bk.max((&kk - k_inf).amax() / sk);
-        bg = bg.max((&gi - gi_inf).amax() / sg);
-        pj = pn;
+        step.step(&pj, &mut kk, &mut gi, &mut pn)?;
+        bk = bk.max(max_diff(&kk, k_inf) / sk);
+        bg = bg.max(max_diff(&gi, gi_inf) / sg);
+        std::mem::swap(&mut pj, &mut pn);
     }
     Ok(Some((bk, bg)))
 }
@@ -228,16 +225,6 @@ pub struct RiccatiSolver {
     len: usize,
 }
 
-fn row_major(m: &DMatrix<f64>) -> Vec<f64> {
-    let mut v = Vec::with_capacity(m.len());
-    for i in 0..m.nrows() {
-        for j in 0..m.ncols() {
-            v.push(m[(i, j)]);
-        }
-    }
-    v
-}
-
 impl RiccatiSolver {
     /// The gain pass for horizon `n`, stopping where the gains are stationary.
     pub fn new(sys: &StateSpace, w: &Weights, n: usize) -> Result<Self> {
@@ -251,8 +238,8 @@ impl RiccatiSolver {
         let mut k_tail = Vec::new();
         let mut gi_tail = Vec::new();
         let settling = gain_pass(sys, w, n.max(1), tol, |kk, gi| {
-            k_tail.extend(row_major(kk));
-            gi_tail.extend(row_major(gi));
+            k_tail.extend_from_slice(kk);
+            gi_tail.extend_from_slice(gi);
         })?;
         let (a, b, c, d) = (&sys.a, &sys.b, &sys.c, &sys.d);
         Ok(RiccatiSolver {
