@@ -283,7 +283,8 @@ impl Blocks {
     pub fn position_bandwidth_hz(&self) -> Result<f64> {
         let t = self.position_loop()?;
         let nyq = 0.5 / self.ts;
-        let mag = |f: f64| t.freqresp_siso(&[2.0 * std::f64::consts::PI * f])[0].norm();
+        let mut resp = t.siso_response_fn();
+        let mut mag = |f: f64| resp(2.0 * std::f64::consts::PI * f).norm();
         // -3 dB exactly, 10^(-3/20) (not 1/sqrt 2 = -3.01 dB).
         let lim = 10f64.powf(-3.0 / 20.0);
         let mut lo = 1e-3_f64;

@@ -441,6 +441,70 @@ impl StateSpace {
             .collect()
     }
 
+    /// The SISO frequency response (input 0 -> output 0) as a function of
+    /// `omega` (rad/s), for many evaluations one at a time (a bisection).
+    /// `A` is brought to upper Hessenberg form `H = Q'AQ` once (orthogonal:
+    /// `c (sI - A)^{-1} b = (cQ) (sI - H)^{-1} (Q'b)`), so that each point
+    /// is one O(n^2) elimination of the Hessenberg system, with pivoting
+    /// between the two rows that hold each column's entries, in one reused
+    /// buffer. Issue 21: the position loop's bandwidth search evaluated
+    /// ~3000 points, each building and LU-factoring fresh n x n complex
+    /// matrices (O(n^3)), a sixth of a short `learn`. Infinite at a pole,
+    /// as [`Self::frequency_response`].
+    pub fn siso_response_fn(&self) -> impl FnMut(f64) -> Complex<f64> + '_ {
+        let n = self.n_states();
+        let d = Complex::new(self.d[(0, 0)], 0.0);
+        let (q, h) = self.a.clone().hessenberg().unpack();
+        let bt = q.tr_mul(&self.b.columns(0, 1));
+        let ct = self.c.rows(0, 1) * &q;
+        let cols = n + 1;
+        let mut aug = vec![Complex::new(0.0, 0.0); n * cols];
+        move |w: f64| {
+            let s = match self.ts {
+                Some(ts) => Complex::from_polar(1.0, w * ts),
+                None => Complex::new(0.0, w),
+            };
+            // [sI - H | Q'b], row-major; below the subdiagonal H is 0.
+            for i in 0..n {
+                for j in i.saturating_sub(1)..n {
+                    let diag = if i == j { s } else { Complex::new(0.0, 0.0) };
+                    aug[i * cols + j] = diag - h[(i, j)];
+                }
+                aug[i * cols + n] = Complex::new(bt[i], 0.0);
+            }
+            for k in 0..n {
+                if k + 1 < n && aug[(k + 1) * cols + k].norm_sqr() > aug[k * cols + k].norm_sqr() {
+                    for j in k..cols {
+                        aug.swap(k * cols + j, (k + 1) * cols + j);
+                    }
+                }
+                let piv = aug[k * cols + k];
+                if piv.norm_sqr() == 0.0 {
+                    return Complex::new(f64::INFINITY, 0.0);
+                }
+                if k + 1 < n {
+                    let f = aug[(k + 1) * cols + k] / piv;
+                    for j in k + 1..cols {
+                        let v = aug[k * cols + j];
+                        aug[(k + 1) * cols + j] -= f * v;
+                    }
+                }
+            }
+            // Back substitution into the last column, then y = (cQ) x + d.
+            let mut y = d;
+            for i in (0..n).rev() {
+                let mut v = aug[i * cols + n];
+                for j in i + 1..n {
+                    v -= aug[i * cols + j] * aug[j * cols + n];
+                }
+                v /= aug[i * cols + i];
+                aug[i * cols + n] = v;
+                y += v * ct[(0, i)];
+            }
+            y
+        }
+    }
+
     /// SISO frequency response (input 0 -> output 0).
     pub fn freqresp_siso(&self, omega_rad_s: &[f64]) -> Vec<Complex<f64>> {
         self.frequency_response(omega_rad_s)
@@ -557,4 +621,47 @@ fn affine<const N: usize, const M: usize>(
         v += ru[l] * u[l];
     }
     v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The one-point SISO evaluator (Hessenberg form) against the general
+    /// frequency response (LU of `sI - A`), on the shipped axis's closed
+    /// position loop (discrete, with a lightly damped two-mass mode: the
+    /// hard case) on 400 points from 1 mHz to Nyquist: the same value to
+    /// 1e-9 relative. Each route's error is about `kappa(sI - A) n eps`;
+    /// near the lightly damped mode `kappa` reaches ~1e4..1e5, so 1e-9
+    /// holds with margin where a wrong elimination (a lost pivot row, a
+    /// dropped term) is off by O(1). |T| falls far below 1 past the
+    /// bandwidth, so the bound is taken against max(|T|, 1e-3).
+    #[test]
+    fn siso_response_fn_is_the_frequency_response() {
+        let cfg =
+            crate::config::AxisConfig::load(std::path::Path::new("configs/axis_x.toml")).unwrap();
+        let t = cfg.blocks().unwrap().position_loop().unwrap();
+        let nyq_rad = std::f64::consts::PI / t.ts.unwrap();
+        let omegas: Vec<f64> = (0..400)
+            .map(|k| 2e-3 * std::f64::consts::PI * (nyq_rad / 2e-3).powf(k as f64 / 399.0))
+            .collect();
+        let want = t.freqresp_siso(&omegas);
+        let mut f = t.siso_response_fn();
+        for (w, z) in omegas.iter().zip(&want) {
+            let got = f(*w);
+            let err = (got - z).norm() / z.norm().max(1e-3);
+            assert!(err < 1e-9, "omega {w}: {got} vs {z} ({err:e})");
+        }
+        // A continuous system: 1/(s + 2) at s = 2i is (2 - 2i)/8.
+        let c = StateSpace::new(
+            DMatrix::from_element(1, 1, -2.0),
+            DMatrix::from_element(1, 1, 1.0),
+            DMatrix::from_element(1, 1, 1.0),
+            DMatrix::zeros(1, 1),
+            None,
+        )
+        .unwrap();
+        let z = c.siso_response_fn()(2.0);
+        assert!((z - Complex::new(0.25, -0.25)).norm() < 1e-15, "{z}");
+    }
 }
