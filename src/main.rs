@@ -6,6 +6,7 @@ mod cli;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
+    large_blocks_returned();
     quiet_on_broken_pipe();
     match cli::run() {
         Ok(()) => ExitCode::SUCCESS,
@@ -45,4 +46,25 @@ fn quiet_on_broken_pipe() {
         }
         default(info);
     }));
+}
+
+/// glibc's allocator raises its mmap threshold each time a large block is
+/// freed (up to 32 MB), so that later column-sized blocks (8 MB at
+/// N = 1e6) come from the heap, whose freed holes are seldom returned to
+/// the system: `learn` at N = 1e6 peaked at 282 MB resident for ~200 MB
+/// live (issue 21). A fixed threshold of 1 MB keeps every large block in
+/// its own mapping, returned when freed. Elsewhere nothing is done.
+fn large_blocks_returned() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        extern "C" {
+            fn mallopt(param: std::ffi::c_int, value: std::ffi::c_int) -> std::ffi::c_int;
+        }
+        const M_MMAP_THRESHOLD: std::ffi::c_int = -3;
+        // SAFETY: mallopt only sets an allocator parameter; called first
+        // thing in main, before any thread exists.
+        unsafe {
+            mallopt(M_MMAP_THRESHOLD, 1 << 20);
+        }
+    }
 }

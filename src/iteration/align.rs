@@ -228,13 +228,31 @@ pub fn estimate_delay(reference: &[f64], recorded: &[f64], max_lag: usize, gain:
     }
     let max_lag = max_lag.min(n / 4) as i64;
     // Over the overlap `k` in `[max(0, -d), min(n, n - d))`, as slices: no
-    // bounds test per sample (the same sums in the same order).
+    // bounds test per sample; the sums in four interleaved lanes, which the
+    // compiler keeps in vector registers (one running sum is a chain of
+    // dependent additions it may not reorder: issue 21 measured the search
+    // at a tenth of a short `learn`). The lanes change the sums' rounding,
+    // not which lag is best beyond the `gain` margin.
     let var_at = |d: i64| -> f64 {
         let lo = (-d).max(0) as usize;
         let hi = (n as i64 - d.max(0)) as usize;
         let rec = &recorded[(lo as i64 + d) as usize..(hi as i64 + d) as usize];
-        let (mut s, mut s2) = (0.0, 0.0);
-        for (x, r) in rec.iter().zip(&reference[lo..hi]) {
+        let refs = &reference[lo..hi];
+        let (mut s4, mut q4) = ([0.0f64; 4], [0.0f64; 4]);
+        let (rc, rr) = (rec.chunks_exact(4), refs.chunks_exact(4));
+        let (tail_x, tail_r) = (rc.remainder(), rr.remainder());
+        for (x, r) in rc.zip(rr) {
+            for j in 0..4 {
+                let e = x[j] - r[j];
+                s4[j] += e;
+                q4[j] += e * e;
+            }
+        }
+        let (mut s, mut s2) = (
+            (s4[0] + s4[1]) + (s4[2] + s4[3]),
+            (q4[0] + q4[1]) + (q4[2] + q4[3]),
+        );
+        for (x, r) in tail_x.iter().zip(tail_r) {
             let x = x - r;
             s += x;
             s2 += x * x;
@@ -335,13 +353,28 @@ pub fn analyse(
     played: Option<&Feedforward>,
     predictor: Option<&StateSpace>,
 ) -> (Alignment, Trial) {
+    let (a, t) = analyse_corrected(trial, played, predictor);
+    (a, t.unwrap_or_else(|| trial.clone()))
+}
+
+/// [`analyse`], with the corrected trial `None` when nothing needs
+/// correcting (the trial as it is): the copy is made only once a
+/// correction is found (issue 21: the unconditional copy of every column
+/// was 48 MB at N = 1e6, for a trial that `learn` without `--align` then
+/// drops).
+pub fn analyse_corrected(
+    trial: &Trial,
+    played: Option<&Feedforward>,
+    predictor: Option<&StateSpace>,
+) -> (Alignment, Option<Trial>) {
     let mut a = Alignment::default();
-    let mut t = trial.clone();
+    let mut t = std::borrow::Cow::Borrowed(trial);
     if let Some(ff) = played.filter(|ff| ff.len() == trial.len()) {
         let d = estimate_delay(&ff.r, &trial.r, MAX_LAG, RECORDING_GAIN);
         a.recording_delay_samples = Some(d);
-        shift_all(&mut t, d);
         if d != 0 {
+            let t = t.to_mut();
+            shift_all(t, d);
             // The recording's ends are padded: what was played is known exactly.
             t.r_d = ff.r_d.clone();
             t.r = ff.r.clone();
@@ -365,10 +398,12 @@ pub fn analyse(
         a.table_encoder_delay_samples = Some(dt);
         // Only a delay (the encoder lags) is corrected, each encoder by its own.
         if dm > 0 {
-            t.y_m = shift(&t.y_m, dm);
+            let y = shift(&t.y_m, dm);
+            t.to_mut().y_m = y;
         }
         if dt > 0 {
-            t.y_t = shift(&t.y_t, dt);
+            let y = shift(&t.y_t, dt);
+            t.to_mut().y_t = y;
         }
     }
     // The prediction depends on `[u; r]` only, which the encoder shift left alone.
@@ -395,13 +430,17 @@ pub fn analyse(
     }
     if a.offset_y_m_mm.abs() > OFFSET_MM {
         let c = correction_mm(a.offset_y_m_mm);
-        t.y_m.iter_mut().for_each(|y| *y -= c);
+        t.to_mut().y_m.iter_mut().for_each(|y| *y -= c);
     }
     if a.offset_y_t_mm.abs() > OFFSET_MM {
         let c = correction_mm(a.offset_y_t_mm);
-        t.y_t.iter_mut().for_each(|y| *y -= c);
+        t.to_mut().y_t.iter_mut().for_each(|y| *y -= c);
     }
-    (a, t)
+    let corrected = match t {
+        std::borrow::Cow::Owned(t) => Some(t),
+        std::borrow::Cow::Borrowed(_) => None,
+    };
+    (a, corrected)
 }
 
 #[cfg(test)]

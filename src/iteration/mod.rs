@@ -405,11 +405,11 @@ pub fn iterate(
     let mut plausibility = Vec::new();
     for r in trials {
         let ff = r.played.as_ref().map(|(_, f)| f);
-        let (mut al, shifted) = align::analyse(&r.trial, ff, s.predictor.as_ref());
+        let (mut al, shifted) = align::analyse_corrected(&r.trial, ff, s.predictor.as_ref());
         let t = if s.align {
             al.check_causal(&r.path)?;
             al.applied = true;
-            shifted
+            shifted.unwrap_or(r.trial)
         } else {
             r.trial
         };

@@ -71,16 +71,47 @@ pub fn periodogram(x: &[f64]) -> Vec<f64> {
     if n < 2 {
         return vec![0.0; n / 2 + 1];
     }
-    let w: Vec<f64> = (0..n)
-        .map(|k| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos())
-        .collect();
-    let sw2: f64 = w.iter().map(|v| v * v).sum();
-    let mut buf: Vec<f64> = x.iter().zip(&w).map(|(a, b)| a * b).collect();
+    let (w, sw2) = &*hann(n);
+    let mut buf: Vec<f64> = x.iter().zip(w).map(|(a, b)| a * b).collect();
     let fft = crate::signal::forward_fft(n);
     let mut spec = fft.make_output_vec();
     fft.process(&mut buf, &mut spec)
         .expect("buffer lengths come from the plan");
     spec.iter().map(|c| c.norm_sqr() / sw2).collect()
+}
+
+/// The Hann window of length `n` and its sum of squares, kept for the
+/// last length asked on this thread when it is short: one `learn` takes
+/// several periodograms of one length (issue 21: the window's `n` cosines,
+/// made anew for each, were half of the periodograms' cost). A long window
+/// is not kept (8 MB at N = 1e6 would stay resident through the update).
+/// The same values either way.
+fn hann(n: usize) -> std::rc::Rc<(Vec<f64>, f64)> {
+    use std::cell::RefCell;
+    use std::rc::Rc;
+    const KEEP_UP_TO: usize = 1 << 16;
+    thread_local! {
+        static LAST: RefCell<Option<Rc<(Vec<f64>, f64)>>> = const { RefCell::new(None) };
+    }
+    let make = || {
+        let w: Vec<f64> = (0..n)
+            .map(|k| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos())
+            .collect();
+        let sw2: f64 = w.iter().map(|v| v * v).sum();
+        Rc::new((w, sw2))
+    };
+    if n > KEEP_UP_TO {
+        return make();
+    }
+    LAST.with(|last| {
+        let mut last = last.borrow_mut();
+        if let Some(w) = last.as_ref().filter(|w| w.0.len() == n) {
+            return Rc::clone(w);
+        }
+        let w = make();
+        *last = Some(Rc::clone(&w));
+        w
+    })
 }
 
 /// The white-noise standard deviation per sample that explains the floor
