@@ -188,9 +188,11 @@ fn count_law(milc: &Path, trial: &Path, root: &Path) {
     }
 }
 
-/// `milc tune` on the shipped axis's simulated identification record
-/// (`simulate --excite multisine` -> `identify --frf`), best of `reps`.
-fn time_tune(milc: &Path, root: &Path, reps: usize) {
+/// `milc certify` and `milc tune` on the shipped axis's simulated
+/// identification record (`simulate --excite multisine --period-s 2`: lines
+/// every 0.5 Hz from 2 to 1000 Hz, about 2000 of them -> `identify --frf`),
+/// best of `reps` each (issue 21: certify < 0.1 s, tune < 1 s).
+fn time_certify_tune(milc: &Path, root: &Path, reps: usize) {
     let rec = root.join("id.csv");
     let frf = root.join("frf.csv");
     let run = |args: &[&std::ffi::OsStr]| {
@@ -204,6 +206,8 @@ fn time_tune(milc: &Path, root: &Path, reps: usize) {
         &os("configs/axis_x.toml"),
         &os("--excite"),
         &os("multisine"),
+        &os("--period-s"),
+        &os("2"),
         &os("--overwrite"),
         &os("--out"),
         rec.as_os_str(),
@@ -218,24 +222,47 @@ fn time_tune(milc: &Path, root: &Path, reps: usize) {
         frf.as_os_str(),
     ]);
     let lines = std::fs::read_to_string(&frf).unwrap().lines().count() - 1;
-    let out = root.join("tuned.toml");
-    let mut best = f64::INFINITY;
-    for _ in 0..reps {
-        let t0 = Instant::now();
-        let o = Command::new(milc)
-            .args(["tune", "-c", "configs/axis_x.toml", "--overwrite", "--frf"])
-            .arg(&frf)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap();
-        best = best.min(t0.elapsed().as_secs_f64());
-        if !o.status.success() {
-            println!("milc tune: failed: {}", String::from_utf8_lossy(&o.stderr));
-            return;
+    let best_of = |args: &[&std::ffi::OsStr]| -> Option<f64> {
+        let mut best = f64::INFINITY;
+        for _ in 0..reps {
+            let t0 = Instant::now();
+            let o = Command::new(milc).args(args).output().unwrap();
+            best = best.min(t0.elapsed().as_secs_f64());
+            if !o.status.success() {
+                println!(
+                    "milc {:?}: failed: {}",
+                    args[0],
+                    String::from_utf8_lossy(&o.stderr)
+                );
+                return None;
+            }
         }
+        Some(best)
+    };
+    let cfg = os("configs/axis_x.toml");
+    let certify = best_of(&[
+        &os("certify"),
+        &os("-c"),
+        &cfg,
+        &os("--frf"),
+        frf.as_os_str(),
+        &os("--format"),
+        &os("json"),
+    ]);
+    let out = root.join("tuned.toml");
+    let tune = best_of(&[
+        &os("tune"),
+        &os("-c"),
+        &cfg,
+        &os("--overwrite"),
+        &os("--frf"),
+        frf.as_os_str(),
+        &os("--out"),
+        out.as_os_str(),
+    ]);
+    if let (Some(c), Some(t)) = (certify, tune) {
+        println!("milc certify / tune, shipped axis, {lines} measured lines, budget 1000 trials: {c:.3} / {t:.3} s wall (best of {reps}; targets < 0.1 / < 1 s)");
     }
-    println!("milc tune, shipped axis, {lines} measured lines, budget 1000 trials: {best:.3} s wall (best of {reps})");
 }
 
 /// Wall time: the best of `reps` direct runs (no wrapper), measured here.
@@ -264,12 +291,15 @@ fn time_learn_with(milc: &Path, trial: &Path, config: &Path, reps: usize) -> Run
     }
 }
 
-/// One whole-process figure: median wall of `reps` runs, and the user
-/// time and peak RSS of the median run (each run under `/usr/bin/time -v`).
+/// One whole-process figure: the fastest of `reps` runs (wall, and its
+/// user time and peak RSS; each run under `/usr/bin/time -v`), and the
+/// median wall. On a shared machine the other load only ever adds time, so
+/// the fastest run is the one nearest the program's own cost.
 struct Figure {
     wall_s: f64,
     user_s: f64,
     rss_mb: f64,
+    median_s: f64,
 }
 
 fn timed(cmd: &Command) -> (f64, f64, f64) {
@@ -297,7 +327,8 @@ fn timed(cmd: &Command) -> (f64, f64, f64) {
 }
 
 /// The commands of `cmds` run `reps` times each, interleaved (so that the
-/// machine's other load hits all alike); per command its median run.
+/// machine's other load hits all alike); per command its fastest run and
+/// median wall.
 fn side_by_side(cmds: &[Command], reps: usize) -> Vec<Figure> {
     let mut runs: Vec<Vec<(f64, f64, f64)>> = vec![vec![]; cmds.len()];
     for _ in 0..reps {
@@ -308,11 +339,11 @@ fn side_by_side(cmds: &[Command], reps: usize) -> Vec<Figure> {
     runs.into_iter()
         .map(|mut r| {
             r.sort_by(|a, b| a.0.total_cmp(&b.0));
-            let m = r[r.len() / 2];
             Figure {
-                wall_s: m.0,
-                user_s: m.1,
-                rss_mb: m.2,
+                wall_s: r[0].0,
+                user_s: r[0].1,
+                rss_mb: r[0].2,
+                median_s: r[r.len() / 2].0,
             }
         })
         .collect()
@@ -371,9 +402,9 @@ fn against_baseline(
     let plain = Path::new("configs/axis_x.toml");
     println!();
     println!("milc learn, this build (production law: Q standard form 150 Hz, noise-aware gain, every check) beside the baseline (configs/axis_x.toml)");
-    println!("(median of 7 interleaved runs, 3 for N = 1e6, 1 for 1e7; user and peak RSS of the median run; shares: in process, best of 3)");
+    println!("(fastest of 7 interleaved runs, 5 for N = 1e6, 1 for 1e7, with its user time and peak RSS; ratio of the fastest runs, and of the medians; shares: in process, best of 3)");
     println!(
-        "{:>9} {:>9} {:>8} {:>8} | {:>9} {:>8} {:>8} | {:>7} | {:>6} {:>6} {:>6} {:>6}",
+        "{:>9} {:>9} {:>8} {:>8} | {:>9} {:>8} {:>8} | {:>6} {:>6} | {:>6} {:>6} {:>6} {:>6}",
         "N",
         "wall s",
         "user s",
@@ -382,6 +413,7 @@ fn against_baseline(
         "user s",
         "RSS MB",
         "ratio",
+        "median",
         "read",
         "checks",
         "update",
@@ -396,7 +428,7 @@ fn against_baseline(
         let (path, _) = make_trial(cfg, root, n);
         let reps = match n {
             0..=99_999 => 7,
-            100_000..=1_000_000 => 3,
+            100_000..=1_000_000 => 5,
             _ => 1,
         };
         let mut cmds = vec![learn_cmd_with(milc, &path, &law)];
@@ -406,17 +438,18 @@ fn against_baseline(
         let f = side_by_side(&cmds, reps);
         let sh = phases(&path, &law, if n > 1_000_000 { 1 } else { 3 });
         let total: f64 = sh.iter().sum();
-        let (bw, bu, br, ratio) = match f.get(1) {
+        let (bw, bu, br, ratio, med) = match f.get(1) {
             Some(b) => (
                 format!("{:.4}", b.wall_s),
                 format!("{:.3}", b.user_s),
                 format!("{:.1}", b.rss_mb),
                 format!("{:.2}", f[0].wall_s / b.wall_s),
+                format!("{:.2}", f[0].median_s / b.median_s),
             ),
-            None => ("-".into(), "-".into(), "-".into(), "-".into()),
+            None => ("-".into(), "-".into(), "-".into(), "-".into(), "-".into()),
         };
         println!(
-            "{n:>9} {:>9.4} {:>8.3} {:>8.1} | {bw:>9} {bu:>8} {br:>8} | {ratio:>7} | {:>5.0}% {:>5.0}% {:>5.0}% {:>5.0}%",
+            "{n:>9} {:>9.4} {:>8.3} {:>8.1} | {bw:>9} {bu:>8} {br:>8} | {ratio:>6} {med:>6} | {:>5.0}% {:>5.0}% {:>5.0}% {:>5.0}%",
             f[0].wall_s,
             f[0].user_s,
             f[0].rss_mb,
@@ -460,6 +493,7 @@ fn main() {
     if args.iter().any(|a| a == "--side-only") {
         write_law_config(&root);
         against_baseline(&cfg, &milc, baseline.as_deref(), &root, huge);
+        time_certify_tune(&milc, &root, 5);
         return;
     }
     if std::env::args().any(|a| a == "--constrained") {
@@ -493,7 +527,7 @@ fn main() {
     let (n3, w3) = (rows[3].0 as f64, rows[3].1.wall_s);
     time_q(&milc, &root.join("n1000000/trial_00.csv"), &root, 5);
     against_baseline(&cfg, &milc, baseline.as_deref(), &root, huge);
-    time_tune(&milc, &root, 3);
+    time_certify_tune(&milc, &root, 5);
     if std::env::args().any(|a| a == "--instructions") {
         count_law(&milc, &root.join("n1000000/trial_00.csv"), &root);
     }
