@@ -150,11 +150,11 @@ fn check_trial(
     warnings: &mut Vec<String>,
 ) -> Result<(PathBuf, Trial, Alignment, Plausibility)> {
     let ff = r.played.as_ref().map(|(_, f)| f);
-    let (mut al, shifted) = super::align::analyse(&r.trial, ff, s.predictor.as_ref());
+    let (mut al, shifted) = super::align::analyse_corrected(&r.trial, ff, s.predictor.as_ref());
     let t = if s.align {
         al.check_causal(&r.path)?;
         al.applied = true;
-        shifted
+        shifted.unwrap_or(r.trial)
     } else {
         r.trial
     };

@@ -41,7 +41,9 @@ mod commit;
 mod lock;
 
 pub use commit::FAULT_HOOK;
-use commit::{dead_journals, injected_fault_after, recover, sync_folders, Journal, Staged};
+use commit::{
+    dead_journals, injected_fault_after, recover, sync_folders, sync_staged, Journal, Staged,
+};
 use lock::FolderLock;
 
 use std::collections::BTreeSet;
@@ -325,6 +327,12 @@ impl WritePlan {
             s.backup()?;
         }
         let journal = Journal::write(&staged)?;
+        // Every temporary and the journal durable before the first rename
+        // (see [`sync_staged`]).
+        if let Err(e) = sync_staged(&staged, &journal) {
+            journal.remove();
+            return Err(e);
+        }
         let fault_after = injected_fault_after();
         let mut done: Vec<usize> = vec![];
         let mut failure = None;
@@ -349,12 +357,15 @@ impl WritePlan {
             journal.remove();
             return Err(e);
         }
+        // The renames durable before the command says it wrote the files.
         sync_folders(&staged);
+        // The cleanup needs no sync of its own: should a crash lose it, the
+        // next run finds this journal with every target in place, and
+        // `recover` removes the backups and the journal.
         for s in &staged {
             s.drop_backup();
         }
         journal.remove();
-        sync_folders(&staged);
         self.committed = true;
         Ok(())
     }
