@@ -85,7 +85,7 @@ pub fn run(mut a: Args) -> anyhow::Result<()> {
     if run.no_limits {
         super::common::note!(
             "milc: warning: {}: no [limits]: nothing stops a feedforward far beyond what the machine takes \
-             (an encoder offset, a unit slip); add e.g. [limits] max_u_mm_s = 500.0 and max_r_dev_mm = 5.0 (see the README's Safety section)",
+             (an encoder offset, a unit slip); add e.g. [limits] max_u_mm_s = 500.0 and max_r_dev_mm = 5.0 (see docs/guide.md, Safety between trials)",
             config.display()
         );
     }
