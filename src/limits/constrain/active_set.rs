@@ -23,6 +23,7 @@
 //! it does not settle in [`MAX_ROUNDS`] rounds, or its certificate misses
 //! the tolerances, the interior-point method runs instead.
 
+use super::exact::cg_update;
 use super::*;
 
 /// Active-set rounds before handing over to the interior-point method.
@@ -159,26 +160,9 @@ pub(super) fn solve_active_set(
                 }
             }
             let _ = qp.solve_refined(fac, &wc, &zero_t, &zero_l, &g, &mut dp, &mut yp, scratch, 1);
-            let mut pjp = 0.0;
-            for i in 0..nc {
-                for k in 0..n_s {
-                    if side[i][k] != 0.0 {
-                        pjp += pdir[i][k] * yp[p + i][k];
-                    }
-                }
-            }
-            if !(pjp > 0.0) {
+            let Some(alpha) = cg_update(&side, &pdir, &yp[p..], rr, &mut nu, &mut r) else {
                 break;
-            }
-            let alpha = rr / pjp;
-            for i in 0..nc {
-                for k in 0..n_s {
-                    if side[i][k] != 0.0 {
-                        nu[i][k] += alpha * pdir[i][k];
-                        r[i][k] -= alpha * yp[p + i][k];
-                    }
-                }
-            }
+            };
             for (a, b) in d.iter_mut().zip(&dp) {
                 a.iter_mut().zip(b).for_each(|(x, y)| *x -= alpha * y);
             }

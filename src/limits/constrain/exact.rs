@@ -205,26 +205,9 @@ pub(super) fn active_solve(
                 .collect();
             let zl: Vec<&[f64]> = (0..m).map(|_| zeros.as_slice()).collect();
             let _ = qp.solve_refined(&fac, &wc, &t, &zl, &[], &mut dp, &mut yp, scratch, 3);
-            let mut pjp = 0.0;
-            for i in 0..nc {
-                for k in 0..n_s {
-                    if side[i][k] != 0.0 {
-                        pjp += pdir[i][k] * yp[p + i][k];
-                    }
-                }
-            }
-            if !(pjp > 0.0) {
+            let Some(alpha) = cg_update(&side, &pdir, &yp[p..], rr, &mut nu_a, &mut r) else {
                 break;
-            }
-            let alpha = rr / pjp;
-            for i in 0..nc {
-                for k in 0..n_s {
-                    if side[i][k] != 0.0 {
-                        nu_a[i][k] += alpha * pdir[i][k];
-                        r[i][k] -= alpha * yp[p + i][k];
-                    }
-                }
-            }
+            };
             for i in 0..m {
                 for (a, b) in d[i].iter_mut().zip(&dp[i]) {
                     *a -= alpha * b;
@@ -297,4 +280,37 @@ pub(super) fn active_solve(
         }
     }
     Ok(None)
+}
+
+/// One conjugate-gradient step on the binding samples (`side != 0`), shared
+/// by the active-set method and the exact solve: `alpha = rr / p'Jp`,
+/// `nu += alpha p`, `r -= alpha Jp` (`jp`: the limit outputs of the solve
+/// with `p`). `None` when `p'Jp <= 0`: the direction carries no curvature
+/// (rounding on a converged system), so CG stops.
+pub(super) fn cg_update(
+    side: &[Vec<f64>],
+    pdir: &[Vec<f64>],
+    jp: &[Vec<f64>],
+    rr: f64,
+    nu: &mut [Vec<f64>],
+    r: &mut [Vec<f64>],
+) -> Option<f64> {
+    let on = |i: usize, k: usize| side[i][k] != 0.0;
+    let mut pjp = 0.0;
+    for (i, row) in pdir.iter().enumerate() {
+        for (k, pk) in row.iter().enumerate().filter(|&(k, _)| on(i, k)) {
+            pjp += pk * jp[i][k];
+        }
+    }
+    if !(pjp > 0.0) {
+        return None;
+    }
+    let alpha = rr / pjp;
+    for (i, row) in pdir.iter().enumerate() {
+        for (k, pk) in row.iter().enumerate().filter(|&(k, _)| on(i, k)) {
+            nu[i][k] += alpha * pk;
+            r[i][k] -= alpha * jp[i][k];
+        }
+    }
+    Some(alpha)
 }
