@@ -10,21 +10,6 @@ use std::process::Stdio;
 use crate::common::*;
 use crate::safe_writes::expect;
 
-/// A run folder with a played pair: `ff_01.csv` + `ff_01.json` learned from
-/// `trial_00.csv`, and `trial_01.csv` recorded from `ff_01.csv`.
-fn run_with_pair() -> tempfile::TempDir {
-    let dir = fixture("");
-    let d = dir.path();
-    learn_in(d, &["trial_00.csv", "--config", "axis.toml"]).success();
-    milc_cmd()
-        .current_dir(d)
-        .args(["simulate", "-c", "axis.toml", "--ff", "ff_01.csv"])
-        .args(["--out", "trial_01.csv"])
-        .assert()
-        .success();
-    dir
-}
-
 /// A dead run's journal: it was killed after renaming `ff_NN.csv` into
 /// place and before renaming `ff_NN.json` (the torn pair of item 6). Pid
 /// 999999999 is above Linux's largest (2^22), so the run is surely gone.
@@ -202,16 +187,7 @@ fn learn_locks_before_reading() {
     );
     let e = expect(
         d,
-        &[
-            "init",
-            "-c",
-            "axis.toml",
-            "--reference",
-            "ref.csv",
-            "--out",
-            ".",
-            "--overwrite",
-        ],
+        &[&init_args(".")[..], &["--overwrite"]].concat(),
         2,
         "init",
     );
@@ -231,15 +207,7 @@ fn a_torn_pair_is_never_read() {
     torn_journal(d, "01");
     let o = milc_cmd()
         .current_dir(d)
-        .args([
-            "simulate",
-            "-c",
-            "axis.toml",
-            "--ff",
-            "ff_01.csv",
-            "--out",
-            "trial_01.csv",
-        ])
+        .args(play_args("ff_01.csv", "trial_01.csv"))
         .output()
         .unwrap();
     let e = String::from_utf8_lossy(&o.stderr);
@@ -293,15 +261,7 @@ fn a_full_stdout_writes_nothing() {
             "c.svg",
         ],
         &["learn", "trial_00.csv", "-c", "axis.toml"],
-        &[
-            "init",
-            "-c",
-            "axis.toml",
-            "--reference",
-            "ref.csv",
-            "--out",
-            "run",
-        ],
+        &init_args("run"),
     ];
     for args in cases {
         let before = snapshot(d);
@@ -412,18 +372,10 @@ fn huge_excitations_are_refused_before_allocation() {
     let e = expect(
         d,
         &[
-            "simulate",
-            "-c",
-            "axis.toml",
-            "--ff",
-            "ff_00.csv",
-            "--out",
-            "trial_00x.csv",
-            "--excite",
-            "prbs",
-            "--period-s",
-            "1e300",
-        ],
+            &play_args("ff_00.csv", "trial_00x.csv")[..],
+            &["--excite", "prbs", "--period-s", "1e300"],
+        ]
+        .concat(),
         2,
         "with --ff",
     );

@@ -361,3 +361,53 @@ fn a_noisy_converged_milc_loop_is_never_refused() {
 fn a_noisy_converged_dilc_loop_is_never_refused() {
     noisy_loop("dilc");
 }
+
+/// The played feedforward's sidecar is read once for the guard's
+/// prediction, the warm start and the trend (`guard::read_played_sidecar`):
+/// a `limits.constrained` record that is not the one `milc learn` writes
+/// does not stop the update (the constrained solve would start cold) but
+/// is named once, with its file; the prediction of the same sidecar is
+/// still checked (its `predicted` figures are in the sidecar learned with).
+#[test]
+fn a_malformed_constrain_record_is_named_once_with_its_sidecar() {
+    let dir = fixture("");
+    let d = dir.path();
+    learn_in(d, &["trial_00.csv", "--config", "axis.toml"]).success();
+    milc_cmd()
+        .current_dir(d)
+        .args([
+            "simulate",
+            "-c",
+            "axis.toml",
+            "--ff",
+            "ff_01.csv",
+            "--out",
+            "trial_01.csv",
+        ])
+        .assert()
+        .success();
+    let side = d.join("ff_01.json");
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&side).unwrap()).unwrap();
+    v["limits"]["constrained"] = serde_json::json!({"iterations": "three"});
+    std::fs::write(&side, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    let a = learn_in(d, &["trial_01.csv", "--config", "axis.toml"]).success();
+    let out = String::from_utf8_lossy(&a.get_output().stdout).into_owned() + &stderr_of(&a);
+    let named: Vec<&str> = out
+        .lines()
+        .filter(|l| l.contains("limits.constrained"))
+        .collect();
+    assert_eq!(named.len(), 1, "{out}");
+    assert!(named[0].contains("ff_01.json"), "{}", named[0]);
+    // The guard still compared the trial with that sidecar's prediction.
+    let next: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("ff_02.json")).unwrap()).unwrap();
+    let checks = next["guard"]["checks"].as_array().unwrap();
+    assert!(
+        checks
+            .iter()
+            .any(|c| c["against"] == "prediction"
+                && c["file"].as_str().unwrap().ends_with("ff_01.json")),
+        "{checks:?}"
+    );
+}

@@ -13,24 +13,67 @@ use serde_json::Value;
 use crate::common;
 use crate::ident_honest::{f, identify_json};
 
+/// The multisine of the low-frequency stages: 0.2 Hz to `f_max`, periods
+/// of 5 s (0.2 Hz lines), a peak of 0.02 force-command units.
+fn low_excite<'a>(f_max: &'a str, periods: &'a str) -> [&'a str; 10] {
+    [
+        "--f-min",
+        "0.2",
+        "--f-max",
+        f_max,
+        "--period-s",
+        "5",
+        "--periods",
+        periods,
+        "--amplitude",
+        "0.02",
+    ]
+}
+
 /// An open-loop stage of total mass `M = 4e-4` V s^2/mm (4 kg at 10 N/V)
 /// with its antiresonance `fa` and resonance `fr` (Hz; eq. 10:
 /// `fr^2 / fa^2 = M / m_M`, `k_s = m_T (2 pi fa)^2`), coupling damping
 /// `zeta`, viscous friction `cv`, Coulomb friction `coulomb` with its
 /// velocity scale `vs`, a force offset `off` (the drift), encoder step
 /// `enc` and noise `noise`, mm; no mismatch (the truth is the config's).
-#[allow(clippy::too_many_arguments)]
-fn stage(
+#[derive(Clone, Copy)]
+struct Stage {
     fs: f64,
-    (fa, fr): (f64, f64),
+    fa_fr: (f64, f64),
     zeta: f64,
     cv: (f64, f64),
     coulomb: (f64, f64, f64),
     off: f64,
-    (enc, noise): (f64, f64),
+    enc_noise: (f64, f64),
     delay: usize,
     seed: u64,
-) -> String {
+}
+
+/// The low-frequency stage of the must-show: modes at 15 / 19 Hz, sampled
+/// at 1 kHz, drifting on a force offset and Coulomb friction.
+#[rustfmt::skip]
+const LOW: Stage = Stage { fs: 1000.0, fa_fr: (15.0, 19.0), zeta: 0.03, cv: (1e-4, 3e-5),
+    coulomb: (5e-4, 3e-4, 0.5), off: 3e-5, enc_noise: (1e-3, 2e-4), delay: 0, seed: 5 };
+
+/// The high-frequency stage of the must-show: modes at 250 / 330 Hz,
+/// sampled at 4 kHz.
+#[rustfmt::skip]
+const HIGH: Stage = Stage { fs: 4000.0, fa_fr: (250.0, 330.0), zeta: 0.02, cv: (2e-4, 1e-4),
+    coulomb: (5e-3, 3e-3, 1.0), off: 6e-3, enc_noise: (1e-6, 2e-6), delay: 1, seed: 6 };
+
+/// The stage's axis configuration (TOML).
+fn stage(st: Stage) -> String {
+    let Stage {
+        fs,
+        fa_fr: (fa, fr),
+        zeta,
+        cv,
+        coulomb,
+        off,
+        enc_noise: (enc, noise),
+        delay,
+        seed,
+    } = st;
     let tp = 2.0 * std::f64::consts::PI;
     let m = 4e-4;
     let mm = m * (fa / fr).powi(2);
@@ -118,45 +161,10 @@ fn errors(v: &Value, (fr, fa): (f64, f64)) -> [f64; 3] {
 #[test]
 fn drifting_open_loop_stages_low_and_high_modes_within_2_percent() {
     let dir = tempfile::tempdir().unwrap();
-    let low = stage(
-        1000.0,
-        (15.0, 19.0),
-        0.03,
-        (1e-4, 3e-5),
-        (5e-4, 3e-4, 0.5),
-        3e-5,
-        (1e-3, 2e-4),
-        0,
-        5,
-    );
-    let high = stage(
-        4000.0,
-        (250.0, 330.0),
-        0.02,
-        (2e-4, 1e-4),
-        (5e-3, 3e-3, 1.0),
-        6e-3,
-        (1e-6, 2e-6),
-        1,
-        6,
-    );
+    let low = stage(LOW);
+    let high = stage(HIGH);
     for (name, text, excite) in [
-        (
-            "low",
-            low,
-            [
-                "--f-min",
-                "0.2",
-                "--f-max",
-                "40",
-                "--period-s",
-                "5",
-                "--periods",
-                "12",
-                "--amplitude",
-                "0.02",
-            ],
-        ),
+        ("low", low, low_excite("40", "12")),
         (
             "high",
             high,
@@ -200,31 +208,17 @@ fn drifting_open_loop_stages_low_and_high_modes_within_2_percent() {
 #[test]
 fn a_drift_removed_is_not_noise() {
     let dir = tempfile::tempdir().unwrap();
+    // The low stage without Coulomb friction, seed 7.
     let mk = |off: f64| {
-        stage(
-            1000.0,
-            (15.0, 19.0),
-            0.03,
-            (5e-6, 5e-6),
-            (0.0, 0.0, 0.5),
+        stage(Stage {
+            cv: (5e-6, 5e-6),
+            coulomb: (0.0, 0.0, 0.5),
             off,
-            (1e-3, 2e-4),
-            0,
-            7,
-        )
+            seed: 7,
+            ..LOW
+        })
     };
-    let excite = [
-        "--f-min",
-        "0.2",
-        "--f-max",
-        "40",
-        "--period-s",
-        "5",
-        "--periods",
-        "12",
-        "--amplitude",
-        "0.02",
-    ];
+    let excite = low_excite("40", "12");
     let (_, still, ex0) = record(dir.path(), "still", &mk(0.0), &excite);
     let (_, drifting, ex1) = record(dir.path(), "drifting", &mk(1e-5), &excite);
     assert!(ex1 > ex0 + 20.0, "drift {ex1} mm against {ex0} mm");
@@ -261,18 +255,7 @@ fn a_drift_removed_is_not_noise() {
 #[test]
 fn stand_in_of_the_second_bench_is_identified() {
     let dir = tempfile::tempdir().unwrap();
-    let excite = [
-        "--f-min",
-        "0.2",
-        "--f-max",
-        "20",
-        "--period-s",
-        "5",
-        "--periods",
-        "20",
-        "--amplitude",
-        "0.02",
-    ];
+    let excite = low_excite("20", "20");
     for (i, (fa, fr, fc, vs, off, d)) in [
         (11.6, 13.6, 5e-4, 0.5, 4e-5, 0),
         (12.0, 14.0, 1e-3, 1.0, 6e-5, 1),
@@ -282,17 +265,15 @@ fn stand_in_of_the_second_bench_is_identified() {
     .into_iter()
     .enumerate()
     {
-        let text = stage(
-            1000.0,
-            (fa, fr),
-            0.04,
-            (1e-4, 3e-5),
-            (fc, 0.5 * fc, vs),
+        let text = stage(Stage {
+            fa_fr: (fa, fr),
+            zeta: 0.04,
+            coulomb: (fc, 0.5 * fc, vs),
             off,
-            (1e-3, 2e-4),
-            d,
-            11 + i as u64,
-        );
+            delay: d,
+            seed: 11 + i as u64,
+            ..LOW
+        });
         let name = format!("bench2_{i}");
         let (cfg, rec, excursion) = record(dir.path(), &name, &text, &excite);
         assert!(excursion > 10.0, "{name}: drift of only {excursion} mm");
@@ -315,32 +296,17 @@ fn stand_in_of_the_second_bench_is_identified() {
 #[test]
 fn a_poor_fit_offers_no_plant_unless_forced() {
     let dir = tempfile::tempdir().unwrap();
-    let mut text = stage(
-        1000.0,
-        (11.6, 14.0),
-        0.03,
-        (1e-4, 3e-5),
-        (1e-3, 5e-4, 0.5),
-        4e-5,
-        (1e-3, 2e-4),
-        0,
-        3,
-    );
+    let mut text = stage(Stage {
+        fa_fr: (11.6, 14.0),
+        coulomb: (1e-3, 5e-4, 0.5),
+        off: 4e-5,
+        seed: 3,
+        ..LOW
+    });
     text.push_str(
         "\n[simulation.extra_mode]\nshare = 0.4\nfrequency_hz = 16.0\ndamping_ratio = 0.02\n",
     );
-    let excite = [
-        "--f-min",
-        "0.2",
-        "--f-max",
-        "20",
-        "--period-s",
-        "5",
-        "--periods",
-        "10",
-        "--amplitude",
-        "0.02",
-    ];
+    let excite = low_excite("20", "10");
     let (_, rec, _) = record(dir.path(), "three", &text, &excite);
     let v = identify_json(&[rec.to_str().unwrap(), "--period-s", "5"]);
     assert!(poor_fit_warned(&v), "{}", v["warnings"]);

@@ -47,18 +47,7 @@ fn init_in(dir: &std::path::Path, cfg: &AxisConfig, r_d: Vec<f64>) -> assert_cmd
     let reference = Reference { ts: cfg.ts(), r_d };
     std::fs::write(dir.join("ref.csv"), reference.to_csv()).unwrap();
     std::fs::write(dir.join("axis.toml"), toml::to_string(cfg).unwrap()).unwrap();
-    milc_cmd()
-        .current_dir(dir)
-        .args([
-            "init",
-            "-c",
-            "axis.toml",
-            "--reference",
-            "ref.csv",
-            "--out",
-            "run",
-        ])
-        .assert()
+    milc_cmd().current_dir(dir).args(init_args("run")).assert()
 }
 
 /// The SPEC's figure, from the written file and the model's `P_z` in

@@ -259,6 +259,7 @@ fn iteration_refuses_a_growing_error() {
         previous_constrained: None,
         previous_trials: vec![(PathBuf::from("trial_00.csv"), prev)],
         recent_guards: vec![],
+        warnings: vec![],
     };
     let rec = Recorded {
         path: PathBuf::from("trial_01.csv"),

@@ -247,6 +247,7 @@ fn compare_with_history<'h>(
     first: &Path,
     warnings: &mut Vec<String>,
 ) -> Result<Compared<'h>> {
+    warnings.extend(history.warnings.iter().cloned());
     let prediction = history.previous_update.as_ref().and_then(|(p, rep)| {
         warn_other_model(s, p, rep, warnings);
         // A prediction for another length is of another task.

@@ -41,7 +41,7 @@ use crate::io::naming::trial_index;
 use crate::io::trace::{TraceMapping, TraceReport};
 use crate::io::{Feedforward, Trial};
 use crate::iteration::align::Alignment;
-use crate::iteration::guard::{GuardConfig, GuardReport};
+use crate::iteration::guard::{GuardConfig, GuardReport, PlayedSidecar};
 use crate::law::model::LearningModel;
 use crate::law::step::StepReport;
 use crate::law::SolverKind;
@@ -112,12 +112,8 @@ pub struct History {
     /// The guard reports of the trials before, newest first (their
     /// sidecars; [`guard::recent_reports`]).
     pub recent_guards: Vec<GuardReport>,
-}
-
-/// How many sidecars back the guard reads: the trend window and the
-/// recent levels.
-fn recent_guards(first: &Path, s_trend: usize, samples: usize) -> Vec<GuardReport> {
-    guard::recent_reports(first, s_trend.max(guard::LEVEL_TRIALS), samples)
+    /// What reading them found that does not stop the iteration.
+    pub warnings: Vec<String>,
 }
 
 /// The sidecar `ff_{NN+1}.json`: the step's report (read back by the next
@@ -247,20 +243,15 @@ pub fn read_inputs(paths: &[PathBuf], ts: f64) -> Result<(Vec<Recorded>, History
             played,
         });
     }
-    let mut history = History {
-        previous_update: previous_update(paths)?,
-        ..History::default()
-    };
-    history.previous_constrained = previous_constrained(history.previous_update.as_ref());
+    let mut history = played_history(
+        paths,
+        GuardConfig::default().trend_trials,
+        recorded[0].trial.len(),
+    )?;
     for p in guard::previous_trials(&paths[0]) {
         let t = Trial::read(&p, Some(ts))?;
         history.previous_trials.push((p, t));
     }
-    history.recent_guards = recent_guards(
-        &paths[0],
-        GuardConfig::default().trend_trials,
-        recorded[0].trial.len(),
-    );
     Ok((recorded, history))
 }
 
@@ -329,42 +320,62 @@ pub fn read_inputs_for(
     for p in paths {
         recorded.push(read_one(p, false)?);
     }
-    let mut history = History {
-        previous_update: previous_update(paths)?,
-        ..History::default()
-    };
-    history.previous_constrained = previous_constrained(history.previous_update.as_ref());
+    let mut history = played_history(paths, s.guard.trend_trials, recorded[0].trial.len())?;
     for p in guard::previous_trials(&paths[0]) {
         let r = read_one(&p, true)?;
         history.previous_trials.push((p, r.trial));
     }
-    history.recent_guards = recent_guards(&paths[0], s.guard.trend_trials, recorded[0].trial.len());
     Ok((recorded, history, traces))
 }
 
-/// The played feedforward's sidecar: the previous update's prediction.
-fn previous_update(paths: &[PathBuf]) -> Result<Option<(PathBuf, StepReport)>> {
-    if let Some((nn, width)) = paths.first().and_then(|p| trial_index(p)) {
-        let side = paths[0].with_file_name(format!("ff_{nn:0width$}.json"));
-        if side.is_file() {
-            // `milc init`'s sidecar of ff_00 holds no prediction.
-            if let Some(rep) = guard::read_sidecar_prediction(&side)? {
-                return Ok(Some((side, rep)));
-            }
-        }
+/// The history the played feedforward's sidecar `ff_NN.json` gives, read
+/// once ([`guard::read_played_sidecar`]): the previous update's
+/// prediction, its constrained solve and the guard reports before this
+/// trial (`trend_trials` of them at least, [`guard::LEVEL_TRIALS`] for the
+/// recent levels).
+fn played_history(paths: &[PathBuf], trend_trials: usize, samples: usize) -> Result<History> {
+    let mut history = History::default();
+    let side = paths.first().and_then(|p| {
+        let (nn, width) = trial_index(p)?;
+        let side = p.with_file_name(format!("ff_{nn:0width$}.json"));
+        side.is_file().then_some(side)
+    });
+    let played = side.map(|p| guard::read_played_sidecar(&p)).transpose()?;
+    if let Some(PlayedSidecar {
+        path,
+        json,
+        report: Some(rep),
+    }) = &played
+    {
+        history.previous_update = Some((path.clone(), rep.clone()));
+        history.previous_constrained = previous_constrained(path, json, &mut history.warnings);
     }
-    Ok(None)
+    history.recent_guards = guard::recent_reports(
+        &paths[0],
+        trend_trials.max(guard::LEVEL_TRIALS),
+        samples,
+        played.as_ref().map(|p| &p.json),
+    );
+    Ok(history)
 }
 
-/// The `limits.constrained` record of the played feedforward's sidecar
-/// (`None` when it has none or it does not parse: the solve then starts
-/// cold).
+/// The `limits.constrained` record of the played feedforward's sidecar,
+/// which warm-starts this solve: `None` when it has none; one that does not
+/// parse is named in a warning, and the solve then starts cold.
 fn previous_constrained(
-    update: Option<&(PathBuf, StepReport)>,
+    side: &Path,
+    json: &serde_json::Value,
+    warnings: &mut Vec<String>,
 ) -> Option<crate::limits::constrained::ConstrainReport> {
-    let side = &update?.0;
-    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(side).ok()?).ok()?;
-    serde_json::from_value(v.get("limits")?.get("constrained")?.clone()).ok()
+    let record = json.get("limits")?.get("constrained")?;
+    serde_json::from_value(record.clone())
+        .map_err(|e| {
+            warnings.push(format!(
+                "{}: limits.constrained is not the record `milc learn` writes ({e}): a constrained update starts cold",
+                side.display()
+            ))
+        })
+        .ok()
 }
 
 impl Outcome {

@@ -406,6 +406,14 @@ impl RiccatiSolver {
     }
 
     /// The same pass for any shape (heap vectors, run-time bounds).
+    ///
+    /// Written apart from [`Self::pass`] rather than as one body generic
+    /// over the sizes: the fixed one's loops have compile-time lengths
+    /// (unrolled, no bounds tests, `x`, `p`, `rho` on the stack), which a
+    /// run-time size cannot give; nalgebra's `Dim`-generic matrices would
+    /// give one body but allocate per product for `Dyn` (what the flat
+    /// buffers here avoid, issue 21). Their common pieces are shared
+    /// ([`affine`], `cost_of`).
     fn pass_dyn(&self, f: &[&[f64]], e: &[&[f64]]) -> Solution {
         let (n, nx, m, p) = (self.n, self.nx, self.m, self.p);
         let (a, b, c, d) = (&self.a, &self.b, &self.c, &self.d);
@@ -458,6 +466,7 @@ impl RiccatiSolver {
         let mut x = vec![0.0; nx];
         let mut xn = vec![0.0; nx];
         let mut dk = vec![0.0; m];
+        let mut yk = vec![0.0; p];
         for k in 0..n {
             let (kk, _) = self.gains(k);
             for j in 0..m {
@@ -468,27 +477,12 @@ impl RiccatiSolver {
                 dk[j] = v;
                 delta[j][k] = v;
             }
+            // e_pred = e - (C x + D delta), x <- A x + B delta (eq. 5).
+            affine(&mut yk, c, &x, d, &dk);
             for i in 0..p {
-                let mut y = 0.0;
-                for l in 0..nx {
-                    y += c[i * nx + l] * x[l];
-                }
-                for l in 0..m {
-                    y += d[i * m + l] * dk[l];
-                }
-                let ek = e[i][k] - y;
-                e_pred[i][k] = ek;
+                e_pred[i][k] = e[i][k] - yk[i];
             }
-            for i in 0..nx {
-                let mut v = 0.0;
-                for l in 0..nx {
-                    v += a[i * nx + l] * x[l];
-                }
-                for l in 0..m {
-                    v += b[i * m + l] * dk[l];
-                }
-                xn[i] = v;
-            }
+            affine(&mut xn, a, &x, b, &dk);
             std::mem::swap(&mut x, &mut xn);
         }
         let f_next: Vec<Vec<f64>> = (0..m)
@@ -501,5 +495,23 @@ impl RiccatiSolver {
             e_pred,
             cost,
         }
+    }
+}
+
+/// `out = M x + N u` for row-major `M` (`out.len()` x `x.len()`) and `N`
+/// (`out.len()` x `u.len()`): one state-space step, the `M x` terms summed
+/// first (the order the forward pass always summed in).
+#[inline]
+fn affine(out: &mut [f64], mm: &[f64], x: &[f64], nn: &[f64], u: &[f64]) {
+    let (nx, nu) = (x.len(), u.len());
+    for (i, o) in out.iter_mut().enumerate() {
+        let mut v = 0.0;
+        for l in 0..nx {
+            v += mm[i * nx + l] * x[l];
+        }
+        for l in 0..nu {
+            v += nn[i * nu + l] * u[l];
+        }
+        *o = v;
     }
 }

@@ -174,6 +174,39 @@ pub fn learn_in(dir: &Path, args: &[&str]) -> assert_cmd::assert::Assert {
     c.assert()
 }
 
+/// `milc simulate` arguments playing `ff` on the simulated axis of
+/// `axis.toml` into the trial `out` (in the folder the command runs in).
+pub fn play_args<'a>(ff: &'a str, out: &'a str) -> [&'a str; 7] {
+    ["simulate", "-c", "axis.toml", "--ff", ff, "--out", out]
+}
+
+/// `milc init` arguments writing the run of `axis.toml` and `ref.csv` into `out`.
+pub fn init_args(out: &str) -> [&str; 7] {
+    [
+        "init",
+        "-c",
+        "axis.toml",
+        "--reference",
+        "ref.csv",
+        "--out",
+        out,
+    ]
+}
+
+/// A [`fixture`] run folder with a played pair: `ff_01.csv` + `ff_01.json`
+/// learned from `trial_00.csv`, and `trial_01.csv` recorded from `ff_01.csv`.
+pub fn run_with_pair() -> tempfile::TempDir {
+    let dir = fixture("");
+    let d = dir.path();
+    learn_in(d, &["trial_00.csv", "--config", "axis.toml"]).success();
+    milc_cmd()
+        .current_dir(d)
+        .args(play_args("ff_01.csv", "trial_01.csv"))
+        .assert()
+        .success();
+    dir
+}
+
 /// No `.milc-*.tmp` left anywhere in `dir`.
 pub fn assert_no_temp_files(dir: &Path) {
     for name in snapshot(dir).keys() {

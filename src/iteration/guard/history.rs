@@ -3,20 +3,15 @@
 
 use super::*;
 
-/// Read a sidecar `ff_NN.json` (errors name the file, line and column).
-pub fn read_sidecar(path: &Path) -> Result<StepReport> {
-    let text = crate::io::read::read_text(path)?;
-    let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
-    let rep: StepReport = serde_json::from_str(text).map_err(|e| {
-        Error::input(
-            path,
-            e.line(),
-            e.column(),
-            format!("{e}; this sidecar was written by `milc learn`: restore it, or move it away to learn without the divergence guard's prediction check"),
-        )
-    })?;
-    check_figures(path, &rep)?;
-    Ok(rep)
+/// A sidecar that does not parse as `milc learn` writes it, named with
+/// its line and column.
+fn not_a_sidecar(path: &Path, e: &serde_json::Error) -> Error {
+    Error::input(
+        path,
+        e.line(),
+        e.column(),
+        format!("{e}; this sidecar was written by `milc learn`: restore it, or move it away to learn without the divergence guard's prediction check"),
+    )
 }
 
 /// The largest error figure a sidecar may hold, um: a kilometre, beyond
@@ -48,17 +43,46 @@ pub(super) fn check_figures(path: &Path, rep: &StepReport) -> Result<()> {
     Ok(())
 }
 
-/// The previous update's report from a sidecar, or `None` for the sidecar
-/// `milc init` writes beside `ff_00.csv` (`"kind": "init"`: no prediction).
-pub fn read_sidecar_prediction(path: &Path) -> Result<Option<StepReport>> {
+/// The played feedforward's sidecar `ff_NN.json`, read and parsed once:
+/// the guard takes its prediction (`report`), the constrained solve its
+/// warm start and the trend test its guard record (both from `json`, each
+/// mapped where it is used).
+#[derive(Debug, Clone)]
+pub struct PlayedSidecar {
+    pub path: PathBuf,
+    /// The whole document.
+    pub json: serde_json::Value,
+    /// The previous update's report; `None` for the sidecar `milc init`
+    /// writes beside `ff_00.csv` (`"kind": "init"`: no prediction).
+    pub report: Option<StepReport>,
+}
+
+/// Read the played feedforward's sidecar (errors name the file, line and
+/// column; its error figures are checked for range, [`check_figures`]).
+pub fn read_played_sidecar(path: &Path) -> Result<PlayedSidecar> {
     let text = crate::io::read::read_text(path)?;
     let body = text.strip_prefix('\u{feff}').unwrap_or(&text);
-    if let Ok(v) = serde_json::from_str::<serde_json::Value>(body) {
-        if v.get("kind").and_then(|k| k.as_str()) == Some("init") {
-            return Ok(None);
-        }
-    }
-    read_sidecar(path).map(Some)
+    let json: serde_json::Value =
+        serde_json::from_str(body).map_err(|e| not_a_sidecar(path, &e))?;
+    let report = if json.get("kind").and_then(|k| k.as_str()) == Some("init") {
+        None
+    } else {
+        let rep = StepReport::deserialize(&json).map_err(|e| {
+            // A parsed document has no positions: only on this refusal is
+            // the text parsed again, for the line and column of the fault.
+            match serde_json::from_str::<StepReport>(body) {
+                Err(at) => not_a_sidecar(path, &at),
+                Ok(_) => not_a_sidecar(path, &e),
+            }
+        })?;
+        check_figures(path, &rep)?;
+        Some(rep)
+    };
+    Ok(PlayedSidecar {
+        path: path.to_path_buf(),
+        json,
+        report,
+    })
 }
 
 /// The guard reports of the trials before `trial_NN*.csv`, newest first,
@@ -67,20 +91,33 @@ pub fn read_sidecar_prediction(path: &Path) -> Result<Option<StepReport>> {
 /// init`'s, or of another length of trial (another task). For the trend
 /// test and the recent residual levels; a sidecar written before those
 /// existed holds no bands and no residual levels, and counts as none.
-pub fn recent_reports(trial: &Path, k: usize, samples: usize) -> Vec<GuardReport> {
+/// `played`: the sidecar `ff_NN.json`, already read ([`read_played_sidecar`]).
+pub fn recent_reports(
+    trial: &Path,
+    k: usize,
+    samples: usize,
+    played: Option<&serde_json::Value>,
+) -> Vec<GuardReport> {
     let Some((nn, width)) = crate::io::naming::trial_index(trial) else {
         return vec![];
     };
     let dir = crate::io::naming::folder_of(trial);
     let mut out = vec![];
     for i in (1..=nn).rev().take(k) {
-        let side = dir.join(format!("ff_{i:0width$}.json"));
-        let Ok(text) = std::fs::read_to_string(&side) else {
-            break;
-        };
-        let Ok(v) = serde_json::from_str::<serde_json::Value>(text.trim_start_matches('\u{feff}'))
-        else {
-            break;
+        let read;
+        let v = match played {
+            Some(v) if i == nn => v,
+            _ => {
+                let side = dir.join(format!("ff_{i:0width$}.json"));
+                let Ok(text) = std::fs::read_to_string(&side) else {
+                    break;
+                };
+                let Ok(v) = serde_json::from_str(text.trim_start_matches('\u{feff}')) else {
+                    break;
+                };
+                read = v;
+                &read
+            }
         };
         if v.get("samples").and_then(|n| n.as_u64()) != Some(samples as u64) {
             break;
