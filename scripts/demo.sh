@@ -4,9 +4,13 @@
 #
 #   scripts/demo.sh [OUT]        (OUT defaults to demo-out/)
 #
-# Environment (for studies; the demo itself uses neither):
+# Environment (for studies; the demo itself uses none):
 #   CONFIG=file.toml             another axis / [simulation] section (default configs/axis_x.toml)
 #   TRAJECTORY_ARGS="--a-max 2000 ..."   options for `milc trajectory`
+#   MILC=path/to/milc            a built milc (no build)
+#   TABLE_ONLY=1                 steps 2-5 for DILC and MILC only, no figures,
+#                                claims or second scenario: OUT/report.txt's
+#                                Table 1 is what scripts/doc_figures.sh quotes
 #
 # 1. builds milc (release);
 # 2. writes the reference OUT/ref.csv (S-curve steps out and back, Fig. 8);
@@ -37,9 +41,13 @@ OUT=${1:-demo-out}
 CONFIG=${CONFIG:-configs/axis_x.toml}
 ITERATIONS=10
 
-echo "building milc (release)..." >&2
-cargo build --release --quiet
-MILC=target/release/milc
+if [ -z "${MILC:-}" ]; then
+    echo "building milc (release)..." >&2
+    cargo build --release --quiet
+    MILC=target/release/milc
+fi
+RUNS="dilc milc shipped"
+[ -z "${TABLE_ONLY:-}" ] || RUNS="dilc milc"
 start=$(date +%s.%N)
 
 # Only ever replace a folder an earlier demo made (it has ref.csv and dilc/).
@@ -59,15 +67,17 @@ for method in milc dilc; do
     "$MILC" tune --config "$CONFIG" --frf "$OUT/frf.csv" --method "$method" \
         --out "$OUT/tuned_$method.toml" >"$OUT/tune_$method.txt" 2>/dev/null
 done
-echo "milc tune (MILC), from the identification record's FRF:"
-sed 's/^/  /' "$OUT/tune_milc.txt"
-echo
+if [ -z "${TABLE_ONLY:-}" ]; then
+    echo "milc tune (MILC), from the identification record's FRF:"
+    sed 's/^/  /' "$OUT/tune_milc.txt"
+    echo
+fi
 
 progress() { # on a terminal only: one line, rewritten
     if [ -t 2 ]; then printf '\r%-60s' "$1" >&2; fi
 }
 
-for run in dilc milc shipped; do
+for run in $RUNS; do
     case $run in
         shipped) method=milc; cfg=$CONFIG ;;
         *) method=$run; cfg="$OUT/tuned_$run.toml" ;;
@@ -80,15 +90,19 @@ for run in dilc milc shipped; do
         progress "$run: trial $j of $ITERATIONS"
         # Their summaries and "milc: wrote" lines are left out; warnings and errors shown.
         "$MILC" simulate --config "$cfg" --ff "$dir/ff_$nn.csv" --out "$dir/trial_$nn.csv" \
-            >/dev/null 2> >(grep -v -e '^milc: wrote ' -e '^milc: using the run' >&2)
+            >/dev/null 2> >(grep -v -e '^milc: wrote ' -e '^milc: using the run' -e "^milc: the run's method" >&2)
         if ((j < ITERATIONS)); then
-            "$MILC" learn "$dir/trial_$nn.csv" --method "$method" >/dev/null 2> >(grep -v -e '^milc: wrote ' -e '^milc: using the run' >&2)
+            "$MILC" learn "$dir/trial_$nn.csv" --method "$method" >/dev/null 2> >(grep -v -e '^milc: wrote ' -e '^milc: using the run' -e "^milc: the run's method" >&2)
         fi
     done
 done
 progress ""
 if [ -t 2 ]; then printf '\r' >&2; fi
 
+if [ -n "${TABLE_ONLY:-}" ]; then
+    "$MILC" report "$OUT/dilc" "$OUT/milc" >"$OUT/report.txt" 2>/dev/null
+    exit 0
+fi
 "$MILC" report "$OUT/dilc" "$OUT/milc" --plot "$OUT/figures" >"$OUT/report.txt" 2>/dev/null
 "$MILC" report "$OUT/dilc" "$OUT/milc" --format csv >"$OUT/report.csv"
 "$MILC" report "$OUT/dilc" "$OUT/milc" --format markdown >"$OUT/report.md"

@@ -9,6 +9,10 @@
 # OUT/loop_report.json      milc report of the README's five-trial MILC loop
 # OUT/build_model.json      milc build-model of configs/axis_x.toml
 # OUT/bench_identify.json   milc identify of data/twomass_multisine_a.csv
+# OUT/table1.txt            the demo's Table 1 (scripts/demo.sh with TABLE_ONLY=1,
+#                           into demo-out/ as the demo writes it), quoted whole
+#                           by a ```text generated=table1.txt block
+# OUT/demo_report.json      milc report of those two runs (figures the prose quotes)
 set -euo pipefail
 OUT=${1:?usage: scripts/doc_figures.sh OUT}
 mkdir -p "$OUT"
@@ -23,3 +27,6 @@ done
 milc report "$D" --format json >"$OUT/loop_report.json" 2>/dev/null
 milc build-model --config $C --format json >"$OUT/build_model.json"
 milc identify data/twomass_multisine_a.csv --format json >"$OUT/bench_identify.json" 2>/dev/null
+MILC=$(command -v milc) TABLE_ONLY=1 scripts/demo.sh demo-out >/dev/null
+sed -n '/^Table 1 form/,$p' demo-out/report.txt | tail -n +2 >"$OUT/table1.txt"
+milc report demo-out/dilc demo-out/milc --format json >"$OUT/demo_report.json" 2>/dev/null

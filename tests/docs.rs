@@ -6,8 +6,12 @@
 //! a subcommand and options that exist (checked against `--help`). A ```sh
 //! long block (the demo, the test suite) must name scripts that exist. Every
 //! number tagged `<!--n:KEY-->` must be the figure KEY of
-//! scripts/doc_figures.sh at the rounding it is written with. Every
-//! intra-repository link and anchor must resolve.
+//! scripts/doc_figures.sh at the rounding it is written with; a ```text
+//! generated=FILE block (the demo's Table 1) must be that script's FILE
+//! line for line; every other ```text block with a digit is marked
+//! `expect`, `measured` (a timing: the prose before it names the command
+//! and the machine) or `example`. Every intra-repository link and anchor
+//! must resolve.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -267,6 +271,9 @@ fn every_block_is_marked() {
             if !known || (first.is_empty() && looks_like_commands) {
                 e.push(format!("{}:{}: block `{}`", f.display(), b.line, b.info));
             }
+            if first == "text" {
+                errors_of_text_mark(&f, &md, &b, &mut e);
+            }
             if first == "sh" {
                 let second = b.info.split_whitespace().nth(1);
                 let ok = match second {
@@ -285,6 +292,44 @@ fn every_block_is_marked() {
         }
     }
     assert!(e.is_empty(), "{}", e.join("\n"));
+}
+
+/// A ```text block says where its figures come from: `expect` (the
+/// output of the `sh` block before it, checked), `generated=FILE` (the
+/// whole block is FILE of scripts/doc_figures.sh, checked), `measured` (a
+/// timing, which CI cannot check: the prose before it names the command
+/// that measures it, `scripts/...` or `milc ...` in backticks, and the
+/// machine) or `example` (figures of no run of this program: formulas, a
+/// conversion, a machine's file). A block with a digit and no mark is
+/// refused: its numbers would go stale unseen.
+fn errors_of_text_mark(f: &Path, md: &str, b: &Block, e: &mut Vec<String>) {
+    let mark = b.info.split_whitespace().nth(1).unwrap_or("");
+    let at = format!("{}:{}", f.display(), b.line);
+    match mark {
+        "expect" | "example" => {}
+        m if m.starts_with("generated=") => {}
+        "measured" => {
+            // The prose since the previous block or heading.
+            let before: Vec<&str> = md.lines().take(b.line - 1).collect();
+            let start = before
+                .iter()
+                .rposition(|l| l.starts_with("```") || l.starts_with('#'))
+                .map_or(0, |i| i + 1);
+            let prose = before[start..].join(" ");
+            if !(prose.contains("`scripts/") || prose.contains("`milc ")) {
+                e.push(format!(
+                    "{at}: a measured block without the command that measures it before it"
+                ));
+            }
+            if !(prose.contains("machine") || prose.contains("core")) {
+                e.push(format!("{at}: a measured block without its machine"));
+            }
+        }
+        "" if !b.body.chars().any(|c| c.is_ascii_digit()) => {}
+        m => e.push(format!(
+            "{at}: block `text {m}`: mark it expect, generated=FILE, measured or example"
+        )),
+    }
 }
 
 // ---- Quoted numbers ----
@@ -318,6 +363,31 @@ const FIGURES: &[(&str, &str, &str)] = &[
         "riccati_settle",
         "build_model.json",
         "/riccati_settling_samples",
+    ),
+    (
+        "demo_dilc_e_c_10",
+        "demo_report.json",
+        "/runs/0/iterations/10/rms_e_c_um",
+    ),
+    (
+        "demo_dilc_u_c_10",
+        "demo_report.json",
+        "/runs/0/iterations/10/rms_u_c",
+    ),
+    (
+        "demo_milc_u_c_10",
+        "demo_report.json",
+        "/runs/1/iterations/10/rms_u_c",
+    ),
+    (
+        "demo_milc_e_z_0",
+        "demo_report.json",
+        "/runs/1/iterations/0/rms_e_z_um",
+    ),
+    (
+        "demo_milc_e_z_10",
+        "demo_report.json",
+        "/runs/1/iterations/10/rms_e_z_um",
     ),
     ("bench_res_hz", "bench_identify.json", "/px/resonances_hz/0"),
     (
@@ -391,7 +461,8 @@ fn check_numbers(name: &str, md: &str, figures: &BTreeMap<String, f64>) -> Vec<S
         .collect()
 }
 
-fn figures() -> BTreeMap<String, f64> {
+/// scripts/doc_figures.sh's figures by KEY, and the folder it wrote them to.
+fn figures() -> (BTreeMap<String, f64>, tempfile::TempDir) {
     let d = sandbox();
     let (code, out) = bash(d.path(), "scripts/doc_figures.sh figures");
     assert_eq!(code, 0, "scripts/doc_figures.sh: {out}");
@@ -405,20 +476,68 @@ fn figures() -> BTreeMap<String, f64> {
             .unwrap_or_else(|| panic!("{file}{pointer}: no number"));
         m.insert(key.to_string(), v);
     }
-    m
+    (m, d)
+}
+
+/// The findings for the ```text generated=FILE blocks of a text: each must
+/// be FILE of `dir` line for line (trailing blanks do not count).
+fn check_generated(name: &str, md: &str, dir: &Path) -> Vec<String> {
+    let trimmed = |t: &str| -> Vec<String> {
+        let mut v: Vec<String> = t.lines().map(|l| l.trim_end().to_string()).collect();
+        while v.last().is_some_and(|l| l.is_empty()) {
+            v.pop();
+        }
+        v
+    };
+    let mut e = Vec::new();
+    for b in blocks(md) {
+        let Some(file) = b
+            .info
+            .split_whitespace()
+            .find_map(|w| w.strip_prefix("generated="))
+        else {
+            continue;
+        };
+        let Ok(text) = std::fs::read_to_string(dir.join(file)) else {
+            e.push(format!(
+                "{name}:{}: scripts/doc_figures.sh writes no {file}",
+                b.line
+            ));
+            continue;
+        };
+        let (want, have) = (trimmed(&text), trimmed(&b.body));
+        if want != have {
+            e.push(format!(
+                "{name}:{}: the block is not {file} as scripts/doc_figures.sh writes it:\n{}",
+                b.line,
+                want.join("\n")
+            ));
+        }
+    }
+    e
 }
 
 #[test]
 fn quoted_numbers_are_the_programs() {
-    let figs = figures();
+    let (figs, dir) = figures();
     let mut e = Vec::new();
-    let mut seen = 0;
+    let (mut seen, mut generated) = (0, 0);
     for f in manual() {
         let md = std::fs::read_to_string(&f).unwrap();
         seen += tags(&md).len();
         e.extend(check_numbers(&f.display().to_string(), &md, &figs));
+        generated += blocks(&md)
+            .iter()
+            .filter(|b| b.info.contains("generated="))
+            .count();
+        e.extend(check_generated(
+            &f.display().to_string(),
+            &md,
+            &dir.path().join("figures"),
+        ));
     }
     assert!(seen >= FIGURES.len(), "only {seen} tagged numbers");
+    assert!(generated >= 1, "no generated block (the demo's Table 1)");
     assert!(e.is_empty(), "{}", e.join("\n"));
 }
 
@@ -448,6 +567,43 @@ fn a_wrong_number_fails_the_check() {
         Vec::<String>::new()
     );
     assert_eq!(missing_lines("a 1\n", "a 2\n"), vec!["a 1".to_string()]);
+}
+
+/// A generated block that is not its file fails (the demo's Table 1 once
+/// said 0.082 where the program gives 0.083); so does a text block with
+/// figures and no mark, and a measured block that does not say how.
+#[test]
+fn a_stale_table_or_an_unmarked_figure_fails() {
+    let d = tempfile::tempdir().unwrap();
+    std::fs::write(d.path().join("t.txt"), "a  0.083\nb  1.0\n").unwrap();
+    let block = |body: &str| format!("x\n\n```text generated=t.txt\n{body}```\n");
+    assert!(check_generated("m", &block("a  0.083\nb  1.0   \n"), d.path()).is_empty());
+    assert_eq!(
+        check_generated("m", &block("a  0.082\nb  1.0\n"), d.path()).len(),
+        1
+    );
+    assert_eq!(
+        check_generated("m", &block("a  0.083\n"), d.path()).len(),
+        1
+    );
+    let marks = |md: &str| {
+        let mut e = Vec::new();
+        for b in blocks(md) {
+            errors_of_text_mark(Path::new("m"), md, &b, &mut e);
+        }
+        e
+    };
+    let measured =
+        "On a 2-core machine, `scripts/bench.sh`:\n\n```text measured\nN 4000 0.01 s\n```\n";
+    assert!(marks(measured).is_empty(), "{:?}", marks(measured));
+    assert!(marks("a tree:\n\n```text\nrun/\n  ff.csv\n```\n").is_empty());
+    for wrong in [
+        "On a 2-core machine:\n\n```text measured\nN 4000 0.01 s\n```\n",
+        "With `scripts/bench.sh`:\n\n```text measured\nN 4000 0.01 s\n```\n",
+        "Ours:\n\n```text\nRMS 0.083 um\n```\n",
+    ] {
+        assert_eq!(marks(wrong).len(), 1, "{wrong}: {:?}", marks(wrong));
+    }
 }
 
 // ---- Links ----
