@@ -396,6 +396,16 @@ impl RiccatiSolver {
             }
             x = sys.next(&x, &dk);
         }
+        self.solution(f_next, delta, e_pred)
+    }
+
+    /// The update with its cost `J` (eq. 5) at these weights.
+    fn solution(
+        &self,
+        f_next: Vec<Vec<f64>>,
+        delta: Vec<Vec<f64>>,
+        e_pred: Vec<Vec<f64>>,
+    ) -> Solution {
         let cost = cost_of(&self.q, &self.r, &self.s, &e_pred, &delta, &f_next);
         Solution {
             f_next,
@@ -488,13 +498,7 @@ impl RiccatiSolver {
         let f_next: Vec<Vec<f64>> = (0..m)
             .map(|j| f[j].iter().zip(&delta[j]).map(|(a, b)| a + b).collect())
             .collect();
-        let cost = cost_of(&self.q, &self.r, &self.s, &e_pred, &delta, &f_next);
-        Solution {
-            f_next,
-            delta,
-            e_pred,
-            cost,
-        }
+        self.solution(f_next, delta, e_pred)
     }
 }
 
