@@ -96,14 +96,7 @@ pub struct ParamsExport {
 }
 
 fn key(ch: Channel, f: Function) -> String {
-    format!(
-        "{}.{}",
-        match ch {
-            Channel::U => "u",
-            Channel::R => "r",
-        },
-        f.name()
-    )
+    format!("{}.{}", ch.name(), f.name())
 }
 
 /// The map of a family: `(param, name, unit, factor, formula, source)`.

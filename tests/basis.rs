@@ -286,6 +286,67 @@ fn learned_on_one_reference_carries_to_three_others() {
     }
 }
 
+/// The sidecar's excitation report (`basis.excitation`): on the README's
+/// reference (one cruise speed) the weakest combination is the split of the
+/// deflection between `r.v` and `r.sign_v` (they trade: opposite signs), the
+/// estimation limit of the transfer test below. Independent of the report's
+/// own arithmetic: the whitened, unit-diagonal Gram matrix has trace
+/// `n_theta`, so its eigenvalues average 1 and the smallest singular value
+/// is at most 1; and a second, slow move (30 mm/s) appended to the same
+/// reference separates `v` from `sign(v)` over a whole cruise, so the
+/// smallest singular value must rise (measured 0.185 -> 0.268; 1.2x leaves
+/// room for another basis order of the same physics).
+#[test]
+fn the_sidecar_names_the_combination_one_cruise_speed_does_not_excite() {
+    let a = axis("axis_x.toml");
+    let ts = a.cfg.ts();
+    let readme = SCurveOptions::default().sample(ts).unwrap();
+    let slow = SCurveOptions {
+        steps: 1,
+        v_max: 30.0,
+        ..Default::default()
+    }
+    .sample(ts)
+    .unwrap();
+    let two: Vec<f64> = readme.iter().chain(&slow).copied().collect();
+    let excitation = |r: &[f64]| {
+        let z = vec![0.0; r.len()];
+        basis::update(&a.basis, &a.model, r, 0.0, &[&z, r], &[&z, &z])
+            .unwrap()
+            .excitation
+    };
+    let one = excitation(&readme);
+    let w = &one.weakest[0];
+    println!(
+        "README's reference: condition {:.2}, weakest {:?}",
+        one.condition, w
+    );
+    assert_eq!(one.weakest.len(), 2);
+    assert!((w.singular_value - one.smallest_singular_value).abs() <= 1e-15);
+    assert!(one.smallest_singular_value > 0.0 && one.smallest_singular_value <= 1.0);
+    let c = |n: &str| {
+        w.components
+            .iter()
+            .find(|(m, _)| m == n)
+            .map_or(0.0, |x| x.1)
+    };
+    assert!(
+        c("r.v").abs() >= 0.4 && c("r.sign_v").abs() >= 0.4 && c("r.v") * c("r.sign_v") < 0.0,
+        "{w:?}"
+    );
+    let both = excitation(&two);
+    println!(
+        "with a slow move: condition {:.2}, weakest {:?}",
+        both.condition, both.weakest[0]
+    );
+    assert!(
+        both.smallest_singular_value >= 1.2 * one.smallest_singular_value,
+        "{} vs {}",
+        both.smallest_singular_value,
+        one.smallest_singular_value
+    );
+}
+
 /// Must-show 2 whole: within 1.5x the training reference's RMS e_z on all
 /// three. Met on the flexible axis (1.16x at 3x the speed); not on the
 /// shipped one at 3x the speed (2.07x). There the plant's own parameters
@@ -297,8 +358,26 @@ fn learned_on_one_reference_carries_to_three_others() {
 /// leave 0.0558 um, the learned 0.0555 um): learned `r.v` 1.156e-5 s
 /// against 1.072e-5 s, `r.sign_v` 8.36e-4 mm against 8.93e-4 mm, the same
 /// with no noise (so not noise), with `ws = 0` (not the size weight) and
-/// after 10 trials (not convergence). A training reference with more than
-/// one cruise speed should pin the split (not tested here).
+/// after 10 trials (not convergence), and with no noise and no encoder
+/// quantisation (r.v +6.9 %, r.sign_v -6.7 %: an unmodelled share of the
+/// error along that combination, not noise). Tried (basis-25, the same
+/// four trials; 3x-speed ratio, shipped / flexible; extra held-out 15 mm
+/// at 200 mm/s, 3000 mm/s^2):
+/// - a prior at the learning model's own parameters (the table's formulas
+///   on `[plant]`, friction 0: the model knows none) in `W_s` on
+///   `theta - theta_0`, per parameter on the unit-norm scale of `H Psi`'s
+///   columns: weight 0.01 gives 2.62x / 1.83x, 0.1 gives 1.73x / 1.58x
+///   with the training error 3x higher. The model's damping is 20 % off
+///   and its friction 0, so along the weak direction it is further from
+///   the plant than the data;
+/// - truncated SVD (singular values below 5 % / 10 % of the largest set to
+///   the model's values): 3.16x / 4.14x and 1.68x / 1.48x, training 2-4x worse;
+/// - the force that moves the motor through `r.sign_v`'s jump at each start
+///   (`m_M psi'' + c_M psi'` with the model's masses, missing from the
+///   basis): 1.59x / 1.65x (the flexible axis worse: its delay and mode);
+/// - the plant's own parameters on the extra reference: 1.52x, so the
+///   quantisation floor alone can put a reference above 1.5x.
+/// The sidecar now names the combination (`basis.excitation`, the test above).
 #[test]
 #[ignore = "issue 25 must-show 2 is met on the flexible axis, not at 3x the speed on the shipped one (2.07x); see the doc comment"]
 fn learned_on_one_reference_is_within_1_5x_on_all_three_others() {
@@ -487,6 +566,8 @@ fn learn_init_params_and_export_params_on_the_command_line() {
         "no limit binds here"
     );
     assert_eq!(theta[2]["unit"], "cmd s^2/mm");
+    let weakest = side["basis"]["excitation"]["weakest"].as_array().unwrap();
+    assert_eq!(weakest.len(), 2, "{weakest:?}");
     run(&[
         "init",
         "--reference",

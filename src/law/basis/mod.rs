@@ -114,7 +114,7 @@ pub use params::{from_params, read_params, section_of, InitBasis};
 pub use physical::{
     physical_check, physical_estimate, Estimate, PhysicalCheck, PHYSICAL_CUTOFF_FRACTION,
 };
-pub use report::{BasisReport, Limited};
+pub use report::{BasisReport, Direction, Excitation, Limited};
 pub use update::{learn_step, update, ParamUpdate};
 
 /// Default smooth-sign velocity scale, mm/s.
@@ -174,6 +174,15 @@ impl Function {
 pub enum Channel {
     U,
     R,
+}
+
+impl Channel {
+    pub fn name(self) -> &'static str {
+        match self {
+            Channel::U => "u",
+            Channel::R => "r",
+        }
+    }
 }
 
 /// `[learning.basis]`.

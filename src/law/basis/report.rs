@@ -28,12 +28,38 @@ pub struct BasisReport {
     pub predicted_basis_only: ErrorFigures,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub physical: Option<PhysicalCheck>,
+    /// How well this trial excited the parameters (`law::basis::update`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub excitation: Option<Excitation>,
     /// Set when `[limits] on_limit = "clip"` or `"constrain"` changed the
     /// feedforward the update gave: the written `ff_NN.csv` is then not
     /// `f_0 + Psi theta` (plus the residual), and `theta` describes the
     /// feedforward before the limits.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub limited: Option<Limited>,
+}
+
+/// The excitation of the parameters by one trial: the singular values of
+/// the whitened, column-normalised `H Psi` (1 for a parameter alone).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Excitation {
+    /// Largest over smallest singular value.
+    pub condition: f64,
+    pub smallest_singular_value: f64,
+    /// The two weakest directions, weakest first.
+    pub weakest: Vec<Direction>,
+}
+
+/// A parameter combination the trial excited weakly.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Direction {
+    /// The predicted error's change along this unit direction, relative to
+    /// one parameter alone.
+    pub singular_value: f64,
+    /// Its components of at least 0.2 (`"r.v"`, ...), in the scaled
+    /// coordinates (each parameter in units of its own unit effect),
+    /// largest first.
+    pub components: Vec<(String, f64)>,
 }
 
 /// How far the limits moved the written feedforward from the update's.
@@ -116,6 +142,20 @@ impl BasisReport {
             }
             if let Some(s) = &ph.skipped {
                 v.push(format!("physical check: {s}"));
+            }
+        }
+        if let Some(x) = &self.excitation {
+            for d in &x.weakest {
+                let comb: Vec<String> = d
+                    .components
+                    .iter()
+                    .map(|(n, c)| format!("{c:+.2} {n}"))
+                    .collect();
+                v.push(format!(
+                    "basis: a combination this trial excites {:.3} x as much as one parameter alone: {}; the further below 1, the less theta along it carries to references that excite it (another speed, acceleration)",
+                    d.singular_value,
+                    comb.join(" ")
+                ));
             }
         }
         if let Some(l) = &self.limited {

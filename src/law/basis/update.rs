@@ -3,7 +3,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::{physical_check, Basis, BasisReport, Columns, Method};
+use super::{physical_check, Basis, BasisReport, Columns, Direction, Excitation, Method};
 use crate::error::{Error, Result};
 use crate::io::{Feedforward, Trial};
 use crate::law::model::LearningModel;
@@ -51,6 +51,62 @@ pub struct ParamUpdate {
     /// The predicted next error per output channel, `e_j + H d - G theta`.
     pub e_pred: Vec<Vec<f64>>,
     pub cost: f64,
+    /// Which parameter combinations the trial excited weakly.
+    pub excitation: Excitation,
+}
+
+/// How many of the weakest directions the sidecar lists.
+pub const WEAKEST_LISTED: usize = 2;
+
+/// The excitation of the parameters by one trial: the singular values of
+/// the whitened regressor `W_q^{1/2} H Psi` with each column scaled to unit
+/// norm (equal observability: a parameter moved by the amount that changes
+/// the predicted error by 1 alone), from its Gram matrix `G' W_q G`
+/// (`gq`). A singular value `sigma` far below 1 is a combination of
+/// parameters whose effects on this trial's error nearly cancel: the data
+/// pin it `1/sigma` times worse than each parameter alone, so a small
+/// unmodelled or noisy share of the error moves `theta` along it, and what
+/// is learned there may not carry to a reference that excites it (the
+/// regressor's condition number, Bolder & Oomen 2015, Sec. IV).
+fn excitation(gq: &DMatrix<f64>, names: &[String]) -> Excitation {
+    let n = gq.nrows();
+    let s: Vec<f64> = (0..n)
+        .map(|i| match gq[(i, i)] {
+            d if d > 0.0 => 1.0 / d.sqrt(),
+            _ => 0.0,
+        })
+        .collect();
+    let sg = DMatrix::from_fn(n, n, |i, j| gq[(i, j)] * s[i] * s[j]);
+    let eig = sg.symmetric_eigen();
+    let sv: Vec<f64> = eig.eigenvalues.iter().map(|l| l.max(0.0).sqrt()).collect();
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|a, b| sv[*a].total_cmp(&sv[*b]));
+    let top = order.last().map_or(0.0, |&k| sv[k]);
+    let low = order.first().map_or(0.0, |&k| sv[k]);
+    let weakest = order
+        .iter()
+        .take(WEAKEST_LISTED)
+        .map(|&k| {
+            let v = eig.eigenvectors.column(k);
+            // The sign of an eigenvector is arbitrary: largest component positive.
+            let big = (0..n).max_by(|a, b| v[*a].abs().total_cmp(&v[*b].abs()));
+            let sign = big.map_or(1.0, |i| v[i].signum());
+            let mut comps: Vec<(String, f64)> = (0..n)
+                .map(|i| (names[i].clone(), sign * v[i]))
+                .filter(|(_, c)| c.abs() >= 0.2)
+                .collect();
+            comps.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()));
+            Direction {
+                singular_value: sv[k],
+                components: comps,
+            }
+        })
+        .collect();
+    Excitation {
+        condition: if low > 0.0 { top / low } else { f64::INFINITY },
+        smallest_singular_value: low,
+        weakest,
+    }
 }
 
 /// The parameter update of the module doc for one trial (in the update's
@@ -94,6 +150,7 @@ pub fn update(
         .collect();
     let p = g.len();
     let mut a = DMatrix::<f64>::zeros(p, p);
+    let mut gq = DMatrix::<f64>::zeros(p, p);
     let mut b = DVector::<f64>::zeros(p);
     for i in 0..p {
         for k in 0..=i {
@@ -101,6 +158,8 @@ pub fn update(
             for (o, q) in w.q.iter().enumerate() {
                 v += q * dot(&g[i][o], &g[k][o]);
             }
+            gq[(i, k)] = v;
+            gq[(k, i)] = v;
             for (ch, (r, s)) in w.r.iter().zip(&w.s).enumerate() {
                 v += (r + s) * dot(&c.cols[i][ch], &c.cols[k][ch]);
             }
@@ -135,11 +194,17 @@ pub fn update(
         let dd: Vec<f64> = l.iter().zip(&d[ch]).map(|(x, y)| x - y).collect();
         cost += r * dot(&dd, &dd) + s * dot(l, l);
     }
+    let names: Vec<String> = c
+        .params
+        .iter()
+        .map(|(ch, f)| format!("{}.{}", ch.name(), f.name()))
+        .collect();
     Ok(ParamUpdate {
         theta,
         learned,
         e_pred,
         cost,
+        excitation: excitation(&gq, &names),
     })
 }
 
@@ -327,6 +392,7 @@ pub fn learn_step(
             rms_residual_r_um: residual_rms.1,
             predicted_basis_only,
             physical,
+            excitation: Some(up.excitation),
             limited: None,
         },
     ))
