@@ -103,9 +103,11 @@ fn learn_from(
         ff.r_d.len(),
     )
     .unwrap();
-    let mut out = None;
+    let mut out: Option<(Trial, basis::BasisReport)> = None;
     for j in js {
         let t = play(a, &ff, milc::sim::trial_seed(seed, Some(j)));
+        // The previous trial of the same reference, for the adaptive gain.
+        let prev = out.as_ref().map(|(t, _)| t.clone());
         let (step, rep) = basis::learn_step(
             &a.basis,
             &a.model,
@@ -114,6 +116,7 @@ fn learn_from(
             &t,
             0.0,
             None,
+            prev.as_ref(),
         )
         .unwrap();
         ff = step.ff;
@@ -641,9 +644,13 @@ fn make_quiet(a: &mut Axis, file: &str) {
 /// trials), then `residual = true` adds the time-domain update on top for 4
 /// more; against 8 trials of the basis alone on the same noise. On the axis
 /// without encoder noise or quantisation the error left is repeating and
-/// the residual must take 10 % or more of it off; with them the residual
-/// also learns the noise (a time-domain update's floor, the plain MILC's),
-/// which is only printed. And the split the sidecar reports adds up to the
+/// the residual must take 10 % or more of it off. With them, at the paper's
+/// full step the residual also learns the noise (a time-domain update's
+/// floor, the plain MILC's), which is only printed; with the production
+/// law's adaptive gain (`averaging_trials = 20`, `tune`'s), which the
+/// residual's step now goes through, it must not make e_z worse than the
+/// basis alone beyond 5 % (the RMS of one trial varies by ~2 % between noise
+/// seeds; it was +19 % at full step) and still lower the quiet axis's. And the split the sidecar reports adds up to the
 /// written feedforward: `ff - (f_0 + Psi theta)` (theta as reported, its
 /// columns rebuilt here) is the residual, whose RMS is the reported one, and
 /// `Psi theta`'s RMS is the reported basis part. Both to 1e-9 relative:
@@ -656,12 +663,16 @@ fn residual_on_top_of_the_basis_lowers_the_error_and_the_split_adds_up() {
         .sample(axis("axis_x.toml").cfg.ts())
         .unwrap();
     let mut last = None;
-    for quiet in [false, true] {
+    for (quiet, adaptive) in [(false, true), (true, true), (false, false), (true, false)] {
         let mut plain = axis("axis_x.toml");
         let mut with = axis_with("axis_x.toml", &sec);
         if quiet {
             make_quiet(&mut plain, "axis_x.toml");
             make_quiet(&mut with, "axis_x.toml");
+        }
+        if adaptive {
+            with.model.law.adaptive = true;
+            with.model.law.min_gain = 1.0 / 20.0;
         }
         let (ff4, _, _) = learn_ff(&plain, &r_d, 4, 7);
         let (ff_b, _, _) = learn_from(&plain, ff4.clone(), 4..8, 7);
@@ -669,10 +680,16 @@ fn residual_on_top_of_the_basis_lowers_the_error_and_the_split_adds_up() {
         let e_b = rms(&play(&plain, &ff_b, 99).e_z());
         let e_r = rms(&play(&with, &ff_r, 99).e_z());
         println!(
-            "quiet {quiet}: RMS e_z after 8 trials: basis alone {:.4} um, the last 4 with the residual {:.4} um",
+            "quiet {quiet}, adaptive gain {adaptive}: RMS e_z after 8 trials: basis alone {:.4} um, the last 4 with the residual {:.4} um",
             e_b * 1e3,
             e_r * 1e3
         );
+        if adaptive && !quiet {
+            assert!(
+                e_r <= 1.05 * e_b,
+                "the residual learned the noise: {e_r} vs {e_b}"
+            );
+        }
         if quiet {
             assert!(
                 e_r < 0.9 * e_b,

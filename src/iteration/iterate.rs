@@ -467,6 +467,10 @@ fn update(s: &Settings, history: &History, trial: &Trial, same_task: bool) -> Re
     let origin = crate::law::inverse::origin(&trial.r_d);
     let solver = Solver::new(s.solver, &s.model.h, &s.model.weights, trial.len())?;
     let local = trial.clone().shifted(-origin);
+    // The adaptive gain (`law`) reads the previous trial.
+    let prev_trial = same_task
+        .then(|| history.previous_trials[0].1.clone().shifted(-origin))
+        .filter(|t| t.len() == trial.len());
     let (mut step, basis) = match &s.basis {
         Some(b) => {
             let (st, rep) = crate::law::basis::learn_step(
@@ -477,14 +481,11 @@ fn update(s: &Settings, history: &History, trial: &Trial, same_task: bool) -> Re
                 &local,
                 origin,
                 s.plant.as_ref(),
+                prev_trial.as_ref(),
             )?;
             (st, Some(rep))
         }
         None => {
-            // The adaptive gain (`law`) reads the previous trial.
-            let prev_trial = same_task
-                .then(|| history.previous_trials[0].1.clone().shifted(-origin))
-                .filter(|t| t.len() == trial.len());
             let st = learn_step_after(&s.model, s.solver, &solver, &local, prev_trial.as_ref())?;
             (st, None)
         }

@@ -294,12 +294,72 @@ fn residual_step(
     Ok((rho_next, sol.e_pred, sol.cost))
 }
 
+/// With the residual, the production law (its `Q`, gain and adaptive gain,
+/// `law`) on the whole step `f_0 + Psi theta_{j+1} + rho_{j+1} - f_j`, as
+/// on the plain step's: the residual is a time-domain update and at full
+/// step learns each trial's noise (RMS e_z 0.0565 -> 0.067 um on the
+/// shipped axis). On the whole step, not on the residual alone: the
+/// basis's part is a full step on the whole error, and a residual held
+/// back by a gain < 1 against it leaves the two split inconsistently
+/// (measured: gain 0.3 on the residual alone, 1.9 um). A step of `gamma`
+/// on both keeps the split (the played signal's projection on the columns
+/// is linear), the residual's share of it included.
+#[allow(clippy::too_many_arguments)]
+fn through_law(
+    model: &LearningModel,
+    trial: &Trial,
+    played: &[&[f64]],
+    e: &[&[f64]],
+    next: Vec<Vec<f64>>,
+    e_pred: Vec<Vec<f64>>,
+    cost: f64,
+    previous: Option<&Trial>,
+) -> (Vec<Vec<f64>>, Vec<Vec<f64>>, crate::law::LawReport) {
+    let delta = next
+        .iter()
+        .zip(played)
+        .map(|(n, p)| n.iter().zip(*p).map(|(a, b)| a - b).collect())
+        .collect();
+    let sol = crate::law::Solution {
+        f_next: next,
+        delta,
+        e_pred,
+        cost,
+    };
+    // Q in the standard form acts on what is learned, not on r_d.
+    let base: Vec<Option<&[f64]>> = match model.method {
+        Method::Milc => vec![None, Some(&trial.r_d)],
+        Method::Dilc => vec![None],
+    };
+    let prev = previous.map(|t| crate::law::Previous {
+        e: match model.method {
+            Method::Milc => vec![t.e_c(), t.e_z()],
+            Method::Dilc => vec![t.e_z()],
+        },
+    });
+    let (sol, rep) = crate::law::apply(
+        &model.law,
+        model.q.as_ref(),
+        &model.h,
+        &model.weights,
+        &base,
+        played,
+        e,
+        sol,
+        prev.as_ref(),
+    );
+    (sol.f_next, sol.e_pred, rep)
+}
+
 /// A learning step in the basis: the parameter update, and with
 /// `residual = true` the time-domain update (`solver`, eq. 5 on the
 /// remaining signal) on top; the step's report as the plain step's, and the
 /// basis's own. The law's `Q` and gain act on the time-domain update only
 /// (the basis functions are smooth functions of `r_d`; their parameters
-/// have no high-frequency content to filter). In the update's coordinates.
+/// have no high-frequency content to filter); with the residual the law
+/// takes the whole step (see [`through_law`]), `previous` (the run's
+/// previous trial of the same reference) feeding its adaptive gain. In the
+/// update's coordinates.
 pub fn learn_step(
     basis: &Basis,
     model: &LearningModel,
@@ -308,6 +368,7 @@ pub fn learn_step(
     trial: &Trial,
     origin: f64,
     plant: Option<&crate::plant::TwoMassParams>,
+    previous: Option<&Trial>,
 ) -> Result<(crate::law::step::Step, BasisReport)> {
     let e_c = trial.e_c();
     let e_z = trial.e_z();
@@ -330,11 +391,14 @@ pub fn learn_step(
     if let Some(r) = next.get_mut(1) {
         r.iter_mut().zip(&trial.r_d).for_each(|(a, b)| *a += b);
     }
+    let mut law = None;
     let residual_rms = match &residual {
         Some(res) => {
             for (n, f) in next.iter_mut().zip(res) {
                 n.iter_mut().zip(f).for_each(|(a, b)| *a += b);
             }
+            let (n, ep, rep) = through_law(model, trial, &played, &e, next, e_pred, cost, previous);
+            (next, e_pred, law) = (n, ep, Some(rep));
             let (u, r) = rms_channels(res);
             (Some(u), r)
         }
@@ -370,7 +434,7 @@ pub fn learn_step(
         origin,
         plant,
     )?);
-    let report = crate::law::step::StepReport::new(model, kind, trial, predicted, cost, None);
+    let report = crate::law::step::StepReport::new(model, kind, trial, predicted, cost, law);
     Ok((
         crate::law::step::Step {
             ff: Feedforward {
