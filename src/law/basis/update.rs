@@ -398,7 +398,9 @@ pub fn learn_step(
                 n.iter_mut().zip(f).for_each(|(a, b)| *a += b);
             }
             let (n, ep, rep) = through_law(model, trial, &played, &e, next, e_pred, cost, previous);
-            (next, e_pred, law) = (n, ep, Some(rep));
+            // The sidecar's `law` as the plain step's: none for the paper's law.
+            let plain = model.law.is_plain(model.q.as_ref());
+            (next, e_pred, law) = (n, ep, (!plain).then_some(rep));
             let (u, r) = rms_channels(res);
             (Some(u), r)
         }
