@@ -103,9 +103,11 @@ fn learn_from(
         ff.r_d.len(),
     )
     .unwrap();
-    let mut out = None;
+    let mut out: Option<(Trial, basis::BasisReport)> = None;
     for j in js {
         let t = play(a, &ff, milc::sim::trial_seed(seed, Some(j)));
+        // The previous trial of the same reference, for the adaptive gain.
+        let prev = out.as_ref().map(|(t, _)| t.clone());
         let (step, rep) = basis::learn_step(
             &a.basis,
             &a.model,
@@ -114,6 +116,7 @@ fn learn_from(
             &t,
             0.0,
             None,
+            prev.as_ref(),
         )
         .unwrap();
         ff = step.ff;
@@ -286,6 +289,67 @@ fn learned_on_one_reference_carries_to_three_others() {
     }
 }
 
+/// The sidecar's excitation report (`basis.excitation`): on the README's
+/// reference (one cruise speed) the weakest combination is the split of the
+/// deflection between `r.v` and `r.sign_v` (they trade: opposite signs), the
+/// estimation limit of the transfer test below. Independent of the report's
+/// own arithmetic: the whitened, unit-diagonal Gram matrix has trace
+/// `n_theta`, so its eigenvalues average 1 and the smallest singular value
+/// is at most 1; and a second, slow move (30 mm/s) appended to the same
+/// reference separates `v` from `sign(v)` over a whole cruise, so the
+/// smallest singular value must rise (measured 0.185 -> 0.268; 1.2x leaves
+/// room for another basis order of the same physics).
+#[test]
+fn the_sidecar_names_the_combination_one_cruise_speed_does_not_excite() {
+    let a = axis("axis_x.toml");
+    let ts = a.cfg.ts();
+    let readme = SCurveOptions::default().sample(ts).unwrap();
+    let slow = SCurveOptions {
+        steps: 1,
+        v_max: 30.0,
+        ..Default::default()
+    }
+    .sample(ts)
+    .unwrap();
+    let two: Vec<f64> = readme.iter().chain(&slow).copied().collect();
+    let excitation = |r: &[f64]| {
+        let z = vec![0.0; r.len()];
+        basis::update(&a.basis, &a.model, r, 0.0, &[&z, r], &[&z, &z])
+            .unwrap()
+            .excitation
+    };
+    let one = excitation(&readme);
+    let w = &one.weakest[0];
+    println!(
+        "README's reference: condition {:.2}, weakest {:?}",
+        one.condition, w
+    );
+    assert_eq!(one.weakest.len(), 2);
+    assert!((w.singular_value - one.smallest_singular_value).abs() <= 1e-15);
+    assert!(one.smallest_singular_value > 0.0 && one.smallest_singular_value <= 1.0);
+    let c = |n: &str| {
+        w.components
+            .iter()
+            .find(|(m, _)| m == n)
+            .map_or(0.0, |x| x.1)
+    };
+    assert!(
+        c("r.v").abs() >= 0.4 && c("r.sign_v").abs() >= 0.4 && c("r.v") * c("r.sign_v") < 0.0,
+        "{w:?}"
+    );
+    let both = excitation(&two);
+    println!(
+        "with a slow move: condition {:.2}, weakest {:?}",
+        both.condition, both.weakest[0]
+    );
+    assert!(
+        both.smallest_singular_value >= 1.2 * one.smallest_singular_value,
+        "{} vs {}",
+        both.smallest_singular_value,
+        one.smallest_singular_value
+    );
+}
+
 /// Must-show 2 whole: within 1.5x the training reference's RMS e_z on all
 /// three. Met on the flexible axis (1.16x at 3x the speed); not on the
 /// shipped one at 3x the speed (2.07x). There the plant's own parameters
@@ -297,8 +361,26 @@ fn learned_on_one_reference_carries_to_three_others() {
 /// leave 0.0558 um, the learned 0.0555 um): learned `r.v` 1.156e-5 s
 /// against 1.072e-5 s, `r.sign_v` 8.36e-4 mm against 8.93e-4 mm, the same
 /// with no noise (so not noise), with `ws = 0` (not the size weight) and
-/// after 10 trials (not convergence). A training reference with more than
-/// one cruise speed should pin the split (not tested here).
+/// after 10 trials (not convergence), and with no noise and no encoder
+/// quantisation (r.v +6.9 %, r.sign_v -6.7 %: an unmodelled share of the
+/// error along that combination, not noise). Tried (basis-25, the same
+/// four trials; 3x-speed ratio, shipped / flexible; extra held-out 15 mm
+/// at 200 mm/s, 3000 mm/s^2):
+/// - a prior at the learning model's own parameters (the table's formulas
+///   on `[plant]`, friction 0: the model knows none) in `W_s` on
+///   `theta - theta_0`, per parameter on the unit-norm scale of `H Psi`'s
+///   columns: weight 0.01 gives 2.62x / 1.83x, 0.1 gives 1.73x / 1.58x
+///   with the training error 3x higher. The model's damping is 20 % off
+///   and its friction 0, so along the weak direction it is further from
+///   the plant than the data;
+/// - truncated SVD (singular values below 5 % / 10 % of the largest set to
+///   the model's values): 3.16x / 4.14x and 1.68x / 1.48x, training 2-4x worse;
+/// - the force that moves the motor through `r.sign_v`'s jump at each start
+///   (`m_M psi'' + c_M psi'` with the model's masses, missing from the
+///   basis): 1.59x / 1.65x (the flexible axis worse: its delay and mode);
+/// - the plant's own parameters on the extra reference: 1.52x, so the
+///   quantisation floor alone can put a reference above 1.5x.
+/// The sidecar now names the combination (`basis.excitation`, the test above).
 #[test]
 #[ignore = "issue 25 must-show 2 is met on the flexible axis, not at 3x the speed on the shipped one (2.07x); see the doc comment"]
 fn learned_on_one_reference_is_within_1_5x_on_all_three_others() {
@@ -487,6 +569,8 @@ fn learn_init_params_and_export_params_on_the_command_line() {
         "no limit binds here"
     );
     assert_eq!(theta[2]["unit"], "cmd s^2/mm");
+    let weakest = side["basis"]["excitation"]["weakest"].as_array().unwrap();
+    assert_eq!(weakest.len(), 2, "{weakest:?}");
     run(&[
         "init",
         "--reference",
@@ -560,9 +644,13 @@ fn make_quiet(a: &mut Axis, file: &str) {
 /// trials), then `residual = true` adds the time-domain update on top for 4
 /// more; against 8 trials of the basis alone on the same noise. On the axis
 /// without encoder noise or quantisation the error left is repeating and
-/// the residual must take 10 % or more of it off; with them the residual
-/// also learns the noise (a time-domain update's floor, the plain MILC's),
-/// which is only printed. And the split the sidecar reports adds up to the
+/// the residual must take 10 % or more of it off. With them, at the paper's
+/// full step the residual also learns the noise (a time-domain update's
+/// floor, the plain MILC's), which is only printed; with the production
+/// law's adaptive gain (`averaging_trials = 20`, `tune`'s), which the
+/// residual's step now goes through, it must not make e_z worse than the
+/// basis alone beyond 5 % (the RMS of one trial varies by ~2 % between noise
+/// seeds; it was +19 % at full step) and still lower the quiet axis's. And the split the sidecar reports adds up to the
 /// written feedforward: `ff - (f_0 + Psi theta)` (theta as reported, its
 /// columns rebuilt here) is the residual, whose RMS is the reported one, and
 /// `Psi theta`'s RMS is the reported basis part. Both to 1e-9 relative:
@@ -575,12 +663,16 @@ fn residual_on_top_of_the_basis_lowers_the_error_and_the_split_adds_up() {
         .sample(axis("axis_x.toml").cfg.ts())
         .unwrap();
     let mut last = None;
-    for quiet in [false, true] {
+    for (quiet, adaptive) in [(false, true), (true, true), (false, false), (true, false)] {
         let mut plain = axis("axis_x.toml");
         let mut with = axis_with("axis_x.toml", &sec);
         if quiet {
             make_quiet(&mut plain, "axis_x.toml");
             make_quiet(&mut with, "axis_x.toml");
+        }
+        if adaptive {
+            with.model.law.adaptive = true;
+            with.model.law.min_gain = 1.0 / 20.0;
         }
         let (ff4, _, _) = learn_ff(&plain, &r_d, 4, 7);
         let (ff_b, _, _) = learn_from(&plain, ff4.clone(), 4..8, 7);
@@ -588,10 +680,16 @@ fn residual_on_top_of_the_basis_lowers_the_error_and_the_split_adds_up() {
         let e_b = rms(&play(&plain, &ff_b, 99).e_z());
         let e_r = rms(&play(&with, &ff_r, 99).e_z());
         println!(
-            "quiet {quiet}: RMS e_z after 8 trials: basis alone {:.4} um, the last 4 with the residual {:.4} um",
+            "quiet {quiet}, adaptive gain {adaptive}: RMS e_z after 8 trials: basis alone {:.4} um, the last 4 with the residual {:.4} um",
             e_b * 1e3,
             e_r * 1e3
         );
+        if adaptive && !quiet {
+            assert!(
+                e_r <= 1.05 * e_b,
+                "the residual learned the noise: {e_r} vs {e_b}"
+            );
+        }
         if quiet {
             assert!(
                 e_r < 0.9 * e_b,
