@@ -279,13 +279,25 @@ pub fn tune(cfg: &AxisConfig, frf: &MeasuredFrf, trials: &[Trial], budget: usize
     let mut candidates = Vec::new();
     let mut unc_from = None;
     let mut unc_reason = None;
+    let top = nyq * 0.9;
+    // Everything of the certificate but the cutoff is the same for every
+    // candidate (the form and gain are fixed): prepared once, at the
+    // first candidate (issue 21: each candidate rebuilt it, 5.6 s).
+    let mut base = cfg.learning.clone();
+    base.q_cutoff_hz = Some(Weight::Scalar(top));
+    base.q_form = QForm::Standard;
+    base.gain = Some(1.0);
+    let mut prepared: Option<crate::certify::Prepared> = None;
     let mut judge = |fc: f64, candidates: &mut Vec<Candidate>| -> Result<bool> {
-        let mut l = cfg.learning.clone();
-        l.q_cutoff_hz = Some(Weight::Scalar(fc));
-        l.q_form = QForm::Standard;
-        l.gain = Some(1.0);
-        let cert = crate::certify::certify_with(cfg, frf, &l, budget)?;
-        let v = &cert.summary;
+        if prepared.is_none() {
+            prepared = Some(crate::certify::prepare(cfg, frf, &base, budget)?);
+        }
+        let p = prepared.as_ref().expect("prepared above");
+        let n = match base.method {
+            crate::law::Method::Milc => 2,
+            crate::law::Method::Dilc => 1,
+        };
+        let v = &p.summary(Some(&[fc, fc][..n]), QForm::Standard, 1.0)?;
         // The lowest band the data cannot certify above the first
         // measured line (below it, down to DC, the model holds: P_z has
         // DC gain 1 and the loop is the model's there).
@@ -310,7 +322,6 @@ pub fn tune(cfg: &AxisConfig, frf: &MeasuredFrf, trials: &[Trial], budget: usize
         });
         Ok(v.certified && q_unc <= Q_UNCERTIFIED)
     };
-    let top = nyq * 0.9;
     let mut best: Option<f64> = None;
     let mut fc = top;
     while fc >= MIN_CUTOFF_HZ {

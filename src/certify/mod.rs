@@ -137,7 +137,9 @@
 //! backlash and a drifting disturbance are not in `G`).
 
 mod band;
+mod prepared;
 mod run;
+pub use prepared::{prepare, Prepared};
 pub use run::*;
 
 pub mod plot;
@@ -157,6 +159,7 @@ use crate::lti::filter::ZeroPhaseLowPass;
 
 type C64 = Complex<f64>;
 type CMat = DMatrix<C64>;
+type M2 = Matrix2<C64>;
 
 /// Confidence of the disc each measured FRF is moved within.
 pub const MARGIN_CONFIDENCE: f64 = 0.95;
@@ -308,12 +311,61 @@ fn eig2(m: &Matrix2<C64>) -> (C64, C64) {
 /// A 1x1 or 2x2 map as 2x2 (a scalar `m` as `diag(m, 0)`: the same norm,
 /// spectral radius and powers).
 fn as2(m: &CMat) -> Matrix2<C64> {
+    pad(m, 0.0)
+}
+
+/// A 1x1 or 2x2 matrix as 2x2, a scalar `m` as `diag(m, fill)`.
+fn pad(m: &CMat, fill: f64) -> M2 {
     let z = C64::new(0.0, 0.0);
     if m.nrows() == 1 {
-        Matrix2::new(m[(0, 0)], z, z, z)
+        Matrix2::new(m[(0, 0)], z, z, C64::new(fill, 0.0))
     } else {
         Matrix2::new(m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)])
     }
+}
+
+/// The `n x n` (1 or 2) top-left corner of a padded map.
+fn unpad(m: &M2, n: usize) -> CMat {
+    CMat::from_fn(n, n, |i, j| m[(i, j)])
+}
+
+/// The weights of a map of one or two channels, as 2x2 diagonals. The
+/// certificate's per-line algebra runs on stack 2x2 matrices (issue 21:
+/// heap-allocated `DMatrix` products were most of `certify`'s time); a
+/// DILC map (one channel) is padded so that every inverse exists and
+/// every map is zero in the padding: `H = G = diag(x, 1)`, `q = 1`, `r =
+/// s = 0` there give `X = diag(x, 1)`, `T_f = diag(t, 0)`, and with the
+/// padded identity `diag(1, 0)` the iteration map and the weighted error
+/// map are `diag(m, 0)`, what [`as2`] makes of the 1x1 ones.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct W2 {
+    q: [f64; 2],
+    r: [f64; 2],
+    s: [f64; 2],
+    n: usize,
+}
+
+impl W2 {
+    pub(super) fn of(w: &Weights) -> Self {
+        let n = w.q.len();
+        let at = |v: &[f64], i: usize, fill: f64| if i < v.len() { v[i] } else { fill };
+        W2 {
+            q: [w.q[0], at(&w.q, 1, 1.0)],
+            r: [w.r[0], at(&w.r, 1, 0.0)],
+            s: [w.s[0], at(&w.s, 1, 0.0)],
+            n,
+        }
+    }
+}
+
+fn diag2(v: [f64; 2]) -> M2 {
+    let z = C64::new(0.0, 0.0);
+    Matrix2::new(C64::new(v[0], 0.0), z, z, C64::new(v[1], 0.0))
+}
+
+/// The identity on the map's channels (`diag(1, 0)` for one).
+fn id2(n: usize) -> M2 {
+    diag2([1.0, if n == 2 { 1.0 } else { 0.0 }])
 }
 
 /// The growth of `M` over `budget` trials (see [`Growth`]), with two
@@ -518,69 +570,81 @@ pub struct Certificate {
 /// `H_M = [[P_M S, -S], [P_M P_z S, C_p P_M P_z S]]` (eq. 27), with
 /// `P_M = C_v P_x / (1 + C_v P_x) G_i` (eq. 42), `S = 1 / (1 + C_p P_M)`.
 pub fn loop_response(method: Method, px: C64, pz: C64, cp: C64, cv: C64, gi: C64) -> CMat {
+    let n = match method {
+        Method::Dilc => 1,
+        Method::Milc => 2,
+    };
+    unpad(&loop_response2(method, px, pz, cp, cv, gi), n)
+}
+
+/// [`loop_response`] padded to 2x2 ([`W2`]: DILC's as `diag(H_D, 1)`).
+fn loop_response2(method: Method, px: C64, pz: C64, cp: C64, cv: C64, gi: C64) -> M2 {
     let one = C64::new(1.0, 0.0);
     let pm = cv * px / (one + cv * px) * gi;
     let s = one / (one + cp * pm);
     match method {
-        Method::Dilc => CMat::from_element(1, 1, s * pm * pz),
-        Method::Milc => CMat::from_row_slice(2, 2, &[pm * s, -s, pm * pz * s, cp * pm * pz * s]),
+        Method::Dilc => Matrix2::new(s * pm * pz, C64::new(0.0, 0.0), C64::new(0.0, 0.0), one),
+        Method::Milc => Matrix2::new(pm * s, -s, pm * pz * s, cp * pm * pz * s),
     }
-}
-
-fn diag(v: &[f64]) -> CMat {
-    CMat::from_fn(v.len(), v.len(), |i, j| {
-        C64::new(if i == j { v[i] } else { 0.0 }, 0.0)
-    })
 }
 
 /// The frequency-domain update at one line: `T_f` for model `h`, plant `g`.
 pub fn f_map(h: &CMat, g: &CMat, w: &Weights) -> Result<CMat> {
-    let q = diag(&w.q);
-    let r = diag(&w.r);
-    let s = diag(&w.s);
-    let hq = h.adjoint() * &q;
-    let x = &hq * h + &r + &s;
+    Ok(unpad(&f_map2(&pad(h, 1.0), &pad(g, 1.0), &W2::of(w))?, h.nrows()))
+}
+
+/// [`f_map`] on padded 2x2 matrices ([`W2`]).
+fn f_map2(h: &M2, g: &M2, w: &W2) -> Result<M2> {
+    let hq = h.adjoint() * diag2(w.q);
+    let x = hq * h + diag2(w.r) + diag2(w.s);
     let xi = x
         .try_inverse()
         .ok_or_else(|| Error::Numeric("H^* Q H + R + S is singular at a line".into()))?;
-    Ok(xi * (r + hq * (h - g)))
+    Ok(xi * (diag2(w.r) + hq * (h - g)))
 }
 
 /// The map of `f` of the iteration as built (module doc) from the plain
 /// update's `T_f`, the filter gains `qf` (one per channel of `f`; all 1
 /// for no filter), the form and the gain `gamma`.
 pub fn iteration_map(tf: &CMat, qf: &[f64], form: QForm, gamma: f64) -> CMat {
-    let qd = diag(qf);
-    let id = CMat::identity(tf.nrows(), tf.ncols());
+    let n = tf.nrows();
+    let q = [qf[0], if n == 2 { qf[1] } else { 0.0 }];
+    unpad(&iteration_map2(&pad(tf, 0.0), q, form, gamma, n), n)
+}
+
+/// [`iteration_map`] on a padded 2x2 `T_f` ([`W2`]).
+fn iteration_map2(tf: &M2, qf: [f64; 2], form: QForm, gamma: f64, n: usize) -> M2 {
+    let qd = diag2(qf);
+    let id = id2(n);
     match form {
-        QForm::Standard => &id * C64::new(1.0 - gamma, 0.0) + qd * tf * C64::new(gamma, 0.0),
-        QForm::Increment => &id - qd * (&id - tf) * C64::new(gamma, 0.0),
+        QForm::Standard => id * C64::new(1.0 - gamma, 0.0) + qd * tf * C64::new(gamma, 0.0),
+        QForm::Increment => id - qd * (id - tf) * C64::new(gamma, 0.0),
     }
 }
 
 /// `W^{1/2} G T G^{-1} W^{-1/2}`: the weighted error map of one trial for
 /// the map `t` of `f` (module doc).
 pub fn weighted_error_map(g: &CMat, t: &CMat, w: &Weights) -> Result<CMat> {
+    Ok(unpad(
+        &weighted2(&pad(g, 1.0), &pad(t, 0.0), &W2::of(w))?,
+        g.nrows(),
+    ))
+}
+
+/// [`weighted_error_map`] on padded 2x2 matrices ([`W2`]).
+fn weighted2(g: &M2, t: &M2, w: &W2) -> Result<M2> {
     let gi = g
-        .clone()
         .try_inverse()
         .ok_or_else(|| Error::Numeric("the measured loop response is singular at a line".into()))?;
-    let sq: Vec<f64> = w.q.iter().map(|v| v.sqrt()).collect();
-    let isq: Vec<f64> = w.q.iter().map(|v| 1.0 / v.sqrt()).collect();
-    Ok(diag(&sq) * g * t * gi * diag(&isq))
+    let sq = diag2([w.q[0].sqrt(), w.q[1].sqrt()]);
+    let isq = diag2([1.0 / w.q[0].sqrt(), 1.0 / w.q[1].sqrt()]);
+    Ok(sq * g * t * gi * isq)
 }
 
 /// `||W^{1/2} G T G^{-1} W^{-1/2}||_2`: the one-step factor of the
 /// weighted error (module doc).
 pub fn error_contraction(g: &CMat, t: &CMat, w: &Weights) -> Result<f64> {
     Ok(sv2(&as2(&weighted_error_map(g, t, w)?)))
-}
-
-/// One line's model, nominal plant and margin plants with their maps.
-struct Line {
-    f_hz: f64,
-    /// The measured plant first, then the perturbed ones: `(G, T_f)`.
-    plants: Vec<(CMat, CMat)>,
 }
 
 /// The cutoff of channel `i` of `f` of `method`.
@@ -593,26 +657,17 @@ fn cutoffs(l: &LearningSection, method: Method) -> Option<Vec<f64>> {
         .map(|w| (0..n).map(|i| w.channel(i)).collect())
 }
 
-/// The filter gains at a line (`None`: all 1).
-fn gains(cut: Option<&[f64]>, n: usize, f_hz: f64, ts: f64) -> Result<Vec<f64>> {
-    match cut {
-        Some(c) => (0..n)
-            .map(|i| q_filter_gain(f_hz, c[i.min(c.len() - 1)], ts))
-            .collect(),
-        None => Ok(vec![1.0; n]),
-    }
-}
-
-/// Runs of consecutive lines where `pick` holds, `[first, last]` Hz.
-fn runs(lines: &[LineFactor], pick: impl Fn(&LineFactor) -> bool) -> Vec<[f64; 2]> {
+/// Runs of consecutive lines where `pick` holds, `[first, last]` Hz, from
+/// `(f_hz, pick)` in line order.
+fn runs(lines: impl IntoIterator<Item = (f64, bool)>) -> Vec<[f64; 2]> {
     let mut out: Vec<[f64; 2]> = Vec::new();
     let mut open = false;
-    for l in lines {
-        if pick(l) {
+    for (f_hz, pick) in lines {
+        if pick {
             if open {
-                out.last_mut().expect("an open band")[1] = l.f_hz;
+                out.last_mut().expect("an open band")[1] = f_hz;
             } else {
-                out.push([l.f_hz, l.f_hz]);
+                out.push([f_hz, f_hz]);
                 open = true;
             }
         } else {

@@ -1,0 +1,371 @@
+//! The part of a certificate that does not depend on the robustness
+//! filter's cutoff, its form or the gain ([`prepare`]): per measured line
+//! the margin's plants `G`, the plain update's map `T_f` and its weighted
+//! error map, the lines the data rules out and the bands nothing is
+//! certified in. `milc certify` builds it once; `milc tune`, which judges
+//! some 25 cutoffs on one FRF, built all of it again for each (issue 21:
+//! 5.6 s) and now asks only [`Prepared::summary`] per cutoff.
+
+use super::*;
+
+/// One plant within a line's margin: its loop response `G`, the plain
+/// update's map `T_f` and the weighted error map of that map, `M_0 =
+/// W^{1/2} G T_f G^{-1} W^{-1/2}`, padded 2x2 ([`W2`]).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Plant {
+    pub g: M2,
+    pub tf: M2,
+    pub m0: M2,
+}
+
+/// One measured line.
+#[derive(Debug, Clone)]
+pub(super) struct Line {
+    pub f_hz: f64,
+    /// Uncertified by the data (noisy, at the floor), whatever the law.
+    pub verdict_pre: Option<Verdict>,
+    /// The discs `P_x`, `P_z` were moved within.
+    pub rx: f64,
+    pub rz: f64,
+    pub floor_rel: Option<f64>,
+    /// The measured plant first, then the perturbed ones; on a line the
+    /// data rules out only the measured one (nothing else is looked at).
+    pub plants: Vec<Plant>,
+}
+
+/// The numbers of one line as built: the measured plant's growth, and
+/// the worst `rho`, `G_K` and plain one-step factor over the margin.
+pub(super) struct AsBuilt {
+    pub measured: Growth,
+    pub rho_worst: f64,
+    pub growth_worst: f64,
+    pub contraction_worst: f64,
+}
+
+/// A certificate's lines and margins before any filter, form or gain.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    pub(super) method: Method,
+    pub(super) w: W2,
+    pub(super) ts: f64,
+    pub(super) f: Vec<f64>,
+    pub(super) budget: usize,
+    pub(super) margin: MarginKind,
+    pub(super) conf: f64,
+    pub(super) warnings: Vec<String>,
+    pub(super) lines: Vec<Line>,
+    /// Indices of the lines the data does not rule out.
+    pub(super) certified: Vec<usize>,
+    pub(super) uncertified_bands: Vec<UncertifiedBand>,
+}
+
+/// The filter of each channel of `f` at one cutoff per channel, built
+/// once for all lines (`None`: no filter, gains 1).
+pub(super) struct Filters(Option<Vec<ZeroPhaseLowPass>>);
+
+impl Filters {
+    pub fn new(cut: Option<&[f64]>, ts: f64) -> Result<Self> {
+        Ok(Filters(match cut {
+            Some(c) => Some(
+                c.iter()
+                    .map(|&fc| ZeroPhaseLowPass::new(fc, ts))
+                    .collect::<Result<_>>()?,
+            ),
+            None => None,
+        }))
+    }
+
+    /// The gains at a line (the second is 0 for one channel: the padding
+    /// of [`W2`] makes it irrelevant).
+    pub fn gains(&self, f_hz: f64) -> [f64; 2] {
+        match &self.0 {
+            Some(q) => [q[0].gain(f_hz), q.get(1).map_or(0.0, |q| q.gain(f_hz))],
+            None => [1.0, 1.0],
+        }
+    }
+}
+
+/// The margin's plants and maps of every line of `frf` for the loop of
+/// `cfg` and the model and weights of `learning` (its cutoff, form and
+/// gain are the [`certify_with`] caller's; the gain is checked here).
+pub fn prepare(
+    cfg: &AxisConfig,
+    frf: &MeasuredFrf,
+    learning: &LearningSection,
+    budget: usize,
+) -> Result<Prepared> {
+    let method = learning.method;
+    let gamma = learning.gain.unwrap_or(1.0);
+    if !(gamma > 0.0 && gamma <= 1.0) {
+        return Err(Error::Usage(format!(
+            "[learning] gain must lie in (0, 1], found {gamma}"
+        )));
+    }
+    if budget < 1 {
+        return Err(Error::Usage("the trial budget must be at least 1".into()));
+    }
+    let blocks = cfg.blocks()?;
+    let model = LearningModel::new(method, &blocks, learning)?;
+    let w = W2::of(&model.weights);
+    let ts = blocks.ts;
+    let nyq = 0.5 / ts;
+    let f = frf.freq_hz().to_vec();
+    if f.is_empty() {
+        return Err(Error::Usage(
+            "the FRF has no lines: nothing to certify".into(),
+        ));
+    }
+    if let Some(k) = f.iter().position(|&v| v >= nyq) {
+        return Err(Error::Usage(format!(
+            "the FRF has a line at {} Hz, at or above the config's Nyquist frequency {nyq} Hz: was it measured at another sample rate?",
+            f[k]
+        )));
+    }
+    let mut warnings = Vec::new();
+    // The margin's radii per line, absolute.
+    let (margin, conf) = if frf.has_complex_std() {
+        match frf.blocks {
+            Some(_) => (MarginKind::FQuantile, MARGIN_CONFIDENCE),
+            None => (MarginKind::Gaussian, MARGIN_CONFIDENCE),
+        }
+    } else if frf.has_std() {
+        (MarginKind::CoherenceStd, 0.0)
+    } else {
+        (MarginKind::None, 0.0)
+    };
+    let scale = match margin {
+        MarginKind::FQuantile => {
+            let p = frf.blocks.expect("periods") as f64;
+            f_quantile_2(2.0 * (p - 1.0), 1.0 - MARGIN_CONFIDENCE).sqrt()
+        }
+        MarginKind::Gaussian => floor_radius_rel(),
+        MarginKind::CoherenceStd => MARGIN_SIGMAS,
+        MarginKind::None => 0.0,
+    };
+    match margin {
+        MarginKind::CoherenceStd => warnings.push(format!(
+            "the FRF file has no complex standard deviation (px_se, pz_se: written by milc identify since issue 19): the margin is {MARGIN_SIGMAS} times the coherence formula's std, which underestimates the complex spread; run identify --frf again"
+        )),
+        MarginKind::None => warnings.push(
+            "the FRF carries no standard deviation (fewer than 3 averaged periods): no margin for measurement error; measure more periods".to_string(),
+        ),
+        MarginKind::Gaussian => warnings.push(
+            "the FRF file gives no period count (Welch averaging): the margin is the Gaussian 95 % disc of its complex standard deviation, without the small-sample F quantile".to_string(),
+        ),
+        MarginKind::FQuantile => {}
+    }
+    let radius = |p: &crate::ident::frf::Frf, k: usize| -> f64 {
+        match margin {
+            MarginKind::FQuantile | MarginKind::Gaussian => scale * p.se[k],
+            MarginKind::CoherenceStd => scale * p.std_rel[k] * p.value[k].norm(),
+            MarginKind::None => 0.0,
+        }
+    };
+    // The encoder floor relative to the outputs, per line.
+    let rel = |a: &Option<Vec<f64>>, fl: &Option<Vec<f64>>, k: usize| -> Option<f64> {
+        match (a, fl) {
+            (Some(a), Some(fl)) if fl[k].is_finite() => Some(fl[k] / a[k].max(f64::MIN_POSITIVE)),
+            _ => None,
+        }
+    };
+    let floors: Vec<(Option<f64>, Option<f64>)> = (0..f.len())
+        .map(|k| {
+            let m = rel(&frf.ym_amp, &frf.ym_floor, k);
+            let t = rel(&frf.yt_amp, &frf.yt_floor, k);
+            let z = match (m, t) {
+                (Some(m), Some(t)) => Some((m * m + t * t).sqrt()),
+                (None, t) => t,
+                (m, None) => m,
+            };
+            (m, z)
+        })
+        .collect();
+    if floors.iter().all(|(m, z)| m.is_none() && z.is_none()) {
+        warnings.push(
+            "the FRF file has no encoder levels (ym_amp .. yt_floor: written by milc identify since issue 19, periodic averaging only): lines at the encoder floor are not recognised".to_string(),
+        );
+    }
+    let omega: Vec<f64> = f.iter().map(|v| 2.0 * std::f64::consts::PI * v).collect();
+    let hs = model.h.frequency_response(&omega);
+    let cp = blocks.cp.freqresp_siso(&omega);
+    let cv = blocks.cv.freqresp_siso(&omega);
+    let gi = blocks.gi.freqresp_siso(&omega);
+    let dirs: Vec<C64> = (0..MARGIN_DIRECTIONS)
+        .map(|i| {
+            C64::from_polar(
+                1.0,
+                2.0 * std::f64::consts::PI * i as f64 / MARGIN_DIRECTIONS as f64,
+            )
+        })
+        .collect();
+    let z95 = floor_radius_rel();
+    let mut lines = Vec::with_capacity(f.len());
+    for k in 0..f.len() {
+        let (px, pz) = (frf.px.value[k], frf.pz.value[k]);
+        let (fx, fz) = floors[k];
+        // The disc: the measurement's spread, or the floor where wider.
+        let rx = radius(&frf.px, k).max(fx.map_or(0.0, |r| z95 * r * px.norm()));
+        let rz = radius(&frf.pz, k).max(fz.map_or(0.0, |r| z95 * r * pz.norm()));
+        let floor_rel = match (fx, fz) {
+            (Some(a), Some(b)) => Some(a.max(b)),
+            (a, b) => a.or(b),
+        };
+        let verdict_pre = if floor_rel.is_some_and(|r| r > FLOOR_MAX_REL) {
+            Some(Verdict::UncertifiedFloor)
+        } else if radius(&frf.px, k) > MAX_RADIUS_REL * px.norm()
+            || radius(&frf.pz, k) > MAX_RADIUS_REL * pz.norm()
+            || !(rx.is_finite() && rz.is_finite())
+        {
+            Some(Verdict::UncertifiedNoisy)
+        } else {
+            None
+        };
+        let moved = |p: C64, r: f64| -> Vec<C64> {
+            let mut v = vec![p];
+            if r > 0.0 && verdict_pre.is_none() {
+                v.extend(dirs.iter().map(|d| p + d * r));
+            }
+            v
+        };
+        let h = pad(&hs[k], 1.0);
+        let mut plants = Vec::new();
+        for pxp in moved(px, rx) {
+            for &pzp in &moved(pz, rz) {
+                let g = loop_response2(method, pxp, pzp, cp[k], cv[k], gi[k]);
+                let tf = f_map2(&h, &g, &w)?;
+                let m0 = weighted2(&g, &tf, &w)?;
+                plants.push(Plant { g, tf, m0 });
+            }
+        }
+        lines.push(Line {
+            f_hz: f[k],
+            verdict_pre,
+            rx,
+            rz,
+            floor_rel,
+            plants,
+        });
+    }
+    let certified: Vec<usize> = (0..lines.len())
+        .filter(|&k| lines[k].verdict_pre.is_none())
+        .collect();
+    if certified.is_empty() {
+        return Err(Error::Usage(
+            "no line of the FRF can be certified (every one too noisy or at the encoder floor): more periods or a larger excitation".into(),
+        ));
+    }
+    // Uncertified bands: below the lowest line, runs of uncertified lines, above the highest.
+    let mut unc = vec![UncertifiedBand {
+        lo_hz: 0.0,
+        hi_hz: f[0],
+        reason: Uncertified::NotMeasured,
+    }];
+    // Runs of uncertified lines, whatever the reason: at the floor if
+    // any of its lines is (the per-line verdicts say which).
+    for [lo, hi] in runs(lines.iter().map(|l| (l.f_hz, l.verdict_pre.is_some()))) {
+        let floor = lines
+            .iter()
+            .filter(|l| l.f_hz >= lo && l.f_hz <= hi)
+            .any(|l| l.verdict_pre == Some(Verdict::UncertifiedFloor));
+        unc.push(UncertifiedBand {
+            lo_hz: lo,
+            hi_hz: hi,
+            reason: if floor {
+                Uncertified::EncoderFloor
+            } else {
+                Uncertified::Noisy
+            },
+        });
+    }
+    unc.push(UncertifiedBand {
+        lo_hz: f[f.len() - 1],
+        hi_hz: nyq,
+        reason: Uncertified::NotMeasured,
+    });
+    unc.sort_by(|a, b| a.lo_hz.total_cmp(&b.lo_hz));
+    Ok(Prepared {
+        method,
+        w,
+        ts,
+        f,
+        budget,
+        margin,
+        conf,
+        warnings,
+        lines,
+        certified,
+        uncertified_bands: unc,
+    })
+}
+
+impl Prepared {
+    /// The bands nothing is certified in, with the reason (they do not
+    /// depend on the law).
+    pub fn uncertified_bands(&self) -> &[UncertifiedBand] {
+        &self.uncertified_bands
+    }
+
+    /// Line `line` as built with the filter gains `qf`, `form`, `gamma`.
+    pub(super) fn as_built(&self, line: &Line, qf: [f64; 2], form: QForm, gamma: f64) -> Result<AsBuilt> {
+        let n = self.w.n;
+        let mut out = AsBuilt {
+            measured: Growth {
+                one_step: 0.0,
+                rho: 0.0,
+                growth: 0.0,
+                growth_trial: 0,
+            },
+            rho_worst: 0.0,
+            growth_worst: 0.0,
+            contraction_worst: 0.0,
+        };
+        for (i, p) in line.plants.iter().enumerate() {
+            let t = iteration_map2(&p.tf, qf, form, gamma, n);
+            let m = weighted2(&p.g, &t, &self.w)?;
+            let gr = growth_of(&m, self.budget, None);
+            out.rho_worst = out.rho_worst.max(gr.rho);
+            out.growth_worst = out.growth_worst.max(gr.growth);
+            out.contraction_worst = out.contraction_worst.max(sv2(&p.m0));
+            if i == 0 {
+                out.measured = gr;
+            }
+        }
+        Ok(out)
+    }
+
+    /// The [`Summary`] of the iteration with cutoffs `cutoff` (one per
+    /// channel of `f`; `None`: no filter), `form` and `gamma`: what
+    /// [`certify_with`] says of it, without the per-line report and the
+    /// recommended cutoff.
+    pub fn summary(&self, cutoff: Option<&[f64]>, form: QForm, gamma: f64) -> Result<Summary> {
+        let filters = Filters::new(cutoff, self.ts)?;
+        let mut worst = Vec::with_capacity(self.certified.len());
+        for &k in &self.certified {
+            let l = &self.lines[k];
+            let a = self.as_built(l, filters.gains(l.f_hz), form, gamma)?;
+            worst.push((l.f_hz, a.rho_worst, a.growth_worst));
+        }
+        Ok(self.summary_of(&worst))
+    }
+
+    /// The summary from the certified lines' `(f_hz, rho_worst,
+    /// growth_worst)`, in line order (the first of equal maxima counts).
+    pub(super) fn summary_of(&self, worst: &[(f64, f64, f64)]) -> Summary {
+        let argmax = |v: &dyn Fn(&(f64, f64, f64)) -> f64| -> (f64, f64) {
+            worst.iter().map(|x| (v(x), x.0)).fold(
+                (f64::NEG_INFINITY, f64::NAN),
+                |a, b| if b.0 > a.0 { b } else { a },
+            )
+        };
+        let (worst_rho, worst_rho_hz) = argmax(&|x| x.1);
+        let (worst_growth, worst_growth_hz) = argmax(&|x| x.2);
+        Summary {
+            certified: worst_growth <= GROWTH_ALLOWANCE,
+            worst_rho,
+            worst_rho_hz,
+            worst_growth,
+            worst_growth_hz,
+            uncertified_bands: self.uncertified_bands.clone(),
+        }
+    }
+}
