@@ -342,6 +342,9 @@ pub(super) struct W2 {
     q: [f64; 2],
     r: [f64; 2],
     s: [f64; 2],
+    /// `W^{1/2}` and `W^{-1/2}` of the weighted error map.
+    sq: M2,
+    isq: M2,
     n: usize,
 }
 
@@ -349,10 +352,13 @@ impl W2 {
     pub(super) fn of(w: &Weights) -> Self {
         let n = w.q.len();
         let at = |v: &[f64], i: usize, fill: f64| if i < v.len() { v[i] } else { fill };
+        let q = [w.q[0], at(&w.q, 1, 1.0)];
         W2 {
-            q: [w.q[0], at(&w.q, 1, 1.0)],
+            q,
             r: [w.r[0], at(&w.r, 1, 0.0)],
             s: [w.s[0], at(&w.s, 1, 0.0)],
+            sq: diag2([q[0].sqrt(), q[1].sqrt()]),
+            isq: diag2([1.0 / q[0].sqrt(), 1.0 / q[1].sqrt()]),
             n,
         }
     }
@@ -633,12 +639,31 @@ pub fn weighted_error_map(g: &CMat, t: &CMat, w: &Weights) -> Result<CMat> {
 
 /// [`weighted_error_map`] on padded 2x2 matrices ([`W2`]).
 fn weighted2(g: &M2, t: &M2, w: &W2) -> Result<M2> {
-    let gi = g
-        .try_inverse()
-        .ok_or_else(|| Error::Numeric("the measured loop response is singular at a line".into()))?;
-    let sq = diag2([w.q[0].sqrt(), w.q[1].sqrt()]);
-    let isq = diag2([1.0 / w.q[0].sqrt(), 1.0 / w.q[1].sqrt()]);
-    Ok(sq * g * t * gi * isq)
+    Ok(Sandwich::new(g, w)?.of(t, w))
+}
+
+/// The constant factors of the weighted error map of one plant, `W^{1/2}
+/// G` and `G^{-1}`, formed once for the many maps `T` (filters, forms,
+/// gains) a plant is judged with; the product is taken in the order of
+/// [`weighted_error_map`], so the numbers are the same to the last bit.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Sandwich {
+    wg: M2,
+    gi: M2,
+}
+
+impl Sandwich {
+    pub(super) fn new(g: &M2, w: &W2) -> Result<Self> {
+        let gi = g.try_inverse().ok_or_else(|| {
+            Error::Numeric("the measured loop response is singular at a line".into())
+        })?;
+        Ok(Sandwich { wg: w.sq * g, gi })
+    }
+
+    /// `W^{1/2} G T G^{-1} W^{-1/2}`.
+    pub(super) fn of(&self, t: &M2, w: &W2) -> M2 {
+        self.wg * t * self.gi * w.isq
+    }
 }
 
 /// `||W^{1/2} G T G^{-1} W^{-1/2}||_2`: the one-step factor of the

@@ -8,14 +8,27 @@
 
 use super::*;
 
-/// One plant within a line's margin: its loop response `G`, the plain
-/// update's map `T_f` and the weighted error map of that map, `M_0 =
-/// W^{1/2} G T_f G^{-1} W^{-1/2}`, padded 2x2 ([`W2`]).
+/// One plant within a line's margin: the plain update's map `T_f`, the
+/// factors of its weighted error maps ([`Sandwich`]) and the plain
+/// update's one-step factor `||M_0||`, `M_0 = W^{1/2} G T_f G^{-1}
+/// W^{-1/2}`, padded 2x2 ([`W2`]).
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Plant {
-    pub g: M2,
     pub tf: M2,
-    pub m0: M2,
+    pub sw: Sandwich,
+    pub c0: f64,
+}
+
+impl Plant {
+    /// The weighted error map of the map `t` of `f`.
+    pub fn weighted(&self, t: &M2, w: &W2) -> M2 {
+        self.sw.of(t, w)
+    }
+
+    /// `M_0`, the plain update's weighted error map.
+    pub fn m0(&self, w: &W2) -> M2 {
+        self.sw.of(&self.tf, w)
+    }
 }
 
 /// One measured line.
@@ -233,8 +246,9 @@ pub fn prepare(
             for &pzp in &moved(pz, rz) {
                 let g = loop_response2(method, pxp, pzp, cp[k], cv[k], gi[k]);
                 let tf = f_map2(&h, &g, &w)?;
-                let m0 = weighted2(&g, &tf, &w)?;
-                plants.push(Plant { g, tf, m0 });
+                let sw = Sandwich::new(&g, &w)?;
+                let c0 = sv2(&sw.of(&tf, &w));
+                plants.push(Plant { tf, sw, c0 });
             }
         }
         lines.push(Line {
@@ -321,11 +335,21 @@ impl Prepared {
         };
         for (i, p) in line.plants.iter().enumerate() {
             let t = iteration_map2(&p.tf, qf, form, gamma, n);
-            let m = weighted2(&p.g, &t, &self.w)?;
+            let m = p.weighted(&t, &self.w);
+            out.contraction_worst = out.contraction_worst.max(p.c0);
+            // A margin plant whose one-step factor is at most 1 has `G_K
+            // = ||M||` and `rho <= ||M||`: when that is below both maxima
+            // so far it changes neither, and its eigenvalues (complex
+            // square roots, most of the time) are not needed.
+            if i > 0 {
+                let one = sv2(&m);
+                if one <= 1.0 && one <= out.rho_worst && one <= out.growth_worst {
+                    continue;
+                }
+            }
             let gr = growth_of(&m, self.budget, None);
             out.rho_worst = out.rho_worst.max(gr.rho);
             out.growth_worst = out.growth_worst.max(gr.growth);
-            out.contraction_worst = out.contraction_worst.max(sv2(&p.m0));
             if i == 0 {
                 out.measured = gr;
             }

@@ -46,7 +46,7 @@ pub fn certify_with(
             growth_trial: gr.growth_trial,
             rho_worst: a.rho_worst,
             growth_worst: a.growth_worst,
-            contraction: sv2(&line.plants[0].m0),
+            contraction: line.plants[0].c0,
             contraction_with_q: q_cfg.as_ref().map(|_| gr.one_step),
             contraction_with_recommended_q: None,
             growth_with_recommended_q: None,
@@ -82,7 +82,7 @@ pub fn certify_with(
     let mut risky: Vec<(f64, &Plant)> = Vec::new();
     for &k in certified {
         for pl in &p.lines[k].plants {
-            if growth_of(&pl.m0, budget, Some(GROWTH_ALLOWANCE)).growth > GROWTH_ALLOWANCE {
+            if growth_of(&pl.m0(&w), budget, Some(GROWTH_ALLOWANCE)).growth > GROWTH_ALLOWANCE {
                 risky.push((p.lines[k].f_hz, pl));
             }
         }
@@ -91,7 +91,7 @@ pub fn certify_with(
         let mut ok = true;
         for &(_, pl) in &risky {
             let t = iteration_map2(&pl.tf, [1.0, 1.0], form, gamma, n_in);
-            let m = weighted2(&pl.g, &t, &w)?;
+            let m = pl.weighted(&t, &w);
             if growth_of(&m, budget, Some(GROWTH_ALLOWANCE)).growth > GROWTH_ALLOWANCE {
                 ok = false;
                 break;
@@ -119,7 +119,7 @@ pub fn certify_with(
             let g1 = q.gain(l.f_hz);
             for (i, pl) in gl.plants.iter().enumerate() {
                 let t = iteration_map2(&pl.tf, [g1, g1], form, gamma, n_in);
-                let m = weighted2(&pl.g, &t, &w)?;
+                let m = pl.weighted(&t, &w);
                 let gr = growth_of(&m, budget, None);
                 if i == 0 {
                     l.contraction_with_recommended_q = Some(gr.one_step);
@@ -219,7 +219,7 @@ pub(super) fn highest_cutoff(
         for &(f_hz, pl) in risky {
             let g = q.gain(f_hz);
             let t = iteration_map2(&pl.tf, [g, g], form, gamma, w.n);
-            let m = weighted2(&pl.g, &t, w)?;
+            let m = pl.weighted(&t, w);
             if growth_of(&m, budget, Some(GROWTH_ALLOWANCE)).growth > GROWTH_ALLOWANCE {
                 return Ok(false);
             }
