@@ -304,8 +304,25 @@ fn eig2(m: &Matrix2<C64>) -> (C64, C64) {
     let (a, b, c, d) = (m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]);
     let mid = (a + d) * 0.5;
     let h = (a - d) * 0.5;
-    let disc = (h * h + b * c).sqrt();
+    let disc = csqrt(h * h + b * c);
     (mid + disc, mid - disc)
+}
+
+/// A square root of `z` in the algebraic form `sqrt((|z| + |x|) / 2)`
+/// and `y / (2 sqrt(...))` (no cancellation), without the polar form's
+/// `atan2` and `sin`/`cos` (issue 21: they were a third of `tune`'s
+/// time). Either root serves [`eig2`], which uses `+-` the root.
+fn csqrt(z: C64) -> C64 {
+    let r = z.norm();
+    if r == 0.0 || !r.is_finite() {
+        return z.sqrt();
+    }
+    let a = (0.5 * (r + z.re.abs())).sqrt();
+    if z.re >= 0.0 {
+        C64::new(a, z.im / (2.0 * a))
+    } else {
+        C64::new(z.im.abs() / (2.0 * a), a.copysign(z.im))
+    }
 }
 
 /// A 1x1 or 2x2 map as 2x2 (a scalar `m` as `diag(m, 0)`: the same norm,
@@ -382,8 +399,17 @@ fn id2(n: usize) -> M2 {
 /// `stop_above`: stop as soon as the maximum exceeds it (the caller only
 /// asks whether it does), or when `rho^K` already does.
 pub fn growth_of(m: &Matrix2<C64>, budget: usize, stop_above: Option<f64>) -> Growth {
-    let one = sv2(m);
-    let (l1, l2) = eig2(m);
+    growth_with(m, sv2(m), eig2(m), budget, stop_above)
+}
+
+/// [`growth_of`] with `||M||` and the eigenvalues of `M` known.
+fn growth_with(
+    m: &M2,
+    one: f64,
+    (l1, l2): (C64, C64),
+    budget: usize,
+    stop_above: Option<f64>,
+) -> Growth {
     let rho = l1.norm().max(l2.norm());
     let mut g = Growth {
         one_step: one,

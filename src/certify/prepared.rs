@@ -17,6 +17,9 @@ pub(super) struct Plant {
     pub tf: M2,
     pub sw: Sandwich,
     pub c0: f64,
+    /// `M_0` and its eigenvalues.
+    pub m0: M2,
+    pub l0: (C64, C64),
 }
 
 impl Plant {
@@ -25,10 +28,6 @@ impl Plant {
         self.sw.of(t, w)
     }
 
-    /// `M_0`, the plain update's weighted error map.
-    pub fn m0(&self, w: &W2) -> M2 {
-        self.sw.of(&self.tf, w)
-    }
 }
 
 /// One measured line.
@@ -96,6 +95,37 @@ impl Filters {
             None => [1.0, 1.0],
         }
     }
+}
+
+/// `f` over `items`, in order, on the machine's cores (at most 4: the
+/// lines are independent; issue 21). The first error in item order wins,
+/// as in a plain loop.
+pub(super) fn par_map<T: Sync, R: Send>(
+    items: &[T],
+    f: impl Fn(&T) -> Result<R> + Sync,
+) -> Result<Vec<R>> {
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(4);
+    if threads < 2 || items.len() < 64 {
+        return items.iter().map(f).collect();
+    }
+    let chunk = items.len().div_ceil(threads);
+    let f = &f;
+    let parts: Vec<Result<Vec<R>>> = std::thread::scope(|s| {
+        let hs: Vec<_> = items
+            .chunks(chunk)
+            .map(|c| s.spawn(move || c.iter().map(f).collect::<Result<Vec<R>>>()))
+            .collect();
+        hs.into_iter()
+            .map(|h| h.join().expect("a certificate thread panicked"))
+            .collect()
+    });
+    let mut out = Vec::with_capacity(items.len());
+    for p in parts {
+        out.extend(p?);
+    }
+    Ok(out)
 }
 
 /// The margin's plants and maps of every line of `frf` for the loop of
@@ -212,8 +242,8 @@ pub fn prepare(
         })
         .collect();
     let z95 = floor_radius_rel();
-    let mut lines = Vec::with_capacity(f.len());
-    for k in 0..f.len() {
+    let ks: Vec<usize> = (0..f.len()).collect();
+    let lines = par_map(&ks, |&k| -> Result<Line> {
         let (px, pz) = (frf.px.value[k], frf.pz.value[k]);
         let (fx, fz) = floors[k];
         // The disc: the measurement's spread, or the floor where wider.
@@ -247,19 +277,25 @@ pub fn prepare(
                 let g = loop_response2(method, pxp, pzp, cp[k], cv[k], gi[k]);
                 let tf = f_map2(&h, &g, &w)?;
                 let sw = Sandwich::new(&g, &w)?;
-                let c0 = sv2(&sw.of(&tf, &w));
-                plants.push(Plant { tf, sw, c0 });
+                let m0 = sw.of(&tf, &w);
+                plants.push(Plant {
+                    tf,
+                    sw,
+                    c0: sv2(&m0),
+                    m0,
+                    l0: eig2(&m0),
+                });
             }
         }
-        lines.push(Line {
+        Ok(Line {
             f_hz: f[k],
             verdict_pre,
             rx,
             rz,
             floor_rel,
             plants,
-        });
-    }
+        })
+    })?;
     let certified: Vec<usize> = (0..lines.len())
         .filter(|&k| lines[k].verdict_pre.is_none())
         .collect();
@@ -333,21 +369,45 @@ impl Prepared {
             growth_worst: 0.0,
             contraction_worst: 0.0,
         };
+        // With one gain on every channel both forms' maps are `a I + b
+        // M_0` in the weighted error's coordinates (`W^{1/2} G` commutes
+        // with scalars): standard `(1 - gamma) I + gamma q M_0`,
+        // increment `(1 - gamma q) I + gamma q M_0`, with eigenvalues `a
+        // + b l_0`. Formed so, a candidate costs a few flops per plant
+        // (issue 21); the numbers agree with the products to rounding.
+        let scalar = (n == 1 || qf[0] == qf[1]).then(|| {
+            let b = gamma * qf[0];
+            match form {
+                QForm::Standard => (1.0 - gamma, b),
+                QForm::Increment => (1.0 - b, b),
+            }
+        });
+        let id = id2(n);
         for (i, p) in line.plants.iter().enumerate() {
-            let t = iteration_map2(&p.tf, qf, form, gamma, n);
-            let m = p.weighted(&t, &self.w);
+            let (m, eig) = match scalar {
+                Some((a, b)) => {
+                    let m = id * C64::new(a, 0.0) + p.m0 * C64::new(b, 0.0);
+                    let eig = if n == 2 {
+                        (p.l0.0 * b + a, p.l0.1 * b + a)
+                    } else {
+                        (m[(0, 0)], C64::new(0.0, 0.0))
+                    };
+                    (m, Some(eig))
+                }
+                None => (
+                    p.weighted(&iteration_map2(&p.tf, qf, form, gamma, n), &self.w),
+                    None,
+                ),
+            };
             out.contraction_worst = out.contraction_worst.max(p.c0);
+            let one = sv2(&m);
             // A margin plant whose one-step factor is at most 1 has `G_K
             // = ||M||` and `rho <= ||M||`: when that is below both maxima
-            // so far it changes neither, and its eigenvalues (complex
-            // square roots, most of the time) are not needed.
-            if i > 0 {
-                let one = sv2(&m);
-                if one <= 1.0 && one <= out.rho_worst && one <= out.growth_worst {
-                    continue;
-                }
+            // so far it changes neither, and its eigenvalues are not needed.
+            if i > 0 && one <= 1.0 && one <= out.rho_worst && one <= out.growth_worst {
+                continue;
             }
-            let gr = growth_of(&m, self.budget, None);
+            let gr = growth_with(&m, one, eig.unwrap_or_else(|| eig2(&m)), self.budget, None);
             out.rho_worst = out.rho_worst.max(gr.rho);
             out.growth_worst = out.growth_worst.max(gr.growth);
             if i == 0 {
@@ -363,12 +423,11 @@ impl Prepared {
     /// recommended cutoff.
     pub fn summary(&self, cutoff: Option<&[f64]>, form: QForm, gamma: f64) -> Result<Summary> {
         let filters = Filters::new(cutoff, self.ts)?;
-        let mut worst = Vec::with_capacity(self.certified.len());
-        for &k in &self.certified {
+        let worst = par_map(&self.certified, |&k| {
             let l = &self.lines[k];
             let a = self.as_built(l, filters.gains(l.f_hz), form, gamma)?;
-            worst.push((l.f_hz, a.rho_worst, a.growth_worst));
-        }
+            Ok((l.f_hz, a.rho_worst, a.growth_worst))
+        })?;
         Ok(self.summary_of(&worst))
     }
 

@@ -1,7 +1,7 @@
 //! The certificate of one config on one measured FRF: per line, the
 //! iteration map's growth, the margins, and the verdict ([`certify_with`]).
 
-use super::prepared::{Filters, Plant};
+use super::prepared::{par_map, Filters, Plant};
 use super::*;
 
 /// Certify the config's learning iteration against a measured FRF over
@@ -31,13 +31,12 @@ pub fn certify_with(
     let mut warnings = p.warnings.clone();
     let q_cfg = cutoffs(learning, method);
     let filters = Filters::new(q_cfg.as_deref(), ts)?;
-    let mut out = Vec::with_capacity(f.len());
-    for line in &p.lines {
+    let mut out = par_map(&p.lines, |line| {
         let a = p.as_built(line, filters.gains(line.f_hz), form, gamma)?;
         let gr = a.measured;
         let tf0 = &line.plants[0].tf;
         let (l1, l2) = eig2(tf0);
-        out.push(LineFactor {
+        Ok(LineFactor {
             f_hz: line.f_hz,
             verdict: line.verdict_pre.unwrap_or_else(|| Verdict::of(&gr)),
             one_step: gr.one_step,
@@ -56,8 +55,8 @@ pub fn certify_with(
             px_radius: line.rx,
             pz_radius: line.rz,
             floor_rel: line.floor_rel,
-        });
-    }
+        })
+    })?;
     let certified = &p.certified;
     let worst: Vec<(f64, f64, f64)> = certified
         .iter()
@@ -82,7 +81,7 @@ pub fn certify_with(
     let mut risky: Vec<(f64, &Plant)> = Vec::new();
     for &k in certified {
         for pl in &p.lines[k].plants {
-            if growth_of(&pl.m0(&w), budget, Some(GROWTH_ALLOWANCE)).growth > GROWTH_ALLOWANCE {
+            if growth_of(&pl.m0, budget, Some(GROWTH_ALLOWANCE)).growth > GROWTH_ALLOWANCE {
                 risky.push((p.lines[k].f_hz, pl));
             }
         }
