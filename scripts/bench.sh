@@ -2,10 +2,14 @@
 # Speed and memory of milc at scale: builds the release binary, generates
 # 2x2 MILC trials of N = 4e3 .. 1e6 on configs/axis_x.toml, times `milc
 # learn` as a whole process under /usr/bin/time -v, and the lifted solver
-# against the Riccati one in process. Prints tables and ratios.
+# against the Riccati one in process; with python3 and numpy, against
+# scripts/bench_numpy.py (the same updates scripted in numpy, timed now).
+# Prints tables and ratios.
 #   scripts/bench.sh                  # the default figures
 #   scripts/bench.sh --baseline REV   # also side by side with milc at REV (built in target/baseline)
-#   scripts/bench.sh --huge           # also N = 1e7 (a 0.9 GB trial; minutes)
+#   scripts/bench.sh --huge           # also N = 1e7 (a 0.9 GB trial, removed after; minutes)
+#   scripts/bench.sh --certify        # only the certify / tune row
+#   scripts/bench.sh --numpy          # only learn at N = 4000, 4e4 against scripts/bench_numpy.py (minutes)
 #   scripts/bench.sh --side-only ...  # only the side-by-side table (with --baseline, --huge)
 #   scripts/bench.sh --full           # also the lifted solver at N = 4000 (minutes, ~2 GB)
 #   scripts/bench.sh --instructions   # also the law's cost as an instruction count (valgrind, ~3 min)

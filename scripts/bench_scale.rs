@@ -265,6 +265,63 @@ fn time_certify_tune(milc: &Path, root: &Path, reps: usize) {
     }
 }
 
+/// The N = 1e7 trial and what learn wrote beside it (~1.4 GB) are
+/// removed once timed: a rerun makes them again.
+fn drop_huge(root: &Path) {
+    let _ = std::fs::remove_dir_all(root.join("n10000000"));
+}
+
+/// `milc learn` against what a careful user would script in numpy
+/// (`scripts/bench_numpy.py`, run when `python3` with numpy is found): the
+/// dense lifted update at N = 4000 and the same O(N) Riccati recursion as
+/// a Python loop at N = 4e4, on the shipped axis's learning model (`milc
+/// build-model`), held against the whole `learn` process at those N
+/// (`t4000`, `t40000`, s; issue 21: >= 1000x and >= 100x). Without numpy
+/// nothing is presented as measured.
+fn against_numpy(milc: &Path, root: &Path, t4000: f64, t40000: f64) {
+    let has_numpy = Command::new("python3")
+        .args(["-c", "import numpy"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !has_numpy {
+        println!("vs numpy: not measured (no python3 with numpy here; `pip install numpy`, then scripts/bench.sh again)");
+        return;
+    }
+    let model = root.join("model_axis_x.json");
+    let o = Command::new(milc)
+        .args(["build-model", "-c", "configs/axis_x.toml", "--overwrite", "--samples", "10", "-o"])
+        .arg(&model)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "milc build-model failed: {}", String::from_utf8_lossy(&o.stderr));
+    let o = Command::new("python3")
+        .arg("scripts/bench_numpy.py")
+        .arg("--model")
+        .arg(&model)
+        .args(["--lifted-n", "4000", "--riccati-n", "40000"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    let fig: Option<serde_json::Value> = text.lines().last().and_then(|l| serde_json::from_str(l).ok());
+    match fig {
+        Some(v) if o.status.success() => {
+            let (l, r) = (v["lifted_s"].as_f64().unwrap_or(f64::NAN), v["riccati_s"].as_f64().unwrap_or(f64::NAN));
+            println!(
+                "vs numpy {} (scripts/bench_numpy.py, measured now; lifted and Riccati scripts agree to {:.1e} at N = {}): dense lifted update {l:.2} s at N = 4000, whole learn {:.0}x faster (target >= 1000x); O(N) recursion in a Python loop {r:.2} s at N = 4e4, whole learn {:.0}x faster (target >= 100x)",
+                v["numpy"].as_str().unwrap_or("?"),
+                v["check_rel"].as_f64().unwrap_or(f64::NAN),
+                v["check_n"],
+                l / t4000,
+                r / t40000
+            );
+        }
+        _ => println!(
+            "vs numpy: not measured (scripts/bench_numpy.py failed: {})",
+            String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("")
+        ),
+    }
+}
+
 /// Wall time: the best of `reps` direct runs (no wrapper), measured here.
 /// User time and peak RSS: one run under `/usr/bin/time -v`.
 fn time_learn(milc: &Path, trial: &Path, reps: usize) -> Run {
@@ -458,15 +515,16 @@ fn against_baseline(
             100.0 * sh[2] / total,
             100.0 * sh[3] / total
         );
-        walls.push((n, f[0].wall_s));
+        walls.push((n, f[0].wall_s, f[0].rss_mb));
     }
     if let (Some(a), Some(b)) = (
         walls.iter().find(|w| w.0 == 1_000_000),
         walls.iter().find(|w| w.0 == 10_000_000),
     ) {
         println!(
-            "N = 1e7 / N = 1e6 wall: {:.2} (linear: 10; target < 10)",
-            b.1 / a.1
+            "N = 1e7 / N = 1e6 wall: {:.2} (linear: 10; target < 10); N = 1e7 peak RSS {:.0} MB (target <= 2048)",
+            b.1 / a.1,
+            b.2
         );
     }
     if baseline.is_none() {
@@ -493,7 +551,23 @@ fn main() {
     if args.iter().any(|a| a == "--side-only") {
         write_law_config(&root);
         against_baseline(&cfg, &milc, baseline.as_deref(), &root, huge);
+        drop_huge(&root);
         time_certify_tune(&milc, &root, 5);
+        return;
+    }
+    // `--certify`: only the certify / tune row; `--numpy`: only learn at
+    // N = 4000, 4e4 against the numpy scripts.
+    if args.iter().any(|a| a == "--certify") {
+        time_certify_tune(&milc, &root, 5);
+        return;
+    }
+    if args.iter().any(|a| a == "--numpy") {
+        let t: Vec<f64> = [4_000usize, 40_000]
+            .iter()
+            .map(|&n| time_learn(&milc, &make_trial(&cfg, &root, n).0, 10).wall_s)
+            .collect();
+        println!("milc learn, whole process, N = 4000 / 4e4: {:.4} / {:.4} s wall (best of 10)", t[0], t[1]);
+        against_numpy(&milc, &root, t[0], t[1]);
         return;
     }
     if std::env::args().any(|a| a == "--constrained") {
@@ -527,6 +601,7 @@ fn main() {
     let (n3, w3) = (rows[3].0 as f64, rows[3].1.wall_s);
     time_q(&milc, &root.join("n1000000/trial_00.csv"), &root, 5);
     against_baseline(&cfg, &milc, baseline.as_deref(), &root, huge);
+    drop_huge(&root);
     time_certify_tune(&milc, &root, 5);
     if std::env::args().any(|a| a == "--instructions") {
         count_law(&milc, &root.join("n1000000/trial_00.csv"), &root);
@@ -535,8 +610,7 @@ fn main() {
         "log-log slope of wall time, N = 4e4 -> 1e6: {:.3}",
         (w3 / w1).ln() / (n3 / n1).ln()
     );
-    println!("vs a scripted numpy lifted update (2.3 s at N=2000, 12 s at N=4000): N = 4000 whole process {:.0}x faster", 12.0 / rows[0].1.wall_s);
-    println!("vs the O(N) recursion scripted in numpy (~3 s at N=4e4, ~60 s at N=1e6): {:.0}x and {:.0}x faster", 3.0 / w1, 60.0 / w3);
+    against_numpy(&milc, &root, rows[0].1.wall_s, w1);
 
     // milc report over many iterations: 100 trials of N = 4e4.
     let rdir = root.join("report100");

@@ -308,12 +308,24 @@ fn eig2(m: &Matrix2<C64>) -> (C64, C64) {
     (mid + disc, mid - disc)
 }
 
+/// `|z|` as `sqrt(x^2 + y^2)`, which `hypot` (`C64::norm`) is to within an
+/// ulp at several times the cost (issue 21: a seventh of `certify`), where
+/// the squares neither overflow nor underflow.
+fn modulus(z: C64) -> f64 {
+    let s = z.norm_sqr();
+    if s.is_normal() && s < 1e300 {
+        s.sqrt()
+    } else {
+        z.norm()
+    }
+}
+
 /// A square root of `z` in the algebraic form `sqrt((|z| + |x|) / 2)`
 /// and `y / (2 sqrt(...))` (no cancellation), without the polar form's
 /// `atan2` and `sin`/`cos` (issue 21: they were a third of `tune`'s
 /// time). Either root serves [`eig2`], which uses `+-` the root.
 fn csqrt(z: C64) -> C64 {
-    let r = z.norm();
+    let r = modulus(z);
     if r == 0.0 || !r.is_finite() {
         return z.sqrt();
     }
@@ -410,7 +422,7 @@ fn growth_with(
     budget: usize,
     stop_above: Option<f64>,
 ) -> Growth {
-    let rho = l1.norm().max(l2.norm());
+    let rho = modulus(l1).max(modulus(l2));
     let mut g = Growth {
         one_step: one,
         rho,

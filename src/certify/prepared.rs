@@ -23,11 +23,58 @@ pub(super) struct Plant {
 }
 
 impl Plant {
-    /// The weighted error map of the map `t` of `f`.
-    pub fn weighted(&self, t: &M2, w: &W2) -> M2 {
-        self.sw.of(t, w)
+    /// The plant `g` (padded loop response) under the model `h`.
+    pub fn new(h: &M2, g: &M2, w: &W2) -> Result<Self> {
+        let tf = f_map2(h, g, w)?;
+        let sw = Sandwich::new(g, w)?;
+        let m0 = sw.of(&tf, w);
+        Ok(Plant {
+            tf,
+            sw,
+            c0: sv2(&m0),
+            m0,
+            l0: eig2(&m0),
+        })
     }
 
+    /// The weighted error map of the iteration as built with the filter
+    /// gains `qf`, `form` and `gamma`, and its eigenvalues when they come
+    /// for free. With one gain on every channel both forms' maps are `a I
+    /// + b M_0` in the weighted error's coordinates (`W^{1/2} G` commutes
+    /// with scalars): standard `(1 - gamma) I + gamma q M_0`, increment
+    /// `(1 - gamma q) I + gamma q M_0`, with eigenvalues `a + b l_0`;
+    /// formed so, a candidate cutoff costs a few flops per plant (issue
+    /// 21), and the numbers agree with the products to rounding.
+    pub fn map(&self, qf: [f64; 2], form: QForm, gamma: f64, w: &W2) -> (M2, Option<(C64, C64)>) {
+        let n = w.n;
+        if n == 2 && qf[0] != qf[1] {
+            return (self.sw.of(&iteration_map2(&self.tf, qf, form, gamma, n), w), None);
+        }
+        let b = gamma * qf[0];
+        let a = match form {
+            QForm::Standard => 1.0 - gamma,
+            QForm::Increment => 1.0 - b,
+        };
+        let m = id2(n) * C64::new(a, 0.0) + self.m0 * C64::new(b, 0.0);
+        let eig = if n == 2 {
+            (self.l0.0 * b + a, self.l0.1 * b + a)
+        } else {
+            (m[(0, 0)], C64::new(0.0, 0.0))
+        };
+        (m, Some(eig))
+    }
+
+    /// [`growth_of`] of [`Plant::map`].
+    pub fn growth(
+        &self,
+        (qf, form, gamma): ([f64; 2], QForm, f64),
+        w: &W2,
+        budget: usize,
+        stop_above: Option<f64>,
+    ) -> Growth {
+        let (m, eig) = self.map(qf, form, gamma, w);
+        growth_with(&m, sv2(&m), eig.unwrap_or_else(|| eig2(&m)), budget, stop_above)
+    }
 }
 
 /// One measured line.
@@ -275,16 +322,7 @@ pub fn prepare(
         for pxp in moved(px, rx) {
             for &pzp in &moved(pz, rz) {
                 let g = loop_response2(method, pxp, pzp, cp[k], cv[k], gi[k]);
-                let tf = f_map2(&h, &g, &w)?;
-                let sw = Sandwich::new(&g, &w)?;
-                let m0 = sw.of(&tf, &w);
-                plants.push(Plant {
-                    tf,
-                    sw,
-                    c0: sv2(&m0),
-                    m0,
-                    l0: eig2(&m0),
-                });
+                plants.push(Plant::new(&h, &g, &w)?);
             }
         }
         Ok(Line {
@@ -357,7 +395,6 @@ impl Prepared {
 
     /// Line `line` as built with the filter gains `qf`, `form`, `gamma`.
     pub(super) fn as_built(&self, line: &Line, qf: [f64; 2], form: QForm, gamma: f64) -> Result<AsBuilt> {
-        let n = self.w.n;
         let mut out = AsBuilt {
             measured: Growth {
                 one_step: 0.0,
@@ -369,36 +406,8 @@ impl Prepared {
             growth_worst: 0.0,
             contraction_worst: 0.0,
         };
-        // With one gain on every channel both forms' maps are `a I + b
-        // M_0` in the weighted error's coordinates (`W^{1/2} G` commutes
-        // with scalars): standard `(1 - gamma) I + gamma q M_0`,
-        // increment `(1 - gamma q) I + gamma q M_0`, with eigenvalues `a
-        // + b l_0`. Formed so, a candidate costs a few flops per plant
-        // (issue 21); the numbers agree with the products to rounding.
-        let scalar = (n == 1 || qf[0] == qf[1]).then(|| {
-            let b = gamma * qf[0];
-            match form {
-                QForm::Standard => (1.0 - gamma, b),
-                QForm::Increment => (1.0 - b, b),
-            }
-        });
-        let id = id2(n);
         for (i, p) in line.plants.iter().enumerate() {
-            let (m, eig) = match scalar {
-                Some((a, b)) => {
-                    let m = id * C64::new(a, 0.0) + p.m0 * C64::new(b, 0.0);
-                    let eig = if n == 2 {
-                        (p.l0.0 * b + a, p.l0.1 * b + a)
-                    } else {
-                        (m[(0, 0)], C64::new(0.0, 0.0))
-                    };
-                    (m, Some(eig))
-                }
-                None => (
-                    p.weighted(&iteration_map2(&p.tf, qf, form, gamma, n), &self.w),
-                    None,
-                ),
-            };
+            let (m, eig) = p.map(qf, form, gamma, &self.w);
             out.contraction_worst = out.contraction_worst.max(p.c0);
             let one = sv2(&m);
             // A margin plant whose one-step factor is at most 1 has `G_K
@@ -407,7 +416,8 @@ impl Prepared {
             if i > 0 && one <= 1.0 && one <= out.rho_worst && one <= out.growth_worst {
                 continue;
             }
-            let gr = growth_with(&m, one, eig.unwrap_or_else(|| eig2(&m)), self.budget, None);
+            let eig = eig.unwrap_or_else(|| eig2(&m));
+            let gr = growth_with(&m, one, eig, self.budget, None);
             out.rho_worst = out.rho_worst.max(gr.rho);
             out.growth_worst = out.growth_worst.max(gr.growth);
             if i == 0 {
@@ -452,3 +462,6 @@ impl Prepared {
         }
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -27,7 +27,6 @@ pub fn certify_with(
     let (method, w, ts, f) = (p.method, p.w, p.ts, &p.f);
     let gamma = learning.gain.unwrap_or(1.0);
     let form = learning.q_form;
-    let n_in = w.n;
     let mut warnings = p.warnings.clone();
     let q_cfg = cutoffs(learning, method);
     let filters = Filters::new(q_cfg.as_deref(), ts)?;
@@ -89,9 +88,8 @@ pub fn certify_with(
     let unfiltered_holds = {
         let mut ok = true;
         for &(_, pl) in &risky {
-            let t = iteration_map2(&pl.tf, [1.0, 1.0], form, gamma, n_in);
-            let m = pl.weighted(&t, &w);
-            if growth_of(&m, budget, Some(GROWTH_ALLOWANCE)).growth > GROWTH_ALLOWANCE {
+            let g = pl.growth(([1.0, 1.0], form, gamma), &w, budget, Some(GROWTH_ALLOWANCE));
+            if g.growth > GROWTH_ALLOWANCE {
                 ok = false;
                 break;
             }
@@ -112,22 +110,31 @@ pub fn certify_with(
     };
     let mut recommended_growth_worst = None;
     if let Some(fc) = recommended_q_cutoff_hz {
-        let mut worst = 0.0f64;
         let q = ZeroPhaseLowPass::new(fc, ts)?;
-        for (l, gl) in out.iter_mut().zip(&p.lines) {
-            let g1 = q.gain(l.f_hz);
-            for (i, pl) in gl.plants.iter().enumerate() {
-                let t = iteration_map2(&pl.tf, [g1, g1], form, gamma, n_in);
-                let m = pl.weighted(&t, &w);
-                let gr = growth_of(&m, budget, None);
-                if i == 0 {
-                    l.contraction_with_recommended_q = Some(gr.one_step);
-                    l.growth_with_recommended_q = Some(gr.growth);
+        // Per line: the measured plant's one-step factor and growth, and
+        // the largest growth over the margin.
+        let per = par_map(&p.lines, |gl| {
+            let qf = [q.gain(gl.f_hz); 2];
+            let g0 = gl.plants[0].growth((qf, form, gamma), &w, budget, None);
+            let mut worst = g0.growth;
+            for pl in &gl.plants[1..] {
+                // `||M|| <= 1` gives `G_K = ||M||`: below the maximum so
+                // far it changes nothing.
+                let (m, _) = pl.map(qf, form, gamma, &w);
+                let one = sv2(&m);
+                if one <= 1.0 && one <= worst {
+                    continue;
                 }
-                if !l.verdict.is_certified() {
-                    break;
-                }
-                worst = worst.max(gr.growth);
+                worst = worst.max(pl.growth((qf, form, gamma), &w, budget, None).growth);
+            }
+            Ok((g0.one_step, g0.growth, worst))
+        })?;
+        let mut worst = 0.0f64;
+        for (l, (one, growth, w_line)) in out.iter_mut().zip(per) {
+            l.contraction_with_recommended_q = Some(one);
+            l.growth_with_recommended_q = Some(growth);
+            if l.verdict.is_certified() {
+                worst = worst.max(w_line);
             }
         }
         recommended_growth_worst = Some(worst);
@@ -217,9 +224,8 @@ pub(super) fn highest_cutoff(
         let q = ZeroPhaseLowPass::new(fc, ts)?;
         for &(f_hz, pl) in risky {
             let g = q.gain(f_hz);
-            let t = iteration_map2(&pl.tf, [g, g], form, gamma, w.n);
-            let m = pl.weighted(&t, w);
-            if growth_of(&m, budget, Some(GROWTH_ALLOWANCE)).growth > GROWTH_ALLOWANCE {
+            let gr = pl.growth(([g, g], form, gamma), w, budget, Some(GROWTH_ALLOWANCE));
+            if gr.growth > GROWTH_ALLOWANCE {
                 return Ok(false);
             }
         }
