@@ -289,11 +289,23 @@ fn against_numpy(milc: &Path, root: &Path, t4000: f64, t40000: f64) {
     }
     let model = root.join("model_axis_x.json");
     let o = Command::new(milc)
-        .args(["build-model", "-c", "configs/axis_x.toml", "--overwrite", "--samples", "10", "-o"])
+        .args([
+            "build-model",
+            "-c",
+            "configs/axis_x.toml",
+            "--overwrite",
+            "--samples",
+            "10",
+            "-o",
+        ])
         .arg(&model)
         .output()
         .unwrap();
-    assert!(o.status.success(), "milc build-model failed: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "milc build-model failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let o = Command::new("python3")
         .arg("scripts/bench_numpy.py")
         .arg("--model")
@@ -302,10 +314,16 @@ fn against_numpy(milc: &Path, root: &Path, t4000: f64, t40000: f64) {
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&o.stdout);
-    let fig: Option<serde_json::Value> = text.lines().last().and_then(|l| serde_json::from_str(l).ok());
+    let fig: Option<serde_json::Value> = text
+        .lines()
+        .last()
+        .and_then(|l| serde_json::from_str(l).ok());
     match fig {
         Some(v) if o.status.success() => {
-            let (l, r) = (v["lifted_s"].as_f64().unwrap_or(f64::NAN), v["riccati_s"].as_f64().unwrap_or(f64::NAN));
+            let (l, r) = (
+                v["lifted_s"].as_f64().unwrap_or(f64::NAN),
+                v["riccati_s"].as_f64().unwrap_or(f64::NAN),
+            );
             println!(
                 "vs numpy {} (scripts/bench_numpy.py, measured now; lifted and Riccati scripts agree to {:.1e} at N = {}): dense lifted update {l:.2} s at N = 4000, whole learn {:.0}x faster (target >= 1000x); O(N) recursion in a Python loop {r:.2} s at N = 4e4, whole learn {:.0}x faster (target >= 100x)",
                 v["numpy"].as_str().unwrap_or("?"),
@@ -317,7 +335,10 @@ fn against_numpy(milc: &Path, root: &Path, t4000: f64, t40000: f64) {
         }
         _ => println!(
             "vs numpy: not measured (scripts/bench_numpy.py failed: {})",
-            String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("")
+            String::from_utf8_lossy(&o.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
         ),
     }
 }
@@ -566,7 +587,10 @@ fn main() {
             .iter()
             .map(|&n| time_learn(&milc, &make_trial(&cfg, &root, n).0, 10).wall_s)
             .collect();
-        println!("milc learn, whole process, N = 4000 / 4e4: {:.4} / {:.4} s wall (best of 10)", t[0], t[1]);
+        println!(
+            "milc learn, whole process, N = 4000 / 4e4: {:.4} / {:.4} s wall (best of 10)",
+            t[0], t[1]
+        );
         against_numpy(&milc, &root, t[0], t[1]);
         return;
     }

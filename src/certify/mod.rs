@@ -634,7 +634,10 @@ fn loop_response2(method: Method, px: C64, pz: C64, cp: C64, cv: C64, gi: C64) -
 
 /// The frequency-domain update at one line: `T_f` for model `h`, plant `g`.
 pub fn f_map(h: &CMat, g: &CMat, w: &Weights) -> Result<CMat> {
-    Ok(unpad(&f_map2(&pad(h, 1.0), &pad(g, 1.0), &W2::of(w))?, h.nrows()))
+    Ok(unpad(
+        &f_map2(&pad(h, 1.0), &pad(g, 1.0), &W2::of(w))?,
+        h.nrows(),
+    ))
 }
 
 /// [`f_map`] on padded 2x2 matrices ([`W2`]).

@@ -48,7 +48,10 @@ impl Plant {
     pub fn map(&self, qf: [f64; 2], form: QForm, gamma: f64, w: &W2) -> (M2, Option<(C64, C64)>) {
         let n = w.n;
         if n == 2 && qf[0] != qf[1] {
-            return (self.sw.of(&iteration_map2(&self.tf, qf, form, gamma, n), w), None);
+            return (
+                self.sw.of(&iteration_map2(&self.tf, qf, form, gamma, n), w),
+                None,
+            );
         }
         let b = gamma * qf[0];
         let a = match form {
@@ -73,7 +76,13 @@ impl Plant {
         stop_above: Option<f64>,
     ) -> Growth {
         let (m, eig) = self.map(qf, form, gamma, w);
-        growth_with(&m, sv2(&m), eig.unwrap_or_else(|| eig2(&m)), budget, stop_above)
+        growth_with(
+            &m,
+            sv2(&m),
+            eig.unwrap_or_else(|| eig2(&m)),
+            budget,
+            stop_above,
+        )
     }
 }
 
@@ -394,7 +403,13 @@ impl Prepared {
     }
 
     /// Line `line` as built with the filter gains `qf`, `form`, `gamma`.
-    pub(super) fn as_built(&self, line: &Line, qf: [f64; 2], form: QForm, gamma: f64) -> Result<AsBuilt> {
+    pub(super) fn as_built(
+        &self,
+        line: &Line,
+        qf: [f64; 2],
+        form: QForm,
+        gamma: f64,
+    ) -> Result<AsBuilt> {
         let mut out = AsBuilt {
             measured: Growth {
                 one_step: 0.0,
@@ -445,10 +460,13 @@ impl Prepared {
     /// growth_worst)`, in line order (the first of equal maxima counts).
     pub(super) fn summary_of(&self, worst: &[(f64, f64, f64)]) -> Summary {
         let argmax = |v: &dyn Fn(&(f64, f64, f64)) -> f64| -> (f64, f64) {
-            worst.iter().map(|x| (v(x), x.0)).fold(
-                (f64::NEG_INFINITY, f64::NAN),
-                |a, b| if b.0 > a.0 { b } else { a },
-            )
+            worst
+                .iter()
+                .map(|x| (v(x), x.0))
+                .fold(
+                    (f64::NEG_INFINITY, f64::NAN),
+                    |a, b| if b.0 > a.0 { b } else { a },
+                )
         };
         let (worst_rho, worst_rho_hz) = argmax(&|x| x.1);
         let (worst_growth, worst_growth_hz) = argmax(&|x| x.2);

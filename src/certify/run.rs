@@ -65,13 +65,16 @@ pub fn certify_with(
     let (cmax, cmax_hz) = certified
         .iter()
         .map(|&k| (out[k].contraction, out[k].f_hz))
-        .fold((f64::NEG_INFINITY, f64::NAN), |a, b| {
-            if b.0 > a.0 {
-                b
-            } else {
-                a
-            }
-        });
+        .fold(
+            (f64::NEG_INFINITY, f64::NAN),
+            |a, b| {
+                if b.0 > a.0 {
+                    b
+                } else {
+                    a
+                }
+            },
+        );
     // The recommended cutoff for the config's form and gain. A plant whose
     // plain map M0 (no filter, gain 1) has G_K(M0) within the allowance
     // stays within it with any filter and gain: both forms' maps are
@@ -88,7 +91,12 @@ pub fn certify_with(
     let unfiltered_holds = {
         let mut ok = true;
         for &(_, pl) in &risky {
-            let g = pl.growth(([1.0, 1.0], form, gamma), &w, budget, Some(GROWTH_ALLOWANCE));
+            let g = pl.growth(
+                ([1.0, 1.0], form, gamma),
+                &w,
+                budget,
+                Some(GROWTH_ALLOWANCE),
+            );
             if g.growth > GROWTH_ALLOWANCE {
                 ok = false;
                 break;
@@ -181,7 +189,10 @@ pub fn certify_with(
         q_cutoff_hz: q_cfg.clone(),
         trial_budget: budget,
         growth_allowance: GROWTH_ALLOWANCE,
-        diverging_bands_hz: runs(out.iter().map(|l| (l.f_hz, l.verdict == Verdict::Diverging))),
+        diverging_bands_hz: runs(
+            out.iter()
+                .map(|l| (l.f_hz, l.verdict == Verdict::Diverging)),
+        ),
         growing_bands_hz: runs(out.iter().map(|l| (l.f_hz, l.verdict == Verdict::Grows))),
         summary,
         contraction_max: cmax,

@@ -57,7 +57,10 @@ fn plant_map_shortcut_matches_the_product() {
                     let (m, eig) = p.map([q, q], form, gamma, &w);
                     let t = iteration_map2(&p.tf, [q, q], form, gamma, w.n);
                     let want = Sandwich::new(&g, &w).unwrap().of(&t, &w);
-                    assert!(rel(&m, &want) < 1e-12, "{form:?} {gamma} {q}: {m} vs {want}");
+                    assert!(
+                        rel(&m, &want) < 1e-12,
+                        "{form:?} {gamma} {q}: {m} vs {want}"
+                    );
                     let (a, b) = (sorted(eig.unwrap()), sorted(eig2(&want)));
                     for k in 0..2 {
                         assert!(
