@@ -35,6 +35,9 @@ pub(crate) fn first_trial(cfg: &AxisConfig, method: Method, n: usize) -> Trial {
     let b = cfg.blocks().unwrap();
     let tm = constrained::tau_model(Method::Milc, &b).unwrap();
     t.tau = Some(tm.forced_response(&[&ff.u, &ff.r]).remove(0));
+    // The position loop's output K_pp (r - y_m) (eq. 40), for max_vcmd_mm_s.
+    let kpp = cfg.controller.kpp;
+    t.u_c = Some((0..n).map(|k| kpp * (t.r[k] - t.y_m[k])).collect());
     let _ = method;
     t
 }
@@ -86,32 +89,60 @@ fn dense_limits(cfg: &AxisConfig, method: Method, lim: &Limits, trial: &Trial) -
         }
     }
     // The drive limits on the motor position y_m = (y_m - r) + r and the
-    // table's y_t, from H_M's lifted rows (MILC: [y_m - r; y_t]).
-    if method == Method::Milc
-        && (lim.max_motor_vel_mm_s.is_some() || lim.max_deflection_um.is_some())
-    {
+    // table's y_t, from H_M's lifted rows (MILC: [y_m - r; y_t] from
+    // [u; r]); DILC plays r = r_d unchanged, so its rows are H_M's u
+    // columns (the DILC motor model is not used here).
+    let drive = lim.max_motor_vel_mm_s.is_some()
+        || lim.max_motor_acc_mm_s2.is_some()
+        || lim.max_vcmd_mm_s.is_some()
+        || lim.max_deflection_um.is_some();
+    if drive {
         let b = cfg.blocks().unwrap();
         let h = milc::law::model::milc_model(&b).unwrap().lifted(n);
+        let cols = |g: Vec<f64>| -> Vec<f64> { g[..m * n].to_vec() };
+        // Delta(y_m - r) and Delta y_m at sample k.
+        let err_row = |k: usize| -> Vec<f64> { cols(h.row(k).iter().copied().collect()) };
         let ym_row = |k: usize| -> Vec<f64> {
             let mut g: Vec<f64> = h.row(k).iter().copied().collect();
             g[n + k] += 1.0;
-            g
+            cols(g)
         };
         let ts = trial.ts;
+        // Backward difference from rest of a row family and of its signal.
+        let diff = |row: &dyn Fn(usize) -> Vec<f64>, sig: &dyn Fn(usize) -> f64, k: usize| {
+            let mut g = row(k);
+            let mut s = sig(k);
+            if k > 0 {
+                for (a, b) in g.iter_mut().zip(row(k - 1)) {
+                    *a -= b;
+                }
+                s -= sig(k - 1);
+            }
+            (g.iter().map(|v| v / ts).collect::<Vec<f64>>(), s / ts)
+        };
+        let ym = |k: usize| trial.y_m[k];
         if let Some(l) = lim.max_motor_vel_mm_s {
             for k in 0..n {
-                let mut g = ym_row(k);
-                let prev_y = if k > 0 { trial.y_m[k - 1] } else { 0.0 };
-                if k > 0 {
-                    for (a, b) in g.iter_mut().zip(ym_row(k - 1)) {
-                        *a -= b;
-                    }
-                }
-                rows.push((
-                    g.iter().map(|v| v / ts).collect(),
-                    (trial.y_m[k] - prev_y) / ts,
-                    l,
-                ));
+                let (g, s) = diff(&ym_row, &ym, k);
+                rows.push((g, s, l));
+            }
+        }
+        if let Some(l) = lim.max_motor_acc_mm_s2 {
+            let vel_row = |k: usize| diff(&ym_row, &ym, k).0;
+            let vel = |k: usize| diff(&ym_row, &ym, k).1;
+            for k in 0..n {
+                let (g, s) = diff(&vel_row, &vel, k);
+                rows.push((g, s, l));
+            }
+        }
+        if let Some(l) = lim.max_vcmd_mm_s {
+            // u_c + u with u_c = K_pp (r - y_m): Delta u - K_pp Delta(y_m - r).
+            let kpp = lim.position_loop_gain_per_s.unwrap();
+            let uc = trial.u_c.as_ref().unwrap();
+            for k in 0..n {
+                let mut g: Vec<f64> = err_row(k).iter().map(|v| -kpp * v).collect();
+                g[k] += 1.0;
+                rows.push((g, uc[k] + trial.u[k], l));
             }
         }
         if let Some(l) = lim.max_deflection_um {
@@ -119,7 +150,7 @@ fn dense_limits(cfg: &AxisConfig, method: Method, lim: &Limits, trial: &Trial) -
             for k in 0..n {
                 let g: Vec<f64> = ym_row(k)
                     .iter()
-                    .zip(h.row(n + k).iter())
+                    .zip(cols(h.row(n + k).iter().copied().collect()))
                     .map(|(a, b)| (a - b) * 1e3)
                     .collect();
                 rows.push((g, (trial.y_m[k] - trial.y_t[k]) * 1e3, l));
@@ -135,7 +166,7 @@ fn dense_limits(cfg: &AxisConfig, method: Method, lim: &Limits, trial: &Trial) -
 }
 
 /// Column-major dense to CSC (only entries with `keep(i, j)`).
-fn csc(a: &DMatrix<f64>, keep: impl Fn(usize, usize) -> bool) -> CscMatrix<f64> {
+pub(crate) fn csc(a: &DMatrix<f64>, keep: impl Fn(usize, usize) -> bool) -> CscMatrix<f64> {
     let (mut colptr, mut rowval, mut nzval) = (vec![0], vec![], vec![]);
     for j in 0..a.ncols() {
         for i in 0..a.nrows() {
@@ -282,7 +313,7 @@ impl Dense {
 
     /// Relative stationarity of eq. (5)'s Lagrangian with the report's
     /// multipliers (`dJ/dlimit`, signed), from the dense model: over the
-    /// largest of its three terms.
+    /// largest of its terms (with the error part's two sides).
     fn stationarity(&self, delta: &[f64], lam: &[f64]) -> f64 {
         let d = nalgebra::DVector::from_column_slice(delta);
         let res = nalgebra::DVector::from_iterator(
@@ -296,6 +327,20 @@ impl Dense {
             })
             .collect();
         let gl = self.lim.hz.transpose() * nalgebra::DVector::from_column_slice(lam);
+        // The error part's two sides, 2 H' Q H Delta and 2 H' Q e: the
+        // error part of a channel the cost weighs little is their small
+        // difference (MILC's r with only u limited), and the rounding of
+        // Delta itself is relative to them (the `Kkt` doc).
+        let hd = &self.h * &d;
+        let qv = |v: &dyn Fn(usize) -> f64| {
+            2.0 * (self.h.transpose()
+                * nalgebra::DVector::from_iterator(
+                    self.e.len(),
+                    (0..self.e.len()).map(|i| self.q[i] * v(i)),
+                ))
+        };
+        let side_m = qv(&|i| hd[i]);
+        let side_e = qv(&|i| self.e[i]);
         // Per input channel (their scales differ by orders of magnitude).
         let n = delta.len() / (self.h.ncols() / N).max(1);
         let mut worst: f64 = 0.0;
@@ -304,7 +349,11 @@ impl Dense {
             let amax = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
             let ge_c: Vec<f64> = r.clone().map(|i| ge[i]).collect();
             let gl_c: Vec<f64> = r.clone().map(|i| gl[i]).collect();
-            let big = amax(&ge_c).max(amax(&gl_c)).max(amax(&gi[r.clone()]));
+            let sides: Vec<f64> = r.clone().flat_map(|i| [side_m[i], side_e[i]]).collect();
+            let big = amax(&ge_c)
+                .max(amax(&gl_c))
+                .max(amax(&gi[r.clone()]))
+                .max(amax(&sides));
             let res = r
                 .clone()
                 .fold(0.0f64, |m, i| m.max((ge[i] + gi[i] + gl[i]).abs()));
@@ -330,7 +379,7 @@ fn report_multipliers(rep: &ConstrainReport, n: usize) -> Vec<f64> {
 }
 
 /// One config: the IPM's update against clarabel's.
-fn check_against_dense(
+pub(crate) fn check_against_dense(
     cfg: &AxisConfig,
     method: Method,
     lim_of: impl Fn(&Feedforward, &[f64]) -> Limits,
@@ -558,234 +607,4 @@ fn constrain_equals_dense_qp_milc_drive_limits() {
         on_limit: OnLimit::Constrain,
         ..Default::default()
     });
-}
-
-fn milc_ok(dir: &std::path::Path, args: &[&str]) {
-    let o = milc_cmd().current_dir(dir).args(args).output().unwrap();
-    assert!(
-        o.status.success(),
-        "milc {}: {}",
-        args.join(" "),
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
-
-/// The Euclidean projection of `delta` (stacked `[u; r]`) onto
-/// `|tau0 + Ht Delta| <= lim`, by clarabel: what `clip` is (the nearest
-/// feedforward in the signals' own units), for a limit clip cannot apply
-/// itself.
-fn euclidean_projection(delta: &[f64], ht: &DMatrix<f64>, tau0: &[f64], lim: f64) -> Vec<f64> {
-    let nv = delta.len();
-    let nr = ht.nrows();
-    let mut a = DMatrix::zeros(2 * nr, nv);
-    let mut b = vec![0.0; 2 * nr];
-    for i in 0..nr {
-        for j in 0..nv {
-            a[(i, j)] = ht[(i, j)] / lim;
-            a[(nr + i, j)] = -ht[(i, j)] / lim;
-        }
-        b[i] = 1.0 - tau0[i] / lim;
-        b[nr + i] = 1.0 + tau0[i] / lim;
-    }
-    let p = csc(&DMatrix::identity(nv, nv), |i, j| i <= j);
-    let q: Vec<f64> = delta.iter().map(|v| -v).collect();
-    let settings = DefaultSettingsBuilder::default()
-        .verbose(false)
-        .build()
-        .unwrap();
-    let mut s = DefaultSolver::new(
-        &p,
-        &q,
-        &csc(&a, |_, _| true),
-        &b,
-        &[NonnegativeConeT(2 * nr)],
-        settings,
-    )
-    .unwrap();
-    s.solve();
-    assert!(
-        matches!(s.solution.status, SolverStatus::Solved),
-        "{:?}",
-        s.solution.status
-    );
-    s.solution.x.clone()
-}
-
-/// Issue 24's must-show: `max_tau_cmd` 30 % below the unconstrained
-/// update's peak force command, on the simulated axis (MILC, shipped
-/// weights). The constrained update predicts a lower RMS e_z than the
-/// Euclidean projection onto the same limit (`clip`'s metric: eq. 5 is
-/// minimised over the feasible set, the projection only lands in it), and
-/// over 10 simulated trials learned with `constrain` no trial's force
-/// command exceeds the limit by more than the model's own error of that
-/// trial's force command (`|tau_real - tau_pred|`: the prediction is
-/// within the limit by construction, so any excess is the model's).
-#[test]
-fn tau_limit_beats_projection_and_holds_over_ten_trials() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    let base = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap();
-    std::fs::write(d.join("plain.toml"), &base).unwrap();
-    let cfg = axis_x();
-    let n = 600;
-    std::fs::write(d.join("ref.csv"), short_reference(&cfg, n).to_csv()).unwrap();
-    milc_ok(
-        d,
-        &[
-            "init",
-            "--config",
-            "plain.toml",
-            "--reference",
-            "ref.csv",
-            "--out",
-            "run",
-        ],
-    );
-    milc_ok(
-        d,
-        &[
-            "simulate",
-            "-c",
-            "plain.toml",
-            "--ff",
-            "run/ff_00.csv",
-            "--out",
-            "run/trial_00.csv",
-        ],
-    );
-    let ts = cfg.ts();
-    let trial = Trial::read(&d.join("run/trial_00.csv"), Some(ts)).unwrap();
-    let b = cfg.blocks().unwrap();
-    let model = LearningModel::new(Method::Milc, &b, &cfg.learning).unwrap();
-    let tm = constrained::tau_model(Method::Milc, &b).unwrap();
-    let origin = trial.r_d[0];
-    let local = trial.clone().shifted(-origin);
-    let solver = Solver::new(SolverKind::Riccati, &model.h, &model.weights, n).unwrap();
-    let step = learn_step(&model, SolverKind::Riccati, &solver, &local).unwrap();
-    let du: Vec<f64> = step.ff.u.iter().zip(&local.u).map(|(a, b)| a - b).collect();
-    let dr: Vec<f64> = step.ff.r.iter().zip(&local.r).map(|(a, b)| a - b).collect();
-    let tau0 = trial.tau.clone().unwrap();
-    let dtau = tm.forced_response(&[&du, &dr]).remove(0);
-    let tau_pred: Vec<f64> = tau0.iter().zip(&dtau).map(|(a, b)| a + b).collect();
-    let lim = 0.7 * max_abs(&tau_pred);
-    // Clip's answer: the Euclidean projection of the unconstrained step.
-    let ht = tm.lifted(n);
-    let delta: Vec<f64> = du.iter().chain(&dr).copied().collect();
-    let proj = euclidean_projection(&delta, &ht, &tau0, lim);
-    let hz = model.h.lifted(n);
-    let pred_ez = |x: &[f64]| -> f64 {
-        let y = &hz * nalgebra::DVector::from_column_slice(x);
-        let ez: Vec<f64> = (0..n).map(|k| local.e_z()[k] - y[n + k]).collect();
-        rms(&ez) * 1e3
-    };
-    let clip_ez = pred_ez(&proj);
-    // constrain, through learn.
-    let text = format!("{base}\n[limits]\non_limit = \"constrain\"\nmax_tau_cmd = {lim}\n");
-    std::fs::write(d.join("axis.toml"), &text).unwrap();
-    // The run with the limit: its ff_00 is the same (init has no tau to limit).
-    std::fs::remove_dir_all(d.join("run")).unwrap();
-    milc_ok(
-        d,
-        &[
-            "init",
-            "--config",
-            "axis.toml",
-            "--reference",
-            "ref.csv",
-            "--out",
-            "run",
-        ],
-    );
-    std::fs::write(d.join("run/trial_00.csv"), trial.to_csv()).unwrap();
-    let mut prev_pred: Option<Vec<f64>> = None;
-    for j in 0..=10 {
-        let tr = format!("run/trial_{j:02}.csv");
-        if j > 0 {
-            let ff = format!("run/ff_{j:02}.csv");
-            milc_ok(
-                d,
-                &["simulate", "-c", "axis.toml", "--ff", &ff, "--out", &tr],
-            );
-            let t = Trial::read(&d.join(&tr), Some(ts)).unwrap();
-            let real = t.tau.unwrap();
-            let pred = prev_pred.take().unwrap();
-            let model_err = real
-                .iter()
-                .zip(&pred)
-                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
-            let excess = max_abs(&real) - lim;
-            eprintln!(
-                "trial {j}: max tau {:.4} (limit {lim:.4}), model error {model_err:.4}",
-                max_abs(&real)
-            );
-            assert!(
-                excess <= model_err,
-                "trial {j}: tau exceeds the limit by {excess} > the model's error {model_err}"
-            );
-        }
-        if j == 10 {
-            break;
-        }
-        milc_ok(d, &["learn", &tr, "--config", "axis.toml"]);
-        // From the second learn on, the solve starts from the played
-        // feedforward's sidecar when that recorded a binding set.
-        let sidecar = |i: usize| -> serde_json::Value {
-            serde_json::from_slice(&std::fs::read(d.join(format!("run/ff_{i:02}.json"))).unwrap())
-                .unwrap()
-        };
-        if j >= 1 {
-            let (before, now) = (sidecar(j), sidecar(j + 1));
-            let (b, c) = (
-                &before["limits"]["constrained"],
-                &now["limits"]["constrained"],
-            );
-            let bound = b["limits"].as_array().is_some_and(|l| {
-                l.iter()
-                    .any(|x| x["windows"].as_array().is_some_and(|w| !w.is_empty()))
-            });
-            eprintln!(
-                "learn {j}: {} {} rounds {} CG, warm_started {}",
-                c["method"], c["iterations"], c["cg_steps"], c["warm_started"]
-            );
-            if bound && c["unconstrained_feasible"] == false {
-                assert_eq!(c["warm_started"], true, "learn {j}: {c}");
-            }
-        }
-        let t = Trial::read(&d.join(&tr), Some(ts)).unwrap();
-        let ff = Feedforward::read(&d.join(format!("run/ff_{:02}.csv", j + 1)), Some(ts)).unwrap();
-        let du: Vec<f64> = ff.u.iter().zip(&t.u).map(|(a, b)| a - b).collect();
-        let dr: Vec<f64> = ff.r.iter().zip(&t.r).map(|(a, b)| a - b).collect();
-        let dt = tm.forced_response(&[&du, &dr]).remove(0);
-        let pred: Vec<f64> = t.tau.unwrap().iter().zip(&dt).map(|(a, b)| a + b).collect();
-        assert!(
-            max_abs(&pred) <= lim * (1.0 + 1e-8),
-            "trial {j}: the written feedforward's predicted tau {} exceeds {lim}",
-            max_abs(&pred)
-        );
-        if j == 0 {
-            let side: serde_json::Value =
-                serde_json::from_slice(&std::fs::read(d.join("run/ff_01.json")).unwrap()).unwrap();
-            let c = &side["limits"]["constrained"];
-            assert_eq!(c["unconstrained_feasible"], false);
-            let ez = side["predicted"]["rms_e_z_um"].as_f64().unwrap();
-            eprintln!("predicted RMS e_z: constrain {ez:.4} um, Euclidean projection (clip) {clip_ez:.4} um");
-            assert!(
-                ez < clip_ez,
-                "constrain {ez} um is not below the projection's {clip_ez} um"
-            );
-            // Stationarity is the oracle tests' (here it is printed: on
-            // this trial it is above the issue's 1e-8, see the README).
-            eprintln!("kkt {}", c["kkt"]);
-            for key in ["primal_feasibility", "complementarity"] {
-                let v = c["kkt"][key].as_f64().unwrap();
-                assert!(v < 1e-8, "{key} = {v}");
-            }
-            let w = &c["limits"][0]["windows"];
-            assert!(
-                w.as_array().is_some_and(|w| !w.is_empty()),
-                "the tau limit binds somewhere: {c}"
-            );
-        }
-        prev_pred = Some(pred);
-    }
 }

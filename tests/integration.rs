@@ -12,6 +12,8 @@ mod commissioning;
 mod common;
 mod constrain;
 mod constrain_warm;
+mod constrain_single;
+mod constrain_trials;
 mod convergence;
 mod docs;
 mod export;

@@ -15,8 +15,9 @@ pub(super) fn stationarity(
     s: &mut Scratch,
 ) -> f64 {
     let (m, p, nc) = (qp.m, qp.p, qp.nc);
+    let n_s = delta[0].len();
     for o in 0..p {
-        for k in 0..y[o].len() {
+        for k in 0..n_s {
             let r = match ey {
                 Some(ey) => ey[o][k],
                 None => y[o][k] - data.target[o][k],
@@ -24,37 +25,51 @@ pub(super) fn stationarity(
             s.v[o][k] = qp.q[o] * r;
         }
     }
-    let vr: Vec<&[f64]> = s.v[..p].iter().map(|v| v.as_slice()).collect();
-    self_adjoint(qp, &vr, 0..p, &mut s.g);
     let nr: Vec<&[f64]> = nu.iter().map(|v| v.as_slice()).collect();
-    self_adjoint(qp, &nr, p..p + nc, &mut s.dd);
+    // The error part's own two terms, H' W_q y (the model's) and
+    // H' W_q target (= that minus the error part): near the optimum the
+    // error part of a channel the cost weighs little is a small
+    // difference of them (module doc of [`Kkt`]).
+    let mut model = vec![vec![0.0; n_s]; m];
+    {
+        let vr: Vec<&[f64]> = s.v[..p].iter().map(|v| v.as_slice()).collect();
+        qp.adjoint(&vr, 0..p, &mut s.g);
+    }
+    qp.adjoint(&nr, p..p + nc, &mut s.dd);
+    for o in 0..p {
+        for k in 0..n_s {
+            s.v[o][k] = qp.q[o] * y[o][k];
+        }
+    }
+    {
+        let vr: Vec<&[f64]> = s.v[..p].iter().map(|v| v.as_slice()).collect();
+        qp.adjoint(&vr, 0..p, &mut model);
+    }
     // Per input channel (see `solve_refined`), the worst channel.
     let mut worst: f64 = 0.0;
     for i in 0..m {
         let (mut e_part, mut in_part, mut lim_part, mut res): (f64, f64, f64, f64) =
             (0.0, 0.0, 0.0, 0.0);
-        for k in 0..delta[i].len() {
+        let mut sides: f64 = 0.0;
+        for k in 0..n_s {
             let inp = qp.rs[i] * delta[i][k] + data.lin[i][k];
             e_part = e_part.max(s.g[i][k].abs());
+            sides = sides
+                .max(model[i][k].abs())
+                .max((model[i][k] - s.g[i][k]).abs());
             in_part = in_part.max(inp.abs());
             lim_part = lim_part.max(s.dd[i][k].abs());
             res = res.max((s.g[i][k] + inp + s.dd[i][k]).abs());
         }
-        let big = e_part.max(in_part).max(lim_part);
+        let big = e_part.max(sides).max(in_part).max(lim_part);
+        if trace() {
+            eprintln!("TRACE stationarity channel {i}: error {e_part:.3e} (model {sides:.3e}) input {in_part:.3e} limit {lim_part:.3e} residual {res:.3e}");
+        }
         if big > 0.0 {
             worst = worst.max(res / big);
         }
     }
     worst
-}
-
-pub(super) fn self_adjoint(
-    qp: &StageQp,
-    v: &[&[f64]],
-    outs: std::ops::Range<usize>,
-    g: &mut [Vec<f64>],
-) {
-    qp.adjoint(v, outs, g);
 }
 
 /// The KKT residuals of a primal-dual pair (see [`Kkt`]); public through

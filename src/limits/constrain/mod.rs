@@ -109,9 +109,17 @@ pub struct QpData<'a> {
 /// The KKT residuals of a solution, each relative to the size of its terms.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Kkt {
-    /// `max_k |grad phi + H_z' nu|` over the largest of its three terms
-    /// (error part, input part, limit part), infinity norms, per input
-    /// channel; the worst channel.
+    /// `max_k |grad phi + H_z' nu|` over the largest of its terms (the
+    /// error part `H' W_q (y - e)` and its two sides `H' W_q y` and
+    /// `H' W_q e`, the input part, the limit part), infinity norms, per
+    /// input channel; the worst channel. The sides count because the
+    /// error part of a channel the cost weighs little is their small
+    /// difference: MILC's `r` with only `u` limited (issue 24) had an error
+    /// part ~40 against sides above 1e10 and a residual 2.4e-5 (the same
+    /// with the adjoint in double-double arithmetic: not the gradient's
+    /// evaluation but `Delta`'s own rounding carried through `X`), a
+    /// normwise backward error (Higham, *Accuracy and Stability*, 2nd ed.,
+    /// Sec. 7.1) that no solve in double precision goes below.
     pub stationarity: f64,
     /// The largest excess of a limit output beyond its limit, relative to the limit.
     pub primal_feasibility: f64,
