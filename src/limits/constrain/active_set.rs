@@ -23,7 +23,7 @@
 //! it does not settle in [`MAX_ROUNDS`] rounds, or its certificate misses
 //! the tolerances, the interior-point method runs instead.
 
-use super::exact::cg_update;
+use super::exact::{cg_update, correct_set};
 use super::*;
 
 /// Active-set rounds before handing over to the interior-point method.
@@ -200,26 +200,7 @@ pub(super) fn solve_active_set(
                 amax(&r)
             );
         }
-        // Primal-dual active-set correction.
-        let mut changed = false;
-        for i in 0..nc {
-            for k in 0..n_s {
-                let z = zf(&yy, i, k);
-                if side[i][k] == 0.0 {
-                    if z > 1.0 + 1e-12 {
-                        side[i][k] = 1.0;
-                        changed = true;
-                    } else if z < -1.0 - 1e-12 {
-                        side[i][k] = -1.0;
-                        changed = true;
-                    }
-                } else if side[i][k] * nu[i][k] < 0.0 {
-                    side[i][k] = 0.0;
-                    nu[i][k] = 0.0;
-                    changed = true;
-                }
-            }
-        }
+        let changed = correct_set(&mut side, &mut nu, |i, k| zf(&yy, i, k));
         if changed {
             continue;
         }

@@ -148,12 +148,7 @@ pub(super) fn active_solve(
                     };
                 }
             }
-            let t: Vec<&[f64]> = data
-                .target
-                .iter()
-                .copied()
-                .chain(tau.iter().map(|v| v.as_slice()))
-                .collect();
+            let t = targets(data, tau);
             let res = qp.solve_refined(&fac, &wc, &t, &lin, &[], d, yy, scratch, 3);
             if trace() {
                 eprintln!("TRACE active full solve: refinement residual {res:.2e}");
@@ -252,26 +247,7 @@ pub(super) fn active_solve(
                 }
             }
         }
-        // Primal-dual active-set correction.
-        let mut changed = false;
-        for i in 0..nc {
-            for k in 0..n_s {
-                let z = zf(&yy, i, k);
-                if side[i][k] == 0.0 {
-                    if z > 1.0 + 1e-12 {
-                        side[i][k] = 1.0;
-                        changed = true;
-                    } else if z < -1.0 - 1e-12 {
-                        side[i][k] = -1.0;
-                        changed = true;
-                    }
-                } else if side[i][k] * nu_a[i][k] < 0.0 {
-                    side[i][k] = 0.0;
-                    nu_a[i][k] = 0.0;
-                    changed = true;
-                }
-            }
-        }
+        let changed = correct_set(&mut side, &mut nu_a, |i, k| zf(&yy, i, k));
         if !changed {
             return Ok(Some((d, yy, nu_a)));
         }
@@ -313,4 +289,36 @@ pub(super) fn cg_update(
         }
     }
     Some(alpha)
+}
+
+/// The primal-dual active-set correction (Hintermueller, Ito & Kunisch
+/// 2003), shared by the active-set method and the exact solve: a free
+/// sample beyond its limit (`z` of output `i`, sample `k`, past `+-1` by
+/// more than rounding) joins on that side, a bound one whose multiplier
+/// has the wrong sign leaves (its `nu` zeroed). True when the set changed.
+pub(super) fn correct_set(
+    side: &mut [Vec<f64>],
+    nu: &mut [Vec<f64>],
+    z: impl Fn(usize, usize) -> f64,
+) -> bool {
+    let mut changed = false;
+    for (i, (si, ni)) in side.iter_mut().zip(nu.iter_mut()).enumerate() {
+        for (k, (sk, nk)) in si.iter_mut().zip(ni.iter_mut()).enumerate() {
+            if *sk == 0.0 {
+                let zk = z(i, k);
+                if zk > 1.0 + 1e-12 {
+                    *sk = 1.0;
+                    changed = true;
+                } else if zk < -1.0 - 1e-12 {
+                    *sk = -1.0;
+                    changed = true;
+                }
+            } else if *sk * *nk < 0.0 {
+                *sk = 0.0;
+                *nk = 0.0;
+                changed = true;
+            }
+        }
+    }
+    changed
 }

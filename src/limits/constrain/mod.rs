@@ -303,12 +303,7 @@ pub fn solve(
     let mut tau: Vec<Vec<f64>> = vec![vec![0.0; n_s]; nc];
     let fac0 = qp.factor(n_s, &wc, st)?;
     {
-        let t: Vec<&[f64]> = data
-            .target
-            .iter()
-            .copied()
-            .chain(tau.iter().map(|v| v.as_slice()))
-            .collect();
+        let t = targets(data, &tau);
         let _ = qp.solve_refined(
             &fac0,
             &wc,
@@ -546,12 +541,7 @@ pub fn solve(
                     tau[i][k] = y[p + i][k] - beta / wc[i][k];
                 }
             }
-            let t: Vec<&[f64]> = data
-                .target
-                .iter()
-                .copied()
-                .chain(tau.iter().map(|v| v.as_slice()))
-                .collect();
+            let t = targets(data, &tau);
             // The predictor only sets the centring: no refinement.
             let rounds = if pass == 0 { 0 } else { 1 };
             let _ = qp.solve_refined(
@@ -654,6 +644,16 @@ pub fn solve(
         }
     }
     Ok(own)
+}
+
+/// The targets of all outputs: the cost outputs' (`data.target`), then
+/// `tau` for the limit outputs.
+fn targets<'a>(data: &QpData<'a>, tau: &'a [Vec<f64>]) -> Vec<&'a [f64]> {
+    data.target
+        .iter()
+        .copied()
+        .chain(tau.iter().map(|v| v.as_slice()))
+        .collect()
 }
 
 /// `phi` (module doc) at `delta` with outputs `y`.
