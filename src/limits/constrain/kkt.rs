@@ -209,6 +209,26 @@ pub(super) fn stage(
     for &(r, j, v) in &qp.nz_a {
         xn[r as usize] += v * x[j as usize];
     }
+    flush_subnormal(xn);
+}
+
+/// Subnormal state entries set to zero. The data passes of a conjugate-
+/// gradient product `J p` are impulse responses from a few binding
+/// samples; over a long horizon their tails decay into the subnormal
+/// range and, on a slow mode (`x * 0.9999` rounds back to `x` there),
+/// stay in it, and an operation on a subnormal costs the FPU ~100
+/// cycles. At N = 1e6 (`scripts/bench.sh --constrained`, 1 active-set
+/// round, 5 CG steps) 68 % of the time was in [`stage`], and the learn
+/// took 62.7 s of CPU (28x the 2.2 s at N = 1e5); with the flush 18.3 s,
+/// the sidecar's KKT residuals unchanged. Values below 2.2e-308 change no
+/// sum these passes form.
+#[inline]
+pub(super) fn flush_subnormal(v: &mut [f64]) {
+    for x in v.iter_mut() {
+        if x.abs() < f64::MIN_POSITIVE {
+            *x = 0.0;
+        }
+    }
 }
 
 /// `a + b` exactly as `s + e` (Knuth's TwoSum).

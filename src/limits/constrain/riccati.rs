@@ -349,6 +349,7 @@ impl StageQp {
                 }
                 pn[j] -= s;
             }
+            super::kkt::flush_subnormal(&mut pn);
             std::mem::swap(&mut pv, &mut pn);
             let l = fac.l_at(k, m);
             chol_solve_strided(l, m, &mut rho, 0, 1);
@@ -403,6 +404,7 @@ impl StageQp {
                     mn[j as usize] += val * v[o - outs.start][k];
                 }
             }
+            super::kkt::flush_subnormal(&mut mn);
             std::mem::swap(&mut mu, &mut mn);
         }
     }
