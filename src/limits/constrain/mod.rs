@@ -109,9 +109,17 @@ pub struct QpData<'a> {
 /// The KKT residuals of a solution, each relative to the size of its terms.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Kkt {
-    /// `max_k |grad phi + H_z' nu|` over the largest of its three terms
-    /// (error part, input part, limit part), infinity norms, per input
-    /// channel; the worst channel.
+    /// `max_k |grad phi + H_z' nu|` over the largest of its terms (the
+    /// error part `H' W_q (y - e)` and its two sides `H' W_q y` and
+    /// `H' W_q e`, the input part, the limit part), infinity norms, per
+    /// input channel; the worst channel. The sides count because the
+    /// error part of a channel the cost weighs little is their small
+    /// difference: MILC's `r` with only `u` limited (issue 24) had an error
+    /// part ~40 against sides above 1e10 and a residual 2.4e-5 (the same
+    /// with the adjoint in double-double arithmetic: not the gradient's
+    /// evaluation but `Delta`'s own rounding carried through `X`), a
+    /// normwise backward error (Higham, *Accuracy and Stability*, 2nd ed.,
+    /// Sec. 7.1) that no solve in double precision goes below.
     pub stationarity: f64,
     /// The largest excess of a limit output beyond its limit, relative to the limit.
     pub primal_feasibility: f64,
@@ -295,12 +303,7 @@ pub fn solve(
     let mut tau: Vec<Vec<f64>> = vec![vec![0.0; n_s]; nc];
     let fac0 = qp.factor(n_s, &wc, st)?;
     {
-        let t: Vec<&[f64]> = data
-            .target
-            .iter()
-            .copied()
-            .chain(tau.iter().map(|v| v.as_slice()))
-            .collect();
+        let t = targets(data, &tau);
         let _ = qp.solve_refined(
             &fac0,
             &wc,
@@ -538,12 +541,7 @@ pub fn solve(
                     tau[i][k] = y[p + i][k] - beta / wc[i][k];
                 }
             }
-            let t: Vec<&[f64]> = data
-                .target
-                .iter()
-                .copied()
-                .chain(tau.iter().map(|v| v.as_slice()))
-                .collect();
+            let t = targets(data, &tau);
             // The predictor only sets the centring: no refinement.
             let rounds = if pass == 0 { 0 } else { 1 };
             let _ = qp.solve_refined(
@@ -646,6 +644,16 @@ pub fn solve(
         }
     }
     Ok(own)
+}
+
+/// The targets of all outputs: the cost outputs' (`data.target`), then
+/// `tau` for the limit outputs.
+fn targets<'a>(data: &QpData<'a>, tau: &'a [Vec<f64>]) -> Vec<&'a [f64]> {
+    data.target
+        .iter()
+        .copied()
+        .chain(tau.iter().map(|v| v.as_slice()))
+        .collect()
 }
 
 /// `phi` (module doc) at `delta` with outputs `y`.
