@@ -41,17 +41,14 @@ pub fn iterate(
     let combined = combine_repeats(checked.aligned, &mut warnings)?;
     // 4. The divergence guard.
     let compared = compare_with_history(s, history, &combined.trial, &first, &mut warnings)?;
-    let guard = guard_trial(
-        s,
-        history,
-        &combined,
-        &compared,
-        &checked.alignments,
-        &first,
-        &mut warnings,
-    )?;
-    // 5. The update.
-    let learned = update(s, history, &combined.trial, compared.same_task)?;
+    // 5. The update (beside the guard on a long trial).
+    let judged = Judged {
+        combined: &combined,
+        compared: &compared,
+        alignments: &checked.alignments,
+        first: &first,
+    };
+    let (guard, learned) = guard_and_update(s, history, &judged, &mut warnings)?;
     // 6. The limits.
     let (mut step, limits) = limit(s, learned.step, learned.constrained, &combined.trial)?;
     let mut basis = learned.basis;
@@ -403,6 +400,58 @@ fn guard_trial(
     };
     let report = guard::evaluate(&s.guard, &input);
     verdict(s, report, band.as_ref(), alignments, first, warnings)
+}
+
+/// What the guard judges (step 4).
+struct Judged<'a, 'h> {
+    combined: &'a Combined,
+    compared: &'a Compared<'h>,
+    alignments: &'a [Alignment],
+    first: &'a Path,
+}
+
+/// From this many samples the update runs on a second thread while the
+/// guard judges: below it the thread's start (tens of microseconds) is
+/// not won back (issue 21; at N = 2000 the guard takes about 0.4 ms).
+pub const GUARD_BESIDE_UPDATE_FROM: usize = 2000;
+
+/// Steps 4 and 5. The update does not read the guard's verdict, so on a
+/// long trial it is computed speculatively on a second thread (two cores:
+/// the guard's periodograms and filters cost about as much as the update)
+/// and discarded when the guard refuses. Either way the same calls on the
+/// same inputs: the same feedforward, report and refusal, bit for bit, as
+/// one after the other; the guard's refusal comes first, as it would.
+fn guard_and_update(
+    s: &Settings,
+    history: &History,
+    j: &Judged,
+    warnings: &mut Vec<String>,
+) -> Result<(GuardReport, Learned)> {
+    let trial = &j.combined.trial;
+    let same_task = j.compared.same_task;
+    let judge = |warnings: &mut Vec<String>| {
+        guard_trial(
+            s,
+            history,
+            j.combined,
+            j.compared,
+            j.alignments,
+            j.first,
+            warnings,
+        )
+    };
+    if trial.len() < GUARD_BESIDE_UPDATE_FROM {
+        let guard = judge(warnings)?;
+        return Ok((guard, update(s, history, trial, same_task)?));
+    }
+    std::thread::scope(|sc| {
+        let updating = sc.spawn(|| update(s, history, trial, same_task));
+        let guard = judge(warnings);
+        let learned = updating
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        Ok((guard?, learned?))
+    })
 }
 
 /// A tripped guard refuses, unless overridden; said when it matters (a

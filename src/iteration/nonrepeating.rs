@@ -71,14 +71,44 @@ pub fn periodogram(x: &[f64]) -> Vec<f64> {
     if n < 2 {
         return vec![0.0; n / 2 + 1];
     }
-    let (w, sw2) = &*hann(n);
-    let mut buf: Vec<f64> = x.iter().zip(w).map(|(a, b)| a * b).collect();
+    let (mut buf, sw2) = windowed(x);
     let fft = crate::signal::forward_fft(n);
     let mut spec = fft.make_output_vec();
     fft.process(&mut buf, &mut spec)
         .expect("buffer lengths come from the plan");
     spec.iter().map(|c| c.norm_sqr() / sw2).collect()
 }
+
+/// `x` times the Hann window of its length, and the window's sum of
+/// squares. A long window is not stored but made as it is applied (one
+/// buffer of `N` instead of two, issue 21); its values and the order of
+/// the sum are those of [`hann`], so the bits are too.
+fn windowed(x: &[f64]) -> (Vec<f64>, f64) {
+    let n = x.len();
+    if n <= HANN_KEPT_UP_TO {
+        let (w, sw2) = &*hann(n);
+        return (x.iter().zip(w).map(|(a, b)| a * b).collect(), *sw2);
+    }
+    let mut sw2 = 0.0;
+    let buf = x
+        .iter()
+        .enumerate()
+        .map(|(k, a)| {
+            let w = hann_at(k, n);
+            sw2 += w * w;
+            a * w
+        })
+        .collect();
+    (buf, sw2)
+}
+
+/// Sample `k` of the periodic Hann window of length `n`.
+fn hann_at(k: usize, n: usize) -> f64 {
+    0.5 - 0.5 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos()
+}
+
+/// Windows up to this length are kept ([`hann`]).
+const HANN_KEPT_UP_TO: usize = 1 << 16;
 
 /// The Hann window of length `n` and its sum of squares, kept for the
 /// last length asked on this thread when it is short: one `learn` takes
@@ -89,18 +119,18 @@ pub fn periodogram(x: &[f64]) -> Vec<f64> {
 fn hann(n: usize) -> std::rc::Rc<(Vec<f64>, f64)> {
     use std::cell::RefCell;
     use std::rc::Rc;
-    const KEEP_UP_TO: usize = 1 << 16;
     thread_local! {
         static LAST: RefCell<Option<Rc<(Vec<f64>, f64)>>> = const { RefCell::new(None) };
     }
     let make = || {
-        let w: Vec<f64> = (0..n)
-            .map(|k| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos())
-            .collect();
-        let sw2: f64 = w.iter().map(|v| v * v).sum();
+        let w: Vec<f64> = (0..n).map(|k| hann_at(k, n)).collect();
+        let mut sw2 = 0.0;
+        for v in &w {
+            sw2 += v * v;
+        }
         Rc::new((w, sw2))
     };
-    if n > KEEP_UP_TO {
+    if n > HANN_KEPT_UP_TO {
         return make();
     }
     LAST.with(|last| {
@@ -118,22 +148,67 @@ fn hann(n: usize) -> std::rc::Rc<(Vec<f64>, f64)> {
 /// of `x`'s spectrum over `[fs/4, fs/2)` (median / ln 2, see the module
 /// doc). `None` for fewer than [`MIN_SAMPLES`] samples.
 pub fn hf_floor_sigma(x: &[f64]) -> Option<f64> {
-    if x.len() < MIN_SAMPLES {
-        return None;
+    Spectrum::of(x)?.hf_floor_sigma()
+}
+
+/// The periodogram of a signal's first [`fast_len`] samples, taken once
+/// for every statistic that reads it (the guard reads one signal's floor
+/// and its octave bands from one FFT, issue 21).
+pub struct Spectrum {
+    /// The samples transformed.
+    n: usize,
+    /// Bins `0..=n/2` ([`periodogram`]).
+    p: Vec<f64>,
+}
+
+impl Spectrum {
+    /// `None` for fewer than [`MIN_SAMPLES`] samples.
+    pub fn of(x: &[f64]) -> Option<Spectrum> {
+        if x.len() < MIN_SAMPLES {
+            return None;
+        }
+        let x = &x[..fast_len(x.len())];
+        Some(Spectrum {
+            n: x.len(),
+            p: periodogram(x),
+        })
     }
-    let x = &x[..fast_len(x.len())];
-    let p = periodogram(x);
-    let n = x.len();
-    let lo = ((HF_FLOOR_FROM * n as f64).ceil() as usize).max(1);
-    // Exclude the Nyquist bin (real-valued, chi-squared with 1 dof).
-    let hi = n.div_ceil(2);
-    let mut band: Vec<f64> = p[lo..hi].to_vec();
-    if band.is_empty() {
-        return None;
+
+    /// See [`hf_floor_sigma`].
+    pub fn hf_floor_sigma(&self) -> Option<f64> {
+        let n = self.n;
+        let lo = ((HF_FLOOR_FROM * n as f64).ceil() as usize).max(1);
+        // Exclude the Nyquist bin (real-valued, chi-squared with 1 dof).
+        let hi = n.div_ceil(2);
+        let mut band: Vec<f64> = self.p[lo..hi].to_vec();
+        if band.is_empty() {
+            return None;
+        }
+        let mid = band.len() / 2;
+        let (_, m, _) = band.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
+        Some((*m / std::f64::consts::LN_2).sqrt())
     }
-    let mid = band.len() / 2;
-    let (_, m, _) = band.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
-    Some((*m / std::f64::consts::LN_2).sqrt())
+
+    /// See [`band_mean_squares`].
+    pub fn band_mean_squares(&self, ts: f64, bands: &[[f64; 2]]) -> Vec<f64> {
+        let p = &self.p;
+        let df = 1.0 / (self.n as f64 * ts);
+        let half = self.n as f64 / 2.0;
+        bands
+            .iter()
+            .map(|[lo, hi]| {
+                p.iter()
+                    .enumerate()
+                    .filter(|(k, _)| {
+                        let f = *k as f64 * df;
+                        f >= *lo && (f < *hi || (*k == p.len() - 1 && f <= *hi))
+                    })
+                    .map(|(_, v)| v)
+                    .sum::<f64>()
+                    / half
+            })
+            .collect()
+    }
 }
 
 /// The standard deviation per sample of repeated trials about their mean
@@ -244,28 +319,10 @@ pub fn octave_bands(ts: f64) -> Vec<[f64; 2]> {
 /// of the bins holds that share of the variance. Zero for fewer than
 /// [`MIN_SAMPLES`] samples.
 pub fn band_mean_squares(x: &[f64], ts: f64, bands: &[[f64; 2]]) -> Vec<f64> {
-    if x.len() < MIN_SAMPLES {
-        return vec![0.0; bands.len()];
+    match Spectrum::of(x) {
+        Some(s) => s.band_mean_squares(ts, bands),
+        None => vec![0.0; bands.len()],
     }
-    let x = &x[..fast_len(x.len())];
-    let n = x.len();
-    let p = periodogram(x);
-    let df = 1.0 / (n as f64 * ts);
-    let half = n as f64 / 2.0;
-    bands
-        .iter()
-        .map(|[lo, hi]| {
-            p.iter()
-                .enumerate()
-                .filter(|(k, _)| {
-                    let f = *k as f64 * df;
-                    f >= *lo && (f < *hi || (*k == p.len() - 1 && f <= *hi))
-                })
-                .map(|(_, v)| v)
-                .sum::<f64>()
-                / half
-        })
-        .collect()
 }
 
 /// The standard deviation per sample of the non-repeating part of `x`

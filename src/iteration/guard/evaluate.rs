@@ -66,6 +66,84 @@ impl Band {
     }
 }
 
+/// A signal and, with a Q filter, its pass-band part: every band's view of
+/// it ([`Band::take`]) from one filtering, not one per band (issue 21).
+/// The same values as `Band::take`.
+pub(super) struct Split<'a> {
+    x: &'a [f64],
+    pass: Option<Vec<f64>>,
+}
+
+impl<'a> Split<'a> {
+    pub(super) fn new(x: &'a [f64], f: Option<&crate::lti::filter::ZeroPhaseLowPass>) -> Self {
+        Split {
+            x,
+            pass: f.map(|f| f.apply(x)),
+        }
+    }
+
+    pub(super) fn take(&self, band: Band) -> std::borrow::Cow<'_, [f64]> {
+        use std::borrow::Cow;
+        match (band, &self.pass) {
+            (Band::Pass, Some(p)) => Cow::Borrowed(p),
+            (Band::Above, Some(p)) => Cow::Owned(self.x.iter().zip(p).map(|(a, b)| a - b).collect()),
+            _ => Cow::Borrowed(self.x),
+        }
+    }
+}
+
+/// The high-frequency floors [`level`] reads of one signal, which do not
+/// depend on the band: each taken once, when first asked (issue 21), and
+/// this trial's periodogram kept for its octave bands.
+pub(super) struct Floors<'a> {
+    now: &'a [f64],
+    previous: Option<&'a [f64]>,
+    own: std::cell::OnceCell<Option<nonrepeating::Spectrum>>,
+    consecutive: std::cell::OnceCell<Option<f64>>,
+}
+
+impl<'a> Floors<'a> {
+    pub(super) fn new(now: &'a [f64], previous: Option<&'a [f64]>) -> Self {
+        Floors {
+            now,
+            previous: previous.filter(|p| p.len() == now.len()),
+            own: Default::default(),
+            consecutive: Default::default(),
+        }
+    }
+
+    /// This trial's periodogram (`None` when too short).
+    fn spectrum(&self) -> Option<&nonrepeating::Spectrum> {
+        self.own
+            .get_or_init(|| nonrepeating::Spectrum::of(self.now))
+            .as_ref()
+    }
+
+    /// [`nonrepeating::hf_floor_sigma`] of this trial.
+    fn own(&self) -> Option<f64> {
+        self.spectrum().and_then(|s| s.hf_floor_sigma())
+    }
+
+    /// [`nonrepeating::hf_floor_sigma`] of this trial less the previous
+    /// one; `None` without a previous trial of the same length.
+    fn consecutive(&self) -> Option<Option<f64>> {
+        let prev = self.previous?;
+        Some(*self.consecutive.get_or_init(|| {
+            let d: Vec<f64> = self.now.iter().zip(prev).map(|(a, b)| a - b).collect();
+            nonrepeating::hf_floor_sigma(&d)
+        }))
+    }
+
+    /// The mean square of this trial in each of `bands` (Hz), from its
+    /// periodogram ([`nonrepeating::band_mean_squares`]).
+    fn band_mean_squares(&self, ts: f64, bands: &[[f64; 2]]) -> Vec<f64> {
+        match self.spectrum() {
+            Some(s) => s.band_mean_squares(ts, bands),
+            None => vec![0.0; bands.len()],
+        }
+    }
+}
+
 /// The non-repeating standard deviation per sample of one trial (mm) of
 /// one signal in one band, best estimate first (see
 /// [`crate::iteration::nonrepeating`]): the largest of
@@ -85,10 +163,10 @@ impl Band {
 /// never below `floor` (mm). This trial's own residual is not used for
 /// itself: a diverging trial would raise its own allowance.
 pub(super) fn level(
-    now: &[f64],
+    floors: &Floors,
     n_now: usize,
     repeats: &[Vec<f64>],
-    previous: Option<(&[f64], usize)>,
+    n_prev: usize,
     recent: &[f64],
     white_share: f64,
     floor: f64,
@@ -109,12 +187,11 @@ pub(super) fn level(
         };
         found.push((Some(med), LevelSource::RecentTrials));
     }
-    if let Some((prev, n_prev)) = previous.filter(|(p, _)| p.len() == now.len()) {
-        let d: Vec<f64> = now.iter().zip(prev).map(|(a, b)| a - b).collect();
+    if let Some(floor_d) = floors.consecutive() {
         // The difference holds sigma^2 (1/n_now + 1/n_prev).
         let scale = (1.0 / n_now as f64 + 1.0 / n_prev as f64).sqrt();
         found.push((
-            nonrepeating::hf_floor_sigma(&d).map(|s| s / scale * white_share.sqrt()),
+            floor_d.map(|s| s / scale * white_share.sqrt()),
             LevelSource::ConsecutiveTrials,
         ));
     }
@@ -126,7 +203,7 @@ pub(super) fn level(
     let mut best = largest(&found);
     if best.is_none() {
         best = largest(&[(
-            nonrepeating::hf_floor_sigma(now).map(|s| s * (n_now as f64 * white_share).sqrt()),
+            floors.own().map(|s| s * (n_now as f64 * white_share).sqrt()),
             LevelSource::HighFrequencyFloor,
         )]);
     }
@@ -174,20 +251,35 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
     let n_prev = input.previous.as_ref().map_or(1, |p| p.trials.max(1));
     let scale = (1.0 / n_now as f64 + 1.0 / n_prev as f64).sqrt();
     let mut levels = Vec::new();
+    // Per signal, what every band reads of it: this trial and the previous
+    // one split by the band filter, and the floors.
+    let prev_errors = |pick: Pick| {
+        input
+            .previous
+            .as_ref()
+            .and_then(|p| p.errors.as_ref().map(pick))
+    };
+    let split: Vec<(Split, Option<Split>, Floors)> = signals
+        .iter()
+        .map(|&(_, _, pick)| {
+            let prev = prev_errors(pick);
+            (
+                Split::new(pick(&input.current), f),
+                prev.map(|e| Split::new(e, f)),
+                Floors::new(pick(&input.current), prev),
+            )
+        })
+        .collect();
     // sigma (mm) per band, per weight index.
     let mut sigma_mm = vec![vec![0.0; input.q.len()]; bands.len()];
     for (bi, &band) in bands.iter().enumerate() {
         let share = band.white_share(f);
-        for &(name, qi, pick) in &signals {
+        for (si, &(name, qi, pick)) in signals.iter().enumerate() {
             let repeats: Vec<Vec<f64>> = input
                 .repeats
                 .iter()
                 .map(|r| band.take(pick(r), f))
                 .collect();
-            let prev = input
-                .previous
-                .as_ref()
-                .and_then(|p| p.errors.as_ref().map(|e| (pick(e), p.trials.max(1))));
             let recent: Vec<f64> = input
                 .history
                 .iter()
@@ -197,10 +289,10 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
                 .filter_map(|l| l.residual_um.map(|v| v / um))
                 .collect();
             let (s, source) = level(
-                pick(&input.current),
+                &split[si].2,
                 n_now,
                 &repeats,
-                prev,
+                n_prev,
                 &recent,
                 share,
                 cfg.floor_um / um,
@@ -228,8 +320,8 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             .zip(&sigma_mm[bi])
             .map(|(q, s)| q * s * s)
             .sum();
-        for &(name, qi, pick) in &signals {
-            let now = band.take(pick(&input.current), f);
+        for (si, &(name, qi, _)) in signals.iter().enumerate() {
+            let now = split[si].0.take(band);
             let m = crate::metrics::rms(&now) * um;
             let sigma = sigma_mm[bi][qi] * um;
             let echo = if input.q[qi] > 0.0 {
@@ -237,14 +329,10 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             } else {
                 0.0
             };
-            let prev_band = input
-                .previous
-                .as_ref()
-                .and_then(|p| p.errors.as_ref())
-                .map(|e| band.take(pick(e), f));
+            let prev_band = split[si].1.as_ref().map(|p| p.take(band));
             // The reference figure in this band: from the errors when at
             // hand, else the figure given (of the pass band: `band`'s doc).
-            let figure = |r: &Reference, errors_band: Option<&Vec<f64>>| -> Option<f64> {
+            let figure = |r: &Reference, errors_band: Option<&[f64]>| -> Option<f64> {
                 match (errors_band, band) {
                     (Some(e), _) => Some(crate::metrics::rms(e) * um),
                     (None, Band::Above) => None,
@@ -262,7 +350,7 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             let prev_fig = input
                 .previous
                 .as_ref()
-                .and_then(|p| figure(p, prev_band.as_ref()).map(|v| (p, v)));
+                .and_then(|p| figure(p, prev_band.as_deref()).map(|v| (p, v)));
             // Grown over the previous trial by more than noise explains: at
             // convergence the error wanders up and down by that much, and a
             // prediction the machine cannot meet (friction, lead error) must
@@ -336,8 +424,8 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
     // The octave bands of this trial, for the trend test now and later.
     let octaves = nonrepeating::octave_bands(input.ts);
     let mut figures = Vec::new();
-    for &(name, _, pick) in &signals {
-        let ms = nonrepeating::band_mean_squares(pick(&input.current), input.ts, &octaves);
+    for (si, &(name, _, _)) in signals.iter().enumerate() {
+        let ms = split[si].2.band_mean_squares(input.ts, &octaves);
         figures.extend(octaves.iter().zip(ms).map(|(b, v)| BandFigure {
             signal: name.to_string(),
             band_hz: *b,
