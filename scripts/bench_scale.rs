@@ -349,12 +349,15 @@ fn side_by_side(cmds: &[Command], reps: usize) -> Vec<Figure> {
         .collect()
 }
 
-/// Where the time of one `learn` goes, in process (the library calls the
-/// CLI makes, on the production-law config): reading the trial and its
+/// Where the wall time of one `learn` goes, in process (the library calls
+/// the CLI makes, on the production-law config): reading the trial and its
 /// played feedforward; the checks around the update (alignment,
-/// plausibility, guard, limits, actuator figures: `iterate` less the
-/// update); the update itself (`learn_step_after`: inverse, Riccati, law,
-/// prediction); formatting and writing the pair. Best of `reps`.
+/// plausibility, guard, limits, actuator figures: `iterate`'s wall less the
+/// update's); the update itself (`learn_step_after` alone: inverse,
+/// Riccati, law, prediction); formatting and writing the pair. Best of
+/// `reps`. Shares of wall time, not of CPU: from N = 2000 the guard runs
+/// beside the update (`milc::parallel`), so "checks" is what the checks add
+/// to the wall, less than what they cost a core.
 fn phases(trial: &Path, config: &Path, reps: usize) -> [f64; 4] {
     use milc::iteration::{iterate, read_inputs_for};
     let mut best = [f64::INFINITY; 4];
@@ -402,7 +405,7 @@ fn against_baseline(
     let plain = Path::new("configs/axis_x.toml");
     println!();
     println!("milc learn, this build (production law: Q standard form 150 Hz, noise-aware gain, every check) beside the baseline (configs/axis_x.toml)");
-    println!("(fastest of 7 interleaved runs, 5 for N = 1e6, 1 for 1e7, with its user time and peak RSS; ratio of the fastest runs, and of the medians; shares: in process, best of 3)");
+    println!("(fastest of 7 interleaved runs, 5 for N = 1e6, 1 for 1e7, with its user time and peak RSS; ratio of the fastest runs, and of the medians; shares: of the wall in process, best of 3; checks = what they add beside the update)");
     println!(
         "{:>9} {:>9} {:>8} {:>8} | {:>9} {:>8} {:>8} | {:>6} {:>6} | {:>6} {:>6} {:>6} {:>6}",
         "N",

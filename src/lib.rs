@@ -48,6 +48,7 @@ pub mod law;
 pub mod limits;
 pub mod lti;
 pub mod metrics;
+pub mod parallel;
 pub mod plant;
 pub mod report;
 pub mod run;

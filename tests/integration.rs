@@ -42,6 +42,7 @@ mod run_folder;
 mod safe_writes;
 mod sim;
 mod sim_flexible;
+mod threads;
 mod trace;
 mod trace_report;
 mod trajectory;

@@ -8,7 +8,7 @@ use super::align::Alignment;
 use super::guard::{self, GuardReport};
 use super::plausibility::Plausibility;
 use super::{Outcome, Recorded, Settings};
-use crate::actuator::ActuatorReport;
+use crate::actuator::{ActuatorFigures, ActuatorReport};
 use crate::error::{Error, Result};
 use crate::io::files::{average_trials, first_mismatch, Averaging};
 use crate::io::naming::trial_index;
@@ -48,7 +48,7 @@ pub fn iterate(
         alignments: &checked.alignments,
         first: &first,
     };
-    let (guard, learned) = guard_and_update(s, history, &judged, &mut warnings)?;
+    let (guard, played, learned) = guard_and_update(s, history, &judged, &mut warnings)?;
     // 6. The limits.
     let (mut step, limits) = limit(s, learned.step, learned.constrained, &combined.trial)?;
     let mut basis = learned.basis;
@@ -57,11 +57,10 @@ pub fn iterate(
     }
     step.report.iteration = iteration;
     step.report.trials = names;
-    let actuator = Some(ActuatorReport::new(
-        &combined.trial,
-        &step.ff.u,
-        s.bandwidth_hz,
-    ));
+    let actuator = Some(ActuatorReport {
+        trial: played,
+        next_ff: ActuatorFigures::of(&step.ff.u, None, combined.trial.ts, s.bandwidth_hz),
+    });
     let overrides = overrides(s, &guard);
     Ok(Outcome {
         ff: step.ff,
@@ -410,48 +409,39 @@ struct Judged<'a, 'h> {
     first: &'a Path,
 }
 
-/// From this many samples the update runs on a second thread while the
-/// guard judges: below it the thread's start (tens of microseconds) is
-/// not won back (issue 21; at N = 2000 the guard takes about 0.4 ms).
-pub const GUARD_BESIDE_UPDATE_FROM: usize = 2000;
-
-/// Steps 4 and 5. The update does not read the guard's verdict, so on a
-/// long trial it is computed speculatively on a second thread (two cores:
-/// the guard's periodograms and filters cost about as much as the update)
-/// and discarded when the guard refuses. Either way the same calls on the
-/// same inputs: the same feedforward, report and refusal, bit for bit, as
-/// one after the other; the guard's refusal comes first, as it would.
+/// Steps 4 and 5, with the actuator figures of the trial played. The
+/// update does not read the guard's verdict, so on a long trial it is
+/// computed speculatively on a second thread while the guard judges
+/// ([`crate::parallel::both`]; the guard's periodograms and filters and the
+/// actuator's FFT cost about half as much as the update) and discarded
+/// when the guard refuses. Either way the same calls on the same inputs:
+/// the same feedforward, report and refusal, bit for bit; the guard's
+/// refusal comes before any error of the update, as it would one after the
+/// other.
 fn guard_and_update(
     s: &Settings,
     history: &History,
     j: &Judged,
     warnings: &mut Vec<String>,
-) -> Result<(GuardReport, Learned)> {
+) -> Result<(GuardReport, ActuatorFigures, Learned)> {
     let trial = &j.combined.trial;
-    let same_task = j.compared.same_task;
-    let judge = |warnings: &mut Vec<String>| {
-        guard_trial(
-            s,
-            history,
-            j.combined,
-            j.compared,
-            j.alignments,
-            j.first,
-            warnings,
-        )
-    };
-    if trial.len() < GUARD_BESIDE_UPDATE_FROM {
-        let guard = judge(warnings)?;
-        return Ok((guard, update(s, history, trial, same_task)?));
-    }
-    std::thread::scope(|sc| {
-        let updating = sc.spawn(|| update(s, history, trial, same_task));
-        let guard = judge(warnings);
-        let learned = updating
-            .join()
-            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
-        Ok((guard?, learned?))
-    })
+    let (learned, (guard, played)) = crate::parallel::both(
+        trial.len(),
+        || update(s, history, trial, j.compared.same_task),
+        || {
+            let guard = guard_trial(
+                s,
+                history,
+                j.combined,
+                j.compared,
+                j.alignments,
+                j.first,
+                warnings,
+            );
+            (guard, ActuatorFigures::of_trial(trial, s.bandwidth_hz))
+        },
+    );
+    Ok((guard?, played, learned?))
 }
 
 /// A tripped guard refuses, unless overridden; said when it matters (a

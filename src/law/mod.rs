@@ -224,73 +224,49 @@ pub fn apply(
     sol: Solution,
     previous: Option<&Previous>,
 ) -> (Solution, LawReport) {
-    // This trial's errors in the pass band, filtered once for the report
-    // against `noise_um` and for the adaptive gain (two filter passes per
-    // error channel: `scripts/bench.sh`).
+    // This trial's errors in the pass band, for the report against
+    // `noise_um` and for the adaptive gain (`passband_errors`).
     let lp = passband_filter(q);
-    // Kept only when the gain needs it (8 MB a channel at N = 1e6).
-    let keep = law.adaptive && previous.is_some();
-    let band_now: Vec<Vec<f64>> = if keep {
-        e.iter().map(|v| in_band(lp.as_ref(), v)).collect()
-    } else {
-        vec![]
-    };
-    let passband: Vec<f64> = match (&law.noise_mm, keep) {
-        (None, _) => vec![],
-        (Some(_), true) => band_now.iter().map(|v| mean_square(v)).collect(),
-        (Some(_), false) => e
-            .iter()
-            .map(|v| mean_square(&in_band(lp.as_ref(), v)))
-            .collect(),
-    };
+    let plain = q.is_none() && !law.adaptive && law.gain == 1.0;
+    // In place, in the solver's own buffers: at N = 1e6 every copy of a
+    // channel is 8 MB (`scripts/bench.sh`). Q's filtering does not read the
+    // pass-band errors, so the two run side by side (`crate::parallel`).
+    let Solution {
+        mut f_next,
+        mut delta,
+        mut e_pred,
+        cost: solved_cost,
+    } = sol;
+    let n = e.first().map_or(0, |v| v.len());
+    let (band, ()) = crate::parallel::both(
+        n,
+        || passband_errors(law, lp.as_ref(), e, previous),
+        || {
+            if !plain {
+                filter_by_q(law, q, base, f, &mut f_next, &mut delta);
+            }
+        },
+    );
     let report = |gain: f64, c: Option<f64>| LawReport {
         q_form: law.form,
         gain,
         error_correlation: c,
-        passband_rms_um: passband.iter().map(|m| m.sqrt() * UM_PER_MM).collect(),
+        passband_rms_um: band.mean_squares.iter().map(|m| m.sqrt() * UM_PER_MM).collect(),
         noise_um: law
             .noise_mm
             .as_ref()
             .map(|s| s.iter().map(|v| v * UM_PER_MM).collect()),
     };
-    if q.is_none() && !law.adaptive && law.gain == 1.0 {
+    if plain {
+        let sol = Solution {
+            f_next,
+            delta,
+            e_pred,
+            cost: solved_cost,
+        };
         return (sol, report(1.0, None));
     }
-    // In place, in the solver's own buffers: at N = 1e6 every copy of a
-    // channel is 8 MB (`scripts/bench.sh`).
-    let Solution {
-        mut f_next,
-        mut delta,
-        mut e_pred,
-        ..
-    } = sol;
-    // F_j per channel into `f_next`, then f_{j+1} = f + gain (F - f);
-    // `delta` is the change written.
-    for (i, (next, d)) in f_next.iter_mut().zip(delta.iter_mut()).enumerate() {
-        if let Some(q) = q {
-            let qi = q.channel(i);
-            match law.form {
-                QForm::Standard => {
-                    // next = f + Delta*: Q acts on next - base (`None`: 0).
-                    let b = base.get(i).copied().flatten();
-                    if let Some(b) = b {
-                        next.iter_mut().zip(b).for_each(|(n, b)| *n -= b);
-                    }
-                    qi.apply_increment_in_place(next);
-                    if let Some(b) = b {
-                        next.iter_mut().zip(b).for_each(|(n, b)| *n += b);
-                    }
-                }
-                QForm::Increment => {
-                    qi.apply_increment_in_place(d);
-                    for ((n, a), b) in next.iter_mut().zip(f[i].iter()).zip(d.iter()) {
-                        *n = a + b;
-                    }
-                }
-            }
-        }
-    }
-    let (gain, corr) = gain_for(law, lp.as_ref(), w, &band_now, previous);
+    let (gain, corr) = gain_for(law, w, &band, previous);
     for (i, (next, d)) in f_next.iter_mut().zip(delta.iter_mut()).enumerate() {
         for ((n, a), d) in next.iter_mut().zip(f[i].iter()).zip(d.iter_mut()) {
             *d = gain * (*n - a);
@@ -329,21 +305,19 @@ pub struct Previous {
 /// correlation it was judged by.
 fn gain_for(
     law: &Law,
-    lp: Option<&ZeroPhaseLowPass>,
     w: &Weights,
-    band_now: &[Vec<f64>],
+    band: &Passband,
     previous: Option<&Previous>,
 ) -> (f64, Option<f64>) {
     let Some(p) = previous.filter(|_| law.adaptive) else {
         return (law.gain, None);
     };
     let (mut cross, mut power) = (0.0, 0.0);
-    for ((a, before), wq) in band_now.iter().zip(&p.e).zip(&w.q) {
+    for (((a, before), b), wq) in band.now.iter().zip(&p.e).zip(&band.before).zip(&w.q) {
         if a.len() != before.len() {
             return (law.gain, None);
         }
-        let b = in_band(lp, before);
-        cross += wq * a.iter().zip(&b).map(|(x, y)| x * y).sum::<f64>();
+        cross += wq * a.iter().zip(b.iter()).map(|(x, y)| x * y).sum::<f64>();
         power += wq * a.iter().map(|x| x * x).sum::<f64>();
     }
     if power.is_nan() || power <= 0.0 {
@@ -356,6 +330,78 @@ fn gain_for(
 /// `x` in the pass band: through `lp` with the learned signal's edges
 /// (`ZeroPhaseLowPass::apply_increment_in_place`, one copy and no
 /// reversal: at N = 1e6 this is most of what measuring the band costs).
+/// The errors in the pass band, each filtered once (two filter passes per
+/// error channel: `scripts/bench.sh`).
+struct Passband {
+    /// This trial's and the previous trial's, per error channel: only when
+    /// the adaptive gain reads them (8 MB a channel at N = 1e6).
+    now: Vec<Vec<f64>>,
+    before: Vec<Vec<f64>>,
+    /// This trial's mean squares, with `noise_um` only.
+    mean_squares: Vec<f64>,
+}
+
+fn passband_errors(
+    law: &Law,
+    lp: Option<&ZeroPhaseLowPass>,
+    e: &[&[f64]],
+    previous: Option<&Previous>,
+) -> Passband {
+    let keep = law.adaptive && previous.is_some();
+    let (now, before) = match previous.filter(|_| keep) {
+        Some(p) => (
+            e.iter().map(|v| in_band(lp, v)).collect(),
+            p.e.iter().map(|v| in_band(lp, v)).collect(),
+        ),
+        None => (vec![], vec![]),
+    };
+    let mean_squares: Vec<f64> = match (&law.noise_mm, keep) {
+        (None, _) => vec![],
+        (Some(_), true) => now.iter().map(|v| mean_square(v)).collect(),
+        (Some(_), false) => e.iter().map(|v| mean_square(&in_band(lp, v))).collect(),
+    };
+    Passband {
+        now,
+        before,
+        mean_squares,
+    }
+}
+
+/// `F_j` per channel into `f_next` (Q in its form); `delta` holds the
+/// solver's change and, with Q on the increment, is filtered in place.
+fn filter_by_q(
+    law: &Law,
+    q: Option<&QFilter>,
+    base: &[Option<&[f64]>],
+    f: &[&[f64]],
+    f_next: &mut [Vec<f64>],
+    delta: &mut [Vec<f64>],
+) {
+    let Some(q) = q else { return };
+    for (i, (next, d)) in f_next.iter_mut().zip(delta.iter_mut()).enumerate() {
+        let qi = q.channel(i);
+        match law.form {
+            QForm::Standard => {
+                // next = f + Delta*: Q acts on next - base (`None`: 0).
+                let b = base.get(i).copied().flatten();
+                if let Some(b) = b {
+                    next.iter_mut().zip(b).for_each(|(n, b)| *n -= b);
+                }
+                qi.apply_increment_in_place(next);
+                if let Some(b) = b {
+                    next.iter_mut().zip(b).for_each(|(n, b)| *n += b);
+                }
+            }
+            QForm::Increment => {
+                qi.apply_increment_in_place(d);
+                for ((n, a), b) in next.iter_mut().zip(f[i].iter()).zip(d.iter()) {
+                    *n = a + b;
+                }
+            }
+        }
+    }
+}
+
 fn in_band(lp: Option<&ZeroPhaseLowPass>, x: &[f64]) -> Vec<f64> {
     let mut y = x.to_vec();
     if let Some(lp) = lp {

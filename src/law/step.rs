@@ -107,12 +107,18 @@ pub fn learn_step_after(
     let (ff, pred_c, pred_z, cost) = match model.method {
         Method::Milc => {
             let (f, e): (&[&[f64]], &[&[f64]]) = (&[&trial.u, &trial.r], &[&e_c, &e_z]);
-            let r_0 = nominal_reference(model, &trial.r_d)?;
+            // The inverse (one Riccati pass on P_z) beside the update's own.
+            let (r_0, solved) = crate::parallel::both(
+                trial.len(),
+                || nominal_reference(model, &trial.r_d),
+                || solver.solve(f, e),
+            );
+            let r_0 = r_0?;
             let base = [None, Some(r_0.as_deref().unwrap_or(&trial.r_d))];
             let prev = previous.map(|t| Previous {
                 e: vec![t.e_c(), t.e_z()],
             });
-            let (sol, rep) = through_law(model, &base, f, e, solver.solve(f, e)?, prev.as_ref());
+            let (sol, rep) = through_law(model, &base, f, e, solved?, prev.as_ref());
             law = rep;
             let mut f = sol.f_next.into_iter();
             let u = f.next().unwrap_or_default();
