@@ -42,6 +42,18 @@ pub fn both<A: Send, B>(
     })
 }
 
+/// [`both`] for work on fewer than `up_to` samples, one after the other
+/// from there: for two computations whose buffers together would raise the
+/// peak memory past what one of them needs by more than it is worth.
+pub fn both_below<A: Send, B>(
+    samples: usize,
+    up_to: usize,
+    a: impl FnOnce() -> A + Send,
+    b: impl FnOnce() -> B,
+) -> (A, B) {
+    both(if samples < up_to { samples } else { 0 }, a, b)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -50,7 +62,11 @@ mod tests {
     fn both_paths_give_each_result_in_its_place() {
         for n in [0, FROM_SAMPLES - 1, FROM_SAMPLES, 10 * FROM_SAMPLES] {
             let x: Vec<f64> = (0..n).map(|k| (k as f64).sin()).collect();
-            let (a, b) = both(n, || x.iter().sum::<f64>(), || x.iter().map(|v| v * v).sum::<f64>());
+            let (a, b) = both(
+                n,
+                || x.iter().sum::<f64>(),
+                || x.iter().map(|v| v * v).sum::<f64>(),
+            );
             assert_eq!(a.to_bits(), x.iter().sum::<f64>().to_bits());
             assert_eq!(b.to_bits(), x.iter().map(|v| v * v).sum::<f64>().to_bits());
         }
@@ -58,9 +74,8 @@ mod tests {
 
     #[test]
     fn a_panic_on_the_second_thread_is_carried_on() {
-        let r = std::panic::catch_unwind(|| {
-            both(FROM_SAMPLES, || -> u8 { panic!("in a") }, || 1u8)
-        });
+        let r =
+            std::panic::catch_unwind(|| both(FROM_SAMPLES, || -> u8 { panic!("in a") }, || 1u8));
         let msg = r.expect_err("the panic reaches the caller");
         assert_eq!(msg.downcast_ref::<&str>(), Some(&"in a"));
     }

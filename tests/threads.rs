@@ -28,9 +28,20 @@ fn run(one_thread: bool) -> std::collections::BTreeMap<String, Vec<u8>> {
         c.assert().success();
     };
     milc(&["trajectory", "--config", "axis.toml", "--out", "ref.csv"]);
-    milc(&["init", "--config", "axis.toml", "--reference", "ref.csv", "--out", "run"]);
+    milc(&[
+        "init",
+        "--config",
+        "axis.toml",
+        "--reference",
+        "ref.csv",
+        "--out",
+        "run",
+    ]);
     for j in 0..3 {
-        let (ff, trial) = (format!("run/ff_{j:02}.csv"), format!("run/trial_{j:02}.csv"));
+        let (ff, trial) = (
+            format!("run/ff_{j:02}.csv"),
+            format!("run/trial_{j:02}.csv"),
+        );
         milc(&["simulate", "--ff", &ff, "--out", &trial]);
         milc(&["learn", &trial]);
     }
@@ -54,6 +65,9 @@ fn learn_on_two_threads_writes_the_bytes_one_thread_writes() {
         one.keys().collect::<Vec<_>>()
     );
     for (name, bytes) in &two {
-        assert!(bytes == &one[name], "{name} differs between two threads and one");
+        assert!(
+            bytes == &one[name],
+            "{name} differs between two threads and one"
+        );
     }
 }

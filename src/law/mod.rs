@@ -251,7 +251,11 @@ pub fn apply(
         q_form: law.form,
         gain,
         error_correlation: c,
-        passband_rms_um: band.mean_squares.iter().map(|m| m.sqrt() * UM_PER_MM).collect(),
+        passband_rms_um: band
+            .mean_squares
+            .iter()
+            .map(|m| m.sqrt() * UM_PER_MM)
+            .collect(),
         noise_um: law
             .noise_mm
             .as_ref()

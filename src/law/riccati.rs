@@ -327,7 +327,11 @@ impl RiccatiSolver {
         };
         let stationary_before = n.saturating_sub(self.len);
         let (k_inf, gi_inf) = gains(0);
-        let mut kff = vec![[0.0; M]; n];
+        // The feedforward part of each sample's step, kff_k, is kept in
+        // `delta` itself until the forward sweep replaces it by the step
+        // (read, then written, at the same k): two columns of N fewer
+        // held (16 MB at N = 1e6, issue 21), the same values.
+        let mut delta = vec![vec![0.0; n]; M];
         let mut pv = [0.0; NX];
         for k in (0..n).rev() {
             let (kk, gi) = if k < stationary_before {
@@ -352,7 +356,7 @@ impl RiccatiSolver {
                 for l in 0..M {
                     v += gi[j][l] * rho[l];
                 }
-                kff[k][j] = v;
+                delta[j][k] = v;
             }
             let mut pn = [0.0; NX];
             for i in 0..NX {
@@ -370,7 +374,6 @@ impl RiccatiSolver {
             }
             pv = pn;
         }
-        let mut delta = vec![vec![0.0; n]; M];
         let mut e_pred = vec![vec![0.0; n]; P];
         let mut f_next = vec![vec![0.0; n]; M];
         let mut x = [0.0; NX];
@@ -382,7 +385,7 @@ impl RiccatiSolver {
             };
             let mut dk = [0.0; M];
             for j in 0..M {
-                let mut v = -kff[k][j];
+                let mut v = -delta[j][k];
                 for i in 0..NX {
                     v -= kk[j][i] * x[i];
                 }
@@ -409,7 +412,8 @@ impl RiccatiSolver {
     fn pass_dyn(&self, f: &[&[f64]], e: &[&[f64]]) -> Solution {
         let (n, nx, m, p) = (self.n, self.nx, self.m, self.p);
         let (a, b, c, d) = (&self.a, &self.b, &self.c, &self.d);
-        let mut kff = vec![0.0; n * m];
+        // kff in `delta` until the forward sweep, as in `pass`.
+        let mut delta = vec![vec![0.0; n]; m];
         let mut pv = vec![0.0; nx];
         let mut pn = vec![0.0; nx];
         let mut rho = vec![0.0; m];
@@ -435,7 +439,7 @@ impl RiccatiSolver {
                 for l in 0..m {
                     v += gi[j * m + l] * rho[l];
                 }
-                kff[k * m + j] = v;
+                delta[j][k] = v;
             }
             // p <- -C'Q e_k + A' p - K' rho
             for i in 0..nx {
@@ -453,7 +457,6 @@ impl RiccatiSolver {
             }
             std::mem::swap(&mut pv, &mut pn);
         }
-        let mut delta = vec![vec![0.0; n]; m];
         let mut e_pred = vec![vec![0.0; n]; p];
         let mut x = vec![0.0; nx];
         let mut xn = vec![0.0; nx];
@@ -461,7 +464,7 @@ impl RiccatiSolver {
         for k in 0..n {
             let (kk, _) = self.gains(k);
             for j in 0..m {
-                let mut v = -kff[k * m + j];
+                let mut v = -delta[j][k];
                 for i in 0..nx {
                     v -= kk[j * nx + i] * x[i];
                 }

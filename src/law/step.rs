@@ -107,9 +107,13 @@ pub fn learn_step_after(
     let (ff, pred_c, pred_z, cost) = match model.method {
         Method::Milc => {
             let (f, e): (&[&[f64]], &[&[f64]]) = (&[&trial.u, &trial.r], &[&e_c, &e_z]);
-            // The inverse (one Riccati pass on P_z) beside the update's own.
-            let (r_0, solved) = crate::parallel::both(
+            // The inverse (one Riccati pass on P_z) beside the update's own,
+            // below N = 4e5: beyond, their buffers together (~5 columns of
+            // N on top of the update's) would lift `learn`'s peak memory
+            // at N = 1e6 past 200 MB (issue 21).
+            let (r_0, solved) = crate::parallel::both_below(
                 trial.len(),
+                400_000,
                 || nominal_reference(model, &trial.r_d),
                 || solver.solve(f, e),
             );

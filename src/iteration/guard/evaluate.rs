@@ -67,11 +67,13 @@ impl Band {
 }
 
 /// A signal and, with a Q filter, its pass-band part: every band's view of
-/// it ([`Band::take`]) from one filtering, not one per band (issue 21).
-/// The same values as `Band::take`.
+/// it from one filtering and one buffer, not one per band (issue 21). The
+/// same values as [`Band::take`].
 pub(super) struct Split<'a> {
     x: &'a [f64],
     pass: Option<Vec<f64>>,
+    /// `pass` now holds the band above (`x - pass`).
+    above: bool,
 }
 
 impl<'a> Split<'a> {
@@ -79,67 +81,64 @@ impl<'a> Split<'a> {
         Split {
             x,
             pass: f.map(|f| f.apply(x)),
+            above: false,
         }
     }
 
-    pub(super) fn take(&self, band: Band) -> std::borrow::Cow<'_, [f64]> {
-        use std::borrow::Cow;
-        match (band, &self.pass) {
-            (Band::Pass, Some(p)) => Cow::Borrowed(p),
-            (Band::Above, Some(p)) => Cow::Owned(self.x.iter().zip(p).map(|(a, b)| a - b).collect()),
-            _ => Cow::Borrowed(self.x),
+    /// The signal in `band`, the bands asked in the guard's order (the
+    /// pass band before the band above, whose view is then made in place).
+    pub(super) fn view(&mut self, band: Band) -> &[f64] {
+        match (band, self.pass.as_mut()) {
+            (Band::Pass, Some(p)) => {
+                assert!(!self.above, "the pass band is asked before the band above");
+                p
+            }
+            (Band::Above, Some(p)) => {
+                if !self.above {
+                    p.iter_mut().zip(self.x).for_each(|(p, a)| *p = a - *p);
+                    self.above = true;
+                }
+                p
+            }
+            _ => self.x,
         }
     }
 }
 
-/// The high-frequency floors [`level`] reads of one signal, which do not
-/// depend on the band: each taken once, when first asked (issue 21), and
-/// this trial's periodogram kept for its octave bands.
-pub(super) struct Floors<'a> {
-    now: &'a [f64],
-    previous: Option<&'a [f64]>,
-    own: std::cell::OnceCell<Option<nonrepeating::Spectrum>>,
-    consecutive: std::cell::OnceCell<Option<f64>>,
-}
-
-impl<'a> Floors<'a> {
-    pub(super) fn new(now: &'a [f64], previous: Option<&'a [f64]>) -> Self {
-        Floors {
-            now,
-            previous: previous.filter(|p| p.len() == now.len()),
-            own: Default::default(),
-            consecutive: Default::default(),
-        }
-    }
-
-    /// This trial's periodogram (`None` when too short).
-    fn spectrum(&self) -> Option<&nonrepeating::Spectrum> {
-        self.own
-            .get_or_init(|| nonrepeating::Spectrum::of(self.now))
-            .as_ref()
-    }
-
+/// What the guard reads of one signal's spectrum, which does not depend
+/// on the band: taken once per signal, not once per band (issue 21), from
+/// one periodogram of this trial (its floor and its octave bands) and, with
+/// a previous trial, one of the difference; only the figures are kept (a
+/// periodogram is 4 MB at N = 1e6).
+pub(super) struct Floors {
     /// [`nonrepeating::hf_floor_sigma`] of this trial.
-    fn own(&self) -> Option<f64> {
-        self.spectrum().and_then(|s| s.hf_floor_sigma())
-    }
+    own: Option<f64>,
+    /// The same of this trial less the previous one; `None` without a
+    /// previous trial of the same length.
+    consecutive: Option<Option<f64>>,
+    /// [`nonrepeating::band_mean_squares`] of this trial in the octaves.
+    octave_ms: Vec<f64>,
+}
 
-    /// [`nonrepeating::hf_floor_sigma`] of this trial less the previous
-    /// one; `None` without a previous trial of the same length.
-    fn consecutive(&self) -> Option<Option<f64>> {
-        let prev = self.previous?;
-        Some(*self.consecutive.get_or_init(|| {
-            let d: Vec<f64> = self.now.iter().zip(prev).map(|(a, b)| a - b).collect();
+impl Floors {
+    pub(super) fn new(
+        now: &[f64],
+        previous: Option<&[f64]>,
+        ts: f64,
+        octaves: &[[f64; 2]],
+    ) -> Self {
+        let (own, octave_ms) = match nonrepeating::Spectrum::of(now) {
+            Some(s) => (s.hf_floor_sigma(), s.band_mean_squares(ts, octaves)),
+            None => (None, vec![0.0; octaves.len()]),
+        };
+        let consecutive = previous.filter(|p| p.len() == now.len()).map(|prev| {
+            let d: Vec<f64> = now.iter().zip(prev).map(|(a, b)| a - b).collect();
             nonrepeating::hf_floor_sigma(&d)
-        }))
-    }
-
-    /// The mean square of this trial in each of `bands` (Hz), from its
-    /// periodogram ([`nonrepeating::band_mean_squares`]).
-    fn band_mean_squares(&self, ts: f64, bands: &[[f64; 2]]) -> Vec<f64> {
-        match self.spectrum() {
-            Some(s) => s.band_mean_squares(ts, bands),
-            None => vec![0.0; bands.len()],
+        });
+        Floors {
+            own,
+            consecutive,
+            octave_ms,
         }
     }
 }
@@ -187,7 +186,7 @@ pub(super) fn level(
         };
         found.push((Some(med), LevelSource::RecentTrials));
     }
-    if let Some(floor_d) = floors.consecutive() {
+    if let Some(floor_d) = floors.consecutive {
         // The difference holds sigma^2 (1/n_now + 1/n_prev).
         let scale = (1.0 / n_now as f64 + 1.0 / n_prev as f64).sqrt();
         found.push((
@@ -203,7 +202,7 @@ pub(super) fn level(
     let mut best = largest(&found);
     if best.is_none() {
         best = largest(&[(
-            floors.own().map(|s| s * (n_now as f64 * white_share).sqrt()),
+            floors.own.map(|s| s * (n_now as f64 * white_share).sqrt()),
             LevelSource::HighFrequencyFloor,
         )]);
     }
@@ -251,23 +250,20 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
     let n_prev = input.previous.as_ref().map_or(1, |p| p.trials.max(1));
     let scale = (1.0 / n_now as f64 + 1.0 / n_prev as f64).sqrt();
     let mut levels = Vec::new();
-    // Per signal, what every band reads of it: this trial and the previous
-    // one split by the band filter, and the floors.
+    // Per signal, what every band reads of it: the floors, then (for the
+    // checks) this trial and the previous one split by the band filter.
     let prev_errors = |pick: Pick| {
         input
             .previous
             .as_ref()
             .and_then(|p| p.errors.as_ref().map(pick))
     };
-    let split: Vec<(Split, Option<Split>, Floors)> = signals
+    // The octave bands of this trial, for the trend test now and later.
+    let octaves = nonrepeating::octave_bands(input.ts);
+    let floors: Vec<Floors> = signals
         .iter()
         .map(|&(_, _, pick)| {
-            let prev = prev_errors(pick);
-            (
-                Split::new(pick(&input.current), f),
-                prev.map(|e| Split::new(e, f)),
-                Floors::new(pick(&input.current), prev),
-            )
+            Floors::new(pick(&input.current), prev_errors(pick), input.ts, &octaves)
         })
         .collect();
     // sigma (mm) per band, per weight index.
@@ -289,7 +285,7 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
                 .filter_map(|l| l.residual_um.map(|v| v / um))
                 .collect();
             let (s, source) = level(
-                &split[si].2,
+                &floors[si],
                 n_now,
                 &repeats,
                 n_prev,
@@ -312,16 +308,22 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             });
         }
     }
-    let mut checks = Vec::new();
-    for (bi, &band) in bands.iter().enumerate() {
-        let weighted: f64 = input
-            .q
-            .iter()
-            .zip(&sigma_mm[bi])
-            .map(|(q, s)| q * s * s)
-            .sum();
-        for (si, &(name, qi, _)) in signals.iter().enumerate() {
-            let now = split[si].0.take(band);
+    // Signal by signal, after the floors (whose periodograms are then
+    // gone), one signal's band views held at a time; the checks are put
+    // in the order band by band.
+    let mut per: Vec<Vec<Vec<GuardCheck>>> = vec![vec![Vec::new(); signals.len()]; bands.len()];
+    for (si, &(name, qi, pick)) in signals.iter().enumerate() {
+        let mut now_split = Split::new(pick(&input.current), f);
+        let mut prev_split = prev_errors(pick).map(|e| Split::new(e, f));
+        for (bi, &band) in bands.iter().enumerate() {
+            let checks = &mut per[bi][si];
+            let weighted: f64 = input
+                .q
+                .iter()
+                .zip(&sigma_mm[bi])
+                .map(|(q, s)| q * s * s)
+                .sum();
+            let now = now_split.view(band);
             let m = crate::metrics::rms(&now) * um;
             let sigma = sigma_mm[bi][qi] * um;
             let echo = if input.q[qi] > 0.0 {
@@ -329,7 +331,7 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             } else {
                 0.0
             };
-            let prev_band = split[si].1.as_ref().map(|p| p.take(band));
+            let prev_band = prev_split.as_mut().map(|p| p.view(band));
             // The reference figure in this band: from the errors when at
             // hand, else the figure given (of the pass band: `band`'s doc).
             let figure = |r: &Reference, errors_band: Option<&[f64]>| -> Option<f64> {
@@ -350,7 +352,7 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             let prev_fig = input
                 .previous
                 .as_ref()
-                .and_then(|p| figure(p, prev_band.as_deref()).map(|v| (p, v)));
+                .and_then(|p| figure(p, prev_band).map(|v| (p, v)));
             // Grown over the previous trial by more than noise explains: at
             // convergence the error wanders up and down by that much, and a
             // prediction the machine cannot meet (friction, lead error) must
@@ -421,11 +423,10 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             }
         }
     }
-    // The octave bands of this trial, for the trend test now and later.
-    let octaves = nonrepeating::octave_bands(input.ts);
+    let mut checks: Vec<GuardCheck> = per.into_iter().flatten().flatten().collect();
     let mut figures = Vec::new();
     for (si, &(name, _, _)) in signals.iter().enumerate() {
-        let ms = split[si].2.band_mean_squares(input.ts, &octaves);
+        let ms = floors[si].octave_ms.clone();
         figures.extend(octaves.iter().zip(ms).map(|(b, v)| BandFigure {
             signal: name.to_string(),
             band_hz: *b,
