@@ -17,9 +17,10 @@ fn run(one_thread: bool) -> std::collections::BTreeMap<String, Vec<u8>> {
     // The shipped file ends in [learning]: the law's keys join it.
     let law = shipped + "q_cutoff_hz = 150.0\nnoise_um = [0.003, 0.014]\naveraging_trials = 20.0\n";
     std::fs::write(dir.path().join("axis.toml"), law).unwrap();
-    let milc = |args: &[&str]| {
+    // One command line, its words split at spaces.
+    let milc = |line: &str| {
         let mut c = milc_cmd();
-        c.current_dir(dir.path()).args(args);
+        c.current_dir(dir.path()).args(line.split(' '));
         if one_thread {
             c.env(milc::parallel::THREADS_VAR, "1");
         } else {
@@ -27,23 +28,13 @@ fn run(one_thread: bool) -> std::collections::BTreeMap<String, Vec<u8>> {
         }
         c.assert().success();
     };
-    milc(&["trajectory", "--config", "axis.toml", "--out", "ref.csv"]);
-    milc(&[
-        "init",
-        "--config",
-        "axis.toml",
-        "--reference",
-        "ref.csv",
-        "--out",
-        "run",
-    ]);
+    milc("trajectory --config axis.toml --out ref.csv");
+    milc("init --config axis.toml --reference ref.csv --out run");
     for j in 0..3 {
-        let (ff, trial) = (
-            format!("run/ff_{j:02}.csv"),
-            format!("run/trial_{j:02}.csv"),
-        );
-        milc(&["simulate", "--ff", &ff, "--out", &trial]);
-        milc(&["learn", &trial]);
+        milc(&format!(
+            "simulate --ff run/ff_{j:02}.csv --out run/trial_{j:02}.csv"
+        ));
+        milc(&format!("learn run/trial_{j:02}.csv"));
     }
     snapshot(&dir.path().join("run"))
 }
