@@ -8,7 +8,7 @@ use super::align::Alignment;
 use super::guard::{self, GuardReport};
 use super::plausibility::Plausibility;
 use super::{Outcome, Recorded, Settings};
-use crate::actuator::ActuatorReport;
+use crate::actuator::{ActuatorFigures, ActuatorReport};
 use crate::error::{Error, Result};
 use crate::io::files::{average_trials, first_mismatch, Averaging};
 use crate::io::naming::trial_index;
@@ -41,17 +41,14 @@ pub fn iterate(
     let combined = combine_repeats(checked.aligned, &mut warnings)?;
     // 4. The divergence guard.
     let compared = compare_with_history(s, history, &combined.trial, &first, &mut warnings)?;
-    let guard = guard_trial(
-        s,
-        history,
-        &combined,
-        &compared,
-        &checked.alignments,
-        &first,
-        &mut warnings,
-    )?;
-    // 5. The update.
-    let learned = update(s, history, &combined.trial, compared.same_task)?;
+    // 5. The update (beside the guard on a long trial).
+    let judged = Judged {
+        combined: &combined,
+        compared: &compared,
+        alignments: &checked.alignments,
+        first: &first,
+    };
+    let (guard, played, learned) = guard_and_update(s, history, &judged, &mut warnings)?;
     // 6. The limits.
     let (mut step, limits) = limit(s, learned.step, learned.constrained, &combined.trial)?;
     let mut basis = learned.basis;
@@ -60,11 +57,10 @@ pub fn iterate(
     }
     step.report.iteration = iteration;
     step.report.trials = names;
-    let actuator = Some(ActuatorReport::new(
-        &combined.trial,
-        &step.ff.u,
-        s.bandwidth_hz,
-    ));
+    let actuator = Some(ActuatorReport {
+        trial: played,
+        next_ff: ActuatorFigures::of(&step.ff.u, None, combined.trial.ts, s.bandwidth_hz),
+    });
     let overrides = overrides(s, &guard);
     Ok(Outcome {
         ff: step.ff,
@@ -404,6 +400,49 @@ fn guard_trial(
     };
     let report = guard::evaluate(&s.guard, &input);
     verdict(s, report, band.as_ref(), alignments, first, warnings)
+}
+
+/// What the guard judges (step 4).
+struct Judged<'a, 'h> {
+    combined: &'a Combined,
+    compared: &'a Compared<'h>,
+    alignments: &'a [Alignment],
+    first: &'a Path,
+}
+
+/// Steps 4 and 5, with the actuator figures of the trial played. The
+/// update does not read the guard's verdict, so on a long trial it is
+/// computed speculatively on a second thread while the guard judges
+/// ([`crate::parallel::both`]; the guard's periodograms and filters and the
+/// actuator's FFT cost about half as much as the update) and discarded
+/// when the guard refuses. Either way the same calls on the same inputs:
+/// the same feedforward, report and refusal, bit for bit; the guard's
+/// refusal comes before any error of the update, as it would one after the
+/// other.
+fn guard_and_update(
+    s: &Settings,
+    history: &History,
+    j: &Judged,
+    warnings: &mut Vec<String>,
+) -> Result<(GuardReport, ActuatorFigures, Learned)> {
+    let trial = &j.combined.trial;
+    let (learned, (guard, played)) = crate::parallel::both(
+        trial.len(),
+        || update(s, history, trial, j.compared.same_task),
+        || {
+            let guard = guard_trial(
+                s,
+                history,
+                j.combined,
+                j.compared,
+                j.alignments,
+                j.first,
+                warnings,
+            );
+            (guard, ActuatorFigures::of_trial(trial, s.bandwidth_hz))
+        },
+    );
+    Ok((guard?, played, learned?))
 }
 
 /// A tripped guard refuses, unless overridden; said when it matters (a

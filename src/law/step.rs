@@ -107,12 +107,22 @@ pub fn learn_step_after(
     let (ff, pred_c, pred_z, cost) = match model.method {
         Method::Milc => {
             let (f, e): (&[&[f64]], &[&[f64]]) = (&[&trial.u, &trial.r], &[&e_c, &e_z]);
-            let r_0 = nominal_reference(model, &trial.r_d)?;
+            // The inverse (one Riccati pass on P_z) beside the update's own,
+            // below N = 4e5: beyond, their buffers together (~5 columns of
+            // N on top of the update's) would lift `learn`'s peak memory
+            // at N = 1e6 past 200 MB (issue 21).
+            let (r_0, solved) = crate::parallel::both_below(
+                trial.len(),
+                400_000,
+                || nominal_reference(model, &trial.r_d),
+                || solver.solve(f, e),
+            );
+            let r_0 = r_0?;
             let base = [None, Some(r_0.as_deref().unwrap_or(&trial.r_d))];
             let prev = previous.map(|t| Previous {
                 e: vec![t.e_c(), t.e_z()],
             });
-            let (sol, rep) = through_law(model, &base, f, e, solver.solve(f, e)?, prev.as_ref());
+            let (sol, rep) = through_law(model, &base, f, e, solved?, prev.as_ref());
             law = rep;
             let mut f = sol.f_next.into_iter();
             let u = f.next().unwrap_or_default();

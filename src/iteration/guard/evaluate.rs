@@ -66,6 +66,83 @@ impl Band {
     }
 }
 
+/// A signal and, with a Q filter, its pass-band part: every band's view of
+/// it from one filtering and one buffer, not one per band (issue 21). The
+/// same values as [`Band::take`].
+pub(super) struct Split<'a> {
+    x: &'a [f64],
+    pass: Option<Vec<f64>>,
+    /// `pass` now holds the band above (`x - pass`).
+    above: bool,
+}
+
+impl<'a> Split<'a> {
+    pub(super) fn new(x: &'a [f64], f: Option<&crate::lti::filter::ZeroPhaseLowPass>) -> Self {
+        Split {
+            x,
+            pass: f.map(|f| f.apply(x)),
+            above: false,
+        }
+    }
+
+    /// The signal in `band`, the bands asked in the guard's order (the
+    /// pass band before the band above, whose view is then made in place).
+    pub(super) fn view(&mut self, band: Band) -> &[f64] {
+        match (band, self.pass.as_mut()) {
+            (Band::Pass, Some(p)) => {
+                assert!(!self.above, "the pass band is asked before the band above");
+                p
+            }
+            (Band::Above, Some(p)) => {
+                if !self.above {
+                    p.iter_mut().zip(self.x).for_each(|(p, a)| *p = a - *p);
+                    self.above = true;
+                }
+                p
+            }
+            _ => self.x,
+        }
+    }
+}
+
+/// What the guard reads of one signal's spectrum, which does not depend
+/// on the band: taken once per signal, not once per band (issue 21), from
+/// one periodogram of this trial (its floor and its octave bands) and, with
+/// a previous trial, one of the difference; only the figures are kept (a
+/// periodogram is 4 MB at N = 1e6).
+pub(super) struct Floors {
+    /// [`nonrepeating::hf_floor_sigma`] of this trial.
+    own: Option<f64>,
+    /// The same of this trial less the previous one; `None` without a
+    /// previous trial of the same length.
+    consecutive: Option<Option<f64>>,
+    /// [`nonrepeating::band_mean_squares`] of this trial in the octaves.
+    octave_ms: Vec<f64>,
+}
+
+impl Floors {
+    pub(super) fn new(
+        now: &[f64],
+        previous: Option<&[f64]>,
+        ts: f64,
+        octaves: &[[f64; 2]],
+    ) -> Self {
+        let (own, octave_ms) = match nonrepeating::Spectrum::of(now) {
+            Some(s) => (s.hf_floor_sigma(), s.band_mean_squares(ts, octaves)),
+            None => (None, vec![0.0; octaves.len()]),
+        };
+        let consecutive = previous.filter(|p| p.len() == now.len()).map(|prev| {
+            let d: Vec<f64> = now.iter().zip(prev).map(|(a, b)| a - b).collect();
+            nonrepeating::hf_floor_sigma(&d)
+        });
+        Floors {
+            own,
+            consecutive,
+            octave_ms,
+        }
+    }
+}
+
 /// The non-repeating standard deviation per sample of one trial (mm) of
 /// one signal in one band, best estimate first (see
 /// [`crate::iteration::nonrepeating`]): the largest of
@@ -85,10 +162,10 @@ impl Band {
 /// never below `floor` (mm). This trial's own residual is not used for
 /// itself: a diverging trial would raise its own allowance.
 pub(super) fn level(
-    now: &[f64],
+    floors: &Floors,
     n_now: usize,
     repeats: &[Vec<f64>],
-    previous: Option<(&[f64], usize)>,
+    n_prev: usize,
     recent: &[f64],
     white_share: f64,
     floor: f64,
@@ -109,12 +186,11 @@ pub(super) fn level(
         };
         found.push((Some(med), LevelSource::RecentTrials));
     }
-    if let Some((prev, n_prev)) = previous.filter(|(p, _)| p.len() == now.len()) {
-        let d: Vec<f64> = now.iter().zip(prev).map(|(a, b)| a - b).collect();
+    if let Some(floor_d) = floors.consecutive {
         // The difference holds sigma^2 (1/n_now + 1/n_prev).
         let scale = (1.0 / n_now as f64 + 1.0 / n_prev as f64).sqrt();
         found.push((
-            nonrepeating::hf_floor_sigma(&d).map(|s| s / scale * white_share.sqrt()),
+            floor_d.map(|s| s / scale * white_share.sqrt()),
             LevelSource::ConsecutiveTrials,
         ));
     }
@@ -126,7 +202,7 @@ pub(super) fn level(
     let mut best = largest(&found);
     if best.is_none() {
         best = largest(&[(
-            nonrepeating::hf_floor_sigma(now).map(|s| s * (n_now as f64 * white_share).sqrt()),
+            floors.own.map(|s| s * (n_now as f64 * white_share).sqrt()),
             LevelSource::HighFrequencyFloor,
         )]);
     }
@@ -174,20 +250,32 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
     let n_prev = input.previous.as_ref().map_or(1, |p| p.trials.max(1));
     let scale = (1.0 / n_now as f64 + 1.0 / n_prev as f64).sqrt();
     let mut levels = Vec::new();
+    // Per signal, what every band reads of it: the floors, then (for the
+    // checks) this trial and the previous one split by the band filter.
+    let prev_errors = |pick: Pick| {
+        input
+            .previous
+            .as_ref()
+            .and_then(|p| p.errors.as_ref().map(pick))
+    };
+    // The octave bands of this trial, for the trend test now and later.
+    let octaves = nonrepeating::octave_bands(input.ts);
+    let floors: Vec<Floors> = signals
+        .iter()
+        .map(|&(_, _, pick)| {
+            Floors::new(pick(&input.current), prev_errors(pick), input.ts, &octaves)
+        })
+        .collect();
     // sigma (mm) per band, per weight index.
     let mut sigma_mm = vec![vec![0.0; input.q.len()]; bands.len()];
     for (bi, &band) in bands.iter().enumerate() {
         let share = band.white_share(f);
-        for &(name, qi, pick) in &signals {
+        for (si, &(name, qi, pick)) in signals.iter().enumerate() {
             let repeats: Vec<Vec<f64>> = input
                 .repeats
                 .iter()
                 .map(|r| band.take(pick(r), f))
                 .collect();
-            let prev = input
-                .previous
-                .as_ref()
-                .and_then(|p| p.errors.as_ref().map(|e| (pick(e), p.trials.max(1))));
             let recent: Vec<f64> = input
                 .history
                 .iter()
@@ -197,10 +285,10 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
                 .filter_map(|l| l.residual_um.map(|v| v / um))
                 .collect();
             let (s, source) = level(
-                pick(&input.current),
+                &floors[si],
                 n_now,
                 &repeats,
-                prev,
+                n_prev,
                 &recent,
                 share,
                 cfg.floor_um / um,
@@ -220,16 +308,22 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             });
         }
     }
-    let mut checks = Vec::new();
-    for (bi, &band) in bands.iter().enumerate() {
-        let weighted: f64 = input
-            .q
-            .iter()
-            .zip(&sigma_mm[bi])
-            .map(|(q, s)| q * s * s)
-            .sum();
-        for &(name, qi, pick) in &signals {
-            let now = band.take(pick(&input.current), f);
+    // Signal by signal, after the floors (whose periodograms are then
+    // gone), one signal's band views held at a time; the checks are put
+    // in the order band by band.
+    let mut per: Vec<Vec<Vec<GuardCheck>>> = vec![vec![Vec::new(); signals.len()]; bands.len()];
+    for (si, &(name, qi, pick)) in signals.iter().enumerate() {
+        let mut now_split = Split::new(pick(&input.current), f);
+        let mut prev_split = prev_errors(pick).map(|e| Split::new(e, f));
+        for (bi, &band) in bands.iter().enumerate() {
+            let checks = &mut per[bi][si];
+            let weighted: f64 = input
+                .q
+                .iter()
+                .zip(&sigma_mm[bi])
+                .map(|(q, s)| q * s * s)
+                .sum();
+            let now = now_split.view(band);
             let m = crate::metrics::rms(&now) * um;
             let sigma = sigma_mm[bi][qi] * um;
             let echo = if input.q[qi] > 0.0 {
@@ -237,14 +331,10 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             } else {
                 0.0
             };
-            let prev_band = input
-                .previous
-                .as_ref()
-                .and_then(|p| p.errors.as_ref())
-                .map(|e| band.take(pick(e), f));
+            let prev_band = prev_split.as_mut().map(|p| p.view(band));
             // The reference figure in this band: from the errors when at
             // hand, else the figure given (of the pass band: `band`'s doc).
-            let figure = |r: &Reference, errors_band: Option<&Vec<f64>>| -> Option<f64> {
+            let figure = |r: &Reference, errors_band: Option<&[f64]>| -> Option<f64> {
                 match (errors_band, band) {
                     (Some(e), _) => Some(crate::metrics::rms(e) * um),
                     (None, Band::Above) => None,
@@ -262,7 +352,7 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             let prev_fig = input
                 .previous
                 .as_ref()
-                .and_then(|p| figure(p, prev_band.as_ref()).map(|v| (p, v)));
+                .and_then(|p| figure(p, prev_band).map(|v| (p, v)));
             // Grown over the previous trial by more than noise explains: at
             // convergence the error wanders up and down by that much, and a
             // prediction the machine cannot meet (friction, lead error) must
@@ -333,11 +423,10 @@ pub fn evaluate(cfg: &GuardConfig, input: &GuardInput) -> GuardReport {
             }
         }
     }
-    // The octave bands of this trial, for the trend test now and later.
-    let octaves = nonrepeating::octave_bands(input.ts);
+    let mut checks: Vec<GuardCheck> = per.into_iter().flatten().flatten().collect();
     let mut figures = Vec::new();
-    for &(name, _, pick) in &signals {
-        let ms = nonrepeating::band_mean_squares(pick(&input.current), input.ts, &octaves);
+    for (si, &(name, _, _)) in signals.iter().enumerate() {
+        let ms = floors[si].octave_ms.clone();
         figures.extend(octaves.iter().zip(ms).map(|(b, v)| BandFigure {
             signal: name.to_string(),
             band_hz: *b,
