@@ -176,18 +176,7 @@ fn ten_trials(f: &First, key: &str, lim: f64, sig: &Signal, on_first: impl Fn(&s
     std::fs::write(d.join("axis.toml"), &text).unwrap();
     // The run with the limit: its ff_00 is the same (init has no trial to limit).
     std::fs::remove_dir_all(d.join("run")).unwrap();
-    milc_ok(
-        d,
-        &[
-            "init",
-            "--config",
-            "axis.toml",
-            "--reference",
-            "ref.csv",
-            "--out",
-            "run",
-        ],
-    );
+    milc_ok(d, &init_args("run"));
     std::fs::write(d.join("run/trial_00.csv"), f.trial.to_csv()).unwrap();
     let sidecar = |i: usize| -> serde_json::Value {
         serde_json::from_slice(&std::fs::read(d.join(format!("run/ff_{i:02}.json"))).unwrap())
