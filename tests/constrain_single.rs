@@ -40,7 +40,12 @@ fn drive_of(cfg: &AxisConfig, ff: &Feedforward) -> Drive {
         vcmd: (0..t.len())
             .map(|k| kpp * (t.r[k] - t.y_m[k]) + t.u[k])
             .collect(),
-        defl_um: t.y_m.iter().zip(&t.y_t).map(|(a, b)| (a - b) * 1e3).collect(),
+        defl_um: t
+            .y_m
+            .iter()
+            .zip(&t.y_t)
+            .map(|(a, b)| (a - b) * 1e3)
+            .collect(),
     }
 }
 
@@ -62,13 +67,17 @@ fn against_dense(method: Method, set: impl Fn(&mut Limits, &Feedforward, &Drive)
 #[test]
 fn constrain_equals_dense_qp_milc_max_u_alone() {
     for f in [0.7, 0.9] {
-        against_dense(Method::Milc, |l, ff, _| l.max_u_mm_s = Some(f * peak(&ff.u)));
+        against_dense(Method::Milc, |l, ff, _| {
+            l.max_u_mm_s = Some(f * peak(&ff.u))
+        });
     }
 }
 
 #[test]
 fn constrain_equals_dense_qp_dilc_max_u_alone() {
-    against_dense(Method::Dilc, |l, ff, _| l.max_u_mm_s = Some(0.7 * peak(&ff.u)));
+    against_dense(Method::Dilc, |l, ff, _| {
+        l.max_u_mm_s = Some(0.7 * peak(&ff.u))
+    });
 }
 
 /// The same bug class: the rate of `u` alone, also on the `u` channel only.
@@ -96,7 +105,9 @@ fn constrain_equals_dense_qp_milc_motor_acc() {
 
 #[test]
 fn constrain_equals_dense_qp_milc_vcmd() {
-    against_dense(Method::Milc, |l, _, d| l.max_vcmd_mm_s = Some(0.8 * peak(&d.vcmd)));
+    against_dense(Method::Milc, |l, _, d| {
+        l.max_vcmd_mm_s = Some(0.8 * peak(&d.vcmd))
+    });
 }
 
 #[test]

@@ -87,14 +87,28 @@ fn first(n: usize) -> First {
     let init = |c: &str| {
         milc_ok(
             d,
-            &["init", "--config", c, "--reference", "ref.csv", "--out", "run"],
+            &[
+                "init",
+                "--config",
+                c,
+                "--reference",
+                "ref.csv",
+                "--out",
+                "run",
+            ],
         )
     };
     init("plain.toml");
     milc_ok(
         d,
         &[
-            "simulate", "-c", "plain.toml", "--ff", "run/ff_00.csv", "--out", "run/trial_00.csv",
+            "simulate",
+            "-c",
+            "plain.toml",
+            "--ff",
+            "run/ff_00.csv",
+            "--out",
+            "run/trial_00.csv",
         ],
     );
     let trial = Trial::read(&d.join("run/trial_00.csv"), Some(cfg.ts())).unwrap();
@@ -105,7 +119,17 @@ fn first(n: usize) -> First {
     let step = learn_step(&model, SolverKind::Riccati, &solver, &local).unwrap();
     let du: Vec<f64> = step.ff.u.iter().zip(&local.u).map(|(a, b)| a - b).collect();
     let dr: Vec<f64> = step.ff.r.iter().zip(&local.r).map(|(a, b)| a - b).collect();
-    First { dir, base, cfg, n, trial, local, model, du, dr }
+    First {
+        dir,
+        base,
+        cfg,
+        n,
+        trial,
+        local,
+        model,
+        du,
+        dr,
+    }
 }
 
 /// A limited signal: its measured value on a trial and the model's change
@@ -118,7 +142,11 @@ struct Signal {
 impl Signal {
     fn predicted(&self, t: &Trial, du: &[f64], dr: &[f64]) -> Vec<f64> {
         let c = (self.change)(du, dr);
-        (self.measured)(t).iter().zip(&c).map(|(a, b)| a + b).collect()
+        (self.measured)(t)
+            .iter()
+            .zip(&c)
+            .map(|(a, b)| a + b)
+            .collect()
     }
 
     /// A signal of a state-space model of the update's channels.
@@ -141,13 +169,24 @@ impl Signal {
 fn ten_trials(f: &First, key: &str, lim: f64, sig: &Signal, on_first: impl Fn(&serde_json::Value)) {
     let d = f.dir.path();
     let ts = f.cfg.ts();
-    let text = format!("{}\n[limits]\non_limit = \"constrain\"\n{key} = {lim}\n", f.base);
+    let text = format!(
+        "{}\n[limits]\non_limit = \"constrain\"\n{key} = {lim}\n",
+        f.base
+    );
     std::fs::write(d.join("axis.toml"), &text).unwrap();
     // The run with the limit: its ff_00 is the same (init has no trial to limit).
     std::fs::remove_dir_all(d.join("run")).unwrap();
     milc_ok(
         d,
-        &["init", "--config", "axis.toml", "--reference", "ref.csv", "--out", "run"],
+        &[
+            "init",
+            "--config",
+            "axis.toml",
+            "--reference",
+            "ref.csv",
+            "--out",
+            "run",
+        ],
     );
     std::fs::write(d.join("run/trial_00.csv"), f.trial.to_csv()).unwrap();
     let sidecar = |i: usize| -> serde_json::Value {
@@ -159,7 +198,10 @@ fn ten_trials(f: &First, key: &str, lim: f64, sig: &Signal, on_first: impl Fn(&s
         let tr = format!("run/trial_{j:02}.csv");
         if j > 0 {
             let ff = format!("run/ff_{j:02}.csv");
-            milc_ok(d, &["simulate", "-c", "axis.toml", "--ff", &ff, "--out", &tr]);
+            milc_ok(
+                d,
+                &["simulate", "-c", "axis.toml", "--ff", &ff, "--out", &tr],
+            );
             let real = (sig.measured)(&Trial::read(&d.join(&tr), Some(ts)).unwrap());
             let pred = prev_pred.take().unwrap();
             let model_err = real
@@ -184,7 +226,10 @@ fn ten_trials(f: &First, key: &str, lim: f64, sig: &Signal, on_first: impl Fn(&s
         // feedforward's sidecar when that recorded a binding set.
         if j >= 1 {
             let (before, now) = (sidecar(j), sidecar(j + 1));
-            let (b, c) = (&before["limits"]["constrained"], &now["limits"]["constrained"]);
+            let (b, c) = (
+                &before["limits"]["constrained"],
+                &now["limits"]["constrained"],
+            );
             let bound = b["limits"].as_array().is_some_and(|l| {
                 l.iter()
                     .any(|x| x["windows"].as_array().is_some_and(|w| !w.is_empty()))
@@ -249,8 +294,13 @@ fn tau_limit_beats_projection_and_holds_over_ten_trials() {
     let clip_ez = rms(&ez) * 1e3;
     ten_trials(&f, "max_tau_cmd", lim, &sig, |side| {
         let ez = side["predicted"]["rms_e_z_um"].as_f64().unwrap();
-        eprintln!("predicted RMS e_z: constrain {ez:.4} um, Euclidean projection (clip) {clip_ez:.4} um");
-        assert!(ez < clip_ez, "constrain {ez} um is not below the projection's {clip_ez} um");
+        eprintln!(
+            "predicted RMS e_z: constrain {ez:.4} um, Euclidean projection (clip) {clip_ez:.4} um"
+        );
+        assert!(
+            ez < clip_ez,
+            "constrain {ez} um is not below the projection's {clip_ez} um"
+        );
     });
 }
 
@@ -267,12 +317,22 @@ fn deflection_limit_holds_over_ten_trials() {
         h.a.clone(),
         h.b.clone(),
         DMatrix::from_fn(1, h.a.nrows(), |_, j| h.c[(0, j)] - h.c[(1, j)]),
-        DMatrix::from_row_slice(1, 2, &[h.d[(0, 0)] - h.d[(1, 0)], h.d[(0, 1)] - h.d[(1, 1)] + 1.0]),
+        DMatrix::from_row_slice(
+            1,
+            2,
+            &[h.d[(0, 0)] - h.d[(1, 0)], h.d[(0, 1)] - h.d[(1, 1)] + 1.0],
+        ),
         h.ts,
     )
     .unwrap();
     let sig = Signal::of(
-        |t: &Trial| t.y_m.iter().zip(&t.y_t).map(|(a, b)| (a - b) * 1e3).collect(),
+        |t: &Trial| {
+            t.y_m
+                .iter()
+                .zip(&t.y_t)
+                .map(|(a, b)| (a - b) * 1e3)
+                .collect()
+        },
         defl,
         1e3,
     );
