@@ -14,9 +14,14 @@
 #   scripts/bench.sh --full           # also the lifted solver at N = 4000 (minutes, ~2 GB)
 #   scripts/bench.sh --instructions   # also the law's cost as an instruction count (valgrind, ~3 min)
 #   scripts/bench.sh --constrained    # only on_limit = "constrain" at N = 1e5, 1e6 (issue 24; add --n N for one size)
+#   scripts/bench.sh --sparse-qp      # only on_limit = "constrain" against clarabel's sparse QP at N = 1e4, 1e5 (~2 min, ~4 GB; --n N for one size)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 command -v /usr/bin/time >/dev/null || { echo "needs /usr/bin/time: apt-get install -y time" >&2; exit 2; }
+if [ "${1:-}" = "--sparse-qp" ]; then
+  shift
+  exec cargo bench --quiet --bench sparse_qp -- "$@"
+fi
 args=()
 while [ $# -gt 0 ]; do
   case "$1" in

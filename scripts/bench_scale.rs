@@ -26,16 +26,9 @@ use milc::io::Trial;
 use milc::law::Solver;
 use milc::law::{Method, SolverKind as Kind};
 
-fn moves(n: usize, ts: f64) -> Vec<f64> {
-    // 0.2 s raised-cosine moves of 4 mm out and back, repeated.
-    let period = (0.2 / ts) as usize;
-    (0..n)
-        .map(|k| {
-            let ph = (k % period) as f64 / period as f64;
-            2.0 * (1.0 - (2.0 * std::f64::consts::PI * ph).cos())
-        })
-        .collect()
-}
+#[path = "bench_moves.rs"]
+mod bench_moves;
+use bench_moves::moves;
 
 fn make_trial(cfg: &AxisConfig, root: &Path, n: usize) -> (PathBuf, Trial) {
     let (blocks, model) = cfg

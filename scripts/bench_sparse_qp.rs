@@ -45,16 +45,9 @@ use milc::lti::StateSpace;
 
 const CLARABEL_LIMIT_S: f64 = 120.0;
 
-/// 0.2 s raised-cosine moves of 4 mm out and back, repeated (as bench_scale.rs).
-fn moves(n: usize, ts: f64) -> Vec<f64> {
-    let period = (0.2 / ts) as usize;
-    (0..n)
-        .map(|k| {
-            let ph = (k % period) as f64 / period as f64;
-            2.0 * (1.0 - (2.0 * std::f64::consts::PI * ph).cos())
-        })
-        .collect()
-}
+#[path = "bench_moves.rs"]
+mod bench_moves;
+use bench_moves::moves;
 
 fn first_trial(cfg: &AxisConfig, model: &LearningModel, tm: &StateSpace, n: usize) -> Trial {
     let b = cfg.blocks().unwrap();
