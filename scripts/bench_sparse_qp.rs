@@ -28,6 +28,9 @@
 //! |difference| over largest |f|) and of eq. (5)'s cost. Clarabel stops at
 //! 120 s (its `time_limit`) and the row says so.
 
+// The stage-wise rows index several arrays by sample and channel at once.
+#![allow(clippy::needless_range_loop)]
+
 use std::path::Path;
 use std::time::Instant;
 
