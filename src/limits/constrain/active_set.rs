@@ -114,7 +114,7 @@ pub(super) fn solve_active_set(
                 *a = -b;
             }
         }
-        qp.solve_refined(fac, &wc, &targets, &lin, g, d, yy, scratch, 3);
+        qp.refine(fac, &wc, &targets, &lin, g, d, yy, scratch, 3, false);
     };
     let dot = |a: &[Vec<f64>], b: &[Vec<f64>]| -> f64 {
         a.iter()
@@ -159,7 +159,9 @@ pub(super) fn solve_active_set(
                     g[i][k] = if side[i][k] != 0.0 { pdir[i][k] } else { 0.0 };
                 }
             }
-            let _ = qp.solve_refined(fac, &wc, &zero_t, &zero_l, &g, &mut dp, &mut yp, scratch, 1);
+            let _ = qp.refine(
+                fac, &wc, &zero_t, &zero_l, &g, &mut dp, &mut yp, scratch, 1, false,
+            );
             let Some(alpha) = cg_update(&side, &pdir, &yp[p..], rr, &mut nu, &mut r) else {
                 break;
             };

@@ -149,7 +149,7 @@ pub(super) fn active_solve(
                 }
             }
             let t = targets(data, tau);
-            let res = qp.solve_refined(&fac, &wc, &t, &lin, &[], d, yy, scratch, 3);
+            let res = qp.refine(&fac, &wc, &t, &lin, &[], d, yy, scratch, 3, false);
             if trace() {
                 eprintln!("TRACE active full solve: refinement residual {res:.2e}");
             }
@@ -199,7 +199,7 @@ pub(super) fn active_solve(
                 .chain(tau.iter().map(|v| v.as_slice()))
                 .collect();
             let zl: Vec<&[f64]> = (0..m).map(|_| zeros.as_slice()).collect();
-            let _ = qp.solve_refined(&fac, &wc, &t, &zl, &[], &mut dp, &mut yp, scratch, 3);
+            let _ = qp.refine(&fac, &wc, &t, &zl, &[], &mut dp, &mut yp, scratch, 3, false);
             let Some(alpha) = cg_update(&side, &pdir, &yp[p..], rr, &mut nu_a, &mut r) else {
                 break;
             };

@@ -45,7 +45,7 @@ pub(super) fn stationarity(
         let vr: Vec<&[f64]> = s.v[..p].iter().map(|v| v.as_slice()).collect();
         qp.adjoint(&vr, 0..p, &mut model);
     }
-    // Per input channel (see `solve_refined`), the worst channel.
+    // Per input channel (see `refine`), the worst channel.
     let mut worst: f64 = 0.0;
     for i in 0..m {
         let (mut e_part, mut in_part, mut lim_part, mut res): (f64, f64, f64, f64) =

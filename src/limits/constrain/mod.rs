@@ -304,7 +304,7 @@ pub fn solve(
     let fac0 = qp.factor(n_s, &wc, st)?;
     {
         let t = targets(data, &tau);
-        let _ = qp.solve_refined(
+        let _ = qp.refine(
             &fac0,
             &wc,
             &t,
@@ -314,6 +314,7 @@ pub fn solve(
             &mut y,
             &mut scratch,
             3,
+            false,
         );
     }
     let phi_at = |delta: &[Vec<f64>], y: &[Vec<f64>]| -> f64 { phi_of(qp, data, delta, y) };
@@ -544,7 +545,7 @@ pub fn solve(
             let t = targets(data, &tau);
             // The predictor only sets the centring: no refinement.
             let rounds = if pass == 0 { 0 } else { 1 };
-            let _ = qp.solve_refined(
+            let _ = qp.refine(
                 &fac,
                 &wc,
                 &t,
@@ -554,6 +555,7 @@ pub fn solve(
                 &mut y_new,
                 &mut scratch,
                 rounds,
+                false,
             );
             // ds, dlambda from dz; the longest step to the boundary.
             let mut amax_step: f64 = 1.0;

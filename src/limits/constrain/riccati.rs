@@ -412,25 +412,8 @@ impl StageQp {
     /// The LQ solve with iterative refinement: the solution's own gradient
     /// (output weights times residuals through the adjoint, plus the input
     /// terms) solved for with the same factor and subtracted, while it
-    /// shrinks.
-    #[allow(clippy::too_many_arguments)]
-    pub(super) fn solve_refined(
-        &self,
-        fac: &Factor,
-        wc: &[Vec<f64>],
-        tau: &[&[f64]],
-        lin: &[&[f64]],
-        glin: &[Vec<f64>],
-        delta: &mut [Vec<f64>],
-        y: &mut [Vec<f64>],
-        scratch: &mut Scratch,
-        rounds: usize,
-    ) -> f64 {
-        self.refine(fac, wc, tau, lin, glin, delta, y, scratch, rounds, false)
-    }
-
-    /// [`Self::solve_refined`]; with `exact`, each round's residual from the outputs
-    /// of `delta` simulated in compensated arithmetic
+    /// shrinks, `rounds` times at most. With `exact`, each round's residual
+    /// from the outputs of `delta` simulated in compensated arithmetic
     /// ([`super::kkt::outputs_compensated`]): mixed-precision iterative
     /// refinement (Wilkinson; Higham, *Accuracy and Stability of
     /// Numerical Algorithms*, 2nd ed., ch. 12). Near the optimum the cost
