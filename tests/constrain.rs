@@ -378,6 +378,24 @@ fn report_multipliers(rep: &ConstrainReport, n: usize) -> Vec<f64> {
     out
 }
 
+/// The force command `ff` would give, from the trial's `tau` and the force
+/// model's response to the change of feedforward (linear in it).
+pub(crate) fn predicted_tau(
+    tm: &milc::lti::StateSpace,
+    method: Method,
+    ff: &Feedforward,
+    trial: &Trial,
+) -> Vec<f64> {
+    let du: Vec<f64> = ff.u.iter().zip(&trial.u).map(|(a, b)| a - b).collect();
+    let dr: Vec<f64> = ff.r.iter().zip(&trial.r).map(|(a, b)| a - b).collect();
+    let dtau = match method {
+        Method::Milc => tm.forced_response(&[&du, &dr]).remove(0),
+        Method::Dilc => tm.forced_response(&[&du]).remove(0),
+    };
+    let tau = trial.tau.as_ref().unwrap();
+    tau.iter().zip(&dtau).map(|(a, b)| a + b).collect()
+}
+
 /// One config: the IPM's update against clarabel's.
 pub(crate) fn check_against_dense(
     cfg: &AxisConfig,
@@ -391,20 +409,7 @@ pub(crate) fn check_against_dense(
     let step = learn_step(&model, SolverKind::Riccati, &solver, &trial).unwrap();
     let tm = constrained::tau_model(method, &b).unwrap();
     // The unconstrained update's force command, to set limits that bind.
-    let du: Vec<f64> = step.ff.u.iter().zip(&trial.u).map(|(a, b)| a - b).collect();
-    let dr: Vec<f64> = step.ff.r.iter().zip(&trial.r).map(|(a, b)| a - b).collect();
-    let dtau = match method {
-        Method::Milc => tm.forced_response(&[&du, &dr]).remove(0),
-        Method::Dilc => tm.forced_response(&[&du]).remove(0),
-    };
-    let tau: Vec<f64> = trial
-        .tau
-        .as_ref()
-        .unwrap()
-        .iter()
-        .zip(&dtau)
-        .map(|(a, b)| a + b)
-        .collect();
+    let tau = predicted_tau(&tm, method, &step.ff, &trial);
     let lim = lim_of(&step.ff, &tau);
     let mut next = step.ff.clone();
     let t0 = std::time::Instant::now();

@@ -10,7 +10,7 @@ use milc::limits::constrained::{self, ConstrainReport};
 use milc::limits::Limits;
 
 use crate::common::*;
-use crate::constrain::{first_trial, milc_limits, N};
+use crate::constrain::{first_trial, milc_limits, predicted_tau, N};
 
 /// The unconstrained step of `trial` and its `constrain`ed version
 /// (`warm`: the played feedforward's report), in the update's coordinates.
@@ -57,17 +57,7 @@ fn warm_start_from_the_previous_sidecar_is_faster_and_the_same() {
     let (free, _) = constrained_step(&cfg, &Limits::default(), &trial1, None);
     let b = cfg.blocks().unwrap();
     let tm = constrained::tau_model(Method::Milc, &b).unwrap();
-    let du: Vec<f64> = free.u.iter().zip(&trial1.u).map(|(a, b)| a - b).collect();
-    let dr: Vec<f64> = free.r.iter().zip(&trial1.r).map(|(a, b)| a - b).collect();
-    let dtau = tm.forced_response(&[&du, &dr]).remove(0);
-    let tau: Vec<f64> = trial1
-        .tau
-        .as_ref()
-        .unwrap()
-        .iter()
-        .zip(&dtau)
-        .map(|(a, b)| a + b)
-        .collect();
+    let tau = predicted_tau(&tm, Method::Milc, &free, &trial1);
     let lim = milc_limits(&free, &tau);
     let (next1, rep1) = constrained_step(&cfg, &lim, &trial1, None);
     assert!(!rep1.unconstrained_feasible, "the limit binds on trial 1");
