@@ -23,7 +23,7 @@
 //! it does not settle in [`MAX_ROUNDS`] rounds, or its certificate misses
 //! the tolerances, the interior-point method runs instead.
 
-use super::exact::{cg_update, correct_set};
+use super::exact::{cg_multipliers, correct_set};
 use super::*;
 
 /// Active-set rounds before handing over to the interior-point method.
@@ -116,12 +116,6 @@ pub(super) fn solve_active_set(
         }
         qp.refine(fac, &wc, &targets, &lin, g, d, yy, scratch, 3, false);
     };
-    let dot = |a: &[Vec<f64>], b: &[Vec<f64>]| -> f64 {
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| x.iter().zip(y).map(|(u, v)| u * v).sum::<f64>())
-            .sum()
-    };
     let mut r = vec![vec![0.0; n_s]; nc];
     let resid = |yy: &[Vec<f64>], side: &[Vec<f64>], r: &mut Vec<Vec<f64>>| {
         for i in 0..nc {
@@ -144,55 +138,38 @@ pub(super) fn solve_active_set(
             full(&nu, &mut g, &mut d, &mut yy, scratch);
         }
         resid(&yy, &side, &mut r);
-        let mut pdir = r.clone();
-        let mut rr = dot(&r, &r);
-        let mut cg = 0;
-        let mut restarts = 0;
-        loop {
-            if amax(&r) <= 1e-14 || cg >= MAX_CG {
-                break;
-            }
-            cg += 1;
-            // J p: the limit outputs of the solve with only `-p' z`.
+        // J p: the limit outputs of the solve with only `-p' z`.
+        let product = |(g, scratch): &mut (&mut Vec<Vec<f64>>, &mut Scratch),
+                       pdir: &[Vec<f64>],
+                       dp: &mut [Vec<f64>],
+                       yp: &mut [Vec<f64>]| {
             for i in 0..nc {
                 for k in 0..n_s {
                     g[i][k] = if side[i][k] != 0.0 { pdir[i][k] } else { 0.0 };
                 }
             }
-            let _ = qp.refine(
-                fac, &wc, &zero_t, &zero_l, &g, &mut dp, &mut yp, scratch, 1, false,
-            );
-            let Some(alpha) = cg_update(&side, &pdir, &yp[p..], rr, &mut nu, &mut r) else {
-                break;
-            };
-            for (a, b) in d.iter_mut().zip(&dp) {
-                a.iter_mut().zip(b).for_each(|(x, y)| *x -= alpha * y);
-            }
-            for (a, b) in yy.iter_mut().zip(&yp) {
-                a.iter_mut().zip(b).for_each(|(x, y)| *x -= alpha * y);
-            }
-            let rr_new = dot(&r, &r);
-            // Every 25 steps, or when the recurrence says converged, the
-            // true residual from a full solve: CG's recurrences drift.
-            if cg % 25 == 0 || amax(&r) <= 1e-14 {
-                full(&nu, &mut g, &mut d, &mut yy, scratch);
-                resid(&yy, &side, &mut r);
-                pdir.clone_from(&r);
-                rr = dot(&r, &r);
-                restarts += 1;
-                if restarts > 6 {
-                    break;
-                }
-                continue;
-            }
-            let beta = rr_new / rr;
-            rr = rr_new;
-            for i in 0..nc {
-                for k in 0..n_s {
-                    pdir[i][k] = r[i][k] + beta * pdir[i][k];
-                }
-            }
-        }
+            let _ = qp.refine(fac, &wc, &zero_t, &zero_l, g, dp, yp, scratch, 1, false);
+        };
+        let refresh = |(g, scratch): &mut (&mut Vec<Vec<f64>>, &mut Scratch),
+                       nu: &[Vec<f64>],
+                       d: &mut [Vec<f64>],
+                       yy: &mut [Vec<f64>],
+                       r: &mut Vec<Vec<f64>>| {
+            full(nu, g, d, yy, scratch);
+            resid(yy, &side, r);
+        };
+        let cg = cg_multipliers(
+            &mut (&mut g, &mut *scratch),
+            &side,
+            p,
+            (MAX_CG, 6),
+            &mut nu,
+            &mut r,
+            (&mut d, &mut yy),
+            (&mut dp, &mut yp),
+            product,
+            refresh,
+        );
         stats.cg_steps += cg;
         if trace() {
             let na: usize = side.iter().flatten().filter(|s| **s != 0.0).count();

@@ -168,23 +168,12 @@ pub(super) fn active_solve(
         };
         let mut r = vec![vec![0.0; n_s]; nc];
         resid(&yy, &mut r);
-        let dot = |a: &[Vec<f64>], b: &[Vec<f64>]| -> f64 {
-            a.iter()
-                .zip(b)
-                .map(|(x, y)| x.iter().zip(y).map(|(u, v)| u * v).sum::<f64>())
-                .sum()
-        };
-        let mut pdir = r.clone();
-        let mut rr = dot(&r, &r);
-        let mut cg = 0;
-        let mut restarts = 0;
-        loop {
-            let rmax = amax(&r);
-            if rmax <= 1e-14 || cg >= 200 {
-                break;
-            }
-            cg += 1;
-            // J p: the outputs of the solve with only the linear term p on A.
+        let zl: Vec<&[f64]> = (0..m).map(|_| zeros.as_slice()).collect();
+        // J p: the outputs of the solve with only the linear term p on A.
+        let product = |(tau, scratch): &mut (&mut Vec<Vec<f64>>, &mut Scratch),
+                       pdir: &[Vec<f64>],
+                       dp: &mut [Vec<f64>],
+                       yp: &mut [Vec<f64>]| {
             for i in 0..nc {
                 for k in 0..n_s {
                     tau[i][k] = if side[i][k] != 0.0 {
@@ -198,44 +187,28 @@ pub(super) fn active_solve(
                 .map(|_| zeros.as_slice())
                 .chain(tau.iter().map(|v| v.as_slice()))
                 .collect();
-            let zl: Vec<&[f64]> = (0..m).map(|_| zeros.as_slice()).collect();
-            let _ = qp.refine(&fac, &wc, &t, &zl, &[], &mut dp, &mut yp, scratch, 3, false);
-            let Some(alpha) = cg_update(&side, &pdir, &yp[p..], rr, &mut nu_a, &mut r) else {
-                break;
-            };
-            for i in 0..m {
-                for (a, b) in d[i].iter_mut().zip(&dp[i]) {
-                    *a -= alpha * b;
-                }
-            }
-            for o in 0..np {
-                for (a, b) in yy[o].iter_mut().zip(&yp[o]) {
-                    *a -= alpha * b;
-                }
-            }
-            let rr_new = dot(&r, &r);
-            // Every 25 steps (or when the recurrence says converged), the
-            // true residual from a full solve: CG's recurrences drift.
-            if cg % 25 == 0 || amax(&r) <= 1e-14 {
-                full(&nu_a, &mut tau, &mut d, &mut yy, scratch);
-                resid(&yy, &mut r);
-                let rr_true = dot(&r, &r);
-                pdir.clone_from(&r);
-                rr = rr_true;
-                restarts += 1;
-                if restarts > 8 {
-                    break;
-                }
-                continue;
-            }
-            let beta = rr_new / rr;
-            rr = rr_new;
-            for i in 0..nc {
-                for k in 0..n_s {
-                    pdir[i][k] = r[i][k] + beta * pdir[i][k];
-                }
-            }
-        }
+            let _ = qp.refine(&fac, &wc, &t, &zl, &[], dp, yp, scratch, 3, false);
+        };
+        let refresh = |(tau, scratch): &mut (&mut Vec<Vec<f64>>, &mut Scratch),
+                       nu_a: &[Vec<f64>],
+                       d: &mut [Vec<f64>],
+                       yy: &mut [Vec<f64>],
+                       r: &mut Vec<Vec<f64>>| {
+            full(nu_a, tau, d, yy, scratch);
+            resid(yy, r);
+        };
+        let cg = cg_multipliers(
+            &mut (&mut tau, &mut *scratch),
+            &side,
+            p,
+            (200, 8),
+            &mut nu_a,
+            &mut r,
+            (&mut d, &mut yy),
+            (&mut dp, &mut yp),
+            product,
+            refresh,
+        );
         if trace() {
             eprintln!("TRACE active round: {cg} CG steps, |r| {:.2e}", amax(&r));
         }
@@ -260,6 +233,75 @@ pub(super) fn active_solve(
 
 /// One conjugate-gradient step on the binding samples (`side != 0`), shared
 /// by the active-set method and the exact solve: `alpha = rr / p'Jp`,
+/// Conjugate gradients on the binding samples' multipliers `nu`, from the
+/// residual `r` of a full solve at `nu` (`d`, `yy` its update and outputs):
+/// `product(ctx, p, dp, yp)` is the solve with only the direction `p`
+/// (`J p` in `yp`'s limit outputs), `refresh(ctx, nu, d, yy, r)` the full
+/// solve again with its true residual. Every 25 steps, or when the
+/// recurrence says converged, the true residual replaces the recurrence's
+/// (CG's recurrences drift), at most `max_restarts` times. Shared by the
+/// active-set method and the exact solve, which differ in the product
+/// (plain dual or penalty) and the limits. Returns the steps taken.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn cg_multipliers<S>(
+    ctx: &mut S,
+    side: &[Vec<f64>],
+    p: usize,
+    (max_steps, max_restarts): (usize, usize),
+    nu: &mut [Vec<f64>],
+    r: &mut Vec<Vec<f64>>,
+    (d, yy): (&mut [Vec<f64>], &mut [Vec<f64>]),
+    (dp, yp): (&mut [Vec<f64>], &mut [Vec<f64>]),
+    product: impl Fn(&mut S, &[Vec<f64>], &mut [Vec<f64>], &mut [Vec<f64>]),
+    refresh: impl Fn(&mut S, &[Vec<f64>], &mut [Vec<f64>], &mut [Vec<f64>], &mut Vec<Vec<f64>>),
+) -> usize {
+    let dot = |a: &[Vec<f64>], b: &[Vec<f64>]| -> f64 {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| x.iter().zip(y).map(|(u, v)| u * v).sum::<f64>())
+            .sum()
+    };
+    let mut pdir = r.clone();
+    let mut rr = dot(r, r);
+    let mut cg = 0;
+    let mut restarts = 0;
+    loop {
+        if amax(r) <= 1e-14 || cg >= max_steps {
+            break;
+        }
+        cg += 1;
+        product(ctx, &pdir, dp, yp);
+        let Some(alpha) = cg_update(side, &pdir, &yp[p..], rr, nu, r) else {
+            break;
+        };
+        for (a, b) in d.iter_mut().zip(dp.iter()) {
+            a.iter_mut().zip(b).for_each(|(x, y)| *x -= alpha * y);
+        }
+        for (a, b) in yy.iter_mut().zip(yp.iter()) {
+            a.iter_mut().zip(b).for_each(|(x, y)| *x -= alpha * y);
+        }
+        let rr_new = dot(r, r);
+        if cg % 25 == 0 || amax(r) <= 1e-14 {
+            refresh(ctx, nu, d, yy, r);
+            pdir.clone_from(r);
+            rr = dot(r, r);
+            restarts += 1;
+            if restarts > max_restarts {
+                break;
+            }
+            continue;
+        }
+        let beta = rr_new / rr;
+        rr = rr_new;
+        for (pi, ri) in pdir.iter_mut().zip(r.iter()) {
+            for (pk, rk) in pi.iter_mut().zip(ri) {
+                *pk = rk + beta * *pk;
+            }
+        }
+    }
+    cg
+}
+
 /// `nu += alpha p`, `r -= alpha Jp` (`jp`: the limit outputs of the solve
 /// with `p`). `None` when `p'Jp <= 0`: the direction carries no curvature
 /// (rounding on a converged system), so CG stops.
