@@ -68,6 +68,13 @@ impl Default for SCurveOptions {
 struct Phase {
     dur: f64,
     jerk: f64,
+    /// A rest phase (lead-in, dwell, tail): the position the axis holds,
+    /// exactly. The walk in [`SCurveOptions::sample`] restarts from it, so the
+    /// rounding of a move's integrated state (its velocity left at
+    /// `|v| eps` instead of 0, times a dwell of many samples) cannot carry
+    /// into the positions after it: with `--v-max 4e100 --a-max 2e269
+    /// --jerk 1e300` that residue put the dwell far beyond the step.
+    rest_at: Option<f64>,
 }
 
 /// Acceleration time (both jerk phases included) and distance to reach `v` from rest.
@@ -116,19 +123,41 @@ fn step_phases(d: f64, o: &SCurveOptions, sign: f64) -> Vec<Phase> {
     let flat = (ta - 2.0 * tj).max(0.0);
     let j = j * sign;
     vec![
-        Phase { dur: tj, jerk: j },
+        Phase {
+            dur: tj,
+            jerk: j,
+            rest_at: None,
+        },
         Phase {
             dur: flat,
             jerk: 0.0,
+            rest_at: None,
         },
-        Phase { dur: tj, jerk: -j },
-        Phase { dur: tc, jerk: 0.0 },
-        Phase { dur: tj, jerk: -j },
+        Phase {
+            dur: tj,
+            jerk: -j,
+            rest_at: None,
+        },
+        Phase {
+            dur: tc,
+            jerk: 0.0,
+            rest_at: None,
+        },
+        Phase {
+            dur: tj,
+            jerk: -j,
+            rest_at: None,
+        },
         Phase {
             dur: flat,
             jerk: 0.0,
+            rest_at: None,
         },
-        Phase { dur: tj, jerk: j },
+        Phase {
+            dur: tj,
+            jerk: j,
+            rest_at: None,
+        },
     ]
 }
 
@@ -178,18 +207,31 @@ impl SCurveOptions {
 
     /// All phases of the trajectory: lead-in, steps forward, steps back, tail.
     fn phases(&self) -> Vec<Phase> {
-        let rest = |dur: f64| Phase { dur, jerk: 0.0 };
+        let rest = |dur: f64, at: f64| Phase {
+            dur,
+            jerk: 0.0,
+            rest_at: Some(at),
+        };
         let d = self.step_mm.abs();
         let s = self.step_mm.signum();
-        let mut p = vec![rest(self.lead_in_s)];
+        // Where the axis rests after move `i`: steps out, then back to 0.
+        let after = |i: usize| {
+            let held = if i < self.steps {
+                i + 1
+            } else {
+                2 * self.steps - i - 1
+            };
+            held as f64 * self.step_mm
+        };
+        let mut p = vec![rest(self.lead_in_s, 0.0)];
         for i in 0..2 * self.steps {
             if i > 0 {
-                p.push(rest(self.dwell_s));
+                p.push(rest(self.dwell_s, after(i - 1)));
             }
             let sign = if i < self.steps { s } else { -s };
             p.extend(step_phases(d, self, sign));
         }
-        p.push(rest(self.tail_s));
+        p.push(rest(self.tail_s, 0.0));
         p
     }
 
@@ -245,6 +287,9 @@ impl SCurveOptions {
                 a0 += j * d;
                 t0 += d;
                 i += 1;
+                if let Some(at) = phases.get(i).and_then(|p| p.rest_at) {
+                    (p0, v0, a0) = (at, 0.0, 0.0);
+                }
             }
             let j = phases.get(i).map_or(0.0, |p| p.jerk);
             let dt = t - t0;
