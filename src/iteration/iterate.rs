@@ -418,7 +418,8 @@ struct Judged<'a, 'h> {
 /// when the guard refuses. Either way the same calls on the same inputs:
 /// the same feedforward, report and refusal, bit for bit; the guard's
 /// refusal comes before any error of the update, as it would one after the
-/// other.
+/// other. With `on_limit = "constrain"` the update includes the constrained
+/// solve, so the guard judges first and a refusal is said without it.
 fn guard_and_update(
     s: &Settings,
     history: &History,
@@ -426,21 +427,33 @@ fn guard_and_update(
     warnings: &mut Vec<String>,
 ) -> Result<(GuardReport, ActuatorFigures, Learned)> {
     let trial = &j.combined.trial;
+    let judge = |warnings: &mut Vec<String>| {
+        let guard = guard_trial(
+            s,
+            history,
+            j.combined,
+            j.compared,
+            j.alignments,
+            j.first,
+            warnings,
+        );
+        (guard, ActuatorFigures::of_trial(trial, s.bandwidth_hz))
+    };
+    if s.limits.on_limit == limits::OnLimit::Constrain && !s.limits.is_empty() {
+        // The constrained solve costs 10-20x the update (about 19 s at N =
+        // 1e6): a refused trial must not wait for it, so the guard goes first.
+        let (guard, played) = judge(warnings);
+        let guard = guard?;
+        return Ok((
+            guard,
+            played,
+            update(s, history, trial, j.compared.same_task)?,
+        ));
+    }
     let (learned, (guard, played)) = crate::parallel::both(
         trial.len(),
         || update(s, history, trial, j.compared.same_task),
-        || {
-            let guard = guard_trial(
-                s,
-                history,
-                j.combined,
-                j.compared,
-                j.alignments,
-                j.first,
-                warnings,
-            );
-            (guard, ActuatorFigures::of_trial(trial, s.bandwidth_hz))
-        },
+        || judge(warnings),
     );
     Ok((guard?, played, learned?))
 }

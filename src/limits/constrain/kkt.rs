@@ -286,15 +286,7 @@ pub fn outputs_compensated(
             yo[o as usize].add_prod(v, x[j as usize]);
         }
         for (o, acc) in yo.iter_mut().enumerate() {
-            for i in 0..m {
-                acc.add_prod(
-                    qp.d[o * m + i],
-                    Dd {
-                        hi: delta[i][k],
-                        lo: 0.0,
-                    },
-                );
-            }
+            add_inputs(acc, &qp.d[o * m..(o + 1) * m], delta, k);
             let v = acc.norm();
             y[o][k] = v.hi;
             if o < p {
@@ -304,15 +296,7 @@ pub fn outputs_compensated(
         }
         xn.iter_mut().for_each(|v| *v = Dd::default());
         for (r, acc) in xn.iter_mut().enumerate() {
-            for i in 0..m {
-                acc.add_prod(
-                    qp.b[r * m + i],
-                    Dd {
-                        hi: delta[i][k],
-                        lo: 0.0,
-                    },
-                );
-            }
+            add_inputs(acc, &qp.b[r * m..(r + 1) * m], delta, k);
         }
         for &(r, j, v) in &qp.nz_a {
             xn[r as usize].add_prod(v, x[j as usize]);
@@ -323,4 +307,18 @@ pub fn outputs_compensated(
         std::mem::swap(&mut x, &mut xn);
     }
     (y, ey)
+}
+
+/// `acc += row . delta[.][k]`, the inputs at sample `k` through one row of
+/// `B` or `D`, in double-double (the order of the sum is the row's).
+fn add_inputs(acc: &mut Dd, row: &[f64], delta: &[Vec<f64>], k: usize) {
+    for (i, &c) in row.iter().enumerate() {
+        acc.add_prod(
+            c,
+            Dd {
+                hi: delta[i][k],
+                lo: 0.0,
+            },
+        );
+    }
 }
