@@ -8,9 +8,10 @@
 #   CONFIG=file.toml             another axis / [simulation] section (default configs/axis_x.toml)
 #   TRAJECTORY_ARGS="--a-max 2000 ..."   options for `milc trajectory`
 #   MILC=path/to/milc            a built milc (no build)
-#   TABLE_ONLY=1                 steps 2-5 for DILC and MILC only, no figures,
-#                                claims or second scenario: OUT/report.txt's
-#                                Table 1 is what scripts/doc_figures.sh quotes
+#   TABLE_ONLY=1                 steps 2-5 only, no figures, claims or second
+#                                scenario: OUT/report.txt's Table 1 and the
+#                                shipped and tuned MILC runs are what
+#                                scripts/doc_figures.sh quotes
 #
 # 1. builds milc (release);
 # 2. writes the reference OUT/ref.csv (S-curve steps out and back, Fig. 8);
@@ -47,7 +48,6 @@ if [ -z "${MILC:-}" ]; then
     MILC=target/release/milc
 fi
 RUNS="dilc milc shipped"
-[ -z "${TABLE_ONLY:-}" ] || RUNS="dilc milc"
 start=$(date +%s.%N)
 
 # Only ever replace a folder an earlier demo made (it has ref.csv and dilc/).

@@ -13,6 +13,8 @@
 #                           into demo-out/ as the demo writes it), quoted whole
 #                           by a ```text generated=table1.txt block
 # OUT/demo_report.json      milc report of those two runs (figures the prose quotes)
+# OUT/tuning_report.json    milc report of the demo's MILC run with the shipped settings
+#                           and with the tuned ones (what tuning bought)
 set -euo pipefail
 OUT=${1:?usage: scripts/doc_figures.sh OUT}
 mkdir -p "$OUT"
@@ -30,3 +32,4 @@ milc identify data/twomass_multisine_a.csv --format json >"$OUT/bench_identify.j
 MILC=$(command -v milc) TABLE_ONLY=1 scripts/demo.sh demo-out >/dev/null
 sed -n '/^Table 1 form/,$p' demo-out/report.txt | tail -n +2 >"$OUT/table1.txt"
 milc report demo-out/dilc demo-out/milc --format json >"$OUT/demo_report.json" 2>/dev/null
+milc report demo-out/shipped demo-out/milc --format json >"$OUT/tuning_report.json" 2>/dev/null

@@ -389,6 +389,41 @@ const FIGURES: &[(&str, &str, &str)] = &[
         "demo_report.json",
         "/runs/1/iterations/10/rms_e_z_um",
     ),
+    (
+        "tune_shipped_e_z_10",
+        "tuning_report.json",
+        "/runs/0/iterations/10/rms_e_z_um",
+    ),
+    (
+        "tune_tuned_e_z_10",
+        "tuning_report.json",
+        "/runs/1/iterations/10/rms_e_z_um",
+    ),
+    (
+        "tune_shipped_max_tau_10",
+        "tuning_report.json",
+        "/runs/0/iterations/10/max_tau",
+    ),
+    (
+        "tune_tuned_max_tau_10",
+        "tuning_report.json",
+        "/runs/1/iterations/10/max_tau",
+    ),
+    (
+        "tune_shipped_tau_hf_10",
+        "tuning_report.json",
+        "/runs/0/iterations/10/tau_rms_above_200hz",
+    ),
+    (
+        "tune_tuned_tau_hf_10",
+        "tuning_report.json",
+        "/runs/1/iterations/10/tau_rms_above_200hz",
+    ),
+    (
+        "tune_tau_hf_0",
+        "tuning_report.json",
+        "/runs/1/iterations/0/tau_rms_above_200hz",
+    ),
     ("bench_res_hz", "bench_identify.json", "/px/resonances_hz/0"),
     (
         "bench_antires_hz",
