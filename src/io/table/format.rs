@@ -27,8 +27,8 @@ pub fn check_writable(what: &Path, columns: &[(&str, &[f64])]) -> Result<()> {
 }
 
 /// Format columns as CSV text (header, then rows). Numbers use the shortest
-/// representation that reads back to the same `f64` (ryu), so that the same
-/// inputs always give byte-identical files.
+/// representation that reads back to the same `f64` (ryu's text), so that
+/// the same inputs always give byte-identical files.
 ///
 /// Large tables are formatted in two halves on two threads (the rows are
 /// independent); the bytes are the same as from one thread.
@@ -62,6 +62,7 @@ pub fn format_csv(columns: &[(&str, &[f64])]) -> Vec<u8> {
 }
 
 fn format_rows(columns: &[(&str, &[f64])], rows: std::ops::Range<usize>, out: &mut Vec<u8>) {
+    let mut fast = zmij::Buffer::new();
     let mut buf = ryu::Buffer::new();
     for k in rows {
         for (i, (_, col)) in columns.iter().enumerate() {
@@ -74,10 +75,24 @@ fn format_rows(columns: &[(&str, &[f64])], rows: std::ops::Range<usize>, out: &m
             } else if v == 0.0 {
                 out.extend_from_slice(b"0.0");
             } else {
-                out.extend_from_slice(buf.format_finite(v).as_bytes());
+                out.extend_from_slice(shortest(&mut fast, &mut buf, v).as_bytes());
             }
         }
         out.push(b'\n');
+    }
+}
+
+/// The shortest text of a finite non-zero `v` that reads back to it, as
+/// ryu writes it. Within `|v| <= 1e9` (every value milc writes, see
+/// [`check_writable`]) zmij (Schubfach, dtolnay's port of V. Zverovich's
+/// Zmij) gives the same digits and the same text at about twice ryu's
+/// speed (issue 21: formatting was a sixth of a 1e6-sample `learn`);
+/// beyond it zmij writes `e+N` where ryu writes `eN`, so ryu does.
+pub(super) fn shortest<'a>(fast: &'a mut zmij::Buffer, buf: &'a mut ryu::Buffer, v: f64) -> &'a str {
+    if v.abs() <= MAX_ABS_VALUE {
+        fast.format_finite(v)
+    } else {
+        buf.format_finite(v)
     }
 }
 

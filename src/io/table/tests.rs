@@ -268,3 +268,53 @@ fn text_quantum_from_its_text() {
     assert_eq!(text_quantum("1.5e-3"), 1e-4);
     assert_eq!(text_quantum(" -2.50E+2 "), 1.0);
 }
+
+/// The text milc writes for `v` through [`format::shortest`] (zmij within
+/// the readers' bound, ryu beyond).
+fn written(v: f64) -> String {
+    format::shortest(&mut zmij::Buffer::new(), &mut ryu::Buffer::new(), v).to_string()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(20000))]
+
+    /// The fast formatter writes ryu's text byte for byte (issue 21: the
+    /// files stay byte-identical), over every finite double (all bit
+    /// patterns, subnormals and both sides of the 1e9 bound included) and
+    /// over the decimal sizes feed-drive signals take.
+    #[test]
+    fn written_text_is_ryus(bits in any::<u64>(), m in -1.0f64..1.0, e in -30i32..10) {
+        for v in [f64::from_bits(bits), m * 10f64.powi(e)] {
+            if v.is_finite() && v != 0.0 {
+                prop_assert_eq!(written(v), ryu::Buffer::new().format_finite(v).to_string(), "{:e}", v);
+            }
+        }
+    }
+}
+
+#[test]
+fn written_text_is_ryus_at_the_edges() {
+    // Where ryu changes form (fixed below 1e16 and from 1e-5, exponent
+    // beyond), the readers' bound and the extremes of the doubles.
+    let mut edges = vec![
+        1e9,
+        -1e9,
+        1e9 + 1e-7,
+        1e-5,
+        9.999999999999999e-6,
+        1e-4,
+        0.1,
+        1.0,
+        123456789.12345679,
+        5e-324,
+        2.2250738585072014e-308,
+        f64::MIN_POSITIVE,
+        f64::MAX,
+        1e15,
+        1e16,
+    ];
+    edges.extend(edges.clone().iter().map(|v| -v));
+    for v in edges {
+        assert_eq!(written(v), ryu::Buffer::new().format_finite(v), "{v:e}");
+    }
+}
