@@ -66,6 +66,19 @@ impl Trial {
         self
     }
 
+    /// [`Trial::shifted`] without the copy when the shift changes no bit:
+    /// `v + (-0.0) == v` for every `v` (`-0.0` included), so a trial whose
+    /// `r_d(0)` is `+0` is its own deviation from the start (issue 21: the
+    /// update copied the whole trial, 40 MB at N = 1e6, at the moment of
+    /// `learn`'s peak memory). Any other shift copies.
+    pub fn shifted_view(&self, d: f64) -> std::borrow::Cow<'_, Trial> {
+        if d == 0.0 && d.is_sign_negative() {
+            std::borrow::Cow::Borrowed(self)
+        } else {
+            std::borrow::Cow::Owned(self.clone().shifted(d))
+        }
+    }
+
     /// The feedforward that was played.
     pub fn feedforward(&self) -> Feedforward {
         Feedforward {
@@ -596,4 +609,42 @@ pub fn average_trials(trials: &[(std::path::PathBuf, Trial)]) -> Result<(Trial, 
             },
         },
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Trial;
+    use std::borrow::Cow;
+
+    fn bits(t: &Trial) -> Vec<u64> {
+        [&t.r_d, &t.r, &t.u, &t.y_m, &t.y_t]
+            .iter()
+            .flat_map(|s| s.iter().map(|v| v.to_bits()))
+            .collect()
+    }
+
+    /// The view is [`Trial::shifted`] bit for bit, and borrows only when
+    /// the shift is `-0.0`, the one shift that changes no bit (`+0.0`
+    /// turns a `-0.0` sample into `+0.0`).
+    #[test]
+    fn shifted_view_is_shifted_bit_for_bit() {
+        let s = vec![-0.0, 0.0, 1.5, -2.0e-300, 1e9];
+        let t = Trial {
+            ts: 1e-3,
+            r_d: s.clone(),
+            r: s.iter().map(|v| v * 3.0).collect(),
+            u: s.clone(),
+            y_m: s.iter().rev().copied().collect(),
+            y_t: s.clone(),
+            u_c: None,
+            tau: None,
+        };
+        for d in [-0.0, 0.0, -1.5, 2.5e-7] {
+            let view = t.shifted_view(d);
+            assert_eq!(bits(&view), bits(&t.clone().shifted(d)), "shift {d}");
+            let borrowed = matches!(view, Cow::Borrowed(_));
+            assert_eq!(borrowed, d == 0.0 && d.is_sign_negative(), "shift {d}");
+        }
+        assert_ne!(bits(&t.shifted_view(0.0)), bits(&t), "+0 changes -0");
+    }
 }

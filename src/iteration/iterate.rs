@@ -506,10 +506,10 @@ struct Learned {
 fn update(s: &Settings, history: &History, trial: &Trial, same_task: bool) -> Result<Learned> {
     let origin = crate::law::inverse::origin(&trial.r_d);
     let solver = Solver::new(s.solver, &s.model.h, &s.model.weights, trial.len())?;
-    let local = trial.clone().shifted(-origin);
+    let local = trial.shifted_view(-origin);
     // The adaptive gain (`law`) reads the previous trial.
     let prev_trial = same_task
-        .then(|| history.previous_trials[0].1.clone().shifted(-origin))
+        .then(|| history.previous_trials[0].1.shifted_view(-origin))
         .filter(|t| t.len() == trial.len());
     let (mut step, basis) = match &s.basis {
         Some(b) => {
@@ -521,12 +521,12 @@ fn update(s: &Settings, history: &History, trial: &Trial, same_task: bool) -> Re
                 &local,
                 origin,
                 s.plant.as_ref(),
-                prev_trial.as_ref(),
+                prev_trial.as_deref(),
             )?;
             (st, Some(rep))
         }
         None => {
-            let st = learn_step_after(&s.model, s.solver, &solver, &local, prev_trial.as_ref())?;
+            let st = learn_step_after(&s.model, s.solver, &solver, &local, prev_trial.as_deref())?;
             (st, None)
         }
     };
