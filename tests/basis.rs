@@ -216,11 +216,14 @@ fn learned_mass_and_deflection_match_the_plant_over_ten_seeds() {
 /// The references of must-show 2: the README's (10 mm steps at 100 mm/s,
 /// learned on), then 5 mm steps at 150 mm/s and 8000 mm/s^2, one 20 mm
 /// step at 60 mm/s, and one 30 mm step at 300 mm/s (3x the training speed).
-fn transfer(file: &str) -> Vec<(f64, f64, f64)> {
+/// Each with whether `init --params` would warn that it leaves the trained
+/// speeds (`basis.trained`, [`basis::Trained::check`]).
+fn transfer(file: &str) -> Vec<(f64, f64, f64, bool)> {
     let a = axis(file);
     let ts = a.cfg.ts();
     let train = SCurveOptions::default();
-    let (theta, t, _) = learn(&a, &train.sample(ts).unwrap(), 4, 1);
+    let (theta, t, rep) = learn(&a, &train.sample(ts).unwrap(), 4, 1);
+    let trained = rep.trained.expect("the training reference moves");
     let tr = rms(&t.e_z());
     println!("{file}: training RMS e_z {:.4} um", tr * 1e3);
     let others = [
@@ -256,14 +259,15 @@ fn transfer(file: &str) -> Vec<(f64, f64, f64)> {
             let e = rms(&play(&a, &a.basis.feedforward(&r, 0.0, &theta), seed).e_z());
             let none = Feedforward { ts, r_d: r.clone(), r: r.clone(), u: vec![0.0; r.len()] };
             let e0 = rms(&play(&a, &none, seed).e_z());
+            let warned = trained.check(&r, ts).is_some();
             println!(
-                "  reference {i}: RMS e_z {:.4} um = {:.3} x training; no feedforward {:.2} um = {:.0} x",
+                "  reference {i}: RMS e_z {:.4} um = {:.3} x training; no feedforward {:.2} um = {:.0} x; init --params warns: {warned}",
                 e * 1e3,
                 e / tr,
                 e0 * 1e3,
                 e0 / e
             );
-            (tr, e, e0)
+            (tr, e, e0, warned)
         })
         .collect()
 }
@@ -275,16 +279,74 @@ fn transfer(file: &str) -> Vec<(f64, f64, f64)> {
 /// slow 20 mm one, on the shipped axis and on the flexible one (a fixture
 /// mode at 300 Hz and a delay the model does not know). Measured: 1.32x,
 /// 0.98x (shipped), 1.41x, 0.90x (flexible). The whole must-show (1.5x on
-/// all three) is the ignored test below.
+/// all three) is the ignored test below. And the product is honest about
+/// the one that does not carry: wherever a reference is above 1.5x the
+/// training's, `init --params` warns that it leaves the trained speeds
+/// (the 3x one: 2.07x on the shipped axis), and it does not warn on the
+/// 5 mm one at 1.5x the speed (the farthest the measured error allows).
 #[test]
 fn learned_on_one_reference_carries_to_three_others() {
     for file in ["axis_x.toml", "axis_x_flexible.toml"] {
         let v = transfer(file);
-        for (i, (tr, e, e0)) in v.iter().enumerate() {
+        for (i, (tr, e, e0, warned)) in v.iter().enumerate() {
             assert!(*e0 >= 5.0 * e, "{file} reference {i}: {e0} < 5 x {e}");
             if i < 2 {
                 assert!(*e <= 1.5 * tr, "{file} reference {i}: {e} > 1.5 x {tr}");
             }
+            assert!(
+                *warned || *e <= 1.5 * tr,
+                "{file} reference {i}: {e} > 1.5 x {tr} and init --params would not warn"
+            );
+            assert_eq!(*warned, i != 0, "{file} reference {i}: 60 and 300 mm/s leave 100 mm/s by more than 1.5x, 150 does not");
+        }
+    }
+}
+
+/// `basis.trained`: the peak speed of each move. An S-curve whose steps are
+/// long enough cruises at exactly `v_max` (its plan), so the README's six
+/// 10 mm moves (three forward, three back) give 100..100 mm/s to rounding (the central difference of
+/// positions of ~30 mm over `2 Ts`: 1e-9 relative is 1e4 ulps of slack);
+/// a reference with a slow and a fast move spans both, and a move inside
+/// 1.5x of the span does not warn while one beyond it does.
+#[test]
+fn the_trained_speeds_are_the_moves_peak_speeds() {
+    let ts = 2.5e-4;
+    let readme = SCurveOptions::default().sample(ts).unwrap();
+    let speeds = basis::move_speeds(&readme, ts);
+    // Three steps forward, the same three back.
+    assert_eq!(speeds.len(), 6, "{speeds:?}");
+    assert!(
+        speeds.iter().all(|v| (v - 100.0).abs() <= 1e-9 * 100.0),
+        "{speeds:?}"
+    );
+    let at = |v: f64| {
+        SCurveOptions {
+            steps: 1,
+            step_mm: 30.0,
+            v_max: v,
+            ..Default::default()
+        }
+        .sample(ts)
+        .unwrap()
+    };
+    let two: Vec<f64> = at(30.0).iter().chain(&at(200.0)).copied().collect();
+    let t = basis::Trained::of(&two, ts).unwrap();
+    assert!(
+        (t.move_speeds_mm_s[0] - 30.0).abs() <= 1e-9 * 30.0
+            && (t.move_speeds_mm_s[1] - 200.0).abs() <= 1e-9 * 200.0,
+        "{t:?}"
+    );
+    for (v, warns) in [
+        (25.0, false),
+        (100.0, false),
+        (290.0, false),
+        (310.0, true),
+        (15.0, true),
+    ] {
+        let w = t.check(&at(v), ts);
+        assert_eq!(w.is_some(), warns, "{v} mm/s: {w:?}");
+        if let Some(w) = w {
+            assert!(w.contains(&format!("{v:.4} mm/s")), "{w}");
         }
     }
 }
@@ -385,7 +447,7 @@ fn the_sidecar_names_the_combination_one_cruise_speed_does_not_excite() {
 #[ignore = "issue 25 must-show 2 is met on the flexible axis, not at 3x the speed on the shipped one (2.07x); see the doc comment"]
 fn learned_on_one_reference_is_within_1_5x_on_all_three_others() {
     for file in ["axis_x.toml", "axis_x_flexible.toml"] {
-        for (i, (tr, e, _)) in transfer(file).into_iter().enumerate() {
+        for (i, (tr, e, _, _)) in transfer(file).into_iter().enumerate() {
             assert!(e <= 1.5 * tr, "{file} reference {i}: {e} > 1.5 x {tr}");
         }
     }
@@ -589,6 +651,58 @@ fn learn_init_params_and_export_params_on_the_command_line() {
         "run2/trial_00.csv",
     ])
     .code(0);
+    // 150 mm/s is within 1.5x the trained 100 mm/s: no warning; the
+    // trained speeds are in the sidecar and carried to init's.
+    let init_side: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("run2/ff_00.json")).unwrap()).unwrap();
+    assert!(
+        init_side["basis"].get("warnings").is_none(),
+        "{}",
+        init_side["basis"]
+    );
+    assert_eq!(init_side["basis"]["trained"], side["basis"]["trained"]);
+    let lo = side["basis"]["trained"]["move_speeds_mm_s"][0]
+        .as_f64()
+        .unwrap();
+    assert!((lo - 100.0).abs() <= 1e-6, "{lo}");
+    // 300 mm/s is not: a warning on stderr and in the sidecar, and still exit 0.
+    run(&[
+        "trajectory",
+        "--config",
+        "ax.toml",
+        "--step-mm",
+        "30",
+        "--steps",
+        "1",
+        "--v-max",
+        "300",
+        "--out",
+        "ref3.csv",
+    ])
+    .code(0);
+    let out = run(&[
+        "init",
+        "--reference",
+        "ref3.csv",
+        "--params",
+        "run/ff_02.json",
+        "--out",
+        "run4",
+    ])
+    .code(0);
+    let said = String::from_utf8_lossy(&out.get_output().stderr).into_owned();
+    assert!(
+        said.contains("warning") && said.contains("300.0000 mm/s"),
+        "{said}"
+    );
+    let w: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("run4/ff_00.json")).unwrap()).unwrap();
+    assert_eq!(
+        w["basis"]["warnings"].as_array().map(|a| a.len()),
+        Some(1),
+        "{}",
+        w["basis"]
+    );
     let ts = 1.0 / 4000.0;
     let e_new = rms(&Trial::read(&d.join("run2/trial_00.csv"), Some(ts))
         .unwrap()

@@ -89,6 +89,9 @@ pub fn run(mut a: Args) -> anyhow::Result<()> {
             config.display()
         );
     }
+    for w in run.sidecar.basis.iter().flat_map(|b| &b.warnings) {
+        super::common::note!("milc: warning: {w}");
+    }
     check_run_config_slot(&a.out, &run.sidecar.config_digest, a.overwrite.get())?;
     let (out, side, cfg) = (
         a.out.join("ff_00.csv"),

@@ -104,12 +104,14 @@ use crate::law::settings::Method;
 use crate::lti::StateSpace;
 
 mod columns;
+mod extrapolation;
 mod params;
 mod physical;
 mod report;
 mod update;
 
 pub use columns::{derivative, Columns};
+pub use extrapolation::{move_speeds, Trained, SPEED_FACTOR};
 pub use params::{from_params, read_params, section_of, InitBasis};
 pub use physical::{
     physical_check, physical_estimate, Estimate, PhysicalCheck, PHYSICAL_CUTOFF_FRACTION,

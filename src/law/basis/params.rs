@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-use super::{Basis, BasisSection, Channel, Parameter, DEFAULT_SIGN_SCALE_MM_S};
+use super::{Basis, BasisSection, Channel, Parameter, Trained, DEFAULT_SIGN_SCALE_MM_S};
 use crate::error::{Error, Result};
 use crate::io::Feedforward;
 use crate::law::settings::Method;
@@ -21,10 +21,22 @@ pub struct InitBasis {
     pub sign_scale_mm_s: f64,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lead_period_mm: Option<f64>,
+    /// The speeds the parameters were learned at, carried from the sidecar.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trained: Option<Trained>,
+    /// Where this reference leaves them ([`Trained::check`]); also printed.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub warnings: Vec<String>,
 }
 
 /// The learned parameters of a sidecar (`basis.theta`, `basis.sign_scale_mm_s`).
 pub fn read_params(path: &Path) -> Result<(Vec<Parameter>, BasisSection)> {
+    read_sidecar(path).map(|(theta, section, _)| (theta, section))
+}
+
+/// [`read_params`] and the trained speeds (`basis.trained`, absent in a
+/// sidecar written before it was recorded).
+fn read_sidecar(path: &Path) -> Result<(Vec<Parameter>, BasisSection, Option<Trained>)> {
     let text = crate::io::read::read_text(path)?;
     let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
         Error::input(
@@ -69,7 +81,13 @@ pub fn read_params(path: &Path) -> Result<(Vec<Parameter>, BasisSection)> {
         .unwrap_or(DEFAULT_SIGN_SCALE_MM_S);
     let lead = b.get("lead_period_mm").and_then(|s| s.as_f64());
     let section = section_of(&theta, scale, lead);
-    Ok((theta, section))
+    let trained = b
+        .get("trained")
+        .cloned()
+        .map(serde_json::from_value)
+        .transpose()
+        .map_err(|e| Error::Usage(format!("{}: basis.trained: {e}", path.display())))?;
+    Ok((theta, section, trained))
 }
 
 /// The basis a parameter list was learned in.
@@ -104,7 +122,7 @@ pub fn from_params(
     reference: &crate::io::Reference,
     cfg_path: &Path,
 ) -> Result<(Feedforward, InitBasis)> {
-    let (theta, section) = read_params(params)?;
+    let (theta, section, trained) = read_sidecar(params)?;
     if method == Method::Dilc && !section.r.is_empty() {
         return Err(Error::Usage(format!(
             "{}: holds r-channel parameters (MILC's), and {} learns with DILC, which keeps r = r_d: init with --method milc",
@@ -119,6 +137,11 @@ pub fn from_params(
     let origin = crate::law::inverse::origin(&reference.r_d);
     let local: Vec<f64> = reference.r_d.iter().map(|v| v - origin).collect();
     let ff = basis.feedforward(&local, origin, &values).shifted(origin);
+    let warnings = trained
+        .as_ref()
+        .and_then(|t| t.check(&reference.r_d, reference.ts))
+        .into_iter()
+        .collect();
     Ok((
         ff,
         InitBasis {
@@ -126,6 +149,8 @@ pub fn from_params(
             theta: basis.named(&values),
             sign_scale_mm_s: section.sign_scale(),
             lead_period_mm: section.lead_period_mm,
+            trained,
+            warnings,
         },
     ))
 }

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{Parameter, PhysicalCheck};
+use super::{Parameter, PhysicalCheck, Trained};
 use crate::io::Feedforward;
 use crate::metrics::ErrorFigures;
 
@@ -31,6 +31,10 @@ pub struct BasisReport {
     /// How well this trial excited the parameters (`law::basis::update`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub excitation: Option<Excitation>,
+    /// The speeds of the trial's reference (`init --params` warns far
+    /// outside them, `law::basis::extrapolation`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trained: Option<Trained>,
     /// Set when `[limits] on_limit = "clip"` or `"constrain"` changed the
     /// feedforward the update gave: the written `ff_NN.csv` is then not
     /// `f_0 + Psi theta` (plus the residual), and `theta` describes the

@@ -459,6 +459,7 @@ pub fn learn_step(
             predicted_basis_only,
             physical,
             excitation: Some(up.excitation),
+            trained: super::Trained::of(&trial.r_d, trial.ts),
             limited: None,
         },
     ))
