@@ -14,8 +14,12 @@
 //! the distance from the trained speeds. Measured on the shipped axis,
 //! learned at 100 mm/s: 60 mm/s 0.98x, 150 mm/s 1.32x, 300 mm/s 2.07x the
 //! training reference's RMS e_z; the plant's own parameters give 1.13x at
-//! 300 mm/s. So `init --params` warns beyond [`SPEED_FACTOR`] x the trained
-//! range (150 mm/s stays quiet, 300 and 60 warn).
+//! 300 mm/s. So `init --params` warns above [`SPEED_FACTOR`] x the fastest
+//! trained move (150 mm/s stays quiet, 300 warns). Not below the slowest:
+//! there the offset is `|delta(r.v) (v - v_0) + ...|`, the two parts
+//! trading at `v_0`, so at most `|delta(r.v)| v_0`, what `2 v_0` already
+//! shows; a slower move cannot leave more than a faster one inside the
+//! factor does.
 
 use serde::{Deserialize, Serialize};
 
@@ -67,25 +71,21 @@ impl Trained {
     }
 
     /// A warning when a move of `r_d` is faster than [`SPEED_FACTOR`] x the
-    /// fastest trained move or slower than the slowest over it.
+    /// fastest trained move.
     pub fn check(&self, r_d: &[f64], ts: f64) -> Option<String> {
         let [lo, hi] = self.move_speeds_mm_s;
-        let (min, max) = (lo / (SPEED_FACTOR * SLACK), hi * SPEED_FACTOR * SLACK);
+        let max = hi * SPEED_FACTOR * SLACK;
         let out: Vec<f64> = move_speeds(r_d, ts)
             .into_iter()
-            .filter(|v| *v > max || *v < min)
+            .filter(|v| *v > max)
             .collect();
-        let worst = out
-            .iter()
-            .copied()
-            .max_by(|a, b| (a / hi).max(lo / a).total_cmp(&(b / hi).max(lo / b)))?;
+        let worst = out.iter().copied().reduce(f64::max)?;
         Some(format!(
-            "{} of the reference's moves run at speeds outside {:.4}..{:.4} mm/s ({SPEED_FACTOR} x the {:.4}..{:.4} mm/s the parameters were learned at; the farthest {:.4} mm/s): \
+            "{} of the reference's moves run faster than {:.4} mm/s ({SPEED_FACTOR} x the fastest of the {:.4}..{:.4} mm/s the parameters were learned at; the fastest {:.4} mm/s): \
              the split between r.v and r.sign_v (and u.visc and u.sign_v) is pinned by the training's accelerations only (basis.excitation's weakest combination), \
              so the error grows with the distance from the trained speeds (measured on the shipped axis: 2.07x the training RMS e_z at 3x the speed); \
              learn on a reference with the speeds to be played (e.g. moves at two speeds), or learn on this one",
             out.len(),
-            min,
             max,
             lo,
             hi,
