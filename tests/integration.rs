@@ -6,6 +6,7 @@ mod attack2;
 mod attack2_leftovers;
 mod bad_input;
 mod basis;
+mod basis_transfer;
 mod certify;
 mod cli;
 mod commissioning;
