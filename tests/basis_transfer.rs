@@ -86,8 +86,8 @@ fn transfer_from(a: &Axis, r_d: &[f64]) -> Vec<(f64, f64, f64, bool)> {
 /// training's, `init --params` warns that it leaves the trained speeds
 /// (the 3x one: 2.07x on the shipped axis), and it does not warn on the
 /// 5 mm one at 1.5x the speed (the farthest the measured error allows) nor
-/// on the slower 20 mm one (`law::basis::extrapolation`: below the trained
-/// speed the offset is bounded by what twice the speed leaves).
+/// on the slower 20 mm one at 60 mm/s (`law::basis::extrapolation`: the
+/// margin is half the trained speed on either side).
 #[test]
 fn learned_on_one_reference_carries_to_three_others() {
     for file in ["axis_x.toml", "axis_x_flexible.toml"] {
@@ -115,7 +115,8 @@ fn learned_on_one_reference_carries_to_three_others() {
 /// 10 mm moves (three forward, three back) give 100..100 mm/s to rounding (the central difference of
 /// positions of ~30 mm over `2 Ts`: 1e-9 relative is 1e4 ulps of slack);
 /// a reference with a slow and a fast move spans both, and a move up to
-/// 1.5x the fastest does not warn (nor a slower one) while one above does.
+/// 1.5x the fastest does not warn (nor a slower one) while one above does;
+/// with one trained speed, 100 mm/s, a move below half of it warns too.
 #[test]
 fn the_trained_speeds_are_the_moves_peak_speeds() {
     let ts = 2.5e-4;
@@ -156,6 +157,10 @@ fn the_trained_speeds_are_the_moves_peak_speeds() {
         if let Some(w) = w {
             assert!(w.contains(&format!("{v:.4} mm/s")), "{w}");
         }
+    }
+    let one = basis::Trained::of(&readme, ts).unwrap();
+    for (v, warns) in [(45.0, true), (55.0, false), (150.0, false), (160.0, true)] {
+        assert_eq!(one.check(&at(v), ts).is_some(), warns, "{v} mm/s");
     }
 }
 

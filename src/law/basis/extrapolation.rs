@@ -14,25 +14,28 @@
 //! the distance from the trained speeds. Measured on the shipped axis,
 //! learned at 100 mm/s: 60 mm/s 0.98x, 150 mm/s 1.32x, 300 mm/s 2.07x the
 //! training reference's RMS e_z; the plant's own parameters give 1.13x at
-//! 300 mm/s. So `init --params` warns above [`SPEED_FACTOR`] x the fastest
-//! trained move (150 mm/s stays quiet, 300 warns). Not below the slowest:
-//! there the offset is `|delta(r.v) (v - v_0) + ...|`, the two parts
-//! trading at `v_0`, so at most `|delta(r.v)| v_0`, what `2 v_0` already
-//! shows; a slower move cannot leave more than a faster one inside the
-//! factor does.
+//! 300 mm/s. So `init --params` warns when a move is farther from the
+//! trained speeds than half the fastest (the [`MARGIN`]): above 1.5x a
+//! single trained speed `v_0`, 150 mm/s stays quiet and 300 warns; below
+//! `v_0 / 2`, where the offset `delta(r.v) (v_0 - v)` (the two parts no
+//! longer cancelling) reaches what 1.5x leaves (60 mm/s stays quiet). With
+//! a slow and a fast trained move the split is pinned by both cruises
+//! (`tests/basis_transfer.rs`), and nothing slower than the fastest warns.
 
 use serde::{Deserialize, Serialize};
 
 use super::derivative;
 
-/// How far outside the trained speeds (as a factor) a move may go before
-/// `init --params` warns: measured 1.32x the training error at 1.5x the
-/// speed, 2.07x at 3x (the issue's bound is 1.5x).
-pub const SPEED_FACTOR: f64 = 1.5;
+/// How far outside the trained speeds a move may go before `init
+/// --params` warns, as a share of the fastest trained move: measured 1.32x
+/// the training error at 1.5x the speed, 2.07x at 3x (the issue's bound is
+/// 1.5x).
+pub const MARGIN: f64 = 0.5;
 
-/// Rounding slack on [`SPEED_FACTOR`]: a move planned at exactly 1.5x the
-/// trained speed samples to a peak a few ulps to 1e-3 above it.
-const SLACK: f64 = 1.01;
+/// Rounding slack on [`MARGIN`], mm/s per mm/s of the fastest trained move:
+/// a move planned at exactly 1.5x the trained speed samples to a peak a few
+/// ulps to 1e-3 above it.
+const SLACK: f64 = 0.01;
 
 /// The speeds a basis was learned at (`basis.trained` in the sidecar).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -70,23 +73,27 @@ impl Trained {
         })
     }
 
-    /// A warning when a move of `r_d` is faster than [`SPEED_FACTOR`] x the
-    /// fastest trained move.
+    /// A warning when a move of `r_d` is farther from the trained speeds
+    /// than [`MARGIN`] x the fastest trained move.
     pub fn check(&self, r_d: &[f64], ts: f64) -> Option<String> {
         let [lo, hi] = self.move_speeds_mm_s;
-        let max = hi * SPEED_FACTOR * SLACK;
+        let m = (MARGIN + SLACK) * hi;
         let out: Vec<f64> = move_speeds(r_d, ts)
             .into_iter()
-            .filter(|v| *v > max)
+            .filter(|v| *v > hi + m || *v < lo - m)
             .collect();
-        let worst = out.iter().copied().reduce(f64::max)?;
+        let worst = out
+            .iter()
+            .copied()
+            .max_by(|a, b| (a - hi).max(lo - a).total_cmp(&(b - hi).max(lo - b)))?;
         Some(format!(
-            "{} of the reference's moves run faster than {:.4} mm/s ({SPEED_FACTOR} x the fastest of the {:.4}..{:.4} mm/s the parameters were learned at; the fastest {:.4} mm/s): \
+            "{} of the reference's moves run at speeds outside {:.4}..{:.4} mm/s (the {:.4}..{:.4} mm/s the parameters were learned at, widened by {MARGIN} x the fastest; the farthest {:.4} mm/s): \
              the split between r.v and r.sign_v (and u.visc and u.sign_v) is pinned by the training's accelerations only (basis.excitation's weakest combination), \
              so the error grows with the distance from the trained speeds (measured on the shipped axis: 2.07x the training RMS e_z at 3x the speed); \
              learn on a reference with the speeds to be played (e.g. moves at two speeds), or learn on this one",
             out.len(),
-            max,
+            (lo - m).max(0.0),
+            hi + m,
             lo,
             hi,
             worst

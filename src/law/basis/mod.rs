@@ -47,8 +47,9 @@
 //! against the plant's `1.07e-5 s`), which is right at the training speed
 //! only: at 3x the speed the error was 5x the training reference's. With
 //! them the learned parameters match the plant's (`u.visc` within 0.1 %,
-//! `u.sign_v` within 1 %) and carry to speeds up to 1.5x the trained ones
-//! (`tests/basis_transfer.rs`; beyond, `init --params` warns: [`Trained`]).
+//! `u.sign_v` within 1 %) and carry to speeds within half the trained
+//! speed of it (`tests/basis_transfer.rs`; beyond, `init --params` warns:
+//! [`Trained`]).
 //!
 //! with `f_0 = [0; r_d]` (no learned feedforward). An `r` parameter moves
 //! the motor by `theta psi`, so its column also carries the velocity
@@ -112,7 +113,7 @@ mod report;
 mod update;
 
 pub use columns::{derivative, Columns};
-pub use extrapolation::{move_speeds, Trained, SPEED_FACTOR};
+pub use extrapolation::{move_speeds, Trained, MARGIN};
 pub use params::{from_params, read_params, section_of, InitBasis};
 pub use physical::{
     physical_check, physical_estimate, Estimate, PhysicalCheck, PHYSICAL_CUTOFF_FRACTION,
