@@ -15,11 +15,11 @@ use std::path::Path;
 use super::common::{milc_cmd, rms, root};
 
 /// A simulated axis with its learning model and basis.
-struct Axis {
-    cfg: AxisConfig,
-    sim: Simulator,
-    model: LearningModel,
-    basis: Basis,
+pub(super) struct Axis {
+    pub(super) cfg: AxisConfig,
+    pub(super) sim: Simulator,
+    pub(super) model: LearningModel,
+    pub(super) basis: Basis,
 }
 
 fn section() -> BasisSection {
@@ -34,7 +34,7 @@ fn section() -> BasisSection {
     }
 }
 
-fn axis(file: &str) -> Axis {
+pub(super) fn axis(file: &str) -> Axis {
     axis_with(file, &section())
 }
 
@@ -58,7 +58,7 @@ fn axis_with(file: &str, section: &BasisSection) -> Axis {
 }
 
 /// Play `ff` on the simulated axis: the recorded trial.
-fn play(a: &Axis, ff: &Feedforward, seed: u64) -> Trial {
+pub(super) fn play(a: &Axis, ff: &Feedforward, seed: u64) -> Trial {
     let rec = a.sim.run(&ff.r, &ff.u, None, seed, &mut |_| {}).unwrap();
     Trial {
         ts: ff.ts,
@@ -127,7 +127,12 @@ fn learn_from(
 }
 
 /// [`learn_ff`]'s parameter values, last trial and report.
-fn learn(a: &Axis, r_d: &[f64], trials: u32, seed: u64) -> (Vec<f64>, Trial, basis::BasisReport) {
+pub(super) fn learn(
+    a: &Axis,
+    r_d: &[f64],
+    trials: u32,
+    seed: u64,
+) -> (Vec<f64>, Trial, basis::BasisReport) {
     let (_, t, rep) = learn_ff(a, r_d, trials, seed);
     let theta = rep.theta.iter().map(|p| p.value).collect();
     (theta, t, rep)
@@ -213,86 +218,10 @@ fn learned_mass_and_deflection_match_the_plant_over_ten_seeds() {
     }
 }
 
-/// The references of must-show 2: the README's (10 mm steps at 100 mm/s,
-/// learned on), then 5 mm steps at 150 mm/s and 8000 mm/s^2, one 20 mm
-/// step at 60 mm/s, and one 30 mm step at 300 mm/s (3x the training speed).
-fn transfer(file: &str) -> Vec<(f64, f64, f64)> {
-    let a = axis(file);
-    let ts = a.cfg.ts();
-    let train = SCurveOptions::default();
-    let (theta, t, _) = learn(&a, &train.sample(ts).unwrap(), 4, 1);
-    let tr = rms(&t.e_z());
-    println!("{file}: training RMS e_z {:.4} um", tr * 1e3);
-    let others = [
-        SCurveOptions {
-            step_mm: 5.0,
-            steps: 2,
-            v_max: 150.0,
-            a_max: 8000.0,
-            jerk: 8e5,
-            ..train
-        },
-        SCurveOptions {
-            step_mm: 20.0,
-            steps: 1,
-            v_max: 60.0,
-            a_max: 2500.0,
-            jerk: 2e5,
-            ..train
-        },
-        SCurveOptions {
-            step_mm: 30.0,
-            steps: 1,
-            v_max: 300.0,
-            ..train
-        },
-    ];
-    others
-        .iter()
-        .enumerate()
-        .map(|(i, o)| {
-            let r = o.sample(ts).unwrap();
-            let seed = 1000 + i as u64;
-            let e = rms(&play(&a, &a.basis.feedforward(&r, 0.0, &theta), seed).e_z());
-            let none = Feedforward { ts, r_d: r.clone(), r: r.clone(), u: vec![0.0; r.len()] };
-            let e0 = rms(&play(&a, &none, seed).e_z());
-            println!(
-                "  reference {i}: RMS e_z {:.4} um = {:.3} x training; no feedforward {:.2} um = {:.0} x",
-                e * 1e3,
-                e / tr,
-                e0 * 1e3,
-                e0 / e
-            );
-            (tr, e, e0)
-        })
-        .collect()
-}
-
-/// Must-show 2, the part that holds: learned on one reference and played
-/// with no trial on three others, RMS e_z at least 5x below no learned
-/// feedforward (`u = 0`, `r = r_d`) on each, and within 1.5x the training
-/// reference's on the 5 mm one (faster, harder accelerations) and on the
-/// slow 20 mm one, on the shipped axis and on the flexible one (a fixture
-/// mode at 300 Hz and a delay the model does not know). Measured: 1.32x,
-/// 0.98x (shipped), 1.41x, 0.90x (flexible). The whole must-show (1.5x on
-/// all three) is the ignored test below.
-#[test]
-fn learned_on_one_reference_carries_to_three_others() {
-    for file in ["axis_x.toml", "axis_x_flexible.toml"] {
-        let v = transfer(file);
-        for (i, (tr, e, e0)) in v.iter().enumerate() {
-            assert!(*e0 >= 5.0 * e, "{file} reference {i}: {e0} < 5 x {e}");
-            if i < 2 {
-                assert!(*e <= 1.5 * tr, "{file} reference {i}: {e} > 1.5 x {tr}");
-            }
-        }
-    }
-}
-
 /// The sidecar's excitation report (`basis.excitation`): on the README's
 /// reference (one cruise speed) the weakest combination is the split of the
 /// deflection between `r.v` and `r.sign_v` (they trade: opposite signs), the
-/// estimation limit of the transfer test below. Independent of the report's
+/// estimation limit of `tests/basis_transfer.rs`. Independent of the report's
 /// own arithmetic: the whitened, unit-diagonal Gram matrix has trace
 /// `n_theta`, so its eigenvalues average 1 and the smallest singular value
 /// is at most 1; and a second, slow move (30 mm/s) appended to the same
@@ -348,47 +277,6 @@ fn the_sidecar_names_the_combination_one_cruise_speed_does_not_excite() {
         both.smallest_singular_value,
         one.smallest_singular_value
     );
-}
-
-/// Must-show 2 whole: within 1.5x the training reference's RMS e_z on all
-/// three. Met on the flexible axis (1.16x at 3x the speed); not on the
-/// shipped one at 3x the speed (2.07x). There the plant's own parameters
-/// (computed from the simulator's truth) do carry, 0.062 um = 1.17x, and
-/// the learned ones do not: an estimation limit, not the basis. One cruise
-/// speed sees the split between `r.v` (deflection per velocity) and
-/// `r.sign_v` (the friction's deflection) only in the short acceleration
-/// phases, where the training error is flat along it (the plant's values
-/// leave 0.0558 um, the learned 0.0555 um): learned `r.v` 1.156e-5 s
-/// against 1.072e-5 s, `r.sign_v` 8.36e-4 mm against 8.93e-4 mm, the same
-/// with no noise (so not noise), with `ws = 0` (not the size weight) and
-/// after 10 trials (not convergence), and with no noise and no encoder
-/// quantisation (r.v +6.9 %, r.sign_v -6.7 %: an unmodelled share of the
-/// error along that combination, not noise). Tried (basis-25, the same
-/// four trials; 3x-speed ratio, shipped / flexible; extra held-out 15 mm
-/// at 200 mm/s, 3000 mm/s^2):
-/// - a prior at the learning model's own parameters (the table's formulas
-///   on `[plant]`, friction 0: the model knows none) in `W_s` on
-///   `theta - theta_0`, per parameter on the unit-norm scale of `H Psi`'s
-///   columns: weight 0.01 gives 2.62x / 1.83x, 0.1 gives 1.73x / 1.58x
-///   with the training error 3x higher. The model's damping is 20 % off
-///   and its friction 0, so along the weak direction it is further from
-///   the plant than the data;
-/// - truncated SVD (singular values below 5 % / 10 % of the largest set to
-///   the model's values): 3.16x / 4.14x and 1.68x / 1.48x, training 2-4x worse;
-/// - the force that moves the motor through `r.sign_v`'s jump at each start
-///   (`m_M psi'' + c_M psi'` with the model's masses, missing from the
-///   basis): 1.59x / 1.65x (the flexible axis worse: its delay and mode);
-/// - the plant's own parameters on the extra reference: 1.52x, so the
-///   quantisation floor alone can put a reference above 1.5x.
-/// The sidecar now names the combination (`basis.excitation`, the test above).
-#[test]
-#[ignore = "issue 25 must-show 2 is met on the flexible axis, not at 3x the speed on the shipped one (2.07x); see the doc comment"]
-fn learned_on_one_reference_is_within_1_5x_on_all_three_others() {
-    for file in ["axis_x.toml", "axis_x_flexible.toml"] {
-        for (i, (tr, e, _)) in transfer(file).into_iter().enumerate() {
-            assert!(e <= 1.5 * tr, "{file} reference {i}: {e} > 1.5 x {tr}");
-        }
-    }
 }
 
 /// The discrete scheme: central differences are exact on a polynomial of
@@ -589,6 +477,58 @@ fn learn_init_params_and_export_params_on_the_command_line() {
         "run2/trial_00.csv",
     ])
     .code(0);
+    // 150 mm/s is within 1.5x the trained 100 mm/s: no warning; the
+    // trained speeds are in the sidecar and carried to init's.
+    let init_side: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("run2/ff_00.json")).unwrap()).unwrap();
+    assert!(
+        init_side["basis"].get("warnings").is_none(),
+        "{}",
+        init_side["basis"]
+    );
+    assert_eq!(init_side["basis"]["trained"], side["basis"]["trained"]);
+    let lo = side["basis"]["trained"]["move_speeds_mm_s"][0]
+        .as_f64()
+        .unwrap();
+    assert!((lo - 100.0).abs() <= 1e-6, "{lo}");
+    // 300 mm/s is not: a warning on stderr and in the sidecar, and still exit 0.
+    run(&[
+        "trajectory",
+        "--config",
+        "ax.toml",
+        "--step-mm",
+        "30",
+        "--steps",
+        "1",
+        "--v-max",
+        "300",
+        "--out",
+        "ref3.csv",
+    ])
+    .code(0);
+    let out = run(&[
+        "init",
+        "--reference",
+        "ref3.csv",
+        "--params",
+        "run/ff_02.json",
+        "--out",
+        "run4",
+    ])
+    .code(0);
+    let said = String::from_utf8_lossy(&out.get_output().stderr).into_owned();
+    assert!(
+        said.contains("warning") && said.contains("300.0000 mm/s"),
+        "{said}"
+    );
+    let w: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("run4/ff_00.json")).unwrap()).unwrap();
+    assert_eq!(
+        w["basis"]["warnings"].as_array().map(|a| a.len()),
+        Some(1),
+        "{}",
+        w["basis"]
+    );
     let ts = 1.0 / 4000.0;
     let e_new = rms(&Trial::read(&d.join("run2/trial_00.csv"), Some(ts))
         .unwrap()
