@@ -3,32 +3,82 @@
 //! waits for (issue 21). Each computation is the same call on the same
 //! inputs on either path, so the results are the same bits.
 
-/// From this many samples the two run on two threads: below it a thread's
-/// start (tens of microseconds) is not won back. At N = 2000 the smaller
-/// halves split this way (the guard's periodograms, the inverse `P_z^{-1}
-/// r_d`, the pass-band filtering) take a few hundred microseconds each.
+/// From this many samples the two run on two threads when a core is free
+/// ([`second_core_free`]): below it a thread's start (tens of microseconds)
+/// is not won back. At N = 2000 the smaller halves split this way (the
+/// guard's periodograms, the inverse `P_z^{-1} r_d`, the pass-band
+/// filtering) take a few hundred microseconds each.
 pub const FROM_SAMPLES: usize = 2000;
 
-/// With `MILC_THREADS=1` in the environment everything runs on one thread
-/// (a one-core machine, or to measure what the second thread gains; the
-/// results are the same). Read once.
+/// `MILC_THREADS=1` in the environment: everything on one thread (a
+/// one-core machine, or to measure what the second thread gains; the
+/// results are the same). `MILC_THREADS=2`: two threads from
+/// [`FROM_SAMPLES`] even when no core is free (tests, measurements).
+/// Unset (or anything else): two threads when a core is free. Read once.
 pub const THREADS_VAR: &str = "MILC_THREADS";
 
-fn one_thread() -> bool {
-    static ONE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *ONE.get_or_init(|| std::env::var(THREADS_VAR).is_ok_and(|v| v.trim() == "1"))
+/// How this process splits [`both`]'s work; decided once, at the first
+/// call that could use two threads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Threads {
+    One,
+    Two,
+}
+
+fn threads() -> Threads {
+    static THREADS: std::sync::OnceLock<Threads> = std::sync::OnceLock::new();
+    *THREADS.get_or_init(|| match std::env::var(THREADS_VAR).as_deref().map(str::trim) {
+        Ok("1") => Threads::One,
+        Ok("2") => Threads::Two,
+        _ if second_core_free() => Threads::Two,
+        _ => Threads::One,
+    })
+}
+
+/// Whether a core is idle now, so that a second thread runs at once: fewer
+/// tasks runnable this instant (the fourth field of `/proc/loadavg`,
+/// `running/total`, this process's reading thread included) than cores
+/// this process may use. On a busy machine the second thread waits for a
+/// core and costs more than it saves: measured on the shared 2-core machine
+/// with every core busy (load average 5-6), in process, fastest of 7 runs
+/// interleaved, `iterate` on two threads took 1.16x its one-thread time at
+/// N = 2000, 1.13x at 4000, 1.0-1.4x at 1e4, 1.09x at 1e5, 1.13x at 4e5
+/// and 1.13x at 1e6 (`MILC_THREADS=2` against `=1`, issue 21). Without
+/// `/proc` (not Linux) a core is taken to be free.
+fn second_core_free() -> bool {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if cores < 2 {
+        return false;
+    }
+    let running = std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| runnable(&s));
+    running.is_none_or(|r| r < cores)
+}
+
+/// The tasks runnable now, from `/proc/loadavg`'s text
+/// (`"0.52 0.58 0.59 3/467 12345"`: the fourth field's numerator).
+fn runnable(loadavg: &str) -> Option<usize> {
+    loadavg
+        .split_whitespace()
+        .nth(3)?
+        .split_once('/')?
+        .0
+        .parse()
+        .ok()
 }
 
 /// `(a(), b())`: `a` on a second thread while `b` runs on this one (which
 /// keeps this thread's caches, e.g. its FFT plans) for work on `samples`
-/// samples from [`FROM_SAMPLES`]; one after the other, `a` first, below it
-/// or with [`THREADS_VAR`]` = 1`. A panic in `a` is carried on as it was.
+/// samples from [`FROM_SAMPLES`] (see [`THREADS_VAR`]); one after the
+/// other, `a` first, below it, with `MILC_THREADS=1` or when no core is
+/// free. A panic in `a` is carried on as it was.
 pub fn both<A: Send, B>(
     samples: usize,
     a: impl FnOnce() -> A + Send,
     b: impl FnOnce() -> B,
 ) -> (A, B) {
-    if samples < FROM_SAMPLES || one_thread() {
+    if samples < FROM_SAMPLES || threads() == Threads::One {
         let ra = a();
         return (ra, b());
     }
@@ -69,6 +119,18 @@ mod tests {
             );
             assert_eq!(a.to_bits(), x.iter().sum::<f64>().to_bits());
             assert_eq!(b.to_bits(), x.iter().map(|v| v * v).sum::<f64>().to_bits());
+        }
+    }
+
+    #[test]
+    fn runnable_tasks_are_read_from_loadavg() {
+        assert_eq!(runnable("0.52 0.58 0.59 3/467 12345\n"), Some(3));
+        assert_eq!(runnable("5.91 5.63 5.11 12/154 31847"), Some(12));
+        assert_eq!(runnable("0.52 0.58 0.59"), None);
+        assert_eq!(runnable("0.52 0.58 0.59 x/467 1"), None);
+        if let Ok(s) = std::fs::read_to_string("/proc/loadavg") {
+            // This test's own thread is running while it reads.
+            assert!(runnable(&s).is_some_and(|r| r >= 1), "{s}");
         }
     }
 

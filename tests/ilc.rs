@@ -403,17 +403,39 @@ fn fixed_points_milc_clears_both_errors_dilc_cannot() {
 /// gains reach the DARE solution's to 1e-12 long before `P` does).
 #[test]
 fn stationary_gains_equal_full_recursion() {
+    let l = shortcut_against_full_recursion(16000);
+    assert!(l < 16000 / 2, "gains did not settle: {l}");
+}
+
+/// Short trials (issue 21: "no trial under 1.8 s ever uses the stationary
+/// gains" when they were judged by `P`'s settling, 7152 samples): judged by
+/// the gains' own error, a 1 s trial (N = 4000) takes the shortcut, and
+/// every length gives the update of all N gain steps to the solver's stated
+/// accuracy. Below the rounding probe's length (~830 steps) or the settling
+/// length the pass keeps every step, which is the full recursion itself.
+#[test]
+fn stationary_gains_on_short_trials_equal_full_recursion() {
+    for n in [600, 1000, 1500, 2500, 4000] {
+        let l = shortcut_against_full_recursion(n);
+        if n == 4000 {
+            assert!(l < n / 2, "N = {n}: the shortcut was not taken ({l} steps)");
+        }
+    }
+}
+
+/// The update of the shortcut solver against the one that keeps all `n`
+/// gain steps (`tol = 0`), on the shipped axis's MILC model and a smooth
+/// move; returns the shortcut's settling length. `f_next` to 1e-10
+/// relative: the shortcut's gains lie within 1e-12 of the full recursion's
+/// (`STATIONARY_TOL`, or twice the measured rounding band) and the update
+/// is linear in them; 1e-10 leaves a decade below the 1e-9 the solver
+/// states against the lifted solution.
+fn shortcut_against_full_recursion(n: usize) -> usize {
     let cfg = axis_x();
     let b = cfg.blocks().unwrap();
     let model = LearningModel::new(Method::Milc, &b, &cfg.learning).unwrap();
-    let n = 16000;
     let short = RiccatiSolver::new(&model.h, &model.weights, n).unwrap();
     let full = RiccatiSolver::with_tolerance(&model.h, &model.weights, n, 0.0).unwrap();
-    assert!(
-        short.settling_length() < n / 2,
-        "gains did not settle: {}",
-        short.settling_length()
-    );
     assert_eq!(full.settling_length(), n);
     let r_d: Vec<f64> = (0..n)
         .map(|k| 2.0 * (1.0 - (k as f64 * 0.004).cos()))
@@ -425,14 +447,16 @@ fn stationary_gains_equal_full_recursion() {
     let e_z: Vec<f64> = r_d.iter().zip(&y[1]).map(|(a, b)| a - b).collect();
     let a = short.solve(&[&u, &r], &[&e_c, &e_z]).unwrap();
     let c = full.solve(&[&u, &r], &[&e_c, &e_z]).unwrap();
+    let l = short.settling_length();
     for i in 0..2 {
         let d = rel_diff(&a.f_next[i], &c.f_next[i]);
-        assert!(d < 1e-10, "input {i}: {d:.2e}");
+        assert!(d < 1e-10, "N = {n} (settling {l}), input {i}: {d:.2e}");
         // The predicted error is a small difference `e - H Delta` (e_z is
         // nearly 0 after the inverse): its change is `H` times the change of
         // `Delta`, so it is bounded relative to the motion `r_d`, which `H`
         // maps `f` onto (|H| ~ 1), not relative to itself.
         let d = rel_diff(&a.e_pred[i], &c.e_pred[i]) * rms(&c.e_pred[i]) / rms(&r_d);
-        assert!(d < 1e-9, "predicted error {i}: {d:.2e} of r_d");
+        assert!(d < 1e-9, "N = {n}: predicted error {i}: {d:.2e} of r_d");
     }
+    l
 }

@@ -4,7 +4,8 @@
 //! pass-band errors beside Q. Each is the same call on the same inputs, so
 //! a run learned that way must write the very bytes a run on one thread
 //! (`MILC_THREADS=1`) writes: no tolerance, any difference is a race or a
-//! changed order of operations.
+//! changed order of operations. The two-thread run sets `MILC_THREADS=2`,
+//! so that it takes the second thread on a busy machine too.
 
 use super::common::{milc_cmd, root, snapshot};
 
@@ -21,11 +22,9 @@ fn run(one_thread: bool) -> std::collections::BTreeMap<String, Vec<u8>> {
     let milc = |line: &str| {
         let mut c = milc_cmd();
         c.current_dir(dir.path()).args(line.split(' '));
-        if one_thread {
-            c.env(milc::parallel::THREADS_VAR, "1");
-        } else {
-            c.env_remove(milc::parallel::THREADS_VAR);
-        }
+        // "2": two threads even when the machine's cores are busy (unset,
+        // learn takes the second thread only when a core is free).
+        c.env(milc::parallel::THREADS_VAR, if one_thread { "1" } else { "2" });
         c.assert().success();
     };
     milc("trajectory --config axis.toml --out ref.csv");
