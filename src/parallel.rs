@@ -4,10 +4,14 @@
 //! inputs on either path, so the results are the same bits.
 
 /// From this many samples the two run on two threads when a core is free
-/// ([`second_core_free`]): below it a thread's start (tens of microseconds)
-/// is not won back. At N = 2000 the smaller halves split this way (the
-/// guard's periodograms, the inverse `P_z^{-1} r_d`, the pass-band
-/// filtering) take a few hundred microseconds each.
+/// ([`second_core_free`]): below it a thread's start is not won back. At
+/// N = 2000 the smaller halves split this way (the guard's periodograms,
+/// the inverse `P_z^{-1} r_d`, the pass-band filtering) take a few hundred
+/// microseconds each; the second thread's own cost at N = 4000 is 0.84 ms
+/// of CPU over the four splits (`perf stat -r 30`: 12.57 against 11.73 ms
+/// task-clock, 722 against 549 page faults, most of them its fresh malloc
+/// arena). The crossover on an idle core is not measured (the shared
+/// machine of issue 21 had none); on a busy one there is none up to 1e6.
 pub const FROM_SAMPLES: usize = 2000;
 
 /// `MILC_THREADS=1` in the environment: everything on one thread (a
@@ -27,12 +31,14 @@ enum Threads {
 
 fn threads() -> Threads {
     static THREADS: std::sync::OnceLock<Threads> = std::sync::OnceLock::new();
-    *THREADS.get_or_init(|| match std::env::var(THREADS_VAR).as_deref().map(str::trim) {
-        Ok("1") => Threads::One,
-        Ok("2") => Threads::Two,
-        _ if second_core_free() => Threads::Two,
-        _ => Threads::One,
-    })
+    *THREADS.get_or_init(
+        || match std::env::var(THREADS_VAR).as_deref().map(str::trim) {
+            Ok("1") => Threads::One,
+            Ok("2") => Threads::Two,
+            _ if second_core_free() => Threads::Two,
+            _ => Threads::One,
+        },
+    )
 }
 
 /// Whether a core is idle now, so that a second thread runs at once: fewer

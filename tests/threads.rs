@@ -24,7 +24,10 @@ fn run(one_thread: bool) -> std::collections::BTreeMap<String, Vec<u8>> {
         c.current_dir(dir.path()).args(line.split(' '));
         // "2": two threads even when the machine's cores are busy (unset,
         // learn takes the second thread only when a core is free).
-        c.env(milc::parallel::THREADS_VAR, if one_thread { "1" } else { "2" });
+        c.env(
+            milc::parallel::THREADS_VAR,
+            if one_thread { "1" } else { "2" },
+        );
         c.assert().success();
     };
     milc("trajectory --config axis.toml --out ref.csv");
