@@ -188,6 +188,8 @@ struct Dense {
     e: Vec<f64>,
     f: Vec<f64>,
     lim: DenseLimits,
+    /// Samples per channel.
+    n: usize,
 }
 
 impl Dense {
@@ -212,6 +214,7 @@ impl Dense {
             e,
             f,
             lim: dense_limits(cfg, model.method, lim, trial),
+            n,
         }
     }
 
@@ -342,7 +345,7 @@ impl Dense {
         let side_m = qv(&|i| hd[i]);
         let side_e = qv(&|i| self.e[i]);
         // Per input channel (their scales differ by orders of magnitude).
-        let n = delta.len() / (self.h.ncols() / N).max(1);
+        let n = self.n;
         let mut worst: f64 = 0.0;
         for c in 0..delta.len() / n {
             let r = c * n..(c + 1) * n;
@@ -402,14 +405,24 @@ pub(crate) fn check_against_dense(
     method: Method,
     lim_of: impl Fn(&Feedforward, &[f64]) -> Limits,
 ) {
+    check_against_dense_on(cfg, method, &first_trial(cfg, method, N), lim_of)
+}
+
+/// [`check_against_dense`] from a given first trial (any length).
+pub(crate) fn check_against_dense_on(
+    cfg: &AxisConfig,
+    method: Method,
+    trial: &Trial,
+    lim_of: impl Fn(&Feedforward, &[f64]) -> Limits,
+) {
     let b = cfg.blocks().unwrap();
     let model = LearningModel::new(method, &b, &cfg.learning).unwrap();
-    let trial = first_trial(cfg, method, N);
-    let solver = Solver::new(SolverKind::Riccati, &model.h, &model.weights, N).unwrap();
-    let step = learn_step(&model, SolverKind::Riccati, &solver, &trial).unwrap();
+    let n = trial.len();
+    let solver = Solver::new(SolverKind::Riccati, &model.h, &model.weights, n).unwrap();
+    let step = learn_step(&model, SolverKind::Riccati, &solver, trial).unwrap();
     let tm = constrained::tau_model(method, &b).unwrap();
     // The unconstrained update's force command, to set limits that bind.
-    let tau = predicted_tau(&tm, method, &step.ff, &trial);
+    let tau = predicted_tau(&tm, method, &step.ff, trial);
     let lim = lim_of(&step.ff, &tau);
     let mut next = step.ff.clone();
     let t0 = std::time::Instant::now();
@@ -417,7 +430,7 @@ pub(crate) fn check_against_dense(
         &model,
         Some(&tm),
         &lim,
-        &trial,
+        trial,
         &mut next,
         std::path::Path::new("c.toml"),
         None,
@@ -431,7 +444,7 @@ pub(crate) fn check_against_dense(
     for b in &rep.limits {
         eprintln!("{}: {} windows", b.key, b.windows.len());
     }
-    let dense = Dense::new(cfg, &model, &lim, &trial);
+    let dense = Dense::new(cfg, &model, &lim, trial);
     let x_cl = dense.solve();
     {
         let zc = dense.z(&x_cl);
@@ -451,12 +464,12 @@ pub(crate) fn check_against_dense(
     // f = f_j + Delta: relative to |f_{j+1}| per channel.
     let f_mine: Vec<f64> = dense.f.iter().zip(&mine).map(|(a, b)| a + b).collect();
     let f_cl: Vec<f64> = dense.f.iter().zip(&x_cl).map(|(a, b)| a + b).collect();
-    let m = mine.len() / N;
+    let m = mine.len() / n;
     {
         let zm = dense.z(&mine);
-        let nr = zm.len() / N;
+        let nr = zm.len() / n;
         for r in 0..nr {
-            let w = zm[r * N..(r + 1) * N]
+            let w = zm[r * n..(r + 1) * n]
                 .iter()
                 .fold(0.0f64, |a, z| a.max(z.abs() - 1.0));
             eprintln!("mine: limit {r} dense violation {w:.3e}");
@@ -468,7 +481,7 @@ pub(crate) fn check_against_dense(
         rep.cost, rep.kkt, rep.iterations
     );
     for c in 0..m {
-        let d = rel_diff(&f_mine[c * N..(c + 1) * N], &f_cl[c * N..(c + 1) * N]);
+        let d = rel_diff(&f_mine[c * n..(c + 1) * n], &f_cl[c * n..(c + 1) * n]);
         eprintln!("{method:?} channel {c}: f rel diff {d:.3e}");
         assert!(
             d < 1e-6,
@@ -487,7 +500,7 @@ pub(crate) fn check_against_dense(
     let act =
         |z: &[f64]| -> Vec<usize> { (0..z.len()).filter(|&i| z[i].abs() > 1.0 - 1e-6).collect() };
     assert_eq!(act(&zm), act(&zc), "active sets differ");
-    let lam = report_multipliers(&rep, N);
+    let lam = report_multipliers(&rep, n);
     let windows: Vec<usize> = (0..lam.len()).filter(|&i| lam[i] != 0.0).collect();
     // The windows are where a limit binds: every window sample is at its
     // limit (to 1e-9 of it, far inside the 1e-6 above; a sample near its

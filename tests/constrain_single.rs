@@ -23,11 +23,11 @@ fn diff(v: &[f64], ts: f64) -> Vec<f64> {
 /// The drive signals the unconstrained update `ff` would give on the
 /// nominal linear axis (the learning model from rest: the first trial is
 /// that axis's response, so `y_{j+1} = y_j + H Delta` is `ff`'s response).
-struct Drive {
-    vel: Vec<f64>,
-    acc: Vec<f64>,
-    vcmd: Vec<f64>,
-    defl_um: Vec<f64>,
+pub(crate) struct Drive {
+    pub(crate) vel: Vec<f64>,
+    pub(crate) acc: Vec<f64>,
+    pub(crate) vcmd: Vec<f64>,
+    pub(crate) defl_um: Vec<f64>,
 }
 
 fn drive_of(cfg: &AxisConfig, ff: &Feedforward) -> Drive {
@@ -51,7 +51,7 @@ fn drive_of(cfg: &AxisConfig, ff: &Feedforward) -> Drive {
 
 /// The dense-oracle check with the limits `set` (from the unconstrained
 /// update and its predicted drive signals), judged through the position loop.
-fn against_dense(method: Method, set: impl Fn(&mut Limits, &Feedforward, &Drive)) {
+pub(crate) fn against_dense(method: Method, set: impl Fn(&mut Limits, &Feedforward, &Drive)) {
     let cfg = axis_x();
     let kpp = cfg.controller.kpp;
     check_against_dense(&cfg, method, |ff, _| {

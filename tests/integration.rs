@@ -12,6 +12,7 @@ mod commissioning;
 mod common;
 mod constrain;
 mod constrain_single;
+mod constrain_tight;
 mod constrain_trials;
 mod constrain_warm;
 mod convergence;

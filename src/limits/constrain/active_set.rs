@@ -23,7 +23,7 @@
 //! it does not settle in [`MAX_ROUNDS`] rounds, or its certificate misses
 //! the tolerances, the interior-point method runs instead.
 
-use super::exact::{cg_multipliers, correct_set};
+use super::exact::{cg_multipliers, correct_set, CG_DONE};
 use super::*;
 
 /// Active-set rounds before handing over to the interior-point method.
@@ -31,6 +31,9 @@ pub const MAX_ROUNDS: usize = 25;
 
 /// Conjugate-gradient steps per round at most.
 const MAX_CG: usize = 400;
+
+/// Rounds whose CG ends above [`CG_DONE`] before the method hands over.
+const STALLED_ROUNDS: usize = 2;
 
 /// Where the limits bound in a previous solve: per limit output and
 /// sample, the side (`1.0` upper, `-1.0` lower, `0.0` free) and the
@@ -90,6 +93,7 @@ pub(super) fn solve_active_set(
         }
     }
     let mut stats = ActiveStats::default();
+    let mut stalled = 0;
     let mut d = delta0.to_vec();
     let mut yy = y0.to_vec();
     let mut dp = vec![vec![0.0; n_s]; m];
@@ -171,6 +175,17 @@ pub(super) fn solve_active_set(
             refresh,
         );
         stats.cg_steps += cg;
+        // CG on the unconstrained factor's `J` converges slowly on a long
+        // run of binding samples (its condition grows with the run, see
+        // `exact::BOOST`): the interior-point method and the exact solve,
+        // whose penalty adapts, take over instead of 25 rounds of it
+        // (4 s at N = 800 on the shipped axis with `max_u_mm_s = 45`).
+        if amax(&r) > CG_DONE {
+            stalled += 1;
+            if stalled >= STALLED_ROUNDS {
+                return Ok(None);
+            }
+        }
         if trace() {
             let na: usize = side.iter().flatten().filter(|s| **s != 0.0).count();
             eprintln!(

@@ -59,13 +59,47 @@ pub(super) fn penalties(qp: &StageQp, st: Option<&Stationary>) -> Vec<f64> {
         .collect()
 }
 
+/// Active-set corrections of [`active_solve`] before it gives up.
+const SET_ROUNDS: usize = 6;
+
+/// Conjugate-gradient steps of one [`active_solve`] round at most (the
+/// recurrence's residual replaced by the true one every 25): `CG_STEPS.0`
+/// while the penalty may still be raised ([`BOOST`]; at a penalty that
+/// suits the binding set CG needs 1-15), `CG_STEPS.1` at the largest.
+const CG_STEPS: (usize, usize) = (30, 200);
+
+/// The binding set's residual `|z_A - b_A|` (scaled: a fraction of the
+/// limit) at which its CG counts as converged: 100x below the primal
+/// tolerance the iteration stops on.
+pub(super) const CG_DONE: f64 = 1e-12;
+
+/// The factor by which [`active_solve`] raises the penalty when CG does
+/// not converge, and how often at most. The method of multipliers' CG
+/// solves `J_rho nu = r` with `J_rho = J (I + rho J)^{-1}`, `J = H_A X^{-1}
+/// H_A'`, whose eigenvalues times `rho` lie in `[rho j_min / (1 + rho
+/// j_min), 1)`: its condition is at most `1 + 1 / (rho j_min)` and CG's
+/// rate follows (Nocedal & Wright Sec. 5.1, 17.3). The starting penalty
+/// is the limit direction's own curvature, about `1 / X^{-1}_kk`, which
+/// suffices while the binding samples are few; a long run of them has
+/// smooth multiplier patterns with `j_min` far below the diagonal (`j_min
+/// >= sigma_min(H_A)^2 / lambda_max(X)`, cond(X) ~ 1e11 with the shipped
+/// weights): on the shipped axis with `max_u_mm_s = 45` (475 binding
+/// samples of 800) CG left `|r|` at 1e-1 after 200 steps at the starting
+/// penalty, 3e-14 after 100 steps at 1e4 times it and 4e-15 after 11
+/// steps at 1e6. A larger penalty adds to the factor's conditioning only
+/// along the binding directions, which the constraints fix; the
+/// stationarity read 3e-16 at 1e6.
+const BOOST: f64 = 100.0;
+const MAX_BOOSTS: usize = 5;
+
 /// The exact minimiser on the binding set the interior-point iterate
 /// points at (the usual end of an interior-point QP solve, e.g. Gondzio's
 /// or OSQP's polish; Nocedal & Wright Sec. 16.4-16.5): with the binding
 /// samples `A` (multiplier on the side of a limit within 1e-6 of it) held
 /// as equalities `z_A = b_A` and the rest dropped, the equality-constrained
-/// QP is solved by the method of multipliers with a fixed penalty `rho` on
-/// `A` (one Riccati factor, whose weights stay moderate: the interior-point
+/// QP is solved by the method of multipliers with a penalty `rho` on
+/// `A` (one Riccati factor, raised by [`BOOST`] while CG does not
+/// converge; its weights stay moderate: the interior-point
 /// weights `lambda / s` grow without bound and with them the Newton steps'
 /// error in the directions eq. (5) weighs little, cond(X) ~ 1e11 with the
 /// shipped weights), its multiplier update accelerated by conjugate
@@ -98,7 +132,7 @@ pub(super) fn active_solve(
             }
         }
     }
-    let rho = penalties(qp, st);
+    let mut rho = penalties(qp, st);
     if trace() {
         let na: usize = side.iter().flatten().filter(|s| **s != 0.0).count();
         eprintln!("TRACE active: rho {rho:?} |A| {na}");
@@ -121,7 +155,8 @@ pub(super) fn active_solve(
     let mut dp = vec![vec![0.0; n_s]; m];
     let mut yp = vec![vec![0.0; n_s]; np];
     let mut tau = vec![vec![0.0; n_s]; nc];
-    for _round in 0..6 {
+    let (mut rounds, mut boosts, mut max_boosts) = (0, 0, MAX_BOOSTS);
+    while rounds < SET_ROUNDS {
         if !side.iter().flatten().any(|s| *s != 0.0) {
             return Ok(None);
         }
@@ -132,7 +167,19 @@ pub(super) fn active_solve(
                     .collect()
             })
             .collect();
-        let fac = qp.factor(n_s, &wc, st)?;
+        let fac = match qp.factor(n_s, &wc, st) {
+            Ok(f) => f,
+            // The raised penalty outgrew the factor's precision (a limit
+            // on the state alone: `c'Pc` grows with it): back to the last
+            // penalty that factored, raised no further.
+            Err(_) if boosts > 0 => {
+                boosts -= 1;
+                max_boosts = boosts;
+                rho.iter_mut().for_each(|r| *r /= BOOST);
+                continue;
+            }
+            Err(_) => return Ok(None),
+        };
         // The full solve at nu: 1/2 rho (zbar + o - b + nu/rho)^2.
         let full = |nu_a: &[Vec<f64>],
                     tau: &mut [Vec<f64>],
@@ -201,7 +248,11 @@ pub(super) fn active_solve(
             &mut (&mut tau, &mut *scratch),
             &side,
             p,
-            (200, 8),
+            if boosts < max_boosts {
+                (CG_STEPS.0, 2)
+            } else {
+                (CG_STEPS.1, 8)
+            },
             &mut nu_a,
             &mut r,
             (&mut d, &mut yy),
@@ -210,8 +261,20 @@ pub(super) fn active_solve(
             refresh,
         );
         if trace() {
-            eprintln!("TRACE active round: {cg} CG steps, |r| {:.2e}", amax(&r));
+            eprintln!(
+                "TRACE active round: rho x {:.0e}, {cg} CG steps, |r| {:.2e}",
+                BOOST.powi(boosts as i32),
+                amax(&r)
+            );
         }
+        // CG did not converge: the penalty is too small for this binding
+        // set (see [`BOOST`]); again from the multipliers reached.
+        if amax(&r) > CG_DONE && boosts < max_boosts {
+            boosts += 1;
+            rho.iter_mut().for_each(|r| *r *= BOOST);
+            continue;
+        }
+        rounds += 1;
         // The multipliers of the stationarity this solve meets: nu + rho r.
         for i in 0..nc {
             for k in 0..n_s {

@@ -514,7 +514,26 @@ pub fn solve(
                 wc[i][k] = lu[i][k] / su[i][k] + ll[i][k] / sl[i][k];
             }
         }
-        let fac = qp.factor(n_s, &wc, st)?;
+        let fac = match qp.factor(n_s, &wc, st) {
+            Ok(f) => f,
+            // The weights `lambda / s` of the binding samples outgrew the
+            // factor's precision: the exact solve on the set the iterate
+            // points at, when it passes; else the error.
+            Err(e) => {
+                let nu = nu_of(&lu, &ll);
+                if let Some((d, yy, nn)) = active_solve(qp, data, st, &y, &nu, &mut scratch)? {
+                    let sol = finish(d, yy, nn, iterations, &mut scratch);
+                    let k = sol.kkt;
+                    if k.stationarity <= TOL_STAT_ACTIVE
+                        && k.primal_feasibility <= TOL_PRIMAL
+                        && k.complementarity <= TOL_COMP
+                    {
+                        return Ok(sol);
+                    }
+                }
+                return Err(e.into());
+            }
+        };
         if trace() {
             eprintln!(
                 "TRACE factor slots {} st {}",
