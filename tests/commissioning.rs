@@ -327,6 +327,43 @@ fn overwrite_never_silences_the_guard_override_guard_does_and_says_so() {
     );
 }
 
+/// With `on_limit = "constrain"` (where the guard judges before the
+/// constrained solve instead of beside it, so a refusal does not wait for
+/// the solve: a matter of time, not seen here) a diverged trial is refused
+/// as under `clip` (the same verdict and advice; the
+/// figures differ, since the two played other feedforwards), and nothing
+/// is written; overridden, the constrained update runs and its sidecar says
+/// so. The limit (10 mm/s on `u`, a sixth of the reference's 63 mm/s) binds.
+#[test]
+fn with_constrain_the_guard_refuses_as_with_clip() {
+    let text = std::fs::read_to_string(shipped()).unwrap();
+    for on_limit in ["clip", "constrain"] {
+        let cfg = tempfile::tempdir().unwrap();
+        let path = cfg.path().join("axis.toml");
+        let limits = format!("\n[limits]\nmax_u_mm_s = 10.0\non_limit = \"{on_limit}\"\n");
+        std::fs::write(&path, text.clone() + &limits).unwrap();
+        let dir = run_folder(&path, &[]);
+        let run = dir.path().join("run");
+        milc_in(&run, &["learn", "trial_00.csv"]).code(0);
+        diverged_trial_01(&run);
+        let before = snapshot(&run);
+        let e = stderr_of(&milc_in(&run, &["learn", "trial_01.csv"]).code(2));
+        for words in [
+            "refused: the loop is diverging",
+            "nothing was written",
+            "Pass --override-guard",
+        ] {
+            assert!(e.contains(words), "{on_limit}: {e}");
+        }
+        assert_eq!(snapshot(&run), before, "{on_limit}: nothing written");
+        if on_limit == "constrain" {
+            milc_in(&run, &["learn", "trial_01.csv", "--override-guard"]).code(0);
+            let side = json(&run.join("ff_02.json"));
+            assert!(side["limits"]["constrained"].is_object(), "{side}");
+        }
+    }
+}
+
 /// The way back: re-learning from trial NN with new settings moves the
 /// later files aside (never deleted) and names them; the same step with
 /// the same settings is recognised, not refused.
