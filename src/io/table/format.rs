@@ -88,7 +88,11 @@ fn format_rows(columns: &[(&str, &[f64])], rows: std::ops::Range<usize>, out: &m
 /// Zmij) gives the same digits and the same text at about twice ryu's
 /// speed (issue 21: formatting was a sixth of a 1e6-sample `learn`);
 /// beyond it zmij writes `e+N` where ryu writes `eN`, so ryu does.
-pub(super) fn shortest<'a>(fast: &'a mut zmij::Buffer, buf: &'a mut ryu::Buffer, v: f64) -> &'a str {
+pub(super) fn shortest<'a>(
+    fast: &'a mut zmij::Buffer,
+    buf: &'a mut ryu::Buffer,
+    v: f64,
+) -> &'a str {
     if v.abs() <= MAX_ABS_VALUE {
         fast.format_finite(v)
     } else {
