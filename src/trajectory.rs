@@ -122,42 +122,19 @@ fn step_phases(d: f64, o: &SCurveOptions, sign: f64) -> Vec<Phase> {
     let tc = ((d - 2.0 * dist) / v).max(0.0);
     let flat = (ta - 2.0 * tj).max(0.0);
     let j = j * sign;
+    let moving = |dur, jerk| Phase {
+        dur,
+        jerk,
+        rest_at: None,
+    };
     vec![
-        Phase {
-            dur: tj,
-            jerk: j,
-            rest_at: None,
-        },
-        Phase {
-            dur: flat,
-            jerk: 0.0,
-            rest_at: None,
-        },
-        Phase {
-            dur: tj,
-            jerk: -j,
-            rest_at: None,
-        },
-        Phase {
-            dur: tc,
-            jerk: 0.0,
-            rest_at: None,
-        },
-        Phase {
-            dur: tj,
-            jerk: -j,
-            rest_at: None,
-        },
-        Phase {
-            dur: flat,
-            jerk: 0.0,
-            rest_at: None,
-        },
-        Phase {
-            dur: tj,
-            jerk: j,
-            rest_at: None,
-        },
+        moving(tj, j),
+        moving(flat, 0.0),
+        moving(tj, -j),
+        moving(tc, 0.0),
+        moving(tj, -j),
+        moving(flat, 0.0),
+        moving(tj, j),
     ]
 }
 

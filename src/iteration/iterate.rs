@@ -439,7 +439,7 @@ fn guard_and_update(
         );
         (guard, ActuatorFigures::of_trial(trial, s.bandwidth_hz))
     };
-    if s.limits.on_limit == limits::OnLimit::Constrain && !s.limits.is_empty() {
+    if s.limits.constrains() {
         // The constrained solve costs 10-20x the update (about 19 s at N =
         // 1e6): a refused trial must not wait for it, so the guard goes first.
         let (guard, played) = judge(warnings);
@@ -546,7 +546,7 @@ fn update(s: &Settings, history: &History, trial: &Trial, same_task: bool) -> Re
     // The basis's feedforward before the limits, to say in the sidecar
     // whether they changed it (then it is not `f_0 + Psi theta`).
     let unlimited = basis.is_some().then(|| step.ff.clone().shifted(origin));
-    let constrained = if s.limits.on_limit == limits::OnLimit::Constrain && !s.limits.is_empty() {
+    let constrained = if s.limits.constrains() {
         let rep = crate::limits::constrained::apply(
             &s.model,
             s.tau_model.as_ref(),

@@ -250,6 +250,13 @@ impl Limits {
         self.entries().iter().all(|(_, v)| v.is_none())
     }
 
+    /// True when the update is the constrained optimum (`on_limit =
+    /// "constrain"` with a limit set): the update then includes the
+    /// constrained solve.
+    pub fn constrains(&self) -> bool {
+        self.on_limit == OnLimit::Constrain && !self.is_empty()
+    }
+
     fn entries(&self) -> [(&'static str, Option<f64>); 10] {
         [
             ("limits.max_u_mm_s", self.max_u_mm_s),

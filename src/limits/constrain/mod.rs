@@ -412,6 +412,34 @@ pub fn solve(
             active_set: None,
         }
     };
+    // The exact solve on the binding set the iterate points at
+    // ([`active_solve`]), kept when its KKT residuals pass.
+    let polish = |y: &[Vec<f64>],
+                  nu: &[Vec<f64>],
+                  iterations: usize,
+                  scratch: &mut Scratch|
+     -> Result<Option<IpmSolution>> {
+        let got = active_solve(qp, data, st, y, nu, scratch)?;
+        if trace() {
+            eprintln!(
+                "TRACE active solve {} t {:?}",
+                got.is_some(),
+                t_start.elapsed()
+            );
+        }
+        let Some((d, yy, nn)) = got else {
+            return Ok(None);
+        };
+        let sol = finish(d, yy, nn, iterations, scratch);
+        let k = sol.kkt;
+        if trace() {
+            eprintln!("TRACE active kkt {k:?}");
+        }
+        Ok((k.stationarity <= TOL_STAT_ACTIVE
+            && k.primal_feasibility <= TOL_PRIMAL
+            && k.complementarity <= TOL_COMP)
+            .then_some(sol))
+    };
     loop {
         // Residuals and the stopping test.
         let mut rp: f64 = 0.0;
@@ -445,26 +473,8 @@ pub fn solve(
         if rp <= 1e-8 && comp <= 1e-9 && last_try.is_none_or(|c| comp <= 1e-1 * c) {
             last_try = Some(comp);
             let nu = nu_of(&lu, &ll);
-            let got = active_solve(qp, data, st, &y, &nu, &mut scratch)?;
-            if trace() {
-                eprintln!(
-                    "TRACE active solve {} t {:?}",
-                    got.is_some(),
-                    t_start.elapsed()
-                );
-            }
-            if let Some((d, yy, nn)) = got {
-                let sol = finish(d, yy, nn, iterations, &mut scratch);
-                let k = sol.kkt;
-                if trace() {
-                    eprintln!("TRACE active kkt {k:?}");
-                }
-                if k.stationarity <= TOL_STAT_ACTIVE
-                    && k.primal_feasibility <= TOL_PRIMAL
-                    && k.complementarity <= TOL_COMP
-                {
-                    return Ok(sol);
-                }
+            if let Some(sol) = polish(&y, &nu, iterations, &mut scratch)? {
+                return Ok(sol);
             }
         }
         // Stationarity (two adjoint passes) only once the other two are met.
@@ -521,15 +531,8 @@ pub fn solve(
             // points at, when it passes; else the error.
             Err(e) => {
                 let nu = nu_of(&lu, &ll);
-                if let Some((d, yy, nn)) = active_solve(qp, data, st, &y, &nu, &mut scratch)? {
-                    let sol = finish(d, yy, nn, iterations, &mut scratch);
-                    let k = sol.kkt;
-                    if k.stationarity <= TOL_STAT_ACTIVE
-                        && k.primal_feasibility <= TOL_PRIMAL
-                        && k.complementarity <= TOL_COMP
-                    {
-                        return Ok(sol);
-                    }
+                if let Some(sol) = polish(&y, &nu, iterations, &mut scratch)? {
+                    return Ok(sol);
                 }
                 return Err(e.into());
             }
