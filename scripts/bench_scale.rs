@@ -16,6 +16,7 @@
 //!    it): learn of this build with the production law beside BIN, N =
 //!    4e3, 4e4, 1e6 (1e7 with `--huge`): median wall, user, peak RSS, the
 //!    ratio, and the share of read / checks / update / write in process.
+//!    `--n N` runs that size alone (e.g. `--side-only --n 10000000`).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -59,6 +60,11 @@ fn make_trial(cfg: &AxisConfig, root: &Path, n: usize) -> (PathBuf, Trial) {
     // folder: `learn` reads it too, to check the trial against it.
     std::fs::write(dir.join("ff_00.csv"), trial.feedforward().to_csv()).unwrap();
     (path, trial)
+}
+
+/// `sync(1)`: every dirty page of the files the bench wrote reaches the disk.
+fn sync_disk() {
+    let _ = Command::new("sync").status();
 }
 
 struct Run {
@@ -259,8 +265,12 @@ fn time_certify_tune(milc: &Path, root: &Path, reps: usize) {
 }
 
 /// The N = 1e7 trial and what learn wrote beside it (~1.4 GB) are
-/// removed once timed: a rerun makes them again.
+/// removed once timed: a rerun makes them again (`--keep` keeps them, to
+/// profile one learn on them).
 fn drop_huge(root: &Path) {
+    if std::env::args().any(|a| a == "--keep") {
+        return;
+    }
     let _ = std::fs::remove_dir_all(root.join("n10000000"));
 }
 
@@ -471,6 +481,7 @@ fn against_baseline(
     baseline: Option<&Path>,
     root: &Path,
     huge: bool,
+    only: Option<usize>,
 ) {
     let law = root.join("axis_x_law.toml");
     let plain = Path::new("configs/axis_x.toml");
@@ -497,9 +508,16 @@ fn against_baseline(
     if huge {
         sizes.push(10_000_000);
     }
+    if let Some(n) = only {
+        sizes = vec![n];
+    }
     let mut walls = vec![];
     for n in sizes {
         let (path, _) = make_trial(cfg, root, n);
+        // A user's recorded trial has long reached the disk when they run
+        // learn; the bench has just written it (1.2 GB at 1e7), and its
+        // writeback would otherwise compete with learn's own fsyncs.
+        sync_disk();
         let reps = match n {
             0..=99_999 => 7,
             100_000..=1_000_000 => 5,
@@ -558,6 +576,12 @@ fn main() {
         .and_then(|i| args.get(i + 1))
         .map(PathBuf::from);
     let huge = args.iter().any(|a| a == "--huge");
+    // `--n N`: only that size (e.g. while profiling).
+    let only = args
+        .iter()
+        .position(|a| a == "--n")
+        .and_then(|i| args.get(i + 1))
+        .map(|v| v.parse::<usize>().expect("--n takes a sample count"));
     let cfg = AxisConfig::load(Path::new("configs/axis_x.toml")).unwrap();
     let milc = PathBuf::from("target/release/milc");
     assert!(
@@ -567,7 +591,7 @@ fn main() {
     let root = PathBuf::from("target/bench");
     if args.iter().any(|a| a == "--side-only") {
         write_law_config(&root);
-        against_baseline(&cfg, &milc, baseline.as_deref(), &root, huge);
+        against_baseline(&cfg, &milc, baseline.as_deref(), &root, huge, only);
         drop_huge(&root);
         time_certify_tune(&milc, &root, 5);
         return;
@@ -591,12 +615,6 @@ fn main() {
         return;
     }
     if std::env::args().any(|a| a == "--constrained") {
-        // `--n N`: only that size (e.g. while profiling).
-        let only = args
-            .iter()
-            .position(|a| a == "--n")
-            .and_then(|i| args.get(i + 1))
-            .map(|v| v.parse::<usize>().expect("--n takes a sample count"));
         constrained(&cfg, &milc, &root, only);
         return;
     }
@@ -620,7 +638,7 @@ fn main() {
     let (n1, w1) = (rows[1].0 as f64, rows[1].1.wall_s);
     let (n3, w3) = (rows[3].0 as f64, rows[3].1.wall_s);
     time_q(&milc, &root.join("n1000000/trial_00.csv"), &root, 5);
-    against_baseline(&cfg, &milc, baseline.as_deref(), &root, huge);
+    against_baseline(&cfg, &milc, baseline.as_deref(), &root, huge, only);
     drop_huge(&root);
     time_certify_tune(&milc, &root, 5);
     if std::env::args().any(|a| a == "--instructions") {
