@@ -60,7 +60,7 @@ impl Staged {
                 .set_permissions(std::fs::Permissions::from_mode(0o644))
                 .map_err(|e| Error::io(target, e))?;
         }
-        tmp.write_all(bytes).map_err(|e| Error::io(target, e))?;
+        super::direct::write_all(tmp.as_file_mut(), bytes).map_err(|e| Error::io(target, e))?;
         let id = tmp.as_file().metadata().ok().and_then(|m| file_id(&m));
         Ok(Staged {
             target: target.to_path_buf(),

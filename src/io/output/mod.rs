@@ -38,6 +38,7 @@
 //! lock in `lock`.
 
 mod commit;
+mod direct;
 mod lock;
 
 pub use commit::FAULT_HOOK;
