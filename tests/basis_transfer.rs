@@ -250,6 +250,29 @@ fn learned_on_a_reference_with_two_speeds_is_within_1_5x_on_all_three_others() {
 /// here: these tests play every trial and reference at trial 0 (no
 /// `Simulator::at_trial`). What carries is a training reference with the
 /// speeds to be played (the test above); `init --params` warns otherwise.
+///
+/// Tried next (offset-25, the same four trials and seeds, ratios to the
+/// training RMS e_z; none passes on both axes, so no code was kept):
+/// - a time offset on the force columns. Its best case, the flexible
+///   axis's true one-sample delay given to the basis: the two biases stop
+///   cancelling (`r.v` +0.05 % -> +11 %, training 0.0557 -> 0.0649 um) and
+///   the 3x one goes 1.16x -> 2.07x. An offset's first order on the friction
+///   columns (a `d tanh(v/v_eps)/dt` column in `r`, `u` or both): 3x
+///   1.78x / 2.16x / 1.83x shipped, 1.17x / 1.38x / 1.31x flexible, but
+///   the training error rises (shipped 0.0535 -> 0.069 um), so every
+///   reference is worse in um (3x 0.110 -> 0.124 um);
+/// - the weak split from the physics: `r.v` from the encoders' deflection
+///   regression (`physical_estimate`'s IV), `r.sign_v` keeping the trained
+///   cruise's `100 r.v + r.sign_v`: 1.39x, 0.97x, 1.44x (and 1.37x on an
+///   extra 2 x 15 mm at 200 mm/s, 3000 mm/s^2) shipped, but 1.37x, 1.07x,
+///   1.93x flexible, whose fixture biases that regression's split (`r.v`
+///   -7.0 %; shipped +1.9 %). With the true delay as well: 1.57x on the
+///   5 mm one;
+/// - weighting the normal equations: the samples within 5-20 ms after
+///   `|v_d| < 1` (or 5) mm/s left out (the starts' and stops' transients),
+///   so that the accelerations' ramps split `v` from `sign(v)`: `r.v`
+///   +7.6 % -> +2.4 % (shipped, 10 ms) but 3x 2.25-2.75x shipped,
+///   2.07-2.51x flexible: the other parameters lose what those samples pin.
 #[test]
 #[ignore = "issue 25 must-show 2 is met on the flexible axis, not at 3x the speed on the shipped one (2.07x); see the doc comment"]
 fn learned_on_one_reference_is_within_1_5x_on_all_three_others() {
