@@ -84,7 +84,7 @@ pub fn both<A: Send, B>(
     a: impl FnOnce() -> A + Send,
     b: impl FnOnce() -> B,
 ) -> (A, B) {
-    if samples < FROM_SAMPLES || threads() == Threads::One {
+    if !two_threads(samples) {
         let ra = a();
         return (ra, b());
     }
@@ -96,6 +96,14 @@ pub fn both<A: Send, B>(
             .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
         (ra, rb)
     })
+}
+
+/// Whether work on `samples` samples splits over two threads (see
+/// [`both`]): from [`FROM_SAMPLES`], with a core free or `MILC_THREADS=2`.
+/// For a split [`both`] does not fit (the Riccati gain pass waits for its
+/// probe step by step).
+pub fn two_threads(samples: usize) -> bool {
+    samples >= FROM_SAMPLES && threads() == Threads::Two
 }
 
 /// [`both`] for work on fewer than `up_to` samples, one after the other

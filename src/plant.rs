@@ -22,6 +22,8 @@ use crate::error::{Error, Result};
 use crate::lti::{polymul, StateSpace, TransferFunction};
 
 mod params;
+#[cfg(test)]
+mod tests;
 pub use params::{
     ControllerSection, PlantConfig, TfConfig, TwoMassParams, MAX_RATE_TS, MAX_TF_LEN, PARAM_MAX,
     PARAM_MIN,
@@ -279,29 +281,61 @@ impl Blocks {
     }
 
     /// The position loop's -3 dB bandwidth, Hz: the lowest frequency where
-    /// `|T|` falls below -3 dB (bisection on a log grid).
+    /// `|T|` falls below -3 dB. The first point below it on a log grid of
+    /// 4000 steps from 1 mHz to Nyquist, then bisection between it and the
+    /// grid point before.
+    ///
+    /// Most grid points lie far below the band edge where `|T|` is near 1;
+    /// they are skipped where a bound proves them above -3 dB
+    /// ([`ClearBelow`]), so the first point below is the grid's own, found
+    /// in about a hundred evaluations instead of ~2900 (0.6 ms of a short
+    /// `learn`, issue 21), and the result is the full scan's bit for bit.
     pub fn position_bandwidth_hz(&self) -> Result<f64> {
         let t = self.position_loop()?;
         let nyq = 0.5 / self.ts;
         let mut resp = t.siso_response_fn();
-        let mut mag = |f: f64| resp(2.0 * std::f64::consts::PI * f).norm();
+        let w_of = |f: f64| 2.0 * std::f64::consts::PI * f;
+        let mut mag = |f: f64| resp(w_of(f)).norm();
         // -3 dB exactly, 10^(-3/20) (not 1/sqrt 2 = -3.01 dB).
         let lim = 10f64.powf(-3.0 / 20.0);
         let mut lo = 1e-3_f64;
-        if mag(lo) < lim {
+        let m0 = mag(lo);
+        if m0 < lim {
             return Err(Error::Model(
                 "position loop has |T| < -3 dB already at 1 mHz".into(),
             ));
         }
         let steps = 4000;
         let ratio = (nyq / lo).powf(1.0 / steps as f64);
+        // Where a bound proves the grid above -3 dB, up to `reach` Hz,
+        // its points are skipped (only the multiplication that places the
+        // grid is kept); the roots are checked at every evaluated point.
+        let theta = |f: f64| w_of(f) * self.ts;
+        let mut clear = ClearBelow::new(&t, lim);
+        let mut reach_of = |f: f64, m: f64| {
+            let reach = clear
+                .as_ref()
+                .filter(|c| c.consistent(theta(f), m))
+                .map(|c| c.reach(theta(f), m) / theta(1.0));
+            if reach.is_none() {
+                clear = None;
+            }
+            reach.unwrap_or(0.0)
+        };
+        let mut reach = reach_of(lo, m0);
         let mut hi = None;
         for _ in 0..steps {
             let f = lo * ratio;
-            if mag(f) < lim {
+            if f <= reach {
+                lo = f;
+                continue;
+            }
+            let m = mag(f);
+            if m < lim {
                 hi = Some(f);
                 break;
             }
+            reach = reach_of(f, m);
             lo = f;
         }
         let mut hi =
@@ -320,5 +354,88 @@ impl Blocks {
     /// Poles of the closed position loop (all must lie inside the unit circle).
     pub fn closed_loop_poles(&self) -> Result<Vec<Complex<f64>>> {
         Ok(self.position_loop()?.poles())
+    }
+}
+
+/// A proof that `|T(e^{j theta})|` stays above a level `lim` past a point,
+/// from the poles `p_i` and zeros `z_i` of `T`.
+///
+/// On the unit circle `log|T| = log|K| + sum log|e^{j theta} - z_i| - sum
+/// log|e^{j theta} - p_i|`, and each term's slope in `theta` is at most
+/// `1 / |e^{j theta} - a|`. Over `[theta_0, theta_0 + D]` the distance to
+/// a root `a` shrinks by at most `D` (arc length bounds the chord), so with
+/// `d_a` the distances at `theta_0` and `D <= min d_a / 4`, `log|T|` falls
+/// by at most `D sum 1 / (d_a - D) <= (4/3) D sum 1/d_a`. `D` is taken so
+/// that this is an eighth of the margin `log(|T(theta_0)| / lim)`: the
+/// rest absorbs the roots' rounding (a root off by up to a quarter of its
+/// distance still leaves the bound under half the margin) and the
+/// evaluation's. The roots are checked against the evaluated `|T|` at
+/// every anchor ([`Self::consistent`]); when they disagree the caller
+/// evaluates every point.
+struct ClearBelow {
+    poles: Vec<Complex<f64>>,
+    zeros: Vec<Complex<f64>>,
+    /// `|T| / (prod |z - z_i| / prod |z - p_i|)` at the first anchor: `|K|`.
+    gain: std::cell::Cell<Option<f64>>,
+    lim: f64,
+}
+
+impl ClearBelow {
+    /// The poles (eigenvalues of `A`) and zeros (the transfer function's
+    /// numerator roots); `None` when either is not found.
+    fn new(t: &crate::lti::StateSpace, lim: f64) -> Option<Self> {
+        let poles = t.try_poles().ok()?;
+        let zeros = TransferFunction::from_ss(t).ok()?.try_zeros().ok()?;
+        let finite = |r: &Complex<f64>| r.re.is_finite() && r.im.is_finite();
+        if !poles.iter().chain(&zeros).all(finite) {
+            return None;
+        }
+        Some(ClearBelow {
+            poles,
+            zeros,
+            gain: std::cell::Cell::new(None),
+            lim,
+        })
+    }
+
+    /// The largest `theta` (rad per sample) up to which `|T| > lim` is
+    /// proven from the anchor `theta_0` where `|T| = m`; `theta_0` itself
+    /// when nothing is.
+    fn reach(&self, theta0: f64, m: f64) -> f64 {
+        let margin = (m / self.lim).ln();
+        // Below this the evaluation's own rounding matters: no skipping.
+        if !(margin > 1e-6) {
+            return theta0;
+        }
+        let z = Complex::from_polar(1.0, theta0);
+        let (mut inv_sum, mut d_min) = (0.0f64, f64::INFINITY);
+        for a in self.poles.iter().chain(&self.zeros) {
+            let d = (z - a).norm();
+            inv_sum += 1.0 / d;
+            d_min = d_min.min(d);
+        }
+        let step = (margin / (8.0 * (4.0 / 3.0) * inv_sum)).min(d_min / 4.0);
+        if step.is_finite() && step > 0.0 {
+            theta0 + step
+        } else {
+            theta0
+        }
+    }
+
+    /// Whether the roots describe `|T| = m` at `theta` (to 1e-6 relative,
+    /// against the gain seen at the first anchor): the premise of
+    /// [`Self::reach`].
+    fn consistent(&self, theta: f64, m: f64) -> bool {
+        let z = Complex::from_polar(1.0, theta);
+        let num: f64 = self.zeros.iter().map(|a| (z - a).norm().ln()).sum();
+        let den: f64 = self.poles.iter().map(|a| (z - a).norm().ln()).sum();
+        let log_k = m.ln() - num + den;
+        match self.gain.get() {
+            None => {
+                self.gain.set(Some(log_k));
+                log_k.is_finite()
+            }
+            Some(g) => (log_k - g).abs() < 1e-6,
+        }
     }
 }

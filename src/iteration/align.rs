@@ -262,6 +262,13 @@ pub fn estimate_delay(reference: &[f64], recorded: &[f64], max_lag: usize, gain:
         (s2 / m - mean * mean).max(0.0)
     };
     let v0 = var_at(0);
+    // Nothing beats a variance of 0 (every `var_at` is >= 0): the recorded
+    // `r` that is the played one bit for bit ends the search here, its 2
+    // `max_lag` other lags unlooked at (a tenth of a short `learn`'s
+    // checks, issue 21); the answer is the search's.
+    if v0 == 0.0 {
+        return 0;
+    }
     let (mut best, mut best_v) = (0i64, v0);
     for d in -max_lag..=max_lag {
         let v = var_at(d);
@@ -487,6 +494,14 @@ mod tests {
         assert_eq!(estimate_delay(&x, &late, 5, 4.0), 0);
         let offset: Vec<f64> = x.iter().map(|v| v + 0.3).collect();
         assert_eq!(estimate_delay(&x, &offset, MAX_LAG, RECORDING_GAIN), 0);
+        // The played `r` recorded bit for bit: 0, even where a period of
+        // the signal (50 samples here) matches as well (the search keeps
+        // d = 0 on a tie, and the early end must too).
+        let periodic: Vec<f64> = (0..n).map(|k| ((k % 50) as f64).sqrt()).collect();
+        assert_eq!(
+            estimate_delay(&periodic, &periodic, MAX_LAG, RECORDING_GAIN),
+            0
+        );
         // A long trial (searched in a window around the fastest motion).
         let n = 3 * WINDOW;
         let x: Vec<f64> = (0..n)

@@ -35,20 +35,22 @@ pub fn iterate(
 ) -> Result<Outcome> {
     let (first, names) = check_names(&trials)?;
     let mut warnings = Vec::new();
-    // 1-2. What was played, alignment, units and signs.
-    let checked = check_trials(s, trials, &mut warnings)?;
-    // 3. Repeats of one iteration averaged.
-    let combined = combine_repeats(checked.aligned, &mut warnings)?;
-    // 4. The divergence guard.
-    let compared = compare_with_history(s, history, &combined.trial, &first, &mut warnings)?;
+    // 1-4, the update's gains prepared beside them.
+    let (checked, combined, compared, solver) =
+        checks_and_gains(s, trials, history, &first, &mut warnings)?;
+    let Checked {
+        alignments,
+        plausibility,
+        ..
+    } = checked;
     // 5. The update (beside the guard on a long trial).
     let judged = Judged {
         combined: &combined,
         compared: &compared,
-        alignments: &checked.alignments,
+        alignments: &alignments,
         first: &first,
     };
-    let (guard, played, learned) = guard_and_update(s, history, &judged, &mut warnings)?;
+    let (guard, played, learned) = guard_and_update(s, history, &judged, solver, &mut warnings)?;
     // 6. The limits.
     let (mut step, limits) = limit(s, learned.step, learned.constrained, &combined.trial)?;
     let mut basis = learned.basis;
@@ -65,13 +67,13 @@ pub fn iterate(
     Ok(Outcome {
         ff: step.ff,
         report: step.report,
-        alignment: checked.alignments,
+        alignment: alignments,
         averaging: combined.averaging,
         guard,
         limits,
         config_digest: s.config_digest.clone(),
         origin_mm: learned.origin,
-        plausibility: checked.plausibility,
+        plausibility,
         warnings,
         trace: Vec::new(),
         actuator,
@@ -81,6 +83,35 @@ pub fn iterate(
         overrides,
         basis,
     })
+}
+
+/// Steps 1-4: what was played, alignment, units and signs (1-2); the
+/// repeats averaged (3); what the guard compares with (4). The update's
+/// gains depend on the model and the length only, so on a long trial they
+/// are prepared beside these steps ([`crate::parallel::both`]); a finding
+/// of the steps comes before an error of the gains.
+#[allow(clippy::type_complexity)]
+fn checks_and_gains<'h>(
+    s: &Settings,
+    trials: Vec<Recorded>,
+    history: &'h History,
+    first: &Path,
+    warnings: &mut Vec<String>,
+) -> Result<(Checked, Combined, Compared<'h>, Result<Solver>)> {
+    let n = trials[0].trial.len();
+    let (solver, checks) = crate::parallel::both(
+        n,
+        || Solver::new(s.solver, &s.model.h, &s.model.weights, n),
+        || -> Result<_> {
+            let mut checked = check_trials(s, trials, warnings)?;
+            let aligned = std::mem::take(&mut checked.aligned);
+            let combined = combine_repeats(aligned, warnings)?;
+            let compared = compare_with_history(s, history, &combined.trial, first, warnings)?;
+            Ok((checked, combined, compared))
+        },
+    );
+    let (checked, combined, compared) = checks?;
+    Ok((checked, combined, compared, solver))
 }
 
 /// A refusal pointing at the config line of the key it names.
@@ -424,6 +455,7 @@ fn guard_and_update(
     s: &Settings,
     history: &History,
     j: &Judged,
+    solver: Result<Solver>,
     warnings: &mut Vec<String>,
 ) -> Result<(GuardReport, ActuatorFigures, Learned)> {
     let trial = &j.combined.trial;
@@ -447,12 +479,12 @@ fn guard_and_update(
         return Ok((
             guard,
             played,
-            update(s, history, trial, j.compared.same_task)?,
+            update(s, history, trial, j.compared.same_task, solver?)?,
         ));
     }
     let (learned, (guard, played)) = crate::parallel::both(
         trial.len(),
-        || update(s, history, trial, j.compared.same_task),
+        || update(s, history, trial, j.compared.same_task, solver?),
         || judge(warnings),
     );
     Ok((guard?, played, learned?))
@@ -516,9 +548,21 @@ struct Learned {
 /// written back in absolute coordinates. `constrain` replaces the law's
 /// step by the best one within the limits, in the update's coordinates
 /// (`limits::constrained`).
-fn update(s: &Settings, history: &History, trial: &Trial, same_task: bool) -> Result<Learned> {
+fn update(
+    s: &Settings,
+    history: &History,
+    trial: &Trial,
+    same_task: bool,
+    solver: Solver,
+) -> Result<Learned> {
     let origin = crate::law::inverse::origin(&trial.r_d);
-    let solver = Solver::new(s.solver, &s.model.h, &s.model.weights, trial.len())?;
+    // Prepared for the first trial's length; the combined trial has it
+    // (repeats of one length are averaged, `--align` shifts in place).
+    let solver = if solver.horizon() == trial.len() {
+        solver
+    } else {
+        Solver::new(s.solver, &s.model.h, &s.model.weights, trial.len())?
+    };
     let local = trial.shifted_view(-origin);
     // The adaptive gain (`law`) reads the previous trial.
     let prev_trial = same_task

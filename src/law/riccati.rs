@@ -94,7 +94,20 @@ pub fn gain_pass(
     w: &Weights,
     max_steps: usize,
     tol: f64,
+    store: impl FnMut(&[f64], &[f64]),
+) -> Result<Settling> {
+    let two = crate::parallel::two_threads(max_steps);
+    gain_pass_on(sys, w, max_steps, tol, store, two)
+}
+
+/// [`gain_pass`], its band probed beside the pass when `two_threads`.
+fn gain_pass_on(
+    sys: &StateSpace,
+    w: &Weights,
+    max_steps: usize,
+    tol: f64,
     mut store: impl FnMut(&[f64], &[f64]),
+    two_threads: bool,
 ) -> Result<Settling> {
     let (nx, m) = (sys.n_states(), sys.n_inputs());
     let (a, b, c, d) = (&sys.a, &sys.b, &sys.c, &sys.d);
@@ -115,43 +128,87 @@ pub fn gain_pass(
     let mut kk = vec![0.0; m * nx];
     let mut gi = vec![0.0; m * m];
     let mut pn = vec![0.0; nx * nx];
-    // The stationary gains and how near the recursion can come to them.
-    let near = match p_inf {
+    // The stationary gains, and (below) how near the recursion can come to them.
+    let stationary = match p_inf {
         Some(pi) => {
             let pi = row_major(&pi);
             step.step(&pi, &mut kk, &mut gi, &mut pn)?;
             let (k_inf, gi_inf) = (kk.clone(), gi.clone());
-            rounding_band(&mut step, sys, &pi, &k_inf, &gi_inf, max_steps)?.map(|(bk, bg)| {
-                let scale_k = amax(&k_inf).max(f64::MIN_POSITIVE);
-                let scale_g = amax(&gi_inf).max(f64::MIN_POSITIVE);
-                (
-                    k_inf,
-                    gi_inf,
-                    scale_k,
-                    scale_g,
-                    tol.max(2.0 * bk),
-                    tol.max(2.0 * bg),
-                )
-            })
+            let scale_k = amax(&k_inf).max(f64::MIN_POSITIVE);
+            let scale_g = amax(&gi_inf).max(f64::MIN_POSITIVE);
+            Some((pi, k_inf, gi_inf, scale_k, scale_g))
         }
         None => None,
     };
-    let mut pm = vec![0.0; nx * nx];
-    let mut run = 0;
-    for s in 1..=max_steps {
-        step.step(&pm, &mut kk, &mut gi, &mut pn)?;
-        store(&kk, &gi);
-        if let Some((k_inf, gi_inf, sk, sg, lk, lg)) = &near {
-            let ek = max_diff(&kk, k_inf) / sk;
-            let eg = max_diff(&gi, gi_inf) / sg;
-            run = if ek <= *lk && eg <= *lg { run + 1 } else { 0 };
-            if run >= STATIONARY_RUN {
-                return Ok(Settling::Stationary(s));
-            }
+    let band = |step: &mut GainStep| match &stationary {
+        Some((pi, k_inf, gi_inf, ..)) => rounding_band(step, sys, pi, k_inf, gi_inf, max_steps),
+        None => Ok(None),
+    };
+    let limits = |b: Option<(f64, f64)>| b.map(|(bk, bg)| (tol.max(2.0 * bk), tol.max(2.0 * bg)));
+    // The band's probe costs more steps than the pass usually takes (834
+    // against ~690 on the shipped axis, a quarter of a short `learn`'s
+    // instructions): with a core free it runs beside the pass
+    // (`crate::parallel`), whose steps wait, held with their distances to
+    // the stationary gains, until the band is known; then the same test
+    // runs over them in order. Same steps, same test: the same gains and
+    // settling length either way.
+    std::thread::scope(|sc| {
+        let (mut known, mut probe) = (None, None);
+        if stationary.is_some() && two_threads {
+            probe = Some(sc.spawn(|| band(&mut GainStep::new(a, b, &qx, &nxm, &ru))));
+        } else {
+            known = Some(limits(band(&mut step)?));
         }
-        std::mem::swap(&mut pm, &mut pn);
-    }
-    Ok(Settling::NotWithin(max_steps))
+        let mut held: Vec<(Vec<f64>, Vec<f64>, Option<(f64, f64)>)> = Vec::new();
+        let mut run = 0;
+        // `store` the step, then whether `STATIONARY_RUN` steps in a row are in the band.
+        let mut settled =
+            |kk: &[f64], gi: &[f64], e: Option<(f64, f64)>, lim: Option<(f64, f64)>| {
+                store(kk, gi);
+                if let (Some((ek, eg)), Some((lk, lg))) = (e, lim) {
+                    run = if ek <= lk && eg <= lg { run + 1 } else { 0 };
+                }
+                run >= STATIONARY_RUN
+            };
+        let joined = |h: std::thread::ScopedJoinHandle<'_, Result<Option<(f64, f64)>>>| {
+            h.join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+        };
+        let mut pm = vec![0.0; nx * nx];
+        for s in 1..=max_steps {
+            if let Err(e) = step.step(&pm, &mut kk, &mut gi, &mut pn) {
+                // The probe's error first, as when it ran before the pass.
+                probe.map(joined).transpose()?;
+                return Err(e);
+            }
+            let e = stationary.as_ref().map(|(_, k_inf, gi_inf, sk, sg)| {
+                (max_diff(&kk, k_inf) / sk, max_diff(&gi, gi_inf) / sg)
+            });
+            match known {
+                Some(lim) => {
+                    if settled(&kk, &gi, e, lim) {
+                        return Ok(Settling::Stationary(s));
+                    }
+                }
+                None => {
+                    held.push((kk.clone(), gi.clone(), e));
+                    if probe.as_ref().is_some_and(|h| h.is_finished()) || s == max_steps {
+                        let lim = limits(probe.take().map(joined).transpose()?.flatten());
+                        known = Some(lim);
+                        let first = s + 1 - held.len();
+                        for (j, (hk, hg, he)) in held.drain(..).enumerate() {
+                            if settled(&hk, &hg, he, lim) {
+                                return Ok(Settling::Stationary(first + j));
+                            }
+                        }
+                    }
+                }
+            }
+            std::mem::swap(&mut pm, &mut pn);
+        }
+        probe.map(joined).transpose()?;
+        Ok(Settling::NotWithin(max_steps))
+    })
 }
 
 /// How far the gains drift from the stationary ones `k_inf`, `gi_inf` in
@@ -520,5 +577,54 @@ fn affine(out: &mut [f64], mm: &[f64], x: &[f64], nn: &[f64], u: &[f64]) {
             v += nn[i * nu + l] * u[l];
         }
         *o = v;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The gains and settling length of the pass with its band probed
+    /// beside it equal those of the pass after the probe, bit for bit:
+    /// however far the pass got before the probe's answer, the held steps
+    /// are tested in order. On the shipped axis's MILC model (the probe's
+    /// 834 steps against ~690 to settle) and at horizons where the probe
+    /// is cut short (no shortcut) or the pass ends first.
+    #[test]
+    fn gain_pass_beside_its_probe_is_the_pass_after_it() {
+        let cfg =
+            crate::config::AxisConfig::load(std::path::Path::new("configs/axis_x.toml")).unwrap();
+        let (_, model) = cfg
+            .learning_model(
+                std::path::Path::new("configs/axis_x.toml"),
+                crate::law::Method::Milc,
+            )
+            .unwrap();
+        let mut lengths = vec![];
+        for n in [40, 700, 900, 4000, 20_000] {
+            let run = |two: bool| {
+                let mut gains: Vec<u64> = vec![];
+                let settling = gain_pass_on(
+                    &model.h,
+                    &model.weights,
+                    n,
+                    STATIONARY_TOL,
+                    |k, g| gains.extend(k.iter().chain(g).map(|v| v.to_bits())),
+                    two,
+                )
+                .unwrap();
+                (settling, gains)
+            };
+            let (one, two) = (run(false), run(true));
+            assert_eq!(one.0, two.0, "N = {n}");
+            assert!(one.1 == two.1, "N = {n}: the gains differ");
+            lengths.push(one.0);
+        }
+        // Both outcomes occur: the whole horizon kept, and settled early.
+        assert!(lengths.contains(&Settling::NotWithin(40)), "{lengths:?}");
+        assert!(
+            matches!(lengths.last(), Some(Settling::Stationary(l)) if *l < 4000),
+            "{lengths:?}"
+        );
     }
 }
