@@ -338,23 +338,28 @@ impl Blocks {
             reach = reach_of(f, m);
             lo = f;
         }
-        let mut hi =
-            hi.ok_or_else(|| Error::Model("position loop never drops below -3 dB".into()))?;
-        for _ in 0..60 {
-            let mid = 0.5 * (lo + hi);
-            if mag(mid) < lim {
-                hi = mid;
-            } else {
-                lo = mid;
-            }
-        }
-        Ok(0.5 * (lo + hi))
+        let hi = hi.ok_or_else(|| Error::Model("position loop never drops below -3 dB".into()))?;
+        Ok(bisect_edge(mag, lim, lo, hi))
     }
 
     /// Poles of the closed position loop (all must lie inside the unit circle).
     pub fn closed_loop_poles(&self) -> Result<Vec<Complex<f64>>> {
         Ok(self.position_loop()?.poles())
     }
+}
+
+/// Where `mag` falls below `lim` between `lo` (at or above) and `hi`
+/// (below): 60 halvings, to the last bit of `f64`.
+fn bisect_edge(mut mag: impl FnMut(f64) -> f64, lim: f64, mut lo: f64, mut hi: f64) -> f64 {
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if mag(mid) < lim {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    0.5 * (lo + hi)
 }
 
 /// A proof that `|T(e^{j theta})|` stays above a level `lim` past a point,
@@ -400,7 +405,14 @@ impl ClearBelow {
 
     /// The largest `theta` (rad per sample) up to which `|T| > lim` is
     /// proven from the anchor `theta_0` where `|T| = m`; `theta_0` itself
-    /// when nothing is.
+    /// when nothing is. The larger of two steps, each proof enough: the
+    /// first-order one of the type doc, and a second-order one: with the
+    /// exact slope `g_1` of `log|T|` at `theta_0` (from the roots) and each
+    /// term's curvature at most `|a| / |e^{j theta} - a|^2` (`d^2/dtheta^2
+    /// log|e^{j theta} - a| = Re(a z / (z - a)^2)`), over `D <= min d_a / 2`
+    /// `log|T|` falls by at most `max(0, -g_1) D + 2 S D^2`, `S = sum |a| /
+    /// d_a^2`; `D` makes that half the margin. Where `|T|` is flat (far
+    /// below the band edge) this step is the longer by the square root.
     fn reach(&self, theta0: f64, m: f64) -> f64 {
         let margin = (m / self.lim).ln();
         // Below this the evaluation's own rounding matters: no skipping.
@@ -408,13 +420,25 @@ impl ClearBelow {
             return theta0;
         }
         let z = Complex::from_polar(1.0, theta0);
-        let (mut inv_sum, mut d_min) = (0.0f64, f64::INFINITY);
-        for a in self.poles.iter().chain(&self.zeros) {
-            let d = (z - a).norm();
+        let (mut inv_sum, mut curv, mut slope, mut d_min) = (0.0f64, 0.0f64, 0.0f64, f64::INFINITY);
+        let roots = self
+            .zeros
+            .iter()
+            .map(|a| (a, 1.0))
+            .chain(self.poles.iter().map(|a| (a, -1.0)));
+        for (a, sign) in roots {
+            let w = z - a;
+            let d = w.norm();
             inv_sum += 1.0 / d;
+            curv += a.norm() / (d * d);
+            slope += sign * (Complex::<f64>::i() * z / w).re;
             d_min = d_min.min(d);
         }
-        let step = (margin / (8.0 * (4.0 / 3.0) * inv_sum)).min(d_min / 4.0);
+        let first = (margin / (8.0 * (4.0 / 3.0) * inv_sum)).min(d_min / 4.0);
+        let fall = (-slope).max(0.0);
+        let second =
+            (margin / (fall + (fall * fall + 4.0 * curv * margin).sqrt())).min(d_min / 2.0);
+        let step = first.max(second);
         if step.is_finite() && step > 0.0 {
             theta0 + step
         } else {

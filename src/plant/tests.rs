@@ -6,7 +6,8 @@
 use super::*;
 
 /// The search as it was before issue 21's skipping: every grid point
-/// evaluated up to the first below -3 dB, then the same bisection.
+/// evaluated up to the first below -3 dB, then the same bisection
+/// ([`bisect_edge`]: the grid is what changed).
 fn full_scan(b: &Blocks) -> Result<f64> {
     let t = b.position_loop()?;
     let nyq = 0.5 / b.ts;
@@ -28,16 +29,8 @@ fn full_scan(b: &Blocks) -> Result<f64> {
         }
         lo = f;
     }
-    let mut hi = hi.ok_or_else(|| Error::Model("never below".into()))?;
-    for _ in 0..60 {
-        let mid = 0.5 * (lo + hi);
-        if mag(mid) < lim {
-            hi = mid;
-        } else {
-            lo = mid;
-        }
-    }
-    Ok(0.5 * (lo + hi))
+    let hi = hi.ok_or_else(|| Error::Model("never below".into()))?;
+    Ok(bisect_edge(mag, lim, lo, hi))
 }
 
 /// Whether `|T|` is back above -3 dB somewhere between `f` and Nyquist (on
