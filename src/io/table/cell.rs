@@ -35,9 +35,11 @@ const POW10: [f64; 23] = [
 /// digits form an integer `m <= 2^53` and `|q| <= 22`: then `m` and `10^|q|`
 /// are exact and one multiplication or division rounds correctly (Clinger's
 /// fast path; W. D. Clinger, "How to read floating point numbers
-/// accurately", PLDI 1990), the very bits `str::parse` gives. Other values
-/// (17 significant digits, say) are parsed by `str::parse`; any other text
-/// takes [`parse_cell`] whole. Issue 21: the cell scan, the separate
+/// accurately", PLDI 1990), the very bits `str::parse` gives; up to 19
+/// digits (the 17 milc writes) by one division checked in integers
+/// ([`exact_wide`]).
+/// Other values (20 digits or more, tiny exponents) are parsed by
+/// `str::parse`; any other text takes [`parse_cell`] whole. Issue 21: the cell scan, the separate
 /// resolution scan and the parse's own scan were a third of a 1e6-sample
 /// `learn`.
 pub(super) fn parse_number(s: &[u8]) -> Option<(f64, i32)> {
@@ -170,7 +172,80 @@ pub(super) fn scan_decimal(s: &[u8]) -> Option<(Option<f64>, i32, usize)> {
         };
         return Some((Some(if neg { -v } else { v }), q, i));
     }
+    if nd <= 19 {
+        if let Some(v) = exact_wide(m, q) {
+            return Some((Some(if neg { -v } else { v }), q, i));
+        }
+    }
     Some((None, q, i))
+}
+
+/// `m 10^q` correctly rounded for an integer `m` past Clinger's `2^53`
+/// (up to 19 digits, `m < 2^64`) and `-22 <= q <= 19`, or `None` (then
+/// `str::parse` reads the text). Issue 21: milc writes every digit of a
+/// double, and 37 % of a written trial's cells have 17 significant
+/// digits, which `str::parse` read again from their text.
+///
+/// For `q >= 0`, `m 10^q < 2^64 10^19 < 2^128` is exact and the cast to
+/// `f64` rounds to nearest, ties to even (the Rust reference's rule for
+/// integer-to-float casts). For `q = -k < 0`, `(m as f64) / 10^k` rounds
+/// twice, so it is within two units in the last place; [`nearest_side`]
+/// then decides exactly, in integers, whether it or its neighbour is the
+/// double nearest `m / 10^k` (the check of the candidate in D. Lemire,
+/// "Number parsing at a gigabyte per second", 2021, done by
+/// multiplication instead of a table). A tie, a binade's edge or a
+/// candidate two units off is left to `str::parse`.
+fn exact_wide(m: u64, q: i32) -> Option<f64> {
+    if q >= 0 {
+        let p = 10u128.checked_pow(u32::try_from(q).ok().filter(|&q| q <= 19)?)?;
+        return Some((u128::from(m) * p) as f64);
+    }
+    let k = q.unsigned_abs() as usize;
+    if k > 22 || m == 0 {
+        return None;
+    }
+    let d = 10u128.pow(k as u32);
+    let a = m as f64 / POW10[k];
+    match nearest_side(a, m, d)? {
+        0 => Some(a),
+        side => {
+            let b = f64::from_bits(a.to_bits().wrapping_add_signed(side.into()));
+            (nearest_side(b, m, d)? == 0).then_some(b)
+        }
+    }
+}
+
+/// Where `m / d` lies against the normal double `a = M 2^e` (`M` of 53
+/// bits): 0 strictly inside `a`'s rounding interval
+/// `((2M - 1) 2^(e-1), (2M + 1) 2^(e-1))`, so that `a` is its nearest
+/// double; -1 at or below it, 1 at or above it; `None` when `a` is
+/// subnormal or `M = 2^52` (the interval below a power of two is half as
+/// wide). Multiplied out by `d 2^(1-e)` every side is an integer below
+/// `2^128` (`(2M + 1) d < 2^54 10^22`, and `m / d` is within a few units
+/// of `a`).
+fn nearest_side(a: f64, m: u64, d: u128) -> Option<i8> {
+    let bits = a.to_bits();
+    let biased = ((bits >> 52) & 0x7ff) as i32;
+    let mant = bits & ((1u64 << 52) - 1);
+    if biased == 0 || biased == 0x7ff || mant == 0 {
+        return None;
+    }
+    let mant = mant | (1u64 << 52);
+    let (lo, hi) = (u128::from(2 * mant - 1) * d, u128::from(2 * mant + 1) * d);
+    // e - 1 with a = mant 2^e, e = biased - 1075.
+    let sh = biased - 1076;
+    let (lo, hi, x) = if sh >= 0 {
+        (lo << sh, hi << sh, u128::from(m))
+    } else {
+        (lo, hi, u128::from(m) << (-sh))
+    };
+    Some(if x <= lo {
+        -1
+    } else if x >= hi {
+        1
+    } else {
+        0
+    })
 }
 
 /// Whether the 8 bytes of `v` (little-endian) are all ASCII digits (the

@@ -260,6 +260,80 @@ proptest! {
     }
 }
 
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(20000))]
+
+    /// The wide fast path (`m` past 2^53, up to 19 digits) gives
+    /// `str::parse`'s bits: every double's 17-digit text, fixed and with an
+    /// exponent, and 18-19-digit texts of signal-sized values (the
+    /// decimals a recorder or a spreadsheet writes), over all bit patterns
+    /// and over mm-sized magnitudes.
+    #[test]
+    fn wide_digits_read_as_parse_reads(bits in any::<u64>(), m in -1.0f64..1.0, e in -12i32..10, d in 15usize..19) {
+        for v in [f64::from_bits(bits), m * 10f64.powi(e)] {
+            if !v.is_finite() {
+                continue;
+            }
+            for t in [format!("{v:.16e}"), format!("{v:.d$e}"), format!("{v:.d$}"), format!("{v:.17}")] {
+                let got = cell::parse_number(t.as_bytes()).map(|(v, q)| (v.to_bits(), q));
+                prop_assert_eq!(got, parse_cell(t.as_bytes()).map(|(v, q)| (v.to_bits(), q)), "{:?}", t);
+            }
+        }
+    }
+}
+
+#[test]
+fn wide_digits_round_ties_to_even() {
+    // Exact halfway points between doubles past 2^53 (an integer, and
+    // the same value with decimals and exponents, so that both the
+    // multiply and the divide branch meet a tie), the bounds of the path
+    // (19 digits, 10^-21, 10^19) and either side of them.
+    let texts = [
+        "9007199254740993",
+        "9007199254740995",
+        "-9007199254740993",
+        "9007199254740993.0",
+        "900719925474099.3e1",
+        "90071992547409.93e2",
+        "0.9007199254740993e16",
+        "18014398509481987",
+        "1801439850948198.7e1",
+        "9999999999999999999",
+        "9999999999999999999e-21",
+        "9999999999999999999e-22",
+        "12345678901234567e19",
+        "12345678901234567e20",
+        "0.000000000000000000001234567890123456789",
+        "123456789.12345679",
+        "0.30000000000000004",
+        "2.2250738585072014e-308",
+    ];
+    for t in texts {
+        let got = cell::parse_number(t.as_bytes()).map(|(v, q)| (v.to_bits(), q));
+        assert_eq!(
+            got,
+            parse_cell(t.as_bytes()).map(|(v, q)| (v.to_bits(), q)),
+            "{t}"
+        );
+    }
+    // The 17 digits milc writes are read by the scan itself, not handed
+    // on to `str::parse` (the cases above would pass either way).
+    for t in [
+        "0.30000000000000004",
+        "123456789.12345679",
+        "-0.0012345678901234567",
+        "9007199254740993",
+    ] {
+        let (v, _, len) = cell::scan_decimal(t.as_bytes()).expect("a plain number");
+        assert_eq!(len, t.len());
+        assert_eq!(
+            v.map(f64::to_bits),
+            Some(t.parse::<f64>().unwrap().to_bits()),
+            "{t}"
+        );
+    }
+}
+
 #[test]
 fn text_quantum_from_its_text() {
     // The step a cell's text resolves, by its decimals and exponent.
