@@ -446,11 +446,15 @@ pub(crate) fn check_against_dense_on(
     }
     let dense = Dense::new(cfg, &model, &lim, trial);
     let x_cl = dense.solve();
-    {
-        let zc = dense.z(&x_cl);
-        let worst = zc.iter().fold(0.0f64, |a, z| a.max(z.abs() - 1.0));
-        eprintln!("clarabel: primal violation {worst:.3e}");
-    }
+    // Clarabel's violation of the limits, per row (in the limit's units).
+    let excess: Vec<f64> = (dense.z(&x_cl).iter().zip(&dense.lim.lim))
+        .map(|(z, l)| (z.abs() - 1.0).max(0.0) * l)
+        .collect();
+    let worst = dense
+        .z(&x_cl)
+        .iter()
+        .fold(0.0f64, |a, z| a.max(z.abs() - 1.0));
+    eprintln!("clarabel: primal violation {worst:.3e}");
     let mine: Vec<f64> = match method {
         Method::Milc => next
             .u
@@ -480,7 +484,32 @@ pub(crate) fn check_against_dense_on(
         "{method:?}: cost {jm:.12e} vs clarabel {jc:.12e}; report {:.12e}; kkt {:?}; iterations {}",
         rep.cost, rep.kkt, rep.iterations
     );
-    for c in 0..m {
+    let lam = report_multipliers(&rep, n);
+    // Clarabel ended far above its 1e-13 feasibility tolerance
+    // (`AlmostSolved` at 1e-5 of the limit when nearly every sample binds:
+    // MILC with `max_motor_vel_mm_s` or `max_deflection_um` at 1/6 of
+    // their peaks, 296 of 300 samples): its lower cost is bought by the
+    // violation, so it is no oracle for `f` or the active set there. What
+    // still holds: the optimal cost is convex in the limits, with the
+    // multipliers (`dJ*/dlimit`) as a subgradient, so the optimum with the
+    // limits relaxed by clarabel's own excess `delta`, which clarabel's
+    // cost is not below, is at least `J* - sum |lambda| delta`: `J* - J_cl`
+    // is at most that sum (1e-6 of it and 1e-12 of J for the rounding of
+    // the dense costs). Our solution is certified on the dense model below
+    // (feasibility, stationarity, complementarity from the report).
+    let oracle = worst <= 1e-9;
+    if !oracle {
+        let gain: f64 = lam.iter().zip(&excess).map(|(l, d)| l.abs() * d).sum();
+        eprintln!(
+            "clarabel infeasible by {worst:.1e}: J - J_cl = {:.3e}, bound {gain:.3e}",
+            jm - jc
+        );
+        assert!(
+            jm - jc <= gain * (1.0 + 1e-6) + 1e-12 * jc.abs(),
+            "cost {jm} above clarabel's {jc} by more than its violation buys ({gain:.3e})"
+        );
+    }
+    for c in (0..m).filter(|_| oracle) {
         let d = rel_diff(&f_mine[c * n..(c + 1) * n], &f_cl[c * n..(c + 1) * n]);
         eprintln!("{method:?} channel {c}: f rel diff {d:.3e}");
         assert!(
@@ -488,7 +517,10 @@ pub(crate) fn check_against_dense_on(
             "{method:?} channel {c}: f differs by {d:.3e} relative"
         );
     }
-    assert!(((jm - jc) / jc).abs() < 1e-9, "cost {jm} vs {jc}");
+    assert!(
+        !oracle || ((jm - jc) / jc).abs() < 1e-9,
+        "cost {jm} vs {jc}"
+    );
     assert!(
         ((rep.cost - jm) / jm).abs() < 1e-9,
         "the report's cost {} vs {jm}",
@@ -499,8 +531,9 @@ pub(crate) fn check_against_dense_on(
     let (zm, zc) = (dense.z(&mine), dense.z(&x_cl));
     let act =
         |z: &[f64]| -> Vec<usize> { (0..z.len()).filter(|&i| z[i].abs() > 1.0 - 1e-6).collect() };
-    assert_eq!(act(&zm), act(&zc), "active sets differ");
-    let lam = report_multipliers(&rep, n);
+    if oracle {
+        assert_eq!(act(&zm), act(&zc), "active sets differ");
+    }
     let windows: Vec<usize> = (0..lam.len()).filter(|&i| lam[i] != 0.0).collect();
     // The windows are where a limit binds: every window sample is at its
     // limit (to 1e-9 of it, far inside the 1e-6 above; a sample near its

@@ -18,7 +18,7 @@ use milc::limits::{Limits, OnLimit};
 
 use crate::common::*;
 use crate::constrain::{check_against_dense, check_against_dense_on, peak};
-use crate::constrain_single::against_dense;
+use crate::constrain_single::{against_dense, Drive};
 
 /// From loose (a few samples bind) to 1/6 of the unconstrained peak (most
 /// of the move binds).
@@ -173,31 +173,77 @@ fn tight_max_tau_equals_dense_qp() {
     }
 }
 
-/// The drive limits, each alone (judged on the model's predicted signals).
-/// Not yet met: MILC with `max_motor_vel_mm_s` at 0.4x its unconstrained
-/// peak (a limit on the state alone) fails G's Cholesky factorisation in
-/// the interior-point iteration ("G = R_u + B'PB is not positive
-/// definite": `P = Qx + A'PA - M'K` loses semidefiniteness under the
-/// binding samples' weights). Joseph's form of the P update cured that,
-/// but then the iteration stalled at complementarity 1.9e-10 (above its
-/// 1e-12), and it moved the N = 1e6 bench from 1 to 2 active-set rounds
-/// (15.5 -> 20.4 s of CPU), so it is not in.
-#[test]
-#[ignore = "issue 24 follow-up: tight state-only drive limits still fail (MILC max_motor_vel_mm_s at 0.4x)"]
-fn tight_drive_limits_equal_dense_qp() {
-    for method in [Method::Milc, Method::Dilc] {
-        for f in FRACTIONS {
-            eprintln!("{method:?} at {f:.3} of the peaks");
-            against_dense(method, |l, _, d| {
-                l.max_motor_vel_mm_s = Some(f * peak(&d.vel))
-            });
-            against_dense(method, |l, _, d| {
-                l.max_motor_acc_mm_s2 = Some(f * peak(&d.acc))
-            });
-            against_dense(method, |l, _, d| l.max_vcmd_mm_s = Some(f * peak(&d.vcmd)));
-            against_dense(method, |l, _, d| {
-                l.max_deflection_um = Some(f * peak(&d.defl_um))
-            });
-        }
+/// The drive limits, each alone (judged on the model's predicted signals,
+/// through their appended limit models), MILC and DILC, from loose to 1/6
+/// of the peak. MILC with `max_motor_vel_mm_s` at 0.4x (a limit on the
+/// state alone: no `D` term) failed with "G = R_u + B'PB is not positive
+/// definite": the interior-point weights `lambda / s` reach 1e17 on the
+/// binding samples and the plain `P` update lost semidefiniteness by
+/// cancellation (`riccati::joseph_update`), while the exact solve on the
+/// binding set, which should have ended the iteration, had a penalty of
+/// 1e-21 (`c'Pc` at rounding on the appended states) and stalled
+/// (`exact::probe_penalties`). Each test: one limit, one method, three
+/// dense QPs (N = 300), `check_against_dense`'s tolerances.
+fn drive_limit_equals_dense_qp(method: Method, set: impl Fn(&mut Limits, f64, &Drive)) {
+    for f in FRACTIONS {
+        eprintln!("{method:?} at {f:.3} of the peak");
+        against_dense(method, |l, _, d| set(l, f, d));
     }
+}
+
+#[test]
+fn tight_motor_vel_milc_equals_dense_qp() {
+    drive_limit_equals_dense_qp(Method::Milc, |l, f, d| {
+        l.max_motor_vel_mm_s = Some(f * peak(&d.vel))
+    });
+}
+
+#[test]
+fn tight_motor_vel_dilc_equals_dense_qp() {
+    drive_limit_equals_dense_qp(Method::Dilc, |l, f, d| {
+        l.max_motor_vel_mm_s = Some(f * peak(&d.vel))
+    });
+}
+
+#[test]
+fn tight_motor_acc_milc_equals_dense_qp() {
+    drive_limit_equals_dense_qp(Method::Milc, |l, f, d| {
+        l.max_motor_acc_mm_s2 = Some(f * peak(&d.acc))
+    });
+}
+
+#[test]
+fn tight_motor_acc_dilc_equals_dense_qp() {
+    drive_limit_equals_dense_qp(Method::Dilc, |l, f, d| {
+        l.max_motor_acc_mm_s2 = Some(f * peak(&d.acc))
+    });
+}
+
+#[test]
+fn tight_deflection_milc_equals_dense_qp() {
+    drive_limit_equals_dense_qp(Method::Milc, |l, f, d| {
+        l.max_deflection_um = Some(f * peak(&d.defl_um))
+    });
+}
+
+#[test]
+fn tight_deflection_dilc_equals_dense_qp() {
+    drive_limit_equals_dense_qp(Method::Dilc, |l, f, d| {
+        l.max_deflection_um = Some(f * peak(&d.defl_um))
+    });
+}
+
+/// `max_vcmd_mm_s` (`K_pp (r - y_m) + u`: the state and the input).
+#[test]
+fn tight_vcmd_milc_equals_dense_qp() {
+    drive_limit_equals_dense_qp(Method::Milc, |l, f, d| {
+        l.max_vcmd_mm_s = Some(f * peak(&d.vcmd))
+    });
+}
+
+#[test]
+fn tight_vcmd_dilc_equals_dense_qp() {
+    drive_limit_equals_dense_qp(Method::Dilc, |l, f, d| {
+        l.max_vcmd_mm_s = Some(f * peak(&d.vcmd))
+    });
 }

@@ -482,6 +482,22 @@ pub fn apply(
         match constrain::solve(&built.qp, &qd, warm.as_ref()) {
             Ok(sol) => (sol.delta, sol.nu, sol.iterations, Some(sol.active_set)),
             Err(IpmError::Other(e)) => return Err(e),
+            // Exit 1 (a runtime failure, not the user's input): which
+            // limit, where, and what to do.
+            Err(IpmError::Stuck(st)) => {
+                let row = &built.rows[st.output];
+                return Err(Error::Numeric(format!(
+                    "the constrained update could not be computed: {} = {} binds on {} of {} samples and weighs most at t = {:.6} s (index {}), where the solver stopped: {}; nothing was written. Relax {} (or the limits it competes with), or set on_limit = \"clip\" for this trial",
+                    row.key,
+                    row.limit,
+                    st.binding,
+                    trial.len(),
+                    st.sample as f64 * trial.ts,
+                    st.sample,
+                    st.what,
+                    row.key
+                )));
+            }
             Err(IpmError::Infeasible(inf)) => {
                 let row = &built.rows[inf.output];
                 return Err(Error::config(

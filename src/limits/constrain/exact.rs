@@ -29,6 +29,7 @@ pub(super) fn penalties(qp: &StageQp, st: Option<&Stationary>) -> Vec<f64> {
             (qx0, ru0)
         }
     };
+    let pscale = pm.iter().fold(0.0f64, |a, v| a.max(v.abs()));
     let quad = |v: &[f64], mat: &[f64], k: usize| -> (f64, f64) {
         let mut q = 0.0;
         for r in 0..k {
@@ -44,7 +45,10 @@ pub(super) fn penalties(qp: &StageQp, st: Option<&Stationary>) -> Vec<f64> {
             let o = p + i;
             let (qc, nc2) = quad(&qp.c[o * n..(o + 1) * n], &pm, n);
             let (qd, nd2) = quad(&qp.d[o * m..(o + 1) * m], &g, m);
-            let a = if nc2 > 0.0 && qc > 0.0 {
+            // `c'Pc` at the rounding of `P` (a limit model's appended
+            // states, which the cost does not weigh: 1e-21 for
+            // `max_motor_vel_mm_s`) gives no scale: [`probe_penalties`].
+            let a = if nc2 > 0.0 && qc > 1e-12 * pscale * nc2 {
                 qc / (nc2 * nc2)
             } else {
                 f64::INFINITY
@@ -57,6 +61,51 @@ pub(super) fn penalties(qp: &StageQp, st: Option<&Stationary>) -> Vec<f64> {
             a.min(b)
         })
         .collect()
+}
+
+/// The penalty of a limit output whose direction the stage matrices give
+/// no scale for ([`penalties`] not finite: a limit on a limit model's
+/// appended states alone, `max_motor_vel_mm_s`, `max_motor_acc_mm_s2`,
+/// `max_deflection_um`): `1 / J_kk` with `J = H_z X^{-1} H_z'` at the
+/// middle binding sample `k`, the same scale the stage-matrix estimate
+/// approximates (`1 / X^{-1}_kk` along the limit), read off one LQ solve
+/// with the unit linear term at `k` on the unconstrained factor. A
+/// penalty of 1e-21 (`c'Pc` at rounding) left the exact solve the plain
+/// dual method, whose CG stalled at |r| 3e-4 with 281 of 300 samples
+/// binding `max_motor_vel_mm_s` at 0.4x its peak.
+fn probe_penalties(
+    qp: &StageQp,
+    st: Option<&Stationary>,
+    side: &[Vec<f64>],
+    rho: &mut [f64],
+) -> Result<()> {
+    let (m, p, nc, np) = (qp.m, qp.p, qp.nc, qp.np());
+    let n_s = side[0].len();
+    let wc = vec![vec![0.0; n_s]; nc];
+    let fac = qp.factor(n_s, &wc, st)?;
+    let zeros = vec![0.0; n_s];
+    let t: Vec<&[f64]> = (0..np).map(|_| zeros.as_slice()).collect();
+    let lin: Vec<&[f64]> = (0..m).map(|_| zeros.as_slice()).collect();
+    let mut d = vec![vec![0.0; n_s]; m];
+    let mut y = vec![vec![0.0; n_s]; np];
+    for i in 0..nc {
+        if rho[i].is_finite() && rho[i] > 0.0 {
+            continue;
+        }
+        let bound: Vec<usize> = (0..n_s).filter(|&k| side[i][k] != 0.0).collect();
+        let Some(&k) = bound.get(bound.len() / 2) else {
+            rho[i] = 1.0; // not binding: its penalty multiplies nothing
+            continue;
+        };
+        let mut glin = vec![vec![0.0; n_s]; nc];
+        glin[i][k] = 1.0;
+        qp.solve_lq(&fac, &wc, &t, &lin, &glin, &mut d, &mut y);
+        let jkk = y[p + i][k].abs();
+        if jkk > 0.0 {
+            rho[i] = 1.0 / jkk;
+        }
+    }
+    Ok(())
 }
 
 /// Active-set corrections of [`active_solve`] before it gives up.
@@ -133,6 +182,9 @@ pub(super) fn active_solve(
         }
     }
     let mut rho = penalties(qp, st);
+    if rho.iter().any(|r| !r.is_finite() || !(*r > 0.0)) {
+        probe_penalties(qp, st, &side, &mut rho)?;
+    }
     if trace() {
         let na: usize = side.iter().flatten().filter(|s| **s != 0.0).count();
         eprintln!("TRACE active: rho {rho:?} |A| {na}");

@@ -161,11 +161,46 @@ pub struct Infeasible {
     pub residual: f64,
 }
 
+/// The solver could not go on although the limits looked feasible: the
+/// limit output that weighs most in the last Newton step (the largest
+/// interior-point weight `lambda / s`) and its sample, the number of
+/// samples where that output binds, and what failed.
+#[derive(Debug, Clone)]
+pub struct Stuck {
+    pub output: usize,
+    pub sample: usize,
+    pub binding: usize,
+    pub what: String,
+}
+
 /// What went wrong.
 #[derive(Debug)]
 pub enum IpmError {
     Infeasible(Infeasible),
+    Stuck(Stuck),
     Other(Error),
+}
+
+/// [`Stuck`] at the iterate's weights `wc` and limit outputs `z` (bound:
+/// within 1e-6 of a limit).
+fn stuck(wc: &[Vec<f64>], z: impl Fn(usize, usize) -> f64, what: String) -> IpmError {
+    let (mut output, mut sample, mut top) = (0, 0, -1.0);
+    for (i, row) in wc.iter().enumerate() {
+        for (k, w) in row.iter().enumerate() {
+            if *w > top {
+                (output, sample, top) = (i, k, *w);
+            }
+        }
+    }
+    let binding = (0..wc[output].len())
+        .filter(|&k| z(output, k).abs() > 1.0 - 1e-6)
+        .count();
+    IpmError::Stuck(Stuck {
+        output,
+        sample,
+        binding,
+        what,
+    })
 }
 
 impl From<Error> for IpmError {
@@ -229,6 +264,10 @@ struct StepWork {
     pb: Vec<f64>,
     mm: Vec<f64>,
     g: Vec<f64>,
+    /// Joseph's form: `A - BK`, `P (A - BK)`, one `v_o`.
+    f: Vec<f64>,
+    pf: Vec<f64>,
+    v: Vec<f64>,
 }
 
 /// Work buffers of the refinement.
@@ -512,10 +551,14 @@ pub fn solve(
             if rp > 1e-6 {
                 return Err(IpmError::Infeasible(worst_residual(&su, &sl, &y, data, p)));
             }
-            return Err(IpmError::Other(Error::Numeric(format!(
-                "constrained update: the interior-point method did not converge in {MAX_ITER} iterations \
-                 (primal {rp:.1e}, complementarity {comp:.1e})"
-            ))));
+            return Err(stuck(
+                &wc,
+                |i, k| zf(&y, i, k),
+                format!(
+                    "the interior-point method did not converge in {MAX_ITER} iterations \
+                     (primal {rp:.1e}, complementarity {comp:.1e})"
+                ),
+            ));
         }
         iterations += 1;
         let mu = gap / n_ineq;
@@ -527,14 +570,19 @@ pub fn solve(
         let fac = match qp.factor(n_s, &wc, st) {
             Ok(f) => f,
             // The weights `lambda / s` of the binding samples outgrew the
-            // factor's precision: the exact solve on the set the iterate
-            // points at, when it passes; else the error.
+            // factor's precision even in Joseph's form: the exact solve on
+            // the set the iterate points at, when it passes; else the best
+            // iterate if it met the report's tolerances; else the limit.
             Err(e) => {
                 let nu = nu_of(&lu, &ll);
                 if let Some(sol) = polish(&y, &nu, iterations, &mut scratch)? {
                     return Ok(sol);
                 }
-                return Err(e.into());
+                if let Some(b) = best.take().filter(|b| b.merit <= STALL_OK) {
+                    let nu = nu_of(&b.lu, &b.ll);
+                    return Ok(finish(b.delta, b.y, nu, iterations, &mut scratch));
+                }
+                return Err(stuck(&wc, |i, k| zf(&y, i, k), e.to_string()));
             }
         };
         if trace() {

@@ -65,6 +65,8 @@ impl StageQp {
 
     /// One step of the gain pass: from `P_{k+1}` (`pm`, overwritten with
     /// `P_k`) and the stage's `Qx`, `Nx`, `Ru`, the gain `K` and `chol(G)`.
+    /// With `joseph` (the stage's weighted outputs `(o, w)`), `P_k` in
+    /// Joseph's form ([`Self::joseph_update`]) instead of `Qx + A'PA - M'K`.
     #[allow(clippy::too_many_arguments)]
     pub(super) fn riccati_step(
         &self,
@@ -75,6 +77,7 @@ impl StageQp {
         w: &mut StepWork,
         kk: &mut [f64],
         l: &mut [f64],
+        joseph: Option<&[(usize, f64)]>,
     ) -> Result<()> {
         let (n, m) = (self.n, self.m);
         let (a, b) = (&self.a, &self.b);
@@ -119,6 +122,10 @@ impl StageQp {
         for j in 0..n {
             chol_solve_strided(l, m, kk, j, n);
         }
+        if let Some(outs) = joseph {
+            self.joseph_update(pm, outs, w, kk);
+            return Ok(());
+        }
         // P <- Qx + A'PA - M'K
         for r in 0..n {
             for cidx in r..n {
@@ -140,6 +147,79 @@ impl StageQp {
         Ok(())
     }
 
+    /// `P_k = (A - BK)' P_{k+1} (A - BK) + sum_o w_o v_o v_o' + sum_i rs_i
+    /// k_i k_i'` with `v_o = c_o - K' d_o` and `k_i` the rows of `K`: the
+    /// same `P_k` as `Qx + A'PA - M'K` in exact arithmetic (expand with
+    /// `Qx = sum w c c'`, `Nx = sum w c d'`, `Ru = sum w d d' + diag(rs)`
+    /// and `G K = M`), but a sum of positive semidefinite terms instead of
+    /// a difference (Joseph's form; Anderson & Moore, *Optimal Filtering*,
+    /// 1979, Sec. 6.5, for the dual filter). Under the interior-point
+    /// weights of a limit on the state alone (`lambda / s` up to 1e17 on
+    /// the velocity model's states, issue 24) `A'PA - M'K` is a difference
+    /// of terms near 1e28 whose remainder along the limited direction is
+    /// ~1e14: its rounding left `P` with eigenvalues down to -3.5e-3 of
+    /// the largest, and `G = R_u + B'PB` indefinite a few samples on.
+    fn joseph_update(&self, pm: &mut [f64], outs: &[(usize, f64)], w: &mut StepWork, kk: &[f64]) {
+        let (n, m) = (self.n, self.m);
+        let (a, b, c, d) = (&self.a, &self.b, &self.c, &self.d);
+        let (f, pf, v) = (&mut w.f, &mut w.pf, &mut w.v);
+        for r in 0..n {
+            for j in 0..n {
+                let mut s = a[r * n + j];
+                for t in 0..m {
+                    s -= b[r * m + t] * kk[t * n + j];
+                }
+                f[r * n + j] = s;
+            }
+        }
+        for r in 0..n {
+            for j in 0..n {
+                let mut s = 0.0;
+                for t in 0..n {
+                    s += pm[r * n + t] * f[t * n + j];
+                }
+                pf[r * n + j] = s;
+            }
+        }
+        for r in 0..n {
+            for j in r..n {
+                let mut s = 0.0;
+                for t in 0..n {
+                    s += f[t * n + r] * pf[t * n + j];
+                }
+                pm[r * n + j] = s;
+            }
+        }
+        let add = |pm: &mut [f64], v: &[f64], wt: f64| {
+            for r in 0..n {
+                let wr = wt * v[r];
+                if wr != 0.0 {
+                    for j in r..n {
+                        pm[r * n + j] += wr * v[j];
+                    }
+                }
+            }
+        };
+        for &(o, wt) in outs {
+            for j in 0..n {
+                let mut s = c[o * n + j];
+                for t in 0..m {
+                    s -= kk[t * n + j] * d[o * m + t];
+                }
+                v[j] = s;
+            }
+            add(pm, v, wt);
+        }
+        for i in 0..m {
+            add(pm, &kk[i * n..(i + 1) * n], self.rs[i]);
+        }
+        for r in 0..n {
+            for j in 0..r {
+                pm[r * n + j] = pm[j * n + r];
+            }
+        }
+    }
+
     pub(super) fn step_work(&self) -> StepWork {
         let (n, m) = (self.n, self.m);
         StepWork {
@@ -147,6 +227,9 @@ impl StageQp {
             pb: vec![0.0; n * m],
             mm: vec![0.0; m * n],
             g: vec![0.0; m * m],
+            f: vec![0.0; n * n],
+            pf: vec![0.0; n * n],
+            v: vec![0.0; n],
         }
     }
 
@@ -169,7 +252,7 @@ impl StageQp {
         let mut w = self.step_work();
         let (mut k, mut l) = (vec![0.0; m * n], vec![0.0; m * m]);
         let mut pm = p_inf.clone();
-        self.riccati_step(&mut pm, &qx0, &nx0, &ru0, &mut w, &mut k, &mut l)?;
+        self.riccati_step(&mut pm, &qx0, &nx0, &ru0, &mut w, &mut k, &mut l, None)?;
         // The recursion's own rounding band around P_inf (as
         // `riccati::rounding_band`): the largest distance over steps from it.
         let mut band: f64 = (0..n * n)
@@ -177,7 +260,7 @@ impl StageQp {
             .fold(0.0, f64::max);
         let (mut k2, mut l2) = (k.clone(), l.clone());
         for _ in 0..32 {
-            self.riccati_step(&mut pm, &qx0, &nx0, &ru0, &mut w, &mut k2, &mut l2)?;
+            self.riccati_step(&mut pm, &qx0, &nx0, &ru0, &mut w, &mut k2, &mut l2, None)?;
             band = band.max(
                 (0..n * n)
                     .map(|i| (pm[i] - p_inf[i]).abs())
@@ -221,12 +304,35 @@ impl StageQp {
 
     /// The Riccati gain pass for the weights `q` on the cost outputs and
     /// `wc[i][k]` on the limit outputs (see the module doc), with the
-    /// stationary shortcut of [`Stationary`].
+    /// stationary shortcut of [`Stationary`]. When `G` fails to factor,
+    /// the pass again with Joseph's form of the `P` update on the samples
+    /// with limit weights ([`Self::joseph_update`]): the plain form where
+    /// it works keeps the unconstrained factor and the bench's rounding
+    /// as they were (Joseph's everywhere moved the N = 1e6 bench from 1
+    /// to 2 active-set rounds, 15.5 to 20.4 s).
     pub(super) fn factor(
         &self,
         n_s: usize,
         wc: &[Vec<f64>],
         st: Option<&Stationary>,
+    ) -> Result<Factor> {
+        // `MILC_RICCATI_JOSEPH=1`: Joseph's form from the start (to check
+        // it against the dense QP, `tests/constrain_tight.rs`).
+        let forced = std::env::var_os("MILC_RICCATI_JOSEPH").is_some();
+        self.factor_form(n_s, wc, st, forced).or_else(|e| {
+            if trace() {
+                eprintln!("TRACE factor: {e}; again in Joseph's form");
+            }
+            self.factor_form(n_s, wc, st, true)
+        })
+    }
+
+    fn factor_form(
+        &self,
+        n_s: usize,
+        wc: &[Vec<f64>],
+        st: Option<&Stationary>,
+        joseph: bool,
     ) -> Result<Factor> {
         let (n, m, p) = (self.n, self.m, self.p);
         let mut f = Factor {
@@ -259,7 +365,21 @@ impl StageQp {
             for &i in &weighted {
                 rank_one(&mut qx, &mut nx, &mut ru, self, p + i, wc[i][k]);
             }
-            self.riccati_step(&mut pm, &qx, &nx, &ru, &mut w, &mut kk, &mut l)?;
+            let outs: Option<Vec<(usize, f64)>> = (joseph && !weighted.is_empty()).then(|| {
+                let cost = (0..p).map(|o| (o, self.q[o]));
+                cost.chain(weighted.iter().map(|&i| (p + i, wc[i][k])))
+                    .collect()
+            });
+            self.riccati_step(
+                &mut pm,
+                &qx,
+                &nx,
+                &ru,
+                &mut w,
+                &mut kk,
+                &mut l,
+                outs.as_deref(),
+            )?;
             f.idx[k] = (f.k.len() / (m * n).max(1)) as u32;
             f.k.extend_from_slice(&kk);
             f.l.extend_from_slice(&l);
