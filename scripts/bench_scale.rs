@@ -435,7 +435,8 @@ fn side_by_side(cmds: &[Command], reps: usize) -> Vec<Figure> {
 /// played feedforward; the checks around the update (alignment,
 /// plausibility, guard, limits, actuator figures: `iterate`'s wall less the
 /// update's); the update itself (`learn_step_after` alone: inverse,
-/// Riccati, law, prediction); formatting and writing the pair. Best of
+/// Riccati, law, prediction); formatting and writing the pair through the
+/// write plan learn uses. Best of
 /// `reps`. Shares of wall time, not of CPU: from N = 2000 the guard runs
 /// beside the update (`milc::parallel`), so "checks" is what the checks add
 /// to the wall, less than what they cost a core.
@@ -459,9 +460,14 @@ fn phases(trial: &Path, config: &Path, reps: usize) -> [f64; 4] {
         let update = t0.elapsed().as_secs_f64();
         let t0 = Instant::now();
         let out = dir.join("ff_phases.csv");
+        let json = dir.join("ff_phases.json");
         let ff = outcome.ff.checked_csv(&out).unwrap();
-        std::fs::write(&out, ff).unwrap();
-        std::fs::write(dir.join("ff_phases.json"), outcome.sidecar_json()).unwrap();
+        // Through learn's own write plan (temporaries, fsyncs, renames).
+        milc::io::write_all_atomic(
+            &[(&out, &ff), (&json, &outcome.sidecar_json())],
+            milc::io::Overwrite::Allow,
+        )
+        .unwrap();
         let write = t0.elapsed().as_secs_f64();
         let now = [read, (iterate_s - update).max(0.0), update, write];
         for k in 0..4 {
