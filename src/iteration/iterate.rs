@@ -590,26 +590,7 @@ fn update(
     // The basis's feedforward before the limits, to say in the sidecar
     // whether they changed it (then it is not `f_0 + Psi theta`).
     let unlimited = basis.is_some().then(|| step.ff.clone().shifted(origin));
-    let constrained = if s.limits.constrains() {
-        let rep = crate::limits::constrained::apply(
-            &s.model,
-            s.tau_model.as_ref(),
-            &s.limits,
-            &local,
-            &mut step.ff,
-            &s.source,
-            // The played feedforward's own constrained solve starts this one.
-            history.previous_constrained.as_ref(),
-        )
-        .map_err(|e| at_line(e, s))?;
-        if !rep.unconstrained_feasible {
-            step.report.predicted = limits::predicted_errors(&s.model, &local, &step.ff);
-            step.report.cost = rep.cost;
-        }
-        Some(rep)
-    } else {
-        None
-    };
+    let constrained = constrain(s, history, &local, &mut step)?;
     drop(local);
     step.ff = step.ff.shifted(origin);
     Ok(Learned {
@@ -619,6 +600,36 @@ fn update(
         constrained,
         origin,
     })
+}
+
+/// With `on_limit = "constrain"` and a limit set: the law's step replaced
+/// by the best one within the limits, in the update's coordinates
+/// (`limits::constrained`), and the prediction and cost of that step.
+fn constrain(
+    s: &Settings,
+    history: &History,
+    local: &Trial,
+    step: &mut Step,
+) -> Result<Option<ConstrainReport>> {
+    if !s.limits.constrains() {
+        return Ok(None);
+    }
+    let rep = crate::limits::constrained::apply(
+        &s.model,
+        s.tau_model.as_ref(),
+        &s.limits,
+        local,
+        &mut step.ff,
+        &s.source,
+        // The played feedforward's own constrained solve starts this one.
+        history.previous_constrained.as_ref(),
+    )
+    .map_err(|e| at_line(e, s))?;
+    if !rep.unconstrained_feasible {
+        step.report.predicted = limits::predicted_errors(&s.model, local, &step.ff);
+        step.report.cost = rep.cost;
+    }
+    Ok(Some(rep))
 }
 
 /// Step 6: the limits on the written feedforward: checked after

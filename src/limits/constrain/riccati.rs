@@ -82,22 +82,8 @@ impl StageQp {
         let (n, m) = (self.n, self.m);
         let (a, b) = (&self.a, &self.b);
         let (pa, pb, mm, g) = (&mut w.pa, &mut w.pb, &mut w.mm, &mut w.g);
-        for r in 0..n {
-            for cidx in 0..n {
-                let mut s = 0.0;
-                for t in 0..n {
-                    s += pm[r * n + t] * a[t * n + cidx];
-                }
-                pa[r * n + cidx] = s;
-            }
-            for cidx in 0..m {
-                let mut s = 0.0;
-                for t in 0..n {
-                    s += pm[r * n + t] * b[t * m + cidx];
-                }
-                pb[r * m + cidx] = s;
-            }
-        }
+        mul_into(pm, a, pa, n, n);
+        mul_into(pm, b, pb, n, m);
         // G = Ru + B'PB; M = Nx' + B'PA
         for i in 0..m {
             for j in 0..m {
@@ -172,15 +158,7 @@ impl StageQp {
                 f[r * n + j] = s;
             }
         }
-        for r in 0..n {
-            for j in 0..n {
-                let mut s = 0.0;
-                for t in 0..n {
-                    s += pm[r * n + t] * f[t * n + j];
-                }
-                pf[r * n + j] = s;
-            }
-        }
+        mul_into(pm, f, pf, n, n);
         for r in 0..n {
             for j in r..n {
                 let mut s = 0.0;
@@ -696,5 +674,20 @@ pub(super) fn chol_solve_strided(l: &[f64], m: usize, b: &mut [f64], col: usize,
             s -= l[t * m + i] * b[col + t * stride];
         }
         b[col + i * stride] = s / l[i * m + i];
+    }
+}
+
+/// `out = x y` for row-major `x` (rows x `inner`) and `y` (`inner` x
+/// `cols`), each entry summed over `t` in order (the pass's rounding, which
+/// the bench's figures and the dense-QP tests were set against).
+fn mul_into(x: &[f64], y: &[f64], out: &mut [f64], inner: usize, cols: usize) {
+    for (row, o) in x.chunks_exact(inner).zip(out.chunks_exact_mut(cols)) {
+        for (c, oc) in o.iter_mut().enumerate() {
+            let mut s = 0.0;
+            for t in 0..inner {
+                s += row[t] * y[t * cols + c];
+            }
+            *oc = s;
+        }
     }
 }
