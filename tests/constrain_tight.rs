@@ -132,6 +132,80 @@ fn tight_max_u_learn_on_the_shipped_axis_succeeds() {
     }
 }
 
+/// Joseph's form of the constrained pass's `P` update (the fallback when
+/// `G` fails to factor, `MILC_RICCATI_JOSEPH=1` forces it: a separate
+/// process, so no other test sees the variable) gives the plain form's
+/// update, through the CLI, on a binding motor-velocity limit of the
+/// shipped axis. The two are the same `P` in exact arithmetic; each run
+/// ends at the solver's tolerances (KKT residuals below 1e-8, relative),
+/// so the written feedforwards agree to 1e-6 of their peaks, far below
+/// any step of the update (tens of mm/s) and far above rounding.
+#[test]
+fn josephs_form_writes_the_plain_forms_update() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap();
+    std::fs::write(
+        d.join("axis.toml"),
+        format!("{cfg}\n[limits]\nmax_motor_vel_mm_s = 40.0\non_limit = \"constrain\"\n"),
+    )
+    .unwrap();
+    let reference = reference_dir().join("axis_x/ref.csv");
+    milc_cmd()
+        .current_dir(d)
+        .args(["init", "--config", "axis.toml", "--reference"])
+        .arg(&reference)
+        .args(["--out", "run"])
+        .assert()
+        .success();
+    let run = d.join("run");
+    milc_cmd()
+        .current_dir(&run)
+        .args(["simulate", "--ff", "ff_00.csv", "--out", "trial_00.csv"])
+        .assert()
+        .success();
+    let learn = |joseph: bool, out: &str| {
+        let mut c = milc_cmd();
+        c.current_dir(&run)
+            .args(["learn", "trial_00.csv", "--out", out]);
+        if joseph {
+            c.env("MILC_RICCATI_JOSEPH", "1");
+        }
+        c.assert().success();
+        let side: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(run.join(out.replace(".csv", ".json"))).unwrap())
+                .unwrap();
+        let c = &side["limits"]["constrained"];
+        assert!(c.is_object(), "no constrained solve: {side}");
+        for key in ["stationarity", "primal_feasibility", "complementarity"] {
+            let v = c["kkt"][key].as_f64().unwrap_or(f64::NAN);
+            assert!(v < 1e-8, "joseph = {joseph}: kkt.{key} = {v:.3e}");
+        }
+        Feedforward::read(&run.join(out), None).unwrap()
+    };
+    let plain = learn(false, "ff_plain.csv");
+    let joseph = learn(true, "ff_joseph.csv");
+    for (name, a, b) in [("u", &plain.u, &joseph.u), ("r", &plain.r, &joseph.r)] {
+        let scale = peak(a).max(peak(
+            &plain
+                .r_d
+                .iter()
+                .zip(a)
+                .map(|(x, y)| y - x)
+                .collect::<Vec<_>>(),
+        ));
+        let worst = a
+            .iter()
+            .zip(b.iter())
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            worst <= 1e-6 * scale,
+            "{name}: forms differ by {worst:.3e} (peak {scale:.3e})"
+        );
+    }
+}
+
 #[test]
 fn tight_max_u_dilc_equals_dense_qp() {
     for f in FRACTIONS {
