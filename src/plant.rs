@@ -313,14 +313,14 @@ impl Blocks {
         let theta = |f: f64| w_of(f) * self.ts;
         let mut clear = ClearBelow::new(&t, lim);
         let mut reach_of = |f: f64, m: f64| {
-            let reach = clear
-                .as_ref()
-                .filter(|c| c.consistent(theta(f), m))
-                .map(|c| c.reach(theta(f), m) / theta(1.0));
-            if reach.is_none() {
-                clear = None;
+            let ok = clear.as_mut().is_some_and(|c| c.consistent(theta(f), m));
+            match clear.as_ref().filter(|_| ok) {
+                Some(c) => c.reach(theta(f), m) / theta(1.0),
+                None => {
+                    clear = None;
+                    0.0
+                }
             }
-            reach.unwrap_or(0.0)
         };
         let mut reach = reach_of(lo, m0);
         let mut hi = None;
@@ -380,8 +380,9 @@ fn bisect_edge(mut mag: impl FnMut(f64) -> f64, lim: f64, mut lo: f64, mut hi: f
 struct ClearBelow {
     poles: Vec<Complex<f64>>,
     zeros: Vec<Complex<f64>>,
-    /// `|T| / (prod |z - z_i| / prod |z - p_i|)` at the first anchor: `|K|`.
-    gain: std::cell::Cell<Option<f64>>,
+    /// `log |K|`, `log |T| - sum log |z - z_i| + sum log |z - p_i|` at the
+    /// first anchor.
+    log_gain: Option<f64>,
     lim: f64,
 }
 
@@ -398,7 +399,7 @@ impl ClearBelow {
         Some(ClearBelow {
             poles,
             zeros,
-            gain: std::cell::Cell::new(None),
+            log_gain: None,
             lim,
         })
     }
@@ -449,14 +450,14 @@ impl ClearBelow {
     /// Whether the roots describe `|T| = m` at `theta` (to 1e-6 relative,
     /// against the gain seen at the first anchor): the premise of
     /// [`Self::reach`].
-    fn consistent(&self, theta: f64, m: f64) -> bool {
+    fn consistent(&mut self, theta: f64, m: f64) -> bool {
         let z = Complex::from_polar(1.0, theta);
         let num: f64 = self.zeros.iter().map(|a| (z - a).norm().ln()).sum();
         let den: f64 = self.poles.iter().map(|a| (z - a).norm().ln()).sum();
         let log_k = m.ln() - num + den;
-        match self.gain.get() {
+        match self.log_gain {
             None => {
-                self.gain.set(Some(log_k));
+                self.log_gain = Some(log_k);
                 log_k.is_finite()
             }
             Some(g) => (log_k - g).abs() < 1e-6,
