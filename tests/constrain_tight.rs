@@ -74,33 +74,40 @@ fn tight_max_u_on_the_shipped_axis_equals_dense_qp() {
     }
 }
 
+/// A run folder in `d` on the shipped axis with `limit` (one `[limits]`
+/// line) under `on_limit = "constrain"`: `init` on the test reference and
+/// the first trial simulated (`run/trial_00.csv`).
+fn shipped_run(d: &std::path::Path, limit: &str) -> std::path::PathBuf {
+    let cfg = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap();
+    std::fs::write(
+        d.join("axis.toml"),
+        format!("{cfg}\n[limits]\n{limit}\non_limit = \"constrain\"\n"),
+    )
+    .unwrap();
+    let reference = reference_dir().join("axis_x/ref.csv");
+    milc_cmd()
+        .current_dir(d)
+        .args(["init", "--config", "axis.toml", "--reference"])
+        .arg(&reference)
+        .args(["--out", "run"])
+        .assert()
+        .success();
+    let run = d.join("run");
+    milc_cmd()
+        .current_dir(&run)
+        .args(["simulate", "--ff", "ff_00.csv", "--out", "trial_00.csv"])
+        .assert()
+        .success();
+    run
+}
+
 /// The reproduction through the CLI, at the limits it names: exit
 /// 0 and the written `u` within its limit.
 #[test]
 fn tight_max_u_learn_on_the_shipped_axis_succeeds() {
     for lim in [55.0, 30.0, 10.0] {
         let dir = tempfile::tempdir().unwrap();
-        let d = dir.path();
-        let cfg = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap();
-        std::fs::write(
-            d.join("axis.toml"),
-            format!("{cfg}\n[limits]\nmax_u_mm_s = {lim:?}\non_limit = \"constrain\"\n"),
-        )
-        .unwrap();
-        let reference = reference_dir().join("axis_x/ref.csv");
-        milc_cmd()
-            .current_dir(d)
-            .args(["init", "--config", "axis.toml", "--reference"])
-            .arg(&reference)
-            .args(["--out", "run"])
-            .assert()
-            .success();
-        let run = d.join("run");
-        milc_cmd()
-            .current_dir(&run)
-            .args(["simulate", "--ff", "ff_00.csv", "--out", "trial_00.csv"])
-            .assert()
-            .success();
+        let run = shipped_run(dir.path(), &format!("max_u_mm_s = {lim:?}"));
         let t0 = std::time::Instant::now();
         let a = milc_cmd()
             .current_dir(&run)
@@ -143,27 +150,7 @@ fn tight_max_u_learn_on_the_shipped_axis_succeeds() {
 #[test]
 fn josephs_form_writes_the_plain_forms_update() {
     let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    let cfg = std::fs::read_to_string(root().join("configs/axis_x.toml")).unwrap();
-    std::fs::write(
-        d.join("axis.toml"),
-        format!("{cfg}\n[limits]\nmax_motor_vel_mm_s = 40.0\non_limit = \"constrain\"\n"),
-    )
-    .unwrap();
-    let reference = reference_dir().join("axis_x/ref.csv");
-    milc_cmd()
-        .current_dir(d)
-        .args(["init", "--config", "axis.toml", "--reference"])
-        .arg(&reference)
-        .args(["--out", "run"])
-        .assert()
-        .success();
-    let run = d.join("run");
-    milc_cmd()
-        .current_dir(&run)
-        .args(["simulate", "--ff", "ff_00.csv", "--out", "trial_00.csv"])
-        .assert()
-        .success();
+    let run = shipped_run(dir.path(), "max_motor_vel_mm_s = 40.0");
     let learn = |joseph: bool, out: &str| {
         let mut c = milc_cmd();
         c.current_dir(&run)
